@@ -1,0 +1,300 @@
+"""Exact geometry kernel: libigl AABB tree, pseudonormal signs, sphere tracing on exact distance.
+
+Nearest face and closest point come from ``igl.AABB.squared_distance`` (exact, float64). The
+tree is built on a copy of the mesh whose long triangles are split (``subdivide_to_size``):
+the split triangles cover exactly the same surface, so distances and closest points are
+unchanged and each sub-triangle maps back to its original face, but the boxes are tighter and
+queries about 2x faster on meshes with long sliver faces. Queries are sorted along a coarse
+cell key before the tree walk (cache locality, another ~1.5x); the answer is returned in the
+caller's order.
+
+Sign (closed meshes): the angle-weighted pseudonormal of the closest feature (face, edge or
+vertex; Baerentzen and Aanaes 2005), sign(dot(p - c, n_pseudo)), exact for closed,
+consistently wound meshes. Open meshes: the generalized winding number (> 0.5 is inside).
+Convention: NEGATIVE inside (trimesh's ``signed_distance`` is the opposite).
+
+Sweeps: sphere tracing of the probe centre (see ``tracing.py``), culled to the bounding box
+dilated by r. Segments that need more than ``max_iter`` steps (grazing a face at a distance
+just above r) are settled exactly by python-fcl capsule-vs-mesh collision and bisection.
+"""
+from __future__ import annotations
+
+import math
+
+import fcl
+import igl
+import numpy as np
+import trimesh
+
+from .base import MeshGeometry, NearestResult, SweepResult
+from .tracing import clip_to_box, sphere_trace
+
+#: Contact tolerance of the exact sweep, metres: contact when distance - r <= HIT_TOL.
+HIT_TOL = 1e-7
+
+
+def _as_points(points: np.ndarray) -> np.ndarray:
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must be shaped (N, 3), got {p.shape}")
+    return p
+
+
+def _as_segments(segments: np.ndarray) -> np.ndarray:
+    s = np.ascontiguousarray(segments, dtype=np.float64)
+    if s.ndim != 3 or s.shape[1:] != (2, 3):
+        raise ValueError(f"segments must be shaped (N, 2, 3), got {s.shape}")
+    return s
+
+
+def spatial_order(points: np.ndarray, lo: np.ndarray, cell: float) -> np.ndarray:
+    """Permutation sorting (N, 3) points by a coarse lexicographic cell key (cell in metres)."""
+    g = np.floor((points - lo) / cell)
+    g = np.clip(g, -1024, 1023).astype(np.int64) + 1024
+    key = (g[:, 0] << 22) | (g[:, 1] << 11) | g[:, 2]
+    return np.argsort(key, kind="stable")
+
+
+class ExactGeometry(MeshGeometry):
+    """Exact batched queries on one triangle mesh (object frame, metres).
+
+    mesh      : the object; its ``face_normals`` give the returned normals
+    max_edge  : tree triangles are split until no edge is longer than this (metres); default
+                1/10 of the mesh's scale; 0 disables the split
+    max_iter  : sphere-tracing iterations before a sweep falls back to fcl (exact)
+    """
+
+    kind = "exact"
+
+    def __init__(self, mesh: trimesh.Trimesh, max_edge: float | None = None, max_iter: int = 48):
+        if len(mesh.faces) == 0:
+            raise ValueError("mesh has no faces")
+        self.mesh = mesh
+        self.vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+        self.faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+        self.face_normals = np.ascontiguousarray(mesh.face_normals, dtype=np.float64)
+        self.bounds = np.asarray(mesh.bounds, dtype=np.float64)
+        self.scale = float(np.linalg.norm(self.bounds[1] - self.bounds[0]))
+        self.closed = bool(mesh.is_watertight and mesh.is_winding_consistent)
+        self.max_iter = int(max_iter)
+        self._query_cell = self.scale / 24.0
+
+        if max_edge is None:
+            max_edge = self.scale / 10.0
+        if max_edge > 0 and float(mesh.edges_unique_length.max()) > max_edge:
+            tv, tf, idx = trimesh.remesh.subdivide_to_size(
+                self.vertices, self.faces, max_edge=max_edge, max_iter=20, return_index=True
+            )
+            self._tree_v = np.ascontiguousarray(tv, dtype=np.float64)
+            self._tree_f = np.ascontiguousarray(tf, dtype=np.int64)
+            self._tree_face = np.ascontiguousarray(idx, dtype=np.int64)
+        else:
+            self._tree_v, self._tree_f = self.vertices, self.faces
+            self._tree_face = None
+        self._tree = igl.AABB()
+        self._tree.init(self._tree_v, self._tree_f)
+        self._fcl_obj = None  # built lazily: only grazing sweeps need it
+        if self.closed:
+            self._init_pseudonormals()
+
+    # ------------------------------------------------------------------ nearest / distance
+    def _init_pseudonormals(self) -> None:
+        """Angle-weighted vertex normals and edge normals, gathered per face: (F, 3, 3) each."""
+        fn = self.face_normals
+        faces = self.faces
+        angles = self.mesh.face_angles  # (F, 3)
+        vn = np.zeros_like(self.vertices)
+        np.add.at(vn, faces.ravel(), (angles[:, :, None] * fn[:, None, :]).reshape(-1, 3))
+        # Edge j of a face joins its vertices j and j+1 (trimesh's faces_unique_edges order).
+        fue = self.mesh.faces_unique_edges
+        en = np.zeros((len(self.mesh.edges_unique), 3))
+        np.add.at(en, fue.ravel(), np.repeat(fn, 3, axis=0))
+        self._face_vertex_n = vn[faces]  # (F, 3, 3): pseudonormal of vertex k of face f
+        self._face_edge_n = en[fue]  # (F, 3, 3): pseudonormal of edge j of face f
+
+    def _closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, 3) -> squared distance (N,), original face (N,), closest point (N, 3)."""
+        if len(p) == 0:
+            return np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+        if len(p) > 256:
+            order = spatial_order(p, self.bounds[0], self._query_cell)
+            sq, tri, c = self._tree.squared_distance(self._tree_v, self._tree_f, p[order])
+            inv = np.empty_like(order)
+            inv[order] = np.arange(len(order))
+            sq, tri, c = sq[inv], tri[inv], c[inv]
+        else:
+            sq, tri, c = self._tree.squared_distance(self._tree_v, self._tree_f, p)
+        face = tri if self._tree_face is None else self._tree_face[tri]
+        return sq, face, c
+
+    def _sign(self, p: np.ndarray, face: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """+1 outside, -1 inside, for (N, 3) points with closest face (N,) and point (N, 3)."""
+        if not self.closed:
+            w = igl.fast_winding_number(self.vertices, self.faces, p)
+            return np.where(w > 0.5, -1.0, 1.0)
+        tri = self.vertices[self.faces[face]]  # (N, 3, 3)
+        # Barycentric coordinates of c in its triangle.
+        v0 = tri[:, 1] - tri[:, 0]
+        v1 = tri[:, 2] - tri[:, 0]
+        v2 = c - tri[:, 0]
+        d00 = np.einsum("ij,ij->i", v0, v0)
+        d01 = np.einsum("ij,ij->i", v0, v1)
+        d11 = np.einsum("ij,ij->i", v1, v1)
+        d20 = np.einsum("ij,ij->i", v2, v0)
+        d21 = np.einsum("ij,ij->i", v2, v1)
+        den = d00 * d11 - d01 * d01
+        with np.errstate(divide="ignore", invalid="ignore"):
+            b1 = (d11 * d20 - d01 * d21) / den
+            b2 = (d00 * d21 - d01 * d20) / den
+        bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+        bary = np.nan_to_num(bary, nan=1.0 / 3.0)
+        small = bary < 1e-7
+        nsmall = small.sum(axis=1)
+        n = self.face_normals[face].copy()
+        rows = np.arange(len(face))
+        # One coordinate ~0: on the edge opposite vertex k, i.e. edge j = (k + 1) % 3.
+        e = nsmall == 1
+        if e.any():
+            k = np.argmax(small[e], axis=1)
+            n[e] = self._face_edge_n[face[e], (k + 1) % 3]
+        # Two coordinates ~0: at the vertex with the largest coordinate.
+        v = nsmall >= 2
+        if v.any():
+            k = np.argmax(bary[v], axis=1)
+            n[v] = self._face_vertex_n[face[v], k]
+        del rows
+        s = np.einsum("ij,ij->i", p - c, n)
+        return np.where(s < 0.0, -1.0, 1.0)
+
+    def nearest(self, points: np.ndarray) -> NearestResult:
+        """points : (N, 3) float, metres, object frame -> NearestResult (exact)."""
+        p = _as_points(points)
+        sq, face, c = self._closest(p)
+        dist = np.sqrt(sq)
+        signed = dist * self._sign(p, face, c) if self.closed else None
+        return NearestResult(dist, face, c, self.face_normals[face], signed)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """points : (N, 3) -> (N,) unsigned distance to the surface, metres."""
+        sq, _, _ = self._closest(_as_points(points))
+        return np.sqrt(sq)
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """points : (N, 3) -> (N,) signed distance, metres, negative inside the solid."""
+        p = _as_points(points)
+        sq, face, c = self._closest(p)
+        return np.sqrt(sq) * self._sign(p, face, c)
+
+    # ------------------------------------------------------------------ sweeps
+    def sweep(self, segments: np.ndarray, radius: float) -> SweepResult:
+        """First contact of a sphere of ``radius`` whose centre moves along each segment.
+
+        segments : (N, 2, 3) float, metres, object frame (p0 -> p1); radius : metres.
+        Exact up to HIT_TOL (1e-7 m) in distance. ``penetration`` is (last exit - first entry)
+        of the centre's overlap interval, found by tracing from both ends: exact when the
+        segment enters the dilated solid once, an UPPER BOUND when it enters, leaves and
+        re-enters (e.g. across a groove).
+        """
+        seg = _as_segments(segments)
+        r = float(radius)
+        p0, p1 = seg[:, 0], seg[:, 1]
+        lo, hi = self.bounds[0] - r - 1e-9, self.bounds[1] + r + 1e-9
+        t_in, t_out = clip_to_box(p0, p1, lo, hi)
+        hit, t_first = self._trace(p0, p1, t_in, t_out, r)
+        length = np.linalg.norm(p1 - p0, axis=1)
+        t_first = np.where(hit, t_first, 1.0)
+        pen = np.zeros(len(seg))
+        h = np.flatnonzero(hit)
+        if h.size:
+            # Trace back from p1 over [t_first, t_out] to find the last exit.
+            s_in = 1.0 - t_out[h]
+            s_out = 1.0 - t_first[h]
+            bhit, s_last = self._trace(p1[h], p0[h], s_in, s_out, r)
+            t_last = np.where(bhit, 1.0 - s_last, t_first[h])
+            pen[h] = np.maximum(t_last - t_first[h], 0.0) * length[h]
+        return SweepResult(hit, t_first, t_first * length, pen)
+
+    def _trace(self, p0, p1, t_in, t_out, r):
+        hit, t, unresolved = sphere_trace(
+            p0, p1, t_in, t_out, r, self.distance, self.signed_distance,
+            tol=HIT_TOL, max_iter=self.max_iter,
+        )
+        u = np.flatnonzero(unresolved)
+        if u.size:
+            uh, ut = self._fcl_first_hit(p0[u], p1[u], t[u], t_out[u], r)
+            hit[u] = uh
+            t[u] = np.where(uh, ut, t_out[u])
+        return hit, t
+
+    # ------------------------------------------------------------------ fcl fallback
+    def _fcl_object(self) -> fcl.CollisionObject:
+        if self._fcl_obj is None:
+            bvh = fcl.BVHModel()
+            bvh.beginModel(len(self.vertices), len(self.faces))
+            bvh.addSubModel(self.vertices, self.faces)
+            bvh.endModel()
+            self._fcl_obj = fcl.CollisionObject(bvh, fcl.Transform())
+        return self._fcl_obj
+
+    def capsule_hits(self, a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
+        """Capsule (a -> b, radius) vs mesh surface collision, one fcl call per row.
+
+        a, b : (M, 3) metres. Python loop: only for the few segments sphere tracing could not
+        settle, and as the benchmark's baseline.
+        """
+        obj = self._fcl_object()
+        req = fcl.CollisionRequest()
+        out = np.zeros(len(a), dtype=bool)
+        for i in range(len(a)):
+            out[i] = fcl.collide(_capsule(a[i], b[i], radius), obj, req, fcl.CollisionResult()) > 0
+        return out
+
+    def _fcl_first_hit(self, p0, p1, t0, t1, r, iters: int = 40):
+        """Exact first contact on [t0, t1] by capsule collision and bisection (loop, few rows)."""
+        obj = self._fcl_object()
+        req = fcl.CollisionRequest()
+        hit = np.zeros(len(p0), dtype=bool)
+        t_hit = t1.copy()
+        d = p1 - p0
+        for i in range(len(p0)):
+
+            def collides(ta: float, tb: float) -> bool:
+                cap = _capsule(p0[i] + ta * d[i], p0[i] + tb * d[i], r + HIT_TOL)
+                return fcl.collide(cap, obj, req, fcl.CollisionResult()) > 0
+
+            lo, hi = float(t0[i]), float(t1[i])
+            if not collides(lo, hi):
+                continue
+            hit[i] = True
+            length = float(np.linalg.norm(d[i]))
+            for _ in range(iters):
+                if (hi - lo) * length <= HIT_TOL:
+                    break
+                mid = 0.5 * (lo + hi)
+                if collides(lo, mid):
+                    hi = mid
+                else:
+                    lo = mid
+            t_hit[i] = hi
+        return hit, t_hit
+
+
+def _capsule(a: np.ndarray, b: np.ndarray, radius: float) -> fcl.CollisionObject:
+    """fcl capsule with axis a -> b (fcl's capsule is along local z, centred at the origin)."""
+    dx, dy, dz = (float(b[0] - a[0]), float(b[1] - a[1]), float(b[2] - a[2]))
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if length > 0:
+        zx, zy, zz = dx / length, dy / length, dz / length
+        # x axis: z cross (1,0,0) or z cross (0,1,0), whichever is better conditioned
+        if abs(zx) < 0.9:
+            xx, xy, xz = 0.0, zz, -zy
+        else:
+            xx, xy, xz = -zz, 0.0, zx
+        nx = math.sqrt(xx * xx + xy * xy + xz * xz)
+        xx, xy, xz = xx / nx, xy / nx, xz / nx
+        yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+        rot = np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
+    else:
+        rot = np.eye(3)
+    centre = 0.5 * (np.asarray(a) + np.asarray(b))
+    return fcl.CollisionObject(fcl.Capsule(radius, length), fcl.Transform(rot, centre))

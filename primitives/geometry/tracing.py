@@ -1,0 +1,114 @@
+"""Swept-sphere queries by sphere tracing the probe centre along segments, batched over N.
+
+The probe centre moves along c(t) = p0 + t (p1 - p0), t in [0, 1]. The sphere of radius r
+overlaps the solid where the signed distance of the centre s(c) < r (the solid dilated by r).
+Sphere tracing steps t by (d - r) / L: the ball of radius d around c(t) is free of the mesh,
+so no contact can occur before travelling d - r. Far segments are culled first by clipping
+them to the mesh's bounding box dilated by r (a slab test, a few numpy ops for all N).
+
+Shared by the exact kernel (distance from the libigl AABB) and the grid kernel (trilinear
+distance grid, with a minimum step so that the iteration count is bounded).
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+DistanceFn = Callable[[np.ndarray], np.ndarray]
+
+
+def clip_to_box(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Parameter interval of each segment inside an axis-aligned box (slab test).
+
+    p0, p1 : (N, 3) float, metres, segment ends; lo, hi : (3,) box corners, metres.
+    Returns t_in, t_out : (N,) float in [0, 1]; t_in > t_out where the segment misses the box.
+    """
+    d = p1 - p0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        ta = (lo - p0) * inv
+        tb = (hi - p0) * inv
+    tmin = np.minimum(ta, tb)
+    tmax = np.maximum(ta, tb)
+    flat = d == 0.0  # parallel to a slab: inside it for all t, or never
+    if flat.any():
+        inside = (p0 >= lo) & (p0 <= hi)
+        tmin = np.where(flat, np.where(inside, -np.inf, np.inf), tmin)
+        tmax = np.where(flat, np.where(inside, np.inf, -np.inf), tmax)
+    t_in = np.maximum(tmin.max(axis=1), 0.0)
+    t_out = np.minimum(tmax.min(axis=1), 1.0)
+    return t_in, t_out
+
+
+def sphere_trace(
+    p0: np.ndarray,
+    p1: np.ndarray,
+    t_start: np.ndarray,
+    t_end: np.ndarray,
+    radius: float,
+    distance: DistanceFn,
+    signed_start: DistanceFn,
+    *,
+    tol: float,
+    min_step: float = 0.0,
+    max_iter: int = 64,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First t in [t_start, t_end] where the centre comes within ``radius`` of the solid.
+
+    p0, p1        : (N, 3) float, metres; the centre moves from p0 (t = 0) to p1 (t = 1)
+    t_start, t_end: (N,) float, the interval to search (t_start > t_end: nothing to search)
+    radius        : probe radius, metres
+    distance      : (M, 3) -> (M,) unsigned distance (or a lower bound of it), metres
+    signed_start  : (M, 3) -> (M,) signed distance (negative inside), used once at t_start so that
+                    a segment starting inside the solid is a hit at t_start
+    tol           : metres; contact when distance - radius <= tol
+    min_step      : metres; steps are at least this long (0 for exact tracing). With a positive
+                    min_step the crossing is located by linear interpolation of (d - r) between
+                    the last two samples, and the iteration count is bounded by L / min_step.
+    max_iter      : iteration cap; segments still undecided are reported in ``unresolved``
+
+    Returns hit (N,) bool, t (N,) float (t of first contact where hit, else t_end or the current
+    t for unresolved ones), unresolved (N,) bool.
+    """
+    n = len(p0)
+    hit = np.zeros(n, dtype=bool)
+    t_out = np.where(t_start <= t_end, t_end, 1.0).astype(np.float64)
+    unresolved = np.zeros(n, dtype=bool)
+    idx = np.flatnonzero(t_start <= t_end)
+    if idx.size == 0:
+        return hit, t_out, unresolved
+    a = p0[idx]
+    dv = p1[idx] - a
+    length = np.sqrt(np.einsum("ij,ij->i", dv, dv))
+    inv_len = 1.0 / np.maximum(length, 1e-300)
+    t = t_start[idx].astype(np.float64)
+    te = t_end[idx].astype(np.float64)
+    t_prev = t.copy()
+    gap_prev = np.full(idx.size, np.inf)
+    for k in range(max_iter):
+        pts = a + t[:, None] * dv
+        d = signed_start(pts) if k == 0 else distance(pts)
+        gap = d - radius
+        contact = gap <= tol
+        if contact.any():
+            # Crossing between the last two samples (only matters after a forced min step).
+            with np.errstate(divide="ignore", invalid="ignore"):
+                frac = np.where(
+                    np.isfinite(gap_prev) & (gap < 0.0), gap_prev / (gap_prev - gap), 1.0
+                )
+            tc = t_prev + (t - t_prev) * np.clip(frac, 0.0, 1.0)
+            hit[idx[contact]] = True
+            t_out[idx[contact]] = tc[contact]
+        # Free until t + gap / L; beyond t_end means no contact on this segment.
+        free = ~contact & (gap * inv_len >= te - t)
+        keep = ~(contact | free)
+        if not keep.any():
+            return hit, t_out, unresolved
+        idx, a, dv, inv_len, te = idx[keep], a[keep], dv[keep], inv_len[keep], te[keep]
+        t, gap = t[keep], gap[keep]
+        t_prev, gap_prev = t, gap
+        t = np.minimum(t + np.maximum(gap, min_step) * inv_len, te)
+    unresolved[idx] = True
+    t_out[idx] = t  # free up to here (the last sample plus its safe step)
+    return hit, t_out, unresolved
