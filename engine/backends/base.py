@@ -1,0 +1,31 @@
+"""The probe backend interface, shared by the simulator and the real robot link."""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+from actsense.primitives.actions import GuardedMove, Observation
+
+
+class ProbeBackend(ABC):
+    """Executes guarded moves and reports what the probe felt.
+
+    Must provide ``execute``, ``home`` and ``close``. ``execute`` is only ever given moves the
+    engine has checked against the workspace; a backend checks again before moving.
+    """
+
+    @abstractmethod
+    def execute(self, move: GuardedMove) -> Observation:
+        """Run the move until the first contact or its end; the observation's exec_time is the
+        time the motion took (s)."""
+
+    @abstractmethod
+    def home(self) -> float:
+        """Go to the home position; returns the time it took (s)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the robot or the connection."""
+
+    def signals(self) -> set[str]:
+        """Operator signals raised since the last call (names); none by default."""
+        return set()

@@ -1,0 +1,81 @@
+"""Registries: YAML names -> builders of primitive objects, resolved when a file loads.
+
+Third-party primitives plug in through the ``actsense.<kind>`` entry-point groups; each entry
+point names a builder ``f(settings, context) -> object``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from typing import Any, Callable
+
+from actsense.primitives.actions import FaceTouches
+from actsense.primitives.inference import MeasurementModel, ParticleFilter
+from actsense.primitives.object_model import DERIVED_MODELS
+from actsense.primitives.selection import RandomSelector, SequentialSelector
+
+from .events import EVENTS
+
+Builder = Callable[[Any, "BuildContext"], Any]
+
+
+@dataclass
+class BuildContext:
+    """What builders may use: the probe, workspace, the subtask's object model and space."""
+
+    probe: Any
+    workspace: Any
+    model: Any = None
+    space: Any = None
+    geometry: str = "exact"
+
+
+class Registry:
+    """Named builders of one primitive kind."""
+
+    def __init__(self, kind: str, builders: dict[str, Builder]) -> None:
+        self.kind = kind
+        self._builders = dict(builders)
+        self._loaded_plugins = False
+
+    def _plugins(self) -> None:
+        if self._loaded_plugins:
+            return
+        self._loaded_plugins = True
+        for ep in entry_points(group=f"actsense.{self.kind}"):
+            self._builders.setdefault(ep.name, ep.load())
+
+    def names(self) -> list[str]:
+        self._plugins()
+        return sorted(self._builders)
+
+    def build(self, name: str, settings: Any, ctx: BuildContext) -> Any:
+        self._plugins()
+        if name not in self._builders:
+            raise KeyError(f"unknown {self.kind} '{name}'; known: {', '.join(self.names())}")
+        return self._builders[name](settings, ctx)
+
+    def register(self, name: str, builder: Builder) -> None:
+        self._builders[name] = builder
+
+
+def _face_touches(s, ctx: BuildContext):
+    return FaceTouches(
+        ctx.probe, ctx.workspace, ctx.model, faces=s.faces, standoff=s.standoff, overshoot=s.overshoot,
+        sides_only=s.sides_only,
+    )
+
+
+def _particle_filter(s, ctx: BuildContext):
+    mm = MeasurementModel(s.sigma_p, s.sigma_n, s.alpha_length, s.alpha_min, s.beta)
+    return ParticleFilter(
+        ctx.model, ctx.probe.radius, mm, (s.sigma_contact, s.sigma_contact_angle), s.resample_threshold,
+        s.roughening, s.recovery_sigmas, ctx.geometry,
+    )
+
+
+ACTION_SPACES = Registry("action_spaces", {"face_touches": _face_touches})
+INFERENCE = Registry("inference", {"particle_filter": _particle_filter})
+SELECTORS = Registry("selection", {"random": lambda s, c: RandomSelector(), "sequential": lambda s, c: SequentialSelector()})
+MODELS = Registry("models", {name: (lambda f: (lambda base, c: f(base)))(f) for name, f in DERIVED_MODELS.items()})
+EVENT_REGISTRY = Registry("events", {name: (lambda f: (lambda s, c: f(s)))(f) for name, f in EVENTS.items()})

@@ -1,0 +1,336 @@
+"""The task-graph spec: pydantic models that describe the YAML and nothing else.
+
+Every primitive choice is a one-key mapping (``{face_touches: {faces: 4}}``) or, where it
+needs no settings, its bare name (``selection: random``); both resolve through a
+discriminated union so an unknown name fails with the list of valid ones.
+"""
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+Range = tuple[float, float]
+DofName = Literal["x", "y", "z", "roll", "pitch", "yaw"]
+
+
+class Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+
+def _choice_tag(value: Any) -> str | None:
+    """The tag of a one-key choice: its bare name, its only key, or a built model's field."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, dict) and len(value) == 1:
+        return next(iter(value))
+    if isinstance(value, BaseModel):
+        return next(iter(type(value).model_fields))
+    return None
+
+
+class Empty(Spec):
+    """A choice that takes no settings."""
+
+
+class Choice(Spec):
+    """A one-key wrapper; a bare string or a null body means the defaults."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _shorthand(cls, value: Any) -> Any:
+        (name,) = cls.model_fields
+        if isinstance(value, str) and value == name:
+            return {name: {}}
+        if isinstance(value, dict) and len(value) == 1 and value.get(name, 0) is None:
+            return {name: {}}
+        return value
+
+    @property
+    def kind(self) -> str:
+        return next(iter(type(self).model_fields))
+
+    @property
+    def body(self) -> Any:
+        return getattr(self, self.kind)
+
+
+def choice(*members: type[Choice], what: str):
+    """Annotated discriminated union over one-key Choice models."""
+    names = [next(iter(m.model_fields)) for m in members]
+    tagged = tuple(Annotated[m, Tag(n)] for m, n in zip(members, names))
+    return Annotated[
+        Union[tagged],  # type: ignore[valid-type]
+        Discriminator(
+            _choice_tag,
+            custom_error_type="unknown_choice",
+            custom_error_message=f"unknown {what}; expected one of: {', '.join(names)}",
+            custom_error_context={"expected": ", ".join(names)},
+        ),
+    ]
+
+
+# ---------------------------------------------------------------- object, scene, probe
+
+
+class ObjectSpec(Spec):
+    mesh: str = Field(description="Mesh file (STL/OBJ/PLY), relative to this YAML file; metres, object frame")
+    target: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="Target point in the object frame (m): the stop rule's point"
+    )
+
+
+class WorkspaceSpec(Spec):
+    x: Range = Field(description="Probe-centre x range (m, world)")
+    y: Range = Field(description="Probe-centre y range (m, world)")
+    z: Range = Field(description="Probe-centre z range (m, world); never below table + probe radius")
+
+
+class SceneSpec(Spec):
+    table_height: float = Field(0.0, description="Height of the table top (m, world); objects rest on it")
+    workspace: WorkspaceSpec
+
+
+class ProbeSpec(Spec):
+    radius: Positive = Field(0.005, description="Radius of the spherical probe (m)")
+    touch_speed: Positive = Field(0.05, description="Speed of the touching segment of a move (m/s)")
+    transit_speed: Positive = Field(0.25, description="Speed of approach and retract motions (m/s)")
+    overhead: NonNegative = Field(0.5, description="Fixed time per action (s): contact detection, settling")
+
+
+class SpaceSpec(Spec):
+    """Ranges over a subset of the pose DOFs; DOFs left out are fixed by the scene."""
+
+    x: Range | None = None
+    y: Range | None = None
+    z: Range | None = None
+    roll: Range | None = None
+    pitch: Range | None = None
+    yaw: Range | None = None
+    fixed: dict[DofName, float] = Field(
+        default_factory=dict, description="Values of DOFs not in the space (default: z = table height, angles 0)"
+    )
+    resolution: dict[DofName, Positive] = Field(
+        default_factory=dict, description="Grid step per DOF for Eq. 1 and histogram entropy"
+    )
+
+    def ranges(self) -> dict[str, Range]:
+        return {d: getattr(self, d) for d in ("x", "y", "z", "roll", "pitch", "yaw") if getattr(self, d) is not None}
+
+
+class ToleranceSpec(Spec):
+    radius: Positive = Field(0.005, description="Tolerance radius about the target estimate (m)")
+    at_least: Annotated[float, Field(gt=0, le=1)] = Field(0.8, description="Probability mass required")
+
+
+class LimitsSpec(Spec):
+    max_actions: Annotated[int, Field(ge=1)] = Field(150, description="Any subtask: fail after this many actions")
+    max_time: Positive = Field(900.0, description="Any subtask: fail after this much task time (s, run clock)")
+
+
+# ---------------------------------------------------------------- primitive choices
+
+
+class ObjectRef(Choice):
+    object: Empty = Empty()
+
+
+class BoundingCylinderModel(Choice):
+    bounding_cylinder: Literal["object"] = "object"
+
+
+class ConvexHullModel(Choice):
+    convex_hull: Literal["object"] = "object"
+
+
+class BoundingBoxModel(Choice):
+    bounding_box: Literal["object"] = "object"
+
+
+def _model_tag(value: Any) -> str | None:
+    return "object" if value is None else _choice_tag(value)
+
+
+ModelChoice = Annotated[
+    Union[
+        Annotated[ObjectRef, Tag("object")],
+        Annotated[BoundingCylinderModel, Tag("bounding_cylinder")],
+        Annotated[ConvexHullModel, Tag("convex_hull")],
+        Annotated[BoundingBoxModel, Tag("bounding_box")],
+    ],
+    Discriminator(
+        _model_tag,
+        custom_error_type="unknown_choice",
+        custom_error_message="unknown object model; expected one of: object, bounding_cylinder, convex_hull, bounding_box",
+        custom_error_context={"expected": "object, bounding_cylinder, convex_hull, bounding_box"},
+    ),
+]
+
+
+class FaceTouchesSpec(Spec):
+    faces: Annotated[int, Field(ge=1)] = Field(4, description="Aim at this many of the largest planar faces")
+    standoff: Positive = Field(0.03, description="Start this far off the face along its normal (m)")
+    overshoot: Positive = Field(0.03, description="Move this far past the face before giving up (m)")
+    sides_only: bool = Field(True, description="Only faces within 60 degrees of vertical (touched sideways)")
+
+
+class FaceTouchesChoice(Choice):
+    face_touches: FaceTouchesSpec = FaceTouchesSpec()
+
+
+ActionChoice = choice(FaceTouchesChoice, what="action space")
+
+
+class ParticleFilterSpec(Spec):
+    sigma_p: Positive = Field(0.005, description="Contact point noise (m), Eq. 12")
+    sigma_n: Positive = Field(0.1, description="Contact normal noise, Eq. 13")
+    alpha_length: Positive = Field(0.005, description="lambda of alpha(l) = exp(-l / lambda) (m), Eq. 6")
+    alpha_min: Annotated[float, Field(gt=0, lt=1)] = Field(1e-3, description="Floor of alpha(l)")
+    beta: Annotated[float, Field(gt=0, lt=1)] = Field(1e-3, description="False-contact rate, Eq. 6")
+    sigma_contact: NonNegative = Field(0.001, description="Transition noise on contact, linear DOFs (m), Eq. 24")
+    sigma_contact_angle: NonNegative = Field(0.005, description="Transition noise on contact, angles (rad), Eq. 24")
+    resample_threshold: Annotated[float, Field(gt=0, le=1)] = Field(0.5, description="Resample when ESS < this * N")
+    roughening: NonNegative = Field(0.2, description="Gordon roughening constant K after resampling")
+    recovery_sigmas: Positive = Field(5.0, description="Recover when every particle misses a touch by this many sigmas")
+
+
+class ParticleFilterChoice(Choice):
+    particle_filter: ParticleFilterSpec = ParticleFilterSpec()
+
+
+InferenceChoice = choice(ParticleFilterChoice, what="inference scheme")
+
+
+class RandomChoice(Choice):
+    random: Empty = Empty()
+
+
+class SequentialChoice(Choice):
+    sequential: Empty = Empty()
+
+
+SelectionChoice = choice(RandomChoice, SequentialChoice, what="action selection")
+
+
+class SubtaskSpec(Spec):
+    space: str = Field(description="Name of a configuration space in `spaces`")
+    particles: Annotated[int, Field(ge=10, le=2_000_000)] = Field(5000, description="Particle count")
+    model: ModelChoice = Field("object", description="Object model: the mesh or a shape derived from it")
+    actions: ActionChoice = Field(FaceTouchesChoice(), description="Action space")
+    inference: InferenceChoice = Field(ParticleFilterChoice(), description="Inference scheme")
+    selection: SelectionChoice = Field(RandomChoice(), description="Action-selection scheme")
+    geometry: Literal["exact", "grid"] = Field("exact", description="Geometry kernel of the filter")
+
+
+# ---------------------------------------------------------------- events and arcs
+
+
+class MassWithinChoice(Choice):
+    mass_within: ToleranceSpec = ToleranceSpec()
+
+
+class MissesInARowChoice(Choice):
+    misses_in_a_row: Annotated[int, Field(ge=1)]
+
+
+class EntropyBelowChoice(Choice):
+    entropy_below: float
+
+
+class ActionsOverChoice(Choice):
+    actions_over: Annotated[int, Field(ge=0)]
+
+
+class TimeOverChoice(Choice):
+    time_over: NonNegative
+
+
+class SignalChoice(Choice):
+    signal: str
+
+
+class ContactChoice(Choice):
+    contact: Empty = Empty()
+
+
+class NoContactChoice(Choice):
+    no_contact: Empty = Empty()
+
+
+EventChoice = choice(
+    ContactChoice,
+    NoContactChoice,
+    MissesInARowChoice,
+    MassWithinChoice,
+    EntropyBelowChoice,
+    ActionsOverChoice,
+    TimeOverChoice,
+    SignalChoice,
+    what="event",
+)
+
+
+class ArcSpec(Spec):
+    from_: str = Field(alias="from", description="Source subtask, or '*' for any subtask")
+    to: str = Field(description="Target subtask or terminal state")
+    when: EventChoice
+
+
+# ---------------------------------------------------------------- backends
+
+
+class PoseSpec(Spec):
+    x: float = 0.0
+    y: float = 0.0
+    z: float | None = None
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+
+
+class SimBackendSpec(Spec):
+    point_noise: NonNegative = Field(0.001, description="Std of the simulated contact point (m)")
+    normal_noise: NonNegative = Field(0.03, description="Std of the simulated contact normal (per component)")
+    false_negative_rate: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.1, description="Chance that a grazing contact goes undetected"
+    )
+    grazing_angle: Annotated[float, Field(gt=0, lt=90)] = Field(
+        75.0, description="Contacts whose normal is more than this many degrees from the motion are grazing"
+    )
+    true_pose: PoseSpec | None = Field(None, description="Ground truth; drawn from the start space by the seed if absent")
+
+
+class SimChoice(Choice):
+    sim: SimBackendSpec = SimBackendSpec()
+
+
+BackendChoice = choice(SimChoice, what="backend")
+
+
+# ---------------------------------------------------------------- the task graph
+
+
+class TaskGraphSpec(Spec):
+    """A task graph: spaces, subtasks, arcs fired by events, a start and terminal states."""
+
+    version: Literal[1]
+    name: str | None = None
+    description: str | None = None
+    object: ObjectSpec
+    scene: SceneSpec
+    probe: ProbeSpec = ProbeSpec()
+    tolerance: ToleranceSpec = Field(ToleranceSpec(), description="The stop rule and progress metric (Eq. 28)")
+    limits: LimitsSpec = LimitsSpec()
+    spaces: dict[str, SpaceSpec]
+    subtasks: dict[str, SubtaskSpec]
+    arcs: list[ArcSpec] | None = Field(
+        None, description="Checked in order after every action; default: localized on the tolerance"
+    )
+    start: str | None = Field(None, description="First subtask (default: the only one)")
+    terminals: list[str] = Field(default_factory=list, description="User terminal states besides localized, failed")
+    backend: BackendChoice = Field(SimChoice(), description="Default backend settings")
+
+
+TERMINALS = ("localized", "failed")

@@ -1,0 +1,265 @@
+"""Actions: guarded linear motions of a spherical probe that stop at the first contact.
+
+A GuardedMove is a polyline of probe-centre waypoints (world frame, metres); every segment is
+guarded. Action spaces generate moves from the belief (touches aimed at the largest faces of
+the best-estimate pose, Section 7.1).
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .belief import ParticleBelief
+from .errors import WorkspaceError
+from .object_model import ObjectModel
+from .transforms import pose_matrices
+
+
+@dataclass(frozen=True)
+class Probe:
+    """The spherical end-effector and how fast it moves.
+
+    radius        : m; touch_speed : m/s along the last (touching) segment
+    transit_speed : m/s along approach segments and retracts; overhead : s per action
+    """
+
+    radius: float = 0.005
+    touch_speed: float = 0.05
+    transit_speed: float = 0.25
+    overhead: float = 0.5
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """The box the probe centre may occupy (world, metres); never below table + radius."""
+
+    low: np.ndarray
+    high: np.ndarray
+    table_z: float = 0.0
+
+    def contains(self, points: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+        """points : (M, 3) -> (M,) bool."""
+        p = np.atleast_2d(points)
+        return np.all((p >= self.low - tol) & (p <= self.high + tol), axis=1)
+
+    def check(self, move: "GuardedMove") -> None:
+        """Raise WorkspaceError if any waypoint lies outside (the box is convex: segments follow)."""
+        bad = ~self.contains(move.waypoints)
+        if bad.any():
+            p = move.waypoints[np.argmax(bad)]
+            raise WorkspaceError(
+                f"motion '{move.label}' leaves the workspace at "
+                f"({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m; workspace {self.low.tolist()} .. {self.high.tolist()}"
+            )
+
+    def clip_segment_end(self, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        """The furthest point of segment a->b inside the box, or None when a is outside."""
+        if not self.contains(a[None])[0]:
+            return None
+        d = b - a
+        t = 1.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for lo, hi, ai, di in zip(self.low, self.high, a, d):
+                if di > 0:
+                    t = min(t, (hi - ai) / di)
+                elif di < 0:
+                    t = min(t, (lo - ai) / di)
+        return a + max(t, 0.0) * d
+
+
+@dataclass(frozen=True)
+class GuardedMove:
+    """A guarded polyline of the probe centre.
+
+    waypoints : (K, 3) metres, world; speeds : (K-1,) m/s per segment
+    label     : for logs; aim : free-form description (face, point) for logs
+    """
+
+    waypoints: np.ndarray
+    speeds: np.ndarray
+    label: str = "move"
+    aim: dict = field(default_factory=dict)
+
+    @property
+    def segments(self) -> np.ndarray:
+        """(K-1, 2, 3) consecutive waypoint pairs."""
+        w = self.waypoints
+        return np.stack([w[:-1], w[1:]], axis=1)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1)
+
+    def duration(self, probe: Probe, travelled: float | None = None) -> float:
+        """Execution time (s): segments at their speeds (up to ``travelled`` m along the path),
+        the retract back to the first waypoint at transit speed, and the fixed overhead."""
+        lengths = self.lengths
+        if travelled is not None:
+            cum = np.concatenate([[0.0], np.cumsum(lengths)])
+            lengths = np.clip(travelled - cum[:-1], 0.0, lengths)
+        moving = float(np.sum(lengths / self.speeds))
+        retract = float(np.sum(lengths)) / probe.transit_speed
+        return moving + retract + probe.overhead
+
+    def to_dict(self) -> dict:
+        return {"label": self.label, "waypoints": np.round(self.waypoints, 6).tolist(), "aim": self.aim}
+
+
+@dataclass
+class Observation:
+    """What a guarded move returned.
+
+    contact : bool; stop : (3,) probe centre where the motion ended (world, m)
+    point   : (3,) measured contact point z_P, or None; normal : (3,) measured unit normal z_n
+    travelled : m along the path before stopping; exec_time : s the motion took
+    """
+
+    contact: bool
+    stop: np.ndarray
+    point: np.ndarray | None = None
+    normal: np.ndarray | None = None
+    travelled: float = 0.0
+    exec_time: float = 0.0
+
+    def executed_path(self, move: GuardedMove) -> np.ndarray:
+        """(K', 3) the waypoints actually followed, ending at ``stop``."""
+        if not self.contact:
+            return move.waypoints
+        cum = np.concatenate([[0.0], np.cumsum(move.lengths)])
+        k = int(np.searchsorted(cum, self.travelled, side="right"))
+        k = min(max(k, 1), len(move.waypoints) - 1)
+        return np.vstack([move.waypoints[:k], self.stop[None, :]])
+
+    def to_dict(self) -> dict:
+        r = lambda v: None if v is None else np.round(np.asarray(v, dtype=float), 6).tolist()  # noqa: E731
+        return {
+            "contact": bool(self.contact),
+            "stop": r(self.stop),
+            "point": r(self.point),
+            "normal": r(self.normal),
+            "travelled": round(float(self.travelled), 6),
+            "exec_time": round(float(self.exec_time), 4),
+        }
+
+
+class ActionSpace(ABC):
+    """The set of guarded moves a subtask may choose from.
+
+    Must provide ``candidates``; may override ``open_loop`` (an action to start act-reason from).
+    """
+
+    def __init__(self, probe: Probe, workspace: Workspace) -> None:
+        self.probe = probe
+        self.workspace = workspace
+
+    @abstractmethod
+    def candidates(self, belief: ParticleBelief, rng: np.random.Generator, n: int) -> list[GuardedMove]:
+        """Up to n moves, every one inside the workspace."""
+
+    def sample(self, belief: ParticleBelief, rng: np.random.Generator) -> GuardedMove | None:
+        """One move drawn at random, or None when the space offers none."""
+        c = self.candidates(belief, rng, 1)
+        return c[0] if c else None
+
+    def open_loop(self, belief: ParticleBelief, rng: np.random.Generator) -> GuardedMove | None:
+        return None
+
+    def safe_height(self, model_height: float) -> float:
+        """Transit height of the probe centre: above the tallest object pose, inside the workspace."""
+        z = self.workspace.table_z + model_height + self.probe.radius + 0.02
+        return float(min(z, self.workspace.high[2]))
+
+
+class FaceTouches(ActionSpace):
+    """Touches aimed at the largest planar faces of the object in its best-estimate pose.
+
+    For each touch: pick one of the ``faces`` largest patches (normals within ``max_tilt`` of
+    horizontal when ``sides_only``), a point on it, start ``standoff`` m off the face along its
+    normal, and move against the normal until ``overshoot`` m past the face.
+    """
+
+    def __init__(
+        self,
+        probe: Probe,
+        workspace: Workspace,
+        model: ObjectModel,
+        faces: int = 4,
+        standoff: float = 0.03,
+        overshoot: float = 0.03,
+        sides_only: bool = True,
+        inset: float = 0.6,
+        clearance: float = 0.002,
+    ) -> None:
+        super().__init__(probe, workspace)
+        self.model = model
+        self.standoff = standoff
+        self.overshoot = overshoot
+        self.inset = inset
+        self.clearance = clearance
+        mesh = model.mesh
+        min_z = workspace.table_z + probe.radius + clearance
+        usable = []
+        for p in model.patches:
+            if sides_only and abs(p.normal[2]) > 0.5:
+                continue
+            if p.normal[2] < -0.3:  # faces looking down cannot be touched from above the table
+                continue
+            top = mesh.vertices[mesh.faces[p.faces]].reshape(-1, 3)[:, 2].max()
+            if top + probe.radius * p.normal[2] < min_z - workspace.table_z:
+                continue
+            usable.append(p)
+        self.patches = usable[:faces]
+        self._z_safe = self.safe_height(model.height)
+
+    def _aim_points(self, patch, rng: np.random.Generator, n: int) -> np.ndarray:
+        """(n, 3) object-frame points on a patch, pulled toward their triangle's centroid."""
+        mesh = self.model.mesh
+        areas = mesh.area_faces[patch.faces]
+        tri = rng.choice(patch.faces, size=n, p=areas / areas.sum())
+        uv = rng.uniform(size=(n, 2))
+        flip = uv.sum(axis=1) > 1.0
+        uv[flip] = 1.0 - uv[flip]
+        v = mesh.triangles[tri]
+        pts = v[:, 0] + uv[:, :1] * (v[:, 1] - v[:, 0]) + uv[:, 1:] * (v[:, 2] - v[:, 0])
+        centre = v.mean(axis=1)
+        return centre + self.inset * (pts - centre)
+
+    def candidates(self, belief: ParticleBelief, rng: np.random.Generator, n: int) -> list[GuardedMove]:
+        if not self.patches:
+            return []
+        T = pose_matrices(belief.estimate_pose()[None, :])[0]
+        R, t = T[:3, :3], T[:3, 3]
+        r = self.probe.radius
+        min_z = self.workspace.table_z + r + self.clearance
+        out: list[GuardedMove] = []
+        tries = 0
+        while len(out) < n and tries < 20 * n:
+            tries += 1
+            k = int(rng.integers(len(self.patches)))
+            patch = self.patches[k]
+            p_obj = self._aim_points(patch, rng, 1)[0]
+            p = R @ p_obj + t
+            nrm = R @ patch.normal
+            contact_centre = p + r * nrm
+            if contact_centre[2] < min_z:
+                continue
+            start = p + (r + self.standoff) * nrm
+            end = p + r * nrm - self.overshoot * nrm
+            end[2] = max(end[2], min_z)
+            above = np.array([start[0], start[1], max(self._z_safe, start[2])])
+            end = self.workspace.clip_segment_end(start, end) if self.workspace.contains(above[None])[0] else None
+            if end is None:
+                continue
+            waypoints = np.vstack([above, start, end])
+            speeds = np.array([self.probe.transit_speed, self.probe.touch_speed])
+            out.append(
+                GuardedMove(
+                    waypoints,
+                    speeds,
+                    label=f"touch face {k}",
+                    aim={"face": k, "point_object": np.round(p_obj, 5).tolist()},
+                )
+            )
+        return out

@@ -1,0 +1,143 @@
+"""The information space: a weighted particle set over a configuration space.
+
+Weights are kept as log-weights and normalised by subtracting the max (NaN is -inf), so a
+belief never holds a NaN weight.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import logsumexp
+
+from .spaces import ConfigurationSpace
+from .transforms import to_world_frame, wrap_angle
+
+
+def normalize_log_weights(log_w: np.ndarray) -> np.ndarray:
+    """Log-weights with NaN as -inf, shifted so that they log-sum to 0.
+
+    All -inf (every particle ruled out) gives uniform weights; callers that care detect that
+    case before normalising (see ParticleFilter's recovery).
+    """
+    lw = np.where(np.isnan(log_w), -np.inf, np.asarray(log_w, dtype=float))
+    if not np.isfinite(lw).any():
+        return np.full(lw.shape, -np.log(lw.size))
+    return lw - logsumexp(lw)
+
+
+@dataclass
+class ParticleBelief:
+    """P(X_t | a_0:t, z_0:t) as particles.
+
+    particles : (N, D) float, values over ``space.dofs`` (metres, radians)
+    log_w     : (N,) float, normalised log-weights
+    """
+
+    space: ConfigurationSpace
+    particles: np.ndarray
+    log_w: np.ndarray
+
+    @classmethod
+    def uniform(cls, space: ConfigurationSpace, n: int, rng: np.random.Generator) -> "ParticleBelief":
+        """n particles drawn uniformly over the space, equal weights (Algorithm 2's chi_0)."""
+        return cls(space, space.sample_uniform(n, rng), np.full(n, -np.log(n)))
+
+    def __post_init__(self) -> None:
+        self.particles = np.asarray(self.particles, dtype=float)
+        self.log_w = normalize_log_weights(self.log_w)
+
+    @property
+    def n(self) -> int:
+        return self.particles.shape[0]
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(N,) normalised weights, summing to 1."""
+        w = np.exp(self.log_w)
+        return w / w.sum()
+
+    def ess(self) -> float:
+        """Effective sample size 1 / sum(w^2), in [1, N]."""
+        w = self.weights
+        return float(1.0 / np.sum(w * w))
+
+    def poses(self) -> np.ndarray:
+        """(N, 6) full poses, fixed DOFs filled in."""
+        return self.space.full_poses(self.particles)
+
+    def estimate(self) -> np.ndarray:
+        """(D,) weighted mean; angular DOFs by circular mean."""
+        w = self.weights
+        est = w @ self.particles
+        ang = self.space.angular_mask
+        if ang.any():
+            a = self.particles[:, ang]
+            est[ang] = np.arctan2(w @ np.sin(a), w @ np.cos(a))
+            # keep a non-periodic angle range's estimate inside its range
+            lo, hi = self.space.low[ang], self.space.high[ang]
+            est[ang] = np.where((est[ang] < lo) | (est[ang] > hi), w @ a, est[ang])
+        return est
+
+    def estimate_pose(self) -> np.ndarray:
+        """(6,) full pose of the estimate."""
+        return self.space.full_poses(self.estimate()[None, :])[0]
+
+    def covariance(self) -> np.ndarray:
+        """(D, D) weighted covariance about the estimate (angles wrapped)."""
+        d = self.space.difference(self.particles, self.estimate()[None, :])
+        w = self.weights
+        return (d * w[:, None]).T @ d
+
+    def entropy(self) -> float:
+        """Differential entropy (nats) of a weighted histogram on the space's resolution.
+
+        H = -sum_c p_c log p_c + sum_i log(res_i); cells of size ``space.resolution``.
+        """
+        idx = np.floor((self.particles - self.space.low) / self.space.resolution).astype(np.int64)
+        _, inverse = np.unique(idx, axis=0, return_inverse=True)
+        p = np.bincount(inverse.ravel(), weights=self.weights)
+        p = p[p > 0]
+        return float(-np.sum(p * np.log(p)) + np.sum(np.log(self.space.resolution)))
+
+    def target_points(self, target: np.ndarray) -> np.ndarray:
+        """(N, 3) world positions of the object-frame target point under every particle."""
+        return to_world_frame(np.asarray(target, dtype=float)[None, :], self.poses())[:, 0, :]
+
+    def target_estimate(self, target: np.ndarray) -> np.ndarray:
+        """(3,) weighted mean of the target's world positions."""
+        return self.weights @ self.target_points(target)
+
+    def mass_within(self, target: np.ndarray, radius: float) -> float:
+        """Probability mass whose target point lies within ``radius`` (m) of the target estimate.
+
+        The paper's stop rule (80 % within 5 mm) and the numerator of its progress metric Eq. 28.
+        """
+        pts = self.target_points(target)
+        centre = self.weights @ pts
+        inside = np.linalg.norm(pts - centre, axis=1) <= radius
+        return float(self.weights[inside].sum())
+
+    def summary(self, target: np.ndarray | None = None, radius: float | None = None) -> dict:
+        """A JSON-ready digest for logs: estimate, entropy, ESS (and mass within a tolerance)."""
+        out = {
+            "estimate": self.space.as_dict(self.estimate()),
+            "entropy": self.entropy(),
+            "ess": self.ess(),
+            "n": self.n,
+        }
+        if target is not None and radius is not None:
+            out["mass_within"] = self.mass_within(target, radius)
+        return out
+
+    def copy(self) -> "ParticleBelief":
+        return ParticleBelief(self.space, self.particles.copy(), self.log_w.copy())
+
+
+def angular_spread(belief: ParticleBelief) -> np.ndarray:
+    """(D,) weighted standard deviation per DOF (angles wrapped about the estimate)."""
+    d = belief.space.difference(belief.particles, belief.estimate()[None, :])
+    return np.sqrt(belief.weights @ (d * d))
+
+
+__all__ = ["ParticleBelief", "normalize_log_weights", "angular_spread", "wrap_angle"]

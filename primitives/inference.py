@@ -1,0 +1,199 @@
+"""Inference: the particle filter of Algorithm 2 with the measurement model of Section 6.
+
+Steps, each testable alone: ``predict`` (transition noise on contact, Eq. 24),
+``log_likelihood`` (Eqs. 5-17), ``resample`` (systematic, when the ESS drops), and the thin
+stateful ``update`` that chains them and keeps diagnostics.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .actions import GuardedMove, Observation
+from .belief import ParticleBelief, normalize_log_weights
+from .object_model import ObjectModel
+from .transforms import to_object_frame, vectors_to_object_frame
+
+
+@dataclass
+class MeasurementModel:
+    """Section 6's contact-detection and touch likelihoods.
+
+    sigma_p      : m, contact point noise (Eq. 12); sigma_n : normal noise (Eq. 13)
+    alpha_length : m, lambda of alpha(l) = alpha_min + (1 - alpha_min) exp(-l / lambda), the
+                   probability of no contact after a penetration of l m (Eq. 6's alpha)
+    alpha_min    : floor of alpha(l), the chance of sweeping straight through unnoticed
+    beta         : false-contact rate (Eq. 6; the paper takes beta ~ 0)
+    """
+
+    sigma_p: float = 0.005
+    sigma_n: float = 0.1
+    alpha_length: float = 0.005
+    alpha_min: float = 1e-3
+    beta: float = 1e-3
+
+    def log_alpha(self, penetration: np.ndarray) -> np.ndarray:
+        """log alpha(l) for (N,) penetration lengths l >= 0 (l = 0 gives log 1 = 0)."""
+        a = self.alpha_min + (1.0 - self.alpha_min) * np.exp(-penetration / self.alpha_length)
+        return np.log(a)
+
+    def log_free(self, model: ObjectModel, kind: str, path: np.ndarray, poses: np.ndarray, radius: float) -> np.ndarray:
+        """log P_free(x, tau) (Eq. 7) for every pose: the probe swept along ``path``.
+
+        path : (K, 3) world waypoints; poses : (N, 6) -> (N,) log-likelihoods.
+        Penetration lengths add over the path's segments; no penetration gives log(1 - beta).
+        """
+        n = poses.shape[0]
+        if path.shape[0] < 2:
+            return np.full(n, np.log1p(-self.beta))
+        local = to_object_frame(path, poses)  # (N, K, 3)
+        segs = np.stack([local[:, :-1], local[:, 1:]], axis=2).reshape(-1, 2, 3)
+        res = model.geometry(kind).sweep(segs, radius)
+        pen = res.penetration.reshape(n, -1).sum(axis=1)
+        hit = res.hit.reshape(n, -1).any(axis=1)
+        return np.where(hit & (pen > 0), self.log_alpha(pen), np.log1p(-self.beta))
+
+    def touch_residuals(self, model: ObjectModel, kind: str, point: np.ndarray, normal: np.ndarray, poses: np.ndarray):
+        """Eqs. 12-17 with the hard-assigned nearest face f* (Eq. 16).
+
+        point, normal : (3,) measured z_P and z_n (world); poses : (N, 6)
+        -> (d, dn): (N,) distance of z_P to f* (m) and ||z_n - n*|| (unitless).
+        """
+        p_local = to_object_frame(point[None, :], poses)[:, 0, :]
+        n_local = vectors_to_object_frame(normal[None, :], poses)[:, 0, :]
+        near = model.geometry(kind).nearest(p_local)
+        dn = np.linalg.norm(n_local - near.normal, axis=1)
+        return near.distance, dn
+
+    def log_likelihood(
+        self, model: ObjectModel, kind: str, move: GuardedMove, obs: Observation, poses: np.ndarray, radius: float
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """log P(z | x) for (N, 6) poses -> (loglik (N,), squared Mahalanobis of the touch or None).
+
+        No contact: Eq. 7 over the whole move. Contact: Eq. 8, P_free up to the stop times the
+        Gaussian point and normal terms (P(C | x, phi_c) = 1 - alpha is a constant and drops out).
+        """
+        path = obs.executed_path(move)
+        log_free = self.log_free(model, kind, path, poses, radius)
+        if not obs.contact:
+            return log_free, None
+        d, dn = self.touch_residuals(model, kind, np.asarray(obs.point), np.asarray(obs.normal), poses)
+        m2 = (d / self.sigma_p) ** 2 + (dn / self.sigma_n) ** 2
+        return log_free - 0.5 * m2, m2
+
+
+class InferenceScheme(ABC):
+    """Turns (belief, action, observation) into the posterior belief.
+
+    Must provide ``update``; ``reset`` may be overridden to drop any history.
+    """
+
+    @abstractmethod
+    def update(
+        self, belief: ParticleBelief, move: GuardedMove, obs: Observation, rng: np.random.Generator
+    ) -> tuple[ParticleBelief, dict]:
+        """-> (posterior, diagnostics dict for the run log)."""
+
+    def reset(self) -> None:
+        """Forget any stored history (a new belief starts)."""
+
+
+def systematic_resample(log_w: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Systematic resampling -> (n,) indices drawn with probability exp(log_w)."""
+    w = np.exp(normalize_log_weights(log_w))
+    c = np.cumsum(w)
+    c[-1] = 1.0
+    u = (rng.uniform() + np.arange(n)) / n
+    return np.searchsorted(c, u, side="right").clip(0, len(w) - 1)
+
+
+@dataclass
+class ParticleFilter(InferenceScheme):
+    """Algorithm 2 on an object model, vectorised over particles.
+
+    sigma_contact       : (m, rad) transition noise applied on contact (Eq. 24)
+    resample_threshold  : resample when ESS < threshold * N
+    roughening          : K of Gordon's roughening after resampling (sigma = K E N^(-1/D))
+    recovery_sigmas     : a contact every particle misses by more than this many sigmas
+                          (or a miss every particle would have hit) triggers recovery
+    geometry            : "exact" or "grid" kernel
+    """
+
+    model: ObjectModel
+    probe_radius: float
+    measurement: MeasurementModel = field(default_factory=MeasurementModel)
+    sigma_contact: tuple[float, float] = (0.001, 0.005)
+    resample_threshold: float = 0.5
+    roughening: float = 0.2
+    recovery_sigmas: float = 5.0
+    geometry: str = "exact"
+    history: list = field(default_factory=list)
+
+    def reset(self) -> None:
+        self.history = []
+
+    def predict(self, belief: ParticleBelief, contact: bool, rng: np.random.Generator) -> ParticleBelief:
+        """Eq. 24: identity on no contact; Gaussian noise sigma_contact on contact."""
+        if not contact:
+            return belief
+        sig = np.where(belief.space.angular_mask, self.sigma_contact[1], self.sigma_contact[0])
+        moved = belief.particles + rng.normal(size=belief.particles.shape) * sig
+        return ParticleBelief(belief.space, belief.space.clip(moved), belief.log_w)
+
+    def log_likelihood(self, belief: ParticleBelief, move: GuardedMove, obs: Observation):
+        """(N,) log P(z | x) and the touch's (N,) squared Mahalanobis distance (or None)."""
+        return self.measurement.log_likelihood(
+            self.model, self.geometry, move, obs, belief.poses(), self.probe_radius
+        )
+
+    def ruled_out(self, loglik: np.ndarray, m2: np.ndarray | None) -> bool:
+        """True when no particle explains the observation (the filter must recover)."""
+        if not np.isfinite(loglik).any():
+            return True
+        if m2 is not None:
+            return bool(np.min(m2) > self.recovery_sigmas**2)
+        return bool(np.max(loglik) <= np.log(2.0 * self.measurement.alpha_min))
+
+    def resample(self, belief: ParticleBelief, rng: np.random.Generator) -> ParticleBelief:
+        """Systematic resampling with roughening; equal weights after."""
+        n = belief.n
+        idx = systematic_resample(belief.log_w, n, rng)
+        parts = belief.particles[idx]
+        if self.roughening > 0:
+            spread = np.ptp(parts, axis=0)
+            sig = self.roughening * spread * n ** (-1.0 / belief.space.dim)
+            parts = belief.space.clip(parts + rng.normal(size=parts.shape) * sig)
+        return ParticleBelief(belief.space, parts, np.full(n, -np.log(n)))
+
+    def history_log_likelihood(self, belief: ParticleBelief) -> np.ndarray:
+        """(N,) sum of log-likelihoods of every stored (move, observation) for these particles."""
+        total = np.zeros(belief.n)
+        for move, obs in self.history:
+            ll, _ = self.log_likelihood(belief, move, obs)
+            total += ll
+        return total
+
+    def update(
+        self, belief: ParticleBelief, move: GuardedMove, obs: Observation, rng: np.random.Generator
+    ) -> tuple[ParticleBelief, dict]:
+        """Algorithm 2: predict, weight, resample when needed; recover when ruled out."""
+        self.history.append((move, obs))
+        prior = self.predict(belief, obs.contact, rng)
+        loglik, m2 = self.log_likelihood(prior, move, obs)
+        diag: dict = {"recovered": False, "resampled": False}
+        if self.ruled_out(loglik, m2):
+            # Every particle contradicts this observation: draw afresh over the space and weight
+            # by the whole history, so no measurement is lost (logged as a recovery).
+            prior = ParticleBelief.uniform(belief.space, belief.n, rng)
+            loglik = self.history_log_likelihood(prior)
+            diag["recovered"] = True
+            post = ParticleBelief(belief.space, prior.particles, prior.log_w + loglik)
+        else:
+            post = ParticleBelief(belief.space, prior.particles, prior.log_w + loglik)
+        diag["ess_before_resample"] = post.ess()
+        if post.ess() < self.resample_threshold * post.n:
+            post = self.resample(post, rng)
+            diag["resampled"] = True
+        return post, diag

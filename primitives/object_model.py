@@ -1,0 +1,152 @@
+"""Object models: a triangle mesh in the object frame, or a shape derived from it.
+
+Derived shapes: the bounding cylinder about the object's z axis (rotation-free, so a 2-DOF
+space suffices), the convex hull and the axis-aligned bounding box.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .errors import MeshError
+
+MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
+
+
+def load_mesh(path: str | Path) -> tuple[trimesh.Trimesh, list[str]]:
+    """Read a triangle mesh (metres, object frame) -> (mesh, warnings).
+
+    Raises MeshError for a missing, unreadable, empty or non-mesh file.
+    """
+    path = Path(path)
+    notes: list[str] = []
+    if not path.is_file():
+        raise MeshError(f"{path}: mesh file not found")
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise MeshError(f"{path}: not a mesh file (expected one of {', '.join(sorted(MESH_SUFFIXES))})")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            loaded = trimesh.load(path, force="mesh", process=True)
+    except Exception as exc:  # trimesh raises many kinds; all mean "unreadable"
+        raise MeshError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})") from None
+    if not isinstance(loaded, trimesh.Trimesh):
+        raise MeshError(f"{path}: holds no triangle mesh")
+    if len(loaded.faces) == 0 or len(loaded.vertices) < 3:
+        raise MeshError(f"{path}: the mesh is empty (no faces)")
+    if not np.all(np.isfinite(loaded.vertices)):
+        raise MeshError(f"{path}: the mesh has non-finite vertex coordinates")
+    size = float(np.max(loaded.extents))
+    if size <= 0.0:
+        raise MeshError(f"{path}: the mesh is degenerate (zero extent)")
+    if size > 5.0:
+        notes.append(
+            f"{path}: the mesh is {size:.1f} units across; if it is in millimetres, "
+            f"it is {size / 1000:.3f} m: actsense reads meshes in metres"
+        )
+    elif size < 0.002:
+        notes.append(f"{path}: the mesh is only {size * 1000:.2f} mm across; meshes are read in metres")
+    if not loaded.is_watertight:
+        notes.append(f"{path}: the mesh is not closed; inside/outside tests use the nearest face")
+    return loaded, notes
+
+
+@dataclass(frozen=True)
+class Patch:
+    """A planar region of the mesh (a trimesh facet, or a lone triangle) that a touch can aim at.
+
+    faces  : (K,) int face indices; normal : (3,) unit outward normal; area : m^2
+    """
+
+    faces: np.ndarray
+    normal: np.ndarray
+    area: float
+    centroid: np.ndarray
+
+
+@dataclass
+class ObjectModel:
+    """A mesh in the object frame (metres), the object resting on z = 0.
+
+    rotation_invariant : True when yawing the shape about the object z axis leaves it unchanged
+    """
+
+    name: str
+    mesh: trimesh.Trimesh
+    rotation_invariant: bool = False
+    source: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @classmethod
+    def from_file(cls, path: str | Path, name: str = "object") -> "ObjectModel":
+        mesh, notes = load_mesh(path)
+        return cls(name=name, mesh=mesh, source=str(path), notes=notes)
+
+    @cached_property
+    def height(self) -> float:
+        """Top of the object above its resting plane, metres."""
+        return float(self.mesh.bounds[1, 2])
+
+    @cached_property
+    def radius_xy(self) -> float:
+        """Largest distance of a vertex from the object z axis, metres."""
+        return float(np.max(np.linalg.norm(self.mesh.vertices[:, :2], axis=1)))
+
+    @cached_property
+    def bounding_radius(self) -> float:
+        """Radius of a sphere about the object origin that holds the whole mesh."""
+        return float(np.max(np.linalg.norm(self.mesh.vertices, axis=1)))
+
+    def geometry(self, kind: str = "exact", resolution: int | None = None):
+        """The batched query kernel for this mesh (built once, cached by mesh hash)."""
+        from .geometry import geometry_for
+
+        return geometry_for(self.mesh, kind=kind, resolution=resolution)
+
+    @cached_property
+    def patches(self) -> list[Patch]:
+        """Planar patches, largest first: trimesh facets plus the triangles in none of them."""
+        m = self.mesh
+        out: list[Patch] = []
+        in_facet = np.zeros(len(m.faces), dtype=bool)
+        for faces, normal, area in zip(m.facets, m.facets_normal, m.facets_area):
+            in_facet[faces] = True
+            c = np.average(m.triangles_center[faces], axis=0, weights=m.area_faces[faces])
+            out.append(Patch(np.asarray(faces), np.asarray(normal), float(area), c))
+        for f in np.flatnonzero(~in_facet):
+            out.append(Patch(np.array([f]), m.face_normals[f], float(m.area_faces[f]), m.triangles_center[f]))
+        out.sort(key=lambda p: -p.area)
+        return out
+
+
+def bounding_cylinder(model: ObjectModel, sections: int = 64) -> ObjectModel:
+    """The cylinder about the object z axis that bounds the mesh (rotation-free in yaw)."""
+    lo, hi = model.mesh.bounds[0, 2], model.mesh.bounds[1, 2]
+    # a polygon of `sections` sides circumscribing the circle of radius radius_xy
+    r = model.radius_xy / np.cos(np.pi / sections)
+    cyl = trimesh.creation.cylinder(radius=r, height=hi - lo, sections=sections)
+    cyl.apply_translation([0.0, 0.0, (hi + lo) / 2.0])
+    return ObjectModel(f"bounding_cylinder({model.name})", cyl, rotation_invariant=True, source=model.source)
+
+
+def convex_hull(model: ObjectModel) -> ObjectModel:
+    """The convex hull of the mesh."""
+    return ObjectModel(f"convex_hull({model.name})", model.mesh.convex_hull, source=model.source)
+
+
+def bounding_box(model: ObjectModel) -> ObjectModel:
+    """The axis-aligned box (object frame) that bounds the mesh."""
+    box = trimesh.creation.box(bounds=model.mesh.bounds)
+    return ObjectModel(f"bounding_box({model.name})", box, source=model.source)
+
+
+DERIVED_MODELS = {
+    "bounding_cylinder": bounding_cylinder,
+    "convex_hull": convex_hull,
+    "bounding_box": bounding_box,
+}

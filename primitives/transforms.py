@@ -1,0 +1,62 @@
+"""Poses as (N, 6) vectors [x, y, z, roll, pitch, yaw] and as (N, 4, 4) matrices.
+
+Convention: object frame -> world frame, R = Rz(yaw) Ry(pitch) Rx(roll), p_world = R p_obj + t.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def rotation_matrices(rpy: np.ndarray) -> np.ndarray:
+    """rpy : (N, 3) roll, pitch, yaw in radians -> (N, 3, 3) rotations Rz Ry Rx."""
+    rpy = np.atleast_2d(rpy)
+    cr, cp, cy = np.cos(rpy.T)
+    sr, sp, sy = np.sin(rpy.T)
+    R = np.empty((rpy.shape[0], 3, 3))
+    R[:, 0, 0] = cy * cp
+    R[:, 0, 1] = cy * sp * sr - sy * cr
+    R[:, 0, 2] = cy * sp * cr + sy * sr
+    R[:, 1, 0] = sy * cp
+    R[:, 1, 1] = sy * sp * sr + cy * cr
+    R[:, 1, 2] = sy * sp * cr - cy * sr
+    R[:, 2, 0] = -sp
+    R[:, 2, 1] = cp * sr
+    R[:, 2, 2] = cp * cr
+    return R
+
+
+def pose_matrices(poses: np.ndarray) -> np.ndarray:
+    """poses : (N, 6) -> (N, 4, 4) homogeneous object-to-world transforms."""
+    poses = np.atleast_2d(poses)
+    T = np.zeros((poses.shape[0], 4, 4))
+    T[:, :3, :3] = rotation_matrices(poses[:, 3:6])
+    T[:, :3, 3] = poses[:, :3]
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def to_object_frame(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """World points into every particle's object frame.
+
+    points : (M, 3) metres, world; poses : (N, 6) -> (N, M, 3) metres, object frames.
+    """
+    R = rotation_matrices(poses[:, 3:6])
+    d = np.asarray(points, dtype=float)[None, :, :] - poses[:, None, :3]
+    return np.einsum("nji,nmj->nmi", R, d)
+
+
+def vectors_to_object_frame(vectors: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """World directions (M, 3) into every particle's object frame -> (N, M, 3)."""
+    R = rotation_matrices(poses[:, 3:6])
+    return np.einsum("nji,mj->nmi", R, np.asarray(vectors, dtype=float))
+
+
+def to_world_frame(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Object-frame points (M, 3) under every pose (N, 6) -> (N, M, 3) world."""
+    R = rotation_matrices(poses[:, 3:6])
+    return np.einsum("nij,mj->nmi", R, np.asarray(points, dtype=float)) + poses[:, None, :3]
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles into [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
