@@ -121,6 +121,9 @@ def _field_type(field: FieldInfo) -> Any:
     """The field's annotation, re-wrapped with its discriminator if it has one."""
     if field.discriminator is not None:
         return typing.Annotated[field.annotation, pydantic.Field(discriminator=field.discriminator)]
+    discs = [m for m in field.metadata if isinstance(m, (pydantic.Discriminator, pydantic.Tag))]
+    if discs:
+        return typing.Annotated[(field.annotation, *discs)]
     return field.annotation
 
 
@@ -180,6 +183,11 @@ def _resolve_loc(loc: tuple, model: Any, marks: Marks, missing: bool = False) ->
         tp, disc = _unwrap(tp) if tp is not None else (None, None)
         if tp is not None and _is_union(tp):
             tp = _pick_member(tp, disc, seg)
+            disc = None
+            i += 1
+            continue
+        if disc is not None and _is_model(tp) and isinstance(seg, str) and len(loc) > i + 1 and loc[i + 1] == seg:
+            # a one-member tagged union: pydantic puts the tag in loc before the member's field
             disc = None
             i += 1
             continue
@@ -261,6 +269,19 @@ def _message(err: dict, r: _Resolved) -> tuple[str, tuple, str]:
         if expected:
             text += f"; expected one of: {', '.join(expected)}"
         return text, (*path, disc), "value"
+    if etype == "unknown_choice":
+        expected = [t.strip() for t in str(ctx.get("expected", "")).split(",") if t.strip()]
+        value = err.get("input")
+        if isinstance(value, dict) and len(value) == 1:
+            value = next(iter(value))
+        if isinstance(value, str):
+            text = f"{_prefix(path)}{msg.split(';')[0]} '{value}'"
+            near = did_you_mean(value, expected)
+            if near:
+                text += f" (did you mean '{near}'?)"
+            where = (*path, value) if isinstance(err.get("input"), dict) else path
+            return f"{text}; expected one of: {', '.join(expected)}", where, "key" if where != path else "value"
+        return f"{_prefix(path)}{msg}", path, "auto"
     if etype == "union_tag_not_found":
         disc = _strip_quotes(str(ctx.get("discriminator", "")))
         text = f"{_prefix(path)}missing key '{disc}'"
