@@ -2,9 +2,21 @@
 
 ``ExactGeometry`` (libigl AABB, exact) and ``GridGeometry`` (signed distance grid, approximate,
 faster) implement ``MeshGeometry``; ``geometry_for`` builds them once per mesh and caches them
-in memory and on disk.
+in memory and on disk. ``benchmark`` measures them against trimesh / python-fcl baselines.
 """
 from .base import MeshGeometry, NearestResult, SweepResult
+from .cache import clear_memory_cache, default_cache_dir, geometry_for, mesh_hash
 from .exact import ExactGeometry
+from .grid import GridGeometry
 
-__all__ = ["MeshGeometry", "NearestResult", "SweepResult", "ExactGeometry"]
+__all__ = [
+    "MeshGeometry",
+    "NearestResult",
+    "SweepResult",
+    "ExactGeometry",
+    "GridGeometry",
+    "geometry_for",
+    "mesh_hash",
+    "default_cache_dir",
+    "clear_memory_cache",
+]

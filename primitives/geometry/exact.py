@@ -27,7 +27,7 @@ import numpy as np
 import trimesh
 
 from .base import MeshGeometry, NearestResult, SweepResult
-from .tracing import clip_to_box, sphere_trace
+from .tracing import sphere_trace, sweep_segments
 
 #: Contact tolerance of the exact sweep, metres: contact when distance - r <= HIT_TOL.
 HIT_TOL = 1e-7
@@ -38,13 +38,6 @@ def _as_points(points: np.ndarray) -> np.ndarray:
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"points must be shaped (N, 3), got {p.shape}")
     return p
-
-
-def _as_segments(segments: np.ndarray) -> np.ndarray:
-    s = np.ascontiguousarray(segments, dtype=np.float64)
-    if s.ndim != 3 or s.shape[1:] != (2, 3):
-        raise ValueError(f"segments must be shaped (N, 2, 3), got {s.shape}")
-    return s
 
 
 def spatial_order(points: np.ndarray, lo: np.ndarray, cell: float) -> np.ndarray:
@@ -195,24 +188,7 @@ class ExactGeometry(MeshGeometry):
         segment enters the dilated solid once, an UPPER BOUND when it enters, leaves and
         re-enters (e.g. across a groove).
         """
-        seg = _as_segments(segments)
-        r = float(radius)
-        p0, p1 = seg[:, 0], seg[:, 1]
-        lo, hi = self.bounds[0] - r - 1e-9, self.bounds[1] + r + 1e-9
-        t_in, t_out = clip_to_box(p0, p1, lo, hi)
-        hit, t_first = self._trace(p0, p1, t_in, t_out, r)
-        length = np.linalg.norm(p1 - p0, axis=1)
-        t_first = np.where(hit, t_first, 1.0)
-        pen = np.zeros(len(seg))
-        h = np.flatnonzero(hit)
-        if h.size:
-            # Trace back from p1 over [t_first, t_out] to find the last exit.
-            s_in = 1.0 - t_out[h]
-            s_out = 1.0 - t_first[h]
-            bhit, s_last = self._trace(p1[h], p0[h], s_in, s_out, r)
-            t_last = np.where(bhit, 1.0 - s_last, t_first[h])
-            pen[h] = np.maximum(t_last - t_first[h], 0.0) * length[h]
-        return SweepResult(hit, t_first, t_first * length, pen)
+        return sweep_segments(segments, radius, self.bounds, self._trace)
 
     def _trace(self, p0, p1, t_in, t_out, r):
         hit, t, unresolved = sphere_trace(

@@ -15,7 +15,49 @@ from typing import Callable
 
 import numpy as np
 
+from .base import SweepResult
+
 DistanceFn = Callable[[np.ndarray], np.ndarray]
+#: (p0, p1, t_start, t_end, radius) -> (hit, t): first contact on [t_start, t_end]
+TraceFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray]]
+
+
+def as_segments(segments: np.ndarray) -> np.ndarray:
+    """Check and convert to a contiguous (N, 2, 3) float64 array."""
+    s = np.ascontiguousarray(segments, dtype=np.float64)
+    if s.ndim != 3 or s.shape[1:] != (2, 3):
+        raise ValueError(f"segments must be shaped (N, 2, 3), got {s.shape}")
+    return s
+
+
+def sweep_segments(
+    segments: np.ndarray, radius: float, bounds: np.ndarray, trace: TraceFn
+) -> SweepResult:
+    """Swept-sphere result for (N, 2, 3) segments given a first-contact tracer.
+
+    bounds : (2, 3) the mesh's bounding box, metres; segments are first clipped to it dilated by
+    ``radius`` (culling: a segment that misses it is a miss at no further cost).
+    Penetration is (last exit - first entry) * length: the tracer is run a second time from p1
+    back to the first contact. Exact when the centre enters the dilated solid once; an UPPER
+    BOUND when it enters, leaves and re-enters (e.g. across a groove).
+    """
+    seg = as_segments(segments)
+    r = float(radius)
+    p0, p1 = seg[:, 0], seg[:, 1]
+    pad = r + 1e-9
+    t_in, t_out = clip_to_box(p0, p1, bounds[0] - pad, bounds[1] + pad)
+    hit, t_first = trace(p0, p1, t_in, t_out, r)
+    length = np.sqrt(np.einsum("ij,ij->i", p1 - p0, p1 - p0))
+    t_first = np.where(hit, t_first, 1.0)
+    pen = np.zeros(len(seg))
+    h = np.flatnonzero(hit)
+    if h.size:
+        s_in = 1.0 - t_out[h]
+        s_out = 1.0 - t_first[h]
+        bhit, s_last = trace(p1[h], p0[h], s_in, s_out, r)
+        t_last = np.where(bhit, 1.0 - s_last, t_first[h])
+        pen[h] = np.maximum(t_last - t_first[h], 0.0) * length[h]
+    return SweepResult(hit, t_first, t_first * length, pen)
 
 
 def clip_to_box(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -53,6 +95,7 @@ def sphere_trace(
     tol: float,
     min_step: float = 0.0,
     max_iter: int = 64,
+    dense_tail: int = 64,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First t in [t_start, t_end] where the centre comes within ``radius`` of the solid.
 
@@ -67,6 +110,8 @@ def sphere_trace(
                     min_step the crossing is located by linear interpolation of (d - r) between
                     the last two samples, and the iteration count is bounded by L / min_step.
     max_iter      : iteration cap; segments still undecided are reported in ``unresolved``
+    dense_tail    : with min_step > 0, once this few segments remain they are finished by
+                    sampling every min_step at once (same answer, no long tail of iterations)
 
     Returns hit (N,) bool, t (N,) float (t of first contact where hit, else t_end or the current
     t for unresolved ones), unresolved (N,) bool.
@@ -107,8 +152,38 @@ def sphere_trace(
             return hit, t_out, unresolved
         idx, a, dv, inv_len, te = idx[keep], a[keep], dv[keep], inv_len[keep], te[keep]
         t, gap = t[keep], gap[keep]
+        if min_step > 0.0 and idx.size <= dense_tail:
+            # The few left (gliding along a surface at under min_step): sample them densely.
+            h, th = _dense_finish(a, dv, t, gap, te, inv_len, radius, distance, min_step)
+            hit[idx[h]] = True
+            t_out[idx[h]] = th[h]
+            return hit, t_out, unresolved
         t_prev, gap_prev = t, gap
         t = np.minimum(t + np.maximum(gap, min_step) * inv_len, te)
     unresolved[idx] = True
     t_out[idx] = t  # free up to here (the last sample plus its safe step)
     return hit, t_out, unresolved
+
+
+def _dense_finish(a, dv, t, gap, te, inv_len, radius, distance, min_step):
+    """First crossing of (d - r) <= 0 sampling each remaining segment every min_step.
+
+    a, dv : (M, 3); t, gap, te, inv_len : (M,). Returns hit (M,) bool, t_hit (M,).
+    """
+    dt = min_step * inv_len  # (M,) parameter step
+    count = int(np.ceil(((te - t) / dt).max())) + 1
+    k = np.arange(1, count + 1)
+    ts = np.minimum(t[:, None] + dt[:, None] * k[None, :], te[:, None])  # (M, S)
+    pts = a[:, None, :] + ts[..., None] * dv[:, None, :]
+    g = distance(pts.reshape(-1, 3)).reshape(ts.shape) - radius
+    contact = g <= 0.0
+    hit = contact.any(axis=1)
+    j = np.argmax(contact, axis=1)
+    rows = np.arange(len(t))
+    t_prev = np.where(j > 0, ts[rows, j - 1], t)
+    g_prev = np.where(j > 0, g[rows, np.maximum(j - 1, 0)], gap)
+    g_hit = g[rows, j]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(g_hit < 0.0, g_prev / (g_prev - g_hit), 1.0)
+    t_hit = t_prev + (ts[rows, j] - t_prev) * np.clip(frac, 0.0, 1.0)
+    return hit, t_hit

@@ -1,0 +1,130 @@
+"""Build each mesh's geometry structures once: an in-memory cache and an on-disk npz cache.
+
+Memory: keyed by (mesh content hash, kind, resolution), for the life of the process.
+Disk: the grid's arrays (float32 distances, int32 faces), one npz per (hash, resolution) under
+``cache_dir`` (default: env ``ACTSENSE_CACHE_DIR``, else ``~/.cache/actsense``), written
+atomically, so a second process loads instead of rebuilding. The exact kernel is not stored:
+the libigl AABB cannot be pickled, and rebuilding it costs ~0.3 s on 84k faces (measured by the
+benchmark).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .base import MeshGeometry
+from .exact import ExactGeometry
+from .grid import GridGeometry
+
+#: Bump when the stored arrays change meaning.
+FORMAT_VERSION = 1
+KINDS = ("exact", "grid")
+
+_MEMORY: dict[tuple[str, str, int | None], MeshGeometry] = {}
+
+
+def mesh_hash(mesh: trimesh.Trimesh) -> str:
+    """sha256 (hex) of the mesh's vertices (float64) and faces (int64), shapes included."""
+    v = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+    h = hashlib.sha256()
+    h.update(np.array([v.shape[0], f.shape[0]], dtype=np.int64).tobytes())
+    h.update(v.tobytes())
+    h.update(f.tobytes())
+    return h.hexdigest()
+
+
+def default_cache_dir() -> Path:
+    """``$ACTSENSE_CACHE_DIR`` or ``~/.cache/actsense``."""
+    env = os.environ.get("ACTSENSE_CACHE_DIR")
+    return Path(env) if env else Path.home() / ".cache" / "actsense"
+
+
+def clear_memory_cache() -> None:
+    """Forget every structure built in this process (the disk cache stays)."""
+    _MEMORY.clear()
+
+
+def _load_mesh(mesh) -> trimesh.Trimesh:
+    if isinstance(mesh, trimesh.Trimesh):
+        return mesh
+    return trimesh.load(Path(mesh), force="mesh")
+
+
+def grid_cache_path(cache_dir: Path, digest: str, resolution: int | None) -> Path:
+    res = "default" if resolution is None else str(int(resolution))
+    return Path(cache_dir) / f"grid-v{FORMAT_VERSION}-{digest[:32]}-{res}.npz"
+
+
+def load_or_build(
+    mesh, kind: str = "exact", resolution: int | None = None, cache_dir=None
+) -> tuple[MeshGeometry, str, float]:
+    """Like ``geometry_for``, also saying where the structure came from.
+
+    Returns (geometry, source, seconds) with source one of "memory", "disk", "built".
+    """
+    if kind not in KINDS:
+        raise ValueError(f"unknown geometry kind {kind!r}; valid kinds: {', '.join(KINDS)}")
+    t0 = time.perf_counter()
+    mesh = _load_mesh(mesh)
+    digest = mesh_hash(mesh)
+    key = (digest, kind, None if resolution is None else int(resolution))
+    geo = _MEMORY.get(key)
+    if geo is not None:
+        return geo, "memory", time.perf_counter() - t0
+    source = "built"
+    if kind == "exact":
+        geo = ExactGeometry(mesh)
+    else:
+        disk = None if cache_dir is False else Path(cache_dir or default_cache_dir())
+        path = grid_cache_path(disk, digest, resolution) if disk is not None else None
+        arrays = _read_npz(path) if path is not None else None
+        if arrays is not None:
+            geo = GridGeometry(mesh, arrays=arrays)
+            source = "disk"
+        else:
+            exact = _MEMORY.get((digest, "exact", None))
+            geo = GridGeometry(mesh, resolution=resolution, exact=exact)
+            if path is not None:
+                _write_npz(path, geo.to_arrays())
+    _MEMORY[key] = geo
+    return geo, source, time.perf_counter() - t0
+
+
+def geometry_for(
+    mesh, kind: str = "exact", resolution: int | None = None, cache_dir=None
+) -> MeshGeometry:
+    """The geometry kernel of ``mesh`` (a trimesh.Trimesh or a mesh file path), built once.
+
+    kind       : "exact" (ExactGeometry) or "grid" (GridGeometry)
+    resolution : grid cells along the longest side (grid only; None: the default, 128)
+    cache_dir  : directory of the on-disk grid cache; None: ``default_cache_dir()``; False: none
+    """
+    return load_or_build(mesh, kind, resolution, cache_dir)[0]
+
+
+def _read_npz(path: Path) -> dict | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if int(z["version"]) != FORMAT_VERSION:
+                return None
+            return {k: z[k] for k in ("origin", "cell", "shape", "sdf", "face")}
+    except (OSError, KeyError, ValueError):
+        return None  # absent, unreadable or stale: rebuild
+
+
+def _write_npz(path: Path, arrays: dict) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, version=np.int64(FORMAT_VERSION), **arrays)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a read-only or full disk only costs a rebuild next time
