@@ -1,0 +1,93 @@
+"""`actsense bench`: seeded trials of task graphs, summarised in a table (pure functions)."""
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+
+import numpy as np
+
+from .loader import load_task
+from .session import make_sim_run
+
+
+def run_trials(
+    path: str, seeds: list[int], overrides: list[str] | None = None, log_dir: str | Path | None = None,
+    compute_slowdown: float = 1.0, progress=None,
+) -> dict:
+    """Run ``path`` once per seed in the simulator -> {"task", "file", "runs": [...]}."""
+    task, _ = load_task(path, overrides)
+    runs = []
+    for seed in seeds:
+        per_action: list[float] = []
+
+        def on_action(run, rec, per_action=per_action):
+            t = rec["timing"]
+            per_action.append(t["select_s"] + t["update_s"])
+
+        log = None if log_dir is None else Path(log_dir) / f"{task.name}-seed{seed}.jsonl"
+        run = make_sim_run(task, seed, log_path=log, compute_slowdown=compute_slowdown, on_action=on_action)
+        res = run.run().to_dict()
+        if run.log is not None:
+            run.log.close()
+        res["seed"] = seed
+        res["compute_per_action_s"] = per_action
+        runs.append(res)
+        if progress is not None:
+            progress(task.name, seed, res)
+    return {"task": task.name, "file": str(path), "runs": runs}
+
+
+def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
+    if not values:
+        return None, None
+    return float(np.mean(values)), float(np.std(values))
+
+
+def summarize(trials: dict) -> dict:
+    """Success rate, target error, actions, contacts, simulated and compute time of one task."""
+    runs = trials["runs"]
+    ok = [r for r in runs if r["localized"]]
+    errs = [r["target_error_m"] for r in ok if r["target_error_m"] is not None]
+    per_action = [t for r in runs for t in r["compute_per_action_s"]]
+    second = [r["second_contact_s"] for r in runs if r["second_contact_s"] is not None]
+    e_mean, e_std = _mean_std(errs)
+    return {
+        "task": trials["task"],
+        "file": trials["file"],
+        "trials": len(runs),
+        "localized": len(ok),
+        "success_rate": len(ok) / len(runs) if runs else 0.0,
+        "target_error_mean_m": e_mean,
+        "target_error_std_m": e_std,
+        "target_error_max_m": max(errs) if errs else None,
+        "actions_mean": float(np.mean([r["actions"] for r in runs])),
+        "contacts_mean": float(np.mean([r["contacts"] for r in runs])),
+        "total_time_mean_s": float(np.mean([r["time"]["total_s"] for r in runs])),
+        "execution_time_mean_s": float(np.mean([r["time"]["execution_s"] for r in runs])),
+        "compute_time_mean_s": float(np.mean([r["time"]["compute_s"] for r in runs])),
+        "second_contact_mean_s": float(np.mean(second)) if second else None,
+        "compute_per_action_median_s": statistics.median(per_action) if per_action else None,
+        "recoveries": int(sum(r["recoveries"] for r in runs)),
+        "failed_seeds": [r["seed"] for r in runs if not r["localized"]],
+    }
+
+
+def format_table(summaries: list[dict]) -> str:
+    """A plain-text table, one row per task."""
+    head = ["task", "success", "err mean mm", "err std mm", "actions", "contacts", "t total s", "t 2nd s",
+            "exec s", "compute s", "med compute/action ms"]
+
+    def f(v, scale=1.0, fmt="{:.1f}"):
+        return "-" if v is None else fmt.format(v * scale)
+
+    rows = [
+        [s["task"], f"{s['localized']}/{s['trials']}", f(s["target_error_mean_m"], 1000, "{:.2f}"),
+         f(s["target_error_std_m"], 1000, "{:.2f}"), f(s["actions_mean"]), f(s["contacts_mean"]),
+         f(s["total_time_mean_s"]), f(s["second_contact_mean_s"]), f(s["execution_time_mean_s"]),
+         f(s["compute_time_mean_s"], 1, "{:.2f}"), f(s["compute_per_action_median_s"], 1000, "{:.0f}")]
+        for s in summaries
+    ]
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
+    line = lambda r: "  ".join(str(x).rjust(w) if i else str(x).ljust(w) for i, (x, w) in enumerate(zip(r, widths)))  # noqa: E731
+    out = [line(head), line(["-" * w for w in widths])] + [line(r) for r in rows]
+    return "\n".join(out)

@@ -1,0 +1,260 @@
+"""The `actsense` command line: run, bench, validate, schema.
+
+Every user-facing failure is an ActsenseError printed as one clear message; a traceback is a
+bug (set ACTSENSE_DEBUG=1 to see one).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from .errors import ActsenseError, ConfigError, SpecError
+
+EXIT_OK, EXIT_ERRORS, EXIT_UNREADABLE = 0, 1, 2
+
+
+def _parse_pose(text: str | None) -> dict | None:
+    """'x=0.5,y=0.02,yaw=0.1' -> {"x": 0.5, ...}."""
+    if not text:
+        return None
+    out = {}
+    for part in text.split(","):
+        if "=" not in part:
+            raise ConfigError(f"--true-pose: expected DOF=value pairs like x=0.5,y=0,yaw=0.1, got '{part}'")
+        k, v = part.split("=", 1)
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            raise ConfigError(f"--true-pose: '{v}' is not a number (for {k.strip()})") from None
+    return out
+
+
+def _print_warnings(warnings) -> None:
+    for w in warnings:
+        print(w.format(), file=sys.stderr)
+
+
+class _Progress:
+    """A live progress line on stderr (rewritten in place on a terminal)."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+
+    def __call__(self, run, rec) -> None:
+        if not self.enabled:
+            return
+        b = rec["belief"]
+        text = (f"[{rec['subtask']}] action {rec['i']:3d}  contacts {run.contacts:3d}  "
+                f"mass within tol {b['mass_within'] * 100:5.1f} %  t {rec['timing']['t']:7.1f} s")
+        if self.tty:
+            print("\r" + text, end="", file=sys.stderr, flush=True)
+        else:
+            print(text, file=sys.stderr, flush=True)
+
+    def end(self) -> None:
+        if self.enabled and self.tty:
+            print(file=sys.stderr)
+
+
+def cmd_run(args) -> int:
+    from .loader import load_task
+    from .session import make_sim_run
+
+    if args.backend != "sim":
+        raise ConfigError(f"--backend {args.backend}: only the simulator ('sim') is available in this version")
+    task, warnings = load_task(args.task, args.set)
+    _print_warnings(warnings)
+    log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}.jsonl"
+    progress = _Progress(not args.quiet)
+    run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress)
+    try:
+        result = run.run()
+    finally:
+        progress.end()
+        run.log.close()
+    res = result.to_dict()
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(_summary(res))
+    return EXIT_OK if result.localized else EXIT_ERRORS
+
+
+def _summary(r: dict) -> str:
+    est = ", ".join(f"{k}={v:.4f}" for k, v in r["estimate"].items())
+    lines = [
+        f"{'LOCALIZED' if r['localized'] else 'NOT LOCALIZED'} ({r['final_state']}) after {r['actions']} actions, "
+        f"{r['contacts']} contacts" + (f": {r['reason']}" if r["reason"] else ""),
+        f"  estimate      {est}",
+    ]
+    if r["true_pose"] is not None:
+        true = ", ".join(f"{k}={r['true_pose'][k]:.4f}" for k in r["estimate"])
+        lines.append(f"  true pose     {true}")
+        lines.append(f"  target error  {r['target_error_m'] * 1000:.2f} mm")
+    t = r["time"]
+    lines += [
+        f"  mass within   {r['mass_within'] * 100:.1f} % of the tolerance",
+        f"  time          {t['total_s']:.1f} s ({t['execution_s']:.1f} s moving, {t['compute_s']:.2f} s computing)",
+        f"  path          {' -> '.join(r['path'])}",
+        f"  log           {r['log']}",
+    ]
+    return "\n".join(lines)
+
+
+def cmd_bench(args) -> int:
+    if args.tasks == ["geometry"] and not Path("geometry").exists():
+        return cmd_bench_geometry(args)
+    from .bench import format_table, run_trials, summarize
+
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    summaries = []
+    for path in args.tasks:
+        def progress(name, seed, res):
+            if not args.quiet:
+                mark = "ok " if res["localized"] else "FAIL"
+                err = res["target_error_m"]
+                print(f"  {name} seed {seed:3d}: {mark} {res['actions']:3d} actions, "
+                      f"error {err * 1000 if err is not None else float('nan'):.2f} mm, "
+                      f"{res['time']['total_s']:.1f} s", file=sys.stderr, flush=True)
+
+        trials = run_trials(path, seeds, args.set, args.log_dir, args.compute_slowdown, progress)
+        summaries.append(summarize(trials))
+    if args.json:
+        print(json.dumps({"seeds": seeds, "compute_slowdown": args.compute_slowdown, "tasks": summaries}, indent=2))
+    else:
+        print(format_table(summaries))
+    return EXIT_OK
+
+
+def cmd_bench_geometry(args) -> int:
+    import numpy as np
+
+    from actsense.primitives.geometry.benchmark import format_geometry_table, run_geometry_benchmark
+
+    here = Path(__file__).resolve().parent.parent
+    meshes = sorted((here / "tasks" / "meshes").glob("*.stl"))
+    extra = [Path(p) for p in (args.mesh or [])]
+    result = run_geometry_benchmark(meshes + extra, rng=np.random.default_rng(args.first_seed))
+    if args.json:
+        print(json.dumps(result, indent=2, default=float))
+    else:
+        print(format_geometry_table(result))
+    return EXIT_OK
+
+
+def cmd_validate(args) -> int:
+    from .loader import check_file
+
+    worst = EXIT_OK
+    report = []
+    for path in args.files:
+        try:
+            _, diags = check_file(path, args.set)
+        except SpecError as exc:
+            diags = exc.diagnostics
+        except ActsenseError as exc:
+            report.append({"file": path, "readable": False, "message": str(exc), "diagnostics": []})
+            if args.format == "text":
+                print(f"{path}: error: {exc}", file=sys.stderr)
+            worst = EXIT_UNREADABLE
+            continue
+        errors = [d for d in diags if d.severity == "error"]
+        if errors and worst == EXIT_OK:
+            worst = EXIT_ERRORS
+        report.append({"file": path, "readable": True, "valid": not errors, "diagnostics": [d.to_dict() for d in diags]})
+        if args.format == "text":
+            for d in diags:
+                print(d.format())
+            if not diags:
+                print(f"{path}: ok")
+    if args.format == "json":
+        print(json.dumps({"files": report}, indent=2))
+    return worst
+
+
+def cmd_schema(args) -> int:
+    from .schema import schema_text
+
+    text = schema_text()
+    if args.output == "-":
+        sys.stdout.write(text)
+    else:
+        out = Path(args.output)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text, encoding="utf-8")
+        print(f"wrote {out}")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="actsense", description="Touch-based active sensing with DOF-decoupling task graphs.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def overrides(sp):
+        sp.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                        help="override a field of the task file, e.g. subtasks.S.particles=5000 (repeatable)")
+
+    r = sub.add_parser("run", help="run a task graph against a backend")
+    r.add_argument("task", help="task graph YAML file")
+    r.add_argument("--backend", default="sim", choices=["sim"], help="probe backend (default: sim)")
+    r.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
+    r.add_argument("--true-pose", help="simulated ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: drawn by the seed)")
+    r.add_argument("--json", action="store_true", help="print one JSON object with the result")
+    r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>.jsonl)")
+    r.add_argument("--compute-slowdown", type=float, default=1.0, help="scale compute time on the simulated clock")
+    r.add_argument("--quiet", action="store_true", help="no progress line")
+    overrides(r)
+    r.set_defaults(func=cmd_run)
+
+    b = sub.add_parser("bench", help="seeded trials of tasks (or `bench geometry` for the kernel)")
+    b.add_argument("tasks", nargs="+", help="task graph YAML files, or the word geometry")
+    b.add_argument("--seeds", type=int, default=20, help="trials per task (default 20)")
+    b.add_argument("--first-seed", type=int, default=0)
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--log-dir", default="runs/bench", help="where run logs go (default runs/bench)")
+    b.add_argument("--compute-slowdown", type=float, default=1.0)
+    b.add_argument("--mesh", action="append", help="bench geometry: an extra mesh file (repeatable)")
+    b.add_argument("--quiet", action="store_true")
+    overrides(b)
+    b.set_defaults(func=cmd_bench)
+
+    v = sub.add_parser("validate", help="check task files; one line per problem")
+    v.add_argument("files", nargs="+")
+    v.add_argument("--format", choices=["text", "json"], default="text")
+    overrides(v)
+    v.set_defaults(func=cmd_validate)
+
+    s = sub.add_parser("schema", help="write the JSON Schema of task files")
+    s.add_argument("-o", "--output", default="schemas/taskgraph.schema.json", help="output file, or - for stdout")
+    s.set_defaults(func=cmd_schema)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except SpecError as exc:
+        for d in exc.diagnostics:
+            print(d.format(), file=sys.stderr)
+        return EXIT_ERRORS
+    except ActsenseError as exc:
+        print(f"actsense: error: {exc}", file=sys.stderr)
+        return EXIT_UNREADABLE
+    except KeyboardInterrupt:
+        print("\nactsense: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: say so briefly, keep the traceback for ACTSENSE_DEBUG
+        if os.environ.get("ACTSENSE_DEBUG"):
+            raise
+        print(f"actsense: internal error: {type(exc).__name__}: {exc} (a bug; rerun with ACTSENSE_DEBUG=1 "
+              "for the traceback and report it)", file=sys.stderr)
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

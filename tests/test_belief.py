@@ -1,0 +1,76 @@
+"""Belief invariants: normalised weights, ESS in [1, N], no NaN, mass and entropy by loops."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from actsense.primitives.belief import ParticleBelief, normalize_log_weights
+from actsense.primitives.spaces import ConfigurationSpace
+from actsense.primitives.transforms import pose_matrices
+
+SPACE = ConfigurationSpace("C", ("x", "y", "yaw"), np.array([0.4, -0.05, -0.5]), np.array([0.6, 0.05, 0.5]))
+
+log_weights = arrays(
+    np.float64, st.integers(1, 200),
+    elements=st.one_of(st.floats(-1e6, 50), st.just(-np.inf), st.just(np.nan)),
+)
+
+
+@given(log_weights)
+@settings(max_examples=200, deadline=None)
+def test_normalized_weights_sum_to_one_and_never_nan(lw):
+    out = normalize_log_weights(lw)
+    assert not np.isnan(out).any()
+    w = np.exp(out)
+    assert w.sum() == pytest.approx(1.0, abs=1e-9)
+
+
+@given(log_weights.filter(lambda a: a.size >= 2))
+@settings(max_examples=100, deadline=None)
+def test_ess_between_one_and_n(lw):
+    b = ParticleBelief(SPACE, np.zeros((lw.size, 3)), lw)
+    assert 1.0 - 1e-9 <= b.ess() <= lw.size + 1e-9
+
+
+def test_all_ruled_out_gives_uniform_not_nan():
+    b = ParticleBelief(SPACE, np.zeros((5, 3)), np.full(5, -np.inf))
+    assert np.allclose(b.weights, 0.2)
+
+
+def test_mass_within_matches_a_loop(rng):
+    b = ParticleBelief(SPACE, SPACE.sample_uniform(500, rng), rng.normal(size=500))
+    target = np.array([0.05, 0.02, 0.03])
+    radius = 0.03
+    w = b.weights
+    pts = []
+    for pose in b.poses():  # slow reference: one matrix per particle
+        T = pose_matrices(pose[None])[0]
+        pts.append(T[:3, :3] @ target + T[:3, 3])
+    pts = np.array(pts)
+    centre = sum(wi * p for wi, p in zip(w, pts))
+    expected = sum(wi for wi, p in zip(w, pts) if np.linalg.norm(p - centre) <= radius)
+    assert b.mass_within(target, radius) == pytest.approx(expected, abs=1e-12)
+
+
+def test_entropy_of_uniform_belief_is_log_volume(rng):
+    b = ParticleBelief.uniform(SPACE, 400_000, rng)
+    volume = np.prod(SPACE.high - SPACE.low)
+    # plug-in histogram estimator: biased low by about (cells - 1) / (2 N) (Miller-Madow)
+    cells = np.prod((SPACE.high - SPACE.low) / SPACE.resolution)
+    bias = (cells - 1) / (2 * b.n)
+    assert b.entropy() == pytest.approx(np.log(volume) - bias, abs=0.01)
+
+
+def test_entropy_drops_when_concentrated(rng):
+    wide = ParticleBelief.uniform(SPACE, 5000, rng)
+    narrow = ParticleBelief(SPACE, 0.5 + 0.001 * rng.normal(size=(5000, 3)) * [1, 1, 0], np.zeros(5000))
+    assert narrow.entropy() < wide.entropy() - 3
+
+
+def test_circular_estimate_of_yaw_across_pi():
+    space = ConfigurationSpace("C", ("yaw",), np.array([-np.pi]), np.array([np.pi]))
+    b = ParticleBelief(space, np.array([[np.pi - 0.1], [-np.pi + 0.1]]), np.zeros(2))
+    assert abs(abs(b.estimate()[0]) - np.pi) < 1e-9

@@ -1,0 +1,12 @@
+"""The committed JSON Schema is the one the spec models generate."""
+from __future__ import annotations
+
+import json
+
+from actsense.engine.schema import taskgraph_schema
+from conftest import ROOT
+
+
+def test_committed_schema_is_fresh():
+    committed = json.loads((ROOT / "schemas" / "taskgraph.schema.json").read_text())
+    assert committed == taskgraph_schema(), "run `actsense schema` and commit schemas/taskgraph.schema.json"
