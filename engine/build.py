@@ -108,7 +108,7 @@ def build_task(spec: TaskGraphSpec, file: str | Path) -> TaskGraph:
     models: dict[str, ObjectModel] = {"object": base}
     subtasks: dict[str, Subtask] = {}
     for name, st in spec.subtasks.items():
-        subtasks[name] = build_subtask(name, st, spaces, models, probe, workspace)
+        subtasks[name] = build_subtask(name, st, spaces, models, probe, workspace, spec)
     start = spec.start or next(iter(spec.subtasks))
     raw_arcs = [a.model_dump(by_alias=True) | {"when": a.when} for a in spec.arcs] if spec.arcs else default_arcs(spec, start)
     arcs = []
@@ -122,7 +122,7 @@ def build_task(spec: TaskGraphSpec, file: str | Path) -> TaskGraph:
     )
 
 
-def build_subtask(name: str, st: SubtaskSpec, spaces, models, probe, workspace) -> Subtask:
+def build_subtask(name: str, st: SubtaskSpec, spaces, models, probe, workspace, spec: TaskGraphSpec) -> Subtask:
     kind = st.model.kind
     if kind not in models:
         models[kind] = MODELS.build(kind, models["object"], None)
@@ -131,5 +131,8 @@ def build_subtask(name: str, st: SubtaskSpec, spaces, models, probe, workspace) 
     ctx = BuildContext(probe, workspace, model, space, st.geometry)
     actions = ACTION_SPACES.build(st.actions.kind, st.actions.body, ctx)
     inference = INFERENCE.build(st.inference.kind, st.inference.body, ctx)
+    ctx.inference = inference
+    ctx.target = np.array(spec.object.target, dtype=float)
+    ctx.tolerance = spec.tolerance
     selector = SELECTORS.build(st.selection.kind, st.selection.body, ctx)
     return Subtask(name, space, model, actions, inference, selector, st.particles, st.geometry)

@@ -28,6 +28,9 @@ class BuildContext:
     model: Any = None
     space: Any = None
     geometry: str = "exact"
+    inference: Any = None  # the subtask's inference scheme, built before its selector
+    target: Any = None  # (3,) object-frame target point
+    tolerance: Any = None  # ToleranceSpec: the stop rule (radius, at_least), for progress Pi (Eq. 28)
 
 
 class Registry:

@@ -71,6 +71,7 @@ class TaskRun:
         self.recoveries = 0
         self.second_contact_s: float | None = None
         self.reason = ""
+        self.probe_position = getattr(backend, "position", None)
         first = task.subtasks[task.start]
         self.belief = ParticleBelief.uniform(first.space, first.particles, rng)
         self.run_state = RunState(self.belief, task.target)
@@ -131,6 +132,7 @@ class TaskRun:
     def step(self) -> None:
         """One action: select, execute, update, fire arcs."""
         sub = self.task.subtasks[self.state]
+        sub.actions.position = self.probe_position
         t0 = time.perf_counter()
         with self.clock.computing():
             sel = sub.selector.select(self.belief, sub.actions, self.clock, self.rng)
@@ -143,6 +145,7 @@ class TaskRun:
         self.task.workspace.check(move)  # never send the robot outside the workspace
         obs = self.backend.execute(move)
         self.clock.advance(obs.exec_time)
+        self.probe_position = move.waypoints[0].copy()
         t1 = time.perf_counter()
         with self.clock.computing():
             self.belief, diag = sub.inference.update(self.belief, move, obs, self.rng)

@@ -153,6 +153,14 @@ class ActionSpace(ABC):
     def __init__(self, probe: Probe, workspace: Workspace) -> None:
         self.probe = probe
         self.workspace = workspace
+        #: where the probe centre waits between actions (world, m); the run loop keeps it current
+        self.position: np.ndarray | None = None
+
+    def t_exec(self, move: GuardedMove) -> float:
+        """Estimated execution time (s) of a move that runs to its end: the transit from the
+        probe's current position, the move, the retract and the overhead."""
+        transit = 0.0 if self.position is None else float(np.linalg.norm(move.waypoints[0] - self.position))
+        return transit / self.probe.transit_speed + move.duration(self.probe)
 
     @abstractmethod
     def candidates(self, belief: ParticleBelief, rng: np.random.Generator, n: int) -> list[GuardedMove]:
