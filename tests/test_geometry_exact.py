@@ -112,11 +112,11 @@ def test_sign_near_edges_and_vertices():
     assert np.array_equal(geo.signed_distance(pts) < 0, mesh.contains(pts))
 
 
-def dense_sweep(mesh, seg, r, samples=1501):
-    """Reference: signed distance sampled densely along the segment (brute force)."""
+def dense_sweep(geo, seg, r, samples=1501):
+    """Reference: signed distance sampled densely along the segment (no sphere tracing)."""
     ts = np.linspace(0, 1, samples)
     pts = seg[0] + ts[:, None] * (seg[1] - seg[0])
-    sd = ExactGeometry(mesh).signed_distance(pts)  # checked against brute force above
+    sd = geo.signed_distance(pts)  # checked against brute force above
     over = sd < r
     length = np.linalg.norm(seg[1] - seg[0])
     if not over.any():
@@ -137,7 +137,7 @@ def test_sweep_matches_dense_sampling(mesh):
     res = geo.sweep(seg, r)
     assert res.hit.dtype == bool and res.t_first.shape == (n,)
     for i in range(n):
-        hit, first, pen, min_gap, ts = dense_sweep(mesh, seg[i], r)
+        hit, first, pen, min_gap, ts = dense_sweep(geo, seg[i], r)
         length = np.linalg.norm(seg[i, 1] - seg[i, 0])
         step = 1.0 / (len(ts) - 1)
         if abs(min_gap) < 1e-4:
@@ -221,3 +221,27 @@ def test_empty_and_bad_shapes():
         geo.nearest(np.zeros((3, 2)))
     with pytest.raises(ValueError):
         geo.sweep(np.zeros((3, 3)), 0.01)
+
+
+def test_bound_grid_bounds_are_guaranteed(mesh):
+    """The coarse grid's (lower, upper) contain the exact signed distance everywhere."""
+    geo = ExactGeometry(mesh, bound_resolution=24)
+    rng = np.random.default_rng(5)
+    pts = np.concatenate([box_points(mesh, 20000, rng), box_points(mesh, 2000, rng, dilate=4.0)])
+    lower, upper = geo.bound_grid.bounds(pts)
+    sd = geo.signed_distance(pts)
+    assert np.all(lower <= sd + 1e-12) and np.all(sd <= upper + 1e-12)
+
+
+def test_bound_grid_does_not_change_sweeps(mesh):
+    rng = np.random.default_rng(6)
+    n = 3000
+    a = box_points(mesh, n, rng)
+    u = rng.normal(size=(n, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    seg = np.stack([a - u * 0.1, a + u * 0.1], axis=1)
+    with_grid = ExactGeometry(mesh, bound_resolution=32).sweep(seg, 0.005)
+    without = ExactGeometry(mesh, bound_resolution=None).sweep(seg, 0.005)
+    np.testing.assert_array_equal(with_grid.hit, without.hit)
+    np.testing.assert_allclose(with_grid.distance, without.distance, atol=1e-5)
+    np.testing.assert_allclose(with_grid.penetration, without.penetration, atol=1e-5)

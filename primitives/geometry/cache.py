@@ -1,11 +1,11 @@
 """Build each mesh's geometry structures once: an in-memory cache and an on-disk npz cache.
 
 Memory: keyed by (mesh content hash, kind, resolution), for the life of the process.
-Disk: the grid's arrays (float32 distances, int32 faces), one npz per (hash, resolution) under
-``cache_dir`` (default: env ``ACTSENSE_CACHE_DIR``, else ``~/.cache/actsense``), written
-atomically, so a second process loads instead of rebuilding. The exact kernel is not stored:
-the libigl AABB cannot be pickled, and rebuilding it costs ~0.3 s on 84k faces (measured by the
-benchmark).
+Disk: the grid's arrays (float32 distances, int32 faces), one npz per (hash, resolution), and
+the exact kernel's coarse bound grid, one npz per hash, under ``cache_dir`` (default: env
+``ACTSENSE_CACHE_DIR``, else ``~/.cache/actsense``), written atomically, so a second process
+loads instead of rebuilding. The libigl AABB itself cannot be pickled: it is rebuilt (~0.1-0.3 s
+on 84k faces, measured by the benchmark).
 """
 from __future__ import annotations
 
@@ -25,6 +25,8 @@ from .grid import GridGeometry
 #: Bump when the stored arrays change meaning.
 FORMAT_VERSION = 1
 KINDS = ("exact", "grid")
+GRID_KEYS = ("origin", "cell", "shape", "sdf", "face")
+EXACT_KEYS = ("origin", "cell", "sdf")
 
 _MEMORY: dict[tuple[str, str, int | None], MeshGeometry] = {}
 
@@ -62,6 +64,10 @@ def grid_cache_path(cache_dir: Path, digest: str, resolution: int | None) -> Pat
     return Path(cache_dir) / f"grid-v{FORMAT_VERSION}-{digest[:32]}-{res}.npz"
 
 
+def exact_cache_path(cache_dir: Path, digest: str) -> Path:
+    return Path(cache_dir) / f"exact-v{FORMAT_VERSION}-{digest[:32]}.npz"
+
+
 def load_or_build(
     mesh, kind: str = "exact", resolution: int | None = None, cache_dir=None
 ) -> tuple[MeshGeometry, str, float]:
@@ -79,12 +85,20 @@ def load_or_build(
     if geo is not None:
         return geo, "memory", time.perf_counter() - t0
     source = "built"
+    disk = None if cache_dir is False else Path(cache_dir or default_cache_dir())
     if kind == "exact":
-        geo = ExactGeometry(mesh)
+        path = exact_cache_path(disk, digest) if disk is not None else None
+        arrays = _read_npz(path, EXACT_KEYS) if path is not None else None
+        if arrays is not None:
+            geo = ExactGeometry(mesh, bound_arrays=arrays)
+            source = "disk"
+        else:
+            geo = ExactGeometry(mesh)
+            if path is not None and geo.bound_arrays() is not None:
+                _write_npz(path, geo.bound_arrays())
     else:
-        disk = None if cache_dir is False else Path(cache_dir or default_cache_dir())
         path = grid_cache_path(disk, digest, resolution) if disk is not None else None
-        arrays = _read_npz(path) if path is not None else None
+        arrays = _read_npz(path, GRID_KEYS) if path is not None else None
         if arrays is not None:
             geo = GridGeometry(mesh, arrays=arrays)
             source = "disk"
@@ -109,12 +123,12 @@ def geometry_for(
     return load_or_build(mesh, kind, resolution, cache_dir)[0]
 
 
-def _read_npz(path: Path) -> dict | None:
+def _read_npz(path: Path, keys: tuple[str, ...]) -> dict | None:
     try:
         with np.load(path, allow_pickle=False) as z:
             if int(z["version"]) != FORMAT_VERSION:
                 return None
-            return {k: z[k] for k in ("origin", "cell", "shape", "sdf", "face")}
+            return {k: z[k] for k in keys}
     except (OSError, KeyError, ValueError):
         return None  # absent, unreadable or stale: rebuild
 

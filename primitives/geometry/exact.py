@@ -27,6 +27,7 @@ import numpy as np
 import trimesh
 
 from .base import MeshGeometry, NearestResult, SweepResult
+from .distance_grid import DistanceGrid, build_node_values, grid_layout
 from .tracing import sphere_trace, sweep_segments
 
 #: Contact tolerance of the exact sweep, metres: contact when distance - r <= HIT_TOL.
@@ -55,11 +56,24 @@ class ExactGeometry(MeshGeometry):
     max_edge  : tree triangles are split until no edge is longer than this (metres); default
                 1/10 of the mesh's scale; 0 disables the split
     max_iter  : sphere-tracing iterations before a sweep falls back to fcl (exact)
+    relax     : sphere-tracing over-relaxation (1: plain; see ``tracing.sphere_trace``)
+    bound_resolution : cells along the longest side of a coarse exact distance grid whose
+                guaranteed bounds (|error| <= sqrt(3) h) let sweeps skip exact queries far from
+                the surface and decide deep-inside starts; None/0: no bound grid
+    bound_arrays : that grid's arrays from ``bound_arrays()`` (the disk cache): skips its build
     """
 
     kind = "exact"
 
-    def __init__(self, mesh: trimesh.Trimesh, max_edge: float | None = None, max_iter: int = 48):
+    def __init__(
+        self,
+        mesh: trimesh.Trimesh,
+        max_edge: float | None = None,
+        max_iter: int = 48,
+        relax: float = 1.0,
+        bound_resolution: int | None = 64,
+        bound_arrays: dict | None = None,
+    ):
         if len(mesh.faces) == 0:
             raise ValueError("mesh has no faces")
         self.mesh = mesh
@@ -70,6 +84,7 @@ class ExactGeometry(MeshGeometry):
         self.scale = float(np.linalg.norm(self.bounds[1] - self.bounds[0]))
         self.closed = bool(mesh.is_watertight and mesh.is_winding_consistent)
         self.max_iter = int(max_iter)
+        self.relax = float(relax)
         self._query_cell = self.scale / 24.0
 
         if max_edge is None:
@@ -89,6 +104,18 @@ class ExactGeometry(MeshGeometry):
         self._fcl_obj = None  # built lazily: only grazing sweeps need it
         if self.closed:
             self._init_pseudonormals()
+        self.bound_grid: DistanceGrid | None = None
+        if bound_arrays is not None:
+            self.bound_grid = DistanceGrid(bound_arrays["origin"], float(bound_arrays["cell"]), bound_arrays["sdf"])
+        elif bound_resolution:
+            origin, h, shape = grid_layout(self.bounds, bound_resolution, None)
+            (sdf,) = build_node_values(origin, h, shape, lambda q: (self.signed_distance(q).astype(np.float32),))
+            self.bound_grid = DistanceGrid(origin, h, sdf)
+
+    def bound_arrays(self) -> dict | None:
+        """The coarse bound grid's arrays (for the disk cache), or None."""
+        g = self.bound_grid
+        return None if g is None else {"origin": g.origin, "cell": np.float64(g.cell), "sdf": g.sdf}
 
     # ------------------------------------------------------------------ nearest / distance
     def _init_pseudonormals(self) -> None:
@@ -193,7 +220,9 @@ class ExactGeometry(MeshGeometry):
     def _trace(self, p0, p1, t_in, t_out, r):
         hit, t, unresolved = sphere_trace(
             p0, p1, t_in, t_out, r, self.distance, self.signed_distance,
-            tol=HIT_TOL, max_iter=self.max_iter,
+            tol=HIT_TOL, max_iter=self.max_iter, relax=self.relax,
+            bounds=None if self.bound_grid is None else self.bound_grid.bounds,
+            bound_switch=0.0 if self.bound_grid is None else self.bound_grid.lipschitz_slack,
         )
         u = np.flatnonzero(unresolved)
         if u.size:

@@ -27,11 +27,9 @@ import numpy as np
 import trimesh
 
 from .base import MeshGeometry, NearestResult, SweepResult
+from .distance_grid import DistanceGrid, build_node_values, grid_layout
 from .exact import ExactGeometry
 from .tracing import sphere_trace, sweep_segments
-
-#: Corner offsets of a cell in (i, j, k) order 000, 001, 010, 011, 100, 101, 110, 111.
-_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
 
 
 class GridGeometry(MeshGeometry):
@@ -65,50 +63,26 @@ class GridGeometry(MeshGeometry):
     # ------------------------------------------------------------------ build / arrays
     @staticmethod
     def _build(mesh, resolution, margin, exact) -> dict:
-        res = int(resolution or 128)
-        if res < 8:
-            raise ValueError(f"grid resolution must be at least 8 cells, got {res}")
-        lo, hi = np.asarray(mesh.bounds, dtype=np.float64)
-        longest = float((hi - lo).max())
-        if margin is None:
-            # margin = 0.1 * longest + 3 h, with h = (longest + 2 margin) / res
-            h = 1.2 * longest / (res - 6)
-            margin = 0.1 * longest + 3 * h
-        else:
-            h = (longest + 2 * margin) / res
-        origin = lo - margin
-        shape = np.ceil((hi - lo + 2 * margin) / h).astype(np.int64) + 1
-        axes = [origin[i] + h * np.arange(shape[i]) for i in range(3)]
-        nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        origin, h, shape = grid_layout(mesh.bounds, int(resolution or 128), margin)
         exact = exact or ExactGeometry(mesh)
-        near = exact.nearest(nodes)
-        sd = near.signed if near.signed is not None else exact.signed_distance(nodes)
-        return {
-            "origin": origin,
-            "cell": np.float64(h),
-            "shape": shape,
-            "sdf": sd.astype(np.float32).reshape(shape),
-            "face": near.face.astype(np.int32).reshape(shape),
-        }
+
+        def evaluate(nodes):
+            near = exact.nearest(nodes)
+            sd = near.signed if near.signed is not None else exact.signed_distance(nodes)
+            return sd.astype(np.float32), near.face.astype(np.int32)
+
+        sdf, face = build_node_values(origin, h, shape, evaluate)
+        return {"origin": origin, "cell": np.float64(h), "shape": shape, "sdf": sdf, "face": face}
 
     def _set_arrays(self, arrays: dict) -> None:
-        self.origin = np.asarray(arrays["origin"], dtype=np.float64)
-        self.cell = float(arrays["cell"])
-        self.shape = np.asarray(arrays["shape"], dtype=np.int64)
-        self.sdf = np.ascontiguousarray(arrays["sdf"], dtype=np.float32)
+        self.grid = DistanceGrid(arrays["origin"], float(arrays["cell"]), arrays["sdf"])
+        self.origin, self.cell, self.shape = self.grid.origin, self.grid.cell, self.grid.shape
+        self.sdf = self.grid.sdf
         self.face_grid = np.ascontiguousarray(arrays["face"], dtype=np.int32)
-        self._flat = self.sdf.ravel()
+        if self.face_grid.shape != self.sdf.shape:
+            raise ValueError("grid arrays disagree in shape")
         self._flat_face = self.face_grid.ravel()
-        nx, ny, nz = (int(v) for v in self.shape)
-        self._strides = np.array([ny * nz, nz, 1], dtype=np.int64)
-        self._offsets = _CORNERS @ self._strides  # (8,)
-        self._upper = self.shape - 1  # node index bounds
-        self._box = np.stack([self.origin, self.origin + self.cell * self._upper])
-        bd = np.concatenate(
-            [np.abs(self.sdf[[0, -1]]).ravel(), np.abs(self.sdf[:, [0, -1]]).ravel(),
-             np.abs(self.sdf[:, :, [0, -1]]).ravel()]
-        )
-        self._boundary_min = float(bd.min())
+        self._box = self.grid.box
 
     def to_arrays(self) -> dict:
         """The grid's arrays (numpy), enough to rebuild it with ``GridGeometry(mesh, arrays=...)``."""
@@ -125,50 +99,9 @@ class GridGeometry(MeshGeometry):
         return int(self.sdf.nbytes + self.face_grid.nbytes)
 
     # ------------------------------------------------------------------ lookup
-    def _lookup(self, p: np.ndarray, gradient: bool = False):
-        """Trilinear s(p) (N,), distance to the grid box (N,) or None when all points are inside
-        it, and with ``gradient``: the nearest node's flat index (N,) and the gradient (N, 3)."""
-        g = (p - self.origin) * (1.0 / self.cell)
-        gc = np.clip(g, 0.0, self._upper)
-        i = np.minimum(gc.astype(np.int64), self._upper - 1)
-        f = gc - i
-        st = self._strides
-        base = i[:, 0] * st[0] + i[:, 1] * st[1] + i[:, 2]
-        c = self._flat[base[:, None] + self._offsets]  # (N, 8) float32
-        fx, fy, fz = f[:, 0], f[:, 1:2], f[:, 2:3]
-        cz = c[:, 0::2] + (c[:, 1::2] - c[:, 0::2]) * fz  # (N, 4): 00, 01, 10, 11 in (x, y)
-        cy = cz[:, 0::2] + (cz[:, 1::2] - cz[:, 0::2]) * fy  # (N, 2): x = 0, 1
-        s = cy[:, 0] + (cy[:, 1] - cy[:, 0]) * fx
-        out = g - gc
-        dbox = None
-        if out.any():
-            dbox = np.sqrt(np.einsum("ij,ij->i", out, out)) * self.cell
-        if not gradient:
-            return s, dbox, None, None
-        node = np.rint(gc).astype(np.int64) @ st
-        gx = cy[:, 1] - cy[:, 0]
-        cyz = cz[:, 1::2] - cz[:, 0::2]  # d/dy at x = 0, 1 (per unit fy)
-        gy = cyz[:, 0] + (cyz[:, 1] - cyz[:, 0]) * fx
-        dz = c[:, 1::2] - c[:, 0::2]  # (N, 4) d/dz at the (x, y) corners
-        dzy = dz[:, 0::2] + (dz[:, 1::2] - dz[:, 0::2]) * fy
-        gz = dzy[:, 0] + (dzy[:, 1] - dzy[:, 0]) * fx
-        return s, dbox, node, np.stack([gx, gy, gz], axis=1) * (1.0 / self.cell)
-
-    def _outside(self, s: np.ndarray, dbox: np.ndarray) -> np.ndarray:
-        """Lower-bound fallback for points outside the grid box."""
-        if dbox is None:
-            return s
-        far = dbox > 0
-        if far.any():
-            s = s.copy()
-            s[far] = np.maximum(dbox[far] + self._boundary_min, s[far] - dbox[far])
-        return s
-
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """points : (N, 3) -> (N,) approximate signed distance, metres, negative inside."""
-        p = _as_points(points)
-        s, dbox, _, _ = self._lookup(p)
-        return self._outside(s, dbox)
+        return self.grid.signed(_as_points(points))
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """points : (N, 3) -> (N,) approximate unsigned distance, metres."""
@@ -177,8 +110,8 @@ class GridGeometry(MeshGeometry):
     def nearest(self, points: np.ndarray) -> NearestResult:
         """points : (N, 3) -> approximate NearestResult (see the module docstring for errors)."""
         p = _as_points(points)
-        s, dbox, node, grad = self._lookup(p, gradient=True)
-        s = self._outside(s, dbox)
+        s, dbox, node, grad = self.grid.lookup(p, gradient=True)
+        s = self.grid.outside(s.astype(np.float64), dbox)
         face = self._flat_face[node].astype(np.int64)
         normal = self.face_normals[face]
         gn = np.sqrt(np.einsum("ij,ij->i", grad, grad))
@@ -201,8 +134,11 @@ class GridGeometry(MeshGeometry):
         min_step = max(min(0.5 * self.cell, r), 0.1 * self.cell)
         span = (np.maximum(t_out - t_in, 0.0) * np.linalg.norm(p1 - p0, axis=1)).max(initial=0.0)
         max_iter = int(math.ceil(span / min_step)) + 3
+        pad = r + 1e-9
+        inside = bool(np.all(self.bounds[0] - pad >= self._box[0]) and np.all(self.bounds[1] + pad <= self._box[1]))
+        fn = self.grid.signed_in_box if inside else self.signed_distance  # tracing stays in the box
         hit, t, _ = sphere_trace(
-            p0, p1, t_in, t_out, r, self.signed_distance, self.signed_distance,
+            p0, p1, t_in, t_out, r, fn, fn,
             tol=0.0, min_step=min_step, max_iter=max_iter,
         )
         return hit, t

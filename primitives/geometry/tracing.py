@@ -71,15 +71,15 @@ def clip_to_box(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray) 
         inv = 1.0 / d
         ta = (lo - p0) * inv
         tb = (hi - p0) * inv
-    tmin = np.minimum(ta, tb)
-    tmax = np.maximum(ta, tb)
     flat = d == 0.0  # parallel to a slab: inside it for all t, or never
     if flat.any():
         inside = (p0 >= lo) & (p0 <= hi)
-        tmin = np.where(flat, np.where(inside, -np.inf, np.inf), tmin)
-        tmax = np.where(flat, np.where(inside, np.inf, -np.inf), tmax)
-    t_in = np.maximum(tmin.max(axis=1), 0.0)
-    t_out = np.minimum(tmax.min(axis=1), 1.0)
+        ta = np.where(flat, np.where(inside, -np.inf, np.inf), ta)
+        tb = np.where(flat, np.where(inside, np.inf, -np.inf), tb)
+    t_in = np.minimum(ta, tb).max(axis=1)
+    t_out = np.maximum(ta, tb).min(axis=1)
+    np.maximum(t_in, 0.0, out=t_in)
+    np.minimum(t_out, 1.0, out=t_out)
     return t_in, t_out
 
 
@@ -96,6 +96,9 @@ def sphere_trace(
     min_step: float = 0.0,
     max_iter: int = 64,
     dense_tail: int = 64,
+    relax: float = 1.0,
+    bounds: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
+    bound_switch: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First t in [t_start, t_end] where the centre comes within ``radius`` of the solid.
 
@@ -112,6 +115,14 @@ def sphere_trace(
     max_iter      : iteration cap; segments still undecided are reported in ``unresolved``
     dense_tail    : with min_step > 0, once this few segments remain they are finished by
                     sampling every min_step at once (same answer, no long tail of iterations)
+    relax         : over-relaxation factor omega in [1, 2) (Keinert et al. 2014, "Enhanced sphere
+                    tracing"): step omega * gap, and step back to the plain step on the rare
+                    sample whose free ball does not overlap the previous one; the covered part
+                    of the segment stays a union of free balls, so the answer is unchanged
+                    (exact tracing only: min_step must be 0)
+    bounds        : optional (M, 3) -> (lower, upper) guaranteed bounds of the signed distance
+                    (``DistanceGrid.bounds``): where lower - r >= bound_switch the step uses
+                    lower - r, and at t_start upper < r is a contact, with no exact query
 
     Returns hit (N,) bool, t (N,) float (t of first contact where hit, else t_end or the current
     t for unresolved ones), unresolved (N,) bool.
@@ -131,11 +142,27 @@ def sphere_trace(
     te = t_end[idx].astype(np.float64)
     t_prev = t.copy()
     gap_prev = np.full(idx.size, np.inf)
+    omega = np.full(idx.size, float(relax))
     for k in range(max_iter):
         pts = a + t[:, None] * dv
-        d = signed_start(pts) if k == 0 else distance(pts)
-        gap = d - radius
+        fn = signed_start if k == 0 else distance
+        if bounds is None:
+            gap = fn(pts) - radius
+        else:
+            # Cheap guaranteed bounds first; the exact query only where they cannot decide.
+            lower, upper = bounds(pts)
+            gap = lower - radius
+            sure = (gap >= bound_switch) | ((upper < radius) if k == 0 else False)
+            gap[upper < radius] = -1.0  # only reachable at k == 0 (safe steps never land inside)
+            need = np.flatnonzero(~sure)
+            if need.size:
+                gap[need] = fn(pts[need]) - radius
         contact = gap <= tol
+        if relax > 1.0:
+            # Over-relaxed step: valid only if the new ball overlaps the previous one (then the
+            # segment up to here is covered by free balls); otherwise step back to the plain step.
+            decide = gap >= (t - t_prev) / inv_len - gap_prev if k > 0 else np.ones(idx.size, bool)
+            contact &= decide
         if contact.any():
             # Crossing between the last two samples (only matters after a forced min step).
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -146,20 +173,36 @@ def sphere_trace(
             hit[idx[contact]] = True
             t_out[idx[contact]] = tc[contact]
         # Free until t + gap / L; beyond t_end means no contact on this segment.
-        free = ~contact & (gap * inv_len >= te - t)
+        free = gap * inv_len >= te - t
+        if relax > 1.0:
+            free &= decide
         keep = ~(contact | free)
-        if not keep.any():
+        keep_idx = np.flatnonzero(keep)
+        if keep_idx.size == 0:
             return hit, t_out, unresolved
-        idx, a, dv, inv_len, te = idx[keep], a[keep], dv[keep], inv_len[keep], te[keep]
-        t, gap = t[keep], gap[keep]
+        if keep_idx.size < idx.size:
+            idx, a, dv, inv_len, te = idx[keep_idx], a[keep_idx], dv[keep_idx], inv_len[keep_idx], te[keep_idx]
+            t, gap = t[keep_idx], gap[keep_idx]
+            if relax > 1.0:
+                decide, omega = decide[keep_idx], omega[keep_idx]
+                t_prev, gap_prev = t_prev[keep_idx], gap_prev[keep_idx]
         if min_step > 0.0 and idx.size <= dense_tail:
             # The few left (gliding along a surface at under min_step): sample them densely.
             h, th = _dense_finish(a, dv, t, gap, te, inv_len, radius, distance, min_step)
             hit[idx[h]] = True
             t_out[idx[h]] = th[h]
             return hit, t_out, unresolved
-        t_prev, gap_prev = t, gap
-        t = np.minimum(t + np.maximum(gap, min_step) * inv_len, te)
+        if relax > 1.0:
+            back = ~decide
+            omega[back] = 1.0
+            t_next = np.minimum(t + omega * gap * inv_len, te)
+            t_next[back] = t_prev[back] + gap_prev[back] * inv_len[back]
+            t_prev = np.where(back, t_prev, t)
+            gap_prev = np.where(back, gap_prev, gap)
+            t = t_next
+        else:
+            t_prev, gap_prev = t, gap
+            t = np.minimum(t + np.maximum(gap, min_step) * inv_len, te)
     unresolved[idx] = True
     t_out[idx] = t  # free up to here (the last sample plus its safe step)
     return hit, t_out, unresolved
