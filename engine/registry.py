@@ -12,7 +12,8 @@ from typing import Any, Callable
 from actsense.primitives.actions import FaceTouches
 from actsense.primitives.inference import MeasurementModel, ParticleFilter
 from actsense.primitives.object_model import DERIVED_MODELS
-from actsense.primitives.selection import RandomSelector, SequentialSelector
+from actsense.primitives.information import InformationGain
+from actsense.primitives.selection import ActReasonSelector, EntropyMinSelector, RandomSelector, SequentialSelector
 
 from .events import EVENTS
 
@@ -79,6 +80,28 @@ def _particle_filter(s, ctx: BuildContext):
 
 ACTION_SPACES = Registry("action_spaces", {"face_touches": _face_touches})
 INFERENCE = Registry("inference", {"particle_filter": _particle_filter})
-SELECTORS = Registry("selection", {"random": lambda s, c: RandomSelector(), "sequential": lambda s, c: SequentialSelector()})
+def _gain(s, ctx: BuildContext) -> InformationGain:
+    """The expected gain on the subtask's own particle filter (same measurement model, kernel)."""
+    if not isinstance(ctx.inference, ParticleFilter):
+        raise ValueError("information-driven selection needs a particle_filter inference scheme")
+    return InformationGain.from_filter(ctx.inference, s.hypotheses, s.particles)
+
+
+def _entropy_min(s, ctx: BuildContext):
+    return EntropyMinSelector(_gain(s, ctx), s.candidates)
+
+
+def _act_reason(s, ctx: BuildContext):
+    tol = ctx.tolerance
+    return ActReasonSelector(
+        _gain(s, ctx), s.t_alloc, s.candidates_max, s.n_full, s.t_eval_prior, s.t_prep_prior, s.max_doublings,
+        target=ctx.target, radius=0.005 if tol is None else tol.radius, at_least=0.8 if tol is None else tol.at_least,
+    )
+
+
+SELECTORS = Registry("selection", {
+    "random": lambda s, c: RandomSelector(), "sequential": lambda s, c: SequentialSelector(),
+    "entropy_min": _entropy_min, "act_reason": _act_reason,
+})
 MODELS = Registry("models", {name: (lambda f: (lambda base, c: f(base)))(f) for name, f in DERIVED_MODELS.items()})
 EVENT_REGISTRY = Registry("events", {name: (lambda f: (lambda s, c: f(s)))(f) for name, f in EVENTS.items()})

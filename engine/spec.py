@@ -211,7 +211,52 @@ class SequentialChoice(Choice):
     sequential: Empty = Empty()
 
 
-SelectionChoice = choice(RandomChoice, SequentialChoice, what="action selection")
+class GainSettings(Spec):
+    """Expected information gain (Eqs. 2, 26) with the subtask's filter's measurement model."""
+
+    hypotheses: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        100, description="M: outcomes simulated per candidate, hypotheses drawn from the belief by weight"
+    )
+    particles: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        1000, description="P: particles the posterior entropy is computed on (subsample by weight)"
+    )
+
+
+class EntropyMinSpec(GainSettings):
+    """Entropy minimization: the best expected gain over a full candidate set (Eq. 2)."""
+
+    candidates: Annotated[int, Field(ge=1, le=100_000)] = Field(50, description="n: candidate moves scored per decision")
+
+
+class EntropyMinChoice(Choice):
+    entropy_min: EntropyMinSpec = EntropyMinSpec()
+
+
+class ActReasonSpec(GainSettings):
+    """act-reason (Algorithm 1): evaluate candidates while the best one still fits t_alloc."""
+
+    t_alloc: Literal["eq27"] | NonNegative = Field(
+        "eq27", description="Time allowed per action, reasoning + execution (s): a number, or eq27: "
+        "t_rand + Pi (t_ent - t_rand), Pi = mass within tolerance / at_least (Eqs. 27, 28)"
+    )
+    candidates_max: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        100, description="Candidate moves sampled per round of Algorithm 1 (bounds one round's work)"
+    )
+    n_full: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        50, description="Candidates of a full entropy minimization, for t_ent = t_rand + t_prep + n_full t_eval"
+    )
+    t_eval_prior: NonNegative = Field(0.05, description="Evaluation time of one candidate before any is measured (s)")
+    t_prep_prior: NonNegative = Field(0.05, description="Per-decision set-up time of the gain before any is measured (s)")
+    max_doublings: Annotated[int, Field(ge=0, le=64)] = Field(
+        6, description="Doublings of t_alloc on 'stay still' before a random candidate is taken"
+    )
+
+
+class ActReasonChoice(Choice):
+    act_reason: ActReasonSpec = ActReasonSpec()
+
+
+SelectionChoice = choice(RandomChoice, SequentialChoice, EntropyMinChoice, ActReasonChoice, what="action selection")
 
 
 class SubtaskSpec(Spec):

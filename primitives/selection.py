@@ -13,6 +13,7 @@ import numpy as np
 
 from .actions import ActionSpace, GuardedMove
 from .belief import ParticleBelief
+from .information import InformationGain
 
 
 class Clock(Protocol):
@@ -68,3 +69,235 @@ class SequentialSelector(ActionSelector):
         move = moves[self.index % len(moves)]
         self.index += 1
         return Selection(move, 1, {"index": self.index - 1, "of": len(moves)})
+
+
+# ---------------------------------------------------------------- information-driven selection
+
+
+class EntropyMinSelector(ActionSelector):
+    """Full entropy minimization (Eq. 2 with Eq. 26's reward): score ``candidates`` moves drawn
+    from ``actions.candidates`` by expected information gain and take the best.
+
+    gain       : an ``InformationGain`` built on the subtask's filter (same measurement model)
+    candidates : n, the size of the full candidate set (the paper's "full resolution")
+    Compute per decision: one ``gain.prepare`` plus n ``gain.gain`` calls; it is charged to the
+    run clock by the caller (the runner's ``clock.computing()``).
+    """
+
+    def __init__(self, gain: InformationGain, candidates: int = 50) -> None:
+        self.gain = gain
+        self.n = int(candidates)
+
+    def select(self, belief, actions, clock, rng) -> Selection:
+        moves = actions.candidates(belief, rng, self.n)
+        if not moves:
+            return Selection(None, 0)
+        t0 = clock.now()
+        sample = self.gain.prepare(belief, rng)
+        t1 = clock.now()
+        results = [self.gain.gain(sample, m) for m in moves]
+        t2 = clock.now()
+        gains = np.array([r.gain for r in results])
+        best = int(np.argmax(gains))
+        return Selection(moves[best], len(moves), {
+            "gain": float(gains[best]),
+            "gain_mean": float(gains.mean()),
+            "h_prior": float(sample.h_prior),
+            "p_contact": results[best].p_contact,
+            "t_exec": float(actions.t_exec(moves[best])),
+            "t_prep": float(t1 - t0),
+            "t_eval_mean": float((t2 - t1) / len(moves)),
+        })
+
+
+class ActReasonSelector(ActionSelector):
+    """act-reason (Algorithm 1): an anytime search whose reasoning plus execution fits t_alloc.
+
+    Per decision (line numbers of Algorithm 1):
+      pool   a batch of ``candidates_max`` moves from ``actions.candidates`` ("generateCandidate-
+             Action" takes the next one; the batch bounds the work of one round).
+      1      t_alloc = ``t_alloc`` seconds when it is a number; for "eq27"
+             t_alloc = t_rand + Pi (t_ent - t_rand)                               (Eq. 27)
+             Pi = clip(mass_within(target, radius) / at_least, 0, 1)               (Eq. 28)
+             (Pi = 0 when the task has no target point).
+      2-8    a* = actions.open_loop(...) with E[r*] = its expected gain, when the space offers one;
+             else a* = "stay still", E[r*] = 0.
+      9      the timer starts: elapsed = clock.now() - t_start on the clock given to select().
+      11-19  while t_exec(a*) < t_alloc - elapsed: take the next candidate a_i; when
+             t_exec(a_i) + t_eval < t_alloc - elapsed compute E[r(a_i)] (Eq. 26, nats) and keep
+             it if it beats E[r*]; else skip it. A round also ends when the pool is used up,
+             and when t_exec(a*) + t_eval >= t_alloc - elapsed: line 14 guards a* too, so an
+             evaluation never pushes the current best past its deadline and the decision
+             (reasoning + the chosen move) fits t_alloc whichever candidate wins, as long as
+             evaluations take their estimated t_eval (as written, the loop could evaluate one
+             more short candidate and overrun a long a* by up to one t_eval).
+      21-24  a* still "stay still": t_alloc := 2 t_alloc and back to line 2 (a fresh pool, the
+             timer restarted, as written). After ``max_doublings`` doublings (a zero budget
+             never grows) the selector gives up reasoning and returns a random candidate
+             (``actions.sample``), flagged ``fallback`` in the info: selection always ends.
+
+    Estimates, in seconds of the given clock, learnt online from the run itself (reset when a
+    new clock, i.e. a new run, drives the selector, so a seed's run never depends on others):
+      t_exec  ``actions.t_exec(move)`` (transit from the probe's position, move, retract).
+      t_eval  mean measured clock time of one ``gain.gain`` call; ``t_eval_prior`` before any.
+      t_prep  mean measured time of ``gain.prepare`` (once per decision, before the first
+              evaluation; ``t_prep_prior`` before any); added to the first candidate's t_eval.
+      t_rand  mean t_exec over every candidate sampled so far (a random action's time: random
+              selection computes nothing).
+      t_ent   t_rand + t_prep + n_full * t_eval (full entropy minimization over n_full moves).
+
+    Info logged per action: t_alloc (final) and t_alloc_0 (line 1), pi, candidates_evaluated,
+    skipped, doublings, t_rand, t_ent, t_eval, t_exec of a*, elapsed (last round and total),
+    gain of a*, open_loop, fallback.
+    """
+
+    def __init__(
+        self,
+        gain: InformationGain,
+        t_alloc: float | str = "eq27",
+        candidates_max: int = 100,
+        n_full: int = 50,
+        t_eval_prior: float = 0.05,
+        t_prep_prior: float = 0.05,
+        max_doublings: int = 6,
+        target: np.ndarray | None = None,
+        radius: float = 0.005,
+        at_least: float = 0.8,
+    ) -> None:
+        if not (t_alloc == "eq27" or (isinstance(t_alloc, (int, float)) and t_alloc >= 0)):
+            raise ValueError(f"t_alloc must be 'eq27' or seconds >= 0, got {t_alloc!r}")
+        self.gain = gain
+        self.t_alloc_setting = t_alloc
+        self.candidates_max = int(candidates_max)
+        self.n_full = int(n_full)
+        self.t_eval_prior = float(t_eval_prior)
+        self.t_prep_prior = float(t_prep_prior)
+        self.max_doublings = int(max_doublings)
+        self.target = None if target is None else np.asarray(target, dtype=float)
+        self.radius = float(radius)
+        self.at_least = float(at_least)
+        self._clock = None
+        self._forget()
+
+    def _forget(self) -> None:
+        self._exec_sum, self._exec_n = 0.0, 0
+        self._eval_sum, self._eval_n = 0.0, 0
+        self._prep_sum, self._prep_n = 0.0, 0
+
+    # ------------------------------------------------------------ online estimates
+    @property
+    def t_eval(self) -> float:
+        return self._eval_sum / self._eval_n if self._eval_n else self.t_eval_prior
+
+    @property
+    def t_prep(self) -> float:
+        return self._prep_sum / self._prep_n if self._prep_n else self.t_prep_prior
+
+    @property
+    def t_rand(self) -> float:
+        return self._exec_sum / self._exec_n if self._exec_n else 0.0
+
+    @property
+    def t_ent(self) -> float:
+        return self.t_rand + self.t_prep + self.n_full * self.t_eval
+
+    def progress(self, belief: ParticleBelief) -> float:
+        """Pi of Eq. 28 in [0, 1]."""
+        if self.target is None:
+            return 0.0
+        return float(np.clip(belief.mass_within(self.target, self.radius) / self.at_least, 0.0, 1.0))
+
+    def allocated(self, belief: ParticleBelief) -> tuple[float, float]:
+        """(t_alloc, Pi): the fixed budget, or Eq. 27."""
+        if self.t_alloc_setting != "eq27":
+            return float(self.t_alloc_setting), float("nan")
+        pi = self.progress(belief)
+        return self.t_rand + pi * (self.t_ent - self.t_rand), pi
+
+    # ------------------------------------------------------------ Algorithm 1
+    def select(self, belief, actions, clock, rng) -> Selection:
+        if clock is not self._clock:  # a new run: its estimates come from itself only
+            self._clock = clock
+            self._forget()
+        t_begin = clock.now()
+        sample = None
+
+        def evaluate(move):
+            nonlocal sample
+            if sample is None:
+                t = clock.now()
+                sample = self.gain.prepare(belief, rng)
+                self._prep_sum += clock.now() - t
+                self._prep_n += 1
+            t = clock.now()
+            r = self.gain.gain(sample, move)
+            self._eval_sum += clock.now() - t
+            self._eval_n += 1
+            return r.gain
+
+        pool = actions.candidates(belief, rng, self.candidates_max)
+        if not pool:
+            return Selection(None, 0)
+        execs = [actions.t_exec(m) for m in pool]
+        self._exec_sum += float(np.sum(execs))
+        self._exec_n += len(execs)
+
+        t_alloc, pi = self.allocated(belief)  # line 1
+        info = {"t_alloc_0": t_alloc, "pi": pi, "t_rand": self.t_rand, "t_ent": self.t_ent}
+        evaluated = skipped = doublings = 0
+        fallback = False
+        while True:
+            a_ol = actions.open_loop(belief, rng)  # lines 2-8
+            if a_ol is not None:
+                best, r_best = a_ol, evaluate(a_ol)
+                evaluated += 1
+            else:
+                best, r_best = None, 0.0
+            t_start = clock.now()  # line 9
+            t_best = 0.0 if best is None else actions.t_exec(best)
+            for move, t_exec in zip(pool, execs):
+                elapsed = clock.now() - t_start
+                if not t_exec_fits(t_best, t_alloc, elapsed):  # line 11
+                    break
+                t_eval = self.t_eval + (self.t_prep if sample is None else 0.0)
+                if not t_exec_fits(t_best + t_eval, t_alloc, elapsed):
+                    break  # evaluating anything now would make a* miss its deadline
+                if t_exec_fits(t_exec + t_eval, t_alloc, elapsed):  # line 14
+                    r = evaluate(move)  # line 15
+                    evaluated += 1
+                    if r > r_best:  # lines 16-18
+                        best, r_best, t_best = move, r, t_exec
+                else:
+                    skipped += 1
+            if best is not None:
+                break
+            if doublings >= self.max_doublings:  # the cap: reasoning gives up
+                best = actions.sample(belief, rng)
+                fallback = True
+                break
+            t_alloc *= 2.0  # lines 21-23
+            doublings += 1
+            pool = actions.candidates(belief, rng, self.candidates_max)
+            execs = [actions.t_exec(m) for m in pool]
+            self._exec_sum += float(np.sum(execs))
+            self._exec_n += len(execs)
+        info.update({
+            "t_alloc": t_alloc,
+            "candidates_evaluated": evaluated,
+            "skipped": skipped,
+            "doublings": doublings,
+            "t_eval": self.t_eval,
+            "t_prep": self.t_prep,
+            "t_exec": None if best is None else float(actions.t_exec(best)),
+            "elapsed": float(clock.now() - t_start),
+            "elapsed_total": float(clock.now() - t_begin),
+            "gain": float(r_best),
+            "open_loop": bool(a_ol is not None and best is a_ol),
+            "fallback": fallback,
+        })
+        return Selection(best, evaluated, info)
+
+
+def t_exec_fits(t_needed: float, t_alloc: float, elapsed: float) -> bool:
+    """Algorithm 1's test (lines 11 and 14): t_needed < t_alloc - elapsed (seconds)."""
+    return t_needed < t_alloc - elapsed

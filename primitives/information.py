@@ -1,0 +1,333 @@
+"""Expected information gain of a guarded move: the reward of Eqs. 2 and 26.
+
+    r(a) = H(P(x_t)) - E_z[ H(P(x_t+1 | a, z)) ]                                      (Eq. 26)
+    a*   = argmax_a E[r(a)]                                                            (Eq. 2)
+
+How one candidate move is scored (``InformationGain.gain``), vectorised over hypotheses and
+particles (the only Python loops are over the DOFs and over candidate moves):
+
+1. Once per decision (``prepare``): P particles drawn from the belief by weight (systematic),
+   M hypotheses drawn from the belief by weight (systematic); identical hypotheses are grouped
+   (a resampled belief holds many copies), so U <= M distinct ones are simulated, each weighted
+   by its count. The same sample scores every candidate of the decision (common random numbers:
+   candidates differ by their move, not by the luck of the draw).
+2. Outcomes (``simulate_outcomes``): the move's segments in every hypothesis' object frame,
+   one kernel ``sweep`` call of (U*K, 2, 3) segments; the first hit gives the probe centre at
+   contact, the nearest surface point its contact point z_P and the centre's offset its normal
+   z_n (exactly as the simulator reports them, without sensor noise and without false
+   negatives), or "no contact".
+3. Likelihoods (``outcome_log_likelihoods``): the filter's own MeasurementModel terms (Eq. 7's
+   P_free with alpha(l) and beta, Eqs. 12-17's point and normal Gaussians), for all outcomes x
+   particles at once: the outcome's executed path is the move's full segments before the stop
+   (their penetrations are the same for every outcome: one (P*K, 2, 3) sweep) plus the partial
+   segment to the outcome's stop (one (U_c*P, 2, 3) sweep); the contact points and normals go
+   into every particle's frame, one ``nearest`` call of (U_c*P, 3) points. All "no contact"
+   outcomes give the same posterior and are one row. ``tests/test_information.py`` checks this
+   against ``MeasurementModel.log_likelihood`` called hypothesis by hypothesis, particle by
+   particle, so gain and filter update agree.
+4. Entropy: the particle-filter entropy estimate of Boers et al. (2010, "Particle filter based
+   entropy"; the estimator the paper adopts in Section 7.3, its ref. [5]):
+
+       H(x_t+1 | z) ~ log sum_i L_i w_i - sum_i w'_i log(L_i q_i),  w'_i = L_i w_i / sum_j L_j w_j
+
+   with L_i = P(z | x_i) and q_i = sum_j w_j p(x_i | x_j) the predicted density at particle i.
+   The object does not move, so the transition p(x_i | x_j) is replaced by a Gaussian kernel:
+   bandwidth per DOF from Silverman's rule on the subsample's spread, never below the filter's
+   contact transition noise sigma_contact (Eq. 24). The prior entropy is the same estimate with
+   L = 1, H(x_t) ~ -sum_i w_i log q_i, so an uninformative move scores exactly 0 and prior and
+   posterior share one density estimate. Why not the histogram of ``ParticleBelief.entropy``:
+   on the space's resolution a converging belief fits in a few cells and every candidate then
+   scores ~0 just when act-reason spends most time on entropy; the kernel estimate scales with
+   the belief. Cost: one (P, P) kernel sum per decision, O(P) per outcome after that.
+   Entropies are differential, in nats of the space's units (m, rad).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import logsumexp
+
+from .actions import GuardedMove
+from .belief import ParticleBelief
+from .inference import MeasurementModel, ParticleFilter, systematic_resample
+from .object_model import ObjectModel
+from .transforms import rotation_matrices, to_object_frame, vectors_to_object_frame
+
+
+@dataclass
+class Outcomes:
+    """Predicted observations of one move under U hypotheses (world frame, metres).
+
+    contact   : (U,) bool
+    stop      : (U, 3) probe centre where the move ends (the contact centre, or the last waypoint)
+    point     : (U, 3) contact point z_P (NaN where no contact); normal : (U, 3) unit z_n
+    travelled : (U,) m along the path before stopping
+    counts    : (U,) int, how many of the M hypotheses each row stands for
+    """
+
+    contact: np.ndarray
+    stop: np.ndarray
+    point: np.ndarray
+    normal: np.ndarray
+    travelled: np.ndarray
+    counts: np.ndarray
+
+
+@dataclass
+class GainSample:
+    """One decision's shared sample (see ``InformationGain.prepare``).
+
+    poses    : (P, 6) subsample of the belief (full poses); log_w : (P,) normalised log-weights
+    log_q    : (P,) log predicted density at each particle (Boers' q_i, kernel estimate)
+    h_prior  : nats, H(x_t) ~ -sum w log q
+    hyp_poses: (U, 6) distinct hypotheses; hyp_counts : (U,) int, summing to M
+    bandwidth: (D,) kernel bandwidth per DOF (m, rad)
+    """
+
+    poses: np.ndarray
+    log_w: np.ndarray
+    log_q: np.ndarray
+    h_prior: float
+    hyp_poses: np.ndarray
+    hyp_counts: np.ndarray
+    bandwidth: np.ndarray
+
+
+@dataclass
+class GainResult:
+    """gain : nats, Eq. 26's expected r(a); h_prior, h_post : nats; p_contact : share of the M
+    hypotheses that touch; outcomes : distinct outcomes scored (no-contact ones count once)."""
+
+    gain: float
+    h_prior: float
+    h_post: float
+    p_contact: float
+    outcomes: int
+
+
+def kernel_log_density(
+    particles: np.ndarray, log_w: np.ndarray, bandwidth: np.ndarray, angular: np.ndarray
+) -> np.ndarray:
+    """log q_i = log sum_j w_j N(x_i - x_j; diag(bandwidth^2)) -> (P,).
+
+    particles : (P, D) metres / radians; log_w : (P,) normalised; bandwidth : (D,) > 0;
+    angular : (D,) bool, differences of these DOFs are wrapped into [-pi, pi).
+    One (P, P) array per DOF (no loop over particles).
+    """
+    p, d = particles.shape
+    sq = np.zeros((p, p))
+    for k in range(d):
+        diff = particles[:, None, k] - particles[None, :, k]
+        if angular[k]:
+            diff = (diff + np.pi) % (2.0 * np.pi) - np.pi
+        sq += (diff / bandwidth[k]) ** 2
+    log_norm = -0.5 * d * np.log(2.0 * np.pi) - float(np.sum(np.log(bandwidth)))
+    return logsumexp(-0.5 * sq + log_w[None, :], axis=1) + log_norm
+
+
+def boers_entropy(loglik: np.ndarray, log_w: np.ndarray, log_q: np.ndarray) -> np.ndarray:
+    """Boers et al. (2010) entropy of the posterior for each row of ``loglik``.
+
+    loglik : (G, P) log P(z_g | x_i); log_w : (P,) normalised prior log-weights;
+    log_q : (P,) log predicted density -> (G,) nats. A row that no particle explains (all
+    -inf) has no defined posterior; it gets the prior entropy (no information), never NaN.
+    """
+    ll = np.where(np.isnan(loglik), -np.inf, loglik)
+    lw = ll + log_w[None, :]
+    with np.errstate(invalid="ignore"):
+        log_z = logsumexp(lw, axis=1)
+    ok = np.isfinite(log_z)
+    h_prior = -float(np.exp(log_w) @ log_q)
+    out = np.full(ll.shape[0], h_prior)
+    if ok.any():
+        wpost = np.exp(lw[ok] - log_z[ok, None])
+        terms = np.where(wpost > 0, ll[ok] + log_q[None, :], 0.0)
+        out[ok] = log_z[ok] - np.sum(wpost * terms, axis=1)
+    return out
+
+
+class InformationGain:
+    """Expected information gain of guarded moves (Eq. 26) with the filter's measurement model.
+
+    model, kind : the object model and geometry kernel ("exact" / "grid") the filter uses
+    measurement : the filter's MeasurementModel; radius : probe radius (m)
+    hypotheses  : M, outcomes simulated per move; particles : P, the posterior's subsample
+    min_bandwidth : (D,) or scalar floor of the kernel bandwidth (m, rad); default the filter's
+                    sigma_contact (Eq. 24) via ``from_filter``
+    """
+
+    def __init__(
+        self,
+        model: ObjectModel,
+        kind: str,
+        measurement: MeasurementModel,
+        radius: float,
+        hypotheses: int = 100,
+        particles: int = 1000,
+        min_bandwidth: tuple[float, float] = (0.001, 0.005),
+    ) -> None:
+        if hypotheses < 1 or particles < 1:
+            raise ValueError("hypotheses and particles must be at least 1")
+        self.model = model
+        self.kind = kind
+        self.measurement = measurement
+        self.radius = float(radius)
+        self.hypotheses = int(hypotheses)
+        self.particles = int(particles)
+        self.min_bandwidth = min_bandwidth
+
+    @classmethod
+    def from_filter(cls, pf: ParticleFilter, hypotheses: int = 100, particles: int = 1000) -> "InformationGain":
+        """The gain of the moves the filter ``pf`` will update on: same model, kernel, likelihood."""
+        return cls(pf.model, pf.geometry, pf.measurement, pf.probe_radius, hypotheses, particles,
+                   tuple(pf.sigma_contact))
+
+    @property
+    def geometry(self):
+        return self.model.geometry(self.kind)
+
+    # ------------------------------------------------------------------ the shared sample
+    def bandwidth(self, belief_space, particles: np.ndarray, log_w: np.ndarray) -> np.ndarray:
+        """(D,) Silverman's rule h_k = s_k (4 / ((D + 2) P))^(1 / (D + 4)), s_k the weighted spread
+        (angles wrapped about the circular mean), floored at ``min_bandwidth`` (Eq. 24's noise)."""
+        p, d = particles.shape
+        w = np.exp(log_w)
+        w = w / w.sum()
+        b = ParticleBelief(belief_space, particles, log_w)
+        dev = belief_space.difference(particles, b.estimate()[None, :])
+        s = np.sqrt(w @ (dev * dev))
+        h = s * (4.0 / ((d + 2.0) * p)) ** (1.0 / (d + 4.0))
+        floor = np.where(belief_space.angular_mask, self.min_bandwidth[1], self.min_bandwidth[0])
+        return np.maximum(h, floor)
+
+    def prepare(self, belief: ParticleBelief, rng: np.random.Generator) -> GainSample:
+        """Draw the decision's P particles and M hypotheses by weight; the kernel density."""
+        idx = systematic_resample(belief.log_w, min(self.particles, belief.n), rng)
+        parts = belief.particles[idx]
+        log_w = np.full(len(idx), -np.log(len(idx)))
+        bw = self.bandwidth(belief.space, parts, log_w)
+        log_q = kernel_log_density(parts, log_w, bw, belief.space.angular_mask)
+        h_prior = -float(np.exp(log_w) @ log_q)
+        hyp = belief.particles[systematic_resample(belief.log_w, self.hypotheses, rng)]
+        uniq, counts = np.unique(hyp, axis=0, return_counts=True)  # copies are one outcome
+        return GainSample(
+            belief.space.full_poses(parts), log_w, log_q, h_prior,
+            belief.space.full_poses(uniq), counts, bw,
+        )
+
+    # ------------------------------------------------------------------ outcomes
+    def simulate_outcomes(self, move: GuardedMove, hyp_poses: np.ndarray, counts: np.ndarray | None = None) -> Outcomes:
+        """First hit of the swept probe against every hypothesis pose (U, 6) -> Outcomes.
+
+        One sweep of (U*K, 2, 3) segments and one nearest query of the U_c contact centres.
+        """
+        u = hyp_poses.shape[0]
+        w = move.waypoints
+        k = w.shape[0] - 1
+        local = to_object_frame(w, hyp_poses)  # (U, K+1, 3)
+        segs = np.stack([local[:, :-1], local[:, 1:]], axis=2).reshape(-1, 2, 3)
+        res = self.geometry.sweep(segs, self.radius)
+        hit = res.hit.reshape(u, k)
+        t = res.t_first.reshape(u, k)
+        contact = hit.any(axis=1)
+        j = np.argmax(hit, axis=1)
+        rows = np.arange(u)
+        tj = np.where(contact, t[rows, j], 1.0)
+        j = np.where(contact, j, k - 1)
+        lengths = move.lengths
+        cum = np.concatenate([[0.0], np.cumsum(lengths)])
+        travelled = cum[j] + tj * lengths[j]
+        stop = w[j] + tj[:, None] * (w[j + 1] - w[j])
+        point = np.full((u, 3), np.nan)
+        normal = np.full((u, 3), np.nan)
+        c = np.flatnonzero(contact)
+        if c.size:
+            c_local = local[c, j[c]] + tj[c, None] * (local[c, j[c] + 1] - local[c, j[c]])
+            near = self.geometry.nearest(c_local)
+            offset = c_local - near.point
+            norm = np.linalg.norm(offset, axis=1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                n_local = np.where(norm[:, None] > 1e-9, offset / norm[:, None], near.normal)
+            R = rotation_matrices(hyp_poses[c, 3:6])
+            point[c] = np.einsum("nij,nj->ni", R, near.point) + hyp_poses[c, :3]
+            normal[c] = np.einsum("nij,nj->ni", R, n_local)
+        if counts is None:
+            counts = np.ones(u, dtype=np.int64)
+        return Outcomes(contact, stop, point, normal, travelled, np.asarray(counts))
+
+    # ------------------------------------------------------------------ likelihoods
+    def outcome_log_likelihoods(
+        self, move: GuardedMove, outcomes: Outcomes, poses: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """log P(z_g | x_i) for the distinct outcomes g and particles i.
+
+        poses : (P, 6). Returns (loglik (G, P), counts (G,)): one row per contact outcome, then
+        one row for all "no contact" outcomes together (if any). Equal to
+        ``MeasurementModel.log_likelihood`` for each (outcome, particle) pair.
+        """
+        mm = self.measurement
+        r = self.radius
+        geo = self.geometry
+        w = move.waypoints
+        k = w.shape[0] - 1
+        p = poses.shape[0]
+        local_w = to_object_frame(w, poses)  # (P, K+1, 3)
+        full = geo.sweep(np.stack([local_w[:, :-1], local_w[:, 1:]], axis=2).reshape(-1, 2, 3), r)
+        pen_full = full.penetration.reshape(p, k)
+        hit_full = full.hit.reshape(p, k)
+        log_no_pen = np.log1p(-mm.beta)
+        rows: list[np.ndarray] = []
+        counts: list[np.ndarray] = []
+        c = np.flatnonzero(outcomes.contact)
+        if c.size:
+            # the executed path as Observation.executed_path builds it: waypoints[:m] + stop
+            cum = np.concatenate([[0.0], np.cumsum(move.lengths)])
+            m = np.searchsorted(cum, outcomes.travelled[c], side="right")
+            m = np.clip(m, 1, k)
+            stops = outcomes.stop[c]
+            local_stop = to_object_frame(stops, poses)  # (P, U_c, 3)
+            starts = local_w[:, m - 1]  # (P, U_c, 3)
+            part = geo.sweep(np.stack([starts, local_stop], axis=2).reshape(-1, 2, 3), r)
+            pen_part = part.penetration.reshape(p, c.size)
+            hit_part = part.hit.reshape(p, c.size)
+            # full segments 0 .. m-2 precede the partial one
+            cpen = np.concatenate([np.zeros((p, 1)), np.cumsum(pen_full, axis=1)], axis=1)
+            chit = np.concatenate([np.zeros((p, 1), dtype=np.int64), np.cumsum(hit_full, axis=1)], axis=1)
+            pen = cpen[:, m - 1] + pen_part
+            hit = (chit[:, m - 1] > 0) | hit_part
+            log_free = np.where(hit & (pen > 0), mm.log_alpha(pen), log_no_pen)  # (P, U_c)
+            p_local = to_object_frame(outcomes.point[c], poses)  # (P, U_c, 3)
+            n_local = vectors_to_object_frame(outcomes.normal[c], poses)
+            near = geo.nearest(p_local.reshape(-1, 3))
+            d = near.distance.reshape(p, c.size)
+            dn = np.linalg.norm(n_local.reshape(-1, 3) - near.normal, axis=1).reshape(p, c.size)
+            m2 = (d / mm.sigma_p) ** 2 + (dn / mm.sigma_n) ** 2
+            rows.append((log_free - 0.5 * m2).T)
+            counts.append(outcomes.counts[c])
+        miss = ~outcomes.contact
+        if miss.any():
+            pen = pen_full.sum(axis=1)
+            hit = hit_full.any(axis=1)
+            rows.append(np.where(hit & (pen > 0), mm.log_alpha(pen), log_no_pen)[None, :])
+            counts.append(np.array([outcomes.counts[miss].sum()]))
+        return np.vstack(rows), np.concatenate(counts)
+
+    # ------------------------------------------------------------------ the reward
+    def gain(self, sample: GainSample, move: GuardedMove) -> GainResult:
+        """Eq. 26's expected reward of ``move`` over the sample's hypotheses (nats)."""
+        out = self.simulate_outcomes(move, sample.hyp_poses, sample.hyp_counts)
+        loglik, counts = self.outcome_log_likelihoods(move, out, sample.poses)
+        h = boers_entropy(loglik, sample.log_w, sample.log_q)
+        p = counts / counts.sum()
+        h_post = float(p @ h)
+        return GainResult(
+            gain=sample.h_prior - h_post,
+            h_prior=sample.h_prior,
+            h_post=h_post,
+            p_contact=float(out.counts[out.contact].sum() / out.counts.sum()),
+            outcomes=int(len(counts)),
+        )
+
+
+__all__ = ["InformationGain", "GainSample", "GainResult", "Outcomes", "boers_entropy", "kernel_log_density"]
