@@ -21,9 +21,12 @@ class RunState:
     actions_in_subtask: int = 0
     misses_in_a_row: int = 0
     signals: set[str] = field(default_factory=set)
+    finished: str | None = None  # terminal a nested graph just reached
     cache: dict = field(default_factory=dict)
 
     def mass_within(self, radius: float) -> float:
+        if self.target is None:
+            return 0.0
         key = ("mass_within", radius)
         if key not in self.cache:
             self.cache[key] = self.belief.mass_within(self.target, radius)
@@ -70,7 +73,12 @@ def signal(name: str) -> Predicate:
     return lambda s: name in s.signals
 
 
+def finished(name: str) -> Predicate:
+    return lambda s: s.finished == name
+
+
 EVENTS: dict[str, Callable[..., Predicate]] = {
+    "finished": finished,
     "contact": contact,
     "no_contact": no_contact,
     "misses_in_a_row": misses_in_a_row,

@@ -9,7 +9,9 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any, Callable
 
-from actsense.primitives.actions import FaceTouches
+import numpy as np
+
+from actsense.primitives.actions import FaceTouches, ZigzagSweeps
 from actsense.primitives.inference import MeasurementModel, ParticleFilter
 from actsense.primitives.object_model import DERIVED_MODELS
 from actsense.primitives.information import InformationGain
@@ -32,6 +34,7 @@ class BuildContext:
     inference: Any = None  # the subtask's inference scheme, built before its selector
     target: Any = None  # (3,) object-frame target point
     tolerance: Any = None  # ToleranceSpec: the stop rule (radius, at_least), for progress Pi (Eq. 28)
+    object: Any = None  # the task's object (the mesh itself, whatever model the subtask uses)
 
 
 class Registry:
@@ -70,15 +73,35 @@ def _face_touches(s, ctx: BuildContext):
     )
 
 
+def _zigzag(s, ctx: BuildContext):
+    space, model, probe = ctx.space, ctx.model, ctx.probe
+    lo, hi = [], []
+    for axis in ("x", "y"):
+        if axis in space.dofs:
+            i = space.dofs.index(axis)
+            lo.append(space.low[i])
+            hi.append(space.high[i])
+        else:
+            lo.append(space.fixed[axis])
+            hi.append(space.fixed[axis])
+    radius = model.radius_xy
+    real = ctx.object or model
+    # lines closer than the object's narrowest width (plus the probe) cannot miss it, at any yaw
+    spacing = 0.9 * (real.min_width + 2 * probe.radius) if s.spacing == "auto" else s.spacing
+    height = max(model.height / 2.0, probe.radius + 0.002) if s.height == "auto" else s.height
+    return ZigzagSweeps(probe, ctx.workspace, np.array([lo, hi]), radius, spacing, height, model.height,
+                        axis=s.axis, margin=s.margin, speed=s.speed)
+
+
 def _particle_filter(s, ctx: BuildContext):
-    mm = MeasurementModel(s.sigma_p, s.sigma_n, s.alpha_length, s.alpha_min, s.beta)
+    mm = MeasurementModel(s.sigma_p, s.sigma_n, s.alpha_length, s.alpha_min, s.beta, s.normal_outlier)
     return ParticleFilter(
         ctx.model, ctx.probe.radius, mm, (s.sigma_contact, s.sigma_contact_angle), s.resample_threshold,
-        s.roughening, s.recovery_sigmas, ctx.geometry,
+        s.roughening, s.recovery_sigmas, ctx.geometry, s.min_ess, s.max_stages,
     )
 
 
-ACTION_SPACES = Registry("action_spaces", {"face_touches": _face_touches})
+ACTION_SPACES = Registry("action_spaces", {"face_touches": _face_touches, "zigzag": _zigzag})
 INFERENCE = Registry("inference", {"particle_filter": _particle_filter})
 def _gain(s, ctx: BuildContext) -> InformationGain:
     """The expected gain on the subtask's own particle filter (same measurement model, kernel)."""

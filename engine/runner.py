@@ -1,7 +1,9 @@
 """The run loop: a `transitions` statechart whose states are subtasks and terminal states.
 
-Per action: select -> execute -> update -> events fire arcs (checked in order; '*' is any
-subtask). On an arc into another subtask the belief moves to that subtask's space.
+Per action: select -> execute -> update -> events fire arcs (checked in order, the innermost
+graph's first; '*' is any subtask of its graph). On an arc into another subtask the belief
+moves to that subtask's space; a nested graph that reaches a terminal state fires its parent's
+`finished` arcs, or else ends the parent graph in the terminal of the same name.
 """
 from __future__ import annotations
 
@@ -9,17 +11,26 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from transitions import Machine
+from transitions.extensions import HierarchicalMachine
+from transitions.extensions.nesting import NestedState
 
 from actsense.primitives.belief import ParticleBelief
-from actsense.primitives.errors import ActsenseError, WorkspaceError
+from actsense.primitives.errors import ActsenseError
 from actsense.primitives.transfer import transfer
 from actsense.primitives.transforms import to_world_frame
 
 from .backends.base import ProbeBackend
-from .build import Arc, TaskGraph
+from .build import SEP, Arc, TaskGraph
 from .events import RunState
 from .runlog import RunLog
+
+
+class _DotState(NestedState):
+    separator = SEP
+
+
+class _Statechart(HierarchicalMachine):
+    state_cls = _DotState
 
 
 @dataclass
@@ -28,7 +39,7 @@ class RunResult:
     final_state: str
     estimate: dict
     true_pose: dict | None
-    target_estimate: list
+    target_estimate: list | None
     target_error_m: float | None
     mass_within: float
     actions: int
@@ -36,6 +47,7 @@ class RunResult:
     time: dict
     path: list[str]
     log: str | None
+    policy: str | None = None
     recoveries: int = 0
     reason: str = ""
     second_contact_s: float | None = None
@@ -57,6 +69,8 @@ class TaskRun:
         log: RunLog | None = None,
         true_pose: np.ndarray | None = None,
         on_action=None,
+        policy: str | None = None,
+        signals: list[tuple[float, str]] | None = None,
     ) -> None:
         self.task = task
         self.backend = backend
@@ -65,59 +79,80 @@ class TaskRun:
         self.log = log
         self.true_pose = true_pose
         self.on_action = on_action
-        self.path: list[str] = [task.start]
+        self.policy = policy
+        self.allowed = None if policy is None else set(task.policies[policy])
+        self.scheduled = sorted(signals or [])
+        start = task.leaf_start(task.start)
+        self.path: list[str] = [start]
         self.actions = 0
         self.contacts = 0
         self.recoveries = 0
         self.second_contact_s: float | None = None
         self.reason = ""
         self.probe_position = getattr(backend, "position", None)
-        first = task.subtasks[task.start]
+        first = task.subtasks[start]
         self.belief = ParticleBelief.uniform(first.space, first.particles, rng)
         self.run_state = RunState(self.belief, task.target)
-        self.machine = Machine(
-            model=self,
-            states=list(task.subtasks) + task.terminals,
-            initial=task.start,
-            auto_transitions=False,
-            ignore_invalid_triggers=True,
-            send_event=True,
+        self.machine = _Statechart(
+            model=self, states=task.states, initial=start, auto_transitions=False,
+            ignore_invalid_triggers=True, send_event=True,
         )
-        for i, arc in enumerate(task.arcs):
-            sources = list(task.subtasks) if arc.source == "*" else [arc.source]
-            for src in sources:
-                self.machine.add_transition(
-                    "check_arcs", src, arc.dest, conditions=[self._condition(arc)], after=[self._after(arc, i)]
-                )
+        for arc in task.arcs:
+            self.machine.add_transition("check_arcs", arc.source, arc.dest, conditions=[self._condition(arc)],
+                                        after=[self._after(arc)])
 
     # ------------------------------------------------------------ statechart callbacks
 
-    def _condition(self, arc: Arc):
-        return lambda event: bool(arc.predicate(self.run_state))
+    def _enabled(self, dest: str) -> bool:
+        """A policy restricts the subtasks arcs may enter; terminals are always open."""
+        if self.allowed is None or self.task.is_terminal(dest):
+            return True
+        parts = dest.split(SEP)
+        return any(SEP.join(parts[: i + 1]) in self.allowed for i in range(len(parts)))
 
-    def _after(self, arc: Arc, index: int):
+    def _condition(self, arc: Arc):
+        return lambda event: self._enabled(arc.dest) and bool(arc.predicate(self.run_state))
+
+    def _after(self, arc: Arc):
         def after(event) -> None:
-            src = event.transition.source
-            self._log({"type": "arc", "index": index, "from": src, "to": arc.dest, "event": arc.describe(),
-                       "t": self.clock.now()})
-            self.path.append(arc.dest)
-            if arc.dest in self.task.subtasks:
-                self._enter(src, arc.dest)
+            src = self._leaf
+            self._log({"type": "arc", "from": src, "to": self.state, "arc": f"{arc.source} -> {arc.dest}",
+                       "scope": arc.scope, "index": arc.index, "event": arc.describe(), "t": self.clock.now()})
+            self.path.append(self.state)
+            if self.state in self.task.subtasks:
+                self._enter(src, self.state, arc.transfer)
 
         return after
 
-    def _enter(self, src: str, dest: str) -> None:
-        """Move the belief into the destination subtask's space (lift / project)."""
+    def _enter(self, src: str, dest: str, mode: str) -> None:
+        """Move the belief into the destination subtask's space (lift / project / reset)."""
         old, new = self.task.subtasks[src], self.task.subtasks[dest]
         with self.clock.computing():
-            if new.space is not old.space or new.particles != self.belief.n:
-                self.belief = transfer(self.belief, new.space, new.particles, self.rng)
-            hist = list(getattr(old.inference, "history", []))
+            if mode == "reset" or new.space is not old.space or new.particles != self.belief.n:
+                self.belief = transfer(self.belief, new.space, new.particles, self.rng, mode)
+            hist = [] if mode == "reset" else list(getattr(old.inference, "history", []))
             new.inference.reset()
             if hasattr(new.inference, "history"):
                 new.inference.history = hist
             new.selector.reset()
         self.run_state = RunState(self.belief, self.task.target, now=self.clock.now())
+
+    def _fire(self) -> None:
+        """Check arcs; then settle nested graphs that reached a terminal state."""
+        self._leaf = self.state
+        self.check_arcs()
+        while SEP in self.state and self.task.is_terminal(self.state):
+            graph, terminal = self.state.rsplit(SEP, 1)
+            self.run_state.finished = terminal
+            self._leaf = self.state
+            self.check_arcs()
+            self.run_state.finished = None
+            if self.state == self._leaf:  # no `finished` arc: the parent graph ends the same way
+                outer = graph.rsplit(SEP, 1)[0] + SEP + terminal if SEP in graph else terminal
+                self._log({"type": "arc", "from": self.state, "to": outer, "event": f"finished={terminal}",
+                           "t": self.clock.now()})
+                self.machine.set_state(outer)
+                self.path.append(outer)
 
     # ------------------------------------------------------------ the loop
 
@@ -129,6 +164,13 @@ class TaskRun:
     def done(self) -> bool:
         return self.state in self.task.terminals
 
+    def _signals(self) -> set[str]:
+        raised = set(self.backend.signals())
+        now = self.clock.now()
+        while self.scheduled and self.scheduled[0][0] <= now:
+            raised.add(self.scheduled.pop(0)[1])
+        return raised
+
     def step(self) -> None:
         """One action: select, execute, update, fire arcs."""
         sub = self.task.subtasks[self.state]
@@ -138,14 +180,13 @@ class TaskRun:
             sel = sub.selector.select(self.belief, sub.actions, self.clock, self.rng)
         select_s = time.perf_counter() - t0
         if sel.action is None:
-            self.reason = f"subtask {sub.name}: the action space offers no move inside the workspace"
-            self.to_failed_state()
+            self.fail(f"subtask {sub.name}: the action space offers no move inside the workspace")
             return
         move = sel.action
         self.task.workspace.check(move)  # never send the robot outside the workspace
         obs = self.backend.execute(move)
         self.clock.advance(obs.exec_time)
-        self.probe_position = move.waypoints[0].copy()
+        self.probe_position = move.rest_position(obs.travelled if obs.contact else None)
         t1 = time.perf_counter()
         with self.clock.computing():
             self.belief, diag = sub.inference.update(self.belief, move, obs, self.rng)
@@ -164,10 +205,9 @@ class TaskRun:
             now=self.clock.now(),
             actions_in_subtask=rs.actions_in_subtask + 1,
             misses_in_a_row=0 if obs.contact else rs.misses_in_a_row + 1,
-            signals=self.backend.signals(),
+            signals=self._signals(),
         )
         tol = self.task.spec.tolerance
-        mass = self.run_state.mass_within(tol.radius)
         record = {
             "type": "action",
             "i": self.actions,
@@ -176,7 +216,7 @@ class TaskRun:
             "observation": obs.to_dict(),
             "belief": {
                 "estimate": self.belief.space.as_dict(self.belief.estimate()),
-                "mass_within": mass,
+                "mass_within": self.run_state.mass_within(tol.radius),
                 "entropy": self.run_state.entropy(),
                 "ess": diag.get("ess_before_resample", self.belief.ess()),
                 "resampled": diag.get("resampled", False),
@@ -188,24 +228,24 @@ class TaskRun:
         self._log(record)
         if self.on_action is not None:
             self.on_action(self, record)
-        self.check_arcs()
+        self._fire()
         if not self.done:
             lim = self.task.spec.limits
             if self.actions >= lim.max_actions:
-                self.reason = f"action budget of {lim.max_actions} used up"
-                self.to_failed_state()
+                self.fail(f"action budget of {lim.max_actions} used up")
             elif self.clock.now() >= lim.max_time:
-                self.reason = f"time budget of {lim.max_time} s used up"
-                self.to_failed_state()
+                self.fail(f"time budget of {lim.max_time} s used up")
 
-    def to_failed_state(self) -> None:
+    def fail(self, reason: str) -> None:
+        self.reason = reason
+        src = self.state
         self.machine.set_state("failed")
         self.path.append("failed")
-        self._log({"type": "arc", "from": self.path[-2], "to": "failed", "event": self.reason, "t": self.clock.now()})
+        self._log({"type": "arc", "from": src, "to": "failed", "event": reason, "t": self.clock.now()})
 
     def run(self) -> RunResult:
-        self._log({"type": "start", "task": self.task.name, "file": str(self.task.file), "start": self.task.start,
-                   "true_pose": None if self.true_pose is None else self.true_pose.tolist()})
+        self._log({"type": "start", "task": self.task.name, "file": str(self.task.file), "start": self.path[0],
+                   "policy": self.policy, "true_pose": None if self.true_pose is None else self.true_pose.tolist()})
         try:
             while not self.done:
                 self.step()
@@ -217,26 +257,29 @@ class TaskRun:
 
     def result(self) -> RunResult:
         tol = self.task.spec.tolerance
-        target_est = self.belief.target_estimate(self.task.target)
+        target = self.task.target
+        target_est = None if target is None else self.belief.target_estimate(target)
         err = None
         true = None
         if self.true_pose is not None:
-            true_target = to_world_frame(self.task.target[None], self.true_pose[None])[0, 0]
-            err = float(np.linalg.norm(target_est - true_target))
             true = dict(zip(("x", "y", "z", "roll", "pitch", "yaw"), map(float, self.true_pose)))
+            if target is not None:
+                true_target = to_world_frame(target[None], self.true_pose[None])[0, 0]
+                err = float(np.linalg.norm(target_est - true_target))
         return RunResult(
             localized=self.state == "localized",
             final_state=self.state,
             estimate=self.belief.space.as_dict(self.belief.estimate()),
             true_pose=true,
-            target_estimate=[float(v) for v in target_est],
+            target_estimate=None if target_est is None else [float(v) for v in target_est],
             target_error_m=err,
-            mass_within=self.belief.mass_within(self.task.target, tol.radius),
+            mass_within=0.0 if target is None else self.belief.mass_within(target, tol.radius),
             actions=self.actions,
             contacts=self.contacts,
             time={"total_s": self.clock.now(), "execution_s": self.clock.execution_s, "compute_s": self.clock.compute_s},
             path=self.path,
             log=None if self.log is None else str(self.log.path),
+            policy=self.policy,
             recoveries=self.recoveries,
             reason=self.reason,
             second_contact_s=self.second_contact_s,
@@ -244,4 +287,4 @@ class TaskRun:
         )
 
 
-__all__ = ["TaskRun", "RunResult", "ActsenseError", "WorkspaceError"]
+__all__ = ["TaskRun", "RunResult", "ActsenseError"]

@@ -15,17 +15,44 @@ from .runner import TaskRun
 
 
 def seeded_streams(seed: int) -> dict[str, np.random.Generator]:
-    """Independent generators for the engine, the simulated sensor and the ground truth."""
-    engine, sensor, truth = np.random.SeedSequence(seed).spawn(3)
+    """Independent generators for the engine, the simulated sensor, the ground truth and the
+    policy draw."""
+    engine, sensor, truth, policy = np.random.SeedSequence(seed).spawn(4)
     return {"engine": np.random.default_rng(engine), "sensor": np.random.default_rng(sensor),
-            "truth": np.random.default_rng(truth)}
+            "truth": np.random.default_rng(truth), "policy": np.random.default_rng(policy)}
+
+
+def choose_policy(task: TaskGraph, name: str | None, rng: np.random.Generator) -> str | None:
+    """The named policy, else the graph's default: a name, 'random' (by the seed) or the first."""
+    if not task.policies:
+        if name is not None:
+            raise ActsenseError(f"--policy {name}: the task graph declares no policies")
+        return None
+    if name is not None:
+        if name not in task.policies:
+            raise ActsenseError(f"--policy {name}: unknown policy; known: {', '.join(task.policies)}")
+        return name
+    default = task.spec.default_policy
+    if default == "random":
+        return list(task.policies)[int(rng.integers(len(task.policies)))]
+    return default or next(iter(task.policies))
 
 
 def true_pose_for(task: TaskGraph, given: dict | None, rng: np.random.Generator) -> np.ndarray:
-    """The ground truth: given DOFs, the rest drawn uniformly from the start space by the seed."""
-    space = task.subtasks[task.start].space
-    pose = space.full_poses(space.sample_uniform(1, rng))[0]
+    """The ground truth: given DOFs as given; every other DOF drawn uniformly over the range of
+    the start subtask's space, or else of the first subtask's space that has it; else fixed."""
     names = ("x", "y", "z", "roll", "pitch", "yaw")
+    start = task.subtasks[task.leaf_start(task.start)].space
+    spaces = [start] + [s.space for s in task.subtasks.values()]
+    pose = start.full_poses(start.sample_uniform(1, rng))[0]
+    for i, dof in enumerate(names):
+        if dof in start.dofs:
+            continue
+        for sp in spaces[1:]:
+            if dof in sp.dofs:
+                j = sp.dofs.index(dof)
+                pose[i] = rng.uniform(sp.low[j], sp.high[j])
+                break
     for k, v in (given or {}).items():
         if k not in names:
             raise ActsenseError(f"--true-pose: unknown DOF '{k}' (DOFs: {', '.join(names)})")
@@ -41,6 +68,8 @@ def make_sim_run(
     log_path: str | Path | None = None,
     compute_slowdown: float = 1.0,
     on_action=None,
+    policy: str | None = None,
+    signals: list[tuple[float, str]] | None = None,
 ) -> TaskRun:
     """A TaskRun against the simulator, fully determined by ``seed`` (and the given pose)."""
     spec = task.spec.backend
@@ -59,4 +88,6 @@ def make_sim_run(
     )
     log = RunLog(log_path) if log_path is not None else None
     clock = SimClock(compute_slowdown)
-    return TaskRun(task, backend, clock, streams["engine"], log=log, true_pose=pose, on_action=on_action)
+    chosen = choose_policy(task, policy, streams["policy"])
+    return TaskRun(task, backend, clock, streams["engine"], log=log, true_pose=pose, on_action=on_action,
+                   policy=chosen, signals=signals)

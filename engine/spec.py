@@ -77,8 +77,8 @@ def choice(*members: type[Choice], what: str):
 
 class ObjectSpec(Spec):
     mesh: str = Field(description="Mesh file (STL/OBJ/PLY), relative to this YAML file; metres, object frame")
-    target: tuple[float, float, float] = Field(
-        (0.0, 0.0, 0.0), description="Target point in the object frame (m): the stop rule's point"
+    target: tuple[float, float, float] | None = Field(
+        None, description="Target point in the object frame (m): the point the stop rule and mass_within events measure"
     )
 
 
@@ -180,7 +180,25 @@ class FaceTouchesChoice(Choice):
     face_touches: FaceTouchesSpec = FaceTouchesSpec()
 
 
-ActionChoice = choice(FaceTouchesChoice, what="action space")
+class ZigzagSpec(Spec):
+    """Section 7.2's S1: parallel sweeps across the table, back and forth (zig-zag)."""
+
+    spacing: Positive | Literal["auto"] = Field(
+        "auto", description="Distance between sweep lines (m); auto: 0.9 x (the object's narrowest width + probe diameter)"
+    )
+    height: Positive | Literal["auto"] = Field(
+        "auto", description="Probe-centre height above the table (m); auto: half the object's height"
+    )
+    axis: Literal["x", "y"] = Field("x", description="Sweep lines run along this axis")
+    margin: NonNegative = Field(0.02, description="Start and end this far beyond where the object can be (m)")
+    speed: Positive | None = Field(None, description="Sweep speed (m/s); default the probe's touch speed")
+
+
+class ZigzagChoice(Choice):
+    zigzag: ZigzagSpec = ZigzagSpec()
+
+
+ActionChoice = choice(FaceTouchesChoice, ZigzagChoice, what="action space")
 
 
 class ParticleFilterSpec(Spec):
@@ -189,11 +207,18 @@ class ParticleFilterSpec(Spec):
     alpha_length: Positive = Field(0.005, description="lambda of alpha(l) = exp(-l / lambda) (m), Eq. 6")
     alpha_min: Annotated[float, Field(gt=0, lt=1)] = Field(1e-3, description="Floor of alpha(l)")
     beta: Annotated[float, Field(gt=0, lt=1)] = Field(1e-3, description="False-contact rate, Eq. 6")
+    normal_outlier: Annotated[float, Field(ge=0, lt=1)] = Field(
+        0.01, description="Flat outlier weight in the normal likelihood (edge and vertex contacts); 0 = Eq. 13"
+    )
     sigma_contact: NonNegative = Field(0.001, description="Transition noise on contact, linear DOFs (m), Eq. 24")
     sigma_contact_angle: NonNegative = Field(0.005, description="Transition noise on contact, angles (rad), Eq. 24")
     resample_threshold: Annotated[float, Field(gt=0, le=1)] = Field(0.5, description="Resample when ESS < this * N")
     roughening: NonNegative = Field(0.2, description="Gordon roughening constant K after resampling")
     recovery_sigmas: Positive = Field(5.0, description="Recover when every particle misses a touch by this many sigmas")
+    min_ess: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.05, description="Temper the update (progressive correction) when it would leave fewer than this * N effective particles"
+    )
+    max_stages: Annotated[int, Field(ge=1, le=50)] = Field(8, description="At most this many tempered stages per update")
 
 
 class ParticleFilterChoice(Choice):
@@ -269,6 +294,32 @@ class SubtaskSpec(Spec):
     geometry: Literal["exact", "grid"] = Field("exact", description="Geometry kernel of the filter")
 
 
+class GraphSpec(Spec):
+    """A task graph nested in a subtask: inline, or the graph part of another task file."""
+
+    file: str | None = Field(None, description="A task file whose spaces, subtasks, arcs and start make this graph")
+    spaces: dict[str, SpaceSpec] = Field(default_factory=dict, description="Spaces of the inner graph (add to the outer ones)")
+    subtasks: dict[str, "AnySubtask"] = Field(default_factory=dict)
+    arcs: list["ArcSpec"] | None = None
+    start: str | None = None
+
+
+class NestedSubtaskSpec(Spec):
+    graph: GraphSpec
+
+
+def _subtask_tag(value: Any) -> str:
+    if isinstance(value, dict):
+        return "graph" if "graph" in value else "subtask"
+    return "graph" if isinstance(value, NestedSubtaskSpec) else "subtask"
+
+
+AnySubtask = Annotated[
+    Union[Annotated[SubtaskSpec, Tag("subtask")], Annotated[NestedSubtaskSpec, Tag("graph")]],
+    Discriminator(_subtask_tag),
+]
+
+
 # ---------------------------------------------------------------- events and arcs
 
 
@@ -296,6 +347,10 @@ class SignalChoice(Choice):
     signal: str
 
 
+class FinishedChoice(Choice):
+    finished: str = Field(description="A nested graph in this subtask reached this terminal state")
+
+
 class ContactChoice(Choice):
     contact: Empty = Empty()
 
@@ -313,6 +368,7 @@ EventChoice = choice(
     ActionsOverChoice,
     TimeOverChoice,
     SignalChoice,
+    FinishedChoice,
     what="event",
 )
 
@@ -321,18 +377,24 @@ class ArcSpec(Spec):
     from_: str = Field(alias="from", description="Source subtask, or '*' for any subtask")
     to: str = Field(description="Target subtask or terminal state")
     when: EventChoice
+    transfer: Literal["auto", "lift", "project", "reset"] = Field(
+        "auto", description="How the belief moves to the target's space: keep shared DOFs and draw new ones "
+        "(auto), lift, project, or start afresh (reset)"
+    )
 
 
 # ---------------------------------------------------------------- backends
 
 
 class PoseSpec(Spec):
-    x: float = 0.0
-    y: float = 0.0
+    """A pose; DOFs left out are drawn from the prior by the seed."""
+
+    x: float | None = None
+    y: float | None = None
     z: float | None = None
-    roll: float = 0.0
-    pitch: float = 0.0
-    yaw: float = 0.0
+    roll: float | None = None
+    pitch: float | None = None
+    yaw: float | None = None
 
 
 class SimBackendSpec(Spec):
@@ -369,13 +431,25 @@ class TaskGraphSpec(Spec):
     tolerance: ToleranceSpec = Field(ToleranceSpec(), description="The stop rule and progress metric (Eq. 28)")
     limits: LimitsSpec = LimitsSpec()
     spaces: dict[str, SpaceSpec]
-    subtasks: dict[str, SubtaskSpec]
+    subtasks: dict[str, AnySubtask]
     arcs: list[ArcSpec] | None = Field(
         None, description="Checked in order after every action; default: localized on the tolerance"
     )
     start: str | None = Field(None, description="First subtask (default: the only one)")
     terminals: list[str] = Field(default_factory=list, description="User terminal states besides localized, failed")
+    policies: dict[str, list[str]] = Field(
+        default_factory=dict, description="Named paths through the graph: the subtasks each policy may visit"
+    )
+    default_policy: str | None = Field(
+        None, description="The policy used when none is named: a policy name, or 'random' (drawn by the seed); "
+        "default the first one"
+    )
     backend: BackendChoice = Field(SimChoice(), description="Default backend settings")
 
 
 TERMINALS = ("localized", "failed")
+
+
+GraphSpec.model_rebuild()
+NestedSubtaskSpec.model_rebuild()
+TaskGraphSpec.model_rebuild()

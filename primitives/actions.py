@@ -75,12 +75,30 @@ class GuardedMove:
 
     waypoints : (K, 3) metres, world; speeds : (K-1,) m/s per segment
     label     : for logs; aim : free-form description (face, point) for logs
+    retract   : "reverse" (back along the path to the first waypoint) or "up" (straight up to the
+                first waypoint's height, for sweeps)
     """
 
     waypoints: np.ndarray
     speeds: np.ndarray
     label: str = "move"
     aim: dict = field(default_factory=dict)
+    retract: str = "reverse"
+
+    def point_at(self, travelled: float) -> np.ndarray:
+        """(3,) the probe centre after ``travelled`` m along the path."""
+        cum = np.concatenate([[0.0], np.cumsum(self.lengths)])
+        k = int(np.clip(np.searchsorted(cum, travelled, side="right") - 1, 0, len(self.lengths) - 1))
+        seg = self.lengths[k]
+        t = 0.0 if seg <= 0 else np.clip((travelled - cum[k]) / seg, 0.0, 1.0)
+        return self.waypoints[k] + t * (self.waypoints[k + 1] - self.waypoints[k])
+
+    def rest_position(self, travelled: float | None = None) -> np.ndarray:
+        """(3,) where the probe waits after the move (and its retract)."""
+        if self.retract == "up":
+            stop = self.waypoints[-1] if travelled is None else self.point_at(travelled)
+            return np.array([stop[0], stop[1], self.waypoints[0][2]])
+        return self.waypoints[0].copy()
 
     @property
     def segments(self) -> np.ndarray:
@@ -100,8 +118,12 @@ class GuardedMove:
             cum = np.concatenate([[0.0], np.cumsum(lengths)])
             lengths = np.clip(travelled - cum[:-1], 0.0, lengths)
         moving = float(np.sum(lengths / self.speeds))
-        retract = float(np.sum(lengths)) / probe.transit_speed
-        return moving + retract + probe.overhead
+        if self.retract == "up":
+            stop = self.waypoints[-1] if travelled is None else self.point_at(travelled)
+            back = abs(float(self.waypoints[0][2] - stop[2]))
+        else:
+            back = float(np.sum(lengths))
+        return moving + back / probe.transit_speed + probe.overhead
 
     def to_dict(self) -> dict:
         return {"label": self.label, "waypoints": np.round(self.waypoints, 6).tolist(), "aim": self.aim}
@@ -271,3 +293,59 @@ class FaceTouches(ActionSpace):
                 )
             )
         return out
+
+
+class ZigzagSweeps(ActionSpace):
+    """Section 7.2's S1 action space: parallel guarded sweeps across the region where the object
+    can be, back and forth, at a fixed height above the table (retract straight up).
+
+    region   : (2, 2) [[x_lo, y_lo], [x_hi, y_hi]] where the object's origin can be (world, m)
+    radius   : the object's radius about its z axis (m): lines start and end this far beyond
+    spacing  : distance between lines (m); height : probe-centre height above the table (m)
+    """
+
+    def __init__(
+        self, probe: Probe, workspace: Workspace, region: np.ndarray, radius: float, spacing: float,
+        height: float, model_height: float, axis: str = "x", margin: float = 0.02, speed: float | None = None,
+    ) -> None:
+        super().__init__(probe, workspace)
+        self.speed = speed or probe.touch_speed
+        z = workspace.table_z + height
+        z_safe = self.safe_height(model_height)
+        a = 0 if axis == "x" else 1  # sweep along axis a, step along axis b
+        b = 1 - a
+        lo, hi = np.asarray(region, dtype=float)
+        reach = radius + probe.radius + margin
+        start_a, end_a = lo[a] - reach, hi[a] + reach
+        n_lines = max(int(np.ceil((hi[b] - lo[b]) / spacing)), 1)
+        offsets = lo[b] + (np.arange(n_lines) + 0.5) * (hi[b] - lo[b]) / n_lines
+        self.lines: list[GuardedMove] = []
+        self.clipped = False
+        for i, off in enumerate(offsets):
+            p0, p1 = np.zeros(3), np.zeros(3)
+            p0[a], p1[a] = (start_a, end_a) if i % 2 == 0 else (end_a, start_a)
+            p0[b] = p1[b] = off
+            p0[2] = p1[2] = z
+            above = np.array([p0[0], p0[1], z_safe])
+            if not workspace.contains(np.vstack([above, p0]))[:].all():
+                clipped = np.clip(np.vstack([above, p0]), workspace.low, workspace.high)
+                above, p0 = clipped
+                self.clipped = True
+            end = workspace.clip_segment_end(p0, p1)
+            if end is None or np.linalg.norm(end - p0) < 1e-6:
+                continue
+            self.clipped |= bool(np.linalg.norm(end - p1) > 1e-9)
+            self.lines.append(GuardedMove(
+                np.vstack([above, p0, end]), np.array([probe.transit_speed, self.speed]),
+                label=f"sweep {i}", aim={"line": i, "offset": float(off)}, retract="up",
+            ))
+
+    def candidates(self, belief: ParticleBelief, rng: np.random.Generator, n: int) -> list[GuardedMove]:
+        """The sweep lines in zig-zag order (the belief does not change them)."""
+        return self.lines[:n]
+
+    def sample(self, belief: ParticleBelief, rng: np.random.Generator) -> GuardedMove | None:
+        return self.lines[int(rng.integers(len(self.lines)))] if self.lines else None
+
+    def open_loop(self, belief: ParticleBelief, rng: np.random.Generator) -> GuardedMove | None:
+        return self.lines[0] if self.lines else None

@@ -26,6 +26,11 @@ class MeasurementModel:
                    probability of no contact after a penetration of l m (Eq. 6's alpha)
     alpha_min    : floor of alpha(l), the chance of sweeping straight through unnoticed
     beta         : false-contact rate (Eq. 6; the paper takes beta ~ 0)
+    normal_outlier : weight of a flat outlier component in the normal likelihood,
+                   P(z_n | n*) = (1 - e) N(||z_n - n*||; sigma_n) + e (unnormalised). Vertex and
+                   edge contacts give normals that match no face (the paper's Fig. 5b and the
+                   outliers of its Section 7.1); the outlier term bounds what one such touch
+                   can cost the true pose (about -log e nats). 0 gives Eq. 13 exactly.
     """
 
     sigma_p: float = 0.005
@@ -33,6 +38,14 @@ class MeasurementModel:
     alpha_length: float = 0.005
     alpha_min: float = 1e-3
     beta: float = 1e-3
+    normal_outlier: float = 0.01
+
+    def log_normal_term(self, dn: np.ndarray) -> np.ndarray:
+        """log P(z_n | n*) for (N,) ||z_n - n*|| (Eq. 13 with the outlier component)."""
+        q = -0.5 * (dn / self.sigma_n) ** 2
+        if self.normal_outlier <= 0:
+            return q
+        return np.logaddexp(np.log1p(-self.normal_outlier) + q, np.log(self.normal_outlier))
 
     def log_alpha(self, penetration: np.ndarray) -> np.ndarray:
         """log alpha(l) for (N,) penetration lengths l >= 0 (l = 0 gives log 1 = 0)."""
@@ -80,8 +93,9 @@ class MeasurementModel:
         if not obs.contact:
             return log_free, None
         d, dn = self.touch_residuals(model, kind, np.asarray(obs.point), np.asarray(obs.normal), poses)
-        m2 = (d / self.sigma_p) ** 2 + (dn / self.sigma_n) ** 2
-        return log_free - 0.5 * m2, m2
+        log_n = self.log_normal_term(dn)
+        m2 = (d / self.sigma_p) ** 2 - 2.0 * log_n  # squared Mahalanobis (normal part bounded)
+        return log_free - 0.5 * (d / self.sigma_p) ** 2 + log_n, m2
 
 
 class InferenceScheme(ABC):
@@ -98,6 +112,25 @@ class InferenceScheme(ABC):
 
     def reset(self) -> None:
         """Forget any stored history (a new belief starts)."""
+
+
+def _ess(log_w: np.ndarray) -> float:
+    w = np.exp(normalize_log_weights(log_w))
+    return float(1.0 / np.sum(w * w))
+
+
+def _tempering_exponent(log_w: np.ndarray, loglik: np.ndarray, target_ess: float) -> float:
+    """The largest b in (0, 1] with ESS(log_w + b * loglik) >= target_ess (bisection; ESS falls with b)."""
+    if _ess(log_w + loglik) >= target_ess:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if _ess(log_w + mid * loglik) >= target_ess:
+            lo = mid
+        else:
+            hi = mid
+    return max(lo, 1e-6)
 
 
 def systematic_resample(log_w: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -119,6 +152,12 @@ class ParticleFilter(InferenceScheme):
     recovery_sigmas     : a contact every particle misses by more than this many sigmas
                           (or a miss every particle would have hit) triggers recovery
     geometry            : "exact" or "grid" kernel
+    min_ess             : progressive correction (Oudjane & Musso) when one measurement would
+                          leave fewer than min_ess * N effective particles: the likelihood is
+                          applied in tempered stages L^b1 ... L^bk (sum b = 1), resampling and
+                          roughening between stages, so a sharp touch cannot collapse a wide
+                          belief onto a handful of particles
+    max_stages          : at most this many tempered stages per update
     """
 
     model: ObjectModel
@@ -129,6 +168,8 @@ class ParticleFilter(InferenceScheme):
     roughening: float = 0.2
     recovery_sigmas: float = 5.0
     geometry: str = "exact"
+    min_ess: float = 0.05
+    max_stages: int = 8
     history: list = field(default_factory=list)
 
     def reset(self) -> None:
@@ -192,6 +233,17 @@ class ParticleFilter(InferenceScheme):
             post = ParticleBelief(belief.space, prior.particles, prior.log_w + loglik)
         else:
             post = ParticleBelief(belief.space, prior.particles, prior.log_w + loglik)
+        stages = 0
+        while post.ess() < self.min_ess * post.n and stages < self.max_stages and not diag["recovered"]:
+            beta = _tempering_exponent(prior.log_w, loglik, self.min_ess * post.n * 2.0)
+            if beta >= 1.0:
+                break
+            prior = self.resample(ParticleBelief(belief.space, prior.particles, prior.log_w + beta * loglik), rng)
+            remaining, _ = self.log_likelihood(prior, move, obs)
+            loglik = (1.0 - beta) * remaining
+            post = ParticleBelief(belief.space, prior.particles, prior.log_w + loglik)
+            stages += 1
+        diag["tempering_stages"] = stages
         diag["ess_before_resample"] = post.ess()
         if post.ess() < self.resample_threshold * post.n:
             post = self.resample(post, rng)

@@ -98,6 +98,15 @@ class ObjectModel:
         return float(np.max(np.linalg.norm(self.mesh.vertices[:, :2], axis=1)))
 
     @cached_property
+    def min_width(self) -> float:
+        """Smallest width of the object's footprint over all yaw angles (m): a line on the table
+        closer than this to any other line cannot pass the object by."""
+        xy = self.mesh.convex_hull.vertices[:, :2]
+        theta = np.linspace(0.0, np.pi, 721)
+        proj = xy @ np.stack([np.cos(theta), np.sin(theta)])  # (V, 721)
+        return float(np.min(proj.max(axis=0) - proj.min(axis=0)))
+
+    @cached_property
     def bounding_radius(self) -> float:
         """Radius of a sphere about the object origin that holds the whole mesh."""
         return float(np.max(np.linalg.norm(self.mesh.vertices, axis=1)))

@@ -70,7 +70,7 @@ def test_no_contact_likelihood_matches_dense_reference(solid_rectangle, rng):
 
 
 def test_contact_likelihood_matches_looped_reference(v_block, rng):
-    mm = MeasurementModel(sigma_p=0.005, sigma_n=0.1)
+    mm = MeasurementModel(sigma_p=0.005, sigma_n=0.1, normal_outlier=0.0)  # Eq. 13 exactly
     poses = _poses(rng, 200)
     # a touch on the +x side that stopped at x = 0.59
     path = np.array([[0.65, 0.0, 0.3], [0.65, 0.0, 0.03], [0.55, 0.0, 0.03]])
@@ -111,3 +111,12 @@ def test_residuals_exact_for_particles_on_the_truth(v_block):
     d, dn = mm.touch_residuals(v_block, "exact", p_world, n_world, pose)
     assert d[0] == pytest.approx(0.0, abs=1e-7)
     assert dn[0] == pytest.approx(0.0, abs=1e-7)
+
+
+def test_normal_outlier_term_bounds_the_cost_of_a_bad_normal():
+    mm = MeasurementModel(sigma_n=0.1, normal_outlier=0.01)
+    dn = np.array([0.0, 0.1, 2.0])
+    got = mm.log_normal_term(dn)
+    expected = np.log(0.99 * np.exp(-0.5 * (dn / 0.1) ** 2) + 0.01)
+    np.testing.assert_allclose(got, expected)
+    assert got[-1] > np.log(0.01) - 1e-9  # a flipped normal costs at most -log(0.01) nats

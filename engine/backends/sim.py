@@ -96,10 +96,10 @@ class SimBackend(ProbeBackend):
                 z_n = n + self.rng.normal(scale=self.normal_noise, size=3)
                 z_n /= np.linalg.norm(z_n)
                 exec_time = transit + move.duration(self.probe, travelled)
-                self.position = move.waypoints[0].copy()
+                self.position = move.rest_position(travelled)
                 return Observation(True, c, z_p, z_n, travelled, exec_time)
             travelled += length
-        self.position = move.waypoints[0].copy()
+        self.position = move.rest_position()
         return Observation(False, move.waypoints[-1].copy(), None, None, travelled, transit + move.duration(self.probe))
 
     def home(self) -> float:
