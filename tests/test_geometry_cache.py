@@ -124,7 +124,7 @@ def test_exact_bound_grid_from_disk(tmp_path, monkeypatch):
 
     monkeypatch.setattr(cache, "ExactGeometry", spy)
     e2, source, _ = cache.load_or_build(mesh, "exact", cache_dir=tmp_path)
-    assert source == "disk" and calls and calls[0].get("bound_arrays") is not None
+    assert source == "disk" and calls and calls[0].get("arrays") is not None
     np.testing.assert_array_equal(e1.bound_grid.sdf, e2.bound_grid.sdf)
     seg = np.random.default_rng(1).uniform(-0.1, 0.2, (200, 2, 3))
     np.testing.assert_array_equal(e1.sweep(seg, 0.01).t_first, e2.sweep(seg, 0.01).t_first)

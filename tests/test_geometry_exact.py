@@ -163,9 +163,10 @@ def test_sweep_into_v_groove_analytic():
     # wall from (y, z) = (0, 0.025) to (0.03, 0.05); centre on y = 0 at distance r from it
     z_contact = 0.025 + r * math.hypot(0.03, 0.025) / 0.03
     assert res.hit.all()
-    np.testing.assert_allclose(res.t_first, (0.1 - z_contact) / 0.1, atol=1e-6)
+    # contact is declared within HIT_TOL (1e-6 m) of the exact distance: ~2e-6 m along z here
+    np.testing.assert_allclose(res.t_first, (0.1 - z_contact) / 0.1, atol=3e-5)
     # the sphere never gets out below: the segment ends inside the block
-    np.testing.assert_allclose(res.penetration, z_contact, atol=1e-6)
+    np.testing.assert_allclose(res.penetration, z_contact, atol=3e-6)
 
 
 def test_sweep_starting_inside_or_touching():
@@ -209,7 +210,7 @@ def test_grazing_segments_settled_exactly():
     np.testing.assert_array_equal(res.hit, [True, False, False])
     # first contact: the sphere reaches the top face's edge x = -0.075 minus the horizontal reach
     reach = math.sqrt(r**2 - (r - 2e-4) ** 2)
-    np.testing.assert_allclose(res.t_first[0], (0.2 - 0.075 - reach) / 0.4, atol=1e-5)
+    np.testing.assert_allclose(res.t_first[0], (0.2 - 0.075 - reach) / 0.4, atol=5e-5)
     assert res.penetration[0] == pytest.approx(0.15 + 2 * reach, abs=1e-4)
 
 

@@ -12,6 +12,8 @@ Per mesh and query count N:
   radius 5 mm; baseline python-fcl capsule-vs-mesh collision in a Python loop (hit/miss only),
   vs ``ExactGeometry.sweep`` and ``GridGeometry.sweep`` (first hit and penetration).
   Baselines are capped to ``baseline_cap`` queries and extrapolated linearly (said in the notes).
+- sweep (pf): the same, on ``pf_segments``: one touch or table sweep seen from N random object
+  poses, as the particle filter calls it (most rows pass beside the object and are culled).
 - build: first-time build of each structure (no cache), then the load from the disk cache
   (grid) / rebuild (exact, the AABB cannot be stored) as a second process would see it, peak
   traced memory (tracemalloc: numpy arrays; libigl's C++ tree is not traced) and the process's
@@ -50,6 +52,30 @@ def _segments(bounds: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarra
     return np.stack([a, a + u * length[:, None]], axis=1)
 
 
+def pf_segments(bounds: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Particle-filter-like sweeps: one world motion seen from n random object poses.
+
+    Half the rows: a vertical touch from 0.1 m above the top down to 0.05 m below it, over the
+    box centre; half: a 0.3 m horizontal sweep 2 cm above the bottom (a table sweep). Each row is
+    mapped into the object frame of a pose with x, y uniform within +-1 box extent and yaw
+    uniform, as the filter does for each particle. Most rows pass beside the object.
+    """
+    lo, hi = bounds
+    c, ext = (lo + hi) / 2, hi - lo
+    half = n // 2
+    vert = np.array([[c[0], c[1], hi[2] + 0.1], [c[0], c[1], hi[2] - 0.05]])
+    horiz = np.array([[c[0] - 0.15, c[1], lo[2] + 0.02], [c[0] + 0.15, c[1], lo[2] + 0.02]])
+    seg = np.concatenate([np.repeat(vert[None], half, 0), np.repeat(horiz[None], n - half, 0)])
+    shift = np.zeros((n, 3))
+    shift[:, :2] = (rng.random((n, 2)) - 0.5) * 2 * ext[:2]
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    cs, sn = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    q = seg - c - shift[:, None, :]
+    x = cs * q[..., 0] + sn * q[..., 1]
+    y = -sn * q[..., 0] + cs * q[..., 1]
+    return np.stack([x, y, q[..., 2]], axis=-1) + c
+
+
 def _rate(fn, n: int, repeats: int) -> float:
     """Best-of-``repeats`` throughput of fn() processing n queries, per second."""
     best = np.inf
@@ -60,11 +86,21 @@ def _rate(fn, n: int, repeats: int) -> float:
     return n / max(best, 1e-12)
 
 
-def _large_mesh() -> trimesh.Trimesh:
-    """A generated stand-in for the large mesh: icosphere (81,920 faces), 0.3 m across."""
+def _large_mesh(meshes: list[trimesh.Trimesh]) -> tuple[str, trimesh.Trimesh]:
+    """A generated stand-in for the large mesh: the largest given mesh with its triangles split
+    (same surface) until it has >= 80k faces; with no mesh, a 0.3 m icosphere (81,920 faces)."""
+    if meshes:
+        base = max(meshes, key=lambda k: len(k.faces))
+        edge = float(base.edges_unique_length.mean())
+        while True:
+            v, f = trimesh.remesh.subdivide_to_size(base.vertices, base.faces, max_edge=edge, max_iter=30)
+            if len(f) >= LARGE_FACES:
+                m = trimesh.Trimesh(v, f, process=False)
+                return f"subdivided_{len(f)} (generated)", m
+            edge *= 0.8
     m = trimesh.creation.icosphere(subdivisions=6, radius=0.15)
     m.apply_translation([0, 0, 0.15])
-    return m
+    return "icosphere_81920 (generated)", m
 
 
 def _rss_mb() -> float:
@@ -82,8 +118,12 @@ def _build_stats(mesh: trimesh.Trimesh, cache_dir: Path, resolution) -> tuple[di
     t_grid = time.perf_counter() - t
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    # what a second process sees: the grid from the disk cache, the exact kernel rebuilt
-    cache._write_npz(cache.grid_cache_path(cache_dir, cache.mesh_hash(mesh), resolution), grid.to_arrays())
+    rss_build = _rss_mb()
+    # what a second process sees: the grid and the exact kernel's bound grid from the disk
+    # cache, the AABB rebuilt
+    digest = cache.mesh_hash(mesh)
+    cache._write_npz(cache.grid_cache_path(cache_dir, digest, resolution), grid.to_arrays())
+    cache._write_npz(cache.exact_cache_path(cache_dir, digest), exact.to_arrays())
     cache.clear_memory_cache()
     t = time.perf_counter()
     _, src_e, _ = cache.load_or_build(mesh, "exact", None, cache_dir)
@@ -100,6 +140,7 @@ def _build_stats(mesh: trimesh.Trimesh, cache_dir: Path, resolution) -> tuple[di
         "grid_cell_m": grid.cell,
         "grid_mb": grid.nbytes / 2**20,
         "build_peak_traced_mb": peak / 2**20,
+        "rss_after_build_mb": rss_build,
         "exact_load_s": t_load_exact,
         "grid_load_s": t_load_grid,
         "total_load_s": t_load_exact + t_load_grid,
@@ -137,10 +178,10 @@ def _nearest_stats(mesh, exact, grid, n, rng, cap, repeats, baseline_ok) -> dict
     return out
 
 
-def _sweep_stats(mesh, exact, grid, n, rng, cap, repeats, radius) -> dict:
-    seg = _segments(mesh.bounds, n, rng)
+def _sweep_stats(mesh, exact, grid, n, rng, cap, repeats, radius, scenario="box") -> dict:
+    seg = _segments(mesh.bounds, n, rng) if scenario == "box" else pf_segments(mesh.bounds, n, rng)
     m = min(n, cap)
-    out = {"n": n, "radius_m": radius}
+    out = {"n": n, "radius_m": radius, "scenario": scenario}
     exact._fcl_object()  # build fcl's BVH outside the timing
     base = {}
 
@@ -174,7 +215,7 @@ def run_geometry_benchmark(
     *,
     radius: float = 0.005,
     resolution: int | None = None,
-    baseline_cap: int = 2000,
+    baseline_cap: int = 10000,
     repeats: int = 3,
     ensure_large: bool = True,
 ) -> dict:
@@ -205,8 +246,9 @@ def run_geometry_benchmark(
             continue
         loaded.append((path.stem, str(path), mesh))
     if ensure_large and not any(len(m.faces) >= LARGE_FACES for _, _, m in loaded):
-        loaded.append(("icosphere_81920 (generated)", "", _large_mesh()))
-        notes.append("no mesh with >= 80k faces given: a generated icosphere (81,920 faces) stands in")
+        name, big = _large_mesh([m for _, _, m in loaded])
+        loaded.append((name, "", big))
+        notes.append(f"no mesh with >= 80k faces given: {name} stands in")
     try:
         import rtree  # noqa: F401  (trimesh.proximity needs it)
 
@@ -232,6 +274,9 @@ def run_geometry_benchmark(
                         "n": int(n),
                         "nearest": _nearest_stats(mesh, exact, grid, int(n), rng, baseline_cap, rep, baseline_ok),
                         "sweep": _sweep_stats(mesh, exact, grid, int(n), rng, baseline_cap, rep, radius),
+                        "sweep_pf": _sweep_stats(
+                            mesh, exact, grid, int(n), rng, baseline_cap, rep, radius, "pf"
+                        ),
                     }
                 )
             results.append(
@@ -272,25 +317,27 @@ def format_geometry_table(result: dict) -> str:
     head = (
         f"{'mesh':<28} {'faces':>7} {'N':>7} | {'nearest/s base':>14} {'exact':>8} {'grid':>8} "
         f"{'ex/b':>6} {'gr/b':>6} {'grid err med/p99 (mm)':>22} | {'sweep/s fcl':>11} "
-        f"{'exact':>8} {'grid':>8} {'ex/b':>6} {'gr/b':>6} {'hit agree':>9}"
+        f"{'exact':>8} {'grid':>8} {'ex/b':>6} {'gr/b':>6} {'hit agree':>9} | "
+        f"{'pf sweep/s fcl':>14} {'exact':>8} {'grid':>8}"
     )
     lines.append(head)
     lines.append("-" * len(head))
     for m in result["meshes"]:
         for q in m["queries"]:
-            nq, sq = q["nearest"], q["sweep"]
+            nq, sq, pq = q["nearest"], q["sweep"], q["sweep_pf"]
             err = f"{nq['grid_err_median_m'] * 1e3:.4f} / {nq['grid_err_p99_m'] * 1e3:.3f}"
             lines.append(
                 f"{m['name'][:28]:<28} {m['faces']:>7} {q['n']:>7} | {_si(nq['baseline_per_s']):>14} "
                 f"{_si(nq['exact_per_s']):>8} {_si(nq['grid_per_s']):>8} {_x(nq.get('exact_x')):>6} "
                 f"{_x(nq.get('grid_x')):>6} {err:>22} | {_si(sq['baseline_per_s']):>11} "
                 f"{_si(sq['exact_per_s']):>8} {_si(sq['grid_per_s']):>8} {_x(sq['exact_x']):>6} "
-                f"{_x(sq['grid_x']):>6} {sq['grid_hit_agree']:>9.4f}"
+                f"{_x(sq['grid_x']):>6} {sq['grid_hit_agree']:>9.4f} | "
+                f"{_si(pq['baseline_per_s']):>14} {_si(pq['exact_per_s']):>8} {_si(pq['grid_per_s']):>8}"
             )
     lines.append("")
     head2 = (
         f"{'mesh':<28} {'build exact':>11} {'grid':>7} {'total':>7} {'grid shape':>15} {'MB':>6} "
-        f"{'peak traced MB':>14} | {'load exact':>10} {'grid':>7} {'total':>7}"
+        f"{'peak traced MB':>14} {'RSS MB':>7} | {'load exact':>10} {'grid':>7} {'total':>7}"
     )
     lines.append(head2)
     lines.append("-" * len(head2))
@@ -299,7 +346,7 @@ def format_geometry_table(result: dict) -> str:
         shape = "x".join(str(v) for v in b["grid_shape"])
         lines.append(
             f"{m['name'][:28]:<28} {b['exact_build_s']:>10.3f}s {b['grid_build_s']:>6.2f}s "
-            f"{b['total_build_s']:>6.2f}s {shape:>15} {b['grid_mb']:>6.1f} {b['build_peak_traced_mb']:>14.1f} | "
+            f"{b['total_build_s']:>6.2f}s {shape:>15} {b['grid_mb']:>6.1f} {b['build_peak_traced_mb']:>14.1f} {b['rss_after_build_mb']:>7.0f} | "
             f"{b['exact_load_s']:>9.3f}s {b['grid_load_s']:>6.3f}s {b['total_load_s']:>6.3f}s"
         )
     lines.append("")

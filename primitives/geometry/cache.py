@@ -2,7 +2,8 @@
 
 Memory: keyed by (mesh content hash, kind, resolution), for the life of the process.
 Disk: the grid's arrays (float32 distances, int32 faces), one npz per (hash, resolution), and
-the exact kernel's coarse bound grid, one npz per hash, under ``cache_dir`` (default: env
+the exact kernel's derived arrays (split tree mesh, pseudonormals, coarse bound grid), one npz
+per hash, under ``cache_dir`` (default: env
 ``ACTSENSE_CACHE_DIR``, else ``~/.cache/actsense``), written atomically, so a second process
 loads instead of rebuilding. The libigl AABB itself cannot be pickled: it is rebuilt (~0.1-0.3 s
 on 84k faces, measured by the benchmark).
@@ -26,7 +27,10 @@ from .grid import GridGeometry
 FORMAT_VERSION = 1
 KINDS = ("exact", "grid")
 GRID_KEYS = ("origin", "cell", "shape", "sdf", "face")
-EXACT_KEYS = ("origin", "cell", "sdf")
+EXACT_KEYS = (
+    "closed", "tree_v", "tree_f", "tree_face", "face_vertex_n", "face_edge_n",
+    "bound_origin", "bound_cell", "bound_sdf",
+)
 
 _MEMORY: dict[tuple[str, str, int | None], MeshGeometry] = {}
 
@@ -90,12 +94,12 @@ def load_or_build(
         path = exact_cache_path(disk, digest) if disk is not None else None
         arrays = _read_npz(path, EXACT_KEYS) if path is not None else None
         if arrays is not None:
-            geo = ExactGeometry(mesh, bound_arrays=arrays)
+            geo = ExactGeometry(mesh, arrays=arrays)
             source = "disk"
         else:
             geo = ExactGeometry(mesh)
-            if path is not None and geo.bound_arrays() is not None:
-                _write_npz(path, geo.bound_arrays())
+            if path is not None:
+                _write_npz(path, geo.to_arrays())
     else:
         path = grid_cache_path(disk, digest, resolution) if disk is not None else None
         arrays = _read_npz(path, GRID_KEYS) if path is not None else None

@@ -31,7 +31,9 @@ from .distance_grid import DistanceGrid, build_node_values, grid_layout
 from .tracing import sphere_trace, sweep_segments
 
 #: Contact tolerance of the exact sweep, metres: contact when distance - r <= HIT_TOL.
-HIT_TOL = 1e-7
+HIT_TOL = 1e-6
+#: Precision of the fcl bisection for grazing segments, metres along the segment.
+BISECT_TOL = 1e-5
 
 
 def _as_points(points: np.ndarray) -> np.ndarray:
@@ -60,7 +62,7 @@ class ExactGeometry(MeshGeometry):
     bound_resolution : cells along the longest side of a coarse exact distance grid whose
                 guaranteed bounds (|error| <= sqrt(3) h) let sweeps skip exact queries far from
                 the surface and decide deep-inside starts; None/0: no bound grid
-    bound_arrays : that grid's arrays from ``bound_arrays()`` (the disk cache): skips its build
+    arrays    : from ``to_arrays()`` (the disk cache): skips everything but the AABB build
     """
 
     kind = "exact"
@@ -72,7 +74,7 @@ class ExactGeometry(MeshGeometry):
         max_iter: int = 48,
         relax: float = 1.0,
         bound_resolution: int | None = 64,
-        bound_arrays: dict | None = None,
+        arrays: dict | None = None,
     ):
         if len(mesh.faces) == 0:
             raise ValueError("mesh has no faces")
@@ -82,55 +84,85 @@ class ExactGeometry(MeshGeometry):
         self.face_normals = np.ascontiguousarray(mesh.face_normals, dtype=np.float64)
         self.bounds = np.asarray(mesh.bounds, dtype=np.float64)
         self.scale = float(np.linalg.norm(self.bounds[1] - self.bounds[0]))
-        self.closed = bool(mesh.is_watertight and mesh.is_winding_consistent)
         self.max_iter = int(max_iter)
         self.relax = float(relax)
         self._query_cell = self.scale / 24.0
-
-        if max_edge is None:
-            max_edge = self.scale / 10.0
-        if max_edge > 0 and float(mesh.edges_unique_length.max()) > max_edge:
-            tv, tf, idx = trimesh.remesh.subdivide_to_size(
-                self.vertices, self.faces, max_edge=max_edge, max_iter=20, return_index=True
-            )
-            self._tree_v = np.ascontiguousarray(tv, dtype=np.float64)
-            self._tree_f = np.ascontiguousarray(tf, dtype=np.int64)
-            self._tree_face = np.ascontiguousarray(idx, dtype=np.int64)
-        else:
-            self._tree_v, self._tree_f = self.vertices, self.faces
-            self._tree_face = None
-        self._tree = igl.AABB()
-        self._tree.init(self._tree_v, self._tree_f)
-        self._fcl_obj = None  # built lazily: only grazing sweeps need it
-        if self.closed:
-            self._init_pseudonormals()
-        self.bound_grid: DistanceGrid | None = None
-        if bound_arrays is not None:
-            self.bound_grid = DistanceGrid(bound_arrays["origin"], float(bound_arrays["cell"]), bound_arrays["sdf"])
-        elif bound_resolution:
+        self._fcl_obj = None  # built lazily: only grazing sweeps and the baseline need it
+        if arrays is None:
+            arrays = self._derive(mesh, max_edge)
+        self._set_arrays(arrays)
+        if self.bound_grid is None and bound_resolution and arrays.get("bound_sdf") is None:
             origin, h, shape = grid_layout(self.bounds, bound_resolution, None)
             (sdf,) = build_node_values(origin, h, shape, lambda q: (self.signed_distance(q).astype(np.float32),))
             self.bound_grid = DistanceGrid(origin, h, sdf)
 
-    def bound_arrays(self) -> dict | None:
-        """The coarse bound grid's arrays (for the disk cache), or None."""
+    def _derive(self, mesh: trimesh.Trimesh, max_edge: float | None) -> dict:
+        """Everything but the AABB itself (which libigl cannot serialize): the split tree
+        mesh, the closed flag and the pseudonormals."""
+        out: dict = {"closed": np.bool_(mesh.is_watertight and mesh.is_winding_consistent)}
+        if max_edge is None:
+            max_edge = self.scale / 10.0
+        tri = self.vertices[self.faces]
+        longest = np.sqrt(((tri - np.roll(tri, 1, axis=1)) ** 2).sum(axis=2)).max()
+        if max_edge > 0 and longest > max_edge:
+            tv, tf, idx = trimesh.remesh.subdivide_to_size(
+                self.vertices, self.faces, max_edge=max_edge, max_iter=20, return_index=True
+            )
+            out["tree_v"], out["tree_f"], out["tree_face"] = tv, tf, idx
+        if out["closed"]:
+            out["face_vertex_n"], out["face_edge_n"] = self._pseudonormals(mesh)
+        return out
+
+    def _set_arrays(self, arrays: dict) -> None:
+        self.closed = bool(arrays["closed"])
+        if arrays.get("tree_f") is not None and len(arrays["tree_f"]):
+            self._tree_v = np.ascontiguousarray(arrays["tree_v"], dtype=np.float64)
+            self._tree_f = np.ascontiguousarray(arrays["tree_f"], dtype=np.int64)
+            self._tree_face = np.ascontiguousarray(arrays["tree_face"], dtype=np.int64)
+        else:
+            self._tree_v, self._tree_f, self._tree_face = self.vertices, self.faces, None
+        self._tree = igl.AABB()
+        self._tree.init(self._tree_v, self._tree_f)
+        if self.closed:
+            self._face_vertex_n = np.asarray(arrays["face_vertex_n"], dtype=np.float64)
+            self._face_edge_n = np.asarray(arrays["face_edge_n"], dtype=np.float64)
+        self.bound_grid = None
+        if arrays.get("bound_sdf") is not None and np.size(arrays["bound_sdf"]):
+            self.bound_grid = DistanceGrid(
+                arrays["bound_origin"], float(arrays["bound_cell"]), arrays["bound_sdf"]
+            )
+
+    def to_arrays(self) -> dict:
+        """Arrays to rebuild this kernel with ``ExactGeometry(mesh, arrays=...)`` (disk cache)."""
+        none3 = np.zeros((0, 3))
+        out = {
+            "closed": np.bool_(self.closed),
+            "tree_v": self._tree_v if self._tree_face is not None else none3,
+            "tree_f": self._tree_f if self._tree_face is not None else np.zeros((0, 3), np.int64),
+            "tree_face": self._tree_face if self._tree_face is not None else np.zeros(0, np.int64),
+            "face_vertex_n": self._face_vertex_n if self.closed else np.zeros((0, 3, 3)),
+            "face_edge_n": self._face_edge_n if self.closed else np.zeros((0, 3, 3)),
+        }
         g = self.bound_grid
-        return None if g is None else {"origin": g.origin, "cell": np.float64(g.cell), "sdf": g.sdf}
+        out["bound_origin"] = g.origin if g is not None else np.zeros(3)
+        out["bound_cell"] = np.float64(g.cell if g is not None else 0.0)
+        out["bound_sdf"] = g.sdf if g is not None else np.zeros((0, 0, 0), np.float32)
+        return out
 
     # ------------------------------------------------------------------ nearest / distance
-    def _init_pseudonormals(self) -> None:
-        """Angle-weighted vertex normals and edge normals, gathered per face: (F, 3, 3) each."""
-        fn = self.face_normals
-        faces = self.faces
-        angles = self.mesh.face_angles  # (F, 3)
-        vn = np.zeros_like(self.vertices)
+    @staticmethod
+    def _pseudonormals(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+        """Angle-weighted vertex normals and edge normals gathered per face: (F, 3, 3) each,
+        [f, k] for vertex k of face f, and for edge k (vertices k, k + 1) of face f."""
+        fn = np.asarray(mesh.face_normals, dtype=np.float64)
+        faces = np.asarray(mesh.faces, dtype=np.int64)
+        angles = mesh.face_angles  # (F, 3)
+        vn = np.zeros((len(mesh.vertices), 3))
         np.add.at(vn, faces.ravel(), (angles[:, :, None] * fn[:, None, :]).reshape(-1, 3))
-        # Edge j of a face joins its vertices j and j+1 (trimesh's faces_unique_edges order).
-        fue = self.mesh.faces_unique_edges
-        en = np.zeros((len(self.mesh.edges_unique), 3))
+        fue = mesh.faces_unique_edges  # trimesh's order: edge k joins vertices k and k + 1
+        en = np.zeros((len(mesh.edges_unique), 3))
         np.add.at(en, fue.ravel(), np.repeat(fn, 3, axis=0))
-        self._face_vertex_n = vn[faces]  # (F, 3, 3): pseudonormal of vertex k of face f
-        self._face_edge_n = en[fue]  # (F, 3, 3): pseudonormal of edge j of face f
+        return vn[faces], en[fue]
 
     def _closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(N, 3) -> squared distance (N,), original face (N,), closest point (N, 3)."""
@@ -210,7 +242,8 @@ class ExactGeometry(MeshGeometry):
         """First contact of a sphere of ``radius`` whose centre moves along each segment.
 
         segments : (N, 2, 3) float, metres, object frame (p0 -> p1); radius : metres.
-        Exact up to HIT_TOL (1e-7 m) in distance. ``penetration`` is (last exit - first entry)
+        Exact up to HIT_TOL (1e-6 m) in distance (BISECT_TOL, 1e-5 m along the segment, for
+        the few grazing segments settled by fcl). ``penetration`` is (last exit - first entry)
         of the centre's overlap interval, found by tracing from both ends: exact when the
         segment enters the dilated solid once, an UPPER BOUND when it enters, leaves and
         re-enters (e.g. across a groove).
@@ -273,7 +306,7 @@ class ExactGeometry(MeshGeometry):
             hit[i] = True
             length = float(np.linalg.norm(d[i]))
             for _ in range(iters):
-                if (hi - lo) * length <= HIT_TOL:
+                if (hi - lo) * length <= BISECT_TOL:
                     break
                 mid = 0.5 * (lo + hi)
                 if collides(lo, mid):

@@ -46,10 +46,11 @@ def sweep_segments(
     p0, p1 = seg[:, 0], seg[:, 1]
     pad = r + 1e-9
     t_in, t_out = clip_to_box(p0, p1, bounds[0] - pad, bounds[1] + pad)
-    hit, t_first = trace(p0, p1, t_in, t_out, r)
+    n = len(seg)
     length = np.sqrt(np.einsum("ij,ij->i", p1 - p0, p1 - p0))
+    pen = np.zeros(n)
+    hit, t_first = trace(p0, p1, t_in, t_out, r)
     t_first = np.where(hit, t_first, 1.0)
-    pen = np.zeros(len(seg))
     h = np.flatnonzero(hit)
     if h.size:
         s_in = 1.0 - t_out[h]
