@@ -246,3 +246,17 @@ def test_bound_grid_does_not_change_sweeps(mesh):
     np.testing.assert_array_equal(with_grid.hit, without.hit)
     np.testing.assert_allclose(with_grid.distance, without.distance, atol=1e-5)
     np.testing.assert_allclose(with_grid.penetration, without.penetration, atol=1e-5)
+
+
+def test_open_mesh_signs_by_winding_number():
+    closed = trimesh.load(MESHES / "solid_rectangle.stl")
+    mesh = trimesh.Trimesh(closed.vertices, closed.faces[:-1], process=False)  # one hole
+    geo = ExactGeometry(mesh)
+    assert not geo.closed
+    pts = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 0.3], [0.3, 0.0, 0.05]])
+    res = geo.nearest(pts)
+    assert res.signed is None
+    sd = geo.signed_distance(pts)
+    assert sd[0] < 0 < sd[1] and sd[2] > 0
+    hit = geo.sweep(np.array([[[0.0, 0.0, 0.05], [0.0, 0.0, 0.3]]]), 0.005)
+    assert hit.hit[0] and hit.t_first[0] == 0.0

@@ -21,6 +21,7 @@ Per mesh and query count N:
 """
 from __future__ import annotations
 
+import os
 import resource
 import sys
 import tempfile
@@ -260,7 +261,11 @@ def run_geometry_benchmark(
         f"baselines time at most {baseline_cap} queries and are extrapolated linearly to N; "
         "the fcl baseline answers hit/miss only (no first-hit time, no penetration)"
     )
-    notes.append("throughput is best-of-%d (1 at N >= 100k), 2 shared cores: figures are noisy" % repeats)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    notes.append(
+        f"throughput is wall-clock best-of-{repeats} (1 at N >= 100k); load average at start "
+        f"{load:.1f} on {os.cpu_count()} cores: figures are noisy when other work shares them"
+    )
 
     results = []
     with tempfile.TemporaryDirectory(prefix="actsense-bench-") as tmp:

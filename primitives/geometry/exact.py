@@ -14,8 +14,12 @@ consistently wound meshes. Open meshes: the generalized winding number (> 0.5 is
 Convention: NEGATIVE inside (trimesh's ``signed_distance`` is the opposite).
 
 Sweeps: sphere tracing of the probe centre (see ``tracing.py``), culled to the bounding box
-dilated by r. Segments that need more than ``max_iter`` steps (grazing a face at a distance
+dilated by r. A coarse grid of exact distances (``DistanceGrid``, 64 cells on the longest side)
+gives guaranteed bounds that replace exact queries far from the surface and decide starts
+deep inside. Segments that need more than ``max_iter`` steps (grazing a face at a distance
 just above r) are settled exactly by python-fcl capsule-vs-mesh collision and bisection.
+Where the time goes: ~75 % of exact queries are spent converging onto the contact (the gap
+shrinks by (1 - sin angle) per step), which no distance bound can shortcut.
 """
 from __future__ import annotations
 
@@ -203,7 +207,6 @@ class ExactGeometry(MeshGeometry):
         small = bary < 1e-7
         nsmall = small.sum(axis=1)
         n = self.face_normals[face].copy()
-        rows = np.arange(len(face))
         # One coordinate ~0: on the edge opposite vertex k, i.e. edge j = (k + 1) % 3.
         e = nsmall == 1
         if e.any():
@@ -214,7 +217,6 @@ class ExactGeometry(MeshGeometry):
         if v.any():
             k = np.argmax(bary[v], axis=1)
             n[v] = self._face_vertex_n[face[v], k]
-        del rows
         s = np.einsum("ij,ij->i", p - c, n)
         return np.where(s < 0.0, -1.0, 1.0)
 

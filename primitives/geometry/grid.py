@@ -5,19 +5,23 @@ regular grid of cubic cells over the bounding box padded by ``margin`` (default 
 longest side plus 3 cells), with ``resolution`` cells along the longest padded side (default
 128). Stored as float32 distances and int32 face indices: a few MB, cached on disk as npz.
 
-Queries (all pure numpy gathers, no tree walk):
-- signed distance: trilinear interpolation of the node values. The error vs exact is a few
-  1e-5 m in the median and below ~h/10 at p99 (h = cell size), worst near sharp edges and
-  concave corners, where the distance is not smooth; measured in the benchmark and bounded in
-  ``tests/test_geometry_grid.py``. Outside the grid: a lower bound, max(d_box + m, s(q) - d_box),
-  with d_box the distance to the grid box, q the nearest point of the box and m the smallest
-  distance on the box's boundary.
-- nearest face: the exact nearest face of the grid node closest to the point; the normal is that
-  face's normal (it can be the neighbouring face's within about a cell of an edge), the point is
-  p - s * grad(s)/|grad(s)| (the trilinear gradient), within ~the distance error of the surface.
-- sweep: sphere tracing on s with steps of at least min(h/2, r) (and h/10); the crossing is interpolated linearly
-  between the last two samples, so t_first is within ~the distance error / (L sin(angle)) of exact;
-  a graze closer than the distance error can be reported either way.
+Queries (all pure numpy gathers, no tree walk). Errors vs ExactGeometry, measured over points
+uniform in the bounding box dilated by 20 % (benchmark; bounded in tests/test_geometry_grid.py):
+- signed distance: trilinear interpolation of the node values. |error| median ~1e-5 m, p99
+  ~h/4 (about 1.0 mm on feature_part, h = 4.4 mm, and on counter_stress, h = 2.9 mm), never more
+  than sqrt(3) h; worst near sharp edges, concave corners and the medial axis, where the
+  distance is not smooth. Outside the grid box: the lower bound max(d_box + m, s(q) - d_box),
+  with d_box the distance to the box, q the nearest point of the box and m the smallest |s| on
+  the box's boundary (correct-ish far away, and safe for sphere tracing).
+- nearest face: the exact nearest face of the grid node closest to the point; its normal is
+  that face's normal (about 90 % agree with exact within 1 degree; the rest are neighbouring
+  faces within about a cell of an edge, or coplanar twins); the point is
+  p - s * grad(s) / |grad(s)| (trilinear gradient): median error ~0.1 mm, p99 ~h to 4h at
+  edges and corners.
+- sweep: sphere tracing on s with steps of at least min(h/2, r) (and h/10); the crossing is
+  interpolated linearly between the last two samples. First-contact distance: median error
+  ~0, p99 ~1 mm; hit/miss agrees with exact on > 99.7 % of segments (the rest graze within the
+  distance error); penetration p99 ~1.5 mm.
 """
 from __future__ import annotations
 
