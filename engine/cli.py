@@ -32,6 +32,20 @@ def _parse_pose(text: str | None) -> dict | None:
     return out
 
 
+def _parse_signals(items: list[str]) -> list[tuple[float, str]]:
+    """['stop@30'] -> [(30.0, 'stop')]."""
+    out = []
+    for item in items:
+        name, sep, t = item.partition("@")
+        try:
+            out.append((float(t) if sep else 0.0, name.strip()))
+        except ValueError:
+            raise ConfigError(f"--signal: expected NAME@SECONDS, got '{item}'") from None
+        if not name.strip():
+            raise ConfigError(f"--signal: expected NAME@SECONDS, got '{item}'")
+    return out
+
+
 def _print_warnings(warnings) -> None:
     for w in warnings:
         print(w.format(), file=sys.stderr)
@@ -70,7 +84,8 @@ def cmd_run(args) -> int:
     _print_warnings(warnings)
     log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}.jsonl"
     progress = _Progress(not args.quiet)
-    run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress)
+    run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
+                       policy=args.policy, signals=_parse_signals(args.signal))
     try:
         result = run.run()
     finally:
@@ -176,6 +191,31 @@ def cmd_validate(args) -> int:
     return worst
 
 
+def cmd_graph(args) -> int:
+    from .drawing import collect, to_dot, to_mermaid, to_png, visited_from_log
+    from .loader import _resolve_nested, check_file
+
+    spec, diags = check_file(args.file, args.set)
+    if spec is None:
+        raise SpecError([d for d in diags if d.severity == "error"])
+    drawing = collect(spec, Path(args.file).parent, _resolve_nested)
+    log = visited_from_log(args.log) if args.log else None
+    if args.format == "mermaid":
+        text = to_mermaid(drawing, log)
+    else:
+        text = to_dot(drawing, log)
+    if args.format == "png":
+        out = Path(args.output or Path(args.file).with_suffix(".png").name)
+        to_png(text, out)
+        print(f"wrote {out}")
+    elif args.output:
+        Path(args.output).write_text(text, encoding="utf-8")
+        print(f"wrote {args.output}")
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
+
+
 def cmd_schema(args) -> int:
     from .schema import schema_text
 
@@ -207,6 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>.jsonl)")
     r.add_argument("--compute-slowdown", type=float, default=1.0, help="scale compute time on the simulated clock")
     r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--policy", help="the named policy (path through the graph) to follow")
+    r.add_argument("--signal", action="append", default=[], metavar="NAME@SECONDS",
+                   help="raise the operator signal NAME once the run clock passes SECONDS (repeatable)")
     overrides(r)
     r.set_defaults(func=cmd_run)
 
@@ -227,6 +270,14 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--format", choices=["text", "json"], default="text")
     overrides(v)
     v.set_defaults(func=cmd_validate)
+
+    g = sub.add_parser("graph", help="draw a task graph (Mermaid, Graphviz dot, or PNG through Graphviz)")
+    g.add_argument("file")
+    g.add_argument("--format", choices=["mermaid", "dot", "png"], default="mermaid")
+    g.add_argument("--log", help="a run log (JSONL): mark the states visited and the arcs taken")
+    g.add_argument("-o", "--output", help="output file (default: stdout; for png, FILE.png here)")
+    overrides(g)
+    g.set_defaults(func=cmd_graph)
 
     s = sub.add_parser("schema", help="write the JSON Schema of task files")
     s.add_argument("-o", "--output", default="schemas/taskgraph.schema.json", help="output file, or - for stdout")

@@ -82,6 +82,7 @@ class TaskRun:
         self.policy = policy
         self.allowed = None if policy is None else set(task.policies[policy])
         self.scheduled = sorted(signals or [])
+        self.pending: set[str] = set()  # operator signals raised and not yet consumed by an arc
         start = task.leaf_start(task.start)
         self.path: list[str] = [start]
         self.actions = 0
@@ -116,6 +117,8 @@ class TaskRun:
     def _after(self, arc: Arc):
         def after(event) -> None:
             src = self._leaf
+            if arc.event == "signal":
+                self.pending.discard(arc.settings)
             self._log({"type": "arc", "from": src, "to": self.state, "arc": f"{arc.source} -> {arc.dest}",
                        "scope": arc.scope, "index": arc.index, "event": arc.describe(), "t": self.clock.now()})
             self.path.append(self.state)
@@ -165,11 +168,12 @@ class TaskRun:
         return self.state in self.task.terminals
 
     def _signals(self) -> set[str]:
-        raised = set(self.backend.signals())
+        """Signals pending: raised by the backend or the schedule, kept until an arc takes them."""
+        self.pending |= set(self.backend.signals())
         now = self.clock.now()
         while self.scheduled and self.scheduled[0][0] <= now:
-            raised.add(self.scheduled.pop(0)[1])
-        return raised
+            self.pending.add(self.scheduled.pop(0)[1])
+        return self.pending
 
     def step(self) -> None:
         """One action: select, execute, update, fire arcs."""

@@ -287,7 +287,7 @@ SelectionChoice = choice(RandomChoice, SequentialChoice, EntropyMinChoice, ActRe
 class SubtaskSpec(Spec):
     space: str = Field(description="Name of a configuration space in `spaces`")
     particles: Annotated[int, Field(ge=10, le=2_000_000)] = Field(5000, description="Particle count")
-    model: ModelChoice = Field("object", description="Object model: the mesh or a shape derived from it")
+    model: ModelChoice = Field(ObjectRef(), description="Object model: the mesh or a shape derived from it")
     actions: ActionChoice = Field(FaceTouchesChoice(), description="Action space")
     inference: InferenceChoice = Field(ParticleFilterChoice(), description="Inference scheme")
     selection: SelectionChoice = Field(RandomChoice(), description="Action-selection scheme")
