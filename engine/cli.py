@@ -217,16 +217,19 @@ def cmd_graph(args) -> int:
 
 
 def cmd_schema(args) -> int:
+    from .reference import reference_markdown
     from .schema import schema_text
 
     text = schema_text()
     if args.output == "-":
         sys.stdout.write(text)
-    else:
-        out = Path(args.output)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text, encoding="utf-8")
-        print(f"wrote {out}")
+        return EXIT_OK
+    for path, content in ((args.output, text), (args.reference, reference_markdown())):
+        if path:
+            out = Path(path)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(content, encoding="utf-8")
+            print(f"wrote {out}")
     return EXIT_OK
 
 
@@ -279,8 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(g)
     g.set_defaults(func=cmd_graph)
 
-    s = sub.add_parser("schema", help="write the JSON Schema of task files")
+    s = sub.add_parser("schema", help="write the JSON Schema of task files and the YAML reference")
     s.add_argument("-o", "--output", default="schemas/taskgraph.schema.json", help="output file, or - for stdout")
+    s.add_argument("--reference", default="docs/reference.md", help="also write the YAML reference here ('' for no)")
     s.set_defaults(func=cmd_schema)
     return p
 

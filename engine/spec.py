@@ -90,7 +90,7 @@ class WorkspaceSpec(Spec):
 
 class SceneSpec(Spec):
     table_height: float = Field(0.0, description="Height of the table top (m, world); objects rest on it")
-    workspace: WorkspaceSpec
+    workspace: WorkspaceSpec = Field(description="The box the probe centre may occupy; no motion leaves it")
 
 
 class ProbeSpec(Spec):
@@ -422,16 +422,16 @@ BackendChoice = choice(SimChoice, what="backend")
 class TaskGraphSpec(Spec):
     """A task graph: spaces, subtasks, arcs fired by events, a start and terminal states."""
 
-    version: Literal[1]
-    name: str | None = None
-    description: str | None = None
-    object: ObjectSpec
-    scene: SceneSpec
-    probe: ProbeSpec = ProbeSpec()
+    version: Literal[1] = Field(description="The format's version: 1")
+    name: str | None = Field(None, description="Name for logs and tables (default: the file's stem)")
+    description: str | None = Field(None, description="Free text")
+    object: ObjectSpec = Field(description="The object to localize")
+    scene: SceneSpec = Field(description="The table and the workspace")
+    probe: ProbeSpec = Field(ProbeSpec(), description="The spherical probe and its speeds")
     tolerance: ToleranceSpec = Field(ToleranceSpec(), description="The stop rule and progress metric (Eq. 28)")
-    limits: LimitsSpec = LimitsSpec()
-    spaces: dict[str, SpaceSpec]
-    subtasks: dict[str, AnySubtask]
+    limits: LimitsSpec = Field(LimitsSpec(), description="Action and time budgets for the whole run")
+    spaces: dict[str, SpaceSpec] = Field(description="Configuration spaces by name")
+    subtasks: dict[str, AnySubtask] = Field(description="Subtasks (or nested graphs) by name")
     arcs: list[ArcSpec] | None = Field(
         None, description="Checked in order after every action; default: localized on the tolerance"
     )
