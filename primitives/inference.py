@@ -224,24 +224,28 @@ class ParticleFilter(InferenceScheme):
         prior = self.predict(belief, obs.contact, rng)
         loglik, m2 = self.log_likelihood(prior, move, obs)
         diag: dict = {"recovered": False, "resampled": False}
+
+        def likelihood(b: ParticleBelief) -> np.ndarray:
+            return self.log_likelihood(b, move, obs)[0]
+
         if self.ruled_out(loglik, m2):
             # Every particle contradicts this observation: draw afresh over the space and weight
             # by the whole history, so no measurement is lost (logged as a recovery).
             prior = ParticleBelief.uniform(belief.space, belief.n, rng)
-            loglik = self.history_log_likelihood(prior)
+            likelihood = self.history_log_likelihood
+            loglik = likelihood(prior)
             diag["recovered"] = True
-            post = ParticleBelief(belief.space, prior.particles, prior.log_w + loglik)
-        else:
-            post = ParticleBelief(belief.space, prior.particles, prior.log_w + loglik)
+        post = ParticleBelief(belief.space, prior.particles, prior.log_w + loglik)
         stages = 0
-        while post.ess() < self.min_ess * post.n and stages < self.max_stages and not diag["recovered"]:
-            beta = _tempering_exponent(prior.log_w, loglik, self.min_ess * post.n * 2.0)
+        rest = 1.0  # the exponent of the likelihood still to apply
+        while post.ess() < self.min_ess * post.n and stages < self.max_stages:
+            beta = _tempering_exponent(prior.log_w, rest * loglik, self.min_ess * post.n * 2.0)
             if beta >= 1.0:
                 break
-            prior = self.resample(ParticleBelief(belief.space, prior.particles, prior.log_w + beta * loglik), rng)
-            remaining, _ = self.log_likelihood(prior, move, obs)
-            loglik = (1.0 - beta) * remaining
-            post = ParticleBelief(belief.space, prior.particles, prior.log_w + loglik)
+            prior = self.resample(ParticleBelief(belief.space, prior.particles, prior.log_w + beta * rest * loglik), rng)
+            rest *= 1.0 - beta
+            loglik = likelihood(prior)
+            post = ParticleBelief(belief.space, prior.particles, prior.log_w + rest * loglik)
             stages += 1
         diag["tempering_stages"] = stages
         diag["ess_before_resample"] = post.ess()
