@@ -41,7 +41,7 @@ arcs:
   - {from: S1, to: S2, when: contact, transfer: lift}
   - {from: S2, to: localized, when: {mass_within: {radius: 0.005, at_least: 0.8}}}
   - {from: S2, to: S1, when: {misses_in_a_row: 4}, transfer: project}
-  - {from: "*", to: failed, when: {time_over: 240}}
+  - {from: "*", to: failed, when: {time_over: 120}}   # the paper: every trial took under 120 s
 start: S1
 backend:
   sim: {point_noise: 0.001, normal_noise: 0.03, false_negative_rate: 0.1, grazing_angle: 75}

@@ -25,6 +25,6 @@ subtasks:
     selection: random
 arcs:
   - {from: S, to: localized, when: {mass_within: {radius: 0.005, at_least: 0.8}}}
-  - {from: S, to: failed, when: {time_over: 240}}
+  - {from: S, to: failed, when: {time_over: 120}}   # the same budget as the decoupled graph
 backend:
   sim: {point_noise: 0.001, normal_noise: 0.03, false_negative_rate: 0.1, grazing_angle: 75}
