@@ -23,6 +23,6 @@ subtasks:
     model: object
     actions: {face_touches: {faces: 6, standoff: 0.03, overshoot: 0.04}}
     inference: {particle_filter: {sigma_p: 0.005, sigma_n: 0.1, alpha_length: 0.005}}
-    selection: {act_reason: {t_alloc: eq27, candidates_max: 60, n_full: 50, hypotheses: 30, particles: 300}}
+    selection: {act_reason: {t_alloc: eq27, candidates_max: 100, n_full: 50, hypotheses: 30, particles: 300}}
 backend:
   sim: {point_noise: 0.001, normal_noise: 0.03, false_negative_rate: 0.1, grazing_angle: 75}
