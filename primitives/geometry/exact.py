@@ -1,10 +1,11 @@
 """Exact geometry kernel: libigl AABB tree, pseudonormal signs, sphere tracing on exact distance.
 
-Nearest face and closest point come from ``igl.AABB.squared_distance`` (exact, float64). The
-tree is built on a copy of the mesh whose long triangles are split (``subdivide_to_size``):
-the split triangles cover exactly the same surface, so distances and closest points are
-unchanged and each sub-triangle maps back to its original face, but the boxes are tighter and
-queries about 2x faster on meshes with long sliver faces. Queries are sorted along a coarse
+Nearest face and closest point come from ``igl.AABB.squared_distance`` (exact, float64). On
+meshes of >= 500 faces with long edges, the tree may be built on a copy whose long triangles
+are split (``subdivide_to_size``): the split triangles cover exactly the same surface, so
+distances and closest points are unchanged and each sub-triangle maps back to its original
+face, but the boxes are tighter; the split is kept only when a timed trial query (fixed
+points) is > 15 % faster (feature_part: ~1.8x; low-poly meshes are slower split, so never). Queries are sorted along a coarse
 cell key before the tree walk (cache locality, another ~1.5x); the answer is returned in the
 caller's order.
 
@@ -24,6 +25,7 @@ shrinks by (1 - sin angle) per step), which no distance bound can shortcut.
 from __future__ import annotations
 
 import math
+import time
 
 import fcl
 import igl
@@ -47,6 +49,35 @@ def _as_points(points: np.ndarray) -> np.ndarray:
     return p
 
 
+def _halton(n: int, bases=(2, 3, 5)) -> np.ndarray:
+    """(n, len(bases)) deterministic low-discrepancy points in [0, 1)."""
+    out = np.zeros((n, len(bases)))
+    for j, b in enumerate(bases):
+        i = np.arange(1, n + 1)
+        f, r = np.ones(n), np.zeros(n)
+        while np.any(i > 0):
+            f /= b
+            r += f * (i % b)
+            i //= b
+        out[:, j] = r
+    return out
+
+
+_HALTON = _halton(4096)
+
+
+def _query_time(v: np.ndarray, f: np.ndarray, points: np.ndarray) -> float:
+    """Best-of-2 CPU seconds of an AABB nearest query of ``points`` on (v, f)."""
+    tree = igl.AABB()
+    tree.init(v, f)
+    best = np.inf
+    for _ in range(2):
+        t = time.process_time()
+        tree.squared_distance(v, f, points)
+        best = min(best, time.process_time() - t)
+    return best
+
+
 def spatial_order(points: np.ndarray, lo: np.ndarray, cell: float) -> np.ndarray:
     """Permutation sorting (N, 3) points by a coarse lexicographic cell key (cell in metres)."""
     g = np.floor((points - lo) / cell)
@@ -59,7 +90,7 @@ class ExactGeometry(MeshGeometry):
     """Exact batched queries on one triangle mesh (object frame, metres).
 
     mesh      : the object; its ``face_normals`` give the returned normals
-    max_edge  : tree triangles are split until no edge is longer than this (metres); default
+    max_edge  : tree triangles may be split until no edge is longer than this (metres); default
                 1/10 of the mesh's scale; 0 disables the split
     max_iter  : sphere-tracing iterations before a sweep falls back to fcl (exact)
     relax     : sphere-tracing over-relaxation (1: plain; see ``tracing.sphere_trace``)
@@ -107,12 +138,20 @@ class ExactGeometry(MeshGeometry):
         if max_edge is None:
             max_edge = self.scale / 10.0
         tri = self.vertices[self.faces]
-        longest = np.sqrt(((tri - np.roll(tri, 1, axis=1)) ** 2).sum(axis=2)).max()
-        if max_edge > 0 and longest > max_edge:
+        edge_len = np.sqrt(((tri - np.roll(tri, 1, axis=1)) ** 2).sum(axis=2))
+        long_frac = float((edge_len > max_edge).mean())
+        # Splitting helps meshes with long slivers among many faces (feature_part: 1.8x) and
+        # slows down low-poly ones (a cube: 0.5x): try it and keep it if clearly faster.
+        if max_edge > 0 and len(self.faces) >= 500 and long_frac >= 0.01:
             tv, tf, idx = trimesh.remesh.subdivide_to_size(
                 self.vertices, self.faces, max_edge=max_edge, max_iter=20, return_index=True
             )
-            out["tree_v"], out["tree_f"], out["tree_face"] = tv, tf, idx
+            tv = np.ascontiguousarray(tv, dtype=np.float64)
+            tf = np.ascontiguousarray(tf, dtype=np.int64)
+            lo, hi = self.bounds
+            probe = lo + (hi - lo) * (1.2 * _HALTON[:, :3] - 0.1)  # fixed points, box + 20 %
+            if _query_time(tv, tf, probe) < _query_time(self.vertices, self.faces, probe) / 1.15:
+                out["tree_v"], out["tree_f"], out["tree_face"] = tv, tf, idx
         if out["closed"]:
             out["face_vertex_n"], out["face_edge_n"] = self._pseudonormals(mesh)
         return out
@@ -130,6 +169,7 @@ class ExactGeometry(MeshGeometry):
         if self.closed:
             self._face_vertex_n = np.asarray(arrays["face_vertex_n"], dtype=np.float64)
             self._face_edge_n = np.asarray(arrays["face_edge_n"], dtype=np.float64)
+            self._face_dual = self._dual_basis(self.vertices, self.faces)
         self.bound_grid = None
         if arrays.get("bound_sdf") is not None and np.size(arrays["bound_sdf"]):
             self.bound_grid = DistanceGrid(
@@ -168,6 +208,18 @@ class ExactGeometry(MeshGeometry):
         np.add.at(en, fue.ravel(), np.repeat(fn, 3, axis=0))
         return vn[faces], en[fue]
 
+    @staticmethod
+    def _dual_basis(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+        """(F, 2, 3): rows g1, g2 with barycentrics b1 = (c - v0) . g1, b2 = (c - v0) . g2."""
+        tri = vertices[faces]
+        e0, e1 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        a, b, d = (e0 * e0).sum(1), (e0 * e1).sum(1), (e1 * e1).sum(1)
+        det = a * d - b * b
+        inv = np.where(det > 0, 1.0 / np.where(det > 0, det, 1.0), 0.0)  # degenerate: vertex 0
+        g1 = (d * inv)[:, None] * e0 - (b * inv)[:, None] * e1
+        g2 = (a * inv)[:, None] * e1 - (b * inv)[:, None] * e0
+        return np.stack([g1, g2], axis=1)
+
     def _closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(N, 3) -> squared distance (N,), original face (N,), closest point (N, 3)."""
         if len(p) == 0:
@@ -188,22 +240,10 @@ class ExactGeometry(MeshGeometry):
         if not self.closed:
             w = igl.fast_winding_number(self.vertices, self.faces, p)
             return np.where(w > 0.5, -1.0, 1.0)
-        tri = self.vertices[self.faces[face]]  # (N, 3, 3)
-        # Barycentric coordinates of c in its triangle.
-        v0 = tri[:, 1] - tri[:, 0]
-        v1 = tri[:, 2] - tri[:, 0]
-        v2 = c - tri[:, 0]
-        d00 = np.einsum("ij,ij->i", v0, v0)
-        d01 = np.einsum("ij,ij->i", v0, v1)
-        d11 = np.einsum("ij,ij->i", v1, v1)
-        d20 = np.einsum("ij,ij->i", v2, v0)
-        d21 = np.einsum("ij,ij->i", v2, v1)
-        den = d00 * d11 - d01 * d01
-        with np.errstate(divide="ignore", invalid="ignore"):
-            b1 = (d11 * d20 - d01 * d21) / den
-            b2 = (d00 * d21 - d01 * d20) / den
-        bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
-        bary = np.nan_to_num(bary, nan=1.0 / 3.0)
+        # Barycentric coordinates of c in its triangle, from the per-face dual basis.
+        w = c - self.vertices[self.faces[face, 0]]
+        b = np.einsum("nij,nj->ni", self._face_dual[face], w)  # (N, 2)
+        bary = np.column_stack([1.0 - b[:, 0] - b[:, 1], b[:, 0], b[:, 1]])
         small = bary < 1e-7
         nsmall = small.sum(axis=1)
         n = self.face_normals[face].copy()
