@@ -58,15 +58,16 @@ def test_nearest_close_to_exact(pair):
     assert np.median(pe) < grid.cell / 4
 
 
-def test_far_points_lower_bound(pair):
+def test_far_points_outside_the_grid(pair):
     mesh, exact, grid = pair
     rng = np.random.default_rng(2)
     pts = mesh.bounds.mean(axis=0) + rng.normal(size=(500, 3)) * 3 * mesh.scale
     g, e = grid.signed_distance(pts), exact.signed_distance(pts)
     outside = np.any((pts < grid._box[0]) | (pts > grid._box[1]), axis=1)
     assert outside.sum() > 100
-    assert np.all(g[outside] <= e[outside] + 1e-9)  # a lower bound: sweeps stay safe
     assert np.all(g[outside] > 0)
+    rel = np.abs(g[outside] - e[outside]) / e[outside]
+    assert np.median(rel) < 0.01 and rel.max() < 0.3  # correct-ish far away
 
 
 def test_sweep_close_to_exact(pair):
@@ -105,3 +106,21 @@ def test_arrays_round_trip():
     again = GridGeometry(mesh, arrays=grid.to_arrays())
     pts = box_points(mesh, 100, np.random.default_rng(4))
     np.testing.assert_array_equal(grid.signed_distance(pts), again.signed_distance(pts))
+
+
+def test_sweep_radius_beyond_the_grid_margin():
+    """A probe larger than the grid's margin traces partly outside the grid (lower bound)."""
+    mesh = trimesh.load(MESHES / "v_block.stl")
+    exact = ExactGeometry(mesh)
+    grid = GridGeometry(mesh, resolution=32, exact=exact)
+    r = 0.06
+    assert grid.bounds[1][0] + r > grid._box[1][0]
+    rng = np.random.default_rng(7)
+    a = box_points(mesh, 500, rng, dilate=1.0)
+    u = rng.normal(size=(500, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    seg = np.stack([a - 0.15 * u, a + 0.15 * u], axis=1)
+    se, sg = exact.sweep(seg, r), grid.sweep(seg, r)
+    assert (se.hit == sg.hit).mean() > 0.99
+    both = se.hit & sg.hit
+    assert np.median(np.abs(se.distance - sg.distance)[both]) < grid.cell / 4

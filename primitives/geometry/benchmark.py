@@ -355,7 +355,11 @@ def format_geometry_table(result: dict) -> str:
             f"{b['exact_load_s']:>9.3f}s {b['grid_load_s']:>6.3f}s {b['total_load_s']:>6.3f}s"
         )
     lines.append("")
-    lines.append(f"probe radius {result['radius_m'] * 1e3:g} mm; peak RSS {result['peak_rss_mb']:.0f} MB")
+    lines.append(
+        f"probe radius {result['radius_m'] * 1e3:g} mm; process peak RSS {result['peak_rss_mb']:.0f} MB "
+        "(includes the trimesh baseline, ~1.5 GB at N = 10^4 on 84k faces; 'RSS MB' above is the "
+        "process high-water mark right after each mesh's build)"
+    )
     for s in result["skipped"]:
         lines.append(f"skipped {s['path']}: {s['reason']}")
     for n in result["notes"]:

@@ -119,21 +119,36 @@ class DistanceGrid:
         gz = dzy[:, 0] + (dzy[:, 1] - dzy[:, 0]) * fx
         return s, dbox, node, np.stack([gx, gy, gz], axis=1) * (1.0 / self.cell)
 
-    def outside(self, s: np.ndarray, dbox: np.ndarray | None) -> np.ndarray:
-        """Outside the grid box: the lower bound max(d_box + m, s~(q) - d_box), q the clamped
-        point, m the smallest |s| on the box's boundary (the mesh is inside the box)."""
+    def outside(self, p: np.ndarray, s: np.ndarray, dbox: np.ndarray | None) -> np.ndarray:
+        """Signed distance estimate for the points outside the grid box, (N,) metres.
+
+        With q the nearest point of the box, s(q) its value and g the unit gradient there,
+        z = q - s(q) g approximates q's nearest surface point and |p - z| estimates the distance
+        (exact while z stays p's nearest point), clamped into the guaranteed interval
+        [max(d_box + m, s(q) - d_box), s(q) + d_box] (m: the smallest |s| on the box's boundary).
+        """
         if dbox is None:
             return s
-        far = dbox > 0
-        if far.any():
+        far = np.flatnonzero(dbox > 0)
+        if far.size:
             s = s.copy()
-            s[far] = np.maximum(dbox[far] + self._boundary_min, s[far] - dbox[far])
+            pf = p[far]
+            q = np.clip(pf, self.box[0], self.box[1])
+            sq, _, _, grad = self.lookup(q, gradient=True)
+            sq = sq.astype(np.float64)
+            gn = np.sqrt(np.einsum("ij,ij->i", grad, grad))
+            unit = np.where(gn[:, None] > 1e-9, grad / np.maximum(gn, 1e-300)[:, None], (pf - q) / dbox[far, None])
+            z = q - sq[:, None] * unit
+            est = np.sqrt(np.einsum("ij,ij->i", pf - z, pf - z))
+            d = dbox[far]
+            lower = np.maximum(d + self._boundary_min, sq - d)
+            s[far] = np.clip(est, lower, sq + d)
         return s
 
     def signed(self, p: np.ndarray) -> np.ndarray:
         """(N, 3) -> (N,) approximate signed distance, metres (negative inside)."""
         s, dbox, _, _ = self.lookup(p)
-        return self.outside(s.astype(np.float64), dbox)
+        return self.outside(p, s.astype(np.float64), dbox)
 
     def signed_in_box(self, p: np.ndarray) -> np.ndarray:
         """(N, 3) -> (N,) trilinear signed distance for points inside the grid box (one

@@ -10,9 +10,10 @@ uniform in the bounding box dilated by 20 % (benchmark; bounded in tests/test_ge
 - signed distance: trilinear interpolation of the node values. |error| median ~1e-5 m, p99
   ~h/4 (about 1.0 mm on feature_part, h = 4.4 mm, and on counter_stress, h = 2.9 mm), never more
   than sqrt(3) h; worst near sharp edges, concave corners and the medial axis, where the
-  distance is not smooth. Outside the grid box: the lower bound max(d_box + m, s(q) - d_box),
-  with d_box the distance to the box, q the nearest point of the box and m the smallest |s| on
-  the box's boundary (correct-ish far away, and safe for sphere tracing).
+  distance is not smooth. Outside the grid box: |p - z| with z = q - s(q) grad(s)(q)/|.|, q the
+  nearest point of the box (exact while z stays p's nearest point), clamped into the interval
+  the Lipschitz bound guarantees, [max(d_box + m, s(q) - d_box), s(q) + d_box] (d_box: distance
+  to the box; m: the smallest |s| on its boundary); see ``DistanceGrid.outside``.
 - nearest face: the exact nearest face of the grid node closest to the point; its normal is
   that face's normal (about 90 % agree with exact within 1 degree; the rest are neighbouring
   faces within about a cell of an edge, or coplanar twins); the point is
@@ -115,7 +116,7 @@ class GridGeometry(MeshGeometry):
         """points : (N, 3) -> approximate NearestResult (see the module docstring for errors)."""
         p = _as_points(points)
         s, dbox, node, grad = self.grid.lookup(p, gradient=True)
-        s = self.grid.outside(s.astype(np.float64), dbox)
+        s = self.grid.outside(p, s.astype(np.float64), dbox)
         face = self._flat_face[node].astype(np.int64)
         normal = self.face_normals[face]
         gn = np.sqrt(np.einsum("ij,ij->i", grad, grad))
