@@ -95,10 +95,12 @@ def build_space(name: str, spec, table_height: float) -> ConfigurationSpace:
     )
 
 
-def build_event(when: EventChoice) -> tuple[str, Any, Predicate]:
+def build_event(when: EventChoice, tolerance=None) -> tuple[str, Any, Predicate]:
     name = when.kind
     body = when.body
     settings = None if type(body).__name__ == "Empty" else body
+    if name == "mass_within" and tolerance is not None:  # unset fields take the task's tolerance
+        settings = type(tolerance)(radius=body.radius or tolerance.radius, at_least=body.at_least or tolerance.at_least)
     return name, settings, EVENT_REGISTRY.build(name, settings, None)
 
 
@@ -153,10 +155,10 @@ class _Builder:
                 states.append(name)
         first = start or next(iter(subtasks))
         raw = arcs if arcs is not None else [
-            {"from": "*", "to": "localized", "when": MassWithinChoice(mass_within=self.spec.tolerance)}]
+            {"from": "*", "to": "localized", "when": MassWithinChoice()}]
         for i, a in enumerate(raw):
             a = a if isinstance(a, dict) else {"from": a.from_, "to": a.to, "when": a.when, "transfer": a.transfer}
-            ev, settings, pred = build_event(a["when"])
+            ev, settings, pred = build_event(a["when"], self.spec.tolerance)
             sources = list(subtasks) if a["from"] == "*" else [a["from"]]
             for src in sources:
                 self.arcs.append(Arc(q(src), q(a["to"]), ev, settings, pred, a.get("transfer", "auto"), prefix, i))

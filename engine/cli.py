@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import time
 import sys
 from pathlib import Path
 
@@ -78,11 +79,10 @@ def cmd_run(args) -> int:
     from .loader import load_task
     from .session import make_sim_run
 
-    if args.backend != "sim":
-        raise ConfigError(f"--backend {args.backend}: only the simulator ('sim') is available in this version")
     task, warnings = load_task(args.task, args.set)
     _print_warnings(warnings)
-    log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}.jsonl"
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}-{stamp}-{os.getpid()}.jsonl"
     progress = _Progress(not args.quiet)
     run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
                        policy=args.policy, signals=_parse_signals(args.signal))
@@ -142,7 +142,7 @@ def cmd_bench(args) -> int:
         print(json.dumps({"seeds": seeds, "compute_slowdown": args.compute_slowdown, "tasks": summaries}, indent=2))
     else:
         print(format_table(summaries))
-    return EXIT_OK
+    return EXIT_OK if all(s["localized"] == s["trials"] for s in summaries) else EXIT_ERRORS
 
 
 def cmd_bench_geometry(args) -> int:
@@ -151,7 +151,8 @@ def cmd_bench_geometry(args) -> int:
     from actsense.primitives.geometry.benchmark import format_geometry_table, run_geometry_benchmark
 
     here = Path(__file__).resolve().parent.parent
-    meshes = sorted((here / "tasks" / "meshes").glob("*.stl"))
+    folder = next((d for d in (Path("tasks/meshes"), here / "tasks" / "meshes") if d.is_dir()), None)
+    meshes = sorted(folder.glob("*.stl")) if folder else []
     extra = [Path(p) for p in (args.mesh or [])]
     result = run_geometry_benchmark(meshes + extra, rng=np.random.default_rng(args.first_seed))
     if args.json:

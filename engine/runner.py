@@ -91,6 +91,7 @@ class TaskRun:
         self.second_contact_s: float | None = None
         self.reason = ""
         self.probe_position = getattr(backend, "position", None)
+        self._subtask = self._leaf = start
         first = task.subtasks[start]
         self.belief = ParticleBelief.uniform(first.space, first.particles, rng)
         self.run_state = RunState(self.belief, task.target)
@@ -109,21 +110,24 @@ class TaskRun:
         if self.allowed is None or self.task.is_terminal(dest):
             return True
         parts = dest.split(SEP)
-        return any(SEP.join(parts[: i + 1]) in self.allowed for i in range(len(parts)))
+        if any(SEP.join(parts[: i + 1]) in self.allowed for i in range(len(parts))):
+            return True
+        return any(a.startswith(dest + SEP) for a in self.allowed)  # a nested graph the policy enters
 
     def _condition(self, arc: Arc):
         return lambda event: self._enabled(arc.dest) and bool(arc.predicate(self.run_state))
 
     def _after(self, arc: Arc):
         def after(event) -> None:
-            src = self._leaf
+            src = self._subtask  # the last subtask the belief belongs to (not a nested terminal)
             if arc.event == "signal":
                 self.pending.discard(arc.settings)
-            self._log({"type": "arc", "from": src, "to": self.state, "arc": f"{arc.source} -> {arc.dest}",
+            self._log({"type": "arc", "from": self._leaf, "to": self.state, "arc": f"{arc.source} -> {arc.dest}",
                        "scope": arc.scope, "index": arc.index, "event": arc.describe(), "t": self.clock.now()})
             self.path.append(self.state)
             if self.state in self.task.subtasks:
                 self._enter(src, self.state, arc.transfer)
+                self._subtask = self.state
 
         return after
 
@@ -212,6 +216,8 @@ class TaskRun:
             signals=self._signals(),
         )
         tol = self.task.spec.tolerance
+        with self.clock.computing():
+            mass, entropy = self.run_state.mass_within(tol.radius), self.run_state.entropy()
         record = {
             "type": "action",
             "i": self.actions,
@@ -220,8 +226,8 @@ class TaskRun:
             "observation": obs.to_dict(),
             "belief": {
                 "estimate": self.belief.space.as_dict(self.belief.estimate()),
-                "mass_within": self.run_state.mass_within(tol.radius),
-                "entropy": self.run_state.entropy(),
+                "mass_within": mass,
+                "entropy": entropy,
                 "ess": diag.get("ess_before_resample", self.belief.ess()),
                 "resampled": diag.get("resampled", False),
                 "recovered": diag.get("recovered", False),
@@ -232,7 +238,8 @@ class TaskRun:
         self._log(record)
         if self.on_action is not None:
             self.on_action(self, record)
-        self._fire()
+        with self.clock.computing():
+            self._fire()
         if not self.done:
             lim = self.task.spec.limits
             if self.actions >= lim.max_actions:
@@ -255,6 +262,7 @@ class TaskRun:
                 self.step()
         finally:
             self.clock.advance(self.backend.home())
+            self.backend.close()
         result = self.result()
         self._log({"type": "end", **result.to_dict()})
         return result

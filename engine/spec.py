@@ -126,8 +126,8 @@ class ToleranceSpec(Spec):
 
 
 class LimitsSpec(Spec):
-    max_actions: Annotated[int, Field(ge=1)] = Field(150, description="Any subtask: fail after this many actions")
-    max_time: Positive = Field(900.0, description="Any subtask: fail after this much task time (s, run clock)")
+    max_actions: Annotated[int, Field(ge=1)] = Field(150, description="Fail after this many actions in the whole run")
+    max_time: Positive = Field(900.0, description="Fail after this much task time in the whole run (s, run clock)")
 
 
 # ---------------------------------------------------------------- primitive choices
@@ -323,8 +323,15 @@ AnySubtask = Annotated[
 # ---------------------------------------------------------------- events and arcs
 
 
+class MassWithinSpec(Spec):
+    radius: Positive | None = Field(None, description="Tolerance radius (m); default the task's tolerance.radius")
+    at_least: Annotated[float, Field(gt=0, le=1)] | None = Field(
+        None, description="Probability mass required; default the task's tolerance.at_least"
+    )
+
+
 class MassWithinChoice(Choice):
-    mass_within: ToleranceSpec = ToleranceSpec()
+    mass_within: MassWithinSpec = MassWithinSpec()
 
 
 class MissesInARowChoice(Choice):

@@ -151,7 +151,8 @@ def resolve_plain(text: str) -> tuple[Any, str | None]:
     if _NAN.match(text):
         return math.nan, None
     if _YAML11_BOOL.match(text):
-        return text, f"'{text}' is read as the string '{text}'; write true or false for a boolean"
+        return text, (f"'{text}' is a YAML 1.1 boolean word: actsense reads YAML 1.2, where it is the string "
+                      f"'{text}' (a true/false field may still accept it); write true or false")
     return text, None
 
 

@@ -1,7 +1,8 @@
 """Action selection: which move to execute next.
 
-Selectors read a clock they are given (simulated or wall), never the time module, so runs are
-deterministic under a simulated clock.
+Selectors read a clock they are given (simulated, wall or fake), never the time module. Under a
+fake clock they are deterministic; the simulated clock charges measured compute time, so a
+selector that budgets time (act-reason) may choose differently on a slower or busier machine.
 """
 from __future__ import annotations
 

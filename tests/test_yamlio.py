@@ -71,7 +71,8 @@ def test_yes_no_on_off_values_are_strings_with_a_warning(word):
     assert y.data == {"flag": word}
     [w] = y.warnings
     assert (w.file, w.line, w.col, w.severity) == ("t.yaml", 1, 7, "warning")
-    assert w.message == f"'{word}' is read as the string '{word}'; write true or false for a boolean"
+    assert w.message == (f"'{word}' is a YAML 1.1 boolean word: actsense reads YAML 1.2, where it is the string "
+                         f"'{word}' (a true/false field may still accept it); write true or false")
     assert w.path == ("flag",)
 
 
@@ -350,8 +351,8 @@ def test_override_warnings():
     warnings = []
     apply_overrides(y.data, y.marks, ["b.c=yes"], warnings)
     [w] = warnings
-    assert w.format() == ("<--set b.c>:1:1: warning: 'yes' is read as the string 'yes'; "
-                          "write true or false for a boolean")
+    assert w.format() == ("<--set b.c>:1:1: warning: 'yes' is a YAML 1.1 boolean word: actsense reads YAML 1.2, "
+                          "where it is the string 'yes' (a true/false field may still accept it); write true or false")
     assert w.path == ("b", "c")
 
 

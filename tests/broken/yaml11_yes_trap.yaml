@@ -1,4 +1,4 @@
-# expect: 13:82: warning: 'yes' is read as the string
+# expect: 13:82: warning: 'yes' is a YAML 1.1 boolean word
 version: 1
 object:
   mesh: v_block.stl
