@@ -154,11 +154,18 @@ def cmd_bench_geometry(args) -> int:
     folder = next((d for d in (Path("tasks/meshes"), here / "tasks" / "meshes") if d.is_dir()), None)
     meshes = sorted(folder.glob("*.stl")) if folder else []
     extra = [Path(p) for p in (args.mesh or [])]
+    from .bench_pipeline import format_pipeline_table, run_pipeline_benchmark
+
     result = run_geometry_benchmark(meshes + extra, rng=np.random.default_rng(args.first_seed))
+    feature = next((m for m in meshes if m.stem == "feature_part"), None)
+    pipeline = run_pipeline_benchmark(feature, np.random.default_rng(args.first_seed)) if feature else None
     if args.json:
-        print(json.dumps(result, indent=2, default=float))
+        print(json.dumps({"kernel": result, "pipeline": pipeline}, indent=2, default=float))
     else:
         print(format_geometry_table(result))
+        if pipeline:
+            print()
+            print(format_pipeline_table(pipeline))
     return EXIT_OK
 
 

@@ -10,6 +10,15 @@ import numpy as np
 def rotation_matrices(rpy: np.ndarray) -> np.ndarray:
     """rpy : (N, 3) roll, pitch, yaw in radians -> (N, 3, 3) rotations Rz Ry Rx."""
     rpy = np.atleast_2d(rpy)
+    if not rpy[:, :2].any():  # resting on the table: a yaw about z alone
+        cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
+        R = np.zeros((rpy.shape[0], 3, 3))
+        R[:, 0, 0] = cy
+        R[:, 0, 1] = -sy
+        R[:, 1, 0] = sy
+        R[:, 1, 1] = cy
+        R[:, 2, 2] = 1.0
+        return R
     cr, cp, cy = np.cos(rpy.T)
     sr, sp, sy = np.sin(rpy.T)
     R = np.empty((rpy.shape[0], 3, 3))
@@ -42,13 +51,13 @@ def to_object_frame(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """
     R = rotation_matrices(poses[:, 3:6])
     d = np.asarray(points, dtype=float)[None, :, :] - poses[:, None, :3]
-    return np.einsum("nji,nmj->nmi", R, d)
+    return np.matmul(d, R)  # row vectors: (p - t) R = (R^T (p - t))^T
 
 
 def vectors_to_object_frame(vectors: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """World directions (M, 3) into every particle's object frame -> (N, M, 3)."""
     R = rotation_matrices(poses[:, 3:6])
-    return np.einsum("nji,mj->nmi", R, np.asarray(vectors, dtype=float))
+    return np.matmul(np.asarray(vectors, dtype=float)[None, :, :], R)
 
 
 def to_world_frame(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
