@@ -170,7 +170,8 @@ class _Builder:
             self.models[kind] = MODELS.build(kind, self.base, None)
         model = self.models[kind]
         space = spaces[st.space]
-        ctx = BuildContext(self.probe, self.workspace, model, space, st.geometry)
+        kind = self.kernel(st, model)
+        ctx = BuildContext(self.probe, self.workspace, model, space, kind)
         ctx.object = self.base
         ctx.target = None if self.spec.object.target is None else np.array(self.spec.object.target, dtype=float)
         ctx.tolerance = self.spec.tolerance
@@ -178,7 +179,21 @@ class _Builder:
         inference = INFERENCE.build(st.inference.kind, st.inference.body, ctx)
         ctx.inference = inference
         selector = SELECTORS.build(st.selection.kind, st.selection.body, ctx)
-        return Subtask(name, space, model, actions, inference, selector, st.particles, st.geometry)
+        return Subtask(name, space, model, actions, inference, selector, st.particles, kind)
+
+    def kernel(self, st: SubtaskSpec, model: ObjectModel) -> str:
+        """Resolve `geometry: auto` and the grid resolution (from sigma_p, Section 6's noise):
+        the grid's error is about a quarter cell (p99), so a cell no larger than sigma_p keeps it
+        small against the measurement noise."""
+        sigma_p = getattr(st.inference.body, "sigma_p", 0.005)
+        longest = float(np.max(model.mesh.extents))
+        res = st.grid_resolution or int(np.clip(np.ceil(1.2 * longest / sigma_p) + 6, 128, 160))
+        if st.geometry == "exact":
+            return "exact"
+        if st.geometry == "auto" and model.grid_cell(res) > sigma_p:
+            return "exact"
+        model.grid_resolution = max(model.grid_resolution or 0, res)
+        return "grid"
 
 
 def build_task(spec: TaskGraphSpec, file: str | Path, resolve: Resolver | None = None) -> TaskGraph:

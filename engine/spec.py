@@ -291,7 +291,13 @@ class SubtaskSpec(Spec):
     actions: ActionChoice = Field(FaceTouchesChoice(), description="Action space")
     inference: InferenceChoice = Field(ParticleFilterChoice(), description="Inference scheme")
     selection: SelectionChoice = Field(RandomChoice(), description="Action-selection scheme")
-    geometry: Literal["exact", "grid"] = Field("exact", description="Geometry kernel of the filter")
+    geometry: Literal["auto", "exact", "grid"] = Field(
+        "auto", description="Geometry kernel of the filter and selector: exact (AABB tree), grid (signed distance "
+        "grid, faster, approximate) or auto: the grid when its cell is no larger than sigma_p, else exact"
+    )
+    grid_resolution: Annotated[int, Field(ge=16, le=512)] | None = Field(
+        None, description="Grid cells along the object's longest side; default derived from sigma_p (128 to 160)"
+    )
 
 
 class GraphSpec(Spec):

@@ -111,11 +111,22 @@ class ObjectModel:
         """Radius of a sphere about the object origin that holds the whole mesh."""
         return float(np.max(np.linalg.norm(self.mesh.vertices, axis=1)))
 
+    #: grid cells along the longest side for the "grid" kernel (None: the kernel's default)
+    grid_resolution: int | None = None
+
     def geometry(self, kind: str = "exact", resolution: int | None = None):
         """The batched query kernel for this mesh (built once, cached by mesh hash)."""
         from .geometry import geometry_for
 
+        if kind == "grid" and resolution is None:
+            resolution = self.grid_resolution
         return geometry_for(self.mesh, kind=kind, resolution=resolution)
+
+    def grid_cell(self, resolution: int) -> float:
+        """Cell size (m) of a grid with ``resolution`` cells along the padded longest side
+        (the grid pads the bounding box by 10 % of its longest side plus 3 cells a side)."""
+        longest = float(np.max(self.mesh.extents))
+        return 1.2 * longest / (resolution - 6)
 
     @cached_property
     def patches(self) -> list[Patch]:
