@@ -95,7 +95,12 @@ class ParticleBelief:
         H = -sum_c p_c log p_c + sum_i log(res_i); cells of size ``space.resolution``.
         """
         idx = np.floor((self.particles - self.space.low) / self.space.resolution).astype(np.int64)
-        _, inverse = np.unique(idx, axis=0, return_inverse=True)
+        idx -= idx.min(axis=0)
+        dims = idx.max(axis=0) + 1
+        if float(np.prod(dims.astype(float))) < 2.0**62:  # one integer key per cell: a 1-D unique
+            _, inverse = np.unique(np.ravel_multi_index(idx.T, tuple(dims)), return_inverse=True)
+        else:
+            _, inverse = np.unique(idx, axis=0, return_inverse=True)
         p = np.bincount(inverse.ravel(), weights=self.weights)
         p = p[p > 0]
         return float(-np.sum(p * np.log(p)) + np.sum(np.log(self.space.resolution)))
