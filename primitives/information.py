@@ -17,7 +17,7 @@ particles (the only Python loops are over the DOFs and over candidate moves):
    z_n (exactly as the simulator reports them, without sensor noise and without false
    negatives), or "no contact".
 3. Likelihoods (``outcome_log_likelihoods``): the filter's own MeasurementModel terms (Eq. 7's
-   P_free with alpha(l) and beta, Eqs. 12-17's point and normal Gaussians), for all outcomes x
+   P_free with alpha(l) and beta, Eqs. 12-17's point Gaussian and ``log_normal_term``), for all outcomes x
    particles at once: the outcome's executed path is the move's full segments before the stop
    (their penetrations are the same for every outcome: one (P*K, 2, 3) sweep) plus the partial
    segment to the outcome's stop (one (U_c*P, 2, 3) sweep); the contact points and normals go
@@ -302,8 +302,7 @@ class InformationGain:
             near = geo.nearest(p_local.reshape(-1, 3))
             d = near.distance.reshape(p, c.size)
             dn = np.linalg.norm(n_local.reshape(-1, 3) - near.normal, axis=1).reshape(p, c.size)
-            m2 = (d / mm.sigma_p) ** 2 + (dn / mm.sigma_n) ** 2
-            rows.append((log_free - 0.5 * m2).T)
+            rows.append((log_free - 0.5 * (d / mm.sigma_p) ** 2 + mm.log_normal_term(dn)).T)
             counts.append(outcomes.counts[c])
         miss = ~outcomes.contact
         if miss.any():
