@@ -94,11 +94,31 @@ class _Checker:
             return
         for note in self.model.notes:
             self.add(("object", "mesh"), note, "warning", which="value")
+        self.check_symmetry()
         b = self.model.mesh.bounds
         t = self.spec.object.target
         if t is not None and any(t[i] < b[0][i] - 0.01 or t[i] > b[1][i] + 0.01 for i in range(3)):
             self.add(("object", "target"), f"the target {list(t)} lies outside the mesh's bounds "
                      f"{b[0].round(4).tolist()} .. {b[1].round(4).tolist()}", "warning", which="value")
+
+    def check_symmetry(self) -> None:
+        """A target off an axis of symmetry cannot be localized when the yaw prior spans the turn."""
+        t = self.spec.object.target
+        spans = [sp.yaw[1] - sp.yaw[0] for sp in self.spec.spaces.values() if sp.yaw is not None]
+        if t is None or not spans or len(self.model.mesh.faces) > 20000:
+            return
+        radius = self.spec.tolerance.radius
+        for turn in self.model.yaw_symmetries:
+            if max(spans) < turn:
+                continue
+            c, s = np.cos(turn), np.sin(turn)
+            moved = np.hypot(t[0] * c - t[1] * s - t[0], t[0] * s + t[1] * c - t[1])
+            if moved > radius:
+                self.add(("object", "target"), f"the mesh looks the same after a {np.degrees(turn):.0f} degree turn about z "
+                         f"and the yaw range spans it: touch cannot tell the two poses apart, and this target moves "
+                         f"{moved * 1000:.0f} mm between them; put the target on the symmetry axis (x = y = 0)",
+                         "warning", which="value")
+                return
 
     # ------------------------------------------------------------------ one graph level
 

@@ -107,6 +107,22 @@ class ObjectModel:
         return float(np.min(proj.max(axis=0) - proj.min(axis=0)))
 
     @cached_property
+    def yaw_symmetries(self) -> list[float]:
+        """Turns about the object z axis (radians, in (0, pi]) that map the mesh onto itself to
+        within 0.5 mm: touch cannot tell those poses apart."""
+        rng = np.random.default_rng(0)
+        v = self.mesh.vertices
+        pts = v[rng.choice(len(v), size=min(len(v), 400), replace=False)]
+        out = []
+        for turn in (np.pi / 2, 2 * np.pi / 3, np.pi):
+            c, s = np.cos(turn), np.sin(turn)
+            rot = pts @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+            _, dist, _ = trimesh.proximity.closest_point(self.mesh, rot)
+            if float(np.max(dist)) < 5e-4:
+                out.append(float(turn))
+        return out
+
+    @cached_property
     def bounding_radius(self) -> float:
         """Radius of a sphere about the object origin that holds the whole mesh."""
         return float(np.max(np.linalg.norm(self.mesh.vertices, axis=1)))
