@@ -128,7 +128,7 @@ def to_mermaid(d: Drawing, log: tuple[set, set] | None = None) -> str:
             lines.append(f"        {_id(m)}")
         lines.append("    }")
     lines.append(f"    [*] --> {_id(d.start)}")
-    for i, (s, t, label) in enumerate(d.edges):
+    for s, t, label in d.edges:
         lines.append(f"    {_id(s)} --> {_id(t)} : {label}")
     for t in d.terminals:
         if SEP not in t:

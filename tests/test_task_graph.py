@@ -11,7 +11,7 @@ from actsense.engine.session import make_sim_run
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.spaces import ConfigurationSpace
 from actsense.primitives.transfer import transfer
-from conftest import ROOT, TASKS
+from conftest import TASKS
 
 DECOUPLED = TASKS / "fig8" / "v_block_decoupled.yaml"
 FAST = ["subtasks.S2.particles=30000"]
