@@ -45,7 +45,16 @@ class MeasurementModel:
         q = -0.5 * (dn / self.sigma_n) ** 2
         if self.normal_outlier <= 0:
             return q
-        return np.logaddexp(np.log1p(-self.normal_outlier) + q, np.log(self.normal_outlier))
+        x, floor = np.log1p(-self.normal_outlier) + q, np.log(self.normal_outlier)
+        if np.ndim(x) == 0:
+            return np.logaddexp(x, floor)
+        # logaddexp(x, floor) = floor + log1p(exp(x - floor)) rounds to floor exactly once
+        # exp(x - floor) is below a quarter of floor's ulp: only the rest needs the exp and log
+        cut = min(-40.0, float(np.log(np.spacing(abs(floor)) / 4.0)))
+        out = np.full(x.shape, floor)
+        near = ~(x - floor < cut)  # NaN stays on the logaddexp path
+        out[near] = np.logaddexp(x[near], floor)
+        return out
 
     def log_alpha(self, penetration: np.ndarray) -> np.ndarray:
         """log alpha(l) for (N,) penetration lengths l >= 0 (l = 0 gives log 1 = 0)."""

@@ -44,20 +44,58 @@ def pose_matrices(poses: np.ndarray) -> np.ndarray:
     return T
 
 
+def _rotate_into(d: np.ndarray, rpy: np.ndarray) -> np.ndarray:
+    """Row vectors d (N, M, 3) times each R(rpy[n]) (N, 3, 3): R^T d, into the object frames.
+
+    Resting on the table (no roll or pitch) the yaw rotation is applied component-wise, a few
+    elementwise passes instead of N small matrix products (the same values as ``d @ R`` up to
+    rounding, |diff| ~1e-16 m).
+    """
+    if not rpy[:, :2].any():
+        c = np.cos(rpy[:, 2])[:, None]
+        s = np.sin(rpy[:, 2])[:, None]
+        x, y = d[..., 0], d[..., 1]
+        out = np.empty(d.shape)
+        out[..., 0] = x * c + y * s
+        out[..., 1] = y * c - x * s
+        out[..., 2] = d[..., 2]
+        return out
+    return np.matmul(d, rotation_matrices(rpy))  # row vectors: (p - t) R = (R^T (p - t))^T
+
+
+def _yaw_compiled(points: np.ndarray, t: np.ndarray, rpy: np.ndarray) -> np.ndarray | None:
+    """The yaw-only path as one compiled loop (geometry.compiled); None when it does not apply."""
+    if rpy[:, :2].any():
+        return None
+    from .geometry import compiled  # the kernels' switch (numba, loaded on first use)
+
+    if not compiled.enabled():
+        return None
+    return compiled.yaw_object_frame(points, t, np.cos(rpy[:, 2]), np.sin(rpy[:, 2]))
+
+
 def to_object_frame(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """World points into every particle's object frame.
 
     points : (M, 3) metres, world; poses : (N, 6) -> (N, M, 3) metres, object frames.
     """
-    R = rotation_matrices(poses[:, 3:6])
-    d = np.asarray(points, dtype=float)[None, :, :] - poses[:, None, :3]
-    return np.matmul(d, R)  # row vectors: (p - t) R = (R^T (p - t))^T
+    poses = np.asarray(poses, dtype=float)
+    pts = np.ascontiguousarray(points, dtype=float)
+    out = _yaw_compiled(pts, np.ascontiguousarray(poses[:, :3]), poses[:, 3:6])
+    if out is not None:
+        return out
+    d = pts[None, :, :] - poses[:, None, :3]
+    return _rotate_into(d, poses[:, 3:6])
 
 
 def vectors_to_object_frame(vectors: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """World directions (M, 3) into every particle's object frame -> (N, M, 3)."""
-    R = rotation_matrices(poses[:, 3:6])
-    return np.matmul(np.asarray(vectors, dtype=float)[None, :, :], R)
+    poses = np.asarray(poses, dtype=float)
+    v = np.ascontiguousarray(vectors, dtype=float)
+    out = _yaw_compiled(v, np.zeros((poses.shape[0], 3)), poses[:, 3:6])
+    if out is not None:
+        return out
+    return _rotate_into(np.broadcast_to(v[None, :, :], (poses.shape[0],) + v.shape), poses[:, 3:6])
 
 
 def to_world_frame(points: np.ndarray, poses: np.ndarray) -> np.ndarray:

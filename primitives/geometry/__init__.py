@@ -1,8 +1,8 @@
 """Geometry kernel: batched nearest-face, signed-distance and swept-sphere queries on one mesh.
 
 ``ExactGeometry`` (libigl AABB, exact) and ``GridGeometry`` (signed distance grid, approximate,
-faster) implement ``MeshGeometry``; ``geometry_for`` builds them once per mesh and caches them
-in memory and on disk. ``benchmark`` measures them against trimesh / python-fcl baselines.
+faster; its loops compiled with numba, see ``compiled``) implement ``MeshGeometry``;
+``geometry_for`` builds them once per mesh and caches them in memory and on disk. ``benchmark`` measures them against trimesh / python-fcl baselines.
 """
 from .base import MeshGeometry, NearestResult, SweepResult
 from .cache import clear_memory_cache, default_cache_dir, geometry_for, mesh_hash

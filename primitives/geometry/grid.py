@@ -5,7 +5,10 @@ regular grid of cubic cells over the bounding box padded by ``margin`` (default 
 longest side plus 3 cells), with ``resolution`` cells along the longest padded side (default
 128). Stored as float32 distances and int32 face indices: a few MB, cached on disk as npz.
 
-Queries (all pure numpy gathers, no tree walk). Errors vs ExactGeometry, measured over points
+Queries (no tree walk): compiled loops over rows (numba, ``compiled.py``: one trilinear lookup
+per point, one sphere trace per segment, parallel for large batches), or the numpy gathers and
+masks below when numba is missing or ``compiled.ENABLED`` is False; the two agree to rounding
+(tests/test_geometry_compiled.py states the tolerances). Errors vs ExactGeometry, measured over points
 uniform in the bounding box dilated by 20 % (benchmark; bounded in tests/test_geometry_grid.py):
 - signed distance: trilinear interpolation of the node values. |error| median ~1e-5 m, p99
   ~h/4 (about 1.0 mm on feature_part, h = 4.4 mm, and on counter_stress, h = 2.9 mm), never more
@@ -31,10 +34,11 @@ import math
 import numpy as np
 import trimesh
 
+from . import compiled
 from .base import MeshGeometry, NearestResult, SweepResult
 from .distance_grid import DistanceGrid, build_node_values, grid_layout
 from .exact import ExactGeometry
-from .tracing import sphere_trace, sweep_segments
+from .tracing import as_segments, sphere_trace, sweep_segments
 
 
 class GridGeometry(MeshGeometry):
@@ -48,6 +52,9 @@ class GridGeometry(MeshGeometry):
     """
 
     kind = "grid"
+    #: The numpy tracer's dense finish (``sphere_trace``'s dense_tail); 0 traces every segment
+    #: to its end as the compiled tracer does (the tests compare the two that way).
+    dense_tail = 64
 
     def __init__(
         self,
@@ -106,7 +113,10 @@ class GridGeometry(MeshGeometry):
     # ------------------------------------------------------------------ lookup
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """points : (N, 3) -> (N,) approximate signed distance, metres, negative inside."""
-        return self.grid.signed(_as_points(points))
+        p = _as_points(points)
+        if compiled.enabled():
+            return compiled.grid_signed(self.grid, p)
+        return self.grid.signed(p)
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """points : (N, 3) -> (N,) approximate unsigned distance, metres."""
@@ -115,6 +125,9 @@ class GridGeometry(MeshGeometry):
     def nearest(self, points: np.ndarray) -> NearestResult:
         """points : (N, 3) -> approximate NearestResult (see the module docstring for errors)."""
         p = _as_points(points)
+        if compiled.enabled():
+            s, face, point, normal = compiled.grid_nearest(self.grid, p, self._flat_face, self.face_normals)
+            return NearestResult(np.abs(s), face, point, normal, s if self.closed else None)
         s, dbox, node, grad = self.grid.lookup(p, gradient=True)
         s = self.grid.outside(p, s.astype(np.float64), dbox)
         face = self._flat_face[node].astype(np.int64)
@@ -132,21 +145,37 @@ class GridGeometry(MeshGeometry):
         segments : (N, 2, 3) float, metres, object frame; radius : metres. Same semantics as
         ``ExactGeometry.sweep`` (penetration is an upper bound across re-entries).
         """
+        if compiled.enabled():
+            seg = as_segments(segments)
+            r = float(radius)
+            out = compiled.grid_sweep(self.grid, seg, r, self.bounds, self._min_step(r), not self._traces_in_box(r))
+            return SweepResult(*out)
         return sweep_segments(segments, radius, self.bounds, self._trace)
 
-    def _trace(self, p0, p1, t_in, t_out, r):
+    def _min_step(self, r: float) -> float:
         # at most r (the dilated solid is at least 2r thick), at least h/10 (bounded iterations)
-        min_step = max(min(0.5 * self.cell, r), 0.1 * self.cell)
+        return max(min(0.5 * self.cell, r), 0.1 * self.cell)
+
+    def _traces_in_box(self, r: float) -> bool:
+        """True when the mesh's box dilated by r lies in the grid box (tracing never leaves it)."""
+        pad = r + 1e-9
+        return bool(np.all(self.bounds[0] - pad >= self._box[0]) and np.all(self.bounds[1] + pad <= self._box[1]))
+
+    def _trace(self, p0, p1, t_in, t_out, r):
+        """The numpy tracer (``compiled.ENABLED`` False or numba missing)."""
+        min_step = self._min_step(r)
         span = (np.maximum(t_out - t_in, 0.0) * np.linalg.norm(p1 - p0, axis=1)).max(initial=0.0)
         max_iter = int(math.ceil(span / min_step)) + 3
-        pad = r + 1e-9
-        inside = bool(np.all(self.bounds[0] - pad >= self._box[0]) and np.all(self.bounds[1] + pad <= self._box[1]))
-        fn = self.grid.signed_in_box if inside else self.signed_distance  # tracing stays in the box
+        # tracing stays in the box: the plain trilinear value; else the extrapolation outside it
+        fn = self.grid.signed_in_box if self._traces_in_box(r) else self._signed_numpy
         hit, t, _ = sphere_trace(
             p0, p1, t_in, t_out, r, fn, fn,
-            tol=0.0, min_step=min_step, max_iter=max_iter,
+            tol=0.0, min_step=min_step, max_iter=max_iter, dense_tail=self.dense_tail,
         )
         return hit, t
+
+    def _signed_numpy(self, p: np.ndarray) -> np.ndarray:
+        return self.grid.signed(p)
 
 
 def _as_points(points: np.ndarray) -> np.ndarray:

@@ -1,0 +1,141 @@
+"""Compiled (numba) loops of the grid kernel: trilinear lookup, nearest and swept-sphere tracing.
+
+The numpy implementation (``DistanceGrid.lookup`` / ``outside``, ``tracing.sphere_trace``)
+iterates over shrinking masks with many gathers; here each point or segment is one compiled
+loop (``numba_loops.py``), parallel over rows (``prange``, 2 threads here) from PARALLEL_MIN
+rows, on one thread below. Same arithmetic, same semantics:
+
+- ``grid_signed`` / ``grid_nearest``: ``DistanceGrid.lookup`` (float32 node values, their
+  differences taken in float32 as numpy does) and ``DistanceGrid.outside``, point by point;
+  equal to the numpy path to rounding (|diff| <= 1e-12 m, the same faces; measured ~4e-16 m).
+- ``grid_sweep``: ``tracing.sweep_segments`` with ``GridGeometry._trace``: clip to the mesh's
+  box dilated by r, sphere-trace from p0 with steps max(gap, min_step), the crossing
+  interpolated linearly between the last two samples, then the same from p1 back to the first
+  contact for the penetration (an upper bound across re-entries). Each segment is traced alone
+  to its end, so the numpy path's batch-dependent shortcut (its last 64 segments finished by
+  sampling every min_step) does not exist here. Against the numpy tracer without that shortcut
+  (``GridGeometry.dense_tail = 0``): the same hit/miss and first contact / penetration within
+  ~2e-9 m (float32 vs float64 interpolation); against the default numpy tracer: hit/miss
+  differs on ~1 segment in 4,000 and first contact up to ~0.6 mm on a few grazing ones, inside
+  the grid's own error against the exact kernel (tests/test_geometry_compiled.py).
+- ``yaw_object_frame``: ``transforms.to_object_frame``'s yaw-only path, bit for bit.
+
+``ENABLED`` is the one switch: False (or numba not importable, or the environment variable
+``ACTSENSE_NUMBA=0``) makes ``GridGeometry`` and ``transforms`` use the numpy path. numba is
+imported on first use (~0.4 s). ``cache=True`` stores the machine code next to
+``numba_loops.py`` (``__pycache__``): the first call on a new machine compiles every kernel
+(~5.6 s on this 2-core machine, ``warm_up``), later processes load them (~0.3 s).
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+#: Use the compiled loops when numba imports (False: the numpy path; env ACTSENSE_NUMBA=0 too).
+ENABLED = os.environ.get("ACTSENSE_NUMBA", "1") != "0"
+#: The kernels module once imported; False when numba cannot be imported (numpy path).
+_LOOPS = None
+#: Batches of at least this many rows run in parallel (below it, thread start-up dominates).
+PARALLEL_MIN = 2048
+
+
+def _loops():
+    """The numba kernels module, imported on first use (numba's import costs ~0.5 s)."""
+    global _LOOPS
+    if _LOOPS is None:
+        try:
+            from . import numba_loops
+        except ImportError:  # numba missing or unusable with this numpy: the numpy path
+            _LOOPS = False
+        else:
+            _LOOPS = numba_loops
+    return _LOOPS
+
+
+def enabled() -> bool:
+    """True when the compiled loops are used (``ENABLED`` and numba importable)."""
+    return bool(ENABLED and _loops())
+
+
+def _run(name: str, n: int, *args) -> None:
+    """Run the parallel loop ``name`` over n rows (on one thread below PARALLEL_MIN rows)."""
+    loops = _loops()
+    fn = getattr(loops, f"_{name}_parallel")
+    if n >= PARALLEL_MIN:
+        fn(*args)
+        return
+    threads = loops.get_num_threads()
+    loops.set_num_threads(1)
+    try:
+        fn(*args)
+    finally:
+        loops.set_num_threads(threads)
+
+
+def yaw_object_frame(points: np.ndarray, t: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """points (M, 3) into N yaw-only object frames: translation t (N, 3), cos / sin of the yaw
+    (N,) -> (N, M, 3), the same arithmetic as ``transforms.to_object_frame``'s numpy path."""
+    out = np.empty((t.shape[0], points.shape[0], 3))
+    _run("yaw_frame", t.shape[0] * points.shape[0], points, t, c, s, out)
+    return out
+
+
+def _grid_args(grid):
+    nx, ny, nz = (int(v) for v in grid.shape)
+    return grid._flat, nx, ny, nz, grid.origin, float(grid.cell), grid.box, float(grid._boundary_min)
+
+
+def grid_signed(grid, p: np.ndarray) -> np.ndarray:
+    """``DistanceGrid.signed`` compiled: (N, 3) float64 -> (N,) metres."""
+    out = np.empty(len(p))
+    _run("signed", len(p), p, *_grid_args(grid), out)
+    return out
+
+
+def grid_nearest(grid, p: np.ndarray, face_flat: np.ndarray, face_normals: np.ndarray):
+    """``GridGeometry.nearest``'s arrays compiled: (N, 3) -> signed (N,), face (N,) int64,
+    point (N, 3), normal (N, 3)."""
+    n = len(p)
+    s, face = np.empty(n), np.empty(n, dtype=np.int64)
+    point, normal = np.empty((n, 3)), np.empty((n, 3))
+    _run("nearest", n, p, *_grid_args(grid), face_flat, face_normals, s, face, point, normal)
+    return s, face, point, normal
+
+
+def grid_sweep(grid, seg: np.ndarray, radius: float, bounds: np.ndarray, min_step: float, extrapolate: bool):
+    """``sweep_segments`` with the grid tracer, compiled: (N, 2, 3) -> hit, t_first, distance,
+    penetration (see the module docstring). extrapolate: outside the grid box use
+    ``DistanceGrid.outside`` (else the clamped trilinear value)."""
+    n = len(seg)
+    pad = float(radius) + 1e-9
+    lo = np.ascontiguousarray(bounds[0] - pad, dtype=np.float64)
+    hi = np.ascontiguousarray(bounds[1] + pad, dtype=np.float64)
+    hit = np.empty(n, dtype=np.bool_)
+    t, dist, pen = np.empty(n), np.empty(n), np.empty(n)
+    _run("sweep", n, seg, float(radius), lo, hi, float(min_step), *_grid_args(grid), bool(extrapolate),
+         hit, t, dist, pen)
+    return hit, t, dist, pen
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) every kernel on a tiny grid; returns the seconds spent."""
+    import time
+
+    from .distance_grid import DistanceGrid
+
+    t0 = time.perf_counter()
+    if not enabled():
+        return 0.0
+    sdf = np.linspace(-1.0, 1.0, 8 * 8 * 8, dtype=np.float32).reshape(8, 8, 8)
+    grid = DistanceGrid(np.zeros(3), 0.1, sdf)
+    faces = np.zeros((8, 8, 8), dtype=np.int32).ravel()
+    normals = np.array([[0.0, 0.0, 1.0]])
+    bounds = np.array([[0.1, 0.1, 0.1], [0.6, 0.6, 0.6]])
+    for n in (4, PARALLEL_MIN):
+        p = np.random.default_rng(0).random((n, 3))
+        grid_signed(grid, p)
+        grid_nearest(grid, p, faces, normals)
+        grid_sweep(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
+        yaw_object_frame(p[:2], p, p[:, 0], p[:, 1])
+    return time.perf_counter() - t0

@@ -1,0 +1,235 @@
+"""numba loops of the grid kernel and of the yaw-only object-frame transform (imported by
+``compiled`` on first use; see its docstring).
+
+Point kernels (``_lookup``, ``_gradient``, ``_outside``, ``_signed``) repeat
+``DistanceGrid.lookup`` / ``outside`` for one point; ``_trace`` repeats ``tracing.sphere_trace``
+for one segment; the ``*_parallel`` loops run them over rows.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import get_num_threads, njit, prange, set_num_threads  # noqa: F401 (used by compiled)
+
+#: Row kernels are inlined into the loops at numba's level (2-5x faster rows than calls).
+_jit = njit(cache=True, nogil=True, inline="always")
+# ------------------------------------------------------------------ point kernels
+
+@_jit
+def _lookup(flat, nx, ny, nz, ox, oy, oz, inv_cell, px, py, pz):
+    """Trilinear s~ at (px, py, pz) with the point clamped to the box, as DistanceGrid.lookup:
+    -> s, squared distance to the box in cells, nearest node, and the clamped fractions."""
+    gx = (px - ox) * inv_cell
+    gy = (py - oy) * inv_cell
+    gz = (pz - oz) * inv_cell
+    ux, uy, uz = float(nx - 1), float(ny - 1), float(nz - 1)
+    cx = min(max(gx, 0.0), ux)
+    cy = min(max(gy, 0.0), uy)
+    cz = min(max(gz, 0.0), uz)
+    ix = min(int(cx), nx - 2)
+    iy = min(int(cy), ny - 2)
+    iz = min(int(cz), nz - 2)
+    fx, fy, fz = cx - ix, cy - iy, cz - iz
+    sy = nz
+    sx = ny * nz
+    b = ix * sx + iy * sy + iz
+    c000, c001 = flat[b], flat[b + 1]
+    c010, c011 = flat[b + sy], flat[b + sy + 1]
+    c100, c101 = flat[b + sx], flat[b + sx + 1]
+    c110, c111 = flat[b + sx + sy], flat[b + sx + sy + 1]
+    z00 = c000 + (c001 - c000) * fz
+    z01 = c010 + (c011 - c010) * fz
+    z10 = c100 + (c101 - c100) * fz
+    z11 = c110 + (c111 - c110) * fz
+    y0 = z00 + (z01 - z00) * fy
+    y1 = z10 + (z11 - z10) * fy
+    s = y0 + (y1 - y0) * fx
+    ox2 = (gx - cx) * (gx - cx) + (gy - cy) * (gy - cy) + (gz - cz) * (gz - cz)
+    return s, ox2, cx, cy, cz, fx, fy, fz, b
+
+@_jit
+def _gradient(flat, ny, nz, b, fx, fy, fz, inv_cell):
+    """grad s~ in the cell with base node b at fractions (fx, fy, fz), as DistanceGrid.lookup."""
+    sy = nz
+    sx = ny * nz
+    c000, c001 = flat[b], flat[b + 1]
+    c010, c011 = flat[b + sy], flat[b + sy + 1]
+    c100, c101 = flat[b + sx], flat[b + sx + 1]
+    c110, c111 = flat[b + sx + sy], flat[b + sx + sy + 1]
+    z00 = c000 + (c001 - c000) * fz
+    z01 = c010 + (c011 - c010) * fz
+    z10 = c100 + (c101 - c100) * fz
+    z11 = c110 + (c111 - c110) * fz
+    y0 = z00 + (z01 - z00) * fy
+    y1 = z10 + (z11 - z10) * fy
+    gx = y1 - y0
+    a0 = z01 - z00
+    a1 = z11 - z10
+    gy = a0 + (a1 - a0) * fx
+    d00, d01 = c001 - c000, c011 - c010
+    d10, d11 = c101 - c100, c111 - c110
+    e0 = d00 + (d01 - d00) * fy
+    e1 = d10 + (d11 - d10) * fy
+    gz = e0 + (e1 - e0) * fx
+    return gx * inv_cell, gy * inv_cell, gz * inv_cell
+
+@njit(cache=True, nogil=True)
+def _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz, dbox):
+    """DistanceGrid.outside for one point at distance dbox > 0 from the grid box."""
+    qx = min(max(px, box[0, 0]), box[1, 0])
+    qy = min(max(py, box[0, 1]), box[1, 1])
+    qz = min(max(pz, box[0, 2]), box[1, 2])
+    sq, _, _, _, _, fx, fy, fz, b = _lookup(flat, nx, ny, nz, ox, oy, oz, inv_cell, qx, qy, qz)
+    gx, gy, gz = _gradient(flat, ny, nz, b, fx, fy, fz, inv_cell)
+    gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+    if gn > 1e-9:
+        ux, uy, uz = gx / gn, gy / gn, gz / gn
+    else:
+        ux, uy, uz = (px - qx) / dbox, (py - qy) / dbox, (pz - qz) / dbox
+    zx, zy, zz = qx - sq * ux, qy - sq * uy, qz - sq * uz
+    est = math.sqrt((px - zx) ** 2 + (py - zy) ** 2 + (pz - zz) ** 2)
+    lower = max(dbox + bmin, sq - dbox)
+    return min(max(est, lower), sq + dbox)
+
+@_jit
+def _signed(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate, px, py, pz):
+    """DistanceGrid.signed (extrapolate) or the clamped trilinear value (signed_in_box)."""
+    s, ox2, _, _, _, _, _, _, _ = _lookup(flat, nx, ny, nz, ox, oy, oz, inv_cell, px, py, pz)
+    if extrapolate and ox2 > 0.0:
+        s = _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz,
+                     math.sqrt(ox2) * cell)
+    return s
+
+@_jit
+def _nearest_one(p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals,
+                 out_s, out_face, out_point, out_normal):
+    """GridGeometry.nearest for row n of p."""
+    inv_cell = 1.0 / cell
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    px, py, pz = p[n, 0], p[n, 1], p[n, 2]
+    s, ox2, cx, cy, cz, fx, fy, fz, b = _lookup(flat, nx, ny, nz, ox, oy, oz, inv_cell, px, py, pz)
+    gx, gy, gz = _gradient(flat, ny, nz, b, fx, fy, fz, inv_cell)
+    if ox2 > 0.0:
+        s = _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz,
+                     math.sqrt(ox2) * cell)
+    node = int(np.rint(cx)) * (ny * nz) + int(np.rint(cy)) * nz + int(np.rint(cz))
+    f = face_flat[node]
+    out_face[n] = f
+    nrx, nry, nrz = face_normals[f, 0], face_normals[f, 1], face_normals[f, 2]
+    out_normal[n, 0], out_normal[n, 1], out_normal[n, 2] = nrx, nry, nrz
+    gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+    if gn > 1e-6:
+        dx, dy, dz = gx / gn, gy / gn, gz / gn
+    else:
+        dx, dy, dz = nrx, nry, nrz
+    out_point[n, 0] = px - s * dx
+    out_point[n, 1] = py - s * dy
+    out_point[n, 2] = pz - s * dz
+    out_s[n] = s
+
+# ------------------------------------------------------------------ sweeps
+@_jit
+def _clip(a, b, lo, hi):
+    """tracing.clip_to_box for one segment a -> b: (t_in, t_out), t_in > t_out on a miss."""
+    t_in, t_out = -np.inf, np.inf
+    for j in range(3):
+        d = b[j] - a[j]
+        if d == 0.0:
+            if not (a[j] >= lo[j] and a[j] <= hi[j]):
+                t_in, t_out = np.inf, -np.inf
+            continue
+        inv = 1.0 / d
+        ta = (lo[j] - a[j]) * inv
+        tb = (hi[j] - a[j]) * inv
+        t_in = max(t_in, min(ta, tb))
+        t_out = min(t_out, max(ta, tb))
+    return max(t_in, 0.0), min(t_out, 1.0)
+
+@_jit
+def _trace(ax, ay, az, dx, dy, dz, t, te, r, min_step,
+           flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate):
+    """tracing.sphere_trace (tol 0, min_step > 0) for one segment a + t d on [t, te]:
+    -> (hit, t of first contact, or te)."""
+    if t > te:
+        return False, 1.0
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    inv_len = 1.0 / max(length, 1e-300)
+    t_prev = t
+    gap_prev = np.inf
+    while True:
+        gap = _signed(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate,
+                      ax + t * dx, ay + t * dy, az + t * dz) - r
+        if gap <= 0.0:
+            frac = 1.0
+            if gap_prev != np.inf and gap < 0.0:
+                frac = min(max(gap_prev / (gap_prev - gap), 0.0), 1.0)
+            return True, t_prev + (t - t_prev) * frac
+        if gap * inv_len >= te - t:
+            return False, te
+        t_prev, gap_prev = t, gap
+        t = min(t + max(gap, min_step) * inv_len, te)
+
+@_jit
+def _sweep_one(seg, n, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate,
+               out_hit, out_t, out_dist, out_pen):
+    """sweep_segments with the grid tracer for row n of seg."""
+    inv_cell = 1.0 / cell
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    a = seg[n, 0]
+    b = seg[n, 1]
+    t_in, t_out = _clip(a, b, lo, hi)
+    dx, dy, dz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    hit, tf = _trace(a[0], a[1], a[2], dx, dy, dz, t_in, t_out, r, min_step,
+                     flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate)
+    pen = 0.0
+    if hit:
+        bh, sl = _trace(b[0], b[1], b[2], -dx, -dy, -dz, 1.0 - t_out, 1.0 - tf, r, min_step,
+                        flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate)
+        tl = 1.0 - sl if bh else tf
+        pen = max(tl - tf, 0.0) * length
+    else:
+        tf = 1.0
+    out_hit[n] = hit
+    out_t[n] = tf
+    out_dist[n] = tf * length
+    out_pen[n] = pen
+
+# The loops over rows: parallel (a serial njit of the same body runs ~5x slower per row here,
+# whatever the thread count, so small batches use these too, after numba.set_num_threads).
+@njit(cache=True, nogil=True, parallel=True)
+def _signed_parallel(p, flat, nx, ny, nz, origin, cell, box, bmin, out):
+    inv_cell = 1.0 / cell
+    for n in prange(p.shape[0]):
+        out[n] = _signed(flat, nx, ny, nz, origin[0], origin[1], origin[2], cell, inv_cell, box, bmin,
+                         True, p[n, 0], p[n, 1], p[n, 2])
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _nearest_parallel(p, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, s, f, pt, nr):
+    for n in prange(p.shape[0]):
+        _nearest_one(p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, s, f, pt, nr)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _sweep_parallel(seg, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate,
+                    hit, t, dist, pen):
+    for n in prange(seg.shape[0]):
+        _sweep_one(seg, n, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate,
+                   hit, t, dist, pen)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _yaw_frame_parallel(points, t, c, s, out):
+    """out[n, m] = Rz(yaw_n)^T (points[m] - t[n]) with c, s = cos, sin(yaw_n), as
+    ``transforms._rotate_into``'s yaw path computes it (x c + y s, y c - x s, z)."""
+    for n in prange(t.shape[0]):
+        cn, sn = c[n], s[n]
+        tx, ty, tz = t[n, 0], t[n, 1], t[n, 2]
+        for m in range(points.shape[0]):
+            x = points[m, 0] - tx
+            y = points[m, 1] - ty
+            out[n, m, 0] = x * cn + y * sn
+            out[n, m, 1] = y * cn - x * sn
+            out[n, m, 2] = points[m, 2] - tz

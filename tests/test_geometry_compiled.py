@@ -1,0 +1,153 @@
+"""The grid kernel's compiled (numba) loops against its numpy implementation, and the fallback.
+
+Stated tolerances (see ``primitives/geometry/compiled.py``):
+- signed distance, nearest point: |compiled - numpy| <= 1e-12 m; the same faces and normals.
+- sweeps, against the numpy tracer run to every segment's end (``dense_tail = 0``): the same
+  hit/miss on >= 99.9 % of segments, first contact and penetration within 1e-8 m on >= 99.9 %
+  of the segments both hit; against the default numpy tracer (whose last 64 segments are
+  finished by dense sampling): hit/miss on >= 99.5 %, distance p99 within 1e-6 m.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from actsense.primitives.geometry import GridGeometry, compiled
+from actsense.primitives.geometry.benchmark import _box_points, _segments, pf_segments
+
+MESHES = Path(__file__).resolve().parents[1] / "tasks" / "meshes"
+
+pytestmark = pytest.mark.skipif(
+    not compiled.enabled(), reason="compiled loops disabled (ACTSENSE_NUMBA=0) or numba not importable"
+)
+
+
+@pytest.fixture(scope="module", params=["v_block", "feature_part"])
+def grid(request):
+    mesh = trimesh.load(MESHES / f"{request.param}.stl")
+    return GridGeometry(mesh, resolution=64)
+
+
+def both_paths(monkeypatch, fn):
+    """fn() with the compiled loops, then with the numpy path."""
+    a = fn()
+    monkeypatch.setattr(compiled, "ENABLED", False)
+    assert not compiled.enabled()
+    b = fn()
+    monkeypatch.setattr(compiled, "ENABLED", True)
+    return a, b
+
+
+def test_signed_and_nearest_equal_numpy(grid, monkeypatch):
+    mesh = grid.mesh
+    rng = np.random.default_rng(0)
+    far = mesh.bounds.mean(axis=0) + rng.normal(size=(500, 3)) * 2 * mesh.scale  # many outside the box
+    for pts in (_box_points(mesh.bounds, 5000, rng), far, _box_points(mesh.bounds, 7, rng)):
+        (sa, na), (sb, nb) = both_paths(monkeypatch, lambda pts=pts: (grid.signed_distance(pts), grid.nearest(pts)))
+        np.testing.assert_allclose(sa, sb, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(na.face, nb.face)
+        assert na.face.dtype == np.int64
+        np.testing.assert_array_equal(na.normal, nb.normal)
+        for x, y in ((na.distance, nb.distance), (na.point, nb.point), (na.signed, nb.signed)):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("radius", [0.005, 0.06])  # 0.06: beyond the grid's margin (extrapolated)
+@pytest.mark.parametrize("scenario", ["box", "pf"])
+def test_sweep_equals_numpy(grid, monkeypatch, radius, scenario):
+    rng = np.random.default_rng(1)
+    make = _segments if scenario == "box" else pf_segments
+    seg = make(grid.mesh.bounds, 3000, rng)
+    a = grid.sweep(seg, radius)
+    monkeypatch.setattr(compiled, "ENABLED", False)
+    monkeypatch.setattr(grid, "dense_tail", 0)
+    b = grid.sweep(seg, radius)
+    monkeypatch.setattr(grid, "dense_tail", 64)
+    c = grid.sweep(seg, radius)
+    assert a.hit.dtype == np.bool_ and a.t_first.shape == (3000,)
+    assert (a.hit == b.hit).mean() >= 0.999
+    both = a.hit & b.hit
+    for x, y in ((a.distance, b.distance), (a.penetration, b.penetration), (a.t_first, b.t_first)):
+        assert (np.abs(x - y)[both] < 1e-8).mean() >= 0.999
+    np.testing.assert_array_equal(a.t_first[~a.hit], 1.0)
+    np.testing.assert_array_equal(a.penetration[~a.hit], 0.0)
+    # against the default numpy tracer
+    assert (a.hit == c.hit).mean() >= 0.995
+    both = a.hit & c.hit
+    assert np.percentile(np.abs(a.distance - c.distance)[both], 99) < 1e-6
+
+
+def test_parallel_equals_serial(grid, monkeypatch):
+    rng = np.random.default_rng(2)
+    seg = _segments(grid.mesh.bounds, 3000, rng)
+    monkeypatch.setattr(compiled, "PARALLEL_MIN", 1)
+    a = grid.sweep(seg, 0.005), grid.nearest(seg[:, 0])
+    monkeypatch.setattr(compiled, "PARALLEL_MIN", 10**9)
+    b = grid.sweep(seg, 0.005), grid.nearest(seg[:, 0])
+    for x, y in zip(a, b):
+        for u, v in zip(x, y):
+            np.testing.assert_array_equal(u, v)
+
+
+def test_edge_cases(monkeypatch):
+    mesh = trimesh.load(MESHES / "solid_rectangle.stl")
+    grid = GridGeometry(mesh, resolution=64)
+    seg = np.array([
+        [[0, 0, 0.05], [0, 0, 0.3]],  # starts inside: hit at t = 0
+        [[5, 5, 5], [5.1, 5, 5]],  # culled
+        [[0, 0, 0.3], [0, 0, 0]],  # from above
+        [[0, 0, 0.3], [0, 0, 0.3]],  # zero length, outside
+        [[0, 0, 0.05], [0, 0, 0.05]],  # zero length, inside
+    ], dtype=float)
+    a, b = both_paths(monkeypatch, lambda: grid.sweep(seg, 0.005))
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(a.hit, [True, False, True, False, True])
+    empty = grid.sweep(np.zeros((0, 2, 3)), 0.005)
+    assert empty.hit.shape == (0,) and grid.nearest(np.zeros((0, 3))).face.shape == (0,)
+    with pytest.raises(ValueError):
+        grid.sweep(np.zeros((3, 3)), 0.005)
+
+
+def test_warm_up_is_cached():
+    compiled.warm_up()  # compiles (first run on a machine, ~6 s) or loads the cached kernels
+    assert compiled.warm_up() < 0.5  # then free
+
+
+def test_numpy_fallback_without_numba():
+    """With numba unimportable, the grid kernel runs on its numpy path."""
+    code = (
+        "import sys; sys.modules['numba'] = None\n"
+        "import numpy as np, trimesh\n"
+        "from actsense.primitives.geometry import GridGeometry, compiled\n"
+        "assert not compiled.enabled()\n"
+        f"g = GridGeometry(trimesh.load({str(MESHES / 'v_block.stl')!r}), resolution=32)\n"
+        "seg = np.array([[[0.0, 0.0, 0.5], [0.0, 0.0, -0.5]]])\n"
+        "r = g.sweep(seg, 0.005); n = g.nearest(seg[:, 0])\n"
+        "assert r.hit[0] and n.face.dtype == np.int64\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
+
+
+def test_yaw_object_frame_equals_numpy(monkeypatch):
+    """transforms' yaw-only path runs compiled; bit for bit the numpy path."""
+    from actsense.primitives.transforms import to_object_frame, vectors_to_object_frame
+
+    rng = np.random.default_rng(3)
+    for n, m in ((5000, 1), (300, 40), (2, 3)):
+        poses = rng.normal(size=(n, 6))
+        poses[:, 3:5] = 0.0
+        pts = rng.normal(size=(m, 3))
+        a, b = both_paths(monkeypatch, lambda pts=pts, poses=poses: (to_object_frame(pts, poses), vectors_to_object_frame(pts, poses)))
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+        R = np.stack([[np.cos(poses[:, 5]), -np.sin(poses[:, 5])], [np.sin(poses[:, 5]), np.cos(poses[:, 5])]])
+        ref_x = (pts[None, :, 0] - poses[:, None, 0]) * R[0, 0][:, None] + (pts[None, :, 1] - poses[:, None, 1]) * R[1, 0][:, None]
+        np.testing.assert_allclose(a[0][..., 0], ref_x, atol=1e-12)
