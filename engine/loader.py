@@ -166,6 +166,7 @@ class _Checker:
                 self.unknown((*at, "subtasks", name, "space"), "space", st.space, all_spaces)
             else:
                 self.check_fit((*at, "subtasks", name), st, all_spaces[st.space])
+                self.check_particles((*at, "subtasks", name), st, all_spaces[st.space])
         if start is None and len(subtasks) > 1:
             self.add((*at, "subtasks"), "several subtasks: say which one comes first with `start:`", which="key")
         elif start is not None and start not in subtasks:
@@ -216,6 +217,21 @@ class _Checker:
                 if g_at is None:
                     continue  # checked as its own file
                 self.check_graph(g_at, g_spaces, g_subtasks, g_arcs, g_start, bool(edges[name]), all_spaces)
+
+    def check_particles(self, at: tuple, st, space) -> None:
+        """Warn when the particles are too few for the space's complexity (Eq. 1): below one per
+        twenty grid cells the filter collapses onto a few particles and the stop rule is met
+        by a belief narrower than the evidence."""
+        from actsense.primitives.spaces import DEFAULT_RESOLUTION
+
+        ranges = space.ranges()
+        if not ranges or any(hi <= lo for lo, hi in ranges.values()):
+            return
+        cells = float(np.prod([(hi - lo) / space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d, (lo, hi) in ranges.items()]))
+        if st.particles < 0.05 * cells:
+            self.add((*at, "particles"), f"{st.particles} particles for space {st.space}, whose complexity (Eq. 1) is "
+                     f"{cells:,.0f} cells: fewer than one particle per 20 cells makes the belief overconfident; "
+                     f"use at least {int(np.ceil(0.05 * cells)):,}", "warning", which="value")
 
     def check_fit(self, at: tuple, st, space) -> None:
         kind = st.model.kind
