@@ -260,3 +260,20 @@ def test_open_mesh_signs_by_winding_number():
     assert sd[0] < 0 < sd[1] and sd[2] > 0
     hit = geo.sweep(np.array([[[0.0, 0.0, 0.05], [0.0, 0.0, 0.3]]]), 0.005)
     assert hit.hit[0] and hit.t_first[0] == 0.0
+
+
+def test_first_hit_only_matches_the_full_sweep():
+    import trimesh as _tm
+
+    from actsense.primitives.geometry import ExactGeometry, GridGeometry
+
+    mesh = _tm.load(MESHES / "v_block.stl")
+    rng = np.random.default_rng(5)
+    a = rng.uniform(-0.15, 0.15, (500, 3))
+    b = a + rng.normal(size=(500, 3)) * 0.1
+    seg = np.stack([a, b], axis=1)
+    for g in (ExactGeometry(mesh), GridGeometry(mesh)):
+        full, first = g.sweep(seg, 0.005), g.sweep(seg, 0.005, penetration=False)
+        assert first.penetration is None
+        np.testing.assert_array_equal(full.hit, first.hit)
+        np.testing.assert_allclose(full.t_first, first.t_first)

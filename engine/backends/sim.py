@@ -76,7 +76,7 @@ class SimBackend(ProbeBackend):
             d = (b - a) / length
             start = a
             while True:
-                res = self.geometry.sweep(self._local(np.stack([start, b]))[None], r)
+                res = self.geometry.sweep(self._local(np.stack([start, b]))[None], r, penetration=False)
                 if not res.hit[0]:
                     break
                 c = start + float(res.t_first[0]) * (b - start)

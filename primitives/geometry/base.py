@@ -37,6 +37,7 @@ class SweepResult(NamedTuple):
     distance    : (N,) float, metres, t_first * segment length (the travel before contact)
     penetration : (N,) float, metres, length of the segment along which the sphere overlaps the
                   solid (signed distance of the centre < r); 0 where no hit. Used by alpha(l), Eq. 6.
+                  None when the caller asked for the first hit only (``penetration=False``).
     """
 
     hit: np.ndarray
@@ -62,5 +63,6 @@ class MeshGeometry(ABC):
         """points : (N, 3) -> (N,) metres, negative inside the solid."""
 
     @abstractmethod
-    def sweep(self, segments: np.ndarray, radius: float) -> SweepResult:
-        """segments : (N, 2, 3) float, metres, object frame; radius : probe radius, metres."""
+    def sweep(self, segments: np.ndarray, radius: float, penetration: bool = True) -> SweepResult:
+        """segments : (N, 2, 3) float, metres, object frame; radius : probe radius, metres.
+        penetration : False skips the penetration lengths (the first hit alone is cheaper)."""

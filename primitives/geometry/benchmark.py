@@ -10,7 +10,8 @@ Per mesh and query count N:
   ``GridGeometry.nearest``; the grid's |signed distance error| vs exact (median, p99).
 - sweep: N segments, start uniform in the same box, uniform direction, length 0.1-0.3 m, probe
   radius 5 mm; baseline python-fcl capsule-vs-mesh collision in a Python loop (hit/miss only),
-  vs ``ExactGeometry.sweep`` and ``GridGeometry.sweep`` (first hit and penetration).
+  vs ``ExactGeometry.sweep`` and ``GridGeometry.sweep`` (first hit and penetration), and the exact
+  kernel's first hit alone (``penetration=False``, "ex 1st": what the simulator asks).
   Baselines are capped to ``baseline_cap`` queries and extrapolated linearly (said in the notes).
 - sweep (pf): the same, on ``pf_segments``: one touch or table sweep seen from N random object
   poses, as the particle filter calls it (most rows pass beside the object and are culled).
@@ -192,6 +193,7 @@ def _sweep_stats(mesh, exact, grid, n, rng, cap, repeats, radius, scenario="box"
     out["baseline_per_s"] = _rate(baseline, m, 1)
     out["baseline_sampled"] = m
     out["exact_per_s"] = _rate(lambda: exact.sweep(seg, radius), n, repeats)
+    out["exact_first_hit_per_s"] = _rate(lambda: exact.sweep(seg, radius, penetration=False), n, repeats)
     out["grid_per_s"] = _rate(lambda: grid.sweep(seg, radius), n, repeats)
     se, sg = exact.sweep(seg, radius), grid.sweep(seg, radius)
     # fcl sees the surface only: a capsule wholly inside the solid is a "miss" for it
@@ -322,7 +324,7 @@ def format_geometry_table(result: dict) -> str:
     head = (
         f"{'mesh':<28} {'faces':>7} {'N':>7} | {'nearest/s base':>14} {'exact':>8} {'grid':>8} "
         f"{'ex/b':>6} {'gr/b':>6} {'grid err med/p99 (mm)':>22} | {'sweep/s fcl':>11} "
-        f"{'exact':>8} {'grid':>8} {'ex/b':>6} {'gr/b':>6} {'hit agree':>9} | "
+        f"{'exact':>8} {'ex 1st':>8} {'grid':>8} {'ex/b':>6} {'gr/b':>6} {'hit agree':>9} | "
         f"{'pf sweep/s fcl':>14} {'exact':>8} {'grid':>8}"
     )
     lines.append(head)
@@ -335,7 +337,7 @@ def format_geometry_table(result: dict) -> str:
                 f"{m['name'][:28]:<28} {m['faces']:>7} {q['n']:>7} | {_si(nq['baseline_per_s']):>14} "
                 f"{_si(nq['exact_per_s']):>8} {_si(nq['grid_per_s']):>8} {_x(nq.get('exact_x')):>6} "
                 f"{_x(nq.get('grid_x')):>6} {err:>22} | {_si(sq['baseline_per_s']):>11} "
-                f"{_si(sq['exact_per_s']):>8} {_si(sq['grid_per_s']):>8} {_x(sq['exact_x']):>6} "
+                f"{_si(sq['exact_per_s']):>8} {_si(sq.get('exact_first_hit_per_s')):>8} {_si(sq['grid_per_s']):>8} {_x(sq['exact_x']):>6} "
                 f"{_x(sq['grid_x']):>6} {sq['grid_hit_agree']:>9.4f} | "
                 f"{_si(pq['baseline_per_s']):>14} {_si(pq['exact_per_s']):>8} {_si(pq['grid_per_s']):>8}"
             )

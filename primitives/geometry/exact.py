@@ -280,7 +280,7 @@ class ExactGeometry(MeshGeometry):
         return np.sqrt(sq) * self._sign(p, face, c)
 
     # ------------------------------------------------------------------ sweeps
-    def sweep(self, segments: np.ndarray, radius: float) -> SweepResult:
+    def sweep(self, segments: np.ndarray, radius: float, penetration: bool = True) -> SweepResult:
         """First contact of a sphere of ``radius`` whose centre moves along each segment.
 
         segments : (N, 2, 3) float, metres, object frame (p0 -> p1); radius : metres.
@@ -288,9 +288,9 @@ class ExactGeometry(MeshGeometry):
         the few grazing segments settled by fcl). ``penetration`` is (last exit - first entry)
         of the centre's overlap interval, found by tracing from both ends: exact when the
         segment enters the dilated solid once, an UPPER BOUND when it enters, leaves and
-        re-enters (e.g. across a groove).
+        re-enters (e.g. across a groove). ``penetration=False`` skips the second trace (None).
         """
-        return sweep_segments(segments, radius, self.bounds, self._trace)
+        return sweep_segments(segments, radius, self.bounds, self._trace, penetration)
 
     def _trace(self, p0, p1, t_in, t_out, r):
         hit, t, unresolved = sphere_trace(

@@ -139,7 +139,7 @@ class GridGeometry(MeshGeometry):
         return NearestResult(np.abs(s), face, point, normal, s if self.closed else None)
 
     # ------------------------------------------------------------------ sweeps
-    def sweep(self, segments: np.ndarray, radius: float) -> SweepResult:
+    def sweep(self, segments: np.ndarray, radius: float, penetration: bool = True) -> SweepResult:
         """Approximate first contact of a sphere of ``radius`` moving along each segment.
 
         segments : (N, 2, 3) float, metres, object frame; radius : metres. Same semantics as
@@ -149,8 +149,9 @@ class GridGeometry(MeshGeometry):
             seg = as_segments(segments)
             r = float(radius)
             out = compiled.grid_sweep(self.grid, seg, r, self.bounds, self._min_step(r), not self._traces_in_box(r))
-            return SweepResult(*out)
-        return sweep_segments(segments, radius, self.bounds, self._trace)
+            res = SweepResult(*out)
+            return res if penetration else res._replace(penetration=None)
+        return sweep_segments(segments, radius, self.bounds, self._trace, penetration)
 
     def _min_step(self, r: float) -> float:
         # at most r (the dilated solid is at least 2r thick), at least h/10 (bounded iterations)

@@ -31,7 +31,7 @@ def as_segments(segments: np.ndarray) -> np.ndarray:
 
 
 def sweep_segments(
-    segments: np.ndarray, radius: float, bounds: np.ndarray, trace: TraceFn
+    segments: np.ndarray, radius: float, bounds: np.ndarray, trace: TraceFn, penetration: bool = True
 ) -> SweepResult:
     """Swept-sphere result for (N, 2, 3) segments given a first-contact tracer.
 
@@ -51,6 +51,8 @@ def sweep_segments(
     pen = np.zeros(n)
     hit, t_first = trace(p0, p1, t_in, t_out, r)
     t_first = np.where(hit, t_first, 1.0)
+    if not penetration:
+        return SweepResult(hit, t_first, t_first * length, None)
     h = np.flatnonzero(hit)
     if h.size:
         s_in = 1.0 - t_out[h]
