@@ -13,6 +13,7 @@ import numpy as np
 
 from .belief import ParticleBelief
 from .errors import WorkspaceError
+from .geometry.tracing import clip_to_box
 from .object_model import ObjectModel
 from .transforms import pose_matrices
 
@@ -58,15 +59,8 @@ class Workspace:
         """The furthest point of segment a->b inside the box, or None when a is outside."""
         if not self.contains(a[None])[0]:
             return None
-        d = b - a
-        t = 1.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            for lo, hi, ai, di in zip(self.low, self.high, a, d):
-                if di > 0:
-                    t = min(t, (hi - ai) / di)
-                elif di < 0:
-                    t = min(t, (lo - ai) / di)
-        return a + max(t, 0.0) * d
+        _, t_out = clip_to_box(a[None], b[None], self.low, self.high)  # the slab test
+        return a + max(float(t_out[0]), 0.0) * (b - a)
 
 
 @dataclass(frozen=True)
