@@ -1,0 +1,1 @@
+"""Drivers: what `actsense serve` moves. Each implements `Driver` (base.py)."""

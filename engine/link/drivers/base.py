@@ -1,0 +1,104 @@
+"""The one interface every robot-side driver implements (sim, physics, ur, a user's own).
+
+All positions are probe-centre positions in the task's world (table) frame, metres; speeds m/s;
+forces N; times s. The server checks every move against its own envelope and limits *before*
+calling a driver; a driver checks again where it can (a robot controller's own limits).
+"""
+from __future__ import annotations
+
+import threading
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+OUTCOMES = ("contact", "no_contact", "aborted", "faulted")
+SAFETY_STATES = ("ok", "protective_stop", "emergency_stop")
+NORMAL_SOURCES = ("ft", "model", "sim")
+
+
+@dataclass(frozen=True)
+class DriverLimits:
+    """What the robot side allows. envelope_low/high : (3,) m, the box the probe centre may
+    occupy; table_z : m, the table surface (the probe sphere never goes below it)."""
+
+    max_speed: float
+    max_force: float
+    max_move_s: float
+    envelope_low: np.ndarray
+    envelope_high: np.ndarray
+    table_z: float = 0.0
+
+
+@dataclass(frozen=True)
+class DriverInfo:
+    model: str  # e.g. "UR5e", "actsense simulator"
+    driver: str  # the driver's registry name: "sim", "physics", "ur", ...
+    probe_radius: float  # m
+    limits: DriverLimits
+    capabilities: tuple[str, ...] = ()  # e.g. ("guarded_move", "home", "wrench", "sim_truth")
+    extra: dict = field(default_factory=dict)  # driver-specific facts for the welcome (e.g. a sim's true pose)
+
+
+@dataclass
+class Contact:
+    point: np.ndarray  # (3,) m, world: stop position - radius * normal on a force probe
+    normal: np.ndarray  # (3,) unit, world, pointing out of the object
+    normal_source: str = "sim"  # ft | model | sim
+    wrench: np.ndarray | None = None  # (6,) N, N m at the stop, when measured
+
+
+@dataclass
+class MoveResult:
+    outcome: str  # one of OUTCOMES
+    stop_position: np.ndarray  # (3,) m, where the probe came to rest (before any retract)
+    travelled: float  # m along the path before stopping
+    duration_s: float  # s the motion took, retract included
+    contact: Contact | None = None
+    message: str = ""  # why, for aborted / faulted
+
+
+class Driver(ABC):
+    """Moves one force probe. Called from one server thread at a time, except ``stop``, which
+    may be called from any thread at any moment (mid-move included) and must be idempotent."""
+
+    @property
+    @abstractmethod
+    def info(self) -> DriverInfo:
+        """Static facts for the handshake."""
+
+    @abstractmethod
+    def guarded_move(
+        self,
+        waypoints: np.ndarray,
+        speeds: np.ndarray,
+        force_threshold: float,
+        retract: str,
+        abort: threading.Event,
+    ) -> MoveResult:
+        """Follow ``waypoints`` (K, 3) at ``speeds`` (K-1,) until the sensed force exceeds
+        ``force_threshold`` or the path ends; then retract ("path": back along the path to the
+        first waypoint, "up": straight up to the first waypoint's height). Must return promptly
+        with outcome "aborted" once ``abort`` is set."""
+
+    @abstractmethod
+    def home(self, abort: threading.Event) -> MoveResult:
+        """Go to the home position."""
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Stop the motion now (decelerate to rest). Idempotent; safe from any thread."""
+
+    def safety_state(self) -> str:
+        """ok | protective_stop | emergency_stop, as the robot reports it."""
+        return "ok"
+
+    def reset_protective_stop(self) -> None:
+        """Clear a protective stop after an explicit operator reset (no-op when none)."""
+
+    def signals(self) -> list[str]:
+        """Operator signals raised on the robot side since the last call (e.g. a pendant button)."""
+        return []
+
+    def close(self) -> None:
+        """Release the robot."""
