@@ -1,4 +1,4 @@
-"""`actsense bench geometry`'s second half: the filter update and the entropy decision as a run
+"""`actsense benchmark geometry`'s second half: the filter update and the entropy decision as a run
 does them, timed on the real primitives (feature_part, Table 2's 3-DOF set-up).
 
 - update: one ParticleFilter.update with N particles drawn over (0.1 m, 0.1 m, 1 rad), after a

@@ -121,8 +121,6 @@ def _summary(r: dict) -> str:
 
 
 def cmd_bench(args) -> int:
-    if args.tasks == ["geometry"] and not Path("geometry").exists():
-        return cmd_bench_geometry(args)
     from .bench import format_table, run_trials, summarize
 
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
@@ -143,30 +141,6 @@ def cmd_bench(args) -> int:
     else:
         print(format_table(summaries))
     return EXIT_OK if all(s["localized"] == s["trials"] for s in summaries) else EXIT_ERRORS
-
-
-def cmd_bench_geometry(args) -> int:
-    import numpy as np
-
-    from actsense.primitives.geometry.benchmark import format_geometry_table, run_geometry_benchmark
-
-    here = Path(__file__).resolve().parent.parent
-    folder = next((d for d in (Path("tasks/meshes"), here / "tasks" / "meshes") if d.is_dir()), None)
-    meshes = sorted(folder.glob("*.stl")) if folder else []
-    extra = [Path(p) for p in (args.mesh or [])]
-    from .bench_pipeline import format_pipeline_table, run_pipeline_benchmark
-
-    result = run_geometry_benchmark(meshes + extra, rng=np.random.default_rng(args.first_seed))
-    feature = next((m for m in meshes if m.stem == "feature_part"), None)
-    pipeline = run_pipeline_benchmark(feature, np.random.default_rng(args.first_seed)) if feature else None
-    if args.json:
-        print(json.dumps({"kernel": result, "pipeline": pipeline}, indent=2, default=float))
-    else:
-        print(format_geometry_table(result))
-        if pipeline:
-            print()
-            print(format_pipeline_table(pipeline))
-    return EXIT_OK
 
 
 def cmd_validate(args) -> int:
@@ -264,14 +238,13 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(r)
     r.set_defaults(func=cmd_run)
 
-    b = sub.add_parser("bench", help="seeded trials of tasks (or `bench geometry` for the kernel)")
-    b.add_argument("tasks", nargs="+", help="task graph YAML files, or the word geometry")
+    b = sub.add_parser("bench", help="seeded trials of task graphs")
+    b.add_argument("tasks", nargs="+", help="task graph YAML files")
     b.add_argument("--seeds", type=int, default=20, help="trials per task (default 20)")
     b.add_argument("--first-seed", type=int, default=0)
     b.add_argument("--json", action="store_true")
     b.add_argument("--log-dir", default="runs/bench", help="where run logs go (default runs/bench)")
     b.add_argument("--compute-slowdown", type=float, default=1.0)
-    b.add_argument("--mesh", action="append", help="bench geometry: an extra mesh file (repeatable)")
     b.add_argument("--quiet", action="store_true")
     overrides(b)
     b.set_defaults(func=cmd_bench)
@@ -294,6 +267,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", default="schemas/taskgraph.schema.json", help="output file, or - for stdout")
     s.add_argument("--reference", default="docs/reference.md", help="also write the YAML reference here ('' for no)")
     s.set_defaults(func=cmd_schema)
+
+    from .benchmarks import add_parser as add_benchmarks
+
+    add_benchmarks(sub)
     return p
 
 

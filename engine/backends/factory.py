@@ -1,0 +1,52 @@
+"""`--backend TEXT` -> a backend factory: `sim`, `physics`, `tcp://HOST:PORT`, `replay:RUN.jsonl`.
+
+A backend factory is ``factory(task, true_pose, rng) -> ProbeBackend``: ``true_pose`` (6,) is the
+simulated ground truth drawn by the run's seed (None for a real robot), ``rng`` the run's
+sensor stream. Each backend kind registers a builder here; the run loop never knows which one
+it talks to.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from ..errors import ConfigError
+
+
+@dataclass(frozen=True)
+class BackendChoice:
+    kind: str  # sim | physics | tcp | replay
+    target: str = ""  # HOST:PORT for tcp, the log path for replay
+
+
+# kind -> builder(choice, task) -> backend_factory (or None: the task's own sim backend)
+BUILDERS: dict[str, Callable] = {}
+
+
+def parse_backend(text: str) -> BackendChoice:
+    """'sim' | 'physics' | 'tcp://HOST:PORT' | 'replay:RUN.jsonl' -> BackendChoice; else a clear error."""
+    t = (text or "").strip()
+    if t in ("sim", "physics"):
+        return BackendChoice(t)
+    if t.startswith("tcp://"):
+        addr = t[len("tcp://"):]
+        host, sep, port = addr.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ConfigError(f"--backend {text}: expected tcp://HOST:PORT, e.g. tcp://127.0.0.1:7870")
+        return BackendChoice("tcp", addr)
+    if t.startswith("replay:"):
+        path = t[len("replay:"):]
+        if not path:
+            raise ConfigError(f"--backend {text}: expected replay:RUN.jsonl (a run log)")
+        return BackendChoice("replay", path)
+    raise ConfigError(f"--backend {text}: unknown backend; use sim, physics, tcp://HOST:PORT or replay:RUN.jsonl")
+
+
+def backend_factory(choice: BackendChoice, task) -> Callable | None:
+    """The factory for ``choice`` (None = the in-process simulator configured by the task)."""
+    if choice.kind == "sim":
+        return None
+    builder = BUILDERS.get(choice.kind)
+    if builder is None:
+        raise ConfigError(f"--backend {choice.kind}: this backend is not available in this installation")
+    return builder(choice, task)
