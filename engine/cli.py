@@ -77,12 +77,13 @@ class _Progress:
 
 def cmd_run(args) -> int:
     from .loader import load_task
+    from .safe_names import log_path_in
     from .session import make_sim_run
 
     task, warnings = load_task(args.task, args.set)
     _print_warnings(warnings)
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}-{stamp}-{os.getpid()}.jsonl"
+    log_path = args.log or log_path_in("runs", task.name, args.seed, stamp, os.getpid())
     progress = _Progress(not args.quiet)
     run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
                        policy=args.policy, signals=_parse_signals(args.signal))

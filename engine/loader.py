@@ -18,17 +18,34 @@ from actsense.primitives.object_model import ObjectModel
 from .build import TaskGraph, build_task
 from .diagnostics import Diagnostic, did_you_mean, pydantic_errors_to_diagnostics, sort_diagnostics
 from .errors import ActsenseError, SpecError
+from .safe_names import name_diagnostics
 from .spec import TERMINALS, NestedSubtaskSpec, TaskGraphSpec
 from .yamlio import LoadedYaml, apply_overrides, load_yaml
+
+
+#: nested graph files (`graph: {file: ...}`) inside each other, at most this deep
+MAX_GRAPH_FILE_DEPTH = 8
+#: nested graph file references followed while checking one task file, counted each time a
+#: file is used (a file used twice counts twice: the built graph holds it twice)
+MAX_GRAPH_FILES = 32
+
+
+class _FileBudget:
+    """How many nested graph files one check has loaded (shared by the whole nesting)."""
+
+    def __init__(self) -> None:
+        self.loads = 0
 
 
 class _Checker:
     """The meaning pass over a structurally valid spec."""
 
-    def __init__(self, spec: TaskGraphSpec, loaded: LoadedYaml, stack: tuple[Path, ...]) -> None:
+    def __init__(self, spec: TaskGraphSpec, loaded: LoadedYaml, stack: tuple[Path, ...],
+                 budget: _FileBudget | None = None) -> None:
         self.spec = spec
         self.loaded = loaded
         self.stack = stack
+        self.budget = budget or _FileBudget()
         self.dir = Path(loaded.file).parent
         self.out: list[Diagnostic] = []
         self.model: ObjectModel | None = None
@@ -49,6 +66,7 @@ class _Checker:
 
     def run(self) -> list[Diagnostic]:
         s = self.spec
+        self.out += name_diagnostics(s, self.loaded)
         self.check_mesh()
         self.check_scene()
         self.check_spaces(s.spaces, ("spaces",))
@@ -131,8 +149,17 @@ class _Checker:
         if path in self.stack:
             self.add((*at, "graph", "file"), f"nested graph file {g.file} includes itself", which="value")
             return None
+        if len(self.stack) > MAX_GRAPH_FILE_DEPTH:
+            self.add((*at, "graph", "file"), f"nested graph files go more than {MAX_GRAPH_FILE_DEPTH} files deep "
+                     f"(each file's graph holding the next); not loading {g.file}", which="value")
+            return None
+        if self.budget.loads >= MAX_GRAPH_FILES:
+            self.add((*at, "graph", "file"), f"more than {MAX_GRAPH_FILES} nested graph files in one task (a file "
+                     f"used twice counts twice); not loading {g.file}", which="value")
+            return None
+        self.budget.loads += 1
         try:
-            inner, diags = check_file(path, stack=self.stack)
+            inner, diags = check_file(path, stack=self.stack, _budget=self.budget)
         except ActsenseError as exc:
             self.add((*at, "graph", "file"), str(exc), which="value")
             return None
@@ -317,8 +344,8 @@ def _structure(loaded: LoadedYaml) -> tuple[TaskGraphSpec | None, list[Diagnosti
         return None, pydantic_errors_to_diagnostics(exc, loaded.marks, loaded.file, model=TaskGraphSpec)
 
 
-def check_file(path: str | Path, overrides: list[str] | None = None,
-               stack: tuple[Path, ...] = ()) -> tuple[TaskGraphSpec | None, list[Diagnostic]]:
+def check_file(path: str | Path, overrides: list[str] | None = None, stack: tuple[Path, ...] = (),
+               _budget: _FileBudget | None = None) -> tuple[TaskGraphSpec | None, list[Diagnostic]]:
     """Every diagnostic of a task file (warnings too), sorted; the spec when it is valid.
 
     Raises ActsenseError (not SpecError) only when the file cannot be read at all.
@@ -332,7 +359,7 @@ def check_file(path: str | Path, overrides: list[str] | None = None,
     spec, diags = _structure(loaded)
     diags = list(loaded.warnings) + diags
     if spec is not None:
-        diags += _Checker(spec, loaded, (*stack, Path(path).resolve())).run()
+        diags += _Checker(spec, loaded, (*stack, Path(path).resolve()), _budget).run()
     has_error = any(d.severity == "error" for d in diags)
     return (None if has_error else spec), sort_diagnostics(diags)
 

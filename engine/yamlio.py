@@ -10,7 +10,11 @@ itself, so that:
 * duplicate keys, unknown tags and recursive aliases are error diagnostics;
 * anchors, aliases and merge keys (`<<`) work; aliased values are copies, not shared;
 * every node gets marks: path tuple (`("subtasks", "S1", "probes", 0)`) -> 1-based
-  (line, col) of its key and of its value.
+  (line, col) of its key and of its value;
+* loading is bounded (hostile input): a file larger than `MAX_FILE_BYTES`, data nested deeper
+  than `MAX_DEPTH`, or more than `MAX_NODES` values once aliases and merges are expanded (an
+  "alias bomb": nine levels of ten aliases is 10^9 values in under 1 KB) are errors at the line
+  where the limit is crossed, found while building, before any memory is spent on the excess.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -29,6 +34,22 @@ from .diagnostics import Diagnostic, sort_diagnostics
 from .errors import ActsenseError, SpecError
 
 Pos = tuple[int, int]
+
+#: a task file larger than this is refused (bundled tasks are 2-4 KB)
+MAX_FILE_BYTES = 256 * 1024
+#: mapping/list nesting deeper than this is refused (task files nest about 8 deep)
+MAX_DEPTH = 64
+#: values built from one document, aliases and merge keys expanded (bundled tasks: 100-300;
+#: building costs a few microseconds a value, so the limit also bounds the time: 0.1-0.2 s)
+MAX_NODES = 20_000
+
+
+class _LimitExceeded(Exception):
+    """Raised inside the builder when a limit is crossed; turned into a SpecError."""
+
+    def __init__(self, message: str, path: tuple, node: Node | None = None):
+        super().__init__(message)
+        self.message, self.path, self.node = message, path, node
 
 # --- marks ------------------------------------------------------------------------------
 
@@ -207,6 +228,22 @@ class _Builder:
         self.origin = origin  # stored in marks when not the main file
         self.diagnostics: list[Diagnostic] = []
         self._active: set[int] = set()  # nodes being built (recursive alias detection)
+        self._built: set[int] = set()  # nodes built once: building one again expands an alias
+        self._alias_path: tuple | None = None  # path of the outermost alias being expanded
+        self.count = 0  # values built so far, aliases expanded (bounded by MAX_NODES)
+
+    def _tick(self, path: tuple, node: Node, n: int = 1) -> None:
+        """Count `n` more values; stop at MAX_NODES or MAX_DEPTH (before the work is done)."""
+        self.count += n
+        if self.count > MAX_NODES:
+            where = self._alias_path if self._alias_path is not None else path
+            raise _LimitExceeded(
+                f"more than {MAX_NODES:,} values once aliases and merge keys are expanded (an alias bomb?); "
+                f"the expansion crosses the limit here (an alias copies its anchor's whole value)",
+                where)
+        if len(path) > MAX_DEPTH:
+            raise _LimitExceeded(f"nested more than {MAX_DEPTH} levels deep (mappings and lists inside each other)",
+                                 path, node)
 
     def _diag(self, node: Node | Pos, severity: str, message: str, path: tuple) -> None:
         line, col = node if isinstance(node, tuple) else _pos(node)
@@ -214,9 +251,14 @@ class _Builder:
 
     def build(self, node: Node, path: tuple = (), key: Pos | None = None) -> Any:
         self.marks.set(path, key, _pos(node), _is_block(node), self.origin)
+        self._tick(path, node)
         if id(node) in self._active:
             self._diag(node, "error", "recursive alias (an anchor used inside itself)", path)
             return None
+        outer_alias = self._alias_path
+        if id(node) in self._built and outer_alias is None and not isinstance(node, ScalarNode):
+            self._alias_path = path  # the outermost expansion of an already-built collection
+        self._built.add(id(node))
         self._active.add(id(node))
         try:
             if isinstance(node, MappingNode):
@@ -228,6 +270,7 @@ class _Builder:
             return self._scalar(node, path, as_key=False)
         finally:
             self._active.discard(id(node))
+            self._alias_path = outer_alias
 
     def _scalar(self, node: ScalarNode, path: tuple, as_key: bool) -> Any:
         if node.tag == _PLAIN:
@@ -254,7 +297,7 @@ class _Builder:
         merges = [v for k, v in node.value if self._is_merge(k)]
         for value_node in merges:
             for source in reversed(self._merge_sources(value_node, path)):
-                self._put_all(result, self._merged_pairs(source), path, duplicates=False)
+                self._put_all(result, self._merged_pairs(source, path), path, duplicates=False)
         self._put_all(result, [(k, v) for k, v in node.value if not self._is_merge(k)], path,
                       duplicates=True)
         return result
@@ -288,18 +331,24 @@ class _Builder:
         self._diag(value_node, "error", "merge key '<<' expects a mapping or a list of mappings", path)
         return []
 
-    def _merged_pairs(self, source: MappingNode) -> list[tuple[Node, Node]]:
-        """A merge source's own pairs, with its nested merges flattened (its own keys win)."""
+    def _merged_pairs(self, source: MappingNode, path: tuple, depth: int = 0) -> list[tuple[Node, Node]]:
+        """A merge source's own pairs, with its nested merges flattened (its own keys win).
+
+        Counts the pairs it gathers against MAX_NODES and its own nesting against MAX_DEPTH, so
+        merges of merges of the same anchors cannot multiply without bound."""
         if id(source) in self._active:
             self._diag(source, "error", "recursive alias (an anchor used inside itself)", ())
             return []
+        self._tick(path, source, len(source.value))
+        if depth > MAX_DEPTH:
+            raise _LimitExceeded(f"merge keys ('<<') nested more than {MAX_DEPTH} levels deep", path)
         self._active.add(id(source))
         try:
             pairs: list = []
             for k, v in source.value:
                 if self._is_merge(k):
                     for sub in self._merge_sources(v, ()):
-                        pairs = self._merged_pairs(sub) + pairs
+                        pairs = self._merged_pairs(sub, path, depth + 1) + pairs
             own = [(k, v) for k, v in source.value if not self._is_merge(k)]
             return pairs + own
         finally:
@@ -321,18 +370,43 @@ def _compose(text: str, file: str) -> Node | None:
         raise SpecError([Diagnostic(file, line, col, "error", f"YAML syntax: {problem}")]) from None
     except yaml.YAMLError as e:
         raise SpecError([Diagnostic(file, 1, 1, "error", f"YAML: {e}")]) from None
+    except RecursionError:  # the pure-Python composer recurses per level (libyaml stops at 1000)
+        raise SpecError([Diagnostic(file, 1, 1, "error", f"nested more than {MAX_DEPTH} levels deep "
+                                    "(mappings and lists inside each other)")]) from None
     finally:
         loader.dispose()
 
 
+def _position_of(text: str, offset: int) -> Pos:
+    """1-based (line, col) of character `offset` of `text`."""
+    line = text.count("\n", 0, offset) + 1
+    return line, offset - (text.rfind("\n", 0, offset) + 1) + 1
+
+
+def _check_size(text: str, file: str) -> None:
+    if len(text) > MAX_FILE_BYTES:
+        line, col = _position_of(text, MAX_FILE_BYTES)
+        raise SpecError([Diagnostic(file, line, col, "error", f"the file is larger than {MAX_FILE_BYTES:,} "
+                                    "bytes (the limit for a task file); it crosses the limit here")])
+
+
 def _build_text(text: str, file: str, marks: Marks,
                 origin: str | None = None) -> tuple[Any, list[Diagnostic]]:
-    """Compose and build `text`, recording marks; syntax errors raise SpecError."""
+    """Compose and build `text`, recording marks; syntax errors and crossed limits raise SpecError."""
+    _check_size(text, file)
     node = _compose(text, file)
     if node is None:
         return None, []
     builder = _Builder(file, marks, origin)
-    data = builder.build(node)
+    try:
+        data = builder.build(node)
+    except _LimitExceeded as exc:
+        if exc.node is not None:
+            line, col = _pos(exc.node)
+        else:  # the key under which the alias is used (an alias node keeps only its anchor's marks)
+            keyed = [marks.key(exc.path[:n]) for n in range(len(exc.path), 0, -1)]
+            line, col = next((k for k in keyed if k is not None), (1, 1))
+        raise SpecError([Diagnostic(file, line, col, "error", exc.message, exc.path)]) from None
     return data, sort_diagnostics(builder.diagnostics)
 
 
@@ -353,13 +427,25 @@ def read_text(path: str | Path) -> str:
     """A file's UTF-8 text; ActsenseError naming the file if it cannot be read."""
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        mode = path.stat().st_mode
+        if stat.S_ISDIR(mode):
+            raise IsADirectoryError
+        if not stat.S_ISREG(mode):  # a FIFO or a device would block or never end
+            raise ActsenseError(f"{path}: not a regular file")
+        with path.open("rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 4)  # bounded: /dev/zero or a huge file cannot fill memory
+            more = bool(f.read(1))
     except FileNotFoundError:
         raise ActsenseError(f"{path}: no such file") from None
     except IsADirectoryError:
         raise ActsenseError(f"{path}: is a directory, not a YAML file") from None
     except OSError as e:
         raise ActsenseError(f"{path}: cannot read ({e.strerror or e})") from None
+    if more or len(raw) > MAX_FILE_BYTES:
+        text = raw[:MAX_FILE_BYTES].decode("utf-8", errors="replace")
+        line, col = _position_of(text, len(text))
+        raise SpecError([Diagnostic(str(path), line, col, "error", f"the file is larger than {MAX_FILE_BYTES:,} "
+                                    "bytes (the limit for a task file); it crosses the limit here")])
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
