@@ -14,6 +14,7 @@ import numpy as np
 from .actions import GuardedMove, Observation
 from .belief import ParticleBelief, normalize_log_weights
 from .object_model import ObjectModel
+from .observation_checks import ObservationCheck, check_observation
 from .transforms import to_object_frame, vectors_to_object_frame
 
 
@@ -184,6 +185,11 @@ class ParticleFilter(InferenceScheme):
     def reset(self) -> None:
         self.history = []
 
+    def check(self, belief: ParticleBelief, move: GuardedMove, obs: Observation) -> ObservationCheck:
+        """The observation cleaned (unit normal), or refused with a reason (observation_checks)."""
+        return check_observation(move, obs, belief.space, self.model.bounding_radius, self.probe_radius,
+                                 self.measurement.sigma_p, self.recovery_sigmas)
+
     def predict(self, belief: ParticleBelief, contact: bool, rng: np.random.Generator) -> ParticleBelief:
         """Eq. 24: identity on no contact; Gaussian noise sigma_contact on contact."""
         if not contact:
@@ -228,7 +234,15 @@ class ParticleFilter(InferenceScheme):
     def update(
         self, belief: ParticleBelief, move: GuardedMove, obs: Observation, rng: np.random.Generator
     ) -> tuple[ParticleBelief, dict]:
-        """Algorithm 2: predict, weight, resample when needed; recover when ruled out."""
+        """Algorithm 2: predict, weight, resample when needed; recover when ruled out.
+
+        A refused observation (``check_observation``: NaN, zero normal, a point no pose explains,
+        a stop off the move) leaves the belief unchanged, with the reason in ``refused``."""
+        check = self.check(belief, move, obs)
+        if check.refused:
+            return belief, {"refused": check.refused, "recovered": False, "resampled": False,
+                            "tempering_stages": 0, "ess_before_resample": belief.ess()}
+        obs = check.observation
         self.history.append((move, obs))
         prior = self.predict(belief, obs.contact, rng)
         loglik, m2 = self.log_likelihood(prior, move, obs)
