@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .loader import load_task
-from .session import make_sim_run
+from .session import make_run
 
 
 def run_trials(
@@ -25,7 +25,7 @@ def run_trials(
             per_action.append(t["select_s"] + t["update_s"])
 
         log = None if log_dir is None else Path(log_dir) / f"{task.name}-seed{seed}.jsonl"
-        run = make_sim_run(task, seed, log_path=log, compute_slowdown=compute_slowdown, on_action=on_action)
+        run = make_run(task, seed, log_path=log, compute_slowdown=compute_slowdown, on_action=on_action)
         res = run.run().to_dict()
         if run.log is not None:
             run.log.close()

@@ -17,6 +17,7 @@ import numpy as np
 
 from actsense.primitives.actions import FaceTouches, Probe, Workspace
 from actsense.primitives.belief import ParticleBelief
+from actsense.primitives.context import Evidence, NullClock, RunContext
 from actsense.primitives.inference import MeasurementModel, ParticleFilter
 from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.spaces import ConfigurationSpace
@@ -70,8 +71,8 @@ def run_pipeline_benchmark(mesh: Path, rng: np.random.Generator, particles: int 
         pf = ParticleFilter(model, probe.radius, MeasurementModel(), geometry=kind)
         for label, (move, obs) in (("contact", hit), ("miss", miss)):
             def once():
-                pf.reset()
-                pf.update(prior, move, obs, np.random.default_rng(1))
+                pf.update(prior, move, obs, RunContext(NullClock(), evidence=[Evidence(move, obs)]),
+                          np.random.default_rng(1))
             once()
             out["update"][f"{kind}/{label}"] = _median_time(once, repeats)
             # the likelihood alone (no tempering, no resampling)
@@ -86,10 +87,9 @@ def run_pipeline_benchmark(mesh: Path, rng: np.random.Generator, particles: int 
     for kind in ("exact", "grid"):
         pf = ParticleFilter(model, probe.radius, MeasurementModel(), geometry=kind)
         sel = EntropyMinSelector(InformationGain.from_filter(pf, hypotheses=100, particles=1000), candidates=50)
-        actions.position = np.array([0.5, 0.0, 0.3])
-        clock = SimClock()
-        sel.select(prior, actions, clock, np.random.default_rng(2))
-        out["decision"][kind] = _median_time(lambda: sel.select(prior, actions, clock, np.random.default_rng(2)),
+        ctx = RunContext(SimClock(), position=np.array([0.5, 0.0, 0.3]))
+        sel.select(prior, actions, ctx, np.random.default_rng(2))
+        out["decision"][kind] = _median_time(lambda: sel.select(prior, actions, ctx, np.random.default_rng(2)),
                                              max(3, repeats // 2))
     return out
 

@@ -24,9 +24,12 @@ from .spec import TERMINALS, EventChoice, MassWithinChoice, NestedSubtaskSpec, S
 SEP = "."
 
 
-@dataclass
+@dataclass(frozen=True)
 class Subtask:
-    """One leaf of the task graph: the six primitives on its own configuration space."""
+    """One leaf of the task graph: the six primitives on its own configuration space.
+
+    Built once per task and shared by every run: the primitives hold settings and geometry, not
+    run state (what a run changes lives in ``runner.TaskRun``)."""
 
     name: str
     space: ConfigurationSpace
@@ -38,7 +41,7 @@ class Subtask:
     geometry: str
 
 
-@dataclass
+@dataclass(frozen=True)
 class Arc:
     source: str  # qualified subtask (leaf or nested graph)
     dest: str  # qualified subtask or terminal state

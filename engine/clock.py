@@ -1,8 +1,15 @@
 """Clocks: the run's notion of time, injected into selectors, events and logs.
 
-SimClock: execution advances it by the motion time; computation advances it by the wall time it
-really took, times ``compute_slowdown`` (to model a slower robot controller). WallClock: real
-time, for real robots.
+Every clock has ``now()``, ``advance(seconds)`` (a motion took that long), ``computing()`` (a
+context manager around computation) and ``charge(kind, units)`` (counted work, reported by
+primitives as they do it); it keeps ``execution_s`` and ``compute_s``.
+
+``computing()`` nests: a block entered inside another (an arc's belief transfer inside the
+arc check) is part of the outer block and is charged once.
+
+SimClock: execution advances it by the motion time; computation by the wall time it really
+took, times ``compute_slowdown`` (to model a slower robot controller). WallClock: real time, for
+real robots. FakeClock: time moves only when a test says so.
 """
 from __future__ import annotations
 
@@ -17,6 +24,7 @@ class SimClock:
         self.compute_slowdown = compute_slowdown
         self._t = 0.0
         self._busy_since: float | None = None
+        self._depth = 0
         self.execution_s = 0.0
         self.compute_s = 0.0
 
@@ -31,16 +39,29 @@ class SimClock:
         self._t += seconds
         self.execution_s += seconds
 
+    def charge(self, kind: str, units: float = 1.0) -> None:
+        """Counted work: the wall time it takes is already measured by ``computing()``."""
+
     @contextmanager
     def computing(self):
-        """Charge the wall time of the block (scaled) to the task time."""
+        """Charge the wall time of the block (scaled) to the task time; a nested block is part
+        of the outermost one."""
+        if self._depth:
+            self._depth += 1
+            try:
+                yield
+            finally:
+                self._depth -= 1
+            return
         start = time.perf_counter()
         self._busy_since = start
+        self._depth = 1
         try:
             yield
         finally:
             dt = (time.perf_counter() - start) * self.compute_slowdown
             self._busy_since = None
+            self._depth = 0
             self._t += dt
             self.compute_s += dt
 
@@ -50,6 +71,7 @@ class WallClock:
 
     def __init__(self) -> None:
         self._t0 = time.perf_counter()
+        self._depth = 0
         self.execution_s = 0.0
         self.compute_s = 0.0
 
@@ -59,12 +81,24 @@ class WallClock:
     def advance(self, seconds: float) -> None:
         self.execution_s += seconds
 
+    def charge(self, kind: str, units: float = 1.0) -> None:
+        """Counted work: real time passes by itself."""
+
     @contextmanager
     def computing(self):
+        if self._depth:
+            self._depth += 1
+            try:
+                yield
+            finally:
+                self._depth -= 1
+            return
         start = time.perf_counter()
+        self._depth = 1
         try:
             yield
         finally:
+            self._depth = 0
             self.compute_s += time.perf_counter() - start
 
 
@@ -75,6 +109,7 @@ class FakeClock:
         self._t = t
         self.execution_s = 0.0
         self.compute_s = 0.0
+        self.charged: dict[str, float] = {}
 
     def now(self) -> float:
         return self._t
@@ -86,6 +121,10 @@ class FakeClock:
     def advance(self, seconds: float) -> None:
         self._t += seconds
         self.execution_s += seconds
+
+    def charge(self, kind: str, units: float = 1.0) -> None:
+        """Counted, never timed: tests read ``charged``."""
+        self.charged[kind] = self.charged.get(kind, 0.0) + units
 
     @contextmanager
     def computing(self):

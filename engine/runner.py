@@ -4,23 +4,34 @@ Per action: select -> execute -> update -> events fire arcs (checked in order, t
 graph's first; '*' is any subtask of its graph). On an arc into another subtask the belief
 moves to that subtask's space; a nested graph that reaches a terminal state fires its parent's
 `finished` arcs, or else ends the parent graph in the terminal of the same name.
+
+The task graph is never changed by a run. Everything a run changes is created here: the belief,
+the ``RunContext`` handed to primitives (clock, probe position, evidence), every primitive's
+per-run memory (``start_run`` / ``enter_subtask``), pending signals and the counters.
+Randomness: ``streams["inference"]`` for updates and belief transfers, ``streams["selection"]``
+for selectors, ``streams["log"]`` for the run log's particle samples only.
 """
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any, Mapping
 
 import numpy as np
 from transitions.extensions import HierarchicalMachine
 from transitions.extensions.nesting import NestedState
 
+from actsense.primitives.actions import GuardedMove, Observation
 from actsense.primitives.belief import ParticleBelief
+from actsense.primitives.context import Evidence, RunContext
 from actsense.primitives.errors import ActsenseError
+from actsense.primitives.inference import UpdateResult, systematic_resample
+from actsense.primitives.selection import Selection
 from actsense.primitives.transfer import transfer
 from actsense.primitives.transforms import to_world_frame
 
 from .backends.base import ProbeBackend
-from .build import SEP, Arc, TaskGraph
+from .build import SEP, Arc, Subtask, TaskGraph
 from .events import RunState
 from .runlog import RunLog
 
@@ -57,25 +68,53 @@ class RunResult:
         return dict(self.__dict__)
 
 
+@dataclass
+class SubtaskMemory:
+    """A subtask's per-run memory: what its selector's and inference scheme's ``start_run`` /
+    ``enter_subtask`` returned (opaque to the run loop)."""
+
+    selector: Any = None
+    inference: Any = None
+
+
+def particle_sample(belief: ParticleBelief, k: int, rng: np.random.Generator) -> dict | None:
+    """At most k distinct particles drawn by weight (systematic), each with the share of the
+    draw it got -> {"dofs": [...], "x": [[...], ...] (k', D), "w": [...] (k',), summing to 1}."""
+    if k <= 0:
+        return None
+    idx = systematic_resample(belief.log_w, min(k, belief.n), rng)
+    uniq, counts = np.unique(idx, return_counts=True)
+    return {"dofs": list(belief.space.dofs), "x": np.round(belief.particles[uniq], 6).tolist(),
+            "w": np.round(counts / counts.sum(), 6).tolist()}
+
+
 class TaskRun:
-    """One run of a task graph against a backend; the `transitions` model."""
+    """One run of a task graph against a backend; the `transitions` model.
+
+    streams        : {"inference", "selection"[, "log"]} generators (``session.seeded_streams``)
+    start_position : (3,) world m, where the probe waits at the start (default: the workspace's
+                     home, centre of its top face, where the simulator starts and homes)
+    """
 
     def __init__(
         self,
         task: TaskGraph,
         backend: ProbeBackend,
         clock,
-        rng: np.random.Generator,
+        streams: Mapping[str, np.random.Generator],
         log: RunLog | None = None,
         true_pose: np.ndarray | None = None,
         on_action=None,
         policy: str | None = None,
         signals: list[tuple[float, str]] | None = None,
+        start_position: np.ndarray | None = None,
     ) -> None:
         self.task = task
         self.backend = backend
         self.clock = clock
-        self.rng = rng
+        self.rng_inference = streams["inference"]
+        self.rng_selection = streams["selection"]
+        self.rng_log = streams["log"] if "log" in streams else np.random.default_rng(0)
         self.log = log
         self.true_pose = true_pose
         self.on_action = on_action
@@ -90,10 +129,15 @@ class TaskRun:
         self.recoveries = 0
         self.second_contact_s: float | None = None
         self.reason = ""
-        self.probe_position = getattr(backend, "position", None)
+        if start_position is None:
+            start_position = task.workspace.home_position()
+        self.ctx = RunContext(clock, np.asarray(start_position, dtype=float), [])
+        self.memory = {name: SubtaskMemory(s.selector.start_run(), s.inference.start_run())
+                       for name, s in task.subtasks.items()}
         self._subtask = self._leaf = start
         first = task.subtasks[start]
-        self.belief = ParticleBelief.uniform(first.space, first.particles, rng)
+        self._enter_memory(first)
+        self.belief = ParticleBelief.uniform(first.space, first.particles, self.rng_inference)
         self.run_state = RunState(self.belief, task.target)
         self.machine = _Statechart(
             model=self, states=task.states, initial=start, auto_transitions=False,
@@ -102,6 +146,10 @@ class TaskRun:
         for arc in task.arcs:
             self.machine.add_transition("check_arcs", arc.source, arc.dest, conditions=[self._condition(arc)],
                                         after=[self._after(arc)])
+
+    @property
+    def probe_position(self) -> np.ndarray | None:
+        return self.ctx.position
 
     # ------------------------------------------------------------ statechart callbacks
 
@@ -131,17 +179,21 @@ class TaskRun:
 
         return after
 
+    def _enter_memory(self, sub: Subtask) -> None:
+        mem = self.memory[sub.name]
+        mem.selector = sub.selector.enter_subtask(mem.selector)
+        mem.inference = sub.inference.enter_subtask(mem.inference)
+
     def _enter(self, src: str, dest: str, mode: str) -> None:
-        """Move the belief into the destination subtask's space (lift / project / reset)."""
+        """Move the belief into the destination subtask's space (lift / project / reset); the
+        evidence carries over unless the belief starts afresh."""
         old, new = self.task.subtasks[src], self.task.subtasks[dest]
         with self.clock.computing():
             if mode == "reset" or new.space is not old.space or new.particles != self.belief.n:
-                self.belief = transfer(self.belief, new.space, new.particles, self.rng, mode)
-            hist = [] if mode == "reset" else list(getattr(old.inference, "history", []))
-            new.inference.reset()
-            if hasattr(new.inference, "history"):
-                new.inference.history = hist
-            new.selector.reset()
+                self.belief = transfer(self.belief, new.space, new.particles, self.rng_inference, mode)
+            if mode == "reset":
+                self.ctx.evidence = []
+            self._enter_memory(new)
         self.run_state = RunState(self.belief, self.task.target, now=self.clock.now())
 
     def _fire(self) -> None:
@@ -179,32 +231,42 @@ class TaskRun:
             self.pending.add(self.scheduled.pop(0)[1])
         return self.pending
 
-    def step(self) -> None:
-        """One action: select, execute, update, fire arcs."""
-        sub = self.task.subtasks[self.state]
-        sub.actions.position = self.probe_position
-        t0 = time.perf_counter()
+    def _select(self, sub: Subtask) -> tuple[Selection, dict]:
+        """The selector's choice, charged to the clock -> (selection, timing)."""
+        t0, w0 = self.clock.now(), time.perf_counter()
         with self.clock.computing():
-            sel = sub.selector.select(self.belief, sub.actions, self.clock, self.rng)
-        select_s = time.perf_counter() - t0
-        if sel.action is None:
-            self.fail(f"subtask {sub.name}: the action space offers no move inside the workspace")
-            return
-        move = sel.action
+            sel = sub.selector.select(self.belief, sub.actions, self.ctx, self.rng_selection,
+                                      self.memory[sub.name].selector)
+        return sel, {"select_s": self.clock.now() - t0, "select_wall_s": time.perf_counter() - w0}
+
+    def _execute(self, sub: Subtask, move: GuardedMove) -> Observation:
+        """Check the move, send it, advance the clock; the `executed` record is written at once."""
         self.task.workspace.check(move)  # never send the robot outside the workspace
         obs = self.backend.execute(move)
         self.clock.advance(obs.exec_time)
-        self.probe_position = move.rest_position(obs.travelled if obs.contact else None)
-        t1 = time.perf_counter()
-        with self.clock.computing():
-            self.belief, diag = sub.inference.update(self.belief, move, obs, self.rng)
-        update_s = time.perf_counter() - t1
         self.actions += 1
+        self.ctx.position = move.rest_position(obs.travelled if obs.contact else None)
+        self.ctx.evidence.append(Evidence(move, obs))
+        self._log({"type": "executed", "i": self.actions, "subtask": sub.name, "action": move.to_dict(),
+                   "observation": obs.to_dict(), "t": self.clock.now()})
         if obs.contact:
             self.contacts += 1
             if self.contacts == 2:
                 self.second_contact_s = self.clock.now()
-        self.recoveries += int(diag.get("recovered", False))
+        return obs
+
+    def _update(self, sub: Subtask, move: GuardedMove, obs: Observation) -> tuple[UpdateResult, dict]:
+        """The inference scheme's posterior, charged to the clock -> (result, timing)."""
+        t0, w0 = self.clock.now(), time.perf_counter()
+        with self.clock.computing():
+            res = sub.inference.update(self.belief, move, obs, self.ctx, self.rng_inference,
+                                       self.memory[sub.name].inference)
+        self.belief = res.belief
+        self.recoveries += int(res.recovered)
+        return res, {"update_s": self.clock.now() - t0, "update_wall_s": time.perf_counter() - w0}
+
+    def _observe(self, obs: Observation) -> None:
+        """The state events see after this action."""
         rs = self.run_state
         self.run_state = RunState(
             self.belief,
@@ -215,10 +277,13 @@ class TaskRun:
             misses_in_a_row=0 if obs.contact else rs.misses_in_a_row + 1,
             signals=self._signals(),
         )
+
+    def _action_record(self, sub: Subtask, move, obs, sel: Selection, res: UpdateResult, timing: dict) -> dict:
         tol = self.task.spec.tolerance
         with self.clock.computing():
             mass, entropy = self.run_state.mass_within(tol.radius), self.run_state.entropy()
-        record = {
+        wall = {"select_s": timing.pop("select_wall_s"), "update_s": timing.pop("update_wall_s")}
+        return {
             "type": "action",
             "i": self.actions,
             "subtask": sub.name,
@@ -228,24 +293,38 @@ class TaskRun:
                 "estimate": self.belief.space.as_dict(self.belief.estimate()),
                 "mass_within": mass,
                 "entropy": entropy,
-                "ess": diag.get("ess_before_resample", self.belief.ess()),
-                "resampled": diag.get("resampled", False),
-                "recovered": diag.get("recovered", False),
+                **res.diagnostics(),
             },
             "selection": {"candidates_evaluated": sel.candidates_evaluated, **sel.info},
-            "timing": {"select_s": select_s, "update_s": update_s, "exec_s": obs.exec_time, "t": self.clock.now()},
+            "timing": {**timing, "exec_s": obs.exec_time, "t": self.clock.now(), "wall": wall},
+            "particles": particle_sample(self.belief, self.task.spec.log.particles, self.rng_log),
         }
+
+    def _check_budgets(self) -> None:
+        lim = self.task.spec.limits
+        if self.actions >= lim.max_actions:
+            self.fail(f"action budget of {lim.max_actions} used up")
+        elif self.clock.now() >= lim.max_time:
+            self.fail(f"time budget of {lim.max_time} s used up")
+
+    def step(self) -> None:
+        """One action: select, execute, update, fire arcs."""
+        sub = self.task.subtasks[self.state]
+        sel, timing = self._select(sub)
+        if sel.action is None:
+            self.fail(f"subtask {sub.name}: the action space offers no move inside the workspace")
+            return
+        obs = self._execute(sub, sel.action)
+        res, t_update = self._update(sub, sel.action, obs)
+        self._observe(obs)
+        record = self._action_record(sub, sel.action, obs, sel, res, {**timing, **t_update})
         self._log(record)
         if self.on_action is not None:
             self.on_action(self, record)
         with self.clock.computing():
             self._fire()
         if not self.done:
-            lim = self.task.spec.limits
-            if self.actions >= lim.max_actions:
-                self.fail(f"action budget of {lim.max_actions} used up")
-            elif self.clock.now() >= lim.max_time:
-                self.fail(f"time budget of {lim.max_time} s used up")
+            self._check_budgets()
 
     def fail(self, reason: str) -> None:
         self.reason = reason

@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from actsense.primitives.errors import ActsenseError
 
+from .backends.base import ProbeBackend
 from .backends.sim import SimBackend
 from .build import TaskGraph
 from .clock import SimClock
@@ -14,12 +16,22 @@ from .runlog import RunLog
 from .runner import TaskRun
 
 
+STREAMS = ("inference", "sensor", "truth", "policy", "selection", "log")
+
+
 def seeded_streams(seed: int) -> dict[str, np.random.Generator]:
-    """Independent generators for the engine, the simulated sensor, the ground truth and the
-    policy draw."""
-    engine, sensor, truth, policy = np.random.SeedSequence(seed).spawn(4)
-    return {"engine": np.random.default_rng(engine), "sensor": np.random.default_rng(sensor),
-            "truth": np.random.default_rng(truth), "policy": np.random.default_rng(policy)}
+    """Independent generators, each a pure function of ``seed``:
+
+    inference : the filter's updates and the belief transfers on arcs (so replaying a run's
+                logged observations through the filter reproduces its beliefs)
+    selection : the action selectors' draws
+    sensor    : the simulated sensor's noise (a backend's)
+    truth     : the simulated ground-truth pose
+    policy    : the draw of a random default policy
+    log       : the particle samples written to the run log (logging never changes the run)
+    """
+    children = np.random.SeedSequence(seed).spawn(len(STREAMS))
+    return {name: np.random.default_rng(ss) for name, ss in zip(STREAMS, children)}
 
 
 def choose_policy(task: TaskGraph, name: str | None, rng: np.random.Generator) -> str | None:
@@ -61,6 +73,70 @@ def true_pose_for(task: TaskGraph, given: dict | None, rng: np.random.Generator)
     return pose
 
 
+BackendFactory = Callable[[TaskGraph, "np.ndarray | None", np.random.Generator], ProbeBackend]
+
+
+def sim_backend(task: TaskGraph, true_pose: np.ndarray | None, rng: np.random.Generator) -> SimBackend:
+    """The built-in simulator configured by the task's ``backend: sim`` settings."""
+    spec = task.spec.backend
+    if spec.kind != "sim":
+        raise ActsenseError(f"the task's backend is '{spec.kind}', not sim")
+    if true_pose is None:
+        raise ActsenseError("the simulator needs a true pose")
+    sim = spec.body
+    return SimBackend(
+        task.object_model, true_pose, task.probe, task.workspace, rng,
+        point_noise=sim.point_noise, normal_noise=sim.normal_noise,
+        false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle,
+        home_position=task.workspace.home_position(),
+    )
+
+
+def default_clock(compute_slowdown: float = 1.0):
+    """The clock of a simulated run when none is given."""
+    return SimClock(compute_slowdown)
+
+
+def make_run(
+    task: TaskGraph,
+    seed: int,
+    *,
+    backend_factory: BackendFactory | None = None,
+    clock=None,
+    true_pose: dict | np.ndarray | None = None,
+    log_path: str | Path | None = None,
+    on_action=None,
+    policy: str | None = None,
+    signals: list[tuple[float, str]] | None = None,
+    compute_slowdown: float = 1.0,
+) -> TaskRun:
+    """A TaskRun fully determined by ``task`` and ``seed`` (and the given pose, backend, clock).
+
+    backend_factory : ``f(task, true_pose (6,) | None, rng) -> ProbeBackend``, rng the seed's
+                      "sensor" stream; None = the built-in simulator (``sim_backend``)
+    clock           : a clock instance; None = ``default_clock(compute_slowdown)``
+    true_pose       : DOF -> value (the rest drawn by the seed's "truth" stream, or taken from the
+                      task's ``backend.sim.true_pose``) or a full (6,) pose
+    The task graph is not changed: any number of runs, in any order, give the same results.
+    """
+    streams = seeded_streams(seed)
+    if isinstance(true_pose, np.ndarray):
+        pose = np.asarray(true_pose, dtype=float).reshape(6)
+    else:
+        given = dict(true_pose or {})
+        spec = task.spec.backend
+        if not given and spec.kind == "sim" and spec.body.true_pose is not None:
+            given = {k: v for k, v in spec.body.true_pose.model_dump().items() if v is not None}
+        pose = true_pose_for(task, given, streams["truth"])
+    factory = backend_factory or sim_backend
+    backend = factory(task, pose, streams["sensor"])
+    log = RunLog(log_path) if log_path is not None else None
+    clock = clock if clock is not None else default_clock(compute_slowdown)
+    chosen = choose_policy(task, policy, streams["policy"])
+    return TaskRun(task, backend, clock, streams, log=log, true_pose=pose, on_action=on_action,
+                   policy=chosen, signals=signals)
+
+
 def make_sim_run(
     task: TaskGraph,
     seed: int,
@@ -70,24 +146,8 @@ def make_sim_run(
     on_action=None,
     policy: str | None = None,
     signals: list[tuple[float, str]] | None = None,
+    clock=None,
 ) -> TaskRun:
-    """A TaskRun against the simulator, fully determined by ``seed`` (and the given pose)."""
-    spec = task.spec.backend
-    if spec.kind != "sim":
-        raise ActsenseError(f"the task's backend is '{spec.kind}', not sim")
-    sim = spec.body
-    streams = seeded_streams(seed)
-    given = dict(true_pose or {})
-    if not given and sim.true_pose is not None:
-        given = {k: v for k, v in sim.true_pose.model_dump().items() if v is not None}
-    pose = true_pose_for(task, given, streams["truth"])
-    backend = SimBackend(
-        task.object_model, pose, task.probe, task.workspace, streams["sensor"],
-        point_noise=sim.point_noise, normal_noise=sim.normal_noise,
-        false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle,
-    )
-    log = RunLog(log_path) if log_path is not None else None
-    clock = SimClock(compute_slowdown)
-    chosen = choose_policy(task, policy, streams["policy"])
-    return TaskRun(task, backend, clock, streams["engine"], log=log, true_pose=pose, on_action=on_action,
-                   policy=chosen, signals=signals)
+    """``make_run`` against the built-in simulator (kept for existing callers)."""
+    return make_run(task, seed, true_pose=true_pose, log_path=log_path, compute_slowdown=compute_slowdown,
+                    on_action=on_action, policy=policy, signals=signals, clock=clock)

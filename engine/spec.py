@@ -130,6 +130,13 @@ class LimitsSpec(Spec):
     max_time: Positive = Field(900.0, description="Fail after this much task time in the whole run (s, run clock)")
 
 
+class LogSpec(Spec):
+    particles: Annotated[int, Field(ge=0, le=100_000)] = Field(
+        200, description="Particles sampled by weight into every `action` record of the run log, for plots "
+        "(0 = none); drawn from a generator of their own, so logging never changes the run"
+    )
+
+
 # ---------------------------------------------------------------- primitive choices
 
 
@@ -443,6 +450,7 @@ class TaskGraphSpec(Spec):
     probe: ProbeSpec = Field(ProbeSpec(), description="The spherical probe and its speeds")
     tolerance: ToleranceSpec = Field(ToleranceSpec(), description="The stop rule and progress metric (Eq. 28)")
     limits: LimitsSpec = Field(LimitsSpec(), description="Action and time budgets for the whole run")
+    log: LogSpec = Field(LogSpec(), description="What the run log records")
     spaces: dict[str, SpaceSpec] = Field(description="Configuration spaces by name")
     subtasks: dict[str, AnySubtask] = Field(description="Subtasks (or nested graphs) by name")
     arcs: list[ArcSpec] | None = Field(

@@ -55,6 +55,10 @@ class Workspace:
                 f"({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m; workspace {self.low.tolist()} .. {self.high.tolist()}"
             )
 
+    def home_position(self) -> np.ndarray:
+        """(3,) where the probe waits before a run: the centre of the box's top face (world, m)."""
+        return np.array([*(self.low[:2] + self.high[:2]) / 2.0, self.high[2]], dtype=float)
+
     def clip_segment_end(self, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         """The furthest point of segment a->b inside the box, or None when a is outside."""
         if not self.contains(a[None])[0]:
@@ -163,19 +167,20 @@ class Observation:
 class ActionSpace(ABC):
     """The set of guarded moves a subtask may choose from.
 
-    Must provide ``candidates``; may override ``open_loop`` (an action to start act-reason from).
+    Must provide ``candidates``; may override ``sample``, ``open_loop`` (an action to start
+    act-reason from) and ``t_exec``. An action space is set up once per task and holds no
+    per-run state: where the probe is comes in as an argument (``RunContext.position``).
     """
 
     def __init__(self, probe: Probe, workspace: Workspace) -> None:
         self.probe = probe
         self.workspace = workspace
-        #: where the probe centre waits between actions (world, m); the run loop keeps it current
-        self.position: np.ndarray | None = None
 
-    def t_exec(self, move: GuardedMove) -> float:
-        """Estimated execution time (s) of a move that runs to its end: the transit from the
-        probe's current position, the move, the retract and the overhead."""
-        transit = 0.0 if self.position is None else float(np.linalg.norm(move.waypoints[0] - self.position))
+    def t_exec(self, move: GuardedMove, position: np.ndarray | None = None) -> float:
+        """Estimated execution time (s) of a move that runs to its end: the transit from
+        ``position`` ((3,) world m, where the probe waits: ``RunContext.position``; None = no
+        transit), the move, the retract and the overhead."""
+        transit = 0.0 if position is None else float(np.linalg.norm(move.waypoints[0] - position))
         return transit / self.probe.transit_speed + move.duration(self.probe)
 
     @abstractmethod

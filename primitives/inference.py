@@ -8,11 +8,13 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from .actions import GuardedMove, Observation
 from .belief import ParticleBelief, normalize_log_weights
+from .context import RunContext
 from .object_model import ObjectModel
 from .transforms import to_object_frame, vectors_to_object_frame
 
@@ -107,20 +109,56 @@ class MeasurementModel:
         return log_free - 0.5 * (d / self.sigma_p) ** 2 + log_n, m2
 
 
+@dataclass
+class UpdateResult:
+    """What an inference scheme's ``update`` returns.
+
+    belief    : the posterior (the prior itself when the update was refused)
+    ess       : effective sample size of the weighted posterior before any final resampling
+    resampled : the posterior was resampled (equal weights)
+    recovered : no particle explained the observation; the belief was drawn afresh and
+                reweighted by ``ctx.evidence``
+    refused   : why the observation was not incorporated (the belief is unchanged), else None
+    details   : further JSON-able diagnostics for the run log (e.g. tempering_stages)
+    """
+
+    belief: ParticleBelief
+    ess: float
+    resampled: bool = False
+    recovered: bool = False
+    refused: str | None = None
+    details: dict = field(default_factory=dict)
+
+    def diagnostics(self) -> dict:
+        """The run log's view: ess, resampled, recovered, refused and the details."""
+        return {"ess": self.ess, "resampled": self.resampled, "recovered": self.recovered,
+                "refused": self.refused, **self.details}
+
+
 class InferenceScheme(ABC):
     """Turns (belief, action, observation) into the posterior belief.
 
-    Must provide ``update``; ``reset`` may be overridden to drop any history.
+    Must provide ``update``. May override ``start_run`` (per-run memory, default None) and
+    ``enter_subtask`` (called on every entry of the subtask; default: memory unchanged). Must
+    not keep per-run state on ``self``: the evidence a run has gathered comes in as
+    ``ctx.evidence``, randomness as ``rng`` (the run's inference stream, shared with belief
+    transfer), so replaying a run's logged observations gives the same beliefs.
     """
+
+    def start_run(self) -> Any:
+        """A new run starts: -> this scheme's memory for the run (None when stateless)."""
+        return None
+
+    def enter_subtask(self, memory: Any) -> Any:
+        """The run enters (or re-enters) the subtask: -> the memory to use from now on."""
+        return memory
 
     @abstractmethod
     def update(
-        self, belief: ParticleBelief, move: GuardedMove, obs: Observation, rng: np.random.Generator
-    ) -> tuple[ParticleBelief, dict]:
-        """-> (posterior, diagnostics dict for the run log)."""
-
-    def reset(self) -> None:
-        """Forget any stored history (a new belief starts)."""
+        self, belief: ParticleBelief, move: GuardedMove, obs: Observation, ctx: RunContext,
+        rng: np.random.Generator, memory: Any = None,
+    ) -> UpdateResult:
+        """-> the posterior and its diagnostics. ``ctx.evidence`` ends with (move, obs)."""
 
 
 def _ess(log_w: np.ndarray) -> float:
@@ -179,10 +217,6 @@ class ParticleFilter(InferenceScheme):
     geometry: str = "exact"
     min_ess: float = 0.05
     max_stages: int = 8
-    history: list = field(default_factory=list)
-
-    def reset(self) -> None:
-        self.history = []
 
     def predict(self, belief: ParticleBelief, contact: bool, rng: np.random.Generator) -> ParticleBelief:
         """Eq. 24: identity on no contact; Gaussian noise sigma_contact on contact."""
@@ -217,33 +251,41 @@ class ParticleFilter(InferenceScheme):
             parts = belief.space.clip(parts + rng.normal(size=parts.shape) * sig)
         return ParticleBelief(belief.space, parts, np.full(n, -np.log(n)))
 
-    def history_log_likelihood(self, belief: ParticleBelief) -> np.ndarray:
-        """(N,) sum of log-likelihoods of every stored (move, observation) for these particles."""
+    def evidence_log_likelihood(self, belief: ParticleBelief, evidence) -> np.ndarray:
+        """(N,) sum of log-likelihoods of every (move, observation) in ``evidence`` (a sequence of
+        ``Evidence``) for these particles."""
         total = np.zeros(belief.n)
-        for move, obs in self.history:
-            ll, _ = self.log_likelihood(belief, move, obs)
+        for e in evidence:
+            ll, _ = self.log_likelihood(belief, e.move, e.obs)
             total += ll
         return total
 
     def update(
-        self, belief: ParticleBelief, move: GuardedMove, obs: Observation, rng: np.random.Generator
-    ) -> tuple[ParticleBelief, dict]:
+        self, belief: ParticleBelief, move: GuardedMove, obs: Observation, ctx: RunContext,
+        rng: np.random.Generator, memory: Any = None,
+    ) -> UpdateResult:
         """Algorithm 2: predict, weight, resample when needed; recover when ruled out."""
-        self.history.append((move, obs))
         prior = self.predict(belief, obs.contact, rng)
         loglik, m2 = self.log_likelihood(prior, move, obs)
-        diag: dict = {"recovered": False, "resampled": False}
+        recovered = False
 
         def likelihood(b: ParticleBelief) -> np.ndarray:
             return self.log_likelihood(b, move, obs)[0]
 
         if self.ruled_out(loglik, m2):
             # Every particle contradicts this observation: draw afresh over the space and weight
-            # by the whole history, so no measurement is lost (logged as a recovery).
+            # by all the evidence (this observation is its last entry), so no measurement is
+            # lost (logged as a recovery).
+            evidence = list(ctx.evidence)
+            if not evidence or evidence[-1].move is not move:
+                raise ValueError("ctx.evidence must end with the (move, observation) being incorporated")
             prior = ParticleBelief.uniform(belief.space, belief.n, rng)
-            likelihood = self.history_log_likelihood
+
+            def likelihood(b: ParticleBelief) -> np.ndarray:
+                return self.evidence_log_likelihood(b, evidence)
+
             loglik = likelihood(prior)
-            diag["recovered"] = True
+            recovered = True
         post = ParticleBelief(belief.space, prior.particles, prior.log_w + loglik)
         stages = 0
         rest = 1.0  # the exponent of the likelihood still to apply
@@ -256,9 +298,8 @@ class ParticleFilter(InferenceScheme):
             loglik = likelihood(prior)
             post = ParticleBelief(belief.space, prior.particles, prior.log_w + rest * loglik)
             stages += 1
-        diag["tempering_stages"] = stages
-        diag["ess_before_resample"] = post.ess()
-        if post.ess() < self.resample_threshold * post.n:
+        ess = post.ess()
+        resampled = ess < self.resample_threshold * post.n
+        if resampled:
             post = self.resample(post, rng)
-            diag["resampled"] = True
-        return post, diag
+        return UpdateResult(post, ess, resampled, recovered, details={"tempering_stages": stages})

@@ -1,31 +1,41 @@
 """Action selection: which move to execute next.
 
-Selectors read a clock they are given (simulated, wall or fake), never the time module. Under a
-fake clock they are deterministic; the simulated clock charges measured compute time, so a
-selector that budgets time (act-reason) may choose differently on a slower or busier machine.
+Selectors read time only from the clock of the ``RunContext`` they are given (simulated, cost
+model, wall or fake), never from the time module, and draw only from the ``rng`` they are given
+(the run's "selection" stream). Under a fake or cost-model clock they are deterministic.
+
+A selector is set up once per task and never changes while it runs; what it learns or tracks
+during a run (a cursor, online time estimates) is its **memory**, created by ``start_run()``,
+adjusted by ``enter_subtask(memory)`` and handed back on every ``select`` (see
+``primitives/context.py``).
 """
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any
 
 import numpy as np
 
 from .actions import ActionSpace, GuardedMove
 from .belief import ParticleBelief
+from .context import Clock, RunContext
 from .information import InformationGain
 
-
-class Clock(Protocol):
-    """What selectors need of a clock: the current time in seconds."""
-
-    def now(self) -> float: ...
+__all__ = [
+    "ActionSelector", "Selection", "RandomSelector", "SequentialSelector", "SequentialMemory", "EntropyMinSelector",
+    "ActReasonSelector", "ActReasonMemory", "Clock", "t_exec_fits",
+]
 
 
 @dataclass
 class Selection:
-    """A selector's answer: the move (None = nothing left to do) and what choosing cost."""
+    """A selector's answer: the move (None = nothing left to do) and what choosing cost.
+
+    action               : the move to execute, or None when the action space offers none
+    candidates_evaluated : how many candidate moves were scored (for logs and cost accounting)
+    info                 : JSON-able details for the run log's ``selection`` record
+    """
 
     action: GuardedMove | None
     candidates_evaluated: int = 0
@@ -35,41 +45,62 @@ class Selection:
 class ActionSelector(ABC):
     """Chooses the next action from an action space given the belief.
 
-    Must provide ``select``; ``reset`` may be overridden to clear per-subtask state.
+    Must provide ``select``. May override ``start_run`` (per-run memory; default None: the
+    selector is stateless) and ``enter_subtask`` (called on every entry of the subtask, the
+    first one included; default: the memory as it is). Must not keep per-run state on ``self``.
     """
+
+    def start_run(self) -> Any:
+        """A new run starts: -> this selector's memory for the run (None when stateless)."""
+        return None
+
+    def enter_subtask(self, memory: Any) -> Any:
+        """The run enters (or re-enters) the subtask: -> the memory to use from now on."""
+        return memory
 
     @abstractmethod
     def select(
-        self, belief: ParticleBelief, actions: ActionSpace, clock: Clock, rng: np.random.Generator
-    ) -> Selection: ...
-
-    def reset(self) -> None:
-        """Called when the subtask is (re)entered."""
+        self, belief: ParticleBelief, actions: ActionSpace, ctx: RunContext, rng: np.random.Generator,
+        memory: Any = None,
+    ) -> Selection:
+        """-> the next move. ``ctx``: the run's clock, probe position and evidence (read-only);
+        ``rng``: the run's selection stream; ``memory``: what ``start_run`` / ``enter_subtask``
+        returned (update it in place)."""
 
 
 class RandomSelector(ActionSelector):
     """A move drawn uniformly from the action space (Section 7.1)."""
 
-    def select(self, belief, actions, clock, rng) -> Selection:
+    def select(self, belief, actions, ctx, rng, memory=None) -> Selection:
         return Selection(actions.sample(belief, rng), 1)
 
 
+@dataclass
+class SequentialMemory:
+    """SequentialSelector's cursor: the index of the next move (reset on subtask entry)."""
+
+    index: int = 0
+
+
 class SequentialSelector(ActionSelector):
-    """The action space's moves in their fixed order (e.g. zig-zag sweeps), cycling."""
+    """The action space's moves in their fixed order (e.g. zig-zag sweeps), cycling; the order
+    starts over on every entry of the subtask."""
 
-    def __init__(self) -> None:
-        self.index = 0
+    def start_run(self) -> SequentialMemory:
+        return SequentialMemory()
 
-    def reset(self) -> None:
-        self.index = 0
+    def enter_subtask(self, memory: SequentialMemory) -> SequentialMemory:
+        return SequentialMemory()
 
-    def select(self, belief, actions, clock, rng) -> Selection:
+    def select(self, belief, actions, ctx, rng, memory: SequentialMemory | None = None) -> Selection:
+        if memory is None:
+            raise ValueError("SequentialSelector.select needs the memory from start_run()")
         moves = actions.candidates(belief, rng, 10**6)
         if not moves:
             return Selection(None, 0)
-        move = moves[self.index % len(moves)]
-        self.index += 1
-        return Selection(move, 1, {"index": self.index - 1, "of": len(moves)})
+        i = memory.index
+        memory.index += 1
+        return Selection(moves[i % len(moves)], 1, {"index": i, "of": len(moves)})
 
 
 # ---------------------------------------------------------------- information-driven selection
@@ -89,7 +120,8 @@ class EntropyMinSelector(ActionSelector):
         self.gain = gain
         self.n = int(candidates)
 
-    def select(self, belief, actions, clock, rng) -> Selection:
+    def select(self, belief, actions, ctx, rng, memory=None) -> Selection:
+        clock = ctx.clock
         moves = actions.candidates(belief, rng, self.n)
         if not moves:
             return Selection(None, 0)
@@ -105,7 +137,7 @@ class EntropyMinSelector(ActionSelector):
             "gain_mean": float(gains.mean()),
             "h_prior": float(sample.h_prior),
             "p_contact": results[best].p_contact,
-            "t_exec": float(actions.t_exec(moves[best])),
+            "t_exec": float(actions.t_exec(moves[best], ctx.position)),
             "t_prep": float(t1 - t0),
             "t_eval_mean": float((t2 - t1) / len(moves)),
         })
@@ -137,9 +169,11 @@ class ActReasonSelector(ActionSelector):
              never grows) the selector gives up reasoning and returns a random candidate
              (``actions.sample``), flagged ``fallback`` in the info: selection always ends.
 
-    Estimates, in seconds of the given clock, learnt online from the run itself (reset when a
-    new clock, i.e. a new run, drives the selector, so a seed's run never depends on others):
-      t_exec  ``actions.t_exec(move)`` (transit from the probe's position, move, retract).
+    Estimates, in seconds of the run's clock, learnt online from the run itself: they live in
+    the run's ``ActReasonMemory`` (``start_run``), kept across the subtask's re-entries within
+    the run, so a seed's run never depends on another run:
+      t_exec  ``actions.t_exec(move, ctx.position)`` (transit from the probe's position, move,
+              retract).
       t_eval  mean measured clock time of one ``gain.gain`` call; ``t_eval_prior`` before any.
       t_prep  mean measured time of ``gain.prepare`` (once per decision, before the first
               evaluation; ``t_prep_prior`` before any); added to the first candidate's t_eval.
@@ -177,30 +211,9 @@ class ActReasonSelector(ActionSelector):
         self.target = None if target is None else np.asarray(target, dtype=float)
         self.radius = float(radius)
         self.at_least = float(at_least)
-        self._clock = None
-        self._forget()
 
-    def _forget(self) -> None:
-        self._exec_sum, self._exec_n = 0.0, 0
-        self._eval_sum, self._eval_n = 0.0, 0
-        self._prep_sum, self._prep_n = 0.0, 0
-
-    # ------------------------------------------------------------ online estimates
-    @property
-    def t_eval(self) -> float:
-        return self._eval_sum / self._eval_n if self._eval_n else self.t_eval_prior
-
-    @property
-    def t_prep(self) -> float:
-        return self._prep_sum / self._prep_n if self._prep_n else self.t_prep_prior
-
-    @property
-    def t_rand(self) -> float:
-        return self._exec_sum / self._exec_n if self._exec_n else 0.0
-
-    @property
-    def t_ent(self) -> float:
-        return self.t_rand + self.t_prep + self.n_full * self.t_eval
+    def start_run(self) -> "ActReasonMemory":
+        return ActReasonMemory(self.t_eval_prior, self.t_prep_prior, self.n_full)
 
     def progress(self, belief: ParticleBelief) -> float:
         """Pi of Eq. 28 in [0, 1]."""
@@ -208,18 +221,18 @@ class ActReasonSelector(ActionSelector):
             return 0.0
         return float(np.clip(belief.mass_within(self.target, self.radius) / self.at_least, 0.0, 1.0))
 
-    def allocated(self, belief: ParticleBelief) -> tuple[float, float]:
-        """(t_alloc, Pi): the fixed budget, or Eq. 27."""
+    def allocated(self, belief: ParticleBelief, memory: "ActReasonMemory") -> tuple[float, float]:
+        """(t_alloc, Pi): the fixed budget, or Eq. 27 from the run's estimates."""
         if self.t_alloc_setting != "eq27":
             return float(self.t_alloc_setting), float("nan")
         pi = self.progress(belief)
-        return self.t_rand + pi * (self.t_ent - self.t_rand), pi
+        return memory.t_rand + pi * (memory.t_ent - memory.t_rand), pi
 
     # ------------------------------------------------------------ Algorithm 1
-    def select(self, belief, actions, clock, rng) -> Selection:
-        if clock is not self._clock:  # a new run: its estimates come from itself only
-            self._clock = clock
-            self._forget()
+    def select(self, belief, actions, ctx, rng, memory: "ActReasonMemory | None" = None) -> Selection:
+        if memory is None:
+            raise ValueError("ActReasonSelector.select needs the memory from start_run()")
+        clock, position, mem = ctx.clock, ctx.position, memory
         t_begin = clock.now()
         sample = None
 
@@ -228,23 +241,23 @@ class ActReasonSelector(ActionSelector):
             if sample is None:
                 t = clock.now()
                 sample = self.gain.prepare(belief, rng)
-                self._prep_sum += clock.now() - t
-                self._prep_n += 1
+                mem.prep_sum += clock.now() - t
+                mem.prep_n += 1
             t = clock.now()
             r = self.gain.gain(sample, move)
-            self._eval_sum += clock.now() - t
-            self._eval_n += 1
+            mem.eval_sum += clock.now() - t
+            mem.eval_n += 1
             return r.gain
 
         pool = actions.candidates(belief, rng, self.candidates_max)
         if not pool:
             return Selection(None, 0)
-        execs = [actions.t_exec(m) for m in pool]
-        self._exec_sum += float(np.sum(execs))
-        self._exec_n += len(execs)
+        execs = [actions.t_exec(m, position) for m in pool]
+        mem.exec_sum += float(np.sum(execs))
+        mem.exec_n += len(execs)
 
-        t_alloc, pi = self.allocated(belief)  # line 1
-        info = {"t_alloc_0": t_alloc, "pi": pi, "t_rand": self.t_rand, "t_ent": self.t_ent}
+        t_alloc, pi = self.allocated(belief, mem)  # line 1
+        info = {"t_alloc_0": t_alloc, "pi": pi, "t_rand": mem.t_rand, "t_ent": mem.t_ent}
         evaluated = skipped = doublings = 0
         fallback = False
         while True:
@@ -255,12 +268,12 @@ class ActReasonSelector(ActionSelector):
             else:
                 best, r_best = None, 0.0
             t_start = clock.now()  # line 9
-            t_best = 0.0 if best is None else actions.t_exec(best)
+            t_best = 0.0 if best is None else actions.t_exec(best, position)
             for move, t_exec in zip(pool, execs):
                 elapsed = clock.now() - t_start
                 if not t_exec_fits(t_best, t_alloc, elapsed):  # line 11
                     break
-                t_eval = self.t_eval + (self.t_prep if sample is None else 0.0)
+                t_eval = mem.t_eval + (mem.t_prep if sample is None else 0.0)
                 if not t_exec_fits(t_best + t_eval, t_alloc, elapsed):
                     break  # evaluating anything now would make a* miss its deadline
                 if t_exec_fits(t_exec + t_eval, t_alloc, elapsed):  # line 14
@@ -279,17 +292,17 @@ class ActReasonSelector(ActionSelector):
             t_alloc *= 2.0  # lines 21-23
             doublings += 1
             pool = actions.candidates(belief, rng, self.candidates_max)
-            execs = [actions.t_exec(m) for m in pool]
-            self._exec_sum += float(np.sum(execs))
-            self._exec_n += len(execs)
+            execs = [actions.t_exec(m, position) for m in pool]
+            mem.exec_sum += float(np.sum(execs))
+            mem.exec_n += len(execs)
         info.update({
             "t_alloc": t_alloc,
             "candidates_evaluated": evaluated,
             "skipped": skipped,
             "doublings": doublings,
-            "t_eval": self.t_eval,
-            "t_prep": self.t_prep,
-            "t_exec": None if best is None else float(actions.t_exec(best)),
+            "t_eval": mem.t_eval,
+            "t_prep": mem.t_prep,
+            "t_exec": None if best is None else float(actions.t_exec(best, position)),
             "elapsed": float(clock.now() - t_start),
             "elapsed_total": float(clock.now() - t_begin),
             "gain": float(r_best),
@@ -297,6 +310,42 @@ class ActReasonSelector(ActionSelector):
             "fallback": fallback,
         })
         return Selection(best, evaluated, info)
+
+
+@dataclass
+class ActReasonMemory:
+    """act-reason's online estimates for one run (seconds of the run's clock).
+
+    t_eval_prior, t_prep_prior : used until the first measurement; n_full : for t_ent
+    exec_sum / exec_n : t_exec of every candidate sampled; eval_* : measured ``gain.gain``
+    times; prep_* : measured ``gain.prepare`` times.
+    """
+
+    t_eval_prior: float
+    t_prep_prior: float
+    n_full: int
+    exec_sum: float = 0.0
+    exec_n: int = 0
+    eval_sum: float = 0.0
+    eval_n: int = 0
+    prep_sum: float = 0.0
+    prep_n: int = 0
+
+    @property
+    def t_eval(self) -> float:
+        return self.eval_sum / self.eval_n if self.eval_n else self.t_eval_prior
+
+    @property
+    def t_prep(self) -> float:
+        return self.prep_sum / self.prep_n if self.prep_n else self.t_prep_prior
+
+    @property
+    def t_rand(self) -> float:
+        return self.exec_sum / self.exec_n if self.exec_n else 0.0
+
+    @property
+    def t_ent(self) -> float:
+        return self.t_rand + self.t_prep + self.n_full * self.t_eval
 
 
 def t_exec_fits(t_needed: float, t_alloc: float, elapsed: float) -> bool:

@@ -10,6 +10,7 @@ from actsense.engine.clock import FakeClock
 from actsense.engine.loader import load_task
 from actsense.primitives.actions import ActionSpace, GuardedMove, Probe, Workspace
 from actsense.primitives.belief import ParticleBelief
+from actsense.primitives.context import RunContext
 from actsense.primitives.selection import ActReasonSelector, EntropyMinSelector
 from actsense.primitives.spaces import ConfigurationSpace
 
@@ -34,7 +35,7 @@ class FakeSpace(ActionSpace):
             self.ol = move("OL")
         self.pools = 0
 
-    def t_exec(self, m: GuardedMove) -> float:
+    def t_exec(self, m: GuardedMove, position=None) -> float:
         return self.table[m.label][0]
 
     def candidates(self, belief, rng, n):
@@ -69,12 +70,24 @@ def belief(rng, n=50, concentrated=False):
     return ParticleBelief(SPACE, parts, np.zeros(n))
 
 
+class Bound:
+    """A selector with one run's context and memory: ``select(belief, space, clock, rng)``."""
+
+    def __init__(self, sel):
+        self.sel, self.memory, self.ctx = sel, sel.start_run(), None
+
+    def select(self, b, space, clock, rng):
+        if self.ctx is None or self.ctx.clock is not clock:  # a new clock is a new run
+            self.ctx, self.memory = RunContext(clock), self.sel.start_run()
+        return self.sel.select(b, space, self.ctx, rng, self.memory)
+
+
 def make(table, t_alloc, open_loop=None, t_eval=0.2, t_prep=0.1, **kw):
     clock = FakeClock(100.0)
     space = FakeSpace(table, open_loop)
     gain = FakeGain(clock, space, t_eval, t_prep)
     sel = ActReasonSelector(gain, t_alloc=t_alloc, t_eval_prior=t_eval, t_prep_prior=t_prep, **kw)
-    return clock, space, gain, sel
+    return clock, space, gain, Bound(sel)
 
 
 def test_the_chosen_action_always_fits_t_alloc(rng):
@@ -161,14 +174,14 @@ def test_eq27_allocation_from_online_estimates(rng):
     # a new clock is a new run: estimates start over (priors again)
     s2 = sel.select(belief(rng, concentrated=True), space, FakeClock(), rng)
     assert s2.info["t_ent"] == pytest.approx(s2.info["t_rand"] + 0.1 + 10 * 0.2)
-    assert sel._exec_n == 20 * (s2.info["doublings"] + 1) and sel._eval_n == s2.candidates_evaluated
+    assert sel.memory.exec_n == 20 * (s2.info["doublings"] + 1) and sel.memory.eval_n == s2.candidates_evaluated
 
 
 def test_entropy_min_takes_the_best_of_the_full_set(rng):
     clock = FakeClock()
     space = FakeSpace({"a": (1.0, 0.5), "b": (5.0, 2.0), "c": (2.0, 1.0)})
     sel = EntropyMinSelector(FakeGain(clock, space), candidates=20)
-    s = sel.select(belief(rng), space, clock, rng)
+    s = sel.select(belief(rng), space, RunContext(clock), rng)
     assert s.action.label == "b" and s.candidates_evaluated == 20
     assert clock.now() == pytest.approx(0.1 + 20 * 0.2)
 

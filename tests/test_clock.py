@@ -1,0 +1,90 @@
+"""Clocks: nested computation is charged once; the run log's executed and particle records."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from actsense.engine import clock as clock_mod
+from actsense.engine.clock import SimClock, WallClock
+
+
+class FakeTime:
+    """Stands in for the time module: perf_counter moves only when told."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def perf_counter(self) -> float:
+        return self.t
+
+
+@pytest.fixture
+def fake_time(monkeypatch):
+    ft = FakeTime()
+    monkeypatch.setattr(clock_mod, "time", ft)
+    return ft
+
+
+@pytest.mark.parametrize("make", [lambda: SimClock(2.0), WallClock])
+def test_nested_computing_is_charged_once(fake_time, make):
+    clock = make()
+    with clock.computing():
+        fake_time.t += 1.0
+        with clock.computing():  # an arc's belief transfer inside the arc check
+            fake_time.t += 3.0
+            with clock.computing():
+                fake_time.t += 0.5
+        fake_time.t += 1.5
+    scale = getattr(clock, "compute_slowdown", 1.0)
+    assert clock.compute_s == pytest.approx(6.0 * scale)
+    # a second block after the nest is charged too, once
+    with clock.computing():
+        fake_time.t += 1.0
+    assert clock.compute_s == pytest.approx(7.0 * scale)
+
+
+def test_sim_clock_now_inside_nested_blocks(fake_time):
+    clock = SimClock(1.0)
+    clock.advance(10.0)
+    with clock.computing():
+        fake_time.t += 1.0
+        with clock.computing():
+            fake_time.t += 2.0
+            assert clock.now() == pytest.approx(13.0)
+        assert clock.now() == pytest.approx(13.0)
+    assert clock.now() == pytest.approx(13.0) and clock.execution_s == 10.0
+
+
+def test_run_log_executed_before_action_with_a_weighted_particle_sample(tmp_path):
+    from actsense.engine.loader import load_task
+    from actsense.engine.runlog import read_log
+    from actsense.engine.session import make_run
+
+    from conftest import TASKS
+
+    task, _ = load_task(TASKS / "fig8" / "v_block_decoupled.yaml",
+                        ["subtasks.S2.particles=5000", "log.particles=50", "limits.max_actions=4"])
+    a = make_run(task, 3, compute_slowdown=0.0, log_path=tmp_path / "a.jsonl")
+    a.run()
+    a.log.close()
+    recs = read_log(tmp_path / "a.jsonl")
+    kinds = [r["type"] for r in recs if r["type"] in ("executed", "action")]
+    assert kinds == ["executed", "action"] * (len(kinds) // 2) and kinds
+    for r in recs:
+        if r["type"] == "action":
+            p = r["particles"]
+            x, w = np.array(p["x"]), np.array(p["w"])
+            assert p["dofs"] == list(r["belief"]["estimate"]) and x.shape == (len(w), len(p["dofs"]))
+            assert 1 <= len(w) <= 50 and np.all(w > 0) and w.sum() == pytest.approx(1.0, abs=1e-5)
+    # sampling more or no particles for the log does not change the run
+    for n in (0, 500):
+        t2, _ = load_task(TASKS / "fig8" / "v_block_decoupled.yaml",
+                          ["subtasks.S2.particles=5000", f"log.particles={n}", "limits.max_actions=4"])
+        b = make_run(t2, 3, compute_slowdown=0.0, log_path=tmp_path / f"b{n}.jsonl")
+        b.run()
+        b.log.close()
+        other = read_log(tmp_path / f"b{n}.jsonl")
+        strip = lambda rs: [{k: v for k, v in r.items() if k not in ("particles", "timing", "log")} for r in rs]  # noqa: E731
+        assert strip(other) == strip(recs)
+        if n == 0:
+            assert all(r["particles"] is None for r in other if r["type"] == "action")

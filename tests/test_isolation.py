@@ -1,0 +1,79 @@
+"""A run owns its state: the loaded task graph is never changed by running it.
+
+Seeds run on one loaded task in two orders, in fresh processes, and through bench's
+``run_trials`` must give identical trials: the same actions, observations and estimate. The
+fig8 graph exercises every kind of per-run state: the sequential selector's cursor (S1), the
+evidence carried across arcs (S1 -> S2, and back on four misses), the probe position and the
+belief transfer. The run clock charges no compute (``compute_slowdown=0``) so that a run is a
+pure function of its seed whatever the machine's load.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+TASK = Path(__file__).resolve().parent.parent / "tasks" / "fig8" / "v_block_decoupled.yaml"
+OVERRIDES = ["subtasks.S2.particles=20000"]
+SEEDS = [0, 1, 2]
+
+
+def trial(task, seed: int) -> dict:
+    """One run -> what must not depend on anything but the seed."""
+    from actsense.engine.session import make_run
+
+    steps: list = []
+    run = make_run(task, seed, compute_slowdown=0.0,
+                   on_action=lambda r, rec: steps.append([rec["subtask"], rec["action"], rec["observation"]]))
+    res = run.run()
+    return {"steps": steps, "estimate": res.estimate, "final": res.final_state, "path": res.path,
+            "time": res.time["total_s"]}
+
+
+def trials_in_order(seeds: list[int]) -> dict[int, dict]:
+    from actsense.engine.loader import load_task
+
+    task, _ = load_task(TASK, OVERRIDES)
+    return {seed: trial(task, seed) for seed in seeds}
+
+
+def _json(d: dict) -> dict:
+    return json.loads(json.dumps(d))
+
+
+def test_seeds_in_two_orders_and_in_fresh_processes_agree_trial_by_trial():
+    forward = trials_in_order(SEEDS)
+    backward = trials_in_order(SEEDS[::-1])
+    procs = {s: subprocess.Popen([sys.executable, __file__, str(s)], stdout=subprocess.PIPE, text=True)
+             for s in SEEDS}
+    fresh = {}
+    for s, p in procs.items():
+        out, _ = p.communicate(timeout=300)
+        assert p.returncode == 0
+        fresh[s] = json.loads(out)[str(s)]
+    assert len({json.dumps(forward[s]["steps"]) for s in SEEDS}) == len(SEEDS)  # the seeds do differ
+    for s in SEEDS:
+        assert forward[s] == backward[s], f"seed {s}: the run depends on the runs before it"
+        assert _json(forward[s]) == fresh[s], f"seed {s}: a fresh process runs it differently"
+    # the path went through S2 at least once (the evidence crossed an arc)
+    assert any("S2" in forward[s]["path"] for s in SEEDS)
+
+
+def test_bench_and_single_runs_agree_trial_by_trial(tmp_path):
+    from actsense.engine.bench import run_trials
+    from actsense.engine.loader import load_task
+    from actsense.engine.runlog import read_log
+
+    bench = run_trials(str(TASK), SEEDS, OVERRIDES, log_dir=tmp_path, compute_slowdown=0.0)
+    for r in bench["runs"]:
+        task, _ = load_task(TASK, OVERRIDES)  # a freshly loaded task per single run
+        single = trial(task, r["seed"])
+        logged = [[e["subtask"], e["action"], e["observation"]] for e in read_log(r["log"]) if e["type"] == "executed"]
+        assert logged == _json({"s": single["steps"]})["s"], f"seed {r['seed']}: bench ran it differently"
+        assert r["estimate"] == single["estimate"] and r["path"] == single["path"]
+        assert r["time"]["total_s"] == single["time"]
+
+
+if __name__ == "__main__":  # a fresh process: the trials of the seeds given, as JSON
+    print(json.dumps(trials_in_order([int(a) for a in sys.argv[1:]])))
