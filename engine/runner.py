@@ -26,6 +26,7 @@ from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.context import Evidence, RunContext
 from actsense.primitives.errors import ActsenseError
 from actsense.primitives.inference import UpdateResult, systematic_resample
+from actsense.primitives.observation_checks import MAX_REFUSED_IN_A_ROW, motion_time, rest_position
 from actsense.primitives.selection import Selection
 from actsense.primitives.transfer import transfer
 from actsense.primitives.transforms import to_world_frame
@@ -127,6 +128,8 @@ class TaskRun:
         self.actions = 0
         self.contacts = 0
         self.recoveries = 0
+        self.refused_in_a_row = 0  # observations the inference refused, in a row (observation_checks)
+        self.last_refusal = ""
         self.second_contact_s: float | None = None
         self.reason = ""
         if start_position is None:
@@ -243,9 +246,9 @@ class TaskRun:
         """Check the move, send it, advance the clock; the `executed` record is written at once."""
         self.task.workspace.check(move)  # never send the robot outside the workspace
         obs = self.backend.execute(move)
-        self.clock.advance(obs.exec_time)
+        self.clock.advance(motion_time(move, obs, self.task.probe))  # a NaN exec_time never reaches the clock
         self.actions += 1
-        self.ctx.position = move.rest_position(obs.travelled if obs.contact else None)
+        self.ctx.position = rest_position(move, obs)
         self.ctx.evidence.append(Evidence(move, obs))
         self._log({"type": "executed", "i": self.actions, "subtask": sub.name, "action": move.to_dict(),
                    "observation": obs.to_dict(), "t": self.clock.now()})
@@ -263,6 +266,8 @@ class TaskRun:
                                        self.memory[sub.name].inference)
         self.belief = res.belief
         self.recoveries += int(res.recovered)
+        self.refused_in_a_row = self.refused_in_a_row + 1 if res.refused else 0
+        self.last_refusal = res.refused or ""
         return res, {"update_s": self.clock.now() - t0, "update_wall_s": time.perf_counter() - w0}
 
     def _observe(self, obs: Observation) -> None:
@@ -302,7 +307,10 @@ class TaskRun:
 
     def _check_budgets(self) -> None:
         lim = self.task.spec.limits
-        if self.actions >= lim.max_actions:
+        if self.refused_in_a_row >= MAX_REFUSED_IN_A_ROW:
+            self.fail(f"the backend's last {self.refused_in_a_row} observations were refused (the last: "
+                      f"{self.last_refusal}); stopping: the backend looks broken")
+        elif self.actions >= lim.max_actions:
             self.fail(f"action budget of {lim.max_actions} used up")
         elif self.clock.now() >= lim.max_time:
             self.fail(f"time budget of {lim.max_time} s used up")

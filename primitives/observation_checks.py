@@ -161,3 +161,29 @@ def check_observation(
         notes.append(f"contact normal of length {norm:.4g} rescaled to unit length")
         obs = dataclasses.replace(obs, normal=normal / norm)
     return ObservationCheck(obs, None, notes)
+
+
+#: this many refused observations in a row end the run (the backend looks broken)
+MAX_REFUSED_IN_A_ROW = 3
+
+
+def motion_time(move: GuardedMove, obs: Observation, probe) -> float:
+    """The time the motion took (s): the backend's ``exec_time``, or the move's own duration when
+    that is not a finite non-negative number (a run clock must never become NaN)."""
+    try:
+        t = float(obs.exec_time)
+    except (TypeError, ValueError):
+        t = float("nan")
+    return t if np.isfinite(t) and t >= 0 else move.duration(probe)
+
+
+def rest_position(move: GuardedMove, obs: Observation) -> np.ndarray:
+    """(3,) where the probe waits after ``move``: as ``move.rest_position`` from the reported stop,
+    or from the move's end when ``travelled`` is not a finite number."""
+    try:
+        travelled = float(obs.travelled)
+    except (TypeError, ValueError):
+        travelled = float("nan")
+    if obs.contact and np.isfinite(travelled):
+        return move.rest_position(travelled)
+    return move.rest_position(None)
