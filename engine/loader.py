@@ -254,7 +254,12 @@ class _Checker:
         ranges = space.ranges()
         if not ranges or any(hi <= lo for lo, hi in ranges.values()):
             return
-        cells = float(np.prod([(hi - lo) / space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d, (lo, hi) in ranges.items()]))
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            cells = float(np.prod([(hi - lo) / space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d, (lo, hi) in ranges.items()]))
+        if not np.isfinite(cells) or cells > 1e18:  # ranges far beyond any workspace (checked there)
+            self.add((*at, "particles"), f"space {st.space} has a complexity (Eq. 1) beyond 10^18 cells: no particle "
+                     "count can cover it; narrow its ranges", "warning", which="value")
+            return
         if st.particles < 0.05 * cells:
             self.add((*at, "particles"), f"{st.particles} particles for space {st.space}, whose complexity (Eq. 1) is "
                      f"{cells:,.0f} cells: fewer than one particle per 20 cells makes the belief overconfident; "

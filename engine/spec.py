@@ -17,7 +17,7 @@ DofName = Literal["x", "y", "z", "roll", "pitch", "yaw"]
 
 
 class Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, allow_inf_nan=False)  # NaN/inf: an error
 
 
 def _choice_tag(value: Any) -> str | None:

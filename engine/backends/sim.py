@@ -8,7 +8,6 @@ import numpy as np
 
 from actsense.primitives.actions import GuardedMove, Observation, Probe, Workspace
 from actsense.primitives.errors import WorkspaceError
-from actsense.primitives.geometry import ExactGeometry
 from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.transforms import pose_matrices
 
@@ -37,7 +36,7 @@ class SimBackend(ProbeBackend):
         home_position: np.ndarray | None = None,
     ) -> None:
         self.model = model
-        self.geometry = ExactGeometry(model.mesh)
+        self.geometry = model.geometry("exact")  # the cached exact kernel (built once per mesh, kept on disk)
         self.true_pose = np.asarray(true_pose, dtype=float)
         T = pose_matrices(self.true_pose[None])[0]
         self._R, self._t = T[:3, :3], T[:3, 3]
