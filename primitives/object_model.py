@@ -17,33 +17,249 @@ from .errors import MeshError
 
 MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
 
+#: a mesh file larger than this is refused before it is read (bytes)
+MAX_MESH_BYTES = 256 * 1024 * 1024
+#: a mesh with more faces than this is refused (a binary STL: from its header, before reading)
+MAX_FACES = 2_000_000
+#: a mesh larger than this across (m) is refused: no probe's workspace is that large
+MAX_SIZE_M = 100.0
+#: a mesh whose bounding box lies further than this from its origin (m) is refused: the object
+#: frame is the file's origin, so every pose would be about that far point
+MAX_OFFSET_M = 100.0
 
-def load_mesh(path: str | Path) -> tuple[trimesh.Trimesh, list[str]]:
-    """Read a triangle mesh (metres, object frame) -> (mesh, warnings).
 
-    Raises MeshError for a missing, unreadable, empty or non-mesh file.
-    """
-    path = Path(path)
-    notes: list[str] = []
+def _check_file(path: Path) -> None:
+    """Refuse, before reading, what cannot be a usable mesh file (size, STL header)."""
     if not path.is_file():
         raise MeshError(f"{path}: mesh file not found")
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise MeshError(f"{path}: not a mesh file (expected one of {', '.join(sorted(MESH_SUFFIXES))})")
+    size = path.stat().st_size
+    if size == 0:
+        raise MeshError(f"{path}: the file is empty (0 bytes)")
+    if size > MAX_MESH_BYTES:
+        raise MeshError(f"{path}: the file is {size / 2**20:.0f} MiB; meshes over {MAX_MESH_BYTES // 2**20} MiB "
+                        f"are refused (decimate it, e.g. to under {MAX_FACES:,} faces)")
+    if path.suffix.lower() == ".stl":
+        _check_stl(path, size)
+
+
+def _check_stl(path: Path, size: int) -> None:
+    """A binary STL's header gives its face count: refuse a truncated or oversized one unread."""
+    with path.open("rb") as f:
+        head = f.read(84)
+    if head[:5].lower() == b"solid":
+        if size < 84 or 84 + 50 * int.from_bytes(head[80:84], "little") != size:
+            return  # ASCII STL (a binary one may also start with "solid": then the sizes agree)
+    if size < 84:
+        raise MeshError(f"{path}: a binary STL needs an 84-byte header; the file has {size} bytes")
+    n = int.from_bytes(head[80:84], "little")
+    if n > MAX_FACES:
+        raise MeshError(f"{path}: the STL header declares {n:,} faces; meshes over {MAX_FACES:,} faces are "
+                        "refused (decimate it)")
+    need = 84 + 50 * n
+    if size < need:
+        raise MeshError(f"{path}: truncated binary STL: the header declares {n:,} faces ({need:,} bytes) but the "
+                        f"file has {size:,} bytes ({(size - 84) // 50:,} whole faces)")
+    if n == 0:
+        raise MeshError(f"{path}: the mesh is empty (the STL header declares 0 faces)")
+
+
+def _obj_index_problem(path: Path) -> str | None:
+    """The first face line of an OBJ whose index names no vertex (negative = relative), or None."""
+    vertices = 0
+    with path.open("r", encoding="utf-8", errors="replace") as f:
+        for lineno, line in enumerate(f, 1):
+            if line.startswith("v "):
+                vertices += 1
+            elif line.startswith("f "):
+                for tok in line.split()[1:]:
+                    try:
+                        i = int(tok.split("/")[0])
+                    except ValueError:
+                        return f"line {lineno}: face index '{tok}' is not an integer"
+                    if i == 0 or i > vertices or i < -vertices:
+                        return (f"line {lineno}: face index {i} names no vertex ({vertices} defined so far; "
+                                f"negative indices count back from the last)")
+    return None
+
+
+def _read(path: Path) -> trimesh.Trimesh:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            loaded = trimesh.load(path, force="mesh", process=True)
+            loaded = trimesh.load(path, process=False)
     except Exception as exc:  # trimesh raises many kinds; all mean "unreadable"
+        where = _obj_index_problem(path) if path.suffix.lower() == ".obj" else None
+        if where:
+            raise MeshError(f"{path}: {where}") from None
         raise MeshError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})") from None
+    if isinstance(loaded, trimesh.Scene):
+        meshes = [g for g in loaded.geometry.values() if isinstance(g, trimesh.Trimesh)]
+        points = sum(len(g.vertices) for g in loaded.geometry.values() if isinstance(g, trimesh.PointCloud))
+        if not meshes:
+            if points:
+                raise MeshError(f"{path}: a point cloud of {points:,} points, no faces: actsense needs a surface "
+                                "mesh (reconstruct one first, e.g. Poisson or ball pivoting)")
+            raise MeshError(f"{path}: no faces could be read (an empty mesh, or not valid {path.suffix} data)")
+        loaded = loaded.to_geometry() if len(meshes) != len(loaded.geometry) or len(meshes) > 1 else meshes[0]
+    if isinstance(loaded, trimesh.PointCloud):
+        raise MeshError(f"{path}: a point cloud of {len(loaded.vertices):,} points, no faces: actsense needs a surface "
+                        "mesh (reconstruct one first, e.g. Poisson or ball pivoting)")
     if not isinstance(loaded, trimesh.Trimesh):
         raise MeshError(f"{path}: holds no triangle mesh")
-    if len(loaded.faces) == 0 or len(loaded.vertices) < 3:
+    return loaded
+
+
+def _row_keys(rows: np.ndarray, n: int) -> np.ndarray:
+    """One int64 (or, past 2^63, one void) key per row of (M, K) vertex indices below n, equal
+    rows giving equal keys: np.unique on them is a 1-D sort (np.unique(axis=0) is 10-50x slower)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    if float(n) ** rows.shape[1] < 2.0**62:
+        key = np.zeros(len(rows), dtype=np.int64)
+        for k in range(rows.shape[1]):
+            key = key * n + rows[:, k]
+        return key
+    return np.ascontiguousarray(rows).view(np.dtype((np.void, 8 * rows.shape[1]))).ravel()
+
+
+def clean_mesh(mesh: trimesh.Trimesh, name: str = "the mesh") -> tuple[trimesh.Trimesh, list[str]]:
+    """Drop what no query can use and report it -> (cleaned mesh, notes).
+
+    Dropped (each counted in a note): faces with a non-finite vertex, faces naming a vertex
+    that does not exist, degenerate faces (a repeated vertex or zero area), duplicate faces
+    (the same three vertices after merging coincident ones). MeshError when no face is left.
+    Vectorised: about 1-2 s and a few hundred MB per million faces.
+    """
+    notes: list[str] = []
+    v = np.asarray(mesh.vertices, dtype=float)
+    f = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+    if len(f) == 0:
+        raise MeshError(f"{name}: no faces could be read (an empty mesh, or not valid data for its format)")
+    if len(f) > MAX_FACES:
+        raise MeshError(f"{name}: {len(f):,} faces; meshes over {MAX_FACES:,} faces are refused (decimate it)")
+    bad_index = np.any((f < 0) | (f >= len(v)), axis=1)
+    if bad_index.any():
+        notes.append(f"{name}: {int(bad_index.sum()):,} faces name vertices that do not exist: dropped")
+        f = f[~bad_index]
+    finite = np.all(np.isfinite(v), axis=1)
+    if not finite.all():
+        bad = ~np.all(finite[f], axis=1)
+        notes.append(f"{name}: {int((~finite).sum()):,} vertices have NaN or infinite coordinates; the "
+                     f"{int(bad.sum()):,} faces using them are dropped")
+        f = f[~bad]
+    if len(f) == 0:
+        raise MeshError(f"{name}: no face is left once the faces with non-finite or missing vertices are dropped")
+    if len(f) <= _TRIMESH_MERGE_FACES:  # trimesh's merge (to 1e-8), as meshes always loaded
+        m = trimesh.Trimesh(v, f, process=False, validate=False)
+        m.remove_unreferenced_vertices()
+        m.merge_vertices()
+        v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    else:  # big meshes: coincident vertices merged by one lexsort (trimesh's merge is 10x slower)
+        v, f = _merge_exact(v, f)
+    tri = v[f]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    del tri
+    scale = float(np.max(v.max(axis=0) - v.min(axis=0)))
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    degenerate = repeated | (area2 <= 1e-12 * scale * scale)  # twice the area, relative to the size
+    keep = ~degenerate
+    key = _row_keys(np.sort(f, axis=1), len(v))
+    order = np.argsort(key, kind="stable")
+    unique = np.ones(len(f), dtype=bool)
+    unique[order[1:][key[order[1:]] == key[order[:-1]]]] = False  # all but the first of equal faces
+    duplicate = ~unique & keep
+    keep &= unique
+    if degenerate.any():
+        notes.append(f"{name}: {int(degenerate.sum()):,} degenerate faces (zero area or a repeated vertex): dropped")
+    if duplicate.any():
+        notes.append(f"{name}: {int(duplicate.sum()):,} duplicate faces (the same three vertices): dropped")
+    if not keep.any():
+        raise MeshError(f"{name}: every face is degenerate (zero area): the mesh has no surface")
+    if not keep.all():
+        f = f[keep]
+        used = np.flatnonzero(np.bincount(f.ravel(), minlength=len(v)))  # O(F), unlike np.unique
+        remap = np.full(len(v), -1, dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        v, f = v[used], remap[f]
+    return trimesh.Trimesh(v, f, process=False, validate=False), notes
+
+
+#: meshes up to this many faces are merged by trimesh (as before); larger ones by _merge_exact
+_TRIMESH_MERGE_FACES = 200_000
+
+
+def _merge_exact(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices with identical coordinates -> (vertices, faces); unreferenced ones dropped."""
+    used = np.flatnonzero(np.bincount(f.ravel(), minlength=len(v)))  # O(F), unlike np.unique
+    v, f = v[used], np.searchsorted(used, f)
+    order = np.lexsort((v[:, 2], v[:, 1], v[:, 0]))
+    sv = v[order]
+    new = np.empty(len(v), dtype=bool)
+    new[0] = True
+    np.any(sv[1:] != sv[:-1], axis=1, out=new[1:])
+    ids = np.cumsum(new) - 1
+    inverse = np.empty(len(v), dtype=np.int64)
+    inverse[order] = ids
+    return sv[new], inverse[f]
+
+
+def _shape_notes(mesh: trimesh.Trimesh, name: str) -> list[str]:
+    """Warnings about the surface's shape: non-manifold edges, openings, disjoint bodies."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    notes: list[str] = []
+    f = np.asarray(mesh.faces)
+    edges = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)  # (3F, 2), every face's edges
+    _, counts = np.unique(_row_keys(edges, len(mesh.vertices)), return_counts=True)
+    del edges
+    over = int(np.sum(counts > 2))
+    open_edges = int(np.sum(counts == 1))
+    if over:
+        notes.append(f"{name}: {over:,} non-manifold edges (shared by more than two faces): nearest-face "
+                     "queries still work; inside/outside near them follows the nearest face")
+    if open_edges:
+        notes.append(f"{name}: the mesh is not closed ({open_edges:,} edges border one face only): inside/outside "
+                     "tests use the nearest face, so a probe path through an opening may be taken as a contact")
+    n = len(mesh.vertices)
+    graph = coo_matrix((np.ones(2 * len(f)), (np.r_[f[:, 0], f[:, 1]], np.r_[f[:, 1], f[:, 2]])), shape=(n, n))
+    bodies, _ = connected_components(graph, directed=False)
+    if bodies > 1:
+        notes.append(f"{name}: {bodies} disjoint bodies: they are localized together, as one rigid object")
+    return notes
+
+
+def load_mesh(path: str | Path) -> tuple[trimesh.Trimesh, list[str]]:
+    """Read a triangle mesh (metres, object frame) -> (mesh, warnings).
+
+    Bounded: files over MAX_MESH_BYTES and meshes over MAX_FACES faces are refused (a binary
+    STL's face count is read from its header, before the data); peak memory is a few hundred
+    bytes per face (about 0.5 GB at MAX_FACES). MeshError (one line, naming the file) for a
+    missing, empty, truncated, unreadable or non-mesh file, a point cloud, a mesh with no face
+    left after cleaning, one over MAX_SIZE_M across or over MAX_OFFSET_M from its origin.
+    Cleaned and reported as warnings (``clean_mesh``, ``_shape_notes``): non-finite vertices,
+    degenerate and duplicate faces are dropped; non-manifold edges, openings, disjoint bodies,
+    sizes that suggest millimetres are reported.
+    """
+    path = Path(path)
+    _check_file(path)
+    loaded = _read(path)
+    mesh, notes = clean_mesh(loaded, str(path))
+    if len(mesh.vertices) < 3:
         raise MeshError(f"{path}: the mesh is empty (no faces)")
-    if not np.all(np.isfinite(loaded.vertices)):
-        raise MeshError(f"{path}: the mesh has non-finite vertex coordinates")
-    size = float(np.max(loaded.extents))
+    v = np.asarray(mesh.vertices)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    size = float(np.max(hi - lo))
     if size <= 0.0:
         raise MeshError(f"{path}: the mesh is degenerate (zero extent)")
+    if size > MAX_SIZE_M:
+        raise MeshError(f"{path}: the mesh is {size:,.1f} units across; actsense reads metres and no probe reaches "
+                        f"across {MAX_SIZE_M:g} m: in millimetres it is {size / 1000:.3f} m (scale it by 0.001)")
+    offset = float(np.linalg.norm((lo + hi) / 2.0))
+    if offset > MAX_OFFSET_M:
+        raise MeshError(f"{path}: the mesh lies {offset:,.1f} m from its own origin (georeferenced or world "
+                        "coordinates?); the object frame is the file's origin: move the mesh to it")
     if size > 5.0:
         notes.append(
             f"{path}: the mesh is {size:.1f} units across; if it is in millimetres, "
@@ -51,9 +267,11 @@ def load_mesh(path: str | Path) -> tuple[trimesh.Trimesh, list[str]]:
         )
     elif size < 0.002:
         notes.append(f"{path}: the mesh is only {size * 1000:.2f} mm across; meshes are read in metres")
-    if not loaded.is_watertight:
-        notes.append(f"{path}: the mesh is not closed; inside/outside tests use the nearest face")
-    return loaded, notes
+    if offset > max(1.0, 10.0 * size):
+        notes.append(f"{path}: the mesh lies {offset:.2f} m from its own origin, {offset / size:.0f} times its size: "
+                     "the object frame is the file's origin")
+    notes += _shape_notes(mesh, str(path))
+    return mesh, notes
 
 
 @dataclass(frozen=True)
