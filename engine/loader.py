@@ -180,6 +180,9 @@ class _Checker:
         at : YAML path of the mapping holding this graph's `subtasks` ("" for the top level)
         outer_exits : a parent graph has arcs out of the subtask holding this graph
         """
+        if not subtasks:
+            self.add((*at, "subtasks"), "no subtasks: a graph needs at least one", which="key")
+            return
         all_spaces = dict(outer_spaces or {})
         all_spaces.update(spaces)
         if at:

@@ -66,3 +66,17 @@ def test_special_inputs(work, special):
     case = fuzz.Case(0, "table2/v_block.yaml", [special], fuzz.SPECIAL[special](text), "validate")
     o = fuzz.run_case(case, work, limit=30.0)
     assert o.ok and o.code == 1, (o.code, o.detail)
+
+
+@pytest.mark.parametrize("override, words", [
+    ("subtasks={}", "no subtasks"),  # once a StopIteration in the builder
+    ("spaces.C.x=[-1e308, 1e308]", "beyond 10^18 cells"),  # once an OverflowError in the particle check
+    ("spaces.C.x=[0.45, .nan]", "finite number"),  # NaN and inf reach no field
+    ("probe.radius=.inf", "finite number"),
+])
+def test_found_by_the_fuzzer(override, words, capsys):
+    from actsense.engine.cli import main
+
+    code = main(["validate", str(fuzz.ROOT / "tasks" / "table3" / "v_block_random.yaml"), "--set", override])
+    out = capsys.readouterr()
+    assert code in (0, 1) and words in out.out and "internal error" not in out.err
