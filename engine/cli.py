@@ -84,8 +84,27 @@ def cmd_run(args) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}-{stamp}-{os.getpid()}.jsonl"
     progress = _Progress(not args.quiet)
-    run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
-                       policy=args.policy, signals=_parse_signals(args.signal))
+    from .backends.factory import backend_factory, task_backend_choice
+
+    choice = task_backend_choice(args.backend, task)
+    if choice.kind == "tcp":  # a robot behind `actsense serve` (engine/link)
+        from .link.runs import make_remote_run
+
+        run = make_remote_run(task, args.seed, choice.target, token_file=args.token_file, log_path=log_path,
+                              compute_slowdown=args.compute_slowdown, on_action=progress, policy=args.policy,
+                              signals=_parse_signals(args.signal))
+    elif choice.kind == "sim":
+        run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
+                           policy=args.policy, signals=_parse_signals(args.signal))
+    else:
+        from . import session
+
+        factory = backend_factory(choice, task)
+        if not hasattr(session, "make_run"):
+            raise ConfigError(f"--backend {args.backend}: needs session.make_run, not in this installation")
+        run = session.make_run(task, args.seed, backend_factory=factory, true_pose=_parse_pose(args.true_pose),
+                               log_path=log_path, compute_slowdown=args.compute_slowdown, on_action=progress,
+                               policy=args.policy, signals=_parse_signals(args.signal))
     try:
         result = run.run()
     finally:
@@ -206,7 +225,11 @@ def cmd_schema(args) -> int:
     if args.output == "-":
         sys.stdout.write(text)
         return EXIT_OK
-    for path, content in ((args.output, text), (args.reference, reference_markdown())):
+    from .link.protocol import protocol_schema_text
+    from .link.protocol_doc import protocol_markdown
+
+    for path, content in ((args.output, text), (args.reference, reference_markdown()),
+                          (args.protocol_schema, protocol_schema_text()), (args.protocol_doc, protocol_markdown())):
         if path:
             out = Path(path)
             out.parent.mkdir(parents=True, exist_ok=True)
@@ -225,7 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a task graph against a backend")
     r.add_argument("task", help="task graph YAML file")
-    r.add_argument("--backend", default="sim", choices=["sim"], help="probe backend (default: sim)")
+    r.add_argument("--backend", default=None, metavar="BACKEND",
+                   help="probe backend: sim, physics, tcp://HOST:PORT (a robot behind `actsense serve`), "
+                   "replay:RUN.jsonl (default: the task's backend, else sim)")
+    r.add_argument("--token-file", help="tcp backend: file holding the server's shared secret")
     r.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
     r.add_argument("--true-pose", help="simulated ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: drawn by the seed)")
     r.add_argument("--json", action="store_true", help="print one JSON object with the result")
@@ -266,8 +292,14 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("schema", help="write the JSON Schema of task files and the YAML reference")
     s.add_argument("-o", "--output", default="schemas/taskgraph.schema.json", help="output file, or - for stdout")
     s.add_argument("--reference", default="docs/reference.md", help="also write the YAML reference here ('' for no)")
+    s.add_argument("--protocol-schema", default="schemas/probe-protocol.schema.json",
+                   help="also write the robot link protocol's JSON Schema here ('' for no)")
+    s.add_argument("--protocol-doc", default="docs/protocol.md", help="also write docs/protocol.md here ('' for no)")
     s.set_defaults(func=cmd_schema)
 
+    from .link.serve_cli import add_parser as add_serve
+
+    add_serve(sub)
     from .benchmarks import add_parser as add_benchmarks
 
     add_benchmarks(sub)

@@ -113,4 +113,5 @@ def reference_markdown() -> str:
     out += _choices("Events (`arcs[].when`)", S.EventChoice, "Evaluated after every action.")
     out += _choices("Backends (`backend`)", S.BackendChoice, "Defaults for the backend a run uses.")
     out += ["## backend.sim.true_pose", ""] + _table(S.PoseSpec) + [""]
+    out += ["## backend.remote.timeouts", ""] + _table(S.RemoteTimeoutsSpec) + [""]
     return "\n".join(out).rstrip() + "\n"

@@ -19,7 +19,7 @@ from actsense.primitives.errors import ActsenseError
 from actsense.primitives.transfer import transfer
 from actsense.primitives.transforms import to_world_frame
 
-from .backends.base import ProbeBackend
+from .backends.base import BackendFault, ProbeBackend
 from .build import SEP, Arc, TaskGraph
 from .events import RunState
 from .runlog import RunLog
@@ -192,7 +192,13 @@ class TaskRun:
             return
         move = sel.action
         self.task.workspace.check(move)  # never send the robot outside the workspace
-        obs = self.backend.execute(move)
+        try:
+            obs = self.backend.execute(move)
+        except BackendFault as exc:  # the probe was stopped; end the run with the reason (link engineer)
+            self._log({"type": "fault", "i": self.actions + 1, "subtask": sub.name, "action": move.to_dict(),
+                       "reason": str(exc), "t": self.clock.now()})
+            self.fail(str(exc))
+            return
         self.clock.advance(obs.exec_time)
         self.probe_position = move.rest_position(obs.travelled if obs.contact else None)
         t1 = time.perf_counter()

@@ -426,7 +426,37 @@ class SimChoice(Choice):
     sim: SimBackendSpec = SimBackendSpec()
 
 
-BackendChoice = choice(SimChoice, what="backend")
+class RemoteTimeoutsSpec(Spec):
+    """Seconds the engine waits on the robot link before it stops the probe and fails the run."""
+
+    connect: Positive = Field(5.0, description="TCP connect (s)")
+    handshake: Positive = Field(5.0, description="hello -> welcome (s)")
+    ack: Positive = Field(2.0, description="a move -> accepted (s)")
+    move_slack: NonNegative = Field(
+        0.5, description="A move's deadline is ack + its expected duration x (1 + move_slack) + move_margin"
+    )
+    move_margin: NonNegative = Field(5.0, description="Added to every move's deadline (s)")
+    close: Positive = Field(2.0, description="Waiting for the server when the run ends (s)")
+
+
+class RemoteBackendSpec(Spec):
+    """A robot behind `actsense serve` (docs/protocol.md); `--backend tcp://HOST:PORT` overrides the address."""
+
+    address: Annotated[str, Field(pattern=r"^\S+:[0-9]{1,5}$")] | None = Field(
+        None, description="HOST:PORT of the server, e.g. 127.0.0.1:7870"
+    )
+    token_file: str | None = Field(
+        None, description="File holding the server's shared secret, relative to this YAML file"
+    )
+    force_threshold: Positive = Field(5.0, description="Guard of every move: stop above this force (N)")
+    timeouts: RemoteTimeoutsSpec = Field(RemoteTimeoutsSpec(), description="Link timeouts")
+
+
+class RemoteChoice(Choice):
+    remote: RemoteBackendSpec = RemoteBackendSpec()
+
+
+BackendChoice = choice(SimChoice, RemoteChoice, what="backend")
 
 
 # ---------------------------------------------------------------- the task graph

@@ -5,6 +5,14 @@ from abc import ABC, abstractmethod
 
 from actsense.primitives.actions import GuardedMove, Observation
 
+from ..errors import BackendError
+
+
+class BackendFault(BackendError):
+    """The backend cannot go on (link lost, deadline passed, garbage, protective stop...). The
+    probe was told to stop before this was raised; the run loop ends the run in ``failed`` with
+    this message as the reason (and flushes its log). Never retried: a move is never re-sent."""
+
 
 class ProbeBackend(ABC):
     """Executes guarded moves and reports what the probe felt.

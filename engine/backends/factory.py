@@ -50,3 +50,26 @@ def backend_factory(choice: BackendChoice, task) -> Callable | None:
     if builder is None:
         raise ConfigError(f"--backend {choice.kind}: this backend is not available in this installation")
     return builder(choice, task)
+
+
+def _tcp(choice: BackendChoice, task) -> Callable:
+    """`tcp://HOST:PORT`: a RemoteBackend to `actsense serve` (engine/backends/remote.py)."""
+    from ..link.runs import connect_for_task
+
+    return lambda task_, true_pose, rng: connect_for_task(task_, choice.target)
+
+
+BUILDERS["tcp"] = _tcp
+
+
+def task_backend_choice(text: str | None, task) -> BackendChoice:
+    """`--backend TEXT` when given, else the task's own backend (sim, or remote at its address)."""
+    if text:
+        return parse_backend(text)
+    spec = task.spec.backend
+    if spec.kind == "remote":
+        if not spec.body.address:
+            raise ConfigError("the task's backend is remote without an address: give --backend tcp://HOST:PORT "
+                              "or backend.remote.address")
+        return BackendChoice("tcp", spec.body.address)
+    return BackendChoice("sim")

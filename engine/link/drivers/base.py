@@ -19,8 +19,10 @@ NORMAL_SOURCES = ("ft", "model", "sim")
 
 @dataclass(frozen=True)
 class DriverLimits:
-    """What the robot side allows. envelope_low/high : (3,) m, the box the probe centre may
-    occupy; table_z : m, the table surface (the probe sphere never goes below it)."""
+    """What the robot side allows. envelope_low/high : (3,) m, the box the whole probe sphere
+    stays inside (so the probe centre stays in the box shrunk by the probe radius); table_z : m,
+    the table surface (the probe sphere never goes below it); max_speed m/s; max_force N, the
+    highest guard threshold; max_move_s s, the longest a path may take at its speeds."""
 
     max_speed: float
     max_force: float
@@ -79,7 +81,12 @@ class Driver(ABC):
         """Follow ``waypoints`` (K, 3) at ``speeds`` (K-1,) until the sensed force exceeds
         ``force_threshold`` or the path ends; then retract ("path": back along the path to the
         first waypoint, "up": straight up to the first waypoint's height). Must return promptly
-        with outcome "aborted" once ``abort`` is set."""
+        with outcome "aborted" once ``abort`` is set.
+
+        The probe first goes from where it is to ``waypoints[0]``. A driver whose signature also
+        takes a ``transit_speed`` keyword (m/s) is given the client's speed for that transit (the
+        first waypoint's ``speed`` in the protocol, checked against ``max_speed``); otherwise it
+        chooses its own transit speed, at most ``limits.max_speed``."""
 
     @abstractmethod
     def home(self, abort: threading.Event) -> MoveResult:
@@ -89,12 +96,20 @@ class Driver(ABC):
     def stop(self) -> None:
         """Stop the motion now (decelerate to rest). Idempotent; safe from any thread."""
 
+    def begin_session(self) -> None:
+        """A new client took control (after its handshake); e.g. a simulator restarts its world."""
+
     def safety_state(self) -> str:
         """ok | protective_stop | emergency_stop, as the robot reports it."""
         return "ok"
 
     def reset_protective_stop(self) -> None:
         """Clear a protective stop after an explicit operator reset (no-op when none)."""
+
+    def position(self) -> np.ndarray | None:
+        """(3,) m, the probe centre now, when the driver knows it (the server then checks the
+        transit to a move's first waypoint too, and reports it in the welcome)."""
+        return None
 
     def signals(self) -> list[str]:
         """Operator signals raised on the robot side since the last call (e.g. a pendant button)."""

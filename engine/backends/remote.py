@@ -1,0 +1,354 @@
+"""The engine side of the robot link: a ProbeBackend that talks protocol v1 to `actsense serve`.
+
+Connects with a timeout, checks the handshake (protocol version, the probe radius against the
+task's, the task's workspace inside the robot's envelope), then sends each move with a deadline
+computed from the move's own duration. A background thread sends heartbeats; another reads every
+line the server sends (`state` pushes feed ``signals()``). On any fault -- connection lost,
+deadline passed, garbage or NaN in a message, a rejected move, a protective stop -- it sends
+`stop`, closes the link and raises BackendFault with the reason; it never reconnects and never
+re-sends a move.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from actsense.primitives.actions import GuardedMove, Observation, Probe, Workspace
+
+from ..errors import BackendError
+from ..link import protocol as P
+from .base import BackendFault, ProbeBackend
+
+log = logging.getLogger("actsense.link.client")
+
+RADIUS_TOL = 1e-6  # m: the robot's probe radius must equal the task's within this
+_DONE = object()  # wakes a waiting execute() after a fault
+
+
+@dataclass(frozen=True)
+class RemoteTimeouts:
+    """Seconds. connect: TCP connect; handshake: hello -> welcome; ack: a move -> accepted;
+    move_slack: a move's deadline is ack + its expected duration x (1 + move_slack) + move_margin;
+    close: how long close() waits for the server to acknowledge."""
+
+    connect: float = 5.0
+    handshake: float = 5.0
+    ack: float = 2.0
+    move_slack: float = 0.5
+    move_margin: float = 5.0
+    close: float = 2.0
+
+
+def _fmt(v) -> str:
+    return f"{float(v):.4f}"
+
+
+def check_envelope(welcome: P.Welcome, probe: Probe, workspace: Workspace) -> None:
+    """Refuse a task whose workspace (probe-centre box) is not inside the robot's envelope shrunk
+    by the probe radius (and above its table); the message names the DOF and the numbers."""
+    r = welcome.probe.radius
+    if abs(r - probe.radius) > RADIUS_TOL:
+        raise BackendError(f"robot link: the robot's probe radius is {r * 1000:.3f} mm, the task's "
+                           f"{probe.radius * 1000:.3f} mm; fix probe.radius in the task (or mount the right probe)")
+    env = welcome.limits.envelope
+    low = np.asarray(env.low) + r
+    high = np.asarray(env.high) - r
+    low[2] = max(low[2], welcome.limits.table_z + r)
+    problems = []
+    for i, dof in enumerate("xyz"):
+        if workspace.low[i] < low[i] - 1e-9:
+            problems.append(f"{dof} low {_fmt(workspace.low[i])} m is below the robot's {_fmt(low[i])} m")
+        if workspace.high[i] > high[i] + 1e-9:
+            problems.append(f"{dof} high {_fmt(workspace.high[i])} m is above the robot's {_fmt(high[i])} m")
+    if problems:
+        raise BackendError(
+            "robot link: the task's workspace is not inside the robot's envelope (probe-centre limits: "
+            f"envelope {list(env.low)} .. {list(env.high)} m shrunk by the radius {r:g} m, above the table at "
+            f"{welcome.limits.table_z:g} m): " + "; ".join(problems))
+
+
+class RemoteBackend(ProbeBackend):
+    """A robot behind `actsense serve` at ``address`` ("HOST:PORT").
+
+    probe, workspace : the task's; force_threshold : N, the guard of every move; token : the
+    server's shared secret; session : a name for the server's log (the run log's file)."""
+
+    def __init__(self, address: str, probe: Probe, workspace: Workspace, *, token: str | None = None,
+                 force_threshold: float = 5.0, timeouts: RemoteTimeouts = RemoteTimeouts(),
+                 session: str = "", client: str = "actsense") -> None:
+        self.address = address
+        self.probe = probe
+        self.workspace = workspace
+        self.force_threshold = float(force_threshold)
+        self.timeouts = timeouts
+        host, _, port = address.rpartition(":")
+        self._fault: str | None = None
+        self._closed = threading.Event()
+        self._send_lock = threading.Lock()
+        self._inbox: queue.Queue = queue.Queue()
+        self._signals: set[str] = set()
+        self._signals_lock = threading.Lock()
+        self.safety = "ok"
+        self._last_rx = time.monotonic()
+        self._n = 0
+        self._waiting: str | None = None  # the id whose answer execute() waits for
+        self.moves_sent = 0
+        try:
+            self._sock = socket.create_connection((host.strip("[]"), int(port)), timeout=timeouts.connect)
+        except (ConnectionRefusedError, TimeoutError, socket.gaierror, OSError) as exc:
+            why = "connection refused (is `actsense serve` running there?)" if isinstance(
+                exc, ConnectionRefusedError) else (exc.strerror or str(exc) or type(exc).__name__)
+            raise BackendError(f"robot link: cannot connect to tcp://{address}: {why}") from None
+        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._reader_lines = P.LineReader(self._sock)
+        try:
+            self.welcome = self._handshake(client, session, token)
+            check_envelope(self.welcome, probe, workspace)
+        except BaseException:
+            self._sock.close()
+            raise
+        w = self.welcome
+        self.simulated = "simulated" in w.capabilities
+        self.position = None if w.position is None else np.array(w.position, dtype=float)
+        self.true_pose = None if w.true_pose is None else np.array(w.true_pose, dtype=float)
+        self._sock.settimeout(max(w.heartbeat_s, 0.05))
+        self._reader = threading.Thread(target=self._read_loop, name="link-client-reader", daemon=True)
+        self._beater = threading.Thread(target=self._beat_loop, name="link-client-heartbeat", daemon=True)
+        self._reader.start()
+        self._beater.start()
+
+    # ------------------------------------------------------------ handshake
+
+    def _handshake(self, client: str, session: str, token: str | None) -> P.Welcome:
+        self._sock.settimeout(self.timeouts.handshake)
+        try:
+            self._sock.sendall(P.encode(P.Hello(client=client, session=session or f"pid {os.getpid()}", token=token)))
+            deadline = time.monotonic() + self.timeouts.handshake
+            while True:
+                self._sock.settimeout(max(deadline - time.monotonic(), 0.001))
+                line = self._reader_lines.readline()
+                if line is None:
+                    raise BackendError(f"robot link: tcp://{self.address} closed the connection during the handshake")
+                msg = P.decode(line, "client")
+                if isinstance(msg, P.ErrorMsg):
+                    raise BackendError(f"robot link: tcp://{self.address} refused the connection: {msg.code}: "
+                                       f"{msg.message}")
+                if isinstance(msg, P.Welcome):
+                    return msg
+                raise BackendError(f"robot link: expected welcome from tcp://{self.address}, got {msg.type}")
+        except TimeoutError:
+            raise BackendError(f"robot link: no welcome from tcp://{self.address} within "
+                               f"{self.timeouts.handshake:g} s") from None
+        except P.ProtocolError as exc:
+            raise BackendError(f"robot link: bad handshake from tcp://{self.address}: {exc.code}: {exc.message}") from None
+        except OSError as exc:
+            raise BackendError(f"robot link: handshake with tcp://{self.address} failed: {exc}") from None
+
+    # ------------------------------------------------------------ threads
+
+    def _send(self, msg: P.Message) -> None:
+        data = P.encode(msg)
+        with self._send_lock:
+            self._sock.sendall(data)
+
+    def _read_loop(self) -> None:
+        while not self._closed.is_set():
+            try:
+                line = self._reader_lines.readline()
+            except TimeoutError:
+                continue  # liveness is the heartbeat thread's job
+            except P.ProtocolError as exc:
+                self._trip(f"garbage from the server: {exc.message}")
+                return
+            except OSError as exc:
+                if not self._closed.is_set():
+                    self._trip(f"connection lost ({exc.strerror or exc})")
+                return
+            if line is None:
+                if not self._closed.is_set():
+                    self._trip("connection lost: the server closed the connection")
+                return
+            self._last_rx = time.monotonic()
+            if not line.strip():
+                continue
+            try:
+                msg = P.decode(line, "client")
+            except P.ProtocolError as exc:
+                self._trip(f"garbage from the server ({exc.code}): {exc.message}")
+                return
+            if isinstance(msg, P.State):
+                with self._signals_lock:
+                    self._signals.update(msg.signals)
+                self.safety = msg.safety
+                if msg.safety != "ok":
+                    self._trip(f"the robot reports {msg.safety.replace('_', ' ')}")
+            elif isinstance(msg, P.ErrorMsg):
+                self._trip(f"the server ended the session: {msg.code}: {msg.message}")
+                return
+            elif isinstance(msg, (P.Accepted, P.Rejected, P.Result, P.Stopped)):
+                self._inbox.put(msg)
+            # pong: liveness only
+
+    def _beat_loop(self) -> None:
+        w = self.welcome
+        seq = 0
+        while not self._closed.wait(w.heartbeat_s):
+            silent = time.monotonic() - self._last_rx
+            if silent > w.watchdog_s:
+                self._trip(f"the server stopped answering (nothing for {silent:.1f} s, its watchdog is "
+                           f"{w.watchdog_s:g} s)")
+                return
+            try:
+                self._send(P.Ping(seq=seq))
+            except OSError as exc:
+                self._trip(f"connection lost ({exc.strerror or exc})")
+                return
+            seq += 1
+
+    # ------------------------------------------------------------ faults
+
+    def _trip(self, reason: str) -> None:
+        """The first fault wins: tell the robot to stop, close the link, wake execute()."""
+        if self._fault is not None:
+            return
+        self._fault = f"robot link to tcp://{self.address}: {reason}"
+        log.warning("%s", self._fault)
+        try:
+            self._send(P.StopMsg())
+        except OSError:
+            pass
+        self._closed.set()
+        try:
+            self._sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self._inbox.put(_DONE)
+
+    def _raise(self, reason: str | None = None) -> None:
+        if reason is not None:
+            self._trip(reason)
+        raise BackendFault(self._fault or "robot link fault")
+
+    @property
+    def fault(self) -> str | None:
+        return self._fault
+
+    # ------------------------------------------------------------ commands
+
+    def _next_id(self, kind: str) -> str:
+        self._n += 1
+        return f"{kind}{self._n}"
+
+    def _wait_for(self, mid: str, kinds: tuple, deadline: float, what: str):
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                self._raise(what)
+            try:
+                msg = self._inbox.get(timeout=remaining)
+            except queue.Empty:
+                self._raise(what)
+            if msg is _DONE:
+                self._raise()
+            if isinstance(msg, P.Stopped):
+                continue
+            if getattr(msg, "id", None) != mid:
+                self._raise(f"garbage from the server: an answer for {getattr(msg, 'id', '?')} while waiting for {mid}")
+            if isinstance(msg, P.Rejected):
+                self._raise(f"the robot rejected {mid}: {msg.code}: {msg.message}")
+            if isinstance(msg, kinds):
+                return msg
+            self._raise(f"garbage from the server: {msg.type} for {mid}")
+
+    def _run(self, msg, expected_s: float, label: str) -> P.Result:
+        if self._fault is not None:
+            raise BackendFault(self._fault)
+        try:
+            self._send(msg)
+        except OSError as exc:
+            self._raise(f"connection lost while sending {label} ({exc.strerror or exc})")
+        self.moves_sent += 1
+        t0 = time.monotonic()
+        t = self.timeouts
+        self._wait_for(msg.id, (P.Accepted,), t0 + t.ack, f"no answer to {label} within {t.ack:g} s")
+        budget = t.ack + expected_s * (1 + t.move_slack) + t.move_margin
+        res = self._wait_for(msg.id, (P.Result,), t0 + budget,
+                             f"no result for {label} within its deadline of {budget:.1f} s (expected "
+                             f"{expected_s:.1f} s); the probe was told to stop")
+        if res.outcome in ("aborted", "faulted"):
+            self._raise(f"{label} ended {res.outcome}" + (f": {res.message}" if res.message else ""))
+        return res
+
+    def execute(self, move: GuardedMove) -> Observation:
+        w = move.waypoints
+        transit_speed = self.probe.transit_speed
+        transit = 0.0 if self.position is None else float(np.linalg.norm(w[0] - self.position)) / transit_speed
+        mid = self._next_id("m")
+        msg = P.GuardedMoveMsg(
+            id=mid,
+            waypoints=[P.Waypoint(p=tuple(map(float, w[0])), speed=float(transit_speed))]
+            + [P.Waypoint(p=tuple(map(float, p)), speed=float(s)) for p, s in zip(w[1:], move.speeds)],
+            guard=P.Guard(force_threshold=self.force_threshold),
+            retract="path" if move.retract == "reverse" else "up",
+        )
+        res = self._run(msg, transit + move.duration(self.probe), f"move {mid} ('{move.label}')")
+        stop = np.array(res.stop_position, dtype=float)
+        if res.outcome == "contact":
+            if res.contact is None:
+                self._raise(f"garbage from the server: move {mid} reports a contact without its point and normal")
+            c = res.contact
+            obs = Observation(True, stop, np.array(c.point, dtype=float), np.array(c.normal, dtype=float),
+                              float(res.travelled), float(res.duration_s))
+        else:
+            obs = Observation(False, stop, None, None, float(res.travelled), float(res.duration_s))
+        self.position = move.rest_position(obs.travelled if obs.contact else None)
+        return obs
+
+    def home(self) -> float:
+        """Home the robot; after a fault nothing moves (returns 0)."""
+        if self._fault is not None:
+            return 0.0
+        mid = self._next_id("h")
+        expected = 0.0 if self.position is None else 2.0 * float(np.linalg.norm(self.workspace.high - self.workspace.low)) / self.probe.transit_speed
+        try:
+            res = self._run(P.HomeMsg(id=mid), expected, f"home {mid}")
+        except BackendFault:
+            return 0.0
+        self.position = np.array(res.stop_position, dtype=float)
+        return float(res.duration_s)
+
+    def signals(self) -> set[str]:
+        with self._signals_lock:
+            out, self._signals = self._signals, set()
+        return out
+
+    def stop(self) -> None:
+        """Tell the robot to stop now (idempotent)."""
+        try:
+            self._send(P.StopMsg())
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        """Say bye, end both threads (joined), close the socket."""
+        if not self._closed.is_set():
+            try:
+                self._send(P.Bye())
+            except OSError:
+                pass
+            self._closed.set()
+            try:
+                self._sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        for t in (self._reader, self._beater):
+            if t.is_alive() and t is not threading.current_thread():
+                t.join()
+        self._sock.close()
