@@ -64,7 +64,7 @@ def read_token(path: str | Path, base: Path | None = None) -> str:
 
 
 def connect_for_task(task, address: str | None = None, token_file: str | None = None,
-                     session: str = "") -> RemoteBackend:
+                     session: str = "", timeouts: RemoteTimeouts | None = None) -> RemoteBackend:
     """A RemoteBackend for ``task`` (its probe, workspace and backend.remote settings)."""
     s = remote_settings(task)
     address = address or s.address
@@ -76,17 +76,18 @@ def connect_for_task(task, address: str | None = None, token_file: str | None = 
     elif s.token_file:
         token = read_token(s.token_file, Path(task.file).parent if task.file else None)
     t = s.timeouts
-    timeouts = RemoteTimeouts(t.connect, t.handshake, t.ack, t.move_slack, t.move_margin, t.close)
+    if timeouts is None:
+        timeouts = RemoteTimeouts(t.connect, t.handshake, t.ack, t.move_slack, t.move_margin, t.close)
     return RemoteBackend(address, task.probe, task.workspace, token=token, force_threshold=s.force_threshold,
                          timeouts=timeouts, session=session)
 
 
 def make_remote_run(task, seed: int, address: str | None = None, *, token_file: str | None = None,
                     log_path=None, compute_slowdown: float = 1.0, on_action=None, policy: str | None = None,
-                    signals=None):
-    """A TaskRun against the robot at ``address``; (run, backend or None when the link failed)."""
+                    signals=None, timeouts: RemoteTimeouts | None = None):
+    """A TaskRun against the robot at ``address`` (a run that fails at once when the link does not open)."""
     try:
-        backend = connect_for_task(task, address, token_file, session=str(log_path or ""))
+        backend = connect_for_task(task, address, token_file, session=str(log_path or ""), timeouts=timeouts)
     except ConfigError:
         raise
     except BackendError as exc:

@@ -124,6 +124,7 @@ class ProbeServer:
                 if self._closing.is_set():
                     break
                 raise
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # small lines, no Nagle delay
             session = _Session(self, conn, peer)
             with self._lock:
                 self._sessions.append(session)
@@ -442,6 +443,7 @@ class _Session:
             job = ("move", msg.id, (w, s, msg.guard.force_threshold, msg.retract))
         self._abort.clear()
         self._busy_id = msg.id
+        log.info("%s: accepted %s", self.peer, msg.id)
         self.send(P.Accepted(id=msg.id))
         self._jobs.put(job)
 
