@@ -1,0 +1,56 @@
+"""`actsense serve --driver sim` in one process, `actsense run --backend tcp://` in another: the
+same observations and estimate as the in-process simulator run with the same seed."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from actsense.engine.loader import load_task
+from actsense.engine.runlog import read_log
+from actsense.engine.session import make_sim_run
+from conftest import ROOT, TASKS
+
+TASK_FILE = TASKS / "table2" / "v_block.yaml"
+FAST = ["--set", "subtasks.S.particles=5000"]
+
+
+def test_loopback_run_equals_the_in_process_run(tmp_path):
+    seed = 4
+    serve = subprocess.Popen([sys.executable, "-m", "actsense.engine.cli", "serve", "--driver", "sim", "--task",
+                              str(TASK_FILE), "--seed", str(seed), "--listen", "127.0.0.1:0", *FAST],
+                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT)
+    try:
+        address = None
+        for line in serve.stderr:
+            if "connect with --backend tcp://" in line:
+                address = line.rsplit("tcp://", 1)[1].strip()
+                break
+        assert address, "the server did not start"
+        remote_log = tmp_path / "remote.jsonl"
+        out = subprocess.run([sys.executable, "-m", "actsense.engine.cli", "run", str(TASK_FILE), "--seed", str(seed),
+                              "--backend", f"tcp://{address}", "--json", "--quiet", "--log", str(remote_log), *FAST],
+                             capture_output=True, text=True, cwd=ROOT, timeout=300)
+        assert out.returncode == 0, out.stderr
+        remote = json.loads(out.stdout)
+    finally:
+        serve.terminate()
+        serve.wait(timeout=30)
+        serve.stderr.close()
+    assert serve.returncode == 0  # SIGTERM: a clean stop
+
+    task = load_task(TASK_FILE, [FAST[1]])[0]
+    local_log = tmp_path / "local.jsonl"
+    run = make_sim_run(task, seed, log_path=local_log)
+    local = run.run().to_dict()
+    run.log.close()
+
+    assert remote["localized"] and local["localized"]
+    assert remote["estimate"] == local["estimate"]
+    assert remote["true_pose"] == local["true_pose"]  # the sim driver reported its ground truth
+    assert remote["target_error_m"] == local["target_error_m"]
+    assert remote["actions"] == local["actions"] and remote["contacts"] == local["contacts"]
+    obs = lambda path: [r["observation"] for r in read_log(path) if r["type"] == "action"]  # noqa: E731
+    assert obs(remote_log) == obs(local_log) and len(obs(local_log)) == remote["actions"]
+    print(f"\n[link loopback] seed {seed}: {remote['actions']} actions, estimate {remote['estimate']}, "
+          f"target error {remote['target_error_m'] * 1000:.3f} mm, equal to the in-process run")
