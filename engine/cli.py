@@ -96,13 +96,11 @@ def cmd_run(args) -> int:
     elif choice.kind == "sim":
         run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
                            policy=args.policy, signals=_parse_signals(args.signal))
-    else:
-        from . import session
+    else:  # physics, replay: their engineers' builders in engine/backends/factory.py
+        from .session import make_run
 
         factory = backend_factory(choice, task)
-        if not hasattr(session, "make_run"):
-            raise ConfigError(f"--backend {args.backend}: needs session.make_run, not in this installation")
-        run = session.make_run(task, args.seed, backend_factory=factory, true_pose=_parse_pose(args.true_pose),
+        run = make_run(task, args.seed, backend_factory=factory, true_pose=_parse_pose(args.true_pose),
                                log_path=log_path, compute_slowdown=args.compute_slowdown, on_action=progress,
                                policy=args.policy, signals=_parse_signals(args.signal))
     try:

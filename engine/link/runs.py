@@ -19,7 +19,8 @@ from actsense.primitives.actions import GuardedMove, Observation
 
 from ..backends.base import BackendFault, ProbeBackend
 from ..backends.remote import RemoteBackend, RemoteTimeouts
-from ..clock import SimClock, WallClock
+from ..clock import WallClock
+from ..session import default_clock
 from ..errors import BackendError, ConfigError
 
 DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -94,29 +95,22 @@ def make_remote_run(task, seed: int, address: str | None = None, *, token_file: 
         backend = None
         unavailable = UnavailableBackend(str(exc))
     if backend is not None:
-        clock = SimClock(compute_slowdown) if backend.simulated else WallClock()
+        clock = default_clock(compute_slowdown) if backend.simulated else WallClock()
         pose = backend.true_pose
         run = _task_run(task, seed, backend, clock, pose, log_path, on_action, policy, signals)
     else:
-        run = _task_run(task, seed, unavailable, SimClock(compute_slowdown), None, log_path, on_action, policy,
+        run = _task_run(task, seed, unavailable, default_clock(compute_slowdown), None, log_path, on_action, policy,
                         signals)
     return run
 
 
 def _task_run(task, seed, backend, clock, pose: np.ndarray | None, log_path, on_action, policy, signals):
-    """The run, built as the in-process simulator's runs are (same engine and policy streams)."""
-    from .. import session as S
+    """The run, built as the in-process simulator's runs are (the same seeded streams)."""
+    from ..session import make_run
 
-    make_run = getattr(S, "make_run", None)
-    if make_run is not None:
-        return make_run(task, seed, backend_factory=lambda _task, _pose, _rng: backend, clock=clock,
-                        true_pose=None if pose is None else dict(zip(DOFS, map(float, pose))),
-                        log_path=log_path, on_action=on_action, policy=policy, signals=signals)
-    from ..runlog import RunLog
-    from ..runner import TaskRun
-
-    streams = S.seeded_streams(seed)
-    log = RunLog(log_path) if log_path is not None else None
-    chosen = S.choose_policy(task, policy, streams["policy"])
-    return TaskRun(task, backend, clock, streams["engine"], log=log, true_pose=pose, on_action=on_action,
-                   policy=chosen, signals=signals)
+    run = make_run(task, seed, backend_factory=lambda _task, _pose, _rng: backend, clock=clock,
+                   true_pose=pose, log_path=log_path, on_action=on_action, policy=policy, signals=signals)
+    run.true_pose = pose  # None for a real robot: no ground truth, no target error
+    if getattr(backend, "position", None) is not None:  # where the robot says the probe is
+        run.ctx.position = np.asarray(backend.position, dtype=float).copy()
+    return run

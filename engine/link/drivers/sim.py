@@ -21,23 +21,24 @@ DEFAULT_MAX_FORCE = 50.0  # N
 DEFAULT_MAX_MOVE_S = 600.0  # s
 
 
-def sim_world(task, seed: int, true_pose: dict | None = None, rng_sensor=None):
-    """(true pose (6,), SimBackend) for ``task`` and ``seed``, as an in-process sim run draws them."""
-    from ...session import seeded_streams, true_pose_for
+def sim_world(task, seed: int, true_pose: dict | None = None):
+    """(true pose (6,), SimBackend) for ``task`` and ``seed``, drawn as an in-process sim run draws them."""
+    from ...session import seeded_streams, sim_backend, true_pose_for
 
     backend_spec = task.spec.backend
-    sim = backend_spec.body if backend_spec.kind == "sim" else SimBackendSpec()
     streams = seeded_streams(seed)
     given = dict(true_pose or {})
-    if not given and sim.true_pose is not None:
-        given = {k: v for k, v in sim.true_pose.model_dump().items() if v is not None}
+    if backend_spec.kind == "sim":
+        if not given and backend_spec.body.true_pose is not None:
+            given = {k: v for k, v in backend_spec.body.true_pose.model_dump().items() if v is not None}
+        pose = true_pose_for(task, given, streams["truth"])
+        return pose, sim_backend(task, pose, streams["sensor"])
+    sim = SimBackendSpec()  # a task written for a robot: the simulator's default sensor model
     pose = true_pose_for(task, given, streams["truth"])
-    backend = SimBackend(
-        task.object_model, pose, task.probe, task.workspace, streams["sensor"] if rng_sensor is None else rng_sensor,
-        point_noise=sim.point_noise, normal_noise=sim.normal_noise,
-        false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle,
-    )
-    return pose, backend
+    return pose, SimBackend(task.object_model, pose, task.probe, task.workspace, streams["sensor"],
+                            point_noise=sim.point_noise, normal_noise=sim.normal_noise,
+                            false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle,
+                            home_position=task.workspace.home_position())
 
 
 class SimDriver(BackendDriver):
