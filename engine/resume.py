@@ -1,0 +1,195 @@
+"""`actsense run TASK --resume RUN.jsonl`: rebuild a run from its log and carry on live.
+
+How it works. The run is made again with the logged seed, so its streams start where the
+original's did. Its backend is wrapped in a ``ResumeBackend`` that, for the first k moves (the
+k ``executed`` records of the log), does not touch the robot: it checks that the move the engine
+chose is the logged one and hands back the logged observation. The selector, the filter and the
+arcs run exactly as they did (same seed => same selection and inference draws, same clock on the
+cost-model clock), so after k moves the belief, the selector memories, the subtask and the clock
+are those of the original run at its last executed touch. From move k + 1 on, the wrapper passes
+moves to the live backend: no touch is repeated, none is lost.
+
+In-process simulator: the simulator's own state (its sensor-noise stream, the probe position)
+must advance too, or the continued run would draw other noise than the uninterrupted run. So a
+simulated backend is fast-forwarded by executing the logged move in the simulator (it costs no
+touch) and its observation must equal the logged one; the exact simulated observation is then
+used (the log rounds to 1 um). A real or remote backend is never asked to move during the replay;
+its state is its own (a remote simulator keeps its stream across a dropped link).
+
+Guards: the task's fingerprint (validated spec with overrides, and the mesh) and the seed must
+equal the logged ones; every replayed move must equal the logged move (to the log's 1 um
+rounding) and every replayed belief estimate and arc the logged one, or the resume stops with
+the first difference. The new log starts with the replayed records, each marked
+``replayed: true``, and its ``start`` record names the log it resumes.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from actsense.primitives.actions import GuardedMove, Observation
+
+from .backends.base import ProbeBackend
+from .backends.sim import SimBackend
+from .errors import ActsenseError
+from .recording import Recording, read_recording, task_fingerprint
+
+MOVE_TOL = 2e-6  # m: the log rounds positions to 1e-6
+ESTIMATE_TOL = 1e-6  # m / rad: a replayed belief estimate against the logged one (exact in the simulator)
+
+
+class ResumeError(ActsenseError):
+    """A log cannot be resumed with this task and seed, or the replay diverged from it."""
+
+
+def _same_obs(a: Observation, b: Observation) -> bool:
+    if a.contact != b.contact or not np.allclose(a.stop, b.stop, atol=MOVE_TOL):
+        return False
+    if a.contact:
+        return bool(np.allclose(a.point, b.point, atol=MOVE_TOL) and np.allclose(a.normal, b.normal, atol=MOVE_TOL))
+    return True
+
+
+class MarkingLog:
+    """Wraps the new run's log: marks records ``replayed: true`` while the prefix replays, adds
+    the resume facts to ``start``, and compares replayed beliefs and arcs with the recording."""
+
+    def __init__(self, inner, recording: Recording) -> None:
+        self.inner = inner
+        self.recording = recording
+        self.replaying = bool(recording.steps)
+        self.arcs: list[dict] = []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def write(self, record: dict) -> None:
+        rec = dict(record)
+        kind = rec.get("type")
+        if kind == "start":
+            rec["resumed_from"] = str(self.recording.path)
+            rec["replayed_actions"] = len(self.recording.steps)
+        elif self.replaying and kind in ("executed", "action", "arc"):
+            rec["replayed"] = True
+            if kind == "action":
+                self._check_action(rec)
+            elif kind == "arc":
+                self.arcs.append(rec)
+        self.inner.write(rec)
+
+    def _check_action(self, rec: dict) -> None:
+        old = self.recording.actions.get(int(rec["i"]))
+        if old is None:  # the original died between `executed` and `action`
+            return
+        a, b = rec["belief"]["estimate"], old["belief"]["estimate"]
+        if set(a) != set(b) or any(abs(float(a[k]) - float(b[k])) > ESTIMATE_TOL for k in a):
+            raise ResumeError(f"resume diverged at action {rec['i']}: the replayed estimate {a} differs from the "
+                              f"logged {b} ({self.recording.path})")
+
+    def end_replay(self) -> None:
+        """The first live move: the replayed arcs must be the logged ones up to here."""
+        if not self.replaying:
+            return
+        self.replaying = False
+        last = len(self.recording.steps)
+        n = len(self.arcs)
+        logged = [(r.get("from"), r.get("to")) for r in self.recording.arcs][:n]
+        mine = [(r.get("from"), r.get("to")) for r in self.arcs]
+        if mine != logged:
+            raise ResumeError(f"resume diverged by action {last}: arcs {mine} replayed where the log has {logged}")
+
+
+class ResumeBackend(ProbeBackend):
+    """The live backend behind a replayed prefix (see the module docstring)."""
+
+    def __init__(self, live: ProbeBackend, recording: Recording, log: MarkingLog | None) -> None:
+        self.live = live
+        self.recording = recording
+        self.log = log
+        self.cursor = 0
+        self.simulated = isinstance(live, SimBackend) or bool(getattr(live, "fast_forward", None))
+
+    def __getattr__(self, name):
+        return getattr(self.live, name)
+
+    @property
+    def replaying(self) -> bool:
+        return self.cursor < len(self.recording.steps)
+
+    def execute(self, move: GuardedMove) -> Observation:
+        if not self.replaying:
+            if self.log is not None:
+                self.log.end_replay()
+            return self.live.execute(move)
+        step = self.recording.steps[self.cursor]
+        logged = step.move
+        if move.waypoints.shape != logged.waypoints.shape or not np.allclose(move.waypoints, logged.waypoints,
+                                                                             atol=MOVE_TOL):
+            raise ResumeError(
+                f"resume diverged at action {step.i}: the engine chose '{move.label}' "
+                f"{np.round(move.waypoints, 4).tolist()}, the log has '{logged.label}' "
+                f"{np.round(logged.waypoints, 4).tolist()} ({self.recording.path}:{step.line}); was the log written "
+                "by another version of actsense, or on a wall clock?")
+        self.cursor += 1
+        if self.simulated:
+            ff = getattr(self.live, "fast_forward", None)
+            obs = ff(move, step.obs) if ff is not None else self.live.execute(move)
+            if not _same_obs(obs, step.obs):
+                raise ResumeError(f"resume diverged at action {step.i}: the simulator observes {obs.to_dict()}, "
+                                  f"the log has {step.obs.to_dict()} (another true pose or sensor settings?)")
+            return obs
+        return step.obs
+
+    def home(self) -> float:
+        return self.live.home()
+
+    def close(self) -> None:
+        self.live.close()
+
+    def signals(self) -> set[str]:
+        return set() if self.replaying else self.live.signals()
+
+
+def check_resumable(recording: Recording, task, seed: int | None) -> int:
+    """The seed to resume with; ResumeError when the log does not belong to this task and seed."""
+    start = recording.start
+    logged_seed = start.get("seed")
+    if logged_seed is None:
+        raise ResumeError(f"{recording.path}: the log records no seed (written by an older actsense); cannot resume")
+    if seed is not None and int(seed) != int(logged_seed):
+        raise ResumeError(f"{recording.path}: recorded with --seed {logged_seed}, not {seed}; resume needs the same "
+                          "seed (leave --seed out to use the logged one)")
+    fp = start.get("task_fingerprint")
+    mine = task_fingerprint(task)
+    if fp is None:
+        raise ResumeError(f"{recording.path}: the log records no task fingerprint; cannot check it belongs to {task.file}")
+    if fp != mine:
+        raise ResumeError(f"{recording.path}: recorded with another task (fingerprint {fp[:12]}, "
+                          f"{start.get('file')}) than {task.file} ({mine[:12]}); resume needs the same task file "
+                          "and --set overrides")
+    if recording.end is not None and recording.end.get("localized"):
+        raise ResumeError(f"{recording.path}: the recorded run already localized; nothing to resume")
+    return int(logged_seed)
+
+
+def prepare_resume(run, recording: Recording):
+    """Wrap a freshly made run (same task, seed) so it replays ``recording`` and then goes on live."""
+    log = None
+    if run.log is not None:
+        log = MarkingLog(run.log, recording)
+        run.log = log
+    run.backend = ResumeBackend(run.backend, recording, log)
+    return run
+
+
+def load_for_resume(path: str | Path, task, seed: int | None) -> tuple[Recording, int, dict | None]:
+    """-> (recording, seed, the logged true pose as a DOF dict or None)."""
+    recording = read_recording(path, task.probe)
+    seed = check_resumable(recording, task, seed)
+    true = recording.start.get("true_pose")
+    names = ("x", "y", "z", "roll", "pitch", "yaw")
+    return recording, seed, None if true is None else dict(zip(names, map(float, true)))
+
+
+__all__ = ["ResumeError", "ResumeBackend", "MarkingLog", "check_resumable", "prepare_resume", "load_for_resume"]
