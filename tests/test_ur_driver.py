@@ -162,8 +162,13 @@ class FakeControl(Recorder):
         self.r.detecting = False
         return self.r.detected
 
-    def getAsyncOperationProgress(self):
-        return 0 if self.r.running else -1
+    def getAsyncOperationProgressEx(self):
+        running = self.r.running
+
+        class Status:
+            def isAsyncOperationRunning(self):
+                return running
+        return Status()
 
     def stopL(self, a=10.0, asynchronous=False):
         self._rec("stopL", a)
@@ -483,3 +488,29 @@ def test_config_file_errors_name_file_line_and_field(tmp_path):
     assert cfg.robot_ip == "10.0.0.9"
     with pytest.raises(ActsenseError):
         ur._floats("1,2", 6, "--envelope")
+
+
+def test_lost_link_and_ur_rtde_errors_mid_move_are_faults():
+    driver, robot, log, control = make()
+    robot.pose[:3] = [0.3, 0.0, 0.1]
+    w = np.array([[0.0, 0.0, 0.1], [0.1, 0.0, 0.1]])
+    sleep = driver._sleep
+
+    def drop(dt):
+        sleep(dt)
+        if robot.time.t > 1.0:
+            robot.connected = False
+    driver._sleep = drop
+    res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", threading.Event())
+    assert res.outcome == "faulted" and "connection" in res.message
+    driver._sleep = sleep
+    robot.connected = True
+
+    def broken(path, asynchronous=False):
+        raise RuntimeError("RTDE control script is not running!")
+    control.moveL = broken
+    n_stops = names(log).count("c.stopL")
+    res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", threading.Event())
+    assert res.outcome == "faulted" and res.message == "ur_rtde: RTDE control script is not running!"
+    assert names(log).count("c.stopL") == n_stops + 1  # stopped first, explained second
+    driver.close()

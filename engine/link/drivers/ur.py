@@ -17,7 +17,7 @@ controller puts the TCP at the probe centre):
    At ``control_hz`` the driver kicks the RTDE watchdog and polls: the abort flag / ``stop()``
    -> ``stopL`` and ``aborted``; ``isEmergencyStopped`` / ``isProtectiveStopped`` -> ``faulted``;
    ``readContactDetection`` or the measured force magnitude above the guard's threshold ->
-   ``stopL`` and ``contact``; ``getAsyncOperationProgress`` < 0 after the move ran -> the path
+   ``stopL`` and ``contact``; ``getAsyncOperationProgressEx`` not running after the move ran -> the path
    ended, ``no_contact``.
 4. At a contact the wrench is read from ``getActualTCPForce`` (base frame) once the arm is at
    rest and turned into the world frame; the contact normal is the unit force direction
@@ -387,9 +387,9 @@ class URDriver(Driver):
                         self._stop_motion()
                         why = "contact detection" if touched else f"force {force:.2f} N >= {guard} N"
                         raise (_Fault(f"unexpected contact during the transit ({why})") if transit else _Contact(why))
-                with self._lock:
-                    progress = self.rtde_c.getAsyncOperationProgress()
-                if progress >= 0:
+                with self._lock:  # the extended status covers moveL (the plain one only progress-reporting ops)
+                    running = self.rtde_c.getAsyncOperationProgressEx().isAsyncOperationRunning()
+                if running:
                     seen_running = True
                 elif seen_running or float(np.linalg.norm(self.position() - points_world[-1])) < 1e-3:
                     return self._now() - t0
