@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
 from actsense.primitives.actions import GuardedMove, Observation, Probe
 
 from .errors import ConfigError
@@ -71,7 +70,7 @@ def move_from_dict(d: dict, probe: Probe | None = None) -> GuardedMove:
 
 
 def obs_from_dict(d: dict) -> Observation:
-    arr = lambda v: None if v is None else np.asarray(v, dtype=float)  # noqa: E731
+    arr = lambda v: None if v is None else np.asarray(v, dtype=float)
     return Observation(bool(d["contact"]), arr(d["stop"]), arr(d.get("point")), arr(d.get("normal")),
                        float(d.get("travelled", 0.0)), float(d.get("exec_time", 0.0)))
 
@@ -122,4 +121,4 @@ def read_recording(path: str | Path, probe: Probe | None = None) -> Recording:
     return Recording(p, start, steps, actions, arcs, ends[-1] if ends else None, torn, [r for _, r in records])
 
 
-__all__ = ["Recording", "Step", "read_recording", "task_fingerprint", "move_from_dict", "obs_from_dict"]
+__all__ = ["Recording", "Step", "move_from_dict", "obs_from_dict", "read_recording", "task_fingerprint"]

@@ -27,7 +27,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
 from actsense.primitives.actions import GuardedMove, Observation
 
 from .backends.base import ProbeBackend
@@ -192,4 +191,4 @@ def load_for_resume(path: str | Path, task, seed: int | None) -> tuple[Recording
     return recording, seed, None if true is None else dict(zip(names, map(float, true)))
 
 
-__all__ = ["ResumeError", "ResumeBackend", "MarkingLog", "check_resumable", "prepare_resume", "load_for_resume"]
+__all__ = ["MarkingLog", "ResumeBackend", "ResumeError", "check_resumable", "load_for_resume", "prepare_resume"]

@@ -16,7 +16,6 @@ subtask's inference.
 from __future__ import annotations
 
 import numpy as np
-
 from actsense.primitives.actions import GuardedMove, Observation
 
 from ..errors import BackendError
