@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from actsense.primitives.actions import GuardedMove, Observation, Probe
 
 from .errors import ConfigError

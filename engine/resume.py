@@ -27,6 +27,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
 from actsense.primitives.actions import GuardedMove, Observation
 
 from .backends.base import ProbeBackend

@@ -13,6 +13,7 @@ import threading
 
 import numpy as np
 import pytest
+
 from actsense.engine.errors import ActsenseError, BackendError, ConfigError, SpecError
 from actsense.engine.link.drivers import ur
 from actsense.engine.link.drivers.ur import RTDEModules, URConfig, URDriver

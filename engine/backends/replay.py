@@ -16,6 +16,7 @@ subtask's inference.
 from __future__ import annotations
 
 import numpy as np
+
 from actsense.primitives.actions import GuardedMove, Observation
 
 from ..errors import BackendError
