@@ -57,6 +57,21 @@ class Recording:
         return self.start.get("seed")
 
 
+def move_record(move: GuardedMove) -> dict:
+    """A move for the log's ``executed`` record, at full float precision (JSON floats round-trip
+    exactly), with its speeds and retract: enough to rebuild the identical GuardedMove."""
+    return {"label": move.label, "waypoints": np.asarray(move.waypoints, dtype=float).tolist(),
+            "speeds": np.asarray(move.speeds, dtype=float).tolist(), "retract": move.retract, "aim": move.aim}
+
+
+def obs_record(obs: Observation) -> dict:
+    """An observation for the ``executed`` record, at full precision (``Observation.to_dict``
+    rounds to 1 um for reading; replaying rounded values would not give the same belief)."""
+    arr = lambda v: None if v is None else np.asarray(v, dtype=float).tolist()  # noqa: E731
+    return {"contact": bool(obs.contact), "stop": arr(obs.stop), "point": arr(obs.point), "normal": arr(obs.normal),
+            "travelled": float(obs.travelled), "exec_time": float(obs.exec_time)}
+
+
 def move_from_dict(d: dict, probe: Probe | None = None) -> GuardedMove:
     """A logged ``action`` -> GuardedMove. Logs written before speeds and retract were logged get
     the probe's touch speed on every segment and the reverse retract (they only matter for time
@@ -122,4 +137,4 @@ def read_recording(path: str | Path, probe: Probe | None = None) -> Recording:
     return Recording(p, start, steps, actions, arcs, ends[-1] if ends else None, torn, [r for _, r in records])
 
 
-__all__ = ["Recording", "Step", "move_from_dict", "obs_from_dict", "read_recording", "task_fingerprint"]
+__all__ = ["Recording", "Step", "move_record", "obs_record", "move_from_dict", "obs_from_dict", "read_recording", "task_fingerprint"]

@@ -3,7 +3,8 @@
 How it works. The run is made again with the logged seed, so its streams start where the
 original's did. Its backend is wrapped in a ``ResumeBackend`` that, for the first k moves (the
 k ``executed`` records of the log), does not touch the robot: it checks that the move the engine
-chose is the logged one and hands back the logged observation. The selector, the filter and the
+chose is the logged one and hands back the logged observation (``executed`` records are full
+precision). The selector, the filter and the
 arcs run exactly as they did (same seed => same selection and inference draws, same clock on the
 cost-model clock), so after k moves the belief, the selector memories, the subtask and the clock
 are those of the original run at its last executed touch. From move k + 1 on, the wrapper passes
@@ -12,13 +13,11 @@ moves to the live backend: no touch is repeated, none is lost.
 In-process simulator: the simulator's own state (its sensor-noise stream, the probe position)
 must advance too, or the continued run would draw other noise than the uninterrupted run. So a
 simulated backend is fast-forwarded by executing the logged move in the simulator (it costs no
-touch) and its observation must equal the logged one; the exact simulated observation is then
-used (the log rounds to 1 um). A real or remote backend is never asked to move during the replay;
+touch) and its observation must equal the logged one. A real or remote backend is never asked to move during the replay;
 its state is its own (a remote simulator keeps its stream across a dropped link).
 
 Guards: the task's fingerprint (validated spec with overrides, and the mesh) and the seed must
-equal the logged ones; every replayed move must equal the logged move (to the log's 1 um
-rounding) and every replayed belief estimate and arc the logged one, or the resume stops with
+equal the logged ones; every replayed move must equal the logged move and every replayed belief estimate and arc the logged one, or the resume stops with
 the first difference. The new log starts with the replayed records, each marked
 ``replayed: true``, and its ``start`` record names the log it resumes.
 """
@@ -35,7 +34,7 @@ from .backends.sim import SimBackend
 from .errors import ActsenseError
 from .recording import Recording, read_recording, task_fingerprint
 
-MOVE_TOL = 2e-6  # m: the log rounds positions to 1e-6
+MOVE_TOL = 2e-6  # m: exact logs agree to ~1e-15; logs older than full-precision `executed` records round to 1e-6
 ESTIMATE_TOL = 1e-6  # m / rad: a replayed belief estimate against the logged one (exact in the simulator)
 
 

@@ -33,6 +33,7 @@ from actsense.primitives.transforms import to_world_frame
 from .backends.base import ProbeBackend
 from .build import SEP, Arc, Subtask, TaskGraph
 from .events import RunState
+from .recording import move_record, obs_record, task_fingerprint
 from .runlog import RunLog
 
 
@@ -108,8 +109,10 @@ class TaskRun:
         policy: str | None = None,
         signals: list[tuple[float, str]] | None = None,
         start_position: np.ndarray | None = None,
+        seed: int | None = None,
     ) -> None:
         self.task = task
+        self.seed = seed  # for the log's start record (resume checks it)
         self.backend = backend
         self.clock = clock
         self.rng_inference = streams["inference"]
@@ -233,6 +236,11 @@ class TaskRun:
 
     def _select(self, sub: Subtask) -> tuple[Selection, dict]:
         """The selector's choice, charged to the clock -> (selection, timing)."""
+        dictate = getattr(self.backend, "next_move", None)
+        if dictate is not None:  # replay hook: a replay backend dictates the logged moves (backends/replay.py)
+            move, why = dictate()
+            return Selection(move, 0, {"replayed": why} if move is not None else {"end": why}), \
+                {"select_s": 0.0, "select_wall_s": 0.0}
         t0, w0 = self.clock.now(), time.perf_counter()
         with self.clock.computing():
             sel = sub.selector.select(self.belief, sub.actions, self.ctx, self.rng_selection,
@@ -247,8 +255,8 @@ class TaskRun:
         self.actions += 1
         self.ctx.position = move.rest_position(obs.travelled if obs.contact else None)
         self.ctx.evidence.append(Evidence(move, obs))
-        self._log({"type": "executed", "i": self.actions, "subtask": sub.name, "action": move.to_dict(),
-                   "observation": obs.to_dict(), "t": self.clock.now()})
+        self._log({"type": "executed", "i": self.actions, "subtask": sub.name, "action": move_record(move),
+                   "observation": obs_record(obs), "t": self.clock.now()})  # full precision: resume / replay
         if obs.contact:
             self.contacts += 1
             if self.contacts == 2:
@@ -312,7 +320,7 @@ class TaskRun:
         sub = self.task.subtasks[self.state]
         sel, timing = self._select(sub)
         if sel.action is None:
-            self.fail(f"subtask {sub.name}: the action space offers no move inside the workspace")
+            self.fail(sel.info.get("end") or f"subtask {sub.name}: the action space offers no move inside the workspace")
             return
         obs = self._execute(sub, sel.action)
         res, t_update = self._update(sub, sel.action, obs)
@@ -335,7 +343,8 @@ class TaskRun:
 
     def run(self) -> RunResult:
         self._log({"type": "start", "task": self.task.name, "file": str(self.task.file), "start": self.path[0],
-                   "policy": self.policy, "true_pose": None if self.true_pose is None else self.true_pose.tolist()})
+                   "policy": self.policy, "true_pose": None if self.true_pose is None else self.true_pose.tolist(),
+                   "seed": self.seed, "task_fingerprint": task_fingerprint(self.task)})  # resume hook
         try:
             while not self.done:
                 self.step()

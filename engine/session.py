@@ -134,7 +134,7 @@ def make_run(
     clock = clock if clock is not None else default_clock(compute_slowdown)
     chosen = choose_policy(task, policy, streams["policy"])
     return TaskRun(task, backend, clock, streams, log=log, true_pose=pose, on_action=on_action,
-                   policy=chosen, signals=signals)
+                   policy=chosen, signals=signals, seed=seed)
 
 
 def make_sim_run(

@@ -50,3 +50,12 @@ def backend_factory(choice: BackendChoice, task) -> Callable | None:
     if builder is None:
         raise ConfigError(f"--backend {choice.kind}: this backend is not available in this installation")
     return builder(choice, task)
+
+
+def _replay(choice: BackendChoice, task):
+    from .replay import build
+
+    return build(choice, task)
+
+
+BUILDERS["replay"] = _replay  # `replay:RUN.jsonl` (engine/backends/replay.py)

@@ -1,0 +1,110 @@
+"""`--backend replay:RUN.jsonl`: the recorded moves and observations, other inference settings."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from actsense.engine.backends.factory import BUILDERS, backend_factory, parse_backend
+from actsense.engine.backends.replay import ReplayBackend
+from actsense.engine.cli import main
+from actsense.engine.errors import ActsenseError
+from actsense.engine.loader import load_task
+from actsense.engine.recording import read_recording
+from actsense.engine.runlog import read_log
+from actsense.engine.session import make_run
+from conftest import TASKS
+
+TASK = TASKS / "table2" / "v_block.yaml"
+SEED = 5
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    d = tmp_path_factory.mktemp("replay")
+    task, _ = load_task(TASK, ["subtasks.S.particles=3000"])
+    run = make_run(task, SEED, log_path=d / "rec.jsonl")
+    res = run.run()
+    run.log.close()
+    assert res.localized
+    return d / "rec.jsonl", res
+
+
+def _replay(log, sets, seed=SEED, log_path=None):
+    task, _ = load_task(TASK, sets)
+    factory = backend_factory(parse_backend(f"replay:{log}"), task)
+    run = make_run(task, seed, backend_factory=factory, log_path=log_path)
+    res = run.run()
+    if run.log is not None:
+        run.log.close()
+    return res
+
+
+def test_replay_is_registered():
+    assert "replay" in BUILDERS
+
+
+def test_same_settings_reproduce_the_recorded_belief(recorded):
+    log, orig = recorded
+    res = _replay(log, ["subtasks.S.particles=3000"])
+    assert res.localized and res.actions == orig.actions
+    # the executed records hold full precision: the same filter draws give the same belief
+    assert res.estimate == orig.estimate
+    assert res.mass_within == orig.mass_within
+
+
+def test_other_settings_take_the_moves_from_the_log(recorded, tmp_path):
+    log, orig = recorded
+    res = _replay(log, ["subtasks.S.particles=1500", "subtasks.S.inference.particle_filter.sigma_p=0.008"],
+                  log_path=tmp_path / "re.jsonl")
+    assert 1 <= res.actions <= orig.actions
+    new = [r for r in read_log(tmp_path / "re.jsonl") if r["type"] == "executed"]
+    old = [r for r in read_log(log) if r["type"] == "executed"]
+    assert len(new) == res.actions
+    for a, b in zip(new, old):  # in order, the recorded moves and their observations
+        assert a["action"]["waypoints"] == b["action"]["waypoints"]
+        assert a["observation"] == b["observation"]
+    acts = [r for r in read_log(tmp_path / "re.jsonl") if r["type"] == "action"]
+    assert all(r["selection"].get("replayed") for r in acts)
+
+
+def test_a_replay_that_runs_out_of_observations_fails_saying_so(recorded):
+    log, orig = recorded
+    res = _replay(log, ["subtasks.S.particles=3000", "tolerance.at_least=0.999"])
+    assert not res.localized and res.final_state == "failed"
+    assert res.actions == orig.actions
+    assert f"{orig.actions} observations are used up" in res.reason
+
+
+def test_replay_backend_refuses_a_move_that_is_not_the_logged_one(recorded):
+    log, _ = recorded
+    rec = read_recording(log)
+    b = ReplayBackend(rec)
+    move, _ = b.next_move()
+    other = type(move)(move.waypoints + 0.01, move.speeds)
+    with pytest.raises(ActsenseError, match="replay takes moves from the log"):
+        b.execute(other)
+    assert b.execute(move).contact == rec.steps[0].obs.contact
+
+
+def test_bad_logs_are_one_line_errors(tmp_path):
+    task, _ = load_task(TASK)
+    with pytest.raises(ActsenseError, match="no such run log"):
+        backend_factory(parse_backend(f"replay:{tmp_path / 'none.jsonl'}"), task)
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"type": "start"}\nnot json\n{"type": "end"}\n')
+    with pytest.raises(ActsenseError, match=r"bad.jsonl:2:1: not a JSON record"):
+        read_recording(bad)
+    torn = tmp_path / "torn.jsonl"
+    torn.write_text('{"type": "start", "seed": 1}\n{"type": "exec')  # killed mid-write: ignored
+    assert read_recording(torn).torn
+
+
+def test_cli_replay_with_other_particles(recorded, capsys):
+    log, orig = recorded
+    code = main(["run", str(TASK), "--backend", f"replay:{log}", "--seed", str(SEED), "--json", "--quiet",
+                 "--set", "subtasks.S.particles=2000"])
+    out = json.loads(capsys.readouterr().out)
+    assert code in (0, 1) and 1 <= out["actions"] <= orig.actions
+    assert np.isfinite(list(out["estimate"].values())).all()

@@ -1,0 +1,149 @@
+"""`--resume RUN.jsonl`: a run interrupted by a fault, then resumed, ends as if never interrupted."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from actsense.engine.cli import main
+from actsense.engine.errors import ActsenseError, BackendError
+from actsense.engine.loader import load_task
+from actsense.engine.recording import read_recording
+from actsense.engine.resume import ResumeError, load_for_resume, prepare_resume
+from actsense.engine.runlog import read_log
+from actsense.engine.session import make_run, sim_backend
+from conftest import TASKS
+
+TASK = TASKS / "fig8" / "v_block_decoupled.yaml"
+SETS = ["subtasks.S1.particles=2000", "subtasks.S2.particles=10000"]
+SEED = 2
+K = 4  # the link drops at action K + 1
+
+
+def _task(sets=SETS):
+    return load_task(TASK, sets)[0]
+
+
+class DropsAt:
+    """The simulator, whose link fails when asked for action ``k + 1``."""
+
+    def __init__(self, inner, k: int) -> None:
+        self.inner, self.k, self.n = inner, k, 0
+
+    def execute(self, move):
+        self.n += 1
+        if self.n > self.k:
+            raise BackendError("connection to the robot lost (test)")
+        return self.inner.execute(move)
+
+    def home(self):
+        return self.inner.home()
+
+    def close(self):
+        self.inner.close()
+
+    def signals(self):
+        return set()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("resume")
+    task = _task()
+    run = make_run(task, SEED, log_path=d / "full.jsonl")
+    full = run.run()
+    run.log.close()
+    assert full.localized and full.actions > K + 1 and "S2" in full.path
+
+    def dropping(task, true_pose, rng):
+        return DropsAt(sim_backend(task, true_pose, rng), K)
+
+    run = make_run(task, SEED, backend_factory=dropping, log_path=d / "cut.jsonl")
+    try:
+        cut = run.run()
+        assert not cut.localized
+    except ActsenseError:
+        pass
+    finally:
+        run.log.close()
+    return d, full
+
+
+def test_interrupted_log_has_the_executed_touches(runs):
+    d, _ = runs
+    rec = read_recording(d / "cut.jsonl")
+    assert len(rec.steps) == K
+    assert rec.start["seed"] == SEED and len(rec.start["task_fingerprint"]) == 64
+
+
+def test_resumed_run_equals_the_uninterrupted_one(runs):
+    d, full = runs
+    task = _task()
+    recording, seed, pose = load_for_resume(d / "cut.jsonl", task, None)
+    assert seed == SEED
+    run = make_run(task, seed, true_pose=np.array([pose[k] for k in ("x", "y", "z", "roll", "pitch", "yaw")]),
+                   log_path=d / "resumed.jsonl")
+    prepare_resume(run, recording)
+    res = run.run()
+    run.log.close()
+    assert res.localized
+    assert res.estimate == full.estimate  # exactly: same selections, same inference draws
+    assert res.actions == full.actions and res.contacts == full.contacts and res.path == full.path
+    assert res.true_pose == full.true_pose
+
+    recs = read_log(d / "resumed.jsonl")
+    assert recs[0]["type"] == "start" and recs[0]["resumed_from"] == str(d / "cut.jsonl")
+    executed = [r for r in recs if r["type"] == "executed"]
+    assert [r.get("replayed", False) for r in executed] == [True] * K + [False] * (full.actions - K)
+    # the replayed records are the original's (observations and beliefs)
+    orig = {r["i"]: r for r in read_log(d / "full.jsonl") if r["type"] == "action"}
+    for r in (r for r in recs if r["type"] == "action"):
+        assert r["observation"] == orig[r["i"]]["observation"]
+        assert r["belief"]["estimate"] == orig[r["i"]]["belief"]["estimate"]
+    arcs = lambda rs: [(r["from"], r["to"]) for r in rs if r["type"] == "arc"]  # noqa: E731
+    assert arcs(recs) == arcs(read_log(d / "full.jsonl"))
+
+
+def test_resume_refuses_another_seed_or_task(runs):
+    d, _ = runs
+    with pytest.raises(ResumeError, match=f"recorded with --seed {SEED}, not 9"):
+        load_for_resume(d / "cut.jsonl", _task(), 9)
+    with pytest.raises(ResumeError, match="another task"):
+        load_for_resume(d / "cut.jsonl", _task(["subtasks.S1.particles=2500", "subtasks.S2.particles=10000"]), None)
+    with pytest.raises(ResumeError, match="already localized"):
+        load_for_resume(d / "full.jsonl", _task(), None)
+
+
+def test_a_tampered_log_is_caught_at_the_first_difference(runs, tmp_path):
+    d, _ = runs
+    lines = (d / "cut.jsonl").read_text().splitlines()
+    out = []
+    for line in lines:
+        r = json.loads(line)
+        if r["type"] in ("executed", "action") and r["i"] == 2:
+            r["observation"]["stop"][0] += 0.01
+        out.append(json.dumps(r))
+    bad = tmp_path / "tampered.jsonl"
+    bad.write_text("\n".join(out) + "\n")
+    task = _task()
+    recording, seed, pose = load_for_resume(bad, task, None)
+    run = make_run(task, seed, true_pose=np.array(list(pose.values())), log_path=tmp_path / "r.jsonl")
+    prepare_resume(run, recording)
+    with pytest.raises(ResumeError, match="diverged at action 2"):
+        run.run()
+    run.log.close()
+
+
+def test_cli_resume(runs, tmp_path, capsys):
+    d, full = runs
+    args = ["run", str(TASK), "--resume", str(d / "cut.jsonl"), "--log", str(tmp_path / "cli.jsonl"), "--json",
+            "--quiet"] + [a for s in SETS for a in ("--set", s)]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["estimate"] == full.estimate and out["actions"] == full.actions
+    assert main(args[:2] + ["--resume", str(d / "cut.jsonl"), "--seed", "9", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("actsense: error:") and "--seed 2, not 9" in err and "\n" not in err
+    assert main(["run", str(TASK), "--resume", str(tmp_path / "nope.jsonl"), "--quiet"]) == 2
+    assert "no such run log" in capsys.readouterr().err
