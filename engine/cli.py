@@ -81,11 +81,21 @@ def cmd_run(args) -> int:
 
     task, warnings = load_task(args.task, args.set)
     _print_warnings(warnings)
+    recording = None
+    if args.resume:  # resume hook: seed, true pose and policy from the log (engine/resume.py)
+        from .resume import resume_arguments
+
+        recording = resume_arguments(args, task)
+    args.seed = 0 if args.seed is None else args.seed
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}-{stamp}-{os.getpid()}.jsonl"
     progress = _Progress(not args.quiet)
     run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
                        policy=args.policy, signals=_parse_signals(args.signal))
+    if recording is not None:
+        from .resume import prepare_resume
+
+        prepare_resume(run, recording)
     try:
         result = run.run()
     finally:
@@ -226,7 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a task graph against a backend")
     r.add_argument("task", help="task graph YAML file")
     r.add_argument("--backend", default="sim", choices=["sim"], help="probe backend (default: sim)")
-    r.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
+    r.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0; with --resume, the logged one)")
+    r.add_argument("--resume", metavar="RUN.jsonl", help="replay this run log's executed touches through the filter "
+                   "(same task, same seed), then carry on live (docs/backends.md#resume-and-replay)")
     r.add_argument("--true-pose", help="simulated ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: drawn by the seed)")
     r.add_argument("--json", action="store_true", help="print one JSON object with the result")
     r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>.jsonl)")

@@ -192,3 +192,19 @@ def load_for_resume(path: str | Path, task, seed: int | None) -> tuple[Recording
 
 
 __all__ = ["MarkingLog", "ResumeBackend", "ResumeError", "check_resumable", "load_for_resume", "prepare_resume"]
+
+
+def resume_arguments(args, task) -> Recording:
+    """`actsense run --resume RUN.jsonl`: check the log against the task and ``args.seed`` (None =
+    not given), then set the seed, true pose and policy of ``args`` to the logged ones."""
+    recording, seed, pose = load_for_resume(args.resume, task, args.seed)
+    args.seed = seed
+    if getattr(args, "true_pose", None):
+        raise ResumeError(f"--true-pose with --resume: the resumed run uses the logged true pose ({recording.path})")
+    if pose is not None:
+        args.true_pose = ",".join(f"{k}={v!r}" for k, v in pose.items())
+    logged = recording.start.get("policy")
+    if getattr(args, "policy", None) not in (None, logged):
+        raise ResumeError(f"--policy {args.policy} with --resume: the log followed policy {logged}")
+    args.policy = logged
+    return recording
