@@ -515,3 +515,19 @@ def test_lost_link_and_ur_rtde_errors_mid_move_are_faults():
     assert res.outcome == "faulted" and res.message == "ur_rtde: RTDE control script is not running!"
     assert names(log).count("c.stopL") == n_stops + 1  # stopped first, explained second
     driver.close()
+
+
+def test_from_args_builds_the_config_from_flags_and_file(tmp_path):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    URDriver.add_arguments(parser)
+    p = tmp_path / "ur.yaml"
+    p.write_text("probe_radius: 0.005\nmodel: UR5e\ntable_z: 0.01\n", encoding="utf-8")
+    args = parser.parse_args(["--robot-ip", "10.0.0.3", "--ur-config", str(p), "--envelope", "0,-0.3,0,0.8,0.3,0.4",
+                              "--table-in-base", "0.3,0,0.02,0,0,1.5708"])
+    cfg = ur.config_from_args(args)
+    assert cfg.robot_ip == "10.0.0.3" and cfg.model == "UR5e" and cfg.table_z == 0.01
+    assert cfg.envelope.high == (0.8, 0.3, 0.4) and cfg.table_in_base.rpy[2] == 1.5708
+    with pytest.raises(SpecError, match="robot_ip"):
+        ur.config_from_args(parser.parse_args(["--probe-radius", "0.005", "--envelope", "0,0,0,1,1,1"]))

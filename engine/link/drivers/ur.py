@@ -264,6 +264,18 @@ class URDriver(Driver):
         self._kicker = threading.Thread(target=self._kick_loop, name="ur-watchdog", daemon=True)
         self._kicker.start()
 
+    # ------------------------------------------------------------ the serve CLI (the driver registry's hooks)
+
+    @staticmethod
+    def add_arguments(parser) -> None:
+        """The ur driver's `actsense serve` options."""
+        add_arguments(parser)
+
+    @classmethod
+    def from_args(cls, args) -> URDriver:
+        """The driver from the parsed `actsense serve --driver ur ...` options."""
+        return cls(config_from_args(args))
+
     # ------------------------------------------------------------ facts
 
     @property
