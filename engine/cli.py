@@ -81,6 +81,12 @@ def cmd_run(args) -> int:
 
     task, warnings = load_task(args.task, args.set)
     _print_warnings(warnings)
+    recording = None
+    if args.resume:  # resume hook: seed, true pose and policy from the log (engine/resume.py)
+        from .resume import resume_arguments
+
+        recording = resume_arguments(args, task)
+    args.seed = 0 if args.seed is None else args.seed
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}-{stamp}-{os.getpid()}.jsonl"
     progress = _Progress(not args.quiet)
@@ -103,6 +109,10 @@ def cmd_run(args) -> int:
         run = make_run(task, args.seed, backend_factory=factory, true_pose=_parse_pose(args.true_pose),
                                log_path=log_path, compute_slowdown=args.compute_slowdown, on_action=progress,
                                policy=args.policy, signals=_parse_signals(args.signal))
+    if recording is not None:
+        from .resume import prepare_resume
+
+        prepare_resume(run, recording)
     try:
         result = run.run()
     finally:
@@ -250,7 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="probe backend: sim, physics, tcp://HOST:PORT (a robot behind `actsense serve`), "
                    "replay:RUN.jsonl (default: the task's backend, else sim)")
     r.add_argument("--token-file", help="tcp backend: file holding the server's shared secret")
-    r.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
+    r.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0; with --resume, the logged one)")
+    r.add_argument("--resume", metavar="RUN.jsonl", help="replay this run log's executed touches through the filter "
+                   "(same task, same seed), then carry on live (docs/backends.md#resume-and-replay)")
     r.add_argument("--true-pose", help="simulated ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: drawn by the seed)")
     r.add_argument("--json", action="store_true", help="print one JSON object with the result")
     r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>.jsonl)")
