@@ -77,6 +77,7 @@ class _Progress:
 
 def cmd_run(args) -> int:
     from .loader import load_task
+    from .safe_names import log_path_in
     from .session import make_sim_run
 
     task, warnings = load_task(args.task, args.set)
@@ -88,7 +89,7 @@ def cmd_run(args) -> int:
         recording = resume_arguments(args, task)
     args.seed = 0 if args.seed is None else args.seed
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}-{stamp}-{os.getpid()}.jsonl"
+    log_path = args.log or log_path_in("runs", task.name, args.seed, stamp, os.getpid())
     progress = _Progress(not args.quiet)
     from .backends.factory import backend_factory, task_backend_choice
 
