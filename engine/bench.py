@@ -43,29 +43,58 @@ def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
     return float(np.mean(values)), float(np.std(values))
 
 
+def _label(trials: dict) -> str:
+    """The task's name and its settings that differ from the file: 'task [path=v, ...]'."""
+    settings = {k: v for k, v in (trials.get("settings") or {}).items()
+                if not (k == "compute_slowdown" and float(v) == 1.0)}
+    if not settings:
+        return trials["task"]
+    return f"{trials['task']} [{', '.join(f'{k}={v}' for k, v in settings.items())}]"
+
+
 def summarize(trials: dict) -> dict:
-    """Success rate, target error, actions, contacts, simulated and compute time of one task."""
+    """Success rate, target error, actions, contacts, simulated and compute time of one task
+    (at one setting), each mean with its 95 % confidence interval: Student t half-widths
+    (``*_ci95``) for means, a Wilson score interval for the success rate."""
+    from .experiments.stats import mean_ci, wilson
+
     runs = trials["runs"]
     ok = [r for r in runs if r["localized"]]
     errs = [r["target_error_m"] for r in ok if r["target_error_m"] is not None]
     per_action = [t for r in runs for t in r["compute_per_action_s"]]
     second = [r["second_contact_s"] for r in runs if r["second_contact_s"] is not None]
     e_mean, e_std = _mean_std(errs)
+    lo, hi = wilson(len(ok), len(runs))
+
+    def ci(values):
+        return mean_ci(values)[1]
+
     return {
         "task": trials["task"],
+        "label": _label(trials),
         "file": trials["file"],
+        "settings": trials.get("settings") or {},
+        "selector": trials.get("selector"),
         "trials": len(runs),
         "localized": len(ok),
+        "errors": len(trials.get("errors") or []),
         "success_rate": len(ok) / len(runs) if runs else 0.0,
+        "success_rate_ci95": [lo, hi],
         "target_error_mean_m": e_mean,
+        "target_error_ci95_m": ci(errs),
         "target_error_std_m": e_std,
         "target_error_max_m": max(errs) if errs else None,
-        "actions_mean": float(np.mean([r["actions"] for r in runs])),
-        "contacts_mean": float(np.mean([r["contacts"] for r in runs])),
-        "total_time_mean_s": float(np.mean([r["time"]["total_s"] for r in runs])),
-        "execution_time_mean_s": float(np.mean([r["time"]["execution_s"] for r in runs])),
-        "compute_time_mean_s": float(np.mean([r["time"]["compute_s"] for r in runs])),
+        "actions_mean": float(np.mean([r["actions"] for r in runs])) if runs else None,
+        "actions_ci95": ci([r["actions"] for r in runs]),
+        "contacts_mean": float(np.mean([r["contacts"] for r in runs])) if runs else None,
+        "total_time_mean_s": float(np.mean([r["time"]["total_s"] for r in runs])) if runs else None,
+        "total_time_ci95_s": ci([r["time"]["total_s"] for r in runs]),
+        "localized_time_mean_s": mean_ci([r["time"]["total_s"] for r in ok])[0],
+        "localized_time_ci95_s": ci([r["time"]["total_s"] for r in ok]),
+        "execution_time_mean_s": float(np.mean([r["time"]["execution_s"] for r in runs])) if runs else None,
+        "compute_time_mean_s": float(np.mean([r["time"]["compute_s"] for r in runs])) if runs else None,
         "second_contact_mean_s": float(np.mean(second)) if second else None,
+        "second_contact_ci95_s": ci(second),
         "compute_per_action_median_s": statistics.median(per_action) if per_action else None,
         "recoveries": int(sum(r["recoveries"] for r in runs)),
         "failed_seeds": [r["seed"] for r in runs if not r["localized"]],
@@ -73,18 +102,30 @@ def summarize(trials: dict) -> dict:
 
 
 def format_table(summaries: list[dict]) -> str:
-    """A plain-text table, one row per task."""
-    head = ["task", "success", "err mean mm", "err std mm", "actions", "contacts", "t total s", "t 2nd s",
+    """A plain-text table, one row per task (and setting); ± is the 95 % confidence half-width,
+    the success column's range its Wilson interval."""
+    head = ["task", "success", "95% CI", "err mm", "err std mm", "actions", "contacts", "t total s", "t 2nd s",
             "exec s", "compute s", "med compute/action ms"]
 
     def f(v, scale=1.0, fmt="{:.1f}"):
         return "-" if v is None else fmt.format(v * scale)
 
+    def pm(mean, half, scale=1.0, fmt="{:.1f}"):
+        if mean is None:
+            return "-"
+        return f(mean, scale, fmt) + ("" if half is None else " ± " + f(half, scale, fmt))
+
+    def rate(s):
+        lo, hi = s.get("success_rate_ci95") or (None, None)
+        return "-" if lo is None else f"{lo * 100:.0f}-{hi * 100:.0f}%"
+
     rows = [
-        [s["task"], f"{s['localized']}/{s['trials']}", f(s["target_error_mean_m"], 1000, "{:.2f}"),
-         f(s["target_error_std_m"], 1000, "{:.2f}"), f(s["actions_mean"]), f(s["contacts_mean"]),
-         f(s["total_time_mean_s"]), f(s["second_contact_mean_s"]), f(s["execution_time_mean_s"]),
-         f(s["compute_time_mean_s"], 1, "{:.2f}"), f(s["compute_per_action_median_s"], 1000, "{:.0f}")]
+        [s.get("label", s["task"]), f"{s['localized']}/{s['trials']}" + (f" ({s['errors']} err)" if s.get("errors") else ""),
+         rate(s), pm(s["target_error_mean_m"], s.get("target_error_ci95_m"), 1000, "{:.2f}"),
+         f(s["target_error_std_m"], 1000, "{:.2f}"), pm(s["actions_mean"], s.get("actions_ci95")), f(s["contacts_mean"]),
+         pm(s["total_time_mean_s"], s.get("total_time_ci95_s")), pm(s["second_contact_mean_s"], s.get("second_contact_ci95_s")),
+         f(s["execution_time_mean_s"]), f(s["compute_time_mean_s"], 1, "{:.2f}"),
+         f(s["compute_per_action_median_s"], 1000, "{:.0f}")]
         for s in summaries
     ]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]

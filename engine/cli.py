@@ -121,26 +121,9 @@ def _summary(r: dict) -> str:
 
 
 def cmd_bench(args) -> int:
-    from .bench import format_table, run_trials, summarize
+    from .experiments.bench_cli import cmd_bench as bench
 
-    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    summaries = []
-    for path in args.tasks:
-        def progress(name, seed, res):
-            if not args.quiet:
-                mark = "ok " if res["localized"] else "FAIL"
-                err = res["target_error_m"]
-                print(f"  {name} seed {seed:3d}: {mark} {res['actions']:3d} actions, "
-                      f"error {err * 1000 if err is not None else float('nan'):.2f} mm, "
-                      f"{res['time']['total_s']:.1f} s", file=sys.stderr, flush=True)
-
-        trials = run_trials(path, seeds, args.set, args.log_dir, args.compute_slowdown, progress)
-        summaries.append(summarize(trials))
-    if args.json:
-        print(json.dumps({"seeds": seeds, "compute_slowdown": args.compute_slowdown, "tasks": summaries}, indent=2))
-    else:
-        print(format_table(summaries))
-    return EXIT_OK if all(s["localized"] == s["trials"] for s in summaries) else EXIT_ERRORS
+    return bench(args)
 
 
 def cmd_validate(args) -> int:
@@ -238,14 +221,11 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(r)
     r.set_defaults(func=cmd_run)
 
-    b = sub.add_parser("bench", help="seeded trials of task graphs")
+    b = sub.add_parser("bench", help="seeded trials of task graphs: parallel on Dask, sweeps, results as data")
     b.add_argument("tasks", nargs="+", help="task graph YAML files")
-    b.add_argument("--seeds", type=int, default=20, help="trials per task (default 20)")
-    b.add_argument("--first-seed", type=int, default=0)
-    b.add_argument("--json", action="store_true")
-    b.add_argument("--log-dir", default="runs/bench", help="where run logs go (default runs/bench)")
-    b.add_argument("--compute-slowdown", type=float, default=1.0)
-    b.add_argument("--quiet", action="store_true")
+    from .experiments.bench_cli import add_arguments as bench_arguments
+
+    bench_arguments(b)
     overrides(b)
     b.set_defaults(func=cmd_bench)
 

@@ -1,0 +1,133 @@
+"""Where trials run: in this process (``workers=1``), on a Dask LocalCluster sized to the
+cores, or on an existing Dask scheduler (``tcp://HOST:PORT``: dask-jobqueue on Slurm,
+dask-kubernetes, a `dask scheduler` started by hand).
+
+Each finished row goes to ``on_row`` at once (the caller saves it). A worker that dies loses
+only the trial it was running: the scheduler gives it to another worker, up to ``retries``
+times, after which the trial is a row with an error. Ctrl-C cancels what is left, closes the
+cluster and raises KeyboardInterrupt; the rows already delivered are the caller's to keep.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import uuid
+from typing import Callable, Iterable
+
+from ..errors import ConfigError
+from .deps import require
+from .trials import Trial, run_trial
+
+
+def default_workers() -> int:
+    """One worker per core this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def run_serial(trials: Iterable[Trial], on_row: Callable[[dict], None]) -> None:
+    for t in trials:
+        on_row(run_trial(t))
+
+
+@contextlib.contextmanager
+def _quiet_dask():
+    """Dask's own chatter (startup banners, 'restarting worker', shutdown noise) at ERROR only."""
+    names = ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.worker",
+             "distributed.core", "distributed.comm", "distributed.client", "tornado", "asyncio")
+    saved = {n: logging.getLogger(n).level for n in names}
+    for n in names:
+        logging.getLogger(n).setLevel(logging.CRITICAL if n in ("tornado", "asyncio") else logging.ERROR)
+    try:
+        yield
+    finally:
+        for n, level in saved.items():
+            logging.getLogger(n).setLevel(level)
+
+
+@contextlib.contextmanager
+def dask_client(workers: int | None = None, scheduler: str | None = None, dashboard: str | None = None,
+                retries: int = 2):
+    """A ``distributed.Client``: on ``scheduler`` if given, else on a new LocalCluster of
+    ``workers`` single-threaded worker processes (no dashboard unless ``dashboard`` is an address)."""
+    dask = require("dask", "a parallel bench (--workers N > 1 or --scheduler)")
+    distributed = require("distributed", "a parallel bench (--workers N > 1 or --scheduler)")
+    with _quiet_dask(), dask.config.set({"distributed.scheduler.allowed-failures": retries,
+                                         "distributed.worker.daemon": False}):
+        cluster = None
+        try:
+            if scheduler:
+                try:
+                    client = distributed.Client(scheduler, timeout="15s")
+                except (OSError, TimeoutError) as exc:
+                    raise ConfigError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({exc})") from None
+            else:
+                cluster = distributed.LocalCluster(
+                    n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
+                    dashboard_address=dashboard, silence_logs=logging.ERROR,
+                    # one trial per core: the geometry kernel's threads would only oversubscribe it
+                    env={"NUMBA_NUM_THREADS": "1"},
+                )
+                client = distributed.Client(cluster)
+            try:
+                yield client
+            finally:
+                with contextlib.suppress(Exception):
+                    client.close(timeout=10)
+        finally:
+            if cluster is not None:
+                with contextlib.suppress(Exception):
+                    cluster.close(timeout=10)
+
+
+def run_dask(trials: list[Trial], on_row: Callable[[dict], None], *, workers: int | None = None,
+             scheduler: str | None = None, dashboard: str | None = None, retries: int = 2,
+             on_client: Callable | None = None) -> None:
+    """Run ``trials`` on Dask; ``on_row(row)`` as each finishes (in the order they finish)."""
+    distributed = require("distributed", "a parallel bench (--workers N > 1 or --scheduler)")
+    with dask_client(workers, scheduler, dashboard, retries) as client:
+        if on_client is not None:
+            on_client(client)
+        bench_id = uuid.uuid4().hex[:8]
+        by_key = {}
+        futures = []
+        for t in trials:
+            fut = client.submit(run_trial, t, key=f"actsense-{bench_id}-{t.index}-{t.name}", pure=False)
+            by_key[fut.key] = t
+            futures.append(fut)
+        try:
+            for fut in distributed.as_completed(futures):
+                trial = by_key[fut.key]
+                try:
+                    row = fut.result()
+                except distributed.KilledWorker:
+                    row = _error_row(trial, f"the worker running this trial died {retries + 1} times")
+                except Exception as exc:  # noqa: BLE001 (a worker-side failure outside run_trial)
+                    row = _error_row(trial, f"{type(exc).__name__}: {exc}")
+                fut.release()
+                on_row(row)
+        except KeyboardInterrupt:
+            with contextlib.suppress(Exception):
+                client.cancel(futures, force=True)
+            raise
+
+
+def _error_row(trial: Trial, message: str) -> dict:
+    from pathlib import Path
+
+    return {"task": Path(trial.file).stem, "file": trial.file, "settings": trial.settings_json,
+            "compute_slowdown": trial.compute_slowdown, "seed": int(trial.seed), "error": message}
+
+
+def run(trials: list[Trial], on_row: Callable[[dict], None], *, workers: int | None = None,
+        scheduler: str | None = None, dashboard: str | None = None, retries: int = 2) -> str:
+    """Run ``trials`` where asked -> a word saying where ('serial', 'local cluster of N', address)."""
+    n = workers or default_workers()
+    if scheduler is None and n <= 1:
+        run_serial(trials, on_row)
+        return "serial (in process)"
+    run_dask(trials, on_row, workers=n, scheduler=scheduler, dashboard=dashboard, retries=retries)
+    return f"Dask scheduler {scheduler}" if scheduler else f"Dask LocalCluster of {n} workers"

@@ -1,0 +1,135 @@
+"""One trial: a pure function of (task file, overrides, settings, seed) -> one result row.
+
+The trial loads its task in the process that runs it and builds a fresh run, so its result
+never depends on the worker, the order, or what ran before it there.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from actsense.primitives.errors import ActsenseError
+
+from ..errors import SpecError
+from .grid import SLOWDOWN, overrides_of
+
+
+@dataclass(frozen=True)
+class Trial:
+    """What one trial runs. ``file`` and ``log_dir`` are absolute (a remote worker has another
+    working directory); ``settings`` is the grid point ({path: value, "compute_slowdown": f})."""
+
+    file: str
+    seed: int
+    settings: tuple = ()  # ((path, value), ...) in grid order
+    base_overrides: tuple = ()  # --set items, applied before the grid's
+    log_dir: str | None = None
+    backend: str = "sim"
+    index: int = field(default=0, compare=False)  # its place in the bench (for ordering)
+
+    @property
+    def settings_dict(self) -> dict:
+        return dict(self.settings)
+
+    @property
+    def compute_slowdown(self) -> float:
+        return float(self.settings_dict.get(SLOWDOWN, 1.0))
+
+    @property
+    def overrides(self) -> list[str]:
+        return list(self.base_overrides) + overrides_of(self.settings_dict)
+
+    @property
+    def settings_json(self) -> str:
+        """The trial's settings as one canonical string: --set items and the grid point."""
+        d = {k.split("=", 1)[0]: k.split("=", 1)[1] for k in self.base_overrides}
+        d.update(self.settings_dict)
+        return json.dumps(d, sort_keys=True)
+
+    @property
+    def key(self) -> tuple[str, str, int]:
+        """Identifies the trial across benches (resume)."""
+        return (self.file, self.settings_json, int(self.seed))
+
+    @property
+    def name(self) -> str:
+        """A stable short name: 'stem-<hash of settings>-seedN'."""
+        digest = hashlib.sha1(self.settings_json.encode()).hexdigest()[:8]
+        return f"{Path(self.file).stem}-{digest}-seed{self.seed}"
+
+
+def trial_key(row: dict) -> tuple[str, str, int]:
+    return (row["file"], row["settings"], int(row["seed"]))
+
+
+def selector_label(task) -> str:
+    """The action-selection schemes of the task's subtasks, in order: 'sequential+random'."""
+    names = []
+    for sub in task.subtasks.values():
+        cls = type(sub.selector).__name__.removesuffix("Selector")
+        snake = "".join("_" + c.lower() if c.isupper() else c for c in cls).lstrip("_")
+        if snake not in names:
+            names.append(snake)
+    return "+".join(names)
+
+
+def _new_run(task, seed, *, backend_factory, log_path, on_action, compute_slowdown):
+    """make_run (per-run state, deterministic clock) when this engine has it, else make_sim_run."""
+    from .. import session
+
+    if hasattr(session, "make_run"):
+        return session.make_run(task, seed, backend_factory=backend_factory, log_path=log_path,
+                                on_action=on_action, compute_slowdown=compute_slowdown)
+    if backend_factory is not None:
+        raise ActsenseError("this engine's session has no make_run: only the built-in simulator can bench")
+    return session.make_sim_run(task, seed, log_path=log_path, compute_slowdown=compute_slowdown,
+                                on_action=on_action)
+
+
+def _backend_factory(text: str, task):
+    if text in ("", "sim"):
+        return None
+    from ..backends.factory import backend_factory, parse_backend
+
+    return backend_factory(parse_backend(text), task)
+
+
+def run_trial(trial: Trial) -> dict:
+    """Run one trial -> its row (see results.COLUMNS). A trial that cannot run (bad override,
+    unreachable backend, a bug) gives a row with ``error`` set instead of stopping the bench."""
+    from ..loader import load_task
+
+    t0 = time.perf_counter()
+    base = {"task": Path(trial.file).stem, "file": trial.file, "settings": trial.settings_json,
+            "compute_slowdown": trial.compute_slowdown, "seed": int(trial.seed)}
+    try:
+        task, _ = load_task(trial.file, trial.overrides)
+        base["task"] = task.name
+        base["selector"] = selector_label(task)
+        per_action: list[float] = []
+
+        def on_action(run, rec):
+            t = rec["timing"]
+            per_action.append(t["select_s"] + t["update_s"])
+
+        log = None if trial.log_dir is None else Path(trial.log_dir) / f"{trial.name}.jsonl"
+        run = _new_run(task, trial.seed, backend_factory=_backend_factory(trial.backend, task), log_path=log,
+                       on_action=on_action, compute_slowdown=trial.compute_slowdown)
+        try:
+            res = run.run().to_dict()
+        finally:
+            if run.log is not None:
+                run.log.close()
+        res["compute_per_action_s"] = per_action
+    except SpecError as exc:
+        return {**base, "error": "; ".join(d.format() for d in exc.diagnostics), "wall_s": time.perf_counter() - t0}
+    except ActsenseError as exc:
+        return {**base, "error": str(exc), "wall_s": time.perf_counter() - t0}
+    except Exception as exc:  # a bug in one trial must not end a bench of hundreds: record it
+        return {**base, "error": f"internal error: {type(exc).__name__}: {exc}", "wall_s": time.perf_counter() - t0}
+    from .results import row_from_result
+
+    return row_from_result(base, res, wall_s=time.perf_counter() - t0)
