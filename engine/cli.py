@@ -251,6 +251,11 @@ def build_parser() -> argparse.ArgumentParser:
     from .benchmarks import add_parser as add_benchmarks
 
     add_benchmarks(sub)
+    from .experiments.plot import add_parser as add_plot
+    from .experiments.report import add_parser as add_report
+
+    add_report(sub)
+    add_plot(sub)
     return p
 
 

@@ -85,8 +85,9 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, dashbo
 
 def run_dask(trials: list[Trial], on_row: Callable[[dict], None], *, workers: int | None = None,
              scheduler: str | None = None, dashboard: str | None = None, retries: int = 2,
-             on_client: Callable | None = None) -> None:
-    """Run ``trials`` on Dask; ``on_row(row)`` as each finishes (in the order they finish)."""
+             on_client: Callable | None = None, function: Callable = run_trial) -> None:
+    """Run ``trials`` on Dask; ``on_row(row)`` as each finishes (in the order they finish).
+    ``function(trial) -> row`` is ``run_trial`` (another one only in tests)."""
     distributed = require("distributed", "a parallel bench (--workers N > 1 or --scheduler)")
     with dask_client(workers, scheduler, dashboard, retries) as client:
         if on_client is not None:
@@ -95,7 +96,7 @@ def run_dask(trials: list[Trial], on_row: Callable[[dict], None], *, workers: in
         by_key = {}
         futures = []
         for t in trials:
-            fut = client.submit(run_trial, t, key=f"actsense-{bench_id}-{t.index}-{t.name}", pure=False)
+            fut = client.submit(function, t, key=f"actsense-{bench_id}-{t.index}-{t.name}", pure=False)
             by_key[fut.key] = t
             futures.append(fut)
         try:
