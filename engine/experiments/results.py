@@ -66,6 +66,7 @@ def run_from_row(row: dict) -> dict:
     run["time"] = {"total_s": row.get("total_s"), "execution_s": row.get("execution_s"),
                    "compute_s": row.get("compute_s")}
     run["path"] = (row.get("path") or "").split(" -> ") if row.get("path") else []
+    run["reason"] = run.get("reason") or ""
     run.setdefault("compute_per_action_s", [])
     if run["compute_per_action_s"] is None:
         run["compute_per_action_s"] = []

@@ -1,0 +1,332 @@
+"""Experiments: grid, statistics, results files, benches on Dask (serial = LocalCluster = a
+separately started scheduler + worker), resume, Ctrl-C, a dying worker, report and plot."""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats as sst
+
+from actsense.engine.cli import main
+from actsense.engine.errors import ConfigError
+from actsense.engine.experiments import executor
+from actsense.engine.experiments.grid import expand, split_values
+from actsense.engine.experiments.results import (dedupe, group, identity, read_results, run_from_row,
+                                                 write_results)
+from actsense.engine.experiments.stats import mean_ci, wilson
+from actsense.engine.experiments.trials import Trial, run_trial
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = str(ROOT / "tasks/table2/solid_rectangle.yaml")
+FAST = ("subtasks.S.particles=2000",)
+
+
+# ------------------------------------------------------------------ pure parts
+
+
+def test_grid_is_the_cartesian_product_with_slowdown_as_an_axis():
+    pts = expand(["subtasks.S.particles=1000,2000", "subtasks.S.selection=random,sequential"], "1,4")
+    assert len(pts) == 8
+    assert pts[0] == {"compute_slowdown": 1.0, "subtasks.S.particles": "1000", "subtasks.S.selection": "random"}
+    assert {(p["compute_slowdown"], p["subtasks.S.particles"], p["subtasks.S.selection"]) for p in pts} == {
+        (c, n, s) for c in (1.0, 4.0) for n in ("1000", "2000") for s in ("random", "sequential")}
+    assert expand([], None) == [{"compute_slowdown": 1.0}]
+    assert [p["compute_slowdown"] for p in expand(["compute_slowdown=2,8"])] == [2.0, 8.0]
+    assert split_values("1,[0.1, 0.2],{a: 1, b: 2}") == ["1", "[0.1, 0.2]", "{a: 1, b: 2}"]
+    for bad in (["nopath"], ["a.b="], ["a=1,1"], ["compute_slowdown=0"], ["compute_slowdown=x"]):
+        with pytest.raises(ConfigError):
+            expand(bad)
+    with pytest.raises(ConfigError, match="also --compute-slowdown"):
+        expand(["compute_slowdown=1,2"], "4")
+
+
+def test_confidence_intervals_match_scipy():
+    x = [1.0, 2.5, 3.0, 4.5, 2.0]
+    m, h = mean_ci(x)
+    lo, hi = sst.t.interval(0.95, len(x) - 1, loc=np.mean(x), scale=sst.sem(x))
+    assert m == pytest.approx(np.mean(x)) and h == pytest.approx((hi - lo) / 2)
+    assert mean_ci([3.0]) == (3.0, None) and mean_ci([]) == (None, None)
+    # Wilson score interval, 8 of 10: (0.490, 0.943) (Newcombe 1998, method 3)
+    lo, hi = wilson(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-3) and hi == pytest.approx(0.9433, abs=1e-3)
+    assert wilson(0, 5)[0] == 0.0 and wilson(5, 5)[1] == 1.0 and wilson(0, 0) == (None, None)
+
+
+def _fake_rows():
+    rows = []
+    for seed in range(3):
+        rows.append({"task": "t", "file": "/x/t.yaml", "settings": '{"compute_slowdown": 1.0}', "compute_slowdown": 1.0,
+                     "seed": seed, "selector": "random", "localized": seed != 1, "final_state": "localized",
+                     "reason": "", "target_error_m": 0.001 * (seed + 1), "mass_within": 0.85, "actions": 10 + seed,
+                     "contacts": 9, "second_contact_s": None if seed == 2 else 3.5, "total_s": 30.0 + seed,
+                     "execution_s": 28.0, "compute_s": 2.0 + seed, "recoveries": 0, "path": "S -> localized",
+                     "policy": None, "log": f"/x/t-{seed}.jsonl", "estimate": json.dumps({"x": 0.5, "y": 0.01}),
+                     "true_pose": json.dumps({"x": 0.5}), "target_estimate": json.dumps([0.5, 0.0, 0.1]),
+                     "particles": json.dumps({"S": 2000}), "compute_per_action_s": json.dumps([0.1, 0.2]),
+                     "error": None, "wall_s": 1.5, "custom_field": json.dumps({"nees": 1.2})})
+    rows.append({**rows[0], "seed": 7, "error": "internal error: boom", "localized": None})
+    return rows
+
+
+@pytest.mark.parametrize("ext", [".csv", ".parquet"])
+def test_results_round_trip(tmp_path, ext):
+    rows = _fake_rows()
+    path = write_results(tmp_path / f"r{ext}", rows)
+    back = read_results(path)
+    assert [r["seed"] for r in back] == [0, 1, 2, 7]
+    for a, b in zip(rows, back):
+        # CSV has no null: an empty text reads back as None
+        assert {k: v for k, v in a.items() if v not in (None, "")} == {k: v for k, v in b.items() if v not in (None, "")}
+    run = run_from_row(back[0])
+    assert run["time"] == {"total_s": 30.0, "execution_s": 28.0, "compute_s": 2.0}
+    assert run["estimate"] == {"x": 0.5, "y": 0.01} and run["path"] == ["S", "localized"]
+    assert run["custom_field"] == {"nees": 1.2}
+    (g,) = group(back)
+    assert len(g["runs"]) == 3 and g["errors"] == [{"seed": 7, "error": "internal error: boom"}]
+
+
+def test_summary_carries_confidence_intervals():
+    from actsense.engine.bench import format_table, summarize
+
+    (g,) = group(_fake_rows())
+    s = summarize(g)
+    assert s["trials"] == 3 and s["localized"] == 2 and s["errors"] == 1
+    assert s["success_rate_ci95"] == pytest.approx(list(wilson(2, 3)))
+    assert s["total_time_ci95_s"] == pytest.approx(mean_ci([30.0, 31.0, 32.0])[1])
+    assert s["target_error_ci95_m"] == pytest.approx(mean_ci([0.001, 0.003])[1])
+    text = format_table([s])
+    assert "2/3 (1 err)" in text and "±" in text
+
+
+def test_missing_extra_is_one_line_naming_it(monkeypatch, tmp_path):
+    monkeypatch.setitem(sys.modules, "pyarrow", None)
+    monkeypatch.setitem(sys.modules, "pyarrow.parquet", None)
+    with pytest.raises(ConfigError, match=r"pip install 'actsense\[report\]'"):
+        write_results(tmp_path / "r.parquet", _fake_rows())
+
+
+# ------------------------------------------------------------------ trials on Dask
+
+
+def _trials(log_dir: Path, seeds=range(3)) -> list[Trial]:
+    return [Trial(file=SMALL, seed=s, settings=(("compute_slowdown", 1.0),), base_overrides=FAST,
+                  log_dir=str(log_dir), index=i) for i, s in enumerate(seeds)]
+
+
+def _run(trials, **where) -> dict:
+    rows = []
+    executor.run(trials, rows.append, **where)
+    return {r["seed"]: r for r in rows}
+
+
+@pytest.fixture(scope="module")
+def serial_rows(tmp_path_factory):
+    d = tmp_path_factory.mktemp("serial")
+    return _run(_trials(d), workers=1), d
+
+
+@pytest.fixture(scope="module")
+def local_rows(tmp_path_factory):
+    d = tmp_path_factory.mktemp("local")
+    trials = list(reversed(_trials(d)))  # another order, and two trials share a worker
+    return _run(trials, workers=2)
+
+
+def test_parallel_equals_serial_trial_by_trial(serial_rows, local_rows):
+    serial, _ = serial_rows
+    assert sorted(serial) == sorted(local_rows) == [0, 1, 2]
+    for seed in serial:
+        assert serial[seed]["error"] is None, serial[seed]["error"]
+        assert identity(serial[seed]) == identity(local_rows[seed]), f"seed {seed}"
+    assert len({serial[s]["actions"] for s in serial} | {serial[s]["total_s"] for s in serial}) > 1  # not all alike
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_separate_scheduler_and_worker_give_the_local_results(tmp_path, local_rows):
+    dask_cli = str(Path(sys.executable).parent / "dask")
+    sched_file = tmp_path / "scheduler.json"
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "DASK_LOGGING__DISTRIBUTED": "error"}
+    procs = [subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                               "--scheduler-file", str(sched_file)], env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        procs.append(subprocess.Popen([dask_cli, "worker", address, "--nthreads", "1", "--nworkers", "1",
+                                       "--no-dashboard", "--host", "127.0.0.1", "--worker-port", str(_free_port())],
+                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        remote = _run(_trials(tmp_path / "logs"), scheduler=address)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    assert sorted(remote) == [0, 1, 2]
+    for seed, row in remote.items():
+        assert row["error"] is None, row["error"]
+        assert identity(row) == identity(local_rows[seed]), f"seed {seed}"
+
+
+def test_unreachable_scheduler_is_one_clear_error():
+    with pytest.raises(ConfigError, match="cannot reach a Dask scheduler"):
+        executor.run(_trials(Path("/tmp"))[:1], lambda r: None, scheduler=f"tcp://127.0.0.1:{_free_port()}")
+
+
+def die_once(trial: Trial) -> dict:
+    """Kill this worker process the first time a trial runs; run it normally when retried."""
+    marker = Path(trial.log_dir) / f"died-{trial.seed}"
+    if trial.seed == 1 and not marker.exists():
+        marker.write_text("x")
+        os._exit(1)
+    return run_trial(trial)
+
+
+def test_a_dying_worker_loses_only_its_trial(tmp_path, serial_rows):
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    serial, _ = serial_rows
+    rows = []
+    executor.run_dask(_trials(tmp_path), rows.append, workers=2, retries=2, function=die_once)
+    assert (tmp_path / "died-1").exists()
+    by_seed = {r["seed"]: r for r in rows}
+    assert sorted(by_seed) == [0, 1, 2]
+    for seed, row in by_seed.items():
+        assert row["error"] is None and identity(row) == identity(serial[seed])
+
+
+# ------------------------------------------------------------------ the bench command
+
+
+def _bench(tmp_path, *extra) -> int:
+    return main(["bench", SMALL, "--set", FAST[0], "--workers", "1", "--quiet", "--log-dir", str(tmp_path / "logs"),
+                 *extra])
+
+
+def test_bench_writes_rows_and_summary_and_resumes(tmp_path, capsys):
+    results = tmp_path / "r.csv"
+    assert _bench(tmp_path, "--seeds", "2", "--results", str(results)) == 0
+    rows = read_results(results)
+    assert [r["seed"] for r in rows] == [0, 1]
+    summary = json.loads((tmp_path / "r.summary.json").read_text())
+    assert summary["tasks"][0]["trials"] == 2 and summary["tasks"][0]["success_rate_ci95"][1] == 1.0
+    first = {r["seed"]: identity(r) for r in rows}
+    capsys.readouterr()
+    assert main(["bench", SMALL, "--set", FAST[0], "--workers", "1", "--log-dir", str(tmp_path / "logs"),
+                 "--seeds", "3", "--resume", str(results)]) == 0
+    err = capsys.readouterr().err
+    assert "resume: 2 trials already in the results, 1 to run" in err and "[1/1]" in err
+    rows = read_results(results)
+    assert [r["seed"] for r in rows] == [0, 1, 2]
+    assert {r["seed"]: identity(r) for r in rows if r["seed"] < 2} == first
+    assert not (tmp_path / "r.csv.partial.jsonl").exists()
+
+
+def test_ctrl_c_keeps_the_finished_trials(tmp_path, monkeypatch, capsys):
+    real = executor.run_trial
+    calls = []
+
+    def interrupted_after_one(trial):
+        if calls:
+            raise KeyboardInterrupt
+        calls.append(trial)
+        return real(trial)
+
+    monkeypatch.setattr(executor, "run_trial", interrupted_after_one)
+    results = tmp_path / "r.csv"
+    assert _bench(tmp_path, "--seeds", "3", "--results", str(results)) == 130
+    assert "finish with --resume" in capsys.readouterr().err
+    assert [r["seed"] for r in read_results(results)] == [0]
+
+
+def test_a_bad_grid_value_stops_before_anything_runs(tmp_path, capsys):
+    assert _bench(tmp_path, "--seeds", "1", "--grid", "subtasks.S.particles=1000,-5") == 1
+    err = capsys.readouterr().err
+    assert "particles" in err and "Traceback" not in err
+    assert not list(tmp_path.rglob("*.jsonl"))
+
+
+# ------------------------------------------------------------------ pictures
+
+
+def _not_blank(path: Path) -> None:
+    from PIL import Image
+
+    img = np.asarray(Image.open(path).convert("RGB"), dtype=float)
+    assert img.shape[0] > 100 and img.shape[1] > 100, path
+    assert img.std() > 10, f"{path.name} looks blank"
+    colours = np.unique(img.reshape(-1, 3)[:: max(1, img.size // 60000)], axis=0)
+    assert len(colours) > 20, f"{path.name} has {len(colours)} colours"
+
+
+def test_report_makes_every_plot(tmp_path, serial_rows):
+    from actsense.engine.experiments.report import build_report
+
+    serial, _ = serial_rows
+    rows = list(serial.values())
+    # the same finished runs, labelled as the Table 3 selectors and at a second slowdown: the
+    # report lays out whatever it is given (the runs and their logs are real)
+    for name, sel in (("table3_v_block_random", "random"), ("table3_v_block_act_reason", "act_reason")):
+        for sd in (1.0, 4.0):
+            rows += [{**r, "task": name, "selector": sel, "file": f"/t3/{name}.yaml",
+                      "settings": json.dumps({"compute_slowdown": sd}), "compute_slowdown": sd} for r in serial.values()]
+    write_results(tmp_path / "r.csv", rows)
+    res = build_report([str(tmp_path / "r.csv")], tmp_path / "rep")
+    assert set(res["plots"]) == {"success.png", "error.png", "cdf_time.png", "table2.png", "table3.png",
+                                 "fig9_mass_within.png"}
+    for name in res["plots"]:
+        _not_blank(tmp_path / "rep" / name)
+    page = (tmp_path / "rep" / "index.html").read_text()
+    md = (tmp_path / "rep" / "report.md").read_text()
+    for text in (page, md):
+        assert "Table 2" in text and "Table 3" in text and "Obj_SR" in text and "40.1" in text
+        for name in res["plots"]:
+            assert name in text
+
+
+def test_plot_of_a_fig8_run(tmp_path):
+    from actsense.engine.experiments.plot import make_pictures
+    from actsense.engine.runlog import read_log
+
+    log = tmp_path / "fig8.jsonl"
+    assert main(["run", str(ROOT / "tasks/fig8/v_block_decoupled.yaml"), "--seed", "2", "--quiet", "--log", str(log),
+                 "--set", "subtasks.S2.particles=5000"]) == 0
+    actions = [r for r in read_log(log) if r["type"] == "action"]
+    res = make_pictures(str(log), tmp_path / "pics", fps=4)
+    assert len(res["frames"]) == len(actions) >= 3
+    assert {r["subtask"] for r in actions} == {"S1", "S2"}
+    for f in (res["frames"][0], res["frames"][-1], res["progress"]):
+        _not_blank(Path(f))
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(res["gif"])
+    assert len(frames) == len(actions)
+    assert np.abs(frames[0].astype(float) - frames[-1].astype(float)).mean() > 1.0  # the picture changes
+    assert res["particles"] == any("particles" in r for r in actions)
+
+
+def test_plot_and_report_errors_are_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"type": "action"}\n')
+    assert main(["plot", str(bad), "-o", str(tmp_path / "o")]) == 2
+    assert main(["report", str(tmp_path / "missing.csv"), "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("actsense: error:") for line in err)
