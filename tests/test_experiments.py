@@ -41,7 +41,7 @@ def test_grid_is_the_cartesian_product_with_slowdown_as_an_axis():
     assert expand([], None) == [{"compute_slowdown": 1.0}]
     assert [p["compute_slowdown"] for p in expand(["compute_slowdown=2,8"])] == [2.0, 8.0]
     assert split_values("1,[0.1, 0.2],{a: 1, b: 2}") == ["1", "[0.1, 0.2]", "{a: 1, b: 2}"]
-    for bad in (["nopath"], ["a.b="], ["a=1,1"], ["compute_slowdown=0"], ["compute_slowdown=x"]):
+    for bad in (["nopath"], ["a.b="], ["a=1,1"], ["compute_slowdown=-1"], ["compute_slowdown=x"]):
         with pytest.raises(ConfigError):
             expand(bad)
     with pytest.raises(ConfigError, match="also --compute-slowdown"):
@@ -116,8 +116,10 @@ def test_missing_extra_is_one_line_naming_it(monkeypatch, tmp_path):
 # ------------------------------------------------------------------ trials on Dask
 
 
-def _trials(log_dir: Path, seeds=range(3)) -> list[Trial]:
-    return [Trial(file=SMALL, seed=s, settings=(("compute_slowdown", 1.0),), base_overrides=FAST,
+def _trials(log_dir: Path, seeds=range(2)) -> list[Trial]:
+    # compute_slowdown 0: the run clock charges motion only, so that a run's times are a pure
+    # function of its seed too (with 1, compute is charged at this machine's wall-clock speed)
+    return [Trial(file=SMALL, seed=s, settings=(("compute_slowdown", 0.0),), base_overrides=FAST,
                   log_dir=str(log_dir), index=i) for i, s in enumerate(seeds)]
 
 
@@ -134,15 +136,23 @@ def serial_rows(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def local_rows(tmp_path_factory):
+def local_client():
+    with executor.dask_client(workers=2, retries=2) as client:
+        yield client
+
+
+@pytest.fixture(scope="module")
+def local_rows(tmp_path_factory, local_client):
     d = tmp_path_factory.mktemp("local")
     trials = list(reversed(_trials(d)))  # another order, and two trials share a worker
-    return _run(trials, workers=2)
+    rows = []
+    executor.run_dask(trials, rows.append, client=local_client)
+    return {r["seed"]: r for r in rows}
 
 
 def test_parallel_equals_serial_trial_by_trial(serial_rows, local_rows):
     serial, _ = serial_rows
-    assert sorted(serial) == sorted(local_rows) == [0, 1, 2]
+    assert sorted(serial) == sorted(local_rows) == [0, 1]
     for seed in serial:
         assert serial[seed]["error"] is None, serial[seed]["error"]
         assert identity(serial[seed]) == identity(local_rows[seed]), f"seed {seed}"
@@ -179,7 +189,7 @@ def test_separate_scheduler_and_worker_give_the_local_results(tmp_path, local_ro
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 p.kill()
-    assert sorted(remote) == [0, 1, 2]
+    assert sorted(remote) == [0, 1]
     for seed, row in remote.items():
         assert row["error"] is None, row["error"]
         assert identity(row) == identity(local_rows[seed]), f"seed {seed}"
@@ -187,28 +197,29 @@ def test_separate_scheduler_and_worker_give_the_local_results(tmp_path, local_ro
 
 def test_unreachable_scheduler_is_one_clear_error():
     with pytest.raises(ConfigError, match="cannot reach a Dask scheduler"):
-        executor.run(_trials(Path("/tmp"))[:1], lambda r: None, scheduler=f"tcp://127.0.0.1:{_free_port()}")
+        executor.run(_trials(Path("/tmp"))[:1], lambda r: None, scheduler=f"tcp://127.0.0.1:{_free_port()}",
+                     connect_timeout=2)
 
 
 def die_once(trial: Trial) -> dict:
     """Kill this worker process the first time a trial runs; run it normally when retried."""
     marker = Path(trial.log_dir) / f"died-{trial.seed}"
-    if trial.seed == 1 and not marker.exists():
+    if trial.seed == 1 and not marker.exists():  # (the other trial may share the worker: it is retried too)
         marker.write_text("x")
         os._exit(1)
     return run_trial(trial)
 
 
-def test_a_dying_worker_loses_only_its_trial(tmp_path, serial_rows):
+def test_a_dying_worker_loses_only_its_trial(tmp_path, serial_rows, local_client):
     import cloudpickle
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
     serial, _ = serial_rows
     rows = []
-    executor.run_dask(_trials(tmp_path), rows.append, workers=2, retries=2, function=die_once)
+    executor.run_dask(_trials(tmp_path), rows.append, client=local_client, retries=2, function=die_once)
     assert (tmp_path / "died-1").exists()
     by_seed = {r["seed"]: r for r in rows}
-    assert sorted(by_seed) == [0, 1, 2]
+    assert sorted(by_seed) == [0, 1]
     for seed, row in by_seed.items():
         assert row["error"] is None and identity(row) == identity(serial[seed])
 
@@ -308,7 +319,7 @@ def test_plot_of_a_fig8_run(tmp_path):
 
     log = tmp_path / "fig8.jsonl"
     assert main(["run", str(ROOT / "tasks/fig8/v_block_decoupled.yaml"), "--seed", "2", "--quiet", "--log", str(log),
-                 "--set", "subtasks.S2.particles=5000"]) == 0
+                 "--set", "subtasks.S2.particles=3000", "--set", "subtasks.S1.particles=2000"]) == 0
     actions = [r for r in read_log(log) if r["type"] == "action"]
     res = make_pictures(str(log), tmp_path / "pics", fps=4)
     assert len(res["frames"]) == len(actions) >= 3

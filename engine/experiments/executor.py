@@ -13,6 +13,7 @@ import contextlib
 import logging
 import os
 import uuid
+from pathlib import Path
 from typing import Callable, Iterable
 
 from ..errors import ConfigError
@@ -50,7 +51,7 @@ def _quiet_dask():
 
 @contextlib.contextmanager
 def dask_client(workers: int | None = None, scheduler: str | None = None, dashboard: str | None = None,
-                retries: int = 2):
+                retries: int = 2, connect_timeout: float = 15.0):
     """A ``distributed.Client``: on ``scheduler`` if given, else on a new LocalCluster of
     ``workers`` single-threaded worker processes (no dashboard unless ``dashboard`` is an address)."""
     dask = require("dask", "a parallel bench (--workers N > 1 or --scheduler)")
@@ -61,7 +62,7 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, dashbo
         try:
             if scheduler:
                 try:
-                    client = distributed.Client(scheduler, timeout="15s")
+                    client = distributed.Client(scheduler, timeout=f"{connect_timeout}s")
                 except (OSError, TimeoutError) as exc:
                     raise ConfigError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({exc})") from None
             else:
@@ -85,50 +86,57 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, dashbo
 
 def run_dask(trials: list[Trial], on_row: Callable[[dict], None], *, workers: int | None = None,
              scheduler: str | None = None, dashboard: str | None = None, retries: int = 2,
-             on_client: Callable | None = None, function: Callable = run_trial) -> None:
+             client=None, function: Callable = run_trial, connect_timeout: float = 15.0) -> None:
     """Run ``trials`` on Dask; ``on_row(row)`` as each finishes (in the order they finish).
-    ``function(trial) -> row`` is ``run_trial`` (another one only in tests)."""
+    ``client``: an open distributed.Client to use instead of a new cluster; ``function(trial) ->
+    row`` is ``run_trial`` (another one only in tests)."""
     distributed = require("distributed", "a parallel bench (--workers N > 1 or --scheduler)")
-    with dask_client(workers, scheduler, dashboard, retries) as client:
-        if on_client is not None:
-            on_client(client)
-        bench_id = uuid.uuid4().hex[:8]
-        by_key = {}
-        futures = []
-        for t in trials:
-            fut = client.submit(function, t, key=f"actsense-{bench_id}-{t.index}-{t.name}", pure=False)
-            by_key[fut.key] = t
-            futures.append(fut)
-        try:
-            for fut in distributed.as_completed(futures):
-                trial = by_key[fut.key]
-                try:
-                    row = fut.result()
-                except distributed.KilledWorker:
-                    row = _error_row(trial, f"the worker running this trial died {retries + 1} times")
-                except Exception as exc:  # noqa: BLE001 (a worker-side failure outside run_trial)
-                    row = _error_row(trial, f"{type(exc).__name__}: {exc}")
-                fut.release()
-                on_row(row)
-        except KeyboardInterrupt:
-            with contextlib.suppress(Exception):
-                client.cancel(futures, force=True)
-            raise
+    if client is not None:
+        _submit_all(distributed, client, trials, on_row, retries, function)
+        return
+    with dask_client(workers, scheduler, dashboard, retries, connect_timeout) as client:
+        _submit_all(distributed, client, trials, on_row, retries, function)
+
+
+def _submit_all(distributed, client, trials, on_row, retries, function) -> None:
+    """Submit every trial, hand each row on as it finishes; Ctrl-C cancels the rest."""
+    bench_id = uuid.uuid4().hex[:8]
+    by_key = {}
+    futures = []
+    for t in trials:
+        fut = client.submit(function, t, key=f"actsense-{bench_id}-{t.index}-{t.name}", pure=False)
+        by_key[fut.key] = t
+        futures.append(fut)
+    try:
+        for fut in distributed.as_completed(futures):
+            trial = by_key[fut.key]
+            try:
+                row = fut.result()
+            except distributed.KilledWorker:
+                row = _error_row(trial, f"the worker running this trial died {retries + 1} times")
+            except Exception as exc:  # noqa: BLE001 (a worker-side failure outside run_trial)
+                row = _error_row(trial, f"{type(exc).__name__}: {exc}")
+            fut.release()
+            on_row(row)
+    except KeyboardInterrupt:
+        with contextlib.suppress(Exception):
+            client.cancel(futures, force=True)
+        raise
 
 
 def _error_row(trial: Trial, message: str) -> dict:
-    from pathlib import Path
-
     return {"task": Path(trial.file).stem, "file": trial.file, "settings": trial.settings_json,
             "compute_slowdown": trial.compute_slowdown, "seed": int(trial.seed), "error": message}
 
 
 def run(trials: list[Trial], on_row: Callable[[dict], None], *, workers: int | None = None,
-        scheduler: str | None = None, dashboard: str | None = None, retries: int = 2) -> str:
+        scheduler: str | None = None, dashboard: str | None = None, retries: int = 2,
+        connect_timeout: float = 15.0) -> str:
     """Run ``trials`` where asked -> a word saying where ('serial', 'local cluster of N', address)."""
     n = workers or default_workers()
     if scheduler is None and n <= 1:
         run_serial(trials, on_row)
         return "serial (in process)"
-    run_dask(trials, on_row, workers=n, scheduler=scheduler, dashboard=dashboard, retries=retries)
+    run_dask(trials, on_row, workers=n, scheduler=scheduler, dashboard=dashboard, retries=retries,
+             connect_timeout=connect_timeout)
     return f"Dask scheduler {scheduler}" if scheduler else f"Dask LocalCluster of {n} workers"

@@ -49,8 +49,8 @@ def slowdown_values(values: list[str], flag: str = "--compute-slowdown") -> list
             f = float(v)
         except ValueError:
             raise ConfigError(f"{flag}: '{v}' is not a number") from None
-        if not f > 0:
-            raise ConfigError(f"{flag}: {v} must be positive")
+        if not f >= 0 or f != f:
+            raise ConfigError(f"{flag}: {v} must be 0 (compute is free) or more")
         out.append(f)
     return out
 

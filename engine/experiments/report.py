@@ -314,8 +314,9 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
         doc.img(name, cap)
         plots.append(name)
 
-    t2 = [(paper.TABLE2_TASKS[s["task"]], s) for s in summaries
-          if s["task"] in paper.TABLE2_TASKS and float(s["settings"].get("compute_slowdown", 1.0)) == 1.0]
+    order = list(paper.TABLE2)
+    t2 = sorted([(paper.TABLE2_TASKS[s["task"]], s) for s in summaries if s["task"] in paper.TABLE2_TASKS],
+                key=lambda x: order.index(x[0]))
     if t2:
         doc.h("Table 2: localization error beside the paper")
         doc.p("The paper's errors were measured on a real robot against a hand-placed ground truth (about 2 mm of "
