@@ -8,21 +8,24 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy import stats as sst
-
 from actsense.engine.cli import main
 from actsense.engine.errors import ConfigError
 from actsense.engine.experiments import executor
 from actsense.engine.experiments.grid import expand, split_values
-from actsense.engine.experiments.results import (dedupe, group, identity, read_results, run_from_row,
-                                                 write_results)
+from actsense.engine.experiments.results import (
+    group,
+    identity,
+    read_results,
+    run_from_row,
+    write_results,
+)
 from actsense.engine.experiments.stats import mean_ci, wilson
 from actsense.engine.experiments.trials import Trial, run_trial
+from scipy import stats as sst
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = str(ROOT / "tasks/table2/solid_rectangle.yaml")

@@ -13,8 +13,8 @@ import contextlib
 import logging
 import os
 import uuid
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Callable, Iterable
 
 from ..errors import ConfigError
 from .deps import require
@@ -94,8 +94,8 @@ def run_dask(trials: list[Trial], on_row: Callable[[dict], None], *, workers: in
     if client is not None:
         _submit_all(distributed, client, trials, on_row, retries, function)
         return
-    with dask_client(workers, scheduler, dashboard, retries, connect_timeout) as client:
-        _submit_all(distributed, client, trials, on_row, retries, function)
+    with dask_client(workers, scheduler, dashboard, retries, connect_timeout) as own:
+        _submit_all(distributed, own, trials, on_row, retries, function)
 
 
 def _submit_all(distributed, client, trials, on_row, retries, function) -> None:
@@ -132,8 +132,17 @@ def _error_row(trial: Trial, message: str) -> dict:
 def run(trials: list[Trial], on_row: Callable[[dict], None], *, workers: int | None = None,
         scheduler: str | None = None, dashboard: str | None = None, retries: int = 2,
         connect_timeout: float = 15.0) -> str:
-    """Run ``trials`` where asked -> a word saying where ('serial', 'local cluster of N', address)."""
+    """Run ``trials`` where asked -> a word saying where ('serial', 'local cluster of N', address).
+    With no ``workers`` given and no Dask installed, the trials run serially (with a note)."""
+    from .deps import available
+
     n = workers or default_workers()
+    if workers is None and scheduler is None and n > 1 and not available("distributed"):
+        import sys
+
+        print("actsense: dask is not installed: running the trials one after another "
+              "(pip install 'actsense[dask]' to run them in parallel)", file=sys.stderr)
+        n = 1
     if scheduler is None and n <= 1:
         run_serial(trials, on_row)
         return "serial (in process)"

@@ -49,7 +49,7 @@ def slowdown_values(values: list[str], flag: str = "--compute-slowdown") -> list
             f = float(v)
         except ValueError:
             raise ConfigError(f"{flag}: '{v}' is not a number") from None
-        if not f >= 0 or f != f:
+        if not f >= 0:  # NaN fails this too
             raise ConfigError(f"{flag}: {v} must be 0 (compute is free) or more")
         out.append(f)
     return out

@@ -20,7 +20,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
 from actsense.primitives.transforms import to_world_frame
 
 from ..errors import ConfigError

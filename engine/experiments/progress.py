@@ -49,8 +49,14 @@ class Progress:
             print(f"resume: {skipped} trials already in the results, {total} to run", file=self.stream, flush=True)
         if self.live:
             from rich.console import Console
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress as Bar, TextColumn,
-                                       TimeElapsedColumn, TimeRemainingColumn)
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+            from rich.progress import Progress as Bar
 
             self._bar = Bar(TextColumn("bench"), BarColumn(), MofNCompleteColumn(),
                             TextColumn("failures {task.fields[failures]}"), TextColumn("elapsed"),

@@ -78,10 +78,10 @@ class Doc:
     def html(self) -> str:
         e = html.escape
         out = ["<!doctype html><html><head><meta charset='utf-8'>", f"<title>{e(self.title)}</title>",
-               "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+               ("<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
                "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;"
                "text-align:right}td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}"
-               "img{max-width:100%}figcaption{color:#555;font-size:90%}</style></head><body>",
+               "img{max-width:100%}figcaption{color:#555;font-size:90%}</style></head><body>"),
                f"<h1>{e(self.title)}</h1>"]
         for b in self.blocks:
             if b[0] == "h":

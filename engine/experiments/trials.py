@@ -112,7 +112,7 @@ def run_trial(trial: Trial) -> dict:
         per_action: list[float] = []
 
         def on_action(run, rec):
-            t = rec["timing"]
+            t = rec["timing"].get("wall") or rec["timing"]  # wall seconds, not the run clock's
             per_action.append(t["select_s"] + t["update_s"])
 
         log = None if trial.log_dir is None else Path(trial.log_dir) / f"{trial.name}.jsonl"
@@ -128,7 +128,7 @@ def run_trial(trial: Trial) -> dict:
         return {**base, "error": "; ".join(d.format() for d in exc.diagnostics), "wall_s": time.perf_counter() - t0}
     except ActsenseError as exc:
         return {**base, "error": str(exc), "wall_s": time.perf_counter() - t0}
-    except Exception as exc:  # a bug in one trial must not end a bench of hundreds: record it
+    except Exception as exc:  # noqa: BLE001 (a bug in one trial must not end a bench of hundreds: record it)
         return {**base, "error": f"internal error: {type(exc).__name__}: {exc}", "wall_s": time.perf_counter() - t0}
     from .results import row_from_result
 
