@@ -344,3 +344,30 @@ def test_plot_and_report_errors_are_one_line(tmp_path, capsys):
     assert main(["report", str(tmp_path / "missing.csv"), "-o", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("actsense: error:") for line in err)
+
+
+def test_progress_bar_and_plain_lines():
+    import io
+
+    from actsense.engine.experiments.progress import Progress
+
+    ok = {"task": "t", "seed": 0, "localized": True, "actions": 5, "target_error_m": 0.001, "total_s": 9.0,
+          "settings": "{}"}
+    bad = {**ok, "seed": 1, "localized": False}
+    err = {"task": "t", "seed": 2, "error": "boom", "settings": "{}"}
+    out = io.StringIO()
+    bar = Progress(stream=out, live=True)
+    bar.start(3)
+    for row in (ok, bad, err):
+        bar.update(row)
+    bar.close()
+    text = out.getvalue()
+    assert "3/3" in text and "failures 2" in text and "ERROR boom" in text
+    out = io.StringIO()
+    plain = Progress(stream=out)  # not a terminal: one line per trial
+    plain.start(2)
+    plain.update(ok)
+    plain.update(bad)
+    lines = out.getvalue().splitlines()
+    assert lines[0].startswith("[1/2] t seed 0: ok") and "failures 0" in lines[0]
+    assert lines[1].startswith("[2/2] t seed 1: FAIL") and "failures 1" in lines[1]

@@ -131,7 +131,7 @@ def plot_success(plt, summaries, path: Path) -> None:
     rate = np.array([s["success_rate"] for s in summaries]) * 100
     lo = np.array([s["success_rate_ci95"][0] or 0 for s in summaries]) * 100
     hi = np.array([s["success_rate_ci95"][1] or 0 for s in summaries]) * 100
-    fig, ax = plt.subplots(figsize=(8, 0.45 * len(labels) + 1.5))
+    fig, ax = plt.subplots(figsize=(8, 0.45 * len(labels) + 1.5), layout="constrained")
     y = np.arange(len(labels))
     ax.barh(y, rate, color="#4c8bd6", xerr=[rate - lo, hi - rate], capsize=3)
     ax.set_yticks(y, labels)
@@ -139,13 +139,12 @@ def plot_success(plt, summaries, path: Path) -> None:
     ax.set_xlim(0, 105)
     ax.set_xlabel("localized (%), Wilson 95 % interval")
     ax.set_title("Success rate per task")
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def plot_error(plt, groups, summaries, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(8, 0.45 * len(summaries) + 1.5))
+    fig, ax = plt.subplots(figsize=(9, 0.45 * len(summaries) + 1.5), layout="constrained")
     rng = np.random.default_rng(0)  # jitter of the dots only
     for i, (g, s) in enumerate(zip(groups, summaries)):
         errs = np.array([r["target_error_m"] for r in g["runs"] if r["localized"] and r["target_error_m"] is not None])
@@ -156,10 +155,9 @@ def plot_error(plt, groups, summaries, path: Path) -> None:
                         fmt="o", color="#c0392b", capsize=4, zorder=3)
     ax.set_yticks(range(len(summaries)), [s["label"] for s in summaries])
     ax.invert_yaxis()
-    ax.set_xlabel("target error of localized trials (mm): trials (grey), mean with t 95 % interval (red)")
+    ax.set_xlabel("target error, localized trials (mm): trials grey, mean ± t 95 % CI red")
     ax.set_title("Target error per task")
     ax.set_xlim(left=0)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -172,7 +170,7 @@ def plot_cdf(plt, groups, summaries, path: Path) -> None:
         times, n = curves.get(key, ([], 0))
         times += [r["time"]["total_s"] for r in g["runs"] if r["localized"]]
         curves[key] = (times, n + len(g["runs"]))
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
     for key, (times, n) in sorted(curves.items()):
         t = np.sort(np.asarray(times, dtype=float))
         frac = np.arange(1, t.size + 1) / max(n, 1)
@@ -185,7 +183,6 @@ def plot_cdf(plt, groups, summaries, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right")
     ax.set_title("Distribution of the time to localize, per action-selection scheme")
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -193,7 +190,7 @@ def plot_cdf(plt, groups, summaries, path: Path) -> None:
 def plot_table2(plt, ours: list[tuple[str, dict]], path: Path) -> None:
     objs = [o for o, _ in ours]
     x = np.arange(len(objs))
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(7, 4), layout="constrained")
     pe = [paper.TABLE2[o]["e_m"] * 1000 for o in objs]
     ps = [paper.TABLE2[o]["sigma_e_m"] * 1000 for o in objs]
     oe = [(s["target_error_mean_m"] or 0) * 1000 for _, s in ours]
@@ -204,7 +201,6 @@ def plot_table2(plt, ours: list[tuple[str, dict]], path: Path) -> None:
     ax.set_ylabel("target error norm (mm)")
     ax.set_title("Table 2: localization error, paper against this bench")
     ax.legend()
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -212,7 +208,7 @@ def plot_table2(plt, ours: list[tuple[str, dict]], path: Path) -> None:
 def plot_table3(plt, ours: list[tuple[str, float, dict]], path: Path) -> None:
     sels = list(paper.TABLE3)
     slows = sorted({sd for _, sd, _ in ours})
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), layout="constrained")
     width = 0.8 / (1 + len(slows))
     for ax, (pkey, okey, ckey, title) in zip(axes, [("t_tot_s", "total_time_mean_s", "total_time_ci95_s", "task time"),
                                                      ("t_2nd_s", "second_contact_mean_s", "second_contact_ci95_s",
@@ -229,7 +225,6 @@ def plot_table3(plt, ours: list[tuple[str, float, dict]], path: Path) -> None:
         ax.set_ylabel("s")
         ax.set_title(f"Table 3: mean {title}")
         ax.legend(fontsize=8)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -252,7 +247,7 @@ def _mass_curve(log: str) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def plot_fig9(plt, series: dict[str, list[tuple[np.ndarray, np.ndarray]]], at_least: float, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
     t_end = max(np.percentile([c[0][-1] for cs in series.values() for c in cs], 90), 1.0)
     grid = np.linspace(0.0, t_end, 400)
     for i, (key, curves) in enumerate(sorted(series.items())):
@@ -270,7 +265,6 @@ def plot_fig9(plt, series: dict[str, list[tuple[np.ndarray, np.ndarray]]], at_le
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     ax.set_title("Mass within tolerance against time (cf. the paper's Fig. 9); band: quartiles")
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

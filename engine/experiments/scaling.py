@@ -23,6 +23,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid", action="append", default=[])
     p.add_argument("--set", action="append", default=[])
     p.add_argument("--log-dir", default="runs/bench-scaling")
+    p.add_argument("--results", metavar="FILE", help="also write the parallel bench's rows here (.parquet or .csv)")
     p.add_argument("--json", action="store_true")
 
 
@@ -74,6 +75,11 @@ def run(args: argparse.Namespace) -> int:
     t_par, parallel, where = _timed(par_trials, workers=workers)
     load2 = os.getloadavg()
     diffs = compare(serial, parallel)
+    if args.results:
+        from .results import write_results
+
+        order = {t.key: t.index for t in par_trials}
+        write_results(args.results, sorted(parallel, key=lambda r: order.get((r["file"], r["settings"], r["seed"]), 0)))
     errors = sum(bool(r.get("error")) for r in serial + parallel)
     cpu_serial = sum(r.get("wall_s") or 0.0 for r in serial)
     out = {
