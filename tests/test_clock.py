@@ -84,7 +84,7 @@ def test_run_log_executed_before_action_with_a_weighted_particle_sample(tmp_path
         b.run()
         b.log.close()
         other = read_log(tmp_path / f"b{n}.jsonl")
-        strip = lambda rs: [{k: v for k, v in r.items() if k not in ("particles", "timing", "log")} for r in rs]  # noqa: E731
+        strip = lambda rs: [{k: v for k, v in r.items() if k not in ("particles", "timing", "log", "task_fingerprint")} for r in rs]  # noqa: E731
         assert strip(other) == strip(recs)
         if n == 0:
             assert all(r["particles"] is None for r in other if r["type"] == "action")
