@@ -275,3 +275,98 @@ def test_stop_mid_move_is_idempotent_and_protective_stop_latches(task):
             assert c.recv_type("accepted", "rejected")["type"] == "accepted"
         finally:
             c.close()
+
+
+@pytest.mark.parametrize("answer, words", [
+    ("protective_stop", ("protective stop",)),
+    ("faulted", ("ended faulted", "joint limit")),
+    ("rejected", ("rejected", "SPEED_LIMIT")),
+])
+def test_protective_stop_faulted_or_rejected_move_fails_the_run(task, tmp_path, answer, words):
+    def on_move(m):
+        if answer == "rejected":
+            return [P.encode(P.Rejected(id=m["id"], code="SPEED_LIMIT", message="too fast"))]
+        if answer == "protective_stop":
+            return [P.encode(P.Accepted(id=m["id"])), P.encode(P.State(safety="protective_stop"))]
+        p = tuple(m["waypoints"][0]["p"])
+        return [P.encode(P.Accepted(id=m["id"])),
+                P.encode(P.Result(id=m["id"], outcome="faulted", stop_position=p, travelled=0.0, duration_s=0.1,
+                                  message="joint limit"))]
+
+    fake = _fake(task, on_move)
+    try:
+        result, records = _run(task, fake.address, tmp_path)
+    finally:
+        fake.close()
+    _assert_failed(result, records, *words)
+    assert len([m for m in fake.received if m["type"] == "guarded_move"]) == 1  # never re-sent
+    if answer != "rejected":
+        assert fake.got_stop.is_set()
+
+
+def test_workspace_outside_the_envelope_is_refused_naming_the_dof(task, tmp_path):
+    from linkutil import RecordingDriver
+
+    r = task.probe.radius
+    driver = RecordingDriver(low=(0.0, -0.5, -r), high=(0.7, 0.5, 0.5), table_z=0.0, radius=r)
+    with ProbeServer(driver).start() as server:
+        result, records = _run(task, server.address, tmp_path)
+    _assert_failed(result, records, "not inside the robot's envelope", "x high 0.9000 m", "0.6950")
+    assert driver.moves == []
+
+
+def test_probe_radius_mismatch_is_refused(task, tmp_path):
+    from linkutil import RecordingDriver
+
+    driver = RecordingDriver(low=(-1, -1, -1), high=(2, 2, 2), table_z=0.0, radius=0.006)
+    with ProbeServer(driver).start() as server:
+        result, records = _run(task, server.address, tmp_path)
+    _assert_failed(result, records, "probe radius is 6.000 mm", "5.000 mm")
+
+
+def test_robot_signals_reach_the_backend(task):
+    from actsense.engine.backends.remote import RemoteBackend
+    from linkutil import RecordingDriver
+
+    class Pendant(RecordingDriver):
+        raised = False
+
+        def signals(self):
+            if self.moves and not self.raised:
+                self.raised = True
+                return ["operator_done"]
+            return []
+
+    r = task.probe.radius
+    driver = Pendant(low=(0, -1, -r), high=(1, 1, 1), table_z=0.0, radius=r)
+    with ProbeServer(driver).start() as server:
+        be = RemoteBackend(f"{server.address[0]}:{server.address[1]}", task.probe, task.workspace)
+        try:
+            from actsense.primitives.actions import GuardedMove
+            import numpy as np
+
+            be.execute(GuardedMove(np.array([[0.5, 0.0, 0.2], [0.5, 0.1, 0.2]]), np.array([0.05])))
+            deadline = time.monotonic() + 3
+            got = set()
+            while not got and time.monotonic() < deadline:
+                got = be.signals()
+                time.sleep(0.05)
+            assert got == {"operator_done"} and be.signals() == set()
+        finally:
+            be.close()
+
+
+def test_link_status_and_reset_commands(task, capsys):
+    from actsense.engine.cli import main
+
+    driver = SimDriver(task, seed=1)
+    with ProbeServer(driver).start() as server:
+        addr = f"tcp://{server.address[0]}:{server.address[1]}"
+        assert main(["link", "status", addr]) == 0
+        out = capsys.readouterr().out
+        assert "actsense simulator" in out and "safety    ok" in out
+        server.latch("test")
+        assert main(["link", "status", addr]) == 1
+        assert "protective_stop" in capsys.readouterr().out
+        assert main(["link", "reset", addr]) == 0
+        assert "reset     done; safety ok" in capsys.readouterr().out

@@ -98,7 +98,7 @@ class RemoteBackend(ProbeBackend):
         self.safety = "ok"
         self._last_rx = time.monotonic()
         self._n = 0
-        self._waiting: str | None = None  # the id whose answer execute() waits for
+        self._saying_bye = False  # close() sent bye: the server's end of stream is expected
         self.moves_sent = 0
         try:
             self._sock = socket.create_connection((host.strip("[]"), int(port)), timeout=timeouts.connect)
@@ -168,11 +168,11 @@ class RemoteBackend(ProbeBackend):
                 self._trip(f"garbage from the server: {exc.message}")
                 return
             except OSError as exc:
-                if not self._closed.is_set():
+                if not self._closed.is_set() and not self._saying_bye:
                     self._trip(f"connection lost ({exc.strerror or exc})")
                 return
             if line is None:
-                if not self._closed.is_set():
+                if not self._closed.is_set() and not self._saying_bye:
                     self._trip("connection lost: the server closed the connection")
                 return
             self._last_rx = time.monotonic()
@@ -339,10 +339,13 @@ class RemoteBackend(ProbeBackend):
     def close(self) -> None:
         """Say bye, end both threads (joined), close the socket."""
         if not self._closed.is_set():
+            self._saying_bye = True
             try:
                 self._send(P.Bye())
             except OSError:
                 pass
+            else:  # the server stops, releases control, then closes: wait for that (bounded)
+                self._reader.join(self.timeouts.close)
             self._closed.set()
             try:
                 self._sock.shutdown(socket.SHUT_RDWR)

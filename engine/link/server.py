@@ -164,6 +164,10 @@ class ProbeServer:
 
     def take_control(self, session: "_Session") -> bool:
         with self._lock:
+            active = self._active
+        if active is not None and active is not session and active.closing.is_set():
+            active.finished.wait(HANDSHAKE_S)  # a session on its way out: wait for its motion to end
+        with self._lock:
             if self._active is not None and self._active is not session:
                 return False
             self._active = session
@@ -223,6 +227,7 @@ class _Session:
         self.conn = conn
         self.peer = f"{peer[0]}:{peer[1]}"
         self.finished = threading.Event()
+        self.closing = threading.Event()  # the session is ending (no new commands)
         self._closed = threading.Event()
         self._send_lock = threading.Lock()
         self._jobs: queue.Queue = queue.Queue()
@@ -337,17 +342,22 @@ class _Session:
             self._finish()
 
     def _finish(self) -> None:
-        self.shutdown("session ended")
+        """Stop the motion, wait for the worker, release control, then close the socket."""
+        self.closing.set()
         self._heartbeat.close()
+        if self._controlling:
+            self._stop_motion("session ended")
         self._jobs.put(None)
         if self._worker.is_alive():
             self._worker.join()
+        if self._controlling:
+            self.server.release(self)
+            self._controlling = False  # from here on, never stop a motion: it may be the next client's
+            log.info("%s: released control", self.peer)
+        self.shutdown("session ended")
         if self._monitor.is_alive():
             self._monitor.join()
         self._move_dog.close()
-        if self._controlling:
-            self.server.release(self)
-            log.info("%s: released control", self.peer)
         try:
             self.conn.close()
         except OSError:
@@ -402,8 +412,7 @@ class _Session:
             self._command(msg)
         elif isinstance(msg, P.Bye):
             log.info("%s: bye", self.peer)
-            self.shutdown("bye")
-            return False
+            return False  # _finish stops, releases control, then closes (so a next client finds it free)
         elif isinstance(msg, P.Hello):
             self.shutdown("second hello", ("NOT_READY", "hello sent twice"))
             return False
