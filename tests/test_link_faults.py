@@ -370,3 +370,54 @@ def test_link_status_and_reset_commands(task, capsys):
         assert "protective_stop" in capsys.readouterr().out
         assert main(["link", "reset", addr]) == 0
         assert "reset     done; safety ok" in capsys.readouterr().out
+
+
+def test_driver_fault_or_nan_latches_until_reset():
+    import numpy as np
+
+    from actsense.engine.link.drivers.base import MoveResult
+    from linkutil import RecordingDriver
+
+    class Faulty(RecordingDriver):
+        def guarded_move(self, waypoints, speeds, force_threshold, retract, abort):
+            self.moves.append(waypoints)
+            if len(self.moves) == 1:
+                return MoveResult("faulted", np.asarray(waypoints[0]), 0.0, 0.1, message="joint limit")
+            return MoveResult("no_contact", np.array([np.nan, 0.0, 0.0]), 0.0, 0.1)
+
+    driver = Faulty()
+    move = {"type": "guarded_move", "v": 1, "guard": {"force_threshold": 5},
+            "waypoints": [{"p": [0.5, 0.5, 0.3], "speed": 0.5}, {"p": [0.5, 0.5, 0.2], "speed": 0.5}]}
+    with ProbeServer(driver).start() as server:
+        c = RawClient(server.address)
+        try:
+            c.hello()
+            for i, expect in ((1, "joint limit"), (3, "invalid result")):
+                c.send({**move, "id": f"m{i}"})
+                res = c.recv_type("result")
+                assert res["outcome"] == "faulted" and expect in res["message"]
+                assert c.recv_type("state")["safety"] == "protective_stop"
+                c.send({**move, "id": f"m{i + 1}"})
+                assert c.recv_type("rejected")["code"] == "PROTECTIVE_STOP"
+                c.send({"type": "reset", "v": 1, "id": f"r{i}"})
+                assert c.recv_type("accepted")["id"] == f"r{i}"
+                assert c.recv_type("state")["safety"] == "ok"
+        finally:
+            c.close()
+
+
+def test_a_real_robot_runs_on_wall_time_and_reports_no_ground_truth(task, tmp_path):
+    from actsense.engine.clock import WallClock
+    from linkutil import RecordingDriver
+
+    r = task.probe.radius
+    driver = RecordingDriver(low=(0, -1, -r), high=(1, 1, 1), table_z=0.0, radius=r)
+    with ProbeServer(driver).start() as server:
+        run = make_remote_run(task, 1, f"{server.address[0]}:{server.address[1]}", log_path=tmp_path / "r.jsonl")
+        try:
+            assert isinstance(run.clock, WallClock) and run.true_pose is None
+            run.step()
+            assert len(driver.moves) == 1 and run.actions == 1
+        finally:
+            run.backend.close()
+            run.log.close()
