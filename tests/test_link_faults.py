@@ -2,8 +2,6 @@
 reason, and a complete run log (start ... fault, arc to failed, end)."""
 from __future__ import annotations
 
-import json
-import os
 import signal
 import subprocess
 import sys

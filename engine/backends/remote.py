@@ -147,7 +147,8 @@ class RemoteBackend(ProbeBackend):
             raise BackendError(f"robot link: no welcome from tcp://{self.address} within "
                                f"{self.timeouts.handshake:g} s") from None
         except P.ProtocolError as exc:
-            raise BackendError(f"robot link: bad handshake from tcp://{self.address}: {exc.code}: {exc.message}") from None
+            raise BackendError(f"robot link: bad handshake from tcp://{self.address}: {exc.code}: "
+                               f"{exc.message}") from None
         except OSError as exc:
             raise BackendError(f"robot link: handshake with tcp://{self.address} failed: {exc}") from None
 
@@ -316,7 +317,9 @@ class RemoteBackend(ProbeBackend):
         if self._fault is not None:
             return 0.0
         mid = self._next_id("h")
-        expected = 0.0 if self.position is None else 2.0 * float(np.linalg.norm(self.workspace.high - self.workspace.low)) / self.probe.transit_speed
+        # the way home is unknown here: allow twice the workspace's diagonal at transit speed
+        diagonal = float(np.linalg.norm(self.workspace.high - self.workspace.low))
+        expected = 2.0 * diagonal / self.probe.transit_speed
         try:
             res = self._run(P.HomeMsg(id=mid), expected, f"home {mid}")
         except BackendFault:
