@@ -419,3 +419,14 @@ def test_a_real_robot_runs_on_wall_time_and_reports_no_ground_truth(task, tmp_pa
         finally:
             run.backend.close()
             run.log.close()
+
+
+def test_task_speed_above_the_robot_limit_is_refused(task, tmp_path):
+    from linkutil import RecordingDriver
+
+    r = task.probe.radius
+    driver = RecordingDriver(low=(0, -1, -r), high=(1, 1, 1), table_z=0.0, radius=r)
+    object.__setattr__(driver.info.limits, "max_speed", 0.1)
+    with ProbeServer(driver).start() as server:
+        result, records = _run(task, server.address, tmp_path)
+    _assert_failed(result, records, "probe.transit_speed 0.25 m/s is above the robot's max_speed 0.1 m/s")

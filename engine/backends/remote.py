@@ -50,9 +50,11 @@ def _fmt(v) -> str:
     return f"{float(v):.4f}"
 
 
-def check_envelope(welcome: P.Welcome, probe: Probe, workspace: Workspace) -> None:
-    """Refuse a task whose workspace (probe-centre box) is not inside the robot's envelope shrunk
-    by the probe radius (and above its table); the message names the DOF and the numbers."""
+def check_envelope(welcome: P.Welcome, probe: Probe, workspace: Workspace,
+                   force_threshold: float | None = None) -> None:
+    """Refuse a task whose probe radius differs from the robot's, whose workspace (probe-centre
+    box) is not inside the robot's envelope shrunk by the radius (and above its table), or whose
+    speeds or guard force exceed the robot's limits; the message names the DOF and the numbers."""
     r = welcome.probe.radius
     if abs(r - probe.radius) > RADIUS_TOL:
         raise BackendError(f"robot link: the robot's probe radius is {r * 1000:.3f} mm, the task's "
@@ -67,6 +69,16 @@ def check_envelope(welcome: P.Welcome, probe: Probe, workspace: Workspace) -> No
             problems.append(f"{dof} low {_fmt(workspace.low[i])} m is below the robot's {_fmt(low[i])} m")
         if workspace.high[i] > high[i] + 1e-9:
             problems.append(f"{dof} high {_fmt(workspace.high[i])} m is above the robot's {_fmt(high[i])} m")
+    if not problems:
+        lim = welcome.limits
+        for name, v in (("probe.touch_speed", probe.touch_speed), ("probe.transit_speed", probe.transit_speed)):
+            if v > lim.max_speed:
+                raise BackendError(f"robot link: the task's {name} {v:g} m/s is above the robot's max_speed "
+                                   f"{lim.max_speed:g} m/s")
+        if force_threshold is not None and force_threshold > lim.max_force:
+            raise BackendError(f"robot link: the guard force_threshold {force_threshold:g} N is above the robot's "
+                               f"max_force {lim.max_force:g} N (backend.remote.force_threshold)")
+        return
     if problems:
         raise BackendError(
             "robot link: the task's workspace is not inside the robot's envelope (probe-centre limits: "
@@ -110,7 +122,7 @@ class RemoteBackend(ProbeBackend):
         self._reader_lines = P.LineReader(self._sock)
         try:
             self.welcome = self._handshake(client, session, token)
-            check_envelope(self.welcome, probe, workspace)
+            check_envelope(self.welcome, probe, workspace, self.force_threshold)
         except BaseException:
             self._sock.close()
             raise
