@@ -151,7 +151,7 @@ class GuardedMoveMsg(Message):
     type: Literal["guarded_move"] = "guarded_move"
     id: MsgId
     waypoints: list[Waypoint] = Field(min_length=2, max_length=MAX_WAYPOINTS, description="The polyline, in order")
-    guard: Guard
+    guard: Guard = Field(description="When the motion stops")
     retract: Literal["path", "up"] = Field(
         "path", description="After the stop: 'path' back along the path to the first waypoint; 'up' straight "
         "up (or down) to the first waypoint's height"
@@ -198,10 +198,10 @@ class Welcome(Message):
     """The handshake's answer: what this robot is and allows."""
 
     type: Literal["welcome"] = "welcome"
-    robot: Robot
+    robot: Robot = Field(description="What the server moves")
     capabilities: list[Text] = Field(description="e.g. guarded_move, home, reset, wrench, simulated, sim_truth")
-    probe: ProbeInfo
-    limits: Limits
+    probe: ProbeInfo = Field(description="The probe mounted on the robot (must match the task's)")
+    limits: Limits = Field(description="What the server allows; every move is checked against them")
     heartbeat_s: PositiveFinite = Field(description="s; the client sends a ping at least this often")
     watchdog_s: PositiveFinite = Field(description="s without any client message after which the server stops "
                                        "the motion and closes the connection")
@@ -217,8 +217,8 @@ class ErrorMsg(Message):
     """A connection-level error; the server closes the connection after sending it."""
 
     type: Literal["error"] = "error"
-    code: ErrorCode
-    message: Text
+    code: ErrorCode = Field(description="One of the error codes below")
+    message: Text = Field(description="For a person: what went wrong, with the numbers")
 
 
 class Accepted(Message):
@@ -233,8 +233,8 @@ class Rejected(Message):
 
     type: Literal["rejected"] = "rejected"
     id: MsgId
-    code: RejectCode
-    message: Text
+    code: RejectCode = Field(description="One of the reject codes below")
+    message: Text = Field(description="For a person: which check failed, with the numbers")
 
 
 class Result(Message):

@@ -16,9 +16,25 @@ from actsense.primitives.actions import GuardedMove, Observation, Probe
 from actsense.primitives.errors import ActsenseError
 
 from ...backends.base import ProbeBackend
-from .base import Contact, Driver, DriverInfo, MoveResult
+from .base import Contact, Driver, DriverInfo, DriverLimits, MoveResult
 
 RETRACTS = {"path": "reverse", "up": "up"}
+
+
+def limits_for_task(task, max_force: float = 50.0, max_move_s: float = 600.0) -> DriverLimits:
+    """The limits of a simulated robot built from a task: the envelope is the task's workspace
+    (a probe-centre box) grown by the probe radius, so the probe centre may go exactly where the
+    workspace allows; the table is the task's; max_speed the faster of the probe's two speeds."""
+    ws, probe = task.workspace, task.probe
+    r = probe.radius
+    return DriverLimits(
+        max_speed=float(max(probe.touch_speed, probe.transit_speed)),
+        max_force=float(max_force),
+        max_move_s=float(max_move_s),
+        envelope_low=np.asarray(ws.low, dtype=float) - r,
+        envelope_high=np.asarray(ws.high, dtype=float) + r,
+        table_z=float(ws.table_z),
+    )
 
 
 class BackendDriver(Driver):

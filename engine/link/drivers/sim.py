@@ -8,14 +8,13 @@ Every new session restarts the world from the seed (each run is reproducible on 
 """
 from __future__ import annotations
 
-import numpy as np
 
 from actsense.primitives.errors import ActsenseError
 
 from ...backends.sim import SimBackend
 from ...spec import SimBackendSpec
-from .backend_driver import BackendDriver
-from .base import DriverInfo, DriverLimits
+from .backend_driver import BackendDriver, limits_for_task
+from .base import DriverInfo
 
 DEFAULT_MAX_FORCE = 50.0  # N
 DEFAULT_MAX_MOVE_S = 600.0  # s
@@ -52,25 +51,16 @@ class SimDriver(BackendDriver):
         self.given_pose = true_pose
         pose, backend = sim_world(task, self.seed, true_pose)
         self.true_pose = pose
-        ws, probe = task.workspace, task.probe
-        r = probe.radius
-        limits = DriverLimits(
-            max_speed=float(max(probe.touch_speed, probe.transit_speed)),
-            max_force=float(max_force),
-            max_move_s=float(max_move_s),
-            envelope_low=np.array([ws.low[0] - r, ws.low[1] - r, ws.low[2] - r]),
-            envelope_high=np.asarray(ws.high, dtype=float) + r,
-            table_z=float(ws.table_z),
-        )
+        limits = limits_for_task(task, max_force, max_move_s)
         info = DriverInfo(
             model=f"actsense simulator ({task.name}, seed {self.seed})",
             driver="sim",
-            probe_radius=float(r),
+            probe_radius=float(task.probe.radius),
             limits=limits,
             capabilities=("guarded_move", "home", "reset", "simulated", "sim_truth"),
             extra={"true_pose": [float(v) for v in pose]},
         )
-        super().__init__(backend, info, probe, realtime=realtime, normal_source="sim")
+        super().__init__(backend, info, task.probe, realtime=realtime, normal_source="sim")
 
     def begin_session(self) -> None:
         """Restart the world from the seed: the same run, whoever connects and whenever."""
