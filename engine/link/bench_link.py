@@ -7,6 +7,7 @@ sockets): the median round trip of `execute(move)` minus the driver's own time f
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -76,6 +77,11 @@ def _run(args) -> int:
     print(f"  driver's time   median {np.median(own) * 1000:.3f} ms")
     print(f"  link cost       median {med:.3f} ms, p90 {np.percentile(cost, 90):.3f} ms, max {cost.max():.3f} ms "
           f"(round trip minus the driver's own time per move)")
+    try:
+        load = os.getloadavg()
+        print(f"  machine load    {load[0]:.1f} (1 min average, {os.cpu_count()} cores): timings grow with it")
+    except OSError:
+        pass
     ok = med < args.target_ms
     print(f"  target < {args.target_ms:g} ms: {'met' if ok else 'NOT met'}")
     return 0 if ok else 1
