@@ -2,6 +2,7 @@
 reason, and a complete run log (start ... fault, arc to failed, end)."""
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -430,3 +431,27 @@ def test_task_speed_above_the_robot_limit_is_refused(task, tmp_path):
     with ProbeServer(driver).start() as server:
         result, records = _run(task, server.address, tmp_path)
     _assert_failed(result, records, "probe.transit_speed 0.25 m/s is above the robot's max_speed 0.1 m/s")
+
+
+def test_backend_remote_in_the_task_file_with_a_token_file(tmp_path, capsys):
+    """`backend: {remote: {address, token_file}}` in YAML: `actsense run` connects without --backend."""
+    import yaml
+
+    from actsense.engine.cli import main
+
+    spec = yaml.safe_load(TASK_FILE.read_text())
+    spec["object"]["mesh"] = str((TASK_FILE.parent / spec["object"]["mesh"]).resolve())
+    spec["subtasks"]["S"]["particles"] = 2000
+    secret = "a-shared-secret-for-the-test-0001"
+    (tmp_path / "robot.token").write_text(secret + "\n")
+    task = load_task(TASK_FILE, FAST)[0]
+    driver = SimDriver(task, seed=2)
+    with ProbeServer(driver, token=secret).start() as server:
+        spec["backend"] = {"remote": {"address": f"127.0.0.1:{server.address[1]}", "token_file": "robot.token",
+                                      "force_threshold": 4.0, "timeouts": {"ack": 1.5}}}
+        path = tmp_path / "robot_task.yaml"
+        path.write_text(yaml.safe_dump(spec))
+        code = main(["run", str(path), "--seed", "2", "--quiet", "--json", "--log", str(tmp_path / "r.jsonl")])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["localized"] and driver.moves == out["actions"] > 0
+    assert out["true_pose"] is not None  # the sim driver's ground truth came through the welcome

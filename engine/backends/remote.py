@@ -201,7 +201,8 @@ class RemoteBackend(ProbeBackend):
                     self._signals.update(msg.signals)
                 self.safety = msg.safety
                 if msg.safety != "ok":
-                    self._trip(f"the robot reports {msg.safety.replace('_', ' ')}")
+                    self._trip(f"the robot reports {msg.safety.replace('_', ' ')}; once the robot is checked, "
+                               f"clear it with `actsense link reset tcp://{self.address}`")
             elif isinstance(msg, P.ErrorMsg):
                 self._trip(f"the server ended the session: {msg.code}: {msg.message}")
                 return

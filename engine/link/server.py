@@ -437,7 +437,7 @@ class _Session:
             return self._reject(msg.id, "EMERGENCY_STOP", "the robot is in an emergency stop")
         if safety == "protective_stop":
             return self._reject(msg.id, "PROTECTIVE_STOP", f"a protective stop is latched ({self.server._latched}); "
-                                "send reset after checking the robot")
+                                "check the robot, then send reset (`actsense link reset`)")
         if isinstance(msg, P.HomeMsg):
             if "home" not in caps:
                 return self._reject(msg.id, "BAD_MOVE", "this driver has no home position")
