@@ -43,3 +43,4 @@ def _load_builtin() -> None:
     """Import the modules that register the built-in benchmarks (each registers once)."""
     from . import bench_geometry  # noqa: F401
     from .link import bench_link  # noqa: F401
+    from .experiments import scaling  # noqa: F401

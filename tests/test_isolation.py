@@ -69,7 +69,7 @@ def test_bench_and_single_runs_agree_trial_by_trial(tmp_path):
     for r in bench["runs"]:
         task, _ = load_task(TASK, OVERRIDES)  # a freshly loaded task per single run
         single = trial(task, r["seed"])
-        logged = [[e["subtask"], e["action"], e["observation"]] for e in read_log(r["log"]) if e["type"] == "executed"]
+        logged = [[e["subtask"], e["action"], e["observation"]] for e in read_log(r["log"]) if e["type"] == "action"]
         assert logged == _json({"s": single["steps"]})["s"], f"seed {r['seed']}: bench ran it differently"
         assert r["estimate"] == single["estimate"] and r["path"] == single["path"]
         assert r["time"]["total_s"] == single["time"]

@@ -73,3 +73,12 @@ def task_backend_choice(text: str | None, task) -> BackendChoice:
                               "or backend.remote.address")
         return BackendChoice("tcp", spec.body.address)
     return BackendChoice("sim")
+
+
+def _replay(choice: BackendChoice, task):
+    from .replay import build
+
+    return build(choice, task)
+
+
+BUILDERS["replay"] = _replay  # `replay:RUN.jsonl` (engine/backends/replay.py)
