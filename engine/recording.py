@@ -2,7 +2,8 @@
 
 A run log holds one ``start`` record (task name, file, fingerprint, seed, policy, true pose), one
 ``executed`` record per action written right after the backend returned (i, subtask, action,
-observation, t), an ``action`` record per action after the belief update, ``arc`` records and an
+observation, t; and ``exact``: the same move, with speeds and retract, and observation at full
+float precision, which resume and replay use), an ``action`` record per action after the belief update, ``arc`` records and an
 ``end`` record (absent when the process was killed). A torn last line is ignored.
 """
 from __future__ import annotations
@@ -20,9 +21,10 @@ from .errors import ConfigError
 
 
 def task_fingerprint(task) -> str:
-    """sha256 of what decides a run: the validated spec (overrides included) and the mesh."""
+    """sha256 of what decides a run: the validated spec (overrides included; not its ``log``
+    section, which never changes a run) and the mesh."""
     h = hashlib.sha256()
-    h.update(task.spec.model_dump_json().encode())
+    h.update(json.dumps(task.spec.model_dump(mode="json", exclude={"log"}), sort_keys=True).encode())
     mesh = task.object_model.mesh
     h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
@@ -123,9 +125,10 @@ def read_recording(path: str | Path, probe: Probe | None = None) -> Recording:
     if not executed:  # logs written before `executed` records: the `action` records carry the same
         executed = [(n, r) for n, r in records if r["type"] == "action"]
     for n, r in executed:
+        exact = r.get("exact") or {}  # full precision (the plain copies are rounded to 1 um for reading)
         try:
-            steps.append(Step(int(r["i"]), str(r.get("subtask", "")), move_from_dict(r["action"], probe),
-                              obs_from_dict(r["observation"]), r, n))
+            steps.append(Step(int(r["i"]), str(r.get("subtask", "")), move_from_dict(exact.get("action", r["action"]), probe),
+                              obs_from_dict(exact.get("observation", r["observation"])), r, n))
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"{p}:{n}:1: malformed '{r['type']}' record ({type(exc).__name__}: {exc})") from None
     for k, s in enumerate(steps, 1):

@@ -255,8 +255,9 @@ class TaskRun:
         self.actions += 1
         self.ctx.position = move.rest_position(obs.travelled if obs.contact else None)
         self.ctx.evidence.append(Evidence(move, obs))
-        self._log({"type": "executed", "i": self.actions, "subtask": sub.name, "action": move_record(move),
-                   "observation": obs_record(obs), "t": self.clock.now()})  # full precision: resume / replay
+        self._log({"type": "executed", "i": self.actions, "subtask": sub.name, "action": move.to_dict(),
+                   "observation": obs.to_dict(), "t": self.clock.now(),
+                   "exact": {"action": move_record(move), "observation": obs_record(obs)}})  # resume / replay hook
         if obs.contact:
             self.contacts += 1
             if self.contacts == 2:

@@ -123,6 +123,8 @@ def test_a_tampered_log_is_caught_at_the_first_difference(runs, tmp_path):
         r = json.loads(line)
         if r["type"] in ("executed", "action") and r["i"] == 2:
             r["observation"]["stop"][0] += 0.01
+            if "exact" in r:
+                r["exact"]["observation"]["stop"][0] += 0.01
         out.append(json.dumps(r))
     bad = tmp_path / "tampered.jsonl"
     bad.write_text("\n".join(out) + "\n")
