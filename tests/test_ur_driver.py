@@ -488,7 +488,7 @@ def test_config_file_errors_name_file_line_and_field(tmp_path):
     cfg = ur.load_config(p, {"robot_ip": "10.0.0.9"})  # JSON works; flags win
     assert cfg.robot_ip == "10.0.0.9"
     with pytest.raises(ActsenseError):
-        ur._floats("1,2", 6, "--envelope")
+        ur._floats("1,2", 6, "--ur-envelope")
 
 
 def test_lost_link_and_ur_rtde_errors_mid_move_are_faults():
@@ -524,10 +524,29 @@ def test_from_args_builds_the_config_from_flags_and_file(tmp_path):
     URDriver.add_arguments(parser)
     p = tmp_path / "ur.yaml"
     p.write_text("probe_radius: 0.005\nmodel: UR5e\ntable_z: 0.01\n", encoding="utf-8")
-    args = parser.parse_args(["--robot-ip", "10.0.0.3", "--ur-config", str(p), "--envelope", "0,-0.3,0,0.8,0.3,0.4",
-                              "--table-in-base", "0.3,0,0.02,0,0,1.5708"])
+    args = parser.parse_args(["--robot-ip", "10.0.0.3", "--ur-config", str(p), "--ur-envelope", "0,-0.3,0,0.8,0.3,0.4",
+                              "--ur-table-in-base", "0.3,0,0.02,0,0,1.5708"])
     cfg = ur.config_from_args(args)
     assert cfg.robot_ip == "10.0.0.3" and cfg.model == "UR5e" and cfg.table_z == 0.01
     assert cfg.envelope.high == (0.8, 0.3, 0.4) and cfg.table_in_base.rpy[2] == 1.5708
     with pytest.raises(SpecError, match="robot_ip"):
-        ur.config_from_args(parser.parse_args(["--probe-radius", "0.005", "--envelope", "0,0,0,1,1,1"]))
+        ur.config_from_args(parser.parse_args(["--ur-probe-radius", "0.005", "--ur-envelope", "0,0,0,1,1,1"]))
+
+
+def test_serve_driver_ur_is_registered_and_fails_in_one_line(tmp_path, capsys):
+    from actsense.engine.cli import main
+    from actsense.engine.link.drivers import DRIVERS, resolve_driver
+
+    assert DRIVERS["ur"].endswith(":URDriver") and resolve_driver("ur") is URDriver
+    pytest.importorskip("rtde_control")
+    with socket.socket() as s:
+        if s.connect_ex(("127.0.0.1", 30004)) == 0:
+            pytest.skip("something listens on 127.0.0.1:30004")
+    code = main(["serve", "--driver", "ur", "--robot-ip", "127.0.0.1", "--ur-probe-radius", "0.005",
+                 "--ur-envelope", "0,-0.3,0,0.8,0.3,0.4", "--listen", "127.0.0.1:0"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert err[-1].startswith("actsense: error: cannot connect to the UR controller at 127.0.0.1")
+    code = main(["serve", "--driver", "ur", "--ur-probe-radius", "0.005", "--listen", "127.0.0.1:0"])
+    err = capsys.readouterr().err
+    assert code == 1 and "the ur driver needs --robot-ip" in err and "--ur-envelope" in err

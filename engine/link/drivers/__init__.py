@@ -23,6 +23,7 @@ ENTRY_POINT_GROUP = "actsense.drivers"
 # name -> "module:Class" (other engineers add theirs: "ur", "physics")
 DRIVERS: dict[str, str] = {
     "sim": "actsense.engine.link.drivers.sim:SimDriver",
+    "ur": "actsense.engine.link.drivers.ur:URDriver",  # Universal Robots through ur_rtde (docs/ur.md)
 }
 
 

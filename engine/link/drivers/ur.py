@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -144,7 +145,20 @@ def load_config(path: str | Path | None, overrides: dict[str, Any]) -> URConfig:
     try:
         return URConfig.model_validate(data)
     except pydantic.ValidationError as exc:
-        raise SpecError(pydantic_errors_to_diagnostics(exc, marks, file, model=URConfig)) from None
+        diags = pydantic_errors_to_diagnostics(exc, marks, file, model=URConfig)
+        if path is None:  # name the flag that gives a missing field
+            diags = [Diagnostic(d.file, d.line, d.col, d.severity, _flag_hint(d.message), d.path) for d in diags]
+        raise SpecError(diags) from None
+
+
+_FLAGS = {"robot_ip": "--robot-ip", "probe_radius": "--ur-probe-radius", "envelope": "--ur-envelope"}
+
+
+def _flag_hint(message: str) -> str:
+    for key, flag in _FLAGS.items():
+        if message == f"missing required key '{key}'":
+            return f"the ur driver needs {flag} (or {key} in --ur-config FILE)"
+    return message
 
 
 # ------------------------------------------------------------------ frames
@@ -202,6 +216,23 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
+@contextlib.contextmanager
+def _native_stderr_muted():
+    """Silence file descriptor 2 (what a C++ library writes) for the block."""
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 class _Fault(Exception):
     """A fault seen while moving: the motion is already stopped when it is raised."""
 
@@ -236,8 +267,9 @@ class URDriver(Driver):
         self._rtde = rtde
         ip = config.robot_ip
         try:
-            self.rtde_c = rtde.control(ip, config.rtde_frequency)
-            self.rtde_r = rtde.receive(ip, config.rtde_frequency)
+            with _native_stderr_muted():  # ur_rtde prints its own "connect: ..." line; the error says it all
+                self.rtde_c = rtde.control(ip, config.rtde_frequency)
+                self.rtde_r = rtde.receive(ip, config.rtde_frequency)
         except RuntimeError as exc:
             raise BackendError(f"cannot connect to the UR controller at {ip}: {_one_line(exc)} (is the robot on, "
                                "in remote control, and RTDE reachable on port 30004?)") from None
@@ -594,11 +626,11 @@ def add_arguments(parser) -> None:
     g.add_argument("--robot-ip", help="the UR controller's address")
     g.add_argument("--ur-config", metavar="FILE", help="UR driver settings, YAML or JSON (see docs/ur.md); flags win")
     g.add_argument("--ur-model", help="robot model for the handshake, e.g. UR5e")
-    g.add_argument("--probe-radius", type=float, help="m, the probe sphere")
-    g.add_argument("--table-in-base", metavar="X,Y,Z,ROLL,PITCH,YAW",
+    g.add_argument("--ur-probe-radius", type=float, help="m, the probe sphere")
+    g.add_argument("--ur-table-in-base", metavar="X,Y,Z,ROLL,PITCH,YAW",
                    help="the world (table) frame in the robot base: m and rad")
-    g.add_argument("--tcp-offset", metavar="X,Y,Z,RX,RY,RZ", help="flange -> probe centre, a UR pose (m, rotation vector)")
-    g.add_argument("--envelope", metavar="XLO,YLO,ZLO,XHI,YHI,ZHI", help="m, world: the box the probe centre may reach")
+    g.add_argument("--ur-tcp-offset", metavar="X,Y,Z,RX,RY,RZ", help="flange -> probe centre, a UR pose (m, rotation vector)")
+    g.add_argument("--ur-envelope", metavar="XLO,YLO,ZLO,XHI,YHI,ZHI", help="m, world: the box the probe centre may reach")
 
 
 def _floats(text: str | None, n: int, flag: str) -> list[float] | None:
@@ -615,13 +647,13 @@ def _floats(text: str | None, n: int, flag: str) -> list[float] | None:
 
 def config_from_args(args) -> URConfig:
     """CLI flags (and --ur-config) -> URConfig."""
-    table = _floats(getattr(args, "table_in_base", None), 6, "--table-in-base")
-    env = _floats(getattr(args, "envelope", None), 6, "--envelope")
+    table = _floats(getattr(args, "ur_table_in_base", None), 6, "--ur-table-in-base")
+    env = _floats(getattr(args, "ur_envelope", None), 6, "--ur-envelope")
     overrides = {
         "robot_ip": getattr(args, "robot_ip", None),
         "model": getattr(args, "ur_model", None),
-        "probe_radius": getattr(args, "probe_radius", None),
-        "tcp_offset": _floats(getattr(args, "tcp_offset", None), 6, "--tcp-offset"),
+        "probe_radius": getattr(args, "ur_probe_radius", None),
+        "tcp_offset": _floats(getattr(args, "ur_tcp_offset", None), 6, "--ur-tcp-offset"),
         "table_in_base": None if table is None else {"position": table[:3], "rpy": table[3:]},
         "envelope": None if env is None else {"low": env[:3], "high": env[3:]},
     }
