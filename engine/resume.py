@@ -10,11 +10,12 @@ cost-model clock), so after k moves the belief, the selector memories, the subta
 are those of the original run at its last executed touch. From move k + 1 on, the wrapper passes
 moves to the live backend: no touch is repeated, none is lost.
 
-In-process simulator: the simulator's own state (its sensor-noise stream, the probe position)
-must advance too, or the continued run would draw other noise than the uninterrupted run. So a
-simulated backend is fast-forwarded by executing the logged move in the simulator (it costs no
-touch) and its observation must equal the logged one. A real or remote backend is never asked to move during the replay;
-its state is its own (a remote simulator keeps its stream across a dropped link).
+Simulators: the simulator's own state (its sensor-noise stream, the probe position) must
+advance too, or the continued run would draw other noise than the uninterrupted run. So a
+simulated backend (the in-process SimBackend, or a remote driver that announces the "simulated"
+capability: `serve --driver sim` restarts its world from the seed on every session) is
+fast-forwarded by executing the logged move in the simulator (it costs no touch), and its
+observation must equal the logged one. A real robot is never asked to move during the replay.
 
 Guards: the task's fingerprint (validated spec with overrides, and the mesh) and the seed must
 equal the logged ones; every replayed move must equal the logged move and every replayed belief estimate and arc the logged one, or the resume stops with
@@ -107,7 +108,10 @@ class ResumeBackend(ProbeBackend):
         self.recording = recording
         self.log = log
         self.cursor = 0
-        self.simulated = isinstance(live, SimBackend) or bool(getattr(live, "fast_forward", None))
+        # a simulator (in-process, or a remote driver with the "simulated" capability) is
+        # fast-forwarded; a real robot never moves during the replay
+        self.simulated = (isinstance(live, SimBackend) or getattr(live, "simulated", False) is True
+                          or callable(getattr(live, "fast_forward", None)))
 
     def __getattr__(self, name):
         return getattr(self.live, name)

@@ -149,3 +149,45 @@ def test_cli_resume(runs, tmp_path, capsys):
     assert err.startswith("actsense: error:") and "--seed 2, not 9" in err and "\n" not in err
     assert main(["run", str(TASK), "--resume", str(tmp_path / "nope.jsonl"), "--quiet"]) == 2
     assert "no such run log" in capsys.readouterr().err
+
+
+def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_path):
+    from actsense.engine.link.drivers.sim import SimDriver
+    from actsense.engine.link.runs import make_remote_run
+    from actsense.engine.link.server import ProbeServer
+
+    task = load_task(TASKS / "table2" / "v_block.yaml", ["subtasks.S.particles=2000"])[0]
+
+    def serve():
+        server = ProbeServer(SimDriver(task, seed=1), "127.0.0.1", 0).start()
+        return server, "%s:%d" % server.address
+
+    server, addr = serve()
+    try:
+        run = make_remote_run(task, 1, addr, log_path=tmp_path / "u.jsonl")
+        full = run.run()
+        run.log.close()
+    finally:
+        server.close()
+    assert full.localized and full.actions > 3
+
+    def drop_link(run, rec):
+        if rec["i"] == 3:
+            run.backend.close()
+
+    server, addr = serve()
+    try:
+        run = make_remote_run(task, 1, addr, log_path=tmp_path / "cut.jsonl", on_action=drop_link)
+        cut = run.run()
+        run.log.close()
+        assert cut.final_state == "failed" and "connection" in cut.reason
+        recording, seed, _ = load_for_resume(tmp_path / "cut.jsonl", task, None)
+        run = make_remote_run(task, seed, addr, log_path=tmp_path / "resumed.jsonl")
+        prepare_resume(run, recording)
+        res = run.run()
+        run.log.close()
+    finally:
+        server.close()
+    assert res.localized and res.estimate == full.estimate and res.actions == full.actions
+    replayed = [r.get("replayed", False) for r in read_log(tmp_path / "resumed.jsonl") if r["type"] == "executed"]
+    assert replayed == [True] * 3 + [False] * (full.actions - 3)
