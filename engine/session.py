@@ -130,6 +130,9 @@ def make_run(
         pose = true_pose_for(task, given, streams["truth"])
     factory = backend_factory or sim_backend
     backend = factory(task, pose, streams["sensor"])
+    if hasattr(backend, "recorded_true_pose"):  # replay hook: the recorded run's ground truth (None: a real robot)
+        rec = backend.recorded_true_pose
+        pose = None if rec is None else np.asarray(rec, dtype=float).reshape(6)
     log = RunLog(log_path) if log_path is not None else None
     clock = clock if clock is not None else default_clock(compute_slowdown)
     chosen = choose_policy(task, policy, streams["policy"])

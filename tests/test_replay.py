@@ -52,6 +52,19 @@ def test_same_settings_reproduce_the_recorded_belief(recorded):
     # the executed records hold full precision: the same filter draws give the same belief
     assert res.estimate == orig.estimate
     assert res.mass_within == orig.mass_within
+    assert res.true_pose == orig.true_pose and res.target_error_m == orig.target_error_m
+
+
+def test_replay_with_another_seed_keeps_the_recorded_truth_and_a_robot_log_claims_none(recorded, tmp_path):
+    log, orig = recorded
+    res = _replay(log, ["subtasks.S.particles=3000"], seed=SEED + 1)
+    assert res.true_pose == orig.true_pose  # not the truth seed 6 would draw
+    lines = [json.loads(x) for x in log.read_text().splitlines()]
+    lines[0]["true_pose"] = None  # as a real robot's log has it
+    robot = tmp_path / "robot.jsonl"
+    robot.write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    res = _replay(robot, ["subtasks.S.particles=3000"])
+    assert res.true_pose is None and res.target_error_m is None and res.actions >= 1
 
 
 def test_other_settings_take_the_moves_from_the_log(recorded, tmp_path):

@@ -293,6 +293,11 @@ def test_no_contact_move_sequence_speeds_blend_and_retract():
     np.testing.assert_allclose([p[:3] for p in retract[0]], w[[1, 0]] + [0.3, 0, 0], atol=1e-12)
     assert "c.stopL" not in seq
     assert res.duration_s > 0.15 / 0.05
+    # the driver checked every moveL's poses against the controller's limits just before sending it
+    for k, (name, args) in enumerate(log):
+        if name == "c.moveL":
+            checked = [a[0][:3] for n, a in log[:k] if n == "c.isPoseWithinSafetyLimits"]
+            assert all(any(np.allclose(p[:3], q) for q in checked[-len(args[0]) - 1:]) for p in args[0])
     driver.close()
 
 

@@ -9,6 +9,9 @@ or another task file of the same object. The run ends when the graph reaches a t
 or when the recorded observations are used up (then ``failed``: "the recorded run's N
 observations are used up").
 
+The result's ground truth is the recorded run's (``recorded_true_pose``, taken by ``make_run``):
+none for a real robot's log, so no target error is claimed.
+
 The subtask the replay is in may differ from the one the move was chosen in (other settings
 fire arcs at other times); the observation is evidence all the same and goes to the current
 subtask's inference.
@@ -34,7 +37,9 @@ class ReplayBackend(ProbeBackend):
             raise BackendError(f"replay:{recording.path}: the recorded run executed no action")
         self.recording = recording
         self.cursor = 0
-        self.position = None
+        true = recording.start.get("true_pose")
+        #: the recorded run's ground truth (None for a real robot): the result's errors are against it
+        self.recorded_true_pose = None if true is None else np.asarray(true, dtype=float)
 
     @property
     def remaining(self) -> int:
@@ -57,7 +62,6 @@ class ReplayBackend(ProbeBackend):
             raise BackendError(f"replay:{self.recording.path}: the engine sent '{move.label}', but the recorded "
                                f"action {step.i} is '{step.move.label}' (replay takes moves from the log only)")
         self.cursor += 1
-        self.position = step.move.rest_position(step.obs.travelled if step.obs.contact else None)
         return step.obs
 
     def home(self) -> float:

@@ -395,6 +395,9 @@ class URDriver(Driver):
         force threshold N (contact detection on) or None (a retract). Returns the time it took;
         raises _Contact / _Aborted / _Fault with the arm stopped."""
         c = self.config
+        refused = self._check_path(np.vstack([self.position()[None], points_world]), np.asarray(speeds, float), guard)
+        if refused:  # the driver's own check, again before every moveL (transit, path, retract, home)
+            raise _Fault(f"ur driver refused the moveL: {refused}")
         path = [[*self._pose(p), float(v), c.acceleration, 0.0] for p, v in zip(points_world, speeds)]
         t0 = self._now()
         with self._lock:
