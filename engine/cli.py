@@ -82,11 +82,38 @@ def cmd_run(args) -> int:
 
     task, warnings = load_task(args.task, args.set)
     _print_warnings(warnings)
+    recording = None
+    if args.resume:  # resume hook: seed, true pose and policy from the log (engine/resume.py)
+        from .resume import resume_arguments
+
+        recording = resume_arguments(args, task)
+    args.seed = 0 if args.seed is None else args.seed
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_path = args.log or log_path_in("runs", task.name, args.seed, stamp, os.getpid())
     progress = _Progress(not args.quiet)
-    run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
-                       policy=args.policy, signals=_parse_signals(args.signal))
+    from .backends.factory import backend_factory, task_backend_choice
+
+    choice = task_backend_choice(args.backend, task)
+    if choice.kind == "tcp":  # a robot behind `actsense serve` (engine/link)
+        from .link.runs import make_remote_run
+
+        run = make_remote_run(task, args.seed, choice.target, token_file=args.token_file, log_path=log_path,
+                              compute_slowdown=args.compute_slowdown, on_action=progress, policy=args.policy,
+                              signals=_parse_signals(args.signal))
+    elif choice.kind == "sim":
+        run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
+                           policy=args.policy, signals=_parse_signals(args.signal))
+    else:  # physics, replay: their engineers' builders in engine/backends/factory.py
+        from .session import make_run
+
+        factory = backend_factory(choice, task)
+        run = make_run(task, args.seed, backend_factory=factory, true_pose=_parse_pose(args.true_pose),
+                               log_path=log_path, compute_slowdown=args.compute_slowdown, on_action=progress,
+                               policy=args.policy, signals=_parse_signals(args.signal))
+    if recording is not None:
+        from .resume import prepare_resume
+
+        prepare_resume(run, recording)
     try:
         result = run.run()
     finally:
@@ -122,26 +149,9 @@ def _summary(r: dict) -> str:
 
 
 def cmd_bench(args) -> int:
-    from .bench import format_table, run_trials, summarize
+    from .experiments.bench_cli import cmd_bench as bench
 
-    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    summaries = []
-    for path in args.tasks:
-        def progress(name, seed, res):
-            if not args.quiet:
-                mark = "ok " if res["localized"] else "FAIL"
-                err = res["target_error_m"]
-                print(f"  {name} seed {seed:3d}: {mark} {res['actions']:3d} actions, "
-                      f"error {err * 1000 if err is not None else float('nan'):.2f} mm, "
-                      f"{res['time']['total_s']:.1f} s", file=sys.stderr, flush=True)
-
-        trials = run_trials(path, seeds, args.set, args.log_dir, args.compute_slowdown, progress)
-        summaries.append(summarize(trials))
-    if args.json:
-        print(json.dumps({"seeds": seeds, "compute_slowdown": args.compute_slowdown, "tasks": summaries}, indent=2))
-    else:
-        print(format_table(summaries))
-    return EXIT_OK if all(s["localized"] == s["trials"] for s in summaries) else EXIT_ERRORS
+    return bench(args)
 
 
 def cmd_validate(args) -> int:
@@ -207,7 +217,11 @@ def cmd_schema(args) -> int:
     if args.output == "-":
         sys.stdout.write(text)
         return EXIT_OK
-    for path, content in ((args.output, text), (args.reference, reference_markdown())):
+    from .link.protocol import protocol_schema_text
+    from .link.protocol_doc import protocol_markdown
+
+    for path, content in ((args.output, text), (args.reference, reference_markdown()),
+                          (args.protocol_schema, protocol_schema_text()), (args.protocol_doc, protocol_markdown())):
         if path:
             out = Path(path)
             out.parent.mkdir(parents=True, exist_ok=True)
@@ -226,8 +240,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a task graph against a backend")
     r.add_argument("task", help="task graph YAML file")
-    r.add_argument("--backend", default="sim", choices=["sim"], help="probe backend (default: sim)")
-    r.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
+    r.add_argument("--backend", default=None, metavar="BACKEND",
+                   help="probe backend: sim, physics, tcp://HOST:PORT (a robot behind `actsense serve`), "
+                   "replay:RUN.jsonl (default: the task's backend, else sim)")
+    r.add_argument("--token-file", help="tcp backend: file holding the server's shared secret")
+    r.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0; with --resume, the logged one)")
+    r.add_argument("--resume", metavar="RUN.jsonl", help="replay this run log's executed touches through the filter "
+                   "(same task, same seed), then carry on live (docs/backends.md#resume-and-replay)")
     r.add_argument("--true-pose", help="simulated ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: drawn by the seed)")
     r.add_argument("--json", action="store_true", help="print one JSON object with the result")
     r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>.jsonl)")
@@ -239,14 +258,11 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(r)
     r.set_defaults(func=cmd_run)
 
-    b = sub.add_parser("bench", help="seeded trials of task graphs")
+    b = sub.add_parser("bench", help="seeded trials of task graphs: parallel on Dask, sweeps, results as data")
     b.add_argument("tasks", nargs="+", help="task graph YAML files")
-    b.add_argument("--seeds", type=int, default=20, help="trials per task (default 20)")
-    b.add_argument("--first-seed", type=int, default=0)
-    b.add_argument("--json", action="store_true")
-    b.add_argument("--log-dir", default="runs/bench", help="where run logs go (default runs/bench)")
-    b.add_argument("--compute-slowdown", type=float, default=1.0)
-    b.add_argument("--quiet", action="store_true")
+    from .experiments.bench_cli import add_arguments as bench_arguments
+
+    bench_arguments(b)
     overrides(b)
     b.set_defaults(func=cmd_bench)
 
@@ -267,11 +283,22 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("schema", help="write the JSON Schema of task files and the YAML reference")
     s.add_argument("-o", "--output", default="schemas/taskgraph.schema.json", help="output file, or - for stdout")
     s.add_argument("--reference", default="docs/reference.md", help="also write the YAML reference here ('' for no)")
+    s.add_argument("--protocol-schema", default="schemas/probe-protocol.schema.json",
+                   help="also write the robot link protocol's JSON Schema here ('' for no)")
+    s.add_argument("--protocol-doc", default="docs/protocol.md", help="also write docs/protocol.md here ('' for no)")
     s.set_defaults(func=cmd_schema)
 
+    from .link.serve_cli import add_parser as add_serve
+
+    add_serve(sub)
     from .benchmarks import add_parser as add_benchmarks
 
     add_benchmarks(sub)
+    from .experiments.plot import add_parser as add_plot
+    from .experiments.report import add_parser as add_report
+
+    add_report(sub)
+    add_plot(sub)
     return p
 
 

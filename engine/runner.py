@@ -31,9 +31,10 @@ from actsense.primitives.selection import Selection
 from actsense.primitives.transfer import transfer
 from actsense.primitives.transforms import to_world_frame
 
-from .backends.base import ProbeBackend
+from .backends.base import BackendFault, ProbeBackend
 from .build import SEP, Arc, Subtask, TaskGraph
 from .events import RunState
+from .recording import move_record, obs_record, task_fingerprint
 from .runlog import RunLog
 
 
@@ -109,8 +110,10 @@ class TaskRun:
         policy: str | None = None,
         signals: list[tuple[float, str]] | None = None,
         start_position: np.ndarray | None = None,
+        seed: int | None = None,
     ) -> None:
         self.task = task
+        self.seed = seed  # for the log's start record (resume checks it)
         self.backend = backend
         self.clock = clock
         self.rng_inference = streams["inference"]
@@ -236,6 +239,11 @@ class TaskRun:
 
     def _select(self, sub: Subtask) -> tuple[Selection, dict]:
         """The selector's choice, charged to the clock -> (selection, timing)."""
+        dictate = getattr(self.backend, "next_move", None)
+        if dictate is not None:  # replay hook: a replay backend dictates the logged moves (backends/replay.py)
+            move, why = dictate()
+            return Selection(move, 0, {"replayed": why} if move is not None else {"end": why}), \
+                {"select_s": 0.0, "select_wall_s": 0.0}
         t0, w0 = self.clock.now(), time.perf_counter()
         with self.clock.computing():
             sel = sub.selector.select(self.belief, sub.actions, self.ctx, self.rng_selection,
@@ -251,7 +259,8 @@ class TaskRun:
         self.ctx.position = rest_position(move, obs)
         self.ctx.evidence.append(Evidence(move, obs))
         self._log({"type": "executed", "i": self.actions, "subtask": sub.name, "action": move.to_dict(),
-                   "observation": obs.to_dict(), "t": self.clock.now()})
+                   "observation": obs.to_dict(), "t": self.clock.now(),
+                   "exact": {"action": move_record(move), "observation": obs_record(obs)}})  # resume / replay hook
         if obs.contact:
             self.contacts += 1
             if self.contacts == 2:
@@ -320,9 +329,15 @@ class TaskRun:
         sub = self.task.subtasks[self.state]
         sel, timing = self._select(sub)
         if sel.action is None:
-            self.fail(f"subtask {sub.name}: the action space offers no move inside the workspace")
+            self.fail(sel.info.get("end") or f"subtask {sub.name}: the action space offers no move inside the workspace")
             return
-        obs = self._execute(sub, sel.action)
+        try:
+            obs = self._execute(sub, sel.action)
+        except BackendFault as exc:  # the probe was stopped; end the run with the reason (link engineer)
+            self._log({"type": "fault", "i": self.actions + 1, "subtask": sub.name, "action": sel.action.to_dict(),
+                       "reason": str(exc), "t": self.clock.now()})
+            self.fail(str(exc))
+            return
         res, t_update = self._update(sub, sel.action, obs)
         self._observe(obs)
         record = self._action_record(sub, sel.action, obs, sel, res, {**timing, **t_update})
@@ -343,7 +358,8 @@ class TaskRun:
 
     def run(self) -> RunResult:
         self._log({"type": "start", "task": self.task.name, "file": str(self.task.file), "start": self.path[0],
-                   "policy": self.policy, "true_pose": None if self.true_pose is None else self.true_pose.tolist()})
+                   "policy": self.policy, "true_pose": None if self.true_pose is None else self.true_pose.tolist(),
+                   "seed": self.seed, "task_fingerprint": task_fingerprint(self.task)})  # resume hook
         try:
             while not self.done:
                 self.step()
