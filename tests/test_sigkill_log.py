@@ -118,6 +118,9 @@ def test_sigkill_at_random_points_leaves_a_valid_log(tmp_path):
     assert len(killed) >= 20, report
     stats = [check_log(Path(c["log"])) for c in report["cases"]]
     assert all(s["executed"] <= whole["executed"] for s in stats)
+    print(f"\nsigkill: {len(killed)} kills over a {report['whole_s']:.2f} s run of {whole['executed']} actions; "
+          f"actions in each killed log: {[s['executed'] for s in stats]}; torn last lines: "
+          f"{sum(s['torn'] for s in stats)}; every log valid")
     # the kills spread over the run: some before the first action, some in the middle of it
     assert any(s["executed"] == 0 for s in stats) and any(0 < s["executed"] < whole["executed"] for s in stats)
 
