@@ -468,6 +468,8 @@ def _split_override(item: str) -> tuple[list[str], str]:
     segments = key.split(".")
     if not key or any(not s for s in segments):
         raise ActsenseError(f"--set {item!r}: bad path {key!r} (empty part)")
+    if len(segments) > MAX_DEPTH:
+        raise ActsenseError(f"--set {item[:80]!r}...: the path has {len(segments)} parts; at most {MAX_DEPTH}")
     return segments, value
 
 

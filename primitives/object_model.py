@@ -31,6 +31,8 @@ MAX_OFFSET_M = 100.0
 def _check_file(path: Path) -> None:
     """Refuse, before reading, what cannot be a usable mesh file (size, STL header)."""
     if not path.is_file():
+        if path.exists():
+            raise MeshError(f"{path}: not a regular file (a directory or a device), not a mesh file")
         raise MeshError(f"{path}: mesh file not found")
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise MeshError(f"{path}: not a mesh file (expected one of {', '.join(sorted(MESH_SUFFIXES))})")

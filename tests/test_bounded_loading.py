@@ -219,3 +219,11 @@ def test_log_path_refuses_a_symlinked_escape(tmp_path):
     (tmp_path / "runs" / "t-seed0-s-1.jsonl").symlink_to(tmp_path / "elsewhere" / "x.jsonl")
     with pytest.raises(ConfigError, match="would leave the log folder"):
         log_path_in(tmp_path / "runs", "t", 0, "s", 1)
+
+
+def test_override_path_too_deep():
+    from actsense.engine.errors import ActsenseError
+
+    loaded = load_yaml_text("a: 1\n")
+    with pytest.raises(ActsenseError, match="at most"):
+        apply_overrides(loaded.data, loaded.marks, [".".join(["k"] * 500) + "=1"])
