@@ -225,7 +225,8 @@ def _run(args) -> int:
             path = write(Path(tmp))
             r = measure(path)
             path.unlink()
-            msg = " | ".join(m.replace(str(path), path.name) for m in r["messages"]) or "-"
+            sep = "<br>" if args.markdown else " | "
+            msg = sep.join(m.replace(str(path), path.name) for m in r["messages"]) or "-"
             rows.append((name, what, r, msg))
     if args.markdown:
         print("| mesh | what it is | gets | wall | CPU | peak memory | message |")
