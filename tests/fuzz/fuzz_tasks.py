@@ -368,6 +368,7 @@ class Outcome:
     internal: bool
     argv: list[str]
     detail: str = ""
+    cpu: float = 0.0  # CPU seconds of this process during the case (a loaded machine inflates wall time)
 
     @property
     def ok(self) -> bool:
@@ -435,7 +436,7 @@ def run_case(case: Case, work: Path, limit: float | None = None) -> Outcome:
     out, err = io.StringIO(), io.StringIO()
     old = signal.signal(signal.SIGALRM, _alarm)
     signal.setitimer(signal.ITIMER_REAL, limit)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     _ARMED[0] = True
     watcher = _StartWatcher(path.with_suffix(".jsonl")) if case.command == "run" else None
     code: int | str
@@ -460,7 +461,7 @@ def run_case(case: Case, work: Path, limit: float | None = None) -> Outcome:
         if watcher is not None:
             watcher.stop()
         signal.signal(signal.SIGALRM, old)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     if code == "started" and watcher is not None and watcher.seen is not None:
         seconds = watcher.seen - t0
     text = out.getvalue() + err.getvalue()
@@ -468,7 +469,7 @@ def run_case(case: Case, work: Path, limit: float | None = None) -> Outcome:
     if internal and not detail:
         detail = next(line for line in text.splitlines() if "internal error" in line)
     return Outcome(case.index, code, seconds, "Traceback (most recent call last)" in text or code == "escaped",
-                   internal, argv, detail)
+                   internal, argv, detail, cpu)
 
 
 def run_subprocess_case(case: Case, work: Path, limit: float = 60.0) -> Outcome:
@@ -532,16 +533,19 @@ def report(outcomes: list[Outcome], show: int = 10, seed: int = 0) -> None:
         by_code[o.code] = by_code.get(o.code, 0) + 1
     secs = np.array([o.seconds for o in outcomes] or [0.0])  # a started run: the time to its start
     slow = sorted(outcomes, key=lambda o: -o.seconds)[:3]
-    print(f"fuzz: {len(outcomes)} cases (seed {seed})")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    cpus = np.array([o.cpu for o in outcomes] or [0.0])
+    print(f"fuzz: {len(outcomes)} cases (seed {seed}); load average now {load:.1f} on {os.cpu_count()} CPUs")
     print("  exit codes     " + ", ".join(f"{k}: {v}" for k, v in sorted(by_code.items(), key=lambda kv: str(kv[0]))))
     print(f"  tracebacks     {sum(o.traceback for o in outcomes)}")
     print(f"  internal errors {sum(o.internal for o in outcomes)}")
-    print(f"  over {LIMIT_S:g} s      {int(np.sum(secs > LIMIT_S))}")
+    print(f"  over {LIMIT_S:g} s      {int(np.sum(secs > LIMIT_S))} wall, {int(np.sum(cpus > LIMIT_S))} CPU")
     print(f"  runs started   {by_code.get('started', 0)} (a valid task's run, stopped once its log began)")
     print(f"  time per answer median {np.median(secs) * 1000:.0f} ms, p99 {np.quantile(secs, 0.99) * 1000:.0f} ms, "
-          f"max {secs.max() * 1000:.0f} ms")
+          f"max {secs.max() * 1000:.0f} ms (wall); CPU median {np.median(cpus) * 1000:.0f} ms, "
+          f"max {cpus.max() * 1000:.0f} ms")
     for o in slow:
-        print(f"  slowest: case {o.index}, {o.seconds:.2f} s, exit {o.code}: actsense {o.argv[0]} "
+        print(f"  slowest: case {o.index}, {o.seconds:.2f} s wall, {o.cpu:.2f} s CPU, exit {o.code}: actsense {o.argv[0]} "
               f"{' '.join(a for a in o.argv[2:] if a != '--set')[:100]}")
     bad = [o for o in outcomes if not o.ok or o.slow]
     for o in bad[:show]:
