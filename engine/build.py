@@ -18,10 +18,11 @@ from actsense.primitives.selection import ActionSelector
 from actsense.primitives.spaces import DEFAULT_RESOLUTION, ConfigurationSpace
 
 from .events import Predicate
+from .graph import SEP, Level, ResolvedGraph, resolve_graph
+from .mesh_facts import load_object, rest_index
 from .registry import ACTION_SPACES, EVENT_REGISTRY, INFERENCE, MODELS, SELECTORS, BuildContext
-from .spec import TERMINALS, EventChoice, MassWithinChoice, NestedSubtaskSpec, SubtaskSpec, TaskGraphSpec
+from .spec import EventChoice, NestedSubtaskSpec, SubtaskSpec, TaskGraphSpec
 
-SEP = "."
 
 
 @dataclass
@@ -108,11 +109,14 @@ Resolver = Callable[[Path], TaskGraphSpec]
 
 
 class _Builder:
-    def __init__(self, spec: TaskGraphSpec, file: Path, resolve: Resolver | None) -> None:
+    """Runtime objects of a resolved graph (engine/graph.py): the builder walks nothing itself."""
+
+    def __init__(self, graph: ResolvedGraph) -> None:
+        spec = graph.spec
         self.spec = spec
-        self.resolve = resolve
-        mesh_path = (file.parent / spec.object.mesh).resolve()
-        self.base = ObjectModel.from_file(mesh_path, name="object")
+        self.graph = graph
+        o = spec.object
+        self.base = load_object((graph.file.parent / o.mesh).resolve(), o.units, o.up, rest_index(spec))
         self.models: dict[str, ObjectModel] = {"object": self.base}
         table = spec.scene.table_height
         p = spec.probe
@@ -120,61 +124,50 @@ class _Builder:
         ws = spec.scene.workspace
         low = np.array([ws.x[0], ws.y[0], max(ws.z[0], table + self.probe.radius)])
         self.workspace = Workspace(low, np.array([ws.x[1], ws.y[1], ws.z[1]]), table)
-        self.terminals = list(TERMINALS) + [t for t in spec.terminals if t not in TERMINALS]
+        self.terminals = list(graph.terminals)
         self.subtasks: dict[str, Subtask] = {}
-        self.graphs: dict[str, str] = {}
         self.arcs: list[Arc] = []
 
-    def graph(self, prefix: str, spaces_spec: dict, subtasks: dict, arcs, start: str | None, base_dir: Path,
-              outer_spaces: dict) -> tuple[list, str]:
-        """Build one (possibly nested) graph -> (state tree list, qualified start)."""
-        q = (lambda n: f"{prefix}{SEP}{n}" if prefix else n)
+    def build(self) -> list:
+        """Every subtask and arc; -> the state tree of the top level."""
         table = self.spec.scene.table_height
-        spaces = dict(outer_spaces)
-        spaces.update({n: build_space(n, s, table) for n, s in spaces_spec.items()})
-        states: list = []
-        for name, st in subtasks.items():
-            if isinstance(st, NestedSubtaskSpec):
-                g = st.graph
-                inner_dir = base_dir
-                if g.file is not None:
-                    if self.resolve is None:
-                        raise ValueError(f"subtask {q(name)}: nested graph files need a resolver")
-                    path = (base_dir / g.file).resolve()
-                    inner = self.resolve(path)
-                    g_spaces, g_subtasks, g_arcs, g_start = inner.spaces, inner.subtasks, inner.arcs, inner.start
-                    inner_dir = path.parent
-                else:
-                    g_spaces, g_subtasks, g_arcs, g_start = g.spaces, g.subtasks, g.arcs, g.start
-                children, inner_start = self.graph(q(name), g_spaces, g_subtasks, g_arcs, g_start, inner_dir, spaces)
-                children += self.terminals
-                self.graphs[q(name)] = inner_start
-                states.append({"name": name, "children": children, "initial": inner_start.rsplit(SEP, 1)[-1]})
-            else:
-                self.subtasks[q(name)] = self.subtask(q(name), st, spaces)
-                states.append(name)
-        first = start or next(iter(subtasks))
-        raw = arcs if arcs is not None else [
-            {"from": "*", "to": "localized", "when": MassWithinChoice()}]
-        for i, a in enumerate(raw):
-            a = a if isinstance(a, dict) else {"from": a.from_, "to": a.to, "when": a.when, "transfer": a.transfer}
-            ev, settings, pred = build_event(a["when"], self.spec.tolerance)
-            sources = list(subtasks) if a["from"] == "*" else [a["from"]]
-            for src in sources:
-                self.arcs.append(Arc(q(src), q(a["to"]), ev, settings, pred, a.get("transfer", "auto"), prefix, i))
-        return states, q(first)
+        spaces: dict[str, dict[str, ConfigurationSpace]] = {}
+        for level in self.graph.levels.values():
+            outer = spaces.get(level.parent, {}) if level.parent is not None else {}
+            spaces[level.prefix] = {**outer, **{n: build_space(n, s, table) for n, s in level.own_spaces.items()}}
+        for qname, (level, st) in self.graph.leaves.items():
+            self.subtasks[qname] = self.subtask(qname, st, spaces[level.prefix])
+        events: dict[tuple[str, int], tuple] = {}
+        for e in self.graph.edges:
+            if (e.scope, e.index) not in events:
+                events[e.scope, e.index] = build_event(e.when, self.spec.tolerance)
+            ev, settings, pred = events[e.scope, e.index]
+            self.arcs.append(Arc(e.source, e.dest, ev, settings, pred, e.transfer, e.scope, e.index))
+        return self.states(self.graph.levels[""])
+
+    def states(self, level: Level) -> list:
+        """The `transitions` state tree of one graph level."""
+        out: list = []
+        for name, st in level.subtasks.items():
+            inner = self.graph.levels.get(level.q(name)) if isinstance(st, NestedSubtaskSpec) else None
+            if inner is None:
+                out.append(name)
+                continue
+            start = self.graph.graphs[level.q(name)].rsplit(SEP, 1)[-1]
+            out.append({"name": name, "children": self.states(inner) + self.terminals, "initial": start})
+        return out
 
     def subtask(self, name: str, st: SubtaskSpec, spaces: dict) -> Subtask:
-        kind = st.model.kind
-        if kind not in self.models:
-            self.models[kind] = MODELS.build(kind, self.base, None)
-        model = self.models[kind]
         space = spaces[st.space]
-        kind = self.kernel(st, model)
-        ctx = BuildContext(self.probe, self.workspace, model, space, kind)
-        ctx.object = self.base
+        ctx = BuildContext(self.probe, self.workspace, None, space, object=self.base)
         ctx.target = None if self.spec.object.target is None else np.array(self.spec.object.target, dtype=float)
         ctx.tolerance = self.spec.tolerance
+        kind = st.model.kind
+        if kind not in self.models:
+            self.models[kind] = MODELS.build(kind, st.model.body, ctx)
+        model = self.models[kind]
+        ctx.model = model
+        ctx.geometry = kind = self.kernel(st, model)
         actions = ACTION_SPACES.build(st.actions.kind, st.actions.body, ctx)
         inference = INFERENCE.build(st.inference.kind, st.inference.body, ctx)
         ctx.inference = inference
@@ -196,17 +189,20 @@ class _Builder:
         return "grid"
 
 
-def build_task(spec: TaskGraphSpec, file: str | Path, resolve: Resolver | None = None) -> TaskGraph:
-    """Spec -> TaskGraph; loads the mesh (relative to ``file``) and builds every primitive.
+def build_task(spec: TaskGraphSpec, file: str | Path, resolve: Resolver | None = None,
+               graph: ResolvedGraph | None = None) -> TaskGraph:
+    """Spec -> TaskGraph; loads the mesh (relative to ``file``) once and builds every primitive.
 
-    ``resolve`` loads the spec of a nested graph's file (the loader passes one that reports
-    that file's problems with its own lines).
+    ``graph`` is the spec's resolved graph (the loader passes the one its checks used); without
+    it the spec is resolved here, ``resolve`` loading the spec of a nested graph's file.
     """
     file = Path(file)
-    b = _Builder(spec, file, resolve)
-    states, start = b.graph("", spec.spaces, spec.subtasks, spec.arcs, spec.start, file.parent, {})
+    if graph is None:
+        graph = resolve_graph(spec, file, None if resolve is None else (lambda p: (resolve(p), "")))
+    b = _Builder(graph)
+    states = b.build()
     target = None if spec.object.target is None else np.array(spec.object.target, dtype=float)
     return TaskGraph(
-        spec, file, spec.name or file.stem, b.base, target, b.probe, b.workspace, b.subtasks, b.graphs,
-        states + b.terminals, b.arcs, start, b.terminals, dict(spec.policies), list(b.base.notes),
+        spec, file, spec.name or file.stem, b.base, target, b.probe, b.workspace, b.subtasks, dict(graph.graphs),
+        states + b.terminals, b.arcs, graph.start, b.terminals, dict(spec.policies), list(b.base.notes),
     )

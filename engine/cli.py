@@ -175,12 +175,10 @@ def cmd_validate(args) -> int:
 
 def cmd_graph(args) -> int:
     from .drawing import collect, to_dot, to_mermaid, to_png, visited_from_log
-    from .loader import _resolve_nested, check_file
+    from .loader import load_graph
 
-    spec, diags = check_file(args.file, args.set)
-    if spec is None:
-        raise SpecError([d for d in diags if d.severity == "error"])
-    drawing = collect(spec, Path(args.file).parent, _resolve_nested)
+    graph, _ = load_graph(args.file, args.set)
+    drawing = collect(graph)
     log = visited_from_log(args.log) if args.log else None
     if args.format == "mermaid":
         text = to_mermaid(drawing, log)

@@ -1,4 +1,4 @@
-"""`actsense graph`: the task graph as Mermaid or Graphviz text (pure functions over the spec).
+"""`actsense graph`: the task graph as Mermaid or Graphviz text (pure functions over the resolved graph).
 
 With a run log, the states the run visited and the arcs it took are marked.
 """
@@ -11,9 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import ActsenseError
-from .spec import TERMINALS, NestedSubtaskSpec, TaskGraphSpec
-
-SEP = "."
+from .graph import SEP, Edge, ResolvedGraph
+from .spec import NestedSubtaskSpec
 
 
 @dataclass
@@ -28,54 +27,39 @@ class Drawing:
 
 
 def _describe(st) -> str:
-    space = st.space
-    return f"{space} | {st.model.kind} | {st.actions.kind} | {st.selection.kind}"
+    return f"{st.space} | {st.model.kind} | {st.actions.kind} | {st.selection.kind}"
 
 
-def collect(spec: TaskGraphSpec, base: Path, resolve=None) -> Drawing:
-    """Walk the spec (and nested graphs) into a Drawing."""
-    d = Drawing()
-    terminals = list(TERMINALS) + [t for t in spec.terminals if t not in TERMINALS]
+def _label(e: Edge) -> str:
+    if e.default:
+        return "mass_within (tolerance)"
+    body = e.when.body
+    label = e.when.kind if type(body).__name__ == "Empty" else f"{e.when.kind}: {_short(body)}"
+    return label if e.transfer == "auto" else f"{label} [{e.transfer}]"
 
-    def walk(prefix: str, spaces: dict, subtasks: dict, arcs, start, folder: Path) -> str:
-        q = (lambda n: f"{prefix}{SEP}{n}" if prefix else n)
+
+def collect(graph: ResolvedGraph) -> Drawing:
+    """The resolved graph (engine/graph.py) as nodes, clusters and labelled edges."""
+    d = Drawing(start=graph.start)
+    for level in graph.levels.values():
         members = []
-        for name, st in subtasks.items():
+        for name, st in level.subtasks.items():
+            q = level.q(name)
             if isinstance(st, NestedSubtaskSpec):
-                g = st.graph
-                if g.file is not None and resolve is not None:
-                    inner = resolve((folder / g.file).resolve())
-                    parts = inner.spaces, inner.subtasks, inner.arcs, inner.start, (folder / g.file).parent
-                else:
-                    parts = g.spaces, g.subtasks, g.arcs, g.start, folder
-                inner_start = walk(q(name), *parts)
-                d.nodes[q(name)] = name
-                d.edges.append((q(name), inner_start, "enter"))
+                d.nodes[q] = name
+                if q in graph.graphs:
+                    d.edges.append((q, graph.graphs[q], "enter"))
             else:
-                d.nodes[q(name)] = f"{name}\\n{_describe(st)}"
-            members.append(q(name))
-        for t in terminals:
-            if prefix:
-                d.nodes[q(t)] = t
-                d.terminals.add(q(t))
-                members.append(q(t))
-        if prefix:
-            d.clusters[prefix] = members
-        for arc in (arcs or [{"from": "*", "to": "localized", "label": "mass_within (tolerance)"}]):
-            if isinstance(arc, dict):
-                src, dst, label = arc["from"], arc["to"], arc["label"]
-            else:
-                src, dst = arc.from_, arc.to
-                body = arc.when.body
-                label = arc.when.kind if type(body).__name__ == "Empty" else f"{arc.when.kind}: {_short(body)}"
-                if arc.transfer != "auto":
-                    label += f" [{arc.transfer}]"
-            for s in (list(subtasks) if src == "*" else [src]):
-                d.edges.append((q(s), q(dst), label))
-        return q(start or next(iter(subtasks)))
-
-    d.start = walk("", spec.spaces, spec.subtasks, spec.arcs, spec.start, base)
-    for t in terminals:
+                d.nodes[q] = f"{name}\\n{_describe(st)}"
+            members.append(q)
+        if level.prefix:
+            for t in graph.terminals:
+                d.nodes[level.q(t)] = t
+                d.terminals.add(level.q(t))
+                members.append(level.q(t))
+            d.clusters[level.prefix] = members
+    d.edges += [(e.source, e.dest, _label(e)) for e in graph.edges]
+    for t in graph.terminals:
         d.nodes[t] = t
         d.terminals.add(t)
     return d

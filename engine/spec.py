@@ -6,9 +6,11 @@ discriminated union so an unknown name fails with the list of valid ones.
 """
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Union
+import typing
+from functools import lru_cache
+from typing import Annotated, Any, Callable, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, create_model, model_validator
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -57,14 +59,14 @@ class Choice(Spec):
         return getattr(self, self.kind)
 
 
-def choice(*members: type[Choice], what: str):
-    """Annotated discriminated union over one-key Choice models."""
+def choice(*members: type[Choice], what: str, tag: Callable[[Any], str | None] = _choice_tag):
+    """Annotated discriminated union over one-key Choice models (adding a member is one argument)."""
     names = [next(iter(m.model_fields)) for m in members]
     tagged = tuple(Annotated[m, Tag(n)] for m, n in zip(members, names))
     return Annotated[
         Union[tagged],  # type: ignore[valid-type]
         Discriminator(
-            _choice_tag,
+            tag,
             custom_error_type="unknown_choice",
             custom_error_message=f"unknown {what}; expected one of: {', '.join(names)}",
             custom_error_context={"expected": ", ".join(names)},
@@ -72,13 +74,33 @@ def choice(*members: type[Choice], what: str):
     ]
 
 
+def choice_members(union: Any) -> list[type[Choice]]:
+    """The Choice models of a union made by `choice`."""
+    inner = typing.get_args(union)[0]  # Union[...] of Annotated members; one member flattens
+    if isinstance(inner, type):
+        return [inner]
+    return [typing.get_args(m)[0] for m in typing.get_args(inner)]
+
+
 # ---------------------------------------------------------------- object, scene, probe
 
 
+class StableRest(Spec):
+    stable: Annotated[int, Field(ge=1)] = Field(description="Rest on the n-th most probable stable pose (1 = the most probable)")
+
+
 class ObjectSpec(Spec):
-    mesh: str = Field(description="Mesh file (STL/OBJ/PLY), relative to this YAML file; metres, object frame")
+    mesh: str = Field(description="Mesh file (STL/OBJ/PLY), relative to this YAML file; object frame, in `units`")
+    units: Literal["m", "cm", "mm", "in"] = Field("m", description="Length unit of the mesh file's coordinates")
+    up: Literal["z", "y", "x"] = Field("z", description="The mesh file's axis that points up (CAD exports often use y)")
+    rest: Literal["stable"] | StableRest | None = Field(
+        None, description="Set the part down on one of its stable resting poses (trimesh.poses.compute_stable_poses): "
+        "`stable` for the most probable, `{stable: n}` for the n-th; the pose's origin is the centroid's footprint "
+        "on the table. Without it the mesh frame is used as it is (after `units` and `up`), resting on z = 0"
+    )
     target: tuple[float, float, float] | None = Field(
-        None, description="Target point in the object frame (m): the point the stop rule and mass_within events measure"
+        None, description="Target point in the object frame (m, after units, up and rest): the point the stop rule "
+        "and mass_within events measure"
     )
 
 
@@ -153,20 +175,8 @@ def _model_tag(value: Any) -> str | None:
     return "object" if value is None else _choice_tag(value)
 
 
-ModelChoice = Annotated[
-    Union[
-        Annotated[ObjectRef, Tag("object")],
-        Annotated[BoundingCylinderModel, Tag("bounding_cylinder")],
-        Annotated[ConvexHullModel, Tag("convex_hull")],
-        Annotated[BoundingBoxModel, Tag("bounding_box")],
-    ],
-    Discriminator(
-        _model_tag,
-        custom_error_type="unknown_choice",
-        custom_error_message="unknown object model; expected one of: object, bounding_cylinder, convex_hull, bounding_box",
-        custom_error_context={"expected": "object, bounding_cylinder, convex_hull, bounding_box"},
-    ),
-]
+ModelChoice = choice(ObjectRef, BoundingCylinderModel, ConvexHullModel, BoundingBoxModel, what="object model",
+                     tag=_model_tag)
 
 
 class FaceTouchesSpec(Spec):
@@ -466,3 +476,73 @@ TERMINALS = ("localized", "failed")
 GraphSpec.model_rebuild()
 NestedSubtaskSpec.model_rebuild()
 TaskGraphSpec.model_rebuild()
+
+
+# ---------------------------------------------------------------- the spec with installed plugins
+
+#: the registry kind (entry-point group actsense.KIND) of each plugin-extensible union
+PLUGIN_UNIONS: dict[str, tuple[str, Any]] = {
+    "models": ("object model", ModelChoice),
+    "actions": ("action space", ActionChoice),
+    "inference": ("inference scheme", InferenceChoice),
+    "selection": ("action selection", SelectionChoice),
+    "events": ("event", EventChoice),
+}
+
+
+def plugin_choice(name: str, settings: type[BaseModel] | None) -> type[Choice]:
+    """The one-key Choice model of a plugin: ``{name: settings}`` (or the bare name)."""
+    body = settings or Empty
+    if body.model_config.get("extra") != "forbid":  # unknown keys are errors, as for built-ins
+        body = type(body.__name__, (body,), {"model_config": ConfigDict(**{**body.model_config, "extra": "forbid"}),
+                                             "__module__": body.__module__, "__doc__": body.__doc__})
+    required = any(f.is_required() for f in body.model_fields.values())
+    default = ... if required else Field(default_factory=body)
+    return create_model(f"{name}_choice", __base__=Choice, __module__=__name__, **{name: (body, default)})
+
+
+def _retyped(base: type[Spec], name: str, **types: Any) -> type[Spec]:
+    """A subclass of ``base`` whose fields ``types`` take new annotations (other field info kept)."""
+    fields = {}
+    for key, tp in types.items():
+        f = base.model_fields[key]
+        extra = {"description": f.description, "alias": f.alias}
+        if f.default_factory is not None:
+            fields[key] = (tp, Field(default_factory=f.default_factory, **extra))
+        else:
+            fields[key] = (tp, Field(f.default, **extra))
+    return create_model(name, __base__=base, __module__=__name__, **fields)
+
+
+def _extended(plugins: dict[str, dict[str, Any]]) -> type[TaskGraphSpec]:
+    """TaskGraphSpec whose unions also hold the plugins (kind -> name -> settings model)."""
+    unions = {}
+    for kind, (what, union) in PLUGIN_UNIONS.items():
+        tag = _model_tag if kind == "models" else _choice_tag
+        extra = [plugin_choice(n, m) for n, m in sorted(plugins.get(kind, {}).items())]
+        unions[kind] = choice(*choice_members(union), *extra, what=what, tag=tag)
+    sub = _retyped(SubtaskSpec, "SubtaskSpec", model=unions["models"], actions=unions["actions"],
+                   inference=unions["inference"], selection=unions["selection"])
+    arc = _retyped(ArcSpec, "ArcSpec", when=unions["events"])
+    graph = _retyped(GraphSpec, "GraphSpec", subtasks=dict[str, "AnyExtendedSubtask"], arcs=list[arc] | None)
+    nested = _retyped(NestedSubtaskSpec, "NestedSubtaskSpec", graph=graph)
+    any_subtask = Annotated[Union[Annotated[sub, Tag("subtask")], Annotated[nested, Tag("graph")]],
+                            Discriminator(_subtask_tag)]
+    graph.model_rebuild(_types_namespace={"AnyExtendedSubtask": any_subtask})
+    nested.model_rebuild(force=True)
+    return _retyped(TaskGraphSpec, "TaskGraphSpec", subtasks=dict[str, any_subtask], arcs=list[arc] | None)
+
+
+@lru_cache(maxsize=None)
+def spec_model(with_plugins: bool = True) -> type[TaskGraphSpec]:
+    """The model task files are validated with: TaskGraphSpec, extended by the installed plugins
+    (loaded from their entry points first). Without plugins (or ``with_plugins=False``) it is
+    TaskGraphSpec itself, whose schema is the committed one."""
+    if not with_plugins:
+        return TaskGraphSpec
+    from .registry import installed_plugins
+
+    plugins = {kind: {n: e.settings for n, e in entries.items()} for kind, entries in installed_plugins().items()}
+    if not any(plugins.values()):
+        return TaskGraphSpec
+    return _extended(plugins)

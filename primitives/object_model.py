@@ -12,14 +12,59 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+import trimesh.poses
 
 from .errors import MeshError
 
 MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
 
 
-def load_mesh(path: str | Path) -> tuple[trimesh.Trimesh, list[str]]:
-    """Read a triangle mesh (metres, object frame) -> (mesh, warnings).
+#: metres per unit of a mesh file
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+#: rotation taking the file's up axis to +z (right-handed): y up -> about x by +90 deg, x up -> about y by -90 deg
+UP = {
+    "z": np.eye(3),
+    "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+    "x": np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),
+}
+
+
+def stable_rest(mesh: trimesh.Trimesh, n: int = 1) -> np.ndarray:
+    """(4, 4) transform that sets ``mesh`` down on its n-th most probable stable pose (1-based),
+    by ``trimesh.poses.compute_stable_poses`` (quasi-static toppling from the centre of mass),
+    then moves the centre of mass over the origin: the part rests on z = 0 about its own axis.
+
+    Ties in probability are broken by the resting normal, so the choice does not depend on
+    rounding noise in the file. Raises MeshError when the mesh has fewer than n stable poses.
+    """
+    com = mesh.center_mass if mesh.is_watertight else mesh.convex_hull.center_mass
+    transforms, probs = trimesh.poses.compute_stable_poses(mesh, center_mass=com)
+    if len(transforms) < n:
+        raise MeshError(f"the mesh has {len(transforms)} stable resting pose(s); rest: {{stable: {n}}} asks for pose {n}")
+    keys = [(-round(float(p), 6), *np.round(t[2, :3], 4).tolist()) for t, p in zip(transforms, probs)]
+    order = sorted(range(len(keys)), key=keys.__getitem__)
+    tf = np.array(transforms[order[n - 1]], dtype=float)
+    moved = tf[:3, :3] @ com + tf[:3, 3]
+    tf[:2, 3] -= moved[:2]
+    return tf
+
+
+def place_mesh(mesh: trimesh.Trimesh, units: str = "m", up: str = "z", rest: int | None = None) -> trimesh.Trimesh:
+    """A CAD mesh in the object frame: scaled to metres (``units``), turned so that the file's
+    ``up`` axis points up (+z), and, if ``rest`` is n, set down on its n-th stable pose."""
+    if units not in UNITS or up not in UP:
+        raise MeshError(f"units must be one of {', '.join(UNITS)} and up one of {', '.join(UP)}")
+    tf = np.eye(4)
+    tf[:3, :3] = UNITS[units] * UP[up]
+    if not np.allclose(tf, np.eye(4)):
+        mesh.apply_transform(tf)
+    if rest is not None:
+        mesh.apply_transform(stable_rest(mesh, rest))
+    return mesh
+
+
+def load_mesh(path: str | Path, units: str = "m", up: str = "z", rest: int | None = None) -> tuple[trimesh.Trimesh, list[str]]:
+    """Read a triangle mesh into the object frame (metres; see `place_mesh`) -> (mesh, warnings).
 
     Raises MeshError for a missing, unreadable, empty or non-mesh file.
     """
@@ -41,18 +86,22 @@ def load_mesh(path: str | Path) -> tuple[trimesh.Trimesh, list[str]]:
         raise MeshError(f"{path}: the mesh is empty (no faces)")
     if not np.all(np.isfinite(loaded.vertices)):
         raise MeshError(f"{path}: the mesh has non-finite vertex coordinates")
-    size = float(np.max(loaded.extents))
+    size = float(np.max(loaded.extents)) * UNITS.get(units, 1.0)
     if size <= 0.0:
         raise MeshError(f"{path}: the mesh is degenerate (zero extent)")
-    if size > 5.0:
+    if size > 5.0 and units == "m":
         notes.append(
-            f"{path}: the mesh is {size:.1f} units across; if it is in millimetres, "
-            f"it is {size / 1000:.3f} m: actsense reads meshes in metres"
+            f"{path}: the mesh is {size:.1f} units across; if it is in millimetres (it is then {size / 1000:.3f} m), "
+            "add the line `units: mm` under `object:`"
         )
     elif size < 0.002:
-        notes.append(f"{path}: the mesh is only {size * 1000:.2f} mm across; meshes are read in metres")
+        notes.append(f"{path}: the mesh is only {size * 1000:.2f} mm across (read in {units}); give its `units:`")
     if not loaded.is_watertight:
         notes.append(f"{path}: the mesh is not closed; inside/outside tests use the nearest face")
+    try:
+        place_mesh(loaded, units, up, rest)
+    except MeshError as exc:
+        raise MeshError(f"{path}: {exc}") from None
     return loaded, notes
 
 
@@ -83,8 +132,10 @@ class ObjectModel:
     notes: list[str] = field(default_factory=list)
 
     @classmethod
-    def from_file(cls, path: str | Path, name: str = "object") -> "ObjectModel":
-        mesh, notes = load_mesh(path)
+    def from_file(cls, path: str | Path, name: str = "object", units: str = "m", up: str = "z",
+                  rest: int | None = None) -> "ObjectModel":
+        """The mesh of a file, placed in the object frame (`place_mesh`)."""
+        mesh, notes = load_mesh(path, units, up, rest)
         return cls(name=name, mesh=mesh, source=str(path), notes=notes)
 
     @cached_property

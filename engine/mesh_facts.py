@@ -1,0 +1,117 @@
+"""What the checks need to know about a mesh, cached by the file's content hash.
+
+``actsense validate`` asks a few facts of the task's mesh (does it load, its bounds, height,
+radius, yaw symmetries, unit warnings). Loading a mesh means importing trimesh (about 1.4 s),
+so the facts are kept on disk per (sha256 of the file's bytes, units, up, rest) under
+``$ACTSENSE_CACHE_DIR`` (default ``~/.cache/actsense``) in ``mesh-facts/``: a second validate
+of the same mesh imports no geometry library at all. A changed file has another hash.
+
+`load_object` is the one place a task's mesh is loaded into an ObjectModel; within a process
+it is loaded once per content and placement (the checks and the builder share it).
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from actsense.primitives.errors import MeshError
+
+#: bump when the facts change meaning
+FACTS_VERSION = 1
+_PATH = "\0path\0"  # stands for the mesh's path inside stored notes
+_MEMORY: dict[tuple, object] = {}
+
+
+@dataclass(frozen=True)
+class MeshFacts:
+    """bounds : [[x, y, z] low, [x, y, z] high] m, object frame; height, radius_xy : m;
+    yaw_symmetries : radians; notes : warnings about the file (units, not closed)."""
+
+    faces: int
+    bounds: list
+    height: float
+    radius_xy: float
+    yaw_symmetries: list
+    notes: list
+
+
+def rest_index(spec) -> int | None:
+    """A TaskGraphSpec's ``object.rest`` as the 1-based stable pose it asks for (None: the
+    file's own frame)."""
+    rest = spec.object.rest
+    return None if rest is None else 1 if rest == "stable" else rest.stable
+
+
+def _cache_dir() -> Path:
+    env = os.environ.get("ACTSENSE_CACHE_DIR")
+    return (Path(env) if env else Path.home() / ".cache" / "actsense") / "mesh-facts"
+
+
+def _key(path: Path, units: str, up: str, rest: int | None) -> tuple[str, str]:
+    """(content hash, cache key) of a mesh file and its placement; MeshError if unreadable."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise MeshError(f"{path}: mesh file not found") from None
+    except OSError as exc:
+        raise MeshError(f"{path}: cannot read mesh ({exc.strerror or exc})") from None
+    digest = hashlib.sha256(data).hexdigest()
+    key = hashlib.sha256(f"{digest}|{units}|{up}|{rest}|{FACTS_VERSION}".encode()).hexdigest()
+    return digest, key
+
+
+def load_object(path: str | Path, units: str = "m", up: str = "z", rest: int | None = None):
+    """The ObjectModel of a mesh file (`ObjectModel.from_file`), loaded once per process per
+    content and placement; each call returns its own shallow copy (the mesh is shared)."""
+    from actsense.primitives.object_model import ObjectModel
+
+    path = Path(path)
+    _, key = _key(path, units, up, rest) if path.is_file() else ("", str(path))
+    if key not in _MEMORY:
+        _MEMORY[key] = ObjectModel.from_file(path, name="object", units=units, up=up, rest=rest)
+    model = copy.copy(_MEMORY[key])
+    model.source, model.notes = str(path), list(model.notes)
+    return model
+
+
+def mesh_facts(path: str | Path, units: str = "m", up: str = "z", rest: int | None = None) -> MeshFacts:
+    """The facts of a mesh file, from the disk cache when its content was seen before.
+
+    Raises MeshError when the file cannot be read as a mesh.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"{path}: mesh file not found")
+    _, key = _key(path, units, up, rest)
+    stored = _cache_dir() / f"{key}.json"
+    try:
+        raw = json.loads(stored.read_text(encoding="utf-8"))
+        facts = MeshFacts(**raw)
+        return MeshFacts(**{**raw, "notes": [n.replace(_PATH, str(path)) for n in facts.notes]})
+    except (OSError, ValueError, TypeError):
+        pass
+    model = load_object(path, units, up, rest)
+    faces = len(model.mesh.faces)
+    facts = MeshFacts(
+        faces=faces, bounds=model.mesh.bounds.tolist(), height=model.height, radius_xy=model.radius_xy,
+        yaw_symmetries=model.yaw_symmetries if faces <= 20000 else [], notes=list(model.notes),
+    )
+    _store(stored, {**asdict(facts), "notes": [n.replace(str(path), _PATH) for n in facts.notes]})
+    return facts
+
+
+def _store(target: Path, data: dict) -> None:
+    """Write atomically; a cache that cannot be written is only slower."""
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=target.parent, suffix=".tmp")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(data, f)
+        os.replace(tmp, target)
+    except OSError:
+        pass
