@@ -1,7 +1,14 @@
-"""The `actsense` command line: run, bench, validate, schema.
+"""The `actsense` command line: run, bench, validate, graph, schema, benchmark.
 
 Every user-facing failure is an ActsenseError printed as one clear message; a traceback is a
-bug (set ACTSENSE_DEBUG=1 to see one).
+bug (set ACTSENSE_DEBUG=1 to see one). The exit status says what happened (docs/cli.md):
+
+0 localized (run, bench: every trial), or nothing wrong (validate, graph, schema)
+1 not localized: the run ended in `failed` or a user terminal (bench: some trial did)
+2 invalid task or invocation: a task file with errors, unreadable, a bad option value
+3 runtime or backend fault: the backend or the robot failed, a motion was refused, I/O failed
+4 internal error: a bug in actsense or in a plugin (ACTSENSE_DEBUG=1 shows the traceback)
+130 interrupted (Ctrl-C)
 """
 from __future__ import annotations
 
@@ -12,9 +19,22 @@ import time
 import sys
 from pathlib import Path
 
-from .errors import ActsenseError, ConfigError, SpecError
+from .errors import ActsenseError, BackendError, ConfigError, SpecError, WorkspaceError
 
-EXIT_OK, EXIT_ERRORS, EXIT_UNREADABLE = 0, 1, 2
+EXIT_OK, EXIT_NOT_LOCALIZED, EXIT_INVALID, EXIT_FAULT, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
+
+
+class _Running:
+    """Marks the part of a command that drives the robot: an ActsenseError there is a fault
+    (exit 3), not an invalid task (exit 2)."""
+
+    active = False
+
+    def __enter__(self):
+        _Running.active = True
+
+    def __exit__(self, *exc):
+        _Running.active = False
 
 
 def _parse_pose(text: str | None) -> dict | None:
@@ -52,12 +72,25 @@ def _print_warnings(warnings) -> None:
         print(w.format(), file=sys.stderr)
 
 
-class _Progress:
-    """A live progress line on stderr (rewritten in place on a terminal)."""
+def _plugin_warnings() -> None:
+    """One line per installed plugin that was refused (a broken or shadowing entry point)."""
+    from .registry import plugin_problems
 
-    def __init__(self, enabled: bool) -> None:
+    for problem in plugin_problems():
+        print(f"actsense: warning: plugin {problem}", file=sys.stderr)
+
+
+class _Progress:
+    """Progress on stderr: on a terminal one line rewritten in place after every action;
+    otherwise (a pipe, a CI log) a plain line every ``every`` actions and on entering a subtask."""
+
+    def __init__(self, enabled: bool, stream=None, every: int = 10) -> None:
+        self.stream = stream or sys.stderr
         self.enabled = enabled
-        self.tty = sys.stderr.isatty()
+        self.tty = self.stream.isatty()
+        self.every = every
+        self.subtask = None
+        self.drawn = False
 
     def __call__(self, run, rec) -> None:
         if not self.enabled:
@@ -66,19 +99,22 @@ class _Progress:
         text = (f"[{rec['subtask']}] action {rec['i']:3d}  contacts {run.contacts:3d}  "
                 f"mass within tol {b['mass_within'] * 100:5.1f} %  t {rec['timing']['t']:7.1f} s")
         if self.tty:
-            print("\r" + text, end="", file=sys.stderr, flush=True)
-        else:
-            print(text, file=sys.stderr, flush=True)
+            print("\r\033[K" + text, end="", file=self.stream, flush=True)  # \033[K: erase the old line's tail
+            self.drawn = True
+        elif rec["subtask"] != self.subtask or rec["i"] % self.every == 0:
+            print(text, file=self.stream, flush=True)
+        self.subtask = rec["subtask"]
 
     def end(self) -> None:
-        if self.enabled and self.tty:
-            print(file=sys.stderr)
+        if self.drawn:
+            print(file=self.stream)
 
 
 def cmd_run(args) -> int:
     from .loader import load_task
     from .session import make_sim_run
 
+    _plugin_warnings()
     task, warnings = load_task(args.task, args.set)
     _print_warnings(warnings)
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -87,16 +123,18 @@ def cmd_run(args) -> int:
     run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
                        policy=args.policy, signals=_parse_signals(args.signal))
     try:
-        result = run.run()
+        with _Running():
+            result = run.run()
     finally:
         progress.end()
-        run.log.close()
+        if run.log is not None:
+            run.log.close()
     res = result.to_dict()
     if args.json:
         print(json.dumps(res, indent=2))
     else:
         print(_summary(res))
-    return EXIT_OK if result.localized else EXIT_ERRORS
+    return EXIT_OK if result.localized else EXIT_NOT_LOCALIZED
 
 
 def _summary(r: dict) -> str:
@@ -134,18 +172,20 @@ def cmd_bench(args) -> int:
                       f"error {err * 1000 if err is not None else float('nan'):.2f} mm, "
                       f"{res['time']['total_s']:.1f} s", file=sys.stderr, flush=True)
 
-        trials = run_trials(path, seeds, args.set, args.log_dir, args.compute_slowdown, progress)
+        with _Running():
+            trials = run_trials(path, seeds, args.set, args.log_dir, args.compute_slowdown, progress)
         summaries.append(summarize(trials))
     if args.json:
         print(json.dumps({"seeds": seeds, "compute_slowdown": args.compute_slowdown, "tasks": summaries}, indent=2))
     else:
         print(format_table(summaries))
-    return EXIT_OK if all(s["localized"] == s["trials"] for s in summaries) else EXIT_ERRORS
+    return EXIT_OK if all(s["localized"] == s["trials"] for s in summaries) else EXIT_NOT_LOCALIZED
 
 
 def cmd_validate(args) -> int:
     from .loader import check_file
 
+    _plugin_warnings()
     worst = EXIT_OK
     report = []
     for path in args.files:
@@ -157,11 +197,11 @@ def cmd_validate(args) -> int:
             report.append({"file": path, "readable": False, "message": str(exc), "diagnostics": []})
             if args.format == "text":
                 print(f"{path}: error: {exc}", file=sys.stderr)
-            worst = EXIT_UNREADABLE
+            worst = EXIT_INVALID
             continue
         errors = [d for d in diags if d.severity == "error"]
-        if errors and worst == EXIT_OK:
-            worst = EXIT_ERRORS
+        if errors:
+            worst = EXIT_INVALID
         report.append({"file": path, "readable": True, "valid": not errors, "diagnostics": [d.to_dict() for d in diags]})
         if args.format == "text":
             for d in diags:
@@ -200,11 +240,14 @@ def cmd_schema(args) -> int:
     from .reference import reference_markdown
     from .schema import schema_text
 
-    text = schema_text()
+    text = schema_text(with_plugins=args.with_plugins)
+    if args.output is None:
+        args.output = "-" if args.with_plugins else "schemas/taskgraph.schema.json"
     if args.output == "-":
         sys.stdout.write(text)
         return EXIT_OK
-    for path, content in ((args.output, text), (args.reference, reference_markdown())):
+    reference = "" if args.with_plugins else args.reference
+    for path, content in ((args.output, text), (reference, reference_markdown() if reference else "")):
         if path:
             out = Path(path)
             out.parent.mkdir(parents=True, exist_ok=True)
@@ -262,8 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=cmd_graph)
 
     s = sub.add_parser("schema", help="write the JSON Schema of task files and the YAML reference")
-    s.add_argument("-o", "--output", default="schemas/taskgraph.schema.json", help="output file, or - for stdout")
+    s.add_argument("-o", "--output", help="output file, or - for stdout (default schemas/taskgraph.schema.json; "
+                   "with --with-plugins, stdout)")
     s.add_argument("--reference", default="docs/reference.md", help="also write the YAML reference here ('' for no)")
+    s.add_argument("--with-plugins", action="store_true",
+                   help="include the installed plugins' choices (the committed schema has the built-in ones only); "
+                   "implies --reference ''")
     s.set_defaults(func=cmd_schema)
 
     from .benchmarks import add_parser as add_benchmarks
@@ -273,25 +320,37 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one command; every outcome is an exit status (module docstring, docs/cli.md)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2, an invalid invocation)
+        return EXIT_OK if not exc.code else EXIT_INVALID
     try:
         return args.func(args)
     except SpecError as exc:
         for d in exc.diagnostics:
             print(d.format(), file=sys.stderr)
-        return EXIT_ERRORS
+        return EXIT_INVALID
+    except (BackendError, WorkspaceError) as exc:
+        print(f"actsense: fault: {exc}", file=sys.stderr)
+        return EXIT_FAULT
     except ActsenseError as exc:
-        print(f"actsense: error: {exc}", file=sys.stderr)
-        return EXIT_UNREADABLE
+        print(f"actsense: {'fault' if _Running.active else 'error'}: {exc}", file=sys.stderr)
+        return EXIT_FAULT if _Running.active else EXIT_INVALID
+    except OSError as exc:  # a log or an output file that cannot be written, a lost connection
+        print(f"actsense: fault: {exc}", file=sys.stderr)
+        return EXIT_FAULT
     except KeyboardInterrupt:
         print("\nactsense: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:  # a bug: say so briefly, keep the traceback for ACTSENSE_DEBUG
         if os.environ.get("ACTSENSE_DEBUG"):
             raise
         print(f"actsense: internal error: {type(exc).__name__}: {exc} (a bug; rerun with ACTSENSE_DEBUG=1 "
               "for the traceback and report it)", file=sys.stderr)
-        return 3
+        return EXIT_INTERNAL
+    finally:
+        _Running.active = False
 
 
 if __name__ == "__main__":

@@ -3,13 +3,15 @@ from __future__ import annotations
 
 import json
 
-from .spec import TaskGraphSpec
+from .spec import spec_model
 
 SCHEMA_ID = "https://actsense.dev/schemas/taskgraph.schema.json"
 
 
-def taskgraph_schema() -> dict:
-    schema = TaskGraphSpec.model_json_schema(by_alias=True)
+def taskgraph_schema(with_plugins: bool = False) -> dict:
+    """The schema of task files: the built-in choices only (the committed schema, the same on
+    every machine), or with the installed plugins' choices too (``with_plugins``)."""
+    schema = spec_model(with_plugins).model_json_schema(by_alias=True)
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["$id"] = SCHEMA_ID
     defs = schema.get("$defs", {})
@@ -22,5 +24,5 @@ def taskgraph_schema() -> dict:
     return schema
 
 
-def schema_text() -> str:
-    return json.dumps(taskgraph_schema(), indent=2, sort_keys=True) + "\n"
+def schema_text(with_plugins: bool = False) -> str:
+    return json.dumps(taskgraph_schema(with_plugins), indent=2, sort_keys=True) + "\n"

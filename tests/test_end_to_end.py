@@ -57,8 +57,11 @@ def test_every_task_file_validates_and_runs(path):
     assert spec is not None and not diags, [d.format() for d in diags]
     task, _ = load_task(path)
     result = make_sim_run(task, seed=0).run()
-    assert result.final_state in task.terminals
     assert result.actions > 0
+    assert result.path[0] == task.leaf_start(task.start) and result.path[-1] == result.final_state
+    assert result.localized == (result.final_state == "localized")
+    if result.localized:  # every bundled task stops on the mass rule
+        assert result.mass_within >= task.spec.tolerance.at_least - 1e-9
 
 
 def test_cli_run_json(tmp_path, capsys):
@@ -76,10 +79,11 @@ def test_cli_run_json(tmp_path, capsys):
     assert log.exists()
 
 
-def test_cli_bench_json(capsys):
+def test_cli_bench_json(tmp_path, capsys):
     code = main(["bench", str(TASKS / "table2" / "solid_rectangle.yaml"), "--seeds", "2", "--json", "--quiet",
-                 "--set", "subtasks.S.particles=5000", "--log-dir", "/tmp/actsense-test-bench"])
+                 "--set", "subtasks.S.particles=5000", "--log-dir", str(tmp_path / "bench")])
     out = json.loads(capsys.readouterr().out)
-    assert code == 0
+    assert code == 0  # every trial localized
     (row,) = out["tasks"]
-    assert row["trials"] == 2 and 0 <= row["success_rate"] <= 1
+    assert row["trials"] == 2 and row["localized"] == 2 and row["success_rate"] == 1.0
+    assert row["failed_seeds"] == [] and len(list((tmp_path / "bench").glob("*.jsonl"))) == 2

@@ -122,7 +122,7 @@ subtasks:
     assert "FINE.A" in task.subtasks
     assert make_sim_run(task, seed=1).run().localized
     inner.write_text(inner.read_text().replace("space: C2", "space: C9"))
-    assert main(["validate", str(outer)]) == 1
+    assert main(["validate", str(outer)]) == 2
     out = capsys.readouterr().out
     assert f"{inner}:7:" in out and "unknown space 'C9'" in out
 

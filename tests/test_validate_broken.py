@@ -41,7 +41,7 @@ def test_validate_exit_codes_and_json(capsys):
     assert main(["validate", good]) == 0
     capsys.readouterr()
     bad = str(ROOT / "tests" / "broken" / "unknown_space.yaml")
-    assert main(["validate", good, bad, "--format", "json"]) == 1
+    assert main(["validate", good, bad, "--format", "json"]) == 2
     report = json.loads(capsys.readouterr().out)
     assert [f["valid"] for f in report["files"]] == [True, False]
     (diag,) = [d for d in report["files"][1]["diagnostics"] if d["severity"] == "error"]
@@ -51,6 +51,6 @@ def test_validate_exit_codes_and_json(capsys):
 
 def test_set_override_is_reported_as_such(capsys):
     good = str(ROOT / "tasks" / "fig8" / "v_block_decoupled.yaml")
-    assert main(["validate", good, "--set", "subtasks.S2.particles=-3"]) == 1
+    assert main(["validate", good, "--set", "subtasks.S2.particles=-3"]) == 2
     out = capsys.readouterr().out
     assert "<--set subtasks.S2.particles>" in out
