@@ -6,12 +6,11 @@ problem becomes a Diagnostic at its YAML line. Plugins' check hooks run here too
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 
-import numpy as np
-
 from actsense.primitives.errors import MeshError
-from actsense.primitives.spaces import DEFAULT_RESOLUTION
+from actsense.primitives.defaults import DEFAULT_RESOLUTION
 
 from .diagnostics import Diagnostic, did_you_mean
 from .graph import Edge, Level, ResolvedGraph
@@ -77,7 +76,7 @@ class Checker:
         t = o.target
         if t is not None and any(t[i] < lo[i] - 0.01 or t[i] > hi[i] + 0.01 for i in range(3)):
             self.add(("object", "target"), f"the target {list(t)} lies outside the mesh's bounds "
-                     f"{np.round(lo, 4).tolist()} .. {np.round(hi, 4).tolist()}", "warning", which="value")
+                     f"{[round(v, 4) for v in lo]} .. {[round(v, 4) for v in hi]}", "warning", which="value")
 
     def check_symmetry(self) -> None:
         """A target off an axis of symmetry cannot be localized when the yaw prior spans the turn."""
@@ -88,10 +87,10 @@ class Checker:
         for turn in self.facts.yaw_symmetries:
             if max(spans) < turn:
                 continue
-            c, s = np.cos(turn), np.sin(turn)
-            moved = np.hypot(t[0] * c - t[1] * s - t[0], t[0] * s + t[1] * c - t[1])
+            c, s = math.cos(turn), math.sin(turn)
+            moved = math.hypot(t[0] * c - t[1] * s - t[0], t[0] * s + t[1] * c - t[1])
             if moved > self.spec.tolerance.radius:
-                self.add(("object", "target"), f"the mesh looks the same after a {np.degrees(turn):.0f} degree turn about z "
+                self.add(("object", "target"), f"the mesh looks the same after a {math.degrees(turn):.0f} degree turn about z "
                          f"and the yaw range spans it: touch cannot tell the two poses apart, and this target moves "
                          f"{moved * 1000:.0f} mm between them; put the target on the symmetry axis (x = y = 0)",
                          "warning", which="value")
@@ -149,11 +148,11 @@ class Checker:
         ranges = space.ranges()
         if not ranges or any(hi <= lo for lo, hi in ranges.values()):
             return
-        cells = float(np.prod([(hi - lo) / space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d, (lo, hi) in ranges.items()]))
+        cells = math.prod((hi - lo) / space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d, (lo, hi) in ranges.items())
         if st.particles < 0.05 * cells:
             self.add((*at, "particles"), f"{st.particles} particles for space {st.space}, whose complexity (Eq. 1) is "
                      f"{cells:,.0f} cells: fewer than one particle per 20 cells makes the belief overconfident; "
-                     f"use at least {int(np.ceil(0.05 * cells)):,}", "warning", which="value")
+                     f"use at least {math.ceil(0.05 * cells):,}", "warning", which="value")
 
     def check_fit(self, at: tuple, st, space) -> None:
         kind = st.model.kind
@@ -269,7 +268,7 @@ class Checker:
                 continue
             ranges = level.spaces[s.space].ranges()
             if ranges:
-                h0 = float(np.sum(np.log([hi - lo for lo, hi in ranges.values() if hi > lo] or [1.0])))
+                h0 = sum(math.log(hi - lo) for lo, hi in ranges.values() if hi > lo)
                 if arc.when.body >= h0:
                     self.add((*at, "when"), f"entropy_below {arc.when.body} fires at once: a uniform belief over "
                              f"{s.space} has entropy {h0:.2f}", "warning", which="value")

@@ -9,12 +9,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .defaults import DEFAULT_RESOLUTION
 from .errors import ActsenseError
 from .transforms import wrap_angle
 
 DOF_NAMES: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
 ANGULAR: frozenset[str] = frozenset({"roll", "pitch", "yaw"})
-DEFAULT_RESOLUTION = {"x": 0.005, "y": 0.005, "z": 0.005, "roll": 0.05, "pitch": 0.05, "yaw": 0.05}
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,6 @@ object:
   target: [0.0875, 0.075, 0.05]
 scene:
   workspace: {x: [0.1, 0.9], y: [-0.4, 0.4], z: [0.0, 0.4]}
-limits: {max_actions: 60}
 spaces:
   C: {x: [0.45, 0.55], y: [-0.05, 0.05], yaw: [-0.5, 0.5]}
 subtasks:
@@ -15,4 +14,4 @@ subtasks:
     space: C
     particles: 3000
     actions: {face_touches: {faces: 6, standoff: 0.03, overshoot: 0.04}}
-    selection: {closest_first: {candidates: 12, max_time: 6.0}}
+    selection: {closest_first: {candidates: 3, max_time: 6.0}}
