@@ -10,7 +10,7 @@ import math
 from collections import deque
 
 from actsense.primitives.errors import MeshError
-from actsense.primitives.defaults import DEFAULT_RESOLUTION
+from actsense.primitives.complexity import DEFAULT_RESOLUTION, complexity
 
 from .diagnostics import Diagnostic, did_you_mean
 from .graph import Edge, Level, ResolvedGraph
@@ -148,7 +148,8 @@ class Checker:
         ranges = space.ranges()
         if not ranges or any(hi <= lo for lo, hi in ranges.values()):
             return
-        cells = math.prod((hi - lo) / space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d, (lo, hi) in ranges.items())
+        cells = complexity([hi - lo for lo, hi in ranges.values()],
+                           [space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d in ranges])
         if st.particles < 0.05 * cells:
             self.add((*at, "particles"), f"{st.particles} particles for space {st.space}, whose complexity (Eq. 1) is "
                      f"{cells:,.0f} cells: fewer than one particle per 20 cells makes the belief overconfident; "

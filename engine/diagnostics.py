@@ -159,6 +159,25 @@ def _is_union(tp: Any) -> bool:
     return typing.get_origin(tp) in (typing.Union, types.UnionType)
 
 
+def _is_container(tp: Any) -> bool:
+    origin = typing.get_origin(tp)
+    return (origin in (dict, typing.Mapping, list, set, frozenset, typing.Sequence, tuple)
+            or tp in (dict, list, set))
+
+
+def _item_type(tp: Any, seg: Any) -> Any:
+    """The type of item ``seg`` of a dict, list, set or tuple type (None when unknown)."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (dict, typing.Mapping) or tp is dict:
+        return args[1] if len(args) == 2 else None
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return args[0]
+        return args[seg] if isinstance(seg, int) and seg < len(args) else None
+    return args[0] if args else None
+
+
 @dataclass
 class _Resolved:
     path: tuple  # loc without union-tag segments: real keys / indices of the YAML
@@ -191,28 +210,12 @@ def _resolve_loc(loc: tuple, model: Any, marks: Marks, missing: bool = False) ->
             disc = None
             i += 1
             continue
-        origin = typing.get_origin(tp)
         if _is_model(tp):
             owner = tp
             field = _model_field(tp, seg) if isinstance(seg, str) else None
             tp = _field_type(field) if field is not None else None
-        elif origin in (dict, typing.Mapping) or tp is dict:
-            args = typing.get_args(tp)
-            tp = args[1] if len(args) == 2 else None
-            owner = None
-        elif origin in (list, set, frozenset, typing.Sequence) or tp in (list, set):
-            args = typing.get_args(tp)
-            tp = args[0] if args else None
-            owner = None
-        elif origin is tuple:
-            args = typing.get_args(tp)
-            if len(args) == 2 and args[1] is Ellipsis:
-                tp = args[0]
-            elif isinstance(seg, int) and seg < len(args):
-                tp = args[seg]
-            else:
-                tp = None
-            owner = None
+        elif _is_container(tp):
+            tp, owner = _item_type(tp, seg), None
         else:
             # Unknown type: use the YAML itself to tell real keys from union tags.
             owner = None
@@ -242,59 +245,83 @@ def _strip_quotes(s: str) -> str:
     return s.strip().strip("'\"")
 
 
-def _message(err: dict, r: _Resolved) -> tuple[str, tuple, str]:
-    """(message, path to place it at, which mark: 'key' | 'value' | 'auto')."""
-    etype, msg, ctx, path = err["type"], err["msg"], err.get("ctx") or {}, r.path
-    if etype == "extra_forbidden" and path:
-        key, parent = path[-1], path[:-1]
-        text = f"{_prefix(parent)}unknown key '{key}'"
-        if _is_model(r.owner):
-            allowed = _model_keys(r.owner)
-            near = did_you_mean(str(key), allowed)
-            if near:
-                text += f" (did you mean '{near}'?)"
-            elif allowed:
-                text += f"; allowed keys: {', '.join(allowed)}"
-        return text, path, "key"
-    if etype == "missing" and path:
-        return f"{_prefix(path[:-1])}missing required key '{path[-1]}'", path[:-1], "key"
-    if etype == "union_tag_invalid":
-        disc = _strip_quotes(str(ctx.get("discriminator", "")))
-        tag = str(ctx.get("tag", ""))
-        expected = [_strip_quotes(t) for t in str(ctx.get("expected_tags", "")).split(",") if t.strip()]
-        text = f"{_prefix(path)}unknown {disc} '{tag}'"
-        near = did_you_mean(tag, expected)
+def _extra_forbidden(err: dict, r: _Resolved) -> tuple[str, tuple, str]:
+    key, parent = r.path[-1], r.path[:-1]
+    text = f"{_prefix(parent)}unknown key '{key}'"
+    if _is_model(r.owner):
+        allowed = _model_keys(r.owner)
+        near = did_you_mean(str(key), allowed)
         if near:
             text += f" (did you mean '{near}'?)"
-        if expected:
-            text += f"; expected one of: {', '.join(expected)}"
-        return text, (*path, disc), "value"
-    if etype == "unknown_choice":
-        expected = [t.strip() for t in str(ctx.get("expected", "")).split(",") if t.strip()]
-        value = err.get("input")
-        if isinstance(value, dict) and len(value) == 1:
-            value = next(iter(value))
-        if isinstance(value, str):
-            text = f"{_prefix(path)}{msg.split(';')[0]} '{value}'"
-            near = did_you_mean(value, expected)
-            if near:
-                text += f" (did you mean '{near}'?)"
-            where = (*path, value) if isinstance(err.get("input"), dict) else path
-            return f"{text}; expected one of: {', '.join(expected)}", where, "key" if where != path else "value"
-        return f"{_prefix(path)}{msg}", path, "auto"
-    if etype == "union_tag_not_found":
-        disc = _strip_quotes(str(ctx.get("discriminator", "")))
-        text = f"{_prefix(path)}missing key '{disc}'"
-        if r.union is not None:
-            union, d = r.union
-            tags = [t for m in typing.get_args(union) for t in _member_tags(m, d)]
-            if tags:
-                text += f" (one of: {', '.join(tags)})"
-        return text, path, "key"
+        elif allowed:
+            text += f"; allowed keys: {', '.join(allowed)}"
+    return text, r.path, "key"
+
+
+def _missing(err: dict, r: _Resolved) -> tuple[str, tuple, str]:
+    return f"{_prefix(r.path[:-1])}missing required key '{r.path[-1]}'", r.path[:-1], "key"
+
+
+def _union_tag_invalid(err: dict, r: _Resolved) -> tuple[str, tuple, str]:
+    ctx = err.get("ctx") or {}
+    disc = _strip_quotes(str(ctx.get("discriminator", "")))
+    tag = str(ctx.get("tag", ""))
+    expected = [_strip_quotes(t) for t in str(ctx.get("expected_tags", "")).split(",") if t.strip()]
+    text = f"{_prefix(r.path)}unknown {disc} '{tag}'" + _near(tag, expected)
+    if expected:
+        text += f"; expected one of: {', '.join(expected)}"
+    return text, (*r.path, disc), "value"
+
+
+def _unknown_choice(err: dict, r: _Resolved) -> tuple[str, tuple, str]:
+    path = r.path
+    expected = [t.strip() for t in str((err.get("ctx") or {}).get("expected", "")).split(",") if t.strip()]
+    value = err.get("input")
+    if isinstance(value, dict) and len(value) == 1:
+        value = next(iter(value))
+    if not isinstance(value, str):
+        return f"{_prefix(path)}{err['msg']}", path, "auto"
+    text = f"{_prefix(path)}{err['msg'].split(';')[0]} '{value}'" + _near(value, expected)
+    where = (*path, value) if isinstance(err.get("input"), dict) else path
+    return f"{text}; expected one of: {', '.join(expected)}", where, "key" if where != path else "value"
+
+
+def _union_tag_not_found(err: dict, r: _Resolved) -> tuple[str, tuple, str]:
+    disc = _strip_quotes(str((err.get("ctx") or {}).get("discriminator", "")))
+    text = f"{_prefix(r.path)}missing key '{disc}'"
+    if r.union is not None:
+        union, d = r.union
+        tags = [t for m in typing.get_args(union) for t in _member_tags(m, d)]
+        if tags:
+            text += f" (one of: {', '.join(tags)})"
+    return text, r.path, "key"
+
+
+def _near(name: str, choices: list[str]) -> str:
+    near = did_you_mean(name, choices)
+    return f" (did you mean '{near}'?)" if near else ""
+
+
+#: pydantic error type -> message maker (message, path to place it at, which mark)
+_MESSAGES = {
+    "extra_forbidden": _extra_forbidden,
+    "missing": _missing,
+    "union_tag_invalid": _union_tag_invalid,
+    "unknown_choice": _unknown_choice,
+    "union_tag_not_found": _union_tag_not_found,
+}
+
+
+def _message(err: dict, r: _Resolved) -> tuple[str, tuple, str]:
+    """(message, path to place it at, which mark: 'key' | 'value' | 'auto')."""
+    etype, msg = err["type"], err["msg"]
+    make = _MESSAGES.get(etype)
+    if make is not None and (r.path or etype not in ("extra_forbidden", "missing")):
+        return make(err, r)
     for lead in ("Value error, ", "Assertion failed, "):
         if msg.startswith(lead):
             msg = msg[len(lead):]
-    return f"{_prefix(path)}{msg}", path, "auto"
+    return f"{_prefix(r.path)}{msg}", r.path, "auto"
 
 
 def pydantic_errors_to_diagnostics(

@@ -152,6 +152,13 @@ class LimitsSpec(Spec):
     max_time: Positive = Field(900.0, description="Fail after this much task time in the whole run (s, run clock)")
 
 
+class LogSpec(Spec):
+    particles: Annotated[int, Field(ge=0, le=100_000)] = Field(
+        200, description="Particles sampled by weight into every `action` record of the run log, for plots "
+        "(0 = none); drawn from a generator of their own, so logging never changes the run"
+    )
+
+
 # ---------------------------------------------------------------- primitive choices
 
 
@@ -453,6 +460,7 @@ class TaskGraphSpec(Spec):
     probe: ProbeSpec = Field(ProbeSpec(), description="The spherical probe and its speeds")
     tolerance: ToleranceSpec = Field(ToleranceSpec(), description="The stop rule and progress metric (Eq. 28)")
     limits: LimitsSpec = Field(LimitsSpec(), description="Action and time budgets for the whole run")
+    log: LogSpec = Field(LogSpec(), description="What the run log records")
     spaces: dict[str, SpaceSpec] = Field(description="Configuration spaces by name")
     subtasks: dict[str, AnySubtask] = Field(description="Subtasks (or nested graphs) by name")
     arcs: list[ArcSpec] | None = Field(
@@ -524,7 +532,7 @@ def _extended(plugins: dict[str, dict[str, Any]]) -> type[TaskGraphSpec]:
     sub = _retyped(SubtaskSpec, "SubtaskSpec", model=unions["models"], actions=unions["actions"],
                    inference=unions["inference"], selection=unions["selection"])
     arc = _retyped(ArcSpec, "ArcSpec", when=unions["events"])
-    graph = _retyped(GraphSpec, "GraphSpec", subtasks=dict[str, "AnyExtendedSubtask"], arcs=list[arc] | None)
+    graph = _retyped(GraphSpec, "GraphSpec", subtasks=dict[str, "AnyExtendedSubtask"], arcs=list[arc] | None)  # noqa: F821
     nested = _retyped(NestedSubtaskSpec, "NestedSubtaskSpec", graph=graph)
     any_subtask = Annotated[Union[Annotated[sub, Tag("subtask")], Annotated[nested, Tag("graph")]],
                             Discriminator(_subtask_tag)]

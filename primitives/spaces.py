@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .defaults import DEFAULT_RESOLUTION
+from .complexity import DEFAULT_RESOLUTION, complexity
 from .errors import ActsenseError
 from .transforms import wrap_angle
 
@@ -69,7 +69,7 @@ class ConfigurationSpace:
 
     def complexity(self) -> float:
         """Eq. 1: N = prod(range_i / res_i)."""
-        return float(np.prod((self.high - self.low) / self.resolution))
+        return complexity(self.high - self.low, self.resolution)
 
     def sample_uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """n particles drawn uniformly over the ranges -> (n, D)."""

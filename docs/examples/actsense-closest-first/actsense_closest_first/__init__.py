@@ -2,7 +2,7 @@
 
 An example of an actsense plugin (docs/primitives.md, "How to write a primitive"). It draws
 ``candidates`` moves from the subtask's action space and takes the one whose execution time
-(``ActionSpace.t_exec``: transit from where the probe is, the move, the retract, the overhead)
+(``ActionSpace.t_exec(move, ctx.position)``: transit from where the probe waits, the move, the retract, the overhead)
 is least, skipping moves longer than ``max_time`` seconds. Cheap, and it keeps the probe near.
 
 In a task file::
@@ -48,9 +48,9 @@ def build(settings: ClosestFirstSettings, ctx):
         raise ValueError(problems[0].message)
 
     class ClosestFirst(ActionSelector):
-        def select(self, belief, actions, clock, rng):
+        def select(self, belief, actions, ctx, rng, memory=None):
             moves = actions.candidates(belief, rng, settings.candidates)
-            times = [actions.t_exec(m) for m in moves]
+            times = [actions.t_exec(m, ctx.position) for m in moves]
             fits = [(t, i) for i, t in enumerate(times) if settings.max_time is None or t <= settings.max_time]
             if not fits:
                 return Selection(actions.sample(belief, rng) if moves else None, len(moves), {"fallback": True})
