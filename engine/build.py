@@ -20,7 +20,7 @@ from actsense.primitives.spaces import DEFAULT_RESOLUTION, ConfigurationSpace
 from .events import Predicate
 from .graph import SEP, Level, ResolvedGraph, resolve_graph
 from .mesh_facts import load_object, rest_index
-from .registry import ACTION_SPACES, EVENT_REGISTRY, INFERENCE, MODELS, SELECTORS, BuildContext
+from .registry import ACTION_SPACES, EVENT_REGISTRY, INFERENCE, MODELS, SELECTORS, BuildContext, BuildError
 from .spec import EventChoice, NestedSubtaskSpec, SubtaskSpec, TaskGraphSpec
 
 
@@ -139,7 +139,8 @@ class _Builder:
             outer = spaces.get(level.parent, {}) if level.parent is not None else {}
             spaces[level.prefix] = {**outer, **{n: build_space(n, s, table) for n, s in level.own_spaces.items()}}
         for qname, (level, st) in self.graph.leaves.items():
-            self.subtasks[qname] = self.subtask(qname, st, spaces[level.prefix])
+            at = None if level.at is None else (*level.at, "subtasks", qname.rsplit(SEP, 1)[-1])
+            self.subtasks[qname] = self.subtask(qname, st, spaces[level.prefix], at)
         events: dict[tuple[str, int], tuple] = {}
         for e in self.graph.edges:
             if (e.scope, e.index) not in events:
@@ -160,21 +161,22 @@ class _Builder:
             out.append({"name": name, "children": self.states(inner) + self.terminals, "initial": start})
         return out
 
-    def subtask(self, name: str, st: SubtaskSpec, spaces: dict) -> Subtask:
+    def subtask(self, name: str, st: SubtaskSpec, spaces: dict, at: tuple | None = None) -> Subtask:
+        """The six primitives of one leaf; ``at`` (its YAML path) places a builder's refusal."""
         space = spaces[st.space]
         ctx = BuildContext(self.probe, self.workspace, None, space, object=self.base)
         ctx.target = None if self.spec.object.target is None else np.array(self.spec.object.target, dtype=float)
         ctx.tolerance = self.spec.tolerance
         kind = st.model.kind
         if kind not in self.models:
-            self.models[kind] = MODELS.build(kind, st.model.body, ctx)
+            self.models[kind] = _make(MODELS, st.model, ctx, at and (*at, "model"))
         model = self.models[kind]
         ctx.model = model
         ctx.geometry = kind = self.kernel(st, model)
-        actions = ACTION_SPACES.build(st.actions.kind, st.actions.body, ctx)
-        inference = INFERENCE.build(st.inference.kind, st.inference.body, ctx)
+        actions = _make(ACTION_SPACES, st.actions, ctx, at and (*at, "actions"))
+        inference = _make(INFERENCE, st.inference, ctx, at and (*at, "inference"))
         ctx.inference = inference
-        selector = SELECTORS.build(st.selection.kind, st.selection.body, ctx)
+        selector = _make(SELECTORS, st.selection, ctx, at and (*at, "selection"))
         return Subtask(name, space, model, actions, inference, selector, st.particles, kind)
 
     def kernel(self, st: SubtaskSpec, model: ObjectModel) -> str:
@@ -190,6 +192,15 @@ class _Builder:
             return "exact"
         model.grid_resolution = max(model.grid_resolution or 0, res)
         return "grid"
+
+
+def _make(registry, chosen, ctx: BuildContext, at: tuple | None):
+    """Build one choice; a builder's refusal (ValueError, TypeError) becomes a BuildError at
+    the choice's YAML path, so the loader can report it at its line."""
+    try:
+        return registry.build(chosen.kind, chosen.body, ctx)
+    except (ValueError, TypeError) as exc:
+        raise BuildError(at and (*at, chosen.kind), f"{chosen.kind}: {exc}") from None
 
 
 def build_task(spec: TaskGraphSpec, file: str | Path, resolve: Resolver | None = None,

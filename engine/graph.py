@@ -99,6 +99,7 @@ class ResolvedGraph:
     edges: list[Edge] = field(default_factory=list)
     issues: list[Issue] = field(default_factory=list)
     nested_files: dict[Path, TaskGraphSpec] = field(default_factory=dict)
+    marks: Any = None  # the file's yamlio.Marks, to place a problem found later (a builder's refusal)
 
     @property
     def start(self) -> str:

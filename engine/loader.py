@@ -58,6 +58,7 @@ def check_graph_file(path: str | Path, overrides: list[str] | None = None, stack
     if spec is not None:
         nested: list[Diagnostic] = []
         graph = resolve_graph(spec, path, _nested_loader(nested, (*stack, Path(path).resolve())), stack)
+        graph.marks = loaded.marks
         diags += nested + Checker(graph, loaded).run()
     has_error = any(d.severity == "error" for d in diags)
     return (None if has_error else spec), graph, sort_diagnostics(diags)
@@ -97,9 +98,16 @@ def load_task(path: str | Path, overrides: list[str] | None = None) -> tuple[Tas
     """A built TaskGraph and its warnings; SpecError listing every problem otherwise."""
     from .build import build_task
 
+    from .registry import BuildError
+
     graph, warnings = load_graph(path, overrides)
     try:
         return build_task(graph.spec, path, graph=graph), warnings
+    except BuildError as exc:  # at the line of the choice that refused
+        if exc.at is None:
+            raise ActsenseError(f"{path}: cannot build the task: {exc.message}") from None
+        file, line, col = graph.marks.locate(exc.at, "key")
+        raise SpecError([Diagnostic(file, line, col, "error", exc.message, exc.at)]) from None
     except ActsenseError:
         raise
     except (ValueError, KeyError, TypeError) as exc:  # a builder refused a combination the checks let through

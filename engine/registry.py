@@ -25,6 +25,8 @@ from typing import Any, Callable, Iterable
 
 from pydantic import BaseModel
 
+from actsense.primitives.errors import ActsenseError
+
 from . import spec as S
 
 Builder = Callable[[Any, "BuildContext"], Any]
@@ -45,6 +47,15 @@ class BuildContext:
     target: Any = None  # (3,) object-frame target point
     tolerance: Any = None  # ToleranceSpec: the stop rule (radius, at_least), for progress Pi (Eq. 28)
     object: Any = None  # the task's object (the mesh itself, whatever model the subtask uses)
+
+
+class BuildError(ActsenseError):
+    """A builder refused its settings: ``at`` is the YAML path of the choice (None: unknown)."""
+
+    def __init__(self, at: tuple | None, message: str) -> None:
+        super().__init__(message)
+        self.at = at
+        self.message = message
 
 
 @dataclass(frozen=True)

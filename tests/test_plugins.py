@@ -139,3 +139,25 @@ def test_registry_names_are_the_spec_unions_names():
     for kind, (_, union) in S.PLUGIN_UNIONS.items():
         names = [next(iter(m.model_fields)) for m in S.choice_members(union)]
         assert sorted(names) == sorted(n for n in R.REGISTRIES[kind].names() if not R.REGISTRIES[kind].is_plugin(n))
+
+
+def test_a_builders_refusal_is_reported_at_the_choices_line(tmp_path):
+    """No check hook: the builder's ValueError still lands on the line of the choice."""
+    from actsense.engine.errors import SpecError
+    from actsense.engine.loader import load_task
+
+    def refuse(settings, ctx):
+        raise ValueError(f"k={settings.k} is more than this selector can take")
+
+    R.SELECTORS.register("refusing", R.Entry(refuse, _Knobs))
+    try:
+        path = task_file(tmp_path, TASK.replace("      closest_first:\n        candidates: 6\n        max_time: 6.0\n",
+                                                "      refusing: {k: 3}\n"))
+        with pytest.raises(SpecError) as err:
+            load_task(path)
+        (d,) = err.value.diagnostics
+        assert (d.line, d.col) == (15, 7)
+        assert d.format() == f"{path}:15:7: error: refusing: k=3 is more than this selector can take"
+    finally:
+        R.SELECTORS._plugins.pop("refusing")
+        spec_model.cache_clear()
