@@ -3,6 +3,10 @@
 ``check_file`` returns every diagnostic of a file (for ``actsense validate``); ``load_task``
 raises SpecError on any error and returns the built TaskGraph otherwise. Nested graph files
 are checked too, their problems reported against their own lines.
+
+The structure pass validates with `spec_model()` (the built-in choices and the installed
+plugins'); the graph is resolved once (engine/graph.py); the meaning pass (engine/checks.py),
+the builder (engine/build.py) and the drawing (engine/drawing.py) all read that one graph.
 """
 from __future__ import annotations
 
@@ -77,13 +81,6 @@ def _nested_loader(out: list[Diagnostic], stack: tuple[Path, ...]):
         return inner, ""
 
     return load
-
-
-def _resolve_nested(path: Path) -> TaskGraphSpec:
-    spec, diags = check_file(path)
-    if spec is None:
-        raise SpecError([d for d in diags if d.severity == "error"])
-    return spec
 
 
 def load_graph(path: str | Path, overrides: list[str] | None = None) -> tuple[ResolvedGraph, list[Diagnostic]]:
