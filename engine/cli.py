@@ -120,8 +120,25 @@ def cmd_run(args) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}-{stamp}-{os.getpid()}.jsonl"
     progress = _Progress(not args.quiet)
-    run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
-                       policy=args.policy, signals=_parse_signals(args.signal))
+    from .backends.factory import backend_factory, task_backend_choice
+
+    choice = task_backend_choice(args.backend, task)
+    if choice.kind == "tcp":  # a robot behind `actsense serve` (engine/link)
+        from .link.runs import make_remote_run
+
+        run = make_remote_run(task, args.seed, choice.target, token_file=args.token_file, log_path=log_path,
+                              compute_slowdown=args.compute_slowdown, on_action=progress, policy=args.policy,
+                              signals=_parse_signals(args.signal))
+    elif choice.kind == "sim":
+        run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
+                           policy=args.policy, signals=_parse_signals(args.signal))
+    else:  # physics, replay: their engineers' builders in engine/backends/factory.py
+        from .session import make_run
+
+        factory = backend_factory(choice, task)
+        run = make_run(task, args.seed, backend_factory=factory, true_pose=_parse_pose(args.true_pose),
+                               log_path=log_path, compute_slowdown=args.compute_slowdown, on_action=progress,
+                               policy=args.policy, signals=_parse_signals(args.signal))
     try:
         with _Running():
             result = run.run()
@@ -246,9 +263,16 @@ def cmd_schema(args) -> int:
     if args.output == "-":
         sys.stdout.write(text)
         return EXIT_OK
-    reference = "" if args.with_plugins else args.reference
-    for path, content in ((args.output, text), (reference, reference_markdown() if reference else "")):
+    from .link.protocol import protocol_schema_text
+    from .link.protocol_doc import protocol_markdown
+
+    outputs = [(args.output, lambda: text)]
+    if not args.with_plugins:  # the schema with plugins is the only output of --with-plugins
+        outputs += [(args.reference, reference_markdown), (args.protocol_schema, protocol_schema_text),
+                    (args.protocol_doc, protocol_markdown)]
+    for path, make in outputs:
         if path:
+            content = make()
             out = Path(path)
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(content, encoding="utf-8")
@@ -266,7 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a task graph against a backend")
     r.add_argument("task", help="task graph YAML file")
-    r.add_argument("--backend", default="sim", choices=["sim"], help="probe backend (default: sim)")
+    r.add_argument("--backend", default=None, metavar="BACKEND",
+                   help="probe backend: sim, physics, tcp://HOST:PORT (a robot behind `actsense serve`), "
+                   "replay:RUN.jsonl (default: the task's backend, else sim)")
+    r.add_argument("--token-file", help="tcp backend: file holding the server's shared secret")
     r.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
     r.add_argument("--true-pose", help="simulated ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: drawn by the seed)")
     r.add_argument("--json", action="store_true", help="print one JSON object with the result")
@@ -308,11 +335,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", help="output file, or - for stdout (default schemas/taskgraph.schema.json; "
                    "with --with-plugins, stdout)")
     s.add_argument("--reference", default="docs/reference.md", help="also write the YAML reference here ('' for no)")
+    s.add_argument("--protocol-schema", default="schemas/probe-protocol.schema.json",
+                   help="also write the robot link protocol's JSON Schema here ('' for no)")
+    s.add_argument("--protocol-doc", default="docs/protocol.md", help="also write docs/protocol.md here ('' for no)")
     s.add_argument("--with-plugins", action="store_true",
-                   help="include the installed plugins' choices (the committed schema has the built-in ones only); "
-                   "implies --reference ''")
+                   help="the task schema with the installed plugins' choices (the committed schema has the built-in "
+                   "ones only); writes nothing else")
     s.set_defaults(func=cmd_schema)
 
+    from .link.serve_cli import add_parser as add_serve
+
+    add_serve(sub)
     from .benchmarks import add_parser as add_benchmarks
 
     add_benchmarks(sub)

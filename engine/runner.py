@@ -30,7 +30,7 @@ from actsense.primitives.selection import Selection
 from actsense.primitives.transfer import transfer
 from actsense.primitives.transforms import to_world_frame
 
-from .backends.base import ProbeBackend
+from .backends.base import BackendFault, ProbeBackend
 from .build import SEP, Arc, Subtask, TaskGraph
 from .events import RunState
 from .runlog import RunLog
@@ -314,7 +314,13 @@ class TaskRun:
         if sel.action is None:
             self.fail(f"subtask {sub.name}: the action space offers no move inside the workspace")
             return
-        obs = self._execute(sub, sel.action)
+        try:
+            obs = self._execute(sub, sel.action)
+        except BackendFault as exc:  # the probe was stopped; end the run with the reason (link engineer)
+            self._log({"type": "fault", "i": self.actions + 1, "subtask": sub.name, "action": sel.action.to_dict(),
+                       "reason": str(exc), "t": self.clock.now()})
+            self.fail(str(exc))
+            return
         res, t_update = self._update(sub, sel.action, obs)
         self._observe(obs)
         record = self._action_record(sub, sel.action, obs, sel, res, {**timing, **t_update})
