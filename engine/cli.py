@@ -280,7 +280,10 @@ def cmd_schema(args) -> int:
     return EXIT_OK
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; ``command`` (the subcommand about to run, None for all) lets the parser skip
+    building other commands' expensive options (`serve` imports its drivers to list theirs), so
+    that `actsense validate` stays fast."""
     p = argparse.ArgumentParser(prog="actsense", description="Touch-based active sensing with DOF-decoupling task graphs.")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -343,19 +346,27 @@ def build_parser() -> argparse.ArgumentParser:
                    "ones only); writes nothing else")
     s.set_defaults(func=cmd_schema)
 
-    from .link.serve_cli import add_parser as add_serve
+    if command in (None, "serve"):
+        from .link.serve_cli import add_parser as add_serve
 
-    add_serve(sub)
-    from .benchmarks import add_parser as add_benchmarks
+        add_serve(sub)
+    else:
+        sub.add_parser("serve", help="host a robot driver over the probe protocol")
+    if command in (None, "benchmark"):
+        from .benchmarks import add_parser as add_benchmarks
 
-    add_benchmarks(sub)
+        add_benchmarks(sub)
+    else:
+        sub.add_parser("benchmark", help="speed/accuracy benchmarks that print figures")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; every outcome is an exit status (module docstring, docs/cli.md)."""
+    words = sys.argv[1:] if argv is None else argv
+    command = next((w for w in words if not w.startswith("-")), None)
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser(command).parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error (2, an invalid invocation)
         return EXIT_OK if not exc.code else EXIT_INVALID
     try:
