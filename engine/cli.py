@@ -139,19 +139,46 @@ def cmd_run(args) -> int:
         run = make_run(task, args.seed, backend_factory=factory, true_pose=_parse_pose(args.true_pose),
                                log_path=log_path, compute_slowdown=args.compute_slowdown, on_action=progress,
                                policy=args.policy, signals=_parse_signals(args.signal))
+    watch = _FaultWatch(run.log)
+    run.log = watch  # the run writes its records through the watch (the CLI composes the run)
     try:
         with _Running():
             result = run.run()
     finally:
         progress.end()
-        if run.log is not None:
-            run.log.close()
+        watch.close()
     res = result.to_dict()
     if args.json:
         print(json.dumps(res, indent=2))
     else:
         print(_summary(res))
+    if watch.fault is not None:  # the backend stopped the run: a fault, not a failed localization
+        print(f"actsense: fault: {watch.fault}", file=sys.stderr)
+        return EXIT_FAULT
     return EXIT_OK if result.localized else EXIT_NOT_LOCALIZED
+
+
+class _FaultWatch:
+    """Passes the run's log records on, noting a `fault` record (the run loop ends a run in
+    `failed` on a BackendFault and logs why): that run's exit status is a fault's."""
+
+    def __init__(self, log) -> None:
+        self.log = log
+        self.fault: str | None = None
+
+    def write(self, record: dict) -> None:
+        if record.get("type") == "fault":
+            self.fault = str(record.get("reason", "backend fault"))
+        if self.log is not None:
+            self.log.write(record)
+
+    @property
+    def path(self):
+        return None if self.log is None else self.log.path
+
+    def close(self) -> None:
+        if self.log is not None:
+            self.log.close()
 
 
 def _summary(r: dict) -> str:

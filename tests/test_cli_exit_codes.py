@@ -99,3 +99,17 @@ def test_the_pre_commit_hook_runs_actsense_validate(capsys):
     import re
 
     assert re.search(hook["files"], "tasks/table2/v_block.yaml") and not re.search(hook["files"], ".ci/config.yaml")
+
+
+def test_a_run_the_backend_stops_with_a_fault_is_3(tmp_path, monkeypatch, capsys):
+    """The run loop ends the run in `failed` on a BackendFault (and logs it): still exit 3."""
+    from actsense.engine.backends.base import BackendFault
+
+    def stopped(self, move):
+        raise BackendFault("protective stop on the robot")
+
+    monkeypatch.setattr(SimBackend, "execute", stopped)
+    assert cli.main(["run", V_BLOCK, *FAST, "--log", str(tmp_path / "r.jsonl")]) == cli.EXIT_FAULT
+    captured = capsys.readouterr()
+    assert "NOT LOCALIZED (failed)" in captured.out
+    assert "actsense: fault: protective stop on the robot" in captured.err
