@@ -44,3 +44,4 @@ def _load_builtin() -> None:
     from . import bench_geometry  # noqa: F401
     from . import bench_validate  # noqa: F401
     from .link import bench_link  # noqa: F401
+    from .experiments import scaling  # noqa: F401

@@ -212,7 +212,7 @@ def build_task(spec: TaskGraphSpec, file: str | Path, resolve: Resolver | None =
     """
     file = Path(file)
     if graph is None:
-        graph = resolve_graph(spec, file, None if resolve is None else (lambda p: (resolve(p), "")))
+        graph = resolve_graph(spec, file, None if resolve is None else (lambda p, name: (resolve(p), "")))
     b = _Builder(graph)
     states = b.build()
     target = None if spec.object.target is None else np.array(spec.object.target, dtype=float)

@@ -14,6 +14,7 @@ from actsense.primitives.complexity import DEFAULT_RESOLUTION, complexity
 
 from .diagnostics import Diagnostic, did_you_mean
 from .graph import Edge, Level, ResolvedGraph
+from .safe_names import name_diagnostics
 from .mesh_facts import MeshFacts, mesh_facts, rest_index
 from .spec import NestedSubtaskSpec, SubtaskSpec
 from .yamlio import LoadedYaml
@@ -39,6 +40,7 @@ class Checker:
         self.add(path, f"unknown {what} '{name}'{tail}", which="value")
 
     def run(self) -> list[Diagnostic]:
+        self.out += name_diagnostics(self.spec, self.loaded)
         for issue in self.graph.issues:
             self.add(issue.at, issue.message, issue.severity, issue.which)
         self.check_mesh()

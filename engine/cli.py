@@ -112,13 +112,20 @@ class _Progress:
 
 def cmd_run(args) -> int:
     from .loader import load_task
+    from .safe_names import log_path_in
     from .session import make_sim_run
 
     _plugin_warnings()
     task, warnings = load_task(args.task, args.set)
     _print_warnings(warnings)
+    recording = None
+    if args.resume:  # resume hook: seed, true pose and policy from the log (engine/resume.py)
+        from .resume import resume_arguments
+
+        recording = resume_arguments(args, task)
+    args.seed = 0 if args.seed is None else args.seed
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}-{stamp}-{os.getpid()}.jsonl"
+    log_path = args.log or log_path_in("runs", task.name, args.seed, stamp, os.getpid())
     progress = _Progress(not args.quiet)
     from .backends.factory import backend_factory, task_backend_choice
 
@@ -139,6 +146,10 @@ def cmd_run(args) -> int:
         run = make_run(task, args.seed, backend_factory=factory, true_pose=_parse_pose(args.true_pose),
                                log_path=log_path, compute_slowdown=args.compute_slowdown, on_action=progress,
                                policy=args.policy, signals=_parse_signals(args.signal))
+    if recording is not None:
+        from .resume import prepare_resume
+
+        prepare_resume(run, recording)
     watch = _FaultWatch(run.log)
     run.log = watch  # the run writes its records through the watch (the CLI composes the run)
     try:
@@ -203,27 +214,9 @@ def _summary(r: dict) -> str:
 
 
 def cmd_bench(args) -> int:
-    from .bench import format_table, run_trials, summarize
+    from .experiments.bench_cli import cmd_bench as bench
 
-    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    summaries = []
-    for path in args.tasks:
-        def progress(name, seed, res):
-            if not args.quiet:
-                mark = "ok " if res["localized"] else "FAIL"
-                err = res["target_error_m"]
-                print(f"  {name} seed {seed:3d}: {mark} {res['actions']:3d} actions, "
-                      f"error {err * 1000 if err is not None else float('nan'):.2f} mm, "
-                      f"{res['time']['total_s']:.1f} s", file=sys.stderr, flush=True)
-
-        with _Running():
-            trials = run_trials(path, seeds, args.set, args.log_dir, args.compute_slowdown, progress)
-        summaries.append(summarize(trials))
-    if args.json:
-        print(json.dumps({"seeds": seeds, "compute_slowdown": args.compute_slowdown, "tasks": summaries}, indent=2))
-    else:
-        print(format_table(summaries))
-    return EXIT_OK if all(s["localized"] == s["trials"] for s in summaries) else EXIT_NOT_LOCALIZED
+    return bench(args)  # 0: every trial localized, 1: some did not (engine/experiments/bench_cli.py)
 
 
 def cmd_validate(args) -> int:
@@ -309,8 +302,8 @@ def cmd_schema(args) -> int:
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser; ``command`` (the subcommand about to run, None for all) lets the parser skip
-    building other commands' expensive options (`serve` imports its drivers to list theirs), so
-    that `actsense validate` stays fast."""
+    importing other commands' modules to build their options (`serve` imports its drivers,
+    `report` and `plot` the numerical stack), so that `actsense validate` stays fast."""
     p = argparse.ArgumentParser(prog="actsense", description="Touch-based active sensing with DOF-decoupling task graphs.")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -324,7 +317,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    help="probe backend: sim, physics, tcp://HOST:PORT (a robot behind `actsense serve`), "
                    "replay:RUN.jsonl (default: the task's backend, else sim)")
     r.add_argument("--token-file", help="tcp backend: file holding the server's shared secret")
-    r.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
+    r.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0; with --resume, the logged one)")
+    r.add_argument("--resume", metavar="RUN.jsonl", help="replay this run log's executed touches through the filter "
+                   "(same task, same seed), then carry on live (docs/backends.md#resume-and-replay)")
     r.add_argument("--true-pose", help="simulated ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: drawn by the seed)")
     r.add_argument("--json", action="store_true", help="print one JSON object with the result")
     r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>.jsonl)")
@@ -336,14 +331,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     overrides(r)
     r.set_defaults(func=cmd_run)
 
-    b = sub.add_parser("bench", help="seeded trials of task graphs")
+    b = sub.add_parser("bench", help="seeded trials of task graphs: parallel on Dask, sweeps, results as data")
     b.add_argument("tasks", nargs="+", help="task graph YAML files")
-    b.add_argument("--seeds", type=int, default=20, help="trials per task (default 20)")
-    b.add_argument("--first-seed", type=int, default=0)
-    b.add_argument("--json", action="store_true")
-    b.add_argument("--log-dir", default="runs/bench", help="where run logs go (default runs/bench)")
-    b.add_argument("--compute-slowdown", type=float, default=1.0)
-    b.add_argument("--quiet", action="store_true")
+    from .experiments.bench_cli import add_arguments as bench_arguments
+
+    bench_arguments(b)
     overrides(b)
     b.set_defaults(func=cmd_bench)
 
@@ -385,6 +377,18 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         add_benchmarks(sub)
     else:
         sub.add_parser("benchmark", help="speed/accuracy benchmarks that print figures")
+    if command in (None, "report"):
+        from .experiments.report import add_parser as add_report
+
+        add_report(sub)
+    else:
+        sub.add_parser("report", help="HTML + Markdown report of bench results")
+    if command in (None, "plot"):
+        from .experiments.plot import add_parser as add_plot
+
+        add_plot(sub)
+    else:
+        sub.add_parser("plot", help="pictures of one run")
     return p
 
 

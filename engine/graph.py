@@ -21,8 +21,9 @@ from .spec import TERMINALS, ArcSpec, MassWithinChoice, NestedSubtaskSpec, Space
 
 SEP = "."
 
-#: load(path) -> (the file's spec or None when it has errors, a one-line reason or "")
-NestedLoader = Callable[[Path], "tuple[TaskGraphSpec | None, str]"]
+#: load(path, name as written) -> (the file's spec or None when it has errors or may not be
+#: loaded, a one-line reason or ""); called for every use of a file (the loader may count uses)
+NestedLoader = Callable[[Path, str], "tuple[TaskGraphSpec | None, str]"]
 
 
 @dataclass(frozen=True)
@@ -188,11 +189,9 @@ class _Walk:
         if path in self.stack:
             self.issue(where, f"nested graph file {name} includes itself")
             return None
-        if path in self.g.nested_files:
-            return self.g.nested_files[path]
         if self.load is None:
             raise ValueError(f"{name}: nested graph files need a loader")
-        spec, reason = self.load(path)
+        spec, reason = self.load(path, name)
         if spec is None:
             self.issue(where, reason or f"nested graph file {name} has errors (listed above)")
             return None

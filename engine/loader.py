@@ -25,6 +25,19 @@ from .yamlio import LoadedYaml, apply_overrides, load_yaml
 if TYPE_CHECKING:
     from .build import TaskGraph
 
+#: nested graph files (`graph: {file: ...}`) inside each other, at most this deep
+MAX_GRAPH_FILE_DEPTH = 8
+#: nested graph file references followed while checking one task file, counted each time a
+#: file is used (a file used twice counts twice: the built graph holds it twice)
+MAX_GRAPH_FILES = 32
+
+
+class _FileBudget:
+    """How many nested graph files one check has loaded (shared by the whole nesting)."""
+
+    def __init__(self) -> None:
+        self.loads = 0
+
 
 def _structure(loaded: LoadedYaml) -> tuple[TaskGraphSpec | None, list[Diagnostic]]:
     if not isinstance(loaded.data, dict):
@@ -36,17 +49,18 @@ def _structure(loaded: LoadedYaml) -> tuple[TaskGraphSpec | None, list[Diagnosti
         return None, pydantic_errors_to_diagnostics(exc, loaded.marks, loaded.file, model=model)
 
 
-def check_file(path: str | Path, overrides: list[str] | None = None,
-               stack: tuple[Path, ...] = ()) -> tuple[TaskGraphSpec | None, list[Diagnostic]]:
+def check_file(path: str | Path, overrides: list[str] | None = None, stack: tuple[Path, ...] = (),
+               _budget: _FileBudget | None = None) -> tuple[TaskGraphSpec | None, list[Diagnostic]]:
     """Every diagnostic of a task file (warnings too), sorted; the spec when it is valid.
 
     Raises ActsenseError (not SpecError) only when the file cannot be read at all.
     """
-    spec, _, diags = check_graph_file(path, overrides, stack)
+    spec, _, diags = check_graph_file(path, overrides, stack, _budget)
     return spec, diags
 
 
-def check_graph_file(path: str | Path, overrides: list[str] | None = None, stack: tuple[Path, ...] = ()
+def check_graph_file(path: str | Path, overrides: list[str] | None = None, stack: tuple[Path, ...] = (),
+                     _budget: _FileBudget | None = None
                      ) -> tuple[TaskGraphSpec | None, ResolvedGraph | None, list[Diagnostic]]:
     """`check_file`, with the resolved graph (None when the structure is invalid): the graph
     that the builder and the drawing consume, so nested files are loaded once."""
@@ -61,24 +75,35 @@ def check_graph_file(path: str | Path, overrides: list[str] | None = None, stack
     graph = None
     if spec is not None:
         nested: list[Diagnostic] = []
-        graph = resolve_graph(spec, path, _nested_loader(nested, (*stack, Path(path).resolve())), stack)
+        here = (*stack, Path(path).resolve())
+        graph = resolve_graph(spec, path, _nested_loader(nested, here, _budget or _FileBudget()), stack)
         graph.marks = loaded.marks
         diags += nested + Checker(graph, loaded).run()
     has_error = any(d.severity == "error" for d in diags)
     return (None if has_error else spec), graph, sort_diagnostics(diags)
 
 
-def _nested_loader(out: list[Diagnostic], stack: tuple[Path, ...]):
-    """load(path) for the resolver: check the nested file (its diagnostics go to ``out``);
-    ``stack`` holds the files that include it."""
+def _nested_loader(out: list[Diagnostic], stack: tuple[Path, ...], budget: _FileBudget):
+    """load(path, name) for the resolver: check the nested file once (its diagnostics go to
+    ``out``), within the depth and count limits. ``stack`` holds the files that include it;
+    every use of a file counts against ``budget`` (the built graph holds it that many times)."""
+    checked: dict[Path, TaskGraphSpec | None] = {}
 
-    def load(path: Path):
-        try:
-            inner, diags = check_file(path, stack=stack)
-        except ActsenseError as exc:
-            return None, str(exc)
-        out.extend(diags)
-        return inner, ""
+    def load(path: Path, name: str):
+        if len(stack) > MAX_GRAPH_FILE_DEPTH:
+            return None, (f"nested graph files go more than {MAX_GRAPH_FILE_DEPTH} files deep "
+                          f"(each file's graph holding the next); not loading {name}")
+        if budget.loads >= MAX_GRAPH_FILES:
+            return None, (f"more than {MAX_GRAPH_FILES} nested graph files in one task (a file "
+                          f"used twice counts twice); not loading {name}")
+        budget.loads += 1
+        if path not in checked:
+            try:
+                checked[path], diags = check_file(path, stack=stack, _budget=budget)
+            except ActsenseError as exc:
+                return None, str(exc)
+            out.extend(diags)
+        return checked[path], ""
 
     return load
 
