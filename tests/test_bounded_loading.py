@@ -51,7 +51,7 @@ def test_alias_bomb_through_validate_cli(tmp_path, capsys):
     p = tmp_path / "bomb.yaml"
     p.write_text(BOMB)
     t0 = time.perf_counter()
-    assert main(["validate", str(p)]) == 1
+    assert main(["validate", str(p)]) == 2  # an invalid task
     assert time.perf_counter() - t0 < 1.0
     out = capsys.readouterr().out
     assert re.match(rf"{re.escape(str(p))}:5:1: error: more than", out)
@@ -188,8 +188,8 @@ def test_escaping_name_refused_by_validate_and_run(tmp_path, capsys, monkeypatch
     p.write_text(re.sub(r"(?m)^name:.*$", "name: ../../../tmp/x", text))
     monkeypatch.chdir(tmp_path)
     t0 = time.perf_counter()
-    assert main(["validate", str(p)]) == 1
-    assert main(["run", str(p), "--quiet"]) == 1
+    assert main(["validate", str(p)]) == 2  # an invalid task
+    assert main(["run", str(p), "--quiet"]) == 2  # an invalid task: the run does not start
     assert time.perf_counter() - t0 < 2.0  # two loads, each well under 1 s
     err = capsys.readouterr()
     line = next(i for i, t in enumerate(text.splitlines(), 1) if t.startswith("name:"))
@@ -200,7 +200,7 @@ def test_escaping_name_refused_by_validate_and_run(tmp_path, capsys, monkeypatch
 
 def test_escaping_name_through_set(capsys):
     task = str(ROOT / "tasks" / "table2" / "v_block.yaml")
-    assert main(["validate", task, "--set", "name=../x"]) == 1
+    assert main(["validate", task, "--set", "name=../x"]) == 2  # an invalid task
     assert "<--set name>:1:1: error: name:" in capsys.readouterr().out
 
 

@@ -272,7 +272,7 @@ def test_ctrl_c_keeps_the_finished_trials(tmp_path, monkeypatch, capsys):
 
 
 def test_a_bad_grid_value_stops_before_anything_runs(tmp_path, capsys):
-    assert _bench(tmp_path, "--seeds", "1", "--grid", "subtasks.S.particles=1000,-5") == 1
+    assert _bench(tmp_path, "--seeds", "1", "--grid", "subtasks.S.particles=1000,-5") == 2  # an invalid task
     err = capsys.readouterr().err
     assert "particles" in err and "Traceback" not in err
     assert not list(tmp_path.rglob("*.jsonl"))
