@@ -2,6 +2,7 @@
 reason, and a complete run log (start ... fault, arc to failed, end)."""
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -273,3 +274,184 @@ def test_stop_mid_move_is_idempotent_and_protective_stop_latches(task):
             assert c.recv_type("accepted", "rejected")["type"] == "accepted"
         finally:
             c.close()
+
+
+@pytest.mark.parametrize("answer, words", [
+    ("protective_stop", ("protective stop",)),
+    ("faulted", ("ended faulted", "joint limit")),
+    ("rejected", ("rejected", "SPEED_LIMIT")),
+])
+def test_protective_stop_faulted_or_rejected_move_fails_the_run(task, tmp_path, answer, words):
+    def on_move(m):
+        if answer == "rejected":
+            return [P.encode(P.Rejected(id=m["id"], code="SPEED_LIMIT", message="too fast"))]
+        if answer == "protective_stop":
+            return [P.encode(P.Accepted(id=m["id"])), P.encode(P.State(safety="protective_stop"))]
+        p = tuple(m["waypoints"][0]["p"])
+        return [P.encode(P.Accepted(id=m["id"])),
+                P.encode(P.Result(id=m["id"], outcome="faulted", stop_position=p, travelled=0.0, duration_s=0.1,
+                                  message="joint limit"))]
+
+    fake = _fake(task, on_move)
+    try:
+        result, records = _run(task, fake.address, tmp_path)
+    finally:
+        fake.close()
+    _assert_failed(result, records, *words)
+    assert len([m for m in fake.received if m["type"] == "guarded_move"]) == 1  # never re-sent
+    if answer != "rejected":
+        assert fake.got_stop.is_set()
+
+
+def test_workspace_outside_the_envelope_is_refused_naming_the_dof(task, tmp_path):
+    from linkutil import RecordingDriver
+
+    r = task.probe.radius
+    driver = RecordingDriver(low=(0.0, -0.5, -r), high=(0.7, 0.5, 0.5), table_z=0.0, radius=r)
+    with ProbeServer(driver).start() as server:
+        result, records = _run(task, server.address, tmp_path)
+    _assert_failed(result, records, "not inside the robot's envelope", "x high 0.9000 m", "0.6950")
+    assert driver.moves == []
+
+
+def test_probe_radius_mismatch_is_refused(task, tmp_path):
+    from linkutil import RecordingDriver
+
+    driver = RecordingDriver(low=(-1, -1, -1), high=(2, 2, 2), table_z=0.0, radius=0.006)
+    with ProbeServer(driver).start() as server:
+        result, records = _run(task, server.address, tmp_path)
+    _assert_failed(result, records, "probe radius is 6.000 mm", "5.000 mm")
+
+
+def test_robot_signals_reach_the_backend(task):
+    from actsense.engine.backends.remote import RemoteBackend
+    from linkutil import RecordingDriver
+
+    class Pendant(RecordingDriver):
+        raised = False
+
+        def signals(self):
+            if self.moves and not self.raised:
+                self.raised = True
+                return ["operator_done"]
+            return []
+
+    r = task.probe.radius
+    driver = Pendant(low=(0, -1, -r), high=(1, 1, 1), table_z=0.0, radius=r)
+    with ProbeServer(driver).start() as server:
+        be = RemoteBackend(f"{server.address[0]}:{server.address[1]}", task.probe, task.workspace)
+        try:
+            from actsense.primitives.actions import GuardedMove
+            import numpy as np
+
+            be.execute(GuardedMove(np.array([[0.5, 0.0, 0.2], [0.5, 0.1, 0.2]]), np.array([0.05])))
+            deadline = time.monotonic() + 3
+            got = set()
+            while not got and time.monotonic() < deadline:
+                got = be.signals()
+                time.sleep(0.05)
+            assert got == {"operator_done"} and be.signals() == set()
+        finally:
+            be.close()
+
+
+def test_link_status_and_reset_commands(task, capsys):
+    from actsense.engine.cli import main
+
+    driver = SimDriver(task, seed=1)
+    with ProbeServer(driver).start() as server:
+        addr = f"tcp://{server.address[0]}:{server.address[1]}"
+        assert main(["link", "status", addr]) == 0
+        out = capsys.readouterr().out
+        assert "actsense simulator" in out and "safety    ok" in out
+        server.latch("test")
+        assert main(["link", "status", addr]) == 1
+        assert "protective_stop" in capsys.readouterr().out
+        assert main(["link", "reset", addr]) == 0
+        assert "reset     done; safety ok" in capsys.readouterr().out
+
+
+def test_driver_fault_or_nan_latches_until_reset():
+    import numpy as np
+
+    from actsense.engine.link.drivers.base import MoveResult
+    from linkutil import RecordingDriver
+
+    class Faulty(RecordingDriver):
+        def guarded_move(self, waypoints, speeds, force_threshold, retract, abort):
+            self.moves.append(waypoints)
+            if len(self.moves) == 1:
+                return MoveResult("faulted", np.asarray(waypoints[0]), 0.0, 0.1, message="joint limit")
+            return MoveResult("no_contact", np.array([np.nan, 0.0, 0.0]), 0.0, 0.1)
+
+    driver = Faulty()
+    move = {"type": "guarded_move", "v": 1, "guard": {"force_threshold": 5},
+            "waypoints": [{"p": [0.5, 0.5, 0.3], "speed": 0.5}, {"p": [0.5, 0.5, 0.2], "speed": 0.5}]}
+    with ProbeServer(driver).start() as server:
+        c = RawClient(server.address)
+        try:
+            c.hello()
+            for i, expect in ((1, "joint limit"), (3, "invalid result")):
+                c.send({**move, "id": f"m{i}"})
+                res = c.recv_type("result")
+                assert res["outcome"] == "faulted" and expect in res["message"]
+                assert c.recv_type("state")["safety"] == "protective_stop"
+                c.send({**move, "id": f"m{i + 1}"})
+                assert c.recv_type("rejected")["code"] == "PROTECTIVE_STOP"
+                c.send({"type": "reset", "v": 1, "id": f"r{i}"})
+                assert c.recv_type("accepted")["id"] == f"r{i}"
+                assert c.recv_type("state")["safety"] == "ok"
+        finally:
+            c.close()
+
+
+def test_a_real_robot_runs_on_wall_time_and_reports_no_ground_truth(task, tmp_path):
+    from actsense.engine.clock import WallClock
+    from linkutil import RecordingDriver
+
+    r = task.probe.radius
+    driver = RecordingDriver(low=(0, -1, -r), high=(1, 1, 1), table_z=0.0, radius=r)
+    with ProbeServer(driver).start() as server:
+        run = make_remote_run(task, 1, f"{server.address[0]}:{server.address[1]}", log_path=tmp_path / "r.jsonl")
+        try:
+            assert isinstance(run.clock, WallClock) and run.true_pose is None
+            run.step()
+            assert len(driver.moves) == 1 and run.actions == 1
+        finally:
+            run.backend.close()
+            run.log.close()
+
+
+def test_task_speed_above_the_robot_limit_is_refused(task, tmp_path):
+    from linkutil import RecordingDriver
+
+    r = task.probe.radius
+    driver = RecordingDriver(low=(0, -1, -r), high=(1, 1, 1), table_z=0.0, radius=r)
+    object.__setattr__(driver.info.limits, "max_speed", 0.1)
+    with ProbeServer(driver).start() as server:
+        result, records = _run(task, server.address, tmp_path)
+    _assert_failed(result, records, "probe.transit_speed 0.25 m/s is above the robot's max_speed 0.1 m/s")
+
+
+def test_backend_remote_in_the_task_file_with_a_token_file(tmp_path, capsys):
+    """`backend: {remote: {address, token_file}}` in YAML: `actsense run` connects without --backend."""
+    import yaml
+
+    from actsense.engine.cli import main
+
+    spec = yaml.safe_load(TASK_FILE.read_text())
+    spec["object"]["mesh"] = str((TASK_FILE.parent / spec["object"]["mesh"]).resolve())
+    spec["subtasks"]["S"]["particles"] = 2000
+    secret = "a-shared-secret-for-the-test-0001"
+    (tmp_path / "robot.token").write_text(secret + "\n")
+    task = load_task(TASK_FILE, FAST)[0]
+    driver = SimDriver(task, seed=2)
+    with ProbeServer(driver, token=secret).start() as server:
+        spec["backend"] = {"remote": {"address": f"127.0.0.1:{server.address[1]}", "token_file": "robot.token",
+                                      "force_threshold": 4.0, "timeouts": {"ack": 1.5}}}
+        path = tmp_path / "robot_task.yaml"
+        path.write_text(yaml.safe_dump(spec))
+        code = main(["run", str(path), "--seed", "2", "--quiet", "--json", "--log", str(tmp_path / "r.jsonl")])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["localized"] and driver.moves == out["actions"] > 0
+    assert out["true_pose"] is not None  # the sim driver's ground truth came through the welcome
