@@ -365,12 +365,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    "ones only); writes nothing else")
     s.set_defaults(func=cmd_schema)
 
-    if command in (None, "serve"):
+    if command in (None, "serve", "link"):  # serve_cli adds both
         from .link.serve_cli import add_parser as add_serve
 
         add_serve(sub)
     else:
         sub.add_parser("serve", help="host a robot driver over the probe protocol")
+        sub.add_parser("link", help="talk to a robot server: its status, or reset a latched protective stop")
     if command in (None, "benchmark"):
         from .benchmarks import add_parser as add_benchmarks
 

@@ -550,8 +550,8 @@ def test_serve_driver_ur_is_registered_and_fails_in_one_line(tmp_path, capsys):
     code = main(["serve", "--driver", "ur", "--robot-ip", "127.0.0.1", "--ur-probe-radius", "0.005",
                  "--ur-envelope", "0,-0.3,0,0.8,0.3,0.4", "--listen", "127.0.0.1:0"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1
-    assert err[-1].startswith("actsense: error: cannot connect to the UR controller at 127.0.0.1")
+    assert code == main.__globals__["EXIT_FAULT"] and len(err) == 1  # the robot cannot be reached: a backend fault
+    assert err[-1].startswith("actsense: fault: cannot connect to the UR controller at 127.0.0.1")
     code = main(["serve", "--driver", "ur", "--ur-probe-radius", "0.005", "--listen", "127.0.0.1:0"])
     err = capsys.readouterr().err
-    assert code == 1 and "the ur driver needs --robot-ip" in err and "--ur-envelope" in err
+    assert code == main.__globals__["EXIT_INVALID"] and "the ur driver needs --robot-ip" in err and "--ur-envelope" in err
