@@ -241,6 +241,19 @@ inside the same convex box.
   (a protective stop, a controller error); `message` says why. The client treats both as the end of
   the run: it never re-sends the move.
 
+## Capabilities (`welcome.capabilities`)
+
+| capability | meaning |
+|---|---|
+| `guarded_move` | the server runs `guarded_move` (every server) |
+| `home` | the server runs `home`; without it `home` is rejected with `BAD_MOVE` |
+| `reset` | `reset` can clear a latched protective stop from the client side |
+| `wrench` | results carry the measured `contact.wrench` |
+| `simulated` | a simulator, not a robot: the client runs on the simulated clock, advanced by each move's `duration_s` |
+| `sim_truth` | a simulator that reports its ground truth (`welcome.true_pose`), so the client can report the target error |
+
+Unknown capabilities are ignored by the client; a server may add its own.
+
 ## Timing and liveness
 
 - The client sends `ping` at least every `heartbeat_s` (the welcome says how often), also during
