@@ -555,3 +555,17 @@ def test_serve_driver_ur_is_registered_and_fails_in_one_line(tmp_path, capsys):
     code = main(["serve", "--driver", "ur", "--ur-probe-radius", "0.005", "--listen", "127.0.0.1:0"])
     err = capsys.readouterr().err
     assert code == 1 and "the ur driver needs --robot-ip" in err and "--ur-envelope" in err
+
+
+def test_a_stop_overshoot_may_start_a_move_but_an_arm_outside_may_not():
+    driver, robot, log, _ = make()
+    w = np.array([[0.0, 0.0, 0.1], [0.05, 0.0, 0.1]])
+    robot.pose[:3] = [0.3, 0.0, 0.003]  # 2 mm below table + radius: a stop's overshoot
+    res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", threading.Event())
+    assert res.outcome == "no_contact", res.message
+    robot.pose[:3] = [0.3 + 0.23, 0.0, 0.1]  # 3 cm outside the envelope
+    n = len([x for x, _ in log if x == "c.moveL"])
+    res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", threading.Event())
+    assert res.outcome == "faulted" and "jog it inside first" in res.message
+    assert len([x for x, _ in log if x == "c.moveL"]) == n
+    driver.close()

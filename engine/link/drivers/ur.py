@@ -116,6 +116,8 @@ class URConfig(_Model):
     min_normal_force: float = Field(1.0, ge=0, description="N: below it the wrench gives no direction and the "
                                                             "normal is taken as the reversed motion (normal_source model)")
     settle_s: float = Field(0.5, ge=0, description="s to wait for the arm to come to rest after a stop")
+    start_slack: float = Field(0.005, ge=0, le=0.02, description="m: how far outside the envelope the arm may "
+                                                                 "already be (a stop's overshoot) and still move back in")
     home: Vec3 | None = Field(None, description="m, world: the home position (default: envelope centre, top)")
 
     @pydantic.model_validator(mode="after")
@@ -334,13 +336,21 @@ class URDriver(Driver):
 
     # ------------------------------------------------------------ checks
 
-    def _check_path(self, points: np.ndarray, speeds: np.ndarray, force_threshold: float | None) -> str | None:
-        """The driver-side check of a path (world points (K, 3), speeds (K-1,)): why it is
-        refused, or None."""
+    def _check_path(self, here: np.ndarray, points: np.ndarray, speeds: np.ndarray,
+                    force_threshold: float | None) -> str | None:
+        """The driver-side check of a motion from ``here`` (3,) through the target ``points``
+        (K, 3), world, at ``speeds`` (K,): why it is refused, or None. The targets must lie in the
+        envelope with the probe sphere above the table (the box is convex: so do the segments);
+        where the arm already is may be off by ``start_slack`` (a stop overshoots a little)."""
         c, lim = self.config, self._limits
-        if not np.all(np.isfinite(points)) or not np.all(np.isfinite(speeds)):
-            return "a waypoint or a speed is not a finite number"
+        if not np.all(np.isfinite(points)) or not np.all(np.isfinite(speeds)) or not np.all(np.isfinite(here)):
+            return "a waypoint, a speed or the robot's position is not a finite number"
         r = c.probe_radius
+        slack = c.start_slack
+        if (np.any(here < lim.envelope_low - slack) or np.any(here > lim.envelope_high + slack)
+                or here[2] - r < lim.table_z - slack):
+            return (f"the probe is at ({here[0]:.4f}, {here[1]:.4f}, {here[2]:.4f}) m, outside the driver's envelope "
+                    f"{lim.envelope_low.tolist()} .. {lim.envelope_high.tolist()} (jog it inside first)")
         for k, p in enumerate(points):
             if np.any(p < lim.envelope_low - 1e-9) or np.any(p > lim.envelope_high + 1e-9):
                 return (f"waypoint {k} ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m lies outside the driver's envelope "
@@ -395,7 +405,7 @@ class URDriver(Driver):
         force threshold N (contact detection on) or None (a retract). Returns the time it took;
         raises _Contact / _Aborted / _Fault with the arm stopped."""
         c = self.config
-        refused = self._check_path(np.vstack([self.position()[None], points_world]), np.asarray(speeds, float), guard)
+        refused = self._check_path(self.position(), points_world, np.asarray(speeds, float), guard)
         if refused:  # the driver's own check, again before every moveL (transit, path, retract, home)
             raise _Fault(f"ur driver refused the moveL: {refused}")
         path = [[*self._pose(p), float(v), c.acceleration, 0.0] for p, v in zip(points_world, speeds)]
@@ -477,7 +487,7 @@ class URDriver(Driver):
             return result("faulted", here, 0.0, t_start, message=f"{len(w)} waypoints need {max(len(w) - 1, 1)} speeds, got {len(v)}")
         if retract not in ("path", "up"):
             return result("faulted", here, 0.0, t_start, message=f"retract '{retract}' is not path or up")
-        refused = self._check_path(np.vstack([here[None], w]), np.concatenate([[c.transit_speed], v]), force_threshold)
+        refused = self._check_path(here, w, np.concatenate([[c.transit_speed], v]), force_threshold)
         if refused:
             return result("faulted", here, 0.0, t_start, message=f"ur driver refused the move: {refused}")
         not_ready = self._ready()
@@ -536,7 +546,7 @@ class URDriver(Driver):
         here = self.position()
         t0 = self._now()
         self._stop_requested.clear()
-        refused = self._check_path(np.vstack([here[None], self._home[None]]), np.array([c.transit_speed]), None)
+        refused = self._check_path(here, self._home[None], np.array([c.transit_speed]), None)
         if refused or self._ready():
             msg = refused and f"ur driver refused the home move: {refused}"
             return MoveResult("faulted", here, 0.0, 0.0, None, msg or self._ready() or "")
