@@ -160,7 +160,7 @@ def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_p
 
     def serve():
         server = ProbeServer(SimDriver(task, seed=1), "127.0.0.1", 0).start()
-        return server, "%s:%d" % server.address
+        return server, f"{server.address[0]}:{server.address[1]}"
 
     server, addr = serve()
     try:
