@@ -2,12 +2,15 @@
 
 How it works. The run is made again with the logged seed, so its streams start where the
 original's did. Its backend is wrapped in a ``ResumeBackend`` that, for the first k moves (the
-k ``executed`` records of the log), does not touch the robot: it checks that the move the engine
-chose is the logged one and hands back the logged observation (``executed`` records are full
-precision). The selector, the filter and the
-arcs run exactly as they did (same seed => same selection and inference draws, same clock on the
-cost-model clock), so after k moves the belief, the selector memories, the subtask and the clock
-are those of the original run at its last executed touch. From move k + 1 on, the wrapper passes
+k ``executed`` records of the log), does not touch the robot: after each selection the logged
+move is the one executed (``review_selection``; the selector still runs, so its stream and
+memory advance as they did), and the logged observation is handed back (``executed`` records are
+full precision). The filter and the arcs run exactly as they did (same seed => same selection
+and inference draws), so after k moves the belief, the selector memories, the subtask and the
+clock are those of the original run at its last executed touch. Where a selection depends on
+wall time (act-reason on a wall clock) the engine may choose otherwise while replaying: the
+logged move is executed all the same, the action record says ``selection_differed``, and the
+belief is still the original's. From move k + 1 on, the wrapper passes
 moves to the live backend: no touch is repeated, none is lost.
 
 Simulators: the simulator's own state (its sensor-noise stream, the probe position) must
@@ -18,8 +21,9 @@ fast-forwarded by executing the logged move in the simulator (it costs no touch)
 observation must equal the logged one. A real robot is never asked to move during the replay.
 
 Guards: the task's fingerprint (validated spec with overrides, and the mesh) and the seed must
-equal the logged ones; every replayed move must equal the logged move and every replayed belief estimate and arc the logged one, or the resume stops with
-the first difference. The new log starts with the replayed records, each marked
+equal the logged ones; every replayed belief estimate and arc must be the logged one, and a
+fast-forwarded simulator must observe what the log says, or the resume stops with the first
+difference. The new log starts with the replayed records, each marked
 ``replayed: true``, and its ``start`` record names the log it resumes.
 """
 from __future__ import annotations
@@ -29,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from actsense.primitives.actions import GuardedMove, Observation
+from actsense.primitives.selection import Selection
 
 from .backends.base import ProbeBackend
 from .backends.sim import SimBackend
@@ -41,6 +46,10 @@ ESTIMATE_TOL = 1e-6  # m / rad: a replayed belief estimate against the logged on
 
 class ResumeError(ActsenseError):
     """A log cannot be resumed with this task and seed, or the replay diverged from it."""
+
+
+def _same_move(a: GuardedMove, b: GuardedMove) -> bool:
+    return a.waypoints.shape == b.waypoints.shape and bool(np.allclose(a.waypoints, b.waypoints, atol=MOVE_TOL))
 
 
 def _same_obs(a: Observation, b: Observation) -> bool:
@@ -108,6 +117,7 @@ class ResumeBackend(ProbeBackend):
         self.recording = recording
         self.log = log
         self.cursor = 0
+        self.differed: list[int] = []  # replayed actions whose selection differed from the log
         # a simulator (in-process, or a remote driver with the "simulated" capability) is
         # fast-forwarded; a real robot never moves during the replay
         self.simulated = (isinstance(live, SimBackend) or getattr(live, "simulated", False) is True
@@ -120,6 +130,21 @@ class ResumeBackend(ProbeBackend):
     def replaying(self) -> bool:
         return self.cursor < len(self.recording.steps)
 
+    def review_selection(self, sel: Selection) -> Selection:
+        """The runner's hook after every selection: during the replayed prefix the move executed
+        is the logged one (it is what the robot did). The selector still ran, so its stream and
+        memory advanced as in the original run; when its choice differs (a selection that depends
+        on wall time), the logged move is taken and the action record says ``selection_differed``."""
+        if not self.replaying:
+            return sel
+        step = self.recording.steps[self.cursor]
+        if sel.action is not None and _same_move(sel.action, step.move):
+            return sel
+        self.differed.append(step.i)
+        return Selection(step.move, sel.candidates_evaluated,
+                         {**sel.info, "selection_differed": True,
+                          "chose": None if sel.action is None else sel.action.label})
+
     def execute(self, move: GuardedMove) -> Observation:
         if not self.replaying:
             if self.log is not None:
@@ -127,13 +152,9 @@ class ResumeBackend(ProbeBackend):
             return self.live.execute(move)
         step = self.recording.steps[self.cursor]
         logged = step.move
-        if move.waypoints.shape != logged.waypoints.shape or not np.allclose(move.waypoints, logged.waypoints,
-                                                                             atol=MOVE_TOL):
-            raise ResumeError(
-                f"resume diverged at action {step.i}: the engine chose '{move.label}' "
-                f"{np.round(move.waypoints, 4).tolist()}, the log has '{logged.label}' "
-                f"{np.round(logged.waypoints, 4).tolist()} ({self.recording.path}:{step.line}); was the log written "
-                "by another version of actsense, or on a wall clock?")
+        if not _same_move(move, logged):  # review_selection makes them equal; a bug otherwise
+            raise ResumeError(f"resume: action {step.i} would send '{move.label}' where the log has '{logged.label}' "
+                              f"({self.recording.path}:{step.line})")
         self.cursor += 1
         if self.simulated:
             ff = getattr(self.live, "fast_forward", None)

@@ -248,6 +248,9 @@ class TaskRun:
         with self.clock.computing():
             sel = sub.selector.select(self.belief, sub.actions, self.ctx, self.rng_selection,
                                       self.memory[sub.name].selector)
+        review = getattr(self.backend, "review_selection", None)
+        if review is not None:  # resume hook: a replayed prefix executes the logged move (engine/resume.py)
+            sel = review(sel)
         return sel, {"select_s": self.clock.now() - t0, "select_wall_s": time.perf_counter() - w0}
 
     def _execute(self, sub: Subtask, move: GuardedMove) -> Observation:

@@ -191,3 +191,27 @@ def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_p
     assert res.localized and res.estimate == full.estimate and res.actions == full.actions
     replayed = [r.get("replayed", False) for r in read_log(tmp_path / "resumed.jsonl") if r["type"] == "executed"]
     assert replayed == [True] * 3 + [False] * (full.actions - 3)
+
+
+def test_a_selection_that_differs_while_replaying_executes_the_logged_move(runs):
+    """On a wall clock a time-budgeted selector may choose otherwise during the replay: the
+    logged move is what the robot did, so it is the one executed, and the record says so."""
+    from actsense.engine.resume import ResumeBackend
+    from actsense.primitives.selection import Selection
+
+    d, _ = runs
+    recording = read_recording(d / "cut.jsonl")
+
+    class Robot(DropsAt):  # a real robot: never moved while replaying
+        def execute(self, move):
+            raise AssertionError("the robot moved during the replay")
+
+    b = ResumeBackend(Robot(None, 0), recording, None)
+    logged = recording.steps[0].move
+    other = type(logged)(logged.waypoints + 0.02, logged.speeds, label="another touch")
+    sel = b.review_selection(Selection(other, 7, {"t_alloc": 1.0}))
+    assert sel.action is logged and sel.candidates_evaluated == 7
+    assert sel.info["selection_differed"] and sel.info["chose"] == "another touch" and sel.info["t_alloc"] == 1.0
+    assert b.execute(sel.action) is recording.steps[0].obs and b.differed == [1]
+    same = b.review_selection(Selection(recording.steps[1].move, 1))
+    assert "selection_differed" not in same.info
