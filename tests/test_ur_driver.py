@@ -56,6 +56,7 @@ class Robot:
         self.zero = np.zeros(6)
         self.connected = True
         self.kicks: list[float] = []
+        self.inputs = 0  # standard digital input bits
         self.running = False
         self.op_started_at: float | None = None
 
@@ -201,6 +202,9 @@ class FakeReceive(Recorder):
 
     def getActualTCPForce(self):
         return list(self.r.force())
+
+    def getActualDigitalInputBits(self):
+        return self.r.inputs
 
     def isProtectiveStopped(self):
         return self.r.protective
@@ -568,4 +572,17 @@ def test_a_stop_overshoot_may_start_a_move_but_an_arm_outside_may_not():
     res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", threading.Event())
     assert res.outcome == "faulted" and "jog it inside first" in res.message
     assert len([x for x, _ in log if x == "c.moveL"]) == n
+    driver.close()
+
+
+def test_digital_inputs_raise_operator_signals_on_their_rising_edge():
+    driver, robot, _, _ = make(signal_inputs={0: "stop_search", 3: "operator_ok"})
+    assert driver.signals() == []
+    robot.inputs = 0b1001
+    assert driver.signals() == ["stop_search", "operator_ok"]
+    assert driver.signals() == []  # still held: no new edge
+    robot.inputs = 0b1000
+    assert driver.signals() == []
+    robot.inputs = 0b1001
+    assert driver.signals() == ["stop_search"]
     driver.close()

@@ -119,6 +119,9 @@ class URConfig(_Model):
     start_slack: float = Field(0.005, ge=0, le=0.02, description="m: how far outside the envelope the arm may "
                                                                  "already be (a stop's overshoot) and still move back in")
     home: Vec3 | None = Field(None, description="m, world: the home position (default: envelope centre, top)")
+    signal_inputs: dict[int, str] = Field(
+        default_factory=dict, description="standard digital input -> operator signal raised when it goes high, "
+                                          "e.g. {0: stop_search} (a button wired to DI0)")
 
     @pydantic.model_validator(mode="after")
     def _check(self) -> URConfig:
@@ -265,6 +268,7 @@ class URDriver(Driver):
         self._stop_requested = threading.Event()
         self._closed = threading.Event()
         self._moving = False
+        self._inputs_high: dict[int, bool] = {}
         rtde = rtde or import_rtde()
         self._rtde = rtde
         ip = config.robot_ip
@@ -329,6 +333,19 @@ class URDriver(Driver):
         if self.rtde_r.isProtectiveStopped() or mode not in _OK_MODES:
             return "protective_stop"
         return "ok"
+
+    def signals(self) -> list[str]:
+        """Operator signals: each configured digital input that went high since the last call."""
+        if not self.config.signal_inputs:
+            return []
+        bits = int(self.rtde_r.getActualDigitalInputBits())
+        out = []
+        for k, name in sorted(self.config.signal_inputs.items()):
+            high = bool(bits >> k & 1)
+            if high and not self._inputs_high.get(k, False):
+                out.append(name)
+            self._inputs_high[k] = high
+        return out
 
     def _safety_message(self) -> str:
         mode = int(self.rtde_r.getSafetyMode())
