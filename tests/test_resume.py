@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from actsense.engine.cli import main
-from actsense.engine.errors import ActsenseError, BackendError
+from actsense.engine.backends.base import BackendFault
 from actsense.engine.loader import load_task
 from actsense.engine.recording import read_recording
 from actsense.engine.resume import ResumeError, load_for_resume, prepare_resume
@@ -34,7 +34,7 @@ class DropsAt:
     def execute(self, move):
         self.n += 1
         if self.n > self.k:
-            raise BackendError("connection to the robot lost (test)")
+            raise BackendFault("connection to the robot lost (test)")
         return self.inner.execute(move)
 
     def home(self):
@@ -60,13 +60,9 @@ def runs(tmp_path_factory):
         return DropsAt(sim_backend(task, true_pose, rng), K)
 
     run = make_run(task, SEED, backend_factory=dropping, log_path=d / "cut.jsonl")
-    try:
-        cut = run.run()
-        assert not cut.localized
-    except ActsenseError:
-        pass
-    finally:
-        run.log.close()
+    cut = run.run()
+    run.log.close()
+    assert cut.final_state == "failed" and "connection to the robot lost" in cut.reason and cut.actions == K
     return d, full
 
 
