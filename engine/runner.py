@@ -248,6 +248,9 @@ class TaskRun:
         with self.clock.computing():
             sel = sub.selector.select(self.belief, sub.actions, self.ctx, self.rng_selection,
                                       self.memory[sub.name].selector)
+        review = getattr(self.backend, "review_selection", None)
+        if review is not None:  # resume hook: a replayed prefix executes the logged move (engine/resume.py)
+            sel = review(sel)
         return sel, {"select_s": self.clock.now() - t0, "select_wall_s": time.perf_counter() - w0}
 
     def _execute(self, sub: Subtask, move: GuardedMove) -> Observation:
@@ -258,8 +261,9 @@ class TaskRun:
         self.actions += 1
         self.ctx.position = rest_position(move, obs)
         self.ctx.evidence.append(Evidence(move, obs))
-        self._log({"type": "executed", "i": self.actions, "subtask": sub.name, "action": move_record(move),
-                   "observation": obs_record(obs), "t": self.clock.now()})  # full precision: resume / replay
+        self._log({"type": "executed", "i": self.actions, "subtask": sub.name, "action": move.to_dict(),
+                   "observation": obs.to_dict(), "t": self.clock.now(),
+                   "exact": {"action": move_record(move), "observation": obs_record(obs)}})  # resume / replay hook
         if obs.contact:
             self.contacts += 1
             if self.contacts == 2:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from actsense.engine.cli import main
-from actsense.engine.errors import ActsenseError, BackendError
+from actsense.engine.backends.base import BackendFault
 from actsense.engine.loader import load_task
 from actsense.engine.recording import read_recording
 from actsense.engine.resume import ResumeError, load_for_resume, prepare_resume
@@ -34,7 +34,7 @@ class DropsAt:
     def execute(self, move):
         self.n += 1
         if self.n > self.k:
-            raise BackendError("connection to the robot lost (test)")
+            raise BackendFault("connection to the robot lost (test)")
         return self.inner.execute(move)
 
     def home(self):
@@ -60,13 +60,9 @@ def runs(tmp_path_factory):
         return DropsAt(sim_backend(task, true_pose, rng), K)
 
     run = make_run(task, SEED, backend_factory=dropping, log_path=d / "cut.jsonl")
-    try:
-        cut = run.run()
-        assert not cut.localized
-    except ActsenseError:
-        pass
-    finally:
-        run.log.close()
+    cut = run.run()
+    run.log.close()
+    assert cut.final_state == "failed" and "connection to the robot lost" in cut.reason and cut.actions == K
     return d, full
 
 
@@ -123,6 +119,8 @@ def test_a_tampered_log_is_caught_at_the_first_difference(runs, tmp_path):
         r = json.loads(line)
         if r["type"] in ("executed", "action") and r["i"] == 2:
             r["observation"]["stop"][0] += 0.01
+            if "exact" in r:
+                r["exact"]["observation"]["stop"][0] += 0.01
         out.append(json.dumps(r))
     bad = tmp_path / "tampered.jsonl"
     bad.write_text("\n".join(out) + "\n")
@@ -147,3 +145,69 @@ def test_cli_resume(runs, tmp_path, capsys):
     assert err.startswith("actsense: error:") and "--seed 2, not 9" in err and "\n" not in err
     assert main(["run", str(TASK), "--resume", str(tmp_path / "nope.jsonl"), "--quiet"]) == 2
     assert "no such run log" in capsys.readouterr().err
+
+
+def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_path):
+    from actsense.engine.link.drivers.sim import SimDriver
+    from actsense.engine.link.runs import make_remote_run
+    from actsense.engine.link.server import ProbeServer
+
+    task = load_task(TASKS / "table2" / "v_block.yaml", ["subtasks.S.particles=2000"])[0]
+
+    def serve():
+        server = ProbeServer(SimDriver(task, seed=1), "127.0.0.1", 0).start()
+        return server, f"{server.address[0]}:{server.address[1]}"
+
+    server, addr = serve()
+    try:
+        run = make_remote_run(task, 1, addr, log_path=tmp_path / "u.jsonl")
+        full = run.run()
+        run.log.close()
+    finally:
+        server.close()
+    assert full.localized and full.actions > 3
+
+    def drop_link(run, rec):
+        if rec["i"] == 3:
+            run.backend.close()
+
+    server, addr = serve()
+    try:
+        run = make_remote_run(task, 1, addr, log_path=tmp_path / "cut.jsonl", on_action=drop_link)
+        cut = run.run()
+        run.log.close()
+        assert cut.final_state == "failed" and "connection" in cut.reason
+        recording, seed, _ = load_for_resume(tmp_path / "cut.jsonl", task, None)
+        run = make_remote_run(task, seed, addr, log_path=tmp_path / "resumed.jsonl")
+        prepare_resume(run, recording)
+        res = run.run()
+        run.log.close()
+    finally:
+        server.close()
+    assert res.localized and res.estimate == full.estimate and res.actions == full.actions
+    replayed = [r.get("replayed", False) for r in read_log(tmp_path / "resumed.jsonl") if r["type"] == "executed"]
+    assert replayed == [True] * 3 + [False] * (full.actions - 3)
+
+
+def test_a_selection_that_differs_while_replaying_executes_the_logged_move(runs):
+    """On a wall clock a time-budgeted selector may choose otherwise during the replay: the
+    logged move is what the robot did, so it is the one executed, and the record says so."""
+    from actsense.engine.resume import ResumeBackend
+    from actsense.primitives.selection import Selection
+
+    d, _ = runs
+    recording = read_recording(d / "cut.jsonl")
+
+    class Robot(DropsAt):  # a real robot: never moved while replaying
+        def execute(self, move):
+            raise AssertionError("the robot moved during the replay")
+
+    b = ResumeBackend(Robot(None, 0), recording, None)
+    logged = recording.steps[0].move
+    other = type(logged)(logged.waypoints + 0.02, logged.speeds, label="another touch")
+    sel = b.review_selection(Selection(other, 7, {"t_alloc": 1.0}))
+    assert sel.action is logged and sel.candidates_evaluated == 7
+    assert sel.info["selection_differed"] and sel.info["chose"] == "another touch" and sel.info["t_alloc"] == 1.0
+    assert b.execute(sel.action) is recording.steps[0].obs and b.differed == [1]
+    same = b.review_selection(Selection(recording.steps[1].move, 1))
+    assert "selection_differed" not in same.info

@@ -56,6 +56,7 @@ class Robot:
         self.zero = np.zeros(6)
         self.connected = True
         self.kicks: list[float] = []
+        self.inputs = 0  # standard digital input bits
         self.running = False
         self.op_started_at: float | None = None
 
@@ -202,6 +203,9 @@ class FakeReceive(Recorder):
     def getActualTCPForce(self):
         return list(self.r.force())
 
+    def getActualDigitalInputBits(self):
+        return self.r.inputs
+
     def isProtectiveStopped(self):
         return self.r.protective
 
@@ -293,6 +297,11 @@ def test_no_contact_move_sequence_speeds_blend_and_retract():
     np.testing.assert_allclose([p[:3] for p in retract[0]], w[[1, 0]] + [0.3, 0, 0], atol=1e-12)
     assert "c.stopL" not in seq
     assert res.duration_s > 0.15 / 0.05
+    # the driver checked every moveL's poses against the controller's limits just before sending it
+    for k, (name, args) in enumerate(log):
+        if name == "c.moveL":
+            checked = [a[0][:3] for n, a in log[:k] if n == "c.isPoseWithinSafetyLimits"]
+            assert all(any(np.allclose(p[:3], q) for q in checked[-len(args[0]) - 1:]) for p in args[0])
     driver.close()
 
 
@@ -488,7 +497,7 @@ def test_config_file_errors_name_file_line_and_field(tmp_path):
     cfg = ur.load_config(p, {"robot_ip": "10.0.0.9"})  # JSON works; flags win
     assert cfg.robot_ip == "10.0.0.9"
     with pytest.raises(ActsenseError):
-        ur._floats("1,2", 6, "--envelope")
+        ur._floats("1,2", 6, "--ur-envelope")
 
 
 def test_lost_link_and_ur_rtde_errors_mid_move_are_faults():
@@ -524,10 +533,56 @@ def test_from_args_builds_the_config_from_flags_and_file(tmp_path):
     URDriver.add_arguments(parser)
     p = tmp_path / "ur.yaml"
     p.write_text("probe_radius: 0.005\nmodel: UR5e\ntable_z: 0.01\n", encoding="utf-8")
-    args = parser.parse_args(["--robot-ip", "10.0.0.3", "--ur-config", str(p), "--envelope", "0,-0.3,0,0.8,0.3,0.4",
-                              "--table-in-base", "0.3,0,0.02,0,0,1.5708"])
+    args = parser.parse_args(["--robot-ip", "10.0.0.3", "--ur-config", str(p), "--ur-envelope", "0,-0.3,0,0.8,0.3,0.4",
+                              "--ur-table-in-base", "0.3,0,0.02,0,0,1.5708"])
     cfg = ur.config_from_args(args)
     assert cfg.robot_ip == "10.0.0.3" and cfg.model == "UR5e" and cfg.table_z == 0.01
     assert cfg.envelope.high == (0.8, 0.3, 0.4) and cfg.table_in_base.rpy[2] == 1.5708
     with pytest.raises(SpecError, match="robot_ip"):
-        ur.config_from_args(parser.parse_args(["--probe-radius", "0.005", "--envelope", "0,0,0,1,1,1"]))
+        ur.config_from_args(parser.parse_args(["--ur-probe-radius", "0.005", "--ur-envelope", "0,0,0,1,1,1"]))
+
+
+def test_serve_driver_ur_is_registered_and_fails_in_one_line(tmp_path, capsys):
+    from actsense.engine.cli import main
+    from actsense.engine.link.drivers import DRIVERS, resolve_driver
+
+    assert DRIVERS["ur"].endswith(":URDriver") and resolve_driver("ur") is URDriver
+    pytest.importorskip("rtde_control")
+    with socket.socket() as s:
+        if s.connect_ex(("127.0.0.1", 30004)) == 0:
+            pytest.skip("something listens on 127.0.0.1:30004")
+    code = main(["serve", "--driver", "ur", "--robot-ip", "127.0.0.1", "--ur-probe-radius", "0.005",
+                 "--ur-envelope", "0,-0.3,0,0.8,0.3,0.4", "--listen", "127.0.0.1:0"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert err[-1].startswith("actsense: error: cannot connect to the UR controller at 127.0.0.1")
+    code = main(["serve", "--driver", "ur", "--ur-probe-radius", "0.005", "--listen", "127.0.0.1:0"])
+    err = capsys.readouterr().err
+    assert code == 1 and "the ur driver needs --robot-ip" in err and "--ur-envelope" in err
+
+
+def test_a_stop_overshoot_may_start_a_move_but_an_arm_outside_may_not():
+    driver, robot, log, _ = make()
+    w = np.array([[0.0, 0.0, 0.1], [0.05, 0.0, 0.1]])
+    robot.pose[:3] = [0.3, 0.0, 0.003]  # 2 mm below table + radius: a stop's overshoot
+    res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", threading.Event())
+    assert res.outcome == "no_contact", res.message
+    robot.pose[:3] = [0.3 + 0.23, 0.0, 0.1]  # 3 cm outside the envelope
+    n = len([x for x, _ in log if x == "c.moveL"])
+    res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", threading.Event())
+    assert res.outcome == "faulted" and "jog it inside first" in res.message
+    assert len([x for x, _ in log if x == "c.moveL"]) == n
+    driver.close()
+
+
+def test_digital_inputs_raise_operator_signals_on_their_rising_edge():
+    driver, robot, _, _ = make(signal_inputs={0: "stop_search", 3: "operator_ok"})
+    assert driver.signals() == []
+    robot.inputs = 0b1001
+    assert driver.signals() == ["stop_search", "operator_ok"]
+    assert driver.signals() == []  # still held: no new edge
+    robot.inputs = 0b1000
+    assert driver.signals() == []
+    robot.inputs = 0b1001
+    assert driver.signals() == ["stop_search"]
+    driver.close()

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -115,7 +116,12 @@ class URConfig(_Model):
     min_normal_force: float = Field(1.0, ge=0, description="N: below it the wrench gives no direction and the "
                                                             "normal is taken as the reversed motion (normal_source model)")
     settle_s: float = Field(0.5, ge=0, description="s to wait for the arm to come to rest after a stop")
+    start_slack: float = Field(0.005, ge=0, le=0.02, description="m: how far outside the envelope the arm may "
+                                                                 "already be (a stop's overshoot) and still move back in")
     home: Vec3 | None = Field(None, description="m, world: the home position (default: envelope centre, top)")
+    signal_inputs: dict[int, str] = Field(
+        default_factory=dict, description="standard digital input -> operator signal raised when it goes high, "
+                                          "e.g. {0: stop_search} (a button wired to DI0)")
 
     @pydantic.model_validator(mode="after")
     def _check(self) -> URConfig:
@@ -144,7 +150,20 @@ def load_config(path: str | Path | None, overrides: dict[str, Any]) -> URConfig:
     try:
         return URConfig.model_validate(data)
     except pydantic.ValidationError as exc:
-        raise SpecError(pydantic_errors_to_diagnostics(exc, marks, file, model=URConfig)) from None
+        diags = pydantic_errors_to_diagnostics(exc, marks, file, model=URConfig)
+        if path is None:  # name the flag that gives a missing field
+            diags = [Diagnostic(d.file, d.line, d.col, d.severity, _flag_hint(d.message), d.path) for d in diags]
+        raise SpecError(diags) from None
+
+
+_FLAGS = {"robot_ip": "--robot-ip", "probe_radius": "--ur-probe-radius", "envelope": "--ur-envelope"}
+
+
+def _flag_hint(message: str) -> str:
+    for key, flag in _FLAGS.items():
+        if message == f"missing required key '{key}'":
+            return f"the ur driver needs {flag} (or {key} in --ur-config FILE)"
+    return message
 
 
 # ------------------------------------------------------------------ frames
@@ -202,6 +221,23 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
+@contextlib.contextmanager
+def _native_stderr_muted():
+    """Silence file descriptor 2 (what a C++ library writes) for the block."""
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 class _Fault(Exception):
     """A fault seen while moving: the motion is already stopped when it is raised."""
 
@@ -232,12 +268,14 @@ class URDriver(Driver):
         self._stop_requested = threading.Event()
         self._closed = threading.Event()
         self._moving = False
+        self._inputs_high: dict[int, bool] = {}
         rtde = rtde or import_rtde()
         self._rtde = rtde
         ip = config.robot_ip
         try:
-            self.rtde_c = rtde.control(ip, config.rtde_frequency)
-            self.rtde_r = rtde.receive(ip, config.rtde_frequency)
+            with _native_stderr_muted():  # ur_rtde prints its own "connect: ..." line; the error says it all
+                self.rtde_c = rtde.control(ip, config.rtde_frequency)
+                self.rtde_r = rtde.receive(ip, config.rtde_frequency)
         except RuntimeError as exc:
             raise BackendError(f"cannot connect to the UR controller at {ip}: {_one_line(exc)} (is the robot on, "
                                "in remote control, and RTDE reachable on port 30004?)") from None
@@ -296,19 +334,40 @@ class URDriver(Driver):
             return "protective_stop"
         return "ok"
 
+    def signals(self) -> list[str]:
+        """Operator signals: each configured digital input that went high since the last call."""
+        if not self.config.signal_inputs:
+            return []
+        bits = int(self.rtde_r.getActualDigitalInputBits())
+        out = []
+        for k, name in sorted(self.config.signal_inputs.items()):
+            high = bool(bits >> k & 1)
+            if high and not self._inputs_high.get(k, False):
+                out.append(name)
+            self._inputs_high[k] = high
+        return out
+
     def _safety_message(self) -> str:
         mode = int(self.rtde_r.getSafetyMode())
         return f"robot in {SAFETY_MODES.get(mode, 'unknown safety mode')} (safety mode {mode})"
 
     # ------------------------------------------------------------ checks
 
-    def _check_path(self, points: np.ndarray, speeds: np.ndarray, force_threshold: float | None) -> str | None:
-        """The driver-side check of a path (world points (K, 3), speeds (K-1,)): why it is
-        refused, or None."""
+    def _check_path(self, here: np.ndarray, points: np.ndarray, speeds: np.ndarray,
+                    force_threshold: float | None) -> str | None:
+        """The driver-side check of a motion from ``here`` (3,) through the target ``points``
+        (K, 3), world, at ``speeds`` (K,): why it is refused, or None. The targets must lie in the
+        envelope with the probe sphere above the table (the box is convex: so do the segments);
+        where the arm already is may be off by ``start_slack`` (a stop overshoots a little)."""
         c, lim = self.config, self._limits
-        if not np.all(np.isfinite(points)) or not np.all(np.isfinite(speeds)):
-            return "a waypoint or a speed is not a finite number"
+        if not np.all(np.isfinite(points)) or not np.all(np.isfinite(speeds)) or not np.all(np.isfinite(here)):
+            return "a waypoint, a speed or the robot's position is not a finite number"
         r = c.probe_radius
+        slack = c.start_slack
+        if (np.any(here < lim.envelope_low - slack) or np.any(here > lim.envelope_high + slack)
+                or here[2] - r < lim.table_z - slack):
+            return (f"the probe is at ({here[0]:.4f}, {here[1]:.4f}, {here[2]:.4f}) m, outside the driver's envelope "
+                    f"{lim.envelope_low.tolist()} .. {lim.envelope_high.tolist()} (jog it inside first)")
         for k, p in enumerate(points):
             if np.any(p < lim.envelope_low - 1e-9) or np.any(p > lim.envelope_high + 1e-9):
                 return (f"waypoint {k} ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m lies outside the driver's envelope "
@@ -363,6 +422,9 @@ class URDriver(Driver):
         force threshold N (contact detection on) or None (a retract). Returns the time it took;
         raises _Contact / _Aborted / _Fault with the arm stopped."""
         c = self.config
+        refused = self._check_path(self.position(), points_world, np.asarray(speeds, float), guard)
+        if refused:  # the driver's own check, again before every moveL (transit, path, retract, home)
+            raise _Fault(f"ur driver refused the moveL: {refused}")
         path = [[*self._pose(p), float(v), c.acceleration, 0.0] for p, v in zip(points_world, speeds)]
         t0 = self._now()
         with self._lock:
@@ -442,7 +504,7 @@ class URDriver(Driver):
             return result("faulted", here, 0.0, t_start, message=f"{len(w)} waypoints need {max(len(w) - 1, 1)} speeds, got {len(v)}")
         if retract not in ("path", "up"):
             return result("faulted", here, 0.0, t_start, message=f"retract '{retract}' is not path or up")
-        refused = self._check_path(np.vstack([here[None], w]), np.concatenate([[c.transit_speed], v]), force_threshold)
+        refused = self._check_path(here, w, np.concatenate([[c.transit_speed], v]), force_threshold)
         if refused:
             return result("faulted", here, 0.0, t_start, message=f"ur driver refused the move: {refused}")
         not_ready = self._ready()
@@ -501,7 +563,7 @@ class URDriver(Driver):
         here = self.position()
         t0 = self._now()
         self._stop_requested.clear()
-        refused = self._check_path(np.vstack([here[None], self._home[None]]), np.array([c.transit_speed]), None)
+        refused = self._check_path(here, self._home[None], np.array([c.transit_speed]), None)
         if refused or self._ready():
             msg = refused and f"ur driver refused the home move: {refused}"
             return MoveResult("faulted", here, 0.0, 0.0, None, msg or self._ready() or "")
@@ -594,11 +656,11 @@ def add_arguments(parser) -> None:
     g.add_argument("--robot-ip", help="the UR controller's address")
     g.add_argument("--ur-config", metavar="FILE", help="UR driver settings, YAML or JSON (see docs/ur.md); flags win")
     g.add_argument("--ur-model", help="robot model for the handshake, e.g. UR5e")
-    g.add_argument("--probe-radius", type=float, help="m, the probe sphere")
-    g.add_argument("--table-in-base", metavar="X,Y,Z,ROLL,PITCH,YAW",
+    g.add_argument("--ur-probe-radius", type=float, help="m, the probe sphere")
+    g.add_argument("--ur-table-in-base", metavar="X,Y,Z,ROLL,PITCH,YAW",
                    help="the world (table) frame in the robot base: m and rad")
-    g.add_argument("--tcp-offset", metavar="X,Y,Z,RX,RY,RZ", help="flange -> probe centre, a UR pose (m, rotation vector)")
-    g.add_argument("--envelope", metavar="XLO,YLO,ZLO,XHI,YHI,ZHI", help="m, world: the box the probe centre may reach")
+    g.add_argument("--ur-tcp-offset", metavar="X,Y,Z,RX,RY,RZ", help="flange -> probe centre, a UR pose (m, rotation vector)")
+    g.add_argument("--ur-envelope", metavar="XLO,YLO,ZLO,XHI,YHI,ZHI", help="m, world: the box the probe centre may reach")
 
 
 def _floats(text: str | None, n: int, flag: str) -> list[float] | None:
@@ -615,13 +677,13 @@ def _floats(text: str | None, n: int, flag: str) -> list[float] | None:
 
 def config_from_args(args) -> URConfig:
     """CLI flags (and --ur-config) -> URConfig."""
-    table = _floats(getattr(args, "table_in_base", None), 6, "--table-in-base")
-    env = _floats(getattr(args, "envelope", None), 6, "--envelope")
+    table = _floats(getattr(args, "ur_table_in_base", None), 6, "--ur-table-in-base")
+    env = _floats(getattr(args, "ur_envelope", None), 6, "--ur-envelope")
     overrides = {
         "robot_ip": getattr(args, "robot_ip", None),
         "model": getattr(args, "ur_model", None),
-        "probe_radius": getattr(args, "probe_radius", None),
-        "tcp_offset": _floats(getattr(args, "tcp_offset", None), 6, "--tcp-offset"),
+        "probe_radius": getattr(args, "ur_probe_radius", None),
+        "tcp_offset": _floats(getattr(args, "ur_tcp_offset", None), 6, "--ur-tcp-offset"),
         "table_in_base": None if table is None else {"position": table[:3], "rpy": table[3:]},
         "envelope": None if env is None else {"low": env[:3], "high": env[3:]},
     }
