@@ -371,6 +371,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         add_serve(sub)
     else:
         sub.add_parser("serve", help="host a robot driver over the probe protocol")
+    from .link.link_cli import add_parser as add_link  # light: argparse only
+
+    add_link(sub)
     if command in (None, "benchmark"):
         from .benchmarks import add_parser as add_benchmarks
 
