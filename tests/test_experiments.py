@@ -371,3 +371,32 @@ def test_progress_bar_and_plain_lines():
     lines = out.getvalue().splitlines()
     assert lines[0].startswith("[1/2] t seed 0: ok") and "failures 0" in lines[0]
     assert lines[1].startswith("[2/2] t seed 1: FAIL") and "failures 1" in lines[1]
+
+
+BLOCK_EXTRAS = """
+import sys
+class _Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in {"dask", "distributed", "pyarrow", "matplotlib", "imageio", "PIL", "rich"}:
+            raise ImportError(f"blocked: {name}")
+sys.meta_path.insert(0, _Block())
+from actsense.engine.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_the_base_install_benches_serially_and_names_the_missing_extras(tmp_path):
+    def run(*args):
+        return subprocess.run([sys.executable, "-c", BLOCK_EXTRAS, *args], capture_output=True, text=True,
+                              timeout=300, cwd=tmp_path)
+
+    p = run("bench", SMALL, "--set", FAST[0], "--seeds", "1", "--set", "limits.max_actions=3", "--log-dir", "logs")
+    assert "dask is not installed: running the trials one after another" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr
+    (results,) = (tmp_path / "logs").glob("results-*.csv")  # CSV: no pyarrow
+    assert [r["seed"] for r in read_results(results)] == [0]
+    for args, extra in ((["bench", SMALL, "--workers", "2", "--seeds", "1"], "dask"),
+                        (["report", str(results), "-o", "rep"], "report")):
+        p = run(*args)
+        assert p.returncode == 2 and p.stderr.strip().count("\n") == 0, p.stderr
+        assert f"pip install 'actsense[{extra}]'" in p.stderr
