@@ -400,3 +400,13 @@ def test_the_base_install_benches_serially_and_names_the_missing_extras(tmp_path
         p = run(*args)
         assert p.returncode == 2 and p.stderr.strip().count("\n") == 0, p.stderr
         assert f"pip install 'actsense[{extra}]'" in p.stderr
+
+
+def test_welch_difference_matches_scipy():
+    from actsense.engine.experiments.stats import diff_ci
+
+    a, b = [40.0, 38.5, 45.0, 41.2, 39.9], [60.0, 55.5, 63.2, 58.1]
+    d, h = diff_ci(a, b)
+    res = sst.ttest_ind(a, b, equal_var=False)
+    lo, hi = res.confidence_interval(0.95)
+    assert d == pytest.approx(np.mean(a) - np.mean(b)) and h == pytest.approx((hi - lo) / 2)

@@ -20,6 +20,7 @@ from ..runlog import read_log
 from . import paper
 from .deps import require
 from .results import dedupe, group, read_results
+from .stats import diff_ci
 
 
 def pyplot():
@@ -338,6 +339,26 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
                     _pm(s["total_time_mean_s"], s["total_time_ci95_s"]), f"{paper.TABLE3[k]['t_2nd_s']:.1f}",
                     _pm(s["second_contact_mean_s"], s["second_contact_ci95_s"]), f"{s['localized']}/{s['trials']}"]
                    for k, sd, s in sorted(t3, key=lambda x: (x[1], list(paper.TABLE3).index(x[0])))])
+        groups_by_id = {id(s): g for g, s in zip(groups, summaries)}
+        lines = []
+        for sd in sorted({sd for _, sd, _ in t3}):
+            at = {k: s for k, d, s in t3 if d == sd}
+            if "act_reason" not in at:
+                continue
+            ar = [r["time"]["total_s"] for r in groups_by_id[id(at["act_reason"])]["runs"]]
+            for other, paper_cut in (("entropy_min", "52 %"), ("random", "35 %")):
+                if other not in at:
+                    continue
+                ot = [r["time"]["total_s"] for r in groups_by_id[id(at[other])]["runs"]]
+                d, h = diff_ci(ar, ot)
+                if d is None:
+                    continue
+                rel = -d / float(np.mean(ot)) * 100 if np.mean(ot) else float("nan")
+                lines.append(f"compute x{sd:g}: act-reason minus {paper.TABLE3[other]['name']}: "
+                             f"{_pm(d, h)} s (Welch 95 %), {rel:.0f} % {'shorter' if rel >= 0 else 'longer'} "
+                             f"(paper: {paper_cut} shorter)")
+        if lines:
+            doc.p("Task time of act-reason against the others, difference of means: " + "; ".join(lines) + ".")
         plot_table3(plt, t3, out / "table3.png")
         doc.img("table3.png", "Table 3: paper (grey) and this bench per compute slowdown, mean with t 95 % interval")
         plots.append("table3.png")
