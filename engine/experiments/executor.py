@@ -66,9 +66,12 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, dashbo
                 except (OSError, TimeoutError) as exc:
                     raise ConfigError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({exc})") from None
             else:
+                # without a dashboard the scheduler still serves its health/metrics routes: on an
+                # ephemeral loopback port, never on 8787
+                sched = {} if dashboard else {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
                 cluster = distributed.LocalCluster(
                     n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
-                    dashboard_address=dashboard, silence_logs=logging.ERROR,
+                    host="127.0.0.1", dashboard_address=dashboard, scheduler_kwargs=sched, silence_logs=logging.ERROR,
                     # one trial per core: the geometry kernel's threads would only oversubscribe it
                     env={"NUMBA_NUM_THREADS": "1"},
                 )
