@@ -11,6 +11,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from threadpoolctl import threadpool_limits
+
 from actsense.primitives.errors import ActsenseError
 
 from ..errors import SpecError
@@ -118,8 +120,12 @@ def run_trial(trial: Trial) -> dict:
         log = None if trial.log_dir is None else Path(trial.log_dir) / f"{trial.name}.jsonl"
         run = _new_run(task, trial.seed, backend_factory=_backend_factory(trial.backend, task), log_path=log,
                        on_action=on_action, compute_slowdown=trial.compute_slowdown)
+        # BLAS sums split across threads round differently with the thread count (the belief's
+        # weighted means are matrix products): one BLAS thread, here and on every worker, keeps
+        # a trial's result the same bit for bit wherever it runs
         try:
-            res = run.run().to_dict()
+            with threadpool_limits(limits=1, user_api="blas"):
+                res = run.run().to_dict()
         finally:
             if run.log is not None:
                 run.log.close()
