@@ -410,3 +410,26 @@ def test_welch_difference_matches_scipy():
     res = sst.ttest_ind(a, b, equal_var=False)
     lo, hi = res.confidence_interval(0.95)
     assert d == pytest.approx(np.mean(a) - np.mean(b)) and h == pytest.approx((hi - lo) / 2)
+
+
+ONE_TRIAL = """
+import json, sys
+from actsense.engine.experiments.trials import Trial, run_trial
+row = run_trial(Trial(file=sys.argv[1], seed=0, settings=(("compute_slowdown", 0.0),),
+                      base_overrides=("limits.max_actions=3",)))
+print(json.dumps({k: v for k, v in row.items() if k not in ("wall_s", "compute_per_action_s", "log")}))
+"""
+
+
+def test_a_trial_is_the_same_with_any_number_of_blas_threads():
+    """20,000 particles: the belief's weighted means are large enough matrix products for BLAS
+    to split them across threads (which rounds differently) unless the trial pins one thread."""
+    task = str(ROOT / "tasks/table2/cylinder_box.yaml")
+    out = []
+    for n in ("1", "2"):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": n, "OMP_NUM_THREADS": n, "MKL_NUM_THREADS": n}
+        p = subprocess.run([sys.executable, "-c", ONE_TRIAL, task], capture_output=True, text=True, env=env,
+                           timeout=300)
+        assert p.returncode == 0, p.stderr
+        out.append(json.loads(p.stdout))
+    assert out[0]["error"] is None and out[0] == out[1]
