@@ -110,8 +110,10 @@ def cmd_bench(args) -> int:
         write_results(results, final)
         partial.close(remove=True)
     summaries = [summarize(g) for g in group(final)]
-    payload = {"seeds": [args.first_seed, args.first_seed + args.seeds - 1], "grid": args.grid,
-               "compute_slowdown": args.compute_slowdown or "1", "ran_on": where, "results": str(results),
+    slowdowns = sorted({t.compute_slowdown for t in trials})
+    payload = {"seeds": list(range(args.first_seed, args.first_seed + args.seeds)), "grid": args.grid,
+               "compute_slowdown": slowdowns[0] if len(slowdowns) == 1 else slowdowns, "ran_on": where,
+               "results": str(results),
                "trials": len(final), "tasks": summaries}
     _summary_path(results).write_text(json.dumps(payload, indent=2), encoding="utf-8")
     if args.json:

@@ -2,6 +2,7 @@
 line per finished trial off one (a log file, CI)."""
 from __future__ import annotations
 
+import json
 import sys
 import time
 
@@ -15,8 +16,12 @@ def describe(row: dict) -> str:
     err = row.get("target_error_m")
     mark = "ok  " if row["localized"] else "FAIL"
     err_txt = "-" if err is None else f"{err * 1000:.2f} mm"
-    settings = row.get("settings") or "{}"
-    extra = "" if settings in ("{}", '{"compute_slowdown": 1.0}') else f" {settings}"
+    try:
+        settings = json.loads(row.get("settings") or "{}")
+    except json.JSONDecodeError:
+        settings = {}
+    shown = {k: v for k, v in settings.items() if not (k == "compute_slowdown" and float(v) == 1.0)}
+    extra = f" [{', '.join(f'{k}={v}' for k, v in shown.items())}]" if shown else ""
     return (f"{row['task']}{extra} seed {row['seed']}: {mark} {row['actions']} actions, error {err_txt}, "
             f"{row['total_s']:.1f} s")
 
