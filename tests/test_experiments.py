@@ -387,7 +387,7 @@ sys.exit(main(sys.argv[1:]))
 
 def test_the_base_install_benches_serially_and_names_the_missing_extras(tmp_path):
     def run(*args):
-        return subprocess.run([sys.executable, "-c", BLOCK_EXTRAS, *args], capture_output=True, text=True,
+        return subprocess.run([sys.executable, "-c", BLOCK_EXTRAS, *args], check=False, capture_output=True, text=True,
                               timeout=300, cwd=tmp_path)
 
     p = run("bench", SMALL, "--set", FAST[0], "--seeds", "1", "--set", "limits.max_actions=3", "--log-dir", "logs")
@@ -428,7 +428,7 @@ def test_a_trial_is_the_same_with_any_number_of_blas_threads():
     out = []
     for n in ("1", "2"):
         env = {**os.environ, "OPENBLAS_NUM_THREADS": n, "OMP_NUM_THREADS": n, "MKL_NUM_THREADS": n}
-        p = subprocess.run([sys.executable, "-c", ONE_TRIAL, task], capture_output=True, text=True, env=env,
+        p = subprocess.run([sys.executable, "-c", ONE_TRIAL, task], check=False, capture_output=True, text=True, env=env,
                            timeout=300)
         assert p.returncode == 0, p.stderr
         out.append(json.loads(p.stdout))

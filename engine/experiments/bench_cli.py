@@ -88,7 +88,7 @@ def cmd_bench(args) -> int:
     rows: list[dict] = []
     progress = Progress(enabled=not args.quiet)
     partial = PartialWriter(results)
-    where = "nothing to run"
+    where = executor.describe(args.workers, args.scheduler) if todo else "nothing to run"
 
     def on_row(row: dict) -> None:
         partial.write(row)
@@ -99,7 +99,7 @@ def cmd_bench(args) -> int:
     progress.start(len(todo), skipped=len(trials) - len(todo))
     try:
         if todo:
-            where = executor.run(todo, on_row, workers=args.workers, scheduler=args.scheduler,
+            executor.run(todo, on_row, workers=args.workers, scheduler=args.scheduler,
                                  dashboard=args.dashboard, retries=args.retries)
     except KeyboardInterrupt:
         interrupted = True
@@ -122,7 +122,7 @@ def cmd_bench(args) -> int:
         print(format_table(summaries))
         print(f"{len(rows)} trials run ({where}); results: {results}, summary: {_summary_path(results)}",
               file=sys.stderr)
-    if interrupted:
+    if interrupted and len(rows) < len(todo):
         print(f"actsense: interrupted: {len(rows)} of {len(todo)} trials finished and saved; "
               f"finish with --resume {results}", file=sys.stderr)
         return EXIT_INTERRUPTED

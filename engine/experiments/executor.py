@@ -74,6 +74,7 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, dashbo
                     host="127.0.0.1", dashboard_address=dashboard, scheduler_kwargs=sched, silence_logs=logging.ERROR,
                     # one trial per core: the geometry kernel's threads would only oversubscribe it
                     env={"NUMBA_NUM_THREADS": "1"},
+                    preload=["actsense.engine.experiments.worker_setup"],  # Ctrl-C is the bench's to handle
                 )
                 client = distributed.Client(cluster)
             try:
@@ -130,6 +131,18 @@ def _submit_all(distributed, client, trials, on_row, retries, function) -> None:
 def _error_row(trial: Trial, message: str) -> dict:
     return {"task": Path(trial.file).stem, "file": trial.file, "settings": trial.settings_json,
             "compute_slowdown": trial.compute_slowdown, "seed": int(trial.seed), "error": message}
+
+
+def describe(workers: int | None = None, scheduler: str | None = None) -> str:
+    """Where ``run`` will run the trials, in words."""
+    from .deps import available
+
+    n = workers or default_workers()
+    if scheduler:
+        return f"Dask scheduler {scheduler}"
+    if n <= 1 or (workers is None and not available("distributed")):
+        return "serial (in process)"
+    return f"Dask LocalCluster of {n} workers"
 
 
 def run(trials: list[Trial], on_row: Callable[[dict], None], *, workers: int | None = None,

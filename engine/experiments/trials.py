@@ -11,9 +11,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from threadpoolctl import threadpool_limits
-
 from actsense.primitives.errors import ActsenseError
+from threadpoolctl import threadpool_limits
 
 from ..errors import SpecError
 from .grid import SLOWDOWN, overrides_of
