@@ -134,7 +134,7 @@ def plot_success(plt, summaries, path: Path) -> None:
     hi = np.array([s["success_rate_ci95"][1] or 0 for s in summaries]) * 100
     fig, ax = plt.subplots(figsize=(8, 0.45 * len(labels) + 1.5), layout="constrained")
     y = np.arange(len(labels))
-    ax.barh(y, rate, color="#4c8bd6", xerr=[rate - lo, hi - rate], capsize=3)
+    ax.barh(y, rate, color="#4c8bd6", xerr=[np.clip(rate - lo, 0, None), np.clip(hi - rate, 0, None)], capsize=3)
     ax.set_yticks(y, labels)
     ax.invert_yaxis()
     ax.set_xlim(0, 105)
@@ -171,7 +171,7 @@ def plot_cdf(plt, groups, summaries, path: Path) -> None:
         times, n = curves.get(key, ([], 0))
         times += [r["time"]["total_s"] for r in g["runs"] if r["localized"]]
         curves[key] = (times, n + len(g["runs"]))
-    fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
+    fig, ax = plt.subplots(figsize=(10.5, 4.5), layout="constrained")
     for key, (times, n) in sorted(curves.items()):
         t = np.sort(np.asarray(times, dtype=float))
         frac = np.arange(1, t.size + 1) / max(n, 1)
@@ -182,7 +182,7 @@ def plot_cdf(plt, groups, summaries, path: Path) -> None:
     ax.set_ylim(0, 1.02)
     ax.set_xlim(left=0)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     ax.set_title("Distribution of the time to localize, per action-selection scheme")
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -248,7 +248,7 @@ def _mass_curve(log: str) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def plot_fig9(plt, series: dict[str, list[tuple[np.ndarray, np.ndarray]]], at_least: float, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(8, 4.5), layout="constrained")
+    fig, ax = plt.subplots(figsize=(10.5, 4.5), layout="constrained")
     t_end = max(np.percentile([c[0][-1] for cs in series.values() for c in cs], 90), 1.0)
     grid = np.linspace(0.0, t_end, 400)
     for i, (key, curves) in enumerate(sorted(series.items())):
@@ -264,7 +264,7 @@ def plot_fig9(plt, series: dict[str, list[tuple[np.ndarray, np.ndarray]]], at_le
     ax.set_ylim(0, 1.02)
     ax.set_xlim(0, t_end)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     ax.set_title("Mass within tolerance against time (cf. the paper's Fig. 9); band: quartiles")
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -331,8 +331,9 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
           if s["task"] in paper.TABLE3_TASKS]
     if t3:
         doc.h("Table 3: act-reason, entropy minimization and random selection beside the paper")
-        doc.p("Mean task-execution time and time to the second contact. The compute slowdown scales this "
-              "machine's compute time on the simulated clock (the paper's controller was slower than ours).")
+        doc.p("Mean task-execution time and time to the second contact. The simulated clock charges motion "
+              "time plus the compute time measured while the bench ran, times the compute slowdown (to model "
+              "a slower controller); measured compute grows with the machine's load.")
         doc.table(["selector", "compute slowdown", "paper t_tot s", "our t_tot s", "paper t_2nd s", "our t_2nd s",
                    "localized"],
                   [[paper.TABLE3[k]["name"], f"x{sd:g}", f"{paper.TABLE3[k]['t_tot_s']:.1f}",
@@ -355,7 +356,7 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
                     continue
                 rel = -d / float(np.mean(ot)) * 100 if np.mean(ot) else float("nan")
                 lines.append(f"compute x{sd:g}: act-reason minus {paper.TABLE3[other]['name']}: "
-                             f"{_pm(d, h)} s (Welch 95 %), {rel:.0f} % {'shorter' if rel >= 0 else 'longer'} "
+                             f"{_pm(d, h)} s (Welch 95 %), {abs(rel):.0f} % {'shorter' if rel >= 0 else 'longer'} "
                              f"(paper: {paper_cut} shorter)")
         if lines:
             doc.p("Task time of act-reason against the others, difference of means: " + "; ".join(lines) + ".")
