@@ -83,12 +83,6 @@ class ParticleBelief:
         """(6,) full pose of the estimate."""
         return self.space.full_poses(self.estimate()[None, :])[0]
 
-    def covariance(self) -> np.ndarray:
-        """(D, D) weighted covariance about the estimate (angles wrapped)."""
-        d = self.space.difference(self.particles, self.estimate()[None, :])
-        w = self.weights
-        return (d * w[:, None]).T @ d
-
     def entropy(self) -> float:
         """Differential entropy (nats) of a weighted histogram on the space's resolution.
 
@@ -123,26 +117,8 @@ class ParticleBelief:
         inside = np.linalg.norm(pts - centre, axis=1) <= radius
         return float(self.weights[inside].sum())
 
-    def summary(self, target: np.ndarray | None = None, radius: float | None = None) -> dict:
-        """A JSON-ready digest for logs: estimate, entropy, ESS (and mass within a tolerance)."""
-        out = {
-            "estimate": self.space.as_dict(self.estimate()),
-            "entropy": self.entropy(),
-            "ess": self.ess(),
-            "n": self.n,
-        }
-        if target is not None and radius is not None:
-            out["mass_within"] = self.mass_within(target, radius)
-        return out
-
     def copy(self) -> "ParticleBelief":
         return ParticleBelief(self.space, self.particles.copy(), self.log_w.copy())
 
 
-def angular_spread(belief: ParticleBelief) -> np.ndarray:
-    """(D,) weighted standard deviation per DOF (angles wrapped about the estimate)."""
-    d = belief.space.difference(belief.particles, belief.estimate()[None, :])
-    return np.sqrt(belief.weights @ (d * d))
-
-
-__all__ = ["ParticleBelief", "normalize_log_weights", "angular_spread", "wrap_angle"]
+__all__ = ["ParticleBelief", "normalize_log_weights", "wrap_angle"]
