@@ -51,7 +51,7 @@ def test_alias_bomb_through_validate_cli(tmp_path, capsys):
     p = tmp_path / "bomb.yaml"
     p.write_text(BOMB)
     t0 = time.process_time()
-    assert main(["validate", str(p)]) == 1
+    assert main(["validate", str(p)]) == 2  # an invalid task
     assert time.process_time() - t0 < 1.0
     out = capsys.readouterr().out
     assert re.match(rf"{re.escape(str(p))}:5:1: error: more than", out)
@@ -190,9 +190,9 @@ def test_escaping_name_refused_by_validate_and_run(tmp_path, capsys, monkeypatch
     main(["validate", str(ROOT / "tasks" / "table2" / "v_block.yaml")])  # imports and caches, as in a CLI
     capsys.readouterr()
     t0 = time.process_time()
-    assert main(["validate", str(p)]) == 1
+    assert main(["validate", str(p)]) == 2  # an invalid task
     assert time.process_time() - t0 < 1.0  # the bound (CPU time; typically ~0.05 s)
-    assert main(["run", str(p), "--quiet"]) == 1
+    assert main(["run", str(p), "--quiet"]) == 2  # an invalid task: the run does not start
     err = capsys.readouterr()
     line = next(i for i, t in enumerate(text.splitlines(), 1) if t.startswith("name:"))
     assert f"{p}:{line}:7: error: name: the task name '../../../tmp/x'" in err.out
@@ -202,7 +202,7 @@ def test_escaping_name_refused_by_validate_and_run(tmp_path, capsys, monkeypatch
 
 def test_escaping_name_through_set(capsys):
     task = str(ROOT / "tasks" / "table2" / "v_block.yaml")
-    assert main(["validate", task, "--set", "name=../x"]) == 1
+    assert main(["validate", task, "--set", "name=../x"]) == 2  # an invalid task
     assert "<--set name>:1:1: error: name:" in capsys.readouterr().out
 
 

@@ -24,7 +24,7 @@ EXPECTED = {
     "non_manifold": ("warnings", ["1 non-manifold edges"], 13),
     "open_shell": ("warnings", ["not closed (4 edges"], 10),
     "disjoint_bodies": ("warnings", ["3 disjoint bodies", "one rigid object"], 36),
-    "kilometres": ("error", ["2,000.0 units across", "scale it by 0.001"], None),
+    "kilometres": ("error", ["2,000.0 m across", "in millimetres it is 2.000 m", "units: mm"], None),
     "millimetres": ("warnings", ["100.0 units across", "0.100 m"], 12),
     "km_offset": ("error", ["5,831.0 m from its own origin"], None),
     "obj_negative": ("ok", [], 4),
