@@ -103,6 +103,9 @@ class Checker:
     def check_level(self, level: Level) -> None:
         """Spaces, subtasks, start, arcs, reachability and ways out of one graph."""
         at = level.at
+        if not level.subtasks:
+            self.add((*at, "subtasks"), "no subtasks: a graph needs at least one", which="key")
+            return
         self.check_spaces(level.own_spaces, (*at, "spaces"))
         for name, st in level.subtasks.items():
             if isinstance(st, SubtaskSpec):
@@ -152,6 +155,10 @@ class Checker:
             return
         cells = complexity([hi - lo for lo, hi in ranges.values()],
                            [space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d in ranges])
+        if not math.isfinite(cells) or cells > 1e18:  # ranges far beyond any workspace (warned there)
+            self.add((*at, "particles"), f"space {st.space} has a complexity (Eq. 1) beyond 10^18 cells: no particle "
+                     "count can cover it; narrow its ranges", "warning", which="value")
+            return
         if st.particles < 0.05 * cells:
             self.add((*at, "particles"), f"{st.particles} particles for space {st.space}, whose complexity (Eq. 1) is "
                      f"{cells:,.0f} cells: fewer than one particle per 20 cells makes the belief overconfident; "

@@ -181,7 +181,8 @@ class _Walk:
             path = (level.folder / g.file).resolve()
             inner = self.level(level.q(name), None, path.parent, level.spaces, spec.spaces, spec.subtasks, spec.arcs,
                                spec.start, level.prefix)
-        self.g.graphs[level.q(name)] = inner.q(inner.first or next(iter(inner.subtasks)))
+        if inner.subtasks:  # an empty nested graph is the checker's error ("no subtasks")
+            self.g.graphs[level.q(name)] = inner.q(inner.first or next(iter(inner.subtasks)))
 
     def nested_file(self, level: Level, at: tuple | None, name: str) -> TaskGraphSpec | None:
         where = at and (*at, "file")

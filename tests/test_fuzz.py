@@ -41,7 +41,7 @@ def test_fuzz_in_process(work):
     bad = [o for o in outcomes if not o.ok]
     assert not bad, [(o.index, o.code, o.detail, " ".join(o.argv)) for o in bad[:5]]
     codes = {o.code for o in outcomes}
-    assert {1, 2} <= codes  # the mutations reach both the spec errors and the unreadable inputs
+    assert {0, 2} <= codes  # the mutations reach both valid tasks and invalid ones
 
 
 def test_fuzz_subprocess(work):
@@ -65,7 +65,7 @@ def test_special_inputs(work, special):
     text = (fuzz.ROOT / "tasks" / "table2" / "v_block.yaml").read_text()
     case = fuzz.Case(0, "table2/v_block.yaml", [special], fuzz.SPECIAL[special](text), "validate")
     o = fuzz.run_case(case, work, limit=30.0)
-    assert o.ok and o.code == 1, (o.code, o.detail)
+    assert o.ok and o.code == 2, (o.code, o.detail)  # an invalid task
 
 
 @pytest.mark.parametrize("override, words", [
@@ -79,4 +79,4 @@ def test_found_by_the_fuzzer(override, words, capsys):
 
     code = main(["validate", str(fuzz.ROOT / "tasks" / "table3" / "v_block_random.yaml"), "--set", override])
     out = capsys.readouterr()
-    assert code in (0, 1) and words in out.out and "internal error" not in out.err
+    assert code in (0, 2) and words in out.out and "internal error" not in out.err
