@@ -543,7 +543,7 @@ def test_from_args_builds_the_config_from_flags_and_file(tmp_path):
 
 
 def test_serve_driver_ur_is_registered_and_fails_in_one_line(tmp_path, capsys):
-    from actsense.engine.cli import main
+    from actsense.engine.cli import EXIT_FAULT, EXIT_INVALID, main
     from actsense.engine.link.drivers import DRIVERS, resolve_driver
 
     assert DRIVERS["ur"].endswith(":URDriver") and resolve_driver("ur") is URDriver
@@ -554,11 +554,11 @@ def test_serve_driver_ur_is_registered_and_fails_in_one_line(tmp_path, capsys):
     code = main(["serve", "--driver", "ur", "--robot-ip", "127.0.0.1", "--ur-probe-radius", "0.005",
                  "--ur-envelope", "0,-0.3,0,0.8,0.3,0.4", "--listen", "127.0.0.1:0"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1
-    assert err[-1].startswith("actsense: error: cannot connect to the UR controller at 127.0.0.1")
+    assert code == EXIT_FAULT and len(err) == 1  # a backend that cannot be reached: a fault, one line
+    assert err[-1].startswith("actsense: fault: cannot connect to the UR controller at 127.0.0.1")
     code = main(["serve", "--driver", "ur", "--ur-probe-radius", "0.005", "--listen", "127.0.0.1:0"])
     err = capsys.readouterr().err
-    assert code == 1 and "the ur driver needs --robot-ip" in err and "--ur-envelope" in err
+    assert code == EXIT_INVALID and "the ur driver needs --robot-ip" in err and "--ur-envelope" in err
 
 
 def test_a_stop_overshoot_may_start_a_move_but_an_arm_outside_may_not():
