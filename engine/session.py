@@ -12,6 +12,7 @@ from .backends.base import ProbeBackend
 from .backends.sim import SimBackend
 from .build import TaskGraph
 from .clock import SimClock
+from .prepare import prepare_task
 from .runlog import RunLog
 from .runner import TaskRun
 
@@ -119,6 +120,7 @@ def make_run(
                       task's ``backend.sim.true_pose``) or a full (6,) pose
     The task graph is not changed: any number of runs, in any order, give the same results.
     """
+    prepare_task(task)  # compile kernels and build geometry now: never charged to the run
     streams = seeded_streams(seed)
     if isinstance(true_pose, np.ndarray):
         pose = np.asarray(true_pose, dtype=float).reshape(6)

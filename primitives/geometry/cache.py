@@ -24,7 +24,7 @@ from .exact import ExactGeometry
 from .grid import GridGeometry
 
 #: Bump when the stored arrays change meaning.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the exact kernel's split-tree choice is counted, not timed
 KINDS = ("exact", "grid")
 GRID_KEYS = ("origin", "cell", "shape", "sdf", "face")
 EXACT_KEYS = (

@@ -4,8 +4,10 @@ Nearest face and closest point come from ``igl.AABB.squared_distance`` (exact, f
 meshes of >= 500 faces with long edges, the tree may be built on a copy whose long triangles
 are split (``subdivide_to_size``): the split triangles cover exactly the same surface, so
 distances and closest points are unchanged and each sub-triangle maps back to its original
-face, but the boxes are tighter; the split is kept only when a timed trial query (fixed
-points) is > 15 % faster (feature_part: ~1.8x; low-poly meshes are slower split, so never). Queries are sorted along a coarse
+face, but the boxes are tighter; the split is kept only when it cuts the counted work of a
+tree search (``tree_visits`` at fixed points: a count, not a timing, so the choice never
+depends on the machine's load; feature_part: ~1.9x faster; low-poly meshes are slower split,
+so never). Queries are sorted along a coarse
 cell key before the tree walk (cache locality, another ~1.5x); the answer is returned in the
 caller's order.
 
@@ -25,7 +27,6 @@ shrinks by (1 - sin angle) per step), which no distance bound can shortcut.
 from __future__ import annotations
 
 import math
-import time
 
 import fcl
 import igl
@@ -66,16 +67,48 @@ def _halton(n: int, bases=(2, 3, 5)) -> np.ndarray:
 _HALTON = _halton(4096)
 
 
-def _query_time(v: np.ndarray, f: np.ndarray, points: np.ndarray) -> float:
-    """Best-of-2 CPU seconds of an AABB nearest query of ``points`` on (v, f)."""
-    tree = igl.AABB()
-    tree.init(v, f)
-    best = np.inf
-    for _ in range(2):
-        t = time.process_time()
-        tree.squared_distance(v, f, points)
-        best = min(best, time.process_time() - t)
-    return best
+def bvh_node_boxes(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes (lo, hi), each (nodes, 3), of every node of a median-split bounding-volume tree
+    over the triangles (v, f): a node's triangles are split at the median of their centroids
+    along the longest side of the centroids' box, as libigl's AABB does. Built level by level
+    (one sort per level over all nodes: no loop over triangles)."""
+    tri = v[f]
+    tlo, thi, cen = tri.min(axis=1), tri.max(axis=1), tri.mean(axis=1)
+    n = len(f)
+    order = np.arange(n)
+    starts = np.array([0])
+    new = np.array([True])
+    los, his = [], []
+    while True:
+        size = np.append(starts[1:], n) - starts
+        los.append(np.minimum.reduceat(tlo[order], starts)[new])
+        his.append(np.maximum.reduceat(thi[order], starts)[new])
+        split = size > 1
+        if not split.any():
+            break
+        extent = np.maximum.reduceat(cen[order], starts) - np.minimum.reduceat(cen[order], starts)
+        seg = np.repeat(np.arange(len(starts)), size)
+        key = cen[order, np.argmax(extent, axis=1)[seg]]
+        order = order[np.lexsort((key, seg))]
+        mids = (starts + size // 2)[split]
+        children = np.concatenate([starts[split], mids])  # left children start where their parent did
+        starts = np.sort(np.concatenate([starts, mids]))
+        new = np.isin(starts, children)
+    return np.concatenate(los), np.concatenate(his)
+
+
+def tree_visits(v: np.ndarray, f: np.ndarray, points: np.ndarray, distance: np.ndarray) -> int:
+    """The work of nearest queries on a tree over (v, f), counted, not timed: over the query
+    points (P, 3) with their true distances (P,), the number of tree nodes whose box lies within
+    that distance (the nodes a branch-and-bound search cannot prune)."""
+    lo, hi = bvh_node_boxes(v, f)
+    total = 0
+    for i in range(0, len(points), 32):
+        p = points[i:i + 32, None, :]
+        q = np.clip(p, lo[None], hi[None])
+        d2 = ((q - p) ** 2).sum(axis=2)
+        total += int(np.count_nonzero(d2 <= distance[i:i + 32, None] ** 2 * (1.0 + 1e-9) + 1e-18))
+    return total
 
 
 def spatial_order(points: np.ndarray, lo: np.ndarray, cell: float) -> np.ndarray:
@@ -141,20 +174,37 @@ class ExactGeometry(MeshGeometry):
         edge_len = np.sqrt(((tri - np.roll(tri, 1, axis=1)) ** 2).sum(axis=2))
         long_frac = float((edge_len > max_edge).mean())
         # Splitting helps meshes with long slivers among many faces (feature_part: 1.8x) and
-        # slows down low-poly ones (a cube: 0.5x): try it and keep it if clearly faster.
+        # slows down others (a cube: 0.5x; a 512-sided cylinder, whose split has 18x the faces:
+        # 0.55x): keep it when the counted tree work says so (``_split_pays``).
         if max_edge > 0 and len(self.faces) >= 500 and long_frac >= 0.01:
             tv, tf, idx = trimesh.remesh.subdivide_to_size(
                 self.vertices, self.faces, max_edge=max_edge, max_iter=20, return_index=True
             )
             tv = np.ascontiguousarray(tv, dtype=np.float64)
             tf = np.ascontiguousarray(tf, dtype=np.int64)
-            lo, hi = self.bounds
-            probe = lo + (hi - lo) * (1.2 * _HALTON[:, :3] - 0.1)  # fixed points, box + 20 %
-            if _query_time(tv, tf, probe) < _query_time(self.vertices, self.faces, probe) / 1.15:
+            if self._split_pays(tv, tf):
                 out["tree_v"], out["tree_f"], out["tree_face"] = tv, tf, idx
         if out["closed"]:
             out["face_vertex_n"], out["face_edge_n"] = self._pseudonormals(mesh)
         return out
+
+    def _split_pays(self, tv: np.ndarray, tf: np.ndarray) -> bool:
+        """Keep the split tree (tv, tf)? Decided by counted work, never by a timing, so the
+        choice (stored in the disk cache for good) cannot depend on how busy the machine was:
+        ``tree_visits`` over 256 fixed points (the mesh's box + 20 %) on both trees; split
+        when the split tree's count is below 1/0.95 of the original's. Measured against timed
+        queries (4,096 points, best of 5; 2-core machine): split/original visits 1.26 / 1.04
+        / 1.06 / 0.98 on feature_part, idler_riser, plate_holes, angle_block (timed speed-ups
+        1.97 / 1.35 / 1.21 / 1.43x: split), 0.89 / 0.84 / 0.83 / 0.72 / 0.37 on an annulus,
+        a capsule, a subdivided box, cylinders of 512 and 128 sides (timed 1.00 / 0.82 / 1.03
+        / 0.53 / 0.56x: kept unsplit)."""
+        lo, hi = self.bounds
+        probe = lo + (hi - lo) * (1.2 * _HALTON[:256, :3] - 0.1)
+        tree = igl.AABB()
+        tree.init(self.vertices, self.faces)
+        d2, _, _ = tree.squared_distance(self.vertices, self.faces, probe)
+        d = np.sqrt(np.maximum(d2, 0.0))
+        return tree_visits(tv, tf, probe, d) * 0.95 < tree_visits(self.vertices, self.faces, probe, d)
 
     def _set_arrays(self, arrays: dict) -> None:
         self.closed = bool(arrays["closed"])

@@ -1,0 +1,58 @@
+"""Compilation and geometry builds happen before the clock starts, never inside a run."""
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+TASK = Path(__file__).resolve().parent.parent / "tasks" / "fig8" / "v_block_decoupled.yaml"
+
+SCRIPT = r"""
+import json, sys
+from actsense.engine.loader import load_task
+from actsense.engine.session import make_run
+from actsense.primitives.geometry import cache, compiled
+
+task, _ = load_task(sys.argv[1], ["subtasks.S2.particles=5000", "limits.max_actions=6"])
+run = make_run(task, 4, compute_slowdown=0.0)          # prepares the task
+loops = compiled._loops()
+def signatures():
+    if not loops:
+        return {}
+    return {n: len(getattr(loops, n).signatures) for n in dir(loops) if hasattr(getattr(loops, n), "signatures")}
+before, structures = signatures(), set(cache._MEMORY)
+res = run.run()
+print(json.dumps({"before": before, "after": signatures(), "new_structures": len(set(cache._MEMORY) - structures),
+                  "actions": res.actions, "path": res.path}))
+"""
+
+
+def test_a_run_compiles_and_builds_nothing():
+    """In a fresh process: after make_run (which prepares the task) the run itself compiles no
+    numba specialisation and builds no geometry structure."""
+    out = subprocess.run([sys.executable, "-c", SCRIPT, str(TASK)], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["actions"] >= 2 and "S2" in r["path"]  # the run used both subtasks' kernels
+    assert r["new_structures"] == 0
+    assert r["after"] == r["before"], "a kernel was compiled inside the run"
+
+
+def test_the_notice_names_what_is_built_once(tmp_path, monkeypatch):
+    from actsense.engine.loader import load_task
+    from actsense.engine.prepare import prepare_task
+    from actsense.primitives.geometry import cache
+
+    monkeypatch.setenv("ACTSENSE_CACHE_DIR", str(tmp_path))
+    cache.clear_memory_cache()
+    task, _ = load_task(TASK, ["subtasks.S2.particles=5000"])
+    first, second = io.StringIO(), io.StringIO()
+    r1 = prepare_task(task, out=first)
+    assert "v_block.stl" in first.getvalue() and first.getvalue().count("\n") == 1
+    assert r1["built"]
+    cache.clear_memory_cache()
+    task2, _ = load_task(TASK, ["subtasks.S2.particles=5000"])
+    r2 = prepare_task(task2, out=second)  # everything on disk now: silent
+    assert second.getvalue() == "" and r2["built"] == [] and not r2["compiled"]
