@@ -7,12 +7,13 @@ from pathlib import Path
 import numpy as np
 
 from .loader import load_task
+from .clock import make_clock
 from .session import make_run
 
 
 def run_trials(
     path: str, seeds: list[int], overrides: list[str] | None = None, log_dir: str | Path | None = None,
-    compute_slowdown: float = 1.0, progress=None,
+    compute_slowdown: float = 1.0, progress=None, clock: str = "model",
 ) -> dict:
     """Run ``path`` once per seed in the simulator -> {"task", "file", "runs": [...]}."""
     task, _ = load_task(path, overrides)
@@ -25,7 +26,7 @@ def run_trials(
             per_action.append(t["select_s"] + t["update_s"])
 
         log = None if log_dir is None else Path(log_dir) / f"{task.name}-seed{seed}.jsonl"
-        run = make_run(task, seed, log_path=log, compute_slowdown=compute_slowdown, on_action=on_action)
+        run = make_run(task, seed, log_path=log, on_action=on_action, clock=make_clock(clock, compute_slowdown))
         res = run.run().to_dict()
         if run.log is not None:
             run.log.close()

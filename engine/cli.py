@@ -76,16 +76,18 @@ class _Progress:
 
 
 def cmd_run(args) -> int:
+    from .clock import make_clock
     from .loader import load_task
-    from .session import make_sim_run
+    from .session import make_run
 
     task, warnings = load_task(args.task, args.set)
     _print_warnings(warnings)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}-{stamp}-{os.getpid()}.jsonl"
     progress = _Progress(not args.quiet)
-    run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
-                       policy=args.policy, signals=_parse_signals(args.signal))
+    run = make_run(task, args.seed, true_pose=_parse_pose(args.true_pose), log_path=log_path, on_action=progress,
+                   clock=make_clock(args.clock, args.compute_slowdown), policy=args.policy,
+                   signals=_parse_signals(args.signal))
     try:
         result = run.run()
     finally:
@@ -134,10 +136,11 @@ def cmd_bench(args) -> int:
                       f"error {err * 1000 if err is not None else float('nan'):.2f} mm, "
                       f"{res['time']['total_s']:.1f} s", file=sys.stderr, flush=True)
 
-        trials = run_trials(path, seeds, args.set, args.log_dir, args.compute_slowdown, progress)
+        trials = run_trials(path, seeds, args.set, args.log_dir, args.compute_slowdown, progress, clock=args.clock)
         summaries.append(summarize(trials))
     if args.json:
-        print(json.dumps({"seeds": seeds, "compute_slowdown": args.compute_slowdown, "tasks": summaries}, indent=2))
+        print(json.dumps({"seeds": seeds, "compute_slowdown": args.compute_slowdown, "clock": args.clock,
+                          "tasks": summaries}, indent=2))
     else:
         print(format_table(summaries))
     return EXIT_OK if all(s["localized"] == s["trials"] for s in summaries) else EXIT_ERRORS
@@ -215,6 +218,13 @@ def cmd_schema(args) -> int:
     return EXIT_OK
 
 
+def _clock_option(p) -> None:
+    p.add_argument("--clock", choices=["model", "wall"], default="model",
+                   help="how computation is charged to the simulated clock: model (a cost model of the counted "
+                   "work, fitted by `actsense benchmark clock`: the same seed gives the same run on any machine; "
+                   "default) or wall (the measured wall time)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="actsense", description="Touch-based active sensing with DOF-decoupling task graphs.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -231,6 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print one JSON object with the result")
     r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>.jsonl)")
     r.add_argument("--compute-slowdown", type=float, default=1.0, help="scale compute time on the simulated clock")
+    _clock_option(r)
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.add_argument("--policy", help="the named policy (path through the graph) to follow")
     r.add_argument("--signal", action="append", default=[], metavar="NAME@SECONDS",
@@ -244,7 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--first-seed", type=int, default=0)
     b.add_argument("--json", action="store_true")
     b.add_argument("--log-dir", default="runs/bench", help="where run logs go (default runs/bench)")
-    b.add_argument("--compute-slowdown", type=float, default=1.0)
+    b.add_argument("--compute-slowdown", type=float, default=1.0, help="scale compute time on the simulated clock")
+    _clock_option(b)
     b.add_argument("--quiet", action="store_true")
     overrides(b)
     b.set_defaults(func=cmd_bench)

@@ -11,7 +11,7 @@ from actsense.primitives.errors import ActsenseError
 from .backends.base import ProbeBackend
 from .backends.sim import SimBackend
 from .build import TaskGraph
-from .clock import SimClock
+from .clock import make_clock
 from .prepare import prepare_task
 from .runlog import RunLog
 from .runner import TaskRun
@@ -94,8 +94,8 @@ def sim_backend(task: TaskGraph, true_pose: np.ndarray | None, rng: np.random.Ge
 
 
 def default_clock(compute_slowdown: float = 1.0):
-    """The clock of a simulated run when none is given."""
-    return SimClock(compute_slowdown)
+    """The clock of a simulated run when none is given: the deterministic cost-model clock."""
+    return make_clock("model", compute_slowdown)
 
 
 def make_run(

@@ -161,6 +161,12 @@ class InferenceScheme(ABC):
         """-> the posterior and its diagnostics. ``ctx.evidence`` ends with (move, obs)."""
 
 
+def charge_all(clock, work: dict) -> None:
+    """Report counted work (kind -> units) to the run's clock (``Clock.charge``)."""
+    for kind, units in work.items():
+        clock.charge(kind, units)
+
+
 def _ess(log_w: np.ndarray) -> float:
     w = np.exp(normalize_log_weights(log_w))
     return float(1.0 / np.sum(w * w))
@@ -251,6 +257,16 @@ class ParticleFilter(InferenceScheme):
             parts = belief.space.clip(parts + rng.normal(size=parts.shape) * sig)
         return ParticleBelief(belief.space, parts, np.full(n, -np.log(n)))
 
+    def work(self, n: int, move: GuardedMove, obs: Observation) -> dict:
+        """Counted work of one likelihood evaluation of n particles, by kind: the executed path's
+        swept segments and (on contact) the nearest queries on this filter's kernel, and the
+        particle rows (weights, transforms)."""
+        k = len(obs.executed_path(move)) - 1
+        out = {f"sweep_{self.geometry}": float(n * max(k, 0)), "particles": float(n)}
+        if obs.contact:
+            out[f"nearest_{self.geometry}"] = float(n)
+        return out
+
     def evidence_log_likelihood(self, belief: ParticleBelief, evidence) -> np.ndarray:
         """(N,) sum of log-likelihoods of every (move, observation) in ``evidence`` (a sequence of
         ``Evidence``) for these particles."""
@@ -264,12 +280,18 @@ class ParticleFilter(InferenceScheme):
         self, belief: ParticleBelief, move: GuardedMove, obs: Observation, ctx: RunContext,
         rng: np.random.Generator, memory: Any = None,
     ) -> UpdateResult:
-        """Algorithm 2: predict, weight, resample when needed; recover when ruled out."""
+        """Algorithm 2: predict, weight, resample when needed; recover when ruled out.
+
+        Counted work goes to ``ctx.clock.charge`` as it is done (``work``)."""
+        clock = ctx.clock
+        clock.charge("call", 1.0)
         prior = self.predict(belief, obs.contact, rng)
         loglik, m2 = self.log_likelihood(prior, move, obs)
+        charge_all(clock, self.work(prior.n, move, obs))
         recovered = False
 
         def likelihood(b: ParticleBelief) -> np.ndarray:
+            charge_all(clock, self.work(b.n, move, obs))
             return self.log_likelihood(b, move, obs)[0]
 
         if self.ruled_out(loglik, m2):
@@ -282,6 +304,8 @@ class ParticleFilter(InferenceScheme):
             prior = ParticleBelief.uniform(belief.space, belief.n, rng)
 
             def likelihood(b: ParticleBelief) -> np.ndarray:
+                for e in evidence:
+                    charge_all(clock, self.work(b.n, e.move, e.obs))
                 return self.evidence_log_likelihood(b, evidence)
 
             loglik = likelihood(prior)
@@ -294,6 +318,7 @@ class ParticleFilter(InferenceScheme):
             if beta >= 1.0:
                 break
             prior = self.resample(ParticleBelief(belief.space, prior.particles, prior.log_w + beta * rest * loglik), rng)
+            clock.charge("particles", float(prior.n))
             rest *= 1.0 - beta
             loglik = likelihood(prior)
             post = ParticleBelief(belief.space, prior.particles, prior.log_w + rest * loglik)
@@ -302,4 +327,5 @@ class ParticleFilter(InferenceScheme):
         resampled = ess < self.resample_threshold * post.n
         if resampled:
             post = self.resample(post, rng)
+            clock.charge("particles", float(post.n))
         return UpdateResult(post, ess, resampled, recovered, details={"tempering_stages": stages})

@@ -43,7 +43,7 @@ particles (the only Python loops are over the DOFs and over candidate moves):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.special import logsumexp
@@ -83,6 +83,8 @@ class GainSample:
     h_prior  : nats, H(x_t) ~ -sum w log q
     hyp_poses: (U, 6) distinct hypotheses; hyp_counts : (U,) int, summing to M
     bandwidth: (D,) kernel bandwidth per DOF (m, rad)
+    work     : counted work of ``prepare`` by kind (see ``InformationGain.gain_work``), for a
+               cost-model clock (``clock.charge(kind, units)``)
     """
 
     poses: np.ndarray
@@ -92,18 +94,21 @@ class GainSample:
     hyp_poses: np.ndarray
     hyp_counts: np.ndarray
     bandwidth: np.ndarray
+    work: dict = field(default_factory=dict)
 
 
 @dataclass
 class GainResult:
     """gain : nats, Eq. 26's expected r(a); h_prior, h_post : nats; p_contact : share of the M
-    hypotheses that touch; outcomes : distinct outcomes scored (no-contact ones count once)."""
+    hypotheses that touch; outcomes : distinct outcomes scored (no-contact ones count once);
+    work : counted work of this evaluation by kind (``InformationGain.gain_work``)."""
 
     gain: float
     h_prior: float
     h_post: float
     p_contact: float
     outcomes: int
+    work: dict = field(default_factory=dict)
 
 
 def kernel_log_density(
@@ -211,9 +216,11 @@ class InformationGain:
         h_prior = -float(np.exp(log_w) @ log_q)
         hyp = belief.particles[systematic_resample(belief.log_w, self.hypotheses, rng)]
         uniq, counts = np.unique(hyp, axis=0, return_counts=True)  # copies are one outcome
+        p, d = parts.shape
+        work = {"density": float(p * p * d), "particles": float(belief.n + p + self.hypotheses), "call": 1.0}
         return GainSample(
             belief.space.full_poses(parts), log_w, log_q, h_prior,
-            belief.space.full_poses(uniq), counts, bw,
+            belief.space.full_poses(uniq), counts, bw, work,
         )
 
     # ------------------------------------------------------------------ outcomes
@@ -326,7 +333,20 @@ class InformationGain:
             h_post=h_post,
             p_contact=float(out.counts[out.contact].sum() / out.counts.sum()),
             outcomes=int(len(counts)),
+            work=self.gain_work(move, len(sample.hyp_counts), int(out.contact.sum()), len(sample.log_w), len(counts)),
         )
+
+    def gain_work(self, move: GuardedMove, u: int, u_contact: int, p: int, rows: int) -> dict:
+        """Counted work of one ``gain`` call, by kind: swept segments and nearest queries on the
+        kernel (``sweep_<kind>``, ``nearest_<kind>``), particle-row terms (``particles``) and
+        one call. u hypotheses (u_contact touching), p particles, rows outcome rows."""
+        k = len(move.waypoints) - 1
+        return {
+            f"sweep_{self.kind}": float(u * k + p * k + u_contact * p),
+            f"nearest_{self.kind}": float(u_contact + u_contact * p),
+            "particles": float(rows * p),
+            "call": 1.0,
+        }
 
 
 __all__ = ["InformationGain", "GainSample", "GainResult", "Outcomes", "boers_entropy", "kernel_log_density"]

@@ -24,7 +24,7 @@ from .information import InformationGain
 
 __all__ = [
     "ActionSelector", "Selection", "RandomSelector", "SequentialSelector", "SequentialMemory", "EntropyMinSelector",
-    "ActReasonSelector", "ActReasonMemory", "Clock", "t_exec_fits",
+    "ActReasonSelector", "ActReasonMemory", "Clock", "charge", "t_exec_fits",
 ]
 
 
@@ -112,8 +112,9 @@ class EntropyMinSelector(ActionSelector):
 
     gain       : an ``InformationGain`` built on the subtask's filter (same measurement model)
     candidates : n, the size of the full candidate set (the paper's "full resolution")
-    Compute per decision: one ``gain.prepare`` plus n ``gain.gain`` calls; it is charged to the
-    run clock by the caller (the runner's ``clock.computing()``).
+    Compute per decision: one ``gain.prepare`` plus n ``gain.gain`` calls; their counted work
+    is reported to ``ctx.clock.charge`` as each is done (a cost-model clock charges it; a
+    measuring clock times the runner's ``clock.computing()`` block instead).
     """
 
     def __init__(self, gain: InformationGain, candidates: int = 50) -> None:
@@ -127,8 +128,12 @@ class EntropyMinSelector(ActionSelector):
             return Selection(None, 0)
         t0 = clock.now()
         sample = self.gain.prepare(belief, rng)
+        charge(clock, sample.work)
         t1 = clock.now()
-        results = [self.gain.gain(sample, m) for m in moves]
+        results = []
+        for m in moves:
+            results.append(self.gain.gain(sample, m))
+            charge(clock, results[-1].work)
         t2 = clock.now()
         gains = np.array([r.gain for r in results])
         best = int(np.argmax(gains))
@@ -241,10 +246,12 @@ class ActReasonSelector(ActionSelector):
             if sample is None:
                 t = clock.now()
                 sample = self.gain.prepare(belief, rng)
+                charge(clock, sample.work)
                 mem.prep_sum += clock.now() - t
                 mem.prep_n += 1
             t = clock.now()
             r = self.gain.gain(sample, move)
+            charge(clock, r.work)
             mem.eval_sum += clock.now() - t
             mem.eval_n += 1
             return r.gain
@@ -346,6 +353,13 @@ class ActReasonMemory:
     @property
     def t_ent(self) -> float:
         return self.t_rand + self.t_prep + self.n_full * self.t_eval
+
+
+def charge(clock: Clock, work: dict) -> None:
+    """Report counted work (kind -> units) to the clock as it is done: a cost-model clock
+    advances by it, so the anytime loop sees its time pass (``Clock.charge``)."""
+    for kind, units in work.items():
+        clock.charge(kind, units)
 
 
 def t_exec_fits(t_needed: float, t_alloc: float, elapsed: float) -> bool:

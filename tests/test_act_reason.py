@@ -56,13 +56,13 @@ class FakeGain:
 
     def prepare(self, belief, rng):
         self.clock.tick(self.t_prep)
-        return SimpleNamespace(h_prior=0.0)
+        return SimpleNamespace(h_prior=0.0, work={"call": 1.0})
 
     def gain(self, sample, m):
         t0 = self.clock.now()
         self.clock.tick(self.t_eval)
         self.evaluated.append((m.label, t0, self.clock.now()))
-        return SimpleNamespace(gain=self.space.table[m.label][1], p_contact=1.0)
+        return SimpleNamespace(gain=self.space.table[m.label][1], p_contact=1.0, work={"call": 1.0})
 
 
 def belief(rng, n=50, concentrated=False):

@@ -4,8 +4,8 @@ Seeds run on one loaded task in two orders, in fresh processes, and through benc
 ``run_trials`` must give identical trials: the same actions, observations and estimate. The
 fig8 graph exercises every kind of per-run state: the sequential selector's cursor (S1), the
 evidence carried across arcs (S1 -> S2, and back on four misses), the probe position and the
-belief transfer. The run clock charges no compute (``compute_slowdown=0``) so that a run is a
-pure function of its seed whatever the machine's load.
+belief transfer. The run clock charges computation from counted work, so that a run is a
+pure function of its seed whatever the machine's load: the default cost-model clock.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ def trial(task, seed: int) -> dict:
     from actsense.engine.session import make_run
 
     steps: list = []
-    run = make_run(task, seed, compute_slowdown=0.0,
+    run = make_run(task, seed,
                    on_action=lambda r, rec: steps.append([rec["subtask"], rec["action"], rec["observation"]]))
     res = run.run()
     return {"steps": steps, "estimate": res.estimate, "final": res.final_state, "path": res.path,
@@ -65,7 +65,7 @@ def test_bench_and_single_runs_agree_trial_by_trial(tmp_path):
     from actsense.engine.loader import load_task
     from actsense.engine.runlog import read_log
 
-    bench = run_trials(str(TASK), SEEDS, OVERRIDES, log_dir=tmp_path, compute_slowdown=0.0)
+    bench = run_trials(str(TASK), SEEDS, OVERRIDES, log_dir=tmp_path)
     for r in bench["runs"]:
         task, _ = load_task(TASK, OVERRIDES)  # a freshly loaded task per single run
         single = trial(task, r["seed"])
