@@ -26,13 +26,15 @@ from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.context import Evidence, RunContext
 from actsense.primitives.errors import ActsenseError
 from actsense.primitives.inference import UpdateResult, systematic_resample
+from actsense.primitives.observation_checks import MAX_REFUSED_IN_A_ROW, motion_time, rest_position
 from actsense.primitives.selection import Selection
 from actsense.primitives.transfer import transfer
 from actsense.primitives.transforms import to_world_frame
 
-from .backends.base import ProbeBackend
+from .backends.base import BackendFault, ProbeBackend
 from .build import SEP, Arc, Subtask, TaskGraph
 from .events import RunState
+from .recording import move_record, obs_record, task_fingerprint
 from .runlog import RunLog
 
 
@@ -108,8 +110,10 @@ class TaskRun:
         policy: str | None = None,
         signals: list[tuple[float, str]] | None = None,
         start_position: np.ndarray | None = None,
+        seed: int | None = None,
     ) -> None:
         self.task = task
+        self.seed = seed  # for the log's start record (resume checks it)
         self.backend = backend
         self.clock = clock
         self.rng_inference = streams["inference"]
@@ -127,6 +131,8 @@ class TaskRun:
         self.actions = 0
         self.contacts = 0
         self.recoveries = 0
+        self.refused_in_a_row = 0  # observations the inference refused, in a row (observation_checks)
+        self.last_refusal = ""
         self.second_contact_s: float | None = None
         self.reason = ""
         if start_position is None:
@@ -234,6 +240,11 @@ class TaskRun:
 
     def _select(self, sub: Subtask) -> tuple[Selection, dict]:
         """The selector's choice, charged to the clock -> (selection, timing)."""
+        dictate = getattr(self.backend, "next_move", None)
+        if dictate is not None:  # replay hook: a replay backend dictates the logged moves (backends/replay.py)
+            move, why = dictate()
+            return Selection(move, 0, {"replayed": why} if move is not None else {"end": why}), \
+                {"select_s": 0.0, "select_wall_s": 0.0}
         t0, w0 = self.clock.now(), time.perf_counter()
         with self.clock.computing():
             sel = sub.selector.select(self.belief, sub.actions, self.ctx, self.rng_selection,
@@ -244,12 +255,13 @@ class TaskRun:
         """Check the move, send it, advance the clock; the `executed` record is written at once."""
         self.task.workspace.check(move)  # never send the robot outside the workspace
         obs = self.backend.execute(move)
-        self.clock.advance(obs.exec_time)
+        self.clock.advance(motion_time(move, obs, self.task.probe))  # a NaN exec_time never reaches the clock
         self.actions += 1
-        self.ctx.position = move.rest_position(obs.travelled if obs.contact else None)
+        self.ctx.position = rest_position(move, obs)
         self.ctx.evidence.append(Evidence(move, obs))
         self._log({"type": "executed", "i": self.actions, "subtask": sub.name, "action": move.to_dict(),
-                   "observation": obs.to_dict(), "t": self.clock.now()})
+                   "observation": obs.to_dict(), "t": self.clock.now(),
+                   "exact": {"action": move_record(move), "observation": obs_record(obs)}})  # resume / replay hook
         if obs.contact:
             self.contacts += 1
             if self.contacts == 2:
@@ -264,6 +276,8 @@ class TaskRun:
                                        self.memory[sub.name].inference)
         self.belief = res.belief
         self.recoveries += int(res.recovered)
+        self.refused_in_a_row = self.refused_in_a_row + 1 if res.refused else 0
+        self.last_refusal = res.refused or ""
         return res, {"update_s": self.clock.now() - t0, "update_wall_s": time.perf_counter() - w0}
 
     def _observe(self, obs: Observation) -> None:
@@ -304,7 +318,10 @@ class TaskRun:
 
     def _check_budgets(self) -> None:
         lim = self.task.spec.limits
-        if self.actions >= lim.max_actions:
+        if self.refused_in_a_row >= MAX_REFUSED_IN_A_ROW:
+            self.fail(f"the backend's last {self.refused_in_a_row} observations were refused (the last: "
+                      f"{self.last_refusal}); stopping: the backend looks broken")
+        elif self.actions >= lim.max_actions:
             self.fail(f"action budget of {lim.max_actions} used up")
         elif self.clock.now() >= lim.max_time:
             self.fail(f"time budget of {lim.max_time} s used up")
@@ -314,9 +331,15 @@ class TaskRun:
         sub = self.task.subtasks[self.state]
         sel, timing = self._select(sub)
         if sel.action is None:
-            self.fail(f"subtask {sub.name}: the action space offers no move inside the workspace")
+            self.fail(sel.info.get("end") or f"subtask {sub.name}: the action space offers no move inside the workspace")
             return
-        obs = self._execute(sub, sel.action)
+        try:
+            obs = self._execute(sub, sel.action)
+        except BackendFault as exc:  # the probe was stopped; end the run with the reason (link engineer)
+            self._log({"type": "fault", "i": self.actions + 1, "subtask": sub.name, "action": sel.action.to_dict(),
+                       "reason": str(exc), "t": self.clock.now()})
+            self.fail(str(exc))
+            return
         res, t_update = self._update(sub, sel.action, obs)
         self._observe(obs)
         record = self._action_record(sub, sel.action, obs, sel, res, {**timing, **t_update})
@@ -337,7 +360,8 @@ class TaskRun:
 
     def run(self) -> RunResult:
         self._log({"type": "start", "task": self.task.name, "file": str(self.task.file), "start": self.path[0],
-                   "policy": self.policy, "true_pose": None if self.true_pose is None else self.true_pose.tolist()})
+                   "policy": self.policy, "true_pose": None if self.true_pose is None else self.true_pose.tolist(),
+                   "seed": self.seed, "task_fingerprint": task_fingerprint(self.task)})  # resume hook
         try:
             while not self.done:
                 self.step()

@@ -16,6 +16,7 @@ from .actions import GuardedMove, Observation
 from .belief import ParticleBelief, normalize_log_weights
 from .context import RunContext
 from .object_model import ObjectModel
+from .observation_checks import ObservationCheck, check_observation
 from .transforms import to_object_frame, vectors_to_object_frame
 
 
@@ -224,6 +225,11 @@ class ParticleFilter(InferenceScheme):
     min_ess: float = 0.05
     max_stages: int = 8
 
+    def check(self, belief: ParticleBelief, move: GuardedMove, obs: Observation) -> ObservationCheck:
+        """The observation cleaned (unit normal), or refused with a reason (observation_checks)."""
+        return check_observation(move, obs, belief.space, self.model.bounding_radius, self.probe_radius,
+                                 self.measurement.sigma_p, self.recovery_sigmas)
+
     def predict(self, belief: ParticleBelief, contact: bool, rng: np.random.Generator) -> ParticleBelief:
         """Eq. 24: identity on no contact; Gaussian noise sigma_contact on contact."""
         if not contact:
@@ -269,10 +275,14 @@ class ParticleFilter(InferenceScheme):
 
     def evidence_log_likelihood(self, belief: ParticleBelief, evidence) -> np.ndarray:
         """(N,) sum of log-likelihoods of every (move, observation) in ``evidence`` (a sequence of
-        ``Evidence``) for these particles."""
+        ``Evidence``) for these particles; observations ``check`` refuses are skipped, the
+        others used as it cleaned them."""
         total = np.zeros(belief.n)
         for e in evidence:
-            ll, _ = self.log_likelihood(belief, e.move, e.obs)
+            check = self.check(belief, e.move, e.obs)
+            if check.refused:
+                continue
+            ll, _ = self.log_likelihood(belief, e.move, check.observation)
             total += ll
         return total
 
@@ -282,9 +292,16 @@ class ParticleFilter(InferenceScheme):
     ) -> UpdateResult:
         """Algorithm 2: predict, weight, resample when needed; recover when ruled out.
 
+        A refused observation (``check_observation``: NaN, zero normal, a point no pose in the
+        space explains, a stop off the move) leaves the belief unchanged, the reason in
+        ``refused``; recoveries skip it in ``ctx.evidence`` too (``evidence_log_likelihood``).
         Counted work goes to ``ctx.clock.charge`` as it is done (``work``)."""
         clock = ctx.clock
         clock.charge("call", 1.0)
+        check = self.check(belief, move, obs)
+        if check.refused:
+            return UpdateResult(belief, belief.ess(), refused=check.refused, details={"tempering_stages": 0})
+        obs = check.observation
         prior = self.predict(belief, obs.contact, rng)
         loglik, m2 = self.log_likelihood(prior, move, obs)
         charge_all(clock, self.work(prior.n, move, obs))
@@ -328,4 +345,7 @@ class ParticleFilter(InferenceScheme):
         if resampled:
             post = self.resample(post, rng)
             clock.charge("particles", float(post.n))
-        return UpdateResult(post, ess, resampled, recovered, details={"tempering_stages": stages})
+        details: dict = {"tempering_stages": stages}
+        if check.notes:
+            details["observation_notes"] = check.notes
+        return UpdateResult(post, ess, resampled, recovered, details=details)
