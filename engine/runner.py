@@ -240,9 +240,9 @@ class TaskRun:
 
     def _select(self, sub: Subtask) -> tuple[Selection, dict]:
         """The selector's choice, charged to the clock -> (selection, timing)."""
-        dictate = getattr(self.backend, "next_move", None)
-        if dictate is not None:  # replay hook: a replay backend dictates the logged moves (backends/replay.py)
-            move, why = dictate()
+        dictated = self.backend.next_move()
+        if dictated is not None:  # a replay backend dictates the logged moves (backends/replay.py)
+            move, why = dictated
             return Selection(move, 0, {"replayed": why} if move is not None else {"end": why}), \
                 {"select_s": 0.0, "select_wall_s": 0.0}
         t0, w0 = self.clock.now(), time.perf_counter()

@@ -42,22 +42,30 @@ def _json(d: dict) -> dict:
     return json.loads(json.dumps(d))
 
 
+def _fresh(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, __file__, *args], stdout=subprocess.PIPE, text=True)
+
+
+def _result(p: subprocess.Popen) -> dict:
+    out, _ = p.communicate(timeout=600)
+    assert p.returncode == 0
+    return json.loads(out)
+
+
 def test_seeds_in_two_orders_and_in_fresh_processes_agree_trial_by_trial():
-    forward = trials_in_order(SEEDS)
-    backward = trials_in_order(SEEDS[::-1])
-    procs = {s: subprocess.Popen([sys.executable, __file__, str(s)], stdout=subprocess.PIPE, text=True)
-             for s in SEEDS}
-    fresh = {}
-    for s, p in procs.items():
-        out, _ = p.communicate(timeout=300)
-        assert p.returncode == 0
-        fresh[s] = json.loads(out)[str(s)]
-    assert len({json.dumps(forward[s]["steps"]) for s in SEEDS}) == len(SEEDS)  # the seeds do differ
+    """Every side runs in a fresh process (never in pytest's, whose global state other tests
+    may have changed): the seeds in two orders on one loaded task, and each seed alone."""
+    orders = _fresh(["--orders", *map(str, SEEDS)])
+    alone = {s: _fresh([str(s)]) for s in SEEDS}
+    both = _result(orders)
+    forward, backward = both["forward"], both["backward"]
+    fresh = {s: _result(p)[str(s)] for s, p in alone.items()}
+    assert len({json.dumps(forward[str(s)]["steps"]) for s in SEEDS}) == len(SEEDS)  # the seeds do differ
     for s in SEEDS:
-        assert forward[s] == backward[s], f"seed {s}: the run depends on the runs before it"
-        assert _json(forward[s]) == fresh[s], f"seed {s}: a fresh process runs it differently"
+        assert forward[str(s)] == backward[str(s)], f"seed {s}: the run depends on the runs before it"
+        assert forward[str(s)] == fresh[s], f"seed {s}: a fresh process runs it differently"
     # the path went through S2 at least once (the evidence crossed an arc)
-    assert any("S2" in forward[s]["path"] for s in SEEDS)
+    assert any("S2" in forward[str(s)]["path"] for s in SEEDS)
 
 
 def test_bench_and_single_runs_agree_trial_by_trial(tmp_path):
@@ -76,4 +84,14 @@ def test_bench_and_single_runs_agree_trial_by_trial(tmp_path):
 
 
 if __name__ == "__main__":  # a fresh process: the trials of the seeds given, as JSON
-    print(json.dumps(trials_in_order([int(a) for a in sys.argv[1:]])))
+    argv = sys.argv[1:]
+    if argv and argv[0] == "--orders":  # both orders on one loaded task, in this one process
+        seeds = [int(a) for a in argv[1:]]
+        from actsense.engine.loader import load_task
+
+        task, _ = load_task(TASK, OVERRIDES)
+        fwd = {s: trial(task, s) for s in seeds}
+        bwd = {s: trial(task, s) for s in seeds[::-1]}
+        print(json.dumps({"forward": fwd, "backward": bwd}))
+    else:
+        print(json.dumps(trials_in_order([int(a) for a in argv])))

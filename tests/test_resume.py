@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from actsense.engine.backends.base import ProbeBackend
 from actsense.engine.cli import main
 from actsense.engine.errors import ActsenseError, BackendError
 from actsense.engine.loader import load_task
@@ -25,7 +26,7 @@ def _task(sets=SETS):
     return load_task(TASK, sets)[0]
 
 
-class DropsAt:
+class DropsAt(ProbeBackend):
     """The simulator, whose link fails when asked for action ``k + 1``."""
 
     def __init__(self, inner, k: int) -> None:

@@ -34,6 +34,12 @@ class ProbeBackend(ABC):
     def close(self) -> None:
         """Release the robot or the connection."""
 
+    def next_move(self) -> "tuple[GuardedMove | None, str] | None":
+        """None (the default): the run's selector chooses the next move. A backend that dictates
+        the moves (a replay of a run log, ``backends/replay.py``) returns (move, why), or
+        (None, why the run ends)."""
+        return None
+
     def signals(self) -> set[str]:
         """Operator signals raised since the last call (names); none by default."""
         return set()
