@@ -1,7 +1,14 @@
-"""The `actsense` command line: run, bench, validate, schema.
+"""The `actsense` command line: run, bench, validate, graph, schema, benchmark.
 
 Every user-facing failure is an ActsenseError printed as one clear message; a traceback is a
-bug (set ACTSENSE_DEBUG=1 to see one).
+bug (set ACTSENSE_DEBUG=1 to see one). The exit status says what happened (docs/cli.md):
+
+0 localized (run, bench: every trial), or nothing wrong (validate, graph, schema)
+1 not localized: the run ended in `failed` or a user terminal (bench: some trial did)
+2 invalid task or invocation: a task file with errors, unreadable, a bad option value
+3 runtime or backend fault: the backend or the robot failed, a motion was refused, I/O failed
+4 internal error: a bug in actsense or in a plugin (ACTSENSE_DEBUG=1 shows the traceback)
+130 interrupted (Ctrl-C)
 """
 from __future__ import annotations
 
@@ -12,9 +19,22 @@ import time
 import sys
 from pathlib import Path
 
-from .errors import ActsenseError, ConfigError, SpecError
+from .errors import ActsenseError, BackendError, ConfigError, SpecError, WorkspaceError
 
-EXIT_OK, EXIT_ERRORS, EXIT_UNREADABLE = 0, 1, 2
+EXIT_OK, EXIT_NOT_LOCALIZED, EXIT_INVALID, EXIT_FAULT, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
+
+
+class _Running:
+    """Marks the part of a command that drives the robot: an ActsenseError there is a fault
+    (exit 3), not an invalid task (exit 2)."""
+
+    active = False
+
+    def __enter__(self):
+        _Running.active = True
+
+    def __exit__(self, *exc):
+        _Running.active = False
 
 
 def _parse_pose(text: str | None) -> dict | None:
@@ -52,12 +72,25 @@ def _print_warnings(warnings) -> None:
         print(w.format(), file=sys.stderr)
 
 
-class _Progress:
-    """A live progress line on stderr (rewritten in place on a terminal)."""
+def _plugin_warnings() -> None:
+    """One line per installed plugin that was refused (a broken or shadowing entry point)."""
+    from .registry import plugin_problems
 
-    def __init__(self, enabled: bool) -> None:
+    for problem in plugin_problems():
+        print(f"actsense: warning: plugin {problem}", file=sys.stderr)
+
+
+class _Progress:
+    """Progress on stderr: on a terminal one line rewritten in place after every action;
+    otherwise (a pipe, a CI log) a plain line every ``every`` actions and on entering a subtask."""
+
+    def __init__(self, enabled: bool, stream=None, every: int = 10) -> None:
+        self.stream = stream or sys.stderr
         self.enabled = enabled
-        self.tty = sys.stderr.isatty()
+        self.tty = self.stream.isatty()
+        self.every = every
+        self.subtask = None
+        self.drawn = False
 
     def __call__(self, run, rec) -> None:
         if not self.enabled:
@@ -66,13 +99,15 @@ class _Progress:
         text = (f"[{rec['subtask']}] action {rec['i']:3d}  contacts {run.contacts:3d}  "
                 f"mass within tol {b['mass_within'] * 100:5.1f} %  t {rec['timing']['t']:7.1f} s")
         if self.tty:
-            print("\r" + text, end="", file=sys.stderr, flush=True)
-        else:
-            print(text, file=sys.stderr, flush=True)
+            print("\r\033[K" + text, end="", file=self.stream, flush=True)  # \033[K: erase the old line's tail
+            self.drawn = True
+        elif rec["subtask"] != self.subtask or rec["i"] % self.every == 0:
+            print(text, file=self.stream, flush=True)
+        self.subtask = rec["subtask"]
 
     def end(self) -> None:
-        if self.enabled and self.tty:
-            print(file=sys.stderr)
+        if self.drawn:
+            print(file=self.stream)
 
 
 def cmd_run(args) -> int:
@@ -81,6 +116,7 @@ def cmd_run(args) -> int:
     from .safe_names import log_path_in
     from .session import make_sim_run
 
+    _plugin_warnings()
     task, warnings = load_task(args.task, args.set)
     _print_warnings(warnings)
     recording = None
@@ -116,17 +152,46 @@ def cmd_run(args) -> int:
         from .resume import prepare_resume
 
         prepare_resume(run, recording)
+    watch = _FaultWatch(run.log)
+    run.log = watch  # the run writes its records through the watch (the CLI composes the run)
     try:
-        result = run.run()
+        with _Running():
+            result = run.run()
     finally:
         progress.end()
-        run.log.close()
+        watch.close()
     res = result.to_dict()
     if args.json:
         print(json.dumps(res, indent=2))
     else:
         print(_summary(res))
-    return EXIT_OK if result.localized else EXIT_ERRORS
+    if watch.fault is not None:  # the backend stopped the run: a fault, not a failed localization
+        print(f"actsense: fault: {watch.fault}", file=sys.stderr)
+        return EXIT_FAULT
+    return EXIT_OK if result.localized else EXIT_NOT_LOCALIZED
+
+
+class _FaultWatch:
+    """Passes the run's log records on, noting a `fault` record (the run loop ends a run in
+    `failed` on a BackendFault and logs why): that run's exit status is a fault's."""
+
+    def __init__(self, log) -> None:
+        self.log = log
+        self.fault: str | None = None
+
+    def write(self, record: dict) -> None:
+        if record.get("type") == "fault":
+            self.fault = str(record.get("reason", "backend fault"))
+        if self.log is not None:
+            self.log.write(record)
+
+    @property
+    def path(self):
+        return None if self.log is None else self.log.path
+
+    def close(self) -> None:
+        if self.log is not None:
+            self.log.close()
 
 
 def _summary(r: dict) -> str:
@@ -153,12 +218,13 @@ def _summary(r: dict) -> str:
 def cmd_bench(args) -> int:
     from .experiments.bench_cli import cmd_bench as bench
 
-    return bench(args)
+    return bench(args)  # 0: every trial localized, 1: some did not (engine/experiments/bench_cli.py)
 
 
 def cmd_validate(args) -> int:
     from .loader import check_file
 
+    _plugin_warnings()
     worst = EXIT_OK
     report = []
     for path in args.files:
@@ -170,11 +236,11 @@ def cmd_validate(args) -> int:
             report.append({"file": path, "readable": False, "message": str(exc), "diagnostics": []})
             if args.format == "text":
                 print(f"{path}: error: {exc}", file=sys.stderr)
-            worst = EXIT_UNREADABLE
+            worst = EXIT_INVALID
             continue
         errors = [d for d in diags if d.severity == "error"]
-        if errors and worst == EXIT_OK:
-            worst = EXIT_ERRORS
+        if errors:
+            worst = EXIT_INVALID
         report.append({"file": path, "readable": True, "valid": not errors, "diagnostics": [d.to_dict() for d in diags]})
         if args.format == "text":
             for d in diags:
@@ -188,12 +254,10 @@ def cmd_validate(args) -> int:
 
 def cmd_graph(args) -> int:
     from .drawing import collect, to_dot, to_mermaid, to_png, visited_from_log
-    from .loader import _resolve_nested, check_file
+    from .loader import load_graph
 
-    spec, diags = check_file(args.file, args.set)
-    if spec is None:
-        raise SpecError([d for d in diags if d.severity == "error"])
-    drawing = collect(spec, Path(args.file).parent, _resolve_nested)
+    graph, _ = load_graph(args.file, args.set)
+    drawing = collect(graph)
     log = visited_from_log(args.log) if args.log else None
     if args.format == "mermaid":
         text = to_mermaid(drawing, log)
@@ -215,16 +279,22 @@ def cmd_schema(args) -> int:
     from .reference import reference_markdown
     from .schema import schema_text
 
-    text = schema_text()
+    text = schema_text(with_plugins=args.with_plugins)
+    if args.output is None:
+        args.output = "-" if args.with_plugins else "schemas/taskgraph.schema.json"
     if args.output == "-":
         sys.stdout.write(text)
         return EXIT_OK
     from .link.protocol import protocol_schema_text
     from .link.protocol_doc import protocol_markdown
 
-    for path, content in ((args.output, text), (args.reference, reference_markdown()),
-                          (args.protocol_schema, protocol_schema_text()), (args.protocol_doc, protocol_markdown())):
+    outputs = [(args.output, lambda: text)]
+    if not args.with_plugins:  # the schema with plugins is the only output of --with-plugins
+        outputs += [(args.reference, reference_markdown), (args.protocol_schema, protocol_schema_text),
+                    (args.protocol_doc, protocol_markdown)]
+    for path, make in outputs:
         if path:
+            content = make()
             out = Path(path)
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(content, encoding="utf-8")
@@ -239,7 +309,10 @@ def _clock_option(p) -> None:
                    "default) or wall (the measured wall time)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; ``command`` (the subcommand about to run, None for all) lets the parser skip
+    importing other commands' modules to build their options (`serve` imports its drivers,
+    `report` and `plot` the numerical stack), so that `actsense validate` stays fast."""
     p = argparse.ArgumentParser(prog="actsense", description="Touch-based active sensing with DOF-decoupling task graphs.")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -291,47 +364,81 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=cmd_graph)
 
     s = sub.add_parser("schema", help="write the JSON Schema of task files and the YAML reference")
-    s.add_argument("-o", "--output", default="schemas/taskgraph.schema.json", help="output file, or - for stdout")
+    s.add_argument("-o", "--output", help="output file, or - for stdout (default schemas/taskgraph.schema.json; "
+                   "with --with-plugins, stdout)")
     s.add_argument("--reference", default="docs/reference.md", help="also write the YAML reference here ('' for no)")
     s.add_argument("--protocol-schema", default="schemas/probe-protocol.schema.json",
                    help="also write the robot link protocol's JSON Schema here ('' for no)")
     s.add_argument("--protocol-doc", default="docs/protocol.md", help="also write docs/protocol.md here ('' for no)")
+    s.add_argument("--with-plugins", action="store_true",
+                   help="the task schema with the installed plugins' choices (the committed schema has the built-in "
+                   "ones only); writes nothing else")
     s.set_defaults(func=cmd_schema)
 
-    from .link.serve_cli import add_parser as add_serve
+    if command in (None, "serve"):  # serve lists its drivers' options: it imports them
+        from .link.serve_cli import add_parser as add_serve
 
-    add_serve(sub)
-    from .benchmarks import add_parser as add_benchmarks
+        add_serve(sub)
+    else:
+        sub.add_parser("serve", help="host a robot driver over the probe protocol")
+    from .link.link_cli import add_parser as add_link  # light: argparse only
 
-    add_benchmarks(sub)
-    from .experiments.plot import add_parser as add_plot
-    from .experiments.report import add_parser as add_report
+    add_link(sub)
+    if command in (None, "benchmark"):
+        from .benchmarks import add_parser as add_benchmarks
 
-    add_report(sub)
-    add_plot(sub)
+        add_benchmarks(sub)
+    else:
+        sub.add_parser("benchmark", help="speed/accuracy benchmarks that print figures")
+    if command in (None, "report"):
+        from .experiments.report import add_parser as add_report
+
+        add_report(sub)
+    else:
+        sub.add_parser("report", help="HTML + Markdown report of bench results")
+    if command in (None, "plot"):
+        from .experiments.plot import add_parser as add_plot
+
+        add_plot(sub)
+    else:
+        sub.add_parser("plot", help="pictures of one run")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one command; every outcome is an exit status (module docstring, docs/cli.md)."""
+    words = sys.argv[1:] if argv is None else argv
+    command = next((w for w in words if not w.startswith("-")), None)
+    try:
+        args = build_parser(command).parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2, an invalid invocation)
+        return EXIT_OK if not exc.code else EXIT_INVALID
     try:
         return args.func(args)
     except SpecError as exc:
         for d in exc.diagnostics:
             print(d.format(), file=sys.stderr)
-        return EXIT_ERRORS
+        return EXIT_INVALID
+    except (BackendError, WorkspaceError) as exc:
+        print(f"actsense: fault: {exc}", file=sys.stderr)
+        return EXIT_FAULT
     except ActsenseError as exc:
-        print(f"actsense: error: {exc}", file=sys.stderr)
-        return EXIT_UNREADABLE
+        print(f"actsense: {'fault' if _Running.active else 'error'}: {exc}", file=sys.stderr)
+        return EXIT_FAULT if _Running.active else EXIT_INVALID
+    except OSError as exc:  # a log or an output file that cannot be written, a lost connection
+        print(f"actsense: fault: {exc}", file=sys.stderr)
+        return EXIT_FAULT
     except KeyboardInterrupt:
         print("\nactsense: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:  # a bug: say so briefly, keep the traceback for ACTSENSE_DEBUG
         if os.environ.get("ACTSENSE_DEBUG"):
             raise
         print(f"actsense: internal error: {type(exc).__name__}: {exc} (a bug; rerun with ACTSENSE_DEBUG=1 "
               "for the traceback and report it)", file=sys.stderr)
-        return 3
+        return EXIT_INTERNAL
+    finally:
+        _Running.active = False
 
 
 if __name__ == "__main__":

@@ -249,6 +249,7 @@ class TaskRun:
         with self.clock.computing():
             sel = sub.selector.select(self.belief, sub.actions, self.ctx, self.rng_selection,
                                       self.memory[sub.name].selector)
+        sel = self.backend.review_selection(sel)  # a resumed run's replayed prefix: the logged move
         return sel, {"select_s": self.clock.now() - t0, "select_wall_s": time.perf_counter() - w0}
 
     def _execute(self, sub: Subtask, move: GuardedMove) -> Observation:

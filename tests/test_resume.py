@@ -8,7 +8,7 @@ import pytest
 
 from actsense.engine.backends.base import ProbeBackend
 from actsense.engine.cli import main
-from actsense.engine.errors import ActsenseError, BackendError
+from actsense.engine.backends.base import BackendFault
 from actsense.engine.loader import load_task
 from actsense.engine.recording import read_recording
 from actsense.engine.resume import ResumeError, load_for_resume, prepare_resume
@@ -35,7 +35,7 @@ class DropsAt(ProbeBackend):
     def execute(self, move):
         self.n += 1
         if self.n > self.k:
-            raise BackendError("connection to the robot lost (test)")
+            raise BackendFault("connection to the robot lost (test)")
         return self.inner.execute(move)
 
     def home(self):
@@ -61,13 +61,9 @@ def runs(tmp_path_factory):
         return DropsAt(sim_backend(task, true_pose, rng), K)
 
     run = make_run(task, SEED, backend_factory=dropping, log_path=d / "cut.jsonl")
-    try:
-        cut = run.run()
-        assert not cut.localized
-    except ActsenseError:
-        pass
-    finally:
-        run.log.close()
+    cut = run.run()
+    run.log.close()
+    assert cut.final_state == "failed" and "connection to the robot lost" in cut.reason and cut.actions == K
     return d, full
 
 
@@ -161,7 +157,7 @@ def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_p
 
     def serve():
         server = ProbeServer(SimDriver(task, seed=1), "127.0.0.1", 0).start()
-        return server, "%s:%d" % server.address
+        return server, f"{server.address[0]}:{server.address[1]}"
 
     server, addr = serve()
     try:
@@ -192,3 +188,27 @@ def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_p
     assert res.localized and res.estimate == full.estimate and res.actions == full.actions
     replayed = [r.get("replayed", False) for r in read_log(tmp_path / "resumed.jsonl") if r["type"] == "executed"]
     assert replayed == [True] * 3 + [False] * (full.actions - 3)
+
+
+def test_a_selection_that_differs_while_replaying_executes_the_logged_move(runs):
+    """On a wall clock a time-budgeted selector may choose otherwise during the replay: the
+    logged move is what the robot did, so it is the one executed, and the record says so."""
+    from actsense.engine.resume import ResumeBackend
+    from actsense.primitives.selection import Selection
+
+    d, _ = runs
+    recording = read_recording(d / "cut.jsonl")
+
+    class Robot(DropsAt):  # a real robot: never moved while replaying
+        def execute(self, move):
+            raise AssertionError("the robot moved during the replay")
+
+    b = ResumeBackend(Robot(None, 0), recording, None)
+    logged = recording.steps[0].move
+    other = type(logged)(logged.waypoints + 0.02, logged.speeds, label="another touch")
+    sel = b.review_selection(Selection(other, 7, {"t_alloc": 1.0}))
+    assert sel.action is logged and sel.candidates_evaluated == 7
+    assert sel.info["selection_differed"] and sel.info["chose"] == "another touch" and sel.info["t_alloc"] == 1.0
+    assert b.execute(sel.action) is recording.steps[0].obs and b.differed == [1]
+    same = b.review_selection(Selection(recording.steps[1].move, 1))
+    assert "selection_differed" not in same.info

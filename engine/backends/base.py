@@ -40,6 +40,11 @@ class ProbeBackend(ABC):
         (None, why the run ends)."""
         return None
 
+    def review_selection(self, selection):
+        """The selector's ``Selection`` as it is to be executed: unchanged by default. A resume
+        backend replaying a logged prefix substitutes the logged move (``engine/resume.py``)."""
+        return selection
+
     def signals(self) -> set[str]:
         """Operator signals raised since the last call (names); none by default."""
         return set()

@@ -88,7 +88,7 @@ def cmd_bench(args) -> int:
     rows: list[dict] = []
     progress = Progress(enabled=not args.quiet)
     partial = PartialWriter(results)
-    where = "nothing to run"
+    where = executor.describe(args.workers, args.scheduler) if todo else "nothing to run"
 
     def on_row(row: dict) -> None:
         partial.write(row)
@@ -99,7 +99,7 @@ def cmd_bench(args) -> int:
     progress.start(len(todo), skipped=len(trials) - len(todo))
     try:
         if todo:
-            where = executor.run(todo, on_row, workers=args.workers, scheduler=args.scheduler,
+            executor.run(todo, on_row, workers=args.workers, scheduler=args.scheduler,
                                  dashboard=args.dashboard, retries=args.retries)
     except KeyboardInterrupt:
         interrupted = True
@@ -110,8 +110,10 @@ def cmd_bench(args) -> int:
         write_results(results, final)
         partial.close(remove=True)
     summaries = [summarize(g) for g in group(final)]
-    payload = {"seeds": [args.first_seed, args.first_seed + args.seeds - 1], "grid": args.grid,
-               "compute_slowdown": args.compute_slowdown or "1", "ran_on": where, "results": str(results),
+    slowdowns = sorted({t.compute_slowdown for t in trials})
+    payload = {"seeds": list(range(args.first_seed, args.first_seed + args.seeds)), "grid": args.grid,
+               "compute_slowdown": slowdowns[0] if len(slowdowns) == 1 else slowdowns, "ran_on": where,
+               "results": str(results),
                "trials": len(final), "tasks": summaries}
     _summary_path(results).write_text(json.dumps(payload, indent=2), encoding="utf-8")
     if args.json:
@@ -120,7 +122,7 @@ def cmd_bench(args) -> int:
         print(format_table(summaries))
         print(f"{len(rows)} trials run ({where}); results: {results}, summary: {_summary_path(results)}",
               file=sys.stderr)
-    if interrupted:
+    if interrupted and len(rows) < len(todo):
         print(f"actsense: interrupted: {len(rows)} of {len(todo)} trials finished and saved; "
               f"finish with --resume {results}", file=sys.stderr)
         return EXIT_INTERRUPTED
