@@ -41,8 +41,7 @@ def add_parser(sub) -> None:
 
 def _load_builtin() -> None:
     """Import the modules that register the built-in benchmarks (each registers once)."""
-    from . import bench_geometry  # noqa: F401
-    from . import bench_meshes  # noqa: F401
+    from . import bench_clock, bench_geometry, bench_meshes  # noqa: F401
     from . import bench_validate  # noqa: F401
     from .link import bench_link  # noqa: F401
     from .experiments import scaling  # noqa: F401

@@ -111,6 +111,7 @@ class _Progress:
 
 
 def cmd_run(args) -> int:
+    from .clock import make_clock
     from .loader import load_task
     from .safe_names import log_path_in
     from .session import make_sim_run
@@ -138,14 +139,15 @@ def cmd_run(args) -> int:
                               signals=_parse_signals(args.signal))
     elif choice.kind == "sim":
         run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
-                           policy=args.policy, signals=_parse_signals(args.signal))
+                           policy=args.policy, signals=_parse_signals(args.signal),
+                           clock=make_clock(args.clock, args.compute_slowdown))
     else:  # physics, replay: their engineers' builders in engine/backends/factory.py
         from .session import make_run
 
         factory = backend_factory(choice, task)
         run = make_run(task, args.seed, backend_factory=factory, true_pose=_parse_pose(args.true_pose),
-                               log_path=log_path, compute_slowdown=args.compute_slowdown, on_action=progress,
-                               policy=args.policy, signals=_parse_signals(args.signal))
+                       log_path=log_path, clock=make_clock(args.clock, args.compute_slowdown), on_action=progress,
+                       policy=args.policy, signals=_parse_signals(args.signal))
     if recording is not None:
         from .resume import prepare_resume
 
@@ -300,6 +302,13 @@ def cmd_schema(args) -> int:
     return EXIT_OK
 
 
+def _clock_option(p) -> None:
+    p.add_argument("--clock", choices=["model", "wall"], default="model",
+                   help="how computation is charged to the simulated clock: model (a cost model of the counted "
+                   "work, fitted by `actsense benchmark clock`: the same seed gives the same run on any machine; "
+                   "default) or wall (the measured wall time)")
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser; ``command`` (the subcommand about to run, None for all) lets the parser skip
     importing other commands' modules to build their options (`serve` imports its drivers,
@@ -324,6 +333,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print one JSON object with the result")
     r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>.jsonl)")
     r.add_argument("--compute-slowdown", type=float, default=1.0, help="scale compute time on the simulated clock")
+    _clock_option(r)
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.add_argument("--policy", help="the named policy (path through the graph) to follow")
     r.add_argument("--signal", action="append", default=[], metavar="NAME@SECONDS",

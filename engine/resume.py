@@ -126,6 +126,10 @@ class ResumeBackend(ProbeBackend):
     def __getattr__(self, name):
         return getattr(self.live, name)
 
+    def next_move(self):
+        """The live backend's (a ProbeBackend method, so ``__getattr__`` would not forward it)."""
+        return self.live.next_move()
+
     @property
     def replaying(self) -> bool:
         return self.cursor < len(self.recording.steps)

@@ -197,6 +197,7 @@ class TaskRun:
         with self.clock.computing():
             if mode == "reset" or new.space is not old.space or new.particles != self.belief.n:
                 self.belief = transfer(self.belief, new.space, new.particles, self.rng_inference, mode)
+                self.clock.charge("particles", float(new.particles))
             if mode == "reset":
                 self.ctx.evidence = []
             self._enter_memory(new)
@@ -239,18 +240,16 @@ class TaskRun:
 
     def _select(self, sub: Subtask) -> tuple[Selection, dict]:
         """The selector's choice, charged to the clock -> (selection, timing)."""
-        dictate = getattr(self.backend, "next_move", None)
-        if dictate is not None:  # replay hook: a replay backend dictates the logged moves (backends/replay.py)
-            move, why = dictate()
+        dictated = self.backend.next_move()
+        if dictated is not None:  # a replay backend dictates the logged moves (backends/replay.py)
+            move, why = dictated
             return Selection(move, 0, {"replayed": why} if move is not None else {"end": why}), \
                 {"select_s": 0.0, "select_wall_s": 0.0}
         t0, w0 = self.clock.now(), time.perf_counter()
         with self.clock.computing():
             sel = sub.selector.select(self.belief, sub.actions, self.ctx, self.rng_selection,
                                       self.memory[sub.name].selector)
-        review = getattr(self.backend, "review_selection", None)
-        if review is not None:  # resume hook: a replayed prefix executes the logged move (engine/resume.py)
-            sel = review(sel)
+        sel = self.backend.review_selection(sel)  # a resumed run's replayed prefix: the logged move
         return sel, {"select_s": self.clock.now() - t0, "select_wall_s": time.perf_counter() - w0}
 
     def _execute(self, sub: Subtask, move: GuardedMove) -> Observation:
@@ -299,6 +298,7 @@ class TaskRun:
         tol = self.task.spec.tolerance
         with self.clock.computing():
             mass, entropy = self.run_state.mass_within(tol.radius), self.run_state.entropy()
+            self.clock.charge("particles", 2.0 * self.belief.n)
         wall = {"select_s": timing.pop("select_wall_s"), "update_s": timing.pop("update_wall_s")}
         return {
             "type": "action",
