@@ -212,3 +212,23 @@ def test_a_selection_that_differs_while_replaying_executes_the_logged_move(runs)
     assert b.execute(sel.action) is recording.steps[0].obs and b.differed == [1]
     same = b.review_selection(Selection(recording.steps[1].move, 1))
     assert "selection_differed" not in same.info
+
+
+def test_act_reason_resumes_exactly_on_the_cost_model_clock(tmp_path):
+    """act-reason budgets time: on the deterministic cost-model clock its replayed choices are the
+    original's, so no selection differs and the resumed run ends as the uninterrupted one."""
+    task = load_task(TASKS / "table3" / "v_block_act_reason.yaml", ["subtasks.S.particles=3000"])[0]
+    run = make_run(task, 4, log_path=tmp_path / "full.jsonl")
+    full = run.run()
+    run.log.close()
+    run = make_run(task, 4, backend_factory=lambda t, p, r: DropsAt(sim_backend(t, p, r), 3),
+                   log_path=tmp_path / "cut.jsonl")
+    run.run()
+    run.log.close()
+    recording, seed, pose = load_for_resume(tmp_path / "cut.jsonl", task, None)
+    run = make_run(task, seed, true_pose=np.array(list(pose.values())), log_path=tmp_path / "res.jsonl")
+    prepare_resume(run, recording)
+    res = run.run()
+    run.log.close()
+    assert full.localized and res.estimate == full.estimate and res.actions == full.actions
+    assert run.backend.differed == []
