@@ -56,6 +56,10 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, dashbo
     ``workers`` single-threaded worker processes (no dashboard unless ``dashboard`` is an address)."""
     dask = require("dask", "a parallel bench (--workers N > 1 or --scheduler)")
     distributed = require("distributed", "a parallel bench (--workers N > 1 or --scheduler)")
+    # distributed writes its worker thread limits (OMP_NUM_THREADS=1, ...) into this process's
+    # environment to spawn workers; put it back, or every later subprocess of this process
+    # (a fresh run, a test) would inherit them
+    saved_env = dict(os.environ)
     with _quiet_dask(), dask.config.set({"distributed.scheduler.allowed-failures": retries,
                                          "distributed.worker.daemon": False}):
         cluster = None
@@ -86,6 +90,8 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, dashbo
             if cluster is not None:
                 with contextlib.suppress(Exception):
                     cluster.close(timeout=10)
+            os.environ.clear()
+            os.environ.update(saved_env)
 
 
 def run_dask(trials: list[Trial], on_row: Callable[[dict], None], *, workers: int | None = None,
