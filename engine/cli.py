@@ -365,12 +365,15 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    "ones only); writes nothing else")
     s.set_defaults(func=cmd_schema)
 
-    if command in (None, "serve"):
+    if command in (None, "serve"):  # serve lists its drivers' options: it imports them
         from .link.serve_cli import add_parser as add_serve
 
         add_serve(sub)
     else:
         sub.add_parser("serve", help="host a robot driver over the probe protocol")
+    from .link.link_cli import add_parser as add_link  # light: argparse only
+
+    add_link(sub)
     if command in (None, "benchmark"):
         from .benchmarks import add_parser as add_benchmarks
 
