@@ -80,6 +80,8 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, dashbo
                     env={"NUMBA_NUM_THREADS": "1"},
                     preload=["actsense.engine.experiments.worker_setup"],  # Ctrl-C is the bench's to handle
                 )
+                os.environ.clear()  # the workers are spawned: back to this process's own environment
+                os.environ.update(saved_env)
                 client = distributed.Client(cluster)
             try:
                 yield client
