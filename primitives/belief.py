@@ -26,6 +26,16 @@ def normalize_log_weights(log_w: np.ndarray) -> np.ndarray:
     return lw - logsumexp(lw)
 
 
+def weighted_sum(w: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """sum_n w_n x_n over particles: w (N,), x (N, D) -> (D,).
+
+    numpy's pairwise summation, not a BLAS dot product: a threaded BLAS splits the sum over N
+    differently with the thread count, which changes the last bits of an estimate, and with
+    them a run, between processes (STYLE 8: same seed, same run, in any process).
+    """
+    return (w[:, None] * x).sum(axis=0)
+
+
 @dataclass
 class ParticleBelief:
     """P(X_t | a_0:t, z_0:t) as particles.
@@ -69,14 +79,14 @@ class ParticleBelief:
     def estimate(self) -> np.ndarray:
         """(D,) weighted mean; angular DOFs by circular mean."""
         w = self.weights
-        est = w @ self.particles
+        est = weighted_sum(w, self.particles)
         ang = self.space.angular_mask
         if ang.any():
             a = self.particles[:, ang]
-            est[ang] = np.arctan2(w @ np.sin(a), w @ np.cos(a))
+            est[ang] = np.arctan2(weighted_sum(w, np.sin(a)), weighted_sum(w, np.cos(a)))
             # keep a non-periodic angle range's estimate inside its range
             lo, hi = self.space.low[ang], self.space.high[ang]
-            est[ang] = np.where((est[ang] < lo) | (est[ang] > hi), w @ a, est[ang])
+            est[ang] = np.where((est[ang] < lo) | (est[ang] > hi), weighted_sum(w, a), est[ang])
         return est
 
     def estimate_pose(self) -> np.ndarray:
@@ -105,7 +115,7 @@ class ParticleBelief:
 
     def target_estimate(self, target: np.ndarray) -> np.ndarray:
         """(3,) weighted mean of the target's world positions."""
-        return self.weights @ self.target_points(target)
+        return weighted_sum(self.weights, self.target_points(target))
 
     def mass_within(self, target: np.ndarray, radius: float) -> float:
         """Probability mass whose target point lies within ``radius`` (m) of the target estimate.
@@ -113,7 +123,7 @@ class ParticleBelief:
         The paper's stop rule (80 % within 5 mm) and the numerator of its progress metric Eq. 28.
         """
         pts = self.target_points(target)
-        centre = self.weights @ pts
+        centre = weighted_sum(self.weights, pts)
         inside = np.linalg.norm(pts - centre, axis=1) <= radius
         return float(self.weights[inside].sum())
 

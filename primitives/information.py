@@ -49,7 +49,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from .actions import GuardedMove
-from .belief import ParticleBelief
+from .belief import ParticleBelief, weighted_sum
 from .inference import MeasurementModel, ParticleFilter, systematic_resample
 from .object_model import ObjectModel
 from .transforms import rotation_matrices, to_object_frame, vectors_to_object_frame
@@ -201,7 +201,7 @@ class InformationGain:
         w = w / w.sum()
         b = ParticleBelief(belief_space, particles, log_w)
         dev = belief_space.difference(particles, b.estimate()[None, :])
-        s = np.sqrt(w @ (dev * dev))
+        s = np.sqrt(weighted_sum(w, dev * dev))
         h = s * (4.0 / ((d + 2.0) * p)) ** (1.0 / (d + 4.0))
         floor = np.where(belief_space.angular_mask, self.min_bandwidth[1], self.min_bandwidth[0])
         return np.maximum(h, floor)
