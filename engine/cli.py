@@ -84,8 +84,11 @@ def cmd_run(args) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}-{stamp}-{os.getpid()}.jsonl"
     progress = _Progress(not args.quiet)
+    from .backends.factory import backend_factory, parse_backend
+
+    factory = backend_factory(parse_backend(args.backend), task) if args.backend else None
     run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
-                       policy=args.policy, signals=_parse_signals(args.signal))
+                       policy=args.policy, signals=_parse_signals(args.signal), backend_factory=factory)
     try:
         result = run.run()
     finally:
@@ -225,7 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a task graph against a backend")
     r.add_argument("task", help="task graph YAML file")
-    r.add_argument("--backend", default="sim", choices=["sim"], help="probe backend (default: sim)")
+    r.add_argument("--backend", default=None, choices=["sim", "physics"],
+                   help="probe backend (default: the task file's backend:, else sim)")
     r.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
     r.add_argument("--true-pose", help="simulated ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: drawn by the seed)")
     r.add_argument("--json", action="store_true", help="print one JSON object with the result")

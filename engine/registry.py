@@ -94,7 +94,8 @@ def _zigzag(s, ctx: BuildContext):
 
 
 def _particle_filter(s, ctx: BuildContext):
-    mm = MeasurementModel(s.sigma_p, s.sigma_n, s.alpha_length, s.alpha_min, s.beta, s.normal_outlier)
+    mm = MeasurementModel(s.sigma_p, s.sigma_n, s.alpha_length, s.alpha_min, s.beta, s.normal_outlier,
+                          s.friction, s.normal_model)
     return ParticleFilter(
         ctx.model, ctx.probe.radius, mm, (s.sigma_contact, s.sigma_contact_angle), s.resample_threshold,
         s.roughening, s.recovery_sigmas, ctx.geometry, s.min_ess, s.max_stages,

@@ -70,22 +70,34 @@ def make_sim_run(
     on_action=None,
     policy: str | None = None,
     signals: list[tuple[float, str]] | None = None,
+    backend_factory=None,
 ) -> TaskRun:
-    """A TaskRun against the simulator, fully determined by ``seed`` (and the given pose)."""
+    """A TaskRun against a simulated probe, fully determined by ``seed`` (and the given pose).
+
+    backend_factory : ``factory(task, true_pose, rng) -> ProbeBackend`` (engine/backends/factory.py);
+    None takes the task's own backend: its ``sim`` settings, or its ``physics`` probe.
+    """
+    from .backends.factory import task_backend_factory
+
     spec = task.spec.backend
-    if spec.kind != "sim":
-        raise ActsenseError(f"the task's backend is '{spec.kind}', not sim")
-    sim = spec.body
+    if backend_factory is None:
+        backend_factory = task_backend_factory(task)
     streams = seeded_streams(seed)
     given = dict(true_pose or {})
-    if not given and sim.true_pose is not None:
-        given = {k: v for k, v in sim.true_pose.model_dump().items() if v is not None}
+    if not given and spec.body.true_pose is not None:
+        given = {k: v for k, v in spec.body.true_pose.model_dump().items() if v is not None}
     pose = true_pose_for(task, given, streams["truth"])
-    backend = SimBackend(
-        task.object_model, pose, task.probe, task.workspace, streams["sensor"],
-        point_noise=sim.point_noise, normal_noise=sim.normal_noise,
-        false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle,
-    )
+    if backend_factory is not None:
+        backend = backend_factory(task, pose, streams["sensor"])
+    else:
+        if spec.kind != "sim":
+            raise ActsenseError(f"the task's backend is '{spec.kind}': give a backend factory")
+        sim = spec.body
+        backend = SimBackend(
+            task.object_model, pose, task.probe, task.workspace, streams["sensor"],
+            point_noise=sim.point_noise, normal_noise=sim.normal_noise,
+            false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle,
+        )
     log = RunLog(log_path) if log_path is not None else None
     clock = SimClock(compute_slowdown)
     chosen = choose_policy(task, policy, streams["policy"])

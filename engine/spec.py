@@ -210,6 +210,14 @@ class ParticleFilterSpec(Spec):
     normal_outlier: Annotated[float, Field(ge=0, lt=1)] = Field(
         0.01, description="Flat outlier weight in the normal likelihood (edge and vertex contacts); 0 = Eq. 13"
     )
+    friction: NonNegative = Field(
+        0.0, description="Coulomb mu the normal term allows for: a force probe's measured normal is tilted up to "
+        "atan mu off the face, opposite to the sliding; 0 = Eq. 13"
+    )
+    normal_model: Literal["arc", "cone"] = Field(
+        "arc", description="With friction: the measured normal may lie on the arc from the face normal toward the "
+        "reversed motion (arc), or anywhere within atan mu of it (cone); the distance beyond is Gaussian in sigma_n"
+    )
     sigma_contact: NonNegative = Field(0.001, description="Transition noise on contact, linear DOFs (m), Eq. 24")
     sigma_contact_angle: NonNegative = Field(0.005, description="Transition noise on contact, angles (rad), Eq. 24")
     resample_threshold: Annotated[float, Field(gt=0, le=1)] = Field(0.5, description="Resample when ESS < this * N")
@@ -426,7 +434,39 @@ class SimChoice(Choice):
     sim: SimBackendSpec = SimBackendSpec()
 
 
-BackendChoice = choice(SimChoice, what="backend")
+class PhysicsBackendSpec(Spec):
+    """The PyBullet force probe (docs/backends.md); defaults model a UR-class arm with a wrist F/T
+    sensor and a steel ball tip touching a machined part."""
+
+    friction: NonNegative = Field(0.3, description="Coulomb friction coefficient mu between tip and part")
+    contact_stiffness: Positive = Field(2.0e4, description="Contact stiffness (N/m): tip, part and flange in series")
+    contact_damping: NonNegative = Field(200.0, description="Contact damping (N s/m)")
+    force_threshold: Positive = Field(2.0, description="A guarded move stops when the sensed force exceeds this (N)")
+    force_noise: NonNegative = Field(0.05, description="F/T sensor noise, std per axis and sample (N)")
+    force_bias: NonNegative = Field(0.05, description="F/T sensor bias after taring, std per axis, drawn once per run (N)")
+    position_noise: NonNegative = Field(5.0e-5, description="Std of the robot's reported stop position (m)")
+    control_rate: Annotated[float, Field(ge=500, le=20000)] = Field(
+        1000.0, description="Rate of the position controller, the simulation step and the sensor (Hz)"
+    )
+    probe_mass: Positive = Field(0.5, description="Effective mass the controller moves (kg)")
+    controller_bandwidth: Positive = Field(10.0, description="Natural frequency of the critically damped PD controller (Hz)")
+    approach_margin: Positive = Field(
+        0.002, description="Closer than this to the part the probe is stepped at control_rate; farther, free flight is "
+        "advanced by the engine's closest-point query (m)"
+    )
+    settle_time: Positive = Field(0.2, description="At most this long to bring the probe to rest after the threshold (s)")
+    object_mass: Positive | None = Field(
+        None, description="Mass of the part (kg): absent, the part is fixed on the table; set, it is free and can be pushed"
+    )
+    fast_forward: bool = Field(True, description="Advance free flight by closest-point queries (false: step everywhere)")
+    true_pose: PoseSpec | None = Field(None, description="Ground truth; drawn from the start space by the seed if absent")
+
+
+class PhysicsChoice(Choice):
+    physics: PhysicsBackendSpec = PhysicsBackendSpec()
+
+
+BackendChoice = choice(SimChoice, PhysicsChoice, what="backend")
 
 
 # ---------------------------------------------------------------- the task graph

@@ -130,6 +130,7 @@ class Observation:
     contact : bool; stop : (3,) probe centre where the motion ended (world, m)
     point   : (3,) measured contact point z_P, or None; normal : (3,) measured unit normal z_n
     travelled : m along the path before stopping; exec_time : s the motion took
+    info    : backend-specific facts for the run log (e.g. how far a free part was pushed)
     """
 
     contact: bool
@@ -138,6 +139,7 @@ class Observation:
     normal: np.ndarray | None = None
     travelled: float = 0.0
     exec_time: float = 0.0
+    info: dict = field(default_factory=dict)
 
     def executed_path(self, move: GuardedMove) -> np.ndarray:
         """(K', 3) the waypoints actually followed, ending at ``stop``."""
@@ -150,7 +152,7 @@ class Observation:
 
     def to_dict(self) -> dict:
         r = lambda v: None if v is None else np.round(np.asarray(v, dtype=float), 6).tolist()  # noqa: E731
-        return {
+        out = {
             "contact": bool(self.contact),
             "stop": r(self.stop),
             "point": r(self.point),
@@ -158,6 +160,9 @@ class Observation:
             "travelled": round(float(self.travelled), 6),
             "exec_time": round(float(self.exec_time), 4),
         }
+        if self.info:
+            out["info"] = dict(self.info)
+        return out
 
 
 class ActionSpace(ABC):

@@ -31,6 +31,13 @@ class MeasurementModel:
                    edge contacts give normals that match no face (the paper's Fig. 5b and the
                    outliers of its Section 7.1); the outlier term bounds what one such touch
                    can cost the true pose (about -log e nats). 0 gives Eq. 13 exactly.
+    friction     : Coulomb mu the normal term allows for. A force probe measures the normal as
+                   the direction of the contact force, which friction tilts off the face normal
+                   by up to atan mu, opposite to the sliding (between n* and the reversed motion).
+                   The residual ``dn`` is then the distance to the nearest normal friction could
+                   have produced (``normal_model``): "arc" (the great-circle arc from n* toward
+                   the reversed motion direction, of length min(atan mu, angle(n*, -d))) or
+                   "cone" (anywhere within atan mu of n*). 0 gives Eq. 13 exactly.
     """
 
     sigma_p: float = 0.005
@@ -39,6 +46,32 @@ class MeasurementModel:
     alpha_min: float = 1e-3
     beta: float = 1e-3
     normal_outlier: float = 0.01
+    friction: float = 0.0
+    normal_model: str = "arc"
+
+    def normal_residual(self, z_n: np.ndarray, n_face: np.ndarray, direction: np.ndarray | None = None) -> np.ndarray:
+        """(N,) ||z_n - n~||: measured unit normal z_n to the nearest normal n~ friction allows.
+
+        z_n, n_face : (N, 3) unit vectors (object frame); direction : (N, 3) unit motion
+        direction at the contact (object frame), needed by the "arc" model (None: "cone").
+        """
+        if self.friction <= 0.0:
+            return np.linalg.norm(z_n - n_face, axis=1)
+        phi_max = float(np.arctan(self.friction))
+        cos_zn = np.clip(np.einsum("ij,ij->i", z_n, n_face), -1.0, 1.0)
+        if self.normal_model == "cone" or direction is None:
+            excess = np.clip(np.arccos(cos_zn) - phi_max, 0.0, None)
+            return 2.0 * np.sin(0.5 * excess)  # the chord of the angle beyond the cone
+        w = -direction
+        c = np.einsum("ij,ij->i", w, n_face)
+        t = w - c[:, None] * n_face  # the reversed motion's part in the face's tangent plane
+        st = np.linalg.norm(t, axis=1)
+        safe = st > 1e-9
+        u = np.where(safe[:, None], t / np.where(safe, st, 1.0)[:, None], 0.0)
+        limit = np.minimum(phi_max, np.arctan2(st, c))  # never tilted past the reversed motion
+        phi = np.clip(np.arctan2(np.einsum("ij,ij->i", z_n, u), cos_zn), 0.0, limit)
+        nearest = np.cos(phi)[:, None] * n_face + np.sin(phi)[:, None] * u
+        return np.linalg.norm(z_n - nearest, axis=1)
 
     def log_normal_term(self, dn: np.ndarray) -> np.ndarray:
         """log P(z_n | n*) for (N,) ||z_n - n*|| (Eq. 13 with the outlier component)."""
@@ -77,16 +110,23 @@ class MeasurementModel:
         hit = res.hit.reshape(n, -1).any(axis=1)
         return np.where(hit & (pen > 0), self.log_alpha(pen), np.log1p(-self.beta))
 
-    def touch_residuals(self, model: ObjectModel, kind: str, point: np.ndarray, normal: np.ndarray, poses: np.ndarray):
+    def touch_residuals(
+        self, model: ObjectModel, kind: str, point: np.ndarray, normal: np.ndarray, poses: np.ndarray,
+        direction: np.ndarray | None = None,
+    ):
         """Eqs. 12-17 with the hard-assigned nearest face f* (Eq. 16).
 
         point, normal : (3,) measured z_P and z_n (world); poses : (N, 6)
-        -> (d, dn): (N,) distance of z_P to f* (m) and ||z_n - n*|| (unitless).
+        direction : (3,) unit motion direction at the contact (world), for the friction model
+        -> (d, dn): (N,) distance of z_P to f* (m) and ||z_n - n~|| (unitless; n~ = n* at mu = 0).
         """
         p_local = to_object_frame(point[None, :], poses)[:, 0, :]
         n_local = vectors_to_object_frame(normal[None, :], poses)[:, 0, :]
         near = model.geometry(kind).nearest(p_local)
-        dn = np.linalg.norm(n_local - near.normal, axis=1)
+        d_local = None
+        if direction is not None and self.friction > 0.0:
+            d_local = vectors_to_object_frame(direction[None, :], poses)[:, 0, :]
+        dn = self.normal_residual(n_local, near.normal, d_local)
         return near.distance, dn
 
     def log_likelihood(
@@ -101,7 +141,10 @@ class MeasurementModel:
         log_free = self.log_free(model, kind, path, poses, radius)
         if not obs.contact:
             return log_free, None
-        d, dn = self.touch_residuals(model, kind, np.asarray(obs.point), np.asarray(obs.normal), poses)
+        k = len(path) - 1  # the stop lies on segment k-1 -> k of the move
+        seg = move.waypoints[k] - move.waypoints[k - 1]
+        direction = seg / np.linalg.norm(seg) if np.linalg.norm(seg) > 1e-12 else None
+        d, dn = self.touch_residuals(model, kind, np.asarray(obs.point), np.asarray(obs.normal), poses, direction)
         log_n = self.log_normal_term(dn)
         m2 = (d / self.sigma_p) ** 2 - 2.0 * log_n  # squared Mahalanobis (normal part bounded)
         return log_free - 0.5 * (d / self.sigma_p) ** 2 + log_n, m2

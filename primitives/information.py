@@ -301,7 +301,10 @@ class InformationGain:
             n_local = vectors_to_object_frame(outcomes.normal[c], poses)
             near = geo.nearest(p_local.reshape(-1, 3))
             d = near.distance.reshape(p, c.size)
-            dn = np.linalg.norm(n_local.reshape(-1, 3) - near.normal, axis=1).reshape(p, c.size)
+            seg = w[m] - w[m - 1]  # (U_c, 3) the motion direction of each contact's segment
+            seg = seg / np.maximum(np.linalg.norm(seg, axis=1, keepdims=True), 1e-12)
+            d_local = vectors_to_object_frame(seg, poses).reshape(-1, 3) if mm.friction > 0 else None
+            dn = mm.normal_residual(n_local.reshape(-1, 3), near.normal, d_local).reshape(p, c.size)
             rows.append((log_free - 0.5 * (d / mm.sigma_p) ** 2 + mm.log_normal_term(dn)).T)
             counts.append(outcomes.counts[c])
         miss = ~outcomes.contact

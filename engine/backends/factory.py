@@ -42,6 +42,22 @@ def parse_backend(text: str) -> BackendChoice:
     raise ConfigError(f"--backend {text}: unknown backend; use sim, physics, tcp://HOST:PORT or replay:RUN.jsonl")
 
 
+def _physics(choice: BackendChoice, task) -> Callable:
+    from .physics import physics_factory
+
+    return physics_factory(task)
+
+
+BUILDERS["physics"] = _physics
+
+
+def task_backend_factory(task) -> Callable | None:
+    """The factory of the task file's own ``backend:`` setting (None = its sim settings)."""
+    if task.spec.backend.kind == "physics":
+        return backend_factory(BackendChoice("physics"), task)
+    return None
+
+
 def backend_factory(choice: BackendChoice, task) -> Callable | None:
     """The factory for ``choice`` (None = the in-process simulator configured by the task)."""
     if choice.kind == "sim":
