@@ -42,3 +42,4 @@ def add_parser(sub) -> None:
 def _load_builtin() -> None:
     """Import the modules that register the built-in benchmarks (each registers once)."""
     from . import bench_geometry  # noqa: F401
+    from . import bench_physics  # noqa: F401

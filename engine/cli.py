@@ -84,9 +84,10 @@ def cmd_run(args) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_path = args.log or Path("runs") / f"{task.name}-seed{args.seed}-{stamp}-{os.getpid()}.jsonl"
     progress = _Progress(not args.quiet)
-    from .backends.factory import backend_factory, parse_backend
+    from .backends.factory import backend_factory, parse_backend, sim_factory
 
-    factory = backend_factory(parse_backend(args.backend), task) if args.backend else None
+    choice = parse_backend(args.backend) if args.backend else None
+    factory = None if choice is None else sim_factory(task) if choice.kind == "sim" else backend_factory(choice, task)
     run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
                        policy=args.policy, signals=_parse_signals(args.signal), backend_factory=factory)
     try:
@@ -273,6 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_schema)
 
     from .benchmarks import add_parser as add_benchmarks
+    from .calibrate_cli import add_parser as add_calibrate
+
+    add_calibrate(sub)
 
     add_benchmarks(sub)
     return p

@@ -455,6 +455,7 @@ class PhysicsBackendSpec(Spec):
         "advanced by the engine's closest-point query (m)"
     )
     settle_time: Positive = Field(0.2, description="At most this long to bring the probe to rest after the threshold (s)")
+    rest_speed: Positive = Field(5e-4, description="The probe is at rest (the stop position is read) below this speed (m/s)")
     object_mass: Positive | None = Field(
         None, description="Mass of the part (kg): absent, the part is fixed on the table; set, it is free and can be pushed"
     )

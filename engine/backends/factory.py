@@ -51,6 +51,22 @@ def _physics(choice: BackendChoice, task) -> Callable:
 BUILDERS["physics"] = _physics
 
 
+def sim_factory(task) -> Callable:
+    """The exact simulator with the task's ``sim`` settings (their defaults for a physics task), so
+    a physics task can run beside the simulator on the same seeds."""
+    from ..spec import SimBackendSpec
+    from .sim import SimBackend
+
+    sim = task.spec.backend.body if task.spec.backend.kind == "sim" else SimBackendSpec()
+
+    def factory(task, true_pose, rng):
+        return SimBackend(task.object_model, true_pose, task.probe, task.workspace, rng,
+                          point_noise=sim.point_noise, normal_noise=sim.normal_noise,
+                          false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle)
+
+    return factory
+
+
 def task_backend_factory(task) -> Callable | None:
     """The factory of the task file's own ``backend:`` setting (None = its sim settings)."""
     if task.spec.backend.kind == "physics":

@@ -67,6 +67,7 @@ class PhysicsSettings:
     controller_bandwidth : Hz, natural frequency of the critically damped PD controller
     approach_margin   : m; closer than this to the part the probe is stepped at control_rate
     settle_time       : s, at most this long to bring the probe to rest after the threshold
+    rest_speed        : m/s; the probe is at rest below this speed
     object_mass       : kg; None fixes the part on the table, a number makes it free
     fast_forward      : advance free flight by closest-point queries (False: step everywhere)
     """
@@ -83,6 +84,7 @@ class PhysicsSettings:
     controller_bandwidth: float = 10.0
     approach_margin: float = 0.002
     settle_time: float = 0.2
+    rest_speed: float = 5e-4
     object_mass: float | None = None
     fast_forward: bool = True
 
@@ -139,6 +141,7 @@ class PhysicsBackend(ProbeBackend):
         self.last_trace = TouchTrace()
         self.object_displacement = 0.0
         self._tmp: list[str] = []
+        self._now: tuple[np.ndarray, np.ndarray] | None = None  # (x, v) after the last step or placement
         p = self.p
         self.cid = p.connect(p.DIRECT)
         if self.cid < 0:
@@ -223,6 +226,7 @@ class PhysicsBackend(ProbeBackend):
         p, c = self.p, self.cid
         p.resetBasePositionAndOrientation(self.ball, x.tolist(), [0, 0, 0, 1], physicsClientId=c)
         p.resetBaseVelocity(self.ball, v.tolist(), [0, 0, 0], physicsClientId=c)
+        self._now = (np.asarray(x, dtype=float).copy(), np.asarray(v, dtype=float).copy())
 
     def _state(self) -> tuple[np.ndarray, np.ndarray]:
         p, c = self.p, self.cid
@@ -233,6 +237,7 @@ class PhysicsBackend(ProbeBackend):
     def _clearance(self, x: np.ndarray, reach: float) -> float:
         """Bullet's distance (m) from the probe sphere placed at x to the part (inf beyond reach)."""
         p, c = self.p, self.cid
+        self._now = None  # the probe is moved for the query: re-read the state before a step
         p.resetBasePositionAndOrientation(self.ball, x.tolist(), [0, 0, 0, 1], physicsClientId=c)
         pts = p.getClosestPoints(self.ball, self.obj, reach, physicsClientId=c)
         return min((q[8] for q in pts), default=np.inf)
@@ -255,13 +260,13 @@ class PhysicsBackend(ProbeBackend):
         """One control period: PD force with feed-forward and gravity compensation, one Bullet step.
         -> (position, velocity, true contact force)."""
         p, c = self.p, self.cid
-        x, v = self._state()
+        x, v = self._now if self._now is not None else self._state()
         u = self.kp * (x_ref - x) + self.kd * (v_ref - v)
         u[2] += self.settings.probe_mass * 9.81
         p.applyExternalForce(self.ball, -1, u.tolist(), x.tolist(), p.WORLD_FRAME, physicsClientId=c)
         p.stepSimulation(physicsClientId=c)
         self.last_trace.steps += 1
-        x, v = self._state()
+        x, v = self._now = self._state()
         return x, v, self.contact_force()
 
     # ------------------------------------------------------------------ the guarded move
@@ -303,7 +308,9 @@ class PhysicsBackend(ProbeBackend):
                 if s.fast_forward and not stepping:
                     gap = self._clearance(a + along * d, length - along + s.approach_margin)
                     if gap > s.approach_margin:
-                        jump = min(gap - s.approach_margin, length - along)
+                        # the clearance falls by at most the distance moved: after the jump it is
+                        # still >= margin / 2 (never a Zeno chain of ever smaller jumps)
+                        jump = min(gap - 0.5 * s.approach_margin, length - along)
                         along += jump
                         self.last_trace.skipped_m += jump
                         if along >= length:
@@ -349,7 +356,7 @@ class PhysicsBackend(ProbeBackend):
             if np.linalg.norm(z) > 0.5 * s.force_threshold:
                 sensed.append(z)
                 true.append(f)
-            if np.linalg.norm(v) < 1e-4 and t > 0.01:
+            if np.linalg.norm(v) < s.rest_speed and t > 0.01:
                 break
         self.last_trace.forces = true
         self.last_trace.contact_time = t
