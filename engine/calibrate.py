@@ -3,8 +3,9 @@
 Every touch of a run is replayed against the part in its true pose (the log's ``start`` record)
 with the exact geometry kernel:
 
-* sigma_p : RMS distance of the measured contact point to the nearest face (Eq. 12's residual)
-* sigma_n : RMS of the normal residual (Eq. 13's ||z_n - n*||) under each normal model:
+* sigma_p : RMS distance of the measured contact point to the nearest face (Eq. 12's residual),
+  within 3 sigma (iterated clipping; the share beyond is reported as outliers)
+* sigma_n : the same clipped RMS of the normal residual (Eq. 13's ||z_n - n*||) under each normal model:
   ``gaussian`` (Eq. 13), ``cone`` (free within atan mu) and ``arc`` (free on the arc from n*
   toward the reversed motion); the models are compared by their mean log-density at the true
   pose, each normalised on the sphere (Monte Carlo), so a wider allowed set pays for itself
@@ -122,23 +123,42 @@ def _sphere(n: int, rng: np.random.Generator) -> np.ndarray:
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
+def clipped_rms(res: np.ndarray, floor: float = 1e-4) -> tuple[float, float]:
+    """(sigma, outlier share): the RMS of the residuals within 3 sigma, iterated from the median
+    (1.4826 x median for a half-normal); edge and vertex contacts and false contacts are the
+    outliers the filter's outlier term takes (normal_outlier), not noise to widen sigma for."""
+    res = np.asarray(res, dtype=float)
+    if res.size == 0:
+        return floor, 0.0
+    sigma = max(1.4826 * float(np.median(res)), floor)
+    for _ in range(20):
+        keep = res <= 3.0 * sigma
+        new = max(float(np.sqrt(np.mean(res[keep] ** 2))), floor)
+        if abs(new - sigma) < 1e-9:
+            break
+        sigma = new
+    return sigma, float(np.mean(res > 3.0 * sigma))
+
+
 def normal_model_fit(t: Touches, friction: float, rng: np.random.Generator, samples: int = 4000) -> dict:
-    """For each normal model: sigma_n (RMS residual) and the mean normalised log-density (nats)."""
+    """For each normal model: sigma_n (clipped RMS residual), the outlier share and the mean
+    log-density of the measured normals (nats) under the normalised mixture
+    (1 - e) exp(-r^2 / 2 sigma^2) / Z + e / 4 pi on the unit sphere."""
     out = {}
     u = _sphere(samples, rng)
     for name in MODELS:
         mm = MeasurementModel(friction=0.0 if name == "gaussian" else friction, normal_model=name)
         res = mm.normal_residual(t.z_n, t.n_true, t.direction)
-        sigma = max(float(np.sqrt(np.mean(res**2))), 1e-3)
-        # log Z per touch: the density exp(-r^2 / 2 s^2) over the unit sphere, by Monte Carlo on
-        # uniform directions expressed in each touch's frame (n*, motion)
-        logz = np.empty(len(res))
+        sigma, share = clipped_rms(res, 1e-3)
+        e = max(share, 0.01)
+        # Z per touch: exp(-r^2 / 2 s^2) over the unit sphere, by Monte Carlo on uniform
+        # directions with each touch's (n*, motion)
+        z = np.empty(len(res))
         for i in range(len(res)):
             r = mm.normal_residual(u, np.broadcast_to(t.n_true[i], u.shape), np.broadcast_to(t.direction[i], u.shape))
-            logz[i] = np.log(4.0 * np.pi * np.mean(np.exp(-0.5 * (r / sigma) ** 2)))
-        ll = -0.5 * (res / sigma) ** 2 - logz
-        out[name] = {"sigma_n": sigma, "mean_log_density": float(np.mean(ll)),
-                     "beyond_3_sigma": float(np.mean(res > 3.0 * sigma))}
+            z[i] = 4.0 * np.pi * np.mean(np.exp(-0.5 * (r / sigma) ** 2))
+        dens = (1 - e) * np.exp(-0.5 * (res / sigma) ** 2) / z + e / (4 * np.pi)
+        out[name] = {"sigma_n": sigma, "mean_log_density": float(np.mean(np.log(dens))), "outliers": share}
     return out
 
 
@@ -179,7 +199,8 @@ def calibrate(paths: list[str], friction: float | None = None, task_override: st
     within = [r for r in loc if r["error_m"] is not None and r["error_m"] <= r["tolerance_m"]]
     return {
         "logs": len(paths), "moves": int(len(t.contact)), "contacts": n_contact, "friction": friction,
-        "sigma_p": float(np.sqrt(np.mean(d_ok**2))) if d_ok.size else None,
+        "sigma_p": clipped_rms(d_ok)[0] if d_ok.size else None,
+        "point_outliers": clipped_rms(d_ok)[1] if d_ok.size else None,
         "point_residual_p50_m": float(np.median(d_ok)) if d_ok.size else None,
         "point_residual_p99_m": float(np.quantile(d_ok, 0.99)) if d_ok.size else None,
         "normal_angle_deg": {"median": float(np.median(deg)), "p90": float(np.quantile(deg, 0.9)),
@@ -220,9 +241,9 @@ def suggested_settings(cal: dict, floor_p: float = 5e-4, floor_n: float = 0.02) 
         out["friction"] = round(cal["friction"], 3)
         out["normal_model"] = best
     out["beta"] = float(f"{min(max(cal['beta'], 1e-3), 0.5):.2g}")
-    if cal["alpha_length"] is not None:
-        out["alpha_length"] = round(cal["alpha_length"], 4)
-    out["normal_outlier"] = float(f"{min(max(fit.get('beyond_3_sigma', 0.01), 0.01), 0.2):.2g}")
+    if cal["alpha_length"] is not None and cal["misses"] >= 3:  # no misses: nothing to fit lambda on
+        out["alpha_length"] = round(max(cal["alpha_length"], 1e-3), 4)
+    out["normal_outlier"] = float(f"{min(max(fit.get('outliers', 0.01), 0.01), 0.2):.2g}")
     return out
 
 
@@ -231,7 +252,8 @@ def format_report(cal: dict) -> str:
     lines = [
         f"{cal['logs']} logs, {cal['moves']} moves, {cal['contacts']} contacts (mu = {cal['friction']:g}, "
         f"atan mu = {cal['atan_mu_deg']:.1f} deg)",
-        f"  contact point   sigma_p = {mm(cal['sigma_p'])} (RMS)   median {mm(cal['point_residual_p50_m'])}   "
+        f"  contact point   sigma_p = {mm(cal['sigma_p'])} (RMS within 3 sigma; "
+        f"{(cal['point_outliers'] or 0) * 100:.1f} % beyond)   median {mm(cal['point_residual_p50_m'])}   "
         f"p99 {mm(cal['point_residual_p99_m'])}",
     ]
     a = cal["normal_angle_deg"]
@@ -241,7 +263,7 @@ def format_report(cal: dict) -> str:
     for name, f in cal["normal_models"].items():
         mark = "  <- best" if name == cal["best_normal_model"] else ""
         lines.append(f"  normal model {name:8s} sigma_n = {f['sigma_n']:.3f}   mean log-density {f['mean_log_density']:+.2f} "
-                     f"nats   beyond 3 sigma {f['beyond_3_sigma'] * 100:.1f} %{mark}")
+                     f"nats   outliers (beyond 3 sigma) {f['outliers'] * 100:.1f} %{mark}")
     lines += [
         f"  false contacts  {cal['false_contacts']} of {cal['free_moves']} moves that miss the true pose "
         f"(beta = {cal['beta']:.3g})",
