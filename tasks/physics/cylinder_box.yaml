@@ -26,7 +26,7 @@ subtasks:
     particles: 20000
     model: object
     actions: {face_touches: {faces: 6, standoff: 0.03, overshoot: 0.04}}
-    inference: {particle_filter: {sigma_p: 0.002, sigma_n: 0.05, friction: 0.3, normal_model: arc, alpha_length: 0.005}}
+    inference: {particle_filter: {sigma_p: 0.0005, sigma_n: 0.021, friction: 0.3, normal_model: arc, normal_outlier: 0.075, alpha_length: 0.005}}
     selection: random
 backend:
   physics: {friction: 0.3, force_threshold: 2.0, force_noise: 0.05, force_bias: 0.05, control_rate: 1000}

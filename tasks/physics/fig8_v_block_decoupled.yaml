@@ -37,7 +37,7 @@ subtasks:
     particles: 60000
     model: object
     actions: {face_touches: {faces: 12, standoff: 0.03, overshoot: 0.04}}
-    inference: {particle_filter: {sigma_p: 0.002, sigma_n: 0.05, friction: 0.3, normal_model: arc, alpha_length: 0.005}}
+    inference: {particle_filter: {sigma_p: 0.0005, sigma_n: 0.021, friction: 0.3, normal_model: arc, normal_outlier: 0.075, alpha_length: 0.005}}
     selection: random
 arcs:
   - {from: S1, to: S2, when: contact, transfer: lift}
