@@ -62,7 +62,8 @@ def sim_factory(task) -> Callable:
     def factory(task, true_pose, rng):
         return SimBackend(task.object_model, true_pose, task.probe, task.workspace, rng,
                           point_noise=sim.point_noise, normal_noise=sim.normal_noise,
-                          false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle)
+                          false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle,
+                          home_position=task.workspace.home_position())
 
     return factory
 
@@ -77,8 +78,43 @@ def task_backend_factory(task) -> Callable | None:
 def backend_factory(choice: BackendChoice, task) -> Callable | None:
     """The factory for ``choice`` (None = the in-process simulator configured by the task)."""
     if choice.kind == "sim":
-        return None
+        # a physics task run on the simulator: its sim defaults (make_run's None is its physics probe)
+        return sim_factory(task) if task.spec.backend.kind == "physics" else None
     builder = BUILDERS.get(choice.kind)
     if builder is None:
         raise ConfigError(f"--backend {choice.kind}: this backend is not available in this installation")
     return builder(choice, task)
+
+
+def _tcp(choice: BackendChoice, task) -> Callable:
+    """`tcp://HOST:PORT`: a RemoteBackend to `actsense serve` (engine/backends/remote.py)."""
+    from ..link.runs import connect_for_task
+
+    return lambda task_, true_pose, rng: connect_for_task(task_, choice.target)
+
+
+BUILDERS["tcp"] = _tcp
+
+
+def task_backend_choice(text: str | None, task) -> BackendChoice:
+    """`--backend TEXT` when given, else the task's own backend (sim, or remote at its address)."""
+    if text:
+        return parse_backend(text)
+    spec = task.spec.backend
+    if spec.kind == "remote":
+        if not spec.body.address:
+            raise ConfigError("the task's backend is remote without an address: give --backend tcp://HOST:PORT "
+                              "or backend.remote.address")
+        return BackendChoice("tcp", spec.body.address)
+    if spec.kind == "physics":
+        return BackendChoice("physics")
+    return BackendChoice("sim")
+
+
+def _replay(choice: BackendChoice, task):
+    from .replay import build
+
+    return build(choice, task)
+
+
+BUILDERS["replay"] = _replay  # `replay:RUN.jsonl` (engine/backends/replay.py)

@@ -417,6 +417,7 @@ def physics_factory(task, spec=None):
     def factory(task, true_pose, rng):
         if true_pose is None:
             raise BackendError("the physics backend simulates a part: it needs a true pose")
-        return PhysicsBackend(task.object_model, true_pose, task.probe, task.workspace, rng, settings)
+        return PhysicsBackend(task.object_model, true_pose, task.probe, task.workspace, rng, settings,
+                              home_position=task.workspace.home_position())
 
     return factory
