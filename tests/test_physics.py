@@ -236,3 +236,29 @@ def test_calibrate_prefers_a_friction_model_on_the_physics_probe(tmp_path):
     assert cal["best_normal_model"] in ("arc", "cone")
     fits = cal["normal_models"]
     assert fits["arc"]["mean_log_density"] > fits["gaussian"]["mean_log_density"] + 0.5
+
+
+def test_physics_driver_moves_the_probe_with_the_clients_guard():
+    """`actsense serve --driver physics`: a contact is a force direction ("ft"); the client's guard
+    force is the backend's threshold; a new session restarts the world (a fresh client)."""
+    import threading
+
+    from actsense.engine.link.drivers import resolve_driver
+
+    cls = resolve_driver("physics")
+    task, _ = load_task(TASKS / "physics" / "solid_rectangle.yaml")
+    drv = cls(task, seed=3)
+    try:
+        pose = drv.true_pose
+        assert drv.info.driver == "physics" and drv.info.extra["friction"] == pytest.approx(0.3)
+        aim = np.array([pose[0], pose[1], 0.1 + task.probe.radius])  # the top face is at z = 0.1
+        start = aim + [0.0, 0.0, 0.05]  # straight down onto it
+        res = drv.guarded_move([start, aim - [0, 0, 0.01]], [0.05], 4.0, "path", threading.Event())
+        assert res.outcome == "contact" and res.contact.normal_source == "ft"
+        assert drv.backend.force_threshold == 4.0
+        assert res.contact.normal[2] > 0.9
+        old = drv.backend
+        drv.begin_session()
+        assert old.cid is None and drv.backend.cid is not None
+    finally:
+        drv.close()

@@ -138,6 +138,8 @@ class PhysicsBackend(ProbeBackend):
         self.home_position = np.asarray(home_position, dtype=float)
         self.position = self.home_position.copy()
         self.bias = rng.normal(scale=s.force_bias, size=3) if s.force_bias > 0 else np.zeros(3)
+        #: N, the guard of the next moves (a robot link sets it per move); settings.force_threshold
+        self.force_threshold = float(s.force_threshold)
         self.last_trace = TouchTrace()
         self.object_displacement = 0.0
         self._tmp: list[str] = []
@@ -293,7 +295,7 @@ class PhysicsBackend(ProbeBackend):
         # the transit to the first waypoint happens above the parts; the probe waits there at rest
         self._place(move.waypoints[0], np.zeros(3))
         travelled = 0.0
-        thr = s.force_threshold
+        thr = self.force_threshold
         for k, (a, b) in enumerate(move.segments):
             length = float(np.linalg.norm(b - a))
             if length <= 0.0:
@@ -353,7 +355,7 @@ class PhysicsBackend(ProbeBackend):
             self._guard(x, move)
             t += s.dt
             z = self._sense(f)
-            if np.linalg.norm(z) > 0.5 * s.force_threshold:
+            if np.linalg.norm(z) > 0.5 * self.force_threshold:
                 sensed.append(z)
                 true.append(f)
             if np.linalg.norm(v) < s.rest_speed and t > 0.01:
@@ -367,7 +369,9 @@ class PhysicsBackend(ProbeBackend):
         exec_time = transit + move.duration(self.probe, travelled) + t
         self.position = move.rest_position(travelled)
         self._place(self.position, np.zeros(3))
-        return Observation(True, stop, point, normal, travelled, exec_time, info=self._info())
+        info = self._info()
+        info["force_n"] = np.round(force, 4).tolist()  # the mean sensed force while stopping (N, world)
+        return Observation(True, stop, point, normal, travelled, exec_time, info=info)
 
     def _info(self) -> dict:
         info = {"steps": self.last_trace.steps}

@@ -24,6 +24,7 @@ ENTRY_POINT_GROUP = "actsense.drivers"
 DRIVERS: dict[str, str] = {
     "sim": "actsense.engine.link.drivers.sim:SimDriver",
     "ur": "actsense.engine.link.drivers.ur:URDriver",  # Universal Robots through ur_rtde (docs/ur.md)
+    "physics": "actsense.engine.link.drivers.physics:PhysicsDriver",  # the PyBullet probe (docs/backends.md)
 }
 
 
