@@ -94,7 +94,7 @@ def compare(moves_total: int, mus: list[float], seed: int) -> list[dict]:
                 phys.close()
         ang = np.array(angle)
         atan = float(np.degrees(np.arctan(mu)))
-        q = lambda v, p: float(np.quantile(v, p)) if len(v) else float("nan")  # noqa: E731
+        q = lambda v, p: float(np.quantile(v, p)) if len(v) else float("nan")
         rows.append({
             "mu": mu, "moves": n, "hits_sim": hits_sim, "hits_physics": hits_phys, "agreement": agree / max(n, 1),
             "both_hit": both, "stop_diff_median_mm": q(stop_diff, 0.5) * 1e3, "stop_diff_p99_mm": q(stop_diff, 0.99) * 1e3,
@@ -144,7 +144,7 @@ def format_tables(rows: list[dict], timing: list[dict]) -> str:
              f"{r['depth_max_mm']:.3f}", f"{r['angle_median_deg']:.2f}", f"{r['angle_p99_deg']:.2f}",
              f"{r['angle_max_deg']:.2f}", f"{r['atan_mu_deg']:.2f}", f"{r['within_cone'] * 100:.1f} %"] for r in rows]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
-    line = lambda r: "  ".join(str(x).rjust(w) for x, w in zip(r, widths))  # noqa: E731
+    line = lambda r: "  ".join(str(x).rjust(w) for x, w in zip(r, widths))
     out = [line(head), line(["-" * w for w in widths])] + [line(r) for r in body]
     out.append("")
     for t in timing:

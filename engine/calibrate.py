@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 from actsense.primitives.actions import GuardedMove, Observation
 from actsense.primitives.geometry import ExactGeometry
 from actsense.primitives.inference import MeasurementModel
@@ -198,7 +197,7 @@ def calibrate(paths: list[str], friction: float | None = None, task_override: st
     loc = [r for r in runs if r["localized"]]
     within = [r for r in loc if r["error_m"] is not None and r["error_m"] <= r["tolerance_m"]]
     return {
-        "logs": len(paths), "moves": int(len(t.contact)), "contacts": n_contact, "friction": friction,
+        "logs": len(paths), "moves": len(t.contact), "contacts": n_contact, "friction": friction,
         "sigma_p": clipped_rms(d_ok)[0] if d_ok.size else None,
         "point_outliers": clipped_rms(d_ok)[1] if d_ok.size else None,
         "point_residual_p50_m": float(np.median(d_ok)) if d_ok.size else None,
@@ -248,13 +247,13 @@ def suggested_settings(cal: dict, floor_p: float = 5e-4, floor_n: float = 0.02) 
 
 
 def format_report(cal: dict) -> str:
-    mm = lambda v: "-" if v is None else f"{v * 1000:.2f} mm"  # noqa: E731
+    mm = lambda v: "-" if v is None else f"{v * 1000:.2f} mm"
     lines = [
-        f"{cal['logs']} logs, {cal['moves']} moves, {cal['contacts']} contacts (mu = {cal['friction']:g}, "
-        f"atan mu = {cal['atan_mu_deg']:.1f} deg)",
-        f"  contact point   sigma_p = {mm(cal['sigma_p'])} (RMS within 3 sigma; "
-        f"{(cal['point_outliers'] or 0) * 100:.1f} % beyond)   median {mm(cal['point_residual_p50_m'])}   "
-        f"p99 {mm(cal['point_residual_p99_m'])}",
+        (f"{cal['logs']} logs, {cal['moves']} moves, {cal['contacts']} contacts (mu = {cal['friction']:g}, "
+         f"atan mu = {cal['atan_mu_deg']:.1f} deg)"),
+        (f"  contact point   sigma_p = {mm(cal['sigma_p'])} (RMS within 3 sigma; "
+         f"{(cal['point_outliers'] or 0) * 100:.1f} % beyond)   median {mm(cal['point_residual_p50_m'])}   "
+         f"p99 {mm(cal['point_residual_p99_m'])}"),
     ]
     a = cal["normal_angle_deg"]
     if a:
@@ -265,12 +264,12 @@ def format_report(cal: dict) -> str:
         lines.append(f"  normal model {name:8s} sigma_n = {f['sigma_n']:.3f}   mean log-density {f['mean_log_density']:+.2f} "
                      f"nats   outliers (beyond 3 sigma) {f['outliers'] * 100:.1f} %{mark}")
     lines += [
-        f"  false contacts  {cal['false_contacts']} of {cal['free_moves']} moves that miss the true pose "
-        f"(beta = {cal['beta']:.3g})",
-        f"  misses          {cal['misses']} of {cal['hitting_moves']} moves that hit the true pose "
-        f"(rate {cal['miss_rate']:.3g}; alpha_length {mm(cal['alpha_length'])})",
-        f"  runs            {cal['runs_localized']}/{cal['runs']} localized, {cal['runs_within_tolerance']} of them "
-        "within the tolerance",
+        (f"  false contacts  {cal['false_contacts']} of {cal['free_moves']} moves that miss the true pose "
+         f"(beta = {cal['beta']:.3g})"),
+        (f"  misses          {cal['misses']} of {cal['hitting_moves']} moves that hit the true pose "
+         f"(rate {cal['miss_rate']:.3g}; alpha_length {mm(cal['alpha_length'])})"),
+        (f"  runs            {cal['runs_localized']}/{cal['runs']} localized, {cal['runs_within_tolerance']} of them "
+         "within the tolerance"),
         "",
         "# paste into each subtask's inference (the object model's subtasks):",
     ]

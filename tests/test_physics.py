@@ -6,10 +6,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from actsense.engine.errors import ConfigError
 from actsense.engine.loader import load_task
-from actsense.primitives.actions import FaceTouches, GuardedMove, Observation, Probe, Workspace
+from actsense.primitives.actions import (
+    FaceTouches,
+    GuardedMove,
+    Observation,
+    Probe,
+    Workspace,
+)
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.inference import MeasurementModel
 from actsense.primitives.information import InformationGain
@@ -19,8 +24,8 @@ from actsense.primitives.transforms import to_object_frame
 TASKS = Path(__file__).resolve().parent.parent / "tasks"
 pytest.importorskip("pybullet")
 
-from actsense.engine.backends.physics import PhysicsBackend, PhysicsSettings  # noqa: E402
-from actsense.engine.bench_physics import _moves  # noqa: E402
+from actsense.engine.backends.physics import PhysicsBackend, PhysicsSettings
+from actsense.engine.bench_physics import _moves
 
 
 def quiet(**kw) -> PhysicsSettings:
@@ -79,7 +84,7 @@ def test_friction_tilts_the_measured_normal_within_the_cone(mu):
     cone = np.degrees(np.arctan(mu))
     try:
         for inc in (0.0, 10.0, 25.0, 45.0, 60.0):
-            obs, d = _oblique(be, inc)
+            obs, _ = _oblique(be, inc)
             assert obs.contact
             tilt = np.degrees(np.arccos(np.clip(obs.normal @ [1.0, 0.0, 0.0], -1, 1)))
             assert tilt <= cone + 1.0, (inc, tilt, cone)

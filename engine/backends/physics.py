@@ -30,7 +30,6 @@ import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
-
 from actsense.primitives.actions import GuardedMove, Observation, Probe, Workspace
 from actsense.primitives.errors import WorkspaceError
 from actsense.primitives.object_model import ObjectModel
@@ -330,12 +329,12 @@ class PhysicsBackend(ProbeBackend):
                 z = self._sense(f)
                 if np.linalg.norm(z) > thr:
                     return self._stop(move, x, z, f, travelled + float(np.clip((x - a) @ d, 0.0, length)), transit)
-                if s.fast_forward and np.linalg.norm(f) == 0.0 and self.last_trace.steps % 20 == 0:
-                    # back into free flight when the part is out of reach again (a near miss)
-                    if self._clearance(x, 2 * s.approach_margin) > 1.5 * s.approach_margin:
-                        along = float(np.clip((x - a) @ d, along - speed * s.dt, length))
-                        stepping = False
-                        self._place(x, vel)
+                # back into free flight when the part is out of reach again (a near miss)
+                if s.fast_forward and np.linalg.norm(f) == 0.0 and self.last_trace.steps % 20 == 0 \
+                        and self._clearance(x, 2 * s.approach_margin) > 1.5 * s.approach_margin:
+                    along = float(np.clip((x - a) @ d, along - speed * s.dt, length))
+                    stepping = False
+                    self._place(x, vel)
             # the segment's end: the controller carries the probe onto the next segment
             travelled += length
         self.position = move.rest_position()
@@ -391,8 +390,8 @@ class PhysicsBackend(ProbeBackend):
         if getattr(self, "cid", None) is not None:
             try:
                 self.p.disconnect(physicsClientId=self.cid)
-            except Exception:  # already gone
-                pass
+            except self.p.error:  # the client is already gone
+                self.cid = None
             self.cid = None
         for f in self._tmp:
             try:

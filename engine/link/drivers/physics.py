@@ -62,7 +62,7 @@ class PhysicsDriver(BackendDriver):
         return super().guarded_move(waypoints, speeds, force_threshold, retract, abort, transit_speed)
 
     @classmethod
-    def from_args(cls, args) -> "PhysicsDriver":
+    def from_args(cls, args) -> PhysicsDriver:
         from ...loader import load_task
 
         if not getattr(args, "task", None):
