@@ -86,8 +86,11 @@ def replay(paths: list[str], task_override: str | None = None) -> Touches:
         tol = task.spec.tolerance
         runs.append({"log": path, "task": task.name, "localized": bool(end and end.get("localized")),
                      "error_m": None if end is None else end.get("target_error_m"), "tolerance_m": tol.radius})
+        # "executed" records (written as soon as the backend answers) when the log has them, else
+        # the "action" records of older logs: one per touch either way
+        kind = "executed" if any(r.get("type") == "executed" for r in recs) else "action"
         for rec in recs:
-            if rec.get("type") != "action":
+            if rec.get("type") != kind or "action" not in rec or "observation" not in rec:
                 continue
             a, o = rec["action"], rec["observation"]
             w = np.asarray(a["waypoints"], dtype=float)
