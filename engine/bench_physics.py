@@ -21,7 +21,7 @@ PARTS = ("solid_rectangle", "cylinder_box", "feature_part", "v_block")
 
 
 def _arguments(p) -> None:
-    p.add_argument("--moves", type=int, default=1000, help="moves per friction value (default 1000)")
+    p.add_argument("--moves", type=int, default=1000, help="moves per friction value (default 1000; 0: timing only)")
     p.add_argument("--mu", type=float, action="append", help="friction values (default 0, 0.3, 0.8)")
     p.add_argument("--timing-touches", type=int, default=30, help="10 cm touches timed (default 30)")
     p.add_argument("--first-seed", type=int, default=0)
@@ -119,20 +119,22 @@ def time_touch(touches: int, fast_forward: bool) -> dict:
     pose[0] = 0.5
     be = PhysicsBackend(task.object_model, pose, task.probe, task.workspace, np.random.default_rng(1),
                         PhysicsSettings(fast_forward=fast_forward))
-    times, steps = [], []
+    times, cpu, steps = [], [], []
     try:
         for i in range(touches):
             y = -0.05 + 0.1 * i / max(touches - 1, 1)
             start = np.array([0.575 + 0.005 + 0.05, y, 0.05])
             move = GuardedMove(np.vstack([start, start + [-0.1, 0, 0]]), np.array([task.probe.touch_speed]))
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             obs = be.execute(move)
             times.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
             steps.append(be.last_trace.steps)
             assert obs.contact
     finally:
         be.close()
     return {"fast_forward": fast_forward, "touches": touches, "median_ms": statistics.median(times) * 1e3,
+            "cpu_median_ms": statistics.median(cpu) * 1e3,
             "p90_ms": float(np.quantile(times, 0.9)) * 1e3, "steps_median": statistics.median(steps)}
 
 
@@ -149,14 +151,21 @@ def format_tables(rows: list[dict], timing: list[dict]) -> str:
     out.append("")
     for t in timing:
         out.append(f"one 10 cm guarded touch ({'fast-forward' if t['fast_forward'] else 'stepped all the way'}): "
-                   f"median {t['median_ms']:.1f} ms, p90 {t['p90_ms']:.1f} ms, {t['steps_median']} steps at 1 kHz "
-                   f"({t['touches']} touches)")
+                   f"wall median {t['median_ms']:.1f} ms (p90 {t['p90_ms']:.1f} ms), CPU median {t['cpu_median_ms']:.1f} ms, "
+                   f"{t['steps_median']} steps at 1 kHz ({t['touches']} touches)")
+    if timing:
+        try:
+            import os
+
+            out.append(f"machine load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        except OSError:
+            pass
     return "\n".join(out)
 
 
 def _run(args) -> int:
     mus = args.mu or [0.0, 0.3, 0.8]
-    rows = compare(args.moves, mus, args.first_seed)
+    rows = compare(args.moves, mus, args.first_seed) if args.moves > 0 else []
     timing = [time_touch(args.timing_touches, True), time_touch(max(args.timing_touches // 3, 3), False)]
     if args.json:
         print(json.dumps({"comparison": rows, "timing": timing}, indent=2))
