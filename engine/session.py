@@ -11,7 +11,8 @@ from actsense.primitives.errors import ActsenseError
 from .backends.base import ProbeBackend
 from .backends.sim import SimBackend
 from .build import TaskGraph
-from .clock import SimClock
+from .clock import make_clock
+from .prepare import prepare_task
 from .runlog import RunLog
 from .runner import TaskRun
 
@@ -93,8 +94,8 @@ def sim_backend(task: TaskGraph, true_pose: np.ndarray | None, rng: np.random.Ge
 
 
 def default_clock(compute_slowdown: float = 1.0):
-    """The clock of a simulated run when none is given."""
-    return SimClock(compute_slowdown)
+    """The clock of a simulated run when none is given: the deterministic cost-model clock."""
+    return make_clock("model", compute_slowdown)
 
 
 def make_run(
@@ -120,6 +121,7 @@ def make_run(
                       task's ``backend.sim.true_pose``) or a full (6,) pose
     The task graph is not changed: any number of runs, in any order, give the same results.
     """
+    prepare_task(task)  # compile kernels and build geometry now: never charged to the run
     streams = seeded_streams(seed)
     if isinstance(true_pose, np.ndarray):
         pose = np.asarray(true_pose, dtype=float).reshape(6)

@@ -18,7 +18,6 @@ from actsense.engine.session import make_run
 from actsense.primitives.actions import GuardedMove, Observation
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.context import Evidence, NullClock, RunContext
-from actsense.primitives.inference import ParticleFilter
 from actsense.primitives.observation_checks import check_observation
 from actsense.primitives.spaces import ConfigurationSpace
 

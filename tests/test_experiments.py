@@ -272,7 +272,7 @@ def test_ctrl_c_keeps_the_finished_trials(tmp_path, monkeypatch, capsys):
 
 
 def test_a_bad_grid_value_stops_before_anything_runs(tmp_path, capsys):
-    assert _bench(tmp_path, "--seeds", "1", "--grid", "subtasks.S.particles=1000,-5") == 1
+    assert _bench(tmp_path, "--seeds", "1", "--grid", "subtasks.S.particles=1000,-5") == 2  # an invalid task
     err = capsys.readouterr().err
     assert "particles" in err and "Traceback" not in err
     assert not list(tmp_path.rglob("*.jsonl"))
@@ -371,3 +371,65 @@ def test_progress_bar_and_plain_lines():
     lines = out.getvalue().splitlines()
     assert lines[0].startswith("[1/2] t seed 0: ok") and "failures 0" in lines[0]
     assert lines[1].startswith("[2/2] t seed 1: FAIL") and "failures 1" in lines[1]
+
+
+BLOCK_EXTRAS = """
+import sys
+class _Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in {"dask", "distributed", "pyarrow", "matplotlib", "imageio", "PIL", "rich"}:
+            raise ImportError(f"blocked: {name}")
+sys.meta_path.insert(0, _Block())
+from actsense.engine.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_the_base_install_benches_serially_and_names_the_missing_extras(tmp_path):
+    def run(*args):
+        return subprocess.run([sys.executable, "-c", BLOCK_EXTRAS, *args], check=False, capture_output=True, text=True,
+                              timeout=300, cwd=tmp_path)
+
+    p = run("bench", SMALL, "--set", FAST[0], "--seeds", "1", "--set", "limits.max_actions=3", "--log-dir", "logs")
+    assert "dask is not installed: running the trials one after another" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr
+    (results,) = (tmp_path / "logs").glob("results-*.csv")  # CSV: no pyarrow
+    assert [r["seed"] for r in read_results(results)] == [0]
+    for args, extra in ((["bench", SMALL, "--workers", "2", "--seeds", "1"], "dask"),
+                        (["report", str(results), "-o", "rep"], "report")):
+        p = run(*args)
+        assert p.returncode == 2 and p.stderr.strip().count("\n") == 0, p.stderr
+        assert f"pip install 'actsense[{extra}]'" in p.stderr
+
+
+def test_welch_difference_matches_scipy():
+    from actsense.engine.experiments.stats import diff_ci
+
+    a, b = [40.0, 38.5, 45.0, 41.2, 39.9], [60.0, 55.5, 63.2, 58.1]
+    d, h = diff_ci(a, b)
+    res = sst.ttest_ind(a, b, equal_var=False)
+    lo, hi = res.confidence_interval(0.95)
+    assert d == pytest.approx(np.mean(a) - np.mean(b)) and h == pytest.approx((hi - lo) / 2)
+
+
+ONE_TRIAL = """
+import json, sys
+from actsense.engine.experiments.trials import Trial, run_trial
+row = run_trial(Trial(file=sys.argv[1], seed=0, settings=(("compute_slowdown", 0.0),),
+                      base_overrides=("limits.max_actions=3",)))
+print(json.dumps({k: v for k, v in row.items() if k not in ("wall_s", "compute_per_action_s", "log")}))
+"""
+
+
+def test_a_trial_is_the_same_with_any_number_of_blas_threads():
+    """20,000 particles: the belief's weighted means are large enough matrix products for BLAS
+    to split them across threads (which rounds differently) unless the trial pins one thread."""
+    task = str(ROOT / "tasks/table2/cylinder_box.yaml")
+    out = []
+    for n in ("1", "2"):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": n, "OMP_NUM_THREADS": n, "MKL_NUM_THREADS": n}
+        p = subprocess.run([sys.executable, "-c", ONE_TRIAL, task], check=False, capture_output=True, text=True, env=env,
+                           timeout=300)
+        assert p.returncode == 0, p.stderr
+        out.append(json.loads(p.stdout))
+    assert out[0]["error"] is None and out[0] == out[1]
