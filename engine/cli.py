@@ -137,7 +137,7 @@ def cmd_run(args) -> int:
         run = make_remote_run(task, args.seed, choice.target, token_file=args.token_file, log_path=log_path,
                               compute_slowdown=args.compute_slowdown, on_action=progress, policy=args.policy,
                               signals=_parse_signals(args.signal))
-    elif choice.kind == "sim":
+    elif choice.kind == "sim" and task.spec.backend.kind == "sim":
         run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
                            policy=args.policy, signals=_parse_signals(args.signal),
                            clock=make_clock(args.clock, args.compute_slowdown))
@@ -384,6 +384,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     from .link.link_cli import add_parser as add_link  # light: argparse only
 
     add_link(sub)
+    from .calibrate_cli import add_parser as add_calibrate  # light: argparse only
+
+    add_calibrate(sub)
     if command in (None, "benchmark"):
         from .benchmarks import add_parser as add_benchmarks
 

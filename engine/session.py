@@ -114,7 +114,8 @@ def make_run(
     """A TaskRun fully determined by ``task`` and ``seed`` (and the given pose, backend, clock).
 
     backend_factory : ``f(task, true_pose (6,) | None, rng) -> ProbeBackend``, rng the seed's
-                      "sensor" stream; None = the built-in simulator (``sim_backend``)
+                      "sensor" stream; None = the built-in simulator (``sim_backend``), or the
+                      physics probe when the task's ``backend:`` is ``physics``
     clock           : a clock instance; None = ``default_clock(compute_slowdown)``
     true_pose       : DOF -> value (the rest drawn by the seed's "truth" stream, or taken from the
                       task's ``backend.sim.true_pose``) or a full (6,) pose
@@ -127,9 +128,13 @@ def make_run(
     else:
         given = dict(true_pose or {})
         spec = task.spec.backend
-        if not given and spec.kind == "sim" and spec.body.true_pose is not None:
+        if not given and spec.kind in ("sim", "physics") and spec.body.true_pose is not None:
             given = {k: v for k, v in spec.body.true_pose.model_dump().items() if v is not None}
         pose = true_pose_for(task, given, streams["truth"])
+    if backend_factory is None and task.spec.backend.kind == "physics":  # the task's own physics probe
+        from .backends.factory import task_backend_factory
+
+        backend_factory = task_backend_factory(task)
     factory = backend_factory or sim_backend
     backend = factory(task, pose, streams["sensor"])
     if hasattr(backend, "recorded_true_pose"):  # replay hook: the recorded run's ground truth (None: a real robot)

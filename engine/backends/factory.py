@@ -42,10 +42,44 @@ def parse_backend(text: str) -> BackendChoice:
     raise ConfigError(f"--backend {text}: unknown backend; use sim, physics, tcp://HOST:PORT or replay:RUN.jsonl")
 
 
+def _physics(choice: BackendChoice, task) -> Callable:
+    from .physics import physics_factory
+
+    return physics_factory(task)
+
+
+BUILDERS["physics"] = _physics
+
+
+def sim_factory(task) -> Callable:
+    """The exact simulator with the task's ``sim`` settings (their defaults for a physics task), so
+    a physics task can run beside the simulator on the same seeds."""
+    from ..spec import SimBackendSpec
+    from .sim import SimBackend
+
+    sim = task.spec.backend.body if task.spec.backend.kind == "sim" else SimBackendSpec()
+
+    def factory(task, true_pose, rng):
+        return SimBackend(task.object_model, true_pose, task.probe, task.workspace, rng,
+                          point_noise=sim.point_noise, normal_noise=sim.normal_noise,
+                          false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle,
+                          home_position=task.workspace.home_position())
+
+    return factory
+
+
+def task_backend_factory(task) -> Callable | None:
+    """The factory of the task file's own ``backend:`` setting (None = its sim settings)."""
+    if task.spec.backend.kind == "physics":
+        return backend_factory(BackendChoice("physics"), task)
+    return None
+
+
 def backend_factory(choice: BackendChoice, task) -> Callable | None:
     """The factory for ``choice`` (None = the in-process simulator configured by the task)."""
     if choice.kind == "sim":
-        return None
+        # a physics task run on the simulator: its sim defaults (make_run's None is its physics probe)
+        return sim_factory(task) if task.spec.backend.kind == "physics" else None
     builder = BUILDERS.get(choice.kind)
     if builder is None:
         raise ConfigError(f"--backend {choice.kind}: this backend is not available in this installation")
@@ -72,6 +106,8 @@ def task_backend_choice(text: str | None, task) -> BackendChoice:
             raise ConfigError("the task's backend is remote without an address: give --backend tcp://HOST:PORT "
                               "or backend.remote.address")
         return BackendChoice("tcp", spec.body.address)
+    if spec.kind == "physics":
+        return BackendChoice("physics")
     return BackendChoice("sim")
 
 
