@@ -11,7 +11,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from actsense.primitives.actions import FaceTouches, ZigzagSweeps
+from actsense.primitives.actions import FaceTouches, ZigzagSweeps, sweep_heights
 from actsense.primitives.inference import MeasurementModel, ParticleFilter
 from actsense.primitives.object_model import DERIVED_MODELS
 from actsense.primitives.information import InformationGain
@@ -85,11 +85,11 @@ def _zigzag(s, ctx: BuildContext):
             lo.append(space.fixed[axis])
             hi.append(space.fixed[axis])
     radius = model.radius_xy
-    real = ctx.object or model
-    # lines closer than the object's narrowest width (plus the probe) cannot miss it, at any yaw
-    spacing = 0.9 * (real.min_width + 2 * probe.radius) if s.spacing == "auto" else s.spacing
-    height = max(model.height / 2.0, probe.radius + 0.002) if s.height == "auto" else s.height
-    return ZigzagSweeps(probe, ctx.workspace, np.array([lo, hi]), radius, spacing, height, model.height,
+    heights, width = sweep_heights(ctx.object or model, probe.radius, s.height)
+    # lines closer than the part's narrowest solid width at the sweep height (the probe's
+    # diameter included) cannot pass it by, at any yaw
+    spacing = 0.9 * width if s.spacing == "auto" else s.spacing
+    return ZigzagSweeps(probe, ctx.workspace, np.array([lo, hi]), radius, spacing, heights, model.height,
                         axis=s.axis, margin=s.margin, speed=s.speed)
 
 

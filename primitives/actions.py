@@ -295,47 +295,84 @@ class ZigzagSweeps(ActionSpace):
 
     region   : (2, 2) [[x_lo, y_lo], [x_hi, y_hi]] where the object's origin can be (world, m)
     radius   : the object's radius about its z axis (m): lines start and end this far beyond
-    spacing  : distance between lines (m); height : probe-centre height above the table (m)
+    spacing  : distance between lines (m)
+    height   : probe-centre height above the table (m), or a sequence of heights, best first
+               (e.g. from ``ObjectModel.sweep_profile(...).alternatives()``)
+
+    A pass is one set of parallel lines across the region. When a pass finds nothing, the next
+    one does not repeat it: ``PASSES`` gives each pass's height (an index into ``height``) and
+    offset (a fraction of the spacing), so pass 2 runs between pass 1's lines, pass 3 at the
+    second height a quarter spacing off, and so on; ``lines`` holds every pass in order (the
+    sequential selector cycles through them), ``passes`` how many lines each pass has.
     """
+
+    #: (height index, offset as a fraction of the line spacing) of each successive pass
+    PASSES = ((0, 0.0), (0, 0.5), (1, 0.25), (1, 0.75))
 
     def __init__(
         self, probe: Probe, workspace: Workspace, region: np.ndarray, radius: float, spacing: float,
-        height: float, model_height: float, axis: str = "x", margin: float = 0.02, speed: float | None = None,
+        height, model_height: float, axis: str = "x", margin: float = 0.02, speed: float | None = None,
     ) -> None:
         super().__init__(probe, workspace)
         self.speed = speed or probe.touch_speed
-        z = workspace.table_z + height
-        z_safe = self.safe_height(model_height)
+        heights = [float(h) for h in np.atleast_1d(np.asarray(height, dtype=float))]
+        self.heights = heights
+        self.z_safe = self.safe_height(model_height)
         a = 0 if axis == "x" else 1  # sweep along axis a, step along axis b
-        b = 1 - a
+        self.axis = (a, 1 - a)
         lo, hi = np.asarray(region, dtype=float)
         reach = radius + probe.radius + margin
-        start_a, end_a = lo[a] - reach, hi[a] + reach
+        self.span = (lo[a] - reach, hi[a] + reach)
+        b = 1 - a
         n_lines = max(int(np.ceil((hi[b] - lo[b]) / spacing)), 1)
-        offsets = lo[b] + (np.arange(n_lines) + 0.5) * (hi[b] - lo[b]) / n_lines
+        self.step = (hi[b] - lo[b]) / n_lines if hi[b] > lo[b] else 0.0
         self.lines: list[GuardedMove] = []
+        self.passes: list[int] = []
         self.clipped = False
+        for p, (hk, frac) in enumerate(self.PASSES):
+            if self.step == 0.0 and p > 0:
+                break  # a single line position: another offset is the same line
+            i = np.arange(-1, n_lines + 1)
+            offsets = lo[b] + (i + 0.5 + frac) * self.step
+            keep = (offsets >= lo[b] - 0.5 * self.step - 1e-12) & (offsets <= hi[b] + 0.5 * self.step + 1e-12)
+            if frac == 0.0:
+                keep = (i >= 0) & (i < n_lines)
+            lines = self._pass(offsets[keep], workspace.table_z + heights[hk % len(heights)], p)
+            self.lines += lines
+            self.passes.append(len(lines))
+
+    def _pass(self, offsets: np.ndarray, z: float, p: int) -> list[GuardedMove]:
+        """One pass's lines at height z (world), alternating direction."""
+        a, b = self.axis
+        out = []
         for i, off in enumerate(offsets):
             p0, p1 = np.zeros(3), np.zeros(3)
-            p0[a], p1[a] = (start_a, end_a) if i % 2 == 0 else (end_a, start_a)
+            p0[a], p1[a] = self.span if i % 2 == 0 else self.span[::-1]
             p0[b] = p1[b] = off
             p0[2] = p1[2] = z
-            above = np.array([p0[0], p0[1], z_safe])
-            if not workspace.contains(np.vstack([above, p0]))[:].all():
-                clipped = np.clip(np.vstack([above, p0]), workspace.low, workspace.high)
-                above, p0 = clipped
+            above = np.array([p0[0], p0[1], self.z_safe])
+            if not self.workspace.contains(np.vstack([above, p0])).all():
+                above, p0 = np.clip(np.vstack([above, p0]), self.workspace.low, self.workspace.high)
                 self.clipped = True
-            end = workspace.clip_segment_end(p0, p1)
+            end = self.workspace.clip_segment_end(p0, p1)
             if end is None or np.linalg.norm(end - p0) < 1e-6:
                 continue
             self.clipped |= bool(np.linalg.norm(end - p1) > 1e-9)
-            self.lines.append(GuardedMove(
-                np.vstack([above, p0, end]), np.array([probe.transit_speed, self.speed]),
-                label=f"sweep {i}", aim={"line": i, "offset": float(off)}, retract="up",
+            out.append(GuardedMove(
+                np.vstack([above, p0, end]), np.array([self.probe.transit_speed, self.speed]),
+                label=f"sweep {i}" if p == 0 else f"sweep {i} (pass {p + 1})",
+                aim={"line": i, "pass": p, "offset": float(off), "height": float(z - self.workspace.table_z)},
+                retract="up",
             ))
+        return out
+
+    @property
+    def first_pass(self) -> list[GuardedMove]:
+        """The lines of the first pass (the best height, no offset)."""
+        return self.lines[: self.passes[0]] if self.passes else []
 
     def candidates(self, belief: ParticleBelief, rng: np.random.Generator, n: int) -> list[GuardedMove]:
-        """The sweep lines in zig-zag order (the belief does not change them)."""
+        """Every pass's lines in zig-zag order (the belief does not change them)."""
         return self.lines[:n]
 
     def sample(self, belief: ParticleBelief, rng: np.random.Generator) -> GuardedMove | None:
@@ -343,3 +380,25 @@ class ZigzagSweeps(ActionSpace):
 
     def open_loop(self, belief: ParticleBelief, rng: np.random.Generator) -> GuardedMove | None:
         return self.lines[0] if self.lines else None
+
+
+def sweep_heights(model: ObjectModel, probe_radius: float, setting="auto") -> tuple[list[float], float]:
+    """The zig-zag's heights above the table (best first) and the width (m) its lines can be
+    apart without passing the part by, from the part's own cross-sections (``sweep_profile``).
+
+    setting : "auto" (the height whose section's guaranteed width is largest, then the one that
+              fills the footprint best; a second height for the later passes) or a height in m,
+              used for every pass.
+    The width is the narrowest, over every yaw, solid run of the section at the (first) height,
+    the probe's diameter included; never more than the footprint's.
+    """
+    profile = model.sweep_profile(probe_radius)
+    if setting == "auto":
+        heights = profile.alternatives(2)
+        width = float(profile.width[profile.ranked()[0]])
+    else:
+        heights = [float(setting)]
+        width = profile.width_at(float(setting))[0]
+    if width <= 0.0:  # the height misses the part altogether: fall back on the footprint
+        width = model.min_width + 2.0 * probe_radius
+    return heights, min(width, profile.footprint)

@@ -144,6 +144,15 @@ class ObjectModel:
         longest = float(np.max(self.mesh.extents))
         return 1.2 * longest / (resolution - 6)
 
+    def sweep_profile(self, probe_radius: float, clearance: float = 0.002, samples: int = 40) -> "SweepProfile":
+        """How well horizontal sweeps of a probe of ``probe_radius`` m meet the part at candidate
+        probe-centre heights (see ``sweep_profile``); cached per (radius, clearance, samples)."""
+        key = (round(float(probe_radius), 9), round(float(clearance), 9), int(samples))
+        cache = self.__dict__.setdefault("_sweep_profiles", {})
+        if key not in cache:
+            cache[key] = sweep_profile(self.mesh, probe_radius, clearance, samples)
+        return cache[key]
+
     @cached_property
     def patches(self) -> list[Patch]:
         """Planar patches, largest first: trimesh facets plus the triangles in none of them."""
@@ -158,6 +167,169 @@ class ObjectModel:
             out.append(Patch(np.array([f]), m.face_normals[f], float(m.area_faces[f]), m.triangles_center[f]))
         out.sort(key=lambda p: -p.area)
         return out
+
+
+# ---------------------------------------------------------------- cross-sections for sweeps
+
+#: yaw angles (rad, over a half turn: a width is the same at theta and theta + pi) at which
+#: section widths are measured
+_YAWS = np.linspace(0.0, np.pi, 180, endpoint=False)
+
+
+@dataclass(frozen=True)
+class SweepProfile:
+    """Cross-sections of a part at candidate sweep heights, as a horizontal sweep line sees them.
+
+    A straight line of the probe centre at height h, across the table, meets the part iff its
+    offset lies in the projection of the section at h, dilated by the probe radius r, onto the
+    line's normal. Each section polygon projects onto one interval; intervals that overlap (a
+    gap narrower than the probe) merge. ``width`` is the shortest, over every yaw of the part, of
+    the longest merged interval: parallel lines closer than it meet the part at any yaw and
+    position (the lower bound: material above or below h only adds contacts).
+
+    heights   : (H,) m, probe-centre heights in the object frame (the part rests on z = 0), from
+                r + clearance up to the top
+    width     : (H,) m, the guaranteed-contact width at each height (0 where the section is empty)
+    gaps      : (H,) m, the widest gap a line passes through between parts of the section
+                (0 where no line can pass between them, at any yaw): the section is hollow there
+    area      : (H,) m^2, the section's area
+    footprint : m, the footprint's narrowest width plus 2 r: what a section that fills the
+                bounding cylinder's footprint (a prism) would give
+    """
+
+    heights: np.ndarray
+    width: np.ndarray
+    gaps: np.ndarray
+    area: np.ndarray
+    footprint: float
+    probe_radius: float
+
+    @property
+    def fill(self) -> np.ndarray:
+        """(H,) width / footprint: 1 where the section spans the part's full footprint."""
+        return self.width / self.footprint
+
+    @property
+    def robust_width(self) -> np.ndarray:
+        """(H,) the smallest width within half a probe radius above or below each height: a
+        height just beside a slot or a step ranks below one with margin on both sides."""
+        dz = np.abs(self.heights[:, None] - self.heights[None, :])
+        near = dz <= 0.5 * self.probe_radius + 1e-12
+        return np.min(np.where(near, self.width[None, :], np.inf), axis=1)
+
+    def ranked(self) -> np.ndarray:
+        """(H,) height indices, best first: the widest robust width (within 2 %), then the
+        largest section (the one that fills the bounding model best), then nearest half height."""
+        robust = self.robust_width
+        if robust.max() <= 0:
+            return np.argsort(np.abs(self.heights - self.heights.mean()))
+        tier = np.floor(robust / (0.02 * robust.max()) + 1e-9)
+        area_tier = np.floor(self.area / (0.02 * max(self.area.max(), 1e-12)) + 1e-9)
+        mid = np.abs(self.heights - 0.5 * (self.heights[0] + self.heights[-1]))
+        return np.lexsort((mid, -area_tier, -tier))
+
+    def best(self) -> float:
+        """The best sweep height (m above the resting plane)."""
+        return float(self.heights[self.ranked()[0]])
+
+    def alternatives(self, count: int = 2, apart: float | None = None) -> list[float]:
+        """Up to ``count`` good heights, best first, each ``apart`` m (default 2 r) from the
+        others, all with a width at least 90 % of the best one's (repeats the best if none)."""
+        apart = 2.0 * self.probe_radius if apart is None else apart
+        order = self.ranked()
+        good = self.robust_width[order[0]] * 0.9
+        out = [float(self.heights[order[0]])]
+        for i in order[1:]:
+            if len(out) >= count:
+                break
+            if self.robust_width[i] >= good and all(abs(self.heights[i] - h) >= apart for h in out):
+                out.append(float(self.heights[i]))
+        while len(out) < count:
+            out.append(out[0])
+        return out
+
+    def width_at(self, height: float) -> tuple[float, float, float]:
+        """(width, gap, area) of the section at exactly ``height`` (m); see the class doc."""
+        w, g, a = _section_widths(self._mesh, np.array([height]), self.probe_radius)
+        return float(w[0]), float(g[0]), float(a[0])
+
+    _mesh: trimesh.Trimesh | None = field(default=None, repr=False, compare=False)
+
+
+def _section_widths(mesh: trimesh.Trimesh, heights: np.ndarray, radius: float):
+    """(width, gaps, area), each (H,), of the horizontal sections at ``heights`` (see
+    SweepProfile). One ``mesh_multiplane`` slice for all heights; per height, the section's
+    loops are the connected components of its segments (scipy), each projected over every yaw
+    at once; loops nested in others (holes, walls around a bore) merge into their outer loop's
+    interval. Area from the divergence theorem, 1/2 sum of (midpoint . outward normal) length."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    lo, hi = mesh.bounds[:, 2]
+    width = np.zeros(len(heights))
+    gaps = np.zeros(len(heights))
+    area = np.zeros(len(heights))
+    inside = np.flatnonzero((heights > lo) & (heights < hi))
+    if inside.size == 0:
+        return width, gaps, area
+    dirs = np.stack([np.cos(_YAWS), np.sin(_YAWS)])  # (2, T): the lines' normal in the part frame
+    lines, to_3d, faces = trimesh.intersections.mesh_multiplane(mesh, [0.0, 0.0, 0.0], [0.0, 0.0, 1.0],
+                                                              heights[inside])
+    for k, seg, T, fidx in zip(inside, lines, to_3d, faces):
+        if seg is None or len(seg) == 0:
+            continue
+        xy = np.asarray(seg, dtype=float)[:, :, :2] @ T[:2, :2].T + T[:2, 3]  # (S, 2, 2) part frame
+        # loops: segments sharing an endpoint (merged on a 1e-7 m grid)
+        keys = np.round(xy.reshape(-1, 2) / 1e-7).astype(np.int64)
+        _, node = np.unique(keys, axis=0, return_inverse=True)
+        node = node.reshape(-1, 2)
+        n = int(node.max()) + 1
+        graph = coo_matrix((np.ones(len(node)), (node[:, 0], node[:, 1])), shape=(n, n))
+        ncomp, label = connected_components(graph, directed=False)
+        seg_label = label[node[:, 0]]
+        point_label = np.repeat(seg_label, 2)
+        by_loop = np.argsort(point_label, kind="stable")
+        starts = np.searchsorted(point_label[by_loop], np.arange(ncomp))
+        proj = xy.reshape(-1, 2)[by_loop] @ dirs  # (2S, T), grouped by loop
+        L = np.minimum.reduceat(proj, starts, axis=0) - radius  # (loops, T)
+        Hh = np.maximum.reduceat(proj, starts, axis=0) + radius
+        normals = mesh.face_normals[np.asarray(fidx)][:, :2]
+        nrm = np.linalg.norm(normals, axis=1, keepdims=True)
+        normals = np.where(nrm > 1e-12, normals / np.maximum(nrm, 1e-12), 0.0)
+        mid = xy.mean(axis=1)
+        length = np.linalg.norm(xy[:, 1] - xy[:, 0], axis=1)
+        area[k] = max(0.5 * float(np.sum(np.einsum("ij,ij->i", mid, normals) * length)), 0.0)
+        order = np.argsort(L, axis=0)  # merge the loops' intervals, per yaw
+        L = np.take_along_axis(L, order, axis=0)
+        Hh = np.take_along_axis(Hh, order, axis=0)
+        reach = np.maximum.accumulate(Hh, axis=0)  # the merged run's right end so far
+        gap = np.zeros_like(L)
+        gap[1:] = np.maximum(L[1:] - reach[:-1], 0.0)  # > 0: a new run starts (a line passes)
+        run_start = np.where(gap > 0, L, -np.inf)
+        run_start[0] = L[0]
+        run_start = np.maximum.accumulate(run_start, axis=0)
+        width[k] = float(np.max(reach - run_start, axis=0).min())
+        gaps[k] = float(gap.max())
+    return width, gaps, area
+
+
+def sweep_profile(mesh: trimesh.Trimesh, probe_radius: float, clearance: float = 0.002,
+                  samples: int = 40) -> SweepProfile:
+    """The part's SweepProfile at ``samples`` probe-centre heights from r + clearance (the lowest
+    a probe centre may go above the table) to just below the top, avoiding face planes."""
+    lo, hi = mesh.bounds[:, 2]
+    z0 = lo + probe_radius + clearance
+    z1 = hi - probe_radius  # higher, the probe meets the top edge before the side
+    if z1 <= z0:
+        heights = np.array([0.5 * (lo + hi)])
+    else:
+        # a small irrational shift keeps samples off the round heights where faces lie
+        heights = z0 + (z1 - z0) * (np.arange(samples) + 0.5 - 0.0123456) / samples
+    width, gaps, area = _section_widths(mesh, heights, probe_radius)
+    xy = mesh.convex_hull.vertices[:, :2]
+    proj = xy @ np.stack([np.cos(_YAWS), np.sin(_YAWS)])
+    footprint = float(np.min(proj.max(axis=0) - proj.min(axis=0))) + 2.0 * probe_radius
+    return SweepProfile(heights, width, gaps, area, footprint, float(probe_radius), mesh)
 
 
 def bounding_cylinder(model: ObjectModel, sections: int = 64) -> ObjectModel:
