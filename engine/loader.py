@@ -18,6 +18,7 @@ from actsense.primitives.object_model import ObjectModel
 from .build import TaskGraph, build_task
 from .diagnostics import Diagnostic, did_you_mean, pydantic_errors_to_diagnostics, sort_diagnostics
 from .errors import ActsenseError, SpecError
+from .sweep_check import check_sweep_height, sweep_heights
 from .spec import TERMINALS, NestedSubtaskSpec, TaskGraphSpec
 from .yamlio import LoadedYaml, apply_overrides, load_yaml
 
@@ -258,9 +259,10 @@ class _Checker:
         if lo < wlo or hi > whi:
             self.add((*at, "actions"), f"zig-zag sweeps along {axis} span [{lo:.3f}, {hi:.3f}] m but the workspace "
                      f"is [{wlo}, {whi}]: they are cut at the workspace's edge", "warning", which="key")
-        height = z.height if z.height != "auto" else max(self.model.height / 2, self.spec.probe.radius + 0.002)
+        height = sweep_heights(self.model, self.spec.probe.radius, z.height)[0][0]
         if self.spec.scene.table_height + height > ws.z[1]:
             self.add((*at, "actions"), "the sweep height lies above the workspace", which="key")
+        check_sweep_height(self.add, at, z, self.model, self.spec.probe.radius)
 
     def check_event(self, at: tuple, arc, sources: list, spaces: dict, subtasks: dict) -> None:
         kind = arc.when.kind
