@@ -167,6 +167,8 @@ class ParticleFilter(InferenceScheme):
                           roughening between stages, so a sharp touch cannot collapse a wide
                           belief onto a handful of particles
     max_stages          : at most this many tempered stages per update
+    regularization      : scale of the regularised filter's kernel after resampling (see
+                          ``jitter_sigma``); 0 leaves Gordon's roughening alone
     """
 
     model: ObjectModel
@@ -179,6 +181,7 @@ class ParticleFilter(InferenceScheme):
     geometry: str = "exact"
     min_ess: float = 0.05
     max_stages: int = 8
+    regularization: float = 1.0
     history: list = field(default_factory=list)
 
     def reset(self) -> None:
@@ -206,14 +209,53 @@ class ParticleFilter(InferenceScheme):
             return bool(np.min(m2) > self.recovery_sigmas**2)
         return bool(np.max(loglik) <= np.log(2.0 * self.measurement.alpha_min))
 
+    def jitter_sigma(self, belief: ParticleBelief, parts: np.ndarray) -> np.ndarray:
+        """(D,) std of the noise added to resampled particles (m, rad).
+
+        The larger of Gordon's roughening, K E N^(-1/D) (E the resampled set's range per DOF),
+        and the regularised filter's kernel (Musso, Oudjane & Le Gland 2001):
+        ``regularization`` x h_opt x s, with h_opt = (4 / (N (D + 2)))^(1 / (D + 4)) the
+        Gaussian kernel's optimal bandwidth and s the posterior's weighted standard deviation per
+        DOF (angles wrapped about the circular mean, folded by the part's yaw symmetries so that
+        the two modes of a half-turn-symmetric part do not count as spread). Copies of one
+        particle after resampling then spread over the posterior's own scale instead of staying
+        a point mass, so the stop rule's mass is not counted on duplicates.
+        """
+        n, d = belief.n, belief.space.dim
+        sig = np.zeros(d)
+        if self.roughening > 0:
+            sig = self.roughening * np.ptp(parts, axis=0) * n ** (-1.0 / d)
+        if self.regularization > 0:
+            x = belief.particles.copy()
+            ang = belief.space.angular_mask
+            turns = [t for t in getattr(self.model, "yaw_symmetries", []) if t > 0]
+            if ang.any() and turns and "yaw" in belief.space.dofs:
+                j = belief.space.dofs.index("yaw")
+                period = min(turns)
+                x[:, j] = np.mod(x[:, j], period) * (2.0 * np.pi / period)  # fold, as a full turn
+                scale = np.ones(d)
+                scale[j] = period / (2.0 * np.pi)
+            else:
+                scale = np.ones(d)
+            w = belief.weights
+            mean = w @ x
+            dev = x - mean
+            if ang.any():
+                a = x[:, ang]
+                circ = np.arctan2(w @ np.sin(a), w @ np.cos(a))
+                dev[:, ang] = (a - circ + np.pi) % (2.0 * np.pi) - np.pi
+            s = np.sqrt(w @ (dev * dev)) * scale
+            h = (4.0 / (n * (d + 2.0))) ** (1.0 / (d + 4.0))
+            sig = np.maximum(sig, self.regularization * h * s)
+        return sig
+
     def resample(self, belief: ParticleBelief, rng: np.random.Generator) -> ParticleBelief:
-        """Systematic resampling with roughening; equal weights after."""
+        """Systematic resampling with regularisation (``jitter_sigma``); equal weights after."""
         n = belief.n
         idx = systematic_resample(belief.log_w, n, rng)
         parts = belief.particles[idx]
-        if self.roughening > 0:
-            spread = np.ptp(parts, axis=0)
-            sig = self.roughening * spread * n ** (-1.0 / belief.space.dim)
+        sig = self.jitter_sigma(belief, parts)
+        if np.any(sig > 0):
             parts = belief.space.clip(parts + rng.normal(size=parts.shape) * sig)
         return ParticleBelief(belief.space, parts, np.full(n, -np.log(n)))
 
