@@ -8,6 +8,7 @@ import numpy as np
 
 from .loader import load_task
 from .session import make_run
+from .stats import wilson_interval
 
 
 def run_trials(
@@ -34,7 +35,8 @@ def run_trials(
         runs.append(res)
         if progress is not None:
             progress(task.name, seed, res)
-    return {"task": task.name, "file": str(path), "runs": runs}
+    tol = task.spec.tolerance
+    return {"task": task.name, "file": str(path), "runs": runs, "tolerance": {"radius": tol.radius, "at_least": tol.at_least}}
 
 
 def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
@@ -51,6 +53,7 @@ def summarize(trials: dict) -> dict:
     per_action = [t for r in runs for t in r["compute_per_action_s"]]
     second = [r["second_contact_s"] for r in runs if r["second_contact_s"] is not None]
     e_mean, e_std = _mean_std(errs)
+    cal = calibration(trials)
     return {
         "task": trials["task"],
         "file": trials["file"],
@@ -69,13 +72,37 @@ def summarize(trials: dict) -> dict:
         "compute_per_action_median_s": statistics.median(per_action) if per_action else None,
         "recoveries": int(sum(r["recoveries"] for r in runs)),
         "failed_seeds": [r["seed"] for r in runs if not r["localized"]],
+        **cal,
     }
+
+
+def calibration(trials: dict) -> dict:
+    """The stop rule's calibration: of the localized runs with a known error, the share whose
+    true target error is within the tolerance (to compare with the rule's ``at_least``), its
+    95 % Wilson interval, and how many ended beyond twice the tolerance. None without a
+    tolerance in ``trials`` (its "tolerance": {"radius", "at_least"}) or without such runs."""
+    tol = trials.get("tolerance")
+    errs = [r["target_error_m"] for r in trials["runs"] if r["localized"] and r["target_error_m"] is not None]
+    if not tol or not errs:
+        return {"calibration": None, "calibration_ci95": None, "beyond_2x_tolerance": None,
+                "at_least": None if not tol else tol["at_least"]}
+    within = sum(e <= tol["radius"] for e in errs)
+    return {"calibration": within / len(errs), "calibration_ci95": wilson_interval(within, len(errs)),
+            "beyond_2x_tolerance": sum(e > 2.0 * tol["radius"] for e in errs), "at_least": tol["at_least"]}
+
+
+def _calibration_cell(s: dict) -> str:
+    """'0.95 (0.83-0.99) / 0.8', or '-' without localized runs."""
+    if s.get("calibration") is None:
+        return "-"
+    lo, hi = s["calibration_ci95"]
+    return f"{s['calibration']:.2f} ({lo:.2f}-{hi:.2f}) / {s['at_least']:g}"
 
 
 def format_table(summaries: list[dict]) -> str:
     """A plain-text table, one row per task."""
     head = ["task", "success", "err mean mm", "err std mm", "actions", "contacts", "t total s", "t 2nd s",
-            "exec s", "compute s", "med compute/action ms"]
+            "exec s", "compute s", "med compute/action ms", "calib (CI95) / at_least", ">2x tol"]
 
     def f(v, scale=1.0, fmt="{:.1f}"):
         return "-" if v is None else fmt.format(v * scale)
@@ -84,7 +111,8 @@ def format_table(summaries: list[dict]) -> str:
         [s["task"], f"{s['localized']}/{s['trials']}", f(s["target_error_mean_m"], 1000, "{:.2f}"),
          f(s["target_error_std_m"], 1000, "{:.2f}"), f(s["actions_mean"]), f(s["contacts_mean"]),
          f(s["total_time_mean_s"]), f(s["second_contact_mean_s"]), f(s["execution_time_mean_s"]),
-         f(s["compute_time_mean_s"], 1, "{:.2f}"), f(s["compute_per_action_median_s"], 1000, "{:.0f}")]
+         f(s["compute_time_mean_s"], 1, "{:.2f}"), f(s["compute_per_action_median_s"], 1000, "{:.0f}"),
+         _calibration_cell(s), f(s.get("beyond_2x_tolerance"), 1, "{:d}")]
         for s in summaries
     ]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]

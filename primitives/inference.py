@@ -206,7 +206,7 @@ class ParticleFilter(InferenceScheme):
                           belief onto a handful of particles
     max_stages          : at most this many tempered stages per update
     regularization      : scale of the regularised filter's kernel after resampling (see
-                          ``jitter_sigma``); 0 leaves Gordon's roughening alone
+                          ``jitter_sigma``); 0: Gordon's roughening instead
     """
 
     model: ObjectModel
@@ -246,18 +246,19 @@ class ParticleFilter(InferenceScheme):
     def jitter_sigma(self, belief: ParticleBelief, parts: np.ndarray) -> np.ndarray:
         """(D,) std of the noise added to resampled particles (m, rad).
 
-        The larger of Gordon's roughening, K E N^(-1/D) (E the resampled set's range per DOF),
-        and the regularised filter's kernel (Musso, Oudjane & Le Gland 2001):
+        The regularised filter's kernel (Musso, Oudjane & Le Gland 2001):
         ``regularization`` x h_opt x s, with h_opt = (4 / (N (D + 2)))^(1 / (D + 4)) the
         Gaussian kernel's optimal bandwidth and s the posterior's weighted standard deviation per
         DOF (angles wrapped about the circular mean, folded by the part's yaw symmetries so that
         the two modes of a half-turn-symmetric part do not count as spread). Copies of one
         particle after resampling then spread over the posterior's own scale instead of staying
-        a point mass, so the stop rule's mass is not counted on duplicates.
+        a point mass, so the stop rule's mass is not counted on duplicates. With
+        ``regularization`` = 0, Gordon's roughening K E N^(-1/D) instead (E the resampled set's
+        range per DOF: across a wrapped angle or two modes, E is the whole turn).
         """
         n, d = belief.n, belief.space.dim
         sig = np.zeros(d)
-        if self.roughening > 0:
+        if self.roughening > 0 and self.regularization <= 0:
             sig = self.roughening * np.ptp(parts, axis=0) * n ** (-1.0 / d)
         if self.regularization > 0:
             x = belief.particles.copy()

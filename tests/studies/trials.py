@@ -17,16 +17,23 @@ from pathlib import Path
 import numpy as np
 
 
+_TASKS: dict = {}
+
+
 def run_one(job: tuple) -> dict:
-    """(task path, overrides, seed, compute_slowdown) -> the run's result digest."""
+    """(task path, overrides, seed, compute_slowdown) -> the run's result digest. A task is
+    loaded once per process: runs own their state (make_run), so they cannot see each other."""
     path, overrides, seed, slowdown = job
     from actsense.engine.loader import load_task
-    from actsense.engine.session import make_sim_run
+    from actsense.engine.session import make_run
 
-    task, _ = load_task(path, overrides)
+    key = (path, tuple(overrides))
+    if key not in _TASKS:
+        _TASKS[key] = load_task(path, overrides)[0]
+    task = _TASKS[key]
     t0 = time.perf_counter()
     records = []
-    run = make_sim_run(task, seed, compute_slowdown=slowdown, on_action=lambda r, rec: records.append(rec))
+    run = make_run(task, seed, compute_slowdown=slowdown, on_action=lambda r, rec: records.append(rec))
     res = run.run().to_dict()
     tol = task.spec.tolerance
     out = {k: res[k] for k in ("localized", "final_state", "target_error_m", "mass_within", "actions", "contacts",

@@ -1,0 +1,72 @@
+"""The stop rule's calibration: over every bundled task graph and the procedural parts (in the
+fig8 graph), the share of localized runs whose true target error is within the tolerance,
+against the stop rule's ``at_least``; per part and overall, with 95 % Wilson intervals.
+
+    python tests/studies/calibration.py --seeds 100:116 --json calibration.json [--only NAME ...]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent.parent
+sys.path[:0] = [str(HERE), str(HERE.parent)]
+
+from procedural_parts import TARGETS, write_parts  # noqa: E402
+from trials import digest, run_one, wilson  # noqa: E402
+
+BUNDLED = sorted(str(p) for d in ("table2", "fig8", "table3") for p in (ROOT / "tasks" / d).glob("*.yaml"))
+FIG8 = str(ROOT / "tasks" / "fig8" / "v_block_decoupled.yaml")
+
+
+def configs(parts_dir: Path) -> dict[str, tuple[str, list[str]]]:
+    out = {Path(p).parent.name + "/" + Path(p).stem: (p, []) for p in BUNDLED}
+    for name, path in write_parts(parts_dir).items():
+        out["fig8/" + name] = (FIG8, [f"object.mesh={path}", f"object.target={TARGETS[name]}"])
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="100:116")
+    ap.add_argument("--only", nargs="*", default=None)
+    ap.add_argument("--set", action="append", default=[], help="extra overrides for every task")
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args(argv)
+    lo, hi = map(int, a.seeds.split(":"))
+    cfg = configs(Path("/tmp/actsense_calibration_parts"))
+    if a.only:
+        cfg = {k: v for k, v in cfg.items() if any(o in k for o in a.only)}
+    jobs, names = [], []
+    for name, (path, sets) in cfg.items():
+        for seed in range(lo, hi):
+            jobs.append((path, sets + a.set, seed, 1.0))
+            names.append(name)
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(a.workers) as pool:
+        runs = list(pool.map(run_one, jobs, chunksize=1))
+    for n, r in zip(names, runs):
+        r["config"] = n
+    table = {n: digest([r for r in runs if r["config"] == n]) for n in cfg}
+    allr = digest(runs)
+    print(f"{'part / task':34s} {'loc':>7s} {'within':>6s} {'calib':>6s} {'95% CI':>13s} {'>2x':>3s} {'max mm':>7s} {'t mean s':>8s}")
+    for n, d in list(table.items()) + [("ALL", allr)]:
+        ci = d["calibration_ci"]
+        cal = "-" if d["calibration"] is None else f"{d['calibration']:.3f}"
+        mx = "-" if d["err_max_mm"] is None else f"{d['err_max_mm']:.2f}"
+        print(f"{n:34s} {d['localized']:>3d}/{d['trials']:<3d} {d['within_tol']:>6d} {cal:>6s} "
+              f"[{ci[0]:.3f},{ci[1]:.3f}] {d['beyond_2x']:>3d} {mx:>7s} {d['time_mean_s']:>8.1f}")
+    print(f"at_least of the stop rule: {sorted({r['at_least'] for r in runs})}; wall {time.perf_counter() - t0:.0f} s")
+    if a.json:
+        Path(a.json).write_text(json.dumps({"runs": runs, "table": table, "all": allr}, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
