@@ -123,6 +123,24 @@ class GuardedMove:
             back = float(np.sum(lengths))
         return moving + back / probe.transit_speed + probe.overhead
 
+    def durations(self, probe: Probe, travelled: np.ndarray) -> np.ndarray:
+        """(U,) ``duration(probe, t)`` for each of (U,) distances t travelled (vectorised): the
+        move's time when it stops after t m (a contact), its retract and the overhead."""
+        t = np.asarray(travelled, dtype=float)
+        lengths = self.lengths
+        cum = np.concatenate([[0.0], np.cumsum(lengths)])
+        part = np.clip(t[:, None] - cum[None, :-1], 0.0, lengths[None, :])  # (U, K-1)
+        moving = np.sum(part / self.speeds[None, :], axis=1)
+        if self.retract == "up":
+            k = np.clip(np.searchsorted(cum, t, side="right") - 1, 0, len(lengths) - 1)
+            seg = np.where(lengths[k] > 0, lengths[k], 1.0)
+            frac = np.clip((t - cum[k]) / seg, 0.0, 1.0)
+            z = self.waypoints[k, 2] + frac * (self.waypoints[k + 1, 2] - self.waypoints[k, 2])
+            back = np.abs(self.waypoints[0, 2] - z)
+        else:
+            back = part.sum(axis=1)
+        return moving + back / probe.transit_speed + probe.overhead
+
     def to_dict(self) -> dict:
         return {"label": self.label, "waypoints": np.round(self.waypoints, 6).tolist(), "aim": self.aim}
 
@@ -182,6 +200,28 @@ class ActionSpace(ABC):
         transit), the move, the retract and the overhead."""
         transit = 0.0 if position is None else float(np.linalg.norm(move.waypoints[0] - position))
         return transit / self.probe.transit_speed + move.duration(self.probe)
+
+    def t_exec_expected(self, move: GuardedMove, position: np.ndarray | None = None,
+                        travelled: np.ndarray | None = None, counts: np.ndarray | None = None,
+                        p_contact: float = 0.0) -> float:
+        """Expected execution time (s) of a move that stops at contact.
+
+        travelled, counts : (U,) m along the path before the move stops under each predicted
+            outcome (``GainResult.travelled``) and their weights: the belief's own prediction.
+        Without them: the move stops where it is aimed (``move.aim["contact_at"]``, m along the
+        path) with probability ``p_contact``, else runs to its end; a move with no aim point
+        runs to its end (``t_exec``).
+        """
+        full = self.t_exec(move, position)
+        at = move.aim.get("contact_at") if isinstance(move.aim, dict) else None
+        if travelled is None and (at is None or p_contact <= 0.0):
+            return full
+        transit = full - move.duration(self.probe)
+        if travelled is not None and len(travelled):
+            w = np.ones(len(travelled)) if counts is None else np.asarray(counts, dtype=float)
+            return transit + float(w @ move.durations(self.probe, travelled) / w.sum())
+        hit = transit + float(move.durations(self.probe, np.array([at]))[0])
+        return p_contact * hit + (1.0 - p_contact) * full
 
     @abstractmethod
     def candidates(self, belief: ParticleBelief, rng: np.random.Generator, n: int) -> list[GuardedMove]:
@@ -288,7 +328,9 @@ class FaceTouches(ActionSpace):
                     waypoints,
                     speeds,
                     label=f"touch face {k}",
-                    aim={"face": k, "point_object": np.round(p_obj, 5).tolist()},
+                    aim={"face": k, "point_object": np.round(p_obj, 5).tolist(),
+                         # where the probe meets the face if the estimate is right (m along the path)
+                         "contact_at": float(np.linalg.norm(start - above) + self.standoff)},
                 )
             )
         return out

@@ -97,13 +97,18 @@ class GainSample:
 @dataclass
 class GainResult:
     """gain : nats, Eq. 26's expected r(a); h_prior, h_post : nats; p_contact : share of the M
-    hypotheses that touch; outcomes : distinct outcomes scored (no-contact ones count once)."""
+    hypotheses that touch; outcomes : distinct outcomes scored (no-contact ones count once);
+    travelled, counts : (U,) m along the move before it stops (its full length without
+    contact) under each distinct hypothesis, and how many of the M each stands for: the
+    belief's prediction of how long the move runs (``GuardedMove.durations``)."""
 
     gain: float
     h_prior: float
     h_post: float
     p_contact: float
     outcomes: int
+    travelled: np.ndarray | None = None
+    counts: np.ndarray | None = None
 
 
 def kernel_log_density(
@@ -326,6 +331,8 @@ class InformationGain:
             h_post=h_post,
             p_contact=float(out.counts[out.contact].sum() / out.counts.sum()),
             outcomes=int(len(counts)),
+            travelled=out.travelled,
+            counts=out.counts,
         )
 
 

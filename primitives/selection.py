@@ -152,38 +152,42 @@ class ActReasonSelector(ActionSelector):
       1      t_alloc = ``t_alloc`` seconds when it is a number; for "eq27"
              t_alloc = t_rand + Pi (t_ent - t_rand)                               (Eq. 27)
              Pi = clip(mass_within(target, radius) / at_least, 0, 1)               (Eq. 28)
-             (Pi = 0 when the task has no target point).
+             (Pi = 0 when the task has no target point): little thought while the belief is
+             wide, up to a full entropy minimization's worth as it converges.
       2-8    a* = actions.open_loop(...) with E[r*] = its expected gain, when the space offers one;
              else a* = "stay still", E[r*] = 0.
-      9      the timer starts: elapsed = clock.now() - t_start on the clock given to select().
+      9      the timer starts: elapsed = clock.now() - t_start on the run's clock.
       11-19  while t_exec(a*) < t_alloc - elapsed: take the next candidate a_i; when
              t_exec(a_i) + t_eval < t_alloc - elapsed compute E[r(a_i)] (Eq. 26, nats) and keep
-             it if it beats E[r*]; else skip it. A round also ends when the pool is used up,
-             and when t_exec(a*) + t_eval >= t_alloc - elapsed: line 14 guards a* too, so an
-             evaluation never pushes the current best past its deadline and the decision
-             (reasoning + the chosen move) fits t_alloc whichever candidate wins, as long as
-             evaluations take their estimated t_eval (as written, the loop could evaluate one
-             more short candidate and overrun a long a* by up to one t_eval).
+             it if it beats a* (see ``objective``); else skip it. A round also ends when the
+             pool is used up, and when t_exec(a*) + t_eval >= t_alloc - elapsed: an evaluation
+             never pushes the current best past its deadline.
       21-24  a* still "stay still": t_alloc := 2 t_alloc and back to line 2 (a fresh pool, the
              timer restarted, as written). After ``max_doublings`` doublings (a zero budget
              never grows) the selector gives up reasoning and returns a random candidate
              (``actions.sample``), flagged ``fallback`` in the info: selection always ends.
 
+    What it exploits beyond the paper's pseudo-code:
+      t_exec  contact-aware: a touch stops at contact, so its expected time is that of the
+              predicted stop (``actions.t_exec_expected``): before evaluation, the aimed contact
+              point with the run's mean contact probability; after, the belief's own predicted
+              stops (the gain's simulated outcomes). A touch aimed where the part should be takes
+              ~2.3 s where running its full length would take ~3.3 s.
+      objective "rate" (default): a* is the candidate with the largest expected information
+              per second of execution, E[r] / E[t_exec], so a short touch that tells nearly as
+              much as a long one wins; "gain": the largest E[r], as in Algorithm 1.
+      t_eval, t_prep  the median of the run's measured times (a warm-up outlier cannot inflate
+              t_ent, and so t_alloc, for the rest of the run).
+
     Estimates, in seconds of the run's clock, learnt online from the run itself: they live in
     the run's ``ActReasonMemory`` (``start_run``), kept across the subtask's re-entries within
     the run, so a seed's run never depends on another run:
-      t_exec  ``actions.t_exec(move, ctx.position)`` (transit from the probe's position, move,
-              retract).
-      t_eval  mean measured clock time of one ``gain.gain`` call; ``t_eval_prior`` before any.
-      t_prep  mean measured time of ``gain.prepare`` (once per decision, before the first
-              evaluation; ``t_prep_prior`` before any); added to the first candidate's t_eval.
-      t_rand  mean t_exec over every candidate sampled so far (a random action's time: random
-              selection computes nothing).
+      t_rand  mean expected t_exec of every candidate sampled so far (a random action's time).
       t_ent   t_rand + t_prep + n_full * t_eval (full entropy minimization over n_full moves).
 
     Info logged per action: t_alloc (final) and t_alloc_0 (line 1), pi, candidates_evaluated,
-    skipped, doublings, t_rand, t_ent, t_eval, t_exec of a*, elapsed (last round and total),
-    gain of a*, open_loop, fallback.
+    skipped, doublings, t_rand, t_ent, t_eval, t_exec (expected) and t_exec_full of a*, elapsed
+    (last round and total), gain of a*, open_loop, fallback.
     """
 
     def __init__(
@@ -198,9 +202,12 @@ class ActReasonSelector(ActionSelector):
         target: np.ndarray | None = None,
         radius: float = 0.005,
         at_least: float = 0.8,
+        objective: str = "rate",
     ) -> None:
         if not (t_alloc == "eq27" or (isinstance(t_alloc, (int, float)) and t_alloc >= 0)):
             raise ValueError(f"t_alloc must be 'eq27' or seconds >= 0, got {t_alloc!r}")
+        if objective not in ("rate", "gain"):
+            raise ValueError(f"objective must be 'rate' or 'gain', got {objective!r}")
         self.gain = gain
         self.t_alloc_setting = t_alloc
         self.candidates_max = int(candidates_max)
@@ -211,6 +218,7 @@ class ActReasonSelector(ActionSelector):
         self.target = None if target is None else np.asarray(target, dtype=float)
         self.radius = float(radius)
         self.at_least = float(at_least)
+        self.objective = objective
 
     def start_run(self) -> "ActReasonMemory":
         return ActReasonMemory(self.t_eval_prior, self.t_prep_prior, self.n_full)
@@ -228,73 +236,74 @@ class ActReasonSelector(ActionSelector):
         pi = self.progress(belief)
         return memory.t_rand + pi * (memory.t_ent - memory.t_rand), pi
 
-    # ------------------------------------------------------------ Algorithm 1
+    def score(self, gain: float, t_exec: float) -> float:
+        """What a* maximises: E[r] / E[t_exec] (nats/s) for "rate", E[r] for "gain"."""
+        if self.objective == "gain":
+            return gain
+        return gain / max(t_exec, 1e-3)
+
+    # ------------------------------------------------------------ Algorithm 1, in pieces
+    def _pool(self, belief, actions, ctx, rng, mem) -> tuple[list, list[float]]:
+        """A batch of candidates and their expected (contact-aware) execution times; every one
+        counts toward t_rand."""
+        pool = actions.candidates(belief, rng, self.candidates_max)
+        execs = [actions.t_exec_expected(m, ctx.position, p_contact=mem.p_contact) for m in pool]
+        mem.exec_sum += float(np.sum(execs))
+        mem.exec_n += len(execs)
+        return pool, execs
+
+    def _round(self, pool, execs, t_alloc, decision, actions, ctx, mem) -> tuple:
+        """Lines 9-19: evaluate candidates while they (and the current best) fit the budget.
+        -> (best, its score, its gain, its expected t_exec, evaluated, skipped, round start)."""
+        clock = ctx.clock
+        best, s_best, r_best, t_best, evaluated = decision.open_loop(actions)  # lines 2-8
+        skipped = 0
+        t_start = clock.now()  # line 9
+        for move, t_exec in zip(pool, execs):
+            elapsed = clock.now() - t_start
+            if not t_exec_fits(t_best, t_alloc, elapsed):  # line 11
+                break
+            t_eval = mem.t_eval + (mem.t_prep if decision.sample is None else 0.0)
+            if not t_exec_fits(t_best + t_eval, t_alloc, elapsed):
+                break  # evaluating anything now would make a* miss its deadline
+            if not t_exec_fits(t_exec + t_eval, t_alloc, elapsed):  # line 14
+                skipped += 1
+                continue
+            r, t_exp = decision.evaluate(move, actions)  # line 15
+            evaluated += 1
+            sc = self.score(r, t_exp)
+            if sc > s_best:  # lines 16-18
+                best, s_best, r_best, t_best = move, sc, r, t_exp
+        return best, s_best, r_best, t_best, evaluated, skipped, t_start
+
     def select(self, belief, actions, ctx, rng, memory: "ActReasonMemory | None" = None) -> Selection:
         if memory is None:
             raise ValueError("ActReasonSelector.select needs the memory from start_run()")
-        clock, position, mem = ctx.clock, ctx.position, memory
+        clock, mem = ctx.clock, memory
         t_begin = clock.now()
-        sample = None
-
-        def evaluate(move):
-            nonlocal sample
-            if sample is None:
-                t = clock.now()
-                sample = self.gain.prepare(belief, rng)
-                mem.prep_sum += clock.now() - t
-                mem.prep_n += 1
-            t = clock.now()
-            r = self.gain.gain(sample, move)
-            mem.eval_sum += clock.now() - t
-            mem.eval_n += 1
-            return r.gain
-
-        pool = actions.candidates(belief, rng, self.candidates_max)
+        pool, execs = self._pool(belief, actions, ctx, rng, mem)
         if not pool:
             return Selection(None, 0)
-        execs = [actions.t_exec(m, position) for m in pool]
-        mem.exec_sum += float(np.sum(execs))
-        mem.exec_n += len(execs)
-
+        decision = _Decision(self, belief, ctx, rng, mem)
         t_alloc, pi = self.allocated(belief, mem)  # line 1
         info = {"t_alloc_0": t_alloc, "pi": pi, "t_rand": mem.t_rand, "t_ent": mem.t_ent}
         evaluated = skipped = doublings = 0
         fallback = False
         while True:
-            a_ol = actions.open_loop(belief, rng)  # lines 2-8
-            if a_ol is not None:
-                best, r_best = a_ol, evaluate(a_ol)
-                evaluated += 1
-            else:
-                best, r_best = None, 0.0
-            t_start = clock.now()  # line 9
-            t_best = 0.0 if best is None else actions.t_exec(best, position)
-            for move, t_exec in zip(pool, execs):
-                elapsed = clock.now() - t_start
-                if not t_exec_fits(t_best, t_alloc, elapsed):  # line 11
-                    break
-                t_eval = mem.t_eval + (mem.t_prep if sample is None else 0.0)
-                if not t_exec_fits(t_best + t_eval, t_alloc, elapsed):
-                    break  # evaluating anything now would make a* miss its deadline
-                if t_exec_fits(t_exec + t_eval, t_alloc, elapsed):  # line 14
-                    r = evaluate(move)  # line 15
-                    evaluated += 1
-                    if r > r_best:  # lines 16-18
-                        best, r_best, t_best = move, r, t_exec
-                else:
-                    skipped += 1
+            best, _, r_best, t_best, n_eval, n_skip, t_start = self._round(pool, execs, t_alloc, decision, actions,
+                                                                        ctx, mem)
+            evaluated += n_eval
+            skipped += n_skip
             if best is not None:
                 break
             if doublings >= self.max_doublings:  # the cap: reasoning gives up
                 best = actions.sample(belief, rng)
+                t_best = None if best is None else actions.t_exec_expected(best, ctx.position, p_contact=mem.p_contact)
                 fallback = True
                 break
             t_alloc *= 2.0  # lines 21-23
             doublings += 1
-            pool = actions.candidates(belief, rng, self.candidates_max)
-            execs = [actions.t_exec(m, position) for m in pool]
-            mem.exec_sum += float(np.sum(execs))
-            mem.exec_n += len(execs)
+            pool, execs = self._pool(belief, actions, ctx, rng, mem)
         info.update({
             "t_alloc": t_alloc,
             "candidates_evaluated": evaluated,
@@ -302,14 +311,52 @@ class ActReasonSelector(ActionSelector):
             "doublings": doublings,
             "t_eval": mem.t_eval,
             "t_prep": mem.t_prep,
-            "t_exec": None if best is None else float(actions.t_exec(best, position)),
+            "t_exec": None if t_best is None else float(t_best),
+            "t_exec_full": None if best is None else float(actions.t_exec(best, ctx.position)),
             "elapsed": float(clock.now() - t_start),
             "elapsed_total": float(clock.now() - t_begin),
             "gain": float(r_best),
-            "open_loop": bool(a_ol is not None and best is a_ol),
+            "objective": self.objective,
+            "open_loop": bool(decision.a_ol is not None and best is decision.a_ol),
             "fallback": fallback,
         })
         return Selection(best, evaluated, info)
+
+
+class _Decision:
+    """One act-reason decision's shared state: the gain sample (drawn at the first evaluation),
+    the open-loop action, and the timing bookkeeping of every evaluation."""
+
+    def __init__(self, selector: ActReasonSelector, belief, ctx, rng, mem: "ActReasonMemory") -> None:
+        self.sel, self.belief, self.ctx, self.rng, self.mem = selector, belief, ctx, rng, mem
+        self.sample = None
+        self.a_ol = None
+        self._ol_done = False
+
+    def evaluate(self, move, actions) -> tuple[float, float]:
+        """-> (E[r] in nats, expected t_exec in s from the predicted stops) of ``move``."""
+        clock, mem = self.ctx.clock, self.mem
+        if self.sample is None:
+            t = clock.now()
+            self.sample = self.sel.gain.prepare(self.belief, self.rng)
+            mem.prep_times.append(clock.now() - t)
+        t = clock.now()
+        res = self.sel.gain.gain(self.sample, move)
+        mem.eval_times.append(clock.now() - t)
+        mem.p_contact_sum += res.p_contact
+        mem.p_contact_n += 1
+        t_exp = actions.t_exec_expected(move, self.ctx.position, res.travelled, res.counts)
+        return float(res.gain), float(t_exp)
+
+    def open_loop(self, actions) -> tuple:
+        """Lines 2-8 -> (a*, its score, E[r*], its expected t_exec, evaluations made)."""
+        if not self._ol_done:
+            self.a_ol = actions.open_loop(self.belief, self.rng)
+            self._ol_done = True
+        if self.a_ol is None:
+            return None, 0.0, 0.0, 0.0, 0
+        r, t_exp = self.evaluate(self.a_ol, actions)
+        return self.a_ol, self.sel.score(r, t_exp), r, t_exp, 1
 
 
 @dataclass
@@ -317,8 +364,10 @@ class ActReasonMemory:
     """act-reason's online estimates for one run (seconds of the run's clock).
 
     t_eval_prior, t_prep_prior : used until the first measurement; n_full : for t_ent
-    exec_sum / exec_n : t_exec of every candidate sampled; eval_* : measured ``gain.gain``
-    times; prep_* : measured ``gain.prepare`` times.
+    exec_sum / exec_n : expected t_exec of every candidate sampled; eval_times, prep_times :
+    measured ``gain.gain`` / ``gain.prepare`` times (their medians are the estimates);
+    p_contact_* : the predicted contact probability of every evaluated move (its mean, 0.8
+    before any, makes the contact-aware t_exec of unevaluated candidates).
     """
 
     t_eval_prior: float
@@ -326,18 +375,22 @@ class ActReasonMemory:
     n_full: int
     exec_sum: float = 0.0
     exec_n: int = 0
-    eval_sum: float = 0.0
-    eval_n: int = 0
-    prep_sum: float = 0.0
-    prep_n: int = 0
+    eval_times: list = field(default_factory=list)
+    prep_times: list = field(default_factory=list)
+    p_contact_sum: float = 0.0
+    p_contact_n: int = 0
 
     @property
     def t_eval(self) -> float:
-        return self.eval_sum / self.eval_n if self.eval_n else self.t_eval_prior
+        return float(np.median(self.eval_times)) if self.eval_times else self.t_eval_prior
 
     @property
     def t_prep(self) -> float:
-        return self.prep_sum / self.prep_n if self.prep_n else self.t_prep_prior
+        return float(np.median(self.prep_times)) if self.prep_times else self.t_prep_prior
+
+    @property
+    def p_contact(self) -> float:
+        return self.p_contact_sum / self.p_contact_n if self.p_contact_n else 0.8
 
     @property
     def t_rand(self) -> float:

@@ -62,7 +62,7 @@ class FakeGain:
         t0 = self.clock.now()
         self.clock.tick(self.t_eval)
         self.evaluated.append((m.label, t0, self.clock.now()))
-        return SimpleNamespace(gain=self.space.table[m.label][1], p_contact=1.0)
+        return SimpleNamespace(gain=self.space.table[m.label][1], p_contact=1.0, travelled=None, counts=None)
 
 
 def belief(rng, n=50, concentrated=False):
@@ -82,7 +82,9 @@ class Bound:
         return self.sel.select(b, space, self.ctx, rng, self.memory)
 
 
-def make(table, t_alloc, open_loop=None, t_eval=0.2, t_prep=0.1, **kw):
+def make(table, t_alloc, open_loop=None, t_eval=0.2, t_prep=0.1, objective="gain", **kw):
+    """Algorithm 1 as written (a* by gain) unless ``objective`` says otherwise."""
+    kw["objective"] = objective
     clock = FakeClock(100.0)
     space = FakeSpace(table, open_loop)
     gain = FakeGain(clock, space, t_eval, t_prep)
@@ -174,7 +176,7 @@ def test_eq27_allocation_from_online_estimates(rng):
     # a new clock is a new run: estimates start over (priors again)
     s2 = sel.select(belief(rng, concentrated=True), space, FakeClock(), rng)
     assert s2.info["t_ent"] == pytest.approx(s2.info["t_rand"] + 0.1 + 10 * 0.2)
-    assert sel.memory.exec_n == 20 * (s2.info["doublings"] + 1) and sel.memory.eval_n == s2.candidates_evaluated
+    assert sel.memory.exec_n == 20 * (s2.info["doublings"] + 1) and len(sel.memory.eval_times) == s2.candidates_evaluated
 
 
 def test_entropy_min_takes_the_best_of_the_full_set(rng):
