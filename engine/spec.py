@@ -191,10 +191,10 @@ class ZigzagSpec(Spec):
     """Section 7.2's S1: parallel sweeps across the table, back and forth (zig-zag)."""
 
     spacing: Positive | Literal["auto"] = Field(
-        "auto", description="Distance between sweep lines (m); auto: 0.9 x (the object's narrowest width + probe diameter)"
+        "auto", description="Distance between sweep lines (m); auto: 0.9 x the narrowest solid width of the part's cross-section at the sweep height, over every yaw, probe diameter included"
     )
     height: Positive | Literal["auto"] = Field(
-        "auto", description="Probe-centre height above the table (m); auto: half the object's height"
+        "auto", description="Probe-centre height above the table (m); auto: from the part's cross-sections, the height whose section is widest at every yaw and fills the footprint best (never through a slot or bore), with a second height for later passes"
     )
     axis: Literal["x", "y"] = Field("x", description="Sweep lines run along this axis")
     margin: NonNegative = Field(0.02, description="Start and end this far beyond where the object can be (m)")

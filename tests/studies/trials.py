@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from contextlib import contextmanager
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -20,20 +21,70 @@ import numpy as np
 _TASKS: dict = {}
 
 
+class ProcessTimeClock:
+    """SimClock's semantics (motion time + compute time x slowdown, nesting blocks charged
+    once) with compute measured in this process's CPU time (``time.process_time``), so 15 other
+    processes on two cores do not inflate it the way they inflate wall time. A measuring tool
+    until the cost-model clock exists."""
+
+    def __init__(self, compute_slowdown: float = 1.0) -> None:
+        self.compute_slowdown = compute_slowdown
+        self._t = 0.0
+        self._busy_since = None
+        self._depth = 0
+        self.execution_s = 0.0
+        self.compute_s = 0.0
+
+    def now(self) -> float:
+        if self._busy_since is not None:
+            return self._t + (time.process_time() - self._busy_since) * self.compute_slowdown
+        return self._t
+
+    def advance(self, seconds: float) -> None:
+        self._t += seconds
+        self.execution_s += seconds
+
+    def charge(self, kind: str, units: float = 1.0) -> None:
+        pass
+
+    @contextmanager
+    def computing(self):
+        if self._depth:
+            self._depth += 1
+            try:
+                yield
+            finally:
+                self._depth -= 1
+            return
+        start = time.process_time()
+        self._busy_since, self._depth = start, 1
+        try:
+            yield
+        finally:
+            dt = (time.process_time() - start) * self.compute_slowdown
+            self._busy_since, self._depth = None, 0
+            self._t += dt
+            self.compute_s += dt
+
+
 def run_one(job: tuple) -> dict:
     """(task path, overrides, seed, compute_slowdown) -> the run's result digest. A task is
     loaded once per process: runs own their state (make_run), so they cannot see each other."""
-    path, overrides, seed, slowdown = job
+    path, overrides, seed, slowdown = job[:4]
+    cpu_clock = len(job) > 4 and job[4] == "cpu"
     from actsense.engine.loader import load_task
     from actsense.engine.session import make_run
 
     key = (path, tuple(overrides))
     if key not in _TASKS:
         _TASKS[key] = load_task(path, overrides)[0]
+        if cpu_clock:  # compile every kernel the task needs before any measured run
+            make_run(_TASKS[key], 10**6 + seed, clock=ProcessTimeClock()).run()
     task = _TASKS[key]
     t0 = time.perf_counter()
     records = []
-    run = make_run(task, seed, compute_slowdown=slowdown, on_action=lambda r, rec: records.append(rec))
+    clock = ProcessTimeClock(slowdown) if cpu_clock else None
+    run = make_run(task, seed, compute_slowdown=slowdown, clock=clock, on_action=lambda r, rec: records.append(rec))
     res = run.run().to_dict()
     tol = task.spec.tolerance
     out = {k: res[k] for k in ("localized", "final_state", "target_error_m", "mass_within", "actions", "contacts",
