@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from actsense.engine.loader import check_file, load_task
-from actsense.engine.session import make_sim_run
+from actsense.engine.clock import FakeClock
+from actsense.engine.session import make_run
 from actsense.primitives.actions import Probe, Workspace, ZigzagSweeps, sweep_heights
 from actsense.primitives.geometry import ExactGeometry
 from actsense.primitives.object_model import ObjectModel
@@ -127,6 +128,7 @@ def test_fig8_graph_localizes_the_t_slot_block(parts):
     sets = [f"object.mesh={parts['t_slot_block']}", f"object.target={TARGETS['t_slot_block']}",
             "subtasks.S2.particles=30000"]
     task, _ = load_task(DECOUPLED, sets)
-    res = make_sim_run(task, seed=3).run()
-    assert res.localized and res.target_error_m < 2 * task.spec.tolerance.radius
+    res = make_run(task, 3, clock=FakeClock()).run()  # compute free: the time budget is the motions'
+    assert res.localized, res.reason
+    assert res.target_error_m < 2 * task.spec.tolerance.radius
     assert res.path[:2] == ["S1", "S2"]

@@ -78,8 +78,9 @@ def run_one(job: tuple) -> dict:
     key = (path, tuple(overrides))
     if key not in _TASKS:
         _TASKS[key] = load_task(path, overrides)[0]
-        if cpu_clock:  # compile every kernel the task needs before any measured run
+        if cpu_clock and not _TASKS.get("warm"):  # compile the numba kernels before any measured run
             make_run(_TASKS[key], 10**6 + seed, clock=ProcessTimeClock()).run()
+            _TASKS["warm"] = True
     task = _TASKS[key]
     t0 = time.perf_counter()
     records = []
