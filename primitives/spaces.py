@@ -9,12 +9,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .complexity import DEFAULT_RESOLUTION, complexity
 from .errors import ActsenseError
 from .transforms import wrap_angle
 
 DOF_NAMES: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
 ANGULAR: frozenset[str] = frozenset({"roll", "pitch", "yaw"})
-DEFAULT_RESOLUTION = {"x": 0.005, "y": 0.005, "z": 0.005, "roll": 0.05, "pitch": 0.05, "yaw": 0.05}
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ class ConfigurationSpace:
 
     def complexity(self) -> float:
         """Eq. 1: N = prod(range_i / res_i)."""
-        return float(np.prod((self.high - self.low) / self.resolution))
+        return complexity(self.high - self.low, self.resolution)
 
     def sample_uniform(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """n particles drawn uniformly over the ranges -> (n, D)."""

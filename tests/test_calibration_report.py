@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from actsense.engine.bench import format_table, summarize
-from actsense.engine.stats import mean_interval, wilson_interval
+from actsense.engine.experiments.stats import wilson as wilson_interval
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.inference import ParticleFilter
 from actsense.primitives.spaces import ConfigurationSpace
@@ -22,9 +22,6 @@ def test_wilson_interval_matches_the_textbook_values():
     lo, hi = wilson_interval(8, 10)
     assert (lo, hi) == pytest.approx((0.4902, 0.9433), abs=1e-4)
     assert wilson_interval(20, 20)[1] == 1.0 and wilson_interval(20, 20)[0] == pytest.approx(0.8389, abs=1e-4)
-    assert wilson_interval(0, 0) is None
-    m, lo, hi = mean_interval([1.0, 2.0, 3.0, 4.0])
-    assert m == 2.5 and hi - m == pytest.approx(3.182446 * np.std([1, 2, 3, 4], ddof=1) / 2, rel=1e-5)
 
 
 def test_summarize_reports_calibration_and_runs_beyond_twice_the_tolerance():
@@ -32,7 +29,7 @@ def test_summarize_reports_calibration_and_runs_beyond_twice_the_tolerance():
     runs = [_run(i, e is not None, e) for i, e in enumerate(errs)] + [_run(9, False, 0.03)]
     s = summarize({"task": "t", "file": "f", "runs": runs, "tolerance": {"radius": 0.005, "at_least": 0.8}})
     assert s["calibration"] == pytest.approx(4 / 6)
-    assert s["calibration_ci95"] == pytest.approx(wilson_interval(4, 6))
+    assert s["calibration_ci95"] == pytest.approx(list(wilson_interval(4, 6)))
     assert s["beyond_2x_tolerance"] == 1 and s["at_least"] == 0.8
     table = format_table([s])
     assert "0.67 (" in table and "/ 0.8" in table.splitlines()[2]

@@ -50,9 +50,11 @@ def _fmt(v) -> str:
     return f"{float(v):.4f}"
 
 
-def check_envelope(welcome: P.Welcome, probe: Probe, workspace: Workspace) -> None:
-    """Refuse a task whose workspace (probe-centre box) is not inside the robot's envelope shrunk
-    by the probe radius (and above its table); the message names the DOF and the numbers."""
+def check_envelope(welcome: P.Welcome, probe: Probe, workspace: Workspace,
+                   force_threshold: float | None = None) -> None:
+    """Refuse a task whose probe radius differs from the robot's, whose workspace (probe-centre
+    box) is not inside the robot's envelope shrunk by the radius (and above its table), or whose
+    speeds or guard force exceed the robot's limits; the message names the DOF and the numbers."""
     r = welcome.probe.radius
     if abs(r - probe.radius) > RADIUS_TOL:
         raise BackendError(f"robot link: the robot's probe radius is {r * 1000:.3f} mm, the task's "
@@ -67,6 +69,16 @@ def check_envelope(welcome: P.Welcome, probe: Probe, workspace: Workspace) -> No
             problems.append(f"{dof} low {_fmt(workspace.low[i])} m is below the robot's {_fmt(low[i])} m")
         if workspace.high[i] > high[i] + 1e-9:
             problems.append(f"{dof} high {_fmt(workspace.high[i])} m is above the robot's {_fmt(high[i])} m")
+    if not problems:
+        lim = welcome.limits
+        for name, v in (("probe.touch_speed", probe.touch_speed), ("probe.transit_speed", probe.transit_speed)):
+            if v > lim.max_speed:
+                raise BackendError(f"robot link: the task's {name} {v:g} m/s is above the robot's max_speed "
+                                   f"{lim.max_speed:g} m/s")
+        if force_threshold is not None and force_threshold > lim.max_force:
+            raise BackendError(f"robot link: the guard force_threshold {force_threshold:g} N is above the robot's "
+                               f"max_force {lim.max_force:g} N (backend.remote.force_threshold)")
+        return
     if problems:
         raise BackendError(
             "robot link: the task's workspace is not inside the robot's envelope (probe-centre limits: "
@@ -98,7 +110,7 @@ class RemoteBackend(ProbeBackend):
         self.safety = "ok"
         self._last_rx = time.monotonic()
         self._n = 0
-        self._waiting: str | None = None  # the id whose answer execute() waits for
+        self._saying_bye = False  # close() sent bye: the server's end of stream is expected
         self.moves_sent = 0
         try:
             self._sock = socket.create_connection((host.strip("[]"), int(port)), timeout=timeouts.connect)
@@ -110,7 +122,7 @@ class RemoteBackend(ProbeBackend):
         self._reader_lines = P.LineReader(self._sock)
         try:
             self.welcome = self._handshake(client, session, token)
-            check_envelope(self.welcome, probe, workspace)
+            check_envelope(self.welcome, probe, workspace, self.force_threshold)
         except BaseException:
             self._sock.close()
             raise
@@ -147,7 +159,8 @@ class RemoteBackend(ProbeBackend):
             raise BackendError(f"robot link: no welcome from tcp://{self.address} within "
                                f"{self.timeouts.handshake:g} s") from None
         except P.ProtocolError as exc:
-            raise BackendError(f"robot link: bad handshake from tcp://{self.address}: {exc.code}: {exc.message}") from None
+            raise BackendError(f"robot link: bad handshake from tcp://{self.address}: {exc.code}: "
+                               f"{exc.message}") from None
         except OSError as exc:
             raise BackendError(f"robot link: handshake with tcp://{self.address} failed: {exc}") from None
 
@@ -168,11 +181,11 @@ class RemoteBackend(ProbeBackend):
                 self._trip(f"garbage from the server: {exc.message}")
                 return
             except OSError as exc:
-                if not self._closed.is_set():
+                if not self._closed.is_set() and not self._saying_bye:
                     self._trip(f"connection lost ({exc.strerror or exc})")
                 return
             if line is None:
-                if not self._closed.is_set():
+                if not self._closed.is_set() and not self._saying_bye:
                     self._trip("connection lost: the server closed the connection")
                 return
             self._last_rx = time.monotonic()
@@ -188,7 +201,8 @@ class RemoteBackend(ProbeBackend):
                     self._signals.update(msg.signals)
                 self.safety = msg.safety
                 if msg.safety != "ok":
-                    self._trip(f"the robot reports {msg.safety.replace('_', ' ')}")
+                    self._trip(f"the robot reports {msg.safety.replace('_', ' ')}; once the robot is checked, "
+                               f"clear it with `actsense link reset tcp://{self.address}`")
             elif isinstance(msg, P.ErrorMsg):
                 self._trip(f"the server ended the session: {msg.code}: {msg.message}")
                 return
@@ -316,7 +330,9 @@ class RemoteBackend(ProbeBackend):
         if self._fault is not None:
             return 0.0
         mid = self._next_id("h")
-        expected = 0.0 if self.position is None else 2.0 * float(np.linalg.norm(self.workspace.high - self.workspace.low)) / self.probe.transit_speed
+        # the way home is unknown here: allow twice the workspace's diagonal at transit speed
+        diagonal = float(np.linalg.norm(self.workspace.high - self.workspace.low))
+        expected = 2.0 * diagonal / self.probe.transit_speed
         try:
             res = self._run(P.HomeMsg(id=mid), expected, f"home {mid}")
         except BackendFault:
@@ -339,10 +355,13 @@ class RemoteBackend(ProbeBackend):
     def close(self) -> None:
         """Say bye, end both threads (joined), close the socket."""
         if not self._closed.is_set():
+            self._saying_bye = True
             try:
                 self._send(P.Bye())
             except OSError:
                 pass
+            else:  # the server stops, releases control, then closes: wait for that (bounded)
+                self._reader.join(self.timeouts.close)
             self._closed.set()
             try:
                 self._sock.shutdown(socket.SHUT_RDWR)

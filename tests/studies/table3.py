@@ -22,7 +22,13 @@ sys.path[:0] = [str(HERE)]
 
 from trials import run_one  # noqa: E402
 
-from actsense.engine.stats import mean_interval  # noqa: E402
+from actsense.engine.experiments.stats import mean_ci  # noqa: E402
+
+
+def mean_interval(values):
+    m, h = mean_ci(values)
+    h = h or 0.0
+    return m, m - h, m + h
 
 SELECTORS = {"act-reason": "v_block_act_reason.yaml", "H-min": "v_block_entropy.yaml", "random": "v_block_random.yaml"}
 PAPER = {"act-reason": 40.1, "H-min": 61.0, "random": 54.0}  # Table 3, mean total time (s)
