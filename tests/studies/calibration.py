@@ -23,7 +23,7 @@ ROOT = HERE.parent.parent
 sys.path[:0] = [str(HERE), str(HERE.parent)]
 
 from procedural_parts import TARGETS, write_parts  # noqa: E402
-from trials import digest, run_one, wilson  # noqa: E402
+from trials import digest, run_one  # noqa: E402
 
 BUNDLED = sorted(str(p) for d in ("table2", "fig8", "table3") for p in (ROOT / "tasks" / d).glob("*.yaml"))
 FIG8 = str(ROOT / "tasks" / "fig8" / "v_block_decoupled.yaml")

@@ -67,14 +67,14 @@ def main(argv=None) -> int:
     for k in slowdowns:
         for name in SELECTORS:
             rs = [r for r, kk in zip(runs, keys) if kk == (k, name)]
-            m, l, h = mean_interval([r["time"]["total_s"] for r in rs])
+            m, lo_, hi_ = mean_interval([r["time"]["total_s"] for r in rs])
             c = mean_interval([r["time"]["compute_s"] for r in rs])[0]
             e = mean_interval([r["time"]["execution_s"] for r in rs])[0]
             n_act = mean_interval([r["actions"] for r in rs])[0]
             loc = sum(r["localized"] for r in rs)
             rows.append({"slowdown": k, "selector": name, "n": len(rs), "localized": loc, "total_mean_s": m,
-                         "total_ci95_s": [l, h], "compute_mean_s": c, "execution_mean_s": e, "actions_mean": n_act})
-            print(f"{k:>8g} {name:>10s} {len(rs):>4d} {loc:>4d} {m:>8.1f} [{l:>5.1f}, {h:>5.1f}] {c:>9.1f} {e:>7.1f} "
+                         "total_ci95_s": [lo_, hi_], "compute_mean_s": c, "execution_mean_s": e, "actions_mean": n_act})
+            print(f"{k:>8g} {name:>10s} {len(rs):>4d} {loc:>4d} {m:>8.1f} [{lo_:>5.1f}, {hi_:>5.1f}] {c:>9.1f} {e:>7.1f} "
                   f"{n_act:>7.1f} {PAPER[name] if k == 1 else '':>7}")
     print(f"wall {time.perf_counter() - t0:.0f} s, {len(runs)} runs")
     if a.json:
