@@ -250,7 +250,7 @@ def suggested_settings(cal: dict, floor_p: float = 5e-4, floor_n: float = 0.02) 
 
 
 def format_report(cal: dict) -> str:
-    mm = lambda v: "-" if v is None else f"{v * 1000:.2f} mm"
+    mm = lambda v: "-" if v is None else f"{v * 1000:.2f} mm"  # noqa: E731
     lines = [
         (f"{cal['logs']} logs, {cal['moves']} moves, {cal['contacts']} contacts (mu = {cal['friction']:g}, "
          f"atan mu = {cal['atan_mu_deg']:.1f} deg)"),

@@ -16,6 +16,7 @@ from .diagnostics import Diagnostic, did_you_mean
 from .graph import Edge, Level, ResolvedGraph
 from .safe_names import name_diagnostics
 from .mesh_facts import MeshFacts, mesh_facts, rest_index
+from .sweep_check import check_sweep_height
 from .spec import NestedSubtaskSpec, SubtaskSpec
 from .yamlio import LoadedYaml
 
@@ -191,6 +192,7 @@ class Checker:
         height = z.height if z.height != "auto" else max(self.facts.height / 2, self.spec.probe.radius + 0.002)
         if self.spec.scene.table_height + height > ws.z[1]:
             self.add((*at, "actions"), "the sweep height lies above the workspace", which="key")
+        check_sweep_height(self.add, at, z, self.spec, self.graph.file)
 
     def check_plugins(self, at: tuple, qname: str, st: SubtaskSpec, space) -> None:
         """Run the check hook of every plugin the subtask names; place each problem at its key."""

@@ -217,7 +217,7 @@ def _face_touches(s, ctx: BuildContext):
 def _zigzag(s, ctx: BuildContext):
     import numpy as np
 
-    from actsense.primitives.actions import ZigzagSweeps
+    from actsense.primitives.actions import ZigzagSweeps, sweep_heights
 
     space, model, probe = ctx.space, ctx.model, ctx.probe
     lo, hi = [], []
@@ -230,11 +230,11 @@ def _zigzag(s, ctx: BuildContext):
             lo.append(space.fixed[axis])
             hi.append(space.fixed[axis])
     radius = model.radius_xy
-    real = ctx.object or model
-    # lines closer than the object's narrowest width (plus the probe) cannot miss it, at any yaw
-    spacing = 0.9 * (real.min_width + 2 * probe.radius) if s.spacing == "auto" else s.spacing
-    height = max(model.height / 2.0, probe.radius + 0.002) if s.height == "auto" else s.height
-    return ZigzagSweeps(probe, ctx.workspace, np.array([lo, hi]), radius, spacing, height, model.height,
+    heights, width = sweep_heights(ctx.object or model, probe.radius, s.height)
+    # lines closer than the part's narrowest solid width at the sweep height (the probe's
+    # diameter included) cannot pass it by, at any yaw
+    spacing = 0.9 * width if s.spacing == "auto" else s.spacing
+    return ZigzagSweeps(probe, ctx.workspace, np.array([lo, hi]), radius, spacing, heights, model.height,
                         axis=s.axis, margin=s.margin, speed=s.speed)
 
 

@@ -101,7 +101,10 @@ class GainSample:
 class GainResult:
     """gain : nats, Eq. 26's expected r(a); h_prior, h_post : nats; p_contact : share of the M
     hypotheses that touch; outcomes : distinct outcomes scored (no-contact ones count once);
-    work : counted work of this evaluation by kind (``InformationGain.gain_work``)."""
+    work : counted work of this evaluation by kind (``InformationGain.gain_work``);
+    travelled, counts : (U,) m along the move before it stops (its full length without
+    contact) under each distinct hypothesis, and how many of the M each stands for: the
+    belief's prediction of how long the move runs (``GuardedMove.durations``)."""
 
     gain: float
     h_prior: float
@@ -109,6 +112,8 @@ class GainResult:
     p_contact: float
     outcomes: int
     work: dict = field(default_factory=dict)
+    travelled: np.ndarray | None = None
+    counts: np.ndarray | None = None
 
 
 def kernel_log_density(
@@ -337,6 +342,8 @@ class InformationGain:
             p_contact=float(out.counts[out.contact].sum() / out.counts.sum()),
             outcomes=int(len(counts)),
             work=self.gain_work(move, len(sample.hyp_counts), int(out.contact.sum()), len(sample.log_w), len(counts)),
+            travelled=out.travelled,
+            counts=out.counts,
         )
 
     def gain_work(self, move: GuardedMove, u: int, u_contact: int, p: int, rows: int) -> dict:

@@ -24,8 +24,8 @@ from actsense.primitives.transforms import to_object_frame
 TASKS = Path(__file__).resolve().parent.parent / "tasks"
 pytest.importorskip("pybullet")
 
-from actsense.engine.backends.physics import PhysicsBackend, PhysicsSettings
-from actsense.engine.bench_physics import _moves
+from actsense.engine.backends.physics import PhysicsBackend, PhysicsSettings  # noqa: E402
+from actsense.engine.bench_physics import _moves  # noqa: E402
 
 
 def quiet(**kw) -> PhysicsSettings:
