@@ -1,4 +1,5 @@
 """`actsense bench`: seeded trials of task graphs, summarised in a table (pure functions)."""
+
 from __future__ import annotations
 
 import statistics
@@ -12,8 +13,13 @@ from .session import make_run
 
 
 def run_trials(
-    path: str, seeds: list[int], overrides: list[str] | None = None, log_dir: str | Path | None = None,
-    compute_slowdown: float = 1.0, progress=None, clock: str = "model",
+    path: str,
+    seeds: list[int],
+    overrides: list[str] | None = None,
+    log_dir: str | Path | None = None,
+    compute_slowdown: float = 1.0,
+    progress=None,
+    clock: str = "model",
 ) -> dict:
     """Run ``path`` once per seed in the simulator -> {"task", "file", "runs": [...]}."""
     task, _ = load_task(path, overrides)
@@ -36,7 +42,12 @@ def run_trials(
         if progress is not None:
             progress(task.name, seed, res)
     tol = task.spec.tolerance
-    return {"task": task.name, "file": str(path), "runs": runs, "tolerance": {"radius": tol.radius, "at_least": tol.at_least}}
+    return {
+        "task": task.name,
+        "file": str(path),
+        "runs": runs,
+        "tolerance": {"radius": tol.radius, "at_least": tol.at_least},
+    }
 
 
 def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
@@ -47,8 +58,9 @@ def _mean_std(values: list[float]) -> tuple[float | None, float | None]:
 
 def _label(trials: dict) -> str:
     """The task's name and its settings that differ from the file: 'task [path=v, ...]'."""
-    settings = {k: v for k, v in (trials.get("settings") or {}).items()
-                if not (k == "compute_slowdown" and float(v) == 1.0)}
+    settings = {
+        k: v for k, v in (trials.get("settings") or {}).items() if not (k == "compute_slowdown" and float(v) == 1.0)
+    }
     if not settings:
         return trials["task"]
     return f"{trials['task']} [{', '.join(f'{k}={v}' for k, v in settings.items())}]"
@@ -114,11 +126,19 @@ def calibration(trials: dict) -> dict:
     tol = trials.get("tolerance")
     errs = [r["target_error_m"] for r in trials["runs"] if r["localized"] and r["target_error_m"] is not None]
     if not tol or not errs:
-        return {"calibration": None, "calibration_ci95": None, "beyond_2x_tolerance": None,
-                "at_least": None if not tol else tol["at_least"]}
+        return {
+            "calibration": None,
+            "calibration_ci95": None,
+            "beyond_2x_tolerance": None,
+            "at_least": None if not tol else tol["at_least"],
+        }
     within = sum(e <= tol["radius"] for e in errs)
-    return {"calibration": within / len(errs), "calibration_ci95": list(wilson(within, len(errs))),
-            "beyond_2x_tolerance": sum(e > 2.0 * tol["radius"] for e in errs), "at_least": tol["at_least"]}
+    return {
+        "calibration": within / len(errs),
+        "calibration_ci95": list(wilson(within, len(errs))),
+        "beyond_2x_tolerance": sum(e > 2.0 * tol["radius"] for e in errs),
+        "at_least": tol["at_least"],
+    }
 
 
 def _calibration_cell(s: dict) -> str:
@@ -132,8 +152,22 @@ def _calibration_cell(s: dict) -> str:
 def format_table(summaries: list[dict]) -> str:
     """A plain-text table, one row per task (and setting); ± is the 95 % confidence half-width,
     the success column's range its Wilson interval."""
-    head = ["task", "success", "95% CI", "err mm", "err std mm", "actions", "contacts", "t total s", "t 2nd s",
-            "exec s", "compute s", "med compute/action ms", "calib (CI95) / at_least", ">2x tol"]
+    head = [
+        "task",
+        "success",
+        "95% CI",
+        "err mm",
+        "err std mm",
+        "actions",
+        "contacts",
+        "t total s",
+        "t 2nd s",
+        "exec s",
+        "compute s",
+        "med compute/action ms",
+        "calib (CI95) / at_least",
+        ">2x tol",
+    ]
 
     def f(v, scale=1.0, fmt="{:.1f}"):
         return "-" if v is None else fmt.format(v * scale)
@@ -148,13 +182,22 @@ def format_table(summaries: list[dict]) -> str:
         return "-" if lo is None else f"{lo * 100:.0f}-{hi * 100:.0f}%"
 
     rows = [
-        [s.get("label", s["task"]), f"{s['localized']}/{s['trials']}" + (f" ({s['errors']} err)" if s.get("errors") else ""),
-         rate(s), pm(s["target_error_mean_m"], s.get("target_error_ci95_m"), 1000, "{:.2f}"),
-         f(s["target_error_std_m"], 1000, "{:.2f}"), pm(s["actions_mean"], s.get("actions_ci95")), f(s["contacts_mean"]),
-         pm(s["total_time_mean_s"], s.get("total_time_ci95_s")), pm(s["second_contact_mean_s"], s.get("second_contact_ci95_s")),
-         f(s["execution_time_mean_s"]), f(s["compute_time_mean_s"], 1, "{:.2f}"),
-         f(s["compute_per_action_median_s"], 1000, "{:.0f}"), _calibration_cell(s),
-         f(s.get("beyond_2x_tolerance"), 1, "{:d}")]
+        [
+            s.get("label", s["task"]),
+            f"{s['localized']}/{s['trials']}" + (f" ({s['errors']} err)" if s.get("errors") else ""),
+            rate(s),
+            pm(s["target_error_mean_m"], s.get("target_error_ci95_m"), 1000, "{:.2f}"),
+            f(s["target_error_std_m"], 1000, "{:.2f}"),
+            pm(s["actions_mean"], s.get("actions_ci95")),
+            f(s["contacts_mean"]),
+            pm(s["total_time_mean_s"], s.get("total_time_ci95_s")),
+            pm(s["second_contact_mean_s"], s.get("second_contact_ci95_s")),
+            f(s["execution_time_mean_s"]),
+            f(s["compute_time_mean_s"], 1, "{:.2f}"),
+            f(s["compute_per_action_median_s"], 1000, "{:.0f}"),
+            _calibration_cell(s),
+            f(s.get("beyond_2x_tolerance"), 1, "{:d}"),
+        ]
         for s in summaries
     ]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]

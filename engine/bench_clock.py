@@ -7,6 +7,7 @@ coefficients as a Python literal for ``engine/clock.py``'s ``COEFFICIENTS`` and 
 against the measured wall time: per block (blocks of at least 10 ms) and per run (total compute
 time, modelled vs measured), both on the fitted runs and on held-out seeds.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,8 +47,14 @@ def record_runs(tasks: list[tuple[str, list[str]]], seeds: list[int], timer: str
             clock = RecordingClock()
             make_run(task, seed, clock=clock).run()
             cpu = [(c, w) for c, (_, w) in zip(clock.cpu_blocks, clock.blocks)]
-            out.append({"task": name, "seed": seed, "blocks": clock.blocks if timer == "wall" else cpu,
-                        "other": cpu if timer == "wall" else clock.blocks})
+            out.append(
+                {
+                    "task": name,
+                    "seed": seed,
+                    "blocks": clock.blocks if timer == "wall" else cpu,
+                    "other": cpu if timer == "wall" else clock.blocks,
+                }
+            )
             if progress is not None:
                 progress(f"  {task.name} seed {seed}: {len(clock.blocks)} blocks, {clock.compute_s:.2f} s computing")
     return out
@@ -84,29 +91,44 @@ def errors(runs: list[dict], coefficients: dict[str, float]) -> dict:
     per_run = []
     for i, r in enumerate(runs):
         m, t = float(model[run_of == i].sum()), float(y[run_of == i].sum())
-        per_run.append({"task": r["task"], "seed": r["seed"], "measured_s": t, "model_s": m,
-                        "rel_error": (m - t) / t if t > 0 else None})
+        per_run.append(
+            {
+                "task": r["task"],
+                "seed": r["seed"],
+                "measured_s": t,
+                "model_s": m,
+                "rel_error": (m - t) / t if t > 0 else None,
+            }
+        )
     ss_res = float(np.sum((model - y) ** 2))
     ss_tot = float(np.sum((y - y.mean()) ** 2)) if len(y) else 0.0
     rel_runs = [abs(p["rel_error"]) for p in per_run if p["rel_error"] is not None]
     return {
-        "blocks": int(len(y)), "blocks_10ms": int(big.sum()),
+        "blocks": int(len(y)),
+        "blocks_10ms": int(big.sum()),
         "r2_blocks": 1.0 - ss_res / ss_tot if ss_tot > 0 else None,
         "block_rel_error_median": float(np.median(rel_block)) if rel_block.size else None,
         "block_rel_error_p90": float(np.quantile(rel_block, 0.9)) if rel_block.size else None,
         "run_rel_error_median": float(np.median(rel_runs)) if rel_runs else None,
         "run_rel_error_max": float(np.max(rel_runs)) if rel_runs else None,
-        "total_measured_s": float(y.sum()), "total_model_s": float(model.sum()),
+        "total_measured_s": float(y.sum()),
+        "total_model_s": float(model.sum()),
         "runs": per_run,
     }
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--tasks", nargs="+", default=None, help="task files (default: the bundled fig8, table2, table3 ones)")
+    p.add_argument(
+        "--tasks", nargs="+", default=None, help="task files (default: the bundled fig8, table2, table3 ones)"
+    )
     p.add_argument("--seeds", type=int, default=2, help="fitted seeds per task (default 2)")
     p.add_argument("--holdout", type=int, default=1, help="further seeds per task to check the fit on (default 1)")
-    p.add_argument("--timer", choices=["wall", "cpu"], default="wall",
-                   help="fit against wall time (default) or the process's CPU time (steadier on a loaded machine)")
+    p.add_argument(
+        "--timer",
+        choices=["wall", "cpu"],
+        default="wall",
+        help="fit against wall time (default) or the process's CPU time (steadier on a loaded machine)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -116,20 +138,29 @@ def _run(args) -> int:
     tasks = [(t, []) for t in args.tasks] if args.tasks else [(str(ROOT / t), o) for t, o in DEFAULT_TASKS]
     say = (lambda s: print(s, file=sys.stderr, flush=True)) if not args.json else None
     train = record_runs(tasks, list(range(args.seeds)), args.timer, say)
-    test = record_runs(tasks, list(range(args.seeds, args.seeds + args.holdout)), args.timer, say) if args.holdout else []
+    test = (
+        record_runs(tasks, list(range(args.seeds, args.seeds + args.holdout)), args.timer, say) if args.holdout else []
+    )
     coef = fit(train)
     other = "cpu" if args.timer == "wall" else "wall"
     swap = lambda runs: [{**r, "blocks": r["other"]} for r in runs]  # noqa: E731
-    result = {"timer": args.timer, "coefficients": coef, "fit": errors(train, coef),
-              "holdout": errors(test, coef) if test else None,
-              f"fit_vs_{other}": errors(swap(train), coef), f"holdout_vs_{other}": errors(swap(test), coef) if test else None}
+    result = {
+        "timer": args.timer,
+        "coefficients": coef,
+        "fit": errors(train, coef),
+        "holdout": errors(test, coef) if test else None,
+        f"fit_vs_{other}": errors(swap(train), coef),
+        f"holdout_vs_{other}": errors(swap(test), coef) if test else None,
+    }
     for r in train + test:
         r.pop("other")
     if args.json:
         print(json.dumps(result, indent=2, default=float))
         return 0
-    print("COEFFICIENTS = {  # seconds per unit; `actsense benchmark clock "
-          f"--seeds {args.seeds} --holdout {args.holdout} --timer {args.timer}`")
+    print(
+        "COEFFICIENTS = {  # seconds per unit; `actsense benchmark clock "
+        f"--seeds {args.seeds} --holdout {args.holdout} --timer {args.timer}`"
+    )
     for k, v in coef.items():
         print(f'    "{k}": {v:.3e},')
     print("}")
@@ -138,14 +169,21 @@ def _run(args) -> int:
         if e is None:
             continue
         timer = other if name.endswith(other) else args.timer
-        print(f"{name.split('_vs_')[0]} ({timer} time): {e['blocks']} blocks ({e['blocks_10ms']} of >= 10 ms), R^2 {e['r2_blocks']:.3f}; "
-              f"block error median {e['block_rel_error_median'] * 100:.0f} %, p90 {e['block_rel_error_p90'] * 100:.0f} %; "
-              f"run compute error median {e['run_rel_error_median'] * 100:.0f} %, max {e['run_rel_error_max'] * 100:.0f} %; "
-              f"total {e['total_model_s']:.2f} s modelled vs {e['total_measured_s']:.2f} s measured")
+        print(
+            f"{name.split('_vs_')[0]} ({timer} time): {e['blocks']} blocks ({e['blocks_10ms']} of >= 10 ms), R^2 {e['r2_blocks']:.3f}; "
+            f"block error median {e['block_rel_error_median'] * 100:.0f} %, p90 {e['block_rel_error_p90'] * 100:.0f} %; "
+            f"run compute error median {e['run_rel_error_median'] * 100:.0f} %, max {e['run_rel_error_max'] * 100:.0f} %; "
+            f"total {e['total_model_s']:.2f} s modelled vs {e['total_measured_s']:.2f} s measured"
+        )
         for r in e["runs"] if not name.endswith(other) else []:
-            print(f"    {r['task']:40s} seed {r['seed']}: measured {r['measured_s']:7.2f} s, model {r['model_s']:7.2f} s")
+            print(
+                f"    {r['task']:40s} seed {r['seed']}: measured {r['measured_s']:7.2f} s, model {r['model_s']:7.2f} s"
+            )
     return 0
 
 
-register(Benchmark("clock", "fit the cost-model clock's coefficients on this machine (and print its error)",
-                   _add_arguments, _run))
+register(
+    Benchmark(
+        "clock", "fit the cost-model clock's coefficients on this machine (and print its error)", _add_arguments, _run
+    )
+)

@@ -1,5 +1,6 @@
 """`actsense benchmark geometry`: the kernel against the naive trimesh / python-fcl path, then the
 filter update and the entropy decision on the real primitives."""
+
 from __future__ import annotations
 
 import json

@@ -7,6 +7,7 @@ the engine's one loading path (`ObjectModel.from_file`). The table says whether 
 the peak memory traced by `tracemalloc` (numpy buffers included; the interpreter's own
 baseline is not). tests/test_wild_meshes.py checks the same meshes' outcomes.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -116,8 +117,15 @@ def _grid_cube(n: int, half: float = 0.05) -> np.ndarray:
     """(12 n^2, 3, 3) triangles of a closed cube whose sides are n x n grids (outward winding)."""
     t = np.linspace(-half, half, n + 1)
     u, v = np.meshgrid(t, t, indexing="ij")
-    quads = np.stack([np.stack([u[:-1, :-1], v[:-1, :-1]], -1), np.stack([u[1:, :-1], v[1:, :-1]], -1),
-                      np.stack([u[1:, 1:], v[1:, 1:]], -1), np.stack([u[:-1, 1:], v[:-1, 1:]], -1)], axis=2)
+    quads = np.stack(
+        [
+            np.stack([u[:-1, :-1], v[:-1, :-1]], -1),
+            np.stack([u[1:, :-1], v[1:, :-1]], -1),
+            np.stack([u[1:, 1:], v[1:, 1:]], -1),
+            np.stack([u[:-1, 1:], v[:-1, 1:]], -1),
+        ],
+        axis=2,
+    )
     quads = quads.reshape(-1, 4, 2)  # (n^2, 4 corners, (u, v))
     sides = []
     for axis in range(3):
@@ -199,8 +207,7 @@ def measure(path: Path) -> dict:
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # a library warning escaping the loader is a finding
             model = ObjectModel.from_file(path)
-        out = {"outcome": "warnings" if model.notes else "ok", "messages": model.notes,
-               "faces": len(model.mesh.faces)}
+        out = {"outcome": "warnings" if model.notes else "ok", "messages": model.notes, "faces": len(model.mesh.faces)}
     except MeshError as exc:
         out = {"outcome": "error", "messages": [str(exc)], "faces": None}
     finally:
@@ -232,13 +239,17 @@ def _run(args) -> int:
         print("| mesh | what it is | gets | wall | CPU | peak memory | message |")
         print("|---|---|---|---|---|---|---|")
         for name, what, r, msg in rows:
-            print(f"| {name} | {what} | {r['outcome']} | {r['seconds'] * 1000:.0f} ms | {r['cpu_s'] * 1000:.0f} ms | "
-                  f"{r['peak_mib']:.2f} MiB | {msg} |")
+            print(
+                f"| {name} | {what} | {r['outcome']} | {r['seconds'] * 1000:.0f} ms | {r['cpu_s'] * 1000:.0f} ms | "
+                f"{r['peak_mib']:.2f} MiB | {msg} |"
+            )
     else:
         print(f"{'mesh':17s} {'gets':8s} {'wall':>8s}    {'CPU':>8s}    {'peak':>8s}")
         for name, what, r, msg in rows:
-            print(f"{name:17s} {r['outcome']:8s} {r['seconds'] * 1000:8.0f} ms {r['cpu_s'] * 1000:8.0f} ms "
-                  f"{r['peak_mib']:8.2f} MiB  {msg}")
+            print(
+                f"{name:17s} {r['outcome']:8s} {r['seconds'] * 1000:8.0f} ms {r['cpu_s'] * 1000:8.0f} ms "
+                f"{r['peak_mib']:8.2f} MiB  {msg}"
+            )
     return 0
 
 

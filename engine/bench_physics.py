@@ -6,6 +6,7 @@ exact simulator. Printed: hit/miss agreement, stop-position difference, the prob
 the part (the contact surface Bullet meets against the mesh), the measured normal's angle to the
 true one against atan mu, and the wall time of one 10 cm guarded touch.
 """
+
 from __future__ import annotations
 
 import json
@@ -70,10 +71,24 @@ def compare(moves_total: int, mus: list[float], seed: int) -> list[dict]:
             rng = np.random.default_rng([seed, j])
             pose = np.array([0.5 + rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0, 0, 0, rng.uniform(-0.5, 0.5)])
             moves = _moves(task, pose, min(per_part, moves_total - n), rng)
-            sim = SimBackend(task.object_model, pose, task.probe, task.workspace, np.random.default_rng(0),
-                             point_noise=0.0, normal_noise=0.0, false_negative_rate=0.0)
-            phys = PhysicsBackend(task.object_model, pose, task.probe, task.workspace, np.random.default_rng(0),
-                                  PhysicsSettings(friction=mu, force_noise=0.0, force_bias=0.0, position_noise=0.0))
+            sim = SimBackend(
+                task.object_model,
+                pose,
+                task.probe,
+                task.workspace,
+                np.random.default_rng(0),
+                point_noise=0.0,
+                normal_noise=0.0,
+                false_negative_rate=0.0,
+            )
+            phys = PhysicsBackend(
+                task.object_model,
+                pose,
+                task.probe,
+                task.workspace,
+                np.random.default_rng(0),
+                PhysicsSettings(friction=mu, force_noise=0.0, force_bias=0.0, position_noise=0.0),
+            )
             geo = ExactGeometry(task.object_model.mesh)
             r = task.probe.radius
             try:
@@ -95,15 +110,26 @@ def compare(moves_total: int, mus: list[float], seed: int) -> list[dict]:
         ang = np.array(angle)
         atan = float(np.degrees(np.arctan(mu)))
         q = lambda v, p: float(np.quantile(v, p)) if len(v) else float("nan")  # noqa: E731
-        rows.append({
-            "mu": mu, "moves": n, "hits_sim": hits_sim, "hits_physics": hits_phys, "agreement": agree / max(n, 1),
-            "both_hit": both, "stop_diff_median_mm": q(stop_diff, 0.5) * 1e3, "stop_diff_p99_mm": q(stop_diff, 0.99) * 1e3,
-            "depth_median_mm": q(depth, 0.5) * 1e3, "depth_max_mm": (max(depth) if depth else float("nan")) * 1e3,
-            "angle_median_deg": q(ang, 0.5), "angle_p99_deg": q(ang, 0.99),
-            "angle_max_deg": float(ang.max()) if ang.size else float("nan"), "atan_mu_deg": atan,
-            "within_cone": float(np.mean(ang <= atan + 1.0)) if ang.size else float("nan"),
-            "steps_median": statistics.median(steps) if steps else 0,
-        })
+        rows.append(
+            {
+                "mu": mu,
+                "moves": n,
+                "hits_sim": hits_sim,
+                "hits_physics": hits_phys,
+                "agreement": agree / max(n, 1),
+                "both_hit": both,
+                "stop_diff_median_mm": q(stop_diff, 0.5) * 1e3,
+                "stop_diff_p99_mm": q(stop_diff, 0.99) * 1e3,
+                "depth_median_mm": q(depth, 0.5) * 1e3,
+                "depth_max_mm": (max(depth) if depth else float("nan")) * 1e3,
+                "angle_median_deg": q(ang, 0.5),
+                "angle_p99_deg": q(ang, 0.99),
+                "angle_max_deg": float(ang.max()) if ang.size else float("nan"),
+                "atan_mu_deg": atan,
+                "within_cone": float(np.mean(ang <= atan + 1.0)) if ang.size else float("nan"),
+                "steps_median": statistics.median(steps) if steps else 0,
+            }
+        )
     return rows
 
 
@@ -117,8 +143,14 @@ def time_touch(touches: int, fast_forward: bool) -> dict:
     task, _ = load_task(_tasks_dir() / "table2" / "solid_rectangle.yaml")
     pose = np.zeros(6)
     pose[0] = 0.5
-    be = PhysicsBackend(task.object_model, pose, task.probe, task.workspace, np.random.default_rng(1),
-                        PhysicsSettings(fast_forward=fast_forward))
+    be = PhysicsBackend(
+        task.object_model,
+        pose,
+        task.probe,
+        task.workspace,
+        np.random.default_rng(1),
+        PhysicsSettings(fast_forward=fast_forward),
+    )
     times, cpu, steps = [], [], []
     try:
         for i in range(touches):
@@ -133,26 +165,60 @@ def time_touch(touches: int, fast_forward: bool) -> dict:
             assert obs.contact
     finally:
         be.close()
-    return {"fast_forward": fast_forward, "touches": touches, "median_ms": statistics.median(times) * 1e3,
-            "cpu_median_ms": statistics.median(cpu) * 1e3,
-            "p90_ms": float(np.quantile(times, 0.9)) * 1e3, "steps_median": statistics.median(steps)}
+    return {
+        "fast_forward": fast_forward,
+        "touches": touches,
+        "median_ms": statistics.median(times) * 1e3,
+        "cpu_median_ms": statistics.median(cpu) * 1e3,
+        "p90_ms": float(np.quantile(times, 0.9)) * 1e3,
+        "steps_median": statistics.median(steps),
+    }
 
 
 def format_tables(rows: list[dict], timing: list[dict]) -> str:
-    head = ["mu", "moves", "hit sim/phys", "agree", "stop diff med mm", "p99 mm", "depth med mm", "max mm",
-            "normal err med deg", "p99", "max", "atan mu", "within cone+1deg"]
-    body = [[f"{r['mu']:g}", r["moves"], f"{r['hits_sim']}/{r['hits_physics']}", f"{r['agreement'] * 100:.1f} %",
-             f"{r['stop_diff_median_mm']:.3f}", f"{r['stop_diff_p99_mm']:.2f}", f"{r['depth_median_mm']:.3f}",
-             f"{r['depth_max_mm']:.3f}", f"{r['angle_median_deg']:.2f}", f"{r['angle_p99_deg']:.2f}",
-             f"{r['angle_max_deg']:.2f}", f"{r['atan_mu_deg']:.2f}", f"{r['within_cone'] * 100:.1f} %"] for r in rows]
+    head = [
+        "mu",
+        "moves",
+        "hit sim/phys",
+        "agree",
+        "stop diff med mm",
+        "p99 mm",
+        "depth med mm",
+        "max mm",
+        "normal err med deg",
+        "p99",
+        "max",
+        "atan mu",
+        "within cone+1deg",
+    ]
+    body = [
+        [
+            f"{r['mu']:g}",
+            r["moves"],
+            f"{r['hits_sim']}/{r['hits_physics']}",
+            f"{r['agreement'] * 100:.1f} %",
+            f"{r['stop_diff_median_mm']:.3f}",
+            f"{r['stop_diff_p99_mm']:.2f}",
+            f"{r['depth_median_mm']:.3f}",
+            f"{r['depth_max_mm']:.3f}",
+            f"{r['angle_median_deg']:.2f}",
+            f"{r['angle_p99_deg']:.2f}",
+            f"{r['angle_max_deg']:.2f}",
+            f"{r['atan_mu_deg']:.2f}",
+            f"{r['within_cone'] * 100:.1f} %",
+        ]
+        for r in rows
+    ]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
     line = lambda r: "  ".join(str(x).rjust(w) for x, w in zip(r, widths))  # noqa: E731
     out = [line(head), line(["-" * w for w in widths])] + [line(r) for r in body]
     out.append("")
     for t in timing:
-        out.append(f"one 10 cm guarded touch ({'fast-forward' if t['fast_forward'] else 'stepped all the way'}): "
-                   f"wall median {t['median_ms']:.1f} ms (p90 {t['p90_ms']:.1f} ms), CPU median {t['cpu_median_ms']:.1f} ms, "
-                   f"{t['steps_median']} steps at 1 kHz ({t['touches']} touches)")
+        out.append(
+            f"one 10 cm guarded touch ({'fast-forward' if t['fast_forward'] else 'stepped all the way'}): "
+            f"wall median {t['median_ms']:.1f} ms (p90 {t['p90_ms']:.1f} ms), CPU median {t['cpu_median_ms']:.1f} ms, "
+            f"{t['steps_median']} steps at 1 kHz ({t['touches']} touches)"
+        )
     if timing:
         try:
             import os
@@ -174,5 +240,8 @@ def _run(args) -> int:
     return 0
 
 
-register(Benchmark("physics", "the PyBullet probe against the exact simulator on the same moves; touch wall time",
-                   _arguments, _run))
+register(
+    Benchmark(
+        "physics", "the PyBullet probe against the exact simulator on the same moves; touch wall time", _arguments, _run
+    )
+)

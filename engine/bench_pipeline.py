@@ -7,6 +7,7 @@ does them, timed on the real primitives (feature_part, Table 2's 3-DOF set-up).
 - decision: one EntropyMinSelector.select over 50 candidate moves with 100 hypotheses and
   1,000 particles each.
 """
+
 from __future__ import annotations
 
 import statistics
@@ -70,13 +71,18 @@ def run_pipeline_benchmark(mesh: Path, rng: np.random.Generator, particles: int 
         model.geometry(kind)  # build (or load) outside the timing
         pf = ParticleFilter(model, probe.radius, MeasurementModel(), geometry=kind)
         for label, (move, obs) in (("contact", hit), ("miss", miss)):
+
             def once():
-                pf.update(prior, move, obs, RunContext(NullClock(), evidence=[Evidence(move, obs)]),
-                          np.random.default_rng(1))
+                pf.update(
+                    prior, move, obs, RunContext(NullClock(), evidence=[Evidence(move, obs)]), np.random.default_rng(1)
+                )
+
             once()
             out["update"][f"{kind}/{label}"] = _median_time(once, repeats)
             # the likelihood alone (no tempering, no resampling)
-            out["update"][f"{kind}/{label}/likelihood"] = _median_time(lambda: pf.log_likelihood(prior, move, obs), repeats)
+            out["update"][f"{kind}/{label}/likelihood"] = _median_time(
+                lambda: pf.log_likelihood(prior, move, obs), repeats
+            )
     try:
         from actsense.primitives.information import InformationGain
         from actsense.primitives.selection import EntropyMinSelector
@@ -89,17 +95,21 @@ def run_pipeline_benchmark(mesh: Path, rng: np.random.Generator, particles: int 
         sel = EntropyMinSelector(InformationGain.from_filter(pf, hypotheses=100, particles=1000), candidates=50)
         ctx = RunContext(SimClock(), position=np.array([0.5, 0.0, 0.3]))
         sel.select(prior, actions, ctx, np.random.default_rng(2))
-        out["decision"][kind] = _median_time(lambda: sel.select(prior, actions, ctx, np.random.default_rng(2)),
-                                             max(3, repeats // 2))
+        out["decision"][kind] = _median_time(
+            lambda: sel.select(prior, actions, ctx, np.random.default_rng(2)), max(3, repeats // 2)
+        )
     return out
 
 
 def format_pipeline_table(r: dict) -> str:
-    lines = [f"pipeline on {Path(r['mesh']).name} ({r['faces']} faces), {r['particles']} particles, (0.1 m, 0.1 m, 1 rad) prior"]
+    lines = [
+        f"pipeline on {Path(r['mesh']).name} ({r['faces']} faces), {r['particles']} particles, (0.1 m, 0.1 m, 1 rad) prior"
+    ]
     for key, t in r["update"].items():
         lines.append(f"  particle-filter update {key:28s} median {t * 1000:8.1f} ms")
     if r.get("decision"):
         for kind, t in r["decision"].items():
-            lines.append(f"  entropy-min decision, 50 candidates x 100 hypotheses x 1000 particles, {kind:5s}: "
-                         f"median {t:6.2f} s")
+            lines.append(
+                f"  entropy-min decision, 50 candidates x 100 hypotheses x 1000 particles, {kind:5s}: median {t:6.2f} s"
+            )
     return "\n".join(lines)

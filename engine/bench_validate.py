@@ -7,6 +7,7 @@ the runs after it. `--cold` measures every run with an empty cache instead. The 
 (user + system) of each child are shown too: on a shared machine they vary less than the wall
 clock.
 """
+
 from __future__ import annotations
 
 import json
@@ -39,8 +40,9 @@ def _once(path: str, cache: str) -> tuple[float, int, float]:
     """(wall s, exit status, CPU s of the child) of one fresh `actsense validate` process."""
     env = {**os.environ, "ACTSENSE_CACHE_DIR": cache}
     c0, t0 = _cpu(), time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "actsense.engine.cli", "validate", path], env=env,
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "actsense.engine.cli", "validate", path], env=env, capture_output=True, text=True
+    )
     return time.perf_counter() - t0, proc.returncode, _cpu() - c0
 
 
@@ -49,26 +51,39 @@ def _measure(path: str, runs: int, cold: bool) -> dict:
         first, code, _ = _once(path, cache)
         samples = [_once(path, tempfile.mkdtemp(dir=cache) if cold else cache) for _ in range(runs)]
     times = [s[0] for s in samples]
-    return {"file": path, "exit": code, "first_s": first, "runs": runs, "median_s": statistics.median(times),
-            "min_s": min(times), "max_s": max(times), "median_cpu_s": statistics.median(s[2] for s in samples),
-            "cold": cold}
+    return {
+        "file": path,
+        "exit": code,
+        "first_s": first,
+        "runs": runs,
+        "median_s": statistics.median(times),
+        "min_s": min(times),
+        "max_s": max(times),
+        "median_cpu_s": statistics.median(s[2] for s in samples),
+        "cold": cold,
+    }
 
 
 def _run(args) -> int:
-    baseline = statistics.median(
-        [_time([sys.executable, "-c", "pass"]) for _ in range(5)])
+    baseline = statistics.median([_time([sys.executable, "-c", "pass"]) for _ in range(5)])
     rows = [_measure(p, max(1, args.runs), args.cold) for p in args.files]
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     if args.json:
         print(json.dumps({"files": rows, "python_startup_s": baseline, "load_average": load}, indent=2))
         return 0
-    print(f"{'file':40s} {'exit':>4s} {'first s':>8s} {'median s':>9s} {'min s':>7s} {'max s':>7s} "
-          f"{'median cpu s':>12s}  runs")
+    print(
+        f"{'file':40s} {'exit':>4s} {'first s':>8s} {'median s':>9s} {'min s':>7s} {'max s':>7s} "
+        f"{'median cpu s':>12s}  runs"
+    )
     for r in rows:
-        print(f"{r['file']:40s} {r['exit']:4d} {r['first_s']:8.3f} {r['median_s']:9.3f} {r['min_s']:7.3f} "
-              f"{r['max_s']:7.3f} {r['median_cpu_s']:12.3f}  {r['runs']}{' (cold cache each)' if r['cold'] else ''}")
-    print(f"note: each run is a fresh process; bare `python -c pass` takes {baseline:.3f} s here; "
-          f"load average {load:.1f} on {os.cpu_count()} cores")
+        print(
+            f"{r['file']:40s} {r['exit']:4d} {r['first_s']:8.3f} {r['median_s']:9.3f} {r['min_s']:7.3f} "
+            f"{r['max_s']:7.3f} {r['median_cpu_s']:12.3f}  {r['runs']}{' (cold cache each)' if r['cold'] else ''}"
+        )
+    print(
+        f"note: each run is a fresh process; bare `python -c pass` takes {baseline:.3f} s here; "
+        f"load average {load:.1f} on {os.cpu_count()} cores"
+    )
     return 0
 
 

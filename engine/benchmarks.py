@@ -3,6 +3,7 @@
 Each benchmark registers here with its own arguments; `actsense benchmark --help` lists them.
 Speed targets are checked by these commands, never by timed unit tests.
 """
+
 from __future__ import annotations
 
 import argparse

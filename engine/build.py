@@ -3,6 +3,7 @@
 Nested graphs are flattened into qualified names ("FINE.A"): the statechart nests them, the
 run loop looks subtasks up by the qualified name of the current leaf state.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -22,7 +23,6 @@ from .graph import SEP, Level, ResolvedGraph, resolve_graph
 from .mesh_facts import load_object, rest_index
 from .registry import ACTION_SPACES, EVENT_REGISTRY, INFERENCE, MODELS, SELECTORS, BuildContext, BuildError
 from .spec import EventChoice, NestedSubtaskSpec, SubtaskSpec, TaskGraphSpec
-
 
 
 @dataclass(frozen=True)
@@ -94,8 +94,12 @@ def build_space(name: str, spec, table_height: float) -> ConfigurationSpace:
     fixed = {"z": table_height, **spec.fixed}
     res = [spec.resolution.get(d, DEFAULT_RESOLUTION[d]) for d in ranges] if spec.resolution else None
     return ConfigurationSpace(
-        name, tuple(ranges), np.array([r[0] for r in ranges.values()]), np.array([r[1] for r in ranges.values()]),
-        fixed=fixed, resolution=res,
+        name,
+        tuple(ranges),
+        np.array([r[0] for r in ranges.values()]),
+        np.array([r[1] for r in ranges.values()]),
+        fixed=fixed,
+        resolution=res,
     )
 
 
@@ -203,8 +207,9 @@ def _make(registry, chosen, ctx: BuildContext, at: tuple | None):
         raise BuildError(at and (*at, chosen.kind), f"{chosen.kind}: {exc}") from None
 
 
-def build_task(spec: TaskGraphSpec, file: str | Path, resolve: Resolver | None = None,
-               graph: ResolvedGraph | None = None) -> TaskGraph:
+def build_task(
+    spec: TaskGraphSpec, file: str | Path, resolve: Resolver | None = None, graph: ResolvedGraph | None = None
+) -> TaskGraph:
     """Spec -> TaskGraph; loads the mesh (relative to ``file``) once and builds every primitive.
 
     ``graph`` is the spec's resolved graph (the loader passes the one its checks used); without
@@ -217,6 +222,19 @@ def build_task(spec: TaskGraphSpec, file: str | Path, resolve: Resolver | None =
     states = b.build()
     target = None if spec.object.target is None else np.array(spec.object.target, dtype=float)
     return TaskGraph(
-        spec, file, spec.name or file.stem, b.base, target, b.probe, b.workspace, b.subtasks, dict(graph.graphs),
-        states + b.terminals, b.arcs, graph.start, b.terminals, dict(spec.policies), list(b.base.notes),
+        spec,
+        file,
+        spec.name or file.stem,
+        b.base,
+        target,
+        b.probe,
+        b.workspace,
+        b.subtasks,
+        dict(graph.graphs),
+        states + b.terminals,
+        b.arcs,
+        graph.start,
+        b.terminals,
+        dict(spec.policies),
+        list(b.base.notes),
     )

@@ -13,6 +13,7 @@ with the exact geometry kernel:
 * alpha : misses / moves that would; alpha_length fitted by maximum likelihood on
   alpha(l) = alpha_min + (1 - alpha_min) exp(-l / lambda) over the penetration l of each move
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -84,8 +85,15 @@ def replay(paths: list[str], task_override: str | None = None) -> Touches:
         r = task.probe.radius
         poses = pose[None, :]
         tol = task.spec.tolerance
-        runs.append({"log": path, "task": task.name, "localized": bool(end and end.get("localized")),
-                     "error_m": None if end is None else end.get("target_error_m"), "tolerance_m": tol.radius})
+        runs.append(
+            {
+                "log": path,
+                "task": task.name,
+                "localized": bool(end and end.get("localized")),
+                "error_m": None if end is None else end.get("target_error_m"),
+                "tolerance_m": tol.radius,
+            }
+        )
         # "executed" records (written as soon as the backend answers) when the log has them, else
         # the "action" records of older logs: one per touch either way
         kind = "executed" if any(r.get("type") == "executed" for r in recs) else "action"
@@ -102,8 +110,9 @@ def replay(paths: list[str], task_override: str | None = None) -> Touches:
             contact.append(bool(o["contact"]))
             if not o["contact"]:
                 continue
-            obs = Observation(True, np.asarray(o["stop"]), np.asarray(o["point"]), np.asarray(o["normal"]),
-                              float(o["travelled"]))
+            obs = Observation(
+                True, np.asarray(o["stop"]), np.asarray(o["point"]), np.asarray(o["normal"]), float(o["travelled"])
+            )
             k = len(obs.executed_path(move)) - 1
             seg = w[k] - w[k - 1]
             p_local = to_object_frame(obs.point[None], poses)[0]
@@ -116,8 +125,9 @@ def replay(paths: list[str], task_override: str | None = None) -> Touches:
         raise ActsenseError("the logs hold no actions")
     zn_a, nt_a = np.reshape(zn, (-1, 3)), np.reshape(nt, (-1, 3))
     angle = np.arccos(np.clip(np.einsum("ij,ij->i", zn_a, nt_a), -1.0, 1.0))
-    return Touches(np.array(contact), np.array(d), zn_a, nt_a, np.reshape(dirs, (-1, 3)), angle,
-                   np.array(hit), np.array(pen), runs)
+    return Touches(
+        np.array(contact), np.array(d), zn_a, nt_a, np.reshape(dirs, (-1, 3)), angle, np.array(hit), np.array(pen), runs
+    )
 
 
 def _sphere(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -177,8 +187,7 @@ def fit_alpha_length(t: Touches, alpha_min: float) -> float | None:
     return float(grid[int(np.argmax(ll))])
 
 
-def calibrate(paths: list[str], friction: float | None = None, task_override: str | None = None,
-              seed: int = 0) -> dict:
+def calibrate(paths: list[str], friction: float | None = None, task_override: str | None = None, seed: int = 0) -> dict:
     """The measurement model's parameters from the logs -> a dict (see ``format_report``)."""
     t = replay(paths, task_override)
     if friction is None:
@@ -200,21 +209,36 @@ def calibrate(paths: list[str], friction: float | None = None, task_override: st
     loc = [r for r in runs if r["localized"]]
     within = [r for r in loc if r["error_m"] is not None and r["error_m"] <= r["tolerance_m"]]
     return {
-        "logs": len(paths), "moves": len(t.contact), "contacts": n_contact, "friction": friction,
+        "logs": len(paths),
+        "moves": len(t.contact),
+        "contacts": n_contact,
+        "friction": friction,
         "sigma_p": clipped_rms(d_ok)[0] if d_ok.size else None,
         "point_outliers": clipped_rms(d_ok)[1] if d_ok.size else None,
         "point_residual_p50_m": float(np.median(d_ok)) if d_ok.size else None,
         "point_residual_p99_m": float(np.quantile(d_ok, 0.99)) if d_ok.size else None,
-        "normal_angle_deg": {"median": float(np.median(deg)), "p90": float(np.quantile(deg, 0.9)),
-                             "p99": float(np.quantile(deg, 0.99)), "max": float(deg.max())} if deg.size else None,
+        "normal_angle_deg": {
+            "median": float(np.median(deg)),
+            "p90": float(np.quantile(deg, 0.9)),
+            "p99": float(np.quantile(deg, 0.99)),
+            "max": float(deg.max()),
+        }
+        if deg.size
+        else None,
         "within_cone": float(np.mean(t.angle <= atan_mu + 1e-9)) if deg.size else None,
         "atan_mu_deg": float(np.degrees(atan_mu)),
-        "normal_models": fits, "best_normal_model": best,
-        "beta": false_contacts / max(int(free.sum()), 1), "false_contacts": false_contacts,
+        "normal_models": fits,
+        "best_normal_model": best,
+        "beta": false_contacts / max(int(free.sum()), 1),
+        "false_contacts": false_contacts,
         "free_moves": int(free.sum()),
-        "miss_rate": misses / max(int(would.sum()), 1), "misses": misses, "hitting_moves": int(would.sum()),
+        "miss_rate": misses / max(int(would.sum()), 1),
+        "misses": misses,
+        "hitting_moves": int(would.sum()),
         "alpha_length": fit_alpha_length(t, 1e-3),
-        "runs_localized": len(loc), "runs_within_tolerance": len(within), "runs": len(runs),
+        "runs_localized": len(loc),
+        "runs_within_tolerance": len(within),
+        "runs": len(runs),
     }
 
 
@@ -252,27 +276,41 @@ def suggested_settings(cal: dict, floor_p: float = 5e-4, floor_n: float = 0.02) 
 def format_report(cal: dict) -> str:
     mm = lambda v: "-" if v is None else f"{v * 1000:.2f} mm"  # noqa: E731
     lines = [
-        (f"{cal['logs']} logs, {cal['moves']} moves, {cal['contacts']} contacts (mu = {cal['friction']:g}, "
-         f"atan mu = {cal['atan_mu_deg']:.1f} deg)"),
-        (f"  contact point   sigma_p = {mm(cal['sigma_p'])} (RMS within 3 sigma; "
-         f"{(cal['point_outliers'] or 0) * 100:.1f} % beyond)   median {mm(cal['point_residual_p50_m'])}   "
-         f"p99 {mm(cal['point_residual_p99_m'])}"),
+        (
+            f"{cal['logs']} logs, {cal['moves']} moves, {cal['contacts']} contacts (mu = {cal['friction']:g}, "
+            f"atan mu = {cal['atan_mu_deg']:.1f} deg)"
+        ),
+        (
+            f"  contact point   sigma_p = {mm(cal['sigma_p'])} (RMS within 3 sigma; "
+            f"{(cal['point_outliers'] or 0) * 100:.1f} % beyond)   median {mm(cal['point_residual_p50_m'])}   "
+            f"p99 {mm(cal['point_residual_p99_m'])}"
+        ),
     ]
     a = cal["normal_angle_deg"]
     if a:
-        lines.append(f"  normal angle    median {a['median']:.1f} deg   p90 {a['p90']:.1f}   p99 {a['p99']:.1f}   "
-                     f"max {a['max']:.1f}; {cal['within_cone'] * 100:.0f} % within atan mu")
+        lines.append(
+            f"  normal angle    median {a['median']:.1f} deg   p90 {a['p90']:.1f}   p99 {a['p99']:.1f}   "
+            f"max {a['max']:.1f}; {cal['within_cone'] * 100:.0f} % within atan mu"
+        )
     for name, f in cal["normal_models"].items():
         mark = "  <- best" if name == cal["best_normal_model"] else ""
-        lines.append(f"  normal model {name:8s} sigma_n = {f['sigma_n']:.3f}   mean log-density {f['mean_log_density']:+.2f} "
-                     f"nats   outliers (beyond 3 sigma) {f['outliers'] * 100:.1f} %{mark}")
+        lines.append(
+            f"  normal model {name:8s} sigma_n = {f['sigma_n']:.3f}   mean log-density {f['mean_log_density']:+.2f} "
+            f"nats   outliers (beyond 3 sigma) {f['outliers'] * 100:.1f} %{mark}"
+        )
     lines += [
-        (f"  false contacts  {cal['false_contacts']} of {cal['free_moves']} moves that miss the true pose "
-         f"(beta = {cal['beta']:.3g})"),
-        (f"  misses          {cal['misses']} of {cal['hitting_moves']} moves that hit the true pose "
-         f"(rate {cal['miss_rate']:.3g}; alpha_length {mm(cal['alpha_length'])})"),
-        (f"  runs            {cal['runs_localized']}/{cal['runs']} localized, {cal['runs_within_tolerance']} of them "
-         "within the tolerance"),
+        (
+            f"  false contacts  {cal['false_contacts']} of {cal['free_moves']} moves that miss the true pose "
+            f"(beta = {cal['beta']:.3g})"
+        ),
+        (
+            f"  misses          {cal['misses']} of {cal['hitting_moves']} moves that hit the true pose "
+            f"(rate {cal['miss_rate']:.3g}; alpha_length {mm(cal['alpha_length'])})"
+        ),
+        (
+            f"  runs            {cal['runs_localized']}/{cal['runs']} localized, {cal['runs_within_tolerance']} of them "
+            "within the tolerance"
+        ),
         "",
         "# paste into each subtask's inference (the object model's subtasks):",
     ]

@@ -4,6 +4,7 @@ Every check reads the :class:`ResolvedGraph` (engine/graph.py) and the mesh's ca
 (engine/mesh_facts.py); nothing here walks the spec's graph or loads a mesh itself. Each
 problem becomes a Diagnostic at its YAML line. Plugins' check hooks run here too.
 """
+
 from __future__ import annotations
 
 import math
@@ -19,6 +20,7 @@ from .mesh_facts import MeshFacts, mesh_facts, rest_index
 from .sweep_check import check_sweep_height
 from .spec import NestedSubtaskSpec, SubtaskSpec
 from .yamlio import LoadedYaml
+
 
 class Checker:
     """Collects the diagnostics of one file: scene, spaces, mesh, every graph level, policies."""
@@ -60,7 +62,9 @@ class Checker:
         for axis in ("x", "y", "z"):
             lo, hi = getattr(ws, axis)
             if not hi > lo:
-                self.add(("scene", "workspace", axis), f"workspace {axis} range [{lo}, {hi}] needs low < high", which="value")
+                self.add(
+                    ("scene", "workspace", axis), f"workspace {axis} range [{lo}, {hi}] needs low < high", which="value"
+                )
         if ws.z[1] < s.scene.table_height + s.probe.radius:
             self.add(("scene", "workspace", "z"), "the workspace lies below the table surface plus the probe radius")
 
@@ -78,8 +82,13 @@ class Checker:
         lo, hi = self.facts.bounds
         t = o.target
         if t is not None and any(t[i] < lo[i] - 0.01 or t[i] > hi[i] + 0.01 for i in range(3)):
-            self.add(("object", "target"), f"the target {list(t)} lies outside the mesh's bounds "
-                     f"{[round(v, 4) for v in lo]} .. {[round(v, 4) for v in hi]}", "warning", which="value")
+            self.add(
+                ("object", "target"),
+                f"the target {list(t)} lies outside the mesh's bounds "
+                f"{[round(v, 4) for v in lo]} .. {[round(v, 4) for v in hi]}",
+                "warning",
+                which="value",
+            )
 
     def check_symmetry(self) -> None:
         """A target off an axis of symmetry cannot be localized when the yaw prior spans the turn."""
@@ -93,10 +102,14 @@ class Checker:
             c, s = math.cos(turn), math.sin(turn)
             moved = math.hypot(t[0] * c - t[1] * s - t[0], t[0] * s + t[1] * c - t[1])
             if moved > self.spec.tolerance.radius:
-                self.add(("object", "target"), f"the mesh looks the same after a {math.degrees(turn):.0f} degree turn about z "
-                         f"and the yaw range spans it: touch cannot tell the two poses apart, and this target moves "
-                         f"{moved * 1000:.0f} mm between them; put the target on the symmetry axis (x = y = 0)",
-                         "warning", which="value")
+                self.add(
+                    ("object", "target"),
+                    f"the mesh looks the same after a {math.degrees(turn):.0f} degree turn about z "
+                    f"and the yaw range spans it: touch cannot tell the two poses apart, and this target moves "
+                    f"{moved * 1000:.0f} mm between them; put the target on the symmetry axis (x = y = 0)",
+                    "warning",
+                    which="value",
+                )
                 return
 
     # ------------------------------------------------------------------ one graph level
@@ -134,8 +147,12 @@ class Checker:
             for axis in ("x", "y"):
                 r, wr = getattr(sp, axis), getattr(ws, axis)
                 if r is not None and (r[0] < wr[0] or r[1] > wr[1]):
-                    self.add((*at, name, axis), f"the object's {axis} range {list(r)} leaves the workspace {list(wr)}",
-                             "warning", which="value")
+                    self.add(
+                        (*at, name, axis),
+                        f"the object's {axis} range {list(r)} leaves the workspace {list(wr)}",
+                        "warning",
+                        which="value",
+                    )
 
     def check_subtask(self, level: Level, name: str, st: SubtaskSpec) -> None:
         at = (*level.at, "subtasks", name)
@@ -154,26 +171,47 @@ class Checker:
         ranges = space.ranges()
         if not ranges or any(hi <= lo for lo, hi in ranges.values()):
             return
-        cells = complexity([hi - lo for lo, hi in ranges.values()],
-                           [space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d in ranges])
+        cells = complexity(
+            [hi - lo for lo, hi in ranges.values()], [space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d in ranges]
+        )
         if not math.isfinite(cells) or cells > 1e18:  # ranges far beyond any workspace (warned there)
-            self.add((*at, "particles"), f"space {st.space} has a complexity (Eq. 1) beyond 10^18 cells: no particle "
-                     "count can cover it; narrow its ranges", "warning", which="value")
+            self.add(
+                (*at, "particles"),
+                f"space {st.space} has a complexity (Eq. 1) beyond 10^18 cells: no particle "
+                "count can cover it; narrow its ranges",
+                "warning",
+                which="value",
+            )
             return
         if st.particles < 0.05 * cells:
-            self.add((*at, "particles"), f"{st.particles} particles for space {st.space}, whose complexity (Eq. 1) is "
-                     f"{cells:,.0f} cells: fewer than one particle per 20 cells makes the belief overconfident; "
-                     f"use at least {math.ceil(0.05 * cells):,}", "warning", which="value")
+            self.add(
+                (*at, "particles"),
+                f"{st.particles} particles for space {st.space}, whose complexity (Eq. 1) is "
+                f"{cells:,.0f} cells: fewer than one particle per 20 cells makes the belief overconfident; "
+                f"use at least {math.ceil(0.05 * cells):,}",
+                "warning",
+                which="value",
+            )
 
     def check_fit(self, at: tuple, st, space) -> None:
         kind = st.model.kind
         dofs = set(space.ranges())
         if kind == "bounding_cylinder" and "yaw" in dofs:
-            self.add((*at, "model"), "the bounding cylinder is the same at every yaw: yaw cannot be observed in this "
-                     f"space ({st.space}); drop yaw or use the mesh", "warning", which="value")
+            self.add(
+                (*at, "model"),
+                "the bounding cylinder is the same at every yaw: yaw cannot be observed in this "
+                f"space ({st.space}); drop yaw or use the mesh",
+                "warning",
+                which="value",
+            )
         if kind != "bounding_cylinder" and "yaw" not in dofs:
-            self.add((*at, "model"), f"the {kind} model is not rotation-invariant but space {st.space} has no yaw: "
-                     "the object's yaw is taken as known; use bounding_cylinder if it is not", "warning", which="value")
+            self.add(
+                (*at, "model"),
+                f"the {kind} model is not rotation-invariant but space {st.space} has no yaw: "
+                "the object's yaw is taken as known; use bounding_cylinder if it is not",
+                "warning",
+                which="value",
+            )
         if st.actions.kind == "zigzag" and self.facts is not None:
             self.check_sweeps(at, st, space)
 
@@ -187,8 +225,13 @@ class Checker:
         lo, hi = r[0] - reach, r[1] + reach
         wlo, whi = getattr(ws, z.axis)
         if lo < wlo or hi > whi:
-            self.add((*at, "actions"), f"zig-zag sweeps along {z.axis} span [{lo:.3f}, {hi:.3f}] m but the workspace "
-                     f"is [{wlo}, {whi}]: they are cut at the workspace's edge", "warning", which="key")
+            self.add(
+                (*at, "actions"),
+                f"zig-zag sweeps along {z.axis} span [{lo:.3f}, {hi:.3f}] m but the workspace "
+                f"is [{wlo}, {whi}]: they are cut at the workspace's edge",
+                "warning",
+                which="key",
+            )
         height = z.height if z.height != "auto" else max(self.facts.height / 2, self.spec.probe.radius + 0.002)
         if self.spec.scene.table_height + height > ws.z[1]:
             self.add((*at, "actions"), "the sweep height lies above the workspace", which="key")
@@ -199,8 +242,12 @@ class Checker:
         from .registry import ACTION_SPACES, INFERENCE, MODELS, SELECTORS, CheckContext
 
         ctx = CheckContext(self.spec, qname, st, space)
-        for key, registry in (("model", MODELS), ("actions", ACTION_SPACES), ("inference", INFERENCE),
-                              ("selection", SELECTORS)):
+        for key, registry in (
+            ("model", MODELS),
+            ("actions", ACTION_SPACES),
+            ("inference", INFERENCE),
+            ("selection", SELECTORS),
+        ):
             chosen = getattr(st, key)
             if registry.is_plugin(chosen.kind):
                 self.run_hook(registry.entry(chosen.kind), chosen, (*at, key), ctx)
@@ -227,14 +274,19 @@ class Checker:
     def check_arcs(self, level: Level) -> None:
         """Event checks of each written arc (all its sources at once)."""
         if level.arcs is None and self.spec.object.target is None:
-            self.add(("object",), "no arcs: the default stop rule (mass within the tolerance) needs object.target",
-                     which="key")
+            self.add(
+                ("object",),
+                "no arcs: the default stop rule (mass within the tolerance) needs object.target",
+                which="key",
+            )
         groups: dict[int, list[Edge]] = {}
         for e in self.graph.edges:
             if e.scope == level.prefix and not e.default:
                 groups.setdefault(e.index, []).append(e)
         for i, edges in sorted(groups.items()):
-            self.check_event((*level.at, "arcs", i), level.arcs[i], [level.subtasks[e.local_source] for e in edges], level)
+            self.check_event(
+                (*level.at, "arcs", i), level.arcs[i], [level.subtasks[e.local_source] for e in edges], level
+            )
 
     def check_paths(self, level: Level) -> None:
         """Every subtask reachable from the start, a terminal reachable, a way out of each subtask."""
@@ -250,11 +302,15 @@ class Checker:
                         todo.append(nxt)
             for n in level.subtasks:
                 if n not in seen:
-                    self.add((*at, "subtasks", n), f"subtask {n} is unreachable from the start {first}", "warning", "key")
+                    self.add(
+                        (*at, "subtasks", n), f"subtask {n} is unreachable from the start {first}", "warning", "key"
+                    )
             if not (seen & self.terminals) and not level.exits:
-                self.add((*at, "start") if level.start else (*at, "subtasks"),
-                         f"no path from the start {first} to a terminal state ({', '.join(sorted(self.terminals))})",
-                         which="key")
+                self.add(
+                    (*at, "start") if level.start else (*at, "subtasks"),
+                    f"no path from the start {first} to a terminal state ({', '.join(sorted(self.terminals))})",
+                    which="key",
+                )
         for n in level.subtasks:
             if not edges[n] and not level.exits:
                 self.add((*at, "subtasks", n), f"subtask {n} has no way out: no arc leaves it", which="key")
@@ -262,7 +318,9 @@ class Checker:
     def check_event(self, at: tuple, arc, sources: list, level: Level) -> None:
         kind = arc.when.kind
         if kind == "mass_within" and self.spec.object.target is None:
-            self.add((*at, "when"), "mass_within cannot fire: the object has no target point (object.target)", which="value")
+            self.add(
+                (*at, "when"), "mass_within cannot fire: the object has no target point (object.target)", which="value"
+            )
         if kind == "finished":
             if any(not isinstance(s, NestedSubtaskSpec) for s in sources):
                 self.add((*at, "when"), "finished fires only for a subtask that holds a nested graph", which="value")
@@ -282,8 +340,13 @@ class Checker:
             if ranges:
                 h0 = sum(math.log(hi - lo) for lo, hi in ranges.values() if hi > lo)
                 if arc.when.body >= h0:
-                    self.add((*at, "when"), f"entropy_below {arc.when.body} fires at once: a uniform belief over "
-                             f"{s.space} has entropy {h0:.2f}", "warning", which="value")
+                    self.add(
+                        (*at, "when"),
+                        f"entropy_below {arc.when.body} fires at once: a uniform belief over "
+                        f"{s.space} has entropy {h0:.2f}",
+                        "warning",
+                        which="value",
+                    )
 
     def check_transfer(self, at: tuple, arc, sources: list, level: Level) -> None:
         dest = level.subtasks[arc.to]

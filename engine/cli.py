@@ -10,6 +10,7 @@ bug (set ACTSENSE_DEBUG=1 to see one). The exit status says what happened (docs/
 4 internal error: a bug in actsense or in a plugin (ACTSENSE_DEBUG=1 shows the traceback)
 130 interrupted (Ctrl-C)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -96,8 +97,10 @@ class _Progress:
         if not self.enabled:
             return
         b = rec["belief"]
-        text = (f"[{rec['subtask']}] action {rec['i']:3d}  contacts {run.contacts:3d}  "
-                f"mass within tol {b['mass_within'] * 100:5.1f} %  t {rec['timing']['t']:7.1f} s")
+        text = (
+            f"[{rec['subtask']}] action {rec['i']:3d}  contacts {run.contacts:3d}  "
+            f"mass within tol {b['mass_within'] * 100:5.1f} %  t {rec['timing']['t']:7.1f} s"
+        )
         if self.tty:
             print("\r\033[K" + text, end="", file=self.stream, flush=True)  # \033[K: erase the old line's tail
             self.drawn = True
@@ -134,20 +137,44 @@ def cmd_run(args) -> int:
     if choice.kind == "tcp":  # a robot behind `actsense serve` (engine/link)
         from .link.runs import make_remote_run
 
-        run = make_remote_run(task, args.seed, choice.target, token_file=args.token_file, log_path=log_path,
-                              compute_slowdown=args.compute_slowdown, on_action=progress, policy=args.policy,
-                              signals=_parse_signals(args.signal))
+        run = make_remote_run(
+            task,
+            args.seed,
+            choice.target,
+            token_file=args.token_file,
+            log_path=log_path,
+            compute_slowdown=args.compute_slowdown,
+            on_action=progress,
+            policy=args.policy,
+            signals=_parse_signals(args.signal),
+        )
     elif choice.kind == "sim" and task.spec.backend.kind == "sim":
-        run = make_sim_run(task, args.seed, _parse_pose(args.true_pose), log_path, args.compute_slowdown, progress,
-                           policy=args.policy, signals=_parse_signals(args.signal),
-                           clock=make_clock(args.clock, args.compute_slowdown))
+        run = make_sim_run(
+            task,
+            args.seed,
+            _parse_pose(args.true_pose),
+            log_path,
+            args.compute_slowdown,
+            progress,
+            policy=args.policy,
+            signals=_parse_signals(args.signal),
+            clock=make_clock(args.clock, args.compute_slowdown),
+        )
     else:  # physics, replay: their engineers' builders in engine/backends/factory.py
         from .session import make_run
 
         factory = backend_factory(choice, task)
-        run = make_run(task, args.seed, backend_factory=factory, true_pose=_parse_pose(args.true_pose),
-                       log_path=log_path, clock=make_clock(args.clock, args.compute_slowdown), on_action=progress,
-                       policy=args.policy, signals=_parse_signals(args.signal))
+        run = make_run(
+            task,
+            args.seed,
+            backend_factory=factory,
+            true_pose=_parse_pose(args.true_pose),
+            log_path=log_path,
+            clock=make_clock(args.clock, args.compute_slowdown),
+            on_action=progress,
+            policy=args.policy,
+            signals=_parse_signals(args.signal),
+        )
     if recording is not None:
         from .resume import prepare_resume
 
@@ -241,7 +268,9 @@ def cmd_validate(args) -> int:
         errors = [d for d in diags if d.severity == "error"]
         if errors:
             worst = EXIT_INVALID
-        report.append({"file": path, "readable": True, "valid": not errors, "diagnostics": [d.to_dict() for d in diags]})
+        report.append(
+            {"file": path, "readable": True, "valid": not errors, "diagnostics": [d.to_dict() for d in diags]}
+        )
         if args.format == "text":
             for d in diags:
                 print(d.format())
@@ -290,8 +319,11 @@ def cmd_schema(args) -> int:
 
     outputs = [(args.output, lambda: text)]
     if not args.with_plugins:  # the schema with plugins is the only output of --with-plugins
-        outputs += [(args.reference, reference_markdown), (args.protocol_schema, protocol_schema_text),
-                    (args.protocol_doc, protocol_markdown)]
+        outputs += [
+            (args.reference, reference_markdown),
+            (args.protocol_schema, protocol_schema_text),
+            (args.protocol_doc, protocol_markdown),
+        ]
     for path, make in outputs:
         if path:
             content = make()
@@ -303,32 +335,53 @@ def cmd_schema(args) -> int:
 
 
 def _clock_option(p) -> None:
-    p.add_argument("--clock", choices=["model", "wall"], default="model",
-                   help="how computation is charged to the simulated clock: model (a cost model of the counted "
-                   "work, fitted by `actsense benchmark clock`: the same seed gives the same run on any machine; "
-                   "default) or wall (the measured wall time)")
+    p.add_argument(
+        "--clock",
+        choices=["model", "wall"],
+        default="model",
+        help="how computation is charged to the simulated clock: model (a cost model of the counted "
+        "work, fitted by `actsense benchmark clock`: the same seed gives the same run on any machine; "
+        "default) or wall (the measured wall time)",
+    )
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser; ``command`` (the subcommand about to run, None for all) lets the parser skip
     importing other commands' modules to build their options (`serve` imports its drivers,
     `report` and `plot` the numerical stack), so that `actsense validate` stays fast."""
-    p = argparse.ArgumentParser(prog="actsense", description="Touch-based active sensing with DOF-decoupling task graphs.")
+    p = argparse.ArgumentParser(
+        prog="actsense", description="Touch-based active sensing with DOF-decoupling task graphs."
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     def overrides(sp):
-        sp.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
-                        help="override a field of the task file, e.g. subtasks.S.particles=5000 (repeatable)")
+        sp.add_argument(
+            "--set",
+            action="append",
+            default=[],
+            metavar="PATH=VALUE",
+            help="override a field of the task file, e.g. subtasks.S.particles=5000 (repeatable)",
+        )
 
     r = sub.add_parser("run", help="run a task graph against a backend")
     r.add_argument("task", help="task graph YAML file")
-    r.add_argument("--backend", default=None, metavar="BACKEND",
-                   help="probe backend: sim, physics, tcp://HOST:PORT (a robot behind `actsense serve`), "
-                   "replay:RUN.jsonl (default: the task's backend, else sim)")
+    r.add_argument(
+        "--backend",
+        default=None,
+        metavar="BACKEND",
+        help="probe backend: sim, physics, tcp://HOST:PORT (a robot behind `actsense serve`), "
+        "replay:RUN.jsonl (default: the task's backend, else sim)",
+    )
     r.add_argument("--token-file", help="tcp backend: file holding the server's shared secret")
-    r.add_argument("--seed", type=int, default=None, help="seed of every random stream (default 0; with --resume, the logged one)")
-    r.add_argument("--resume", metavar="RUN.jsonl", help="replay this run log's executed touches through the filter "
-                   "(same task, same seed), then carry on live (docs/backends.md#resume-and-replay)")
+    r.add_argument(
+        "--seed", type=int, default=None, help="seed of every random stream (default 0; with --resume, the logged one)"
+    )
+    r.add_argument(
+        "--resume",
+        metavar="RUN.jsonl",
+        help="replay this run log's executed touches through the filter "
+        "(same task, same seed), then carry on live (docs/backends.md#resume-and-replay)",
+    )
     r.add_argument("--true-pose", help="simulated ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: drawn by the seed)")
     r.add_argument("--json", action="store_true", help="print one JSON object with the result")
     r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>.jsonl)")
@@ -336,8 +389,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     _clock_option(r)
     r.add_argument("--quiet", action="store_true", help="no progress line")
     r.add_argument("--policy", help="the named policy (path through the graph) to follow")
-    r.add_argument("--signal", action="append", default=[], metavar="NAME@SECONDS",
-                   help="raise the operator signal NAME once the run clock passes SECONDS (repeatable)")
+    r.add_argument(
+        "--signal",
+        action="append",
+        default=[],
+        metavar="NAME@SECONDS",
+        help="raise the operator signal NAME once the run clock passes SECONDS (repeatable)",
+    )
     overrides(r)
     r.set_defaults(func=cmd_run)
 
@@ -364,15 +422,24 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     g.set_defaults(func=cmd_graph)
 
     s = sub.add_parser("schema", help="write the JSON Schema of task files and the YAML reference")
-    s.add_argument("-o", "--output", help="output file, or - for stdout (default schemas/taskgraph.schema.json; "
-                   "with --with-plugins, stdout)")
+    s.add_argument(
+        "-o",
+        "--output",
+        help="output file, or - for stdout (default schemas/taskgraph.schema.json; with --with-plugins, stdout)",
+    )
     s.add_argument("--reference", default="docs/reference.md", help="also write the YAML reference here ('' for no)")
-    s.add_argument("--protocol-schema", default="schemas/probe-protocol.schema.json",
-                   help="also write the robot link protocol's JSON Schema here ('' for no)")
+    s.add_argument(
+        "--protocol-schema",
+        default="schemas/probe-protocol.schema.json",
+        help="also write the robot link protocol's JSON Schema here ('' for no)",
+    )
     s.add_argument("--protocol-doc", default="docs/protocol.md", help="also write docs/protocol.md here ('' for no)")
-    s.add_argument("--with-plugins", action="store_true",
-                   help="the task schema with the installed plugins' choices (the committed schema has the built-in "
-                   "ones only); writes nothing else")
+    s.add_argument(
+        "--with-plugins",
+        action="store_true",
+        help="the task schema with the installed plugins' choices (the committed schema has the built-in "
+        "ones only); writes nothing else",
+    )
     s.set_defaults(func=cmd_schema)
 
     if command in (None, "serve"):  # serve lists its drivers' options: it imports them
@@ -437,8 +504,11 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a bug: say so briefly, keep the traceback for ACTSENSE_DEBUG
         if os.environ.get("ACTSENSE_DEBUG"):
             raise
-        print(f"actsense: internal error: {type(exc).__name__}: {exc} (a bug; rerun with ACTSENSE_DEBUG=1 "
-              "for the traceback and report it)", file=sys.stderr)
+        print(
+            f"actsense: internal error: {type(exc).__name__}: {exc} (a bug; rerun with ACTSENSE_DEBUG=1 "
+            "for the traceback and report it)",
+            file=sys.stderr,
+        )
         return EXIT_INTERNAL
     finally:
         _Running.active = False

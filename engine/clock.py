@@ -14,6 +14,7 @@ same seed gives the same run on any machine and under any load. SimClock: comput
 it by the wall time it really took, times ``compute_slowdown`` (measuring; ``--clock wall``).
 WallClock: real time, for real robots. FakeClock: time moves only when a test says so.
 """
+
 from __future__ import annotations
 
 import time

@@ -161,8 +161,7 @@ def _is_union(tp: Any) -> bool:
 
 def _is_container(tp: Any) -> bool:
     origin = typing.get_origin(tp)
-    return (origin in (dict, typing.Mapping, list, set, frozenset, typing.Sequence, tuple)
-            or tp in (dict, list, set))
+    return origin in (dict, typing.Mapping, list, set, frozenset, typing.Sequence, tuple) or tp in (dict, list, set)
 
 
 def _item_type(tp: Any, seg: Any) -> Any:
@@ -320,7 +319,7 @@ def _message(err: dict, r: _Resolved) -> tuple[str, tuple, str]:
         return make(err, r)
     for lead in ("Value error, ", "Assertion failed, "):
         if msg.startswith(lead):
-            msg = msg[len(lead):]
+            msg = msg[len(lead) :]
     return f"{_prefix(r.path)}{msg}", r.path, "auto"
 
 

@@ -2,6 +2,7 @@
 
 With a run log, the states the run visited and the arcs it took are marked.
 """
+
 from __future__ import annotations
 
 import re
@@ -127,8 +128,13 @@ def to_mermaid(d: Drawing, log: tuple[set, set] | None = None) -> str:
 
 def to_dot(d: Drawing, log: tuple[set, set] | None = None) -> str:
     visited, taken = log or (set(), set())
-    out = ["digraph taskgraph {", "  rankdir=LR;", '  node [shape=box, style="rounded", fontname="Helvetica"];',
-           '  edge [fontname="Helvetica", fontsize=10];', '  __start [shape=point];']
+    out = [
+        "digraph taskgraph {",
+        "  rankdir=LR;",
+        '  node [shape=box, style="rounded", fontname="Helvetica"];',
+        '  edge [fontname="Helvetica", fontsize=10];',
+        "  __start [shape=point];",
+    ]
     in_cluster = {m for ms in d.clusters.values() for m in ms}
 
     def node(name: str, indent: str = "  ") -> str:
@@ -157,8 +163,10 @@ def to_dot(d: Drawing, log: tuple[set, set] | None = None) -> str:
 def to_png(dot_text: str, output: Path) -> None:
     exe = shutil.which("dot")
     if exe is None:
-        raise ActsenseError("--format png needs Graphviz's `dot` program (Debian: apt-get install graphviz); "
-                            "--format dot writes the same graph as text")
+        raise ActsenseError(
+            "--format png needs Graphviz's `dot` program (Debian: apt-get install graphviz); "
+            "--format dot writes the same graph as text"
+        )
     proc = subprocess.run([exe, "-Tpng", "-o", str(output)], input=dot_text, text=True, capture_output=True)
     if proc.returncode != 0:
         raise ActsenseError(f"Graphviz failed: {proc.stderr.strip()}")

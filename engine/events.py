@@ -1,4 +1,5 @@
 """Events that fire task-graph arcs: predicates over the run's state after an action."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -10,6 +10,7 @@ Names: a subtask ``B`` of the graph nested in subtask ``A`` is ``A.B``; a termin
 it is ``A.localized``. A problem the walk finds (an unknown name, a file that includes itself) is
 an :class:`Issue` at a YAML path of the file being resolved; nested files report their own.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -139,8 +140,18 @@ class _Walk:
         tail = f" (did you mean '{hint}'?)" if hint else f"; known: {', '.join(sorted(choices)) or 'none'}"
         self.issue(at, f"unknown {what} '{name}'{tail}")
 
-    def level(self, prefix: str, at: tuple | None, folder: Path, outer: dict, own: dict, subtasks: dict, arcs,
-              start, parent: str | None) -> Level:
+    def level(
+        self,
+        prefix: str,
+        at: tuple | None,
+        folder: Path,
+        outer: dict,
+        own: dict,
+        subtasks: dict,
+        arcs,
+        start,
+        parent: str | None,
+    ) -> Level:
         level = Level(prefix, at, folder, {**outer, **own}, dict(own), dict(subtasks), arcs, start, parent)
         self.g.levels[prefix] = level
         for name, st in subtasks.items():
@@ -165,22 +176,45 @@ class _Walk:
                 continue
             sources = list(level.subtasks) if arc.from_ == "*" else [arc.from_]
             for src in sources:
-                self.g.edges.append(Edge(level.prefix, i, level.q(src), level.q(arc.to), arc.when, arc.transfer,
-                                         src, arc.to, arc.from_ == "*", default, here))
+                self.g.edges.append(
+                    Edge(
+                        level.prefix,
+                        i,
+                        level.q(src),
+                        level.q(arc.to),
+                        arc.when,
+                        arc.transfer,
+                        src,
+                        arc.to,
+                        arc.from_ == "*",
+                        default,
+                        here,
+                    )
+                )
 
     def nested(self, level: Level, name: str, st: NestedSubtaskSpec) -> None:
         g = st.graph
         at = None if level.at is None else (*level.at, "subtasks", name, "graph")
         if g.file is None:
-            inner = self.level(level.q(name), at, level.folder, level.spaces, g.spaces, g.subtasks, g.arcs, g.start,
-                               level.prefix)
+            inner = self.level(
+                level.q(name), at, level.folder, level.spaces, g.spaces, g.subtasks, g.arcs, g.start, level.prefix
+            )
         else:
             spec = self.nested_file(level, at, g.file)
             if spec is None:
                 return
             path = (level.folder / g.file).resolve()
-            inner = self.level(level.q(name), None, path.parent, level.spaces, spec.spaces, spec.subtasks, spec.arcs,
-                               spec.start, level.prefix)
+            inner = self.level(
+                level.q(name),
+                None,
+                path.parent,
+                level.spaces,
+                spec.spaces,
+                spec.subtasks,
+                spec.arcs,
+                spec.start,
+                level.prefix,
+            )
         if inner.subtasks:  # an empty nested graph is the checker's error ("no subtasks")
             self.g.graphs[level.q(name)] = inner.q(inner.first or next(iter(inner.subtasks)))
 
@@ -202,8 +236,9 @@ class _Walk:
         return spec
 
 
-def resolve_graph(spec: TaskGraphSpec, file: str | Path, load: NestedLoader | None = None,
-                  stack: tuple[Path, ...] = ()) -> ResolvedGraph:
+def resolve_graph(
+    spec: TaskGraphSpec, file: str | Path, load: NestedLoader | None = None, stack: tuple[Path, ...] = ()
+) -> ResolvedGraph:
     """Walk ``spec`` (read from ``file``) once: every graph level, leaf, arc and nested file.
 
     ``stack`` holds the files being resolved around this one (a file may not include itself).

@@ -8,6 +8,7 @@ The structure pass validates with `spec_model()` (the built-in choices and the i
 plugins'); the graph is resolved once (engine/graph.py); the meaning pass (engine/checks.py),
 the builder (engine/build.py) and the drawing (engine/drawing.py) all read that one graph.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -49,8 +50,12 @@ def _structure(loaded: LoadedYaml) -> tuple[TaskGraphSpec | None, list[Diagnosti
         return None, pydantic_errors_to_diagnostics(exc, loaded.marks, loaded.file, model=model)
 
 
-def check_file(path: str | Path, overrides: list[str] | None = None, stack: tuple[Path, ...] = (),
-               _budget: _FileBudget | None = None) -> tuple[TaskGraphSpec | None, list[Diagnostic]]:
+def check_file(
+    path: str | Path,
+    overrides: list[str] | None = None,
+    stack: tuple[Path, ...] = (),
+    _budget: _FileBudget | None = None,
+) -> tuple[TaskGraphSpec | None, list[Diagnostic]]:
     """Every diagnostic of a task file (warnings too), sorted; the spec when it is valid.
 
     Raises ActsenseError (not SpecError) only when the file cannot be read at all.
@@ -59,9 +64,12 @@ def check_file(path: str | Path, overrides: list[str] | None = None, stack: tupl
     return spec, diags
 
 
-def check_graph_file(path: str | Path, overrides: list[str] | None = None, stack: tuple[Path, ...] = (),
-                     _budget: _FileBudget | None = None
-                     ) -> tuple[TaskGraphSpec | None, ResolvedGraph | None, list[Diagnostic]]:
+def check_graph_file(
+    path: str | Path,
+    overrides: list[str] | None = None,
+    stack: tuple[Path, ...] = (),
+    _budget: _FileBudget | None = None,
+) -> tuple[TaskGraphSpec | None, ResolvedGraph | None, list[Diagnostic]]:
     """`check_file`, with the resolved graph (None when the structure is invalid): the graph
     that the builder and the drawing consume, so nested files are loaded once."""
     try:
@@ -91,11 +99,15 @@ def _nested_loader(out: list[Diagnostic], stack: tuple[Path, ...], budget: _File
 
     def load(path: Path, name: str):
         if len(stack) > MAX_GRAPH_FILE_DEPTH:
-            return None, (f"nested graph files go more than {MAX_GRAPH_FILE_DEPTH} files deep "
-                          f"(each file's graph holding the next); not loading {name}")
+            return None, (
+                f"nested graph files go more than {MAX_GRAPH_FILE_DEPTH} files deep "
+                f"(each file's graph holding the next); not loading {name}"
+            )
         if budget.loads >= MAX_GRAPH_FILES:
-            return None, (f"more than {MAX_GRAPH_FILES} nested graph files in one task (a file "
-                          f"used twice counts twice); not loading {name}")
+            return None, (
+                f"more than {MAX_GRAPH_FILES} nested graph files in one task (a file "
+                f"used twice counts twice); not loading {name}"
+            )
         budget.loads += 1
         if path not in checked:
             try:

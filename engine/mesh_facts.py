@@ -9,6 +9,7 @@ of the same mesh imports no geometry library at all. A changed file has another 
 `load_object` is the one place a task's mesh is loaded into an ObjectModel; within a process
 it is loaded once per content and placement (the checks and the builder share it).
 """
+
 from __future__ import annotations
 
 import copy
@@ -98,8 +99,12 @@ def mesh_facts(path: str | Path, units: str = "m", up: str = "z", rest: int | No
     model = load_object(path, units, up, rest)
     faces = len(model.mesh.faces)
     facts = MeshFacts(
-        faces=faces, bounds=model.mesh.bounds.tolist(), height=model.height, radius_xy=model.radius_xy,
-        yaw_symmetries=model.yaw_symmetries if faces <= 20000 else [], notes=list(model.notes),
+        faces=faces,
+        bounds=model.mesh.bounds.tolist(),
+        height=model.height,
+        radius_xy=model.radius_xy,
+        yaw_symmetries=model.yaw_symmetries if faces <= 20000 else [],
+        notes=list(model.notes),
     )
     _store(stored, {**asdict(facts), "notes": [n.replace(str(path), _PATH) for n in facts.notes]})
     return facts

@@ -14,6 +14,7 @@ Once per machine is tracked by a marker file in the geometry cache directory
 (``ACTSENSE_CACHE_DIR``, default ``~/.cache/actsense``), keyed by the kernels' source, the numba
 and Python versions and ``NUMBA_CACHE_DIR``; mesh structures by their own disk-cache files.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -54,8 +55,10 @@ def exercise(sub: Subtask) -> None:
     direction = end - move.waypoints[-2]
     normal = -direction / max(float(np.linalg.norm(direction)), 1e-12)
     total = float(np.sum(move.lengths))
-    for obs in (Observation(False, end.copy(), None, None, total, 1.0),
-                Observation(True, end.copy(), end.copy(), normal, total, 1.0)):
+    for obs in (
+        Observation(False, end.copy(), None, None, total, 1.0),
+        Observation(True, end.copy(), end.copy(), normal, total, 1.0),
+    ):
         ctx.evidence.append(Evidence(move, obs))
         sub.inference.update(belief, move, obs, ctx, rng, sub.inference.enter_subtask(sub.inference.start_run()))
 
@@ -123,8 +126,12 @@ def prepare_task(task: TaskGraph, out=None) -> dict:
     todo += [f"the {kind} kernel of {label}" + (f" ({res} cells)" if res else "") for label, _, kind, res in fresh]
     stream = out if out is not None else sys.stderr
     if todo:
-        print(f"actsense: first use on this machine: compiling {', '.join(todo)} "
-              "(once; not charged to the run) ...", end="", file=stream, flush=True)
+        print(
+            f"actsense: first use on this machine: compiling {', '.join(todo)} (once; not charged to the run) ...",
+            end="",
+            file=stream,
+            flush=True,
+        )
     if not _WARM:
         compiled.warm_up()
         _WARM = True

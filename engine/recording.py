@@ -6,6 +6,7 @@ observation, t; and ``exact``: the same move, with speeds and retract, and obser
 float precision, which resume and replay use), an ``action`` record per action after the belief update, ``arc`` records and an
 ``end`` record (absent when the process was killed). A torn last line is ignored.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -62,16 +63,27 @@ class Recording:
 def move_record(move: GuardedMove) -> dict:
     """A move for the log's ``executed`` record, at full float precision (JSON floats round-trip
     exactly), with its speeds and retract: enough to rebuild the identical GuardedMove."""
-    return {"label": move.label, "waypoints": np.asarray(move.waypoints, dtype=float).tolist(),
-            "speeds": np.asarray(move.speeds, dtype=float).tolist(), "retract": move.retract, "aim": move.aim}
+    return {
+        "label": move.label,
+        "waypoints": np.asarray(move.waypoints, dtype=float).tolist(),
+        "speeds": np.asarray(move.speeds, dtype=float).tolist(),
+        "retract": move.retract,
+        "aim": move.aim,
+    }
 
 
 def obs_record(obs: Observation) -> dict:
     """An observation for the ``executed`` record, at full precision (``Observation.to_dict``
     rounds to 1 um for reading; replaying rounded values would not give the same belief)."""
     arr = lambda v: None if v is None else np.asarray(v, dtype=float).tolist()  # noqa: E731
-    return {"contact": bool(obs.contact), "stop": arr(obs.stop), "point": arr(obs.point), "normal": arr(obs.normal),
-            "travelled": float(obs.travelled), "exec_time": float(obs.exec_time)}
+    return {
+        "contact": bool(obs.contact),
+        "stop": arr(obs.stop),
+        "point": arr(obs.point),
+        "normal": arr(obs.normal),
+        "travelled": float(obs.travelled),
+        "exec_time": float(obs.exec_time),
+    }
 
 
 def move_from_dict(d: dict, probe: Probe | None = None) -> GuardedMove:
@@ -83,14 +95,21 @@ def move_from_dict(d: dict, probe: Probe | None = None) -> GuardedMove:
         speeds = np.asarray(d["speeds"], dtype=float).reshape(-1)
     else:
         speeds = np.full(len(w) - 1, (probe or Probe()).touch_speed)
-    return GuardedMove(w, speeds, label=d.get("label", "move"), aim=d.get("aim", {}) or {},
-                       retract=d.get("retract", "reverse"))
+    return GuardedMove(
+        w, speeds, label=d.get("label", "move"), aim=d.get("aim", {}) or {}, retract=d.get("retract", "reverse")
+    )
 
 
 def obs_from_dict(d: dict) -> Observation:
     arr = lambda v: None if v is None else np.asarray(v, dtype=float)
-    return Observation(bool(d["contact"]), arr(d["stop"]), arr(d.get("point")), arr(d.get("normal")),
-                       float(d.get("travelled", 0.0)), float(d.get("exec_time", 0.0)))
+    return Observation(
+        bool(d["contact"]),
+        arr(d["stop"]),
+        arr(d.get("point")),
+        arr(d.get("normal")),
+        float(d.get("travelled", 0.0)),
+        float(d.get("exec_time", 0.0)),
+    )
 
 
 def read_recording(path: str | Path, probe: Probe | None = None) -> Recording:
@@ -127,8 +146,16 @@ def read_recording(path: str | Path, probe: Probe | None = None) -> Recording:
     for n, r in executed:
         exact = r.get("exact") or {}  # full precision (the plain copies are rounded to 1 um for reading)
         try:
-            steps.append(Step(int(r["i"]), str(r.get("subtask", "")), move_from_dict(exact.get("action", r["action"]), probe),
-                              obs_from_dict(exact.get("observation", r["observation"])), r, n))
+            steps.append(
+                Step(
+                    int(r["i"]),
+                    str(r.get("subtask", "")),
+                    move_from_dict(exact.get("action", r["action"]), probe),
+                    obs_from_dict(exact.get("observation", r["observation"])),
+                    r,
+                    n,
+                )
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"{p}:{n}:1: malformed '{r['type']}' record ({type(exc).__name__}: {exc})") from None
     for k, s in enumerate(steps, 1):
@@ -140,4 +167,13 @@ def read_recording(path: str | Path, probe: Probe | None = None) -> Recording:
     return Recording(p, start, steps, actions, arcs, ends[-1] if ends else None, torn, [r for _, r in records])
 
 
-__all__ = ["Recording", "Step", "move_record", "obs_record", "move_from_dict", "obs_from_dict", "read_recording", "task_fingerprint"]
+__all__ = [
+    "Recording",
+    "Step",
+    "move_record",
+    "obs_record",
+    "move_from_dict",
+    "obs_from_dict",
+    "read_recording",
+    "task_fingerprint",
+]

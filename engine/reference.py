@@ -1,4 +1,5 @@
 """docs/reference.md, the YAML reference, generated from the spec models (never edited by hand)."""
+
 from __future__ import annotations
 
 import types
@@ -28,9 +29,13 @@ SECTIONS: list[tuple[str, type[BaseModel], str]] = [
     ("limits", S.LimitsSpec, "Checked after every action, in every subtask; exceeding one ends the run in `failed`."),
     ("spaces.NAME", S.SpaceSpec, "A configuration space: give a `[low, high]` range for each DOF it holds."),
     ("subtasks.NAME", S.SubtaskSpec, "A subtask: the six primitives on one configuration space."),
-    ("subtasks.NAME.graph", S.GraphSpec, "A nested task graph instead of a subtask (`{graph: {...}}`). Its "
-     "terminal states fire the parent's `finished` arcs; without one, the parent ends in the same terminal."),
-    ("arcs[]", S.ArcSpec, "Checked in order after every action; `from: \"*\"` is any subtask of the same graph."),
+    (
+        "subtasks.NAME.graph",
+        S.GraphSpec,
+        "A nested task graph instead of a subtask (`{graph: {...}}`). Its "
+        "terminal states fire the parent's `finished` arcs; without one, the parent ends in the same terminal.",
+    ),
+    ("arcs[]", S.ArcSpec, 'Checked in order after every action; `from: "*"` is any subtask of the same graph.'),
 ]
 
 
@@ -86,7 +91,7 @@ def _choices(title: str, union: Any, intro: str) -> list[str]:
         members = (typing.get_args(union)[0],)
     for m in members:
         model = typing.get_args(m)[0] if typing.get_origin(m) is typing.Annotated else m
-        (name, f), = model.model_fields.items()
+        ((name, f),) = model.model_fields.items()
         body = typing.get_args(f.annotation)[0] if typing.get_origin(f.annotation) is typing.Annotated else f.annotation
         if isinstance(body, type) and issubclass(body, BaseModel) and body.model_fields:
             out += [f"### `{name}`", "", (body.__doc__ or "").strip().split("\n")[0], ""] + _table(body) + [""]
@@ -105,8 +110,11 @@ def reference_markdown() -> str:
         if note:
             out += [note, ""]
         out += _table(model) + [""]
-    out += _choices("Object models (`subtasks.NAME.model`)", S.ModelChoice,
-                    "`object` is the mesh itself; the others are shapes derived from it.")
+    out += _choices(
+        "Object models (`subtasks.NAME.model`)",
+        S.ModelChoice,
+        "`object` is the mesh itself; the others are shapes derived from it.",
+    )
     out += _choices("Action spaces (`subtasks.NAME.actions`)", S.ActionChoice, "")
     out += _choices("Inference schemes (`subtasks.NAME.inference`)", S.InferenceChoice, "")
     out += _choices("Action selection (`subtasks.NAME.selection`)", S.SelectionChoice, "")

@@ -15,6 +15,7 @@ is valid in a task file, its settings are validated like a built-in's, and it ap
 This module imports no primitive at import time (``actsense validate`` stays fast): builders
 and base classes are imported when first used.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -155,7 +156,9 @@ class Registry:
             if entry is None:
                 self.problems.append(f"{where}: names neither an Entry nor a builder")
                 continue
-            if entry.settings is not None and not (isinstance(entry.settings, type) and issubclass(entry.settings, BaseModel)):
+            if entry.settings is not None and not (
+                isinstance(entry.settings, type) and issubclass(entry.settings, BaseModel)
+            ):
                 self.problems.append(f"{where}: its settings must be a pydantic model")
                 continue
             self._plugins[ep.name] = Entry(entry.build, entry.settings, entry.base, entry.check, ep.value)
@@ -197,8 +200,9 @@ class Registry:
         obj = entry.build(settings, ctx)
         base = _resolve(entry.base) or _resolve(self.base)
         if base is not None and not isinstance(obj, base):
-            raise TypeError(f"{self.what} '{name}' ({entry.origin}) built a {type(obj).__name__}, "
-                            f"not a {base.__name__}")
+            raise TypeError(
+                f"{self.what} '{name}' ({entry.origin}) built a {type(obj).__name__}, not a {base.__name__}"
+            )
         return obj
 
 
@@ -209,7 +213,12 @@ def _face_touches(s, ctx: BuildContext):
     from actsense.primitives.actions import FaceTouches
 
     return FaceTouches(
-        ctx.probe, ctx.workspace, ctx.model, faces=s.faces, standoff=s.standoff, overshoot=s.overshoot,
+        ctx.probe,
+        ctx.workspace,
+        ctx.model,
+        faces=s.faces,
+        standoff=s.standoff,
+        overshoot=s.overshoot,
         sides_only=s.sides_only,
     )
 
@@ -234,18 +243,37 @@ def _zigzag(s, ctx: BuildContext):
     # lines closer than the part's narrowest solid width at the sweep height (the probe's
     # diameter included) cannot pass it by, at any yaw
     spacing = 0.9 * width if s.spacing == "auto" else s.spacing
-    return ZigzagSweeps(probe, ctx.workspace, np.array([lo, hi]), radius, spacing, heights, model.height,
-                        axis=s.axis, margin=s.margin, speed=s.speed)
+    return ZigzagSweeps(
+        probe,
+        ctx.workspace,
+        np.array([lo, hi]),
+        radius,
+        spacing,
+        heights,
+        model.height,
+        axis=s.axis,
+        margin=s.margin,
+        speed=s.speed,
+    )
 
 
 def _particle_filter(s, ctx: BuildContext):
     from actsense.primitives.inference import MeasurementModel, ParticleFilter
 
-    mm = MeasurementModel(s.sigma_p, s.sigma_n, s.alpha_length, s.alpha_min, s.beta, s.normal_outlier,
-                          s.friction, s.normal_model)
+    mm = MeasurementModel(
+        s.sigma_p, s.sigma_n, s.alpha_length, s.alpha_min, s.beta, s.normal_outlier, s.friction, s.normal_model
+    )
     return ParticleFilter(
-        ctx.model, ctx.probe.radius, mm, (s.sigma_contact, s.sigma_contact_angle), s.resample_threshold,
-        s.roughening, s.recovery_sigmas, ctx.geometry, s.min_ess, s.max_stages,
+        ctx.model,
+        ctx.probe.radius,
+        mm,
+        (s.sigma_contact, s.sigma_contact_angle),
+        s.resample_threshold,
+        s.roughening,
+        s.recovery_sigmas,
+        ctx.geometry,
+        s.min_ess,
+        s.max_stages,
     )
 
 
@@ -282,8 +310,16 @@ def _act_reason(s, ctx: BuildContext):
 
     tol = ctx.tolerance
     return ActReasonSelector(
-        _gain(s, ctx), s.t_alloc, s.candidates_max, s.n_full, s.t_eval_prior, s.t_prep_prior, s.max_doublings,
-        target=ctx.target, radius=0.005 if tol is None else tol.radius, at_least=0.8 if tol is None else tol.at_least,
+        _gain(s, ctx),
+        s.t_alloc,
+        s.candidates_max,
+        s.n_full,
+        s.t_eval_prior,
+        s.t_prep_prior,
+        s.max_doublings,
+        target=ctx.target,
+        radius=0.005 if tol is None else tol.radius,
+        at_least=0.8 if tol is None else tol.at_least,
     )
 
 
@@ -307,17 +343,35 @@ def _event(name: str) -> Builder:
     return build
 
 
-ACTION_SPACES = Registry("actions", {"face_touches": _face_touches, "zigzag": _zigzag}, S.ActionChoice,
-                         "actsense.primitives.actions:ActionSpace", "action space")
-INFERENCE = Registry("inference", {"particle_filter": _particle_filter}, S.InferenceChoice,
-                     "actsense.primitives.inference:InferenceScheme", "inference scheme")
-SELECTORS = Registry("selection", {"random": _random, "sequential": _sequential, "entropy_min": _entropy_min,
-                                   "act_reason": _act_reason}, S.SelectionChoice,
-                     "actsense.primitives.selection:ActionSelector", "action selection")
-MODELS = Registry("models", {n: _derived(n) for n in _settings_of(S.ModelChoice)}, S.ModelChoice,
-                  "actsense.primitives.object_model:ObjectModel", "object model")
-EVENT_REGISTRY = Registry("events", {n: _event(n) for n in _settings_of(S.EventChoice)}, S.EventChoice,
-                          None, "event")
+ACTION_SPACES = Registry(
+    "actions",
+    {"face_touches": _face_touches, "zigzag": _zigzag},
+    S.ActionChoice,
+    "actsense.primitives.actions:ActionSpace",
+    "action space",
+)
+INFERENCE = Registry(
+    "inference",
+    {"particle_filter": _particle_filter},
+    S.InferenceChoice,
+    "actsense.primitives.inference:InferenceScheme",
+    "inference scheme",
+)
+SELECTORS = Registry(
+    "selection",
+    {"random": _random, "sequential": _sequential, "entropy_min": _entropy_min, "act_reason": _act_reason},
+    S.SelectionChoice,
+    "actsense.primitives.selection:ActionSelector",
+    "action selection",
+)
+MODELS = Registry(
+    "models",
+    {n: _derived(n) for n in _settings_of(S.ModelChoice)},
+    S.ModelChoice,
+    "actsense.primitives.object_model:ObjectModel",
+    "object model",
+)
+EVENT_REGISTRY = Registry("events", {n: _event(n) for n in _settings_of(S.EventChoice)}, S.EventChoice, None, "event")
 REGISTRIES: dict[str, Registry] = {r.kind: r for r in (ACTION_SPACES, INFERENCE, SELECTORS, MODELS, EVENT_REGISTRY)}
 
 
@@ -333,4 +387,3 @@ def plugin_problems() -> list[str]:
 def installed_plugins() -> dict[str, dict[str, Entry]]:
     """kind -> name -> Entry of every installed plugin."""
     return {kind: r.plugins() for kind, r in REGISTRIES.items()}
-

@@ -26,6 +26,7 @@ fast-forwarded simulator must observe what the log says, or the resume stops wit
 difference. The new log starts with the replayed records, each marked
 ``replayed: true``, and its ``start`` record names the log it resumes.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -93,8 +94,10 @@ class MarkingLog:
             return
         a, b = rec["belief"]["estimate"], old["belief"]["estimate"]
         if set(a) != set(b) or any(abs(float(a[k]) - float(b[k])) > ESTIMATE_TOL for k in a):
-            raise ResumeError(f"resume diverged at action {rec['i']}: the replayed estimate {a} differs from the "
-                              f"logged {b} ({self.recording.path})")
+            raise ResumeError(
+                f"resume diverged at action {rec['i']}: the replayed estimate {a} differs from the "
+                f"logged {b} ({self.recording.path})"
+            )
 
     def end_replay(self) -> None:
         """The first live move: the replayed arcs must be the logged ones up to here."""
@@ -120,8 +123,11 @@ class ResumeBackend(ProbeBackend):
         self.differed: list[int] = []  # replayed actions whose selection differed from the log
         # a simulator (in-process, or a remote driver with the "simulated" capability) is
         # fast-forwarded; a real robot never moves during the replay
-        self.simulated = (isinstance(live, SimBackend) or getattr(live, "simulated", False) is True
-                          or callable(getattr(live, "fast_forward", None)))
+        self.simulated = (
+            isinstance(live, SimBackend)
+            or getattr(live, "simulated", False) is True
+            or callable(getattr(live, "fast_forward", None))
+        )
 
     def __getattr__(self, name):
         return getattr(self.live, name)
@@ -145,9 +151,11 @@ class ResumeBackend(ProbeBackend):
         if sel.action is not None and _same_move(sel.action, step.move):
             return sel
         self.differed.append(step.i)
-        return Selection(step.move, sel.candidates_evaluated,
-                         {**sel.info, "selection_differed": True,
-                          "chose": None if sel.action is None else sel.action.label})
+        return Selection(
+            step.move,
+            sel.candidates_evaluated,
+            {**sel.info, "selection_differed": True, "chose": None if sel.action is None else sel.action.label},
+        )
 
     def execute(self, move: GuardedMove) -> Observation:
         if not self.replaying:
@@ -157,15 +165,19 @@ class ResumeBackend(ProbeBackend):
         step = self.recording.steps[self.cursor]
         logged = step.move
         if not _same_move(move, logged):  # review_selection makes them equal; a bug otherwise
-            raise ResumeError(f"resume: action {step.i} would send '{move.label}' where the log has '{logged.label}' "
-                              f"({self.recording.path}:{step.line})")
+            raise ResumeError(
+                f"resume: action {step.i} would send '{move.label}' where the log has '{logged.label}' "
+                f"({self.recording.path}:{step.line})"
+            )
         self.cursor += 1
         if self.simulated:
             ff = getattr(self.live, "fast_forward", None)
             obs = ff(move, step.obs) if ff is not None else self.live.execute(move)
             if not _same_obs(obs, step.obs):
-                raise ResumeError(f"resume diverged at action {step.i}: the simulator observes {obs.to_dict()}, "
-                                  f"the log has {step.obs.to_dict()} (another true pose or sensor settings?)")
+                raise ResumeError(
+                    f"resume diverged at action {step.i}: the simulator observes {obs.to_dict()}, "
+                    f"the log has {step.obs.to_dict()} (another true pose or sensor settings?)"
+                )
             return obs
         return step.obs
 
@@ -186,16 +198,22 @@ def check_resumable(recording: Recording, task, seed: int | None) -> int:
     if logged_seed is None:
         raise ResumeError(f"{recording.path}: the log records no seed (written by an older actsense); cannot resume")
     if seed is not None and int(seed) != int(logged_seed):
-        raise ResumeError(f"{recording.path}: recorded with --seed {logged_seed}, not {seed}; resume needs the same "
-                          "seed (leave --seed out to use the logged one)")
+        raise ResumeError(
+            f"{recording.path}: recorded with --seed {logged_seed}, not {seed}; resume needs the same "
+            "seed (leave --seed out to use the logged one)"
+        )
     fp = start.get("task_fingerprint")
     mine = task_fingerprint(task)
     if fp is None:
-        raise ResumeError(f"{recording.path}: the log records no task fingerprint; cannot check it belongs to {task.file}")
+        raise ResumeError(
+            f"{recording.path}: the log records no task fingerprint; cannot check it belongs to {task.file}"
+        )
     if fp != mine:
-        raise ResumeError(f"{recording.path}: recorded with another task (fingerprint {fp[:12]}, "
-                          f"{start.get('file')}) than {task.file} ({mine[:12]}); resume needs the same task file "
-                          "and --set overrides")
+        raise ResumeError(
+            f"{recording.path}: recorded with another task (fingerprint {fp[:12]}, "
+            f"{start.get('file')}) than {task.file} ({mine[:12]}); resume needs the same task file "
+            "and --set overrides"
+        )
     if recording.end is not None and recording.end.get("localized"):
         raise ResumeError(f"{recording.path}: the recorded run already localized; nothing to resume")
     return int(logged_seed)

@@ -17,6 +17,7 @@ backend's observation) are written as `null`, so every line is strict JSON (RFC 
 Reading: `read_log` returns the records of the whole lines; a torn last line (a kill during its
 write) is ignored. A broken line anywhere else is an error naming the file and line.
 """
+
 from __future__ import annotations
 
 import json

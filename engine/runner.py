@@ -11,6 +11,7 @@ per-run memory (``start_run`` / ``enter_subtask``), pending signals and the coun
 Randomness: ``streams["inference"]`` for updates and belief transfers, ``streams["selection"]``
 for selectors, ``streams["log"]`` for the run log's particle samples only.
 """
+
 from __future__ import annotations
 
 import time
@@ -86,8 +87,11 @@ def particle_sample(belief: ParticleBelief, k: int, rng: np.random.Generator) ->
         return None
     idx = systematic_resample(belief.log_w, min(k, belief.n), rng)
     uniq, counts = np.unique(idx, return_counts=True)
-    return {"dofs": list(belief.space.dofs), "x": np.round(belief.particles[uniq], 6).tolist(),
-            "w": np.round(counts / counts.sum(), 6).tolist()}
+    return {
+        "dofs": list(belief.space.dofs),
+        "x": np.round(belief.particles[uniq], 6).tolist(),
+        "w": np.round(counts / counts.sum(), 6).tolist(),
+    }
 
 
 class TaskRun:
@@ -138,20 +142,26 @@ class TaskRun:
         if start_position is None:
             start_position = task.workspace.home_position()
         self.ctx = RunContext(clock, np.asarray(start_position, dtype=float), [])
-        self.memory = {name: SubtaskMemory(s.selector.start_run(), s.inference.start_run())
-                       for name, s in task.subtasks.items()}
+        self.memory = {
+            name: SubtaskMemory(s.selector.start_run(), s.inference.start_run()) for name, s in task.subtasks.items()
+        }
         self._subtask = self._leaf = start
         first = task.subtasks[start]
         self._enter_memory(first)
         self.belief = ParticleBelief.uniform(first.space, first.particles, self.rng_inference)
         self.run_state = RunState(self.belief, task.target)
         self.machine = _Statechart(
-            model=self, states=task.states, initial=start, auto_transitions=False,
-            ignore_invalid_triggers=True, send_event=True,
+            model=self,
+            states=task.states,
+            initial=start,
+            auto_transitions=False,
+            ignore_invalid_triggers=True,
+            send_event=True,
         )
         for arc in task.arcs:
-            self.machine.add_transition("check_arcs", arc.source, arc.dest, conditions=[self._condition(arc)],
-                                        after=[self._after(arc)])
+            self.machine.add_transition(
+                "check_arcs", arc.source, arc.dest, conditions=[self._condition(arc)], after=[self._after(arc)]
+            )
 
     @property
     def probe_position(self) -> np.ndarray | None:
@@ -176,8 +186,18 @@ class TaskRun:
             src = self._subtask  # the last subtask the belief belongs to (not a nested terminal)
             if arc.event == "signal":
                 self.pending.discard(arc.settings)
-            self._log({"type": "arc", "from": self._leaf, "to": self.state, "arc": f"{arc.source} -> {arc.dest}",
-                       "scope": arc.scope, "index": arc.index, "event": arc.describe(), "t": self.clock.now()})
+            self._log(
+                {
+                    "type": "arc",
+                    "from": self._leaf,
+                    "to": self.state,
+                    "arc": f"{arc.source} -> {arc.dest}",
+                    "scope": arc.scope,
+                    "index": arc.index,
+                    "event": arc.describe(),
+                    "t": self.clock.now(),
+                }
+            )
             self.path.append(self.state)
             if self.state in self.task.subtasks:
                 self._enter(src, self.state, arc.transfer)
@@ -215,8 +235,15 @@ class TaskRun:
             self.run_state.finished = None
             if self.state == self._leaf:  # no `finished` arc: the parent graph ends the same way
                 outer = graph.rsplit(SEP, 1)[0] + SEP + terminal if SEP in graph else terminal
-                self._log({"type": "arc", "from": self.state, "to": outer, "event": f"finished={terminal}",
-                           "t": self.clock.now()})
+                self._log(
+                    {
+                        "type": "arc",
+                        "from": self.state,
+                        "to": outer,
+                        "event": f"finished={terminal}",
+                        "t": self.clock.now(),
+                    }
+                )
                 self.machine.set_state(outer)
                 self.path.append(outer)
 
@@ -243,12 +270,15 @@ class TaskRun:
         dictated = self.backend.next_move()
         if dictated is not None:  # a replay backend dictates the logged moves (backends/replay.py)
             move, why = dictated
-            return Selection(move, 0, {"replayed": why} if move is not None else {"end": why}), \
-                {"select_s": 0.0, "select_wall_s": 0.0}
+            return Selection(move, 0, {"replayed": why} if move is not None else {"end": why}), {
+                "select_s": 0.0,
+                "select_wall_s": 0.0,
+            }
         t0, w0 = self.clock.now(), time.perf_counter()
         with self.clock.computing():
-            sel = sub.selector.select(self.belief, sub.actions, self.ctx, self.rng_selection,
-                                      self.memory[sub.name].selector)
+            sel = sub.selector.select(
+                self.belief, sub.actions, self.ctx, self.rng_selection, self.memory[sub.name].selector
+            )
         sel = self.backend.review_selection(sel)  # a resumed run's replayed prefix: the logged move
         return sel, {"select_s": self.clock.now() - t0, "select_wall_s": time.perf_counter() - w0}
 
@@ -260,9 +290,17 @@ class TaskRun:
         self.actions += 1
         self.ctx.position = rest_position(move, obs)
         self.ctx.evidence.append(Evidence(move, obs))
-        self._log({"type": "executed", "i": self.actions, "subtask": sub.name, "action": move.to_dict(),
-                   "observation": obs.to_dict(), "t": self.clock.now(),
-                   "exact": {"action": move_record(move), "observation": obs_record(obs)}})  # resume / replay hook
+        self._log(
+            {
+                "type": "executed",
+                "i": self.actions,
+                "subtask": sub.name,
+                "action": move.to_dict(),
+                "observation": obs.to_dict(),
+                "t": self.clock.now(),
+                "exact": {"action": move_record(move), "observation": obs_record(obs)},
+            }
+        )  # resume / replay hook
         if obs.contact:
             self.contacts += 1
             if self.contacts == 2:
@@ -273,8 +311,9 @@ class TaskRun:
         """The inference scheme's posterior, charged to the clock -> (result, timing)."""
         t0, w0 = self.clock.now(), time.perf_counter()
         with self.clock.computing():
-            res = sub.inference.update(self.belief, move, obs, self.ctx, self.rng_inference,
-                                       self.memory[sub.name].inference)
+            res = sub.inference.update(
+                self.belief, move, obs, self.ctx, self.rng_inference, self.memory[sub.name].inference
+            )
         self.belief = res.belief
         self.recoveries += int(res.recovered)
         self.refused_in_a_row = self.refused_in_a_row + 1 if res.refused else 0
@@ -320,8 +359,10 @@ class TaskRun:
     def _check_budgets(self) -> None:
         lim = self.task.spec.limits
         if self.refused_in_a_row >= MAX_REFUSED_IN_A_ROW:
-            self.fail(f"the backend's last {self.refused_in_a_row} observations were refused (the last: "
-                      f"{self.last_refusal}); stopping: the backend looks broken")
+            self.fail(
+                f"the backend's last {self.refused_in_a_row} observations were refused (the last: "
+                f"{self.last_refusal}); stopping: the backend looks broken"
+            )
         elif self.actions >= lim.max_actions:
             self.fail(f"action budget of {lim.max_actions} used up")
         elif self.clock.now() >= lim.max_time:
@@ -332,13 +373,23 @@ class TaskRun:
         sub = self.task.subtasks[self.state]
         sel, timing = self._select(sub)
         if sel.action is None:
-            self.fail(sel.info.get("end") or f"subtask {sub.name}: the action space offers no move inside the workspace")
+            self.fail(
+                sel.info.get("end") or f"subtask {sub.name}: the action space offers no move inside the workspace"
+            )
             return
         try:
             obs = self._execute(sub, sel.action)
         except BackendFault as exc:  # the probe was stopped; end the run with the reason (link engineer)
-            self._log({"type": "fault", "i": self.actions + 1, "subtask": sub.name, "action": sel.action.to_dict(),
-                       "reason": str(exc), "t": self.clock.now()})
+            self._log(
+                {
+                    "type": "fault",
+                    "i": self.actions + 1,
+                    "subtask": sub.name,
+                    "action": sel.action.to_dict(),
+                    "reason": str(exc),
+                    "t": self.clock.now(),
+                }
+            )
             self.fail(str(exc))
             return
         res, t_update = self._update(sub, sel.action, obs)
@@ -360,9 +411,18 @@ class TaskRun:
         self._log({"type": "arc", "from": src, "to": "failed", "event": reason, "t": self.clock.now()})
 
     def run(self) -> RunResult:
-        self._log({"type": "start", "task": self.task.name, "file": str(self.task.file), "start": self.path[0],
-                   "policy": self.policy, "true_pose": None if self.true_pose is None else self.true_pose.tolist(),
-                   "seed": self.seed, "task_fingerprint": task_fingerprint(self.task)})  # resume hook
+        self._log(
+            {
+                "type": "start",
+                "task": self.task.name,
+                "file": str(self.task.file),
+                "start": self.path[0],
+                "policy": self.policy,
+                "true_pose": None if self.true_pose is None else self.true_pose.tolist(),
+                "seed": self.seed,
+                "task_fingerprint": task_fingerprint(self.task),
+            }
+        )  # resume hook
         try:
             while not self.done:
                 self.step()
@@ -394,7 +454,11 @@ class TaskRun:
             mass_within=0.0 if target is None else self.belief.mass_within(target, tol.radius),
             actions=self.actions,
             contacts=self.contacts,
-            time={"total_s": self.clock.now(), "execution_s": self.clock.execution_s, "compute_s": self.clock.compute_s},
+            time={
+                "total_s": self.clock.now(),
+                "execution_s": self.clock.execution_s,
+                "compute_s": self.clock.compute_s,
+            },
             path=self.path,
             log=None if self.log is None else str(self.log.path),
             policy=self.policy,

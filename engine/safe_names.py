@@ -5,6 +5,7 @@ bench tables; a name such as `../../../tmp/x` would write outside `runs/`. `vali
 such a name (`name_diagnostics`), and `log_path_in` builds log paths that cannot leave their
 folder whatever the name (a task file's stem, when no name is given, passes through it too).
 """
+
 from __future__ import annotations
 
 import re
@@ -27,8 +28,10 @@ def name_problem(name: str) -> str | None:
     bad = sorted({c for c in name if not re.match(r"[A-Za-z0-9_.-]", c)})
     shown = " ".join(repr(c) for c in bad[:5])
     if bad:
-        return (f"the task name {name!r} has characters a file name cannot safely hold ({shown}); "
-                f"use letters, digits, '_', '-' and '.'")
+        return (
+            f"the task name {name!r} has characters a file name cannot safely hold ({shown}); "
+            f"use letters, digits, '_', '-' and '.'"
+        )
     return f"the task name {name!r} must start with a letter, a digit or '_'"
 
 

@@ -1,4 +1,5 @@
 """The JSON Schema of task files, generated from the spec models."""
+
 from __future__ import annotations
 
 import json

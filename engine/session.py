@@ -1,4 +1,5 @@
 """Set up one run: seeded random streams, the backend, the clock and the log."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -86,9 +87,15 @@ def sim_backend(task: TaskGraph, true_pose: np.ndarray | None, rng: np.random.Ge
         raise ActsenseError("the simulator needs a true pose")
     sim = spec.body
     return SimBackend(
-        task.object_model, true_pose, task.probe, task.workspace, rng,
-        point_noise=sim.point_noise, normal_noise=sim.normal_noise,
-        false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle,
+        task.object_model,
+        true_pose,
+        task.probe,
+        task.workspace,
+        rng,
+        point_noise=sim.point_noise,
+        normal_noise=sim.normal_noise,
+        false_negative_rate=sim.false_negative_rate,
+        grazing_angle=sim.grazing_angle,
         home_position=task.workspace.home_position(),
     )
 
@@ -143,8 +150,18 @@ def make_run(
     log = RunLog(log_path) if log_path is not None else None
     clock = clock if clock is not None else default_clock(compute_slowdown)
     chosen = choose_policy(task, policy, streams["policy"])
-    return TaskRun(task, backend, clock, streams, log=log, true_pose=pose, on_action=on_action,
-                   policy=chosen, signals=signals, seed=seed)
+    return TaskRun(
+        task,
+        backend,
+        clock,
+        streams,
+        log=log,
+        true_pose=pose,
+        on_action=on_action,
+        policy=chosen,
+        signals=signals,
+        seed=seed,
+    )
 
 
 def make_sim_run(
@@ -159,5 +176,14 @@ def make_sim_run(
     clock=None,
 ) -> TaskRun:
     """``make_run`` against the built-in simulator (kept for existing callers)."""
-    return make_run(task, seed, true_pose=true_pose, log_path=log_path, compute_slowdown=compute_slowdown,
-                    on_action=on_action, policy=policy, signals=signals, clock=clock)
+    return make_run(
+        task,
+        seed,
+        true_pose=true_pose,
+        log_path=log_path,
+        compute_slowdown=compute_slowdown,
+        on_action=on_action,
+        policy=policy,
+        signals=signals,
+        clock=clock,
+    )

@@ -4,6 +4,7 @@ Every primitive choice is a one-key mapping (``{face_touches: {faces: 4}}``) or,
 needs no settings, its bare name (``selection: random``); both resolve through a
 discriminated union so an unknown name fails with the list of valid ones.
 """
+
 from __future__ import annotations
 
 import typing
@@ -86,7 +87,9 @@ def choice_members(union: Any) -> list[type[Choice]]:
 
 
 class StableRest(Spec):
-    stable: Annotated[int, Field(ge=1)] = Field(description="Rest on the n-th most probable stable pose (1 = the most probable)")
+    stable: Annotated[int, Field(ge=1)] = Field(
+        description="Rest on the n-th most probable stable pose (1 = the most probable)"
+    )
 
 
 class ObjectSpec(Spec):
@@ -94,13 +97,15 @@ class ObjectSpec(Spec):
     units: Literal["m", "cm", "mm", "in"] = Field("m", description="Length unit of the mesh file's coordinates")
     up: Literal["z", "y", "x"] = Field("z", description="The mesh file's axis that points up (CAD exports often use y)")
     rest: Literal["stable"] | StableRest | None = Field(
-        None, description="Set the part down on one of its stable resting poses (trimesh.poses.compute_stable_poses): "
+        None,
+        description="Set the part down on one of its stable resting poses (trimesh.poses.compute_stable_poses): "
         "`stable` for the most probable, `{stable: n}` for the n-th; the pose's origin is the centroid's footprint "
-        "on the table. Without it the mesh frame is used as it is (after `units` and `up`), resting on z = 0"
+        "on the table. Without it the mesh frame is used as it is (after `units` and `up`), resting on z = 0",
     )
     target: tuple[float, float, float] | None = Field(
-        None, description="Target point in the object frame (m, after units, up and rest): the point the stop rule "
-        "and mass_within events measure"
+        None,
+        description="Target point in the object frame (m, after units, up and rest): the point the stop rule "
+        "and mass_within events measure",
     )
 
 
@@ -154,8 +159,9 @@ class LimitsSpec(Spec):
 
 class LogSpec(Spec):
     particles: Annotated[int, Field(ge=0, le=100_000)] = Field(
-        200, description="Particles sampled by weight into every `action` record of the run log, for plots "
-        "(0 = none); drawn from a generator of their own, so logging never changes the run"
+        200,
+        description="Particles sampled by weight into every `action` record of the run log, for plots "
+        "(0 = none); drawn from a generator of their own, so logging never changes the run",
     )
 
 
@@ -182,8 +188,9 @@ def _model_tag(value: Any) -> str | None:
     return "object" if value is None else _choice_tag(value)
 
 
-ModelChoice = choice(ObjectRef, BoundingCylinderModel, ConvexHullModel, BoundingBoxModel, what="object model",
-                     tag=_model_tag)
+ModelChoice = choice(
+    ObjectRef, BoundingCylinderModel, ConvexHullModel, BoundingBoxModel, what="object model", tag=_model_tag
+)
 
 
 class FaceTouchesSpec(Spec):
@@ -201,10 +208,12 @@ class ZigzagSpec(Spec):
     """Section 7.2's S1: parallel sweeps across the table, back and forth (zig-zag)."""
 
     spacing: Positive | Literal["auto"] = Field(
-        "auto", description="Distance between sweep lines (m); auto: 0.9 x the narrowest solid width of the part's cross-section at the sweep height, over every yaw, probe diameter included"
+        "auto",
+        description="Distance between sweep lines (m); auto: 0.9 x the narrowest solid width of the part's cross-section at the sweep height, over every yaw, probe diameter included",
     )
     height: Positive | Literal["auto"] = Field(
-        "auto", description="Probe-centre height above the table (m); auto: from the part's cross-sections, the height whose section is widest at every yaw and fills the footprint best (never through a slot or bore), with a second height for later passes"
+        "auto",
+        description="Probe-centre height above the table (m); auto: from the part's cross-sections, the height whose section is widest at every yaw and fills the footprint best (never through a slot or bore), with a second height for later passes",
     )
     axis: Literal["x", "y"] = Field("x", description="Sweep lines run along this axis")
     margin: NonNegative = Field(0.02, description="Start and end this far beyond where the object can be (m)")
@@ -228,12 +237,14 @@ class ParticleFilterSpec(Spec):
         0.01, description="Flat outlier weight in the normal likelihood (edge and vertex contacts); 0 = Eq. 13"
     )
     friction: NonNegative = Field(
-        0.0, description="Coulomb mu the normal term allows for: a force probe's measured normal is tilted up to "
-        "atan mu off the face, opposite to the sliding; 0 = Eq. 13"
+        0.0,
+        description="Coulomb mu the normal term allows for: a force probe's measured normal is tilted up to "
+        "atan mu off the face, opposite to the sliding; 0 = Eq. 13",
     )
     normal_model: Literal["arc", "cone"] = Field(
-        "arc", description="With friction: the measured normal may lie on the arc from the face normal toward the "
-        "reversed motion (arc), or anywhere within atan mu of it (cone); the distance beyond is Gaussian in sigma_n"
+        "arc",
+        description="With friction: the measured normal may lie on the arc from the face normal toward the "
+        "reversed motion (arc), or anywhere within atan mu of it (cone); the distance beyond is Gaussian in sigma_n",
     )
     sigma_contact: NonNegative = Field(0.001, description="Transition noise on contact, linear DOFs (m), Eq. 24")
     sigma_contact_angle: NonNegative = Field(0.005, description="Transition noise on contact, angles (rad), Eq. 24")
@@ -241,9 +252,12 @@ class ParticleFilterSpec(Spec):
     roughening: NonNegative = Field(0.2, description="Gordon roughening constant K after resampling")
     recovery_sigmas: Positive = Field(5.0, description="Recover when every particle misses a touch by this many sigmas")
     min_ess: Annotated[float, Field(ge=0, le=1)] = Field(
-        0.05, description="Temper the update (progressive correction) when it would leave fewer than this * N effective particles"
+        0.05,
+        description="Temper the update (progressive correction) when it would leave fewer than this * N effective particles",
     )
-    max_stages: Annotated[int, Field(ge=1, le=50)] = Field(8, description="At most this many tempered stages per update")
+    max_stages: Annotated[int, Field(ge=1, le=50)] = Field(
+        8, description="At most this many tempered stages per update"
+    )
 
 
 class ParticleFilterChoice(Choice):
@@ -275,7 +289,9 @@ class GainSettings(Spec):
 class EntropyMinSpec(GainSettings):
     """Entropy minimization: the best expected gain over a full candidate set (Eq. 2)."""
 
-    candidates: Annotated[int, Field(ge=1, le=100_000)] = Field(50, description="n: candidate moves scored per decision")
+    candidates: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        50, description="n: candidate moves scored per decision"
+    )
 
 
 class EntropyMinChoice(Choice):
@@ -286,8 +302,9 @@ class ActReasonSpec(GainSettings):
     """act-reason (Algorithm 1): evaluate candidates while the best one still fits t_alloc."""
 
     t_alloc: Literal["eq27"] | NonNegative = Field(
-        "eq27", description="Time allowed per action, reasoning + execution (s): a number, or eq27: "
-        "t_rand + Pi (t_ent - t_rand), Pi = mass within tolerance / at_least (Eqs. 27, 28)"
+        "eq27",
+        description="Time allowed per action, reasoning + execution (s): a number, or eq27: "
+        "t_rand + Pi (t_ent - t_rand), Pi = mass within tolerance / at_least (Eqs. 27, 28)",
     )
     candidates_max: Annotated[int, Field(ge=1, le=100_000)] = Field(
         100, description="Candidate moves sampled per round of Algorithm 1 (bounds one round's work)"
@@ -296,7 +313,9 @@ class ActReasonSpec(GainSettings):
         50, description="Candidates of a full entropy minimization, for t_ent = t_rand + t_prep + n_full t_eval"
     )
     t_eval_prior: NonNegative = Field(0.05, description="Evaluation time of one candidate before any is measured (s)")
-    t_prep_prior: NonNegative = Field(0.05, description="Per-decision set-up time of the gain before any is measured (s)")
+    t_prep_prior: NonNegative = Field(
+        0.05, description="Per-decision set-up time of the gain before any is measured (s)"
+    )
     max_doublings: Annotated[int, Field(ge=0, le=64)] = Field(
         6, description="Doublings of t_alloc on 'stay still' before a random candidate is taken"
     )
@@ -317,8 +336,9 @@ class SubtaskSpec(Spec):
     inference: InferenceChoice = Field(ParticleFilterChoice(), description="Inference scheme")
     selection: SelectionChoice = Field(RandomChoice(), description="Action-selection scheme")
     geometry: Literal["auto", "exact", "grid"] = Field(
-        "auto", description="Geometry kernel of the filter and selector: exact (AABB tree), grid (signed distance "
-        "grid, faster, approximate) or auto: the grid when its cell is no larger than sigma_p, else exact"
+        "auto",
+        description="Geometry kernel of the filter and selector: exact (AABB tree), grid (signed distance "
+        "grid, faster, approximate) or auto: the grid when its cell is no larger than sigma_p, else exact",
     )
     grid_resolution: Annotated[int, Field(ge=16, le=512)] | None = Field(
         None, description="Grid cells along the object's longest side; default derived from sigma_p (128 to 160)"
@@ -329,7 +349,9 @@ class GraphSpec(Spec):
     """A task graph nested in a subtask: inline, or the graph part of another task file."""
 
     file: str | None = Field(None, description="A task file whose spaces, subtasks, arcs and start make this graph")
-    spaces: dict[str, SpaceSpec] = Field(default_factory=dict, description="Spaces of the inner graph (add to the outer ones)")
+    spaces: dict[str, SpaceSpec] = Field(
+        default_factory=dict, description="Spaces of the inner graph (add to the outer ones)"
+    )
     subtasks: dict[str, "AnySubtask"] = Field(default_factory=dict)
     arcs: list["ArcSpec"] | None = None
     start: str | None = None
@@ -416,8 +438,9 @@ class ArcSpec(Spec):
     to: str = Field(description="Target subtask or terminal state")
     when: EventChoice
     transfer: Literal["auto", "lift", "project", "reset"] = Field(
-        "auto", description="How the belief moves to the target's space: keep shared DOFs and draw new ones "
-        "(auto), lift, project, or start afresh (reset)"
+        "auto",
+        description="How the belief moves to the target's space: keep shared DOFs and draw new ones "
+        "(auto), lift, project, or start afresh (reset)",
     )
 
 
@@ -444,7 +467,9 @@ class SimBackendSpec(Spec):
     grazing_angle: Annotated[float, Field(gt=0, lt=90)] = Field(
         75.0, description="Contacts whose normal is more than this many degrees from the motion are grazing"
     )
-    true_pose: PoseSpec | None = Field(None, description="Ground truth; drawn from the start space by the seed if absent")
+    true_pose: PoseSpec | None = Field(
+        None, description="Ground truth; drawn from the start space by the seed if absent"
+    )
 
 
 class SimChoice(Choice):
@@ -460,29 +485,42 @@ class PhysicsBackendSpec(Spec):
     contact_damping: NonNegative = Field(200.0, description="Contact damping (N s/m)")
     force_threshold: Positive = Field(2.0, description="A guarded move stops when the sensed force exceeds this (N)")
     force_noise: NonNegative = Field(0.05, description="F/T sensor noise, std per axis and sample (N)")
-    force_bias: NonNegative = Field(0.05, description="F/T sensor bias after taring, std per axis, drawn once per run (N)")
+    force_bias: NonNegative = Field(
+        0.05, description="F/T sensor bias after taring, std per axis, drawn once per run (N)"
+    )
     position_noise: NonNegative = Field(5.0e-5, description="Std of the robot's reported stop position (m)")
     control_rate: Annotated[float, Field(ge=500, le=20000)] = Field(
         1000.0, description="Rate of the position controller, the simulation step and the sensor (Hz)"
     )
     probe_mass: Positive = Field(0.5, description="Effective mass the controller moves (kg)")
-    controller_bandwidth: Positive = Field(10.0, description="Natural frequency of the critically damped PD controller (Hz)")
+    controller_bandwidth: Positive = Field(
+        10.0, description="Natural frequency of the critically damped PD controller (Hz)"
+    )
     approach_margin: Positive = Field(
-        0.002, description="Closer than this to the part the probe is stepped at control_rate; farther, free flight is "
-        "advanced by the engine's closest-point query (m)"
+        0.002,
+        description="Closer than this to the part the probe is stepped at control_rate; farther, free flight is "
+        "advanced by the engine's closest-point query (m)",
     )
-    settle_time: Positive = Field(0.2, description="At most this long to bring the probe to rest after the threshold (s)")
-    rest_speed: Positive = Field(5e-4, description="The probe is at rest (the stop position is read) below this speed (m/s)")
+    settle_time: Positive = Field(
+        0.2, description="At most this long to bring the probe to rest after the threshold (s)"
+    )
+    rest_speed: Positive = Field(
+        5e-4, description="The probe is at rest (the stop position is read) below this speed (m/s)"
+    )
     object_mass: Positive | None = Field(
-        None, description="Mass of the part (kg): absent, the part is fixed on the table; set, it is free and can be pushed"
+        None,
+        description="Mass of the part (kg): absent, the part is fixed on the table; set, it is free and can be pushed",
     )
-    fast_forward: bool = Field(True, description="Advance free flight by closest-point queries (false: step everywhere)")
-    true_pose: PoseSpec | None = Field(None, description="Ground truth; drawn from the start space by the seed if absent")
+    fast_forward: bool = Field(
+        True, description="Advance free flight by closest-point queries (false: step everywhere)"
+    )
+    true_pose: PoseSpec | None = Field(
+        None, description="Ground truth; drawn from the start space by the seed if absent"
+    )
 
 
 class PhysicsChoice(Choice):
     physics: PhysicsBackendSpec = PhysicsBackendSpec()
-
 
 
 class RemoteTimeoutsSpec(Spec):
@@ -544,8 +582,9 @@ class TaskGraphSpec(Spec):
         default_factory=dict, description="Named paths through the graph: the subtasks each policy may visit"
     )
     default_policy: str | None = Field(
-        None, description="The policy used when none is named: a policy name, or 'random' (drawn by the seed); "
-        "default the first one"
+        None,
+        description="The policy used when none is named: a policy name, or 'random' (drawn by the seed); "
+        "default the first one",
     )
     backend: BackendChoice = Field(SimChoice(), description="Default backend settings")
 
@@ -574,8 +613,15 @@ def plugin_choice(name: str, settings: type[BaseModel] | None) -> type[Choice]:
     """The one-key Choice model of a plugin: ``{name: settings}`` (or the bare name)."""
     body = settings or Empty
     if body.model_config.get("extra") != "forbid":  # unknown keys are errors, as for built-ins
-        body = type(body.__name__, (body,), {"model_config": ConfigDict(**{**body.model_config, "extra": "forbid"}),
-                                             "__module__": body.__module__, "__doc__": body.__doc__})
+        body = type(
+            body.__name__,
+            (body,),
+            {
+                "model_config": ConfigDict(**{**body.model_config, "extra": "forbid"}),
+                "__module__": body.__module__,
+                "__doc__": body.__doc__,
+            },
+        )
     required = any(f.is_required() for f in body.model_fields.values())
     default = ... if required else Field(default_factory=body)
     return create_model(f"{name}_choice", __base__=Choice, __module__=__name__, **{name: (body, default)})
@@ -601,13 +647,20 @@ def _extended(plugins: dict[str, dict[str, Any]]) -> type[TaskGraphSpec]:
         tag = _model_tag if kind == "models" else _choice_tag
         extra = [plugin_choice(n, m) for n, m in sorted(plugins.get(kind, {}).items())]
         unions[kind] = choice(*choice_members(union), *extra, what=what, tag=tag)
-    sub = _retyped(SubtaskSpec, "SubtaskSpec", model=unions["models"], actions=unions["actions"],
-                   inference=unions["inference"], selection=unions["selection"])
+    sub = _retyped(
+        SubtaskSpec,
+        "SubtaskSpec",
+        model=unions["models"],
+        actions=unions["actions"],
+        inference=unions["inference"],
+        selection=unions["selection"],
+    )
     arc = _retyped(ArcSpec, "ArcSpec", when=unions["events"])
     graph = _retyped(GraphSpec, "GraphSpec", subtasks=dict[str, "AnyExtendedSubtask"], arcs=list[arc] | None)  # noqa: F821
     nested = _retyped(NestedSubtaskSpec, "NestedSubtaskSpec", graph=graph)
-    any_subtask = Annotated[Union[Annotated[sub, Tag("subtask")], Annotated[nested, Tag("graph")]],
-                            Discriminator(_subtask_tag)]
+    any_subtask = Annotated[
+        Union[Annotated[sub, Tag("subtask")], Annotated[nested, Tag("graph")]], Discriminator(_subtask_tag)
+    ]
     graph.model_rebuild(_types_namespace={"AnyExtendedSubtask": any_subtask})
     nested.model_rebuild(force=True)
     return _retyped(TaskGraphSpec, "TaskGraphSpec", subtasks=dict[str, any_subtask], arcs=list[arc] | None)

@@ -9,6 +9,7 @@ says contact, and rules the true pose out.
 The profile is kept on disk beside the mesh facts (engine/mesh_facts.py), per (mesh content and
 placement, probe radius, height asked): a second validate of the task loads no mesh.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -46,8 +47,16 @@ def sweep_facts(spec, task_file: Path, height) -> dict:
     heights, width = sweep_heights(model, r, height)
     w, gap, _ = profile.width_at(heights[0])
     best = profile.best()
-    facts = {"best": best, "best_width": profile.width_at(best)[0], "heights": heights, "width": w, "gap": gap,
-             "spacing_width": width, "footprint": profile.footprint, "top": model.height}
+    facts = {
+        "best": best,
+        "best_width": profile.width_at(best)[0],
+        "heights": heights,
+        "width": w,
+        "gap": gap,
+        "spacing_width": width,
+        "footprint": profile.footprint,
+        "top": model.height,
+    }
     _store(stored, facts)
     return facts
 
@@ -62,21 +71,40 @@ def check_sweep_height(add: Callable, at: tuple, zigzag, spec, task_file: Path) 
     h, w, gap, fp, best = f["heights"][0], f["width"], f["gap"], f["footprint"], f["best"]
     mm = lambda v: f"{v * 1000:.1f} mm"  # noqa: E731
     if w <= 0.0:
-        add(where, f"the sweep height {h:.4f} m does not cross the part (its top is {f['top']:.4f} m): "
-            f"no sweep can touch it; use height: auto ({best:.4f} m)", "warning", which=which)
+        add(
+            where,
+            f"the sweep height {h:.4f} m does not cross the part (its top is {f['top']:.4f} m): "
+            f"no sweep can touch it; use height: auto ({best:.4f} m)",
+            "warning",
+            which=which,
+        )
         return
     problems = []
     if gap > 0.0:
         problems.append(f"hollow (a line can pass between its walls, through a gap of up to {mm(gap)})")
     if w < NARROW * fp:
-        problems.append(f"narrower than the bounding model (its narrowest solid width is {mm(w)} "
-                        f"against the footprint's {mm(fp)}, probe included)")
+        problems.append(
+            f"narrower than the bounding model (its narrowest solid width is {mm(w)} "
+            f"against the footprint's {mm(fp)}, probe included)"
+        )
     if problems:
-        hint = (f"; height {best:.4f} m gives {mm(f['best_width'])}" if explicit and abs(best - h) > 1e-6
-                else "; no height of this part is better: lines are spaced for the narrower width")
-        add(where, f"the sweep height {h:.4f} m crosses the part where it is " + " and ".join(problems) + hint,
-            "warning", which=which)
+        hint = (
+            f"; height {best:.4f} m gives {mm(f['best_width'])}"
+            if explicit and abs(best - h) > 1e-6
+            else "; no height of this part is better: lines are spaced for the narrower width"
+        )
+        add(
+            where,
+            f"the sweep height {h:.4f} m crosses the part where it is " + " and ".join(problems) + hint,
+            "warning",
+            which=which,
+        )
     if zigzag.spacing != "auto" and zigzag.spacing > w:
-        add((*at, "actions", "zigzag", "spacing"), f"sweep lines {mm(zigzag.spacing)} apart can pass the part by: "
+        add(
+            (*at, "actions", "zigzag", "spacing"),
+            f"sweep lines {mm(zigzag.spacing)} apart can pass the part by: "
             f"its narrowest solid width at the sweep height {h:.4f} m is {mm(w)} (use spacing: auto, "
-            f"{mm(0.9 * f['spacing_width'])})", "warning", which="value")
+            f"{mm(0.9 * f['spacing_width'])})",
+            "warning",
+            which="value",
+        )

@@ -51,6 +51,7 @@ class _LimitExceeded(Exception):
         super().__init__(message)
         self.message, self.path, self.node = message, path, node
 
+
 # --- marks ------------------------------------------------------------------------------
 
 
@@ -112,8 +113,7 @@ class Marks:
             return (m.origin or self.file, *pos)
         return (self.file, 1, 1)
 
-    def set(self, path: tuple, key: Pos | None, value: Pos, block: bool = False,
-            origin: str | None = None) -> None:
+    def set(self, path: tuple, key: Pos | None, value: Pos, block: bool = False, origin: str | None = None) -> None:
         self._marks[tuple(path)] = _Mark(key, value, block, origin)
 
     def drop(self, path: tuple) -> None:
@@ -158,8 +158,7 @@ def resolve_plain(text: str) -> tuple[Any, str | None]:
         value = int(text)
         digits = text.lstrip("+-")
         if len(digits) > 1 and digits.startswith("0"):
-            return value, (f"'{text}' is read as the decimal integer {value}; "
-                           f"quote it if you mean a string")
+            return value, (f"'{text}' is read as the decimal integer {value}; quote it if you mean a string")
         return value, None
     if _INT8.match(text):
         return int(text[2:], 8), None
@@ -172,8 +171,10 @@ def resolve_plain(text: str) -> tuple[Any, str | None]:
     if _NAN.match(text):
         return math.nan, None
     if _YAML11_BOOL.match(text):
-        return text, (f"'{text}' is a YAML 1.1 boolean word: actsense reads YAML 1.2, where it is the string "
-                      f"'{text}' (a true/false field may still accept it); write true or false")
+        return text, (
+            f"'{text}' is a YAML 1.1 boolean word: actsense reads YAML 1.2, where it is the string "
+            f"'{text}' (a true/false field may still accept it); write true or false"
+        )
     return text, None
 
 
@@ -194,7 +195,7 @@ def _tagged_scalar(tag: str, text: str) -> Any:
         return value
     if tag == _T + "float" and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
-    raise ValueError(f"'{text}' is not a valid !!{tag[len(_T):]}")
+    raise ValueError(f"'{text}' is not a valid !!{tag[len(_T) :]}")
 
 
 # --- loader -----------------------------------------------------------------------------
@@ -240,10 +241,12 @@ class _Builder:
             raise _LimitExceeded(
                 f"more than {MAX_NODES:,} values once aliases and merge keys are expanded (an alias bomb?); "
                 f"the expansion crosses the limit here (an alias copies its anchor's whole value)",
-                where)
+                where,
+            )
         if len(path) > MAX_DEPTH:
-            raise _LimitExceeded(f"nested more than {MAX_DEPTH} levels deep (mappings and lists inside each other)",
-                                 path, node)
+            raise _LimitExceeded(
+                f"nested more than {MAX_DEPTH} levels deep (mappings and lists inside each other)", path, node
+            )
 
     def _diag(self, node: Node | Pos, severity: str, message: str, path: tuple) -> None:
         line, col = node if isinstance(node, tuple) else _pos(node)
@@ -280,7 +283,7 @@ class _Builder:
             if warning:
                 self._diag(node, "warning", warning, path)
             return value
-        if not node.tag.startswith(_T) or node.tag[len(_T):] not in ("str", "int", "float", "bool", "null"):
+        if not node.tag.startswith(_T) or node.tag[len(_T) :] not in ("str", "int", "float", "bool", "null"):
             self._diag(node, "error", f"unsupported tag '{node.tag}'", path)
             return node.value
         try:
@@ -298,8 +301,7 @@ class _Builder:
         for value_node in merges:
             for source in reversed(self._merge_sources(value_node, path)):
                 self._put_all(result, self._merged_pairs(source, path), path, duplicates=False)
-        self._put_all(result, [(k, v) for k, v in node.value if not self._is_merge(k)], path,
-                      duplicates=True)
+        self._put_all(result, [(k, v) for k, v in node.value if not self._is_merge(k)], path, duplicates=True)
         return result
 
     def _put_all(self, result: dict, pairs, path: tuple, duplicates: bool) -> None:
@@ -310,8 +312,7 @@ class _Builder:
                 continue
             key = self._scalar(key_node, (*path, key_node.value), as_key=True)
             if duplicates and key in first:
-                self._diag(key_node, "error", f"duplicate key '{key}' (first at line {first[key]})",
-                           (*path, key))
+                self._diag(key_node, "error", f"duplicate key '{key}' (first at line {first[key]})", (*path, key))
                 continue
             first[key] = key_node.start_mark.line + 1
             if key in result:
@@ -321,7 +322,8 @@ class _Builder:
     @staticmethod
     def _is_merge(key_node: Node) -> bool:
         return isinstance(key_node, ScalarNode) and (
-            (key_node.tag == _PLAIN and key_node.value == "<<") or key_node.tag == _T + "merge")
+            (key_node.tag == _PLAIN and key_node.value == "<<") or key_node.tag == _T + "merge"
+        )
 
     def _merge_sources(self, value_node: Node, path: tuple) -> list[MappingNode]:
         if isinstance(value_node, MappingNode):
@@ -371,8 +373,17 @@ def _compose(text: str, file: str) -> Node | None:
     except yaml.YAMLError as e:
         raise SpecError([Diagnostic(file, 1, 1, "error", f"YAML: {e}")]) from None
     except RecursionError:  # the pure-Python composer recurses per level (libyaml stops at 1000)
-        raise SpecError([Diagnostic(file, 1, 1, "error", f"nested more than {MAX_DEPTH} levels deep "
-                                    "(mappings and lists inside each other)")]) from None
+        raise SpecError(
+            [
+                Diagnostic(
+                    file,
+                    1,
+                    1,
+                    "error",
+                    f"nested more than {MAX_DEPTH} levels deep (mappings and lists inside each other)",
+                )
+            ]
+        ) from None
     finally:
         loader.dispose()
 
@@ -386,12 +397,21 @@ def _position_of(text: str, offset: int) -> Pos:
 def _check_size(text: str, file: str) -> None:
     if len(text) > MAX_FILE_BYTES:
         line, col = _position_of(text, MAX_FILE_BYTES)
-        raise SpecError([Diagnostic(file, line, col, "error", f"the file is larger than {MAX_FILE_BYTES:,} "
-                                    "bytes (the limit for a task file); it crosses the limit here")])
+        raise SpecError(
+            [
+                Diagnostic(
+                    file,
+                    line,
+                    col,
+                    "error",
+                    f"the file is larger than {MAX_FILE_BYTES:,} "
+                    "bytes (the limit for a task file); it crosses the limit here",
+                )
+            ]
+        )
 
 
-def _build_text(text: str, file: str, marks: Marks,
-                origin: str | None = None) -> tuple[Any, list[Diagnostic]]:
+def _build_text(text: str, file: str, marks: Marks, origin: str | None = None) -> tuple[Any, list[Diagnostic]]:
     """Compose and build `text`, recording marks; syntax errors and crossed limits raise SpecError."""
     _check_size(text, file)
     node = _compose(text, file)
@@ -416,8 +436,9 @@ def load_yaml_text(text: str, file: str = "<string>") -> LoadedYaml:
     data, diagnostics = _build_text(text, file, marks)
     if not isinstance(data, dict):
         what = "the file is empty" if data is None else f"found a {type(data).__name__}"
-        diagnostics.insert(0, Diagnostic(file, 1, 1, "error",
-                                         f"expected a mapping (key: value) at the top level; {what}"))
+        diagnostics.insert(
+            0, Diagnostic(file, 1, 1, "error", f"expected a mapping (key: value) at the top level; {what}")
+        )
     if any(d.severity == "error" for d in diagnostics):
         raise SpecError(diagnostics)
     return LoadedYaml(data, marks, file, diagnostics)
@@ -444,8 +465,18 @@ def read_text(path: str | Path) -> str:
     if more or len(raw) > MAX_FILE_BYTES:
         text = raw[:MAX_FILE_BYTES].decode("utf-8", errors="replace")
         line, col = _position_of(text, len(text))
-        raise SpecError([Diagnostic(str(path), line, col, "error", f"the file is larger than {MAX_FILE_BYTES:,} "
-                                    "bytes (the limit for a task file); it crosses the limit here")])
+        raise SpecError(
+            [
+                Diagnostic(
+                    str(path),
+                    line,
+                    col,
+                    "error",
+                    f"the file is larger than {MAX_FILE_BYTES:,} "
+                    "bytes (the limit for a task file); it crosses the limit here",
+                )
+            ]
+        )
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
@@ -473,8 +504,7 @@ def _split_override(item: str) -> tuple[list[str], str]:
     return segments, value
 
 
-def apply_overrides(data: dict, marks: Marks, overrides: list[str],
-                    warnings: list[Diagnostic] | None = None) -> dict:
+def apply_overrides(data: dict, marks: Marks, overrides: list[str], warnings: list[Diagnostic] | None = None) -> dict:
     """Apply `--set dotted.path=value` items to `data` and `marks`, in place; return `data`.
 
     The value is parsed as YAML by the same loader (`particles=5000` is an int). Missing
@@ -500,8 +530,10 @@ def apply_overrides(data: dict, marks: Marks, overrides: list[str],
                 key: Any = seg
                 if not last and not isinstance(cur.get(key), (dict, list)):
                     if cur.get(key) is not None:
-                        raise ActsenseError(f"--set {item!r}: '{'.'.join(segments[:i + 1])}' is a "
-                                            f"{type(cur[key]).__name__}, not a mapping or list")
+                        raise ActsenseError(
+                            f"--set {item!r}: '{'.'.join(segments[: i + 1])}' is a "
+                            f"{type(cur[key]).__name__}, not a mapping or list"
+                        )
                     cur[key] = {}
                     marks.drop((*path, key))
                     marks.set((*path, key), (1, 1), (1, 1), False, origin)
@@ -510,11 +542,9 @@ def apply_overrides(data: dict, marks: Marks, overrides: list[str],
                     raise ActsenseError(f"--set {item!r}: {where} is a list; '{seg}' is not an index")
                 key = int(seg)
                 if key > len(cur) or (key == len(cur) and not last):
-                    raise ActsenseError(f"--set {item!r}: index {key} out of range for {where} "
-                                        f"(length {len(cur)})")
+                    raise ActsenseError(f"--set {item!r}: index {key} out of range for {where} (length {len(cur)})")
             else:
-                raise ActsenseError(f"--set {item!r}: {where} is a {type(cur).__name__}, "
-                                    f"not a mapping or list")
+                raise ActsenseError(f"--set {item!r}: {where} is a {type(cur).__name__}, not a mapping or list")
             if last:
                 if isinstance(cur, list) and key == len(cur):
                     cur.append(value)
@@ -530,4 +560,3 @@ def apply_overrides(data: dict, marks: Marks, overrides: list[str],
         if warnings is not None:
             warnings.extend(dataclasses.replace(d, path=(*path, *d.path)) for d in diagnostics)
     return data
-

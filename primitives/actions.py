@@ -4,6 +4,7 @@ A GuardedMove is a polyline of probe-centre waypoints (world frame, metres); eve
 guarded. Action spaces generate moves from the belief (touches aimed at the largest faces of
 the best-estimate pose, Section 7.1).
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -206,9 +207,14 @@ class ActionSpace(ABC):
         transit = 0.0 if position is None else float(np.linalg.norm(move.waypoints[0] - position))
         return transit / self.probe.transit_speed + move.duration(self.probe)
 
-    def t_exec_expected(self, move: GuardedMove, position: np.ndarray | None = None,
-                        travelled: np.ndarray | None = None, counts: np.ndarray | None = None,
-                        p_contact: float = 0.0) -> float:
+    def t_exec_expected(
+        self,
+        move: GuardedMove,
+        position: np.ndarray | None = None,
+        travelled: np.ndarray | None = None,
+        counts: np.ndarray | None = None,
+        p_contact: float = 0.0,
+    ) -> float:
         """Expected execution time (s) of a move that stops at contact.
 
         travelled, counts : (U,) m along the path before the move stops under each predicted
@@ -333,9 +339,12 @@ class FaceTouches(ActionSpace):
                     waypoints,
                     speeds,
                     label=f"touch face {k}",
-                    aim={"face": k, "point_object": np.round(p_obj, 5).tolist(),
-                         # where the probe meets the face if the estimate is right (m along the path)
-                         "contact_at": float(np.linalg.norm(start - above) + self.standoff)},
+                    aim={
+                        "face": k,
+                        "point_object": np.round(p_obj, 5).tolist(),
+                        # where the probe meets the face if the estimate is right (m along the path)
+                        "contact_at": float(np.linalg.norm(start - above) + self.standoff),
+                    },
                 )
             )
         return out
@@ -362,8 +371,17 @@ class ZigzagSweeps(ActionSpace):
     PASSES = ((0, 0.0), (0, 0.5), (1, 0.25), (1, 0.75))
 
     def __init__(
-        self, probe: Probe, workspace: Workspace, region: np.ndarray, radius: float, spacing: float,
-        height, model_height: float, axis: str = "x", margin: float = 0.02, speed: float | None = None,
+        self,
+        probe: Probe,
+        workspace: Workspace,
+        region: np.ndarray,
+        radius: float,
+        spacing: float,
+        height,
+        model_height: float,
+        axis: str = "x",
+        margin: float = 0.02,
+        speed: float | None = None,
     ) -> None:
         super().__init__(probe, workspace)
         self.speed = speed or probe.touch_speed
@@ -410,12 +428,15 @@ class ZigzagSweeps(ActionSpace):
             if end is None or np.linalg.norm(end - p0) < 1e-6:
                 continue
             self.clipped |= bool(np.linalg.norm(end - p1) > 1e-9)
-            out.append(GuardedMove(
-                np.vstack([above, p0, end]), np.array([self.probe.transit_speed, self.speed]),
-                label=f"sweep {i}" if p == 0 else f"sweep {i} (pass {p + 1})",
-                aim={"line": i, "pass": p, "offset": float(off), "height": float(z - self.workspace.table_z)},
-                retract="up",
-            ))
+            out.append(
+                GuardedMove(
+                    np.vstack([above, p0, end]),
+                    np.array([self.probe.transit_speed, self.speed]),
+                    label=f"sweep {i}" if p == 0 else f"sweep {i} (pass {p + 1})",
+                    aim={"line": i, "pass": p, "offset": float(off), "height": float(z - self.workspace.table_z)},
+                    retract="up",
+                )
+            )
         return out
 
     @property

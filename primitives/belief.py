@@ -3,6 +3,7 @@
 Weights are kept as log-weights and normalised by subtracting the max (NaN is -inf), so a
 belief never holds a NaN weight.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

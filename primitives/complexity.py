@@ -2,6 +2,7 @@
 
 No numpy here: the engine's checks (`actsense validate`) use it without the numerical stack.
 """
+
 from __future__ import annotations
 
 import math

@@ -17,6 +17,7 @@ Lifecycle of a primitive (selectors and inference schemes alike)::
     enter_subtask(memory)  each time the run enters the subtask (the first time too) -> memory
     select / update        per action, with (belief, ..., ctx, rng, memory)
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -1,4 +1,5 @@
 """The root of actsense's one exception family; primitives raise these, the CLI prints them."""
+
 from __future__ import annotations
 
 

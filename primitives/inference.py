@@ -4,6 +4,7 @@ Steps, each testable alone: ``predict`` (transition noise on contact, Eq. 24),
 ``log_likelihood`` (Eqs. 5-17), ``resample`` (systematic, when the ESS drops), and the thin
 stateful ``update`` that chains them and keeps diagnostics.
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -114,7 +115,12 @@ class MeasurementModel:
         return np.where(hit & (pen > 0), self.log_alpha(pen), np.log1p(-self.beta))
 
     def touch_residuals(
-        self, model: ObjectModel, kind: str, point: np.ndarray, normal: np.ndarray, poses: np.ndarray,
+        self,
+        model: ObjectModel,
+        kind: str,
+        point: np.ndarray,
+        normal: np.ndarray,
+        poses: np.ndarray,
         direction: np.ndarray | None = None,
     ):
         """Eqs. 12-17 with the hard-assigned nearest face f* (Eq. 16).
@@ -175,8 +181,13 @@ class UpdateResult:
 
     def diagnostics(self) -> dict:
         """The run log's view: ess, resampled, recovered, refused and the details."""
-        return {"ess": self.ess, "resampled": self.resampled, "recovered": self.recovered,
-                "refused": self.refused, **self.details}
+        return {
+            "ess": self.ess,
+            "resampled": self.resampled,
+            "recovered": self.recovered,
+            "refused": self.refused,
+            **self.details,
+        }
 
 
 class InferenceScheme(ABC):
@@ -199,8 +210,13 @@ class InferenceScheme(ABC):
 
     @abstractmethod
     def update(
-        self, belief: ParticleBelief, move: GuardedMove, obs: Observation, ctx: RunContext,
-        rng: np.random.Generator, memory: Any = None,
+        self,
+        belief: ParticleBelief,
+        move: GuardedMove,
+        obs: Observation,
+        ctx: RunContext,
+        rng: np.random.Generator,
+        memory: Any = None,
     ) -> UpdateResult:
         """-> the posterior and its diagnostics. ``ctx.evidence`` ends with (move, obs)."""
 
@@ -273,8 +289,15 @@ class ParticleFilter(InferenceScheme):
 
     def check(self, belief: ParticleBelief, move: GuardedMove, obs: Observation) -> ObservationCheck:
         """The observation cleaned (unit normal), or refused with a reason (observation_checks)."""
-        return check_observation(move, obs, belief.space, self.model.bounding_radius, self.probe_radius,
-                                 self.measurement.sigma_p, self.recovery_sigmas)
+        return check_observation(
+            move,
+            obs,
+            belief.space,
+            self.model.bounding_radius,
+            self.probe_radius,
+            self.measurement.sigma_p,
+            self.recovery_sigmas,
+        )
 
     def predict(self, belief: ParticleBelief, contact: bool, rng: np.random.Generator) -> ParticleBelief:
         """Eq. 24: identity on no contact; Gaussian noise sigma_contact on contact."""
@@ -286,9 +309,7 @@ class ParticleFilter(InferenceScheme):
 
     def log_likelihood(self, belief: ParticleBelief, move: GuardedMove, obs: Observation):
         """(N,) log P(z | x) and the touch's (N,) squared Mahalanobis distance (or None)."""
-        return self.measurement.log_likelihood(
-            self.model, self.geometry, move, obs, belief.poses(), self.probe_radius
-        )
+        return self.measurement.log_likelihood(self.model, self.geometry, move, obs, belief.poses(), self.probe_radius)
 
     def ruled_out(self, loglik: np.ndarray, m2: np.ndarray | None) -> bool:
         """True when no particle explains the observation (the filter must recover)."""
@@ -373,8 +394,13 @@ class ParticleFilter(InferenceScheme):
         return total
 
     def update(
-        self, belief: ParticleBelief, move: GuardedMove, obs: Observation, ctx: RunContext,
-        rng: np.random.Generator, memory: Any = None,
+        self,
+        belief: ParticleBelief,
+        move: GuardedMove,
+        obs: Observation,
+        ctx: RunContext,
+        rng: np.random.Generator,
+        memory: Any = None,
     ) -> UpdateResult:
         """Algorithm 2: predict, weight, resample when needed; recover when ruled out.
 
@@ -420,7 +446,9 @@ class ParticleFilter(InferenceScheme):
             beta = _tempering_exponent(prior.log_w, rest * loglik, self.min_ess * post.n * 2.0)
             if beta >= 1.0:
                 break
-            prior = self.resample(ParticleBelief(belief.space, prior.particles, prior.log_w + beta * rest * loglik), rng)
+            prior = self.resample(
+                ParticleBelief(belief.space, prior.particles, prior.log_w + beta * rest * loglik), rng
+            )
             clock.charge("particles", float(prior.n))
             rest *= 1.0 - beta
             loglik = likelihood(prior)

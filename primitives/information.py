@@ -41,6 +41,7 @@ particles (the only Python loops are over the DOFs and over candidate moves):
    the belief. Cost: one (P, P) kernel sum per decision, O(P) per outcome after that.
    Entropies are differential, in nats of the space's units (m, rad).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -190,8 +191,9 @@ class InformationGain:
     @classmethod
     def from_filter(cls, pf: ParticleFilter, hypotheses: int = 100, particles: int = 1000) -> "InformationGain":
         """The gain of the moves the filter ``pf`` will update on: same model, kernel, likelihood."""
-        return cls(pf.model, pf.geometry, pf.measurement, pf.probe_radius, hypotheses, particles,
-                   tuple(pf.sigma_contact))
+        return cls(
+            pf.model, pf.geometry, pf.measurement, pf.probe_radius, hypotheses, particles, tuple(pf.sigma_contact)
+        )
 
     @property
     def geometry(self):
@@ -224,8 +226,14 @@ class InformationGain:
         p, d = parts.shape
         work = {"density": float(p * p * d), "particles": float(belief.n + p + self.hypotheses), "call": 1.0}
         return GainSample(
-            belief.space.full_poses(parts), log_w, log_q, h_prior,
-            belief.space.full_poses(uniq), counts, bw, work,
+            belief.space.full_poses(parts),
+            log_w,
+            log_q,
+            h_prior,
+            belief.space.full_poses(uniq),
+            counts,
+            bw,
+            work,
         )
 
     # ------------------------------------------------------------------ outcomes

@@ -3,6 +3,7 @@
 Derived shapes: the bounding cylinder about the object's z axis (rotation-free, so a 2-DOF
 space suffices), the convex hull and the axis-aligned bounding box.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -41,8 +42,10 @@ def _check_file(path: Path) -> None:
     if size == 0:
         raise MeshError(f"{path}: the file is empty (0 bytes)")
     if size > MAX_MESH_BYTES:
-        raise MeshError(f"{path}: the file is {size / 2**20:.0f} MiB; meshes over {MAX_MESH_BYTES // 2**20} MiB "
-                        f"are refused (decimate it, e.g. to under {MAX_FACES:,} faces)")
+        raise MeshError(
+            f"{path}: the file is {size / 2**20:.0f} MiB; meshes over {MAX_MESH_BYTES // 2**20} MiB "
+            f"are refused (decimate it, e.g. to under {MAX_FACES:,} faces)"
+        )
     if path.suffix.lower() == ".stl":
         _check_stl(path, size)
 
@@ -58,12 +61,15 @@ def _check_stl(path: Path, size: int) -> None:
         raise MeshError(f"{path}: a binary STL needs an 84-byte header; the file has {size} bytes")
     n = int.from_bytes(head[80:84], "little")
     if n > MAX_FACES:
-        raise MeshError(f"{path}: the STL header declares {n:,} faces; meshes over {MAX_FACES:,} faces are "
-                        "refused (decimate it)")
+        raise MeshError(
+            f"{path}: the STL header declares {n:,} faces; meshes over {MAX_FACES:,} faces are refused (decimate it)"
+        )
     need = 84 + 50 * n
     if size < need:
-        raise MeshError(f"{path}: truncated binary STL: the header declares {n:,} faces ({need:,} bytes) but the "
-                        f"file has {size:,} bytes ({(size - 84) // 50:,} whole faces)")
+        raise MeshError(
+            f"{path}: truncated binary STL: the header declares {n:,} faces ({need:,} bytes) but the "
+            f"file has {size:,} bytes ({(size - 84) // 50:,} whole faces)"
+        )
     if n == 0:
         raise MeshError(f"{path}: the mesh is empty (the STL header declares 0 faces)")
 
@@ -82,8 +88,10 @@ def _obj_index_problem(path: Path) -> str | None:
                     except ValueError:
                         return f"line {lineno}: face index '{tok}' is not an integer"
                     if i == 0 or i > vertices or i < -vertices:
-                        return (f"line {lineno}: face index {i} names no vertex ({vertices} defined so far; "
-                                f"negative indices count back from the last)")
+                        return (
+                            f"line {lineno}: face index {i} names no vertex ({vertices} defined so far; "
+                            f"negative indices count back from the last)"
+                        )
     return None
 
 
@@ -102,13 +110,17 @@ def _read(path: Path) -> trimesh.Trimesh:
         points = sum(len(g.vertices) for g in loaded.geometry.values() if isinstance(g, trimesh.PointCloud))
         if not meshes:
             if points:
-                raise MeshError(f"{path}: a point cloud of {points:,} points, no faces: actsense needs a surface "
-                                "mesh (reconstruct one first, e.g. Poisson or ball pivoting)")
+                raise MeshError(
+                    f"{path}: a point cloud of {points:,} points, no faces: actsense needs a surface "
+                    "mesh (reconstruct one first, e.g. Poisson or ball pivoting)"
+                )
             raise MeshError(f"{path}: no faces could be read (an empty mesh, or not valid {path.suffix} data)")
         loaded = loaded.to_geometry() if len(meshes) != len(loaded.geometry) or len(meshes) > 1 else meshes[0]
     if isinstance(loaded, trimesh.PointCloud):
-        raise MeshError(f"{path}: a point cloud of {len(loaded.vertices):,} points, no faces: actsense needs a surface "
-                        "mesh (reconstruct one first, e.g. Poisson or ball pivoting)")
+        raise MeshError(
+            f"{path}: a point cloud of {len(loaded.vertices):,} points, no faces: actsense needs a surface "
+            "mesh (reconstruct one first, e.g. Poisson or ball pivoting)"
+        )
     if not isinstance(loaded, trimesh.Trimesh):
         raise MeshError(f"{path}: holds no triangle mesh")
     return loaded
@@ -148,8 +160,10 @@ def clean_mesh(mesh: trimesh.Trimesh, name: str = "the mesh") -> tuple[trimesh.T
     finite = np.all(np.isfinite(v), axis=1)
     if not finite.all():
         bad = ~np.all(finite[f], axis=1)
-        notes.append(f"{name}: {int((~finite).sum()):,} vertices have NaN or infinite coordinates; the "
-                     f"{int(bad.sum()):,} faces using them are dropped")
+        notes.append(
+            f"{name}: {int((~finite).sum()):,} vertices have NaN or infinite coordinates; the "
+            f"{int(bad.sum()):,} faces using them are dropped"
+        )
         f = f[~bad]
     if len(f) == 0:
         raise MeshError(f"{name}: no face is left once the faces with non-finite or missing vertices are dropped")
@@ -220,11 +234,15 @@ def _shape_notes(mesh: trimesh.Trimesh, name: str) -> list[str]:
     over = int(np.sum(counts > 2))
     open_edges = int(np.sum(counts == 1))
     if over:
-        notes.append(f"{name}: {over:,} non-manifold edges (shared by more than two faces): nearest-face "
-                     "queries still work; inside/outside near them follows the nearest face")
+        notes.append(
+            f"{name}: {over:,} non-manifold edges (shared by more than two faces): nearest-face "
+            "queries still work; inside/outside near them follows the nearest face"
+        )
     if open_edges:
-        notes.append(f"{name}: the mesh is not closed ({open_edges:,} edges border one face only): inside/outside "
-                     "tests use the nearest face, so a probe path through an opening may be taken as a contact")
+        notes.append(
+            f"{name}: the mesh is not closed ({open_edges:,} edges border one face only): inside/outside "
+            "tests use the nearest face, so a probe path through an opening may be taken as a contact"
+        )
     n = len(mesh.vertices)
     graph = coo_matrix((np.ones(2 * len(f)), (np.r_[f[:, 0], f[:, 1]], np.r_[f[:, 1], f[:, 2]])), shape=(n, n))
     bodies, _ = connected_components(graph, directed=False)
@@ -254,7 +272,9 @@ def stable_rest(mesh: trimesh.Trimesh, n: int = 1) -> np.ndarray:
     com = mesh.center_mass if mesh.is_watertight else mesh.convex_hull.center_mass
     transforms, probs = trimesh.poses.compute_stable_poses(mesh, center_mass=com)
     if len(transforms) < n:
-        raise MeshError(f"the mesh has {len(transforms)} stable resting pose(s); rest: {{stable: {n}}} asks for pose {n}")
+        raise MeshError(
+            f"the mesh has {len(transforms)} stable resting pose(s); rest: {{stable: {n}}} asks for pose {n}"
+        )
     keys = [(-round(float(p), 6), *np.round(t[2, :3], 4).tolist()) for t, p in zip(transforms, probs)]
     order = sorted(range(len(keys)), key=keys.__getitem__)
     tf = np.array(transforms[order[n - 1]], dtype=float)
@@ -277,7 +297,9 @@ def place_mesh(mesh: trimesh.Trimesh, units: str = "m", up: str = "z", rest: int
     return mesh
 
 
-def load_mesh(path: str | Path, units: str = "m", up: str = "z", rest: int | None = None) -> tuple[trimesh.Trimesh, list[str]]:
+def load_mesh(
+    path: str | Path, units: str = "m", up: str = "z", rest: int | None = None
+) -> tuple[trimesh.Trimesh, list[str]]:
     """Read a triangle mesh into the object frame (metres; see `place_mesh`) -> (mesh, warnings).
 
     Bounded: files over MAX_MESH_BYTES and meshes over MAX_FACES faces are refused (a binary
@@ -302,14 +324,21 @@ def load_mesh(path: str | Path, units: str = "m", up: str = "z", rest: int | Non
     if size <= 0.0:
         raise MeshError(f"{path}: the mesh is degenerate (zero extent)")
     if size > MAX_SIZE_M:
-        hint = (f": in millimetres it is {size / 1000:.3f} m (add the line `units: mm` under `object:`)"
-                if units == "m" else "")
-        raise MeshError(f"{path}: the mesh is {size:,.1f} m across (read in {units}); no probe reaches across "
-                        f"{MAX_SIZE_M:g} m{hint}")
+        hint = (
+            f": in millimetres it is {size / 1000:.3f} m (add the line `units: mm` under `object:`)"
+            if units == "m"
+            else ""
+        )
+        raise MeshError(
+            f"{path}: the mesh is {size:,.1f} m across (read in {units}); no probe reaches across "
+            f"{MAX_SIZE_M:g} m{hint}"
+        )
     offset = float(np.linalg.norm((lo + hi) / 2.0)) * scale
     if offset > MAX_OFFSET_M:
-        raise MeshError(f"{path}: the mesh lies {offset:,.1f} m from its own origin (georeferenced or world "
-                        "coordinates?); the object frame is the file's origin: move the mesh to it")
+        raise MeshError(
+            f"{path}: the mesh lies {offset:,.1f} m from its own origin (georeferenced or world "
+            "coordinates?); the object frame is the file's origin: move the mesh to it"
+        )
     if size > 5.0 and units == "m":
         notes.append(
             f"{path}: the mesh is {size:.1f} units across; if it is in millimetres (it is then {size / 1000:.3f} m), "
@@ -318,8 +347,10 @@ def load_mesh(path: str | Path, units: str = "m", up: str = "z", rest: int | Non
     elif size < 0.002:
         notes.append(f"{path}: the mesh is only {size * 1000:.2f} mm across (read in {units}); give its `units:`")
     if offset > max(1.0, 10.0 * size):
-        notes.append(f"{path}: the mesh lies {offset:.2f} m from its own origin, {offset / size:.0f} times its size: "
-                     "the object frame is the file's origin")
+        notes.append(
+            f"{path}: the mesh lies {offset:.2f} m from its own origin, {offset / size:.0f} times its size: "
+            "the object frame is the file's origin"
+        )
     notes += _shape_notes(mesh, str(path))
     try:
         place_mesh(mesh, units, up, rest)
@@ -355,8 +386,9 @@ class ObjectModel:
     notes: list[str] = field(default_factory=list)
 
     @classmethod
-    def from_file(cls, path: str | Path, name: str = "object", units: str = "m", up: str = "z",
-                  rest: int | None = None) -> "ObjectModel":
+    def from_file(
+        cls, path: str | Path, name: str = "object", units: str = "m", up: str = "z", rest: int | None = None
+    ) -> "ObjectModel":
         """The mesh of a file, placed in the object frame (`place_mesh`)."""
         mesh, notes = load_mesh(path, units, up, rest)
         return cls(name=name, mesh=mesh, source=str(path), notes=notes)
@@ -547,8 +579,7 @@ def _section_widths(mesh: trimesh.Trimesh, heights: np.ndarray, radius: float):
     if inside.size == 0:
         return width, gaps, area
     dirs = np.stack([np.cos(_YAWS), np.sin(_YAWS)])  # (2, T): the lines' normal in the part frame
-    lines, to_3d, faces = trimesh.intersections.mesh_multiplane(mesh, [0.0, 0.0, 0.0], [0.0, 0.0, 1.0],
-                                                              heights[inside])
+    lines, to_3d, faces = trimesh.intersections.mesh_multiplane(mesh, [0.0, 0.0, 0.0], [0.0, 0.0, 1.0], heights[inside])
     for k, seg, T, fidx in zip(inside, lines, to_3d, faces):
         if seg is None or len(seg) == 0:
             continue
@@ -587,8 +618,9 @@ def _section_widths(mesh: trimesh.Trimesh, heights: np.ndarray, radius: float):
     return width, gaps, area
 
 
-def sweep_profile(mesh: trimesh.Trimesh, probe_radius: float, clearance: float = 0.002,
-                  samples: int = 40) -> SweepProfile:
+def sweep_profile(
+    mesh: trimesh.Trimesh, probe_radius: float, clearance: float = 0.002, samples: int = 40
+) -> SweepProfile:
     """The part's SweepProfile at ``samples`` probe-centre heights from r + clearance (the lowest
     a probe centre may go above the table) to just below the top, avoiding face planes."""
     lo, hi = mesh.bounds[:, 2]

@@ -21,6 +21,7 @@ What is checked (tolerances in the docstring of ``check_observation``):
 A contact that the current particles cannot explain but some pose in the space can is NOT
 refused: that is the filter's recovery case (the belief was wrong, not the observation).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -125,14 +126,17 @@ def check_observation(
         return refuse(f"travelled {obs.travelled:.4f} m along a move {length:.4f} m long")
     off = float(distance_to_polyline(stop, w)[0])
     if off > stop_tolerance:
-        return refuse(f"the stop position {np.round(stop, 4).tolist()} lies {off * 1000:.1f} mm off the move "
-                      f"'{move.label}' (tolerance {stop_tolerance * 1000:.1f} mm)")
+        return refuse(
+            f"the stop position {np.round(stop, 4).tolist()} lies {off * 1000:.1f} mm off the move "
+            f"'{move.label}' (tolerance {stop_tolerance * 1000:.1f} mm)"
+        )
     if obs.contact:
         there = move.point_at(float(obs.travelled))
         gap = float(np.linalg.norm(there - stop))
         if gap > stop_tolerance:
-            return refuse(f"travelled {obs.travelled:.4f} m puts the probe {gap * 1000:.1f} mm from the "
-                          f"reported stop position")
+            return refuse(
+                f"travelled {obs.travelled:.4f} m puts the probe {gap * 1000:.1f} mm from the reported stop position"
+            )
     if not obs.contact:
         return ObservationCheck(obs)
 
@@ -148,14 +152,18 @@ def check_observation(
     slack = sigmas * sigma_p
     dist = float(np.linalg.norm(point - stop))
     if dist > probe_radius + slack:
-        return refuse(f"the contact point lies {dist * 1000:.1f} mm from the probe centre at the stop; the probe "
-                      f"radius is {probe_radius * 1000:.1f} mm (+ {sigmas:g} sigma_p = {slack * 1000:.1f} mm)")
+        return refuse(
+            f"the contact point lies {dist * 1000:.1f} mm from the probe centre at the stop; the probe "
+            f"radius is {probe_radius * 1000:.1f} mm (+ {sigmas:g} sigma_p = {slack * 1000:.1f} mm)"
+        )
     lo, hi = position_box(space)
     away = float(np.linalg.norm(np.maximum(np.maximum(lo - point, point - hi), 0.0)))
     if away > reach + slack:
-        return refuse(f"the contact point {np.round(point, 4).tolist()} lies {away - reach:.3f} m beyond the "
-                      f"object's reach at every pose the space allows ({sigmas:g} sigma_p = {slack * 1000:.1f} mm "
-                      "of noise permitted)")
+        return refuse(
+            f"the contact point {np.round(point, 4).tolist()} lies {away - reach:.3f} m beyond the "
+            f"object's reach at every pose the space allows ({sigmas:g} sigma_p = {slack * 1000:.1f} mm "
+            "of noise permitted)"
+        )
     notes = []
     if abs(norm - 1.0) > 1e-6:
         notes.append(f"contact normal of length {norm:.4g} rescaled to unit length")

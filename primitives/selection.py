@@ -9,6 +9,7 @@ during a run (a cursor, online time estimates) is its **memory**, created by ``s
 adjusted by ``enter_subtask(memory)`` and handed back on every ``select`` (see
 ``primitives/context.py``).
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -23,8 +24,17 @@ from .context import Clock, RunContext
 from .information import InformationGain
 
 __all__ = [
-    "ActionSelector", "Selection", "RandomSelector", "SequentialSelector", "SequentialMemory", "EntropyMinSelector",
-    "ActReasonSelector", "ActReasonMemory", "Clock", "charge", "t_exec_fits",
+    "ActionSelector",
+    "Selection",
+    "RandomSelector",
+    "SequentialSelector",
+    "SequentialMemory",
+    "EntropyMinSelector",
+    "ActReasonSelector",
+    "ActReasonMemory",
+    "Clock",
+    "charge",
+    "t_exec_fits",
 ]
 
 
@@ -60,7 +70,11 @@ class ActionSelector(ABC):
 
     @abstractmethod
     def select(
-        self, belief: ParticleBelief, actions: ActionSpace, ctx: RunContext, rng: np.random.Generator,
+        self,
+        belief: ParticleBelief,
+        actions: ActionSpace,
+        ctx: RunContext,
+        rng: np.random.Generator,
         memory: Any = None,
     ) -> Selection:
         """-> the next move. ``ctx``: the run's clock, probe position and evidence (read-only);
@@ -137,15 +151,19 @@ class EntropyMinSelector(ActionSelector):
         t2 = clock.now()
         gains = np.array([r.gain for r in results])
         best = int(np.argmax(gains))
-        return Selection(moves[best], len(moves), {
-            "gain": float(gains[best]),
-            "gain_mean": float(gains.mean()),
-            "h_prior": float(sample.h_prior),
-            "p_contact": results[best].p_contact,
-            "t_exec": float(actions.t_exec(moves[best], ctx.position)),
-            "t_prep": float(t1 - t0),
-            "t_eval_mean": float((t2 - t1) / len(moves)),
-        })
+        return Selection(
+            moves[best],
+            len(moves),
+            {
+                "gain": float(gains[best]),
+                "gain_mean": float(gains.mean()),
+                "h_prior": float(sample.h_prior),
+                "p_contact": results[best].p_contact,
+                "t_exec": float(actions.t_exec(moves[best], ctx.position)),
+                "t_prep": float(t1 - t0),
+                "t_eval_mean": float((t2 - t1) / len(moves)),
+            },
+        )
 
 
 class ActReasonSelector(ActionSelector):
@@ -295,8 +313,9 @@ class ActReasonSelector(ActionSelector):
         evaluated = skipped = doublings = 0
         fallback = False
         while True:
-            best, _, r_best, t_best, n_eval, n_skip, t_start = self._round(pool, execs, t_alloc, decision, actions,
-                                                                        ctx, mem)
+            best, _, r_best, t_best, n_eval, n_skip, t_start = self._round(
+                pool, execs, t_alloc, decision, actions, ctx, mem
+            )
             evaluated += n_eval
             skipped += n_skip
             if best is not None:
@@ -309,22 +328,24 @@ class ActReasonSelector(ActionSelector):
             t_alloc *= 2.0  # lines 21-23
             doublings += 1
             pool, execs = self._pool(belief, actions, ctx, rng, mem)
-        info.update({
-            "t_alloc": t_alloc,
-            "candidates_evaluated": evaluated,
-            "skipped": skipped,
-            "doublings": doublings,
-            "t_eval": mem.t_eval,
-            "t_prep": mem.t_prep,
-            "t_exec": None if t_best is None else float(t_best),
-            "t_exec_full": None if best is None else float(actions.t_exec(best, ctx.position)),
-            "elapsed": float(clock.now() - t_start),
-            "elapsed_total": float(clock.now() - t_begin),
-            "gain": float(r_best),
-            "objective": self.objective,
-            "open_loop": bool(decision.a_ol is not None and best is decision.a_ol),
-            "fallback": fallback,
-        })
+        info.update(
+            {
+                "t_alloc": t_alloc,
+                "candidates_evaluated": evaluated,
+                "skipped": skipped,
+                "doublings": doublings,
+                "t_eval": mem.t_eval,
+                "t_prep": mem.t_prep,
+                "t_exec": None if t_best is None else float(t_best),
+                "t_exec_full": None if best is None else float(actions.t_exec(best, ctx.position)),
+                "elapsed": float(clock.now() - t_start),
+                "elapsed_total": float(clock.now() - t_begin),
+                "gain": float(r_best),
+                "objective": self.objective,
+                "open_loop": bool(decision.a_ol is not None and best is decision.a_ol),
+                "fallback": fallback,
+            }
+        )
         return Selection(best, evaluated, info)
 
 

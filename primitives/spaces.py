@@ -3,6 +3,7 @@
 The DOFs left out are fixed by the scene (an object resting on the table: z, roll and pitch
 known). Complexity follows the paper's Eq. 1, N = prod(range_i / res_i).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

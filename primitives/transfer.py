@@ -5,6 +5,7 @@ project : DOFs the new space lacks are marginalised (dropped after resampling by
 reset   : a fresh uniform belief over the new space
 ``auto`` does lift and project at once: keep what is shared, draw what is new.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -2,6 +2,7 @@
 
 Convention: object frame -> world frame, R = Rz(yaw) Ry(pitch) Rx(roll), p_world = R p_obj + t.
 """
+
 from __future__ import annotations
 
 import numpy as np

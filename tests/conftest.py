@@ -1,4 +1,5 @@
 """Shared fixtures: bundled meshes and tasks, seeded generators."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,5 @@
 """Helpers for the robot-link tests: real sockets on OS-chosen ports, fake servers, raw clients."""
+
 from __future__ import annotations
 
 import json
@@ -15,9 +16,13 @@ class RecordingDriver(Driver):
     """A stand-in robot: every move ends at its last waypoint at once; records calls."""
 
     def __init__(self, low=(0.0, 0.0, 0.0), high=(1.0, 1.0, 0.5), table_z=0.1, radius=0.01, max_move_s=1e6):
-        self._info = DriverInfo("recording stand-in", "recording", radius,
-                                DriverLimits(1.0, 50.0, max_move_s, np.array(low, float), np.array(high, float),
-                                             table_z), capabilities=("guarded_move", "home", "reset"))
+        self._info = DriverInfo(
+            "recording stand-in",
+            "recording",
+            radius,
+            DriverLimits(1.0, 50.0, max_move_s, np.array(low, float), np.array(high, float), table_z),
+            capabilities=("guarded_move", "home", "reset"),
+        )
         self.moves: list[np.ndarray] = []
         self.stops = 0
         self.state = "ok"
@@ -78,11 +83,21 @@ class RawClient:
 def welcome_for(task, **kw) -> P.Welcome:
     ws, r = task.workspace, task.probe.radius
     return P.Welcome(
-        robot=P.Robot(model="fake", driver="fake"), capabilities=["guarded_move", "home", "simulated"],
+        robot=P.Robot(model="fake", driver="fake"),
+        capabilities=["guarded_move", "home", "simulated"],
         probe=P.ProbeInfo(radius=r),
-        limits=P.Limits(max_speed=1.0, max_force=50.0, max_move_s=600.0,
-                        envelope=P.Envelope(low=tuple(ws.low - r), high=tuple(ws.high + r)), table_z=ws.table_z),
-        heartbeat_s=0.1, watchdog_s=1.0, session="t", **kw)
+        limits=P.Limits(
+            max_speed=1.0,
+            max_force=50.0,
+            max_move_s=600.0,
+            envelope=P.Envelope(low=tuple(ws.low - r), high=tuple(ws.high + r)),
+            table_z=ws.table_z,
+        ),
+        heartbeat_s=0.1,
+        watchdog_s=1.0,
+        session="t",
+        **kw,
+    )
 
 
 class FakeServer:

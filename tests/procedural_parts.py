@@ -8,6 +8,7 @@ symmetric under a half turn about z (so a target on the z axis can be localized 
 
     python tests/procedural_parts.py OUT_DIR    writes each part as OUT_DIR/<name>.stl
 """
+
 from __future__ import annotations
 
 import sys
@@ -84,8 +85,9 @@ def boxes_part(solids: list[tuple], voids: list[tuple] = ()) -> trimesh.Trimesh:
     return rectilinear_mesh(xs, ys, zs, _fill(xs, ys, zs, list(solids), list(voids)))
 
 
-def t_slot_block(length=0.25, width=0.1, height=0.07, neck=0.024, neck_depth=0.02, channel=0.06,
-                 channel_height=0.025) -> trimesh.Trimesh:
+def t_slot_block(
+    length=0.25, width=0.1, height=0.07, neck=0.024, neck_depth=0.02, channel=0.06, channel_height=0.025
+) -> trimesh.Trimesh:
     """A block with a T-shaped slot along its length (x), open at the top and at both ends:
     a neck ``neck`` wide from the top down ``neck_depth``, then a channel ``channel`` wide."""
     L, W, H = length / 2, width / 2, height
@@ -93,12 +95,16 @@ def t_slot_block(length=0.25, width=0.1, height=0.07, neck=0.024, neck_depth=0.0
     z_chan = z_neck - channel_height
     return boxes_part(
         [(-L, L, -W, W, 0.0, H)],
-        [(-L - 1, L + 1, -neck / 2, neck / 2, z_neck, H + 1), (-L - 1, L + 1, -channel / 2, channel / 2, z_chan, z_neck)],
+        [
+            (-L - 1, L + 1, -neck / 2, neck / 2, z_neck, H + 1),
+            (-L - 1, L + 1, -channel / 2, channel / 2, z_chan, z_neck),
+        ],
     )
 
 
-def pocketed_block(length=0.2, width=0.12, height=0.06, pocket=(0.13, 0.07), depth=0.045,
-                   side_pocket=(0.06, 0.025, 0.025)) -> trimesh.Trimesh:
+def pocketed_block(
+    length=0.2, width=0.12, height=0.06, pocket=(0.13, 0.07), depth=0.045, side_pocket=(0.06, 0.025, 0.025)
+) -> trimesh.Trimesh:
     """A block with a deep rectangular pocket from the top and a blind pocket in each long side
     (``side_pocket`` = (length along x, depth into y, height), centred at half height)."""
     L, W, H = length / 2, width / 2, height
@@ -107,8 +113,11 @@ def pocketed_block(length=0.2, width=0.12, height=0.06, pocket=(0.13, 0.07), dep
     zc = H / 2
     return boxes_part(
         [(-L, L, -W, W, 0.0, H)],
-        [(-px, px, -py, py, H - depth, H + 1), (-sx, sx, W - sd, W + 1, zc - sh, zc + sh),
-         (-sx, sx, -W - 1, -W + sd, zc - sh, zc + sh)],
+        [
+            (-px, px, -py, py, H - depth, H + 1),
+            (-sx, sx, W - sd, W + 1, zc - sh, zc + sh),
+            (-sx, sx, -W - 1, -W + sd, zc - sh, zc + sh),
+        ],
     )
 
 

@@ -1,4 +1,5 @@
 """act-reason (Algorithm 1) on a FakeClock: fake evaluations advance the clock by tick()."""
+
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -62,8 +63,9 @@ class FakeGain:
         t0 = self.clock.now()
         self.clock.tick(self.t_eval)
         self.evaluated.append((m.label, t0, self.clock.now()))
-        return SimpleNamespace(gain=self.space.table[m.label][1], p_contact=1.0, work={"call": 1.0}, travelled=None,
-                               counts=None)
+        return SimpleNamespace(
+            gain=self.space.table[m.label][1], p_contact=1.0, work={"call": 1.0}, travelled=None, counts=None
+        )
 
 
 def belief(rng, n=50, concentrated=False):
@@ -94,7 +96,9 @@ def make(table, t_alloc, open_loop=None, t_eval=0.2, t_prep=0.1, objective="gain
 
 
 def test_the_chosen_action_always_fits_t_alloc(rng):
-    table = {f"a{i}": (float(t), float(g)) for i, (t, g) in enumerate(zip(rng.uniform(0.5, 6.0, 30), rng.uniform(0, 3, 30)))}
+    table = {
+        f"a{i}": (float(t), float(g)) for i, (t, g) in enumerate(zip(rng.uniform(0.5, 6.0, 30), rng.uniform(0, 3, 30)))
+    }
     for t_alloc in (1.5, 3.0, 4.0, 7.0):
         clock, space, gain, sel = make(table, t_alloc, candidates_max=40)
         for _ in range(10):
@@ -177,7 +181,9 @@ def test_eq27_allocation_from_online_estimates(rng):
     # a new clock is a new run: estimates start over (priors again)
     s2 = sel.select(belief(rng, concentrated=True), space, FakeClock(), rng)
     assert s2.info["t_ent"] == pytest.approx(s2.info["t_rand"] + 0.1 + 10 * 0.2)
-    assert sel.memory.exec_n == 20 * (s2.info["doublings"] + 1) and len(sel.memory.eval_times) == s2.candidates_evaluated
+    assert (
+        sel.memory.exec_n == 20 * (s2.info["doublings"] + 1) and len(sel.memory.eval_times) == s2.candidates_evaluated
+    )
 
 
 def test_entropy_min_takes_the_best_of_the_full_set(rng):

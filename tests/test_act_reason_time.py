@@ -1,5 +1,6 @@
 """act-reason's use of execution time: contact-aware t_exec, information per second, and
 t_eval / t_prep estimates a warm-up outlier cannot inflate."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -38,7 +39,8 @@ def test_a_touch_that_stops_where_it_is_aimed_is_expected_shorter(rng):
         assert full - hit == pytest.approx(saved, rel=1e-9)
         assert sub.actions.t_exec_expected(m, pos, p_contact=0.5) == pytest.approx(0.5 * (full + hit))
         assert sub.actions.t_exec_expected(m, pos, np.array([at, 1e9]), np.array([3, 1])) == pytest.approx(
-            0.75 * hit + 0.25 * full)
+            0.75 * hit + 0.25 * full
+        )
 
 
 def test_rate_objective_prefers_the_short_touch_that_tells_nearly_as_much(rng):

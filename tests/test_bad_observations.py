@@ -3,6 +3,7 @@
 A misbehaving backend (the real simulator, with some observations corrupted) returns NaN, a
 zero-length normal, a contact point far from anything the space allows, a stop off the move.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -37,8 +38,9 @@ def _space() -> ConfigurationSpace:
 
 
 def _good() -> Observation:
-    return Observation(True, np.array([0.5, 0.0, 0.06]), np.array([0.5, 0.0, 0.055]), np.array([0.0, 0.0, 1.0]),
-                       0.04, 1.0)
+    return Observation(
+        True, np.array([0.5, 0.0, 0.06]), np.array([0.5, 0.0, 0.055]), np.array([0.0, 0.0, 1.0]), 0.04, 1.0
+    )
 
 
 def _check(obs, reach=0.05):
@@ -102,7 +104,9 @@ def test_every_simulated_observation_is_accepted(task):
     pf = sub.inference
     n_contacts = 0
     for _ in range(40):
-        sel = sub.selector.select(belief, sub.actions, ctx, rng, sub.selector.start_run() if hasattr(sub.selector, "start_run") else None)
+        sel = sub.selector.select(
+            belief, sub.actions, ctx, rng, sub.selector.start_run() if hasattr(sub.selector, "start_run") else None
+        )
         obs = sim.execute(sel.action)
         n_contacts += obs.contact
         assert pf.check(belief, sel.action, obs).refused is None, obs
@@ -118,9 +122,11 @@ def test_filter_refuses_and_keeps_the_belief(task):
     rng = np.random.default_rng(0)
     pf, belief = _filter_belief(task, rng)
     move = GuardedMove(np.array([[0.5, 0.0, 0.08], [0.5, 0.0, 0.0]]), np.array([0.05]), label="down")
-    for obs in [Observation(True, np.array([0.5, 0.0, 0.03]), np.array([NAN, 0, 0.03]), np.array([0, 0, 1.0]), 0.05, 1.0),
-                Observation(True, np.array([0.5, 0.0, 0.03]), np.array([0.5, 0.0, 0.025]), np.zeros(3), 0.05, 1.0),
-                Observation(True, np.array([0.5, 0.0, 0.03]), np.array([0.5, 0.0, 0.025]), np.array([0, 0, 1.0]), NAN, 1.0)]:
+    for obs in [
+        Observation(True, np.array([0.5, 0.0, 0.03]), np.array([NAN, 0, 0.03]), np.array([0, 0, 1.0]), 0.05, 1.0),
+        Observation(True, np.array([0.5, 0.0, 0.03]), np.array([0.5, 0.0, 0.025]), np.zeros(3), 0.05, 1.0),
+        Observation(True, np.array([0.5, 0.0, 0.03]), np.array([0.5, 0.0, 0.025]), np.array([0, 0, 1.0]), NAN, 1.0),
+    ]:
         ctx = RunContext(NullClock(), evidence=[Evidence(move, obs)])
         res = pf.update(belief, move, obs, ctx, rng)
         assert res.refused and res.belief is belief and not res.recovered
@@ -155,14 +161,15 @@ class _Misbehaving(SimBackend):
         self.calls += 1
         kind = self.calls % 12
         if kind == 1:
-            return dataclasses.replace(obs, contact=True, point=np.array([NAN, NAN, NAN]),
-                                       normal=np.array([0.0, 0.0, 1.0]))
+            return dataclasses.replace(
+                obs, contact=True, point=np.array([NAN, NAN, NAN]), normal=np.array([0.0, 0.0, 1.0])
+            )
         if kind == 4:
-            return dataclasses.replace(obs, contact=True, normal=np.zeros(3),
-                                       point=obs.stop - [0, 0, 0.005])
+            return dataclasses.replace(obs, contact=True, normal=np.zeros(3), point=obs.stop - [0, 0, 0.005])
         if kind == 7:  # a contact point 2 m away from anything
-            return dataclasses.replace(obs, contact=True, point=np.array([2.5, 2.0, 0.1]),
-                                       normal=np.array([0.0, 0.0, 1.0]))
+            return dataclasses.replace(
+                obs, contact=True, point=np.array([2.5, 2.0, 0.1]), normal=np.array([0.0, 0.0, 1.0])
+            )
         if kind == 10:  # a stop beside the move
             return dataclasses.replace(obs, stop=obs.stop + [0.05, 0.0, 0.0])
         return obs

@@ -1,4 +1,5 @@
 """Belief invariants: normalised weights, ESS in [1, N], no NaN, mass and entropy by loops."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -14,7 +15,8 @@ from actsense.primitives.transforms import pose_matrices
 SPACE = ConfigurationSpace("C", ("x", "y", "yaw"), np.array([0.4, -0.05, -0.5]), np.array([0.6, 0.05, 0.5]))
 
 log_weights = arrays(
-    np.float64, st.integers(1, 200),
+    np.float64,
+    st.integers(1, 200),
     elements=st.one_of(st.floats(-1e6, 50), st.just(-np.inf), st.just(np.nan)),
 )
 

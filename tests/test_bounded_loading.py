@@ -4,6 +4,7 @@ Each must be refused with one clear `file:line:col` error (never a hang, never a
 "under 1 s" figures are asserted loosely here (a generous bound on a loaded 2-core machine);
 `python -m tests.fuzz.fuzz_tasks` prints the real timings.
 """
+
 from __future__ import annotations
 
 import re
@@ -22,10 +23,13 @@ from actsense.engine.yamlio import apply_overrides, load_yaml, load_yaml_text
 
 ROOT = Path(__file__).resolve().parent.parent
 
-BOMB = "\n".join(
-    ['a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
-    + [f"{c}: &{c} [{', '.join(['*' + p] * 10)}]" for p, c in zip("abcdefgh", "bcdefghi")]
-) + "\n"
+BOMB = (
+    "\n".join(
+        ['a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+        + [f"{c}: &{c} [{', '.join(['*' + p] * 10)}]" for p, c in zip("abcdefgh", "bcdefghi")]
+    )
+    + "\n"
+)
 
 
 def _error(exc: SpecError):
@@ -131,16 +135,22 @@ scene: {workspace: {x: [0.0, 1.0], y: [-0.5, 0.5], z: [0.0, 0.4]}}
 spaces:
   C1: {x: [0.45, 0.55], y: [-0.05, 0.05]}
 """
-    leaf = head + """subtasks:
+    leaf = (
+        head
+        + """subtasks:
   S: {space: C1, particles: 2000, model: {bounding_cylinder: object}, actions: zigzag, selection: sequential}
 arcs:
   - {from: S, to: localized, when: {actions_over: 3}}
 """
+    )
     (tmp_path / f"f{n}.yaml").write_text(leaf)
     for i in range(n - 1, -1, -1):
         subs = "".join(f"  G{k}: {{graph: {{file: f{i + 1}.yaml}}}}\n" for k in range(fanout))
-        arcs = "".join(f"  - {{from: G{k}, to: {'G%d' % (k + 1) if k + 1 < fanout else 'localized'}, "
-                       f"when: {{finished: localized}}}}\n" for k in range(fanout))
+        arcs = "".join(
+            f"  - {{from: G{k}, to: {'G%d' % (k + 1) if k + 1 < fanout else 'localized'}, "
+            f"when: {{finished: localized}}}}\n"
+            for k in range(fanout)
+        )
         (tmp_path / f"f{i}.yaml").write_text(head + "start: G0\nsubtasks:\n" + subs + "arcs:\n" + arcs)
     return tmp_path / "f0.yaml"
 
@@ -169,8 +179,9 @@ def test_nested_files_fan_out_bounded(tmp_path):
 # --- names and log paths -------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["../../../tmp/x", "a/b", "..", ".hidden", "a\\b", "x" * 65, "", "tab\tname",
-                                  "nul\x00", "ünïcode"])
+@pytest.mark.parametrize(
+    "name", ["../../../tmp/x", "a/b", "..", ".hidden", "a\\b", "x" * 65, "", "tab\tname", "nul\x00", "ünïcode"]
+)
 def test_unsafe_names(name):
     assert name_problem(name)
 

@@ -1,5 +1,6 @@
 """Parts straight from CAD: `object: {units, up, rest}` place a mesh written in any unit and
 orientation exactly where the same part in metres, z up, would be."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -85,8 +86,7 @@ def test_a_mm_y_up_export_localizes_as_the_metre_part(tmp_path, metres):
     """Done-when: the same seed gives the same run on the CAD export and on the metre mesh."""
     cad = write_as(metres, tmp_path, "mm", "y")
     runs = []
-    for mesh, extra in ((MESHES / "v_block.stl", "  rest: stable\n"),
-                        (cad, "  units: mm\n  up: y\n  rest: stable\n")):
+    for mesh, extra in ((MESHES / "v_block.stl", "  rest: stable\n"), (cad, "  units: mm\n  up: y\n  rest: stable\n")):
         task = tmp_path / f"task{len(runs)}.yaml"
         task.write_text(task_text(mesh, extra))
         built, warnings = load_task(task, ["subtasks.S.particles=3000"])

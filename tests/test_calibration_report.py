@@ -1,5 +1,6 @@
 """Calibration in `actsense bench`: summarize's fields and column (pure functions), the Wilson
 interval, and the regularised resampling that keeps the stop rule honest."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -13,9 +14,17 @@ from actsense.primitives.spaces import ConfigurationSpace
 
 
 def _run(seed, localized, err):
-    return {"seed": seed, "localized": localized, "target_error_m": err, "actions": 5, "contacts": 4,
-            "time": {"total_s": 30.0, "execution_s": 25.0, "compute_s": 5.0}, "second_contact_s": 10.0,
-            "compute_per_action_s": [0.1], "recoveries": 0}
+    return {
+        "seed": seed,
+        "localized": localized,
+        "target_error_m": err,
+        "actions": 5,
+        "contacts": 4,
+        "time": {"total_s": 30.0, "execution_s": 25.0, "compute_s": 5.0},
+        "second_contact_s": 10.0,
+        "compute_per_action_s": [0.1],
+        "recoveries": 0,
+    }
 
 
 def test_wilson_interval_matches_the_textbook_values():

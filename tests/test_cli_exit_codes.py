@@ -1,5 +1,6 @@
 """The CLI's exit codes tell the outcomes apart (docs/cli.md); progress animates only on a
 terminal; the pre-commit hook runs the real command."""
+
 from __future__ import annotations
 
 import io
@@ -17,8 +18,14 @@ V_BLOCK = str(TASKS / "table2" / "v_block.yaml")
 
 
 def test_codes_are_distinct():
-    codes = [cli.EXIT_OK, cli.EXIT_NOT_LOCALIZED, cli.EXIT_INVALID, cli.EXIT_FAULT, cli.EXIT_INTERNAL,
-             cli.EXIT_INTERRUPTED]
+    codes = [
+        cli.EXIT_OK,
+        cli.EXIT_NOT_LOCALIZED,
+        cli.EXIT_INVALID,
+        cli.EXIT_FAULT,
+        cli.EXIT_INTERNAL,
+        cli.EXIT_INTERRUPTED,
+    ]
     assert len(set(codes)) == len(codes)
 
 
@@ -70,8 +77,12 @@ class _Run:
 
 def _records(n: int, switch_at: int):
     for i in range(1, n + 1):
-        yield {"subtask": "S1" if i < switch_at else "S2", "i": i, "belief": {"mass_within": 0.5},
-               "timing": {"t": float(i)}}
+        yield {
+            "subtask": "S1" if i < switch_at else "S2",
+            "i": i,
+            "belief": {"mass_within": 0.5},
+            "timing": {"t": float(i)},
+        }
 
 
 def test_progress_animates_in_place_only_on_a_terminal():

@@ -1,4 +1,5 @@
 """Clocks: nested computation is charged once; the run log's executed and particle records."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -62,8 +63,10 @@ def test_run_log_executed_before_action_with_a_weighted_particle_sample(tmp_path
 
     from conftest import TASKS
 
-    task, _ = load_task(TASKS / "fig8" / "v_block_decoupled.yaml",
-                        ["subtasks.S2.particles=5000", "log.particles=50", "limits.max_actions=4"])
+    task, _ = load_task(
+        TASKS / "fig8" / "v_block_decoupled.yaml",
+        ["subtasks.S2.particles=5000", "log.particles=50", "limits.max_actions=4"],
+    )
     a = make_run(task, 3, compute_slowdown=0.0, log_path=tmp_path / "a.jsonl")
     a.run()
     a.log.close()
@@ -78,13 +81,20 @@ def test_run_log_executed_before_action_with_a_weighted_particle_sample(tmp_path
             assert 1 <= len(w) <= 50 and np.all(w > 0) and w.sum() == pytest.approx(1.0, abs=1e-5)
     # sampling more or no particles for the log does not change the run
     for n in (0, 500):
-        t2, _ = load_task(TASKS / "fig8" / "v_block_decoupled.yaml",
-                          ["subtasks.S2.particles=5000", f"log.particles={n}", "limits.max_actions=4"])
+        t2, _ = load_task(
+            TASKS / "fig8" / "v_block_decoupled.yaml",
+            ["subtasks.S2.particles=5000", f"log.particles={n}", "limits.max_actions=4"],
+        )
         b = make_run(t2, 3, compute_slowdown=0.0, log_path=tmp_path / f"b{n}.jsonl")
         b.run()
         b.log.close()
         other = read_log(tmp_path / f"b{n}.jsonl")
-        strip = lambda rs: [{k: v for k, v in r.items() if k not in ("particles", "timing", "log", "task_fingerprint")} for r in rs]  # noqa: E731
-        assert strip(other) == strip(recs)
+        assert _strip(other) == _strip(recs)
         if n == 0:
             assert all(r["particles"] is None for r in other if r["type"] == "action")
+
+
+def _strip(records: list[dict]) -> list[dict]:
+    """Run-log records without what may differ with log settings (samples, timing, fingerprint)."""
+    drop = ("particles", "timing", "log", "task_fingerprint")
+    return [{k: v for k, v in r.items() if k not in drop} for r in records]

@@ -7,8 +7,7 @@ import pytest
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from actsense.engine.diagnostics import Diagnostic, did_you_mean, format_path, pydantic_errors_to_diagnostics
-from actsense.engine.errors import (ActsenseError, BackendError, ConfigError, MeshError, SpecError,
-                                    WorkspaceError)
+from actsense.engine.errors import ActsenseError, BackendError, ConfigError, MeshError, SpecError, WorkspaceError
 from actsense.engine.yamlio import apply_overrides, load_yaml_text
 
 # --- Diagnostic, did_you_mean, errors ----------------------------------------------------
@@ -17,8 +16,14 @@ from actsense.engine.yamlio import apply_overrides, load_yaml_text
 def test_diagnostic_format_and_dict():
     d = Diagnostic("task.yaml", 3, 7, "error", "boom", ("a", 0))
     assert d.format() == "task.yaml:3:7: error: boom" == str(d)
-    assert d.to_dict() == {"file": "task.yaml", "line": 3, "col": 7, "severity": "error",
-                           "message": "boom", "path": ["a", 0]}
+    assert d.to_dict() == {
+        "file": "task.yaml",
+        "line": 3,
+        "col": 7,
+        "severity": "error",
+        "message": "boom",
+        "path": ["a", 0],
+    }
 
 
 def test_format_path():
@@ -26,9 +31,15 @@ def test_format_path():
     assert format_path(()) == ""
 
 
-@pytest.mark.parametrize("name, expected", [
-    ("sigmap", "sigma_p"), ("Sigma_P", "sigma_p"), ("particle", "particles"), ("zzz", None),
-])
+@pytest.mark.parametrize(
+    "name, expected",
+    [
+        ("sigmap", "sigma_p"),
+        ("Sigma_P", "sigma_p"),
+        ("particle", "particles"),
+        ("zzz", None),
+    ],
+)
 def test_did_you_mean(name, expected):
     assert did_you_mean(name, ["sigma_p", "particles", "kind"]) == expected
 
@@ -41,6 +52,7 @@ def test_exception_family():
     for cls in (SpecError, MeshError, BackendError, WorkspaceError, ConfigError):
         assert issubclass(cls, ActsenseError)
     import actsense.primitives.errors as perrors
+
     assert ActsenseError is perrors.ActsenseError  # one family across engine and primitives
     assert MeshError is perrors.MeshError and WorkspaceError is perrors.WorkspaceError
     assert str(ActsenseError("cannot read x.yaml")) == "cannot read x.yaml"
@@ -124,8 +136,7 @@ def test_pydantic_errors_full_listing():
         "expected one of: particle, grid",
         "t.yaml:10:9: error: subtasks.S1.probes.1: missing key 'kind' (one of: particle, grid)",
         "t.yaml:11:9: error: subtasks.S1.probes.2: missing required key 'step'",
-        "t.yaml:12:10: error: subtasks.S1.dof: Input should be a valid integer, unable to parse "
-        "string as an integer",
+        "t.yaml:12:10: error: subtasks.S1.dof: Input should be a valid integer, unable to parse string as an integer",
         "t.yaml:12:10: error: subtasks.S1.dof: Input should be a valid list",
         "t.yaml:14:56: error: subtasks.S2.inference.particles: Input should be a valid integer, "
         "unable to parse string as an integer",
@@ -165,10 +176,14 @@ def test_missing_top_level_key_at_1_1():
 
 
 def test_override_errors_report_set_origin():
-    [d] = diagnose("name: n\nsubtasks:\n  S1:\n    inference: {kind: particle, sigma_p: 1}\n",
-                   overrides=["subtasks.S1.inference.sigma_p=-2"])
-    assert d.format() == ("<--set subtasks.S1.inference.sigma_p>:1:1: error: "
-                          "subtasks.S1.inference.sigma_p: Input should be greater than 0")
+    [d] = diagnose(
+        "name: n\nsubtasks:\n  S1:\n    inference: {kind: particle, sigma_p: 1}\n",
+        overrides=["subtasks.S1.inference.sigma_p=-2"],
+    )
+    assert d.format() == (
+        "<--set subtasks.S1.inference.sigma_p>:1:1: error: "
+        "subtasks.S1.inference.sigma_p: Input should be greater than 0"
+    )
 
 
 def test_override_int_value_passes_validation():
@@ -179,6 +194,7 @@ def test_override_int_value_passes_validation():
 
 class Kinded(BaseModel):
     """A union member whose tag equals a real key of its parent: only the model can tell."""
+
     model_config = FORBID
     kind: Literal["grid"]
     grid: dict[str, float] = {}
@@ -217,5 +233,4 @@ def test_value_error_prefix_is_stripped():
 
 def test_block_mapping_value_error_points_at_key():
     got = diagnose("name: n\nsubtasks:\n  - a\n")
-    assert [x.format() for x in got] == [
-        "t.yaml:2:1: error: subtasks: Input should be a valid dictionary"]
+    assert [x.format() for x in got] == ["t.yaml:2:1: error: subtasks: Input should be a valid dictionary"]

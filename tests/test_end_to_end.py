@@ -1,4 +1,5 @@
 """Seeded end-to-end runs in the simulator, and every bundled task file."""
+
 from __future__ import annotations
 
 import json
@@ -66,12 +67,37 @@ def test_every_task_file_validates_and_runs(path):
 
 def test_cli_run_json(tmp_path, capsys):
     log = tmp_path / "r.jsonl"
-    code = main(["run", str(TASKS / "table2" / "v_block.yaml"), "--backend", "sim", "--seed", "1",
-                 "--true-pose", "x=0.51,y=0.01,yaw=0.1", "--json", "--quiet", "--log", str(log)])
+    code = main(
+        [
+            "run",
+            str(TASKS / "table2" / "v_block.yaml"),
+            "--backend",
+            "sim",
+            "--seed",
+            "1",
+            "--true-pose",
+            "x=0.51,y=0.01,yaw=0.1",
+            "--json",
+            "--quiet",
+            "--log",
+            str(log),
+        ]
+    )
     out = json.loads(capsys.readouterr().out)
     assert code == 0
-    for key in ("localized", "final_state", "estimate", "true_pose", "target_error_m", "mass_within",
-                "actions", "contacts", "time", "path", "log"):
+    for key in (
+        "localized",
+        "final_state",
+        "estimate",
+        "true_pose",
+        "target_error_m",
+        "mass_within",
+        "actions",
+        "contacts",
+        "time",
+        "path",
+        "log",
+    ):
         assert key in out
     assert set(out["time"]) >= {"total_s", "execution_s", "compute_s"}
     assert out["true_pose"]["x"] == 0.51
@@ -80,8 +106,20 @@ def test_cli_run_json(tmp_path, capsys):
 
 
 def test_cli_bench_json(tmp_path, capsys):
-    code = main(["bench", str(TASKS / "table2" / "solid_rectangle.yaml"), "--seeds", "2", "--json", "--quiet",
-                 "--set", "subtasks.S.particles=5000", "--log-dir", str(tmp_path / "bench")])
+    code = main(
+        [
+            "bench",
+            str(TASKS / "table2" / "solid_rectangle.yaml"),
+            "--seeds",
+            "2",
+            "--json",
+            "--quiet",
+            "--set",
+            "subtasks.S.particles=5000",
+            "--log-dir",
+            str(tmp_path / "bench"),
+        ]
+    )
     out = json.loads(capsys.readouterr().out)
     assert code == 0  # every trial localized
     (row,) = out["tasks"]

@@ -1,4 +1,5 @@
 """Bad input gives one clear message naming the file, line and field; never a traceback."""
+
 from __future__ import annotations
 
 import subprocess

@@ -1,5 +1,6 @@
 """Experiments: grid, statistics, results files, benches on Dask (serial = LocalCluster = a
 separately started scheduler + worker), resume, Ctrl-C, a dying worker, report and plot."""
+
 from __future__ import annotations
 
 import json
@@ -40,7 +41,8 @@ def test_grid_is_the_cartesian_product_with_slowdown_as_an_axis():
     assert len(pts) == 8
     assert pts[0] == {"compute_slowdown": 1.0, "subtasks.S.particles": "1000", "subtasks.S.selection": "random"}
     assert {(p["compute_slowdown"], p["subtasks.S.particles"], p["subtasks.S.selection"]) for p in pts} == {
-        (c, n, s) for c in (1.0, 4.0) for n in ("1000", "2000") for s in ("random", "sequential")}
+        (c, n, s) for c in (1.0, 4.0) for n in ("1000", "2000") for s in ("random", "sequential")
+    }
     assert expand([], None) == [{"compute_slowdown": 1.0}]
     assert [p["compute_slowdown"] for p in expand(["compute_slowdown=2,8"])] == [2.0, 8.0]
     assert split_values("1,[0.1, 0.2],{a: 1, b: 2}") == ["1", "[0.1, 0.2]", "{a: 1, b: 2}"]
@@ -66,15 +68,39 @@ def test_confidence_intervals_match_scipy():
 def _fake_rows():
     rows = []
     for seed in range(3):
-        rows.append({"task": "t", "file": "/x/t.yaml", "settings": '{"compute_slowdown": 1.0}', "compute_slowdown": 1.0,
-                     "seed": seed, "selector": "random", "localized": seed != 1, "final_state": "localized",
-                     "reason": "", "target_error_m": 0.001 * (seed + 1), "mass_within": 0.85, "actions": 10 + seed,
-                     "contacts": 9, "second_contact_s": None if seed == 2 else 3.5, "total_s": 30.0 + seed,
-                     "execution_s": 28.0, "compute_s": 2.0 + seed, "recoveries": 0, "path": "S -> localized",
-                     "policy": None, "log": f"/x/t-{seed}.jsonl", "estimate": json.dumps({"x": 0.5, "y": 0.01}),
-                     "true_pose": json.dumps({"x": 0.5}), "target_estimate": json.dumps([0.5, 0.0, 0.1]),
-                     "particles": json.dumps({"S": 2000}), "compute_per_action_s": json.dumps([0.1, 0.2]),
-                     "error": None, "wall_s": 1.5, "custom_field": json.dumps({"nees": 1.2})})
+        rows.append(
+            {
+                "task": "t",
+                "file": "/x/t.yaml",
+                "settings": '{"compute_slowdown": 1.0}',
+                "compute_slowdown": 1.0,
+                "seed": seed,
+                "selector": "random",
+                "localized": seed != 1,
+                "final_state": "localized",
+                "reason": "",
+                "target_error_m": 0.001 * (seed + 1),
+                "mass_within": 0.85,
+                "actions": 10 + seed,
+                "contacts": 9,
+                "second_contact_s": None if seed == 2 else 3.5,
+                "total_s": 30.0 + seed,
+                "execution_s": 28.0,
+                "compute_s": 2.0 + seed,
+                "recoveries": 0,
+                "path": "S -> localized",
+                "policy": None,
+                "log": f"/x/t-{seed}.jsonl",
+                "estimate": json.dumps({"x": 0.5, "y": 0.01}),
+                "true_pose": json.dumps({"x": 0.5}),
+                "target_estimate": json.dumps([0.5, 0.0, 0.1]),
+                "particles": json.dumps({"S": 2000}),
+                "compute_per_action_s": json.dumps([0.1, 0.2]),
+                "error": None,
+                "wall_s": 1.5,
+                "custom_field": json.dumps({"nees": 1.2}),
+            }
+        )
     rows.append({**rows[0], "seed": 7, "error": "internal error: boom", "localized": None})
     return rows
 
@@ -87,7 +113,9 @@ def test_results_round_trip(tmp_path, ext):
     assert [r["seed"] for r in back] == [0, 1, 2, 7]
     for a, b in zip(rows, back):
         # CSV has no null: an empty text reads back as None
-        assert {k: v for k, v in a.items() if v not in (None, "")} == {k: v for k, v in b.items() if v not in (None, "")}
+        assert {k: v for k, v in a.items() if v not in (None, "")} == {
+            k: v for k, v in b.items() if v not in (None, "")
+        }
     run = run_from_row(back[0])
     assert run["time"] == {"total_s": 30.0, "execution_s": 28.0, "compute_s": 2.0}
     assert run["estimate"] == {"x": 0.5, "y": 0.01} and run["path"] == ["S", "localized"]
@@ -122,8 +150,17 @@ def test_missing_extra_is_one_line_naming_it(monkeypatch, tmp_path):
 def _trials(log_dir: Path, seeds=range(2)) -> list[Trial]:
     # compute_slowdown 0: the run clock charges motion only, so that a run's times are a pure
     # function of its seed too (with 1, compute is charged at this machine's wall-clock speed)
-    return [Trial(file=SMALL, seed=s, settings=(("compute_slowdown", 0.0),), base_overrides=FAST,
-                  log_dir=str(log_dir), index=i) for i, s in enumerate(seeds)]
+    return [
+        Trial(
+            file=SMALL,
+            seed=s,
+            settings=(("compute_slowdown", 0.0),),
+            base_overrides=FAST,
+            log_dir=str(log_dir),
+            index=i,
+        )
+        for i, s in enumerate(seeds)
+    ]
 
 
 def _run(trials, **where) -> dict:
@@ -172,17 +209,50 @@ def test_separate_scheduler_and_worker_give_the_local_results(tmp_path, local_ro
     dask_cli = str(Path(sys.executable).parent / "dask")
     sched_file = tmp_path / "scheduler.json"
     env = {**os.environ, "NUMBA_NUM_THREADS": "1", "DASK_LOGGING__DISTRIBUTED": "error"}
-    procs = [subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                               "--scheduler-file", str(sched_file)], env=env, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)]
+    procs = [
+        subprocess.Popen(
+            [
+                dask_cli,
+                "scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(sched_file),
+            ],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    ]
     try:
         deadline = time.monotonic() + 60
         while not sched_file.exists() and time.monotonic() < deadline:
             time.sleep(0.2)
         address = json.loads(sched_file.read_text())["address"]
-        procs.append(subprocess.Popen([dask_cli, "worker", address, "--nthreads", "1", "--nworkers", "1",
-                                       "--no-dashboard", "--host", "127.0.0.1", "--worker-port", str(_free_port())],
-                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        procs.append(
+            subprocess.Popen(
+                [
+                    dask_cli,
+                    "worker",
+                    address,
+                    "--nthreads",
+                    "1",
+                    "--nworkers",
+                    "1",
+                    "--no-dashboard",
+                    "--host",
+                    "127.0.0.1",
+                    "--worker-port",
+                    str(_free_port()),
+                ],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         remote = _run(_trials(tmp_path / "logs"), scheduler=address)
     finally:
         for p in reversed(procs):
@@ -200,8 +270,9 @@ def test_separate_scheduler_and_worker_give_the_local_results(tmp_path, local_ro
 
 def test_unreachable_scheduler_is_one_clear_error():
     with pytest.raises(ConfigError, match="cannot reach a Dask scheduler"):
-        executor.run(_trials(Path("/tmp"))[:1], lambda r: None, scheduler=f"tcp://127.0.0.1:{_free_port()}",
-                     connect_timeout=2)
+        executor.run(
+            _trials(Path("/tmp"))[:1], lambda r: None, scheduler=f"tcp://127.0.0.1:{_free_port()}", connect_timeout=2
+        )
 
 
 def die_once(trial: Trial) -> dict:
@@ -231,8 +302,9 @@ def test_a_dying_worker_loses_only_its_trial(tmp_path, serial_rows, local_client
 
 
 def _bench(tmp_path, *extra) -> int:
-    return main(["bench", SMALL, "--set", FAST[0], "--workers", "1", "--quiet", "--log-dir", str(tmp_path / "logs"),
-                 *extra])
+    return main(
+        ["bench", SMALL, "--set", FAST[0], "--workers", "1", "--quiet", "--log-dir", str(tmp_path / "logs"), *extra]
+    )
 
 
 def test_bench_writes_rows_and_summary_and_resumes(tmp_path, capsys):
@@ -244,8 +316,25 @@ def test_bench_writes_rows_and_summary_and_resumes(tmp_path, capsys):
     assert summary["tasks"][0]["trials"] == 2 and summary["tasks"][0]["success_rate_ci95"][1] == 1.0
     first = {r["seed"]: identity(r) for r in rows}
     capsys.readouterr()
-    assert main(["bench", SMALL, "--set", FAST[0], "--workers", "1", "--log-dir", str(tmp_path / "logs"),
-                 "--seeds", "3", "--resume", str(results)]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                SMALL,
+                "--set",
+                FAST[0],
+                "--workers",
+                "1",
+                "--log-dir",
+                str(tmp_path / "logs"),
+                "--seeds",
+                "3",
+                "--resume",
+                str(results),
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err
     assert "resume: 2 trials already in the results, 1 to run" in err and "[1/1]" in err
     rows = read_results(results)
@@ -300,12 +389,27 @@ def test_report_makes_every_plot(tmp_path, serial_rows):
     # report lays out whatever it is given (the runs and their logs are real)
     for name, sel in (("table3_v_block_random", "random"), ("table3_v_block_act_reason", "act_reason")):
         for sd in (1.0, 4.0):
-            rows += [{**r, "task": name, "selector": sel, "file": f"/t3/{name}.yaml",
-                      "settings": json.dumps({"compute_slowdown": sd}), "compute_slowdown": sd} for r in serial.values()]
+            rows += [
+                {
+                    **r,
+                    "task": name,
+                    "selector": sel,
+                    "file": f"/t3/{name}.yaml",
+                    "settings": json.dumps({"compute_slowdown": sd}),
+                    "compute_slowdown": sd,
+                }
+                for r in serial.values()
+            ]
     write_results(tmp_path / "r.csv", rows)
     res = build_report([str(tmp_path / "r.csv")], tmp_path / "rep")
-    assert set(res["plots"]) == {"success.png", "error.png", "cdf_time.png", "table2.png", "table3.png",
-                                 "fig9_mass_within.png"}
+    assert set(res["plots"]) == {
+        "success.png",
+        "error.png",
+        "cdf_time.png",
+        "table2.png",
+        "table3.png",
+        "fig9_mass_within.png",
+    }
     for name in res["plots"]:
         _not_blank(tmp_path / "rep" / name)
     page = (tmp_path / "rep" / "index.html").read_text()
@@ -321,8 +425,24 @@ def test_plot_of_a_fig8_run(tmp_path):
     from actsense.engine.runlog import read_log
 
     log = tmp_path / "fig8.jsonl"
-    assert main(["run", str(ROOT / "tasks/fig8/v_block_decoupled.yaml"), "--seed", "2", "--quiet", "--log", str(log),
-                 "--set", "subtasks.S2.particles=3000", "--set", "subtasks.S1.particles=2000"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(ROOT / "tasks/fig8/v_block_decoupled.yaml"),
+                "--seed",
+                "2",
+                "--quiet",
+                "--log",
+                str(log),
+                "--set",
+                "subtasks.S2.particles=3000",
+                "--set",
+                "subtasks.S1.particles=2000",
+            ]
+        )
+        == 0
+    )
     actions = [r for r in read_log(log) if r["type"] == "action"]
     res = make_pictures(str(log), tmp_path / "pics", fps=4)
     assert len(res["frames"]) == len(actions) >= 3
@@ -351,8 +471,15 @@ def test_progress_bar_and_plain_lines():
 
     from actsense.engine.experiments.progress import Progress
 
-    ok = {"task": "t", "seed": 0, "localized": True, "actions": 5, "target_error_m": 0.001, "total_s": 9.0,
-          "settings": "{}"}
+    ok = {
+        "task": "t",
+        "seed": 0,
+        "localized": True,
+        "actions": 5,
+        "target_error_m": 0.001,
+        "total_s": 9.0,
+        "settings": "{}",
+    }
     bad = {**ok, "seed": 1, "localized": False}
     err = {"task": "t", "seed": 2, "error": "boom", "settings": "{}"}
     out = io.StringIO()
@@ -387,16 +514,24 @@ sys.exit(main(sys.argv[1:]))
 
 def test_the_base_install_benches_serially_and_names_the_missing_extras(tmp_path):
     def run(*args):
-        return subprocess.run([sys.executable, "-c", BLOCK_EXTRAS, *args], check=False, capture_output=True, text=True,
-                              timeout=300, cwd=tmp_path)
+        return subprocess.run(
+            [sys.executable, "-c", BLOCK_EXTRAS, *args],
+            check=False,
+            capture_output=True,
+            text=True,
+            timeout=300,
+            cwd=tmp_path,
+        )
 
     p = run("bench", SMALL, "--set", FAST[0], "--seeds", "1", "--set", "limits.max_actions=3", "--log-dir", "logs")
     assert "dask is not installed: running the trials one after another" in p.stderr, p.stderr
     assert "Traceback" not in p.stderr
     (results,) = (tmp_path / "logs").glob("results-*.csv")  # CSV: no pyarrow
     assert [r["seed"] for r in read_results(results)] == [0]
-    for args, extra in ((["bench", SMALL, "--workers", "2", "--seeds", "1"], "dask"),
-                        (["report", str(results), "-o", "rep"], "report")):
+    for args, extra in (
+        (["bench", SMALL, "--workers", "2", "--seeds", "1"], "dask"),
+        (["report", str(results), "-o", "rep"], "report"),
+    ):
         p = run(*args)
         assert p.returncode == 2 and p.stderr.strip().count("\n") == 0, p.stderr
         assert f"pip install 'actsense[{extra}]'" in p.stderr
@@ -428,8 +563,9 @@ def test_a_trial_is_the_same_with_any_number_of_blas_threads():
     out = []
     for n in ("1", "2"):
         env = {**os.environ, "OPENBLAS_NUM_THREADS": n, "OMP_NUM_THREADS": n, "MKL_NUM_THREADS": n}
-        p = subprocess.run([sys.executable, "-c", ONE_TRIAL, task], check=False, capture_output=True, text=True, env=env,
-                           timeout=300)
+        p = subprocess.run(
+            [sys.executable, "-c", ONE_TRIAL, task], check=False, capture_output=True, text=True, env=env, timeout=300
+        )
         assert p.returncode == 0, p.stderr
         out.append(json.loads(p.stdout))
     assert out[0]["error"] is None and out[0] == out[1]

@@ -4,6 +4,7 @@ Every case must answer with exit 0, 1 or 2 (or, for a valid task's `run`, begin 
 print no traceback and no internal error. Time is not asserted here (a loaded machine);
 `python tests/fuzz/fuzz_tasks.py --cases 10000` prints the timings.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -53,8 +54,13 @@ def test_fuzz_subprocess(work):
         p = work / "t" / f"sub{i}.yaml"
         p.write_text(fuzz.make_case(1000 + i, SEED).text, encoding="utf-8", errors="surrogatepass")
         paths.append(str(p))
-    proc = subprocess.run([sys.executable, "-m", "actsense.engine.cli", "validate", *paths], capture_output=True,
-                          text=True, timeout=120, cwd=work)
+    proc = subprocess.run(
+        [sys.executable, "-m", "actsense.engine.cli", "validate", *paths],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=work,
+    )
     text = proc.stdout + proc.stderr
     assert proc.returncode in (0, 1, 2) and "Traceback" not in text and "internal error" not in text, text[-2000:]
     assert sum(p in text for p in paths) == 8  # every file answered
@@ -68,12 +74,15 @@ def test_special_inputs(work, special):
     assert o.ok and o.code == 2, (o.code, o.detail)  # an invalid task
 
 
-@pytest.mark.parametrize("override, words", [
-    ("subtasks={}", "no subtasks"),  # once a StopIteration in the builder
-    ("spaces.C.x=[-1e308, 1e308]", "beyond 10^18 cells"),  # once an OverflowError in the particle check
-    ("spaces.C.x=[0.45, .nan]", "finite number"),  # NaN and inf reach no field
-    ("probe.radius=.inf", "finite number"),
-])
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ("subtasks={}", "no subtasks"),  # once a StopIteration in the builder
+        ("spaces.C.x=[-1e308, 1e308]", "beyond 10^18 cells"),  # once an OverflowError in the particle check
+        ("spaces.C.x=[0.45, .nan]", "finite number"),  # NaN and inf reach no field
+        ("probe.radius=.inf", "finite number"),
+    ],
+)
 def test_found_by_the_fuzzer(override, words, capsys):
     from actsense.engine.cli import main
 

@@ -1,4 +1,5 @@
 """The geometry benchmark runs end to end on a tiny budget and renders its table."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,5 @@
 """geometry_for: memory cache, disk cache (a second process loads instead of rebuilding)."""
+
 from __future__ import annotations
 
 import ast

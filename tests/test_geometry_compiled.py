@@ -7,6 +7,7 @@ Stated tolerances (see ``primitives/geometry/compiled.py``):
   of the segments both hit; against the default numpy tracer (whose last 64 segments are
   finished by dense sampling): hit/miss on >= 99.5 %, distance p99 within 1e-6 m.
 """
+
 from __future__ import annotations
 
 import subprocess
@@ -96,13 +97,16 @@ def test_parallel_equals_serial(grid, monkeypatch):
 def test_edge_cases(monkeypatch):
     mesh = trimesh.load(MESHES / "solid_rectangle.stl")
     grid = GridGeometry(mesh, resolution=64)
-    seg = np.array([
-        [[0, 0, 0.05], [0, 0, 0.3]],  # starts inside: hit at t = 0
-        [[5, 5, 5], [5.1, 5, 5]],  # culled
-        [[0, 0, 0.3], [0, 0, 0]],  # from above
-        [[0, 0, 0.3], [0, 0, 0.3]],  # zero length, outside
-        [[0, 0, 0.05], [0, 0, 0.05]],  # zero length, inside
-    ], dtype=float)
+    seg = np.array(
+        [
+            [[0, 0, 0.05], [0, 0, 0.3]],  # starts inside: hit at t = 0
+            [[5, 5, 5], [5.1, 5, 5]],  # culled
+            [[0, 0, 0.3], [0, 0, 0]],  # from above
+            [[0, 0, 0.3], [0, 0, 0.3]],  # zero length, outside
+            [[0, 0, 0.05], [0, 0, 0.05]],  # zero length, inside
+        ],
+        dtype=float,
+    )
     a, b = both_paths(monkeypatch, lambda: grid.sweep(seg, 0.005))
     for x, y in zip(a, b):
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
@@ -145,9 +149,13 @@ def test_yaw_object_frame_equals_numpy(monkeypatch):
         poses = rng.normal(size=(n, 6))
         poses[:, 3:5] = 0.0
         pts = rng.normal(size=(m, 3))
-        a, b = both_paths(monkeypatch, lambda pts=pts, poses=poses: (to_object_frame(pts, poses), vectors_to_object_frame(pts, poses)))
+        a, b = both_paths(
+            monkeypatch, lambda pts=pts, poses=poses: (to_object_frame(pts, poses), vectors_to_object_frame(pts, poses))
+        )
         np.testing.assert_array_equal(a[0], b[0])
         np.testing.assert_array_equal(a[1], b[1])
         R = np.stack([[np.cos(poses[:, 5]), -np.sin(poses[:, 5])], [np.sin(poses[:, 5]), np.cos(poses[:, 5])]])
-        ref_x = (pts[None, :, 0] - poses[:, None, 0]) * R[0, 0][:, None] + (pts[None, :, 1] - poses[:, None, 1]) * R[1, 0][:, None]
+        ref_x = (pts[None, :, 0] - poses[:, None, 0]) * R[0, 0][:, None] + (pts[None, :, 1] - poses[:, None, 1]) * R[
+            1, 0
+        ][:, None]
         np.testing.assert_allclose(a[0][..., 0], ref_x, atol=1e-12)

@@ -1,4 +1,5 @@
 """ExactGeometry against an independent, slow brute-force reference (loop over triangles)."""
+
 from __future__ import annotations
 
 import math

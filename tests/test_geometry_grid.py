@@ -1,4 +1,5 @@
 """GridGeometry against ExactGeometry (itself checked against brute force), within stated bounds."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,5 @@
 """Expected information gain (Eqs. 2, 26) against a slow looped reference."""
+
 from __future__ import annotations
 
 import math
@@ -77,9 +78,7 @@ def reference_gain(ig: InformationGain, sample, move: GuardedMove, space) -> flo
     total, m = 0.0, 0
     for pose, count in zip(sample.hyp_poses, sample.hyp_counts):
         obs = reference_outcome(model, move, pose)
-        ll = np.array([
-            mm.log_likelihood(model, "exact", move, obs, poses[i:i + 1], RADIUS)[0][0] for i in range(p)
-        ])
+        ll = np.array([mm.log_likelihood(model, "exact", move, obs, poses[i : i + 1], RADIUS)[0][0] for i in range(p)])
         z = sum(math.exp(ll[i]) * w[i] for i in range(p))
         h_post = math.log(z) - sum(math.exp(ll[i]) * w[i] / z * (ll[i] + math.log(q[i])) for i in range(p))
         total += count * h_post
@@ -131,11 +130,11 @@ def test_batched_likelihoods_equal_the_filters_one_by_one(setup, rng):
     for g, u in enumerate(contact):
         obs = Observation(True, out.stop[u], out.point[u], out.normal[u], out.travelled[u])
         for i in range(sample.poses.shape[0]):
-            ref = mm.log_likelihood(model, "exact", move, obs, sample.poses[i:i + 1], RADIUS)[0][0]
+            ref = mm.log_likelihood(model, "exact", move, obs, sample.poses[i : i + 1], RADIUS)[0][0]
             assert loglik[g, i] == pytest.approx(ref, rel=1e-9, abs=1e-9)
     miss = Observation(False, move.waypoints[-1], None, None, float(move.lengths.sum()))
     for i in range(sample.poses.shape[0]):
-        ref = mm.log_likelihood(model, "exact", move, miss, sample.poses[i:i + 1], RADIUS)[0][0]
+        ref = mm.log_likelihood(model, "exact", move, miss, sample.poses[i : i + 1], RADIUS)[0][0]
         assert loglik[-1, i] == pytest.approx(ref, rel=1e-9, abs=1e-9)
 
 

@@ -7,6 +7,7 @@ evidence carried across arcs (S1 -> S2, and back on four misses), the probe posi
 belief transfer. The run clock charges computation from counted work, so that a run is a
 pure function of its seed whatever the machine's load: the default cost-model clock.
 """
+
 from __future__ import annotations
 
 import json
@@ -24,11 +25,17 @@ def trial(task, seed: int) -> dict:
     from actsense.engine.session import make_run
 
     steps: list = []
-    run = make_run(task, seed,
-                   on_action=lambda r, rec: steps.append([rec["subtask"], rec["action"], rec["observation"]]))
+    run = make_run(
+        task, seed, on_action=lambda r, rec: steps.append([rec["subtask"], rec["action"], rec["observation"]])
+    )
     res = run.run()
-    return {"steps": steps, "estimate": res.estimate, "final": res.final_state, "path": res.path,
-            "time": res.time["total_s"]}
+    return {
+        "steps": steps,
+        "estimate": res.estimate,
+        "final": res.final_state,
+        "path": res.path,
+        "time": res.time["total_s"],
+    }
 
 
 def trials_in_order(seeds: list[int]) -> dict[int, dict]:

@@ -1,4 +1,5 @@
 """The dependency rule: primitives/ never imports engine/ (STYLE 2)."""
+
 from __future__ import annotations
 
 import ast

@@ -4,6 +4,7 @@ The reference uses trimesh only (per-particle transforms from trimesh.transforma
 sampling of the path with trimesh's signed distance, trimesh's closest point), never the
 project's kernel or transforms.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -32,9 +33,15 @@ def _reference_log_free(mesh, path, pose, mm, step=2e-4):
         t = (np.arange(n) + 0.5) / n
         pts.append(a + t[:, None] * (b - a))
     pts = np.vstack(pts)
-    lengths = np.concatenate([np.full(max(int(np.ceil(np.linalg.norm(b - a) / step)), 1),
-                                      np.linalg.norm(b - a) / max(int(np.ceil(np.linalg.norm(b - a) / step)), 1))
-                              for a, b in zip(path[:-1], path[1:])])
+    lengths = np.concatenate(
+        [
+            np.full(
+                max(int(np.ceil(np.linalg.norm(b - a) / step)), 1),
+                np.linalg.norm(b - a) / max(int(np.ceil(np.linalg.norm(b - a) / step)), 1),
+            )
+            for a, b in zip(path[:-1], path[1:])
+        ]
+    )
     local = trimesh.transform_points(pts, Tinv)
     sd = -trimesh.proximity.signed_distance(mesh, local)  # trimesh: positive inside; flip
     pen = float(np.sum(lengths[sd < R]))

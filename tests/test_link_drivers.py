@@ -1,4 +1,5 @@
 """The driver registry: built-in names, module:Class paths, entry points, clear errors."""
+
 from __future__ import annotations
 
 from importlib.metadata import EntryPoint
@@ -26,11 +27,14 @@ def test_entry_point_plugins_resolve(monkeypatch):
     assert "recorder" in D.plugin_names()
 
 
-@pytest.mark.parametrize("name, words", [
-    ("nope", ["unknown driver", "sim"]),
-    ("no_such_module_xyz:Thing", ["cannot import no_such_module_xyz"]),
-    ("linkutil:RawClient", ["not a Driver class"]),
-])
+@pytest.mark.parametrize(
+    "name, words",
+    [
+        ("nope", ["unknown driver", "sim"]),
+        ("no_such_module_xyz:Thing", ["cannot import no_such_module_xyz"]),
+        ("linkutil:RawClient", ["not a Driver class"]),
+    ],
+)
 def test_bad_driver_names_give_one_clear_line(name, words):
     with pytest.raises(ActsenseError) as e:
         D.resolve_driver(name)

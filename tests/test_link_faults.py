@@ -1,5 +1,6 @@
 """Faults over real sockets: each ends with the robot side stopped, the run `failed` with a clear
 reason, and a complete run log (start ... fault, arc to failed, end)."""
+
 from __future__ import annotations
 
 import json
@@ -92,8 +93,10 @@ def test_garbage_line(task, tmp_path):
 def test_nan_in_a_result(task, tmp_path):
     def on_move(m):
         p = m["waypoints"][-1]["p"]
-        line = (f'{{"type":"result","v":1,"id":"{m["id"]}","outcome":"no_contact","stop_position":[{p[0]},NaN,{p[2]}],'
-                f'"travelled":0.01,"duration_s":1.0}}\n').encode()
+        line = (
+            f'{{"type":"result","v":1,"id":"{m["id"]}","outcome":"no_contact","stop_position":[{p[0]},NaN,{p[2]}],'
+            f'"travelled":0.01,"duration_s":1.0}}\n'
+        ).encode()
         return [P.encode(P.Accepted(id=m["id"])), line]
 
     fake = _fake(task, on_move)
@@ -163,8 +166,20 @@ def test_second_client_busy_and_the_first_unaffected(task, tmp_path):
 
 
 def _serve_subprocess(extra):
-    cmd = [sys.executable, "-m", "actsense.engine.cli", "serve", "--driver", "sim", "--task", str(TASK_FILE),
-           "--listen", "127.0.0.1:0", "-v", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "actsense.engine.cli",
+        "serve",
+        "--driver",
+        "sim",
+        "--task",
+        str(TASK_FILE),
+        "--listen",
+        "127.0.0.1:0",
+        "-v",
+        *extra,
+    ]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT)
     lines = []
     for line in proc.stderr:
@@ -181,6 +196,7 @@ def _serve_subprocess(extra):
 def test_server_killed_mid_move(task, tmp_path):
     proc, address, _ = _serve_subprocess(["--seed", "1", "--realtime", "1"])
     try:
+
         def killer():
             for line in proc.stderr:
                 if "accepted m2" in line:  # the second move is under way
@@ -229,8 +245,9 @@ def test_client_killed_or_silent_mid_move_server_stops_within_watchdog(task, how
     driver = _StopClock(task, seed=1, realtime=1.0)  # the move takes ~15 s of wall time
     watchdog_s = 0.6
     with ProbeServer(driver, heartbeat_s=0.2, watchdog_s=watchdog_s).start() as server:
-        proc = subprocess.Popen([sys.executable, "-c", CLIENT, str(server.address[1])], stdout=subprocess.PIPE,
-                                text=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", CLIENT, str(server.address[1])], stdout=subprocess.PIPE, text=True
+        )
         try:
             assert proc.stdout.readline().strip() == "moving"
             time.sleep(0.3)
@@ -255,8 +272,12 @@ def test_stop_mid_move_is_idempotent_and_protective_stop_latches(task):
         c = RawClient(server.address)
         try:
             c.hello()
-            move = {"type": "guarded_move", "v": 1, "guard": {"force_threshold": 5},
-                    "waypoints": [{"p": [0.2, 0.3, 0.2], "speed": 0.25}, {"p": [0.8, 0.3, 0.2], "speed": 0.05}]}
+            move = {
+                "type": "guarded_move",
+                "v": 1,
+                "guard": {"force_threshold": 5},
+                "waypoints": [{"p": [0.2, 0.3, 0.2], "speed": 0.25}, {"p": [0.8, 0.3, 0.2], "speed": 0.05}],
+            }
             c.send({**move, "id": "m1"})
             assert c.recv_type("accepted")["id"] == "m1"
             c.send({"type": "stop", "v": 1})
@@ -276,11 +297,14 @@ def test_stop_mid_move_is_idempotent_and_protective_stop_latches(task):
             c.close()
 
 
-@pytest.mark.parametrize("answer, words", [
-    ("protective_stop", ("protective stop",)),
-    ("faulted", ("ended faulted", "joint limit")),
-    ("rejected", ("rejected", "SPEED_LIMIT")),
-])
+@pytest.mark.parametrize(
+    "answer, words",
+    [
+        ("protective_stop", ("protective stop",)),
+        ("faulted", ("ended faulted", "joint limit")),
+        ("rejected", ("rejected", "SPEED_LIMIT")),
+    ],
+)
 def test_protective_stop_faulted_or_rejected_move_fails_the_run(task, tmp_path, answer, words):
     def on_move(m):
         if answer == "rejected":
@@ -288,9 +312,14 @@ def test_protective_stop_faulted_or_rejected_move_fails_the_run(task, tmp_path, 
         if answer == "protective_stop":
             return [P.encode(P.Accepted(id=m["id"])), P.encode(P.State(safety="protective_stop"))]
         p = tuple(m["waypoints"][0]["p"])
-        return [P.encode(P.Accepted(id=m["id"])),
-                P.encode(P.Result(id=m["id"], outcome="faulted", stop_position=p, travelled=0.0, duration_s=0.1,
-                                  message="joint limit"))]
+        return [
+            P.encode(P.Accepted(id=m["id"])),
+            P.encode(
+                P.Result(
+                    id=m["id"], outcome="faulted", stop_position=p, travelled=0.0, duration_s=0.1, message="joint limit"
+                )
+            ),
+        ]
 
     fake = _fake(task, on_move)
     try:
@@ -385,8 +414,12 @@ def test_driver_fault_or_nan_latches_until_reset():
             return MoveResult("no_contact", np.array([np.nan, 0.0, 0.0]), 0.0, 0.1)
 
     driver = Faulty()
-    move = {"type": "guarded_move", "v": 1, "guard": {"force_threshold": 5},
-            "waypoints": [{"p": [0.5, 0.5, 0.3], "speed": 0.5}, {"p": [0.5, 0.5, 0.2], "speed": 0.5}]}
+    move = {
+        "type": "guarded_move",
+        "v": 1,
+        "guard": {"force_threshold": 5},
+        "waypoints": [{"p": [0.5, 0.5, 0.3], "speed": 0.5}, {"p": [0.5, 0.5, 0.2], "speed": 0.5}],
+    }
     with ProbeServer(driver).start() as server:
         c = RawClient(server.address)
         try:
@@ -447,8 +480,14 @@ def test_backend_remote_in_the_task_file_with_a_token_file(tmp_path, capsys):
     task = load_task(TASK_FILE, FAST)[0]
     driver = SimDriver(task, seed=2)
     with ProbeServer(driver, token=secret).start() as server:
-        spec["backend"] = {"remote": {"address": f"127.0.0.1:{server.address[1]}", "token_file": "robot.token",
-                                      "force_threshold": 4.0, "timeouts": {"ack": 1.5}}}
+        spec["backend"] = {
+            "remote": {
+                "address": f"127.0.0.1:{server.address[1]}",
+                "token_file": "robot.token",
+                "force_threshold": 4.0,
+                "timeouts": {"ack": 1.5},
+            }
+        }
         path = tmp_path / "robot_task.yaml"
         path.write_text(yaml.safe_dump(spec))
         code = main(["run", str(path), "--seed", "2", "--quiet", "--json", "--log", str(tmp_path / "r.jsonl")])

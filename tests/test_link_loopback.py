@@ -1,5 +1,6 @@
 """`actsense serve --driver sim` in one process, `actsense run --backend tcp://` in another: the
 same observations and estimate as the in-process simulator run with the same seed."""
+
 from __future__ import annotations
 
 import json
@@ -17,9 +18,27 @@ FAST = ["--set", "subtasks.S.particles=5000"]
 
 def test_loopback_run_equals_the_in_process_run(tmp_path):
     seed = 4
-    serve = subprocess.Popen([sys.executable, "-m", "actsense.engine.cli", "serve", "--driver", "sim", "--task",
-                              str(TASK_FILE), "--seed", str(seed), "--listen", "127.0.0.1:0", *FAST],
-                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT)
+    serve = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "actsense.engine.cli",
+            "serve",
+            "--driver",
+            "sim",
+            "--task",
+            str(TASK_FILE),
+            "--seed",
+            str(seed),
+            "--listen",
+            "127.0.0.1:0",
+            *FAST,
+        ],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        cwd=ROOT,
+    )
     try:
         address = None
         for line in serve.stderr:
@@ -28,9 +47,28 @@ def test_loopback_run_equals_the_in_process_run(tmp_path):
                 break
         assert address, "the server did not start"
         remote_log = tmp_path / "remote.jsonl"
-        out = subprocess.run([sys.executable, "-m", "actsense.engine.cli", "run", str(TASK_FILE), "--seed", str(seed),
-                              "--backend", f"tcp://{address}", "--json", "--quiet", "--log", str(remote_log), *FAST],
-                             capture_output=True, text=True, cwd=ROOT, timeout=300)
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "actsense.engine.cli",
+                "run",
+                str(TASK_FILE),
+                "--seed",
+                str(seed),
+                "--backend",
+                f"tcp://{address}",
+                "--json",
+                "--quiet",
+                "--log",
+                str(remote_log),
+                *FAST,
+            ],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=300,
+        )
         assert out.returncode == 0, out.stderr
         remote = json.loads(out.stdout)
     finally:
@@ -52,5 +90,7 @@ def test_loopback_run_equals_the_in_process_run(tmp_path):
     assert remote["actions"] == local["actions"] and remote["contacts"] == local["contacts"]
     obs = lambda path: [r["observation"] for r in read_log(path) if r["type"] == "action"]  # noqa: E731
     assert obs(remote_log) == obs(local_log) and len(obs(local_log)) == remote["actions"]
-    print(f"\n[link loopback] seed {seed}: {remote['actions']} actions, estimate {remote['estimate']}, "
-          f"target error {remote['target_error_m'] * 1000:.3f} mm, equal to the in-process run")
+    print(
+        f"\n[link loopback] seed {seed}: {remote['actions']} actions, estimate {remote['estimate']}, "
+        f"target error {remote['target_error_m'] * 1000:.3f} mm, equal to the in-process run"
+    )

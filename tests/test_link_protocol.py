@@ -1,4 +1,5 @@
 """Protocol v1: the committed schema and docs are the models', and the codec rejects bad lines."""
+
 from __future__ import annotations
 
 import json
@@ -39,27 +40,39 @@ def test_examples_round_trip_exactly(name):
 
 
 def test_floats_round_trip_bit_exactly():
-    xs = (0.1 + 0.2, 1 / 3, 2.0 ** -40)
+    xs = (0.1 + 0.2, 1 / 3, 2.0**-40)
     r = P.Result(id="a", outcome="no_contact", stop_position=xs, travelled=1e-17, duration_s=12345.678901234567)
     back = P.decode(P.encode(r), "client")
     assert back.stop_position == xs and back.duration_s == 12345.678901234567
 
 
-@pytest.mark.parametrize("line, code", [
-    (b"not json at all", "BAD_MESSAGE"),
-    (b"[1, 2]", "BAD_MESSAGE"),
-    (b'{"type": "ping", "seq": 1}', "BAD_MESSAGE"),  # no v
-    (b'{"type": "ping", "v": 2, "seq": 1}', "VERSION_MISMATCH"),
-    (b'{"type": "ping", "v": 1, "seq": 1, "extra": 0}', "BAD_MESSAGE"),
-    (b'{"type": "warp", "v": 1}', "BAD_MESSAGE"),
-    (b'{"type": "guarded_move", "v": 1, "id": "m", "waypoints": [{"p": [0, 0, NaN], "speed": 1},'
-     b' {"p": [0, 0, 0], "speed": 1}], "guard": {"force_threshold": 5}}', "BAD_MESSAGE"),
-    (b'{"type": "guarded_move", "v": 1, "id": "m", "waypoints": [{"p": [0, 0, 1], "speed": Infinity},'
-     b' {"p": [0, 0, 0], "speed": 1}], "guard": {"force_threshold": 5}}', "BAD_MESSAGE"),
-    (b'{"type": "guarded_move", "v": 1, "id": "m", "waypoints": [{"p": [0, 0, 1], "speed": 1}],'
-     b' "guard": {"force_threshold": 5}}', "BAD_MESSAGE"),  # one waypoint
-    (b'{"type": "welcome", "v": 1}', "BAD_MESSAGE"),  # a server message sent to the server
-])
+@pytest.mark.parametrize(
+    "line, code",
+    [
+        (b"not json at all", "BAD_MESSAGE"),
+        (b"[1, 2]", "BAD_MESSAGE"),
+        (b'{"type": "ping", "seq": 1}', "BAD_MESSAGE"),  # no v
+        (b'{"type": "ping", "v": 2, "seq": 1}', "VERSION_MISMATCH"),
+        (b'{"type": "ping", "v": 1, "seq": 1, "extra": 0}', "BAD_MESSAGE"),
+        (b'{"type": "warp", "v": 1}', "BAD_MESSAGE"),
+        (
+            b'{"type": "guarded_move", "v": 1, "id": "m", "waypoints": [{"p": [0, 0, NaN], "speed": 1},'
+            b' {"p": [0, 0, 0], "speed": 1}], "guard": {"force_threshold": 5}}',
+            "BAD_MESSAGE",
+        ),
+        (
+            b'{"type": "guarded_move", "v": 1, "id": "m", "waypoints": [{"p": [0, 0, 1], "speed": Infinity},'
+            b' {"p": [0, 0, 0], "speed": 1}], "guard": {"force_threshold": 5}}',
+            "BAD_MESSAGE",
+        ),
+        (
+            b'{"type": "guarded_move", "v": 1, "id": "m", "waypoints": [{"p": [0, 0, 1], "speed": 1}],'
+            b' "guard": {"force_threshold": 5}}',
+            "BAD_MESSAGE",
+        ),  # one waypoint
+        (b'{"type": "welcome", "v": 1}', "BAD_MESSAGE"),  # a server message sent to the server
+    ],
+)
 def test_bad_lines_are_rejected_with_their_code(line, code):
     with pytest.raises(P.ProtocolError) as e:
         P.decode(line, "server")
@@ -67,9 +80,16 @@ def test_bad_lines_are_rejected_with_their_code(line, code):
 
 
 def test_nan_and_non_unit_normal_in_a_result_are_rejected():
-    base = {"type": "result", "v": 1, "id": "m1", "outcome": "contact", "stop_position": [0, 0, 0],
-            "travelled": 0.0, "duration_s": 1.0,
-            "contact": {"point": [0, 0, 0], "normal": [0, 0, 1], "normal_source": "ft"}}
+    base = {
+        "type": "result",
+        "v": 1,
+        "id": "m1",
+        "outcome": "contact",
+        "stop_position": [0, 0, 0],
+        "travelled": 0.0,
+        "duration_s": 1.0,
+        "contact": {"point": [0, 0, 0], "normal": [0, 0, 1], "normal_source": "ft"},
+    }
     P.decode(json.dumps(base), "client")
     bad = json.loads(json.dumps(base))
     bad["contact"]["normal"] = [0, 0, 2]

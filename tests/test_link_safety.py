@@ -1,4 +1,5 @@
 """The server's envelope check: 10,000 raw moves over a real socket, against a dense-sampling reference."""
+
 from __future__ import annotations
 
 import json
@@ -62,8 +63,17 @@ def test_ten_thousand_raw_moves_every_unsafe_one_rejected_no_safe_one(capsys):
             assert c.hello()["type"] == "welcome"
             assert c.recv()["type"] == "state"
             for i, w in enumerate(moves):
-                c.send(json.dumps({"type": "guarded_move", "v": 1, "id": f"m{i}", "guard": {"force_threshold": 5},
-                                   "waypoints": [{"p": p.tolist(), "speed": 0.5} for p in w]}))
+                c.send(
+                    json.dumps(
+                        {
+                            "type": "guarded_move",
+                            "v": 1,
+                            "id": f"m{i}",
+                            "guard": {"force_threshold": 5},
+                            "waypoints": [{"p": p.tolist(), "speed": 0.5} for p in w],
+                        }
+                    )
+                )
                 ans = c.recv_type("accepted", "rejected")
                 if ans["type"] == "accepted":
                     assert c.recv_type("result")["id"] == f"m{i}"
@@ -88,13 +98,16 @@ def _limits(max_move_s=10.0):
     return DriverLimits(0.5, 20.0, max_move_s, LOW, HIGH, TABLE)
 
 
-@pytest.mark.parametrize("speeds, force, code", [
-    ([0.5, 0.6], 5.0, "SPEED_LIMIT"),
-    ([0.5, 0.0], 5.0, "SPEED_LIMIT"),
-    ([0.5, 0.5], 25.0, "FORCE_LIMIT"),
-    ([0.5, 0.5], 0.0, "FORCE_LIMIT"),
-    ([0.5, 0.01], 5.0, "DURATION_LIMIT"),  # 0.8 m at 1 cm/s = 80 s
-])
+@pytest.mark.parametrize(
+    "speeds, force, code",
+    [
+        ([0.5, 0.6], 5.0, "SPEED_LIMIT"),
+        ([0.5, 0.0], 5.0, "SPEED_LIMIT"),
+        ([0.5, 0.5], 25.0, "FORCE_LIMIT"),
+        ([0.5, 0.5], 0.0, "FORCE_LIMIT"),
+        ([0.5, 0.01], 5.0, "DURATION_LIMIT"),  # 0.8 m at 1 cm/s = 80 s
+    ],
+)
 def test_speed_force_duration_limits(speeds, force, code):
     w = np.array([[0.1, 0.5, 0.3], [0.9, 0.5, 0.3]])
     assert check_move(w, np.array(speeds), force, _limits(), R).code == code

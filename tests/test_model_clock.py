@@ -1,5 +1,6 @@
 """The cost-model clock: computation charged from counted work, so act-reason's anytime loop
 gives the same run on any machine and under any load."""
+
 from __future__ import annotations
 
 import subprocess
@@ -31,12 +32,23 @@ def _act_reason_trial():
     from actsense.engine.loader import load_task
     from actsense.engine.session import make_run
 
-    task, _ = load_task(TASKS / "table3" / "v_block_act_reason.yaml",
-                        ["subtasks.S.particles=3000", "limits.max_actions=3"])
+    task, _ = load_task(
+        TASKS / "table3" / "v_block_act_reason.yaml", ["subtasks.S.particles=3000", "limits.max_actions=3"]
+    )
     steps = []
-    run = make_run(task, 11, on_action=lambda r, rec: steps.append(
-        (rec["action"], rec["observation"], rec["selection"]["candidates_evaluated"], rec["selection"]["t_alloc"],
-         rec["timing"]["t"])))
+    run = make_run(
+        task,
+        11,
+        on_action=lambda r, rec: steps.append(
+            (
+                rec["action"],
+                rec["observation"],
+                rec["selection"]["candidates_evaluated"],
+                rec["selection"]["t_alloc"],
+                rec["timing"]["t"],
+            )
+        ),
+    )
     res = run.run()
     return steps, res.estimate, res.time
 

@@ -1,4 +1,5 @@
 """The PyBullet physics probe, the friction-aware normal term and `actsense calibrate`."""
+
 from __future__ import annotations
 
 import sys
@@ -79,8 +80,9 @@ def test_friction_tilts_the_measured_normal_within_the_cone(mu):
     sliding (toward the reversed motion); sliding contacts sit on the cone's edge."""
     task, _ = load_task(TASKS / "table2" / "solid_rectangle.yaml")
     pose = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
-    be = PhysicsBackend(task.object_model, pose, task.probe, task.workspace, np.random.default_rng(0),
-                        quiet(friction=mu))
+    be = PhysicsBackend(
+        task.object_model, pose, task.probe, task.workspace, np.random.default_rng(0), quiet(friction=mu)
+    )
     cone = np.degrees(np.arctan(mu))
     try:
         for inc in (0.0, 10.0, 25.0, 45.0, 60.0):
@@ -101,8 +103,14 @@ def test_friction_tilts_the_measured_normal_within_the_cone(mu):
 def test_a_free_part_is_pushed_and_the_log_says_how_far():
     task, _ = load_task(TASKS / "table2" / "solid_rectangle.yaml")
     pose = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])
-    be = PhysicsBackend(task.object_model, pose, task.probe, task.workspace, np.random.default_rng(0),
-                        quiet(object_mass=0.05, force_threshold=30.0))
+    be = PhysicsBackend(
+        task.object_model,
+        pose,
+        task.probe,
+        task.workspace,
+        np.random.default_rng(0),
+        quiet(object_mass=0.05, force_threshold=30.0),
+    )
     try:
         obs, _ = _oblique(be, 0.0)
     finally:
@@ -115,8 +123,14 @@ def test_moves_outside_the_workspace_or_below_the_table_are_refused():
     from actsense.primitives.errors import WorkspaceError
 
     task, _ = load_task(TASKS / "table2" / "solid_rectangle.yaml")
-    be = PhysicsBackend(task.object_model, np.array([0.5, 0, 0, 0, 0, 0.0]), task.probe, task.workspace,
-                        np.random.default_rng(0), quiet())
+    be = PhysicsBackend(
+        task.object_model,
+        np.array([0.5, 0, 0, 0, 0, 0.0]),
+        task.probe,
+        task.workspace,
+        np.random.default_rng(0),
+        quiet(),
+    )
     try:
         with pytest.raises(WorkspaceError):
             be.execute(GuardedMove(np.array([[0.7, 0, 0.05], [0.7, 0, -0.01]]), np.array([0.05])))
@@ -200,10 +214,20 @@ def _sim_log(path, task_file, noise_p, noise_n, n, seed, friction=0.0):
     rng = np.random.default_rng(seed)
     pose = np.array([0.5 + rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), 0, 0, 0, rng.uniform(-0.4, 0.4)])
     if friction > 0:
-        be = PhysicsBackend(task.object_model, pose, task.probe, task.workspace, rng, PhysicsSettings(friction=friction))
+        be = PhysicsBackend(
+            task.object_model, pose, task.probe, task.workspace, rng, PhysicsSettings(friction=friction)
+        )
     else:
-        be = SimBackend(task.object_model, pose, task.probe, task.workspace, rng, point_noise=noise_p,
-                        normal_noise=noise_n, false_negative_rate=0.0)
+        be = SimBackend(
+            task.object_model,
+            pose,
+            task.probe,
+            task.workspace,
+            rng,
+            point_noise=noise_p,
+            normal_noise=noise_n,
+            false_negative_rate=0.0,
+        )
     log = RunLog(path)
     log.write({"type": "start", "task": task.name, "file": str(task_file), "true_pose": pose.tolist()})
     try:

@@ -1,5 +1,6 @@
 """An out-of-tree plugin, pip-installed: named in a task file, validated with line-accurate
 errors for its own settings, in `schema --with-plugins`, and run (docs/examples/)."""
+
 from __future__ import annotations
 
 import json
@@ -42,8 +43,11 @@ def site(tmp_path_factory):
     """The example package installed with pip into its own folder (put on PYTHONPATH), plus a
     second distribution whose entry point tries to shadow the built-in `random`."""
     target = tmp_path_factory.mktemp("site")
-    proc = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target),
-                           str(EXAMPLE)], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(EXAMPLE)],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
     shadow = target / "actsense_shadow-0.1.dist-info"
     shadow.mkdir()
@@ -54,8 +58,9 @@ def site(tmp_path_factory):
 
 def actsense(site, *args, cwd=None):
     env = {**os.environ, "PYTHONPATH": str(site)}
-    return subprocess.run([sys.executable, "-m", "actsense.engine.cli", *args], capture_output=True, text=True,
-                          env=env, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "actsense.engine.cli", *args], capture_output=True, text=True, env=env, cwd=cwd
+    )
 
 
 def task_file(tmp_path, text=TASK):
@@ -75,11 +80,14 @@ def test_its_own_bad_setting_is_reported_at_its_line(site, tmp_path):
     path = task_file(tmp_path, TASK.replace("candidates: 6", "candidatez: 6"))
     proc = actsense(site, "validate", str(path))
     assert proc.returncode == 2  # an invalid task
-    assert (f"{path}:16:9: error: subtasks.S.selection.closest_first: unknown key 'candidatez' "
-            "(did you mean 'candidates'?)") in proc.stdout
+    assert (
+        f"{path}:16:9: error: subtasks.S.selection.closest_first: unknown key 'candidatez' (did you mean 'candidates'?)"
+    ) in proc.stdout
     path = task_file(tmp_path, TASK.replace("candidates: 6", "candidates: 0"))
-    assert f"{path}:16:21: error: subtasks.S.selection.closest_first.candidates: " in actsense(site, "validate",
-                                                                                                str(path)).stdout
+    assert (
+        f"{path}:16:21: error: subtasks.S.selection.closest_first.candidates: "
+        in actsense(site, "validate", str(path)).stdout
+    )
 
 
 def test_its_check_hook_reports_a_build_error_at_the_line(site, tmp_path):
@@ -151,8 +159,12 @@ def test_a_builders_refusal_is_reported_at_the_choices_line(tmp_path):
 
     R.SELECTORS.register("refusing", R.Entry(refuse, _Knobs))
     try:
-        path = task_file(tmp_path, TASK.replace("      closest_first:\n        candidates: 6\n        max_time: 6.0\n",
-                                                "      refusing: {k: 3}\n"))
+        path = task_file(
+            tmp_path,
+            TASK.replace(
+                "      closest_first:\n        candidates: 6\n        max_time: 6.0\n", "      refusing: {k: 3}\n"
+            ),
+        )
         with pytest.raises(SpecError) as err:
             load_task(path)
         (d,) = err.value.diagnostics

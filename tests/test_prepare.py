@@ -1,4 +1,5 @@
 """Compilation and geometry builds happen before the clock starts, never inside a run."""
+
 from __future__ import annotations
 
 import io

@@ -1,4 +1,5 @@
 """`--backend replay:RUN.jsonl`: the recorded moves and observations, other inference settings."""
+
 from __future__ import annotations
 
 import json
@@ -69,8 +70,11 @@ def test_replay_with_another_seed_keeps_the_recorded_truth_and_a_robot_log_claim
 
 def test_other_settings_take_the_moves_from_the_log(recorded, tmp_path):
     log, orig = recorded
-    res = _replay(log, ["subtasks.S.particles=1500", "subtasks.S.inference.particle_filter.sigma_p=0.008"],
-                  log_path=tmp_path / "re.jsonl")
+    res = _replay(
+        log,
+        ["subtasks.S.particles=1500", "subtasks.S.inference.particle_filter.sigma_p=0.008"],
+        log_path=tmp_path / "re.jsonl",
+    )
     assert 1 <= res.actions <= orig.actions
     new = [r for r in read_log(tmp_path / "re.jsonl") if r["type"] == "executed"]
     old = [r for r in read_log(log) if r["type"] == "executed"]
@@ -127,8 +131,20 @@ def _cli_wires_backends() -> bool:
 @pytest.mark.skipif(not _cli_wires_backends(), reason="`run --backend` is wired by the link engineer's branch")
 def test_cli_replay_with_other_particles(recorded, capsys):
     log, orig = recorded
-    code = main(["run", str(TASK), "--backend", f"replay:{log}", "--seed", str(SEED), "--json", "--quiet",
-                 "--set", "subtasks.S.particles=2000"])
+    code = main(
+        [
+            "run",
+            str(TASK),
+            "--backend",
+            f"replay:{log}",
+            "--seed",
+            str(SEED),
+            "--json",
+            "--quiet",
+            "--set",
+            "subtasks.S.particles=2000",
+        ]
+    )
     out = json.loads(capsys.readouterr().out)
     assert code in (0, 1) and 1 <= out["actions"] <= orig.actions
     assert np.isfinite(list(out["estimate"].values())).all()

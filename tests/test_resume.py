@@ -1,4 +1,5 @@
 """`--resume RUN.jsonl`: a run interrupted by a fault, then resumed, ends as if never interrupted."""
+
 from __future__ import annotations
 
 import json
@@ -79,8 +80,12 @@ def test_resumed_run_equals_the_uninterrupted_one(runs):
     task = _task()
     recording, seed, pose = load_for_resume(d / "cut.jsonl", task, None)
     assert seed == SEED
-    run = make_run(task, seed, true_pose=np.array([pose[k] for k in ("x", "y", "z", "roll", "pitch", "yaw")]),
-                   log_path=d / "resumed.jsonl")
+    run = make_run(
+        task,
+        seed,
+        true_pose=np.array([pose[k] for k in ("x", "y", "z", "roll", "pitch", "yaw")]),
+        log_path=d / "resumed.jsonl",
+    )
     prepare_resume(run, recording)
     res = run.run()
     run.log.close()
@@ -136,8 +141,16 @@ def test_a_tampered_log_is_caught_at_the_first_difference(runs, tmp_path):
 
 def test_cli_resume(runs, tmp_path, capsys):
     d, full = runs
-    args = ["run", str(TASK), "--resume", str(d / "cut.jsonl"), "--log", str(tmp_path / "cli.jsonl"), "--json",
-            "--quiet"] + [a for s in SETS for a in ("--set", s)]
+    args = [
+        "run",
+        str(TASK),
+        "--resume",
+        str(d / "cut.jsonl"),
+        "--log",
+        str(tmp_path / "cli.jsonl"),
+        "--json",
+        "--quiet",
+    ] + [a for s in SETS for a in ("--set", s)]
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["estimate"] == full.estimate and out["actions"] == full.actions
@@ -221,8 +234,9 @@ def test_act_reason_resumes_exactly_on_the_cost_model_clock(tmp_path):
     run = make_run(task, 4, log_path=tmp_path / "full.jsonl")
     full = run.run()
     run.log.close()
-    run = make_run(task, 4, backend_factory=lambda t, p, r: DropsAt(sim_backend(t, p, r), 3),
-                   log_path=tmp_path / "cut.jsonl")
+    run = make_run(
+        task, 4, backend_factory=lambda t, p, r: DropsAt(sim_backend(t, p, r), 3), log_path=tmp_path / "cut.jsonl"
+    )
     run.run()
     run.log.close()
     recording, seed, pose = load_for_resume(tmp_path / "cut.jsonl", task, None)

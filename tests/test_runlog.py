@@ -1,4 +1,5 @@
 """The run log: whole lines, strict JSON, torn last line ignored, broken middle line reported."""
+
 from __future__ import annotations
 
 import json

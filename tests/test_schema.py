@@ -1,4 +1,5 @@
 """The committed JSON Schema is the one the spec models generate."""
+
 from __future__ import annotations
 
 import json

@@ -9,6 +9,7 @@ itself (a fresh interpreter, so imports are killed too). Each log must be strict
 its last whole line, start with `start`, and hold every executed action (the `executed`
 records when the runner writes them, else the `action` records) numbered 1..k without a gap.
 """
+
 from __future__ import annotations
 
 import json
@@ -106,7 +107,9 @@ def check_log(path: Path) -> dict:
 def test_sigkill_at_random_points_leaves_a_valid_log(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-c", DRIVER, str(TASK), str(tmp_path), str(KILLS), "20261216", json.dumps(ARGS)],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True,
+        text=True,
+        timeout=300,
         env={**os.environ, "NUMBA_THREADING_LAYER": "workqueue"},  # GNU OpenMP refuses fork()
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -118,9 +121,11 @@ def test_sigkill_at_random_points_leaves_a_valid_log(tmp_path):
     assert len(killed) >= 20, report
     stats = [check_log(Path(c["log"])) for c in report["cases"]]
     assert all(s["executed"] <= whole["executed"] for s in stats)
-    print(f"\nsigkill: {len(killed)} kills over a {report['whole_s']:.2f} s run of {whole['executed']} actions; "
-          f"actions in each killed log: {[s['executed'] for s in stats]}; torn last lines: "
-          f"{sum(s['torn'] for s in stats)}; every log valid")
+    print(
+        f"\nsigkill: {len(killed)} kills over a {report['whole_s']:.2f} s run of {whole['executed']} actions; "
+        f"actions in each killed log: {[s['executed'] for s in stats]}; torn last lines: "
+        f"{sum(s['torn'] for s in stats)}; every log valid"
+    )
     # the kills spread over the run: some before the first action, some in the middle of it
     assert any(s["executed"] == 0 for s in stats) and any(0 < s["executed"] < whole["executed"] for s in stats)
 
@@ -131,8 +136,9 @@ def test_sigkill_of_the_console_script(tmp_path):
     rng = np.random.default_rng(7)
     for k in range(2):
         log = tmp_path / f"k{k}.jsonl"
-        p = subprocess.Popen([*cmd, "run", str(TASK), "--log", str(log), *ARGS],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        p = subprocess.Popen(
+            [*cmd, "run", str(TASK), "--log", str(log), *ARGS], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not (log.exists() and log.stat().st_size > 0):
             time.sleep(0.02)  # wait for the log to start, then kill during the actions

@@ -1,4 +1,5 @@
 """The simulator's contacts against independent trimesh ray and distance queries."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -79,8 +80,9 @@ def test_noise_and_false_negatives_follow_settings(v_block):
     hits = 0
     for _ in range(200):
         # slides along the +y face at a shallow angle
-        move = GuardedMove(np.array([[0.70, 0.0805, 0.3], [0.70, 0.0805, 0.02], [0.40, 0.0780, 0.02]]),
-                           np.array([0.25, 0.05]))
+        move = GuardedMove(
+            np.array([[0.70, 0.0805, 0.3], [0.70, 0.0805, 0.02], [0.40, 0.0780, 0.02]]), np.array([0.25, 0.05])
+        )
         hits += sim.execute(move).contact
     assert 70 < hits < 130
 

@@ -1,4 +1,5 @@
 """The exact kernel's split-tree choice is counted, never timed: the same on any machine state."""
+
 from __future__ import annotations
 
 import numpy as np

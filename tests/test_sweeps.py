@@ -1,5 +1,6 @@
 """Zig-zag sweeps that cannot pass a part by: heights from the part's cross-sections, offset
 passes, the validate warning, and the fig8 graph on parts unlike the bundled ones."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -125,8 +126,11 @@ def test_validate_warns_about_a_sweep_through_the_slot(parts, tmp_path):
 
 
 def test_fig8_graph_localizes_the_t_slot_block(parts):
-    sets = [f"object.mesh={parts['t_slot_block']}", f"object.target={TARGETS['t_slot_block']}",
-            "subtasks.S2.particles=30000"]
+    sets = [
+        f"object.mesh={parts['t_slot_block']}",
+        f"object.target={TARGETS['t_slot_block']}",
+        "subtasks.S2.particles=30000",
+    ]
     task, _ = load_task(DECOUPLED, sets)
     res = make_run(task, 3, clock=FakeClock()).run()  # compute free: the time budget is the motions'
     assert res.localized, res.reason

@@ -1,4 +1,5 @@
 """The task-graph engine: arcs, backtracking, nested graphs, policies, signals, 6 DOF, drawing."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -26,12 +27,16 @@ def test_decoupled_run_goes_s1_s2_and_localizes():
 
 def test_backtracking_s2_s1_s2(tmp_path):
     """An operator signal sends S2 back to S1; S1's next contact brings it back to S2."""
-    task, _ = load_task(DECOUPLED, FAST + [
-        "arcs=[{from: S1, to: S2, when: contact, transfer: lift},"
-        " {from: S2, to: S1, when: {signal: recheck}, transfer: project},"
-        " {from: S2, to: localized, when: {mass_within: {radius: 0.005, at_least: 0.8}}},"
-        " {from: '*', to: failed, when: {time_over: 400}}]",
-    ])
+    task, _ = load_task(
+        DECOUPLED,
+        FAST
+        + [
+            "arcs=[{from: S1, to: S2, when: contact, transfer: lift},"
+            " {from: S2, to: S1, when: {signal: recheck}, transfer: project},"
+            " {from: S2, to: localized, when: {mass_within: {radius: 0.005, at_least: 0.8}}},"
+            " {from: '*', to: failed, when: {time_over: 400}}]",
+        ],
+    )
     run = make_sim_run(task, seed=2, log_path=tmp_path / "r.jsonl", signals=[(0.0, "recheck")])
     res = run.run()
     run.log.close()

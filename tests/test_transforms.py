@@ -1,4 +1,5 @@
 """Pose transforms against trimesh's, including the yaw-only fast path."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -6,6 +6,7 @@ spring force, and injectable protective / emergency stops. What is tested is the
 sequence, its frames and its fault mapping, not the controller. One test uses the real ur_rtde
 module: a refused connection.
 """
+
 from __future__ import annotations
 
 import socket
@@ -170,6 +171,7 @@ class FakeControl(Recorder):
         class Status:
             def isAsyncOperationRunning(self):
                 return running
+
         return Status()
 
     def stopL(self, a=10.0, asynchronous=False):
@@ -255,9 +257,16 @@ def make(table_in_base=None, **cfg):
         return holder["c"]
 
     modules = RTDEModules(control, lambda h, f: FakeReceive(robot, log, h, f), lambda h: FakeDashboard(robot, log, h))
-    config = URConfig(robot_ip="10.0.0.2", probe_radius=0.005, envelope={"low": [-0.2, -0.2, 0.0], "high": [0.2, 0.2, 0.3]},
-                      table_in_base=table_in_base or {"position": [0.3, 0.0, 0.0], "rpy": [0, 0, 0]},
-                      watchdog_hz=10.0, control_hz=125.0, tcp_offset=[0, 0, 0.1, 0, 0, 0], **cfg)
+    config = URConfig(
+        robot_ip="10.0.0.2",
+        probe_radius=0.005,
+        envelope={"low": [-0.2, -0.2, 0.0], "high": [0.2, 0.2, 0.3]},
+        table_in_base=table_in_base or {"position": [0.3, 0.0, 0.0], "rpy": [0, 0, 0]},
+        watchdog_hz=10.0,
+        control_hz=125.0,
+        tcp_offset=[0, 0, 0.1, 0, 0, 0],
+        **cfg,
+    )
     driver = URDriver(config, rtde=modules, monotonic=t.now, sleep=t.sleep)
     return driver, robot, log, holder["c"]
 
@@ -284,10 +293,20 @@ def test_no_contact_move_sequence_speeds_blend_and_retract():
     np.testing.assert_allclose(res.stop_position, w[-1], atol=1e-9)
     assert res.travelled == pytest.approx(0.15, abs=1e-6)
     # zero at rest, guarded transit, zero, guarded moveL then contact detection, retract along the path
-    assert names(log) == ["c.__init__", "c.setTcp", "c.setWatchdog",
-                          "c.zeroFtSensor", "c.moveL", "c.startContactDetection", "c.stopContactDetection",
-                          "c.zeroFtSensor", "c.moveL", "c.startContactDetection", "c.stopContactDetection",
-                          "c.moveL"]
+    assert names(log) == [
+        "c.__init__",
+        "c.setTcp",
+        "c.setWatchdog",
+        "c.zeroFtSensor",
+        "c.moveL",
+        "c.startContactDetection",
+        "c.stopContactDetection",
+        "c.zeroFtSensor",
+        "c.moveL",
+        "c.startContactDetection",
+        "c.stopContactDetection",
+        "c.moveL",
+    ]
     _transit, guarded, retract = [args for n, args in log if n == "c.moveL"]
     seq = names(log)
     # world -> base: +0.3 in x; the speeds are the segments'; blend 0 at the corner
@@ -301,7 +320,7 @@ def test_no_contact_move_sequence_speeds_blend_and_retract():
     for k, (name, args) in enumerate(log):
         if name == "c.moveL":
             checked = [a[0][:3] for n, a in log[:k] if n == "c.isPoseWithinSafetyLimits"]
-            assert all(any(np.allclose(p[:3], q) for q in checked[-len(args[0]) - 1:]) for p in args[0])
+            assert all(any(np.allclose(p[:3], q) for q in checked[-len(args[0]) - 1 :]) for p in args[0])
     driver.close()
 
 
@@ -322,8 +341,14 @@ def test_contact_wrench_normal_and_point_in_world_frame():
     assert res.travelled == pytest.approx(res.stop_position[0] + 0.05, abs=1e-6)
     seq = names(log)
     last_zero = len(seq) - 1 - seq[::-1].index("c.zeroFtSensor")
-    assert seq[last_zero:] == ["c.zeroFtSensor", "c.moveL", "c.startContactDetection", "c.stopL",
-                               "c.stopContactDetection", "c.moveL"]  # the last: the retract
+    assert seq[last_zero:] == [
+        "c.zeroFtSensor",
+        "c.moveL",
+        "c.startContactDetection",
+        "c.stopL",
+        "c.stopContactDetection",
+        "c.moveL",
+    ]  # the last: the retract
     driver.close()
 
 
@@ -338,6 +363,7 @@ def test_force_threshold_stops_before_the_robots_own_detection():
     def advance(dt):  # detection disabled: the arm would push on; only the force guard stops it
         robot.detecting = False
         robot_detect(dt)
+
     robot.advance = advance
     w = np.array([[0.0, 0.0, 0.15], [0.0, 0.0, 0.1], [0.1, 0.0, 0.1]])
     res = driver.guarded_move(w, np.array([0.05, 0.02]), 4.0, "up", threading.Event())
@@ -369,8 +395,14 @@ def test_safety_stops_mid_move_are_faults(kind, state):
     assert again.outcome == "faulted" and len([n for n, _ in log if n == "c.moveL"]) == n_moves
     if kind == "protective":
         driver.reset_protective_stop()
-        assert names(log)[-6:] == ["d.connect", "d.closeSafetyPopup", "d.unlockProtectiveStop", "d.disconnect",
-                                   "c.reuploadScript", "c.setWatchdog"]
+        assert names(log)[-6:] == [
+            "d.connect",
+            "d.closeSafetyPopup",
+            "d.unlockProtectiveStop",
+            "d.disconnect",
+            "c.reuploadScript",
+            "c.setWatchdog",
+        ]
         assert driver.safety_state() == "ok"
     else:
         with pytest.raises(BackendError, match="cannot be reset remotely"):
@@ -389,6 +421,7 @@ def test_abort_and_stop_from_another_thread():
         sleep(dt)
         if robot.time.t > 0.5:
             abort.set()
+
     driver._sleep = sleep_then_abort
     res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", abort)
     assert res.outcome == "aborted"
@@ -402,6 +435,7 @@ def test_abort_and_stop_from_another_thread():
         sleep(dt)
         if robot.time.t > 1.5:
             driver.stop()
+
     driver._sleep = stop_later
     res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", threading.Event())
     assert res.outcome == "aborted"
@@ -461,6 +495,7 @@ def test_home_goes_to_the_envelope_top_centre():
 
 def test_missing_ur_rtde_is_one_line(monkeypatch):
     import sys
+
     monkeypatch.setitem(sys.modules, "rtde_control", None)  # the import fails as if not installed
     with pytest.raises(ConfigError, match=r"pip install 'actsense\[ur\]'") as e:
         ur.import_rtde()
@@ -486,14 +521,18 @@ def test_refused_connection_with_the_real_ur_rtde_is_one_line():
 
 def test_config_file_errors_name_file_line_and_field(tmp_path):
     p = tmp_path / "ur.yaml"
-    p.write_text("robot_ip: 10.0.0.2\nprobe_radius: 0.005\nenvelope:\n  low: [0, 0, 0]\n  high: [1, 1, 1]\n"
-                 "max_sped: 0.2\n", encoding="utf-8")
+    p.write_text(
+        "robot_ip: 10.0.0.2\nprobe_radius: 0.005\nenvelope:\n  low: [0, 0, 0]\n  high: [1, 1, 1]\nmax_sped: 0.2\n",
+        encoding="utf-8",
+    )
     with pytest.raises(SpecError) as e:
         ur.load_config(p, {})
     text = str(e.value)
     assert f"{p}:6:" in text and "max_sped" in text
-    p.write_text('{"robot_ip": "10.0.0.2", "probe_radius": 0.005, "envelope": {"low": [0,0,0], "high": [1,1,1]}}',
-                 encoding="utf-8")
+    p.write_text(
+        '{"robot_ip": "10.0.0.2", "probe_radius": 0.005, "envelope": {"low": [0,0,0], "high": [1,1,1]}}',
+        encoding="utf-8",
+    )
     cfg = ur.load_config(p, {"robot_ip": "10.0.0.9"})  # JSON works; flags win
     assert cfg.robot_ip == "10.0.0.9"
     with pytest.raises(ActsenseError):
@@ -510,6 +549,7 @@ def test_lost_link_and_ur_rtde_errors_mid_move_are_faults():
         sleep(dt)
         if robot.time.t > 1.0:
             robot.connected = False
+
     driver._sleep = drop
     res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", threading.Event())
     assert res.outcome == "faulted" and "connection" in res.message
@@ -518,6 +558,7 @@ def test_lost_link_and_ur_rtde_errors_mid_move_are_faults():
 
     def broken(path, asynchronous=False):
         raise RuntimeError("RTDE control script is not running!")
+
     control.moveL = broken
     n_stops = names(log).count("c.stopL")
     res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", threading.Event())
@@ -533,8 +574,18 @@ def test_from_args_builds_the_config_from_flags_and_file(tmp_path):
     URDriver.add_arguments(parser)
     p = tmp_path / "ur.yaml"
     p.write_text("probe_radius: 0.005\nmodel: UR5e\ntable_z: 0.01\n", encoding="utf-8")
-    args = parser.parse_args(["--robot-ip", "10.0.0.3", "--ur-config", str(p), "--ur-envelope", "0,-0.3,0,0.8,0.3,0.4",
-                              "--ur-table-in-base", "0.3,0,0.02,0,0,1.5708"])
+    args = parser.parse_args(
+        [
+            "--robot-ip",
+            "10.0.0.3",
+            "--ur-config",
+            str(p),
+            "--ur-envelope",
+            "0,-0.3,0,0.8,0.3,0.4",
+            "--ur-table-in-base",
+            "0.3,0,0.02,0,0,1.5708",
+        ]
+    )
     cfg = ur.config_from_args(args)
     assert cfg.robot_ip == "10.0.0.3" and cfg.model == "UR5e" and cfg.table_z == 0.01
     assert cfg.envelope.high == (0.8, 0.3, 0.4) and cfg.table_in_base.rpy[2] == 1.5708
@@ -551,8 +602,21 @@ def test_serve_driver_ur_is_registered_and_fails_in_one_line(tmp_path, capsys):
     with socket.socket() as s:
         if s.connect_ex(("127.0.0.1", 30004)) == 0:
             pytest.skip("something listens on 127.0.0.1:30004")
-    code = main(["serve", "--driver", "ur", "--robot-ip", "127.0.0.1", "--ur-probe-radius", "0.005",
-                 "--ur-envelope", "0,-0.3,0,0.8,0.3,0.4", "--listen", "127.0.0.1:0"])
+    code = main(
+        [
+            "serve",
+            "--driver",
+            "ur",
+            "--robot-ip",
+            "127.0.0.1",
+            "--ur-probe-radius",
+            "0.005",
+            "--ur-envelope",
+            "0,-0.3,0,0.8,0.3,0.4",
+            "--listen",
+            "127.0.0.1:0",
+        ]
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert code == EXIT_FAULT and len(err) == 1  # a backend that cannot be reached: a fault, one line
     assert err[-1].startswith("actsense: fault: cannot connect to the UR controller at 127.0.0.1")

@@ -2,6 +2,7 @@
 
 Every file's first line says what is expected: `# expect: LINE:COL: SEVERITY: MESSAGE PART`.
 """
+
 from __future__ import annotations
 
 import json

@@ -1,5 +1,6 @@
 """`actsense validate` imports no numerical stack once the mesh's facts are cached (what keeps
 it fast enough for an editor or a pre-commit hook; `actsense benchmark validate` times it)."""
+
 from __future__ import annotations
 
 import json

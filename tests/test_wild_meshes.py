@@ -3,6 +3,7 @@
 The meshes are generated into tmp_path by engine/bench_meshes.py (the same ones
 `actsense benchmark meshes` times); the expected outcome of each is written here.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,7 +19,11 @@ EXPECTED = {
     "empty": ("error", ["empty (0 bytes)"], None),
     "truncated_stl": ("error", ["truncated binary STL", "1,000 faces", "12 whole faces"], None),
     "header_over_cap": ("error", ["3,000,000 faces", f"{MAX_FACES:,}"], None),
-    "nan_vertices": ("warnings", ["2 vertices have NaN or infinite", "2 faces using them are dropped", "not closed"], 10),
+    "nan_vertices": (
+        "warnings",
+        ["2 vertices have NaN or infinite", "2 faces using them are dropped", "not closed"],
+        10,
+    ),
     "degenerate_faces": ("warnings", ["3 degenerate faces", "dropped"], 12),
     "duplicate_faces": ("warnings", ["6 duplicate faces", "dropped"], 12),
     "non_manifold": ("warnings", ["1 non-manifold edges"], 13),
@@ -82,8 +87,10 @@ def test_validate_reports_mesh_problems_at_the_mesh_line(tmp_path):
     root = Path(__file__).resolve().parent.parent
     text = (root / "tasks" / "table2" / "v_block.yaml").read_text()
     (tmp_path / "t").mkdir()
-    for mesh, severity, words in [("truncated.stl", "error", "truncated binary STL"),
-                                  ("duplicates.stl", "warning", "6 duplicate faces")]:
+    for mesh, severity, words in [
+        ("truncated.stl", "error", "truncated binary STL"),
+        ("duplicates.stl", "warning", "6 duplicate faces"),
+    ]:
         p = tmp_path / "t" / f"{mesh}.yaml"
         p.write_text(text.replace("../meshes/v_block.stl", f"../meshes/{mesh}"))
         _, diags = check_file(p)

@@ -71,8 +71,10 @@ def test_yes_no_on_off_values_are_strings_with_a_warning(word):
     assert y.data == {"flag": word}
     [w] = y.warnings
     assert (w.file, w.line, w.col, w.severity) == ("t.yaml", 1, 7, "warning")
-    assert w.message == (f"'{word}' is a YAML 1.1 boolean word: actsense reads YAML 1.2, where it is the string "
-                         f"'{word}' (a true/false field may still accept it); write true or false")
+    assert w.message == (
+        f"'{word}' is a YAML 1.1 boolean word: actsense reads YAML 1.2, where it is the string "
+        f"'{word}' (a true/false field may still accept it); write true or false"
+    )
     assert w.path == ("flag",)
 
 
@@ -87,12 +89,29 @@ def test_only_true_false_are_booleans(word, value):
     assert load(f"a: {word}\n").data["a"] is value
 
 
-@pytest.mark.parametrize("text, value", [
-    ("1e-3", 1e-3), ("1E3", 1000.0), ("-2.5e+2", -250.0), (".5", 0.5), ("5.", 5.0),
-    ("42", 42), ("-7", -7), ("+3", 3), ("0o17", 15), ("0x1F", 31),
-    ("1:30", "1:30"), ("2024-01-01", "2024-01-01"), ("1_000", "1_000"), ("0b101", "0b101"),
-    ("~", None), ("null", None), ("", None), ("abc", "abc"),
-])
+@pytest.mark.parametrize(
+    "text, value",
+    [
+        ("1e-3", 1e-3),
+        ("1E3", 1000.0),
+        ("-2.5e+2", -250.0),
+        (".5", 0.5),
+        ("5.", 5.0),
+        ("42", 42),
+        ("-7", -7),
+        ("+3", 3),
+        ("0o17", 15),
+        ("0x1F", 31),
+        ("1:30", "1:30"),
+        ("2024-01-01", "2024-01-01"),
+        ("1_000", "1_000"),
+        ("0b101", "0b101"),
+        ("~", None),
+        ("null", None),
+        ("", None),
+        ("abc", "abc"),
+    ],
+)
 def test_yaml12_core_scalars(text, value):
     got = load(f"a: {text}\n").data["a"]
     assert got == value and type(got) is type(value)
@@ -106,8 +125,7 @@ def test_float_specials():
 def test_leading_zero_int_is_decimal_with_warning():
     y = load("a: 010\n")
     assert y.data == {"a": 10}
-    assert [w.message for w in y.warnings] == [
-        "'010' is read as the decimal integer 10; quote it if you mean a string"]
+    assert [w.message for w in y.warnings] == ["'010' is read as the decimal integer 10; quote it if you mean a string"]
 
 
 def test_explicit_tags():
@@ -151,10 +169,15 @@ def test_duplicate_key_reported_at_second_occurrence():
     assert str(e).splitlines()[0] == "t.yaml:5:3: error: duplicate key 'x' (first at line 3)"
 
 
-@pytest.mark.parametrize("text, what", [
-    ("- 1\n- 2\n", "found a list"), ("just text\n", "found a str"), ("", "the file is empty"),
-    ("# only a comment\n", "the file is empty"),
-])
+@pytest.mark.parametrize(
+    "text, what",
+    [
+        ("- 1\n- 2\n", "found a list"),
+        ("just text\n", "found a str"),
+        ("", "the file is empty"),
+        ("# only a comment\n", "the file is empty"),
+    ],
+)
 def test_non_mapping_top_level(text, what):
     [d] = spec_error(text).diagnostics
     assert (d.line, d.col) == (1, 1)
@@ -289,8 +312,17 @@ def test_warnings_in_aliased_nodes_reported_once():
 
 def test_override_parses_value_as_yaml():
     y = load(MARKED)
-    apply_overrides(y.data, y.marks, ["subtasks.S1.particles=5000", "subtasks.S1.inference.sigma_p=1e-3",
-                                      "name=on", "subtasks.S1.flag=true", "subtasks.S1.list=[1, 2]"])
+    apply_overrides(
+        y.data,
+        y.marks,
+        [
+            "subtasks.S1.particles=5000",
+            "subtasks.S1.inference.sigma_p=1e-3",
+            "name=on",
+            "subtasks.S1.flag=true",
+            "subtasks.S1.list=[1, 2]",
+        ],
+    )
     s1 = y.data["subtasks"]["S1"]
     assert s1["particles"] == 5000 and type(s1["particles"]) is int
     assert s1["inference"]["sigma_p"] == 1e-3
@@ -325,14 +357,17 @@ def test_override_list_indices():
     assert y.marks.locate(("probes", 0)) == ("t.yaml", 1, 10)
 
 
-@pytest.mark.parametrize("item, match", [
-    ("subtasks.S1.particles", r"expected dotted\.path=value"),
-    ("=5", "empty part"),
-    ("a..b=1", "empty part"),
-    ("probes.x=1", "is a list; 'x' is not an index"),
-    ("probes.5=1", "index 5 out of range for probes"),
-    ("name.first=1", "'name' is a str, not a mapping or list"),
-])
+@pytest.mark.parametrize(
+    "item, match",
+    [
+        ("subtasks.S1.particles", r"expected dotted\.path=value"),
+        ("=5", "empty part"),
+        ("a..b=1", "empty part"),
+        ("probes.x=1", "is a list; 'x' is not an index"),
+        ("probes.5=1", "index 5 out of range for probes"),
+        ("name.first=1", "'name' is a str, not a mapping or list"),
+    ],
+)
 def test_bad_overrides(item, match):
     y = load("name: n\nprobes: [a]\n")
     with pytest.raises(ActsenseError, match=match):
@@ -351,8 +386,10 @@ def test_override_warnings():
     warnings = []
     apply_overrides(y.data, y.marks, ["b.c=yes"], warnings)
     [w] = warnings
-    assert w.format() == ("<--set b.c>:1:1: warning: 'yes' is a YAML 1.1 boolean word: actsense reads YAML 1.2, "
-                          "where it is the string 'yes' (a true/false field may still accept it); write true or false")
+    assert w.format() == (
+        "<--set b.c>:1:1: warning: 'yes' is a YAML 1.1 boolean word: actsense reads YAML 1.2, "
+        "where it is the string 'yes' (a true/false field may still accept it); write true or false"
+    )
     assert w.path == ("b", "c")
 
 

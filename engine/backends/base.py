@@ -1,4 +1,5 @@
 """The probe backend interface, shared by the simulator and the real robot link."""
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod

@@ -5,6 +5,7 @@ simulated ground truth drawn by the run's seed (None for a real robot), ``rng`` 
 sensor stream. Each backend kind registers a builder here; the run loop never knows which one
 it talks to.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -29,13 +30,13 @@ def parse_backend(text: str) -> BackendChoice:
     if t in ("sim", "physics"):
         return BackendChoice(t)
     if t.startswith("tcp://"):
-        addr = t[len("tcp://"):]
+        addr = t[len("tcp://") :]
         host, sep, port = addr.rpartition(":")
         if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
             raise ConfigError(f"--backend {text}: expected tcp://HOST:PORT, e.g. tcp://127.0.0.1:7870")
         return BackendChoice("tcp", addr)
     if t.startswith("replay:"):
-        path = t[len("replay:"):]
+        path = t[len("replay:") :]
         if not path:
             raise ConfigError(f"--backend {text}: expected replay:RUN.jsonl (a run log)")
         return BackendChoice("replay", path)
@@ -60,10 +61,18 @@ def sim_factory(task) -> Callable:
     sim = task.spec.backend.body if task.spec.backend.kind == "sim" else SimBackendSpec()
 
     def factory(task, true_pose, rng):
-        return SimBackend(task.object_model, true_pose, task.probe, task.workspace, rng,
-                          point_noise=sim.point_noise, normal_noise=sim.normal_noise,
-                          false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle,
-                          home_position=task.workspace.home_position())
+        return SimBackend(
+            task.object_model,
+            true_pose,
+            task.probe,
+            task.workspace,
+            rng,
+            point_noise=sim.point_noise,
+            normal_noise=sim.normal_noise,
+            false_negative_rate=sim.false_negative_rate,
+            grazing_angle=sim.grazing_angle,
+            home_position=task.workspace.home_position(),
+        )
 
     return factory
 
@@ -103,8 +112,10 @@ def task_backend_choice(text: str | None, task) -> BackendChoice:
     spec = task.spec.backend
     if spec.kind == "remote":
         if not spec.body.address:
-            raise ConfigError("the task's backend is remote without an address: give --backend tcp://HOST:PORT "
-                              "or backend.remote.address")
+            raise ConfigError(
+                "the task's backend is remote without an address: give --backend tcp://HOST:PORT "
+                "or backend.remote.address"
+            )
         return BackendChoice("tcp", spec.body.address)
     if spec.kind == "physics":
         return BackendChoice("physics")

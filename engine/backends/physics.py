@@ -23,6 +23,7 @@ surface, no convex hull) fixed on the table; with ``object_mass`` it is a free b
 cannot move a concave mesh, so a free part collides through a V-HACD convex decomposition) and
 every observation records how far it has moved.
 """
+
 from __future__ import annotations
 
 import os
@@ -166,8 +167,11 @@ class PhysicsBackend(ProbeBackend):
         mesh = self.model.mesh
         if s.object_mass is None:
             shape = p.createCollisionShape(
-                p.GEOM_MESH, vertices=mesh.vertices.tolist(), indices=mesh.faces.reshape(-1).astype(int).tolist(),
-                flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=c,
+                p.GEOM_MESH,
+                vertices=mesh.vertices.tolist(),
+                indices=mesh.faces.reshape(-1).astype(int).tolist(),
+                flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
+                physicsClientId=c,
             )
             mass = 0.0
         else:
@@ -175,23 +179,38 @@ class PhysicsBackend(ProbeBackend):
             mass = float(s.object_mass)
         if shape < 0:
             raise BackendError("PyBullet refused the part's collision mesh")
-        self.obj = p.createMultiBody(mass, shape, basePosition=self._t.tolist(), baseOrientation=quat,
-                                     physicsClientId=c)
+        self.obj = p.createMultiBody(
+            mass, shape, basePosition=self._t.tolist(), baseOrientation=quat, physicsClientId=c
+        )
         # the table: a large thin static box whose top is the table surface
         table = p.createCollisionShape(p.GEOM_BOX, halfExtents=[5.0, 5.0, 0.05], physicsClientId=c)
-        self.table = p.createMultiBody(0.0, table, basePosition=[0, 0, self.workspace.table_z - 0.05],
-                                       physicsClientId=c)
+        self.table = p.createMultiBody(
+            0.0, table, basePosition=[0, 0, self.workspace.table_z - 0.05], physicsClientId=c
+        )
         sphere = p.createCollisionShape(p.GEOM_SPHERE, radius=self.probe.radius, physicsClientId=c)
-        self.ball = p.createMultiBody(s.probe_mass, sphere, basePosition=self.home_position.tolist(),
-                                      physicsClientId=c)
+        self.ball = p.createMultiBody(s.probe_mass, sphere, basePosition=self.home_position.tolist(), physicsClientId=c)
         # Bullet combines friction by product: the tip carries 1, the part and table carry mu
         for body, mu in ((self.obj, s.friction), (self.table, s.friction), (self.ball, 1.0)):
-            p.changeDynamics(body, -1, lateralFriction=mu, spinningFriction=0.0, rollingFriction=0.0,
-                             restitution=0.0, contactStiffness=s.contact_stiffness,
-                             contactDamping=s.contact_damping, physicsClientId=c)
+            p.changeDynamics(
+                body,
+                -1,
+                lateralFriction=mu,
+                spinningFriction=0.0,
+                rollingFriction=0.0,
+                restitution=0.0,
+                contactStiffness=s.contact_stiffness,
+                contactDamping=s.contact_damping,
+                physicsClientId=c,
+            )
         # the flange holds the tip's orientation: lock rotation through a huge inertia, no damping
-        p.changeDynamics(self.ball, -1, localInertiaDiagonal=[1e6, 1e6, 1e6], linearDamping=0.0,
-                         angularDamping=0.0, physicsClientId=c)
+        p.changeDynamics(
+            self.ball,
+            -1,
+            localInertiaDiagonal=[1e6, 1e6, 1e6],
+            linearDamping=0.0,
+            angularDamping=0.0,
+            physicsClientId=c,
+        )
         if s.object_mass is not None:
             p.changeDynamics(self.obj, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
         omega = 2.0 * np.pi * s.controller_bandwidth
@@ -281,10 +300,15 @@ class PhysicsBackend(ProbeBackend):
     def _guard(self, x: np.ndarray, move: GuardedMove) -> None:
         """The probe's actual position stays inside the workspace (a pushed probe is stopped)."""
         tol = 0.002
-        if np.any(x < self.workspace.low - tol) or np.any(x > self.workspace.high + tol) \
-                or x[2] < self.workspace.table_z + self.probe.radius - tol:
-            raise WorkspaceError(f"motion '{move.label}': the probe was pushed out of the workspace to "
-                                 f"({x[0]:.4f}, {x[1]:.4f}, {x[2]:.4f}) m; stopped")
+        if (
+            np.any(x < self.workspace.low - tol)
+            or np.any(x > self.workspace.high + tol)
+            or x[2] < self.workspace.table_z + self.probe.radius - tol
+        ):
+            raise WorkspaceError(
+                f"motion '{move.label}': the probe was pushed out of the workspace to "
+                f"({x[0]:.4f}, {x[1]:.4f}, {x[2]:.4f}) m; stopped"
+            )
 
     def execute(self, move: GuardedMove) -> Observation:
         self._check(move)
@@ -330,8 +354,12 @@ class PhysicsBackend(ProbeBackend):
                 if np.linalg.norm(z) > thr:
                     return self._stop(move, x, z, f, travelled + float(np.clip((x - a) @ d, 0.0, length)), transit)
                 # back into free flight when the part is out of reach again (a near miss)
-                if s.fast_forward and np.linalg.norm(f) == 0.0 and self.last_trace.steps % 20 == 0 \
-                        and self._clearance(x, 2 * s.approach_margin) > 1.5 * s.approach_margin:
+                if (
+                    s.fast_forward
+                    and np.linalg.norm(f) == 0.0
+                    and self.last_trace.steps % 20 == 0
+                    and self._clearance(x, 2 * s.approach_margin) > 1.5 * s.approach_margin
+                ):
                     along = float(np.clip((x - a) @ d, along - speed * s.dt, length))
                     stepping = False
                     self._place(x, vel)
@@ -339,11 +367,19 @@ class PhysicsBackend(ProbeBackend):
             travelled += length
         self.position = move.rest_position()
         self._place(self.position, np.zeros(3))
-        return Observation(False, move.waypoints[-1].copy(), None, None, travelled,
-                           transit + move.duration(self.probe), info=self._info())
+        return Observation(
+            False,
+            move.waypoints[-1].copy(),
+            None,
+            None,
+            travelled,
+            transit + move.duration(self.probe),
+            info=self._info(),
+        )
 
-    def _stop(self, move: GuardedMove, x: np.ndarray, z: np.ndarray, f: np.ndarray, travelled: float,
-              transit: float) -> Observation:
+    def _stop(
+        self, move: GuardedMove, x: np.ndarray, z: np.ndarray, f: np.ndarray, travelled: float, transit: float
+    ) -> Observation:
         """The threshold fired at x: freeze the reference there, bring the probe to rest."""
         s = self.settings
         hold = x.copy()
@@ -420,7 +456,14 @@ def physics_factory(task, spec=None):
     def factory(task, true_pose, rng):
         if true_pose is None:
             raise BackendError("the physics backend simulates a part: it needs a true pose")
-        return PhysicsBackend(task.object_model, true_pose, task.probe, task.workspace, rng, settings,
-                              home_position=task.workspace.home_position())
+        return PhysicsBackend(
+            task.object_model,
+            true_pose,
+            task.probe,
+            task.workspace,
+            rng,
+            settings,
+            home_position=task.workspace.home_position(),
+        )
 
     return factory

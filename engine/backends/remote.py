@@ -8,6 +8,7 @@ deadline passed, garbage or NaN in a message, a rejected move, a protective stop
 `stop`, closes the link and raises BackendFault with the reason; it never reconnects and never
 re-sends a move.
 """
+
 from __future__ import annotations
 
 import logging
@@ -50,15 +51,18 @@ def _fmt(v) -> str:
     return f"{float(v):.4f}"
 
 
-def check_envelope(welcome: P.Welcome, probe: Probe, workspace: Workspace,
-                   force_threshold: float | None = None) -> None:
+def check_envelope(
+    welcome: P.Welcome, probe: Probe, workspace: Workspace, force_threshold: float | None = None
+) -> None:
     """Refuse a task whose probe radius differs from the robot's, whose workspace (probe-centre
     box) is not inside the robot's envelope shrunk by the radius (and above its table), or whose
     speeds or guard force exceed the robot's limits; the message names the DOF and the numbers."""
     r = welcome.probe.radius
     if abs(r - probe.radius) > RADIUS_TOL:
-        raise BackendError(f"robot link: the robot's probe radius is {r * 1000:.3f} mm, the task's "
-                           f"{probe.radius * 1000:.3f} mm; fix probe.radius in the task (or mount the right probe)")
+        raise BackendError(
+            f"robot link: the robot's probe radius is {r * 1000:.3f} mm, the task's "
+            f"{probe.radius * 1000:.3f} mm; fix probe.radius in the task (or mount the right probe)"
+        )
     env = welcome.limits.envelope
     low = np.asarray(env.low) + r
     high = np.asarray(env.high) - r
@@ -73,17 +77,21 @@ def check_envelope(welcome: P.Welcome, probe: Probe, workspace: Workspace,
         lim = welcome.limits
         for name, v in (("probe.touch_speed", probe.touch_speed), ("probe.transit_speed", probe.transit_speed)):
             if v > lim.max_speed:
-                raise BackendError(f"robot link: the task's {name} {v:g} m/s is above the robot's max_speed "
-                                   f"{lim.max_speed:g} m/s")
+                raise BackendError(
+                    f"robot link: the task's {name} {v:g} m/s is above the robot's max_speed {lim.max_speed:g} m/s"
+                )
         if force_threshold is not None and force_threshold > lim.max_force:
-            raise BackendError(f"robot link: the guard force_threshold {force_threshold:g} N is above the robot's "
-                               f"max_force {lim.max_force:g} N (backend.remote.force_threshold)")
+            raise BackendError(
+                f"robot link: the guard force_threshold {force_threshold:g} N is above the robot's "
+                f"max_force {lim.max_force:g} N (backend.remote.force_threshold)"
+            )
         return
     if problems:
         raise BackendError(
             "robot link: the task's workspace is not inside the robot's envelope (probe-centre limits: "
             f"envelope {list(env.low)} .. {list(env.high)} m shrunk by the radius {r:g} m, above the table at "
-            f"{welcome.limits.table_z:g} m): " + "; ".join(problems))
+            f"{welcome.limits.table_z:g} m): " + "; ".join(problems)
+        )
 
 
 class RemoteBackend(ProbeBackend):
@@ -92,9 +100,18 @@ class RemoteBackend(ProbeBackend):
     probe, workspace : the task's; force_threshold : N, the guard of every move; token : the
     server's shared secret; session : a name for the server's log (the run log's file)."""
 
-    def __init__(self, address: str, probe: Probe, workspace: Workspace, *, token: str | None = None,
-                 force_threshold: float = 5.0, timeouts: RemoteTimeouts = RemoteTimeouts(),
-                 session: str = "", client: str = "actsense") -> None:
+    def __init__(
+        self,
+        address: str,
+        probe: Probe,
+        workspace: Workspace,
+        *,
+        token: str | None = None,
+        force_threshold: float = 5.0,
+        timeouts: RemoteTimeouts = RemoteTimeouts(),
+        session: str = "",
+        client: str = "actsense",
+    ) -> None:
         self.address = address
         self.probe = probe
         self.workspace = workspace
@@ -115,8 +132,11 @@ class RemoteBackend(ProbeBackend):
         try:
             self._sock = socket.create_connection((host.strip("[]"), int(port)), timeout=timeouts.connect)
         except (ConnectionRefusedError, TimeoutError, socket.gaierror, OSError) as exc:
-            why = "connection refused (is `actsense serve` running there?)" if isinstance(
-                exc, ConnectionRefusedError) else (exc.strerror or str(exc) or type(exc).__name__)
+            why = (
+                "connection refused (is `actsense serve` running there?)"
+                if isinstance(exc, ConnectionRefusedError)
+                else (exc.strerror or str(exc) or type(exc).__name__)
+            )
             raise BackendError(f"robot link: cannot connect to tcp://{address}: {why}") from None
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._reader_lines = P.LineReader(self._sock)
@@ -150,17 +170,20 @@ class RemoteBackend(ProbeBackend):
                     raise BackendError(f"robot link: tcp://{self.address} closed the connection during the handshake")
                 msg = P.decode(line, "client")
                 if isinstance(msg, P.ErrorMsg):
-                    raise BackendError(f"robot link: tcp://{self.address} refused the connection: {msg.code}: "
-                                       f"{msg.message}")
+                    raise BackendError(
+                        f"robot link: tcp://{self.address} refused the connection: {msg.code}: {msg.message}"
+                    )
                 if isinstance(msg, P.Welcome):
                     return msg
                 raise BackendError(f"robot link: expected welcome from tcp://{self.address}, got {msg.type}")
         except TimeoutError:
-            raise BackendError(f"robot link: no welcome from tcp://{self.address} within "
-                               f"{self.timeouts.handshake:g} s") from None
+            raise BackendError(
+                f"robot link: no welcome from tcp://{self.address} within {self.timeouts.handshake:g} s"
+            ) from None
         except P.ProtocolError as exc:
-            raise BackendError(f"robot link: bad handshake from tcp://{self.address}: {exc.code}: "
-                               f"{exc.message}") from None
+            raise BackendError(
+                f"robot link: bad handshake from tcp://{self.address}: {exc.code}: {exc.message}"
+            ) from None
         except OSError as exc:
             raise BackendError(f"robot link: handshake with tcp://{self.address} failed: {exc}") from None
 
@@ -201,8 +224,10 @@ class RemoteBackend(ProbeBackend):
                     self._signals.update(msg.signals)
                 self.safety = msg.safety
                 if msg.safety != "ok":
-                    self._trip(f"the robot reports {msg.safety.replace('_', ' ')}; once the robot is checked, "
-                               f"clear it with `actsense link reset tcp://{self.address}`")
+                    self._trip(
+                        f"the robot reports {msg.safety.replace('_', ' ')}; once the robot is checked, "
+                        f"clear it with `actsense link reset tcp://{self.address}`"
+                    )
             elif isinstance(msg, P.ErrorMsg):
                 self._trip(f"the server ended the session: {msg.code}: {msg.message}")
                 return
@@ -216,8 +241,9 @@ class RemoteBackend(ProbeBackend):
         while not self._closed.wait(w.heartbeat_s):
             silent = time.monotonic() - self._last_rx
             if silent > w.watchdog_s:
-                self._trip(f"the server stopped answering (nothing for {silent:.1f} s, its watchdog is "
-                           f"{w.watchdog_s:g} s)")
+                self._trip(
+                    f"the server stopped answering (nothing for {silent:.1f} s, its watchdog is {w.watchdog_s:g} s)"
+                )
                 return
             try:
                 self._send(P.Ping(seq=seq))
@@ -293,9 +319,13 @@ class RemoteBackend(ProbeBackend):
         t = self.timeouts
         self._wait_for(msg.id, (P.Accepted,), t0 + t.ack, f"no answer to {label} within {t.ack:g} s")
         budget = t.ack + expected_s * (1 + t.move_slack) + t.move_margin
-        res = self._wait_for(msg.id, (P.Result,), t0 + budget,
-                             f"no result for {label} within its deadline of {budget:.1f} s (expected "
-                             f"{expected_s:.1f} s); the probe was told to stop")
+        res = self._wait_for(
+            msg.id,
+            (P.Result,),
+            t0 + budget,
+            f"no result for {label} within its deadline of {budget:.1f} s (expected "
+            f"{expected_s:.1f} s); the probe was told to stop",
+        )
         if res.outcome in ("aborted", "faulted"):
             self._raise(f"{label} ended {res.outcome}" + (f": {res.message}" if res.message else ""))
         return res
@@ -318,8 +348,14 @@ class RemoteBackend(ProbeBackend):
             if res.contact is None:
                 self._raise(f"garbage from the server: move {mid} reports a contact without its point and normal")
             c = res.contact
-            obs = Observation(True, stop, np.array(c.point, dtype=float), np.array(c.normal, dtype=float),
-                              float(res.travelled), float(res.duration_s))
+            obs = Observation(
+                True,
+                stop,
+                np.array(c.point, dtype=float),
+                np.array(c.normal, dtype=float),
+                float(res.travelled),
+                float(res.duration_s),
+            )
         else:
             obs = Observation(False, stop, None, None, float(res.travelled), float(res.duration_s))
         self.position = move.rest_position(obs.travelled if obs.contact else None)

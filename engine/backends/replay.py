@@ -16,6 +16,7 @@ The subtask the replay is in may differ from the one the move was chosen in (oth
 fire arcs at other times); the observation is evidence all the same and goes to the current
 subtask's inference.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -57,10 +58,14 @@ class ReplayBackend(ProbeBackend):
         if self.cursor >= len(self.recording.steps):
             raise BackendError(f"replay:{self.recording.path}: no recorded observation left")
         step = self.recording.steps[self.cursor]
-        if move is not step.move and not (move.waypoints.shape == step.move.waypoints.shape
-                                          and np.allclose(move.waypoints, step.move.waypoints, atol=1e-9)):
-            raise BackendError(f"replay:{self.recording.path}: the engine sent '{move.label}', but the recorded "
-                               f"action {step.i} is '{step.move.label}' (replay takes moves from the log only)")
+        if move is not step.move and not (
+            move.waypoints.shape == step.move.waypoints.shape
+            and np.allclose(move.waypoints, step.move.waypoints, atol=1e-9)
+        ):
+            raise BackendError(
+                f"replay:{self.recording.path}: the engine sent '{move.label}', but the recorded "
+                f"action {step.i} is '{step.move.label}' (replay takes moves from the log only)"
+            )
         self.cursor += 1
         return step.obs
 

@@ -2,6 +2,7 @@
 
 Always uses the exact kernel, so an approximation can never hide on both sides of a test.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,5 +1,6 @@
 """`actsense bench`: seeded trials of task graphs, in parallel on Dask, swept over a grid,
 saved one row per trial (Parquet/CSV) with the summary as JSON, resumable."""
+
 from __future__ import annotations
 
 import json
@@ -23,21 +24,42 @@ def add_arguments(b) -> None:
     b.add_argument("--first-seed", type=int, default=0)
     b.add_argument("--json", action="store_true", help="print the summary as JSON")
     b.add_argument("--log-dir", default="runs/bench", help="where run logs go (default runs/bench)")
-    b.add_argument("--compute-slowdown", default=None, metavar="F[,F...]",
-                   help="scale compute time on the simulated clock; several values are a grid axis (default 1)")
-    b.add_argument("--grid", action="append", default=[], metavar="PATH=V1,V2,...",
-                   help="a sweep axis: run every value (repeatable: the Cartesian product), e.g. "
-                        "subtasks.S.particles=5000,20000 or compute_slowdown=1,4")
-    b.add_argument("--workers", type=int, default=None,
-                   help="parallel worker processes on a Dask LocalCluster (default: one per core; 1 = serial in this process)")
-    b.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                   help="run on an existing Dask scheduler (dask-jobqueue, dask-kubernetes, `dask scheduler`)")
+    b.add_argument(
+        "--compute-slowdown",
+        default=None,
+        metavar="F[,F...]",
+        help="scale compute time on the simulated clock; several values are a grid axis (default 1)",
+    )
+    b.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="PATH=V1,V2,...",
+        help="a sweep axis: run every value (repeatable: the Cartesian product), e.g. "
+        "subtasks.S.particles=5000,20000 or compute_slowdown=1,4",
+    )
+    b.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="parallel worker processes on a Dask LocalCluster (default: one per core; 1 = serial in this process)",
+    )
+    b.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="run on an existing Dask scheduler (dask-jobqueue, dask-kubernetes, `dask scheduler`)",
+    )
     b.add_argument("--dashboard", metavar="ADDR", help="serve the Dask dashboard at ADDR, e.g. :8787 (default: none)")
     b.add_argument("--retries", type=int, default=2, help="times a trial is rerun when its worker dies (default 2)")
-    b.add_argument("--results", metavar="FILE",
-                   help="one row per trial: .parquet or .csv (default <log-dir>/results-<time>.parquet, .csv without pyarrow); "
-                        "the summary goes to FILE.summary.json")
-    b.add_argument("--resume", metavar="RESULTS", help="skip the trials already in RESULTS (and add the new rows to it)")
+    b.add_argument(
+        "--results",
+        metavar="FILE",
+        help="one row per trial: .parquet or .csv (default <log-dir>/results-<time>.parquet, .csv without pyarrow); "
+        "the summary goes to FILE.summary.json",
+    )
+    b.add_argument(
+        "--resume", metavar="RESULTS", help="skip the trials already in RESULTS (and add the new rows to it)"
+    )
     b.add_argument("--quiet", action="store_true", help="no progress")
 
 
@@ -70,8 +92,17 @@ def plan(args) -> list[Trial]:
                 for w in warnings:
                     print(w.format(), file=sys.stderr)
             for seed in seeds:
-                trials.append(Trial(file=file, seed=seed, settings=tuple(point.items()), base_overrides=tuple(args.set),
-                                    log_dir=log_dir, backend=backend, index=len(trials)))
+                trials.append(
+                    Trial(
+                        file=file,
+                        seed=seed,
+                        settings=tuple(point.items()),
+                        base_overrides=tuple(args.set),
+                        log_dir=log_dir,
+                        backend=backend,
+                        index=len(trials),
+                    )
+                )
     return trials
 
 
@@ -99,8 +130,14 @@ def cmd_bench(args) -> int:
     progress.start(len(todo), skipped=len(trials) - len(todo))
     try:
         if todo:
-            executor.run(todo, on_row, workers=args.workers, scheduler=args.scheduler,
-                                 dashboard=args.dashboard, retries=args.retries)
+            executor.run(
+                todo,
+                on_row,
+                workers=args.workers,
+                scheduler=args.scheduler,
+                dashboard=args.dashboard,
+                retries=args.retries,
+            )
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -111,20 +148,29 @@ def cmd_bench(args) -> int:
         partial.close(remove=True)
     summaries = [summarize(g) for g in group(final)]
     slowdowns = sorted({t.compute_slowdown for t in trials})
-    payload = {"seeds": list(range(args.first_seed, args.first_seed + args.seeds)), "grid": args.grid,
-               "compute_slowdown": slowdowns[0] if len(slowdowns) == 1 else slowdowns, "ran_on": where,
-               "results": str(results),
-               "trials": len(final), "tasks": summaries}
+    payload = {
+        "seeds": list(range(args.first_seed, args.first_seed + args.seeds)),
+        "grid": args.grid,
+        "compute_slowdown": slowdowns[0] if len(slowdowns) == 1 else slowdowns,
+        "ran_on": where,
+        "results": str(results),
+        "trials": len(final),
+        "tasks": summaries,
+    }
     _summary_path(results).write_text(json.dumps(payload, indent=2), encoding="utf-8")
     if args.json:
         print(json.dumps(payload, indent=2))
     else:
         print(format_table(summaries))
-        print(f"{len(rows)} trials run ({where}); results: {results}, summary: {_summary_path(results)}",
-              file=sys.stderr)
+        print(
+            f"{len(rows)} trials run ({where}); results: {results}, summary: {_summary_path(results)}", file=sys.stderr
+        )
     if interrupted and len(rows) < len(todo):
-        print(f"actsense: interrupted: {len(rows)} of {len(todo)} trials finished and saved; "
-              f"finish with --resume {results}", file=sys.stderr)
+        print(
+            f"actsense: interrupted: {len(rows)} of {len(todo)} trials finished and saved; "
+            f"finish with --resume {results}",
+            file=sys.stderr,
+        )
         return EXIT_INTERRUPTED
     ok = all(s["localized"] == s["trials"] and not s["errors"] for s in summaries)
     return EXIT_OK if ok else EXIT_ERRORS

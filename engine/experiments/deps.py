@@ -1,4 +1,5 @@
 """Optional dependencies: a missing one is a one-line error naming the extra that brings it."""
+
 from __future__ import annotations
 
 import importlib
@@ -6,8 +7,12 @@ import importlib
 from ..errors import ConfigError
 
 EXTRAS = {
-    "dask": "dask", "distributed": "dask",
-    "pyarrow": "report", "matplotlib": "report", "imageio": "report", "PIL": "report",
+    "dask": "dask",
+    "distributed": "dask",
+    "pyarrow": "report",
+    "matplotlib": "report",
+    "imageio": "report",
+    "PIL": "report",
 }
 
 

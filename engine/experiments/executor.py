@@ -7,6 +7,7 @@ only the trial it was running: the scheduler gives it to another worker, up to `
 times, after which the trial is a row with an error. Ctrl-C cancels what is left, closes the
 cluster and raises KeyboardInterrupt; the rows already delivered are the caller's to keep.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -37,8 +38,17 @@ def run_serial(trials: Iterable[Trial], on_row: Callable[[dict], None]) -> None:
 @contextlib.contextmanager
 def _quiet_dask():
     """Dask's own chatter (startup banners, 'restarting worker', shutdown noise) at ERROR only."""
-    names = ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.worker",
-             "distributed.core", "distributed.comm", "distributed.client", "tornado", "asyncio")
+    names = (
+        "distributed",
+        "distributed.scheduler",
+        "distributed.nanny",
+        "distributed.worker",
+        "distributed.core",
+        "distributed.comm",
+        "distributed.client",
+        "tornado",
+        "asyncio",
+    )
     saved = {n: logging.getLogger(n).level for n in names}
     for n in names:
         logging.getLogger(n).setLevel(logging.CRITICAL if n in ("tornado", "asyncio") else logging.ERROR)
@@ -50,8 +60,13 @@ def _quiet_dask():
 
 
 @contextlib.contextmanager
-def dask_client(workers: int | None = None, scheduler: str | None = None, dashboard: str | None = None,
-                retries: int = 2, connect_timeout: float = 15.0):
+def dask_client(
+    workers: int | None = None,
+    scheduler: str | None = None,
+    dashboard: str | None = None,
+    retries: int = 2,
+    connect_timeout: float = 15.0,
+):
     """A ``distributed.Client``: on ``scheduler`` if given, else on a new LocalCluster of
     ``workers`` single-threaded worker processes (no dashboard unless ``dashboard`` is an address)."""
     dask = require("dask", "a parallel bench (--workers N > 1 or --scheduler)")
@@ -60,8 +75,10 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, dashbo
     # environment to spawn workers; put it back, or every later subprocess of this process
     # (a fresh run, a test) would inherit them
     saved_env = dict(os.environ)
-    with _quiet_dask(), dask.config.set({"distributed.scheduler.allowed-failures": retries,
-                                         "distributed.worker.daemon": False}):
+    with (
+        _quiet_dask(),
+        dask.config.set({"distributed.scheduler.allowed-failures": retries, "distributed.worker.daemon": False}),
+    ):
         cluster = None
         try:
             if scheduler:
@@ -74,8 +91,13 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, dashbo
                 # ephemeral loopback port, never on 8787
                 sched = {} if dashboard else {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
                 cluster = distributed.LocalCluster(
-                    n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
-                    host="127.0.0.1", dashboard_address=dashboard, scheduler_kwargs=sched, silence_logs=logging.ERROR,
+                    n_workers=workers or default_workers(),
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=dashboard,
+                    scheduler_kwargs=sched,
+                    silence_logs=logging.ERROR,
                     # one trial per core: the geometry kernel's threads would only oversubscribe it
                     env={"NUMBA_NUM_THREADS": "1"},
                     preload=["actsense.engine.experiments.worker_setup"],  # Ctrl-C is the bench's to handle
@@ -96,9 +118,18 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, dashbo
             os.environ.update(saved_env)
 
 
-def run_dask(trials: list[Trial], on_row: Callable[[dict], None], *, workers: int | None = None,
-             scheduler: str | None = None, dashboard: str | None = None, retries: int = 2,
-             client=None, function: Callable = run_trial, connect_timeout: float = 15.0) -> None:
+def run_dask(
+    trials: list[Trial],
+    on_row: Callable[[dict], None],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    dashboard: str | None = None,
+    retries: int = 2,
+    client=None,
+    function: Callable = run_trial,
+    connect_timeout: float = 15.0,
+) -> None:
     """Run ``trials`` on Dask; ``on_row(row)`` as each finishes (in the order they finish).
     ``client``: an open distributed.Client to use instead of a new cluster; ``function(trial) ->
     row`` is ``run_trial`` (another one only in tests)."""
@@ -137,8 +168,14 @@ def _submit_all(distributed, client, trials, on_row, retries, function) -> None:
 
 
 def _error_row(trial: Trial, message: str) -> dict:
-    return {"task": Path(trial.file).stem, "file": trial.file, "settings": trial.settings_json,
-            "compute_slowdown": trial.compute_slowdown, "seed": int(trial.seed), "error": message}
+    return {
+        "task": Path(trial.file).stem,
+        "file": trial.file,
+        "settings": trial.settings_json,
+        "compute_slowdown": trial.compute_slowdown,
+        "seed": int(trial.seed),
+        "error": message,
+    }
 
 
 def describe(workers: int | None = None, scheduler: str | None = None) -> str:
@@ -153,9 +190,16 @@ def describe(workers: int | None = None, scheduler: str | None = None) -> str:
     return f"Dask LocalCluster of {n} workers"
 
 
-def run(trials: list[Trial], on_row: Callable[[dict], None], *, workers: int | None = None,
-        scheduler: str | None = None, dashboard: str | None = None, retries: int = 2,
-        connect_timeout: float = 15.0) -> str:
+def run(
+    trials: list[Trial],
+    on_row: Callable[[dict], None],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    dashboard: str | None = None,
+    retries: int = 2,
+    connect_timeout: float = 15.0,
+) -> str:
     """Run ``trials`` where asked -> a word saying where ('serial', 'local cluster of N', address).
     With no ``workers`` given and no Dask installed, the trials run serially (with a note)."""
     from .deps import available
@@ -164,12 +208,22 @@ def run(trials: list[Trial], on_row: Callable[[dict], None], *, workers: int | N
     if workers is None and scheduler is None and n > 1 and not available("distributed"):
         import sys
 
-        print("actsense: dask is not installed: running the trials one after another "
-              "(pip install 'actsense[dask]' to run them in parallel)", file=sys.stderr)
+        print(
+            "actsense: dask is not installed: running the trials one after another "
+            "(pip install 'actsense[dask]' to run them in parallel)",
+            file=sys.stderr,
+        )
         n = 1
     if scheduler is None and n <= 1:
         run_serial(trials, on_row)
         return "serial (in process)"
-    run_dask(trials, on_row, workers=n, scheduler=scheduler, dashboard=dashboard, retries=retries,
-             connect_timeout=connect_timeout)
+    run_dask(
+        trials,
+        on_row,
+        workers=n,
+        scheduler=scheduler,
+        dashboard=dashboard,
+        retries=retries,
+        connect_timeout=connect_timeout,
+    )
     return f"Dask scheduler {scheduler}" if scheduler else f"Dask LocalCluster of {n} workers"

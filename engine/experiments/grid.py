@@ -4,6 +4,7 @@
 ``--compute-slowdown 1,4,16``); every other path is a task-file override applied as
 ``--set path=value`` would be.
 """
+
 from __future__ import annotations
 
 import itertools

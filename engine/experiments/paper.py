@@ -4,20 +4,40 @@ Tosi, David, Bruyninckx, "DOF Decoupling Task Graph Model: Reducing the Complexi
 Touch-Based Active Sensing", Robotics 4(2), 2015 (the text: paper/dof_decoupling_task_graph.txt).
 Reports lay our benches beside these numbers; nothing else reads them.
 """
+
 from __future__ import annotations
 
-CITATION = ("Tosi, David, Bruyninckx, \"DOF Decoupling Task Graph Model: Reducing the Complexity of "
-            "Touch-Based Active Sensing\", Robotics 4(2), 2015")
+CITATION = (
+    'Tosi, David, Bruyninckx, "DOF Decoupling Task Graph Model: Reducing the Complexity of '
+    'Touch-Based Active Sensing", Robotics 4(2), 2015'
+)
 
 # Table 2 (Section 7.1): localization error on a real robot, 3 DOF, initial uncertainty
 # (0.1 m, 0.1 m, 1 rad), random face touches, stop at 80 % within 5 mm. e = mean error norm,
 # sigma_e = its standard deviation, both in metres.
 TABLE2 = {
-    "Obj_SR": {"object": "solid rectangle", "size_m": "0.15 x 0.15 x 0.1", "faces": 12, "e_m": 0.005, "sigma_e_m": 0.0025},
+    "Obj_SR": {
+        "object": "solid rectangle",
+        "size_m": "0.15 x 0.15 x 0.1",
+        "faces": 12,
+        "e_m": 0.005,
+        "sigma_e_m": 0.0025,
+    },
     "Obj_VB": {"object": "v-block", "size_m": "0.175 x 0.15 x 0.05", "faces": 188, "e_m": 0.0043, "sigma_e_m": 0.0034},
-    "Obj_CB": {"object": "cylinder-box", "size_m": "0.35 x 0.125 x 0.08", "faces": 376, "e_m": 0.0053, "sigma_e_m": 0.0052},
-    "Obj_ET": {"object": "ergonomics test mock-up", "size_m": "0.44 x 0.14 x 0.14", "faces": 1877, "e_m": 0.0073,
-               "sigma_e_m": 0.0048},
+    "Obj_CB": {
+        "object": "cylinder-box",
+        "size_m": "0.35 x 0.125 x 0.08",
+        "faces": 376,
+        "e_m": 0.0053,
+        "sigma_e_m": 0.0052,
+    },
+    "Obj_ET": {
+        "object": "ergonomics test mock-up",
+        "size_m": "0.44 x 0.14 x 0.14",
+        "faces": 1877,
+        "e_m": 0.0073,
+        "sigma_e_m": 0.0048,
+    },
 }
 # our task name -> the paper's object (feature_part is our stand-in for the mock-up, whose
 # mesh is not published: the same 0.44 m length, a part with features on its faces)

@@ -14,6 +14,7 @@ stop, point, normal, travelled; ``belief``: estimate, mass_within, entropy; ``ti
 ``particles``: {"dofs", "x", "w"}, a weighted particle sample), ``arc`` and ``end``. A log
 without ``particles`` is drawn without them.
 """
+
 from __future__ import annotations
 
 import sys
@@ -29,12 +30,19 @@ from .report import pyplot
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("plot", help="pictures of one run: a top-down view per action, a GIF, mass within and entropy against time")
+    p = sub.add_parser(
+        "plot", help="pictures of one run: a top-down view per action, a GIF, mass within and entropy against time"
+    )
     p.add_argument("log", metavar="RUN.jsonl", help="a run log")
     p.add_argument("-o", "--output", required=True, metavar="DIR")
     p.add_argument("--task", help="the task file (default: the one the log names)")
-    p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
-                   help="the overrides the run used, if they change the geometry")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="the overrides the run used, if they change the geometry",
+    )
     p.add_argument("--fps", type=float, default=2.0, help="GIF frames per second (default 2)")
     p.add_argument("--zoom", type=float, default=0.06, help="half-width of the zoomed view in m (default 0.06)")
     p.add_argument("--no-frames", action="store_true", help="write the GIF and the progress plot only")
@@ -144,33 +152,72 @@ def _draw_view(ax, pics: RunPictures, i: int, xlim, ylim, cmap, norm, zoomed: bo
     rec = pics.actions[i]
     sc = None
     if pics.true_pose is not None:
-        ax.add_collection(LineCollection(outline_at(pics.model_edges(None), pics.true_pose), colors="0.35", lw=2.2,
-                                         label="part at the true pose"))
+        ax.add_collection(
+            LineCollection(
+                outline_at(pics.model_edges(None), pics.true_pose), colors="0.35", lw=2.2, label="part at the true pose"
+            )
+        )
     xy = pics.particles_xy(rec)
     if xy is not None:
         order = np.argsort(xy[1])
-        sc = ax.scatter(xy[0][order, 0], xy[0][order, 1], c=xy[1][order], s=6 if zoomed else 4, cmap=cmap,
-                        norm=norm, linewidths=0, zorder=2)
+        sc = ax.scatter(
+            xy[0][order, 0],
+            xy[0][order, 1],
+            c=xy[1][order],
+            s=6 if zoomed else 4,
+            cmap=cmap,
+            norm=norm,
+            linewidths=0,
+            zorder=2,
+        )
     est = pics.estimate_pose(rec)
     if est is not None:
-        ax.add_collection(LineCollection(outline_at(pics.model_edges(rec["subtask"]), est), colors="#d62728", lw=1.4,
-                                         linestyles="--", zorder=3, label=f"{rec['subtask']} model at the estimate"))
+        ax.add_collection(
+            LineCollection(
+                outline_at(pics.model_edges(rec["subtask"]), est),
+                colors="#d62728",
+                lw=1.4,
+                linestyles="--",
+                zorder=3,
+                label=f"{rec['subtask']} model at the estimate",
+            )
+        )
     for j, a in enumerate(pics.actions[: i + 1]):
         obs = a["observation"]
         path = travelled_path(np.asarray(a["action"]["waypoints"], dtype=float), obs.get("travelled"))
         last = j == i
-        ax.plot(path[:, 0], path[:, 1], color="#1f77b4" if last else "#7fa7c9", lw=2.0 if last else 0.8,
-                alpha=1.0 if last else 0.6, zorder=4, label="probe path (last bold)" if last else None)
+        ax.plot(
+            path[:, 0],
+            path[:, 1],
+            color="#1f77b4" if last else "#7fa7c9",
+            lw=2.0 if last else 0.8,
+            alpha=1.0 if last else 0.6,
+            zorder=4,
+            label="probe path (last bold)" if last else None,
+        )
         if last and obs.get("stop") is not None:
             ax.plot(obs["stop"][0], obs["stop"][1], "o", ms=5, mfc="none", mec="#1f77b4", zorder=5)
         if obs.get("contact") and obs.get("point") is not None:
             p, n = np.asarray(obs["point"]), np.asarray(obs.get("normal") or [0, 0, 0])
-            ax.plot(p[0], p[1], "o", color="#ff7f0e", ms=4, zorder=6,
-                    label="contact, measured normal" if not any(b["observation"].get("contact") for b in pics.actions[:j])
-                    else None)
+            ax.plot(
+                p[0],
+                p[1],
+                "o",
+                color="#ff7f0e",
+                ms=4,
+                zorder=6,
+                label="contact, measured normal"
+                if not any(b["observation"].get("contact") for b in pics.actions[:j])
+                else None,
+            )
             scale = 0.012 if zoomed else 0.03
-            ax.annotate("", xy=(p[0] + scale * n[0], p[1] + scale * n[1]), xytext=(p[0], p[1]),
-                        arrowprops={"arrowstyle": "->", "color": "#ff7f0e", "lw": 1.3}, zorder=6)
+            ax.annotate(
+                "",
+                xy=(p[0] + scale * n[0], p[1] + scale * n[1]),
+                xytext=(p[0], p[1]),
+                arrowprops={"arrowstyle": "->", "color": "#ff7f0e", "lw": 1.3},
+                zorder=6,
+            )
     ax.set_xlim(*xlim)
     ax.set_ylim(*ylim)
     ax.set_aspect("equal")
@@ -190,31 +237,51 @@ def draw_frame(plt, pics: RunPictures, i: int, extent, zoom: float):
     w = xy[1] if xy is not None and xy[1].size else np.array([0.0, 1.0])
     varied = w.max() > w.min() * 1.01
     # equal shares: one colour from the middle of the map
-    norm = mcolors.Normalize(vmin=float(w.min()) if varied else float(w.min()) - 1.0,
-                             vmax=float(w.max()) if varied else float(w.min()) + 1.0)
+    norm = mcolors.Normalize(
+        vmin=float(w.min()) if varied else float(w.min()) - 1.0, vmax=float(w.max()) if varied else float(w.min()) + 1.0
+    )
     sc = _draw_view(axes[0], pics, i, extent[:2], extent[2:], cmap, norm, zoomed=False)
-    centre = pics.true_pose[:2] if pics.true_pose is not None else np.asarray(
-        [np.mean(extent[:2]), np.mean(extent[2:])])
+    centre = (
+        pics.true_pose[:2] if pics.true_pose is not None else np.asarray([np.mean(extent[:2]), np.mean(extent[2:])])
+    )
     from matplotlib.patches import Rectangle
 
-    axes[0].add_patch(Rectangle((centre[0] - zoom, centre[1] - zoom), 2 * zoom, 2 * zoom, fill=False, ec="0.6",
-                                lw=0.8, ls=":"))
-    _draw_view(axes[1], pics, i, (centre[0] - zoom, centre[0] + zoom), (centre[1] - zoom, centre[1] + zoom), cmap,
-               norm, zoomed=True)
+    axes[0].add_patch(
+        Rectangle((centre[0] - zoom, centre[1] - zoom), 2 * zoom, 2 * zoom, fill=False, ec="0.6", lw=0.8, ls=":")
+    )
+    _draw_view(
+        axes[1],
+        pics,
+        i,
+        (centre[0] - zoom, centre[0] + zoom),
+        (centre[1] - zoom, centre[1] + zoom),
+        cmap,
+        norm,
+        zoomed=True,
+    )
     axes[1].set_title(f"zoom: ±{zoom * 100:.0f} cm about the true pose", fontsize=10)
     b = rec["belief"]
     obs = rec["observation"]
-    axes[0].set_title(f"{pics.name}  action {rec['i']} [{rec['subtask']}] {rec['action'].get('label', '')}: "
-                      f"{'contact' if obs.get('contact') else 'miss'}\n t = {rec['timing']['t']:.1f} s, "
-                      f"mass within tol {b['mass_within'] * 100:.1f} %, entropy {b['entropy']:.2f}", fontsize=10)
+    axes[0].set_title(
+        f"{pics.name}  action {rec['i']} [{rec['subtask']}] {rec['action'].get('label', '')}: "
+        f"{'contact' if obs.get('contact') else 'miss'}\n t = {rec['timing']['t']:.1f} s, "
+        f"mass within tol {b['mass_within'] * 100:.1f} %, entropy {b['entropy']:.2f}",
+        fontsize=10,
+    )
     handles, labels = axes[0].get_legend_handles_labels()
     if handles:
         axes[0].legend(handles, labels, loc="upper left", fontsize=7, framealpha=0.8)
     if sc is not None and varied:
         fig.colorbar(sc, ax=axes, shrink=0.85, pad=0.01, label="particle weight (share of the logged sample)")
     elif sc is not None:
-        axes[1].text(0.02, 0.02, f"{w.size} particles drawn by weight, all distinct (equal shares)",
-                     transform=axes[1].transAxes, fontsize=8, color="0.3")
+        axes[1].text(
+            0.02,
+            0.02,
+            f"{w.size} particles drawn by weight, all distinct (equal shares)",
+            transform=axes[1].transAxes,
+            fontsize=8,
+            color="0.3",
+        )
     return fig
 
 
@@ -242,8 +309,16 @@ def plot_progress(plt, pics: RunPictures, path: Path) -> None:
     plt.close(fig)
 
 
-def make_pictures(log: str, out: Path, *, task_file: str | None = None, overrides: list[str] | None = None,
-                  fps: float = 2.0, zoom: float = 0.06, frames: bool = True) -> dict:
+def make_pictures(
+    log: str,
+    out: Path,
+    *,
+    task_file: str | None = None,
+    overrides: list[str] | None = None,
+    fps: float = 2.0,
+    zoom: float = 0.06,
+    frames: bool = True,
+) -> dict:
     """Write the frames, the GIF and the progress plot -> {"frames": [...], "gif", "progress"}."""
     plt = pyplot()
     imageio = require("imageio.v2", "actsense plot (the GIF)")
@@ -270,8 +345,15 @@ def make_pictures(log: str, out: Path, *, task_file: str | None = None, override
 
 
 def cmd_plot(args) -> int:
-    res = make_pictures(args.log, Path(args.output), task_file=args.task, overrides=args.set, fps=args.fps,
-                        zoom=args.zoom, frames=not args.no_frames)
+    res = make_pictures(
+        args.log,
+        Path(args.output),
+        task_file=args.task,
+        overrides=args.set,
+        fps=args.fps,
+        zoom=args.zoom,
+        frames=not args.no_frames,
+    )
     note = "" if res["particles"] else " (the log has no particle samples: drawn without them)"
     print(f"wrote {len(res['frames'])} frames, {res['gif']} and {res['progress']}{note}", file=sys.stderr)
     return 0

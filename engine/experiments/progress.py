@@ -1,5 +1,6 @@
 """Progress of a bench: a live bar (rich) with done, failures and ETA on a terminal; one plain
 line per finished trial off one (a log file, CI)."""
+
 from __future__ import annotations
 
 import json
@@ -22,8 +23,10 @@ def describe(row: dict) -> str:
         settings = {}
     shown = {k: v for k, v in settings.items() if not (k == "compute_slowdown" and float(v) == 1.0)}
     extra = f" [{', '.join(f'{k}={v}' for k, v in shown.items())}]" if shown else ""
-    return (f"{row['task']}{extra} seed {row['seed']}: {mark} {row['actions']} actions, error {err_txt}, "
-            f"{row['total_s']:.1f} s")
+    return (
+        f"{row['task']}{extra} seed {row['seed']}: {mark} {row['actions']} actions, error {err_txt}, "
+        f"{row['total_s']:.1f} s"
+    )
 
 
 def _eta(seconds: float | None) -> str:
@@ -63,10 +66,18 @@ class Progress:
             )
             from rich.progress import Progress as Bar
 
-            self._bar = Bar(TextColumn("bench"), BarColumn(), MofNCompleteColumn(),
-                            TextColumn("failures {task.fields[failures]}"), TextColumn("elapsed"),
-                            TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
-                            console=Console(file=self.stream), transient=False)
+            self._bar = Bar(
+                TextColumn("bench"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("failures {task.fields[failures]}"),
+                TextColumn("elapsed"),
+                TimeElapsedColumn(),
+                TextColumn("eta"),
+                TimeRemainingColumn(),
+                console=Console(file=self.stream),
+                transient=False,
+            )
             self._bar.start()
             self._task = self._bar.add_task("bench", total=total, failures=0)
 
@@ -83,8 +94,11 @@ class Progress:
             return
         elapsed = time.monotonic() - self.t0
         eta = elapsed / self.done * (self.total - self.done) if self.done else None
-        print(f"[{self.done}/{self.total}] {describe(row)}  (failures {self.failures}, eta {_eta(eta)})",
-              file=self.stream, flush=True)
+        print(
+            f"[{self.done}/{self.total}] {describe(row)}  (failures {self.failures}, eta {_eta(eta)})",
+            file=self.stream,
+            flush=True,
+        )
 
     def close(self) -> None:
         if self._bar is not None:

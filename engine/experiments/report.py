@@ -6,6 +6,7 @@ plots a reader of the paper expects, from bench results (and the run logs they n
 - Table 2 and Table 3 beside the paper's figures (paper.py)
 - mass within the tolerance against time (the paper's Fig. 9), from the run logs
 """
+
 from __future__ import annotations
 
 import html
@@ -33,9 +34,13 @@ def pyplot():
 
 
 def add_parser(sub) -> None:
-    r = sub.add_parser("report", help="HTML + Markdown report of bench results: tables, CIs, CDFs, the paper's tables beside ours")
+    r = sub.add_parser(
+        "report", help="HTML + Markdown report of bench results: tables, CIs, CDFs, the paper's tables beside ours"
+    )
     r.add_argument("results", nargs="+", help="results files written by `actsense bench` (.parquet or .csv)")
-    r.add_argument("-o", "--output", required=True, metavar="DIR", help="directory for index.html, report.md and the plots")
+    r.add_argument(
+        "-o", "--output", required=True, metavar="DIR", help="directory for index.html, report.md and the plots"
+    )
     r.add_argument("--title", default="actsense bench report")
     r.set_defaults(func=cmd_report)
 
@@ -78,12 +83,17 @@ class Doc:
 
     def html(self) -> str:
         e = html.escape
-        out = ["<!doctype html><html><head><meta charset='utf-8'>", f"<title>{e(self.title)}</title>",
-               ("<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
-               "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;"
-               "text-align:right}td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}"
-               "img{max-width:100%}figcaption{color:#555;font-size:90%}</style></head><body>"),
-               f"<h1>{e(self.title)}</h1>"]
+        out = [
+            "<!doctype html><html><head><meta charset='utf-8'>",
+            f"<title>{e(self.title)}</title>",
+            (
+                "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+                "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;"
+                "text-align:right}td:first-child,th:first-child{text-align:left}th{background:#f3f3f3}"
+                "img{max-width:100%}figcaption{color:#555;font-size:90%}</style></head><body>"
+            ),
+            f"<h1>{e(self.title)}</h1>",
+        ]
         for b in self.blocks:
             if b[0] == "h":
                 out.append(f"<h2>{e(b[1])}</h2>")
@@ -152,8 +162,15 @@ def plot_error(plt, groups, summaries, path: Path) -> None:
         if errs.size:
             ax.scatter(errs * 1000, i + rng.uniform(-0.15, 0.15, errs.size), s=9, color="#999", zorder=2)
         if s["target_error_mean_m"] is not None:
-            ax.errorbar(s["target_error_mean_m"] * 1000, i, xerr=(s["target_error_ci95_m"] or 0) * 1000,
-                        fmt="o", color="#c0392b", capsize=4, zorder=3)
+            ax.errorbar(
+                s["target_error_mean_m"] * 1000,
+                i,
+                xerr=(s["target_error_ci95_m"] or 0) * 1000,
+                fmt="o",
+                color="#c0392b",
+                capsize=4,
+                zorder=3,
+            )
     ax.set_yticks(range(len(summaries)), [s["label"] for s in summaries])
     ax.invert_yaxis()
     ax.set_xlabel("target error, localized trials (mm): trials grey, mean ± t 95 % CI red")
@@ -175,8 +192,9 @@ def plot_cdf(plt, groups, summaries, path: Path) -> None:
     for key, (times, n) in sorted(curves.items()):
         t = np.sort(np.asarray(times, dtype=float))
         frac = np.arange(1, t.size + 1) / max(n, 1)
-        ax.step(np.concatenate([[0.0], t]), np.concatenate([[0.0], frac]), where="post", lw=2,
-                label=f"{key} ({t.size}/{n})")
+        ax.step(
+            np.concatenate([[0.0], t]), np.concatenate([[0.0], frac]), where="post", lw=2, label=f"{key} ({t.size}/{n})"
+        )
     ax.set_xlabel("time to localize (s, simulated task time)")
     ax.set_ylabel("fraction of trials localized")
     ax.set_ylim(0, 1.02)
@@ -211,17 +229,27 @@ def plot_table3(plt, ours: list[tuple[str, float, dict]], path: Path) -> None:
     slows = sorted({sd for _, sd, _ in ours})
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), layout="constrained")
     width = 0.8 / (1 + len(slows))
-    for ax, (pkey, okey, ckey, title) in zip(axes, [("t_tot_s", "total_time_mean_s", "total_time_ci95_s", "task time"),
-                                                     ("t_2nd_s", "second_contact_mean_s", "second_contact_ci95_s",
-                                                      "time to second contact")]):
+    for ax, (pkey, okey, ckey, title) in zip(
+        axes,
+        [
+            ("t_tot_s", "total_time_mean_s", "total_time_ci95_s", "task time"),
+            ("t_2nd_s", "second_contact_mean_s", "second_contact_ci95_s", "time to second contact"),
+        ],
+    ):
         x = np.arange(len(sels))
         ax.bar(x - 0.4 + width / 2, [paper.TABLE3[s][pkey] for s in sels], width, color="#bbb", label="paper")
         for j, sd in enumerate(slows):
             vals = {sel: s for sel, d, s in ours if d == sd}
             means = [(vals[s][okey] or 0) if s in vals else 0 for s in sels]
             cis = [(vals[s][ckey] or 0) if s in vals else 0 for s in sels]
-            ax.bar(x - 0.4 + width * (j + 1.5), means, width, yerr=cis, capsize=3,
-                   label=f"actsense, compute x{sd:g} (mean, t 95 %)")
+            ax.bar(
+                x - 0.4 + width * (j + 1.5),
+                means,
+                width,
+                yerr=cis,
+                capsize=3,
+                label=f"actsense, compute x{sd:g} (mean, t 95 %)",
+            )
         ax.set_xticks(x, [paper.TABLE3[s]["name"] for s in sels])
         ax.set_ylabel("s")
         ax.set_title(f"Table 3: mean {title}")
@@ -253,7 +281,9 @@ def plot_fig9(plt, series: dict[str, list[tuple[np.ndarray, np.ndarray]]], at_le
     grid = np.linspace(0.0, t_end, 400)
     for i, (key, curves) in enumerate(sorted(series.items())):
         color = f"C{i}"
-        vals = np.stack([c[1][np.clip(np.searchsorted(c[0], grid, side="right") - 1, 0, c[1].size - 1)] for c in curves])
+        vals = np.stack(
+            [c[1][np.clip(np.searchsorted(c[0], grid, side="right") - 1, 0, c[1].size - 1)] for c in curves]
+        )
         for v in vals[:30]:
             ax.plot(grid, v, color=color, alpha=0.08, lw=1)
         ax.plot(grid, np.median(vals, axis=0), color=color, lw=2.2, label=f"{key}: median of {len(curves)} runs")
@@ -290,56 +320,125 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
     doc = Doc(title)
     plots: list[str] = []
     n_err = sum(len(g["errors"]) for g in group(rows))
-    doc.p(f"{len(rows)} trials from {', '.join(result_files)}; {n_err} could not run. Times are simulated task "
-          f"time (motion plus compute scaled by the slowdown). ± is the 95 % confidence half-width (Student t); "
-          f"success ranges are Wilson 95 % intervals. Paper: {paper.CITATION}.")
+    doc.p(
+        f"{len(rows)} trials from {', '.join(result_files)}; {n_err} could not run. Times are simulated task "
+        f"time (motion plus compute scaled by the slowdown). ± is the 95 % confidence half-width (Student t); "
+        f"success ranges are Wilson 95 % intervals. Paper: {paper.CITATION}."
+    )
 
     doc.h("Per task")
-    doc.table(["task", "selector", "trials", "localized (95 % CI)", "target error mm", "actions", "task time s",
-               "time to 2nd contact s"],
-              [[s["label"], s["selector"] or "-", s["trials"], _rate(s),
+    doc.table(
+        [
+            "task",
+            "selector",
+            "trials",
+            "localized (95 % CI)",
+            "target error mm",
+            "actions",
+            "task time s",
+            "time to 2nd contact s",
+        ],
+        [
+            [
+                s["label"],
+                s["selector"] or "-",
+                s["trials"],
+                _rate(s),
                 _pm(s["target_error_mean_m"], s["target_error_ci95_m"], 1000, "{:.2f}"),
-                _pm(s["actions_mean"], s["actions_ci95"]), _pm(s["total_time_mean_s"], s["total_time_ci95_s"]),
-                _pm(s["second_contact_mean_s"], s["second_contact_ci95_s"])] for s in summaries])
-    for name, fn, cap in (("success.png", lambda p: plot_success(plt, summaries, p), "Success rate per task"),
-                          ("error.png", lambda p: plot_error(plt, groups, summaries, p), "Target error per task"),
-                          ("cdf_time.png", lambda p: plot_cdf(plt, groups, summaries, p),
-                           "CDF of the time to localize per selector (a curve ends at its success rate)")):
+                _pm(s["actions_mean"], s["actions_ci95"]),
+                _pm(s["total_time_mean_s"], s["total_time_ci95_s"]),
+                _pm(s["second_contact_mean_s"], s["second_contact_ci95_s"]),
+            ]
+            for s in summaries
+        ],
+    )
+    for name, fn, cap in (
+        ("success.png", lambda p: plot_success(plt, summaries, p), "Success rate per task"),
+        ("error.png", lambda p: plot_error(plt, groups, summaries, p), "Target error per task"),
+        (
+            "cdf_time.png",
+            lambda p: plot_cdf(plt, groups, summaries, p),
+            "CDF of the time to localize per selector (a curve ends at its success rate)",
+        ),
+    ):
         fn(out / name)
         doc.img(name, cap)
         plots.append(name)
 
     order = list(paper.TABLE2)
-    t2 = sorted([(paper.TABLE2_TASKS[s["task"]], s) for s in summaries if s["task"] in paper.TABLE2_TASKS],
-                key=lambda x: order.index(x[0]))
+    t2 = sorted(
+        [(paper.TABLE2_TASKS[s["task"]], s) for s in summaries if s["task"] in paper.TABLE2_TASKS],
+        key=lambda x: order.index(x[0]),
+    )
     if t2:
         doc.h("Table 2: localization error beside the paper")
-        doc.p("The paper's errors were measured on a real robot against a hand-placed ground truth (about 2 mm of "
-              "its own error); ours are simulated with the noise the task file declares. feature_part stands in "
-              "for the paper's ergonomics mock-up, whose mesh is not published.")
-        doc.table(["object", "paper e mm", "paper sigma_e mm", "our task", "our e mm (95 % CI)", "our sigma_e mm",
-                   "localized"],
-                  [[o, f"{paper.TABLE2[o]['e_m'] * 1000:.1f}", f"{paper.TABLE2[o]['sigma_e_m'] * 1000:.1f}", s["label"],
+        doc.p(
+            "The paper's errors were measured on a real robot against a hand-placed ground truth (about 2 mm of "
+            "its own error); ours are simulated with the noise the task file declares. feature_part stands in "
+            "for the paper's ergonomics mock-up, whose mesh is not published."
+        )
+        doc.table(
+            [
+                "object",
+                "paper e mm",
+                "paper sigma_e mm",
+                "our task",
+                "our e mm (95 % CI)",
+                "our sigma_e mm",
+                "localized",
+            ],
+            [
+                [
+                    o,
+                    f"{paper.TABLE2[o]['e_m'] * 1000:.1f}",
+                    f"{paper.TABLE2[o]['sigma_e_m'] * 1000:.1f}",
+                    s["label"],
                     _pm(s["target_error_mean_m"], s["target_error_ci95_m"], 1000, "{:.2f}"),
-                    _pm(s["target_error_std_m"], None, 1000, "{:.2f}"), f"{s['localized']}/{s['trials']}"]
-                   for o, s in t2])
+                    _pm(s["target_error_std_m"], None, 1000, "{:.2f}"),
+                    f"{s['localized']}/{s['trials']}",
+                ]
+                for o, s in t2
+            ],
+        )
         plot_table2(plt, t2, out / "table2.png")
         doc.img("table2.png", "Table 2: mean error norm ± its standard deviation, paper and this bench")
         plots.append("table2.png")
 
-    t3 = [(paper.TABLE3_TASKS[s["task"]], float(s["settings"].get("compute_slowdown", 1.0)), s) for s in summaries
-          if s["task"] in paper.TABLE3_TASKS]
+    t3 = [
+        (paper.TABLE3_TASKS[s["task"]], float(s["settings"].get("compute_slowdown", 1.0)), s)
+        for s in summaries
+        if s["task"] in paper.TABLE3_TASKS
+    ]
     if t3:
         doc.h("Table 3: act-reason, entropy minimization and random selection beside the paper")
-        doc.p("Mean task-execution time and time to the second contact. The simulated clock charges motion "
-              "time plus the compute time measured while the bench ran, times the compute slowdown (to model "
-              "a slower controller); measured compute grows with the machine's load.")
-        doc.table(["selector", "compute slowdown", "paper t_tot s", "our t_tot s", "paper t_2nd s", "our t_2nd s",
-                   "localized"],
-                  [[paper.TABLE3[k]["name"], f"x{sd:g}", f"{paper.TABLE3[k]['t_tot_s']:.1f}",
-                    _pm(s["total_time_mean_s"], s["total_time_ci95_s"]), f"{paper.TABLE3[k]['t_2nd_s']:.1f}",
-                    _pm(s["second_contact_mean_s"], s["second_contact_ci95_s"]), f"{s['localized']}/{s['trials']}"]
-                   for k, sd, s in sorted(t3, key=lambda x: (x[1], list(paper.TABLE3).index(x[0])))])
+        doc.p(
+            "Mean task-execution time and time to the second contact. The simulated clock charges motion "
+            "time plus the compute time measured while the bench ran, times the compute slowdown (to model "
+            "a slower controller); measured compute grows with the machine's load."
+        )
+        doc.table(
+            [
+                "selector",
+                "compute slowdown",
+                "paper t_tot s",
+                "our t_tot s",
+                "paper t_2nd s",
+                "our t_2nd s",
+                "localized",
+            ],
+            [
+                [
+                    paper.TABLE3[k]["name"],
+                    f"x{sd:g}",
+                    f"{paper.TABLE3[k]['t_tot_s']:.1f}",
+                    _pm(s["total_time_mean_s"], s["total_time_ci95_s"]),
+                    f"{paper.TABLE3[k]['t_2nd_s']:.1f}",
+                    _pm(s["second_contact_mean_s"], s["second_contact_ci95_s"]),
+                    f"{s['localized']}/{s['trials']}",
+                ]
+                for k, sd, s in sorted(t3, key=lambda x: (x[1], list(paper.TABLE3).index(x[0])))
+            ],
+        )
         groups_by_id = {id(s): g for g, s in zip(groups, summaries)}
         lines = []
         for sd in sorted({sd for _, sd, _ in t3}):
@@ -355,9 +454,11 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
                 if d is None:
                     continue
                 rel = -d / float(np.mean(ot)) * 100 if np.mean(ot) else float("nan")
-                lines.append(f"compute x{sd:g}: act-reason minus {paper.TABLE3[other]['name']}: "
-                             f"{_pm(d, h)} s (Welch 95 %), {abs(rel):.0f} % {'shorter' if rel >= 0 else 'longer'} "
-                             f"(paper: {paper_cut} shorter)")
+                lines.append(
+                    f"compute x{sd:g}: act-reason minus {paper.TABLE3[other]['name']}: "
+                    f"{_pm(d, h)} s (Welch 95 %), {abs(rel):.0f} % {'shorter' if rel >= 0 else 'longer'} "
+                    f"(paper: {paper_cut} shorter)"
+                )
         if lines:
             doc.p("Task time of act-reason against the others, difference of means: " + "; ".join(lines) + ".")
         plot_table3(plt, t3, out / "table3.png")
@@ -365,7 +466,9 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
         plots.append("table3.png")
 
     # Fig. 9 from the run logs: the Table 3 benches if there are any, else every group
-    chosen = [(g, s) for g, s in zip(groups, summaries) if s["task"] in paper.TABLE3_TASKS] or list(zip(groups, summaries))
+    chosen = [(g, s) for g, s in zip(groups, summaries) if s["task"] in paper.TABLE3_TASKS] or list(
+        zip(groups, summaries)
+    )
     several = len(_slowdowns([s for _, s in chosen])) > 1
     series: dict[str, list] = {}
     missing = 0
@@ -380,9 +483,11 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
                 series.setdefault(key, []).append(curve)
     if series:
         doc.h("Mass within the tolerance against time (the paper's Fig. 9)")
-        doc.p("From the run logs: the probability mass of the target within the tolerance after each action, "
-              "median and quartiles over the trials; the paper plots progress, this mass over the stop level."
-              + (f" {missing} runs had no readable log." if missing else ""))
+        doc.p(
+            "From the run logs: the probability mass of the target within the tolerance after each action, "
+            "median and quartiles over the trials; the paper plots progress, this mass over the stop level."
+            + (f" {missing} runs had no readable log." if missing else "")
+        )
         plot_fig9(plt, series, at_least, out / "fig9_mass_within.png")
         doc.img("fig9_mass_within.png", "Mass within tolerance against time per selector")
         plots.append("fig9_mass_within.png")
@@ -397,6 +502,8 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
 
 def cmd_report(args) -> int:
     res = build_report(args.results, Path(args.output), args.title)
-    print(f"wrote {res['html']}, {res['markdown']} and {len(res['plots'])} plots ({', '.join(res['plots'])})",
-          file=sys.stderr)
+    print(
+        f"wrote {res['html']}, {res['markdown']} and {len(res['plots'])} plots ({', '.join(res['plots'])})",
+        file=sys.stderr,
+    )
     return 0

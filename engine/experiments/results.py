@@ -6,6 +6,7 @@ the same table and ``run_from_row`` gives back what ``bench.summarize`` reads.
 While a bench runs, each finished row is also appended to ``RESULTS.partial.jsonl`` (flushed),
 so a killed bench can be resumed; the final file replaces it.
 """
+
 from __future__ import annotations
 
 import csv
@@ -19,13 +20,34 @@ from .deps import require
 
 # name -> type; "json" columns hold JSON text. The order is the file's column order.
 COLUMNS: dict[str, str] = {
-    "task": "str", "file": "str", "settings": "str", "compute_slowdown": "float", "seed": "int",
-    "selector": "str", "localized": "bool", "final_state": "str", "reason": "str",
-    "target_error_m": "float", "mass_within": "float", "actions": "int", "contacts": "int",
-    "second_contact_s": "float", "total_s": "float", "execution_s": "float", "compute_s": "float",
-    "recoveries": "int", "path": "str", "policy": "str", "log": "str",
-    "estimate": "json", "true_pose": "json", "target_estimate": "json", "particles": "json",
-    "compute_per_action_s": "json", "error": "str", "wall_s": "float",
+    "task": "str",
+    "file": "str",
+    "settings": "str",
+    "compute_slowdown": "float",
+    "seed": "int",
+    "selector": "str",
+    "localized": "bool",
+    "final_state": "str",
+    "reason": "str",
+    "target_error_m": "float",
+    "mass_within": "float",
+    "actions": "int",
+    "contacts": "int",
+    "second_contact_s": "float",
+    "total_s": "float",
+    "execution_s": "float",
+    "compute_s": "float",
+    "recoveries": "int",
+    "path": "str",
+    "policy": "str",
+    "log": "str",
+    "estimate": "json",
+    "true_pose": "json",
+    "target_estimate": "json",
+    "particles": "json",
+    "compute_per_action_s": "json",
+    "error": "str",
+    "wall_s": "float",
 }
 # measured on the wall clock or naming a file: never part of a trial's identity
 NONDETERMINISTIC = ("wall_s", "compute_per_action_s", "log")
@@ -63,8 +85,11 @@ def run_from_row(row: dict) -> dict:
             continue
         kind = COLUMNS.get(k, "json")
         run[k] = json.loads(v) if kind == "json" and isinstance(v, str) else v
-    run["time"] = {"total_s": row.get("total_s"), "execution_s": row.get("execution_s"),
-                   "compute_s": row.get("compute_s")}
+    run["time"] = {
+        "total_s": row.get("total_s"),
+        "execution_s": row.get("execution_s"),
+        "compute_s": row.get("compute_s"),
+    }
     run["path"] = (row.get("path") or "").split(" -> ") if row.get("path") else []
     run["reason"] = run.get("reason") or ""
     run.setdefault("compute_per_action_s", [])
@@ -200,8 +225,17 @@ def group(rows: list[dict]) -> list[dict]:
     groups: dict = {}
     for r in rows:
         k = (r["file"], r["settings"])
-        g = groups.setdefault(k, {"task": r.get("task"), "file": r["file"], "settings": json.loads(r["settings"]),
-                                  "selector": r.get("selector"), "runs": [], "errors": []})
+        g = groups.setdefault(
+            k,
+            {
+                "task": r.get("task"),
+                "file": r["file"],
+                "settings": json.loads(r["settings"]),
+                "selector": r.get("selector"),
+                "runs": [],
+                "errors": [],
+            },
+        )
         if r.get("error"):
             g["errors"].append({"seed": r["seed"], "error": r["error"]})
         else:

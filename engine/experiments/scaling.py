@@ -1,6 +1,7 @@
 """`actsense benchmark bench-scaling`: the same bench serially in this process and in parallel
 on a Dask LocalCluster, side by side on the same seeds: wall times, the speed-up, and whether
 every trial gave the same result both ways."""
+
 from __future__ import annotations
 
 import argparse
@@ -66,8 +67,12 @@ def run(args: argparse.Namespace) -> int:
     trials = plan(args)
     par_dir = str(Path(args.log_dir).parent.resolve() / "parallel")
     load0 = os.getloadavg()
-    print(f"{len(trials)} trials ({len(args.tasks)} tasks x {args.seeds} seeds); load average before: "
-          f"{load0[0]:.2f} (1 min) on {os.cpu_count()} cores", file=sys.stderr, flush=True)
+    print(
+        f"{len(trials)} trials ({len(args.tasks)} tasks x {args.seeds} seeds); load average before: "
+        f"{load0[0]:.2f} (1 min) on {os.cpu_count()} cores",
+        file=sys.stderr,
+        flush=True,
+    )
     t_serial, serial, _ = _timed(trials, workers=1)
     print(f"serial: {t_serial:.1f} s", file=sys.stderr, flush=True)
     load1 = os.getloadavg()
@@ -83,10 +88,16 @@ def run(args: argparse.Namespace) -> int:
     errors = sum(bool(r.get("error")) for r in serial + parallel)
     cpu_serial = sum(r.get("wall_s") or 0.0 for r in serial)
     out = {
-        "trials": len(trials), "workers": workers, "ran_on": where,
-        "serial_s": t_serial, "parallel_s": t_par, "speedup": t_serial / t_par,
+        "trials": len(trials),
+        "workers": workers,
+        "ran_on": where,
+        "serial_s": t_serial,
+        "parallel_s": t_par,
+        "speedup": t_serial / t_par,
         "sum_trial_wall_serial_s": cpu_serial,
-        "identical": not diffs, "differences": diffs, "trial_errors": errors,
+        "identical": not diffs,
+        "differences": diffs,
+        "trial_errors": errors,
         "load_average_1min": {"before": load0[0], "after_serial": load1[0], "after_parallel": load2[0]},
     }
     if args.json:
@@ -100,10 +111,18 @@ def run(args: argparse.Namespace) -> int:
         for d in diffs[:20]:
             print(f"  {d}")
         print(f"trial errors    {errors}")
-        print(f"load average    {load0[0]:.2f} before, {load1[0]:.2f} after serial, {load2[0]:.2f} after parallel "
-              f"({os.cpu_count()} cores; other processes share them)")
+        print(
+            f"load average    {load0[0]:.2f} before, {load1[0]:.2f} after serial, {load2[0]:.2f} after parallel "
+            f"({os.cpu_count()} cores; other processes share them)"
+        )
     return 0 if not diffs and not errors else 1
 
 
-register(Benchmark("bench-scaling", "a bench serially and on a Dask LocalCluster, side by side: speed-up, identical trials",
-                   _arguments, run))
+register(
+    Benchmark(
+        "bench-scaling",
+        "a bench serially and on a Dask LocalCluster, side by side: speed-up, identical trials",
+        _arguments,
+        run,
+    )
+)

@@ -1,4 +1,5 @@
 """Confidence intervals for the summaries: t-based for means, Wilson score for rates (95 %)."""
+
 from __future__ import annotations
 
 import math

@@ -3,6 +3,7 @@
 The trial loads its task in the process that runs it and builds a fresh run, so its result
 never depends on the worker, the order, or what ran before it there.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -82,12 +83,17 @@ def _new_run(task, seed, *, backend_factory, log_path, on_action, compute_slowdo
     from .. import session
 
     if hasattr(session, "make_run"):
-        return session.make_run(task, seed, backend_factory=backend_factory, log_path=log_path,
-                                on_action=on_action, compute_slowdown=compute_slowdown)
+        return session.make_run(
+            task,
+            seed,
+            backend_factory=backend_factory,
+            log_path=log_path,
+            on_action=on_action,
+            compute_slowdown=compute_slowdown,
+        )
     if backend_factory is not None:
         raise ActsenseError("this engine's session has no make_run: only the built-in simulator can bench")
-    return session.make_sim_run(task, seed, log_path=log_path, compute_slowdown=compute_slowdown,
-                                on_action=on_action)
+    return session.make_sim_run(task, seed, log_path=log_path, compute_slowdown=compute_slowdown, on_action=on_action)
 
 
 def _backend_factory(text: str, task):
@@ -104,8 +110,13 @@ def run_trial(trial: Trial) -> dict:
     from ..loader import load_task
 
     t0 = time.perf_counter()
-    base = {"task": Path(trial.file).stem, "file": trial.file, "settings": trial.settings_json,
-            "compute_slowdown": trial.compute_slowdown, "seed": int(trial.seed)}
+    base = {
+        "task": Path(trial.file).stem,
+        "file": trial.file,
+        "settings": trial.settings_json,
+        "compute_slowdown": trial.compute_slowdown,
+        "seed": int(trial.seed),
+    }
     try:
         task, _ = load_task(trial.file, trial.overrides)
         base["task"] = task.name
@@ -117,8 +128,14 @@ def run_trial(trial: Trial) -> dict:
             per_action.append(t["select_s"] + t["update_s"])
 
         log = None if trial.log_dir is None else Path(trial.log_dir) / f"{trial.name}.jsonl"
-        run = _new_run(task, trial.seed, backend_factory=_backend_factory(trial.backend, task), log_path=log,
-                       on_action=on_action, compute_slowdown=trial.compute_slowdown)
+        run = _new_run(
+            task,
+            trial.seed,
+            backend_factory=_backend_factory(trial.backend, task),
+            log_path=log,
+            on_action=on_action,
+            compute_slowdown=trial.compute_slowdown,
+        )
         # BLAS sums split across threads round differently with the thread count (the belief's
         # weighted means are matrix products): one BLAS thread, here and on every worker, keeps
         # a trial's result the same bit for bit wherever it runs

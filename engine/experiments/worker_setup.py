@@ -4,6 +4,7 @@ A terminal's Ctrl-C reaches every process of its foreground group, the worker pr
 bench (the client) handles it by cancelling the trials and closing the cluster, so a worker
 ignores SIGINT instead of dying with a traceback of its own.
 """
+
 from __future__ import annotations
 
 import signal

@@ -4,6 +4,7 @@ A sim-driver server and a RemoteBackend client over loopback TCP (one process, t
 sockets): the median round trip of `execute(move)` minus the driver's own time for that move
 (measured on the server side), over the task's own moves (touches drawn from its action space).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -75,8 +76,10 @@ def _run(args) -> int:
     print(f"link benchmark: {len(rtt)} guarded moves of {task.name} over loopback TCP (sim driver, one process)")
     print(f"  round trip      median {np.median(rtt_a) * 1000:.3f} ms")
     print(f"  driver's time   median {np.median(own) * 1000:.3f} ms")
-    print(f"  link cost       median {med:.3f} ms, p90 {np.percentile(cost, 90):.3f} ms, max {cost.max():.3f} ms "
-          f"(round trip minus the driver's own time per move)")
+    print(
+        f"  link cost       median {med:.3f} ms, p90 {np.percentile(cost, 90):.3f} ms, max {cost.max():.3f} ms "
+        f"(round trip minus the driver's own time per move)"
+    )
     try:
         load = os.getloadavg()
         print(f"  machine load    {load[0]:.1f} (1 min average, {os.cpu_count()} cores): timings grow with it")
@@ -87,5 +90,8 @@ def _run(args) -> int:
     return 0 if ok else 1
 
 
-register(Benchmark("link", "robot link: round trip of a guarded move over loopback minus the driver's time",
-                   _add_arguments, _run))
+register(
+    Benchmark(
+        "link", "robot link: round trip of a guarded move over loopback minus the driver's time", _add_arguments, _run
+    )
+)

@@ -1,14 +1,18 @@
 """`actsense link status|reset tcp://HOST:PORT`: one short session with a robot server (its
 robot, limits and safety state; clear a latched protective stop). Light at import: the parser
 is built for every command."""
+
 from __future__ import annotations
 
 
 def add_parser(sub) -> None:
     k = sub.add_parser("link", help="talk to a robot server: its status, or reset a latched protective stop")
-    k.add_argument("action", choices=["status", "reset"],
-                   help="status: print the robot, its limits and safety state; reset: clear a latched protective "
-                   "stop (an operator decision: check the robot first)")
+    k.add_argument(
+        "action",
+        choices=["status", "reset"],
+        help="status: print the robot, its limits and safety state; reset: clear a latched protective "
+        "stop (an operator decision: check the robot first)",
+    )
     k.add_argument("address", metavar="tcp://HOST:PORT")
     k.add_argument("--token-file", help="file holding the server's shared secret")
     k.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for each answer (default 5)")
@@ -50,11 +54,15 @@ def cmd_link(args) -> int:
         state = expect("state")
         env = w.limits.envelope
         print(f"robot     {w.robot.model} (driver {w.robot.driver}), capabilities {', '.join(w.capabilities)}")
-        print(f"probe     radius {w.probe.radius * 1000:.3f} mm"
-              + ("" if w.position is None else f", at {', '.join(f'{v:.4f}' for v in w.position)} m"))
+        print(
+            f"probe     radius {w.probe.radius * 1000:.3f} mm"
+            + ("" if w.position is None else f", at {', '.join(f'{v:.4f}' for v in w.position)} m")
+        )
         print(f"envelope  {list(env.low)} .. {list(env.high)} m, table at z = {w.limits.table_z:g} m")
-        print(f"limits    speed <= {w.limits.max_speed:g} m/s, force <= {w.limits.max_force:g} N, "
-              f"path <= {w.limits.max_move_s:g} s; heartbeat {w.heartbeat_s:g} s, watchdog {w.watchdog_s:g} s")
+        print(
+            f"limits    speed <= {w.limits.max_speed:g} m/s, force <= {w.limits.max_force:g} N, "
+            f"path <= {w.limits.max_move_s:g} s; heartbeat {w.heartbeat_s:g} s, watchdog {w.watchdog_s:g} s"
+        )
         print(f"safety    {state.safety}")
         code = 0 if state.safety == "ok" else 1
         if args.action == "reset":

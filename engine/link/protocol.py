@@ -9,6 +9,7 @@ and infinities are rejected, and so are unknown fields).
 ``docs/protocol.md`` and ``schemas/probe-protocol.schema.json`` are generated from these models
 (`actsense schema`; a test checks that both are fresh).
 """
+
 from __future__ import annotations
 
 import json
@@ -153,8 +154,9 @@ class GuardedMoveMsg(Message):
     waypoints: list[Waypoint] = Field(min_length=2, max_length=MAX_WAYPOINTS, description="The polyline, in order")
     guard: Guard = Field(description="When the motion stops")
     retract: Literal["path", "up"] = Field(
-        "path", description="After the stop: 'path' back along the path to the first waypoint; 'up' straight "
-        "up (or down) to the first waypoint's height"
+        "path",
+        description="After the stop: 'path' back along the path to the first waypoint; 'up' straight "
+        "up (or down) to the first waypoint's height",
     )
 
 
@@ -203,13 +205,15 @@ class Welcome(Message):
     probe: ProbeInfo = Field(description="The probe mounted on the robot (must match the task's)")
     limits: Limits = Field(description="What the server allows; every move is checked against them")
     heartbeat_s: PositiveFinite = Field(description="s; the client sends a ping at least this often")
-    watchdog_s: PositiveFinite = Field(description="s without any client message after which the server stops "
-                                       "the motion and closes the connection")
+    watchdog_s: PositiveFinite = Field(
+        description="s without any client message after which the server stops the motion and closes the connection"
+    )
     session: Text = Field(description="The hello's session, echoed")
     position: Vec3 | None = Field(None, description="Current probe-centre position, m, world, when known")
     true_pose: tuple[Finite, Finite, Finite, Finite, Finite, Finite] | None = Field(
-        None, description="Simulated drivers only (capability sim_truth): the ground-truth object pose "
-        "[x, y, z, roll, pitch, yaw] (m, rad), so the client can report the target error"
+        None,
+        description="Simulated drivers only (capability sim_truth): the ground-truth object pose "
+        "[x, y, z, roll, pitch, yaw] (m, rad), so the client can report the target error",
     )
 
 
@@ -242,8 +246,10 @@ class Result(Message):
 
     type: Literal["result"] = "result"
     id: MsgId
-    outcome: Outcome = Field(description="contact: the guard tripped; no_contact: the path ended; aborted: "
-                             "stopped by a stop or the watchdog; faulted: the robot faulted (protective stop)")
+    outcome: Outcome = Field(
+        description="contact: the guard tripped; no_contact: the path ended; aborted: "
+        "stopped by a stop or the watchdog; faulted: the robot faulted (protective stop)"
+    )
     stop_position: Vec3 = Field(description="Where the probe centre came to rest before the retract, m, world")
     travelled: NonNegFinite = Field(description="m along the path before the stop")
     duration_s: NonNegFinite = Field(description="s the motion took, transit and retract included")
@@ -261,8 +267,10 @@ class State(Message):
 
     type: Literal["state"] = "state"
     safety: Safety = Field(description="A protective stop stays reported until a reset clears it")
-    signals: list[Text] = Field(default_factory=list, description="Operator signals raised since the last state "
-                                "(e.g. a pendant button); each is reported once")
+    signals: list[Text] = Field(
+        default_factory=list,
+        description="Operator signals raised since the last state (e.g. a pendant button); each is reported once",
+    )
 
 
 class Stopped(Message):
@@ -383,8 +391,11 @@ def protocol_schema() -> dict:
     schema["description"] = (
         "One message per line (newline-delimited JSON over TCP, at most "
         f"{MAX_LINE_BYTES} bytes per line). SI units; positions are probe-centre positions in the task's "
-        "world (table) frame. Client messages: " + ", ".join(m.model_fields["type"].default for m in CLIENT_MESSAGES)
-        + ". Server messages: " + ", ".join(m.model_fields["type"].default for m in SERVER_MESSAGES) + "."
+        "world (table) frame. Client messages: "
+        + ", ".join(m.model_fields["type"].default for m in CLIENT_MESSAGES)
+        + ". Server messages: "
+        + ", ".join(m.model_fields["type"].default for m in SERVER_MESSAGES)
+        + "."
     )
     return schema
 

@@ -1,4 +1,5 @@
 """docs/protocol.md, generated from the protocol models by `actsense schema` (a test checks it)."""
+
 from __future__ import annotations
 
 from pydantic import BaseModel
@@ -72,31 +73,56 @@ def _examples() -> dict[str, P.Message]:
         robot=P.Robot(model="actsense simulator (table2_v_block, seed 3)", driver="sim"),
         capabilities=["guarded_move", "home", "reset", "simulated", "sim_truth"],
         probe=P.ProbeInfo(radius=0.005),
-        limits=P.Limits(max_speed=0.25, max_force=50.0, max_move_s=600.0,
-                        envelope=P.Envelope(low=(0.095, -0.405, 0.0), high=(0.905, 0.405, 0.405)), table_z=0.0),
-        heartbeat_s=0.5, watchdog_s=2.0, session=hello.session, position=(0.5, 0.0, 0.4),
+        limits=P.Limits(
+            max_speed=0.25,
+            max_force=50.0,
+            max_move_s=600.0,
+            envelope=P.Envelope(low=(0.095, -0.405, 0.0), high=(0.905, 0.405, 0.405)),
+            table_z=0.0,
+        ),
+        heartbeat_s=0.5,
+        watchdog_s=2.0,
+        session=hello.session,
+        position=(0.5, 0.0, 0.4),
         true_pose=(0.4731, -0.0213, 0.0, 0.0, 0.0, 0.3127),
     )
     move = P.GuardedMoveMsg(
         id="m1",
-        waypoints=[P.Waypoint(p=(0.4412, 0.0951, 0.0300), speed=0.25),
-                   P.Waypoint(p=(0.4412, 0.0251, 0.0300), speed=0.05)],
-        guard=P.Guard(force_threshold=5.0), retract="path",
+        waypoints=[
+            P.Waypoint(p=(0.4412, 0.0951, 0.0300), speed=0.25),
+            P.Waypoint(p=(0.4412, 0.0251, 0.0300), speed=0.05),
+        ],
+        guard=P.Guard(force_threshold=5.0),
+        retract="path",
     )
     result = P.Result(
-        id="m1", outcome="contact", stop_position=(0.4412, 0.0583, 0.0300), travelled=0.0368, duration_s=1.7513,
-        contact=P.ContactInfo(point=(0.4408, 0.0531, 0.0297), normal=(0.0215, 0.9989, -0.0412),
-                              normal_source="sim"),
+        id="m1",
+        outcome="contact",
+        stop_position=(0.4412, 0.0583, 0.0300),
+        travelled=0.0368,
+        duration_s=1.7513,
+        contact=P.ContactInfo(point=(0.4408, 0.0531, 0.0297), normal=(0.0215, 0.9989, -0.0412), normal_source="sim"),
     )
     return {
-        "hello": hello, "welcome": welcome, "guarded_move": move, "accepted": P.Accepted(id="m1"),
-        "rejected": P.Rejected(id="m7", code="OUTSIDE_ENVELOPE",
-                               message="waypoint 1 takes the probe sphere outside the envelope in x: centre x "
-                               "0.912000 m, allowed [0.100000, 0.900000] m (envelope [0.095000, 0.905000] shrunk "
-                               "by the radius 0.005000)"),
+        "hello": hello,
+        "welcome": welcome,
+        "guarded_move": move,
+        "accepted": P.Accepted(id="m1"),
+        "rejected": P.Rejected(
+            id="m7",
+            code="OUTSIDE_ENVELOPE",
+            message="waypoint 1 takes the probe sphere outside the envelope in x: centre x "
+            "0.912000 m, allowed [0.100000, 0.900000] m (envelope [0.095000, 0.905000] shrunk "
+            "by the radius 0.005000)",
+        ),
         "result": result,
-        "home": P.HomeMsg(id="h12"), "stop": P.StopMsg(), "stopped": P.Stopped(id="m4"), "reset": P.ResetMsg(id="r1"),
-        "ping": P.Ping(seq=17), "pong": P.Pong(seq=17), "bye": P.Bye(),
+        "home": P.HomeMsg(id="h12"),
+        "stop": P.StopMsg(),
+        "stopped": P.Stopped(id="m4"),
+        "reset": P.ResetMsg(id="r1"),
+        "ping": P.Ping(seq=17),
+        "pong": P.Pong(seq=17),
+        "bye": P.Bye(),
         "state": P.State(safety="ok", signals=[]),
         "error": P.ErrorMsg(code="BAD_TOKEN", message="wrong or missing token"),
     }
@@ -114,17 +140,35 @@ def _transcript(ex: dict) -> list[str]:
         ("C", P.Ping(seq=0), "heartbeats go on while the move runs (every heartbeat_s)"),
         ("S", P.Pong(seq=0), ""),
         ("S", ex["result"], "contact after 36.8 mm; the probe retracted along the path"),
-        ("C", P.GuardedMoveMsg(id="m2", waypoints=[P.Waypoint(p=(0.5722, -0.0103, 0.03), speed=0.25),
-                                                   P.Waypoint(p=(0.5022, -0.0103, 0.03), speed=0.05)],
-                               guard=P.Guard(force_threshold=5.0), retract="path"), "the next touch"),
+        (
+            "C",
+            P.GuardedMoveMsg(
+                id="m2",
+                waypoints=[
+                    P.Waypoint(p=(0.5722, -0.0103, 0.03), speed=0.25),
+                    P.Waypoint(p=(0.5022, -0.0103, 0.03), speed=0.05),
+                ],
+                guard=P.Guard(force_threshold=5.0),
+                retract="path",
+            ),
+            "the next touch",
+        ),
         ("S", P.Accepted(id="m2"), ""),
-        ("S", P.Result(id="m2", outcome="no_contact", stop_position=(0.5022, -0.0103, 0.03), travelled=0.07,
-                       duration_s=2.6583), "the path ended without contact"),
+        (
+            "S",
+            P.Result(
+                id="m2", outcome="no_contact", stop_position=(0.5022, -0.0103, 0.03), travelled=0.07, duration_s=2.6583
+            ),
+            "the path ended without contact",
+        ),
         ("S", P.State(safety="ok", signals=["operator_done"]), "an operator pressed a pendant button"),
         ("C", P.HomeMsg(id="h3"), "the run reached a terminal state"),
         ("S", P.Accepted(id="h3"), ""),
-        ("S", P.Result(id="h3", outcome="no_contact", stop_position=(0.5, 0.0, 0.4), travelled=0.0,
-                       duration_s=1.5532), ""),
+        (
+            "S",
+            P.Result(id="h3", outcome="no_contact", stop_position=(0.5, 0.0, 0.4), travelled=0.0, duration_s=1.5532),
+            "",
+        ),
         ("C", P.Bye(), "the server closes the connection and waits for the next client"),
     ]
     out = ["```"]
@@ -351,11 +395,17 @@ protective-stop latch): ROS does not provide them.
 def protocol_markdown() -> str:
     ex = _examples()
     out = [HEADER]
-    out += ["## Messages", "",
-            "Client to server: " + ", ".join(f"`{m.model_fields['type'].default}`" for m in P.CLIENT_MESSAGES)
-            + ". Server to client: " + ", ".join(f"`{m.model_fields['type'].default}`" for m in P.SERVER_MESSAGES)
-            + ". Fields marked *no* may be left out (their default applies); `null` is allowed where the type "
-            "says so.", ""]
+    out += [
+        "## Messages",
+        "",
+        "Client to server: "
+        + ", ".join(f"`{m.model_fields['type'].default}`" for m in P.CLIENT_MESSAGES)
+        + ". Server to client: "
+        + ", ".join(f"`{m.model_fields['type'].default}`" for m in P.SERVER_MESSAGES)
+        + ". Fields marked *no* may be left out (their default applies); `null` is allowed where the type "
+        "says so.",
+        "",
+    ]
     for side, msgs in (("client -> server", P.CLIENT_MESSAGES), ("server -> client", P.SERVER_MESSAGES)):
         for m in msgs:
             name = m.model_fields["type"].default
@@ -368,9 +418,13 @@ def protocol_markdown() -> str:
     out += [f"| `{c}` | {t} |" for c, t in P.ERROR_CODES.items()] + [""]
     out += ["## Reject codes (`rejected.code`)", "", "| code | meaning |", "|---|---|"]
     out += [f"| `{c}` | {t} |" for c, t in P.REJECT_CODES.items()] + [""]
-    out += ["## A worked transcript", "",
-            "One short run against `actsense serve --driver sim`, line by line (`C:` client to server, `S:` "
-            "server to client; the `#` lines are comments, not part of the stream; numbers rounded).", ""]
+    out += [
+        "## A worked transcript",
+        "",
+        "One short run against `actsense serve --driver sim`, line by line (`C:` client to server, `S:` "
+        "server to client; the `#` lines are comments, not part of the stream; numbers rounded).",
+        "",
+    ]
     out += _transcript(ex) + [""]
     out += [SERVER_GUIDE, ROS]
     return "\n".join(out).rstrip() + "\n"

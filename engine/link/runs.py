@@ -9,6 +9,7 @@ A link that cannot be opened (refused, wrong version or token, workspace outside
 envelope) still makes a run: it ends in ``failed`` before any move, with the reason, and leaves a
 complete log.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -64,8 +65,13 @@ def read_token(path: str | Path, base: Path | None = None) -> str:
     return token
 
 
-def connect_for_task(task, address: str | None = None, token_file: str | None = None,
-                     session: str = "", timeouts: RemoteTimeouts | None = None) -> RemoteBackend:
+def connect_for_task(
+    task,
+    address: str | None = None,
+    token_file: str | None = None,
+    session: str = "",
+    timeouts: RemoteTimeouts | None = None,
+) -> RemoteBackend:
     """A RemoteBackend for ``task`` (its probe, workspace and backend.remote settings)."""
     s = remote_settings(task)
     address = address or s.address
@@ -79,13 +85,30 @@ def connect_for_task(task, address: str | None = None, token_file: str | None = 
     t = s.timeouts
     if timeouts is None:
         timeouts = RemoteTimeouts(t.connect, t.handshake, t.ack, t.move_slack, t.move_margin, t.close)
-    return RemoteBackend(address, task.probe, task.workspace, token=token, force_threshold=s.force_threshold,
-                         timeouts=timeouts, session=session)
+    return RemoteBackend(
+        address,
+        task.probe,
+        task.workspace,
+        token=token,
+        force_threshold=s.force_threshold,
+        timeouts=timeouts,
+        session=session,
+    )
 
 
-def make_remote_run(task, seed: int, address: str | None = None, *, token_file: str | None = None,
-                    log_path=None, compute_slowdown: float = 1.0, on_action=None, policy: str | None = None,
-                    signals=None, timeouts: RemoteTimeouts | None = None):
+def make_remote_run(
+    task,
+    seed: int,
+    address: str | None = None,
+    *,
+    token_file: str | None = None,
+    log_path=None,
+    compute_slowdown: float = 1.0,
+    on_action=None,
+    policy: str | None = None,
+    signals=None,
+    timeouts: RemoteTimeouts | None = None,
+):
     """A TaskRun against the robot at ``address`` (a run that fails at once when the link does not open)."""
     try:
         backend = connect_for_task(task, address, token_file, session=str(log_path or ""), timeouts=timeouts)
@@ -99,8 +122,9 @@ def make_remote_run(task, seed: int, address: str | None = None, *, token_file: 
         pose = backend.true_pose
         run = _task_run(task, seed, backend, clock, pose, log_path, on_action, policy, signals)
     else:
-        run = _task_run(task, seed, unavailable, default_clock(compute_slowdown), None, log_path, on_action, policy,
-                        signals)
+        run = _task_run(
+            task, seed, unavailable, default_clock(compute_slowdown), None, log_path, on_action, policy, signals
+        )
     return run
 
 
@@ -108,8 +132,17 @@ def _task_run(task, seed, backend, clock, pose: np.ndarray | None, log_path, on_
     """The run, built as the in-process simulator's runs are (the same seeded streams)."""
     from ..session import make_run
 
-    run = make_run(task, seed, backend_factory=lambda _task, _pose, _rng: backend, clock=clock,
-                   true_pose=pose, log_path=log_path, on_action=on_action, policy=policy, signals=signals)
+    run = make_run(
+        task,
+        seed,
+        backend_factory=lambda _task, _pose, _rng: backend,
+        clock=clock,
+        true_pose=pose,
+        log_path=log_path,
+        on_action=on_action,
+        policy=policy,
+        signals=signals,
+    )
     run.true_pose = pose  # None for a real robot: no ground truth, no target error
     if getattr(backend, "position", None) is not None:  # where the robot says the probe is
         run.ctx.position = np.asarray(backend.position, dtype=float).copy()

@@ -23,6 +23,7 @@ every waypoint (and the current position, the start of the transit) lies in
 E_r ∩ {z ≥ table_z + r}: one vectorised comparison over the (K, 3) waypoints. If E_r is empty
 (the box narrower than 2 r along some axis) no move passes.
 """
+
 from __future__ import annotations
 
 import threading
@@ -103,8 +104,11 @@ def check_move(
         k = int(np.argmin(above))
         what = "the current position" if position is not None and k == 0 else f"waypoint {k - (position is not None)}"
         z = pts[k, 2]
-        return Verdict("BELOW_TABLE", f"{what} puts the probe sphere below the table: centre z {z:.6f} m, lowest "
-                       f"allowed {limits.table_z + radius:.6f} m (table {limits.table_z:.6f} + radius {radius:.6f})")
+        return Verdict(
+            "BELOW_TABLE",
+            f"{what} puts the probe sphere below the table: centre z {z:.6f} m, lowest "
+            f"allowed {limits.table_z + radius:.6f} m (table {limits.table_z:.6f} + radius {radius:.6f})",
+        )
     if not inside.all():
         k = int(np.argmin(inside))
         what = "the current position" if position is not None and k == 0 else f"waypoint {k - (position is not None)}"
@@ -113,10 +117,13 @@ def check_move(
         high = np.asarray(limits.envelope_high) - radius
         axis = int(np.argmax(np.maximum(low - p, p - high)))
         dof = "xyz"[axis]
-        return Verdict("OUTSIDE_ENVELOPE", f"{what} takes the probe sphere outside the envelope in {dof}: centre "
-                       f"{dof} {p[axis]:.6f} m, allowed [{low[axis]:.6f}, {high[axis]:.6f}] m (envelope "
-                       f"[{limits.envelope_low[axis]:.6f}, {limits.envelope_high[axis]:.6f}] shrunk by the "
-                       f"radius {radius:.6f})")
+        return Verdict(
+            "OUTSIDE_ENVELOPE",
+            f"{what} takes the probe sphere outside the envelope in {dof}: centre "
+            f"{dof} {p[axis]:.6f} m, allowed [{low[axis]:.6f}, {high[axis]:.6f}] m (envelope "
+            f"[{limits.envelope_low[axis]:.6f}, {limits.envelope_high[axis]:.6f}] shrunk by the "
+            f"radius {radius:.6f})",
+        )
     if np.any(s <= 0) or np.any(s > limits.max_speed * (1 + 1e-12)):
         k = int(np.argmax((s <= 0) | (s > limits.max_speed)))
         return Verdict("SPEED_LIMIT", f"waypoint {k} speed {s[k]:.6g} m/s; allowed (0, {limits.max_speed:.6g}] m/s")

@@ -1,5 +1,6 @@
 """`actsense serve --driver NAME --listen HOST:PORT [--token-file F]`: host a driver over the
 probe protocol (docs/protocol.md) until Ctrl-C."""
+
 from __future__ import annotations
 
 import logging
@@ -24,20 +25,36 @@ def parse_listen(text: str) -> tuple[str, int]:
 
 def add_parser(sub) -> None:
     s = sub.add_parser("serve", help="host a robot driver over the probe protocol (the robot side of --backend tcp://)")
-    s.add_argument("--driver", required=True,
-                   help=f"driver: {', '.join(sorted(DRIVERS))}, an installed plugin (entry point group "
-                   "actsense.drivers), or module:Class")
-    s.add_argument("--listen", default=DEFAULT_LISTEN, metavar="HOST:PORT",
-                   help=f"address to listen on (default {DEFAULT_LISTEN}; a non-loopback host needs --token-file)")
+    s.add_argument(
+        "--driver",
+        required=True,
+        help=f"driver: {', '.join(sorted(DRIVERS))}, an installed plugin (entry point group "
+        "actsense.drivers), or module:Class",
+    )
+    s.add_argument(
+        "--listen",
+        default=DEFAULT_LISTEN,
+        metavar="HOST:PORT",
+        help=f"address to listen on (default {DEFAULT_LISTEN}; a non-loopback host needs --token-file)",
+    )
     s.add_argument("--token-file", help="file holding the shared secret every client must send (>= 16 characters)")
     s.add_argument("--heartbeat-s", type=float, default=0.5, help="heartbeat period asked of clients, s (default 0.5)")
-    s.add_argument("--watchdog-s", type=float, default=2.0,
-                   help="stop the motion after this long without a client message, s (default 2)")
+    s.add_argument(
+        "--watchdog-s",
+        type=float,
+        default=2.0,
+        help="stop the motion after this long without a client message, s (default 2)",
+    )
     s.add_argument("--task", help="simulated drivers: the task file whose world (mesh, table, workspace) to simulate")
     s.add_argument("--seed", type=int, default=0, help="simulated drivers: the seed, as for `actsense run` (default 0)")
     s.add_argument("--true-pose", help="simulated drivers: ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: by seed)")
-    s.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
-                   help="simulated drivers: override a field of the task file (repeatable)")
+    s.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="simulated drivers: override a field of the task file (repeatable)",
+    )
     s.add_argument("-v", "--verbose", action="store_true", help="log every connection, move and rejection")
     for name in sorted(DRIVERS):
         try:
@@ -50,13 +67,15 @@ def add_parser(sub) -> None:
     s.set_defaults(func=cmd_serve)
 
 
-
 def cmd_serve(args) -> int:
     from ..cli import _parse_pose
     from .server import ProbeServer, read_token_file
 
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        stream=sys.stderr,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
     host, port = parse_listen(args.listen)
     token = read_token_file(args.token_file) if args.token_file else None
     args.true_pose_dict = _parse_pose(args.true_pose)
@@ -73,8 +92,10 @@ def cmd_serve(args) -> int:
 
     old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     h, p = server.address
-    sys.stderr.write(f"actsense serve: driver {driver.info.driver} ({driver.info.model}) on {h}:{p}; "
-                     f"connect with --backend tcp://{h}:{p}\n")  # one write: the line stays whole
+    sys.stderr.write(
+        f"actsense serve: driver {driver.info.driver} ({driver.info.model}) on {h}:{p}; "
+        f"connect with --backend tcp://{h}:{p}\n"
+    )  # one write: the line stays whole
     sys.stderr.flush()
     server.start()
     try:

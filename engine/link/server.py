@@ -11,6 +11,7 @@ driver sees it; a move runs under a duration watchdog; the motion is stopped whe
 messages stop for `watchdog_s`, when its socket closes, on a bad line, and on `stop`. A
 protective stop (a faulted move, or the driver reporting one) is latched until a `reset`.
 """
+
 from __future__ import annotations
 
 import hmac
@@ -77,11 +78,20 @@ class ProbeServer:
     heartbeat_s / watchdog_s : announced in the welcome; the server stops the motion and drops
     the client after watchdog_s without a message."""
 
-    def __init__(self, driver: Driver, host: str = "127.0.0.1", port: int = 0, token: str | None = None,
-                 heartbeat_s: float = 0.5, watchdog_s: float = 2.0) -> None:
+    def __init__(
+        self,
+        driver: Driver,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        token: str | None = None,
+        heartbeat_s: float = 0.5,
+        watchdog_s: float = 2.0,
+    ) -> None:
         if not is_loopback(host) and not token:
-            raise ActsenseError(f"--listen {host}: refusing to listen on a non-loopback address without "
-                                "--token-file (a shared secret every client must send)")
+            raise ActsenseError(
+                f"--listen {host}: refusing to listen on a non-loopback address without "
+                "--token-file (a shared secret every client must send)"
+            )
         if not 0 < heartbeat_s < watchdog_s:
             raise ActsenseError(f"heartbeat_s {heartbeat_s} must be positive and below watchdog_s {watchdog_s}")
         self.driver = driver
@@ -208,11 +218,16 @@ class ProbeServer:
             robot=P.Robot(model=i.model, driver=i.driver),
             capabilities=list(i.capabilities),
             probe=P.ProbeInfo(radius=i.probe_radius),
-            limits=P.Limits(max_speed=lim.max_speed, max_force=lim.max_force, max_move_s=lim.max_move_s,
-                            envelope=P.Envelope(low=tuple(map(float, lim.envelope_low)),
-                                                high=tuple(map(float, lim.envelope_high))),
-                            table_z=float(lim.table_z)),
-            heartbeat_s=self.heartbeat_s, watchdog_s=self.watchdog_s, session=hello.session,
+            limits=P.Limits(
+                max_speed=lim.max_speed,
+                max_force=lim.max_force,
+                max_move_s=lim.max_move_s,
+                envelope=P.Envelope(low=tuple(map(float, lim.envelope_low)), high=tuple(map(float, lim.envelope_high))),
+                table_z=float(lim.table_z),
+            ),
+            heartbeat_s=self.heartbeat_s,
+            watchdog_s=self.watchdog_s,
+            session=hello.session,
             position=None if pos is None else tuple(map(float, pos)),
             true_pose=None if true_pose is None else tuple(map(float, true_pose)),
         )
@@ -293,8 +308,10 @@ class _Session:
     def _on_heartbeat_lost(self) -> None:
         self.server.stats.watchdog_stops += 1
         log.warning("%s: no message for %.3g s: watchdog stop", self.peer, self.server.watchdog_s)
-        self.shutdown("heartbeat lost", ("WATCHDOG", f"no message from the client for {self.server.watchdog_s:g} s; "
-                                                     "the motion was stopped"))
+        self.shutdown(
+            "heartbeat lost",
+            ("WATCHDOG", f"no message from the client for {self.server.watchdog_s:g} s; the motion was stopped"),
+        )
 
     def _on_move_overrun(self) -> None:
         log.warning("%s: move %s overran its time: stopping", self.peer, self._busy_id)
@@ -436,8 +453,12 @@ class _Session:
         if safety == "emergency_stop":
             return self._reject(msg.id, "EMERGENCY_STOP", "the robot is in an emergency stop")
         if safety == "protective_stop":
-            return self._reject(msg.id, "PROTECTIVE_STOP", f"a protective stop is latched ({self.server._latched}); "
-                                "check the robot, then send reset (`actsense link reset`)")
+            return self._reject(
+                msg.id,
+                "PROTECTIVE_STOP",
+                f"a protective stop is latched ({self.server._latched}); "
+                "check the robot, then send reset (`actsense link reset`)",
+            )
         if isinstance(msg, P.HomeMsg):
             if "home" not in caps:
                 return self._reject(msg.id, "BAD_MOVE", "this driver has no home position")
@@ -445,8 +466,14 @@ class _Session:
         else:
             w = np.array([wp.p for wp in msg.waypoints], dtype=float)
             s = np.array([wp.speed for wp in msg.waypoints], dtype=float)
-            verdict = check_move(w, s, msg.guard.force_threshold, self.server.info.limits,
-                                 self.server.info.probe_radius, self.driver.position())
+            verdict = check_move(
+                w,
+                s,
+                msg.guard.force_threshold,
+                self.server.info.limits,
+                self.server.info.probe_radius,
+                self.driver.position(),
+            )
             if verdict is not None:
                 return self._reject(msg.id, verdict.code, verdict.message)
             job = ("move", msg.id, (w, s, msg.guard.force_threshold, msg.retract))
@@ -504,20 +531,34 @@ class _Session:
             if res.outcome == "contact":
                 if c is None:
                     raise ValueError("a contact outcome without its contact")
-                contact = P.ContactInfo(point=tuple(map(float, c.point)), normal=tuple(map(float, c.normal)),
-                                        normal_source=c.normal_source,
-                                        wrench=None if c.wrench is None else tuple(map(float, c.wrench)))
-            msg = P.Result(id=mid, outcome=res.outcome, stop_position=tuple(map(float, res.stop_position)),
-                           travelled=float(res.travelled), duration_s=float(res.duration_s), contact=contact,
-                           message=res.message)
+                contact = P.ContactInfo(
+                    point=tuple(map(float, c.point)),
+                    normal=tuple(map(float, c.normal)),
+                    normal_source=c.normal_source,
+                    wrench=None if c.wrench is None else tuple(map(float, c.wrench)),
+                )
+            msg = P.Result(
+                id=mid,
+                outcome=res.outcome,
+                stop_position=tuple(map(float, res.stop_position)),
+                travelled=float(res.travelled),
+                duration_s=float(res.duration_s),
+                contact=contact,
+                message=res.message,
+            )
         except (ValidationError, ValueError, TypeError) as exc:
             self._stop_motion("driver returned an invalid result")
             self.server.latch(f"the driver returned an invalid result for {mid}")
             text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             pos = self.driver.position()
-            msg = P.Result(id=mid, outcome="faulted", stop_position=(0.0, 0.0, 0.0) if pos is None else
-                           tuple(map(float, pos)), travelled=0.0, duration_s=0.0,
-                           message=f"the driver returned an invalid result: {text}")
+            msg = P.Result(
+                id=mid,
+                outcome="faulted",
+                stop_position=(0.0, 0.0, 0.0) if pos is None else tuple(map(float, pos)),
+                travelled=0.0,
+                duration_s=0.0,
+                message=f"the driver returned an invalid result: {text}",
+            )
         if msg.outcome == "faulted":
             self.server.latch(msg.message or f"move {mid} faulted")
         self._busy_id = None

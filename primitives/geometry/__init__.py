@@ -4,6 +4,7 @@
 faster; its loops compiled with numba, see ``compiled``) implement ``MeshGeometry``;
 ``geometry_for`` builds them once per mesh and caches them in memory and on disk. ``benchmark`` measures them against trimesh / python-fcl baselines.
 """
+
 from .base import MeshGeometry, NearestResult, SweepResult
 from .cache import clear_memory_cache, default_cache_dir, geometry_for, mesh_hash
 from .exact import ExactGeometry

@@ -4,6 +4,7 @@ Every caller (particle filter, selectors, simulator) transforms the one measured
 segment into each particle's object frame and asks the fixed mesh once for all N (DESIGN.md,
 "the cheap trick that makes everything batched").
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod

@@ -20,6 +20,7 @@ Per mesh and query count N:
   traced memory (tracemalloc: numpy arrays; libigl's C++ tree is not traced) and the process's
   peak RSS.
 """
+
 from __future__ import annotations
 
 import os
@@ -281,9 +282,7 @@ def run_geometry_benchmark(
                         "n": int(n),
                         "nearest": _nearest_stats(mesh, exact, grid, int(n), rng, baseline_cap, rep, baseline_ok),
                         "sweep": _sweep_stats(mesh, exact, grid, int(n), rng, baseline_cap, rep, radius),
-                        "sweep_pf": _sweep_stats(
-                            mesh, exact, grid, int(n), rng, baseline_cap, rep, radius, "pf"
-                        ),
+                        "sweep_pf": _sweep_stats(mesh, exact, grid, int(n), rng, baseline_cap, rep, radius, "pf"),
                     }
                 )
             results.append(

@@ -8,6 +8,7 @@ per hash, under ``cache_dir`` (default: env
 loads instead of rebuilding. The libigl AABB itself cannot be pickled: it is rebuilt (~0.1-0.3 s
 on 84k faces, measured by the benchmark).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -28,8 +29,15 @@ FORMAT_VERSION = 2  # 2: the exact kernel's split-tree choice is counted, not ti
 KINDS = ("exact", "grid")
 GRID_KEYS = ("origin", "cell", "shape", "sdf", "face")
 EXACT_KEYS = (
-    "closed", "tree_v", "tree_f", "tree_face", "face_vertex_n", "face_edge_n",
-    "bound_origin", "bound_cell", "bound_sdf",
+    "closed",
+    "tree_v",
+    "tree_f",
+    "tree_face",
+    "face_vertex_n",
+    "face_edge_n",
+    "bound_origin",
+    "bound_cell",
+    "bound_sdf",
 )
 
 _MEMORY: dict[tuple[str, str, int | None], MeshGeometry] = {}
@@ -115,9 +123,7 @@ def load_or_build(
     return geo, source, time.perf_counter() - t0
 
 
-def geometry_for(
-    mesh, kind: str = "exact", resolution: int | None = None, cache_dir=None
-) -> MeshGeometry:
+def geometry_for(mesh, kind: str = "exact", resolution: int | None = None, cache_dir=None) -> MeshGeometry:
     """The geometry kernel of ``mesh`` (a trimesh.Trimesh or a mesh file path), built once.
 
     kind       : "exact" (ExactGeometry) or "grid" (GridGeometry)

@@ -26,6 +26,7 @@ imported on first use (~0.4 s). ``cache=True`` stores the machine code next to
 ``numba_loops.py`` (``__pycache__``): the first call on a new machine compiles every kernel
 (~5.6 s on this 2-core machine, ``warm_up``), later processes load them (~0.3 s).
 """
+
 from __future__ import annotations
 
 import os
@@ -113,8 +114,9 @@ def grid_sweep(grid, seg: np.ndarray, radius: float, bounds: np.ndarray, min_ste
     hi = np.ascontiguousarray(bounds[1] + pad, dtype=np.float64)
     hit = np.empty(n, dtype=np.bool_)
     t, dist, pen = np.empty(n), np.empty(n), np.empty(n)
-    _run("sweep", n, seg, float(radius), lo, hi, float(min_step), *_grid_args(grid), bool(extrapolate),
-         hit, t, dist, pen)
+    _run(
+        "sweep", n, seg, float(radius), lo, hi, float(min_step), *_grid_args(grid), bool(extrapolate), hit, t, dist, pen
+    )
     return hit, t, dist, pen
 
 

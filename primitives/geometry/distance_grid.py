@@ -7,6 +7,7 @@ so ``bounds`` returns a guaranteed interval for s(p), which the exact kernel use
 exact queries far from the surface. Used by ``GridGeometry`` (fine, as the answer) and by
 ``ExactGeometry`` (coarse, as a bound).
 """
+
 from __future__ import annotations
 
 from typing import Callable

@@ -24,6 +24,7 @@ just above r) are settled exactly by python-fcl capsule-vs-mesh collision and bi
 Where the time goes: ~75 % of exact queries are spent converging onto the contact (the gap
 shrinks by (1 - sin angle) per step), which no distance bound can shortcut.
 """
+
 from __future__ import annotations
 
 import math
@@ -104,10 +105,10 @@ def tree_visits(v: np.ndarray, f: np.ndarray, points: np.ndarray, distance: np.n
     lo, hi = bvh_node_boxes(v, f)
     total = 0
     for i in range(0, len(points), 32):
-        p = points[i:i + 32, None, :]
+        p = points[i : i + 32, None, :]
         q = np.clip(p, lo[None], hi[None])
         d2 = ((q - p) ** 2).sum(axis=2)
-        total += int(np.count_nonzero(d2 <= distance[i:i + 32, None] ** 2 * (1.0 + 1e-9) + 1e-18))
+        total += int(np.count_nonzero(d2 <= distance[i : i + 32, None] ** 2 * (1.0 + 1e-9) + 1e-18))
     return total
 
 
@@ -222,9 +223,7 @@ class ExactGeometry(MeshGeometry):
             self._face_dual = self._dual_basis(self.vertices, self.faces)
         self.bound_grid = None
         if arrays.get("bound_sdf") is not None and np.size(arrays["bound_sdf"]):
-            self.bound_grid = DistanceGrid(
-                arrays["bound_origin"], float(arrays["bound_cell"]), arrays["bound_sdf"]
-            )
+            self.bound_grid = DistanceGrid(arrays["bound_origin"], float(arrays["bound_cell"]), arrays["bound_sdf"])
 
     def to_arrays(self) -> dict:
         """Arrays to rebuild this kernel with ``ExactGeometry(mesh, arrays=...)`` (disk cache)."""
@@ -344,8 +343,16 @@ class ExactGeometry(MeshGeometry):
 
     def _trace(self, p0, p1, t_in, t_out, r):
         hit, t, unresolved = sphere_trace(
-            p0, p1, t_in, t_out, r, self.distance, self.signed_distance,
-            tol=HIT_TOL, max_iter=self.max_iter, relax=self.relax,
+            p0,
+            p1,
+            t_in,
+            t_out,
+            r,
+            self.distance,
+            self.signed_distance,
+            tol=HIT_TOL,
+            max_iter=self.max_iter,
+            relax=self.relax,
             bounds=None if self.bound_grid is None else self.bound_grid.bounds,
             bound_switch=0.0 if self.bound_grid is None else self.bound_grid.lipschitz_slack,
         )

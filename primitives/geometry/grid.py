@@ -27,6 +27,7 @@ uniform in the bounding box dilated by 20 % (benchmark; bounded in tests/test_ge
   ~0, p99 ~1 mm; hit/miss agrees with exact on > 99.7 % of segments (the rest graze within the
   distance error); penetration p99 ~1.5 mm.
 """
+
 from __future__ import annotations
 
 import math
@@ -170,8 +171,17 @@ class GridGeometry(MeshGeometry):
         # tracing stays in the box: the plain trilinear value; else the extrapolation outside it
         fn = self.grid.signed_in_box if self._traces_in_box(r) else self._signed_numpy
         hit, t, _ = sphere_trace(
-            p0, p1, t_in, t_out, r, fn, fn,
-            tol=0.0, min_step=min_step, max_iter=max_iter, dense_tail=self.dense_tail,
+            p0,
+            p1,
+            t_in,
+            t_out,
+            r,
+            fn,
+            fn,
+            tol=0.0,
+            min_step=min_step,
+            max_iter=max_iter,
+            dense_tail=self.dense_tail,
         )
         return hit, t
 

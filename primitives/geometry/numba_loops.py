@@ -5,6 +5,7 @@ Point kernels (``_lookup``, ``_gradient``, ``_outside``, ``_signed``) repeat
 ``DistanceGrid.lookup`` / ``outside`` for one point; ``_trace`` repeats ``tracing.sphere_trace``
 for one segment; the ``*_parallel`` loops run them over rows.
 """
+
 from __future__ import annotations
 
 import math
@@ -15,6 +16,7 @@ from numba import get_num_threads, njit, prange, set_num_threads  # noqa: F401 (
 #: Row kernels are inlined into the loops at numba's level (2-5x faster rows than calls).
 _jit = njit(cache=True, nogil=True, inline="always")
 # ------------------------------------------------------------------ point kernels
+
 
 @_jit
 def _lookup(flat, nx, ny, nz, ox, oy, oz, inv_cell, px, py, pz):
@@ -48,6 +50,7 @@ def _lookup(flat, nx, ny, nz, ox, oy, oz, inv_cell, px, py, pz):
     ox2 = (gx - cx) * (gx - cx) + (gy - cy) * (gy - cy) + (gz - cz) * (gz - cz)
     return s, ox2, cx, cy, cz, fx, fy, fz, b
 
+
 @_jit
 def _gradient(flat, ny, nz, b, fx, fy, fz, inv_cell):
     """grad s~ in the cell with base node b at fractions (fx, fy, fz), as DistanceGrid.lookup."""
@@ -74,6 +77,7 @@ def _gradient(flat, ny, nz, b, fx, fy, fz, inv_cell):
     gz = e0 + (e1 - e0) * fx
     return gx * inv_cell, gy * inv_cell, gz * inv_cell
 
+
 @njit(cache=True, nogil=True)
 def _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz, dbox):
     """DistanceGrid.outside for one point at distance dbox > 0 from the grid box."""
@@ -92,18 +96,20 @@ def _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz
     lower = max(dbox + bmin, sq - dbox)
     return min(max(est, lower), sq + dbox)
 
+
 @_jit
 def _signed(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate, px, py, pz):
     """DistanceGrid.signed (extrapolate) or the clamped trilinear value (signed_in_box)."""
     s, ox2, _, _, _, _, _, _, _ = _lookup(flat, nx, ny, nz, ox, oy, oz, inv_cell, px, py, pz)
     if extrapolate and ox2 > 0.0:
-        s = _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz,
-                     math.sqrt(ox2) * cell)
+        s = _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz, math.sqrt(ox2) * cell)
     return s
 
+
 @_jit
-def _nearest_one(p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals,
-                 out_s, out_face, out_point, out_normal):
+def _nearest_one(
+    p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, out_s, out_face, out_point, out_normal
+):
     """GridGeometry.nearest for row n of p."""
     inv_cell = 1.0 / cell
     ox, oy, oz = origin[0], origin[1], origin[2]
@@ -111,8 +117,7 @@ def _nearest_one(p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, fac
     s, ox2, cx, cy, cz, fx, fy, fz, b = _lookup(flat, nx, ny, nz, ox, oy, oz, inv_cell, px, py, pz)
     gx, gy, gz = _gradient(flat, ny, nz, b, fx, fy, fz, inv_cell)
     if ox2 > 0.0:
-        s = _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz,
-                     math.sqrt(ox2) * cell)
+        s = _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz, math.sqrt(ox2) * cell)
     node = int(np.rint(cx)) * (ny * nz) + int(np.rint(cy)) * nz + int(np.rint(cz))
     f = face_flat[node]
     out_face[n] = f
@@ -127,6 +132,7 @@ def _nearest_one(p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, fac
     out_point[n, 1] = py - s * dy
     out_point[n, 2] = pz - s * dz
     out_s[n] = s
+
 
 # ------------------------------------------------------------------ sweeps
 @_jit
@@ -146,9 +152,11 @@ def _clip(a, b, lo, hi):
         t_out = min(t_out, max(ta, tb))
     return max(t_in, 0.0), min(t_out, 1.0)
 
+
 @_jit
-def _trace(ax, ay, az, dx, dy, dz, t, te, r, min_step,
-           flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate):
+def _trace(
+    ax, ay, az, dx, dy, dz, t, te, r, min_step, flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate
+):
     """tracing.sphere_trace (tol 0, min_step > 0) for one segment a + t d on [t, te]:
     -> (hit, t of first contact, or te)."""
     if t > te:
@@ -158,8 +166,26 @@ def _trace(ax, ay, az, dx, dy, dz, t, te, r, min_step,
     t_prev = t
     gap_prev = np.inf
     while True:
-        gap = _signed(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate,
-                      ax + t * dx, ay + t * dy, az + t * dz) - r
+        gap = (
+            _signed(
+                flat,
+                nx,
+                ny,
+                nz,
+                ox,
+                oy,
+                oz,
+                cell,
+                inv_cell,
+                box,
+                bmin,
+                extrapolate,
+                ax + t * dx,
+                ay + t * dy,
+                az + t * dz,
+            )
+            - r
+        )
         if gap <= 0.0:
             frac = 1.0
             if gap_prev != np.inf and gap < 0.0:
@@ -170,9 +196,29 @@ def _trace(ax, ay, az, dx, dy, dz, t, te, r, min_step,
         t_prev, gap_prev = t, gap
         t = min(t + max(gap, min_step) * inv_len, te)
 
+
 @_jit
-def _sweep_one(seg, n, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate,
-               out_hit, out_t, out_dist, out_pen):
+def _sweep_one(
+    seg,
+    n,
+    r,
+    lo,
+    hi,
+    min_step,
+    flat,
+    nx,
+    ny,
+    nz,
+    origin,
+    cell,
+    box,
+    bmin,
+    extrapolate,
+    out_hit,
+    out_t,
+    out_dist,
+    out_pen,
+):
     """sweep_segments with the grid tracer for row n of seg."""
     inv_cell = 1.0 / cell
     ox, oy, oz = origin[0], origin[1], origin[2]
@@ -181,12 +227,56 @@ def _sweep_one(seg, n, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box,
     t_in, t_out = _clip(a, b, lo, hi)
     dx, dy, dz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
     length = math.sqrt(dx * dx + dy * dy + dz * dz)
-    hit, tf = _trace(a[0], a[1], a[2], dx, dy, dz, t_in, t_out, r, min_step,
-                     flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate)
+    hit, tf = _trace(
+        a[0],
+        a[1],
+        a[2],
+        dx,
+        dy,
+        dz,
+        t_in,
+        t_out,
+        r,
+        min_step,
+        flat,
+        nx,
+        ny,
+        nz,
+        ox,
+        oy,
+        oz,
+        cell,
+        inv_cell,
+        box,
+        bmin,
+        extrapolate,
+    )
     pen = 0.0
     if hit:
-        bh, sl = _trace(b[0], b[1], b[2], -dx, -dy, -dz, 1.0 - t_out, 1.0 - tf, r, min_step,
-                        flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate)
+        bh, sl = _trace(
+            b[0],
+            b[1],
+            b[2],
+            -dx,
+            -dy,
+            -dz,
+            1.0 - t_out,
+            1.0 - tf,
+            r,
+            min_step,
+            flat,
+            nx,
+            ny,
+            nz,
+            ox,
+            oy,
+            oz,
+            cell,
+            inv_cell,
+            box,
+            bmin,
+            extrapolate,
+        )
         tl = 1.0 - sl if bh else tf
         pen = max(tl - tf, 0.0) * length
     else:
@@ -196,14 +286,30 @@ def _sweep_one(seg, n, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box,
     out_dist[n] = tf * length
     out_pen[n] = pen
 
+
 # The loops over rows: parallel (a serial njit of the same body runs ~5x slower per row here,
 # whatever the thread count, so small batches use these too, after numba.set_num_threads).
 @njit(cache=True, nogil=True, parallel=True)
 def _signed_parallel(p, flat, nx, ny, nz, origin, cell, box, bmin, out):
     inv_cell = 1.0 / cell
     for n in prange(p.shape[0]):
-        out[n] = _signed(flat, nx, ny, nz, origin[0], origin[1], origin[2], cell, inv_cell, box, bmin,
-                         True, p[n, 0], p[n, 1], p[n, 2])
+        out[n] = _signed(
+            flat,
+            nx,
+            ny,
+            nz,
+            origin[0],
+            origin[1],
+            origin[2],
+            cell,
+            inv_cell,
+            box,
+            bmin,
+            True,
+            p[n, 0],
+            p[n, 1],
+            p[n, 2],
+        )
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -213,11 +319,13 @@ def _nearest_parallel(p, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, f
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _sweep_parallel(seg, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate,
-                    hit, t, dist, pen):
+def _sweep_parallel(
+    seg, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate, hit, t, dist, pen
+):
     for n in prange(seg.shape[0]):
-        _sweep_one(seg, n, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate,
-                   hit, t, dist, pen)
+        _sweep_one(
+            seg, n, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate, hit, t, dist, pen
+        )
 
 
 @njit(cache=True, nogil=True, parallel=True)

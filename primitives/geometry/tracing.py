@@ -9,6 +9,7 @@ them to the mesh's bounding box dilated by r (a slab test, a few numpy ops for a
 Shared by the exact kernel (distance from the libigl AABB) and the grid kernel (trilinear
 distance grid, with a minimum step so that the iteration count is bounded).
 """
+
 from __future__ import annotations
 
 from typing import Callable
@@ -169,9 +170,7 @@ def sphere_trace(
         if contact.any():
             # Crossing between the last two samples (only matters after a forced min step).
             with np.errstate(divide="ignore", invalid="ignore"):
-                frac = np.where(
-                    np.isfinite(gap_prev) & (gap < 0.0), gap_prev / (gap_prev - gap), 1.0
-                )
+                frac = np.where(np.isfinite(gap_prev) & (gap < 0.0), gap_prev / (gap_prev - gap), 1.0)
             tc = t_prev + (t - t_prev) * np.clip(frac, 0.0, 1.0)
             hit[idx[contact]] = True
             t_out[idx[contact]] = tc[contact]

@@ -15,6 +15,7 @@ It prints the counts by exit code, tracebacks, internal errors, timeouts, the sl
 and each failing case (its command and the file it wrote, kept under --keep DIR).
 The same seed gives the same cases. tests/test_fuzz.py runs a few hundred of them.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,13 +42,89 @@ LIMIT_S = 2.0
 
 # --- the pools mutations draw from ---------------------------------------------------------
 
-NUMBERS = [0, -1, 1, 2, 3, 7, 10**6, 10**30, -(10**30), 2**63, 1e308, -1e308, 1e-308, 5e-324, 1e-12,
-           -1e-12, 0.5, -0.5, math.nan, math.inf, -math.inf, 1e400]
-STRINGS = ["", " ", "nan", ".nan", "inf", "-.inf", "null", "~", "yes", "on", "0x1F", "1e999", "x" * 300,
-           "🦄", "∞", "\u202e", "e\u0301", "日本語", "\t", "a\nb", "../../../tmp/x", "/dev/zero", "*", "<<",
-           "localized", "failed", "random", "contact", "object", "S", "C1", "zigzag", "auto"]
-KEYS = ["", "🦄", "x", "yaw", "space", "spaces", "subtasks", "arcs", "when", "to", "from", "graph", "file",
-        "particles", "model", "kind", "<<", "~", "null", "true", "1", "__class__"]
+NUMBERS = [
+    0,
+    -1,
+    1,
+    2,
+    3,
+    7,
+    10**6,
+    10**30,
+    -(10**30),
+    2**63,
+    1e308,
+    -1e308,
+    1e-308,
+    5e-324,
+    1e-12,
+    -1e-12,
+    0.5,
+    -0.5,
+    math.nan,
+    math.inf,
+    -math.inf,
+    1e400,
+]
+STRINGS = [
+    "",
+    " ",
+    "nan",
+    ".nan",
+    "inf",
+    "-.inf",
+    "null",
+    "~",
+    "yes",
+    "on",
+    "0x1F",
+    "1e999",
+    "x" * 300,
+    "🦄",
+    "∞",
+    "\u202e",
+    "e\u0301",
+    "日本語",
+    "\t",
+    "a\nb",
+    "../../../tmp/x",
+    "/dev/zero",
+    "*",
+    "<<",
+    "localized",
+    "failed",
+    "random",
+    "contact",
+    "object",
+    "S",
+    "C1",
+    "zigzag",
+    "auto",
+]
+KEYS = [
+    "",
+    "🦄",
+    "x",
+    "yaw",
+    "space",
+    "spaces",
+    "subtasks",
+    "arcs",
+    "when",
+    "to",
+    "from",
+    "graph",
+    "file",
+    "particles",
+    "model",
+    "kind",
+    "<<",
+    "~",
+    "null",
+    "true",
+    "1",
+    "__class__",
+]
 
 
 def _scalar(rng: np.random.Generator):
@@ -121,7 +198,7 @@ def m_rename(rng, data):
     r = rng.integers(3)
     if r == 0 and isinstance(old, str) and old:  # a typo
         i = int(rng.integers(len(old)))
-        new = old[:i] + old[i + 1:] if rng.integers(2) else old[:i] + "x" + old[i:]
+        new = old[:i] + old[i + 1 :] if rng.integers(2) else old[:i] + "x" + old[i:]
     elif r == 1:
         new = KEYS[rng.integers(len(KEYS))]
     else:
@@ -211,7 +288,7 @@ DATA_MUTATIONS = [m_drop, m_rename, m_retype, m_scalar, m_number, m_random, m_de
 def t_duplicate_line(rng, text):
     lines = text.splitlines(keepends=True)
     i = int(rng.integers(len(lines)))
-    return "".join(lines[: i + 1] + [lines[i]] + lines[i + 1:])
+    return "".join(lines[: i + 1] + [lines[i]] + lines[i + 1 :])
 
 
 def t_truncate(rng, text):
@@ -219,8 +296,31 @@ def t_truncate(rng, text):
 
 
 def t_insert(rng, text):
-    junk = ["\t", "\x00", "\ufeff", "🦄", ":", "- ", "{", "[", "&a ", "*a", "!!python/object:os.system ", "%YAML 1.1\n",
-            "---\n", "\r", "'", '"', "#", "? ", "|\n", ">-\n", "\\", "!!binary ", "<<: *x\n"]
+    junk = [
+        "\t",
+        "\x00",
+        "\ufeff",
+        "🦄",
+        ":",
+        "- ",
+        "{",
+        "[",
+        "&a ",
+        "*a",
+        "!!python/object:os.system ",
+        "%YAML 1.1\n",
+        "---\n",
+        "\r",
+        "'",
+        '"',
+        "#",
+        "? ",
+        "|\n",
+        ">-\n",
+        "\\",
+        "!!binary ",
+        "<<: *x\n",
+    ]
     i = int(rng.integers(len(text) + 1))
     return text[:i] + junk[rng.integers(len(junk))] + text[i:]
 
@@ -234,10 +334,13 @@ def t_indent(rng, text):
 
 TEXT_MUTATIONS = [t_duplicate_line, t_truncate, t_insert, t_indent]
 
-ALIAS_BOMB = "\n".join(
-    ['a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
-    + [f"{c}: &{c} [{', '.join(['*' + p] * 10)}]" for p, c in zip("abcdefgh", "bcdefghi")]
-) + "\n"
+ALIAS_BOMB = (
+    "\n".join(
+        ['a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+        + [f"{c}: &{c} [{', '.join(['*' + p] * 10)}]" for p, c in zip("abcdefgh", "bcdefghi")]
+    )
+    + "\n"
+)
 SPECIAL = {
     "alias_bomb": lambda text: ALIAS_BOMB,
     "empty": lambda text: "",
@@ -248,17 +351,52 @@ SPECIAL = {
     "deep_flow": lambda text: "a: " + "[" * 3000 + "]" * 3000 + "\n",
     "deep_block": lambda text: "".join(" " * i + f"k{i}:\n" for i in range(200)),
     "two_docs": lambda text: text + "\n---\n" + text,
-    "bomb_in_task": lambda text: text + "\n" + ALIAS_BOMB.replace("a:", "zz:").replace("&a", "&za").replace("*a,", "*za,"),
+    "bomb_in_task": lambda text: (
+        text + "\n" + ALIAS_BOMB.replace("a:", "zz:").replace("&a", "&za").replace("*a,", "*za,")
+    ),
     "python_tag": lambda text: text + "\nevil: !!python/object/apply:os.system ['true']\n",
 }
 
 # --- broken --set overrides ----------------------------------------------------------------
 
-SET_SHAPES = ["{p}={v}", "{p}", "={v}", "{p}.={v}", ".{p}={v}", "{p}..x={v}", "{p}.0.0={v}", "{p}.999={v}",
-              "{p}.-1={v}", "{p} = {v}", "🦄={v}"]
-SET_VALUES = ["", "[", "{", "]", "1e400", ".nan", "-.inf", "abc", "null", "[1, 2", "{a: 1}", "&a [*a]", "*x",
-              "!!python/name:os.system", "'", "10**9", "2000000000", "-5", "0", "[[[[[[[[[[]]]]]]]]]]", "🦄", "\x00",
-              ALIAS_BOMB.replace("\n", " ")]
+SET_SHAPES = [
+    "{p}={v}",
+    "{p}",
+    "={v}",
+    "{p}.={v}",
+    ".{p}={v}",
+    "{p}..x={v}",
+    "{p}.0.0={v}",
+    "{p}.999={v}",
+    "{p}.-1={v}",
+    "{p} = {v}",
+    "🦄={v}",
+]
+SET_VALUES = [
+    "",
+    "[",
+    "{",
+    "]",
+    "1e400",
+    ".nan",
+    "-.inf",
+    "abc",
+    "null",
+    "[1, 2",
+    "{a: 1}",
+    "&a [*a]",
+    "*x",
+    "!!python/name:os.system",
+    "'",
+    "10**9",
+    "2000000000",
+    "-5",
+    "0",
+    "[[[[[[[[[[]]]]]]]]]]",
+    "🦄",
+    "\x00",
+    ALIAS_BOMB.replace("\n", " "),
+]
 
 
 def _override(rng, data) -> str:
@@ -332,15 +470,21 @@ def make_case(index: int, seed: int) -> Case:
             names.append(m.__name__)
     c = rng.uniform()
     command = "validate" if c < 0.6 else "validate-json" if c < 0.7 else "graph" if c < 0.8 else "run"
-    overrides = [_override(rng, data if isinstance(data, dict) else {}) for _ in range(int(rng.integers(0, 3)))] \
-        if command != "run" or rng.uniform() < 0.8 else []
+    overrides = (
+        [_override(rng, data if isinstance(data, dict) else {}) for _ in range(int(rng.integers(0, 3)))]
+        if command != "run" or rng.uniform() < 0.8
+        else []
+    )
     if command != "run" and rng.uniform() < 0.5:
         overrides = []
     if command == "run" and not overrides:  # a run of a valid mutated task: keep it small
         subs = data.get("subtasks") if isinstance(data, dict) else None
         if isinstance(subs, dict):
-            overrides = [f"subtasks.{s}.particles=300" for s in list(subs)[:2] if isinstance(subs[s], dict)
-                         and "graph" not in subs[s]]
+            overrides = [
+                f"subtasks.{s}.particles=300"
+                for s in list(subs)[:2]
+                if isinstance(subs[s], dict) and "graph" not in subs[s]
+            ]
     return Case(index, task.relative_to(ROOT).as_posix(), names, text, command, overrides)
 
 
@@ -442,8 +586,11 @@ def run_case(case: Case, work: Path, limit: float | None = None) -> Outcome:
     code: int | str
     detail = ""
     try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), \
-                contextlib.chdir(work) if hasattr(contextlib, "chdir") else contextlib.nullcontext():
+        with (
+            contextlib.redirect_stdout(out),
+            contextlib.redirect_stderr(err),
+            contextlib.chdir(work) if hasattr(contextlib, "chdir") else contextlib.nullcontext(),
+        ):
             try:
                 code = main(argv)
             except SystemExit as e:  # argparse: usage error
@@ -468,8 +615,16 @@ def run_case(case: Case, work: Path, limit: float | None = None) -> Outcome:
     internal = "internal error" in text
     if internal and not detail:
         detail = next(line for line in text.splitlines() if "internal error" in line)
-    return Outcome(case.index, code, seconds, "Traceback (most recent call last)" in text or code == "escaped",
-                   internal, argv, detail, cpu)
+    return Outcome(
+        case.index,
+        code,
+        seconds,
+        "Traceback (most recent call last)" in text or code == "escaped",
+        internal,
+        argv,
+        detail,
+        cpu,
+    )
 
 
 def run_subprocess_case(case: Case, work: Path, limit: float = 60.0) -> Outcome:
@@ -481,11 +636,24 @@ def run_subprocess_case(case: Case, work: Path, limit: float = 60.0) -> Outcome:
     argv = case.argv(path)
     t0 = time.perf_counter()
     env = {k: v for k, v in os.environ.items() if k != "ACTSENSE_DEBUG"}
-    p = subprocess.run([sys.executable, "-m", "actsense.engine.cli", *argv], capture_output=True, text=True,
-                       timeout=limit, cwd=work, env=env)
+    p = subprocess.run(
+        [sys.executable, "-m", "actsense.engine.cli", *argv],
+        capture_output=True,
+        text=True,
+        timeout=limit,
+        cwd=work,
+        env=env,
+    )
     text = p.stdout + p.stderr
-    return Outcome(case.index, p.returncode, time.perf_counter() - t0, "Traceback (most recent call last)" in text,
-                   "internal error" in text, argv, p.stderr.strip().splitlines()[-1] if p.stderr.strip() else "")
+    return Outcome(
+        case.index,
+        p.returncode,
+        time.perf_counter() - t0,
+        "Traceback (most recent call last)" in text,
+        "internal error" in text,
+        argv,
+        p.stderr.strip().splitlines()[-1] if p.stderr.strip() else "",
+    )
 
 
 def warm_up(work: Path, tasks=None) -> None:
@@ -541,16 +709,22 @@ def report(outcomes: list[Outcome], show: int = 10, seed: int = 0) -> None:
     print(f"  internal errors {sum(o.internal for o in outcomes)}")
     print(f"  over {LIMIT_S:g} s      {int(np.sum(secs > LIMIT_S))} wall, {int(np.sum(cpus > LIMIT_S))} CPU")
     print(f"  runs started   {by_code.get('started', 0)} (a valid task's run, stopped once its log began)")
-    print(f"  time per answer median {np.median(secs) * 1000:.0f} ms, p99 {np.quantile(secs, 0.99) * 1000:.0f} ms, "
-          f"max {secs.max() * 1000:.0f} ms (wall); CPU median {np.median(cpus) * 1000:.0f} ms, "
-          f"max {cpus.max() * 1000:.0f} ms")
+    print(
+        f"  time per answer median {np.median(secs) * 1000:.0f} ms, p99 {np.quantile(secs, 0.99) * 1000:.0f} ms, "
+        f"max {secs.max() * 1000:.0f} ms (wall); CPU median {np.median(cpus) * 1000:.0f} ms, "
+        f"max {cpus.max() * 1000:.0f} ms"
+    )
     for o in slow:
-        print(f"  slowest: case {o.index}, {o.seconds:.2f} s wall, {o.cpu:.2f} s CPU, exit {o.code}: actsense {o.argv[0]} "
-              f"{' '.join(a for a in o.argv[2:] if a != '--set')[:100]}")
+        print(
+            f"  slowest: case {o.index}, {o.seconds:.2f} s wall, {o.cpu:.2f} s CPU, exit {o.code}: actsense {o.argv[0]} "
+            f"{' '.join(a for a in o.argv[2:] if a != '--set')[:100]}"
+        )
     bad = [o for o in outcomes if not o.ok or o.slow]
     for o in bad[:show]:
-        print(f"  FAIL case {o.index}: exit {o.code}, {o.seconds:.2f} s, traceback={o.traceback}, "
-              f"internal={o.internal}: {o.detail[:300]}")
+        print(
+            f"  FAIL case {o.index}: exit {o.code}, {o.seconds:.2f} s, traceback={o.traceback}, "
+            f"internal={o.internal}: {o.detail[:300]}"
+        )
 
 
 if __name__ == "__main__":

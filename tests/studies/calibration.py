@@ -9,6 +9,7 @@ Compute is charged in process CPU time after a warm-up run per task and process
 (``trials.ProcessTimeClock``), so the time budgets of the graphs are not eaten by the load of
 a shared machine.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -81,14 +82,18 @@ def main(argv=None) -> int:
 
 def print_table(table: dict, allr: dict, runs: list) -> None:
     """One row per part / task and one for all runs."""
-    print(f"{'part / task':34s} {'loc':>7s} {'within':>6s} {'calib':>6s} {'95% CI':>13s} {'>2x':>3s} {'max mm':>7s} "
-          f"{'t mean s':>8s}")
+    print(
+        f"{'part / task':34s} {'loc':>7s} {'within':>6s} {'calib':>6s} {'95% CI':>13s} {'>2x':>3s} {'max mm':>7s} "
+        f"{'t mean s':>8s}"
+    )
     for n, d in list(table.items()) + [("ALL", allr)]:
         ci = d["calibration_ci"]
         cal = "-" if d["calibration"] is None else f"{d['calibration']:.3f}"
         mx = "-" if d["err_max_mm"] is None else f"{d['err_max_mm']:.2f}"
-        print(f"{n:34s} {d['localized']:>3d}/{d['trials']:<3d} {d['within_tol']:>6d} {cal:>6s} "
-              f"[{ci[0]:.3f},{ci[1]:.3f}] {d['beyond_2x']:>3d} {mx:>7s} {d['time_mean_s']:>8.1f}")
+        print(
+            f"{n:34s} {d['localized']:>3d}/{d['trials']:<3d} {d['within_tol']:>6d} {cal:>6s} "
+            f"[{ci[0]:.3f},{ci[1]:.3f}] {d['beyond_2x']:>3d} {mx:>7s} {d['time_mean_s']:>8.1f}"
+        )
     print(f"at_least of the stop rule: {sorted({r['at_least'] for r in runs})}")
 
 

@@ -7,6 +7,7 @@ By default compute is charged in process CPU time (``trials.ProcessTimeClock``) 
 warm-up run per task and process (so numba compilation is not charged); ``--clock default``
 uses the session's default clock (wall time: the figures then depend on the machine's load).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,6 +31,7 @@ def mean_interval(values):
     h = h or 0.0
     return m, m - h, m + h
 
+
 SELECTORS = {"act-reason": "v_block_act_reason.yaml", "H-min": "v_block_entropy.yaml", "random": "v_block_random.yaml"}
 PAPER = {"act-reason": 40.1, "H-min": 61.0, "random": 54.0}  # Table 3, mean total time (s)
 
@@ -40,9 +42,13 @@ def main(argv=None) -> int:
     ap.add_argument("--slowdowns", default="1,3,9")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default=None)
-    ap.add_argument("--clock", choices=["cpu", "default"], default="cpu",
-                    help="cpu: compute charged in process CPU time after a warm-up run per task and "
-                         "process (load-robust); default: the session's default clock")
+    ap.add_argument(
+        "--clock",
+        choices=["cpu", "default"],
+        default="cpu",
+        help="cpu: compute charged in process CPU time after a warm-up run per task and "
+        "process (load-robust); default: the session's default clock",
+    )
     a = ap.parse_args(argv)
     lo, hi = map(int, a.seeds.split(":"))
     slowdowns = [float(x) for x in a.slowdowns.split(",")]
@@ -62,8 +68,10 @@ def main(argv=None) -> int:
                 partial.write(json.dumps(dict(r, slowdown=k, selector=n), default=float) + "\n")
                 partial.flush()
     rows = []
-    print(f"{'slowdown':>8s} {'selector':>10s} {'n':>4s} {'loc':>4s} {'total s (95% CI)':>22s} {'compute s':>9s} "
-          f"{'exec s':>7s} {'actions':>7s} {'paper s':>7s}")
+    print(
+        f"{'slowdown':>8s} {'selector':>10s} {'n':>4s} {'loc':>4s} {'total s (95% CI)':>22s} {'compute s':>9s} "
+        f"{'exec s':>7s} {'actions':>7s} {'paper s':>7s}"
+    )
     for k in slowdowns:
         for name in SELECTORS:
             rs = [r for r, kk in zip(runs, keys) if kk == (k, name)]
@@ -72,14 +80,31 @@ def main(argv=None) -> int:
             e = mean_interval([r["time"]["execution_s"] for r in rs])[0]
             n_act = mean_interval([r["actions"] for r in rs])[0]
             loc = sum(r["localized"] for r in rs)
-            rows.append({"slowdown": k, "selector": name, "n": len(rs), "localized": loc, "total_mean_s": m,
-                         "total_ci95_s": [lo_, hi_], "compute_mean_s": c, "execution_mean_s": e, "actions_mean": n_act})
-            print(f"{k:>8g} {name:>10s} {len(rs):>4d} {loc:>4d} {m:>8.1f} [{lo_:>5.1f}, {hi_:>5.1f}] {c:>9.1f} {e:>7.1f} "
-                  f"{n_act:>7.1f} {PAPER[name] if k == 1 else '':>7}")
+            rows.append(
+                {
+                    "slowdown": k,
+                    "selector": name,
+                    "n": len(rs),
+                    "localized": loc,
+                    "total_mean_s": m,
+                    "total_ci95_s": [lo_, hi_],
+                    "compute_mean_s": c,
+                    "execution_mean_s": e,
+                    "actions_mean": n_act,
+                }
+            )
+            print(
+                f"{k:>8g} {name:>10s} {len(rs):>4d} {loc:>4d} {m:>8.1f} [{lo_:>5.1f}, {hi_:>5.1f}] {c:>9.1f} {e:>7.1f} "
+                f"{n_act:>7.1f} {PAPER[name] if k == 1 else '':>7}"
+            )
     print(f"wall {time.perf_counter() - t0:.0f} s, {len(runs)} runs")
     if a.json:
-        Path(a.json).write_text(json.dumps({"rows": rows, "runs": [dict(r, slowdown=k, selector=n) for r, (k, n) in
-                                                                   zip(runs, keys)]}, default=float))
+        Path(a.json).write_text(
+            json.dumps(
+                {"rows": rows, "runs": [dict(r, slowdown=k, selector=n) for r, (k, n) in zip(runs, keys)]},
+                default=float,
+            )
+        )
     return 0
 
 

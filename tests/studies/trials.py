@@ -5,6 +5,7 @@ see another's state), summarised per task: success, calibration, target error, t
 
 Used by the studies of issue 11 (sweeps on new parts, the stop rule's calibration, Table 3).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -88,15 +89,37 @@ def run_one(job: tuple) -> dict:
     run = make_run(task, seed, compute_slowdown=slowdown, clock=clock, on_action=lambda r, rec: records.append(rec))
     res = run.run().to_dict()
     tol = task.spec.tolerance
-    out = {k: res[k] for k in ("localized", "final_state", "target_error_m", "mass_within", "actions", "contacts",
-                               "time", "recoveries", "reason", "path")}
-    out.update(seed=seed, task=task.name, file=str(path), tolerance=tol.radius, at_least=tol.at_least,
-               wall_s=time.perf_counter() - t0, ess_final=float(run.belief.ess()), n_final=int(run.belief.n))
+    out = {
+        k: res[k]
+        for k in (
+            "localized",
+            "final_state",
+            "target_error_m",
+            "mass_within",
+            "actions",
+            "contacts",
+            "time",
+            "recoveries",
+            "reason",
+            "path",
+        )
+    }
+    out.update(
+        seed=seed,
+        task=task.name,
+        file=str(path),
+        tolerance=tol.radius,
+        at_least=tol.at_least,
+        wall_s=time.perf_counter() - t0,
+        ess_final=float(run.belief.ess()),
+        n_final=int(run.belief.n),
+    )
     return out
 
 
-def run_many(path: str, seeds: list[int], overrides: list[str] | None = None, slowdown: float = 1.0,
-             workers: int = 2) -> list[dict]:
+def run_many(
+    path: str, seeds: list[int], overrides: list[str] | None = None, slowdown: float = 1.0, workers: int = 2
+) -> list[dict]:
     jobs = [(str(path), list(overrides or []), s, slowdown) for s in seeds]
     with ProcessPoolExecutor(workers) as pool:
         return list(pool.map(run_one, jobs))
@@ -120,11 +143,16 @@ def digest(runs: list[dict]) -> dict:
     errs = [r["target_error_m"] for r in ok if r["target_error_m"] is not None]
     tt = np.array([r["time"]["total_s"] for r in runs])
     return {
-        "trials": len(runs), "localized": len(ok), "within_tol": len(within),
-        "calibration": len(within) / len(ok) if ok else None, "calibration_ci": wilson(len(within), len(ok)),
-        "beyond_2x": sum(e > 2 * tol for e in errs), "err_max_mm": 1000 * max(errs) if errs else None,
+        "trials": len(runs),
+        "localized": len(ok),
+        "within_tol": len(within),
+        "calibration": len(within) / len(ok) if ok else None,
+        "calibration_ci": wilson(len(within), len(ok)),
+        "beyond_2x": sum(e > 2 * tol for e in errs),
+        "err_max_mm": 1000 * max(errs) if errs else None,
         "err_mean_mm": 1000 * float(np.mean(errs)) if errs else None,
-        "time_mean_s": float(tt.mean()), "time_ci_s": 1.96 * float(tt.std(ddof=1) / np.sqrt(len(tt))) if len(tt) > 1 else 0.0,
+        "time_mean_s": float(tt.mean()),
+        "time_ci_s": 1.96 * float(tt.std(ddof=1) / np.sqrt(len(tt))) if len(tt) > 1 else 0.0,
         "actions_mean": float(np.mean([r["actions"] for r in runs])),
         "failed": [(r["seed"], r["reason"]) for r in runs if not r["localized"]],
         "wrong": [(r["seed"], round(1000 * r["target_error_m"], 2)) for r in ok if r["target_error_m"] > tol],

@@ -9,6 +9,7 @@ A driver class may define ``add_arguments(parser)`` (a staticmethod adding its o
 from the parsed options; the default calls the class with no arguments). ``actsense serve``
 itself provides ``--task``, ``--seed`` and ``--true-pose`` for simulated drivers.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -72,5 +73,15 @@ def build_driver(name: str, args) -> Driver:
     return from_args(args) if from_args is not None else cls()
 
 
-__all__ = ["DRIVERS", "ENTRY_POINT_GROUP", "resolve_driver", "build_driver", "plugin_names", "Driver",
-           "DriverInfo", "DriverLimits", "MoveResult", "Contact"]
+__all__ = [
+    "DRIVERS",
+    "ENTRY_POINT_GROUP",
+    "resolve_driver",
+    "build_driver",
+    "plugin_names",
+    "Driver",
+    "DriverInfo",
+    "DriverLimits",
+    "MoveResult",
+    "Contact",
+]

@@ -5,6 +5,7 @@
 once), interruptible by ``abort`` / ``stop``: a stand-in robot whose motions can be cut mid-way,
 which is what the link's fault tests need.
 """
+
 from __future__ import annotations
 
 import threading
@@ -44,8 +45,9 @@ class BackendDriver(Driver):
     normal_source : what the backend's normals are ("sim" for the simulator, "ft" for a force
     direction)."""
 
-    def __init__(self, backend: ProbeBackend, info: DriverInfo, probe: Probe, realtime: float = 0.0,
-                 normal_source: str = "sim") -> None:
+    def __init__(
+        self, backend: ProbeBackend, info: DriverInfo, probe: Probe, realtime: float = 0.0, normal_source: str = "sim"
+    ) -> None:
         if realtime < 0:
             raise ActsenseError(f"realtime factor {realtime}: must be >= 0")
         self.backend = backend
@@ -89,8 +91,13 @@ class BackendDriver(Driver):
         try:
             obs: Observation = self.backend.execute(move)
         except ActsenseError as exc:
-            return MoveResult("faulted", w[0] if start_pos is None else start_pos, 0.0, 0.0,
-                              message=f"the backend refused the move: {exc}")
+            return MoveResult(
+                "faulted",
+                w[0] if start_pos is None else start_pos,
+                0.0,
+                0.0,
+                message=f"the backend refused the move: {exc}",
+            )
         self.moves += 1
         cut = self._wait(obs.exec_time, abort)
         if cut is not None:
@@ -101,10 +108,16 @@ class BackendDriver(Driver):
             return MoveResult("aborted", stop, travelled, cut * obs.exec_time, message="stopped mid-move")
         contact = None
         if obs.contact:
-            contact = Contact(np.asarray(obs.point, dtype=float), np.asarray(obs.normal, dtype=float),
-                              self.normal_source)
-        return MoveResult("contact" if obs.contact else "no_contact", np.asarray(obs.stop, dtype=float),
-                          float(obs.travelled), float(obs.exec_time), contact)
+            contact = Contact(
+                np.asarray(obs.point, dtype=float), np.asarray(obs.normal, dtype=float), self.normal_source
+            )
+        return MoveResult(
+            "contact" if obs.contact else "no_contact",
+            np.asarray(obs.stop, dtype=float),
+            float(obs.travelled),
+            float(obs.exec_time),
+            contact,
+        )
 
     def home(self, abort) -> MoveResult:
         self._abort = abort

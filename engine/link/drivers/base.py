@@ -4,6 +4,7 @@ All positions are probe-centre positions in the task's world (table) frame, metr
 forces N; times s. The server checks every move against its own envelope and limits *before*
 calling a driver; a driver checks again where it can (a robot controller's own limits).
 """
+
 from __future__ import annotations
 
 import threading

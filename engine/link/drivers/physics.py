@@ -6,6 +6,7 @@ task's backend true_pose) and the F/T sensor's noise and bias ("sensor"); the ph
 are the task's ``backend: {physics: ...}`` (their defaults otherwise). Each move's guard force
 is the client's ``force_threshold``. Every new session restarts the world from the seed.
 """
+
 from __future__ import annotations
 
 from actsense.primitives.errors import ActsenseError
@@ -33,8 +34,15 @@ class PhysicsDriver(BackendDriver):
     """The physics probe as a robot: envelope = the task's workspace grown by the probe radius;
     contact normals are force directions ("ft")."""
 
-    def __init__(self, task, seed: int = 0, true_pose: dict | None = None, realtime: float = 0.0,
-                 max_force: float = DEFAULT_MAX_FORCE, max_move_s: float = DEFAULT_MAX_MOVE_S) -> None:
+    def __init__(
+        self,
+        task,
+        seed: int = 0,
+        true_pose: dict | None = None,
+        realtime: float = 0.0,
+        max_force: float = DEFAULT_MAX_FORCE,
+        max_move_s: float = DEFAULT_MAX_MOVE_S,
+    ) -> None:
         self.task = task
         self.seed = int(seed)
         self.given_pose = true_pose
@@ -69,6 +77,11 @@ class PhysicsDriver(BackendDriver):
             raise ActsenseError("--driver physics needs --task TASK.yaml (its world: mesh, table, physics settings)")
         task, _ = load_task(args.task, getattr(args, "set", None))
         # --realtime, --max-force, --max-move-s are the simulated drivers' options (driver sim's group)
-        return cls(task, seed=args.seed, true_pose=getattr(args, "true_pose_dict", None),
-                   realtime=getattr(args, "realtime", 0.0), max_force=getattr(args, "max_force", DEFAULT_MAX_FORCE),
-                   max_move_s=getattr(args, "max_move_s", DEFAULT_MAX_MOVE_S))
+        return cls(
+            task,
+            seed=args.seed,
+            true_pose=getattr(args, "true_pose_dict", None),
+            realtime=getattr(args, "realtime", 0.0),
+            max_force=getattr(args, "max_force", DEFAULT_MAX_FORCE),
+            max_move_s=getattr(args, "max_move_s", DEFAULT_MAX_MOVE_S),
+        )

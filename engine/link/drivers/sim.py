@@ -6,6 +6,7 @@ backend.sim.true_pose) and the sensor-noise stream ("sensor"). So a run over loo
 the same observations, and reaches the same estimate, as the in-process run with the same seed.
 Every new session restarts the world from the seed (each run is reproducible on its own).
 """
+
 from __future__ import annotations
 
 
@@ -34,18 +35,33 @@ def sim_world(task, seed: int, true_pose: dict | None = None):
         return pose, sim_backend(task, pose, streams["sensor"])
     sim = SimBackendSpec()  # a task written for a robot: the simulator's default sensor model
     pose = true_pose_for(task, given, streams["truth"])
-    return pose, SimBackend(task.object_model, pose, task.probe, task.workspace, streams["sensor"],
-                            point_noise=sim.point_noise, normal_noise=sim.normal_noise,
-                            false_negative_rate=sim.false_negative_rate, grazing_angle=sim.grazing_angle,
-                            home_position=task.workspace.home_position())
+    return pose, SimBackend(
+        task.object_model,
+        pose,
+        task.probe,
+        task.workspace,
+        streams["sensor"],
+        point_noise=sim.point_noise,
+        normal_noise=sim.normal_noise,
+        false_negative_rate=sim.false_negative_rate,
+        grazing_angle=sim.grazing_angle,
+        home_position=task.workspace.home_position(),
+    )
 
 
 class SimDriver(BackendDriver):
     """The simulator as a robot. Its envelope is the task's workspace grown by the probe radius
     (so the probe centre may go exactly where the task's workspace allows), above the table."""
 
-    def __init__(self, task, seed: int = 0, true_pose: dict | None = None, realtime: float = 0.0,
-                 max_force: float = DEFAULT_MAX_FORCE, max_move_s: float = DEFAULT_MAX_MOVE_S) -> None:
+    def __init__(
+        self,
+        task,
+        seed: int = 0,
+        true_pose: dict | None = None,
+        realtime: float = 0.0,
+        max_force: float = DEFAULT_MAX_FORCE,
+        max_move_s: float = DEFAULT_MAX_MOVE_S,
+    ) -> None:
         self.task = task
         self.seed = int(seed)
         self.given_pose = true_pose
@@ -72,12 +88,25 @@ class SimDriver(BackendDriver):
     @staticmethod
     def add_arguments(parser) -> None:
         g = parser.add_argument_group("driver sim")
-        g.add_argument("--realtime", type=float, default=0.0, metavar="FACTOR",
-                       help="sim: a move takes FACTOR x its simulated duration of wall time (default 0: at once)")
-        g.add_argument("--max-move-s", type=float, default=DEFAULT_MAX_MOVE_S,
-                       help=f"sim: longest allowed path time, s (default {DEFAULT_MAX_MOVE_S:g})")
-        g.add_argument("--max-force", type=float, default=DEFAULT_MAX_FORCE,
-                       help=f"sim: highest allowed force threshold, N (default {DEFAULT_MAX_FORCE:g})")
+        g.add_argument(
+            "--realtime",
+            type=float,
+            default=0.0,
+            metavar="FACTOR",
+            help="sim: a move takes FACTOR x its simulated duration of wall time (default 0: at once)",
+        )
+        g.add_argument(
+            "--max-move-s",
+            type=float,
+            default=DEFAULT_MAX_MOVE_S,
+            help=f"sim: longest allowed path time, s (default {DEFAULT_MAX_MOVE_S:g})",
+        )
+        g.add_argument(
+            "--max-force",
+            type=float,
+            default=DEFAULT_MAX_FORCE,
+            help=f"sim: highest allowed force threshold, N (default {DEFAULT_MAX_FORCE:g})",
+        )
 
     @classmethod
     def from_args(cls, args) -> "SimDriver":
@@ -86,6 +115,11 @@ class SimDriver(BackendDriver):
         if not getattr(args, "task", None):
             raise ActsenseError("--driver sim needs --task TASK.yaml (its world: mesh, table, ground truth)")
         task, _ = load_task(args.task, getattr(args, "set", None))
-        return cls(task, seed=args.seed, true_pose=getattr(args, "true_pose_dict", None),
-                   realtime=getattr(args, "realtime", 0.0), max_force=getattr(args, "max_force", DEFAULT_MAX_FORCE),
-                   max_move_s=getattr(args, "max_move_s", DEFAULT_MAX_MOVE_S))
+        return cls(
+            task,
+            seed=args.seed,
+            true_pose=getattr(args, "true_pose_dict", None),
+            realtime=getattr(args, "realtime", 0.0),
+            max_force=getattr(args, "max_force", DEFAULT_MAX_FORCE),
+            max_move_s=getattr(args, "max_move_s", DEFAULT_MAX_MOVE_S),
+        )

@@ -32,6 +32,7 @@ base frame, default: the orientation found at connect).
 What ran here: only against stand-in RTDE classes (tests/test_ur_driver.py) and the real
 ur_rtde module's refused connection. No robot or URSim was reachable; see docs/ur.md.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -56,9 +57,18 @@ INSTALL_HINT = "pip install 'actsense[ur]'"
 
 # RTDE safety_mode values (UR RTDE guide: "safety_mode")
 SAFETY_MODES = {
-    1: "normal", 2: "reduced", 3: "protective stop", 4: "recovery", 5: "safeguard stop",
-    6: "system emergency stop", 7: "robot emergency stop", 8: "violation", 9: "fault",
-    10: "validate joint id", 11: "undefined safety mode", 12: "automatic mode safeguard stop",
+    1: "normal",
+    2: "reduced",
+    3: "protective stop",
+    4: "recovery",
+    5: "safeguard stop",
+    6: "system emergency stop",
+    7: "robot emergency stop",
+    8: "violation",
+    9: "fault",
+    10: "validate joint id",
+    11: "undefined safety mode",
+    12: "automatic mode safeguard stop",
     13: "system three position enabling stop",
 }
 _OK_MODES = {1, 2}
@@ -93,16 +103,22 @@ class URConfig(_Model):
 
     robot_ip: str = Field(description="the controller's address")
     model: str = Field("UR", description="robot model for the handshake, e.g. UR5e")
-    rtde_frequency: float = Field(-1.0, description="RTDE frequency, Hz (-1: the controller's default, 500 on e-Series)")
+    rtde_frequency: float = Field(
+        -1.0, description="RTDE frequency, Hz (-1: the controller's default, 500 on e-Series)"
+    )
     control_hz: float = Field(125.0, gt=0, le=1000, description="polling rate of contact, force and safety, Hz")
     watchdog_hz: float = Field(10.0, gt=0, description="RTDE watchdog minimum kick frequency, Hz")
     probe_radius: float = Field(gt=0, description="m, the probe sphere")
     tcp_offset: tuple[float, float, float, float, float, float] | None = Field(
-        None, description="flange -> probe centre as a UR pose [x, y, z, rx, ry, rz] (m, rotation vector); "
-                          "None keeps the controller's TCP")
+        None,
+        description="flange -> probe centre as a UR pose [x, y, z, rx, ry, rz] (m, rotation vector); "
+        "None keeps the controller's TCP",
+    )
     table_in_base: FramePose = Field(default_factory=FramePose, description="the world (table) frame in the robot base")
-    tool_rotvec: Vec3 | None = Field(None, description="tool orientation held during moves, base frame rotation "
-                                                       "vector; None = the orientation at connect")
+    tool_rotvec: Vec3 | None = Field(
+        None,
+        description="tool orientation held during moves, base frame rotation vector; None = the orientation at connect",
+    )
     envelope: EnvelopeConfig
     table_z: float = Field(0.0, description="m, world: the table surface")
     max_speed: float = Field(0.25, gt=0, le=1.0, description="m/s, the fastest segment speed accepted")
@@ -111,17 +127,31 @@ class URConfig(_Model):
     transit_speed: float = Field(0.1, gt=0, description="m/s, transit to the first waypoint, retract, home")
     acceleration: float = Field(0.5, gt=0, le=5.0, description="m/s^2, moveL acceleration")
     stop_deceleration: float = Field(5.0, gt=0, le=20.0, description="m/s^2, stopL deceleration at contact / stop")
-    force_sign: Literal[1, -1] = Field(1, description="+1: getActualTCPForce is the force on the tool (points out "
-                                                      "of the touched surface); -1: the force the tool exerts")
-    min_normal_force: float = Field(1.0, ge=0, description="N: below it the wrench gives no direction and the "
-                                                            "normal is taken as the reversed motion (normal_source model)")
+    force_sign: Literal[1, -1] = Field(
+        1,
+        description="+1: getActualTCPForce is the force on the tool (points out "
+        "of the touched surface); -1: the force the tool exerts",
+    )
+    min_normal_force: float = Field(
+        1.0,
+        ge=0,
+        description="N: below it the wrench gives no direction and the "
+        "normal is taken as the reversed motion (normal_source model)",
+    )
     settle_s: float = Field(0.5, ge=0, description="s to wait for the arm to come to rest after a stop")
-    start_slack: float = Field(0.005, ge=0, le=0.02, description="m: how far outside the envelope the arm may "
-                                                                 "already be (a stop's overshoot) and still move back in")
+    start_slack: float = Field(
+        0.005,
+        ge=0,
+        le=0.02,
+        description="m: how far outside the envelope the arm may "
+        "already be (a stop's overshoot) and still move back in",
+    )
     home: Vec3 | None = Field(None, description="m, world: the home position (default: envelope centre, top)")
     signal_inputs: dict[int, str] = Field(
-        default_factory=dict, description="standard digital input -> operator signal raised when it goes high, "
-                                          "e.g. {0: stop_search} (a button wired to DI0)")
+        default_factory=dict,
+        description="standard digital input -> operator signal raised when it goes high, "
+        "e.g. {0: stop_search} (a button wired to DI0)",
+    )
 
     @pydantic.model_validator(mode="after")
     def _check(self) -> URConfig:
@@ -143,7 +173,9 @@ def load_config(path: str | Path | None, overrides: dict[str, Any]) -> URConfig:
         loaded = load_yaml(path)
         data, marks, file = loaded.data, loaded.marks, loaded.file
         if not isinstance(data, dict):
-            raise SpecError([Diagnostic(file, 1, 1, "error", "a UR driver configuration holds a mapping (robot_ip, ...)")])
+            raise SpecError(
+                [Diagnostic(file, 1, 1, "error", "a UR driver configuration holds a mapping (robot_ip, ...)")]
+            )
     else:
         data, marks, file = {}, Marks("<flags>"), "<flags>"
     data = {**data, **{k: v for k, v in overrides.items() if v is not None}}
@@ -213,8 +245,9 @@ def import_rtde() -> RTDEModules:
         import rtde_receive
     except ImportError:
         raise ConfigError(f"the ur driver needs the ur-rtde package: {INSTALL_HINT}") from None
-    return RTDEModules(rtde_control.RTDEControlInterface, rtde_receive.RTDEReceiveInterface,
-                       dashboard_client.DashboardClient)
+    return RTDEModules(
+        rtde_control.RTDEControlInterface, rtde_receive.RTDEReceiveInterface, dashboard_client.DashboardClient
+    )
 
 
 def _one_line(exc: BaseException) -> str:
@@ -259,8 +292,13 @@ class URDriver(Driver):
     """A UR arm with a spherical probe. ``rtde`` (stand-ins in tests) defaults to ur_rtde;
     ``monotonic`` / ``sleep`` default to the time module (tests drive a stand-in clock)."""
 
-    def __init__(self, config: URConfig, rtde: RTDEModules | None = None,
-                 monotonic: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> None:
+    def __init__(
+        self,
+        config: URConfig,
+        rtde: RTDEModules | None = None,
+        monotonic: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         self.config = config
         self.frames = Frames.from_config(config.table_in_base)
         self._now, self._sleep = monotonic, sleep
@@ -277,8 +315,10 @@ class URDriver(Driver):
                 self.rtde_c = rtde.control(ip, config.rtde_frequency)
                 self.rtde_r = rtde.receive(ip, config.rtde_frequency)
         except RuntimeError as exc:
-            raise BackendError(f"cannot connect to the UR controller at {ip}: {_one_line(exc)} (is the robot on, "
-                               "in remote control, and RTDE reachable on port 30004?)") from None
+            raise BackendError(
+                f"cannot connect to the UR controller at {ip}: {_one_line(exc)} (is the robot on, "
+                "in remote control, and RTDE reachable on port 30004?)"
+            ) from None
         with self._lock:
             if config.tcp_offset is not None and not self.rtde_c.setTcp(list(config.tcp_offset)):
                 raise BackendError(f"UR controller at {ip} refused the TCP offset {list(config.tcp_offset)}")
@@ -291,10 +331,16 @@ class URDriver(Driver):
             self.tool_rotvec = np.asarray(self.rtde_r.getActualTCPPose()[3:6], dtype=float)
         low, high = np.asarray(config.envelope.low, float), np.asarray(config.envelope.high, float)
         self._limits = DriverLimits(config.max_speed, config.max_force, config.max_move_s, low, high, config.table_z)
-        self._home = (np.asarray(config.home, float) if config.home is not None
-                      else np.array([*(low[:2] + high[:2]) / 2.0, high[2]]))
+        self._home = (
+            np.asarray(config.home, float)
+            if config.home is not None
+            else np.array([*(low[:2] + high[:2]) / 2.0, high[2]])
+        )
         self._info = DriverInfo(
-            model=config.model, driver="ur", probe_radius=config.probe_radius, limits=self._limits,
+            model=config.model,
+            driver="ur",
+            probe_radius=config.probe_radius,
+            limits=self._limits,
             capabilities=("guarded_move", "home", "wrench", "stop", "reset"),
             extra={"rtde_frequency": config.rtde_frequency, "control_hz": config.control_hz},
         )
@@ -353,8 +399,9 @@ class URDriver(Driver):
 
     # ------------------------------------------------------------ checks
 
-    def _check_path(self, here: np.ndarray, points: np.ndarray, speeds: np.ndarray,
-                    force_threshold: float | None) -> str | None:
+    def _check_path(
+        self, here: np.ndarray, points: np.ndarray, speeds: np.ndarray, force_threshold: float | None
+    ) -> str | None:
         """The driver-side check of a motion from ``here`` (3,) through the target ``points``
         (K, 3), world, at ``speeds`` (K,): why it is refused, or None. The targets must lie in the
         envelope with the probe sphere above the table (the box is convex: so do the segments);
@@ -364,14 +411,21 @@ class URDriver(Driver):
             return "a waypoint, a speed or the robot's position is not a finite number"
         r = c.probe_radius
         slack = c.start_slack
-        if (np.any(here < lim.envelope_low - slack) or np.any(here > lim.envelope_high + slack)
-                or here[2] - r < lim.table_z - slack):
-            return (f"the probe is at ({here[0]:.4f}, {here[1]:.4f}, {here[2]:.4f}) m, outside the driver's envelope "
-                    f"{lim.envelope_low.tolist()} .. {lim.envelope_high.tolist()} (jog it inside first)")
+        if (
+            np.any(here < lim.envelope_low - slack)
+            or np.any(here > lim.envelope_high + slack)
+            or here[2] - r < lim.table_z - slack
+        ):
+            return (
+                f"the probe is at ({here[0]:.4f}, {here[1]:.4f}, {here[2]:.4f}) m, outside the driver's envelope "
+                f"{lim.envelope_low.tolist()} .. {lim.envelope_high.tolist()} (jog it inside first)"
+            )
         for k, p in enumerate(points):
             if np.any(p < lim.envelope_low - 1e-9) or np.any(p > lim.envelope_high + 1e-9):
-                return (f"waypoint {k} ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m lies outside the driver's envelope "
-                        f"{lim.envelope_low.tolist()} .. {lim.envelope_high.tolist()}")
+                return (
+                    f"waypoint {k} ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m lies outside the driver's envelope "
+                    f"{lim.envelope_low.tolist()} .. {lim.envelope_high.tolist()}"
+                )
             if p[2] - r < lim.table_z - 1e-9:
                 return f"waypoint {k} would take the probe sphere below the table (z {p[2]:.4f} m, radius {r} m)"
         if np.any(speeds <= 0) or np.any(speeds > lim.max_speed + 1e-12):
@@ -415,8 +469,14 @@ class URDriver(Driver):
         with contextlib.suppress(Exception), self._lock:
             self.rtde_c.stopL(self.config.stop_deceleration)
 
-    def _follow(self, points_world: np.ndarray, speeds: np.ndarray, abort: threading.Event,
-                guard: float | None, transit: bool = False) -> float:
+    def _follow(
+        self,
+        points_world: np.ndarray,
+        speeds: np.ndarray,
+        abort: threading.Event,
+        guard: float | None,
+        transit: bool = False,
+    ) -> float:
         """Start one asynchronous moveL through ``points_world`` (M, 3) at ``speeds`` (M,) (the
         speed of the segment ending at each point) and watch it at ``control_hz``. ``guard``:
         force threshold N (contact detection on) or None (a retract). Returns the time it took;
@@ -435,8 +495,10 @@ class URDriver(Driver):
                 raise _Fault("the controller refused the moveL")
             if guard is not None:
                 self.rtde_c.startContactDetection()
-        expected = sum(float(np.linalg.norm(b - a)) / v for a, b, v in
-                       zip(np.vstack([self.position()[None], points_world])[:-1], points_world, speeds))
+        expected = sum(
+            float(np.linalg.norm(b - a)) / v
+            for a, b, v in zip(np.vstack([self.position()[None], points_world])[:-1], points_world, speeds)
+        )
         deadline = t0 + 2.0 * expected + 5.0
         period = 1.0 / c.control_hz
         seen_running = False
@@ -501,7 +563,13 @@ class URDriver(Driver):
 
         t_start = self._now()
         if len(w) < 2 or len(v) != len(w) - 1:
-            return result("faulted", here, 0.0, t_start, message=f"{len(w)} waypoints need {max(len(w) - 1, 1)} speeds, got {len(v)}")
+            return result(
+                "faulted",
+                here,
+                0.0,
+                t_start,
+                message=f"{len(w)} waypoints need {max(len(w) - 1, 1)} speeds, got {len(v)}",
+            )
         if retract not in ("path", "up"):
             return result("faulted", here, 0.0, t_start, message=f"retract '{retract}' is not path or up")
         refused = self._check_path(here, w, np.concatenate([[c.transit_speed], v]), force_threshold)
@@ -533,7 +601,9 @@ class URDriver(Driver):
             if len(back):
                 self._follow(back, np.full(len(back), c.transit_speed), abort, guard=None)
         except _Aborted:
-            return result("aborted", self.position(), _travelled(w, self.position()), t_start, message="stopped on request")
+            return result(
+                "aborted", self.position(), _travelled(w, self.position()), t_start, message="stopped on request"
+            )
         except _Fault as f:
             self._stop_motion()
             return result("faulted", self.position(), _travelled(w, self.position()), t_start, message=str(f))
@@ -555,8 +625,12 @@ class URDriver(Driver):
             k = _segment_of(w, stop)
             d = w[k + 1] - w[k]
             normal, source = -d / np.linalg.norm(d), "model"
-        return Contact(point=stop - c.probe_radius * normal, normal=normal, normal_source=source,
-                       wrench=np.concatenate([force, torque]))
+        return Contact(
+            point=stop - c.probe_radius * normal,
+            normal=normal,
+            normal_source=source,
+            wrench=np.concatenate([force, torque]),
+        )
 
     def home(self, abort: threading.Event) -> MoveResult:
         c = self.config
@@ -657,10 +731,17 @@ def add_arguments(parser) -> None:
     g.add_argument("--ur-config", metavar="FILE", help="UR driver settings, YAML or JSON (see docs/ur.md); flags win")
     g.add_argument("--ur-model", help="robot model for the handshake, e.g. UR5e")
     g.add_argument("--ur-probe-radius", type=float, help="m, the probe sphere")
-    g.add_argument("--ur-table-in-base", metavar="X,Y,Z,ROLL,PITCH,YAW",
-                   help="the world (table) frame in the robot base: m and rad")
-    g.add_argument("--ur-tcp-offset", metavar="X,Y,Z,RX,RY,RZ", help="flange -> probe centre, a UR pose (m, rotation vector)")
-    g.add_argument("--ur-envelope", metavar="XLO,YLO,ZLO,XHI,YHI,ZHI", help="m, world: the box the probe centre may reach")
+    g.add_argument(
+        "--ur-table-in-base",
+        metavar="X,Y,Z,ROLL,PITCH,YAW",
+        help="the world (table) frame in the robot base: m and rad",
+    )
+    g.add_argument(
+        "--ur-tcp-offset", metavar="X,Y,Z,RX,RY,RZ", help="flange -> probe centre, a UR pose (m, rotation vector)"
+    )
+    g.add_argument(
+        "--ur-envelope", metavar="XLO,YLO,ZLO,XHI,YHI,ZHI", help="m, world: the box the probe centre may reach"
+    )
 
 
 def _floats(text: str | None, n: int, flag: str) -> list[float] | None:

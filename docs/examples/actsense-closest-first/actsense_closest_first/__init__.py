@@ -9,6 +9,7 @@ In a task file::
 
     selection: {closest_first: {candidates: 12, max_time: 4.0}}
 """
+
 from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -22,15 +23,21 @@ class ClosestFirstSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     candidates: int = Field(8, ge=1, le=10_000, description="Moves drawn per decision")
-    max_time: float | None = Field(None, gt=0, description="Skip moves that take longer than this (s); "
-                                   "default: no limit")
+    max_time: float | None = Field(
+        None, gt=0, description="Skip moves that take longer than this (s); default: no limit"
+    )
 
 
 def _problems(settings: ClosestFirstSettings, overhead: float) -> list[Problem]:
     """What cannot work; the check hook and the builder say the same thing."""
     if settings.max_time is not None and settings.max_time <= overhead:
-        return [Problem(f"max_time {settings.max_time} s is not more than the probe's overhead of {overhead} s "
-                        "per action: no move fits", field="max_time")]
+        return [
+            Problem(
+                f"max_time {settings.max_time} s is not more than the probe's overhead of {overhead} s "
+                "per action: no move fits",
+                field="max_time",
+            )
+        ]
     return []
 
 
@@ -61,5 +68,6 @@ def build(settings: ClosestFirstSettings, ctx):
 
 
 #: what the entry point names: settings model, builder, the base class it implements, check hook
-CLOSEST_FIRST = Entry(build=build, settings=ClosestFirstSettings,
-                      base="actsense.primitives.selection:ActionSelector", check=check)
+CLOSEST_FIRST = Entry(
+    build=build, settings=ClosestFirstSettings, base="actsense.primitives.selection:ActionSelector", check=check
+)
