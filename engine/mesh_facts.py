@@ -23,7 +23,7 @@ from pathlib import Path
 from actsense.primitives.errors import MeshError
 
 #: bump when the facts change meaning
-FACTS_VERSION = 1
+FACTS_VERSION = 2  # 2: the size and offset limits of primitives.object_model moved to 1,000 m
 _PATH = "\0path\0"  # stands for the mesh's path inside stored notes
 _MEMORY: dict[tuple, object] = {}
 

@@ -23,11 +23,12 @@ MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
 MAX_MESH_BYTES = 256 * 1024 * 1024
 #: a mesh with more faces than this is refused (a binary STL: from its header, before reading)
 MAX_FACES = 2_000_000
-#: a mesh larger than this across (m) is refused: no probe's workspace is that large
-MAX_SIZE_M = 100.0
+#: a mesh larger than this across (m) is refused: no probe's workspace is that large (a millimetre
+#: export of a part up to 1 m, read as metres, stays under it and gets the `units: mm` warning)
+MAX_SIZE_M = 1000.0
 #: a mesh whose bounding box lies further than this from its origin (m) is refused: the object
 #: frame is the file's origin, so every pose would be about that far point
-MAX_OFFSET_M = 100.0
+MAX_OFFSET_M = 1000.0
 
 
 def _check_file(path: Path) -> None:
