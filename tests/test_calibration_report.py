@@ -63,3 +63,33 @@ def test_resampling_spreads_copies_over_the_posteriors_own_scale(v_block, rng):
     out = pf.resample(b, rng)
     assert len(np.unique(out.particles[:, 0])) == n  # no two copies left identical
     assert out.particles[:, 0].std() == pytest.approx(b.particles[:, 0].std() * np.sqrt(1 + h * h), rel=0.05)
+
+
+def test_bench_rows_carry_the_stop_rule_so_the_dask_bench_reports_calibration():
+    from actsense.engine.bench import summarize
+    from actsense.engine.experiments.results import group
+
+    def row(seed, err):
+        return {
+            "task": "t",
+            "file": "t.yaml",
+            "settings": "{}",
+            "seed": seed,
+            "tolerance_m": 0.005,
+            "at_least": 0.8,
+            "localized": True,
+            "target_error_m": err,
+            "actions": 3,
+            "contacts": 2,
+            "total_s": 1.0,
+            "execution_s": 1.0,
+            "compute_s": 0.0,
+            "recoveries": 0,
+            "path": "S -> localized",
+            "second_contact_s": 0.5,
+        }
+
+    (g,) = group([row(0, 0.001), row(1, 0.004), row(2, 0.012)])
+    assert g["tolerance"] == {"radius": 0.005, "at_least": 0.8}
+    s = summarize(g)
+    assert s["calibration"] == 2 / 3 and s["beyond_2x_tolerance"] == 1

@@ -26,6 +26,8 @@ COLUMNS: dict[str, str] = {
     "compute_slowdown": "float",
     "seed": "int",
     "selector": "str",
+    "tolerance_m": "float",
+    "at_least": "float",
     "localized": "bool",
     "final_state": "str",
     "reason": "str",
@@ -236,6 +238,8 @@ def group(rows: list[dict]) -> list[dict]:
                 "errors": [],
             },
         )
+        if r.get("tolerance_m") is not None and "tolerance" not in g:  # the stop rule, for calibration
+            g["tolerance"] = {"radius": float(r["tolerance_m"]), "at_least": float(r["at_least"])}
         if r.get("error"):
             g["errors"].append({"seed": r["seed"], "error": r["error"]})
         else:

@@ -121,6 +121,8 @@ def run_trial(trial: Trial) -> dict:
         task, _ = load_task(trial.file, trial.overrides)
         base["task"] = task.name
         base["selector"] = selector_label(task)
+        base["tolerance_m"] = task.spec.tolerance.radius
+        base["at_least"] = task.spec.tolerance.at_least
         per_action: list[float] = []
 
         def on_action(run, rec):
