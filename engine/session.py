@@ -79,13 +79,14 @@ BackendFactory = Callable[[TaskGraph, "np.ndarray | None", np.random.Generator],
 
 
 def sim_backend(task: TaskGraph, true_pose: np.ndarray | None, rng: np.random.Generator) -> SimBackend:
-    """The built-in simulator configured by the task's ``backend: sim`` settings."""
+    """The built-in simulator configured by the task's ``backend: sim`` settings (their defaults
+    when the task names another backend, so any task can run in the simulator on the same seeds)."""
+    from .spec import SimBackendSpec
+
     spec = task.spec.backend
-    if spec.kind != "sim":
-        raise ActsenseError(f"the task's backend is '{spec.kind}', not sim")
     if true_pose is None:
         raise ActsenseError("the simulator needs a true pose")
-    sim = spec.body
+    sim = spec.body if spec.kind == "sim" else SimBackendSpec()
     return SimBackend(
         task.object_model,
         true_pose,

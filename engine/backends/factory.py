@@ -55,26 +55,9 @@ BUILDERS["physics"] = _physics
 def sim_factory(task) -> Callable:
     """The exact simulator with the task's ``sim`` settings (their defaults for a physics task), so
     a physics task can run beside the simulator on the same seeds."""
-    from ..spec import SimBackendSpec
-    from .sim import SimBackend
+    from ..session import sim_backend
 
-    sim = task.spec.backend.body if task.spec.backend.kind == "sim" else SimBackendSpec()
-
-    def factory(task, true_pose, rng):
-        return SimBackend(
-            task.object_model,
-            true_pose,
-            task.probe,
-            task.workspace,
-            rng,
-            point_noise=sim.point_noise,
-            normal_noise=sim.normal_noise,
-            false_negative_rate=sim.false_negative_rate,
-            grazing_angle=sim.grazing_angle,
-            home_position=task.workspace.home_position(),
-        )
-
-    return factory
+    return sim_backend
 
 
 def task_backend_factory(task) -> Callable | None:
