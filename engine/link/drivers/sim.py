@@ -12,8 +12,6 @@ from __future__ import annotations
 
 from actsense.primitives.errors import ActsenseError
 
-from ...backends.sim import SimBackend
-from ...spec import SimBackendSpec
 from .backend_driver import BackendDriver, limits_for_task
 from .base import DriverInfo
 
@@ -21,37 +19,44 @@ DEFAULT_MAX_FORCE = 50.0  # N
 DEFAULT_MAX_MOVE_S = 600.0  # s
 
 
-def sim_world(task, seed: int, true_pose: dict | None = None):
-    """(true pose (6,), SimBackend) for ``task`` and ``seed``, drawn as an in-process sim run draws them."""
-    from ...session import seeded_streams, sim_backend, true_pose_for
+def drawn_pose(task, seed: int, true_pose: dict | None, kinds: tuple[str, ...]):
+    """(true pose (6,), seeded streams) as an in-process run of ``task`` draws them: the given
+    DOFs, else the task's ``backend.<kind>.true_pose`` for a backend of one of ``kinds``, the
+    rest from the "truth" stream."""
+    from ...session import seeded_streams, true_pose_for
 
-    backend_spec = task.spec.backend
+    spec = task.spec.backend
     streams = seeded_streams(seed)
     given = dict(true_pose or {})
-    if backend_spec.kind == "sim":
-        if not given and backend_spec.body.true_pose is not None:
-            given = {k: v for k, v in backend_spec.body.true_pose.model_dump().items() if v is not None}
-        pose = true_pose_for(task, given, streams["truth"])
-        return pose, sim_backend(task, pose, streams["sensor"])
-    sim = SimBackendSpec()  # a task written for a robot: the simulator's default sensor model
-    pose = true_pose_for(task, given, streams["truth"])
-    return pose, SimBackend(
-        task.object_model,
-        pose,
-        task.probe,
-        task.workspace,
-        streams["sensor"],
-        point_noise=sim.point_noise,
-        normal_noise=sim.normal_noise,
-        false_negative_rate=sim.false_negative_rate,
-        grazing_angle=sim.grazing_angle,
-        home_position=task.workspace.home_position(),
-    )
+    if not given and spec.kind in kinds and spec.body.true_pose is not None:
+        given = {k: v for k, v in spec.body.true_pose.model_dump().items() if v is not None}
+    return true_pose_for(task, given, streams["truth"]), streams
+
+
+def sim_world(task, seed: int, true_pose: dict | None = None):
+    """(true pose (6,), SimBackend) for ``task`` and ``seed``, drawn as an in-process sim run draws
+    them (a task written for a robot gets the simulator's default sensor model)."""
+    from ...session import sim_backend
+
+    pose, streams = drawn_pose(task, seed, true_pose, ("sim",))
+    return pose, sim_backend(task, pose, streams["sensor"])
 
 
 class SimDriver(BackendDriver):
     """The simulator as a robot. Its envelope is the task's workspace grown by the probe radius
-    (so the probe centre may go exactly where the task's workspace allows), above the table."""
+    (so the probe centre may go exactly where the task's workspace allows), above the table.
+
+    A simulated driver of another world (physics) overrides ``name``, ``label``,
+    ``normal_source``, ``world`` and ``extra``."""
+
+    name = "sim"
+    label = "actsense simulator"
+    normal_source = "sim"
+    world = staticmethod(sim_world)
+
+    def extra(self, backend) -> dict:
+        """Driver-specific facts for the welcome besides the true pose."""
+        return {}
 
     def __init__(
         self,
@@ -65,23 +70,23 @@ class SimDriver(BackendDriver):
         self.task = task
         self.seed = int(seed)
         self.given_pose = true_pose
-        pose, backend = sim_world(task, self.seed, true_pose)
+        pose, backend = self.world(task, self.seed, true_pose)
         self.true_pose = pose
-        limits = limits_for_task(task, max_force, max_move_s)
         info = DriverInfo(
-            model=f"actsense simulator ({task.name}, seed {self.seed})",
-            driver="sim",
+            model=f"{self.label} ({task.name}, seed {self.seed})",
+            driver=self.name,
             probe_radius=float(task.probe.radius),
-            limits=limits,
+            limits=limits_for_task(task, max_force, max_move_s),
             capabilities=("guarded_move", "home", "reset", "simulated", "sim_truth"),
-            extra={"true_pose": [float(v) for v in pose]},
+            extra={"true_pose": [float(v) for v in pose], **self.extra(backend)},
         )
-        super().__init__(backend, info, task.probe, realtime=realtime, normal_source="sim")
+        super().__init__(backend, info, task.probe, realtime=realtime, normal_source=self.normal_source)
 
     def begin_session(self) -> None:
         """Restart the world from the seed: the same run, whoever connects and whenever."""
-        pose, self.backend = sim_world(self.task, self.seed, self.given_pose)
-        self.true_pose = pose
+        old = self.backend
+        self.true_pose, self.backend = self.world(self.task, self.seed, self.given_pose)
+        old.close()
 
     # ------------------------------------------------------------ `actsense serve` options
 
@@ -113,7 +118,7 @@ class SimDriver(BackendDriver):
         from ...loader import load_task
 
         if not getattr(args, "task", None):
-            raise ActsenseError("--driver sim needs --task TASK.yaml (its world: mesh, table, ground truth)")
+            raise ActsenseError(f"--driver {cls.name} needs --task TASK.yaml (its world: mesh, table, ground truth)")
         task, _ = load_task(args.task, getattr(args, "set", None))
         return cls(
             task,
