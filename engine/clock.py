@@ -84,10 +84,14 @@ class ModelClock:
 
 
 class SimClock:
-    """Simulated task time (s): motion time plus measured (scaled) compute time."""
+    """Simulated task time (s): motion time plus measured (scaled) compute time.
 
-    def __init__(self, compute_slowdown: float = 1.0) -> None:
+    timer : what measures compute (default wall time, ``time.perf_counter``; ``time.process_time``
+    measures this process's CPU time, which other processes on the cores do not inflate)."""
+
+    def __init__(self, compute_slowdown: float = 1.0, timer=time.perf_counter) -> None:
         self.compute_slowdown = compute_slowdown
+        self.timer = timer
         self._t = 0.0
         self._busy_since: float | None = None
         self._depth = 0
@@ -97,7 +101,7 @@ class SimClock:
     def now(self) -> float:
         """Current task time; inside ``computing()`` it includes the compute time so far."""
         if self._busy_since is not None:
-            return self._t + (time.perf_counter() - self._busy_since) * self.compute_slowdown
+            return self._t + (self.timer() - self._busy_since) * self.compute_slowdown
         return self._t
 
     def advance(self, seconds: float) -> None:
@@ -119,13 +123,13 @@ class SimClock:
             finally:
                 self._depth -= 1
             return
-        start = time.perf_counter()
+        start = self.timer()
         self._busy_since = start
         self._depth = 1
         try:
             yield
         finally:
-            dt = (time.perf_counter() - start) * self.compute_slowdown
+            dt = (self.timer() - start) * self.compute_slowdown
             self._busy_since = None
             self._depth = 0
             self._t += dt

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from contextlib import contextmanager
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -18,54 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
+from actsense.engine.clock import SimClock
+
 
 _TASKS: dict = {}
 
 
-class ProcessTimeClock:
-    """SimClock's semantics (motion time + compute time x slowdown, nesting blocks charged
-    once) with compute measured in this process's CPU time (``time.process_time``), so 15 other
-    processes on two cores do not inflate it the way they inflate wall time. A measuring tool
-    until the cost-model clock exists."""
-
-    def __init__(self, compute_slowdown: float = 1.0) -> None:
-        self.compute_slowdown = compute_slowdown
-        self._t = 0.0
-        self._busy_since = None
-        self._depth = 0
-        self.execution_s = 0.0
-        self.compute_s = 0.0
-
-    def now(self) -> float:
-        if self._busy_since is not None:
-            return self._t + (time.process_time() - self._busy_since) * self.compute_slowdown
-        return self._t
-
-    def advance(self, seconds: float) -> None:
-        self._t += seconds
-        self.execution_s += seconds
-
-    def charge(self, kind: str, units: float = 1.0) -> None:
-        pass
-
-    @contextmanager
-    def computing(self):
-        if self._depth:
-            self._depth += 1
-            try:
-                yield
-            finally:
-                self._depth -= 1
-            return
-        start = time.process_time()
-        self._busy_since, self._depth = start, 1
-        try:
-            yield
-        finally:
-            dt = (time.process_time() - start) * self.compute_slowdown
-            self._busy_since, self._depth = None, 0
-            self._t += dt
-            self.compute_s += dt
+def ProcessTimeClock(compute_slowdown: float = 1.0):
+    """SimClock charging compute in this process's CPU time (``time.process_time``), so other
+    processes on the two cores do not inflate it the way they inflate wall time."""
+    return SimClock(compute_slowdown, timer=time.process_time)
 
 
 def run_one(job: tuple) -> dict:
