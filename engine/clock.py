@@ -89,19 +89,22 @@ class SimClock:
     timer : what measures compute (default wall time, ``time.perf_counter``; ``time.process_time``
     measures this process's CPU time, which other processes on the cores do not inflate)."""
 
-    def __init__(self, compute_slowdown: float = 1.0, timer=time.perf_counter) -> None:
+    def __init__(self, compute_slowdown: float = 1.0, timer=None) -> None:
         self.compute_slowdown = compute_slowdown
-        self.timer = timer
+        self._timer = timer
         self._t = 0.0
         self._busy_since: float | None = None
         self._depth = 0
         self.execution_s = 0.0
         self.compute_s = 0.0
 
+    def _clock(self) -> float:
+        return (self._timer or time.perf_counter)()  # looked up at each call: tests may patch it
+
     def now(self) -> float:
         """Current task time; inside ``computing()`` it includes the compute time so far."""
         if self._busy_since is not None:
-            return self._t + (self.timer() - self._busy_since) * self.compute_slowdown
+            return self._t + (self._clock() - self._busy_since) * self.compute_slowdown
         return self._t
 
     def advance(self, seconds: float) -> None:
@@ -123,13 +126,13 @@ class SimClock:
             finally:
                 self._depth -= 1
             return
-        start = self.timer()
+        start = self._clock()
         self._busy_since = start
         self._depth = 1
         try:
             yield
         finally:
-            dt = (self.timer() - start) * self.compute_slowdown
+            dt = (self._clock() - start) * self.compute_slowdown
             self._busy_since = None
             self._depth = 0
             self._t += dt
