@@ -1,8 +1,9 @@
 """`actsense benchmark clock`: fit the cost-model clock's coefficients on this machine.
 
-Runs bundled tasks under a ``RecordingClock`` (wall-timed computing blocks, each with the work
-the primitives charged inside it), then fits seconds per unit of each kind of work by
-non-negative least squares over the blocks (wall time = sum_k c_k units_k). Prints the
+Runs bundled tasks under a ``RecordingClock`` (wall-timed computing blocks, cut into segments
+at the primitives' ``charge`` calls, each with the work charged there), then fits seconds per
+unit of each kind of work by non-negative least squares over the segments (wall time = sum_k
+c_k units_k). Prints the
 coefficients as a Python literal for ``engine/clock.py``'s ``COEFFICIENTS`` and the fit's error
 against the measured wall time: per block (blocks of at least 10 ms) and per run (total compute
 time, modelled vs measured), both on the fitted runs and on held-out seeds.
@@ -47,11 +48,14 @@ def record_runs(tasks: list[tuple[str, list[str]]], seeds: list[int], timer: str
             clock = RecordingClock()
             make_run(task, seed, clock=clock).run()
             cpu = [(c, w) for c, (_, w) in zip(clock.cpu_blocks, clock.blocks)]
+            seg_wall = [(t, w) for t, _, w, _ in clock.segments]
+            seg_cpu = [(c, w) for _, c, w, _ in clock.segments]
             out.append(
                 {
                     "task": name,
                     "seed": seed,
                     "blocks": clock.blocks if timer == "wall" else cpu,
+                    "segments": seg_wall if timer == "wall" else seg_cpu,
                     "other": cpu if timer == "wall" else clock.blocks,
                 }
             )
@@ -60,10 +64,10 @@ def record_runs(tasks: list[tuple[str, list[str]]], seeds: list[int], timer: str
     return out
 
 
-def _matrix(runs: list[dict], kinds: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _matrix(runs: list[dict], kinds: list[str], key: str = "blocks") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rows, times, run_of = [], [], []
     for i, r in enumerate(runs):
-        for dt, work in r["blocks"]:
+        for dt, work in r[key]:
             rows.append([work.get(k, 0.0) for k in kinds])
             times.append(dt)
             run_of.append(i)
@@ -71,11 +75,13 @@ def _matrix(runs: list[dict], kinds: list[str]) -> tuple[np.ndarray, np.ndarray,
 
 
 def fit(runs: list[dict]) -> dict[str, float]:
-    """Non-negative least squares: seconds per unit of each kind charged in ``runs``."""
+    """Non-negative least squares: seconds per unit of each kind charged in ``runs``, over the
+    blocks' segments (a primitive's work up to its charge: ``RecordingClock``)."""
     from scipy.optimize import nnls
 
-    kinds = sorted({k for r in runs for _, w in r["blocks"] for k in w})
-    a, y, _ = _matrix(runs, kinds)
+    key = "segments" if all("segments" in r for r in runs) else "blocks"
+    kinds = sorted({k for r in runs for _, w in r[key] for k in w})
+    a, y, _ = _matrix(runs, kinds, key)
     scale = np.maximum(a.max(axis=0), 1e-12)  # columns of very different magnitudes
     c, _ = nnls(a / scale, y)
     return {k: float(v / s) for k, v, s in zip(kinds, c, scale)}
@@ -154,6 +160,7 @@ def _run(args) -> int:
     }
     for r in train + test:
         r.pop("other")
+        r.pop("segments", None)
     if args.json:
         print(json.dumps(result, indent=2, default=float))
         return 0

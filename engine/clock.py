@@ -21,23 +21,32 @@ import time
 from contextlib import contextmanager
 
 #: Seconds of computation per unit of counted work, by kind (units: swept segments, nearest
-#: queries, particle rows, kernel-density pair terms x DOFs, primitive calls). Fitted on the
-#: 2-core development machine, shared with 7 other sessions (load average ~24), against the
-#: process's CPU time (wall time was inflated 3-5x by the load) by
-#:     actsense benchmark clock --seeds 2 --holdout 1 --timer cpu
-#: (non-negative least squares over the 600 computing blocks of 14 runs of the bundled tasks,
-#: grid and exact kernels): R^2 0.988 per block; a run's total compute within 7 % (median,
-#: max 36 %) of measured, and within 5 % (median, max 33 %) on 7 held-out runs.
-#: ``nearest_exact`` came out 0: on these tasks it always comes with ``sweep_exact``, which
-#: carries both.
+#: queries, rows of particles or outcome x particle terms, kernel-density pair terms x DOFs,
+#: primitive calls, filter updates, computing blocks). Fitted on the 2-core development machine,
+#: otherwise idle (load average ~1), against wall time with the default threading (numba's
+#: kernels on both cores, as `actsense run` runs) by
+#:     actsense benchmark clock --seeds 2 --holdout 1 --timer wall
+#: (non-negative least squares over the 988 computing blocks of 14 runs of the bundled tasks,
+#: grid and exact kernels, each block cut at the primitives' charges: ``RecordingClock``):
+#: a block's compute within 18 % (median), a run's total within 10 % (median, max 36 %) of
+#: measured, and within 9 % (median, max 19 %) on 7 held-out runs. The previous coefficients
+#: (fitted on whole blocks against CPU time while 8 sessions shared the machine, load ~24)
+#: charged a gain evaluation 6x and a decision's preparation 12x what they cost here idle.
+#: A 0 means the kind always came with another that carries its cost on these tasks.
 COEFFICIENTS: dict[str, float] = {
-    "call": 2.581e-02,
-    "density": 2.772e-07,
+    "belief_rows": 1.257e-07,
+    "block": 4.949e-04,
+    "call": 9.123e-04,
+    "density": 1.252e-07,
+    "ess_rows": 2.643e-08,
+    "filter_rows": 0.0,
     "nearest_exact": 0.0,
-    "nearest_grid": 1.787e-07,
-    "particles": 2.078e-07,
-    "sweep_exact": 2.802e-06,
-    "sweep_grid": 3.700e-07,
+    "nearest_grid": 0.0,
+    "particles": 0.0,
+    "resample_rows": 1.666e-07,
+    "sweep_exact": 2.251e-06,
+    "sweep_grid": 3.133e-07,
+    "update": 1.930e-05,
 }
 
 
@@ -57,6 +66,7 @@ class ModelClock:
         self.compute_s = 0.0
         self.work: dict[str, float] = {}
         self.unknown: set[str] = set()
+        self._depth = 0
 
     def now(self) -> float:
         return self._t
@@ -79,8 +89,15 @@ class ModelClock:
 
     @contextmanager
     def computing(self):
-        """Computation is charged by ``charge``; the block itself costs nothing."""
-        yield
+        """Computation is charged by ``charge``; an outermost block costs one unit of ``block``
+        (the runner's bookkeeping around the primitives' work)."""
+        self._depth += 1
+        try:
+            if self._depth == 1:
+                self.charge("block", 1.0)
+            yield
+        finally:
+            self._depth -= 1
 
 
 class SimClock:
@@ -176,23 +193,47 @@ class WallClock:
 
 
 class RecordingClock(SimClock):
-    """A SimClock that also records, per outermost ``computing()`` block, its wall time, the
-    process's CPU time and the work charged inside it: the data ``actsense benchmark clock``
-    fits the cost model to.
+    """A SimClock that also records what ``actsense benchmark clock`` fits the cost model to.
 
-    blocks : list of (wall seconds, {kind: units}); cpu_blocks : CPU seconds of the same blocks
-    (all threads of the process: less sensitive to other processes' load than wall time)
+    Each outermost ``computing()`` block is cut at the primitives' ``charge`` calls: a
+    *segment* runs from the previous charge (or the block's start) to a charge and carries the
+    work charged there (charges less than 50 us apart are one segment: a primitive reporting
+    several kinds at once); the block's tail after its last charge is a segment of one unit
+    of ``block`` (the runner's own bookkeeping per block). A decision of one preparation and
+    50 evaluations is then 51 segments, so the fit can tell what a preparation costs from what
+    an evaluation costs, which one block of a fixed mix cannot.
+
+    segments : list of (wall s, CPU s, {kind: units}, block index); blocks : per block (wall s,
+    {kind: units}) and cpu_blocks its CPU seconds (all threads of the process)
     """
+
+    MERGE_S = 50e-6
 
     def __init__(self, compute_slowdown: float = 1.0) -> None:
         super().__init__(compute_slowdown)
+        self.segments: list[tuple[float, float, dict[str, float], int]] = []
         self.blocks: list[tuple[float, dict[str, float]]] = []
         self.cpu_blocks: list[float] = []
-        self._current: dict[str, float] | None = None
+        self._work: dict[str, float] | None = None  # the open segment's work
+        self._mark = self._cpu_mark = self._last = self._cpu_last = 0.0
+
+    def _close(self) -> None:
+        """End the open segment at the last charge."""
+        if self._work:
+            self.segments.append(
+                (self._last - self._mark, self._cpu_last - self._cpu_mark, self._work, len(self.blocks))
+            )
+            self._mark, self._cpu_mark = self._last, self._cpu_last
+        self._work = {}
 
     def charge(self, kind: str, units: float = 1.0) -> None:
-        if self._current is not None:
-            self._current[kind] = self._current.get(kind, 0.0) + units
+        if self._work is None:
+            return
+        t, c = time.perf_counter(), time.process_time()
+        if self._work and t - self._last > self.MERGE_S:
+            self._close()
+        self._work[kind] = self._work.get(kind, 0.0) + units
+        self._last, self._cpu_last = t, c
 
     @contextmanager
     def computing(self):
@@ -200,15 +241,25 @@ class RecordingClock(SimClock):
             with super().computing():
                 yield
             return
-        self._current = {}
+        self._work = {}
         start, cpu = time.perf_counter(), time.process_time()
+        self._mark = self._last = start
+        self._cpu_mark = self._cpu_last = cpu
         try:
             with super().computing():
                 yield
         finally:
-            self.blocks.append((time.perf_counter() - start, self._current))
-            self.cpu_blocks.append(time.process_time() - cpu)
-            self._current = None
+            end, cpu_end = time.perf_counter(), time.process_time()
+            self._close()
+            first = next((i for i, s in enumerate(self.segments) if s[3] == len(self.blocks)), len(self.segments))
+            self.segments.append((end - self._mark, cpu_end - self._cpu_mark, {"block": 1.0}, len(self.blocks)))
+            total: dict[str, float] = {}
+            for _, _, w, _ in self.segments[first:]:
+                for k, u in w.items():
+                    total[k] = total.get(k, 0.0) + u
+            self.blocks.append((end - start, total))
+            self.cpu_blocks.append(cpu_end - cpu)
+            self._work = None
 
 
 CLOCKS = ("model", "wall")

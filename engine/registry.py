@@ -320,6 +320,11 @@ def _act_reason(s, ctx: BuildContext):
         target=ctx.target,
         radius=0.005 if tol is None else tol.radius,
         at_least=0.8 if tol is None else tol.at_least,
+        objective=s.objective,
+        stop=s.stop,
+        min_evaluations=s.min_evaluations,
+        refine=s.refine,
+        refine_hypotheses=s.refine_hypotheses,
     )
 
 

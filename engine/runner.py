@@ -217,7 +217,7 @@ class TaskRun:
         with self.clock.computing():
             if mode == "reset" or new.space is not old.space or new.particles != self.belief.n:
                 self.belief = transfer(self.belief, new.space, new.particles, self.rng_inference, mode)
-                self.clock.charge("particles", float(new.particles))
+                self.clock.charge("belief_rows", float(new.particles))
             if mode == "reset":
                 self.ctx.evidence = []
             self._enter_memory(new)
@@ -337,7 +337,7 @@ class TaskRun:
         tol = self.task.spec.tolerance
         with self.clock.computing():
             mass, entropy = self.run_state.mass_within(tol.radius), self.run_state.entropy()
-            self.clock.charge("particles", 2.0 * self.belief.n)
+            self.clock.charge("belief_rows", 2.0 * self.belief.n)
         wall = {"select_s": timing.pop("select_wall_s"), "update_s": timing.pop("update_wall_s")}
         return {
             "type": "action",

@@ -319,6 +319,28 @@ class ActReasonSpec(GainSettings):
     max_doublings: Annotated[int, Field(ge=0, le=64)] = Field(
         6, description="Doublings of t_alloc on 'stay still' before a random candidate is taken"
     )
+    objective: Literal["rate", "gain"] = Field(
+        "rate",
+        description="What the chosen move maximises: rate, expected information per second of its "
+        "(contact-aware) execution; gain, expected information (Algorithm 1 as written)",
+    )
+    stop: Literal["value", "budget"] = Field(
+        "value",
+        description="When a decision stops thinking: value, as soon as one more evaluation is expected "
+        "to lower the decision's information per second (thinking included), within t_alloc; budget, "
+        "only when t_alloc is used up (Algorithm 1 as written)",
+    )
+    min_evaluations: Annotated[int, Field(ge=2, le=100_000)] = Field(
+        3, description="Evaluations a decision always makes (within t_alloc) before the value stop may end it"
+    )
+    refine: Annotated[int, Field(ge=0, le=1000)] = Field(
+        0,
+        description="Re-score this many of a decision's best candidates on a fresh, larger hypothesis "
+        "sample and choose among them by it (0: no re-scoring)",
+    )
+    refine_hypotheses: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        100, description="Hypotheses of the re-scoring sample"
+    )
 
 
 class ActReasonChoice(Choice):

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from .actions import GuardedMove, Observation
-from .belief import ParticleBelief, normalize_log_weights
+from .belief import ParticleBelief, normalize_log_weights, weighted_sum
 from .context import RunContext
 from .object_model import ObjectModel
 from .observation_checks import ObservationCheck, check_observation
@@ -339,7 +339,7 @@ class ParticleFilter(InferenceScheme):
         if self.regularization > 0:
             x = belief.particles.copy()
             ang = belief.space.angular_mask
-            turns = [t for t in getattr(self.model, "yaw_symmetries", []) if t > 0]
+            turns = [t for t in self.model.yaw_symmetries if t > 0]
             if ang.any() and turns and "yaw" in belief.space.dofs:
                 j = belief.space.dofs.index("yaw")
                 period = min(turns)
@@ -349,13 +349,13 @@ class ParticleFilter(InferenceScheme):
             else:
                 scale = np.ones(d)
             w = belief.weights
-            mean = w @ x
+            mean = weighted_sum(w, x)
             dev = x - mean
             if ang.any():
                 a = x[:, ang]
-                circ = np.arctan2(w @ np.sin(a), w @ np.cos(a))
+                circ = np.arctan2(weighted_sum(w, np.sin(a)), weighted_sum(w, np.cos(a)))
                 dev[:, ang] = (a - circ + np.pi) % (2.0 * np.pi) - np.pi
-            s = np.sqrt(w @ (dev * dev)) * scale
+            s = np.sqrt(weighted_sum(w, dev * dev)) * scale
             h = (4.0 / (n * (d + 2.0))) ** (1.0 / (d + 4.0))
             sig = np.maximum(sig, self.regularization * h * s)
         return sig
@@ -375,7 +375,7 @@ class ParticleFilter(InferenceScheme):
         swept segments and (on contact) the nearest queries on this filter's kernel, and the
         particle rows (weights, transforms)."""
         k = len(obs.executed_path(move)) - 1
-        out = {f"sweep_{self.geometry}": float(n * max(k, 0)), "particles": float(n)}
+        out = {f"sweep_{self.geometry}": float(n * max(k, 0)), "filter_rows": float(n)}
         if obs.contact:
             out[f"nearest_{self.geometry}"] = float(n)
         return out
@@ -409,7 +409,7 @@ class ParticleFilter(InferenceScheme):
         ``refused``; recoveries skip it in ``ctx.evidence`` too (``evidence_log_likelihood``).
         Counted work goes to ``ctx.clock.charge`` as it is done (``work``)."""
         clock = ctx.clock
-        clock.charge("call", 1.0)
+        clock.charge("update", 1.0)  # the update's fixed cost (checks, predict, bookkeeping)
         check = self.check(belief, move, obs)
         if check.refused:
             return UpdateResult(belief, belief.ess(), refused=check.refused, details={"tempering_stages": 0})
@@ -444,21 +444,23 @@ class ParticleFilter(InferenceScheme):
         rest = 1.0  # the exponent of the likelihood still to apply
         while post.ess() < self.min_ess * post.n and stages < self.max_stages:
             beta = _tempering_exponent(prior.log_w, rest * loglik, self.min_ess * post.n * 2.0)
+            clock.charge("ess_rows", 31.0 * prior.n)  # the bisection's ESS passes
             if beta >= 1.0:
                 break
             prior = self.resample(
                 ParticleBelief(belief.space, prior.particles, prior.log_w + beta * rest * loglik), rng
             )
-            clock.charge("particles", float(prior.n))
+            clock.charge("resample_rows", float(prior.n))
             rest *= 1.0 - beta
             loglik = likelihood(prior)
             post = ParticleBelief(belief.space, prior.particles, prior.log_w + rest * loglik)
             stages += 1
         ess = post.ess()
+        clock.charge("resample_rows", float(prior.n))  # prediction, weights, ESS
         resampled = ess < self.resample_threshold * post.n
         if resampled:
             post = self.resample(post, rng)
-            clock.charge("particles", float(post.n))
+            clock.charge("resample_rows", float(post.n))
         details: dict = {"tempering_stages": stages}
         if check.notes:
             details["observation_notes"] = check.notes

@@ -236,6 +236,24 @@ class InformationGain:
             work,
         )
 
+    def rehypothesize(self, sample: GainSample, belief: ParticleBelief, rng: np.random.Generator, m: int) -> GainSample:
+        """The same decision's sample with ``m`` fresh hypotheses drawn from the belief by weight:
+        the particles, their density and the prior entropy are shared (so gains of both samples
+        are comparable), only the simulated outcomes differ. For re-scoring the best candidates
+        of a screening without the winner's curse of the sample that picked them."""
+        hyp = belief.particles[systematic_resample(belief.log_w, int(m), rng)]
+        uniq, counts = np.unique(hyp, axis=0, return_counts=True)
+        return GainSample(
+            sample.poses,
+            sample.log_w,
+            sample.log_q,
+            sample.h_prior,
+            belief.space.full_poses(uniq),
+            counts,
+            sample.bandwidth,
+            {"particles": float(m), "call": 1.0},
+        )
+
     # ------------------------------------------------------------------ outcomes
     def simulate_outcomes(self, move: GuardedMove, hyp_poses: np.ndarray, counts: np.ndarray | None = None) -> Outcomes:
         """First hit of the swept probe against every hypothesis pose (U, 6) -> Outcomes.

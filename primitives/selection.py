@@ -35,6 +35,7 @@ __all__ = [
     "Clock",
     "charge",
     "t_exec_fits",
+    "value_of_evaluation",
 ]
 
 
@@ -201,6 +202,14 @@ class ActReasonSelector(ActionSelector):
               much as a long one wins; "gain": the largest E[r], as in Algorithm 1.
       t_eval, t_prep  the median of the run's measured times (a warm-up outlier cannot inflate
               t_ent, and so t_alloc, for the rest of the run).
+      stop    "value" (default): a candidate is evaluated only while further thinking is
+              expected to raise the decision's rate, E[r*] / (thinking so far + E[t_exec(a*)]):
+              new candidates' gains are modelled as normal with the mean and spread of the gains
+              evaluated in this decision, looking ahead 1 to 32 evaluations
+              (``value_of_evaluation``); the first ``min_evaluations`` are always made (within
+              t_alloc). Thinking is then bought while it pays: little
+              when computing is slow against moving, up to the budget when it is fast.
+              "budget": Algorithm 1 as written, thinking until t_alloc says stop.
 
     Estimates, in seconds of the run's clock, learnt online from the run itself: they live in
     the run's ``ActReasonMemory`` (``start_run``), kept across the subtask's re-entries within
@@ -226,11 +235,17 @@ class ActReasonSelector(ActionSelector):
         radius: float = 0.005,
         at_least: float = 0.8,
         objective: str = "rate",
+        stop: str = "value",
+        min_evaluations: int = 3,
+        refine: int = 0,
+        refine_hypotheses: int = 100,
     ) -> None:
         if not (t_alloc == "eq27" or (isinstance(t_alloc, (int, float)) and t_alloc >= 0)):
             raise ValueError(f"t_alloc must be 'eq27' or seconds >= 0, got {t_alloc!r}")
         if objective not in ("rate", "gain"):
             raise ValueError(f"objective must be 'rate' or 'gain', got {objective!r}")
+        if stop not in ("value", "budget"):
+            raise ValueError(f"stop must be 'value' or 'budget', got {stop!r}")
         self.gain = gain
         self.t_alloc_setting = t_alloc
         self.candidates_max = int(candidates_max)
@@ -242,6 +257,10 @@ class ActReasonSelector(ActionSelector):
         self.radius = float(radius)
         self.at_least = float(at_least)
         self.objective = objective
+        self.stop = stop
+        self.min_evaluations = max(2, int(min_evaluations))
+        self.refine = int(refine)
+        self.refine_hypotheses = int(refine_hypotheses)
 
     def start_run(self) -> "ActReasonMemory":
         return ActReasonMemory(self.t_eval_prior, self.t_prep_prior, self.n_full)
@@ -282,7 +301,8 @@ class ActReasonSelector(ActionSelector):
         best, s_best, r_best, t_best, evaluated = decision.open_loop(actions)  # lines 2-8
         skipped = 0
         t_start = clock.now()  # line 9
-        for move, t_exec in zip(pool, execs):
+        shortest = np.minimum.accumulate(np.asarray(execs, dtype=float)[::-1])[::-1]  # min t_exec from i on
+        for i, (move, t_exec) in enumerate(zip(pool, execs)):
             elapsed = clock.now() - t_start
             if not t_exec_fits(t_best, t_alloc, elapsed):  # line 11
                 break
@@ -292,12 +312,53 @@ class ActReasonSelector(ActionSelector):
             if not t_exec_fits(t_exec + t_eval, t_alloc, elapsed):  # line 14
                 skipped += 1
                 continue
+            if self.stop == "value" and best is not None and len(decision.gains) >= self.min_evaluations:
+                # worth going on? judged for the shortest move left (the most a new one can be worth)
+                thought = clock.now() - decision.t_begin
+                clock.charge("call", 1.0)
+                if value_of_evaluation(decision.gains, r_best, t_best, float(shortest[i]), thought, t_eval) <= 0.0:
+                    decision.stopped = True
+                    break
             r, t_exp = decision.evaluate(move, actions)  # line 15
             evaluated += 1
             sc = self.score(r, t_exp)
             if sc > s_best:  # lines 16-18
                 best, s_best, r_best, t_best = move, sc, r, t_exp
         return best, s_best, r_best, t_best, evaluated, skipped, t_start
+
+    def _refine(self, decision, actions, ctx, rng, t_alloc, best, r_best, t_best) -> tuple:
+        """Re-score the ``refine`` best-scoring candidates of the decision on a fresh sample of
+        ``refine_hypotheses`` hypotheses (``InformationGain.rehypothesize``) and take the best
+        of them by the re-scored value: the screening's maximum is biased upward by its own
+        sampling noise (the winner's curse), a fresh larger sample is not. Each re-scoring is
+        made only while a* still fits t_alloc after it (line 14's test); charged to the clock.
+        -> (a*, E[r*], its expected t_exec, re-scored)."""
+        clock, mem = ctx.clock, decision.mem
+        top, seen = [], set()
+        for sc, move in sorted(decision.scored, key=lambda e: -e[0]):  # the best distinct moves
+            key = (move.label, move.waypoints.tobytes())
+            if key not in seen:
+                seen.add(key)
+                top.append((sc, move))
+            if len(top) == self.refine:
+                break
+        sample = self.gain.rehypothesize(decision.sample, decision.belief, rng, self.refine_hypotheses)
+        charge(clock, sample.work)
+        t_eval = mem.t_eval * self.refine_hypotheses / max(self.gain.hypotheses, 1)
+        out, done, s_best = None, 0, -np.inf
+        t0 = clock.now()
+        for _, move in top:
+            if done and not t_exec_fits(t_best + t_eval, t_alloc, clock.now() - decision.t_begin):
+                break
+            res = self.gain.gain(sample, move)
+            charge(clock, res.work)
+            done += 1
+            t_exp = actions.t_exec_expected(move, ctx.position, res.travelled, res.counts)
+            sc = self.score(float(res.gain), t_exp)
+            if sc > s_best:
+                out, s_best = (move, float(res.gain), float(t_exp)), sc
+        mem.refine_times.append((clock.now() - t0) / max(done, 1))
+        return (*out, done) if out is not None else (best, r_best, t_best, 0)
 
     def select(self, belief, actions, ctx, rng, memory: "ActReasonMemory | None" = None) -> Selection:
         if memory is None:
@@ -328,6 +389,9 @@ class ActReasonSelector(ActionSelector):
             t_alloc *= 2.0  # lines 21-23
             doublings += 1
             pool, execs = self._pool(belief, actions, ctx, rng, mem)
+        refined = 0
+        if self.refine > 0 and not fallback and len(decision.scored) > 1:
+            best, r_best, t_best, refined = self._refine(decision, actions, ctx, rng, t_alloc, best, r_best, t_best)
         info.update(
             {
                 "t_alloc": t_alloc,
@@ -342,6 +406,9 @@ class ActReasonSelector(ActionSelector):
                 "elapsed_total": float(clock.now() - t_begin),
                 "gain": float(r_best),
                 "objective": self.objective,
+                "stop": self.stop,
+                "value_stop": decision.stopped,
+                "refined": refined,
                 "open_loop": bool(decision.a_ol is not None and best is decision.a_ol),
                 "fallback": fallback,
             }
@@ -355,6 +422,10 @@ class _Decision:
 
     def __init__(self, selector: ActReasonSelector, belief, ctx, rng, mem: "ActReasonMemory") -> None:
         self.sel, self.belief, self.ctx, self.rng, self.mem = selector, belief, ctx, rng, mem
+        self.t_begin = ctx.clock.now()
+        self.gains: list[float] = []  # E[r] of every move evaluated in this decision
+        self.scored: list[tuple[float, object]] = []  # (score, move) of every move evaluated
+        self.stopped = False  # the value stop ended the thinking
         self.sample = None
         self.a_ol = None
         self._ol_done = False
@@ -373,7 +444,9 @@ class _Decision:
         mem.eval_times.append(clock.now() - t)
         mem.p_contact_sum += res.p_contact
         mem.p_contact_n += 1
+        self.gains.append(float(res.gain))
         t_exp = actions.t_exec_expected(move, self.ctx.position, res.travelled, res.counts)
+        self.scored.append((self.sel.score(float(res.gain), float(t_exp)), move))
         return float(res.gain), float(t_exp)
 
     def open_loop(self, actions) -> tuple:
@@ -405,6 +478,7 @@ class ActReasonMemory:
     exec_n: int = 0
     eval_times: list = field(default_factory=list)
     prep_times: list = field(default_factory=list)
+    refine_times: list = field(default_factory=list)
     p_contact_sum: float = 0.0
     p_contact_n: int = 0
 
@@ -427,6 +501,55 @@ class ActReasonMemory:
     @property
     def t_ent(self) -> float:
         return self.t_rand + self.t_prep + self.n_full * self.t_eval
+
+
+#: how many more evaluations the value stop looks ahead to (a single one alone undervalues
+#: thinking: one more draw rarely beats the best of several, a few more often do)
+LOOKAHEAD = (1, 2, 4, 8, 16, 32)
+
+
+def value_of_evaluation(
+    gains: list[float],
+    g_best: float,
+    t_best: float,
+    t_exec: float,
+    thought: float,
+    t_eval: float,
+    lookahead: tuple[int, ...] = LOOKAHEAD,
+) -> float:
+    """Expected change of a decision's rate (nats/s) from evaluating more candidates.
+
+    The decision's rate is E[r*] / (thought + t_exec(a*)): what the chosen move is expected to
+    tell per second of the time it costs, thinking included. Evaluating n more candidates
+    (expected execution ``t_exec`` s each) costs n ``t_eval`` s of thinking whatever they show;
+    one becomes a* when its rate beats the current best's. Their gains are modelled as
+    independent normals with the mean and spread of ``gains`` (this decision's evaluated
+    gains, nats). -> max over n in ``lookahead`` of E[rate after n] - rate now: positive when
+    some amount of further thinking is expected to pay for itself (a myopic n = 1 alone stops
+    too early: the best of several new draws is worth more than n times one).
+    """
+    from scipy.special import ndtr  # the normal CDF
+
+    now = g_best / max(thought + t_best, 1e-9)
+    g = np.asarray(gains, dtype=float)
+    mu = float(g.mean())
+    sd = float(g.std(ddof=1)) if g.size > 1 else 0.0
+    sd = max(sd, 1e-3 * max(abs(mu), 1e-9))
+    best = -np.inf
+    for n in lookahead:
+        cost = thought + n * t_eval
+        keep = g_best / max(cost + t_best, 1e-9)  # a* kept, the evaluations paid for
+        c = max(cost + t_exec, 1e-9)
+        m, sc = mu / c, sd / c  # a new candidate's rate if chosen: normal
+        hi = max(keep, m) + 8.0 * sc
+        if hi <= keep:
+            best = max(best, keep - now)
+            continue
+        x = np.linspace(keep, hi, 257)
+        tail = 1.0 - ndtr((x - m) / sc) ** n  # P(the best of n new rates > x)
+        after = keep + float(np.sum(0.5 * (tail[1:] + tail[:-1]) * np.diff(x)))  # E[max(keep, best new)]
+        best = max(best, after - now)
+    return float(best)
 
 
 def charge(clock: Clock, work: dict) -> None:

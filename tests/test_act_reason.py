@@ -85,9 +85,10 @@ class Bound:
         return self.sel.select(b, space, self.ctx, rng, self.memory)
 
 
-def make(table, t_alloc, open_loop=None, t_eval=0.2, t_prep=0.1, objective="gain", **kw):
-    """Algorithm 1 as written (a* by gain) unless ``objective`` says otherwise."""
+def make(table, t_alloc, open_loop=None, t_eval=0.2, t_prep=0.1, objective="gain", stop="budget", **kw):
+    """Algorithm 1 as written (a* by gain, thinking until t_alloc) unless told otherwise."""
     kw["objective"] = objective
+    kw["stop"] = stop
     clock = FakeClock(100.0)
     space = FakeSpace(table, open_loop)
     gain = FakeGain(clock, space, t_eval, t_prep)
@@ -206,3 +207,78 @@ def test_table3_tasks_build_their_selectors():
     assert sel.t_alloc_setting == "eq27" and sel.at_least == 0.8 and sel.radius == 0.005
     # the gain scores moves with the filter's own measurement model and kernel
     assert sel.gain.measurement is sub.inference.measurement and sel.gain.kind == sub.inference.geometry
+
+
+# ---------------------------------------------------------------- beyond Algorithm 1
+
+
+def test_value_of_evaluation_pays_for_cheap_thinking_only():
+    from actsense.primitives.selection import value_of_evaluation
+
+    gains = [0.2, 0.5, 0.3, 0.9, 0.4]
+    # cheap evaluations against a 2.3 s move: worth going on; dear ones: not
+    assert value_of_evaluation(gains, 0.9, 2.3, 2.3, 0.05, 0.001) > 0
+    assert value_of_evaluation(gains, 0.9, 2.3, 2.3, 0.05, 1.0) < 0
+    values = [value_of_evaluation(gains, 0.9, 2.3, 2.3, 0.05, t) for t in (0.001, 0.01, 0.1, 1.0)]
+    assert values == sorted(values, reverse=True)  # dearer thinking is worth less
+    # a best far above every other gain leaves nothing to find
+    assert value_of_evaluation(gains, 5.0, 2.3, 2.3, 0.05, 0.01) < 0
+    # looking ahead values several more draws above the myopic one
+    one = value_of_evaluation(gains, 0.9, 2.3, 2.3, 0.05, 0.004, lookahead=(1,))
+    assert value_of_evaluation(gains, 0.9, 2.3, 2.3, 0.05, 0.004) >= one
+
+
+def test_the_value_stop_thinks_less_when_evaluations_are_dear(rng):
+    table = {f"a{i}": (2.0 + 0.01 * i, float(g)) for i, g in enumerate(rng.uniform(0, 1, 40))}
+    counts = {}
+    for t_eval in (0.001, 0.05, 0.5):
+        clock, space, gain, sel = make(table, 1000.0, t_eval=t_eval, t_prep=0.0, stop="value", candidates_max=40)
+        s = sel.select(belief(rng), space, clock, rng)
+        counts[t_eval] = s.candidates_evaluated
+        assert s.action is not None and s.candidates_evaluated >= 3  # min_evaluations
+        # a* is the best of what was evaluated
+        evaluated = [lab for lab, _, _ in gain.evaluated]
+        assert space.table[s.action.label][1] == max(space.table[lab][1] for lab in evaluated)
+    assert counts[0.001] > counts[0.05] >= counts[0.5] == 3
+    # the budget stop, with the same budget, evaluates the whole pool
+    clock, space, gain, sel = make(table, 1000.0, t_eval=0.05, t_prep=0.0, stop="budget", candidates_max=40)
+    assert sel.select(belief(rng), space, clock, rng).candidates_evaluated == 40
+
+
+class NoisyGain(FakeGain):
+    """Screening gains are the table's plus large noise; a re-hypothesized sample gives the
+    table's gain exactly: re-scoring must pick the truly best of the screened top."""
+
+    def __init__(self, *a, noise=None, **kw):
+        super().__init__(*a, **kw)
+        self.noise = noise or {}
+
+    def prepare(self, belief, rng):
+        self.clock.tick(self.t_prep)
+        return SimpleNamespace(h_prior=0.0, work={"call": 1.0}, fresh=False)
+
+    def rehypothesize(self, sample, belief, rng, m):
+        return SimpleNamespace(h_prior=0.0, work={"call": 1.0}, fresh=True)
+
+    def gain(self, sample, m):
+        res = super().gain(sample, m)
+        if not sample.fresh:
+            res.gain += self.noise.get(m.label, 0.0)
+        return res
+
+    hypotheses = 30
+
+
+def test_refine_rescores_the_screened_best_on_a_fresh_sample(rng):
+    table = {"lucky": (2.0, 0.2), "good": (2.0, 1.0), "fair": (2.0, 0.8), "poor": (2.0, 0.1)}
+    noise = {"lucky": 2.0}  # the screening overrates "lucky"
+    for refine, expected in ((0, "lucky"), (2, "good")):
+        clock = FakeClock(100.0)
+        space = FakeSpace(table)
+        gain = NoisyGain(clock, space, 0.01, 0.0, noise=noise)
+        sel = Bound(
+            ActReasonSelector(gain, t_alloc=1000.0, objective="gain", stop="budget", refine=refine, candidates_max=30)
+        )
+        s = sel.select(belief(rng), space, clock, rng)
+        assert s.action.label == expected
+        assert s.info["refined"] == refine

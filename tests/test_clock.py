@@ -98,3 +98,38 @@ def _strip(records: list[dict]) -> list[dict]:
     """Run-log records without what may differ with log settings (samples, timing, fingerprint)."""
     drop = ("particles", "timing", "log", "task_fingerprint")
     return [{k: v for k, v in r.items() if k not in drop} for r in records]
+
+
+def test_recording_clock_cuts_blocks_at_charges(monkeypatch):
+    """What `actsense benchmark clock` fits on: each primitive's work up to its charge is a
+    segment of its own, the block's tail a unit of "block"; the segments add up to the block."""
+    from actsense.engine.clock import RecordingClock
+
+    t = [0.0]
+    monkeypatch.setattr(clock_mod.time, "perf_counter", lambda: t[0])
+    monkeypatch.setattr(clock_mod.time, "process_time", lambda: t[0])
+    c = RecordingClock()
+    with c.computing():
+        t[0] += 0.030  # a preparation ...
+        c.charge("density", 100.0)
+        c.charge("call", 1.0)  # ... reporting two kinds at once: one segment
+        for _ in range(3):
+            t[0] += 0.005  # an evaluation
+            c.charge("sweep_grid", 10.0)
+        with c.computing():  # nested: part of the same block
+            t[0] += 0.002
+            c.charge("particles", 5.0)
+        t[0] += 0.001  # bookkeeping after the last charge
+    segs = [(round(w, 6), k) for w, _, k, _ in c.segments]
+    assert segs == [
+        (0.030, {"density": 100.0, "call": 1.0}),
+        (0.005, {"sweep_grid": 10.0}),
+        (0.005, {"sweep_grid": 10.0}),
+        (0.005, {"sweep_grid": 10.0}),
+        (0.002, {"particles": 5.0}),
+        (0.001, {"block": 1.0}),
+    ]
+    ((wall, work),) = c.blocks
+    assert wall == pytest.approx(sum(w for w, _, _, _ in c.segments)) == pytest.approx(0.048)
+    assert work == {"density": 100.0, "call": 1.0, "sweep_grid": 30.0, "particles": 5.0, "block": 1.0}
+    assert c.compute_s == pytest.approx(0.048)

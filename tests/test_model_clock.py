@@ -14,17 +14,17 @@ from conftest import TASKS
 
 
 def test_model_clock_charges_counted_work_only():
-    c = ModelClock(compute_slowdown=3.0, coefficients={"sweep_grid": 1e-6, "call": 0.01})
-    with c.computing():
-        with c.computing():  # nesting costs nothing by itself
+    c = ModelClock(compute_slowdown=3.0, coefficients={"sweep_grid": 1e-6, "call": 0.01, "block": 0.002})
+    with c.computing():  # an outermost block costs one unit of "block"
+        with c.computing():  # nesting costs nothing more
             c.charge("sweep_grid", 1000)
-        assert c.now() == pytest.approx(3e-3)  # time advances as work is charged, inside the block
+        assert c.now() == pytest.approx(3 * (0.002 + 1e-3))  # time advances as work is charged, inside the block
         c.charge("call")
         c.charge("made_up_kind", 5)
-    assert c.now() == pytest.approx(3 * (1e-3 + 0.01)) and c.compute_s == pytest.approx(c.now())
-    assert c.unknown == {"made_up_kind"} and c.work["sweep_grid"] == 1000
+    assert c.now() == pytest.approx(3 * (0.002 + 1e-3 + 0.01)) and c.compute_s == pytest.approx(c.now())
+    assert c.unknown == {"made_up_kind"} and c.work["sweep_grid"] == 1000 and c.work["block"] == 1
     c.advance(2.0)
-    assert c.execution_s == 2.0 and c.now() == pytest.approx(2.0 + 0.033)
+    assert c.execution_s == 2.0 and c.now() == pytest.approx(2.0 + 0.039)
     assert isinstance(make_clock(), ModelClock) and set(COEFFICIENTS) >= {"sweep_grid", "sweep_exact", "call"}
 
 

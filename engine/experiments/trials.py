@@ -1,7 +1,10 @@
 """One trial: a pure function of (task file, overrides, settings, seed) -> one result row.
 
-The trial loads its task in the process that runs it and builds a fresh run, so its result
-never depends on the worker, the order, or what ran before it there.
+The trial builds a fresh run in the process that runs it, so its result never depends on the
+worker, the order, or what ran before it there. The loaded task graph is immutable (a run keeps
+all it changes in its own state: ``session.make_run``), so a process loads each (file,
+overrides) once and reuses it for every seed (``load_cached``): a bench's trials then pay the
+task's loading and warm-up once per worker, not once per trial.
 """
 
 from __future__ import annotations
@@ -78,22 +81,30 @@ def selector_label(task) -> str:
     return "+".join(names)
 
 
-def _new_run(task, seed, *, backend_factory, log_path, on_action, compute_slowdown):
-    """make_run (per-run state, deterministic clock) when this engine has it, else make_sim_run."""
-    from .. import session
+_LOADED: dict = {}  # (file, overrides, file state) -> the loaded task, in this process
 
-    if hasattr(session, "make_run"):
-        return session.make_run(
-            task,
-            seed,
-            backend_factory=backend_factory,
-            log_path=log_path,
-            on_action=on_action,
-            compute_slowdown=compute_slowdown,
-        )
-    if backend_factory is not None:
-        raise ActsenseError("this engine's session has no make_run: only the built-in simulator can bench")
-    return session.make_sim_run(task, seed, log_path=log_path, compute_slowdown=compute_slowdown, on_action=on_action)
+
+def _file_state(path: str) -> tuple:
+    try:
+        st = Path(path).stat()
+        return (st.st_mtime_ns, st.st_size)
+    except OSError:
+        return ()
+
+
+def load_cached(file: str, overrides: list[str]):
+    """The task of ``file`` with ``overrides``, loaded once per process (again when the file
+    changes). Safe because a run never changes its task (tests/test_isolation.py)."""
+    from ..loader import load_task
+
+    key = (file, tuple(overrides), _file_state(file))
+    task = _LOADED.get(key)
+    if task is None:
+        task = load_task(file, overrides)[0]
+        if len(_LOADED) >= 64:  # a long grid: keep the memory bounded
+            _LOADED.clear()
+        _LOADED[key] = task
+    return task
 
 
 def _backend_factory(text: str, task):
@@ -107,7 +118,7 @@ def _backend_factory(text: str, task):
 def run_trial(trial: Trial) -> dict:
     """Run one trial -> its row (see results.COLUMNS). A trial that cannot run (bad override,
     unreachable backend, a bug) gives a row with ``error`` set instead of stopping the bench."""
-    from ..loader import load_task
+    from ..session import make_run
 
     t0 = time.perf_counter()
     base = {
@@ -118,7 +129,7 @@ def run_trial(trial: Trial) -> dict:
         "seed": int(trial.seed),
     }
     try:
-        task, _ = load_task(trial.file, trial.overrides)
+        task = load_cached(trial.file, trial.overrides)
         base["task"] = task.name
         base["selector"] = selector_label(task)
         base["tolerance_m"] = task.spec.tolerance.radius
@@ -130,7 +141,7 @@ def run_trial(trial: Trial) -> dict:
             per_action.append(t["select_s"] + t["update_s"])
 
         log = None if trial.log_dir is None else Path(trial.log_dir) / f"{trial.name}.jsonl"
-        run = _new_run(
+        run = make_run(
             task,
             trial.seed,
             backend_factory=_backend_factory(trial.backend, task),

@@ -5,9 +5,9 @@ against the stop rule's ``at_least``; per part and overall, with 95 % Wilson int
     python tests/studies/calibration.py --seeds 100:116 --json calibration.json [--only NAME ...]
     python tests/studies/calibration.py --report calibration.json.partial.jsonl
 
-Compute is charged in process CPU time after a warm-up run per task and process
-(``trials.ProcessTimeClock``), so the time budgets of the graphs are not eaten by the load of
-a shared machine.
+Compute is charged by the cost-model clock (the default of simulated runs: a seed gives the
+same run on any machine and under any load); ``--clock cpu`` charges process CPU time instead
+(``trials.ProcessTimeClock``, after a warm-up run per task and process).
 """
 
 from __future__ import annotations
@@ -44,6 +44,12 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], help="extra overrides for every task")
     ap.add_argument("--json", default=None)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument(
+        "--clock",
+        choices=["model", "cpu"],
+        default="model",
+        help="model: the cost-model clock (deterministic, the default); cpu: compute charged in process CPU time",
+    )
     ap.add_argument("--report", default=None, help="print the table of a (partial) JSONL of runs and stop")
     a = ap.parse_args(argv)
     if a.report:
@@ -58,7 +64,7 @@ def main(argv=None) -> int:
     jobs, names = [], []
     for seed in range(lo, hi):  # seed-major: a study cut short still spans every part
         for name, (path, sets) in cfg.items():
-            jobs.append((path, sets + a.set, seed, 1.0, "cpu"))
+            jobs.append((path, sets + a.set, seed, 1.0, a.clock))
             names.append(name)
     t0 = time.perf_counter()
     runs = []
