@@ -274,6 +274,7 @@ def _particle_filter(s, ctx: BuildContext):
         ctx.geometry,
         s.min_ess,
         s.max_stages,
+        s.regularization,
     )
 
 

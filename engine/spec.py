@@ -258,6 +258,11 @@ class ParticleFilterSpec(Spec):
     max_stages: Annotated[int, Field(ge=1, le=50)] = Field(
         8, description="At most this many tempered stages per update"
     )
+    regularization: NonNegative = Field(
+        0.5,
+        description="Scale of the regularised filter's kernel after resampling (x the Gaussian-optimal "
+        "bandwidth x the posterior's spread per DOF; 0.5: the multimodal choice); 0: Gordon roughening instead",
+    )
 
 
 class ParticleFilterChoice(Choice):

@@ -272,7 +272,12 @@ class ParticleFilter(InferenceScheme):
                           belief onto a handful of particles
     max_stages          : at most this many tempered stages per update
     regularization      : scale of the regularised filter's kernel after resampling (see
-                          ``jitter_sigma``); 0: Gordon's roughening instead
+                          ``jitter_sigma``); 0: Gordon's roughening instead. 0.5 by default:
+                          h_opt is optimal for a Gaussian posterior, and a multimodal one (two
+                          faces a touch cannot tell apart) is over-smoothed by it, so half of
+                          it (Musso, Oudjane & Le Gland 2001, Silverman 1986). Measured on
+                          tasks/table2/feature_part.yaml, seeds 0-19: 1.0 -> 55.0 actions,
+                          18/20 localized; 0.5 -> 43.4, 20/20; 0 -> 41.7, 20/20
     """
 
     model: ObjectModel
@@ -285,7 +290,7 @@ class ParticleFilter(InferenceScheme):
     geometry: str = "exact"
     min_ess: float = 0.05
     max_stages: int = 8
-    regularization: float = 1.0
+    regularization: float = 0.5
 
     def check(self, belief: ParticleBelief, move: GuardedMove, obs: Observation) -> ObservationCheck:
         """The observation cleaned (unit normal), or refused with a reason (observation_checks)."""

@@ -75,10 +75,27 @@ def dask_client(
     # environment to spawn workers; put it back, or every later subprocess of this process
     # (a fresh run, a test) would inherit them
     saved_env = dict(os.environ)
-    with (
-        _quiet_dask(),
-        dask.config.set({"distributed.scheduler.allowed-failures": retries, "distributed.worker.daemon": False}),
-    ):
+    settings = {
+        "distributed.scheduler.allowed-failures": retries,
+        "distributed.worker.daemon": False,
+        # distributed sets MALLOC_TRIM_THRESHOLD_ in its workers' environment by default; setting
+        # any glibc malloc tunable turns off glibc's dynamic mmap threshold, so every numpy
+        # temporary above 128 KiB (a 20,000-particle array) is mmap'ed and unmapped again: page
+        # faults made a trial 1.6x slower on a worker than in this process (sys time 11x).
+        # None unsets it (distributed.nanny._get_env_variables).
+        "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+        # the statistical profiler (a stack sample every 10 ms) and the GIL monitor (a poll every
+        # 1 ms) take the GIL from the trial's thread: a trial ran ~9 % slower on a worker than
+        # in a plain process. A bench has no dashboard to show them on.
+        "distributed.worker.profile.enabled": False,
+        "distributed.admin.system-monitor.gil.enabled": False,
+        "distributed.admin.system-monitor.interval": "5s",
+        "distributed.worker.memory.monitor-interval": "1s",
+        "distributed.scheduler.work-stealing": False,  # trials wait in the scheduler's queue
+        # workers forked from a server that has imported the engine once (worker_preload)
+        "distributed.worker.multiprocessing-method": "forkserver",
+    }
+    with _quiet_dask(), dask.config.set(settings):
         cluster = None
         try:
             if scheduler:
@@ -90,6 +107,7 @@ def dask_client(
                 # without a dashboard the scheduler still serves its health/metrics routes: on an
                 # ephemeral loopback port, never on 8787
                 sched = {} if dashboard else {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
+                _forkserver_preload(distributed)
                 cluster = distributed.LocalCluster(
                     n_workers=workers or default_workers(),
                     threads_per_worker=1,
@@ -116,6 +134,20 @@ def dask_client(
                     cluster.close(timeout=10)
             os.environ.clear()
             os.environ.update(saved_env)
+
+
+def _forkserver_preload(distributed) -> None:
+    """The forkserver the workers come from imports distributed's packages and the engine
+    (``worker_preload``) before it forks them; it reads the environment once, when it starts,
+    so the worker thread limits go in here too (numba reads NUMBA_NUM_THREADS at import)."""
+    os.environ["NUMBA_NUM_THREADS"] = "1"  # this process's environment is restored by the caller
+    ctx = distributed.utils.get_mp_context()  # distributed's own preload list, set on first call
+    if ctx.get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        names = list(getattr(forkserver._forkserver, "_preload_modules", None) or ["distributed"])
+        if "actsense.engine.experiments.worker_preload" not in names:
+            ctx.set_forkserver_preload(names + ["actsense.engine.experiments.worker_preload"])
 
 
 def run_dask(

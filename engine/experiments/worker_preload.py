@@ -1,0 +1,16 @@
+"""Modules a bench's worker processes need, imported once in the forkserver they are forked
+from (``executor.dask_client``): each worker then starts with them loaded instead of importing
+numpy, scipy, trimesh and the engine again (~1.4 s of CPU per worker on the 2-core machine, paid
+while the bench waits). Imports only: nothing here runs a kernel or starts a thread, so forking
+from the server stays safe."""
+
+from __future__ import annotations
+
+import numpy  # noqa: F401
+import scipy.special  # noqa: F401
+import scipy.spatial  # noqa: F401
+import trimesh  # noqa: F401
+
+import actsense.engine.experiments.trials  # noqa: F401
+import actsense.engine.loader  # noqa: F401
+import actsense.engine.session  # noqa: F401
