@@ -28,6 +28,10 @@ from actsense.engine.experiments.stats import mean_ci, wilson
 from actsense.engine.experiments.trials import Trial, run_trial
 from scipy import stats as sst
 
+from conftest import TASKS  # noqa: E402
+
+_ENV_BEFORE = dict(os.environ)
+
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = str(ROOT / "tasks/table2/solid_rectangle.yaml")
 FAST = ("subtasks.S.particles=2000",)
@@ -197,6 +201,49 @@ def test_parallel_equals_serial_trial_by_trial(serial_rows, local_rows):
         assert serial[seed]["error"] is None, serial[seed]["error"]
         assert identity(serial[seed]) == identity(local_rows[seed]), f"seed {seed}"
     assert len({serial[s]["actions"] for s in serial} | {serial[s]["total_s"] for s in serial}) > 1  # not all alike
+
+
+def _worker_settings():
+    import os
+
+    import dask
+    import numba
+
+    return {
+        "malloc_trim": os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+        "numba_threads": int(numba.config.NUMBA_NUM_THREADS),
+        "profile": dask.config.get("distributed.worker.profile.enabled"),
+        "gil_monitor": dask.config.get("distributed.admin.system-monitor.gil.enabled"),
+        "preloaded": "actsense.engine.experiments.worker_preload" in __import__("sys").modules,
+    }
+
+
+def test_local_workers_run_trials_as_fast_as_this_process_would(local_client):
+    """What made a trial 1.6x slower on a worker: glibc's dynamic mmap threshold turned off by
+    distributed's MALLOC_TRIM_THRESHOLD_, the profiler and GIL monitor taking the GIL, numba's
+    threads oversubscribing the cores; and the engine imported once per worker."""
+    settings = local_client.run(_worker_settings)
+    assert len(settings) == 2
+    for s in settings.values():
+        assert s == {"malloc_trim": None, "numba_threads": 1, "profile": False, "gil_monitor": False, "preloaded": True}
+    # this process's own environment is as it was
+    assert os.environ.get("MALLOC_TRIM_THRESHOLD_") == _ENV_BEFORE.get("MALLOC_TRIM_THRESHOLD_")
+    assert os.environ.get("NUMBA_NUM_THREADS") == _ENV_BEFORE.get("NUMBA_NUM_THREADS")
+
+
+def test_a_process_loads_a_task_once_and_again_when_its_file_changes(tmp_path):
+    from actsense.engine.experiments.trials import load_cached
+
+    src = TASKS / "table2" / "v_block.yaml"
+    f = tmp_path / "v.yaml"
+    text = src.read_text().replace("../meshes/", str((src.parent / "../meshes").resolve()) + "/")
+    f.write_text(text)
+    a = load_cached(str(f), [])
+    assert load_cached(str(f), []) is a  # the same task object for every seed
+    assert load_cached(str(f), ["subtasks.S.particles=3000"]) is not a
+    f.write_text(text.replace("particles: 20000", "particles: 4000"))  # an edit: another size
+    b = load_cached(str(f), [])
+    assert b is not a and b.subtasks["S"].particles == 4000
 
 
 def _free_port() -> int:

@@ -3,9 +3,9 @@ compute slowdowns, in one command on both cores; mean total time with 95 % t int
 
     python tests/studies/table3.py --seeds 0:100 --slowdowns 1,3,9 [--json OUT]
 
-By default compute is charged in process CPU time (``trials.ProcessTimeClock``) after one
-warm-up run per task and process (so numba compilation is not charged); ``--clock default``
-uses the session's default clock (wall time: the figures then depend on the machine's load).
+By default compute is charged by the session's default clock, the cost-model clock
+(deterministic: the same figures on any machine and under any load); ``--clock cpu`` charges
+process CPU time instead (``trials.ProcessTimeClock``, after one warm-up run per task and process).
 """
 
 from __future__ import annotations
@@ -45,9 +45,9 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--clock",
         choices=["cpu", "default"],
-        default="cpu",
-        help="cpu: compute charged in process CPU time after a warm-up run per task and "
-        "process (load-robust); default: the session's default clock",
+        default="default",
+        help="default: the session's default clock (the cost-model clock); cpu: compute charged in "
+        "process CPU time after a warm-up run per task and process",
     )
     a = ap.parse_args(argv)
     lo, hi = map(int, a.seeds.split(":"))
