@@ -259,9 +259,9 @@ class ParticleFilterSpec(Spec):
         8, description="At most this many tempered stages per update"
     )
     regularization: NonNegative = Field(
-        0.5,
+        0.75,
         description="Scale of the regularised filter's kernel after resampling (x the Gaussian-optimal "
-        "bandwidth x the posterior's spread per DOF; 0.5: the multimodal choice); 0: Gordon roughening instead",
+        "bandwidth x the posterior's spread per DOF); 0: Gordon roughening instead",
     )
 
 

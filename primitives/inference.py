@@ -272,12 +272,15 @@ class ParticleFilter(InferenceScheme):
                           belief onto a handful of particles
     max_stages          : at most this many tempered stages per update
     regularization      : scale of the regularised filter's kernel after resampling (see
-                          ``jitter_sigma``); 0: Gordon's roughening instead. 0.5 by default:
-                          h_opt is optimal for a Gaussian posterior, and a multimodal one (two
-                          faces a touch cannot tell apart) is over-smoothed by it, so half of
-                          it (Musso, Oudjane & Le Gland 2001, Silverman 1986). Measured on
-                          tasks/table2/feature_part.yaml, seeds 0-19: 1.0 -> 55.0 actions,
-                          18/20 localized; 0.5 -> 43.4, 20/20; 0 -> 41.7, 20/20
+                          ``jitter_sigma``); 0: Gordon's roughening instead. 0.75 by default,
+                          between the Gaussian-optimal kernel (1: over-smooths a multimodal
+                          posterior, slowing convergence) and the multimodal choice (0.5: copies
+                          stay too close, confidently wrong modes come back). Measured, seeds
+                          0-19 of tasks/table2/feature_part.yaml (actions, localized): 1 -> 55.0,
+                          18/20; 0.75 -> 49.4, 19/20; 0.5 -> 43.4, 20/20; and the fig8 graph on
+                          the T-slot and pocketed blocks, seeds 100-115 (localized runs within
+                          5 mm, worst error): 1 -> 32/32, 4.0 mm; 0.75 -> 32/32, 3.8 mm; 0.5 ->
+                          29/32, 60.1 mm (a wrong mode)
     """
 
     model: ObjectModel
@@ -290,7 +293,7 @@ class ParticleFilter(InferenceScheme):
     geometry: str = "exact"
     min_ess: float = 0.05
     max_stages: int = 8
-    regularization: float = 0.5
+    regularization: float = 0.75
 
     def check(self, belief: ParticleBelief, move: GuardedMove, obs: Observation) -> ObservationCheck:
         """The observation cleaned (unit normal), or refused with a reason (observation_checks)."""
