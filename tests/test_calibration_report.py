@@ -56,7 +56,8 @@ def test_resampling_spreads_copies_over_the_posteriors_own_scale(v_block, rng):
     parts = base[rng.integers(50, size=n)]
     b = ParticleBelief(space, space.clip(parts), np.zeros(n))
     sig = pf.jitter_sigma(b, b.particles)
-    h = (4.0 / (n * 5.0)) ** (1.0 / 7.0)
+    h = pf.regularization * (4.0 / (n * 5.0)) ** (1.0 / 7.0)  # the kernel's scale x h_opt
+    assert 0 < pf.regularization <= 1
     # the yaw spread is measured modulo the half turn: the two modes are not spread
     assert sig[2] == pytest.approx(h * np.std(np.mod(b.particles[:, 2] + 0.5, np.pi) - 0.5), rel=0.05)
     assert sig[:2] == pytest.approx(h * b.particles[:, :2].std(axis=0), rel=0.05)
