@@ -330,8 +330,9 @@ class ActReasonSelector(ActionSelector):
         """Re-score the ``refine`` best-scoring candidates of the decision on a fresh sample of
         ``refine_hypotheses`` hypotheses (``InformationGain.rehypothesize``) and take the best
         of them by the re-scored value: the screening's maximum is biased upward by its own
-        sampling noise (the winner's curse), a fresh larger sample is not. Each re-scoring is
-        made only while a* still fits t_alloc after it (line 14's test); charged to the clock.
+        sampling noise (the winner's curse), a fresh larger sample is not. The first re-scoring
+        is always made, each further one only while a* still fits t_alloc after it (line 14's
+        test, with the run's median re-scoring time); all charged to the clock.
         -> (a*, E[r*], its expected t_exec, re-scored)."""
         clock, mem = ctx.clock, decision.mem
         top, seen = [], set()
@@ -344,20 +345,24 @@ class ActReasonSelector(ActionSelector):
                 break
         sample = self.gain.rehypothesize(decision.sample, decision.belief, rng, self.refine_hypotheses)
         charge(clock, sample.work)
-        t_eval = mem.t_eval * self.refine_hypotheses / max(self.gain.hypotheses, 1)
         out, done, s_best = None, 0, -np.inf
-        t0 = clock.now()
         for _, move in top:
+            t_eval = (
+                float(np.median(mem.refine_times))
+                if mem.refine_times
+                else mem.t_eval * self.refine_hypotheses / max(self.gain.hypotheses, 1)
+            )
             if done and not t_exec_fits(t_best + t_eval, t_alloc, clock.now() - decision.t_begin):
                 break
+            t0 = clock.now()
             res = self.gain.gain(sample, move)
             charge(clock, res.work)
+            mem.refine_times.append(clock.now() - t0)
             done += 1
             t_exp = actions.t_exec_expected(move, ctx.position, res.travelled, res.counts)
             sc = self.score(float(res.gain), t_exp)
             if sc > s_best:
                 out, s_best = (move, float(res.gain), float(t_exp)), sc
-        mem.refine_times.append((clock.now() - t0) / max(done, 1))
         return (*out, done) if out is not None else (best, r_best, t_best, 0)
 
     def select(self, belief, actions, ctx, rng, memory: "ActReasonMemory | None" = None) -> Selection:
@@ -478,7 +483,7 @@ class ActReasonMemory:
     exec_n: int = 0
     eval_times: list = field(default_factory=list)
     prep_times: list = field(default_factory=list)
-    refine_times: list = field(default_factory=list)
+    refine_times: list = field(default_factory=list)  # measured re-scoring times (``refine``)
     p_contact_sum: float = 0.0
     p_contact_n: int = 0
 
