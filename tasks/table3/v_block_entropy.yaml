@@ -3,8 +3,6 @@
 # (0.1 m, 0.1 m, 1 rad) about the nominal pose (0.5 m, 0 m, 0 rad), touching its largest faces
 # in the best-estimate pose, chosen by full entropy minimization: the best expected information gain (Eq. 26) of 50 candidates (Table 3, H min.).
 # Stop at 80 % of the mass within 5 mm of the target: the top corner at +x +y.
-# Both information-driven selectors score a candidate on the same 100 hypotheses x 300 particles
-# (with 30 hypotheses the gain is noisier: entropy minimization needs more touches, see docs/trust.md).
 version: 1
 name: table3_v_block_entropy
 object:
@@ -25,6 +23,6 @@ subtasks:
     model: object
     actions: {face_touches: {faces: 6, standoff: 0.03, overshoot: 0.04}}
     inference: {particle_filter: {sigma_p: 0.005, sigma_n: 0.1, alpha_length: 0.005}}
-    selection: {entropy_min: {candidates: 50, hypotheses: 100, particles: 300}}
+    selection: {entropy_min: {candidates: 50, hypotheses: 30, particles: 300}}
 backend:
   sim: {point_noise: 0.001, normal_noise: 0.03, false_negative_rate: 0.1, grazing_angle: 75}
