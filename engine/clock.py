@@ -242,6 +242,7 @@ class RecordingClock(SimClock):
                 yield
             return
         self._work = {}
+        first = len(self.segments)  # this block's segments start here
         start, cpu = time.perf_counter(), time.process_time()
         self._mark = self._last = start
         self._cpu_mark = self._cpu_last = cpu
@@ -251,7 +252,6 @@ class RecordingClock(SimClock):
         finally:
             end, cpu_end = time.perf_counter(), time.process_time()
             self._close()
-            first = next((i for i, s in enumerate(self.segments) if s[3] == len(self.blocks)), len(self.segments))
             self.segments.append((end - self._mark, cpu_end - self._cpu_mark, {"block": 1.0}, len(self.blocks)))
             total: dict[str, float] = {}
             for _, _, w, _ in self.segments[first:]:

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.special import ndtr  # the normal CDF
 
 from .actions import ActionSpace, GuardedMove
 from .belief import ParticleBelief
@@ -533,8 +534,6 @@ def value_of_evaluation(
     some amount of further thinking is expected to pay for itself (a myopic n = 1 alone stops
     too early: the best of several new draws is worth more than n times one).
     """
-    from scipy.special import ndtr  # the normal CDF
-
     now = g_best / max(thought + t_best, 1e-9)
     g = np.asarray(gains, dtype=float)
     mu = float(g.mean())

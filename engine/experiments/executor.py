@@ -141,13 +141,9 @@ def _forkserver_preload(distributed) -> None:
     (``worker_preload``) before it forks them; it reads the environment once, when it starts,
     so the worker thread limits go in here too (numba reads NUMBA_NUM_THREADS at import)."""
     os.environ["NUMBA_NUM_THREADS"] = "1"  # this process's environment is restored by the caller
-    ctx = distributed.utils.get_mp_context()  # distributed's own preload list, set on first call
-    if ctx.get_start_method() == "forkserver":
-        from multiprocessing import forkserver
-
-        names = list(getattr(forkserver._forkserver, "_preload_modules", None) or ["distributed"])
-        if "actsense.engine.experiments.worker_preload" not in names:
-            ctx.set_forkserver_preload(names + ["actsense.engine.experiments.worker_preload"])
+    ctx = distributed.utils.get_mp_context()  # sets distributed's own preload list on its first call
+    if ctx.get_start_method() == "forkserver":  # ours replaces it: the engine's imports cover numpy & co.
+        ctx.set_forkserver_preload(["distributed", "actsense.engine.experiments.worker_preload"])
 
 
 def run_dask(
