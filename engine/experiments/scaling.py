@@ -25,6 +25,13 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[])
     p.add_argument("--log-dir", default="runs/bench-scaling")
     p.add_argument("--results", metavar="FILE", help="also write the parallel bench's rows here (.parquet or .csv)")
+    p.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="serial and parallel benches this many times each, alternating (the machine's speed drifts "
+        "between minutes: the mean speed-up over pairs, with its 95%% interval)",
+    )
     p.add_argument("--json", action="store_true")
 
 
@@ -73,46 +80,76 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
         flush=True,
     )
-    t_serial, serial, _ = _timed(trials, workers=1)
-    print(f"serial: {t_serial:.1f} s", file=sys.stderr, flush=True)
-    load1 = os.getloadavg()
-    par_trials = [replace(t, log_dir=par_dir) for t in trials]
-    t_par, parallel, where = _timed(par_trials, workers=workers)
+    pairs = []
+    for k in range(max(1, args.repeat)):
+        t_serial, serial, _ = _timed(trials, workers=1)
+        print(f"serial: {t_serial:.1f} s", file=sys.stderr, flush=True)
+        par_trials = [replace(t, log_dir=par_dir) for t in trials]
+        t_par, parallel, where = _timed(par_trials, workers=workers)
+        print(f"parallel: {t_par:.1f} s ({t_serial / t_par:.2f}x)", file=sys.stderr, flush=True)
+        diffs = compare(serial, parallel)
+        pairs.append(
+            {
+                "serial_s": t_serial,
+                "parallel_s": t_par,
+                "speedup": t_serial / t_par,
+                "sum_trial_wall_serial_s": sum(r.get("wall_s") or 0.0 for r in serial),
+                "sum_trial_wall_parallel_s": sum(r.get("wall_s") or 0.0 for r in parallel),
+                "identical": not diffs,
+                "differences": diffs,
+                "trial_errors": sum(bool(r.get("error")) for r in serial + parallel),
+            }
+        )
     load2 = os.getloadavg()
-    diffs = compare(serial, parallel)
     if args.results:
         from .results import write_results
 
         order = {t.key: t.index for t in par_trials}
         write_results(args.results, sorted(parallel, key=lambda r: order.get((r["file"], r["settings"], r["seed"]), 0)))
-    errors = sum(bool(r.get("error")) for r in serial + parallel)
-    cpu_serial = sum(r.get("wall_s") or 0.0 for r in serial)
+    from .stats import mean_ci
+
+    speedups = [p["speedup"] for p in pairs]
+    mean, half = mean_ci(speedups)
+    lo, hi = (None, None) if half is None else (mean - half, mean + half)
+    diffs = [d for p in pairs for d in p["differences"]]
+    errors = sum(p["trial_errors"] for p in pairs)
     out = {
         "trials": len(trials),
         "workers": workers,
         "ran_on": where,
-        "serial_s": t_serial,
-        "parallel_s": t_par,
-        "speedup": t_serial / t_par,
-        "sum_trial_wall_serial_s": cpu_serial,
+        "repeat": len(pairs),
+        "serial_s": pairs[-1]["serial_s"] if len(pairs) == 1 else [p["serial_s"] for p in pairs],
+        "parallel_s": pairs[-1]["parallel_s"] if len(pairs) == 1 else [p["parallel_s"] for p in pairs],
+        "speedup": mean,
+        "speedup_ci95": [lo, hi],
+        "speedups": speedups,
+        "pairs": pairs,
         "identical": not diffs,
         "differences": diffs,
         "trial_errors": errors,
-        "load_average_1min": {"before": load0[0], "after_serial": load1[0], "after_parallel": load2[0]},
+        "load_average_1min": {"before": load0[0], "after": load2[0]},
     }
     if args.json:
         print(json.dumps(out, indent=2))
     else:
         print(f"trials          {len(trials)}")
-        print(f"serial          {t_serial:8.1f} s (in process)")
-        print(f"parallel        {t_par:8.1f} s ({where}, cluster start-up included)")
-        print(f"speed-up        {t_serial / t_par:8.2f} x")
-        print(f"identical       {len(trials) - len(diffs)}/{len(trials)} trials" + ("" if not diffs else ":"))
+        for k, p in enumerate(pairs, 1):
+            tag = f" #{k}" if len(pairs) > 1 else ""
+            print(f"serial{tag:<9} {p['serial_s']:8.1f} s (in process)")
+            print(f"parallel{tag:<7} {p['parallel_s']:8.1f} s ({where}, cluster start-up included)")
+        if len(pairs) > 1:
+            print(
+                f"speed-up        {mean:8.2f} x (95 % CI {lo:.2f}-{hi:.2f}; each: {', '.join(f'{v:.2f}' for v in speedups)})"
+            )
+        else:
+            print(f"speed-up        {mean:8.2f} x")
+        n_same = sum(len(trials) - len(p["differences"]) for p in pairs)
+        print(f"identical       {n_same}/{len(trials) * len(pairs)} trials" + ("" if not diffs else ":"))
         for d in diffs[:20]:
             print(f"  {d}")
         print(f"trial errors    {errors}")
         print(
-            f"load average    {load0[0]:.2f} before, {load1[0]:.2f} after serial, {load2[0]:.2f} after parallel "
+            f"load average    {load0[0]:.2f} before, {load2[0]:.2f} after "
             f"({os.cpu_count()} cores; other processes share them)"
         )
     return 0 if not diffs and not errors else 1
