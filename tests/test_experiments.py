@@ -214,18 +214,27 @@ def _worker_settings():
         "numba_threads": int(numba.config.NUMBA_NUM_THREADS),
         "profile": dask.config.get("distributed.worker.profile.enabled"),
         "gil_monitor": dask.config.get("distributed.admin.system-monitor.gil.enabled"),
+        "tick": dask.config.get("distributed.admin.tick.interval"),
         "preloaded": "actsense.engine.experiments.worker_preload" in __import__("sys").modules,
     }
 
 
 def test_local_workers_run_trials_as_fast_as_this_process_would(local_client):
     """What made a trial 1.6x slower on a worker: glibc's dynamic mmap threshold turned off by
-    distributed's MALLOC_TRIM_THRESHOLD_, the profiler and GIL monitor taking the GIL, numba's
-    threads oversubscribing the cores; and the engine imported once per worker."""
+    distributed's MALLOC_TRIM_THRESHOLD_, the profiler, the GIL monitor and the event loop's
+    20 ms health check taking the GIL, numba's threads oversubscribing the cores; and the
+    engine imported once per worker."""
     settings = local_client.run(_worker_settings)
     assert len(settings) == 2
     for s in settings.values():
-        assert s == {"malloc_trim": None, "numba_threads": 1, "profile": False, "gil_monitor": False, "preloaded": True}
+        assert s == {
+            "malloc_trim": None,
+            "numba_threads": 1,
+            "profile": False,
+            "gil_monitor": False,
+            "tick": "1s",
+            "preloaded": True,
+        }
     # this process's own environment is as it was
     assert os.environ.get("MALLOC_TRIM_THRESHOLD_") == _ENV_BEFORE.get("MALLOC_TRIM_THRESHOLD_")
     assert os.environ.get("NUMBA_NUM_THREADS") == _ENV_BEFORE.get("NUMBA_NUM_THREADS")

@@ -90,6 +90,14 @@ def dask_client(
         "distributed.worker.profile.enabled": False,
         "distributed.admin.system-monitor.gil.enabled": False,
         "distributed.admin.system-monitor.interval": "5s",
+        # the event loop's health check ("tick", every 20 ms by default) woke every process's loop
+        # thread 50 times a second, each time taking the GIL from the trial's thread (and the
+        # scheduler's loop shares the cores): the 80-trial Table 2 bench ran ~7 % faster with it
+        # at 1 s (two alternating pairs, 31.5 / 29.1 s against 29.1 / 27.0 s). It only times how
+        # long the loop was blocked, for a warning.
+        "distributed.admin.tick.interval": "1s",
+        "distributed.admin.system-monitor.disk": False,  # dashboard-only counters
+        "distributed.admin.system-monitor.host-cpu": False,
         "distributed.worker.memory.monitor-interval": "1s",
         "distributed.scheduler.work-stealing": False,  # trials wait in the scheduler's queue
         # workers forked from a server that has imported the engine once (worker_preload)
