@@ -145,9 +145,11 @@ def make_run(
         backend_factory = task_backend_factory(task)
     factory = backend_factory or sim_backend
     backend = factory(task, pose, streams["sensor"])
-    if hasattr(backend, "recorded_true_pose"):  # replay hook: the recorded run's ground truth (None: a real robot)
-        rec = backend.recorded_true_pose
+    report = getattr(backend, "reported_true_pose", None)  # ProbeBackend's: a replay's, a robot's (None)
+    if report is not None:
+        rec = report(pose)
         pose = None if rec is None else np.asarray(rec, dtype=float).reshape(6)
+    start = getattr(backend, "start_position", None)  # where a robot says its probe is
     log = RunLog(log_path) if log_path is not None else None
     clock = clock if clock is not None else default_clock(compute_slowdown)
     chosen = choose_policy(task, policy, streams["policy"])
@@ -162,6 +164,7 @@ def make_run(
         policy=chosen,
         signals=signals,
         seed=seed,
+        start_position=None if start is None else np.asarray(start, dtype=float).copy(),
     )
 
 

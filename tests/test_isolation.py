@@ -102,3 +102,31 @@ if __name__ == "__main__":  # a fresh process: the trials of the seeds given, as
         print(json.dumps({"forward": fwd, "backward": bwd}))
     else:
         print(json.dumps(trials_in_order([int(a) for a in argv])))
+
+
+def test_a_backend_reports_where_the_probe_is_and_the_ground_truth():
+    """A robot's backend says where its probe is and that there is no ground truth: make_run
+    starts the run there, with no true pose; a simulator's run keeps the pose drawn for it."""
+    import numpy as np
+    from actsense.engine.backends.sim import SimBackend
+    from actsense.engine.loader import load_task
+    from actsense.engine.session import make_run, sim_backend
+
+    task = load_task(str(TASK), OVERRIDES)[0]
+    at = np.array([0.31, -0.12, 0.27])
+
+    class Robot(SimBackend):
+        start_position = at
+
+        def reported_true_pose(self, drawn):
+            return None
+
+    def robot(task, pose, rng):
+        b = sim_backend(task, pose, rng)
+        b.__class__ = Robot
+        return b
+
+    run = make_run(task, 0, backend_factory=robot)
+    assert run.true_pose is None and np.array_equal(run.ctx.position, at) and run.ctx.position is not at
+    sim = make_run(task, 0)
+    assert sim.true_pose is not None and np.array_equal(sim.ctx.position, task.workspace.home_position())

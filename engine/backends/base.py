@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+import numpy as np
 from actsense.primitives.actions import GuardedMove, Observation
 
 from ..errors import BackendError
@@ -49,3 +50,14 @@ class ProbeBackend(ABC):
     def signals(self) -> set[str]:
         """Operator signals raised since the last call (names); none by default."""
         return set()
+
+    #: Where the probe is when the run starts, when the backend knows better than the task (a
+    #: robot reports it at connection; (3,) world m): ``make_run`` starts the run there. None:
+    #: the workspace's home.
+    start_position: np.ndarray | None = None
+
+    def reported_true_pose(self, drawn: np.ndarray) -> np.ndarray | None:
+        """The ground truth the run is scored against, given the pose ``make_run`` drew for the
+        backend: that pose (the default, a simulator placing the part there), a recorded run's
+        (a replay), a simulated server's, or None (a real robot: no target error)."""
+        return drawn

@@ -149,12 +149,17 @@ class RemoteBackend(ProbeBackend):
         w = self.welcome
         self.simulated = "simulated" in w.capabilities
         self.position = None if w.position is None else np.array(w.position, dtype=float)
+        self.start_position = None if self.position is None else self.position.copy()  # the run starts there
         self.true_pose = None if w.true_pose is None else np.array(w.true_pose, dtype=float)
         self._sock.settimeout(max(w.heartbeat_s, 0.05))
         self._reader = threading.Thread(target=self._read_loop, name="link-client-reader", daemon=True)
         self._beater = threading.Thread(target=self._beat_loop, name="link-client-heartbeat", daemon=True)
         self._reader.start()
         self._beater.start()
+
+    def reported_true_pose(self, drawn: np.ndarray) -> np.ndarray | None:
+        """A simulated server's ground truth (its welcome's); None for a real robot."""
+        return self.true_pose
 
     # ------------------------------------------------------------ handshake
 

@@ -9,7 +9,7 @@ or another task file of the same object. The run ends when the graph reaches a t
 or when the recorded observations are used up (then ``failed``: "the recorded run's N
 observations are used up").
 
-The result's ground truth is the recorded run's (``recorded_true_pose``, taken by ``make_run``):
+The result's ground truth is the recorded run's (``reported_true_pose``, taken by ``make_run``):
 none for a real robot's log, so no target error is claimed.
 
 The subtask the replay is in may differ from the one the move was chosen in (other settings
@@ -41,6 +41,9 @@ class ReplayBackend(ProbeBackend):
         true = recording.start.get("true_pose")
         #: the recorded run's ground truth (None for a real robot): the result's errors are against it
         self.recorded_true_pose = None if true is None else np.asarray(true, dtype=float)
+
+    def reported_true_pose(self, drawn: np.ndarray) -> np.ndarray | None:
+        return self.recorded_true_pose
 
     @property
     def remaining(self) -> int:

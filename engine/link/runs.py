@@ -34,6 +34,9 @@ class UnavailableBackend(ProbeBackend):
         self.reason = reason
         self.position = None
 
+    def reported_true_pose(self, drawn: np.ndarray) -> None:
+        return None  # no robot, no ground truth
+
     def execute(self, move: GuardedMove) -> Observation:
         raise BackendFault(self.reason)
 
@@ -132,7 +135,9 @@ def _task_run(task, seed, backend, clock, pose: np.ndarray | None, log_path, on_
     """The run, built as the in-process simulator's runs are (the same seeded streams)."""
     from ..session import make_run
 
-    run = make_run(
+    # the backend reports the ground truth (None for a real robot) and where the probe is
+    # (``ProbeBackend.reported_true_pose``, ``start_position``): make_run takes them
+    return make_run(
         task,
         seed,
         backend_factory=lambda _task, _pose, _rng: backend,
@@ -143,7 +148,3 @@ def _task_run(task, seed, backend, clock, pose: np.ndarray | None, log_path, on_
         policy=policy,
         signals=signals,
     )
-    run.true_pose = pose  # None for a real robot: no ground truth, no target error
-    if getattr(backend, "position", None) is not None:  # where the robot says the probe is
-        run.ctx.position = np.asarray(backend.position, dtype=float).copy()
-    return run
