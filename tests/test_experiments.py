@@ -363,6 +363,7 @@ def test_bench_scaling_alternates_serial_and_parallel(tmp_path, capsys):
     assert code == 0 and out["identical"] and out["repeat"] == 2 and len(out["pairs"]) == 2
     assert all(p["serial_s"] > 0 and p["parallel_s"] > 0 and p["identical"] for p in out["pairs"])
     assert out["speedup"] == pytest.approx(np.mean([p["speedup"] for p in out["pairs"]]))
+    assert out["serial_s"] == pytest.approx(np.mean([p["serial_s"] for p in out["pairs"]]))
     assert out["speedup_ci95"][0] <= out["speedup"] <= out["speedup_ci95"][1]
     assert out["ran_on"] == "Dask LocalCluster of 2 workers"
 

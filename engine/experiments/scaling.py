@@ -11,8 +11,17 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ..benchmarks import Benchmark, register
 from .results import identity
+
+
+def _positive(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
@@ -27,7 +36,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--results", metavar="FILE", help="also write the parallel bench's rows here (.parquet or .csv)")
     p.add_argument(
         "--repeat",
-        type=int,
+        type=_positive,
         default=1,
         help="serial and parallel benches this many times each, alternating (the machine's speed drifts "
         "between minutes: the mean speed-up over pairs, with its 95%% interval)",
@@ -81,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     pairs = []
-    for k in range(max(1, args.repeat)):
+    for _ in range(max(1, args.repeat)):
         t_serial, serial, _ = _timed(trials, workers=1)
         print(f"serial: {t_serial:.1f} s", file=sys.stderr, flush=True)
         par_trials = [replace(t, log_dir=par_dir) for t in trials]
@@ -118,8 +127,8 @@ def run(args: argparse.Namespace) -> int:
         "workers": workers,
         "ran_on": where,
         "repeat": len(pairs),
-        "serial_s": pairs[-1]["serial_s"] if len(pairs) == 1 else [p["serial_s"] for p in pairs],
-        "parallel_s": pairs[-1]["parallel_s"] if len(pairs) == 1 else [p["parallel_s"] for p in pairs],
+        "serial_s": float(np.mean([p["serial_s"] for p in pairs])),  # means over the pairs
+        "parallel_s": float(np.mean([p["parallel_s"] for p in pairs])),
         "speedup": mean,
         "speedup_ci95": [lo, hi],
         "speedups": speedups,
