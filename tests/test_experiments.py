@@ -3,6 +3,7 @@ separately started scheduler + worker), resume, Ctrl-C, a dying worker, report a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
@@ -354,6 +355,91 @@ def test_a_dying_worker_loses_only_its_trial(tmp_path, serial_rows, local_client
         assert row["error"] is None and identity(row) == identity(serial[seed])
 
 
+def tagged(trial: Trial) -> dict:
+    """run_trial, and which process ran it (slowly in the test's own process, so that the
+    worker, up after a second or two, gets some of the trials)."""
+    if os.environ.get("ACTSENSE_TEST_MAIN_PID") == str(os.getpid()):
+        time.sleep(1.0)
+    return {**run_trial(trial), "pid": os.getpid()}
+
+
+def test_this_process_and_its_cluster_run_the_bench_as_serial(tmp_path, monkeypatch):
+    """workers=2 on this machine: this process and one worker process share the queue; every
+    trial's row is the serial one, and both ran some (the worker starts while this process works)."""
+    import cloudpickle
+
+    monkeypatch.setenv("ACTSENSE_TEST_MAIN_PID", str(os.getpid()))
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    seeds = range(6)
+    serial = _run(_trials(tmp_path / "s", seeds), workers=1)
+    rows = []
+    executor.run_local(_trials(tmp_path / "h", seeds), rows.append, workers=2, function=tagged)
+    by_seed = {r["seed"]: r for r in rows}
+    assert len(rows) == 6 and sorted(by_seed) == list(seeds)  # each trial delivered once
+    pids = {r.pop("pid") for r in rows}
+    for seed, row in by_seed.items():
+        assert row["error"] is None and identity(row) == identity(serial[seed]), f"seed {seed}"
+    assert os.getpid() in pids and len(pids) == 2
+    assert os.environ.get("NUMBA_NUM_THREADS") == _ENV_BEFORE.get("NUMBA_NUM_THREADS")
+
+
+class _FakeFuture:
+    def __init__(self, key):
+        self.key = key
+
+
+def test_a_trial_queued_on_a_worker_is_taken_back_once():
+    """With nothing left in the queue, this process takes the trial still waiting behind
+    another on a worker (cancelled there) and its cancelled future gives no second row."""
+    import distributed
+
+    trials = _trials(Path("/tmp"), range(3))
+    feeder = executor._Feeder(distributed, [], run_trial, processes=1, retries=0)
+    cancelled = []
+    feeder.client = type("C", (), {"cancel": lambda self, futs, force: cancelled.extend(futs)})()
+    futs = [_FakeFuture(f"k{i}") for i in range(2)]
+    feeder.inflight = {f.key: (t, f) for f, t in zip(futs, trials)}
+    assert feeder.take() is trials[1] and cancelled == [futs[1]]  # the last submitted
+    assert feeder.take() is None  # the running one stays with its worker
+    feeder._done(futs[1])  # the cancelled future's callback
+    rows = []
+    feeder.deliver(rows.append, block=False)
+    assert rows == [] and list(feeder.inflight) == ["k0"] and feeder.finished.empty()
+    feeder.pending.append(trials[2])
+    assert feeder.take() is trials[2]  # the queue comes first
+
+
+def test_without_a_cluster_this_process_runs_every_trial(tmp_path, monkeypatch, serial_rows):
+    @contextlib.contextmanager
+    def no_cluster(*a, **k):
+        raise OSError("no ports left")
+        yield
+
+    monkeypatch.setattr(executor, "dask_client", no_cluster)
+    serial, _ = serial_rows
+    rows = []
+    executor.run_local(_trials(tmp_path), rows.append, workers=2)
+    assert {r["seed"]: identity(r) for r in rows} == {s: identity(r) for s, r in serial.items()}
+
+
+def interrupted_here(trial: Trial) -> dict:
+    if os.environ.get("ACTSENSE_TEST_MAIN_PID") == str(os.getpid()) and trial.seed >= 1:
+        raise KeyboardInterrupt
+    return run_trial(trial)
+
+
+def test_ctrl_c_in_this_process_closes_its_cluster(tmp_path, monkeypatch):
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    monkeypatch.setenv("ACTSENSE_TEST_MAIN_PID", str(os.getpid()))
+    rows = []
+    with pytest.raises(KeyboardInterrupt):
+        executor.run_local(_trials(tmp_path, range(4)), rows.append, workers=2, function=interrupted_here)
+    assert all(r["error"] is None for r in rows)
+    assert not [t for t in __import__("threading").enumerate() if t.name == "actsense-cluster"]
+
+
 def test_bench_scaling_alternates_serial_and_parallel(tmp_path, capsys):
     """--repeat 2: two serial and two parallel benches, alternating; each pair's speed-up and
     their mean with its interval; every trial identical both ways."""
@@ -365,7 +451,7 @@ def test_bench_scaling_alternates_serial_and_parallel(tmp_path, capsys):
     assert out["speedup"] == pytest.approx(np.mean([p["speedup"] for p in out["pairs"]]))
     assert out["serial_s"] == pytest.approx(np.mean([p["serial_s"] for p in out["pairs"]]))
     assert out["speedup_ci95"][0] <= out["speedup"] <= out["speedup_ci95"][1]
-    assert out["ran_on"] == "Dask LocalCluster of 2 workers"
+    assert out["ran_on"] == "this process + a Dask LocalCluster of 1 worker"
 
 
 # ------------------------------------------------------------------ the bench command

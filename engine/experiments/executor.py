@@ -1,6 +1,7 @@
-"""Where trials run: in this process (``workers=1``), on a Dask LocalCluster sized to the
-cores, or on an existing Dask scheduler (``tcp://HOST:PORT``: dask-jobqueue on Slurm,
-dask-kubernetes, a `dask scheduler` started by hand).
+"""Where trials run: in this process (``workers=1``), on this machine's cores (``workers=N``:
+this process and a Dask LocalCluster of N - 1 worker processes, ``run_local``), or on an
+existing Dask scheduler (``tcp://HOST:PORT``: dask-jobqueue on Slurm, dask-kubernetes, a
+`dask scheduler` started by hand).
 
 Each finished row goes to ``on_row`` at once (the caller saves it). A worker that dies loses
 only the trial it was running: the scheduler gives it to another worker, up to ``retries``
@@ -13,7 +14,10 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import queue
+import threading
 import uuid
+from collections import deque
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -188,19 +192,195 @@ def _submit_all(distributed, client, trials, on_row, retries, function) -> None:
         futures.append(fut)
     try:
         for fut in distributed.as_completed(futures):
-            trial = by_key[fut.key]
-            try:
-                row = fut.result()
-            except distributed.KilledWorker:
-                row = _error_row(trial, f"the worker running this trial died {retries + 1} times")
-            except Exception as exc:  # noqa: BLE001 (a worker-side failure outside run_trial)
-                row = _error_row(trial, f"{type(exc).__name__}: {exc}")
-            fut.release()
-            on_row(row)
+            on_row(_row_of(distributed, fut, by_key[fut.key], retries))
     except KeyboardInterrupt:
         with contextlib.suppress(Exception):
             client.cancel(futures, force=True)
         raise
+
+
+def _row_of(distributed, fut, trial: Trial, retries: int) -> dict:
+    """The row of a finished future (an error row when its worker died or it failed outside
+    run_trial); the future is released."""
+    try:
+        row = fut.result()
+    except distributed.KilledWorker:
+        row = _error_row(trial, f"the worker running this trial died {retries + 1} times")
+    except Exception as exc:  # noqa: BLE001 (a worker-side failure outside run_trial)
+        row = _error_row(trial, f"{type(exc).__name__}: {exc}")
+    fut.release()
+    return row
+
+
+# ------------------------------------------------------------ this process and a LocalCluster
+
+
+class _Feeder:
+    """The trials of a ``run_local`` bench, shared by this process and the cluster's workers.
+
+    ``pending`` is the one queue both take from. The cluster's thread starts the cluster and
+    keeps ``depth`` trials per worker process submitted (a worker holds its next trial while it
+    runs one, so it never waits for this busy process's scheduler); each finished future tops
+    the workers up again from a callback thread. Rows reach ``on_row`` on the main thread only.
+    """
+
+    def __init__(self, distributed, trials, function, processes: int, retries: int, depth: int = 2) -> None:
+        self.distributed, self.function, self.retries = distributed, function, retries
+        self.processes, self.depth = processes, depth
+        self.pending = deque(trials)
+        self.lock = threading.Lock()
+        self.inflight: dict = {}  # future key -> (trial, future), in submission order
+        self.finished: queue.Queue = queue.Queue()  # (trial, future) done; None: the cluster is gone
+        self.client = None
+        self.stop = False
+        self.closed = threading.Event()
+        self.error: BaseException | None = None
+        self.bench_id = uuid.uuid4().hex[:8]
+
+    # the cluster's thread
+    def serve(self, dashboard, connect_timeout) -> None:
+        try:
+            with dask_client(self.processes, None, dashboard, self.retries, connect_timeout) as client:
+                with self.lock:
+                    self.client = client
+                self._top_up()
+                self.closed.wait()
+                with self.lock:
+                    self.client = None
+        except BaseException as exc:  # noqa: BLE001 (no cluster: this process runs what is left)
+            self.error = exc
+        finally:
+            with self.lock:  # trials the cluster took and never finished go back to the queue
+                for trial, _ in reversed(list(self.inflight.values())):
+                    self.pending.appendleft(trial)
+                self.inflight.clear()
+                self.client = None
+            self.finished.put(None)
+
+    def _top_up(self) -> None:
+        with self.lock:
+            while self.client is not None and not self.stop and self.pending:
+                if len(self.inflight) >= self.depth * self.processes:
+                    break
+                trial = self.pending.popleft()
+                key = f"actsense-{self.bench_id}-{trial.index}-{trial.name}"
+                fut = self.client.submit(self.function, trial, key=key, pure=False)
+                self.inflight[fut.key] = (trial, fut)
+                fut.add_done_callback(self._done)
+
+    def _done(self, fut) -> None:  # Dask's callback thread
+        with self.lock:
+            entry = self.inflight.pop(fut.key, None)
+        if entry is not None:  # else taken back by this process (cancelled) or the bench is stopping
+            self.finished.put(entry)
+        self._top_up()
+
+    # the main thread
+    def take(self) -> Trial | None:
+        """The next trial for this process: from the queue; when it is empty, one still waiting
+        behind another on a worker (cancelled there), so the bench does not end waiting on it."""
+        with self.lock:
+            if self.pending:
+                return self.pending.popleft()
+            if len(self.inflight) <= self.processes or self.client is None:
+                return None
+            key, (trial, fut) = next(reversed(self.inflight.items()))  # the last submitted
+            del self.inflight[key]
+            self.client.cancel([fut], force=True)
+            return trial
+
+    def deliver(self, on_row, block: bool) -> None:
+        """Rows of the futures finished so far (waits for one when ``block``)."""
+        while True:
+            try:
+                entry = self.finished.get(timeout=0.2) if block else self.finished.get_nowait()
+            except queue.Empty:
+                if block and self.busy():
+                    continue
+                return
+            block = False
+            if entry is not None:  # None: the cluster is gone
+                trial, fut = entry
+                on_row(_row_of(self.distributed, fut, trial, self.retries))
+
+    def busy(self) -> bool:
+        """Trials still on the workers."""
+        with self.lock:
+            return bool(self.inflight)
+
+    def cancel(self) -> None:
+        with self.lock:
+            self.stop = True
+            futures = [f for _, f in self.inflight.values()]
+            self.inflight.clear()
+            client = self.client
+        if client is not None and futures:
+            with contextlib.suppress(Exception):
+                client.cancel(futures, force=True)
+
+
+def run_local(
+    trials: list[Trial],
+    on_row: Callable[[dict], None],
+    *,
+    workers: int,
+    dashboard: str | None = None,
+    retries: int = 2,
+    function: Callable | None = None,
+    connect_timeout: float = 15.0,
+) -> None:
+    """Run ``trials`` on ``workers`` executors of this machine: this process and a LocalCluster
+    of ``workers - 1`` worker processes. This process starts on the trials at once, on one
+    numba thread, while the cluster starts beside it (its start-up then costs the bench one
+    core for ~1.5 s instead of both), and takes back a trial still queued on a worker when
+    nothing else is left; the workers are fed from the same queue. A trial's row is the same
+    whoever runs it (tests/test_experiments.py). If the cluster cannot start, this process runs
+    every trial. Ctrl-C cancels what is left, closes the cluster and raises KeyboardInterrupt."""
+    from actsense.primitives.geometry import compiled
+
+    distributed = require("distributed", "a parallel bench (--workers N > 1 or --scheduler)")
+    function = function or run_trial
+    feeder = _Feeder(distributed, trials, function, max(1, workers - 1), retries)
+    compiled.enabled()  # numba imported here, before the cluster's thread edits the environment
+    saved_env = dict(os.environ)
+    thread = threading.Thread(
+        target=feeder.serve, args=(dashboard, connect_timeout), name="actsense-cluster", daemon=True
+    )
+    with _quiet_dask():
+        thread.start()
+        try:
+            with compiled.threads(1):
+                while True:
+                    feeder.deliver(on_row, block=False)
+                    trial = feeder.take()
+                    if trial is not None:
+                        on_row(function(trial))
+                    elif feeder.busy():
+                        feeder.deliver(on_row, block=True)
+                    else:
+                        break
+        except BaseException:
+            feeder.cancel()
+            with contextlib.suppress(BaseException):  # the workers' finished rows are kept too
+                feeder.deliver(on_row, block=False)
+            raise
+        finally:
+            feeder.closed.set()
+            thread.join(timeout=60)
+            os.environ.clear()
+            os.environ.update(saved_env)
+    if feeder.error is not None:
+        import sys
+
+        print(
+            f"actsense: the Dask cluster did not start or went away ({type(feeder.error).__name__}: "
+            f"{feeder.error}); this process ran the trials it left",
+            file=sys.stderr,
+        )
+    if feeder.pending:  # the cluster went away with trials taken back: run them here
+        with compiled.threads(1):
+            while feeder.pending:
+                on_row(function(feeder.pending.popleft()))
 
 
 def _error_row(trial: Trial, message: str) -> dict:
@@ -223,7 +403,7 @@ def describe(workers: int | None = None, scheduler: str | None = None) -> str:
         return f"Dask scheduler {scheduler}"
     if n <= 1 or (workers is None and not available("distributed")):
         return "serial (in process)"
-    return f"Dask LocalCluster of {n} workers"
+    return f"this process + a Dask LocalCluster of {n - 1} worker{'s' if n > 2 else ''}"
 
 
 def run(
@@ -253,6 +433,9 @@ def run(
     if scheduler is None and n <= 1:
         run_serial(trials, on_row)
         return "serial (in process)"
+    if scheduler is None:
+        run_local(trials, on_row, workers=n, dashboard=dashboard, retries=retries, connect_timeout=connect_timeout)
+        return f"this process + a Dask LocalCluster of {n - 1} worker{'s' if n > 2 else ''}"
     run_dask(
         trials,
         on_row,
@@ -262,4 +445,4 @@ def run(
         retries=retries,
         connect_timeout=connect_timeout,
     )
-    return f"Dask scheduler {scheduler}" if scheduler else f"Dask LocalCluster of {n} workers"
+    return f"Dask scheduler {scheduler}"

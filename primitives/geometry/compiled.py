@@ -29,6 +29,7 @@ imported on first use (~0.4 s). ``cache=True`` stores the machine code next to
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import numpy as np
@@ -72,6 +73,25 @@ def _run(name: str, n: int, *args) -> None:
         fn(*args)
     finally:
         loops.set_num_threads(threads)
+
+
+@contextlib.contextmanager
+def threads(n: int):
+    """The compiled loops on at most ``n`` threads in this thread, inside the block (numba's
+    setting is per thread). A process that shares the cores with others (a bench's own process
+    beside its workers) uses 1: the kernels' results do not depend on it."""
+    loops = _loops() if ENABLED else None
+    if not loops:
+        yield
+        return
+    from numba import config
+
+    before = loops.get_num_threads()
+    loops.set_num_threads(max(1, min(int(n), config.NUMBA_NUM_THREADS)))
+    try:
+        yield
+    finally:
+        loops.set_num_threads(before)
 
 
 def yaw_object_frame(points: np.ndarray, t: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
