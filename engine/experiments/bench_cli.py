@@ -42,7 +42,7 @@ def add_arguments(b) -> None:
         "--workers",
         type=int,
         default=None,
-        help="parallel worker processes on a Dask LocalCluster (default: one per core; 1 = serial in this process)",
+        help="trials at once on this machine: this process and N-1 worker processes of a Dask LocalCluster (default: one per core; 1 = serial in this process)",
     )
     b.add_argument(
         "--scheduler",
