@@ -245,8 +245,6 @@ class _Feeder:
                     self.client = client
                 self._top_up()
                 self.closed.wait()
-                with self.lock:
-                    self.client = None
         except BaseException as exc:  # noqa: BLE001 (no cluster: this process runs what is left)
             self.error = exc
         finally:
@@ -342,7 +340,6 @@ def run_local(
     function = function or run_trial
     feeder = _Feeder(distributed, trials, function, max(1, workers - 1), retries)
     compiled.enabled()  # numba imported here, before the cluster's thread edits the environment
-    saved_env = dict(os.environ)
     thread = threading.Thread(
         target=feeder.serve, args=(dashboard, connect_timeout), name="actsense-cluster", daemon=True
     )
@@ -366,9 +363,7 @@ def run_local(
             raise
         finally:
             feeder.closed.set()
-            thread.join(timeout=60)
-            os.environ.clear()
-            os.environ.update(saved_env)
+            thread.join(timeout=60)  # dask_client puts this process's environment back
     if feeder.error is not None:
         import sys
 
@@ -435,7 +430,7 @@ def run(
         return "serial (in process)"
     if scheduler is None:
         run_local(trials, on_row, workers=n, dashboard=dashboard, retries=retries, connect_timeout=connect_timeout)
-        return f"this process + a Dask LocalCluster of {n - 1} worker{'s' if n > 2 else ''}"
+        return describe(n)
     run_dask(
         trials,
         on_row,

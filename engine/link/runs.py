@@ -32,7 +32,6 @@ class UnavailableBackend(ProbeBackend):
 
     def __init__(self, reason: str) -> None:
         self.reason = reason
-        self.position = None
 
     def reported_true_pose(self, drawn: np.ndarray) -> None:
         return None  # no robot, no ground truth

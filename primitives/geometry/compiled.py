@@ -62,17 +62,12 @@ def enabled() -> bool:
 
 def _run(name: str, n: int, *args) -> None:
     """Run the parallel loop ``name`` over n rows (on one thread below PARALLEL_MIN rows)."""
-    loops = _loops()
-    fn = getattr(loops, f"_{name}_parallel")
+    fn = getattr(_loops(), f"_{name}_parallel")
     if n >= PARALLEL_MIN:
         fn(*args)
         return
-    threads = loops.get_num_threads()
-    loops.set_num_threads(1)
-    try:
+    with threads(1):
         fn(*args)
-    finally:
-        loops.set_num_threads(threads)
 
 
 @contextlib.contextmanager
