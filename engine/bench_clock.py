@@ -74,17 +74,28 @@ def _matrix(runs: list[dict], kinds: list[str], key: str = "blocks") -> tuple[np
     return np.array(rows, dtype=float).reshape(-1, len(kinds)), np.array(times), np.array(run_of)
 
 
-def fit(runs: list[dict]) -> dict[str, float]:
+def fit(runs: list[dict], fixed: dict[str, float] | None = None) -> dict[str, float]:
     """Non-negative least squares: seconds per unit of each kind charged in ``runs``, over the
-    blocks' segments (a primitive's work up to its charge: ``RecordingClock``)."""
+    blocks' segments (a primitive's work up to its charge: ``RecordingClock``).
+
+    fixed : kind -> seconds per unit held as given (their modelled time is taken off the
+    measured one first); only the other kinds are fitted. The result holds both."""
     from scipy.optimize import nnls
 
+    fixed = dict(fixed or {})
     key = "segments" if all("segments" in r for r in runs) else "blocks"
-    kinds = sorted({k for r in runs for _, w in r[key] for k in w})
-    a, y, _ = _matrix(runs, kinds, key)
-    scale = np.maximum(a.max(axis=0), 1e-12)  # columns of very different magnitudes
-    c, _ = nnls(a / scale, y)
-    return {k: float(v / s) for k, v, s in zip(kinds, c, scale)}
+    kinds = sorted({k for r in runs for _, w in r[key] for k in w} - set(fixed))
+    held = sorted(fixed)
+    a, y, _ = _matrix(runs, kinds + held, key)
+    if held:
+        y = y - a[:, len(kinds) :] @ np.array([fixed[k] for k in held])
+        a = a[:, : len(kinds)]
+    out = dict(fixed)
+    if kinds:
+        scale = np.maximum(a.max(axis=0), 1e-12)  # columns of very different magnitudes
+        c, _ = nnls(a / scale, y)
+        out.update({k: float(v / s) for k, v, s in zip(kinds, c, scale)})
+    return dict(sorted(out.items()))
 
 
 def errors(runs: list[dict], coefficients: dict[str, float]) -> dict:
@@ -135,6 +146,12 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         default="wall",
         help="fit against wall time (default) or the process's CPU time (steadier on a loaded machine)",
     )
+    p.add_argument(
+        "--new-kinds-only",
+        action="store_true",
+        help="hold the coefficients engine/clock.py already has and fit only kinds of work it lacks "
+        "(a new primitive's), so the figures measured on the current table stay comparable",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -147,7 +164,12 @@ def _run(args) -> int:
     test = (
         record_runs(tasks, list(range(args.seeds, args.seeds + args.holdout)), args.timer, say) if args.holdout else []
     )
-    coef = fit(train)
+    if args.new_kinds_only:
+        from .clock import COEFFICIENTS
+
+        coef = fit(train, COEFFICIENTS)
+    else:
+        coef = fit(train)
     other = "cpu" if args.timer == "wall" else "wall"
     swap = lambda runs: [{**r, "blocks": r["other"]} for r in runs]  # noqa: E731
     result = {
@@ -166,7 +188,8 @@ def _run(args) -> int:
         return 0
     print(
         "COEFFICIENTS = {  # seconds per unit; `actsense benchmark clock "
-        f"--seeds {args.seeds} --holdout {args.holdout} --timer {args.timer}`"
+        f"--seeds {args.seeds} --holdout {args.holdout} --timer {args.timer}"
+        f"{' --new-kinds-only' if args.new_kinds_only else ''}`"
     )
     for k, v in coef.items():
         print(f'    "{k}": {v:.3e},')

@@ -33,6 +33,10 @@ from contextlib import contextmanager
 #: (fitted on whole blocks against CPU time while 8 sessions shared the machine, load ~24)
 #: charged a gain evaluation 6x and a decision's preparation 12x what they cost here idle.
 #: A 0 means the kind always came with another that carries its cost on these tasks.
+#: ``pair_rows`` (act-reason's screening, added later) was fitted with every other coefficient
+#: held (``--new-kinds-only``) against CPU time, the scale on which the held table still
+#: matched this machine that day (a run's compute within 8 % median; its wall time ran ~40 %
+#: below the table, numba's kernels using both cores).
 COEFFICIENTS: dict[str, float] = {
     "belief_rows": 1.257e-07,
     "block": 4.949e-04,
@@ -42,6 +46,7 @@ COEFFICIENTS: dict[str, float] = {
     "filter_rows": 0.0,
     "nearest_exact": 0.0,
     "nearest_grid": 0.0,
+    "pair_rows": 7.248e-08,  # `actsense benchmark clock --new-kinds-only --timer cpu` (19 Dec 2026)
     "particles": 0.0,
     "resample_rows": 1.666e-07,
     "sweep_exact": 2.251e-06,

@@ -326,6 +326,8 @@ def _act_reason(s, ctx: BuildContext):
         min_evaluations=s.min_evaluations,
         refine=s.refine,
         refine_hypotheses=s.refine_hypotheses,
+        screen=s.screen,
+        screen_top=s.screen_top,
     )
 
 

@@ -346,6 +346,15 @@ class ActReasonSpec(GainSettings):
     refine_hypotheses: Annotated[int, Field(ge=1, le=100_000)] = Field(
         100, description="Hypotheses of the re-scoring sample"
     )
+    screen: bool = Field(
+        True,
+        description="Rank each round's candidates first by a cheap estimate of their information (the "
+        "hypotheses' predicted observations, all candidates in one batch) per expected second, and give "
+        "only the best screen_top the full evaluation",
+    )
+    screen_top: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        5, description="With screen: full evaluations per decision, best-screened first (within t_alloc)"
+    )
 
 
 class ActReasonChoice(Choice):

@@ -211,6 +211,13 @@ class ActReasonSelector(ActionSelector):
               t_alloc). Thinking is then bought while it pays: little
               when computing is slow against moving, up to the budget when it is fast.
               "budget": Algorithm 1 as written, thinking until t_alloc says stop.
+      screen  (default on) "generateCandidateAction" hands out the pool best first: the whole
+              pool is ranked at once by ``gain.screen`` (Eq. 26's information estimated in the
+              observation's space from the hypotheses alone, per expected second of each move's
+              predicted stops), and only the best ``screen_top`` get the full evaluation
+              (lines 11-19 as above, t_alloc still the cap; the value stop is not used, the
+              screen's order already says what is worth evaluating). The predicted stops also
+              make every candidate's t_exec contact-aware before its full evaluation.
 
     Estimates, in seconds of the run's clock, learnt online from the run itself: they live in
     the run's ``ActReasonMemory`` (``start_run``), kept across the subtask's re-entries within
@@ -240,6 +247,8 @@ class ActReasonSelector(ActionSelector):
         min_evaluations: int = 3,
         refine: int = 0,
         refine_hypotheses: int = 100,
+        screen: bool = True,
+        screen_top: int = 5,
     ) -> None:
         if not (t_alloc == "eq27" or (isinstance(t_alloc, (int, float)) and t_alloc >= 0)):
             raise ValueError(f"t_alloc must be 'eq27' or seconds >= 0, got {t_alloc!r}")
@@ -262,6 +271,8 @@ class ActReasonSelector(ActionSelector):
         self.min_evaluations = max(2, int(min_evaluations))
         self.refine = int(refine)
         self.refine_hypotheses = int(refine_hypotheses)
+        self.screen = bool(screen)
+        self.screen_top = max(1, int(screen_top))
 
     def start_run(self) -> "ActReasonMemory":
         return ActReasonMemory(self.t_eval_prior, self.t_prep_prior, self.n_full)
@@ -304,6 +315,8 @@ class ActReasonSelector(ActionSelector):
         t_start = clock.now()  # line 9
         shortest = np.minimum.accumulate(np.asarray(execs, dtype=float)[::-1])[::-1]  # min t_exec from i on
         for i, (move, t_exec) in enumerate(zip(pool, execs)):
+            if decision.screened and len(decision.gains) >= self.screen_top:
+                break  # the screening's best have had their full evaluation
             elapsed = clock.now() - t_start
             if not t_exec_fits(t_best, t_alloc, elapsed):  # line 11
                 break
@@ -313,7 +326,12 @@ class ActReasonSelector(ActionSelector):
             if not t_exec_fits(t_exec + t_eval, t_alloc, elapsed):  # line 14
                 skipped += 1
                 continue
-            if self.stop == "value" and best is not None and len(decision.gains) >= self.min_evaluations:
+            if (
+                self.stop == "value"
+                and not decision.screened
+                and best is not None
+                and len(decision.gains) >= self.min_evaluations
+            ):
                 # worth going on? judged for the shortest move left (the most a new one can be worth)
                 thought = clock.now() - decision.t_begin
                 clock.charge("call", 1.0)
@@ -375,6 +393,8 @@ class ActReasonSelector(ActionSelector):
         if not pool:
             return Selection(None, 0)
         decision = _Decision(self, belief, ctx, rng, mem)
+        if self.screen:
+            pool, execs = decision.screen(pool, actions)
         t_alloc, pi = self.allocated(belief, mem)  # line 1
         info = {"t_alloc_0": t_alloc, "pi": pi, "t_rand": mem.t_rand, "t_ent": mem.t_ent}
         evaluated = skipped = doublings = 0
@@ -395,6 +415,8 @@ class ActReasonSelector(ActionSelector):
             t_alloc *= 2.0  # lines 21-23
             doublings += 1
             pool, execs = self._pool(belief, actions, ctx, rng, mem)
+            if self.screen:
+                pool, execs = decision.screen(pool, actions)
         refined = 0
         if self.refine > 0 and not fallback and len(decision.scored) > 1:
             best, r_best, t_best, refined = self._refine(decision, actions, ctx, rng, t_alloc, best, r_best, t_best)
@@ -415,6 +437,7 @@ class ActReasonSelector(ActionSelector):
                 "stop": self.stop,
                 "value_stop": decision.stopped,
                 "refined": refined,
+                "screened": decision.screened,
                 "open_loop": bool(decision.a_ol is not None and best is decision.a_ol),
                 "fallback": fallback,
             }
@@ -435,15 +458,36 @@ class _Decision:
         self.sample = None
         self.a_ol = None
         self._ol_done = False
+        self.screened = 0  # moves screened in this decision (``screen``)
+
+    def _prepare(self) -> None:
+        """The decision's gain sample, drawn once (charged, its time learnt)."""
+        if self.sample is None:
+            clock = self.ctx.clock
+            t = clock.now()
+            self.sample = self.sel.gain.prepare(self.belief, self.rng)
+            charge(clock, self.sample.work)  # the cost-model clock sees the work before it is read
+            self.mem.prep_times.append(clock.now() - t)
+
+    def screen(self, pool, actions) -> tuple[list, list[float]]:
+        """Rank the pool by the cheap measurement-space information (``InformationGain.screen``)
+        per expected second, best first -> (the pool in that order, each move's expected t_exec
+        from the hypotheses' predicted stops)."""
+        self._prepare()
+        res = self.sel.gain.screen(self.sample, pool)
+        charge(self.ctx.clock, res.work)
+        execs = [
+            actions.t_exec_expected(m, self.ctx.position, res.travelled[i], res.counts) for i, m in enumerate(pool)
+        ]
+        scores = [self.sel.score(float(r), t) for r, t in zip(res.mi, execs)]
+        order = sorted(range(len(pool)), key=lambda i: -scores[i])
+        self.screened += len(pool)
+        return [pool[i] for i in order], [execs[i] for i in order]
 
     def evaluate(self, move, actions) -> tuple[float, float]:
         """-> (E[r] in nats, expected t_exec in s from the predicted stops) of ``move``."""
         clock, mem = self.ctx.clock, self.mem
-        if self.sample is None:
-            t = clock.now()
-            self.sample = self.sel.gain.prepare(self.belief, self.rng)
-            charge(clock, self.sample.work)  # the cost-model clock sees the work before it is read
-            mem.prep_times.append(clock.now() - t)
+        self._prepare()
         t = clock.now()
         res = self.sel.gain.gain(self.sample, move)
         charge(clock, res.work)

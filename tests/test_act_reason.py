@@ -89,6 +89,7 @@ def make(table, t_alloc, open_loop=None, t_eval=0.2, t_prep=0.1, objective="gain
     """Algorithm 1 as written (a* by gain, thinking until t_alloc) unless told otherwise."""
     kw["objective"] = objective
     kw["stop"] = stop
+    kw.setdefault("screen", False)
     clock = FakeClock(100.0)
     space = FakeSpace(table, open_loop)
     gain = FakeGain(clock, space, t_eval, t_prep)
@@ -277,7 +278,9 @@ def test_refine_rescores_the_screened_best_on_a_fresh_sample(rng):
         space = FakeSpace(table)
         gain = NoisyGain(clock, space, 0.01, 0.0, noise=noise)
         sel = Bound(
-            ActReasonSelector(gain, t_alloc=1000.0, objective="gain", stop="budget", refine=refine, candidates_max=30)
+            ActReasonSelector(
+                gain, t_alloc=1000.0, objective="gain", stop="budget", refine=refine, candidates_max=30, screen=False
+            )
         )
         s = sel.select(belief(rng), space, clock, rng)
         assert s.action.label == expected

@@ -2,6 +2,8 @@
 # Paper Section 7.3 / Table 3: localize v_block in (x, y, yaw) from an initial uncertainty of
 # (0.1 m, 0.1 m, 1 rad) about the nominal pose (0.5 m, 0 m, 0 rad), touching its largest faces
 # in the best-estimate pose, chosen by act-reason (Algorithm 1) with t_alloc from Eq. 27, between a random action's time and a full entropy minimization's (Table 3, act-reason).
+# Each decision screens its 100 candidates at once by a cheap measurement-space estimate of their
+# information per second and gives the best 5 Eq. 26's full evaluation (screen, screen_top).
 # Stop at 80 % of the mass within 5 mm of the target: the top corner at +x +y.
 version: 1
 name: table3_v_block_act_reason
@@ -23,6 +25,6 @@ subtasks:
     model: object
     actions: {face_touches: {faces: 6, standoff: 0.03, overshoot: 0.04}}
     inference: {particle_filter: {sigma_p: 0.005, sigma_n: 0.1, alpha_length: 0.005}}
-    selection: {act_reason: {t_alloc: eq27, candidates_max: 100, n_full: 50, hypotheses: 30, particles: 300}}
+    selection: {act_reason: {t_alloc: eq27, candidates_max: 100, n_full: 50, hypotheses: 30, particles: 300, screen: true, screen_top: 5}}
 backend:
   sim: {point_noise: 0.001, normal_noise: 0.03, false_negative_rate: 0.1, grazing_angle: 75}

@@ -1,0 +1,131 @@
+"""act-reason's screening: the measurement-space information estimate of many moves at once
+(``InformationGain.screen``) and the selector that gives only the best-screened the full Eq. 26."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from scipy.stats import spearmanr
+
+from actsense.engine.clock import FakeClock
+from actsense.primitives.actions import GuardedMove
+from actsense.primitives.belief import ParticleBelief
+from actsense.primitives.information import InformationGain, pairwise_information
+from actsense.primitives.selection import ActReasonSelector
+
+from test_act_reason import Bound, FakeGain, FakeSpace, belief
+from test_information import RADIUS, setup, small_belief  # noqa: F401  (setup is a fixture)
+
+
+def test_pairwise_information_is_zero_for_identical_and_the_weights_entropy_for_distinct():
+    w = np.array([0.5, 0.25, 0.25])
+    same = np.zeros((1, 3, 3))
+    apart = np.full((1, 3, 3), 1e6)
+    apart[0][np.diag_indices(3)] = 0.0
+    assert pairwise_information(same, w)[0] == pytest.approx(0.0, abs=1e-12)
+    assert pairwise_information(apart, w)[0] == pytest.approx(-(w * np.log(w)).sum(), rel=1e-9)
+    # two groups of equal weight that cannot be told apart within, fully apart across: log 2
+    groups = np.full((1, 4, 4), 1e6)
+    groups[0, :2, :2] = groups[0, 2:, 2:] = 0.0
+    assert pairwise_information(groups, np.full(4, 0.25))[0] == pytest.approx(math.log(2.0), rel=1e-9)
+
+
+def test_screen_predicts_the_stops_the_full_gain_predicts(setup, rng):  # noqa: F811
+    model, space, actions, mm = setup
+    ig = InformationGain(model, "exact", mm, RADIUS, hypotheses=25, particles=40)
+    b = small_belief(space, rng, n=400)
+    sample = ig.prepare(b, rng)
+    moves = actions.candidates(b, rng, 12)
+    res = ig.screen(sample, moves)
+    assert res.mi.shape == (12,) and res.travelled.shape == (12, len(sample.hyp_counts))
+    for i, m in enumerate(moves):
+        out = ig.simulate_outcomes(m, sample.hyp_poses, sample.hyp_counts)
+        assert res.travelled[i] == pytest.approx(out.travelled, abs=1e-9)
+        assert res.p_contact[i] == pytest.approx(out.counts[out.contact].sum() / out.counts.sum())
+    assert np.isfinite(res.mi).all() and (res.mi >= -1e-12).all()
+    assert res.work["call"] == 1.0 and res.work["pair_rows"] == 12 * len(sample.hyp_counts) ** 2
+
+
+def test_screen_gives_nothing_to_a_move_that_touches_no_hypothesis(setup, rng):  # noqa: F811
+    model, space, actions, mm = setup
+    ig = InformationGain(model, "exact", mm, RADIUS, hypotheses=30, particles=50)
+    sample = ig.prepare(small_belief(space, rng, n=300), rng)
+    far = GuardedMove(np.array([[0.15, 0.35, 0.3], [0.15, 0.35, 0.05], [0.2, 0.35, 0.05]]), np.array([0.25, 0.05]))
+    res = ig.screen(sample, [far])
+    assert res.p_contact[0] == 0.0 and res.mi[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_screen_ranks_moves_as_the_full_gain_does(setup):  # noqa: F811
+    """Over beliefs of several widths, the screen's order agrees with Eq. 26's (Spearman), and its
+    best five hold a move within 10 % of the best full gain far more often than five at random."""
+    model, space, actions, mm = setup
+    ig = InformationGain(model, "grid", mm, RADIUS, hypotheses=30, particles=300)
+    rng = np.random.default_rng(7)
+    rhos, top5, rand5 = [], [], []
+    for width in (1.0, 0.3, 0.1):
+        for _ in range(3):
+            centre = space.sample_uniform(1, rng)[0]
+            parts = centre + width * (space.sample_uniform(3000, rng) - centre)
+            b = ParticleBelief(space, parts, np.zeros(len(parts)))
+            sample = ig.prepare(b, rng)
+            moves = actions.candidates(b, rng, 40)
+            full = np.array([ig.gain(sample, m).gain for m in moves])
+            mi = ig.screen(sample, moves).mi
+            rhos.append(spearmanr(full, mi)[0])
+            best = full.max()
+            top5.append(full[np.argsort(-mi)[:5]].max() >= 0.9 * best)
+            rand5.append(np.mean([full[rng.choice(40, 5, replace=False)].max() >= 0.9 * best for _ in range(200)]))
+    assert np.median(rhos) > 0.4
+    assert np.mean(top5) > np.mean(rand5) + 0.2
+
+
+class ScreeningGain(FakeGain):
+    """FakeGain with a screen whose estimate is the table's gain plus a known error."""
+
+    def __init__(self, clock, space, t_eval=0.2, t_prep=0.1, t_screen=0.05, error=None):
+        super().__init__(clock, space, t_eval, t_prep)
+        self.t_screen, self.error, self.screened = t_screen, error or {}, 0
+
+    def screen(self, sample, moves):
+        self.clock.tick(self.t_screen)
+        self.screened += len(moves)
+        mi = np.array([self.space.table[m.label][1] + self.error.get(m.label, 0.0) for m in moves])
+        return SimpleNamespace(mi=mi, travelled=[None] * len(moves), counts=None, work={"call": 1.0})
+
+
+def _screening(table, top, error=None, t_alloc=100.0):
+    clock = FakeClock(100.0)
+    space = FakeSpace(table)
+    gain = ScreeningGain(clock, space, error=error)
+    sel = ActReasonSelector(gain, t_alloc=t_alloc, objective="gain", screen=True, screen_top=top, candidates_max=20)
+    return clock, space, gain, Bound(sel)
+
+
+def test_screening_gives_the_full_evaluation_to_the_best_screened_only(rng):
+    table = {f"a{i}": (1.0, float(g)) for i, g in enumerate(np.linspace(0.1, 2.0, 12))}
+    # the screen overrates a3 and underrates the best (a11) a little: a11 is still in its top 3
+    clock, space, gain, sel = _screening(table, top=3, error={"a3": 5.0, "a11": -0.3})
+    for _ in range(5):
+        gain.evaluated.clear()
+        s = sel.select(belief(rng), space, clock, rng)
+        labels = [e[0] for e in gain.evaluated]
+        assert s.candidates_evaluated == len(labels) <= 3
+        assert s.info["screened"] == 20
+        pool_best = sorted({lab for lab in labels}, key=lambda lab: -space.table[lab][1])
+        # the full evaluation, not the screen, picks: a3's inflated screen score does not win
+        assert s.action.label == pool_best[0]
+        if "a11" in labels:
+            assert s.action.label == "a11"
+
+
+def test_screening_respects_t_alloc(rng):
+    table = {"short": (1.0, 0.5), "long": (9.0, 3.0)}
+    clock, space, gain, sel = _screening(table, top=5, t_alloc=3.0)
+    for _ in range(5):
+        t0 = clock.now()
+        s = sel.select(belief(rng), space, clock, rng)
+        assert s.action.label == "short"
+        assert (clock.now() - t0) + space.t_exec(s.action) <= s.info["t_alloc"] + 1e-9
