@@ -133,3 +133,27 @@ def test_recording_clock_cuts_blocks_at_charges(monkeypatch):
     assert wall == pytest.approx(sum(w for w, _, _, _ in c.segments)) == pytest.approx(0.048)
     assert work == {"density": 100.0, "call": 1.0, "sweep_grid": 30.0, "particles": 5.0, "block": 1.0}
     assert c.compute_s == pytest.approx(0.048)
+
+
+def test_clock_fit_recovers_coefficients_and_can_hold_the_known_ones():
+    """`actsense benchmark clock`'s fit on segments of known cost: all kinds free, then with one
+    kind held (``--new-kinds-only``): the held one is kept as given, the new one refitted."""
+    from actsense.engine.bench_clock import fit
+
+    rng = np.random.default_rng(3)
+    true = {"call": 1e-3, "sweep_grid": 3e-7, "pair_rows": 7e-8}
+    segments = []
+    for _ in range(200):
+        work = {"call": 1.0, "sweep_grid": float(rng.integers(100, 20000))}
+        if rng.random() < 0.5:
+            work["pair_rows"] = float(rng.integers(1000, 100000))
+        segments.append((sum(true[k] * v for k, v in work.items()), work))
+    runs = [{"blocks": segments, "segments": segments}]
+    free = fit(runs)
+    assert free == pytest.approx(true, rel=1e-6)
+    held = fit(runs, {"call": 2e-3, "sweep_grid": 3e-7})
+    assert held["call"] == 2e-3 and held["sweep_grid"] == 3e-7
+    # the held call is dearer than the truth: the new kind absorbs what is left, never below 0
+    assert held["pair_rows"] >= 0.0
+    exact = fit(runs, {"call": 1e-3, "sweep_grid": 3e-7})
+    assert exact["pair_rows"] == pytest.approx(7e-8, rel=1e-6)

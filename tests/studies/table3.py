@@ -42,6 +42,7 @@ def main(argv=None) -> int:
     ap.add_argument("--slowdowns", default="1,3,9")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--selectors", default=",".join(SELECTORS), help="comma list of " + ", ".join(SELECTORS))
     ap.add_argument(
         "--clock",
         choices=["cpu", "default"],
@@ -52,10 +53,14 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     lo, hi = map(int, a.seeds.split(":"))
     slowdowns = [float(x) for x in a.slowdowns.split(",")]
+    unknown = [n for n in a.selectors.split(",") if n not in SELECTORS]
+    if unknown:
+        ap.error(f"--selectors: unknown {', '.join(unknown)} (known: {', '.join(SELECTORS)})")
+    chosen = {n: SELECTORS[n] for n in a.selectors.split(",")}
     jobs, keys = [], []
     for seed in range(lo, hi):  # interleaved: every selector sees the same machine state
         for k in slowdowns:
-            for name, f in SELECTORS.items():
+            for name, f in chosen.items():
                 jobs.append((str(ROOT / "tasks" / "table3" / f), [], seed, k, a.clock))
                 keys.append((k, name))
     t0 = time.perf_counter()
@@ -73,7 +78,7 @@ def main(argv=None) -> int:
         f"{'exec s':>7s} {'actions':>7s} {'paper s':>7s}"
     )
     for k in slowdowns:
-        for name in SELECTORS:
+        for name in chosen:
             rs = [r for r, kk in zip(runs, keys) if kk == (k, name)]
             m, lo_, hi_ = mean_interval([r["time"]["total_s"] for r in rs])
             c = mean_interval([r["time"]["compute_s"] for r in rs])[0]
