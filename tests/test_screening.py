@@ -33,11 +33,16 @@ def test_pairwise_information_is_zero_for_identical_and_the_weights_entropy_for_
     assert pairwise_information(groups, np.full(4, 0.25))[0] == pytest.approx(math.log(2.0), rel=1e-9)
 
 
-def test_screen_predicts_the_stops_the_full_gain_predicts(setup, rng):  # noqa: F811
+def _exact_sample(setup, rng, hypotheses: int, particles: int, n: int):  # noqa: F811
+    """(gain on the exact kernel, a broad belief of n particles, the decision's sample, actions)."""
     model, space, actions, mm = setup
-    ig = InformationGain(model, "exact", mm, RADIUS, hypotheses=25, particles=40)
-    b = small_belief(space, rng, n=400)
-    sample = ig.prepare(b, rng)
+    ig = InformationGain(model, "exact", mm, RADIUS, hypotheses=hypotheses, particles=particles)
+    b = small_belief(space, rng, n=n)
+    return ig, b, ig.prepare(b, rng), actions
+
+
+def test_screen_predicts_the_stops_the_full_gain_predicts(setup, rng):  # noqa: F811
+    ig, b, sample, actions = _exact_sample(setup, rng, 25, 40, 400)
     moves = actions.candidates(b, rng, 12)
     res = ig.screen(sample, moves)
     assert res.mi.shape == (12,) and res.travelled.shape == (12, len(sample.hyp_counts))
@@ -129,3 +134,16 @@ def test_screening_respects_t_alloc(rng):
         s = sel.select(belief(rng), space, clock, rng)
         assert s.action.label == "short"
         assert (clock.now() - t0) + space.t_exec(s.action) <= s.info["t_alloc"] + 1e-9
+
+
+def test_screen_of_moves_of_different_lengths_equals_each_alone(setup, rng):  # noqa: F811
+    """Moves are batched by their number of waypoints; the answer does not depend on the batch."""
+    ig, b, sample, actions = _exact_sample(setup, rng, 20, 30, 300)
+    touches = actions.candidates(b, rng, 3)
+    straight = GuardedMove(touches[0].waypoints[[0, 2]], np.array([0.05]), label="straight")
+    moves = [touches[0], straight, touches[1], touches[2]]
+    together = ig.screen(sample, moves)
+    for i, m in enumerate(moves):
+        alone = ig.screen(sample, [m])
+        assert together.mi[i] == pytest.approx(alone.mi[0], rel=1e-12, abs=1e-12)
+        assert together.travelled[i] == pytest.approx(alone.travelled[0], abs=1e-12)
