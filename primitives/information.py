@@ -53,6 +53,8 @@ from .actions import GuardedMove
 from .belief import ParticleBelief, weighted_sum
 from .inference import MeasurementModel, ParticleFilter, systematic_resample
 from .object_model import ObjectModel
+from .screening import ScreenResult
+from .screening import screen as screen_moves
 from .transforms import rotation_matrices, to_object_frame, vectors_to_object_frame
 
 
@@ -156,37 +158,6 @@ def boers_entropy(loglik: np.ndarray, log_w: np.ndarray, log_q: np.ndarray) -> n
         terms = np.where(wpost > 0, ll[ok] + log_q[None, :], 0.0)
         out[ok] = log_z[ok] - np.sum(wpost * terms, axis=1)
     return out
-
-
-@dataclass
-class ScreenResult:
-    """Cheap expected information of N moves from the decision's hypotheses alone
-    (``InformationGain.screen``).
-
-    mi        : (N,) nats, I(x; z) estimated in measurement space (see ``screen``)
-    p_contact : (N,) share of the M hypotheses under which each move touches
-    travelled : (N, U) m along each move before it stops under each distinct hypothesis (its
-                full length without contact); counts : (U,) how many of the M each stands for
-    work      : counted work by kind, for a cost-model clock
-    """
-
-    mi: np.ndarray
-    p_contact: np.ndarray
-    travelled: np.ndarray
-    counts: np.ndarray
-    work: dict = field(default_factory=dict)
-
-
-def pairwise_information(d: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Mutual information of a mixture from pairwise distances between its components.
-
-    d : (N, U, U) Kullback-Leibler divergences between the observation densities of U
-    hypotheses, for N moves; w : (U,) hypothesis weights summing to 1 -> (N,) nats,
-    I ~ -sum_i w_i log sum_j w_j exp(-d_ij): the estimator of Kolchinsky & Tracey (2017,
-    "Estimating mixture entropy with pairwise distances"; with the KL divergence an upper
-    bound), exact when the components are identical (0) or far apart (the entropy of w).
-    """
-    return -np.einsum("u,nu->n", w, logsumexp(-d + np.log(w)[None, None, :], axis=2))
 
 
 class InformationGain:
@@ -327,95 +298,9 @@ class InformationGain:
 
     # ------------------------------------------------------------------ screening
     def screen(self, sample: GainSample, moves: list[GuardedMove]) -> ScreenResult:
-        """Expected information of every move at once, from the sample's hypotheses alone: a
-        cheap ranking before Eq. 26's full estimate.
-
-        r(a) of Eq. 26 is the mutual information I(x; z) of the state and the move's
-        observation, which also equals H(z) - H(z | x): it can be estimated in the observation's
-        space instead of the state's. Each distinct hypothesis predicts an observation (one
-        vectorised sweep of every move's segments under every hypothesis, one ``nearest`` query
-        of the contact centres); the filter's noise makes each a density, and the mixture's
-        information follows from the hypotheses' pairwise KL divergences
-        (``pairwise_information``):
-          both touch   (d_p^2 / sigma_p^2 + d_n^2 / sigma_n^2) / 2, d_p the distance of one
-                       contact point from the other's tangent plane (the filter's point term
-                       measures distance to the surface: sliding along a face tells nothing),
-                       averaged both ways; d_n the normals' difference, less the friction cone's
-                       width when the filter allows friction
-          one touches  -log(alpha_min): what a miss costs a pose the path penetrates deeply
-                       (the filter's alpha(l) floor)
-          neither      0
-        Unlike ``gain`` it leaves out the free-space evidence along the path and the posterior
-        over the particles; its cost is that of the outcomes alone, a small share of
-        ``gain``'s. -> ScreenResult.
-        """
-        hyp, counts = sample.hyp_poses, np.asarray(sample.hyp_counts)
-        u, n = hyp.shape[0], len(moves)
-        w = counts / counts.sum()
-        mi = np.zeros(n)
-        p_contact = np.zeros(n)
-        travelled = np.zeros((n, u))
-        mm = self.measurement
-        slack = 2.0 * np.sin(0.5 * np.arctan(mm.friction)) if mm.friction > 0 else 0.0
-        d_mixed = -np.log(mm.alpha_min)
-        sweeps = nears = 0
-        by_k: dict[int, list[int]] = {}
-        for i, m in enumerate(moves):
-            by_k.setdefault(len(m.waypoints), []).append(i)
-        for kp1, idx in by_k.items():
-            k, g = kp1 - 1, len(idx)
-            wps = np.stack([moves[i].waypoints for i in idx])  # (G, K+1, 3)
-            local = to_object_frame(wps.reshape(-1, 3), hyp).reshape(u, g, kp1, 3)
-            segs = np.stack([local[:, :, :-1], local[:, :, 1:]], axis=3).reshape(-1, 2, 3)
-            res = self.geometry.sweep(segs, self.radius, penetration=False)
-            sweeps += segs.shape[0]
-            hit = res.hit.reshape(u, g, k)
-            t = res.t_first.reshape(u, g, k)
-            contact = hit.any(axis=2)  # (U, G)
-            j = np.argmax(hit, axis=2)
-            uu, gg = np.meshgrid(np.arange(u), np.arange(g), indexing="ij")
-            tj = np.where(contact, t[uu, gg, j], 1.0)
-            j = np.where(contact, j, k - 1)
-            lengths = np.linalg.norm(np.diff(wps, axis=1), axis=2)  # (G, K)
-            cum = np.concatenate([np.zeros((g, 1)), np.cumsum(lengths, axis=1)], axis=1)
-            trav = cum[gg, j] + tj * lengths[gg, j]  # (U, G)
-            point = np.zeros((u, g, 3))
-            normal = np.zeros((u, g, 3))
-            cu, cg = np.nonzero(contact)
-            if cu.size:
-                a, b = local[cu, cg, j[cu, cg]], local[cu, cg, j[cu, cg] + 1]
-                centre = a + tj[cu, cg, None] * (b - a)
-                near = self.geometry.nearest(centre)
-                nears += cu.size
-                offset = centre - near.point
-                norm = np.linalg.norm(offset, axis=1)
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    n_local = np.where(norm[:, None] > 1e-9, offset / norm[:, None], near.normal)
-                R = rotation_matrices(hyp[cu, 3:6])
-                point[cu, cg] = np.einsum("nij,nj->ni", R, near.point) + hyp[cu, :3]
-                normal[cu, cg] = np.einsum("nij,nj->ni", R, n_local)
-            pt, nt, ct = point.transpose(1, 0, 2), normal.transpose(1, 0, 2), contact.T  # (G, U, .)
-            pn = pt @ nt.transpose(0, 2, 1)  # (G, U, U): p_i . n_j
-            own = np.einsum("guc,guc->gu", pt, nt)  # p_j . n_j
-            to_plane = np.abs(pn - own[:, None, :])  # |(p_i - p_j) . n_j|
-            d_p = 0.5 * (to_plane + to_plane.transpose(0, 2, 1))
-            cos = np.clip(nt @ nt.transpose(0, 2, 1), -1.0, 1.0)
-            d_n = np.maximum(np.sqrt(np.maximum(2.0 - 2.0 * cos, 0.0)) - slack, 0.0)  # |n_i - n_j|
-            both = ct[:, :, None] & ct[:, None, :]
-            one = ct[:, :, None] ^ ct[:, None, :]
-            d = np.where(both, ((d_p / mm.sigma_p) ** 2 + (d_n / mm.sigma_n) ** 2) / 2.0, 0.0)
-            d = np.where(one, d_mixed, d)
-            gi = np.asarray(idx)
-            mi[gi] = pairwise_information(d, w)
-            p_contact[gi] = ct.astype(float) @ w
-            travelled[gi] = trav.T
-        work = {
-            f"sweep_{self.kind}": float(sweeps),
-            f"nearest_{self.kind}": float(nears),
-            "pair_rows": float(n * u * u),
-            "call": 1.0,
-        }
-        return ScreenResult(mi, p_contact, travelled, counts, work)
+        """Cheap expected information of every move at once from the sample's hypotheses alone
+        (``primitives.screening.screen``: Eq. 26's reward estimated in the observation's space)."""
+        return screen_moves(self, sample, moves)
 
     # ------------------------------------------------------------------ likelihoods
     def outcome_log_likelihoods(
@@ -508,13 +393,4 @@ class InformationGain:
         }
 
 
-__all__ = [
-    "InformationGain",
-    "GainSample",
-    "GainResult",
-    "Outcomes",
-    "ScreenResult",
-    "boers_entropy",
-    "kernel_log_density",
-    "pairwise_information",
-]
+__all__ = ["InformationGain", "GainSample", "GainResult", "Outcomes", "boers_entropy", "kernel_log_density"]

@@ -13,7 +13,8 @@ from scipy.stats import spearmanr
 from actsense.engine.clock import FakeClock
 from actsense.primitives.actions import GuardedMove
 from actsense.primitives.belief import ParticleBelief
-from actsense.primitives.information import InformationGain, pairwise_information
+from actsense.primitives.information import InformationGain
+from actsense.primitives.screening import pairwise_information
 from actsense.primitives.selection import ActReasonSelector
 
 from test_act_reason import Bound, FakeGain, FakeSpace, belief
@@ -147,3 +148,37 @@ def test_screen_of_moves_of_different_lengths_equals_each_alone(setup, rng):  # 
         alone = ig.screen(sample, [m])
         assert together.mi[i] == pytest.approx(alone.mi[0], rel=1e-12, abs=1e-12)
         assert together.travelled[i] == pytest.approx(alone.travelled[0], abs=1e-12)
+
+
+def looped_information(ig: InformationGain, sample, move: GuardedMove) -> float:
+    """The screen's estimate for one move with loops: ``simulate_outcomes`` (itself checked
+    against the simulator's looped outcome), then every pair of hypotheses one by one."""
+    mm = ig.measurement
+    out = ig.simulate_outcomes(move, sample.hyp_poses, sample.hyp_counts)
+    w = out.counts / out.counts.sum()
+    total = 0.0
+    for i in range(len(w)):
+        inner = 0.0
+        for j in range(len(w)):
+            if out.contact[i] and out.contact[j]:
+                to_j = abs(float((out.point[i] - out.point[j]) @ out.normal[j]))
+                to_i = abs(float((out.point[j] - out.point[i]) @ out.normal[i]))
+                d_p = 0.5 * (to_i + to_j)
+                d_n = float(np.linalg.norm(out.normal[i] - out.normal[j]))
+                d = ((d_p / mm.sigma_p) ** 2 + (d_n / mm.sigma_n) ** 2) / 2.0
+            elif out.contact[i] != out.contact[j]:
+                d = -math.log(mm.alpha_min)
+            else:
+                d = 0.0
+            inner += w[j] * math.exp(-d)
+        total -= w[i] * math.log(inner)
+    return total
+
+
+def test_screen_equals_the_looped_reference(setup, rng):  # noqa: F811
+    ig, b, sample, actions = _exact_sample(setup, rng, 30, 20, 500)
+    moves = actions.candidates(b, rng, 10)
+    res = ig.screen(sample, moves)
+    ref = np.array([looped_information(ig, sample, m) for m in moves])
+    assert res.mi == pytest.approx(ref, rel=1e-9, abs=1e-12)
+    assert (ref > 0).any()
