@@ -215,7 +215,8 @@ class ActReasonSelector(ActionSelector):
               pool is ranked at once by ``gain.screen`` (Eq. 26's information estimated in the
               observation's space from the hypotheses alone, per expected second of each move's
               predicted stops), and only the best ``screen_top`` get the full evaluation
-              (lines 11-19 as above, t_alloc still the cap; the value stop is not used, the
+              (lines 11-19 as above, t_alloc still the cap, the round's timer started before
+              the screen so its time counts as reasoning; the value stop is not used, the
               screen's order already says what is worth evaluating). The predicted stops also
               make every candidate's t_exec contact-aware before its full evaluation.
 
@@ -306,13 +307,15 @@ class ActReasonSelector(ActionSelector):
         mem.exec_n += len(execs)
         return pool, execs
 
-    def _round(self, pool, execs, t_alloc, decision, actions, ctx, mem) -> tuple:
+    def _round(self, pool, execs, t_alloc, decision, actions, ctx, mem, t_start: float | None = None) -> tuple:
         """Lines 9-19: evaluate candidates while they (and the current best) fit the budget.
+        t_start : when the round's timer started (default: line 9, after lines 2-8); a screened
+        round's starts before its screen, so the screening's time is reasoning within t_alloc.
         -> (best, its score, its gain, its expected t_exec, evaluated, skipped, round start)."""
         clock = ctx.clock
         best, s_best, r_best, t_best, evaluated = decision.open_loop(actions)  # lines 2-8
         skipped = 0
-        t_start = clock.now()  # line 9
+        t_start = clock.now() if t_start is None else t_start  # line 9
         shortest = np.minimum.accumulate(np.asarray(execs, dtype=float)[::-1])[::-1]  # min t_exec from i on
         for i, (move, t_exec) in enumerate(zip(pool, execs)):
             if decision.screened and len(decision.gains) >= self.screen_top:
@@ -393,7 +396,9 @@ class ActReasonSelector(ActionSelector):
         if not pool:
             return Selection(None, 0)
         decision = _Decision(self, belief, ctx, rng, mem)
+        t_round = None
         if self.screen:
+            t_round = clock.now()
             pool, execs = decision.screen(pool, actions)
         t_alloc, pi = self.allocated(belief, mem)  # line 1
         info = {"t_alloc_0": t_alloc, "pi": pi, "t_rand": mem.t_rand, "t_ent": mem.t_ent}
@@ -401,7 +406,7 @@ class ActReasonSelector(ActionSelector):
         fallback = False
         while True:
             best, _, r_best, t_best, n_eval, n_skip, t_start = self._round(
-                pool, execs, t_alloc, decision, actions, ctx, mem
+                pool, execs, t_alloc, decision, actions, ctx, mem, t_round
             )
             evaluated += n_eval
             skipped += n_skip
@@ -414,6 +419,7 @@ class ActReasonSelector(ActionSelector):
                 break
             t_alloc *= 2.0  # lines 21-23
             doublings += 1
+            t_round = clock.now() if self.screen else None
             pool, execs = self._pool(belief, actions, ctx, rng, mem)
             if self.screen:
                 pool, execs = decision.screen(pool, actions)

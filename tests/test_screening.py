@@ -182,3 +182,18 @@ def test_screen_equals_the_looped_reference(setup, rng):  # noqa: F811
     ref = np.array([looped_information(ig, sample, m) for m in moves])
     assert res.mi == pytest.approx(ref, rel=1e-9, abs=1e-12)
     assert (ref > 0).any()
+
+
+def test_screening_time_counts_within_t_alloc(rng):
+    """The screen is reasoning: a move that fits t_alloc only if the screen were free is skipped."""
+    table = {"long": (2.0, 3.0), "short": (0.5, 0.5)}
+    clock = FakeClock(100.0)
+    space = FakeSpace(table)
+    gain = ScreeningGain(clock, space, t_eval=0.2, t_prep=0.1, t_screen=1.0)
+    sel = Bound(ActReasonSelector(gain, t_alloc=3.0, objective="gain", screen=True, candidates_max=10))
+    for _ in range(3):
+        t0 = clock.now()
+        s = sel.select(belief(rng), space, clock, rng)
+        # without counting the 1 s screen, "long" (2 s + 0.3 s of evaluation) would fit in 3 s
+        assert s.action.label == "short" and s.info["doublings"] == 0
+        assert (clock.now() - t0) + space.t_exec(s.action) <= 3.0 + 1e-9
