@@ -412,9 +412,11 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
     if t3:
         doc.h("Table 3: act-reason, entropy minimization and random selection beside the paper")
         doc.p(
-            "Mean task-execution time and time to the second contact. The simulated clock charges motion "
-            "time plus the compute time measured while the bench ran, times the compute slowdown (to model "
-            "a slower controller); measured compute grows with the machine's load."
+            "Mean task-execution time and time to the second contact, with the t 95 % interval. A bench's "
+            "simulated clock charges motion time plus the cost model's compute time (the counted work of "
+            "each primitive, in seconds fitted on the development machine by `actsense benchmark clock`), "
+            "times the compute slowdown (to model a slower controller): deterministic, the same on any "
+            "machine and under any load."
         )
         doc.table(
             [
@@ -446,7 +448,11 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
             if "act_reason" not in at:
                 continue
             ar = [r["time"]["total_s"] for r in groups_by_id[id(at["act_reason"])]["runs"]]
-            for other, paper_cut in (("entropy_min", "52 %"), ("random", "35 %")):
+            for other in ("entropy_min", "random"):
+                # on the same basis as ours, (other - act-reason) / other, from the paper's Table 3
+                # (its text's 52 % and 35 % divide the same differences by act-reason's time)
+                p_ar, p_ot = paper.TABLE3["act_reason"]["t_tot_s"], paper.TABLE3[other]["t_tot_s"]
+                paper_cut = f"{(p_ot - p_ar) / p_ot * 100:.0f} %"
                 if other not in at:
                     continue
                 ot = [r["time"]["total_s"] for r in groups_by_id[id(at[other])]["runs"]]
