@@ -220,6 +220,7 @@ def _face_touches(s, ctx: BuildContext):
         standoff=s.standoff,
         overshoot=s.overshoot,
         sides_only=s.sides_only,
+        reachable=s.reachable,
     )
 
 

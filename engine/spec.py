@@ -198,6 +198,12 @@ class FaceTouchesSpec(Spec):
     standoff: Positive = Field(0.03, description="Start this far off the face along its normal (m)")
     overshoot: Positive = Field(0.03, description="Move this far past the face before giving up (m)")
     sides_only: bool = Field(True, description="Only faces within 60 degrees of vertical (touched sideways)")
+    reachable: bool = Field(
+        False,
+        description="Only offer touches that reach their face in the best-estimate pose (nothing in the "
+        "probe's way down to the standoff point or before the face): drops faces behind another part of "
+        "the object, such as a step's face above a lower section",
+    )
 
 
 class FaceTouchesChoice(Choice):

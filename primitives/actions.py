@@ -16,7 +16,7 @@ from .belief import ParticleBelief
 from .errors import WorkspaceError
 from .geometry.tracing import clip_to_box
 from .object_model import ObjectModel
-from .transforms import pose_matrices
+from .transforms import pose_matrices, to_object_frame
 
 
 @dataclass(frozen=True)
@@ -257,7 +257,8 @@ class FaceTouches(ActionSpace):
 
     For each touch: pick one of the ``faces`` largest patches (normals within ``max_tilt`` of
     horizontal when ``sides_only``), a point on it, start ``standoff`` m off the face along its
-    normal, and move against the normal until ``overshoot`` m past the face.
+    normal, and move against the normal until ``overshoot`` m past the face. With ``reachable``,
+    only touches that reach their face in the best-estimate pose are offered (``_reachable``).
     """
 
     def __init__(
@@ -271,9 +272,11 @@ class FaceTouches(ActionSpace):
         sides_only: bool = True,
         inset: float = 0.6,
         clearance: float = 0.002,
+        reachable: bool = False,
     ) -> None:
         super().__init__(probe, workspace)
         self.model = model
+        self.reachable = bool(reachable)
         self.standoff = standoff
         self.overshoot = overshoot
         self.inset = inset
@@ -314,8 +317,13 @@ class FaceTouches(ActionSpace):
         r = self.probe.radius
         min_z = self.workspace.table_z + r + self.clearance
         out: list[GuardedMove] = []
+        pending: list[GuardedMove] = []  # drawn, their approach not checked yet
         tries = 0
         while len(out) < n and tries < 20 * n:
+            if len(out) + len(pending) >= n:
+                out += self._reachable(pending, belief.estimate_pose())
+                pending = []
+                continue
             tries += 1
             k = int(rng.integers(len(self.patches)))
             patch = self.patches[k]
@@ -334,7 +342,7 @@ class FaceTouches(ActionSpace):
                 continue
             waypoints = np.vstack([above, start, end])
             speeds = np.array([self.probe.transit_speed, self.probe.touch_speed])
-            out.append(
+            pending.append(
                 GuardedMove(
                     waypoints,
                     speeds,
@@ -347,7 +355,27 @@ class FaceTouches(ActionSpace):
                     },
                 )
             )
-        return out
+        if pending and len(out) < n:
+            out += self._reachable(pending, belief.estimate_pose())
+        return out[:n]
+
+    def _reachable(self, moves: list[GuardedMove], pose: np.ndarray) -> list[GuardedMove]:
+        """With ``reachable``, the moves that reach their aimed face in ``pose`` ((6,) the best
+        estimate): the probe meets nothing on the way down to the standoff point nor before the
+        face (1 mm slack); else all of them. A touch of a face behind another part of the object
+        (a step's face above a lower section) stops on that part every time: never what it is
+        aimed at, always a short contact in the same place, which a time-aware selector favours.
+        One sweep of every move's two segments, in the pose's frame (draws the same random
+        numbers either way: with nothing blocked, the candidates are the same)."""
+        if not self.reachable or not moves:
+            return list(moves)
+        w = np.stack([m.waypoints for m in moves])  # (G, 3, 3)
+        local = to_object_frame(w.reshape(-1, 3), pose[None, :])[0].reshape(len(moves), 3, 3)
+        segs = np.stack([local[:, :2], local[:, 1:]], axis=1).reshape(-1, 2, 3)  # descent, touch
+        res = self.model.geometry("exact").sweep(segs, self.probe.radius, penetration=False)
+        hit = res.hit.reshape(-1, 2)
+        early = hit[:, 1] & (res.distance.reshape(-1, 2)[:, 1] < self.standoff - 1e-3)
+        return [m for m, blocked in zip(moves, hit[:, 0] | early) if not blocked]
 
 
 class ZigzagSweeps(ActionSpace):

@@ -21,7 +21,7 @@ subtasks:
     space: C
     particles: 20000
     model: object
-    actions: {face_touches: {faces: 6, standoff: 0.03, overshoot: 0.04}}
+    actions: {face_touches: {faces: 6, standoff: 0.03, overshoot: 0.04, reachable: true}}
     inference: {particle_filter: {sigma_p: 0.005, sigma_n: 0.1, alpha_length: 0.005}}
     selection: {entropy_min: {candidates: 50, hypotheses: 30, particles: 300}}
 backend:

@@ -1,0 +1,78 @@
+"""Face touches with ``reachable``: each reaches the face it is aimed at, in the best-estimate pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from actsense.primitives.actions import FaceTouches, Probe, Workspace
+from actsense.primitives.belief import ParticleBelief
+from actsense.primitives.object_model import ObjectModel
+from actsense.primitives.spaces import ConfigurationSpace
+from actsense.primitives.transforms import to_object_frame
+
+from conftest import MESHES
+
+RADIUS = 0.005
+
+
+def _touches(mesh: str, reachable: bool = True) -> tuple[FaceTouches, ParticleBelief]:
+    model = ObjectModel.from_file(MESHES / mesh)
+    space = ConfigurationSpace("C", ("x", "y", "yaw"), np.array([0.45, -0.05, -0.5]), np.array([0.55, 0.05, 0.5]))
+    ws = Workspace(np.array([0.1, -0.4, 0.0]), np.array([0.9, 0.4, 0.4]))
+    actions = FaceTouches(Probe(RADIUS), ws, model, faces=6, standoff=0.03, overshoot=0.04, reachable=reachable)
+    parts = np.tile([0.5, 0.01, 0.2], (50, 1))
+    return actions, ParticleBelief(space, parts, np.zeros(50))
+
+
+def first_contact_along(model: ObjectModel, move, pose: np.ndarray) -> float:
+    """Looped reference: metres along the path to the probe's first contact in ``pose`` (inf if none)."""
+    geo = model.geometry("exact")
+    travelled = 0.0
+    for a, b in move.segments:
+        seg = to_object_frame(np.stack([a, b]), pose[None])[0]
+        res = geo.sweep(seg[None], RADIUS)
+        length = float(np.linalg.norm(b - a))
+        if res.hit[0]:
+            return travelled + float(res.t_first[0]) * length
+        travelled += length
+    return float("inf")
+
+
+@pytest.mark.parametrize("mesh", ["cylinder_box.stl", "v_block.stl", "feature_part.stl"])
+def test_every_candidate_reaches_its_face_in_the_estimate(mesh, rng):
+    actions, belief = _touches(mesh)
+    pose = belief.estimate_pose()
+    moves = actions.candidates(belief, rng, 150)
+    assert len(moves) == 150
+    for m in moves:
+        at = first_contact_along(actions.model, m, pose)
+        assert at == pytest.approx(m.aim["contact_at"], abs=1.5e-3), m.label
+
+
+def test_a_step_face_behind_the_part_is_offered_only_without_reachable():
+    """cylinder_box's two small step faces (x = 0.075, facing +x) sit behind its rounded end: a
+    touch started 3 cm in front of them lands on the end's top, 2 cm into its descent."""
+    for reachable in (False, True):
+        actions, belief = _touches("cylinder_box.stl", reachable)
+        steps = [k for k, p in enumerate(actions.patches) if p.normal[0] > 0.99]
+        assert len(steps) == 2
+        moves = actions.candidates(belief, np.random.default_rng(5), 200)
+        assert len(moves) == 200
+        on_steps = [m for m in moves if m.aim["face"] in steps]
+        if reachable:
+            assert not on_steps
+        else:
+            assert on_steps
+            pose = belief.estimate_pose()
+            assert all(first_contact_along(actions.model, m, pose) < m.aim["contact_at"] - 0.005 for m in on_steps)
+
+
+def test_reachable_changes_nothing_where_nothing_is_blocked():
+    """v_block's touches all reach their faces: the same random draws give the same moves."""
+    a_off, belief = _touches("v_block.stl", False)
+    a_on, _ = _touches("v_block.stl", True)
+    off = a_off.candidates(belief, np.random.default_rng(9), 60)
+    on = a_on.candidates(belief, np.random.default_rng(9), 60)
+    assert [m.label for m in off] == [m.label for m in on]
+    assert all(np.array_equal(a.waypoints, b.waypoints) for a, b in zip(off, on))
