@@ -9,9 +9,9 @@ from actsense.primitives.actions import FaceTouches, Probe, Workspace
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.spaces import ConfigurationSpace
-from actsense.primitives.transforms import to_object_frame
 
 from conftest import MESHES
+from test_information import reference_outcome
 
 RADIUS = 0.005
 
@@ -26,17 +26,10 @@ def _touches(mesh: str, reachable: bool = True) -> tuple[FaceTouches, ParticleBe
 
 
 def first_contact_along(model: ObjectModel, move, pose: np.ndarray) -> float:
-    """Looped reference: metres along the path to the probe's first contact in ``pose`` (inf if none)."""
-    geo = model.geometry("exact")
-    travelled = 0.0
-    for a, b in move.segments:
-        seg = to_object_frame(np.stack([a, b]), pose[None])[0]
-        res = geo.sweep(seg[None], RADIUS)
-        length = float(np.linalg.norm(b - a))
-        if res.hit[0]:
-            return travelled + float(res.t_first[0]) * length
-        travelled += length
-    return float("inf")
+    """Looped reference (the simulator's first hit, segment by segment): metres along the path
+    to the probe's first contact in ``pose``, inf if none."""
+    obs = reference_outcome(model, move, pose)
+    return obs.travelled if obs.contact else float("inf")
 
 
 @pytest.mark.parametrize("mesh", ["cylinder_box.stl", "v_block.stl", "feature_part.stl"])
