@@ -262,39 +262,52 @@ class InformationGain:
 
         One sweep of (U*K, 2, 3) segments and one nearest query of the U_c contact centres.
         """
-        u = hyp_poses.shape[0]
-        w = move.waypoints
-        k = w.shape[0] - 1
-        local = to_object_frame(w, hyp_poses)  # (U, K+1, 3)
-        segs = np.stack([local[:, :-1], local[:, 1:]], axis=2).reshape(-1, 2, 3)
-        res = self.geometry.sweep(segs, self.radius)
-        hit = res.hit.reshape(u, k)
-        t = res.t_first.reshape(u, k)
-        contact = hit.any(axis=1)
-        j = np.argmax(hit, axis=1)
-        rows = np.arange(u)
-        tj = np.where(contact, t[rows, j], 1.0)
+        contact, stop, point, normal, travelled, _ = self.simulate_moves(move.waypoints[None], hyp_poses)
+        if counts is None:
+            counts = np.ones(hyp_poses.shape[0], dtype=np.int64)
+        return Outcomes(contact[0], stop[0], point[0], normal[0], travelled[0], np.asarray(counts))
+
+    def simulate_moves(self, waypoints: np.ndarray, hyp_poses: np.ndarray) -> tuple:
+        """``simulate_outcomes`` for G moves of K segments at once (the screen's batch).
+
+        waypoints : (G, K+1, 3) world m; hyp_poses : (U, 6). One sweep of (U*G*K, 2, 3) segments,
+        one nearest query of the contact centres. -> contact (G, U) bool; stop, point, normal
+        (G, U, 3) world (point and normal NaN where no contact); travelled (G, U) m; work, the
+        swept segments and nearest queries by kind (``sweep_<kind>``, ``nearest_<kind>``).
+        """
+        g, kp1 = waypoints.shape[:2]
+        k, u = kp1 - 1, hyp_poses.shape[0]
+        local = to_object_frame(waypoints.reshape(-1, 3), hyp_poses).reshape(u, g, kp1, 3)
+        segs = np.stack([local[:, :, :-1], local[:, :, 1:]], axis=3).reshape(-1, 2, 3)
+        res = self.geometry.sweep(segs, self.radius, penetration=False)  # the first hit alone
+        hit = res.hit.reshape(u, g, k)
+        t = res.t_first.reshape(u, g, k)
+        contact = hit.any(axis=2)  # (U, G)
+        j = np.argmax(hit, axis=2)
+        uu, gg = np.meshgrid(np.arange(u), np.arange(g), indexing="ij")
+        tj = np.where(contact, t[uu, gg, j], 1.0)
         j = np.where(contact, j, k - 1)
-        lengths = move.lengths
-        cum = np.concatenate([[0.0], np.cumsum(lengths)])
-        travelled = cum[j] + tj * lengths[j]
-        stop = w[j] + tj[:, None] * (w[j + 1] - w[j])
-        point = np.full((u, 3), np.nan)
-        normal = np.full((u, 3), np.nan)
-        c = np.flatnonzero(contact)
-        if c.size:
-            c_local = local[c, j[c]] + tj[c, None] * (local[c, j[c] + 1] - local[c, j[c]])
-            near = self.geometry.nearest(c_local)
-            offset = c_local - near.point
+        lengths = np.linalg.norm(np.diff(waypoints, axis=1), axis=2)  # (G, K)
+        cum = np.concatenate([np.zeros((g, 1)), np.cumsum(lengths, axis=1)], axis=1)
+        travelled = cum[gg, j] + tj * lengths[gg, j]  # (U, G)
+        stop = waypoints[gg, j] + tj[..., None] * (waypoints[gg, j + 1] - waypoints[gg, j])
+        point = np.full((u, g, 3), np.nan)
+        normal = np.full((u, g, 3), np.nan)
+        cu, cg = np.nonzero(contact)
+        if cu.size:
+            a, b = local[cu, cg, j[cu, cg]], local[cu, cg, j[cu, cg] + 1]
+            centre = a + tj[cu, cg, None] * (b - a)
+            near = self.geometry.nearest(centre)
+            offset = centre - near.point
             norm = np.linalg.norm(offset, axis=1)
             with np.errstate(invalid="ignore", divide="ignore"):
                 n_local = np.where(norm[:, None] > 1e-9, offset / norm[:, None], near.normal)
-            R = rotation_matrices(hyp_poses[c, 3:6])
-            point[c] = np.einsum("nij,nj->ni", R, near.point) + hyp_poses[c, :3]
-            normal[c] = np.einsum("nij,nj->ni", R, n_local)
-        if counts is None:
-            counts = np.ones(u, dtype=np.int64)
-        return Outcomes(contact, stop, point, normal, travelled, np.asarray(counts))
+            R = rotation_matrices(hyp_poses[cu, 3:6])
+            point[cu, cg] = np.einsum("nij,nj->ni", R, near.point) + hyp_poses[cu, :3]
+            normal[cu, cg] = np.einsum("nij,nj->ni", R, n_local)
+        work = {f"sweep_{self.kind}": float(segs.shape[0]), f"nearest_{self.kind}": float(cu.size)}
+        tr = lambda x: np.swapaxes(x, 0, 1)  # noqa: E731  (U, G, ...) -> (G, U, ...)
+        return tr(contact), tr(stop), tr(point), tr(normal), tr(travelled), work
 
     # ------------------------------------------------------------------ screening
     def screen(self, sample: GainSample, moves: list[GuardedMove]) -> ScreenResult:

@@ -23,7 +23,6 @@ import numpy as np
 from scipy.special import logsumexp
 
 from .actions import GuardedMove
-from .transforms import rotation_matrices, to_object_frame
 
 if TYPE_CHECKING:
     from .information import GainSample, InformationGain
@@ -66,9 +65,9 @@ def screen(gain: "InformationGain", sample: "GainSample", moves: list[GuardedMov
 
     r(a) of Eq. 26 is the mutual information I(x; z) of the state and the move's
     observation, which also equals H(z) - H(z | x): it can be estimated in the observation's
-    space instead of the state's. Each distinct hypothesis predicts an observation (one
-    vectorised sweep of every move's segments under every hypothesis, one ``nearest`` query
-    of the contact centres); the filter's noise makes each a density, and the mixture's
+    space instead of the state's. Each distinct hypothesis predicts an observation
+    (``InformationGain.simulate_moves``: one vectorised sweep of every move's segments under
+    every hypothesis, one ``nearest`` query of the contact centres); the filter's noise makes each a density, and the mixture's
     information follows from the hypotheses' pairwise KL divergences
     (``pairwise_information``):
       both touch   (d_p^2 / sigma_p^2 + d_n^2 / sigma_n^2) / 2, d_p the distance of one
@@ -93,53 +92,15 @@ def screen(gain: "InformationGain", sample: "GainSample", moves: list[GuardedMov
         by_k.setdefault(len(m.waypoints), []).append(i)
     for idx in by_k.values():
         wps = np.stack([moves[i].waypoints for i in idx])  # (G, K+1, 3)
-        contact, trav, point, normal = predicted_observations(gain, wps, hyp, work)
+        contact, _, point, normal, trav, swept = gain.simulate_moves(wps, hyp)
+        for kind, units in swept.items():
+            work[kind] += units
+        point, normal = np.nan_to_num(point), np.nan_to_num(normal)  # no contact: not used, 0
         gi = np.asarray(idx)
         mi[gi] = pairwise_information(divergences(gain.measurement, contact, point, normal), w)
         p_contact[gi] = contact.astype(float) @ w
         travelled[gi] = trav
     return ScreenResult(mi, p_contact, travelled, counts, work)
-
-
-def predicted_observations(gain: "InformationGain", wps: np.ndarray, hyp: np.ndarray, work: dict) -> tuple:
-    """What G moves of K segments observe under each of U hypotheses, as the simulator reports it
-    without noise (``InformationGain.simulate_outcomes`` for many moves at once).
-
-    wps : (G, K+1, 3) waypoints, world m; hyp : (U, 6) poses; work : counted work, added to.
-    -> contact (G, U) bool, travelled (G, U) m before the stop, point and normal (G, U, 3)
-    world (zeros where no contact)."""
-    g, kp1 = wps.shape[:2]
-    k, u = kp1 - 1, hyp.shape[0]
-    local = to_object_frame(wps.reshape(-1, 3), hyp).reshape(u, g, kp1, 3)
-    segs = np.stack([local[:, :, :-1], local[:, :, 1:]], axis=3).reshape(-1, 2, 3)
-    res = gain.geometry.sweep(segs, gain.radius, penetration=False)
-    work[f"sweep_{gain.kind}"] += segs.shape[0]
-    hit = res.hit.reshape(u, g, k)
-    t = res.t_first.reshape(u, g, k)
-    contact = hit.any(axis=2)  # (U, G)
-    j = np.argmax(hit, axis=2)
-    uu, gg = np.meshgrid(np.arange(u), np.arange(g), indexing="ij")
-    tj = np.where(contact, t[uu, gg, j], 1.0)
-    j = np.where(contact, j, k - 1)
-    lengths = np.linalg.norm(np.diff(wps, axis=1), axis=2)  # (G, K)
-    cum = np.concatenate([np.zeros((g, 1)), np.cumsum(lengths, axis=1)], axis=1)
-    trav = cum[gg, j] + tj * lengths[gg, j]  # (U, G)
-    point = np.zeros((u, g, 3))
-    normal = np.zeros((u, g, 3))
-    cu, cg = np.nonzero(contact)
-    if cu.size:
-        a, b = local[cu, cg, j[cu, cg]], local[cu, cg, j[cu, cg] + 1]
-        centre = a + tj[cu, cg, None] * (b - a)
-        near = gain.geometry.nearest(centre)
-        work[f"nearest_{gain.kind}"] += cu.size
-        offset = centre - near.point
-        norm = np.linalg.norm(offset, axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            n_local = np.where(norm[:, None] > 1e-9, offset / norm[:, None], near.normal)
-        R = rotation_matrices(hyp[cu, 3:6])
-        point[cu, cg] = np.einsum("nij,nj->ni", R, near.point) + hyp[cu, :3]
-        normal[cu, cg] = np.einsum("nij,nj->ni", R, n_local)
-    return contact.T, trav.T, point.transpose(1, 0, 2), normal.transpose(1, 0, 2)
 
 
 def divergences(mm, contact: np.ndarray, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -160,4 +121,4 @@ def divergences(mm, contact: np.ndarray, point: np.ndarray, normal: np.ndarray) 
     return np.where(one, -np.log(mm.alpha_min), d)
 
 
-__all__ = ["ScreenResult", "divergences", "pairwise_information", "predicted_observations", "screen"]
+__all__ = ["ScreenResult", "divergences", "pairwise_information", "screen"]

@@ -449,12 +449,12 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
                 continue
             ar = [r["time"]["total_s"] for r in groups_by_id[id(at["act_reason"])]["runs"]]
             for other in ("entropy_min", "random"):
+                if other not in at:
+                    continue
                 # on the same basis as ours, (other - act-reason) / other, from the paper's Table 3
                 # (its text's 52 % and 35 % divide the same differences by act-reason's time)
                 p_ar, p_ot = paper.TABLE3["act_reason"]["t_tot_s"], paper.TABLE3[other]["t_tot_s"]
                 paper_cut = f"{(p_ot - p_ar) / p_ot * 100:.0f} %"
-                if other not in at:
-                    continue
                 ot = [r["time"]["total_s"] for r in groups_by_id[id(at[other])]["runs"]]
                 d, h = diff_ci(ar, ot)
                 if d is None:
