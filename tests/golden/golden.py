@@ -1,0 +1,189 @@
+"""Golden runs: every bundled task x 3 seeds on its own backend, the fig8 graph on the physics
+probe, and one run over the TCP link, reduced to what a run did (moves, observations,
+estimates, arcs, result). A refactor proves itself by reproducing them exactly.
+
+Record (only when behaviour is meant to change, with the reason in the commit message):
+    python tests/golden/golden.py record
+Check (tests/test_golden.py does this):
+    python tests/golden/golden.py check [NAME...]
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+TASKS = ROOT / "tasks"
+GOLDEN = Path(__file__).resolve().parent / "runs.json"
+SEEDS = (0, 1, 2)
+LINK_TASK = TASKS / "table2" / "v_block.yaml"
+LINK_SEED = 4
+
+
+def cases() -> list[dict]:
+    """Every run the golden file holds: name, task (relative to the repo), seed, extra CLI words."""
+    out = []
+    for path in sorted(TASKS.rglob("*.yaml")):
+        rel = str(path.relative_to(ROOT))
+        for seed in SEEDS:
+            out.append({"name": f"{rel}@{seed}", "task": rel, "seed": seed, "args": []})
+    out.append(
+        {
+            "name": f"link:{LINK_TASK.relative_to(ROOT)}@{LINK_SEED}",
+            "task": str(LINK_TASK.relative_to(ROOT)),
+            "seed": LINK_SEED,
+            "args": [],
+            "link": True,
+        }
+    )
+    return out
+
+
+def digest(records: list[dict]) -> dict:
+    """What a run did, from its log: the exact moves and observations, the estimates, the arcs, the end."""
+    steps, arcs, end = [], [], None
+    for r in records:
+        kind = r.get("type")
+        if kind == "executed":
+            steps.append(
+                {
+                    "i": r["i"],
+                    "subtask": r["subtask"],
+                    "move": r["exact"]["action"],
+                    "observation": r["exact"]["observation"],
+                }
+            )
+        elif kind == "action":
+            steps[-1]["estimate"] = r["belief"]["estimate"]
+            steps[-1]["mass_within"] = r["belief"]["mass_within"]
+        elif kind == "arc":
+            arcs.append([r.get("from"), r.get("to")])
+        elif kind == "fault":
+            arcs.append(["fault", r.get("reason")])
+        elif kind == "end":
+            end = {
+                k: r[k]
+                for k in (
+                    "localized",
+                    "final_state",
+                    "estimate",
+                    "true_pose",
+                    "target_error_m",
+                    "actions",
+                    "contacts",
+                    "path",
+                    "reason",
+                )
+            }
+            end["time"] = {k: r["time"][k] for k in ("total_s", "execution_s")}
+    return {"steps": steps, "arcs": arcs, "end": end}
+
+
+def _records(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _cli(words: list[str]) -> int:
+    from actsense.engine.cli import main
+
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        return main(words)
+
+
+def run_case(case: dict) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "run.jsonl"
+        words = ["run", str(ROOT / case["task"]), "--seed", str(case["seed"]), "--quiet", "--log", str(log)]
+        if case.get("link"):
+            return _run_link(case, words, log)
+        _cli(words + case["args"])
+        return digest(_records(log))
+
+
+def _run_link(case: dict, words: list[str], log: Path) -> dict:
+    serve = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "actsense.engine.cli",
+            "serve",
+            "--driver",
+            "sim",
+            "--task",
+            str(ROOT / case["task"]),
+            "--seed",
+            str(case["seed"]),
+            "--listen",
+            "127.0.0.1:0",
+        ],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        address = None
+        for line in serve.stderr:
+            if "connect with --backend tcp://" in line:
+                address = line.rsplit("tcp://", 1)[1].strip()
+                break
+        if address is None:
+            raise RuntimeError("the server did not start")
+        _cli(words + ["--backend", f"tcp://{address}"])
+    finally:
+        serve.terminate()
+        serve.wait(timeout=30)
+        serve.stderr.close()
+    return digest(_records(log))
+
+
+def load() -> dict:
+    return json.loads(GOLDEN.read_text())
+
+
+def record() -> None:
+    runs = {}
+    for case in cases():
+        runs[case["name"]] = run_case(case)
+        print(case["name"], runs[case["name"]]["end"]["final_state"], len(runs[case["name"]]["steps"]), flush=True)
+    GOLDEN.write_text(json.dumps(runs, indent=1, sort_keys=True) + "\n")
+
+
+def differences(name: str, got: dict, want: dict) -> list[str]:
+    """Where ``got`` departs from ``want`` (empty when identical)."""
+    out = []
+    for i, (a, b) in enumerate(zip(got["steps"], want["steps"])):
+        if a != b:
+            keys = [k for k in b if a.get(k) != b.get(k)]
+            out.append(f"{name}: step {i + 1} differs in {keys}")
+            break
+    if len(got["steps"]) != len(want["steps"]):
+        out.append(f"{name}: {len(got['steps'])} steps, golden {len(want['steps'])}")
+    for key in ("arcs", "end"):
+        if got[key] != want[key]:
+            out.append(f"{name}: {key} differs: {got[key]} != {want[key]}")
+    return out
+
+
+def main(argv: list[str]) -> int:
+    if argv and argv[0] == "record":
+        record()
+        return 0
+    want = load()
+    names = argv[1:] or list(want)
+    bad = []
+    for case in cases():
+        if case["name"] in names:
+            bad += differences(case["name"], run_case(case), want[case["name"]])
+    print("\n".join(bad) or f"{len(names)} golden runs identical")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,29 @@
+"""The golden runs: every bundled task x 3 seeds, the fig8 graph on the physics probe and a run
+over the TCP link reproduce, move for move, what tests/golden/runs.json recorded
+(tests/golden/golden.py says how it was recorded and when to record it again)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "golden"))
+import golden  # noqa: E402
+
+WANT = golden.load()
+CASES = golden.cases()
+
+
+def test_golden_file_holds_every_case():
+    assert sorted(WANT) == sorted(c["name"] for c in CASES)
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c["name"] for c in CASES])
+def test_golden_run_is_unchanged(case):
+    if case["task"].startswith("tasks/physics/"):
+        pytest.importorskip("pybullet")
+    got = golden.run_case(case)
+    assert got["steps"], "the run made no move"
+    assert golden.differences(case["name"], got, WANT[case["name"]]) == []
