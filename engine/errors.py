@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Iterable
 from actsense.primitives.errors import ActsenseError, MeshError, WorkspaceError
 
 if TYPE_CHECKING:
-    from .diagnostics import Diagnostic
+    from actsense.engine.spec.diagnostics import Diagnostic
 
 __all__ = ["ActsenseError", "SpecError", "MeshError", "BackendError", "WorkspaceError", "ConfigError"]
 

@@ -12,11 +12,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .belief import ParticleBelief
-from .errors import WorkspaceError
-from .geometry.tracing import clip_to_box
-from .object_model import ObjectModel
-from .transforms import pose_matrices, to_object_frame
+from actsense.primitives.belief import ParticleBelief
+from actsense.primitives.errors import WorkspaceError
+from actsense.primitives.geometry.tracing import clip_to_box
+from actsense.primitives.object_model import ObjectModel
+from actsense.primitives.transforms import pose_matrices, to_object_frame
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
-from .spaces import ConfigurationSpace
-from .transforms import to_world_frame, wrap_angle
+from actsense.primitives.spaces import ConfigurationSpace
+from actsense.primitives.transforms import to_world_frame, wrap_angle
 
 
 def normalize_log_weights(log_w: np.ndarray) -> np.ndarray:

@@ -25,7 +25,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .actions import GuardedMove, Observation
+from actsense.primitives.actions import GuardedMove, Observation
 
 
 class Clock(Protocol):

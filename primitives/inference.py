@@ -13,12 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from .actions import GuardedMove, Observation
-from .belief import ParticleBelief, normalize_log_weights, weighted_sum
-from .context import RunContext
-from .object_model import ObjectModel
-from .observation_checks import ObservationCheck, check_observation
-from .transforms import to_object_frame, vectors_to_object_frame
+from actsense.primitives.actions import GuardedMove, Observation
+from actsense.primitives.belief import ParticleBelief, normalize_log_weights, weighted_sum
+from actsense.primitives.context import RunContext
+from actsense.primitives.object_model import ObjectModel
+from actsense.primitives.observation_checks import ObservationCheck, check_observation
+from actsense.primitives.transforms import to_object_frame, vectors_to_object_frame
 
 
 @dataclass

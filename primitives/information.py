@@ -49,13 +49,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import logsumexp
 
-from .actions import GuardedMove
-from .belief import ParticleBelief, weighted_sum
-from .inference import MeasurementModel, ParticleFilter, systematic_resample
-from .object_model import ObjectModel
-from .screening import ScreenResult
-from .screening import screen as screen_moves
-from .transforms import rotation_matrices, to_object_frame, vectors_to_object_frame
+from actsense.primitives.actions import GuardedMove
+from actsense.primitives.belief import ParticleBelief, weighted_sum
+from actsense.primitives.inference import MeasurementModel, ParticleFilter, systematic_resample
+from actsense.primitives.object_model import ObjectModel
+from actsense.primitives.screening import ScreenResult
+from actsense.primitives.screening import screen as screen_moves
+from actsense.primitives.transforms import rotation_matrices, to_object_frame, vectors_to_object_frame
 
 
 @dataclass

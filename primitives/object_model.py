@@ -15,7 +15,7 @@ import numpy as np
 import trimesh
 import trimesh.poses
 
-from .errors import MeshError
+from actsense.primitives.errors import MeshError
 
 MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
 
@@ -439,7 +439,7 @@ class ObjectModel:
 
     def geometry(self, kind: str = "exact", resolution: int | None = None):
         """The batched query kernel for this mesh (built once, cached by mesh hash)."""
-        from .geometry import geometry_for
+        from actsense.primitives.geometry import geometry_for
 
         if kind == "grid" and resolution is None:
             resolution = self.grid_resolution

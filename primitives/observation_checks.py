@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .actions import GuardedMove, Observation
-from .spaces import ConfigurationSpace
+from actsense.primitives.actions import GuardedMove, Observation
+from actsense.primitives.spaces import ConfigurationSpace
 
 
 @dataclass(frozen=True)

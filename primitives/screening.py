@@ -22,10 +22,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.special import logsumexp
 
-from .actions import GuardedMove
+from actsense.primitives.actions import GuardedMove
 
 if TYPE_CHECKING:
-    from .information import GainSample, InformationGain
+    from actsense.primitives.information import GainSample, InformationGain
 
 
 @dataclass

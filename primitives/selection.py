@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 from scipy.special import ndtr  # the normal CDF
 
-from .actions import ActionSpace, GuardedMove
-from .belief import ParticleBelief
-from .context import Clock, RunContext
-from .information import InformationGain
+from actsense.primitives.actions import ActionSpace, GuardedMove
+from actsense.primitives.belief import ParticleBelief
+from actsense.primitives.context import Clock, RunContext
+from actsense.primitives.information import InformationGain
 
 __all__ = [
     "ActionSelector",

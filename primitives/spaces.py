@@ -10,9 +10,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .complexity import DEFAULT_RESOLUTION, complexity
-from .errors import ActsenseError
-from .transforms import wrap_angle
+from actsense.primitives.complexity import DEFAULT_RESOLUTION, complexity
+from actsense.primitives.errors import ActsenseError
+from actsense.primitives.transforms import wrap_angle
 
 DOF_NAMES: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
 ANGULAR: frozenset[str] = frozenset({"roll", "pitch", "yaw"})

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .belief import ParticleBelief
-from .inference import systematic_resample
-from .spaces import ConfigurationSpace
+from actsense.primitives.belief import ParticleBelief
+from actsense.primitives.inference import systematic_resample
+from actsense.primitives.spaces import ConfigurationSpace
 
 
 def transfer(

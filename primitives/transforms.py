@@ -68,7 +68,7 @@ def _yaw_compiled(points: np.ndarray, t: np.ndarray, rpy: np.ndarray) -> np.ndar
     """The yaw-only path as one compiled loop (geometry.compiled); None when it does not apply."""
     if rpy[:, :2].any():
         return None
-    from .geometry import compiled  # the kernels' switch (numba, loaded on first use)
+    from actsense.primitives.geometry import compiled  # the kernels' switch (numba, loaded on first use)
 
     if not compiled.enabled():
         return None

@@ -8,7 +8,7 @@ import threading
 
 import numpy as np
 
-from actsense.engine.link import protocol as P
+from actsense.engine.wire import protocol as P
 from actsense.engine.link.drivers.base import Driver, DriverInfo, DriverLimits, MoveResult
 
 

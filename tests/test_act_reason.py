@@ -7,8 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from actsense.engine.clock import FakeClock
-from actsense.engine.loader import load_task
+from actsense.engine.run.clock import FakeClock
+from actsense.engine.build.loader import load_task
 from actsense.primitives.actions import ActionSpace, GuardedMove, Probe, Workspace
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.context import RunContext

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actsense.engine.loader import load_task
+from actsense.engine.build.loader import load_task
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.selection import ActReasonMemory
 from test_act_reason import belief, make

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from actsense.engine.backends.sim import SimBackend
-from actsense.engine.loader import load_task
-from actsense.engine.runlog import read_log
-from actsense.engine.session import make_run
+from actsense.engine.build.loader import load_task
+from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.run.compose import make_run
 from actsense.primitives.actions import GuardedMove, Observation
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.context import Evidence, NullClock, RunContext

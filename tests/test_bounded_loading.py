@@ -14,12 +14,12 @@ from pathlib import Path
 
 import pytest
 
-from actsense.engine import yamlio
-from actsense.engine.cli import main
+from actsense.engine.spec import yamlio
+from actsense.engine.cli.main import main
 from actsense.engine.errors import ConfigError, SpecError
-from actsense.engine.loader import MAX_GRAPH_FILE_DEPTH, MAX_GRAPH_FILES, check_file
-from actsense.engine.safe_names import log_path_in, name_problem
-from actsense.engine.yamlio import apply_overrides, load_yaml, load_yaml_text
+from actsense.engine.build.loader import MAX_GRAPH_FILE_DEPTH, MAX_GRAPH_FILES, check_file
+from actsense.engine.spec.safe_names import log_path_in, name_problem
+from actsense.engine.spec.yamlio import apply_overrides, load_yaml, load_yaml_text
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from actsense.engine.loader import check_file, load_task
-from actsense.engine.session import make_sim_run
+from actsense.engine.build.loader import check_file, load_task
+from actsense.engine.run.compose import make_sim_run
 from actsense.primitives.object_model import UNITS, UP, ObjectModel
 from conftest import MESHES, TASKS
 

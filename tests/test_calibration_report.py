@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actsense.engine.bench import format_table, summarize
+from actsense.engine.experiments.summary import format_table, summarize
 from actsense.engine.experiments.stats import wilson as wilson_interval
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.inference import ParticleFilter
@@ -67,7 +67,7 @@ def test_resampling_spreads_copies_over_the_posteriors_own_scale(v_block, rng):
 
 
 def test_bench_rows_carry_the_stop_rule_so_the_dask_bench_reports_calibration():
-    from actsense.engine.bench import summarize
+    from actsense.engine.experiments.summary import summarize
     from actsense.engine.experiments.results import group
 
     def row(seed, err):

@@ -8,7 +8,7 @@ import shlex
 
 import yaml
 
-from actsense.engine import cli
+from actsense.engine.cli import main as cli
 from actsense.engine.backends.sim import SimBackend
 from actsense.engine.errors import BackendError
 from conftest import ROOT, TASKS

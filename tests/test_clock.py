@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actsense.engine import clock as clock_mod
-from actsense.engine.clock import SimClock, WallClock
+from actsense.engine.run import clock as clock_mod
+from actsense.engine.run.clock import SimClock, WallClock
 
 
 class FakeTime:
@@ -57,9 +57,9 @@ def test_sim_clock_now_inside_nested_blocks(fake_time):
 
 
 def test_run_log_executed_before_action_with_a_weighted_particle_sample(tmp_path):
-    from actsense.engine.loader import load_task
-    from actsense.engine.runlog import read_log
-    from actsense.engine.session import make_run
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.runlog.jsonl import read_log
+    from actsense.engine.run.compose import make_run
 
     from conftest import TASKS
 
@@ -103,7 +103,7 @@ def _strip(records: list[dict]) -> list[dict]:
 def test_recording_clock_cuts_blocks_at_charges(monkeypatch):
     """What `actsense benchmark clock` fits on: each primitive's work up to its charge is a
     segment of its own, the block's tail a unit of "block"; the segments add up to the block."""
-    from actsense.engine.clock import RecordingClock
+    from actsense.engine.run.clock import RecordingClock
 
     t = [0.0]
     monkeypatch.setattr(clock_mod.time, "perf_counter", lambda: t[0])
@@ -138,7 +138,7 @@ def test_recording_clock_cuts_blocks_at_charges(monkeypatch):
 def test_clock_fit_recovers_coefficients_and_can_hold_the_known_ones():
     """`actsense benchmark clock`'s fit on segments of known cost: all kinds free, then with one
     kind held (``--new-kinds-only``): the held one is kept as given, the new one refitted."""
-    from actsense.engine.bench_clock import fit
+    from actsense.engine.tools.benchmarks.clock import fit
 
     rng = np.random.default_rng(3)
     true = {"call": 1e-3, "sweep_grid": 3e-7, "pair_rows": 7e-8}

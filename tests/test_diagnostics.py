@@ -6,9 +6,9 @@ from typing import Annotated, Literal, Optional, Union
 import pytest
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from actsense.engine.diagnostics import Diagnostic, did_you_mean, format_path, pydantic_errors_to_diagnostics
+from actsense.engine.spec.diagnostics import Diagnostic, did_you_mean, format_path, pydantic_errors_to_diagnostics
 from actsense.engine.errors import ActsenseError, BackendError, ConfigError, MeshError, SpecError, WorkspaceError
-from actsense.engine.yamlio import apply_overrides, load_yaml_text
+from actsense.engine.spec.yamlio import apply_overrides, load_yaml_text
 
 # --- Diagnostic, did_you_mean, errors ----------------------------------------------------
 

@@ -6,10 +6,10 @@ import json
 
 import pytest
 
-from actsense.engine.cli import main
-from actsense.engine.loader import check_file, load_task
-from actsense.engine.runlog import read_log
-from actsense.engine.session import make_sim_run
+from actsense.engine.cli.main import main
+from actsense.engine.build.loader import check_file, load_task
+from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.run.compose import make_sim_run
 from conftest import TASKS
 
 TASK_FILES = sorted(p for p in TASKS.rglob("*.yaml"))

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from actsense.engine.cli import EXIT_INVALID, main
+from actsense.engine.cli.main import EXIT_INVALID, main
 from conftest import TASKS
 
 GOOD = (TASKS / "table2" / "v_block.yaml").read_text()
@@ -67,7 +67,9 @@ def test_missing_file_exit_2(tmp_path, capsys):
 
 def test_no_traceback_from_the_console_script(tmp_path):
     p = _write(tmp_path, GOOD.replace("version: 1", "version: 7"))
-    proc = subprocess.run([sys.executable, "-m", "actsense.engine.cli", "run", str(p)], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "actsense.engine.cli.main", "run", str(p)], capture_output=True, text=True
+    )
     assert proc.returncode == EXIT_INVALID
     assert "Traceback" not in proc.stderr
     assert ":6:" in proc.stderr and "version" in proc.stderr

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from actsense.engine.cli import main
+from actsense.engine.cli.main import main
 from actsense.engine.errors import ConfigError
 from actsense.engine.experiments import executor
 from actsense.engine.experiments.grid import expand, split_values
@@ -130,7 +130,7 @@ def test_results_round_trip(tmp_path, ext):
 
 
 def test_summary_carries_confidence_intervals():
-    from actsense.engine.bench import format_table, summarize
+    from actsense.engine.experiments.summary import format_table, summarize
 
     (g,) = group(_fake_rows())
     s = summarize(g)
@@ -578,7 +578,7 @@ def test_report_makes_every_plot(tmp_path, serial_rows):
 
 def test_plot_of_a_fig8_run(tmp_path):
     from actsense.engine.experiments.plot import make_pictures
-    from actsense.engine.runlog import read_log
+    from actsense.engine.runlog.jsonl import read_log
 
     log = tmp_path / "fig8.jsonl"
     assert (
@@ -663,7 +663,7 @@ class _Block:
         if name.split(".")[0] in {"dask", "distributed", "pyarrow", "matplotlib", "imageio", "PIL", "rich"}:
             raise ImportError(f"blocked: {name}")
 sys.meta_path.insert(0, _Block())
-from actsense.engine.cli import main
+from actsense.engine.cli.main import main
 sys.exit(main(sys.argv[1:]))
 """
 

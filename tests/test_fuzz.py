@@ -46,7 +46,7 @@ def test_fuzz_in_process(work):
 
 
 def test_fuzz_subprocess(work):
-    """Eight mutated files in one fresh `python -m actsense.engine.cli validate` process."""
+    """Eight mutated files in one fresh `python -m actsense.engine.cli.main validate` process."""
     import subprocess
 
     paths = []
@@ -55,7 +55,7 @@ def test_fuzz_subprocess(work):
         p.write_text(fuzz.make_case(1000 + i, SEED).text, encoding="utf-8", errors="surrogatepass")
         paths.append(str(p))
     proc = subprocess.run(
-        [sys.executable, "-m", "actsense.engine.cli", "validate", *paths],
+        [sys.executable, "-m", "actsense.engine.cli.main", "validate", *paths],
         capture_output=True,
         text=True,
         timeout=120,
@@ -84,7 +84,7 @@ def test_special_inputs(work, special):
     ],
 )
 def test_found_by_the_fuzzer(override, words, capsys):
-    from actsense.engine.cli import main
+    from actsense.engine.cli.main import main
 
     code = main(["validate", str(fuzz.ROOT / "tasks" / "table3" / "v_block_random.yaml"), "--set", override])
     out = capsys.readouterr()

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actsense.primitives.geometry.benchmark import (
+from actsense.engine.tools.benchmarks.kernel import (
     format_geometry_table,
     pf_segments,
     run_geometry_benchmark,

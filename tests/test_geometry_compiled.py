@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import trimesh
 from actsense.primitives.geometry import GridGeometry, compiled
-from actsense.primitives.geometry.benchmark import _box_points, _segments, pf_segments
+from actsense.engine.tools.benchmarks.kernel import _box_points, _segments, pf_segments
 
 MESHES = Path(__file__).resolve().parents[1] / "tasks" / "meshes"
 

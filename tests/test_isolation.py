@@ -22,7 +22,7 @@ SEEDS = [0, 1, 2]
 
 def trial(task, seed: int) -> dict:
     """One run -> what must not depend on anything but the seed."""
-    from actsense.engine.session import make_run
+    from actsense.engine.run.compose import make_run
 
     steps: list = []
     run = make_run(
@@ -39,7 +39,7 @@ def trial(task, seed: int) -> dict:
 
 
 def trials_in_order(seeds: list[int]) -> dict[int, dict]:
-    from actsense.engine.loader import load_task
+    from actsense.engine.build.loader import load_task
 
     task, _ = load_task(TASK, OVERRIDES)
     return {seed: trial(task, seed) for seed in seeds}
@@ -76,9 +76,9 @@ def test_seeds_in_two_orders_and_in_fresh_processes_agree_trial_by_trial():
 
 
 def test_bench_and_single_runs_agree_trial_by_trial(tmp_path):
-    from actsense.engine.bench import run_trials
-    from actsense.engine.loader import load_task
-    from actsense.engine.runlog import read_log
+    from actsense.engine.experiments.summary import run_trials
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.runlog.jsonl import read_log
 
     bench = run_trials(str(TASK), SEEDS, OVERRIDES, log_dir=tmp_path)
     for r in bench["runs"]:
@@ -94,7 +94,7 @@ if __name__ == "__main__":  # a fresh process: the trials of the seeds given, as
     argv = sys.argv[1:]
     if argv and argv[0] == "--orders":  # both orders on one loaded task, in this one process
         seeds = [int(a) for a in argv[1:]]
-        from actsense.engine.loader import load_task
+        from actsense.engine.build.loader import load_task
 
         task, _ = load_task(TASK, OVERRIDES)
         fwd = {s: trial(task, s) for s in seeds}
@@ -109,8 +109,8 @@ def test_a_backend_reports_where_the_probe_is_and_the_ground_truth():
     starts the run there, with no true pose; a simulator's run keeps the pose drawn for it."""
     import numpy as np
     from actsense.engine.backends.sim import SimBackend
-    from actsense.engine.loader import load_task
-    from actsense.engine.session import make_run, sim_backend
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run.compose import make_run, sim_backend
 
     task = load_task(str(TASK), OVERRIDES)[0]
     at = np.array([0.31, -0.12, 0.27])

@@ -13,12 +13,12 @@ import time
 import pytest
 
 from actsense.engine.backends.remote import RemoteTimeouts
-from actsense.engine.link import protocol as P
+from actsense.engine.wire import protocol as P
 from actsense.engine.link.drivers.sim import SimDriver
-from actsense.engine.link.runs import make_remote_run
+from actsense.engine.run.remote import make_remote_run
 from actsense.engine.link.server import ProbeServer
-from actsense.engine.loader import load_task
-from actsense.engine.runlog import read_log
+from actsense.engine.build.loader import load_task
+from actsense.engine.runlog.jsonl import read_log
 from conftest import ROOT, TASKS
 from linkutil import FakeServer, RawClient, welcome_for
 
@@ -169,7 +169,7 @@ def _serve_subprocess(extra):
     cmd = [
         sys.executable,
         "-m",
-        "actsense.engine.cli",
+        "actsense.engine.cli.main",
         "serve",
         "--driver",
         "sim",
@@ -385,7 +385,7 @@ def test_robot_signals_reach_the_backend(task):
 
 
 def test_link_status_and_reset_commands(task, capsys):
-    from actsense.engine.cli import main
+    from actsense.engine.cli.main import main
 
     driver = SimDriver(task, seed=1)
     with ProbeServer(driver).start() as server:
@@ -439,7 +439,7 @@ def test_driver_fault_or_nan_latches_until_reset():
 
 
 def test_a_real_robot_runs_on_wall_time_and_reports_no_ground_truth(task, tmp_path):
-    from actsense.engine.clock import WallClock
+    from actsense.engine.run.clock import WallClock
     from linkutil import RecordingDriver
 
     r = task.probe.radius
@@ -470,7 +470,7 @@ def test_backend_remote_in_the_task_file_with_a_token_file(tmp_path, capsys):
     """`backend: {remote: {address, token_file}}` in YAML: `actsense run` connects without --backend."""
     import yaml
 
-    from actsense.engine.cli import main
+    from actsense.engine.cli.main import main
 
     spec = yaml.safe_load(TASK_FILE.read_text())
     spec["object"]["mesh"] = str((TASK_FILE.parent / spec["object"]["mesh"]).resolve())

@@ -7,9 +7,9 @@ import json
 import subprocess
 import sys
 
-from actsense.engine.loader import load_task
-from actsense.engine.runlog import read_log
-from actsense.engine.session import make_sim_run
+from actsense.engine.build.loader import load_task
+from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.run.compose import make_sim_run
 from conftest import ROOT, TASKS
 
 TASK_FILE = TASKS / "table2" / "v_block.yaml"
@@ -22,7 +22,7 @@ def test_loopback_run_equals_the_in_process_run(tmp_path):
         [
             sys.executable,
             "-m",
-            "actsense.engine.cli",
+            "actsense.engine.cli.main",
             "serve",
             "--driver",
             "sim",
@@ -51,7 +51,7 @@ def test_loopback_run_equals_the_in_process_run(tmp_path):
             [
                 sys.executable,
                 "-m",
-                "actsense.engine.cli",
+                "actsense.engine.cli.main",
                 "run",
                 str(TASK_FILE),
                 "--seed",

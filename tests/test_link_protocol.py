@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from actsense.engine.link import protocol as P
-from actsense.engine.link.protocol_doc import _examples, protocol_markdown
+from actsense.engine.wire import protocol as P
+from actsense.engine.wire.protocol_doc import _examples, protocol_markdown
 from conftest import ROOT
 
 

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from actsense.engine.clock import COEFFICIENTS, ModelClock, make_clock
+from actsense.engine.run.clock import COEFFICIENTS, ModelClock, make_clock
 
 from conftest import TASKS
 
@@ -29,8 +29,8 @@ def test_model_clock_charges_counted_work_only():
 
 
 def _act_reason_trial():
-    from actsense.engine.loader import load_task
-    from actsense.engine.session import make_run
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run.compose import make_run
 
     task, _ = load_task(
         TASKS / "table3" / "v_block_act_reason.yaml", ["subtasks.S.particles=3000", "limits.max_actions=3"]

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from actsense.engine.errors import ConfigError
-from actsense.engine.loader import load_task
+from actsense.engine.build.loader import load_task
 from actsense.primitives.actions import (
     FaceTouches,
     GuardedMove,
@@ -26,7 +26,7 @@ TASKS = Path(__file__).resolve().parent.parent / "tasks"
 pytest.importorskip("pybullet")
 
 from actsense.engine.backends.physics import PhysicsBackend, PhysicsSettings  # noqa: E402
-from actsense.engine.bench_physics import _moves  # noqa: E402
+from actsense.engine.tools.benchmarks.physics import _moves  # noqa: E402
 
 
 def quiet(**kw) -> PhysicsSettings:
@@ -142,7 +142,7 @@ def test_moves_outside_the_workspace_or_below_the_table_are_refused():
 
 
 def test_missing_pybullet_gives_one_line_naming_the_extra(monkeypatch, capsys):
-    from actsense.engine import cli
+    from actsense.engine.cli import main as cli
 
     monkeypatch.setitem(sys.modules, "pybullet", None)  # import pybullet -> ImportError
     with pytest.raises(ConfigError, match=r"pip install 'actsense\[physics\]'"):
@@ -208,7 +208,7 @@ def _sim_log(path, task_file, noise_p, noise_n, n, seed, friction=0.0):
     """A run log of n touches on the exact simulator (noise_p, noise_n) or, with friction, on the
     physics probe: start record with the true pose, one action record per move."""
     from actsense.engine.backends.sim import SimBackend
-    from actsense.engine.runlog import RunLog
+    from actsense.engine.runlog.jsonl import RunLog
 
     task, _ = load_task(task_file)
     rng = np.random.default_rng(seed)
@@ -242,7 +242,7 @@ def _sim_log(path, task_file, noise_p, noise_n, n, seed, friction=0.0):
 def test_calibrate_recovers_the_simulators_noise(tmp_path):
     """Touches on the exact simulator with known noise: calibrate gets sigma_p and sigma_n back,
     and with no friction in the data the Gaussian normal model beats the cone and the arc."""
-    from actsense.engine.calibrate import calibrate
+    from actsense.engine.tools.calibrate import calibrate
 
     path = TASKS / "table2" / "solid_rectangle.yaml"
     logs = [_sim_log(tmp_path / f"run{s}.jsonl", path, 0.002, 0.05, 100, s) for s in range(2)]
@@ -257,7 +257,7 @@ def test_calibrate_recovers_the_simulators_noise(tmp_path):
 
 
 def test_calibrate_prefers_a_friction_model_on_the_physics_probe(tmp_path):
-    from actsense.engine.calibrate import calibrate
+    from actsense.engine.tools.calibrate import calibrate
 
     path = TASKS / "table2" / "solid_rectangle.yaml"
     cal = calibrate([_sim_log(tmp_path / "phys.jsonl", path, 0, 0, 60, 7, friction=0.3)], friction=0.3)

@@ -11,8 +11,8 @@ import sys
 import pytest
 from pydantic import BaseModel
 
-from actsense.engine import registry as R
-from actsense.engine.spec import spec_model
+from actsense.engine.build import registry as R
+from actsense.engine.build.registry import spec_model
 from conftest import ROOT
 
 EXAMPLE = ROOT / "docs" / "examples" / "actsense-closest-first"
@@ -59,7 +59,7 @@ def site(tmp_path_factory):
 def actsense(site, *args, cwd=None):
     env = {**os.environ, "PYTHONPATH": str(site)}
     return subprocess.run(
-        [sys.executable, "-m", "actsense.engine.cli", *args], capture_output=True, text=True, env=env, cwd=cwd
+        [sys.executable, "-m", "actsense.engine.cli.main", *args], capture_output=True, text=True, env=env, cwd=cwd
     )
 
 
@@ -142,7 +142,7 @@ def test_register_refuses_a_built_in_name_and_a_wrong_base_class():
 
 
 def test_registry_names_are_the_spec_unions_names():
-    from actsense.engine import spec as S
+    from actsense.engine.spec import models as S
 
     for kind, (_, union) in S.PLUGIN_UNIONS.items():
         names = [next(iter(m.model_fields)) for m in S.choice_members(union)]
@@ -152,7 +152,7 @@ def test_registry_names_are_the_spec_unions_names():
 def test_a_builders_refusal_is_reported_at_the_choices_line(tmp_path):
     """No check hook: the builder's ValueError still lands on the line of the choice."""
     from actsense.engine.errors import SpecError
-    from actsense.engine.loader import load_task
+    from actsense.engine.build.loader import load_task
 
     def refuse(settings, ctx):
         raise ValueError(f"k={settings.k} is more than this selector can take")

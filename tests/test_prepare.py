@@ -12,8 +12,8 @@ TASK = Path(__file__).resolve().parent.parent / "tasks" / "fig8" / "v_block_deco
 
 SCRIPT = r"""
 import json, sys
-from actsense.engine.loader import load_task
-from actsense.engine.session import make_run
+from actsense.engine.build.loader import load_task
+from actsense.engine.run.compose import make_run
 from actsense.primitives.geometry import cache, compiled
 
 task, _ = load_task(sys.argv[1], ["subtasks.S2.particles=5000", "limits.max_actions=6"])
@@ -42,8 +42,8 @@ def test_a_run_compiles_and_builds_nothing():
 
 
 def test_the_notice_names_what_is_built_once(tmp_path, monkeypatch):
-    from actsense.engine.loader import load_task
-    from actsense.engine.prepare import prepare_task
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run.prepare import prepare_task
     from actsense.primitives.geometry import cache
 
     monkeypatch.setenv("ACTSENSE_CACHE_DIR", str(tmp_path))

@@ -7,14 +7,14 @@ import json
 import numpy as np
 import pytest
 
-from actsense.engine.backends.factory import BUILDERS, backend_factory, parse_backend
+from actsense.engine.run.backend_choice import BUILDERS, backend_factory, parse_backend
 from actsense.engine.backends.replay import ReplayBackend
-from actsense.engine.cli import main
+from actsense.engine.cli.main import main
 from actsense.engine.errors import ActsenseError
-from actsense.engine.loader import load_task
-from actsense.engine.recording import read_recording
-from actsense.engine.runlog import read_log
-from actsense.engine.session import make_run
+from actsense.engine.build.loader import load_task
+from actsense.engine.runlog.recording import read_recording
+from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.run.compose import make_run
 from conftest import TASKS
 
 TASK = TASKS / "table2" / "v_block.yaml"
@@ -119,7 +119,7 @@ def test_bad_logs_are_one_line_errors(tmp_path):
 
 
 def _cli_wires_backends() -> bool:
-    from actsense.engine.cli import build_parser
+    from actsense.engine.cli.main import build_parser
 
     try:
         build_parser().parse_args(["run", "t.yaml", "--backend", "replay:r.jsonl"])

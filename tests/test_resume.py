@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from actsense.engine.backends.base import ProbeBackend
-from actsense.engine.cli import main
+from actsense.engine.cli.main import main
 from actsense.engine.backends.base import BackendFault
-from actsense.engine.loader import load_task
-from actsense.engine.recording import read_recording
-from actsense.engine.resume import ResumeError, load_for_resume, prepare_resume
-from actsense.engine.runlog import read_log
-from actsense.engine.session import make_run, sim_backend
+from actsense.engine.build.loader import load_task
+from actsense.engine.runlog.recording import read_recording
+from actsense.engine.run.resume import ResumeError, load_for_resume, prepare_resume
+from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.run.compose import make_run, sim_backend
 from conftest import TASKS
 
 TASK = TASKS / "fig8" / "v_block_decoupled.yaml"
@@ -163,7 +163,7 @@ def test_cli_resume(runs, tmp_path, capsys):
 
 def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_path):
     from actsense.engine.link.drivers.sim import SimDriver
-    from actsense.engine.link.runs import make_remote_run
+    from actsense.engine.run.remote import make_remote_run
     from actsense.engine.link.server import ProbeServer
 
     task = load_task(TASKS / "table2" / "v_block.yaml", ["subtasks.S.particles=2000"])[0]
@@ -206,7 +206,7 @@ def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_p
 def test_a_selection_that_differs_while_replaying_executes_the_logged_move(runs):
     """On a wall clock a time-budgeted selector may choose otherwise during the replay: the
     logged move is what the robot did, so it is the one executed, and the record says so."""
-    from actsense.engine.resume import ResumeBackend
+    from actsense.engine.run.resume import ResumeBackend
     from actsense.primitives.selection import Selection
 
     d, _ = runs

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from actsense.engine.errors import ActsenseError
-from actsense.engine.runlog import RunLog, encode_record, read_log
+from actsense.engine.runlog.jsonl import RunLog, encode_record, read_log
 
 
 def test_records_round_trip_with_numpy_and_nan(tmp_path):
@@ -25,7 +25,7 @@ def test_records_round_trip_with_numpy_and_nan(tmp_path):
 
 
 def test_one_write_per_record(tmp_path, monkeypatch):
-    import actsense.engine.runlog as runlog
+    import actsense.engine.runlog.jsonl as runlog
 
     calls = []
     real = runlog.os.write

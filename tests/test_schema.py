@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from actsense.engine.schema import taskgraph_schema
+from actsense.engine.spec.schema import taskgraph_schema
 from conftest import ROOT
 
 
@@ -14,7 +14,7 @@ def test_committed_schema_is_fresh():
 
 
 def test_committed_reference_is_fresh():
-    from actsense.engine.reference import reference_markdown
+    from actsense.engine.spec.reference import reference_markdown
 
     committed = (ROOT / "docs" / "reference.md").read_text()
     assert committed == reference_markdown(), "run `actsense schema` and commit docs/reference.md"

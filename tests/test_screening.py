@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
-from actsense.engine.clock import FakeClock
+from actsense.engine.run.clock import FakeClock
 from actsense.primitives.actions import GuardedMove
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.information import InformationGain

@@ -2,7 +2,7 @@
 
 A driver process imports actsense and runs the task once (imports, JIT compilation and
 geometry caches warm), times one whole run in a child, then forks the real CLI entry
-(`actsense.engine.cli.main(["run", ...])`) again and again and kills each child with SIGKILL
+(`actsense.engine.cli.main.main(["run", ...])`) again and again and kills each child with SIGKILL
 after a seeded random delay spread over the run's lifetime (so kills land while loading, while
 moving, while updating, while writing). Two more cases kill the `actsense` console script
 itself (a fresh interpreter, so imports are killed too). Each log must be strict JSONL up to
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actsense.engine.runlog import read_log
+from actsense.engine.runlog.jsonl import read_log
 
 ROOT = Path(__file__).resolve().parent.parent
 TASK = ROOT / "tasks" / "table2" / "v_block.yaml"
@@ -33,7 +33,7 @@ KILLS = 22
 DRIVER = textwrap.dedent("""
     import json, os, signal, sys, time
     import numpy as np
-    from actsense.engine.cli import main
+    from actsense.engine.cli.main import main
 
     task, out, kills, seed = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
     args = json.loads(sys.argv[5])
@@ -132,7 +132,7 @@ def test_sigkill_at_random_points_leaves_a_valid_log(tmp_path):
 
 def test_sigkill_of_the_console_script(tmp_path):
     exe = Path(sys.executable).with_name("actsense")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "actsense.engine.cli"]
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "actsense.engine.cli.main"]
     rng = np.random.default_rng(7)
     for k in range(2):
         log = tmp_path / f"k{k}.jsonl"

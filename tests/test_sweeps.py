@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actsense.engine.loader import check_file, load_task
-from actsense.engine.clock import FakeClock
-from actsense.engine.session import make_run
+from actsense.engine.build.loader import check_file, load_task
+from actsense.engine.run.clock import FakeClock
+from actsense.engine.run.compose import make_run
 from actsense.primitives.actions import Probe, Workspace, ZigzagSweeps, sweep_heights
 from actsense.primitives.geometry import ExactGeometry
 from actsense.primitives.object_model import ObjectModel

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actsense.engine.cli import main
-from actsense.engine.loader import load_task
-from actsense.engine.runlog import read_log
-from actsense.engine.session import make_sim_run
+from actsense.engine.cli.main import main
+from actsense.engine.build.loader import load_task
+from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.run.compose import make_sim_run
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.spaces import ConfigurationSpace
 from actsense.primitives.transfer import transfer

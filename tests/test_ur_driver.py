@@ -594,7 +594,7 @@ def test_from_args_builds_the_config_from_flags_and_file(tmp_path):
 
 
 def test_serve_driver_ur_is_registered_and_fails_in_one_line(tmp_path, capsys):
-    from actsense.engine.cli import EXIT_FAULT, EXIT_INVALID, main
+    from actsense.engine.cli.main import EXIT_FAULT, EXIT_INVALID, main
     from actsense.engine.link.drivers import DRIVERS, resolve_driver
 
     assert DRIVERS["ur"].endswith(":URDriver") and resolve_driver("ur") is URDriver

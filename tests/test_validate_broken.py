@@ -10,8 +10,8 @@ import re
 
 import pytest
 
-from actsense.engine.cli import main
-from actsense.engine.loader import check_file
+from actsense.engine.cli.main import main
+from actsense.engine.build.loader import check_file
 from conftest import ROOT
 
 BROKEN = sorted((ROOT / "tests" / "broken").glob("*.yaml"))

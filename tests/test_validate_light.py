@@ -12,7 +12,7 @@ from conftest import TASKS
 
 PROBE = """
 import json, sys
-from actsense.engine.cli import main
+from actsense.engine.cli.main import main
 code = main(["validate", sys.argv[1]])
 print(json.dumps({"code": code, "heavy": sorted(m for m in ("numpy", "trimesh", "scipy", "igl", "fcl")
                                                  if m in sys.modules)}))

@@ -1,6 +1,6 @@
 """Meshes from the wild: each gets a clear error or a documented warning, in bounded time.
 
-The meshes are generated into tmp_path by engine/bench_meshes.py (the same ones
+The meshes are generated into tmp_path by engine/tools/benchmarks/meshes.py (the same ones
 `actsense benchmark meshes` times); the expected outcome of each is written here.
 """
 
@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actsense.engine.bench_meshes import WILD, measure
-from actsense.engine.loader import check_file
+from actsense.engine.tools.benchmarks.meshes import WILD, measure
+from actsense.engine.build.loader import check_file
 from actsense.primitives.errors import MeshError
 from actsense.primitives.object_model import MAX_FACES, ObjectModel, clean_mesh
 

@@ -6,7 +6,7 @@ import textwrap
 import pytest
 
 from actsense.engine.errors import ActsenseError, SpecError
-from actsense.engine.yamlio import apply_overrides, load_yaml, load_yaml_text, resolve_plain
+from actsense.engine.spec.yamlio import apply_overrides, load_yaml, load_yaml_text, resolve_plain
 
 
 def load(text, file="t.yaml"):

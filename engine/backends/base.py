@@ -7,7 +7,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 from actsense.primitives.actions import GuardedMove, Observation
 
-from ..errors import BackendError
+from actsense.engine.errors import BackendError
 
 
 class BackendFault(BackendError):
@@ -44,7 +44,7 @@ class ProbeBackend(ABC):
 
     def review_selection(self, selection):
         """The selector's ``Selection`` as it is to be executed: unchanged by default. A resume
-        backend replaying a logged prefix substitutes the logged move (``engine/resume.py``)."""
+        backend replaying a logged prefix substitutes the logged move (``engine/run/resume.py``)."""
         return selection
 
     def signals(self) -> set[str]:

@@ -36,8 +36,8 @@ from actsense.primitives.errors import WorkspaceError
 from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.transforms import pose_matrices
 
-from ..errors import BackendError, ConfigError
-from .base import ProbeBackend
+from actsense.engine.errors import BackendError, ConfigError
+from actsense.engine.backends.base import ProbeBackend
 
 INSTALL_HINT = "the physics backend needs PyBullet: pip install 'actsense[physics]'"
 
@@ -438,7 +438,7 @@ class PhysicsBackend(ProbeBackend):
 
 
 def settings_from_spec(spec) -> PhysicsSettings:
-    """PhysicsSettings from a PhysicsBackendSpec (engine/spec.py); None gives the defaults."""
+    """PhysicsSettings from a PhysicsBackendSpec (engine/spec/models.py); None gives the defaults."""
     if spec is None:
         return PhysicsSettings()
     names = PhysicsSettings.__dataclass_fields__

@@ -23,9 +23,9 @@ import numpy as np
 
 from actsense.primitives.actions import GuardedMove, Observation, Probe, Workspace
 
-from ..errors import BackendError
-from ..link import protocol as P
-from .base import BackendFault, ProbeBackend
+from actsense.engine.errors import BackendError
+from actsense.engine.wire import protocol as P
+from actsense.engine.backends.base import BackendFault, ProbeBackend
 
 log = logging.getLogger("actsense.link.client")
 

@@ -23,9 +23,9 @@ import numpy as np
 
 from actsense.primitives.actions import GuardedMove, Observation
 
-from ..errors import BackendError
-from ..recording import Recording, read_recording
-from .base import ProbeBackend
+from actsense.engine.errors import BackendError
+from actsense.engine.runlog.recording import Recording, read_recording
+from actsense.engine.backends.base import ProbeBackend
 
 
 class ReplayBackend(ProbeBackend):

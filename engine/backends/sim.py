@@ -12,7 +12,7 @@ from actsense.primitives.errors import WorkspaceError
 from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.transforms import pose_matrices
 
-from .base import ProbeBackend
+from actsense.engine.backends.base import ProbeBackend
 
 
 class SimBackend(ProbeBackend):

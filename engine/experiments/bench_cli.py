@@ -8,12 +8,12 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import ConfigError
-from .deps import available
-from .grid import expand, overrides_of
-from .progress import Progress
-from .results import PartialWriter, dedupe, group, read_results, write_results
-from .trials import Trial, trial_key
+from actsense.engine.errors import ConfigError
+from actsense.engine.experiments.deps import available
+from actsense.engine.experiments.grid import expand, overrides_of
+from actsense.engine.experiments.progress import Progress
+from actsense.engine.experiments.results import PartialWriter, dedupe, group, read_results, write_results
+from actsense.engine.experiments.trials import Trial, trial_key
 
 EXIT_OK, EXIT_ERRORS, EXIT_INTERRUPTED = 0, 1, 130
 
@@ -75,7 +75,7 @@ def _default_results(log_dir: Path) -> Path:
 def plan(args) -> list[Trial]:
     """The bench's trials, in order: task file, grid point, seed. Every task is loaded once at
     every grid point first, so a bad file or override stops the bench before anything runs."""
-    from ..loader import load_task
+    from actsense.engine.build.loader import load_task
 
     if args.seeds < 1:
         raise ConfigError(f"--seeds {args.seeds}: at least 1")
@@ -107,8 +107,8 @@ def plan(args) -> list[Trial]:
 
 
 def cmd_bench(args) -> int:
-    from ..bench import format_table, summarize
-    from . import executor
+    from actsense.engine.experiments.summary import format_table, summarize
+    from actsense.engine.experiments import executor
 
     trials = plan(args)
     results = Path(args.results or args.resume or _default_results(Path(args.log_dir)))

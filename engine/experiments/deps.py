@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 
-from ..errors import ConfigError
+from actsense.engine.errors import ConfigError
 
 EXTRAS = {
     "dask": "dask",

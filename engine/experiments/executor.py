@@ -21,9 +21,9 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from ..errors import ConfigError
-from .deps import require
-from .trials import Trial, run_trial
+from actsense.engine.errors import ConfigError
+from actsense.engine.experiments.deps import require
+from actsense.engine.experiments.trials import Trial, run_trial
 
 
 def default_workers() -> int:
@@ -391,7 +391,7 @@ def _error_row(trial: Trial, message: str) -> dict:
 
 def describe(workers: int | None = None, scheduler: str | None = None) -> str:
     """Where ``run`` will run the trials, in words."""
-    from .deps import available
+    from actsense.engine.experiments.deps import available
 
     n = workers or default_workers()
     if scheduler:
@@ -413,7 +413,7 @@ def run(
 ) -> str:
     """Run ``trials`` where asked -> a word saying where ('serial', 'local cluster of N', address).
     With no ``workers`` given and no Dask installed, the trials run serially (with a note)."""
-    from .deps import available
+    from actsense.engine.experiments.deps import available
 
     n = workers or default_workers()
     if workers is None and scheduler is None and n > 1 and not available("distributed"):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import itertools
 
-from ..errors import ConfigError
+from actsense.engine.errors import ConfigError
 
 SLOWDOWN = "compute_slowdown"
 

@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 from actsense.primitives.transforms import to_world_frame
 
-from ..errors import ConfigError
-from ..runlog import read_log
-from .deps import require
-from .report import pyplot
+from actsense.engine.errors import ConfigError
+from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.experiments.deps import require
+from actsense.engine.experiments.report import pyplot
 
 
 def add_parser(sub) -> None:
@@ -84,7 +84,7 @@ class RunPictures:
     """The geometry and records of one run, ready to draw."""
 
     def __init__(self, log: str | Path, task_file: str | None = None, overrides: list[str] | None = None) -> None:
-        from ..loader import load_task
+        from actsense.engine.build.loader import load_task
 
         try:
             records = read_log(log)

@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from .deps import available
+from actsense.engine.experiments.deps import available
 
 
 def describe(row: dict) -> str:

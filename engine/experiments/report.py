@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bench import summarize
-from ..runlog import read_log
-from . import paper
-from .deps import require
-from .results import dedupe, group, read_results
-from .stats import diff_ci
+from actsense.engine.experiments.summary import summarize
+from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.experiments import paper
+from actsense.engine.experiments.deps import require
+from actsense.engine.experiments.results import dedupe, group, read_results
+from actsense.engine.experiments.stats import diff_ci
 
 
 def pyplot():
@@ -312,7 +312,7 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
     rows = dedupe(rows)
     groups = [g for g in group(rows) if g["runs"]]
     if not groups:
-        from ..errors import ConfigError
+        from actsense.engine.errors import ConfigError
 
         raise ConfigError(f"{', '.join(result_files)}: no finished trials to report")
     summaries = [summarize(g) for g in groups]

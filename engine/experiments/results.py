@@ -15,8 +15,8 @@ import math
 import os
 from pathlib import Path
 
-from ..errors import ConfigError
-from .deps import require
+from actsense.engine.errors import ConfigError
+from actsense.engine.experiments.deps import require
 
 # name -> type; "json" columns hold JSON text. The order is the file's column order.
 COLUMNS: dict[str, str] = {

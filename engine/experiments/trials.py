@@ -18,8 +18,8 @@ from pathlib import Path
 from actsense.primitives.errors import ActsenseError
 from threadpoolctl import threadpool_limits
 
-from ..errors import SpecError
-from .grid import SLOWDOWN, overrides_of
+from actsense.engine.errors import SpecError
+from actsense.engine.experiments.grid import SLOWDOWN, overrides_of
 
 
 @dataclass(frozen=True)
@@ -95,7 +95,7 @@ def _file_state(path: str) -> tuple:
 def load_cached(file: str, overrides: list[str]):
     """The task of ``file`` with ``overrides``, loaded once per process (again when the file
     changes). Safe because a run never changes its task (tests/test_isolation.py)."""
-    from ..loader import load_task
+    from actsense.engine.build.loader import load_task
 
     key = (file, tuple(overrides), _file_state(file))
     task = _LOADED.get(key)
@@ -110,7 +110,7 @@ def load_cached(file: str, overrides: list[str]):
 def _backend_factory(text: str, task):
     if text in ("", "sim"):
         return None
-    from ..backends.factory import backend_factory, parse_backend
+    from actsense.engine.run.backend_choice import backend_factory, parse_backend
 
     return backend_factory(parse_backend(text), task)
 
@@ -118,7 +118,7 @@ def _backend_factory(text: str, task):
 def run_trial(trial: Trial) -> dict:
     """Run one trial -> its row (see results.COLUMNS). A trial that cannot run (bad override,
     unreachable backend, a bug) gives a row with ``error`` set instead of stopping the bench."""
-    from ..session import make_run
+    from actsense.engine.run.compose import make_run
 
     t0 = time.perf_counter()
     base = {
@@ -165,6 +165,6 @@ def run_trial(trial: Trial) -> dict:
         return {**base, "error": str(exc), "wall_s": time.perf_counter() - t0}
     except Exception as exc:  # noqa: BLE001 (a bug in one trial must not end a bench of hundreds: record it)
         return {**base, "error": f"internal error: {type(exc).__name__}: {exc}", "wall_s": time.perf_counter() - t0}
-    from .results import row_from_result
+    from actsense.engine.experiments.results import row_from_result
 
     return row_from_result(base, res, wall_s=time.perf_counter() - t0)

@@ -12,5 +12,5 @@ import scipy.spatial  # noqa: F401
 import trimesh  # noqa: F401
 
 import actsense.engine.experiments.trials  # noqa: F401
-import actsense.engine.loader  # noqa: F401
-import actsense.engine.session  # noqa: F401
+import actsense.engine.build.loader  # noqa: F401
+import actsense.engine.run.compose  # noqa: F401

@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from .drivers.base import DriverLimits
+from actsense.engine.link.drivers.base import DriverLimits
 
 TOL = 1e-9  # m; a waypoint this close outside the allowed box still passes (float round-off)
 

@@ -28,9 +28,9 @@ from pydantic import ValidationError
 
 from actsense.primitives.errors import ActsenseError
 
-from . import protocol as P
-from .drivers.base import Driver, MoveResult
-from .safety import Watchdog, check_move
+from actsense.engine.wire import protocol as P
+from actsense.engine.link.drivers.base import Driver, MoveResult
+from actsense.engine.link.safety import Watchdog, check_move
 
 log = logging.getLogger("actsense.link.server")
 

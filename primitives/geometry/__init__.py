@@ -5,10 +5,10 @@ faster; its loops compiled with numba, see ``compiled``) implement ``MeshGeometr
 ``geometry_for`` builds them once per mesh and caches them in memory and on disk. ``benchmark`` measures them against trimesh / python-fcl baselines.
 """
 
-from .base import MeshGeometry, NearestResult, SweepResult
-from .cache import clear_memory_cache, default_cache_dir, geometry_for, mesh_hash
-from .exact import ExactGeometry
-from .grid import GridGeometry
+from actsense.primitives.geometry.base import MeshGeometry, NearestResult, SweepResult
+from actsense.primitives.geometry.cache import clear_memory_cache, default_cache_dir, geometry_for, mesh_hash
+from actsense.primitives.geometry.exact import ExactGeometry
+from actsense.primitives.geometry.grid import GridGeometry
 
 __all__ = [
     "MeshGeometry",

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .base import MeshGeometry
-from .exact import ExactGeometry
-from .grid import GridGeometry
+from actsense.primitives.geometry.base import MeshGeometry
+from actsense.primitives.geometry.exact import ExactGeometry
+from actsense.primitives.geometry.grid import GridGeometry
 
 #: Bump when the stored arrays change meaning.
 FORMAT_VERSION = 2  # 2: the exact kernel's split-tree choice is counted, not timed

@@ -47,7 +47,7 @@ def _loops():
     global _LOOPS
     if _LOOPS is None:
         try:
-            from . import numba_loops
+            from actsense.primitives.geometry import numba_loops
         except ImportError:  # numba missing or unusable with this numpy: the numpy path
             _LOOPS = False
         else:
@@ -139,7 +139,7 @@ def warm_up() -> float:
     """Compile (or load from the cache) every kernel on a tiny grid; returns the seconds spent."""
     import time
 
-    from .distance_grid import DistanceGrid
+    from actsense.primitives.geometry.distance_grid import DistanceGrid
 
     t0 = time.perf_counter()
     if not enabled():

@@ -34,9 +34,9 @@ import igl
 import numpy as np
 import trimesh
 
-from .base import MeshGeometry, NearestResult, SweepResult
-from .distance_grid import DistanceGrid, build_node_values, grid_layout
-from .tracing import sphere_trace, sweep_segments
+from actsense.primitives.geometry.base import MeshGeometry, NearestResult, SweepResult
+from actsense.primitives.geometry.distance_grid import DistanceGrid, build_node_values, grid_layout
+from actsense.primitives.geometry.tracing import sphere_trace, sweep_segments
 
 #: Contact tolerance of the exact sweep, metres: contact when distance - r <= HIT_TOL.
 HIT_TOL = 1e-6

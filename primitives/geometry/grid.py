@@ -35,11 +35,11 @@ import math
 import numpy as np
 import trimesh
 
-from . import compiled
-from .base import MeshGeometry, NearestResult, SweepResult
-from .distance_grid import DistanceGrid, build_node_values, grid_layout
-from .exact import ExactGeometry
-from .tracing import as_segments, sphere_trace, sweep_segments
+from actsense.primitives.geometry import compiled
+from actsense.primitives.geometry.base import MeshGeometry, NearestResult, SweepResult
+from actsense.primitives.geometry.distance_grid import DistanceGrid, build_node_values, grid_layout
+from actsense.primitives.geometry.exact import ExactGeometry
+from actsense.primitives.geometry.tracing import as_segments, sphere_trace, sweep_segments
 
 
 class GridGeometry(MeshGeometry):

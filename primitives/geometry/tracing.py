@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from .base import SweepResult
+from actsense.primitives.geometry.base import SweepResult
 
 DistanceFn = Callable[[np.ndarray], np.ndarray]
 #: (p0, p1, t_start, t_end, radius) -> (hit, t): first contact on [t_start, t_end]

@@ -3,7 +3,7 @@
 Every case is a bundled task (tasks/*/*.yaml) mutated: keys dropped, duplicated, retyped and
 renamed; random scalars; huge and tiny numbers; NaN and inf; unicode; deep nesting; truncated
 or garbled text; alias bombs; broken `--set` overrides. Each is run through
-`actsense.engine.cli.main([...])` in this process (`validate`, `validate --format json`,
+`actsense.engine.cli.main.main([...])` in this process (`validate`, `validate --format json`,
 `graph`, a short `run`) under a per-case timer, with stdout and stderr captured. A case
 passes when it answers with exit code 0, 1 or 2 inside the time limit and prints neither a
 traceback nor "internal error".
@@ -569,7 +569,7 @@ def run_case(case: Case, work: Path, limit: float | None = None) -> Outcome:
     of a valid task is answered when the run has begun (its `start` record is in the log):
     stopped there, it counts as "started"; a valid task's run is as long as its own limits say.
     `seconds` is the time the case took."""
-    from actsense.engine.cli import main
+    from actsense.engine.cli.main import main
 
     if limit is None:
         limit = LIMIT_S if case.command == "run" else 4 * LIMIT_S
@@ -628,7 +628,7 @@ def run_case(case: Case, work: Path, limit: float | None = None) -> Outcome:
 
 
 def run_subprocess_case(case: Case, work: Path, limit: float = 60.0) -> Outcome:
-    """The same case through a fresh `python -m actsense.engine.cli` process."""
+    """The same case through a fresh `python -m actsense.engine.cli.main` process."""
     import subprocess
 
     path = work / "t" / "case.yaml"
@@ -637,7 +637,7 @@ def run_subprocess_case(case: Case, work: Path, limit: float = 60.0) -> Outcome:
     t0 = time.perf_counter()
     env = {k: v for k, v in os.environ.items() if k != "ACTSENSE_DEBUG"}
     p = subprocess.run(
-        [sys.executable, "-m", "actsense.engine.cli", *argv],
+        [sys.executable, "-m", "actsense.engine.cli.main", *argv],
         capture_output=True,
         text=True,
         timeout=limit,

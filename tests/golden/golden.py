@@ -90,7 +90,7 @@ def _records(path: Path) -> list[dict]:
 
 
 def _cli(words: list[str]) -> int:
-    from actsense.engine.cli import main
+    from actsense.engine.cli.main import main
 
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         return main(words)
@@ -111,7 +111,7 @@ def _run_link(case: dict, words: list[str], log: Path) -> dict:
         [
             sys.executable,
             "-m",
-            "actsense.engine.cli",
+            "actsense.engine.cli.main",
             "serve",
             "--driver",
             "sim",

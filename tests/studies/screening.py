@@ -24,8 +24,8 @@ ROOT = Path(__file__).resolve().parent.parent.parent
 
 
 def study(seeds: range, candidates: int = 100) -> list[dict]:
-    from actsense.engine.loader import load_task
-    from actsense.engine.session import make_run
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run.compose import make_run
     from actsense.primitives import selection
 
     records: list[dict] = []

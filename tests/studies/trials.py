@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actsense.engine.clock import SimClock
+from actsense.engine.run.clock import SimClock
 
 
 _TASKS: dict = {}
@@ -34,8 +34,8 @@ def run_one(job: tuple) -> dict:
     loaded once per process: runs own their state (make_run), so they cannot see each other."""
     path, overrides, seed, slowdown = job[:4]
     cpu_clock = len(job) > 4 and job[4] == "cpu"
-    from actsense.engine.loader import load_task
-    from actsense.engine.session import make_run
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run.compose import make_run
 
     key = (path, tuple(overrides))
     if key not in _TASKS:

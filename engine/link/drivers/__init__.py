@@ -17,7 +17,7 @@ from importlib.metadata import entry_points
 
 from actsense.primitives.errors import ActsenseError
 
-from .base import Contact, Driver, DriverInfo, DriverLimits, MoveResult
+from actsense.engine.link.drivers.base import Contact, Driver, DriverInfo, DriverLimits, MoveResult
 
 ENTRY_POINT_GROUP = "actsense.drivers"
 

@@ -16,8 +16,8 @@ import numpy as np
 from actsense.primitives.actions import GuardedMove, Observation, Probe
 from actsense.primitives.errors import ActsenseError
 
-from ...backends.base import ProbeBackend
-from .base import Contact, Driver, DriverInfo, DriverLimits, MoveResult
+from actsense.engine.backends.base import ProbeBackend
+from actsense.engine.link.drivers.base import Contact, Driver, DriverInfo, DriverLimits, MoveResult
 
 RETRACTS = {"path": "reverse", "up": "up"}
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from actsense.primitives.errors import ActsenseError
 
-from .backend_driver import BackendDriver, limits_for_task
-from .base import DriverInfo
+from actsense.engine.link.drivers.backend_driver import BackendDriver, limits_for_task
+from actsense.engine.link.drivers.base import DriverInfo
 
 DEFAULT_MAX_FORCE = 50.0  # N
 DEFAULT_MAX_MOVE_S = 600.0  # s
@@ -23,7 +23,7 @@ def drawn_pose(task, seed: int, true_pose: dict | None, kinds: tuple[str, ...]):
     """(true pose (6,), seeded streams) as an in-process run of ``task`` draws them: the given
     DOFs, else the task's ``backend.<kind>.true_pose`` for a backend of one of ``kinds``, the
     rest from the "truth" stream."""
-    from ...session import seeded_streams, true_pose_for
+    from actsense.engine.run.compose import seeded_streams, true_pose_for
 
     spec = task.spec.backend
     streams = seeded_streams(seed)
@@ -36,7 +36,7 @@ def drawn_pose(task, seed: int, true_pose: dict | None, kinds: tuple[str, ...]):
 def sim_world(task, seed: int, true_pose: dict | None = None):
     """(true pose (6,), SimBackend) for ``task`` and ``seed``, drawn as an in-process sim run draws
     them (a task written for a robot gets the simulator's default sensor model)."""
-    from ...session import sim_backend
+    from actsense.engine.run.compose import sim_backend
 
     pose, streams = drawn_pose(task, seed, true_pose, ("sim",))
     return pose, sim_backend(task, pose, streams["sensor"])
@@ -115,7 +115,7 @@ class SimDriver(BackendDriver):
 
     @classmethod
     def from_args(cls, args) -> "SimDriver":
-        from ...loader import load_task
+        from actsense.engine.build.loader import load_task
 
         if not getattr(args, "task", None):
             raise ActsenseError(f"--driver {cls.name} needs --task TASK.yaml (its world: mesh, table, ground truth)")

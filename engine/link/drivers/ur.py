@@ -50,8 +50,8 @@ import pydantic
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial.transform import Rotation
 
-from ...errors import ActsenseError, BackendError, ConfigError, SpecError
-from .base import Contact, Driver, DriverInfo, DriverLimits, MoveResult
+from actsense.engine.errors import ActsenseError, BackendError, ConfigError, SpecError
+from actsense.engine.link.drivers.base import Contact, Driver, DriverInfo, DriverLimits, MoveResult
 
 INSTALL_HINT = "pip install 'actsense[ur]'"
 
@@ -166,8 +166,8 @@ class URConfig(_Model):
 def load_config(path: str | Path | None, overrides: dict[str, Any]) -> URConfig:
     """The file (YAML or JSON) merged with the non-None ``overrides`` (CLI flags); every problem
     as ``file:line:col: message`` (SpecError)."""
-    from ...diagnostics import Diagnostic, pydantic_errors_to_diagnostics
-    from ...yamlio import Marks, load_yaml
+    from actsense.engine.spec.diagnostics import Diagnostic, pydantic_errors_to_diagnostics
+    from actsense.engine.spec.yamlio import Marks, load_yaml
 
     if path is not None:
         loaded = load_yaml(path)

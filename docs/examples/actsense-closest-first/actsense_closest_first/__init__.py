@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from actsense.engine.registry import CheckContext, Entry, Problem
+from actsense.engine.build.registry import CheckContext, Entry, Problem
 
 
 class ClosestFirstSettings(BaseModel):

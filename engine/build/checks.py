@@ -1,0 +1,380 @@
+"""The meaning pass (STYLE 3, second pass) over a structurally valid spec and its resolved graph.
+
+Every check reads the :class:`ResolvedGraph` (engine/build/graph.py) and the mesh's cached facts
+(engine/build/mesh_facts.py); nothing here walks the spec's graph or loads a mesh itself. Each
+problem becomes a Diagnostic at its YAML line. Plugins' check hooks run here too.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from actsense.primitives.errors import MeshError
+from actsense.primitives.complexity import DEFAULT_RESOLUTION, complexity
+
+from actsense.engine.spec.diagnostics import Diagnostic, did_you_mean
+from actsense.engine.build.graph import Edge, Level, ResolvedGraph
+from actsense.engine.spec.safe_names import name_diagnostics
+from actsense.engine.build.mesh_facts import MeshFacts, mesh_facts, rest_index
+from actsense.engine.build.sweep_check import check_sweep_height
+from actsense.engine.spec.models import NestedSubtaskSpec, SubtaskSpec
+from actsense.engine.spec.yamlio import LoadedYaml
+
+
+class Checker:
+    """Collects the diagnostics of one file: scene, spaces, mesh, every graph level, policies."""
+
+    def __init__(self, graph: ResolvedGraph, loaded: LoadedYaml) -> None:
+        self.graph = graph
+        self.spec = graph.spec
+        self.loaded = loaded
+        self.out: list[Diagnostic] = []
+        self.facts: MeshFacts | None = None
+        self.terminals = set(graph.terminals)
+
+    def add(self, path: tuple, message: str, severity: str = "error", which: str = "auto") -> None:
+        file, line, col = self.loaded.marks.locate(path, which)
+        self.out.append(Diagnostic(file, line, col, severity, message, path))
+
+    def unknown(self, path: tuple, what: str, name: str, choices) -> None:
+        hint = did_you_mean(name, choices)
+        tail = f" (did you mean '{hint}'?)" if hint else f"; known: {', '.join(sorted(choices)) or 'none'}"
+        self.add(path, f"unknown {what} '{name}'{tail}", which="value")
+
+    def run(self) -> list[Diagnostic]:
+        self.out += name_diagnostics(self.spec, self.loaded)
+        for issue in self.graph.issues:
+            self.add(issue.at, issue.message, issue.severity, issue.which)
+        self.check_mesh()
+        self.check_scene()
+        for level in self.graph.levels.values():
+            if level.at is not None:
+                self.check_level(level)
+        self.check_policies()
+        return self.out
+
+    # ------------------------------------------------------------------ object and scene
+
+    def check_scene(self) -> None:
+        s = self.spec
+        ws = s.scene.workspace
+        for axis in ("x", "y", "z"):
+            lo, hi = getattr(ws, axis)
+            if not hi > lo:
+                self.add(
+                    ("scene", "workspace", axis), f"workspace {axis} range [{lo}, {hi}] needs low < high", which="value"
+                )
+        if ws.z[1] < s.scene.table_height + s.probe.radius:
+            self.add(("scene", "workspace", "z"), "the workspace lies below the table surface plus the probe radius")
+
+    def check_mesh(self) -> None:
+        o = self.spec.object
+        path = self.graph.file.parent / o.mesh
+        try:
+            self.facts = mesh_facts(path, o.units, o.up, rest_index(self.spec))
+        except MeshError as exc:
+            self.add(("object", "mesh"), str(exc), which="value")
+            return
+        for note in self.facts.notes:
+            self.add(("object", "mesh"), note, "warning", which="value")
+        self.check_symmetry()
+        lo, hi = self.facts.bounds
+        t = o.target
+        if t is not None and any(t[i] < lo[i] - 0.01 or t[i] > hi[i] + 0.01 for i in range(3)):
+            self.add(
+                ("object", "target"),
+                f"the target {list(t)} lies outside the mesh's bounds "
+                f"{[round(v, 4) for v in lo]} .. {[round(v, 4) for v in hi]}",
+                "warning",
+                which="value",
+            )
+
+    def check_symmetry(self) -> None:
+        """A target off an axis of symmetry cannot be localized when the yaw prior spans the turn."""
+        t = self.spec.object.target
+        spans = [sp.yaw[1] - sp.yaw[0] for sp in self.spec.spaces.values() if sp.yaw is not None]
+        if t is None or not spans:
+            return
+        for turn in self.facts.yaw_symmetries:
+            if max(spans) < turn:
+                continue
+            c, s = math.cos(turn), math.sin(turn)
+            moved = math.hypot(t[0] * c - t[1] * s - t[0], t[0] * s + t[1] * c - t[1])
+            if moved > self.spec.tolerance.radius:
+                self.add(
+                    ("object", "target"),
+                    f"the mesh looks the same after a {math.degrees(turn):.0f} degree turn about z "
+                    f"and the yaw range spans it: touch cannot tell the two poses apart, and this target moves "
+                    f"{moved * 1000:.0f} mm between them; put the target on the symmetry axis (x = y = 0)",
+                    "warning",
+                    which="value",
+                )
+                return
+
+    # ------------------------------------------------------------------ one graph level
+
+    def check_level(self, level: Level) -> None:
+        """Spaces, subtasks, start, arcs, reachability and ways out of one graph."""
+        at = level.at
+        if not level.subtasks:
+            self.add((*at, "subtasks"), "no subtasks: a graph needs at least one", which="key")
+            return
+        self.check_spaces(level.own_spaces, (*at, "spaces"))
+        for name, st in level.subtasks.items():
+            if isinstance(st, SubtaskSpec):
+                self.check_subtask(level, name, st)
+        if level.start is None and len(level.subtasks) > 1:
+            self.add((*at, "subtasks"), "several subtasks: say which one comes first with `start:`", which="key")
+        elif level.start is not None and level.start not in level.subtasks:
+            self.unknown((*at, "start"), "start subtask", level.start, level.subtasks)
+        self.check_arcs(level)
+        self.check_paths(level)
+
+    def check_spaces(self, spaces: dict, at: tuple) -> None:
+        ws = self.spec.scene.workspace
+        for name, sp in spaces.items():
+            ranges = sp.ranges()
+            if not ranges:
+                self.add((*at, name), f"space {name} has no DOF: give at least one of x, y, z, roll, pitch, yaw")
+            for dof, (lo, hi) in ranges.items():
+                if not hi > lo:
+                    word = "empty" if hi == lo else "inverted"
+                    self.add((*at, name, dof), f"{word} range for {dof}: [{lo}, {hi}] needs low < high", which="value")
+            for dof in sp.fixed:
+                if dof in ranges:
+                    self.add((*at, name, "fixed", dof), f"{dof} is both a DOF of space {name} and fixed")
+            for axis in ("x", "y"):
+                r, wr = getattr(sp, axis), getattr(ws, axis)
+                if r is not None and (r[0] < wr[0] or r[1] > wr[1]):
+                    self.add(
+                        (*at, name, axis),
+                        f"the object's {axis} range {list(r)} leaves the workspace {list(wr)}",
+                        "warning",
+                        which="value",
+                    )
+
+    def check_subtask(self, level: Level, name: str, st: SubtaskSpec) -> None:
+        at = (*level.at, "subtasks", name)
+        space = level.spaces.get(st.space)
+        if space is None:
+            self.unknown((*at, "space"), "space", st.space, level.spaces)
+        else:
+            self.check_fit(at, st, space)
+            self.check_particles(at, st, space)
+        self.check_plugins(at, level.q(name), st, space)
+
+    def check_particles(self, at: tuple, st, space) -> None:
+        """Warn when the particles are too few for the space's complexity (Eq. 1): below one per
+        twenty grid cells the filter collapses onto a few particles and the stop rule is met
+        by a belief narrower than the evidence."""
+        ranges = space.ranges()
+        if not ranges or any(hi <= lo for lo, hi in ranges.values()):
+            return
+        cells = complexity(
+            [hi - lo for lo, hi in ranges.values()], [space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d in ranges]
+        )
+        if not math.isfinite(cells) or cells > 1e18:  # ranges far beyond any workspace (warned there)
+            self.add(
+                (*at, "particles"),
+                f"space {st.space} has a complexity (Eq. 1) beyond 10^18 cells: no particle "
+                "count can cover it; narrow its ranges",
+                "warning",
+                which="value",
+            )
+            return
+        if st.particles < 0.05 * cells:
+            self.add(
+                (*at, "particles"),
+                f"{st.particles} particles for space {st.space}, whose complexity (Eq. 1) is "
+                f"{cells:,.0f} cells: fewer than one particle per 20 cells makes the belief overconfident; "
+                f"use at least {math.ceil(0.05 * cells):,}",
+                "warning",
+                which="value",
+            )
+
+    def check_fit(self, at: tuple, st, space) -> None:
+        kind = st.model.kind
+        dofs = set(space.ranges())
+        if kind == "bounding_cylinder" and "yaw" in dofs:
+            self.add(
+                (*at, "model"),
+                "the bounding cylinder is the same at every yaw: yaw cannot be observed in this "
+                f"space ({st.space}); drop yaw or use the mesh",
+                "warning",
+                which="value",
+            )
+        if kind != "bounding_cylinder" and "yaw" not in dofs:
+            self.add(
+                (*at, "model"),
+                f"the {kind} model is not rotation-invariant but space {st.space} has no yaw: "
+                "the object's yaw is taken as known; use bounding_cylinder if it is not",
+                "warning",
+                which="value",
+            )
+        if st.actions.kind == "zigzag" and self.facts is not None:
+            self.check_sweeps(at, st, space)
+
+    def check_sweeps(self, at: tuple, st, space) -> None:
+        z = st.actions.body
+        ws = self.spec.scene.workspace
+        r = getattr(space, z.axis)
+        if r is None:
+            return
+        reach = self.facts.radius_xy + self.spec.probe.radius + z.margin
+        lo, hi = r[0] - reach, r[1] + reach
+        wlo, whi = getattr(ws, z.axis)
+        if lo < wlo or hi > whi:
+            self.add(
+                (*at, "actions"),
+                f"zig-zag sweeps along {z.axis} span [{lo:.3f}, {hi:.3f}] m but the workspace "
+                f"is [{wlo}, {whi}]: they are cut at the workspace's edge",
+                "warning",
+                which="key",
+            )
+        height = z.height if z.height != "auto" else max(self.facts.height / 2, self.spec.probe.radius + 0.002)
+        if self.spec.scene.table_height + height > ws.z[1]:
+            self.add((*at, "actions"), "the sweep height lies above the workspace", which="key")
+        check_sweep_height(self.add, at, z, self.spec, self.graph.file)
+
+    def check_plugins(self, at: tuple, qname: str, st: SubtaskSpec, space) -> None:
+        """Run the check hook of every plugin the subtask names; place each problem at its key."""
+        from actsense.engine.build.registry import ACTION_SPACES, INFERENCE, MODELS, SELECTORS, CheckContext
+
+        ctx = CheckContext(self.spec, qname, st, space)
+        for key, registry in (
+            ("model", MODELS),
+            ("actions", ACTION_SPACES),
+            ("inference", INFERENCE),
+            ("selection", SELECTORS),
+        ):
+            chosen = getattr(st, key)
+            if registry.is_plugin(chosen.kind):
+                self.run_hook(registry.entry(chosen.kind), chosen, (*at, key), ctx)
+
+    def run_hook(self, entry, chosen, at: tuple, ctx) -> None:
+        from actsense.engine.build.registry import Problem
+
+        if entry.check is None:
+            return
+        where = (*at, chosen.kind)
+        try:
+            problems = list(entry.check(chosen.body, ctx) or ())
+        except (ValueError, TypeError) as exc:
+            problems = [Problem(str(exc))]
+        except Exception as exc:  # the plugin's bug, reported as the plugin's
+            problems = [Problem(f"the check of {chosen.kind} ({entry.origin}) failed: {type(exc).__name__}: {exc}")]
+        for p in problems:
+            p = Problem(p) if isinstance(p, str) else p
+            path = where if p.field is None else (*where, *p.field.split("."))
+            self.add(path, f"{chosen.kind}: {p.message}", p.severity, which="value" if p.field else "key")
+
+    # ------------------------------------------------------------------ arcs and paths
+
+    def check_arcs(self, level: Level) -> None:
+        """Event checks of each written arc (all its sources at once)."""
+        if level.arcs is None and self.spec.object.target is None:
+            self.add(
+                ("object",),
+                "no arcs: the default stop rule (mass within the tolerance) needs object.target",
+                which="key",
+            )
+        groups: dict[int, list[Edge]] = {}
+        for e in self.graph.edges:
+            if e.scope == level.prefix and not e.default:
+                groups.setdefault(e.index, []).append(e)
+        for i, edges in sorted(groups.items()):
+            self.check_event(
+                (*level.at, "arcs", i), level.arcs[i], [level.subtasks[e.local_source] for e in edges], level
+            )
+
+    def check_paths(self, level: Level) -> None:
+        """Every subtask reachable from the start, a terminal reachable, a way out of each subtask."""
+        at = level.at
+        edges = self.graph.out_of(level)
+        first = level.first
+        if first is not None:
+            seen, todo = {first}, deque([first])
+            while todo:
+                for nxt in edges.get(todo.popleft(), ()):
+                    if nxt not in seen:
+                        seen.add(nxt)
+                        todo.append(nxt)
+            for n in level.subtasks:
+                if n not in seen:
+                    self.add(
+                        (*at, "subtasks", n), f"subtask {n} is unreachable from the start {first}", "warning", "key"
+                    )
+            if not (seen & self.terminals) and not level.exits:
+                self.add(
+                    (*at, "start") if level.start else (*at, "subtasks"),
+                    f"no path from the start {first} to a terminal state ({', '.join(sorted(self.terminals))})",
+                    which="key",
+                )
+        for n in level.subtasks:
+            if not edges[n] and not level.exits:
+                self.add((*at, "subtasks", n), f"subtask {n} has no way out: no arc leaves it", which="key")
+
+    def check_event(self, at: tuple, arc, sources: list, level: Level) -> None:
+        kind = arc.when.kind
+        if kind == "mass_within" and self.spec.object.target is None:
+            self.add(
+                (*at, "when"), "mass_within cannot fire: the object has no target point (object.target)", which="value"
+            )
+        if kind == "finished":
+            if any(not isinstance(s, NestedSubtaskSpec) for s in sources):
+                self.add((*at, "when"), "finished fires only for a subtask that holds a nested graph", which="value")
+            if arc.when.body not in self.terminals:
+                self.unknown((*at, "when", "finished"), "terminal state", arc.when.body, self.terminals)
+        if kind == "entropy_below":
+            self.check_entropy_bound(at, arc, sources, level)
+        if arc.transfer in ("lift", "project") and arc.to in level.subtasks:
+            self.check_transfer(at, arc, sources, level)
+        self.check_event_plugin(at, arc, level)
+
+    def check_entropy_bound(self, at: tuple, arc, sources: list, level: Level) -> None:
+        for s in sources:
+            if isinstance(s, NestedSubtaskSpec) or s.space not in level.spaces:
+                continue
+            ranges = level.spaces[s.space].ranges()
+            if ranges:
+                h0 = sum(math.log(hi - lo) for lo, hi in ranges.values() if hi > lo)
+                if arc.when.body >= h0:
+                    self.add(
+                        (*at, "when"),
+                        f"entropy_below {arc.when.body} fires at once: a uniform belief over "
+                        f"{s.space} has entropy {h0:.2f}",
+                        "warning",
+                        which="value",
+                    )
+
+    def check_transfer(self, at: tuple, arc, sources: list, level: Level) -> None:
+        dest = level.subtasks[arc.to]
+        if isinstance(dest, NestedSubtaskSpec) or dest.space not in level.spaces:
+            return
+        b = set(level.spaces[dest.space].ranges())
+        for s in sources:
+            if isinstance(s, NestedSubtaskSpec) or s.space not in level.spaces:
+                continue
+            a = set(level.spaces[s.space].ranges())
+            if arc.transfer == "lift" and not a <= b:
+                self.add((*at, "transfer"), f"lift needs {dest.space} to hold every DOF of {s.space}", which="value")
+            if arc.transfer == "project" and not b <= a:
+                self.add((*at, "transfer"), f"project needs {dest.space} to be a subset of {s.space}", which="value")
+
+    def check_event_plugin(self, at: tuple, arc, level: Level) -> None:
+        from actsense.engine.build.registry import EVENT_REGISTRY, CheckContext
+
+        if EVENT_REGISTRY.is_plugin(arc.when.kind):
+            ctx = CheckContext(self.spec, level.q(arc.from_))
+            self.run_hook(EVENT_REGISTRY.entry(arc.when.kind), arc.when, (*at, "when"), ctx)
+
+    def check_policies(self) -> None:
+        s = self.spec
+        names = set(s.subtasks)
+        for pname, path in s.policies.items():
+            for i, n in enumerate(path):
+                if n.split(".")[0] not in names:
+                    self.unknown(("policies", pname, i), "subtask", n, names)
+        if s.default_policy is not None and s.default_policy != "random" and s.default_policy not in s.policies:
+            self.unknown(("default_policy",), "policy", s.default_policy, list(s.policies) + ["random"])

@@ -1,0 +1,32 @@
+"""`actsense calibrate RUN.jsonl...`: the measurement model's settings from runs with a known pose."""
+
+from __future__ import annotations
+
+import json
+
+
+def add_parser(sub) -> None:
+    c = sub.add_parser(
+        "calibrate",
+        help="estimate sigma_p, sigma_n, the normal model, false-contact and miss "
+        "rates from run logs whose true pose is known; print the YAML to paste",
+    )
+    c.add_argument("logs", nargs="+", help="run logs (JSONL) of simulated, physics or measured-pose runs")
+    c.add_argument(
+        "--friction", type=float, help="mu for the cone and arc models (default: the task's physics backend's, else 0)"
+    )
+    c.add_argument("--task", help="the task file (default: the one named in each log's start record)")
+    c.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo normalisation")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from actsense.engine.tools.calibrate import calibrate, format_report, suggested_settings
+
+    cal = calibrate(args.logs, args.friction, args.task, args.seed)
+    if args.json:
+        print(json.dumps({**cal, "suggested": suggested_settings(cal)}, indent=2))
+    else:
+        print(format_report(cal))
+    return 0

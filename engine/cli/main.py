@@ -1,0 +1,490 @@
+"""The `actsense` command line: run, bench, validate, graph, schema, benchmark.
+
+Every user-facing failure is an ActsenseError printed as one clear message; a traceback is a
+bug (set ACTSENSE_DEBUG=1 to see one). The exit status says what happened (docs/cli.md):
+
+0 localized (run, bench: every trial), or nothing wrong (validate, graph, schema)
+1 not localized: the run ended in `failed` or a user terminal (bench: some trial did)
+2 invalid task or invocation: a task file with errors, unreadable, a bad option value
+3 runtime or backend fault: the backend or the robot failed, a motion was refused, I/O failed
+4 internal error: a bug in actsense or in a plugin (ACTSENSE_DEBUG=1 shows the traceback)
+130 interrupted (Ctrl-C)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+import sys
+from pathlib import Path
+
+from actsense.engine.cli.options import parse_pose, parse_signals
+from actsense.engine.errors import ActsenseError, BackendError, SpecError, WorkspaceError
+
+EXIT_OK, EXIT_NOT_LOCALIZED, EXIT_INVALID, EXIT_FAULT, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
+
+
+class _Running:
+    """Marks the part of a command that drives the robot: an ActsenseError there is a fault
+    (exit 3), not an invalid task (exit 2)."""
+
+    active = False
+
+    def __enter__(self):
+        _Running.active = True
+
+    def __exit__(self, *exc):
+        _Running.active = False
+
+
+def _print_warnings(warnings) -> None:
+    for w in warnings:
+        print(w.format(), file=sys.stderr)
+
+
+def _plugin_warnings() -> None:
+    """One line per installed plugin that was refused (a broken or shadowing entry point)."""
+    from actsense.engine.build.registry import plugin_problems
+
+    for problem in plugin_problems():
+        print(f"actsense: warning: plugin {problem}", file=sys.stderr)
+
+
+class _Progress:
+    """Progress on stderr: on a terminal one line rewritten in place after every action;
+    otherwise (a pipe, a CI log) a plain line every ``every`` actions and on entering a subtask."""
+
+    def __init__(self, enabled: bool, stream=None, every: int = 10) -> None:
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = self.stream.isatty()
+        self.every = every
+        self.subtask = None
+        self.drawn = False
+
+    def __call__(self, run, rec) -> None:
+        if not self.enabled:
+            return
+        b = rec["belief"]
+        text = (
+            f"[{rec['subtask']}] action {rec['i']:3d}  contacts {run.contacts:3d}  "
+            f"mass within tol {b['mass_within'] * 100:5.1f} %  t {rec['timing']['t']:7.1f} s"
+        )
+        if self.tty:
+            print("\r\033[K" + text, end="", file=self.stream, flush=True)  # \033[K: erase the old line's tail
+            self.drawn = True
+        elif rec["subtask"] != self.subtask or rec["i"] % self.every == 0:
+            print(text, file=self.stream, flush=True)
+        self.subtask = rec["subtask"]
+
+    def end(self) -> None:
+        if self.drawn:
+            print(file=self.stream)
+
+
+def cmd_run(args) -> int:
+    from actsense.engine.run.clock import make_clock
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.spec.safe_names import log_path_in
+    from actsense.engine.run.compose import make_sim_run
+
+    _plugin_warnings()
+    task, warnings = load_task(args.task, args.set)
+    _print_warnings(warnings)
+    recording = None
+    if args.resume:  # resume hook: seed, true pose and policy from the log (engine/run/resume.py)
+        from actsense.engine.run.resume import resume_arguments
+
+        recording = resume_arguments(args, task)
+    args.seed = 0 if args.seed is None else args.seed
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    log_path = args.log or log_path_in("runs", task.name, args.seed, stamp, os.getpid())
+    progress = _Progress(not args.quiet)
+    from actsense.engine.run.backend_choice import backend_factory, task_backend_choice
+
+    choice = task_backend_choice(args.backend, task)
+    if choice.kind == "tcp":  # a robot behind `actsense serve` (engine/link)
+        from actsense.engine.run.remote import make_remote_run
+
+        run = make_remote_run(
+            task,
+            args.seed,
+            choice.target,
+            token_file=args.token_file,
+            log_path=log_path,
+            compute_slowdown=args.compute_slowdown,
+            on_action=progress,
+            policy=args.policy,
+            signals=parse_signals(args.signal),
+        )
+    elif choice.kind == "sim" and task.spec.backend.kind == "sim":
+        run = make_sim_run(
+            task,
+            args.seed,
+            parse_pose(args.true_pose),
+            log_path,
+            args.compute_slowdown,
+            progress,
+            policy=args.policy,
+            signals=parse_signals(args.signal),
+            clock=make_clock(args.clock, args.compute_slowdown),
+        )
+    else:  # physics, replay: their engineers' builders in engine/run/backend_choice.py
+        from actsense.engine.run.compose import make_run
+
+        factory = backend_factory(choice, task)
+        run = make_run(
+            task,
+            args.seed,
+            backend_factory=factory,
+            true_pose=parse_pose(args.true_pose),
+            log_path=log_path,
+            clock=make_clock(args.clock, args.compute_slowdown),
+            on_action=progress,
+            policy=args.policy,
+            signals=parse_signals(args.signal),
+        )
+    if recording is not None:
+        from actsense.engine.run.resume import prepare_resume
+
+        prepare_resume(run, recording)
+    watch = _FaultWatch(run.log)
+    run.log = watch  # the run writes its records through the watch (the CLI composes the run)
+    try:
+        with _Running():
+            result = run.run()
+    finally:
+        progress.end()
+        watch.close()
+    res = result.to_dict()
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(_summary(res))
+    if watch.fault is not None:  # the backend stopped the run: a fault, not a failed localization
+        print(f"actsense: fault: {watch.fault}", file=sys.stderr)
+        return EXIT_FAULT
+    return EXIT_OK if result.localized else EXIT_NOT_LOCALIZED
+
+
+class _FaultWatch:
+    """Passes the run's log records on, noting a `fault` record (the run loop ends a run in
+    `failed` on a BackendFault and logs why): that run's exit status is a fault's."""
+
+    def __init__(self, log) -> None:
+        self.log = log
+        self.fault: str | None = None
+
+    def write(self, record: dict) -> None:
+        if record.get("type") == "fault":
+            self.fault = str(record.get("reason", "backend fault"))
+        if self.log is not None:
+            self.log.write(record)
+
+    @property
+    def path(self):
+        return None if self.log is None else self.log.path
+
+    def close(self) -> None:
+        if self.log is not None:
+            self.log.close()
+
+
+def _summary(r: dict) -> str:
+    est = ", ".join(f"{k}={v:.4f}" for k, v in r["estimate"].items())
+    lines = [
+        f"{'LOCALIZED' if r['localized'] else 'NOT LOCALIZED'} ({r['final_state']}) after {r['actions']} actions, "
+        f"{r['contacts']} contacts" + (f": {r['reason']}" if r["reason"] else ""),
+        f"  estimate      {est}",
+    ]
+    if r["true_pose"] is not None:
+        true = ", ".join(f"{k}={r['true_pose'][k]:.4f}" for k in r["estimate"])
+        lines.append(f"  true pose     {true}")
+        lines.append(f"  target error  {r['target_error_m'] * 1000:.2f} mm")
+    t = r["time"]
+    lines += [
+        f"  mass within   {r['mass_within'] * 100:.1f} % of the tolerance",
+        f"  time          {t['total_s']:.1f} s ({t['execution_s']:.1f} s moving, {t['compute_s']:.2f} s computing)",
+        f"  path          {' -> '.join(r['path'])}",
+        f"  log           {r['log']}",
+    ]
+    return "\n".join(lines)
+
+
+def cmd_bench(args) -> int:
+    from actsense.engine.experiments.bench_cli import cmd_bench as bench
+
+    return bench(args)  # 0: every trial localized, 1: some did not (engine/experiments/bench_cli.py)
+
+
+def cmd_validate(args) -> int:
+    from actsense.engine.build.loader import check_file
+
+    _plugin_warnings()
+    worst = EXIT_OK
+    report = []
+    for path in args.files:
+        try:
+            _, diags = check_file(path, args.set)
+        except SpecError as exc:
+            diags = exc.diagnostics
+        except ActsenseError as exc:
+            report.append({"file": path, "readable": False, "message": str(exc), "diagnostics": []})
+            if args.format == "text":
+                print(f"{path}: error: {exc}", file=sys.stderr)
+            worst = EXIT_INVALID
+            continue
+        errors = [d for d in diags if d.severity == "error"]
+        if errors:
+            worst = EXIT_INVALID
+        report.append(
+            {"file": path, "readable": True, "valid": not errors, "diagnostics": [d.to_dict() for d in diags]}
+        )
+        if args.format == "text":
+            for d in diags:
+                print(d.format())
+            if not diags:
+                print(f"{path}: ok")
+    if args.format == "json":
+        print(json.dumps({"files": report}, indent=2))
+    return worst
+
+
+def cmd_graph(args) -> int:
+    from actsense.engine.tools.drawing import collect, to_dot, to_mermaid, to_png, visited_from_log
+    from actsense.engine.build.loader import load_graph
+
+    graph, _ = load_graph(args.file, args.set)
+    drawing = collect(graph)
+    log = visited_from_log(args.log) if args.log else None
+    if args.format == "mermaid":
+        text = to_mermaid(drawing, log)
+    else:
+        text = to_dot(drawing, log)
+    if args.format == "png":
+        out = Path(args.output or Path(args.file).with_suffix(".png").name)
+        to_png(text, out)
+        print(f"wrote {out}")
+    elif args.output:
+        Path(args.output).write_text(text, encoding="utf-8")
+        print(f"wrote {args.output}")
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
+
+
+def cmd_schema(args) -> int:
+    from actsense.engine.spec.reference import reference_markdown
+    from actsense.engine.build.registry import spec_model
+    from actsense.engine.spec.schema import schema_text
+
+    text = schema_text(spec_model(args.with_plugins))
+    if args.output is None:
+        args.output = "-" if args.with_plugins else "schemas/taskgraph.schema.json"
+    if args.output == "-":
+        sys.stdout.write(text)
+        return EXIT_OK
+    from actsense.engine.wire.protocol import protocol_schema_text
+    from actsense.engine.wire.protocol_doc import protocol_markdown
+
+    outputs = [(args.output, lambda: text)]
+    if not args.with_plugins:  # the schema with plugins is the only output of --with-plugins
+        outputs += [
+            (args.reference, reference_markdown),
+            (args.protocol_schema, protocol_schema_text),
+            (args.protocol_doc, protocol_markdown),
+        ]
+    for path, make in outputs:
+        if path:
+            content = make()
+            out = Path(path)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(content, encoding="utf-8")
+            print(f"wrote {out}")
+    return EXIT_OK
+
+
+def _clock_option(p) -> None:
+    p.add_argument(
+        "--clock",
+        choices=["model", "wall"],
+        default="model",
+        help="how computation is charged to the simulated clock: model (a cost model of the counted "
+        "work, fitted by `actsense benchmark clock`: the same seed gives the same run on any machine; "
+        "default) or wall (the measured wall time)",
+    )
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; ``command`` (the subcommand about to run, None for all) lets the parser skip
+    importing other commands' modules to build their options (`serve` imports its drivers,
+    `report` and `plot` the numerical stack), so that `actsense validate` stays fast."""
+    p = argparse.ArgumentParser(
+        prog="actsense", description="Touch-based active sensing with DOF-decoupling task graphs."
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def overrides(sp):
+        sp.add_argument(
+            "--set",
+            action="append",
+            default=[],
+            metavar="PATH=VALUE",
+            help="override a field of the task file, e.g. subtasks.S.particles=5000 (repeatable)",
+        )
+
+    r = sub.add_parser("run", help="run a task graph against a backend")
+    r.add_argument("task", help="task graph YAML file")
+    r.add_argument(
+        "--backend",
+        default=None,
+        metavar="BACKEND",
+        help="probe backend: sim, physics, tcp://HOST:PORT (a robot behind `actsense serve`), "
+        "replay:RUN.jsonl (default: the task's backend, else sim)",
+    )
+    r.add_argument("--token-file", help="tcp backend: file holding the server's shared secret")
+    r.add_argument(
+        "--seed", type=int, default=None, help="seed of every random stream (default 0; with --resume, the logged one)"
+    )
+    r.add_argument(
+        "--resume",
+        metavar="RUN.jsonl",
+        help="replay this run log's executed touches through the filter "
+        "(same task, same seed), then carry on live (docs/backends.md#resume-and-replay)",
+    )
+    r.add_argument("--true-pose", help="simulated ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: drawn by the seed)")
+    r.add_argument("--json", action="store_true", help="print one JSON object with the result")
+    r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>.jsonl)")
+    r.add_argument("--compute-slowdown", type=float, default=1.0, help="scale compute time on the simulated clock")
+    _clock_option(r)
+    r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--policy", help="the named policy (path through the graph) to follow")
+    r.add_argument(
+        "--signal",
+        action="append",
+        default=[],
+        metavar="NAME@SECONDS",
+        help="raise the operator signal NAME once the run clock passes SECONDS (repeatable)",
+    )
+    overrides(r)
+    r.set_defaults(func=cmd_run)
+
+    b = sub.add_parser("bench", help="seeded trials of task graphs: parallel on Dask, sweeps, results as data")
+    b.add_argument("tasks", nargs="+", help="task graph YAML files")
+    from actsense.engine.experiments.bench_cli import add_arguments as bench_arguments
+
+    bench_arguments(b)
+    overrides(b)
+    b.set_defaults(func=cmd_bench)
+
+    v = sub.add_parser("validate", help="check task files; one line per problem")
+    v.add_argument("files", nargs="+")
+    v.add_argument("--format", choices=["text", "json"], default="text")
+    overrides(v)
+    v.set_defaults(func=cmd_validate)
+
+    g = sub.add_parser("graph", help="draw a task graph (Mermaid, Graphviz dot, or PNG through Graphviz)")
+    g.add_argument("file")
+    g.add_argument("--format", choices=["mermaid", "dot", "png"], default="mermaid")
+    g.add_argument("--log", help="a run log (JSONL): mark the states visited and the arcs taken")
+    g.add_argument("-o", "--output", help="output file (default: stdout; for png, FILE.png here)")
+    overrides(g)
+    g.set_defaults(func=cmd_graph)
+
+    s = sub.add_parser("schema", help="write the JSON Schema of task files and the YAML reference")
+    s.add_argument(
+        "-o",
+        "--output",
+        help="output file, or - for stdout (default schemas/taskgraph.schema.json; with --with-plugins, stdout)",
+    )
+    s.add_argument("--reference", default="docs/reference.md", help="also write the YAML reference here ('' for no)")
+    s.add_argument(
+        "--protocol-schema",
+        default="schemas/probe-protocol.schema.json",
+        help="also write the robot link protocol's JSON Schema here ('' for no)",
+    )
+    s.add_argument("--protocol-doc", default="docs/protocol.md", help="also write docs/protocol.md here ('' for no)")
+    s.add_argument(
+        "--with-plugins",
+        action="store_true",
+        help="the task schema with the installed plugins' choices (the committed schema has the built-in "
+        "ones only); writes nothing else",
+    )
+    s.set_defaults(func=cmd_schema)
+
+    if command in (None, "serve"):  # serve lists its drivers' options: it imports them
+        from actsense.engine.cli.serve import add_parser as add_serve
+
+        add_serve(sub)
+    else:
+        sub.add_parser("serve", help="host a robot driver over the probe protocol")
+    from actsense.engine.cli.link import add_parser as add_link  # light: argparse only
+
+    add_link(sub)
+    from actsense.engine.cli.calibrate import add_parser as add_calibrate  # light: argparse only
+
+    add_calibrate(sub)
+    if command in (None, "benchmark"):
+        from actsense.engine.tools.benchmarks.registry import add_parser as add_benchmarks
+
+        add_benchmarks(sub)
+    else:
+        sub.add_parser("benchmark", help="speed/accuracy benchmarks that print figures")
+    if command in (None, "report"):
+        from actsense.engine.experiments.report import add_parser as add_report
+
+        add_report(sub)
+    else:
+        sub.add_parser("report", help="HTML + Markdown report of bench results")
+    if command in (None, "plot"):
+        from actsense.engine.experiments.plot import add_parser as add_plot
+
+        add_plot(sub)
+    else:
+        sub.add_parser("plot", help="pictures of one run")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command; every outcome is an exit status (module docstring, docs/cli.md)."""
+    words = sys.argv[1:] if argv is None else argv
+    command = next((w for w in words if not w.startswith("-")), None)
+    try:
+        args = build_parser(command).parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2, an invalid invocation)
+        return EXIT_OK if not exc.code else EXIT_INVALID
+    try:
+        return args.func(args)
+    except SpecError as exc:
+        for d in exc.diagnostics:
+            print(d.format(), file=sys.stderr)
+        return EXIT_INVALID
+    except (BackendError, WorkspaceError) as exc:
+        print(f"actsense: fault: {exc}", file=sys.stderr)
+        return EXIT_FAULT
+    except ActsenseError as exc:
+        print(f"actsense: {'fault' if _Running.active else 'error'}: {exc}", file=sys.stderr)
+        return EXIT_FAULT if _Running.active else EXIT_INVALID
+    except OSError as exc:  # a log or an output file that cannot be written, a lost connection
+        print(f"actsense: fault: {exc}", file=sys.stderr)
+        return EXIT_FAULT
+    except KeyboardInterrupt:
+        print("\nactsense: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:  # a bug: say so briefly, keep the traceback for ACTSENSE_DEBUG
+        if os.environ.get("ACTSENSE_DEBUG"):
+            raise
+        print(
+            f"actsense: internal error: {type(exc).__name__}: {exc} (a bug; rerun with ACTSENSE_DEBUG=1 "
+            "for the traceback and report it)",
+            file=sys.stderr,
+        )
+        return EXIT_INTERNAL
+    finally:
+        _Running.active = False
+
+
+if __name__ == "__main__":
+    sys.exit(main())

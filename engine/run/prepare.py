@@ -1,0 +1,157 @@
+"""Warm-up before the clock starts: compile the numba kernels, build (or load) every geometry
+structure a task's subtasks query, so none of it is charged to a run.
+
+``prepare_task(task)`` is called by ``session.make_run`` before the run's clock exists; it is
+idempotent and cheap once done (the structures are cached in memory and on disk). It also calls
+every subtask's selector and inference scheme once on a tiny belief (``exercise``): numba
+compiles a kernel per array layout and type, and only the real calls show which ones a task
+needs. What is done
+only once per machine (compiling the kernels: ~6 s on a 2-core machine; building a mesh's
+exact kernel and distance grids: seconds per mesh) is announced in one line on stderr, so a
+user knows why the first run waits.
+
+Once per machine is tracked by a marker file in the geometry cache directory
+(``ACTSENSE_CACHE_DIR``, default ``~/.cache/actsense``), keyed by the kernels' source, the numba
+and Python versions and ``NUMBA_CACHE_DIR``; mesh structures by their own disk-cache files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import sys
+import time
+import weakref
+from pathlib import Path
+
+import numpy as np
+
+from actsense.primitives.actions import Observation
+from actsense.primitives.belief import ParticleBelief
+from actsense.primitives.context import Evidence, NullClock, RunContext
+from actsense.primitives.geometry import cache as geo_cache
+from actsense.primitives.geometry import compiled
+
+from actsense.engine.build.task import Subtask, TaskGraph
+
+_WARM = False  # the kernels are compiled or loaded in this process
+_EXERCISED: dict[int, weakref.ref] = {}  # tasks whose primitives were exercised in this process
+
+
+def exercise(sub: Subtask) -> None:
+    """Call the subtask's primitives once on a tiny belief, with throwaway memory, context and
+    generator, so every compiled kernel their queries use (each array layout and type numba
+    specializes on) is compiled or loaded now. The primitives keep no run state, so this
+    cannot change any run."""
+    rng = np.random.default_rng(0)
+    ctx = RunContext(NullClock(), position=None, evidence=[])
+    belief = ParticleBelief.uniform(sub.space, 16, rng)
+    sel = sub.selector.select(belief, sub.actions, ctx, rng, sub.selector.enter_subtask(sub.selector.start_run()))
+    move = sel.action
+    if move is None:
+        return
+    end = move.waypoints[-1]
+    direction = end - move.waypoints[-2]
+    normal = -direction / max(float(np.linalg.norm(direction)), 1e-12)
+    total = float(np.sum(move.lengths))
+    for obs in (
+        Observation(False, end.copy(), None, None, total, 1.0),
+        Observation(True, end.copy(), end.copy(), normal, total, 1.0),
+    ):
+        ctx.evidence.append(Evidence(move, obs))
+        sub.inference.update(belief, move, obs, ctx, rng, sub.inference.enter_subtask(sub.inference.start_run()))
+
+
+def _numba_marker() -> Path:
+    """The file whose presence says the kernels were compiled on this machine."""
+    src = Path(compiled.__file__).with_name("numba_loops.py")
+    h = hashlib.sha256()
+    try:
+        h.update(src.read_bytes())
+    except OSError:
+        pass
+    try:
+        import numba
+
+        h.update(numba.__version__.encode())
+    except ImportError:
+        pass
+    h.update(sys.version.encode())
+    h.update(platform.machine().encode())
+    h.update(os.environ.get("NUMBA_CACHE_DIR", "").encode())
+    return geo_cache.default_cache_dir() / f"numba-compiled-{h.hexdigest()[:24]}"
+
+
+def _structures(task: TaskGraph) -> list[tuple[str, object, str, int | None]]:
+    """(label, model, kind, resolution) of every geometry structure the task's subtasks use;
+    the exact kernels first (a grid is built from its mesh's exact kernel)."""
+    seen, out = set(), []
+    for sub in task.subtasks.values():
+        m = sub.model
+        kinds = [("exact", None)] + ([("grid", m.grid_resolution)] if sub.geometry == "grid" else [])
+        for kind, res in kinds:
+            key = (id(m), kind, res)
+            if key not in seen:
+                seen.add(key)
+                file = Path(m.source).name if m.source else "the mesh"
+                label = file if m.name == "object" else f"{m.name.split('(')[0]} of {file}"
+                out.append((label, m, kind, res))
+    return sorted(out, key=lambda s: s[2] != "exact")
+
+
+def _on_disk(model, kind: str, res: int | None) -> bool:
+    disk = geo_cache.default_cache_dir()
+    digest = geo_cache.mesh_hash(model.mesh)
+    path = geo_cache.exact_cache_path(disk, digest) if kind == "exact" else geo_cache.grid_cache_path(disk, digest, res)
+    return path.exists()
+
+
+def prepare_task(task: TaskGraph, out=None) -> dict:
+    """Compile the kernels and build every geometry structure ``task`` will query.
+
+    out : a text stream for the one-line notice (default stderr); only written when something
+    is compiled or built from scratch. Returns {"compiled": bool, "built": [labels],
+    "seconds": float}.
+    """
+    global _WARM
+    t0 = time.perf_counter()
+    todo = []
+    marker = _numba_marker()
+    compile_kernels = not _WARM and compiled.enabled() and not marker.exists()
+    if compile_kernels:
+        todo.append("the numba geometry kernels")
+    structures = _structures(task)
+    fresh = [s for s in structures if not _on_disk(s[1], s[2], s[3])]
+    todo += [f"the {kind} kernel of {label}" + (f" ({res} cells)" if res else "") for label, _, kind, res in fresh]
+    stream = out if out is not None else sys.stderr
+    if todo:
+        print(
+            f"actsense: first use on this machine: compiling {', '.join(todo)} (once; not charged to the run) ...",
+            end="",
+            file=stream,
+            flush=True,
+        )
+    if not _WARM:
+        compiled.warm_up()
+        _WARM = True
+        if compile_kernels:
+            try:
+                marker.parent.mkdir(parents=True, exist_ok=True)
+                marker.write_text("compiled\n", encoding="utf-8")
+            except OSError:
+                pass
+    for _, model, kind, res in structures:
+        model.geometry(kind, res)
+    ref = _EXERCISED.get(id(task))
+    if ref is None or ref() is not task:
+        for sub in task.subtasks.values():
+            try:
+                exercise(sub)
+            except Exception:  # noqa: BLE001 - warm-up only: the run itself reports any error
+                pass
+        _EXERCISED[id(task)] = weakref.ref(task)
+    seconds = time.perf_counter() - t0
+    if todo:
+        print(f" done in {seconds:.1f} s", file=stream, flush=True)
+    return {"compiled": compile_kernels, "built": [s[0] for s in fresh], "seconds": seconds}

@@ -1,0 +1,257 @@
+"""`actsense run TASK --resume RUN.jsonl`: rebuild a run from its log and carry on live.
+
+How it works. The run is made again with the logged seed, so its streams start where the
+original's did. Its backend is wrapped in a ``ResumeBackend`` that, for the first k moves (the
+k ``executed`` records of the log), does not touch the robot: after each selection the logged
+move is the one executed (``review_selection``; the selector still runs, so its stream and
+memory advance as they did), and the logged observation is handed back (``executed`` records are
+full precision). The filter and the arcs run exactly as they did (same seed => same selection
+and inference draws), so after k moves the belief, the selector memories, the subtask and the
+clock are those of the original run at its last executed touch. Where a selection depends on
+wall time (act-reason on a wall clock) the engine may choose otherwise while replaying: the
+logged move is executed all the same, the action record says ``selection_differed``, and the
+belief is still the original's. From move k + 1 on, the wrapper passes
+moves to the live backend: no touch is repeated, none is lost.
+
+Simulators: the simulator's own state (its sensor-noise stream, the probe position) must
+advance too, or the continued run would draw other noise than the uninterrupted run. So a
+simulated backend (the in-process SimBackend, or a remote driver that announces the "simulated"
+capability: `serve --driver sim` restarts its world from the seed on every session) is
+fast-forwarded by executing the logged move in the simulator (it costs no touch), and its
+observation must equal the logged one. A real robot is never asked to move during the replay.
+
+Guards: the task's fingerprint (validated spec with overrides, and the mesh) and the seed must
+equal the logged ones; every replayed belief estimate and arc must be the logged one, and a
+fast-forwarded simulator must observe what the log says, or the resume stops with the first
+difference. The new log starts with the replayed records, each marked
+``replayed: true``, and its ``start`` record names the log it resumes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from actsense.primitives.actions import GuardedMove, Observation
+from actsense.primitives.selection import Selection
+
+from actsense.engine.backends.base import ProbeBackend
+from actsense.engine.backends.sim import SimBackend
+from actsense.engine.errors import ActsenseError
+from actsense.engine.runlog.recording import Recording, read_recording, task_fingerprint
+
+MOVE_TOL = 2e-6  # m: exact logs agree to ~1e-15; logs older than full-precision `executed` records round to 1e-6
+ESTIMATE_TOL = 1e-6  # m / rad: a replayed belief estimate against the logged one (exact in the simulator)
+
+
+class ResumeError(ActsenseError):
+    """A log cannot be resumed with this task and seed, or the replay diverged from it."""
+
+
+def _same_move(a: GuardedMove, b: GuardedMove) -> bool:
+    return a.waypoints.shape == b.waypoints.shape and bool(np.allclose(a.waypoints, b.waypoints, atol=MOVE_TOL))
+
+
+def _same_obs(a: Observation, b: Observation) -> bool:
+    if a.contact != b.contact or not np.allclose(a.stop, b.stop, atol=MOVE_TOL):
+        return False
+    if a.contact:
+        return bool(np.allclose(a.point, b.point, atol=MOVE_TOL) and np.allclose(a.normal, b.normal, atol=MOVE_TOL))
+    return True
+
+
+class MarkingLog:
+    """Wraps the new run's log: marks records ``replayed: true`` while the prefix replays, adds
+    the resume facts to ``start``, and compares replayed beliefs and arcs with the recording."""
+
+    def __init__(self, inner, recording: Recording) -> None:
+        self.inner = inner
+        self.recording = recording
+        self.replaying = bool(recording.steps)
+        self.arcs: list[dict] = []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def write(self, record: dict) -> None:
+        rec = dict(record)
+        kind = rec.get("type")
+        if kind == "start":
+            rec["resumed_from"] = str(self.recording.path)
+            rec["replayed_actions"] = len(self.recording.steps)
+        elif self.replaying and kind in ("executed", "action", "arc"):
+            rec["replayed"] = True
+            if kind == "action":
+                self._check_action(rec)
+            elif kind == "arc":
+                self.arcs.append(rec)
+        self.inner.write(rec)
+
+    def _check_action(self, rec: dict) -> None:
+        old = self.recording.actions.get(int(rec["i"]))
+        if old is None:  # the original died between `executed` and `action`
+            return
+        a, b = rec["belief"]["estimate"], old["belief"]["estimate"]
+        if set(a) != set(b) or any(abs(float(a[k]) - float(b[k])) > ESTIMATE_TOL for k in a):
+            raise ResumeError(
+                f"resume diverged at action {rec['i']}: the replayed estimate {a} differs from the "
+                f"logged {b} ({self.recording.path})"
+            )
+
+    def end_replay(self) -> None:
+        """The first live move: the replayed arcs must be the logged ones up to here."""
+        if not self.replaying:
+            return
+        self.replaying = False
+        last = len(self.recording.steps)
+        n = len(self.arcs)
+        logged = [(r.get("from"), r.get("to")) for r in self.recording.arcs][:n]
+        mine = [(r.get("from"), r.get("to")) for r in self.arcs]
+        if mine != logged:
+            raise ResumeError(f"resume diverged by action {last}: arcs {mine} replayed where the log has {logged}")
+
+
+class ResumeBackend(ProbeBackend):
+    """The live backend behind a replayed prefix (see the module docstring)."""
+
+    def __init__(self, live: ProbeBackend, recording: Recording, log: MarkingLog | None) -> None:
+        self.live = live
+        self.recording = recording
+        self.log = log
+        self.cursor = 0
+        self.differed: list[int] = []  # replayed actions whose selection differed from the log
+        # a simulator (in-process, or a remote driver with the "simulated" capability) is
+        # fast-forwarded; a real robot never moves during the replay
+        self.simulated = (
+            isinstance(live, SimBackend)
+            or getattr(live, "simulated", False) is True
+            or callable(getattr(live, "fast_forward", None))
+        )
+
+    def __getattr__(self, name):
+        return getattr(self.live, name)
+
+    def next_move(self):
+        """The live backend's (a ProbeBackend method, so ``__getattr__`` would not forward it)."""
+        return self.live.next_move()
+
+    @property
+    def replaying(self) -> bool:
+        return self.cursor < len(self.recording.steps)
+
+    def review_selection(self, sel: Selection) -> Selection:
+        """The runner's hook after every selection: during the replayed prefix the move executed
+        is the logged one (it is what the robot did). The selector still ran, so its stream and
+        memory advanced as in the original run; when its choice differs (a selection that depends
+        on wall time), the logged move is taken and the action record says ``selection_differed``."""
+        if not self.replaying:
+            return sel
+        step = self.recording.steps[self.cursor]
+        if sel.action is not None and _same_move(sel.action, step.move):
+            return sel
+        self.differed.append(step.i)
+        return Selection(
+            step.move,
+            sel.candidates_evaluated,
+            {**sel.info, "selection_differed": True, "chose": None if sel.action is None else sel.action.label},
+        )
+
+    def execute(self, move: GuardedMove) -> Observation:
+        if not self.replaying:
+            if self.log is not None:
+                self.log.end_replay()
+            return self.live.execute(move)
+        step = self.recording.steps[self.cursor]
+        logged = step.move
+        if not _same_move(move, logged):  # review_selection makes them equal; a bug otherwise
+            raise ResumeError(
+                f"resume: action {step.i} would send '{move.label}' where the log has '{logged.label}' "
+                f"({self.recording.path}:{step.line})"
+            )
+        self.cursor += 1
+        if self.simulated:
+            ff = getattr(self.live, "fast_forward", None)
+            obs = ff(move, step.obs) if ff is not None else self.live.execute(move)
+            if not _same_obs(obs, step.obs):
+                raise ResumeError(
+                    f"resume diverged at action {step.i}: the simulator observes {obs.to_dict()}, "
+                    f"the log has {step.obs.to_dict()} (another true pose or sensor settings?)"
+                )
+            return obs
+        return step.obs
+
+    def home(self) -> float:
+        return self.live.home()
+
+    def close(self) -> None:
+        self.live.close()
+
+    def signals(self) -> set[str]:
+        return set() if self.replaying else self.live.signals()
+
+
+def check_resumable(recording: Recording, task, seed: int | None) -> int:
+    """The seed to resume with; ResumeError when the log does not belong to this task and seed."""
+    start = recording.start
+    logged_seed = start.get("seed")
+    if logged_seed is None:
+        raise ResumeError(f"{recording.path}: the log records no seed (written by an older actsense); cannot resume")
+    if seed is not None and int(seed) != int(logged_seed):
+        raise ResumeError(
+            f"{recording.path}: recorded with --seed {logged_seed}, not {seed}; resume needs the same "
+            "seed (leave --seed out to use the logged one)"
+        )
+    fp = start.get("task_fingerprint")
+    mine = task_fingerprint(task)
+    if fp is None:
+        raise ResumeError(
+            f"{recording.path}: the log records no task fingerprint; cannot check it belongs to {task.file}"
+        )
+    if fp != mine:
+        raise ResumeError(
+            f"{recording.path}: recorded with another task (fingerprint {fp[:12]}, "
+            f"{start.get('file')}) than {task.file} ({mine[:12]}); resume needs the same task file "
+            "and --set overrides"
+        )
+    if recording.end is not None and recording.end.get("localized"):
+        raise ResumeError(f"{recording.path}: the recorded run already localized; nothing to resume")
+    return int(logged_seed)
+
+
+def prepare_resume(run, recording: Recording):
+    """Wrap a freshly made run (same task, seed) so it replays ``recording`` and then goes on live."""
+    log = None
+    if run.log is not None:
+        log = MarkingLog(run.log, recording)
+        run.log = log
+    run.backend = ResumeBackend(run.backend, recording, log)
+    return run
+
+
+def load_for_resume(path: str | Path, task, seed: int | None) -> tuple[Recording, int, dict | None]:
+    """-> (recording, seed, the logged true pose as a DOF dict or None)."""
+    recording = read_recording(path, task.probe)
+    seed = check_resumable(recording, task, seed)
+    true = recording.start.get("true_pose")
+    names = ("x", "y", "z", "roll", "pitch", "yaw")
+    return recording, seed, None if true is None else dict(zip(names, map(float, true)))
+
+
+__all__ = ["MarkingLog", "ResumeBackend", "ResumeError", "check_resumable", "load_for_resume", "prepare_resume"]
+
+
+def resume_arguments(args, task) -> Recording:
+    """`actsense run --resume RUN.jsonl`: check the log against the task and ``args.seed`` (None =
+    not given), then set the seed, true pose and policy of ``args`` to the logged ones."""
+    recording, seed, pose = load_for_resume(args.resume, task, args.seed)
+    args.seed = seed
+    if getattr(args, "true_pose", None):
+        raise ResumeError(f"--true-pose with --resume: the resumed run uses the logged true pose ({recording.path})")
+    if pose is not None:
+        args.true_pose = ",".join(f"{k}={v!r}" for k, v in pose.items())
+    logged = recording.start.get("policy")
+    if getattr(args, "policy", None) not in (None, logged):
+        raise ResumeError(f"--policy {args.policy} with --resume: the log followed policy {logged}")
+    args.policy = logged
+    return recording
