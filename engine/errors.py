@@ -1,4 +1,5 @@
-"""The one exception family of actsense (STYLE.md item 13), as the engine sees it.
+"""The one exception family of actsense (every error it raises derives from `ActsenseError`),
+as the engine sees it.
 
 The root (`ActsenseError`) and the errors primitives raise (`MeshError`,
 `WorkspaceError`) live in `actsense.primitives.errors`, because primitives never import

@@ -32,7 +32,7 @@ def weighted_sum(w: np.ndarray, x: np.ndarray) -> np.ndarray:
 
     numpy's pairwise summation, not a BLAS dot product: a threaded BLAS splits the sum over N
     differently with the thread count, which changes the last bits of an estimate, and with
-    them a run, between processes (STYLE 8: same seed, same run, in any process).
+    them a run, between processes; the same seed must give the same run in any process.
     """
     return (w[:, None] * x).sum(axis=0)
 

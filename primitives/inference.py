@@ -275,12 +275,8 @@ class ParticleFilter(InferenceScheme):
                           ``jitter_sigma``); 0: Gordon's roughening instead. 0.75 by default,
                           between the Gaussian-optimal kernel (1: over-smooths a multimodal
                           posterior, slowing convergence) and the multimodal choice (0.5: copies
-                          stay too close, confidently wrong modes come back). Measured, seeds
-                          0-19 of tasks/table2/feature_part.yaml (actions, localized): 1 -> 55.0,
-                          18/20; 0.75 -> 49.4, 19/20; 0.5 -> 43.4, 20/20; and the fig8 graph on
-                          the T-slot and pocketed blocks, seeds 100-115 (localized runs within
-                          5 mm, worst error): 1 -> 32/32, 4.0 mm; 0.75 -> 32/32, 3.8 mm; 0.5 ->
-                          29/32, 60.1 mm (a wrong mode)
+                          stay too close, confidently wrong modes come back); docs/trust.md
+                          gives the runs that chose it
     """
 
     model: ObjectModel

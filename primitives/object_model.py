@@ -145,7 +145,7 @@ def clean_mesh(mesh: trimesh.Trimesh, name: str = "the mesh") -> tuple[trimesh.T
     Dropped (each counted in a note): faces with a non-finite vertex, faces naming a vertex
     that does not exist, degenerate faces (a repeated vertex or zero area), duplicate faces
     (the same three vertices after merging coincident ones). MeshError when no face is left.
-    Vectorised: about 1-2 s and a few hundred MB per million faces.
+    Vectorised over the faces; its time and memory per million faces: docs/performance.md.
     """
     notes: list[str] = []
     v = np.asarray(mesh.vertices, dtype=float)
@@ -168,7 +168,7 @@ def clean_mesh(mesh: trimesh.Trimesh, name: str = "the mesh") -> tuple[trimesh.T
         f = f[~bad]
     if len(f) == 0:
         raise MeshError(f"{name}: no face is left once the faces with non-finite or missing vertices are dropped")
-    if len(f) <= _TRIMESH_MERGE_FACES:  # trimesh's merge (to 1e-8), as meshes always loaded
+    if len(f) <= _TRIMESH_MERGE_FACES:  # trimesh's merge (to 1e-8), as trimesh loads a mesh
         m = trimesh.Trimesh(v, f, process=False, validate=False)
         m.remove_unreferenced_vertices()
         m.merge_vertices()

@@ -84,21 +84,20 @@ def dask_client(
         "distributed.worker.daemon": False,
         # distributed sets MALLOC_TRIM_THRESHOLD_ in its workers' environment by default; setting
         # any glibc malloc tunable turns off glibc's dynamic mmap threshold, so every numpy
-        # temporary above 128 KiB (a 20,000-particle array) is mmap'ed and unmapped again: page
-        # faults made a trial 1.6x slower on a worker than in this process (sys time 11x).
-        # None unsets it (distributed.nanny._get_env_variables).
+        # temporary above 128 KiB (a 20,000-particle array) would be mmap'ed and unmapped again,
+        # and the page faults would slow a worker's trial well below this process's (figures:
+        # docs/experiments.md). None unsets it (distributed.nanny._get_env_variables).
         "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
         # the statistical profiler (a stack sample every 10 ms) and the GIL monitor (a poll every
-        # 1 ms) take the GIL from the trial's thread: a trial ran ~9 % slower on a worker than
-        # in a plain process. A bench has no dashboard to show them on.
+        # 1 ms) take the GIL from the trial's thread and slow its trial; a bench has no dashboard
+        # to show them on.
         "distributed.worker.profile.enabled": False,
         "distributed.admin.system-monitor.gil.enabled": False,
         "distributed.admin.system-monitor.interval": "5s",
-        # the event loop's health check ("tick", every 20 ms by default) woke every process's loop
-        # thread 50 times a second, each time taking the GIL from the trial's thread (and the
-        # scheduler's loop shares the cores): the 80-trial Table 2 bench ran ~7 % faster with it
-        # at 1 s (two alternating pairs, 31.5 / 29.1 s against 29.1 / 27.0 s). It only times how
-        # long the loop was blocked, for a warning.
+        # the event loop's health check ("tick", every 20 ms by default) wakes every process's
+        # loop thread 50 times a second, each time taking the GIL from the trial's thread (and
+        # the scheduler's loop shares the cores); it only times how long the loop was blocked,
+        # for a warning, so once a second is enough (the bench's gain: docs/experiments.md).
         "distributed.admin.tick.interval": "1s",
         "distributed.admin.system-monitor.disk": False,  # dashboard-only counters
         "distributed.admin.system-monitor.host-cpu": False,
@@ -329,8 +328,8 @@ def run_local(
 ) -> None:
     """Run ``trials`` on ``workers`` executors of this machine: this process and a LocalCluster
     of ``workers - 1`` worker processes. This process starts on the trials at once, on one
-    numba thread, while the cluster starts beside it (its start-up then costs the bench one
-    core for ~1.5 s instead of both), and takes back a trial still queued on a worker when
+    numba thread, while the cluster starts beside it (its start-up then holds one core of
+    the bench instead of both), and takes back a trial still queued on a worker when
     nothing else is left; the workers are fed from the same queue. A trial's row is the same
     whoever runs it (tests/test_experiments.py). If the cluster cannot start, this process runs
     every trial. Ctrl-C cancels what is left, closes the cluster and raises KeyboardInterrupt."""

@@ -1,8 +1,8 @@
 """Modules a bench's worker processes need, imported once in the forkserver they are forked
 from (``executor.dask_client``): each worker then starts with them loaded instead of importing
-numpy, scipy, trimesh and the engine again (~1.4 s of CPU per worker on the 2-core machine, paid
-while the bench waits). Imports only: nothing here runs a kernel or starts a thread, so forking
-from the server stays safe."""
+numpy, scipy, trimesh and the engine again, a second or more of CPU per worker paid while the
+bench waits (docs/experiments.md). Imports only: nothing here runs a kernel or starts a thread,
+so forking from the server stays safe."""
 
 from __future__ import annotations
 

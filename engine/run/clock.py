@@ -22,21 +22,14 @@ from contextlib import contextmanager
 
 #: Seconds of computation per unit of counted work, by kind (units: swept segments, nearest
 #: queries, rows of particles or outcome x particle terms, kernel-density pair terms x DOFs,
-#: primitive calls, filter updates, computing blocks). Fitted on the 2-core development machine,
-#: otherwise idle (load average ~1), against wall time with the default threading (numba's
-#: kernels on both cores, as `actsense run` runs) by
-#:     actsense benchmark clock --seeds 2 --holdout 1 --timer wall
-#: (non-negative least squares over the 988 computing blocks of 14 runs of the bundled tasks,
-#: grid and exact kernels, each block cut at the primitives' charges: ``RecordingClock``):
-#: a block's compute within 18 % (median), a run's total within 10 % (median, max 36 %) of
-#: measured, and within 9 % (median, max 19 %) on 7 held-out runs. The previous coefficients
-#: (fitted on whole blocks against CPU time while 8 sessions shared the machine, load ~24)
-#: charged a gain evaluation 6x and a decision's preparation 12x what they cost here idle.
-#: A 0 means the kind always came with another that carries its cost on these tasks.
-#: ``pair_rows`` (act-reason's screening, added later) was fitted with every other coefficient
-#: held (``--new-kinds-only``) against CPU time, the scale on which the held table still
-#: matched this machine that day (a run's compute within 8 % median; its wall time ran ~40 %
-#: below the table, numba's kernels using both cores).
+#: primitive calls, filter updates, computing blocks). Fitted by non-negative least squares
+#: against wall time, with numba's kernels on every core as `actsense run` runs them, over
+#: the computing blocks of the bundled tasks (grid and exact kernels), each block cut at the
+#: primitives' charges (``RecordingClock``): ``actsense benchmark clock``. A new kind can be
+#: fitted alone with every other coefficient held (``--new-kinds-only``), so adding it leaves
+#: the rest of the table, and the figures measured with it, unchanged. A 0 means the kind
+#: always comes with another that carries its cost on these tasks. docs/performance.md gives
+#: the command, the machine and the fit's error of each coefficient.
 COEFFICIENTS: dict[str, float] = {
     "belief_rows": 1.257e-07,
     "block": 4.949e-04,
@@ -46,7 +39,7 @@ COEFFICIENTS: dict[str, float] = {
     "filter_rows": 0.0,
     "nearest_exact": 0.0,
     "nearest_grid": 0.0,
-    "pair_rows": 7.248e-08,  # `actsense benchmark clock --new-kinds-only --timer cpu` (19 Dec 2026)
+    "pair_rows": 7.248e-08,
     "particles": 0.0,
     "resample_rows": 1.666e-07,
     "sweep_exact": 2.251e-06,

@@ -40,7 +40,8 @@ MAX_FILE_BYTES = 256 * 1024
 #: mapping/list nesting deeper than this is refused (task files nest about 8 deep)
 MAX_DEPTH = 64
 #: values built from one document, aliases and merge keys expanded (bundled tasks: 100-300;
-#: building costs a few microseconds a value, so the limit also bounds the time: 0.1-0.2 s)
+#: building costs a few microseconds a value, so the limit also bounds the load time to a
+#: fraction of a second)
 MAX_NODES = 20_000
 
 

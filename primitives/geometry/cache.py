@@ -5,8 +5,8 @@ Disk: the grid's arrays (float32 distances, int32 faces), one npz per (hash, res
 the exact kernel's derived arrays (split tree mesh, pseudonormals, coarse bound grid), one npz
 per hash, under ``cache_dir`` (default: env
 ``ACTSENSE_CACHE_DIR``, else ``~/.cache/actsense``), written atomically, so a second process
-loads instead of rebuilding. The libigl AABB itself cannot be pickled: it is rebuilt (~0.1-0.3 s
-on 84k faces, measured by the benchmark).
+loads instead of rebuilding. The libigl AABB itself cannot be pickled: it is rebuilt from the
+cached arrays on load (``actsense benchmark geometry`` times it; docs/performance.md).
 """
 
 from __future__ import annotations

@@ -2,12 +2,12 @@
 
 The numpy implementation (``DistanceGrid.lookup`` / ``outside``, ``tracing.sphere_trace``)
 iterates over shrinking masks with many gathers; here each point or segment is one compiled
-loop (``numba_loops.py``), parallel over rows (``prange``, 2 threads here) from PARALLEL_MIN
-rows, on one thread below. Same arithmetic, same semantics:
+loop (``numba_loops.py``), parallel over rows (``prange``, numba's thread count) from
+PARALLEL_MIN rows, on one thread below. Same arithmetic, same semantics:
 
 - ``grid_signed`` / ``grid_nearest``: ``DistanceGrid.lookup`` (float32 node values, their
   differences taken in float32 as numpy does) and ``DistanceGrid.outside``, point by point;
-  equal to the numpy path to rounding (|diff| <= 1e-12 m, the same faces; measured ~4e-16 m).
+  equal to the numpy path to rounding (|diff| <= 1e-12 m, the same faces).
 - ``grid_sweep``: ``tracing.sweep_segments`` with ``GridGeometry._trace``: clip to the mesh's
   box dilated by r, sphere-trace from p0 with steps max(gap, min_step), the crossing
   interpolated linearly between the last two samples, then the same from p1 back to the first
@@ -22,9 +22,10 @@ rows, on one thread below. Same arithmetic, same semantics:
 
 ``ENABLED`` is the one switch: False (or numba not importable, or the environment variable
 ``ACTSENSE_NUMBA=0``) makes ``GridGeometry`` and ``transforms`` use the numpy path. numba is
-imported on first use (~0.4 s). ``cache=True`` stores the machine code next to
-``numba_loops.py`` (``__pycache__``): the first call on a new machine compiles every kernel
-(~5.6 s on this 2-core machine, ``warm_up``), later processes load them (~0.3 s).
+imported on first use, so a process that never queries a grid does not pay for its import.
+``cache=True`` stores the machine code next to ``numba_loops.py`` (``__pycache__``): the first
+call on a new machine compiles every kernel (``warm_up``), later processes load the compiled
+code instead, which is much faster (docs/performance.md gives the times).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ PARALLEL_MIN = 2048
 
 
 def _loops():
-    """The numba kernels module, imported on first use (numba's import costs ~0.5 s)."""
+    """The numba kernels module, imported on first use (numba's import is slow)."""
     global _LOOPS
     if _LOOPS is None:
         try:

@@ -6,10 +6,9 @@ are split (``subdivide_to_size``): the split triangles cover exactly the same su
 distances and closest points are unchanged and each sub-triangle maps back to its original
 face, but the boxes are tighter; the split is kept only when it cuts the counted work of a
 tree search (``tree_visits`` at fixed points: a count, not a timing, so the choice never
-depends on the machine's load; feature_part: ~1.9x faster; low-poly meshes are slower split,
-so never). Queries are sorted along a coarse
-cell key before the tree walk (cache locality, another ~1.5x); the answer is returned in the
-caller's order.
+depends on the machine's load; low-poly meshes search slower split, so they keep their own
+tree). Queries are sorted along a coarse cell key before the tree walk, for cache locality;
+the answer is returned in the caller's order. docs/performance.md gives the speed-ups.
 
 Sign (closed meshes): the angle-weighted pseudonormal of the closest feature (face, edge or
 vertex; Baerentzen and Aanaes 2005), sign(dot(p - c, n_pseudo)), exact for closed,
@@ -21,8 +20,8 @@ dilated by r. A coarse grid of exact distances (``DistanceGrid``, 64 cells on th
 gives guaranteed bounds that replace exact queries far from the surface and decide starts
 deep inside. Segments that need more than ``max_iter`` steps (grazing a face at a distance
 just above r) are settled exactly by python-fcl capsule-vs-mesh collision and bisection.
-Where the time goes: ~75 % of exact queries are spent converging onto the contact (the gap
-shrinks by (1 - sin angle) per step), which no distance bound can shortcut.
+Most exact queries of a sweep are spent converging onto the contact (the gap shrinks by
+(1 - sin angle) per step), which no distance bound can shortcut.
 """
 
 from __future__ import annotations
@@ -193,12 +192,9 @@ class ExactGeometry(MeshGeometry):
         """Keep the split tree (tv, tf)? Decided by counted work, never by a timing, so the
         choice (stored in the disk cache for good) cannot depend on how busy the machine was:
         ``tree_visits`` over 256 fixed points (the mesh's box + 20 %) on both trees; split
-        when the split tree's count is below 1/0.95 of the original's. Measured against timed
-        queries (4,096 points, best of 5; 2-core machine): split/original visits 1.26 / 1.04
-        / 1.06 / 0.98 on feature_part, idler_riser, plate_holes, angle_block (timed speed-ups
-        1.97 / 1.35 / 1.21 / 1.43x: split), 0.89 / 0.84 / 0.83 / 0.72 / 0.37 on an annulus,
-        a capsule, a subdivided box, cylinders of 512 and 128 sides (timed 1.00 / 0.82 / 1.03
-        / 0.53 / 0.56x: kept unsplit)."""
+        when the split tree's count is below 1/0.95 of the original's. The 0.95 margin is
+        where the count's choice agrees with timed queries on the bundled and test meshes
+        (docs/performance.md)."""
         lo, hi = self.bounds
         probe = lo + (hi - lo) * (1.2 * _HALTON[:256, :3] - 0.1)
         tree = igl.AABB()

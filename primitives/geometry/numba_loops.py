@@ -287,8 +287,8 @@ def _sweep_one(
     out_pen[n] = pen
 
 
-# The loops over rows: parallel (a serial njit of the same body runs ~5x slower per row here,
-# whatever the thread count, so small batches use these too, after numba.set_num_threads).
+# The loops over rows: parallel (a serial njit of the same body runs several times slower per
+# row whatever the thread count, so small batches use these too, after numba.set_num_threads).
 @njit(cache=True, nogil=True, parallel=True)
 def _signed_parallel(p, flat, nx, ny, nz, origin, cell, box, bmin, out):
     inv_cell = 1.0 / cell

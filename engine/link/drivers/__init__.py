@@ -21,7 +21,7 @@ from actsense.engine.link.drivers.base import Contact, Driver, DriverInfo, Drive
 
 ENTRY_POINT_GROUP = "actsense.drivers"
 
-# name -> "module:Class" (other engineers add theirs: "ur", "physics")
+# name -> "module:Class" of the built-in drivers
 DRIVERS: dict[str, str] = {
     "sim": "actsense.engine.link.drivers.sim:SimDriver",
     "ur": "actsense.engine.link.drivers.ur:URDriver",  # Universal Robots through ur_rtde (docs/ur.md)

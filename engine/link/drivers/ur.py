@@ -29,8 +29,8 @@ Frames: the task's world (table) frame sits in the robot base frame at ``table_i
 (position m, roll/pitch/yaw rad); tool orientation is held constant (``tool_rotvec`` in the
 base frame, default: the orientation found at connect).
 
-What ran here: only against stand-in RTDE classes (tests/test_ur_driver.py) and the real
-ur_rtde module's refused connection. No robot or URSim was reachable; see docs/ur.md.
+Tested against stand-in RTDE classes (tests/test_ur_driver.py) and the real ur_rtde module's
+refused connection only, not against a robot or URSim: see docs/ur.md before commissioning.
 """
 
 from __future__ import annotations
