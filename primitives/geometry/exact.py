@@ -173,9 +173,9 @@ class ExactGeometry(MeshGeometry):
         tri = self.vertices[self.faces]
         edge_len = np.sqrt(((tri - np.roll(tri, 1, axis=1)) ** 2).sum(axis=2))
         long_frac = float((edge_len > max_edge).mean())
-        # Splitting helps meshes with long slivers among many faces (feature_part: 1.8x) and
-        # slows down others (a cube: 0.5x; a 512-sided cylinder, whose split has 18x the faces:
-        # 0.55x): keep it when the counted tree work says so (``_split_pays``).
+        # Splitting helps meshes with long slivers among many faces and slows down others (a
+        # cube; a 512-sided cylinder, whose split has 18x the faces): keep it when the counted
+        # tree work says so (``_split_pays``; the timings: docs/performance.md).
         if max_edge > 0 and len(self.faces) >= 500 and long_frac >= 0.01:
             tv, tf, idx = trimesh.remesh.subdivide_to_size(
                 self.vertices, self.faces, max_edge=max_edge, max_iter=20, return_index=True
