@@ -203,7 +203,7 @@ def clean_mesh(mesh: trimesh.Trimesh, name: str = "the mesh") -> tuple[trimesh.T
     return trimesh.Trimesh(v, f, process=False, validate=False), notes
 
 
-#: meshes up to this many faces are merged by trimesh (as before); larger ones by _merge_exact
+#: meshes up to this many faces are merged by trimesh (as trimesh loads them); larger by _merge_exact
 _TRIMESH_MERGE_FACES = 200_000
 
 

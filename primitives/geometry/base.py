@@ -1,8 +1,8 @@
 """The geometry kernel's interface: batched queries against one fixed mesh, in its object frame.
 
 Every caller (particle filter, selectors, simulator) transforms the one measured point or
-segment into each particle's object frame and asks the fixed mesh once for all N (DESIGN.md,
-"the cheap trick that makes everything batched").
+segment into each particle's object frame and asks the fixed mesh once for all N: the mesh
+never moves, so N poses cost one batched query instead of N queries on N moved meshes.
 """
 
 from __future__ import annotations

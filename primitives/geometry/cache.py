@@ -24,8 +24,8 @@ from actsense.primitives.geometry.base import MeshGeometry
 from actsense.primitives.geometry.exact import ExactGeometry
 from actsense.primitives.geometry.grid import GridGeometry
 
-#: Bump when the stored arrays change meaning.
-FORMAT_VERSION = 2  # 2: the exact kernel's split-tree choice is counted, not timed
+#: Bump when the stored arrays change meaning: a file of another version is rebuilt.
+FORMAT_VERSION = 2
 KINDS = ("exact", "grid")
 GRID_KEYS = ("origin", "cell", "shape", "sdf", "face")
 EXACT_KEYS = (
