@@ -10,5 +10,4 @@ report.py    `actsense report`: HTML + Markdown with the paper's tables and figu
 plot.py      `actsense plot`: pictures and a GIF of one run
 paper.py     the paper's published figures (Table 2, Table 3), in one place
 stats.py     confidence intervals (t for means, Wilson for rates)
-scaling.py   `actsense benchmark bench-scaling`: parallel against serial, side by side
 """

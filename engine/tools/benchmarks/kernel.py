@@ -1,7 +1,7 @@
 """Geometry kernel benchmark: throughput, error, build/load time and memory, in one run.
 
 ``run_geometry_benchmark`` is a pure function of its arguments (paths, sizes, rng) returning a
-plain dict; ``format_geometry_table`` renders it. The CLI (``actsense bench geometry``) only
+plain dict; ``format_geometry_table`` renders it. The CLI (``actsense benchmark geometry``) only
 wires them up.
 
 Per mesh and query count N:
