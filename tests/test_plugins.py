@@ -141,12 +141,20 @@ def test_register_refuses_a_built_in_name_and_a_wrong_base_class():
     assert spec_model() is spec_model(False)
 
 
-def test_registry_names_are_the_spec_unions_names():
-    from actsense.engine.spec import models as S
-
-    for kind, (_, union) in S.PLUGIN_UNIONS.items():
-        names = [next(iter(m.model_fields)) for m in S.choice_members(union)]
-        assert sorted(names) == sorted(n for n in R.REGISTRIES[kind].names() if not R.REGISTRIES[kind].is_plugin(n))
+def test_the_spec_unions_are_made_from_the_registries():
+    """Built-ins and plugins alike: a registered name is in the spec's union, in order."""
+    for kind, registry in R.REGISTRIES.items():
+        members = spec_model(False).parts.members[kind]
+        assert list(members) == list(registry.ordered(with_plugins=False))
+    R.SELECTORS.register("zz_probe", R.Entry(lambda s, c: None, _Knobs))
+    try:
+        members = spec_model().parts.members["selection"]
+        assert list(members)[-1] == "zz_probe" and list(members)[:-1] == list(R.SELECTORS.ordered(False))
+        sub = spec_model().parts.subtask.model_validate({"space": "C", "selection": {"zz_probe": {"k": 2}}})
+        assert sub.selection.kind == "zz_probe" and sub.selection.body.k == 2
+    finally:
+        R.SELECTORS._plugins.pop("zz_probe")
+        spec_model.cache_clear()
 
 
 def test_a_builders_refusal_is_reported_at_the_choices_line(tmp_path):
@@ -172,4 +180,33 @@ def test_a_builders_refusal_is_reported_at_the_choices_line(tmp_path):
         assert d.format() == f"{path}:15:7: error: refusing: k=3 is more than this selector can take"
     finally:
         R.SELECTORS._plugins.pop("refusing")
+        spec_model.cache_clear()
+
+
+def test_a_check_hooks_problems_land_where_they_say(tmp_path):
+    """field: at that setting; None: at the choice as written; key: at the key holding it."""
+    from actsense.engine.build.loader import check_file
+
+    def check(settings, ctx):
+        assert ctx.subtask.space == "C" and ctx.space.x == (0.45, 0.55) and ctx.facts is not None
+        return [
+            R.Problem("too many", field="k"),
+            R.Problem("wrong as a whole"),
+            R.Problem("used wrongly", severity="warning", key=True),
+        ]
+
+    R.SELECTORS.register("placed", R.Entry(lambda s, c: None, _Knobs, check=check))
+    try:
+        line = "    selection: {placed: {k: 1}}"
+        text = TASK.replace(TASK[TASK.index("    selection:") : TASK.index("max_time: 6.0\n") + 14], line + "\n")
+        _, diags = check_file(task_file(tmp_path, text))
+        found = {d.message: (d.line, d.col, d.severity) for d in diags if d.message.startswith("placed: ")}
+        row = text.splitlines().index(line) + 1
+        assert found == {
+            "placed: too many": (row, line.index("1") + 1, "error"),
+            "placed: wrong as a whole": (row, line.index("{") + 1, "error"),
+            "placed: used wrongly": (row, line.index("selection") + 1, "warning"),
+        }
+    finally:
+        R.SELECTORS._plugins.pop("placed")
         spec_model.cache_clear()

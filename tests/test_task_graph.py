@@ -199,3 +199,18 @@ def test_graph_png(tmp_path):
     out = tmp_path / "g.png"
     assert main(["graph", str(DECOUPLED), "--format", "png", "-o", str(out)]) == 0
     assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_building_decides_the_kernel_without_changing_the_shared_model():
+    """The grid a subtask asks for is on the model its primitives share, not on the task's object
+    (nor on the next task loaded from the same mesh)."""
+    from actsense.engine.build.task import Kernel, choose_kernel
+
+    grid, _ = load_task(DECOUPLED, [*FAST, "subtasks.S2.geometry=grid", "subtasks.S2.grid_resolution=64"])
+    s2 = grid.subtasks["S2"]
+    assert s2.geometry == "grid" and s2.model.grid_resolution == 64
+    assert grid.object_model.grid_resolution is None and s2.model is not grid.object_model
+    assert choose_kernel(grid.spec.subtasks["S2"], grid.object_model) == Kernel("grid", 64)
+    exact, _ = load_task(DECOUPLED, [*FAST, "subtasks.S2.geometry=exact"])
+    assert exact.subtasks["S2"].geometry == "exact" and exact.subtasks["S2"].model.grid_resolution is None
+    assert choose_kernel(exact.spec.subtasks["S2"], exact.object_model) == Kernel("exact")

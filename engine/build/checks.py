@@ -2,7 +2,11 @@
 
 Every check reads the :class:`ResolvedGraph` (engine/build/graph.py) and the mesh's cached facts
 (engine/build/mesh_facts.py); nothing here walks the spec's graph or loads a mesh itself. Each
-problem becomes a Diagnostic at its YAML line. Plugins' check hooks run here too.
+problem becomes a Diagnostic at its YAML line.
+
+What concerns one choice's settings is that choice's entry's check hook (engine/build/builtins/
+for the built-ins, and plugins'), run here for every choice a subtask or arc names; what
+concerns the graph (spaces, names, reachability, transfers) is checked here.
 """
 
 from __future__ import annotations
@@ -13,12 +17,13 @@ from collections import deque
 from actsense.primitives.errors import MeshError
 from actsense.primitives.complexity import DEFAULT_RESOLUTION, complexity
 
-from actsense.engine.spec.diagnostics import Diagnostic, did_you_mean
+from actsense.engine.build.entry import CheckContext, Entry, Problem
 from actsense.engine.build.graph import Edge, Level, ResolvedGraph
-from actsense.engine.spec.safe_names import name_diagnostics
 from actsense.engine.build.mesh_facts import MeshFacts, mesh_facts, rest_index
-from actsense.engine.build.sweep_check import check_sweep_height
-from actsense.engine.spec.models import NestedSubtaskSpec, SubtaskSpec
+from actsense.engine.build.registry import ACTION_SPACES, EVENT_REGISTRY, INFERENCE, MODELS, SELECTORS
+from actsense.engine.spec.diagnostics import Diagnostic, did_you_mean
+from actsense.engine.spec.models import Choice, NestedSubtaskSpec, SubtaskSpec
+from actsense.engine.spec.safe_names import name_diagnostics
 from actsense.engine.spec.yamlio import LoadedYaml
 
 
@@ -160,9 +165,8 @@ class Checker:
         if space is None:
             self.unknown((*at, "space"), "space", st.space, level.spaces)
         else:
-            self.check_fit(at, st, space)
             self.check_particles(at, st, space)
-        self.check_plugins(at, level.q(name), st, space)
+        self.check_choices(at, level, level.q(name), st, space)
 
     def check_particles(self, at: tuple, st, space) -> None:
         """Warn when the particles are too few for the space's complexity (Eq. 1): below one per
@@ -193,55 +197,18 @@ class Checker:
                 which="value",
             )
 
-    def check_fit(self, at: tuple, st, space) -> None:
-        kind = st.model.kind
-        dofs = set(space.ranges())
-        if kind == "bounding_cylinder" and "yaw" in dofs:
-            self.add(
-                (*at, "model"),
-                "the bounding cylinder is the same at every yaw: yaw cannot be observed in this "
-                f"space ({st.space}); drop yaw or use the mesh",
-                "warning",
-                which="value",
-            )
-        if kind != "bounding_cylinder" and "yaw" not in dofs:
-            self.add(
-                (*at, "model"),
-                f"the {kind} model is not rotation-invariant but space {st.space} has no yaw: "
-                "the object's yaw is taken as known; use bounding_cylinder if it is not",
-                "warning",
-                which="value",
-            )
-        if st.actions.kind == "zigzag" and self.facts is not None:
-            self.check_sweeps(at, st, space)
-
-    def check_sweeps(self, at: tuple, st, space) -> None:
-        z = st.actions.body
-        ws = self.spec.scene.workspace
-        r = getattr(space, z.axis)
-        if r is None:
-            return
-        reach = self.facts.radius_xy + self.spec.probe.radius + z.margin
-        lo, hi = r[0] - reach, r[1] + reach
-        wlo, whi = getattr(ws, z.axis)
-        if lo < wlo or hi > whi:
-            self.add(
-                (*at, "actions"),
-                f"zig-zag sweeps along {z.axis} span [{lo:.3f}, {hi:.3f}] m but the workspace "
-                f"is [{wlo}, {whi}]: they are cut at the workspace's edge",
-                "warning",
-                which="key",
-            )
-        height = z.height if z.height != "auto" else max(self.facts.height / 2, self.spec.probe.radius + 0.002)
-        if self.spec.scene.table_height + height > ws.z[1]:
-            self.add((*at, "actions"), "the sweep height lies above the workspace", which="key")
-        check_sweep_height(self.add, at, z, self.spec, self.graph.file)
-
-    def check_plugins(self, at: tuple, qname: str, st: SubtaskSpec, space) -> None:
-        """Run the check hook of every plugin the subtask names; place each problem at its key."""
-        from actsense.engine.build.registry import ACTION_SPACES, INFERENCE, MODELS, SELECTORS, CheckContext
-
-        ctx = CheckContext(self.spec, qname, st, space)
+    def check_choices(self, at: tuple, level: Level, qname: str, st: SubtaskSpec, space) -> None:
+        """Run the check hook of every choice the subtask names."""
+        ctx = CheckContext(
+            self.spec,
+            qname,
+            st,
+            space,
+            spaces=level.spaces,
+            terminals=tuple(self.graph.terminals),
+            file=self.graph.file,
+            facts=self.facts,
+        )
         for key, registry in (
             ("model", MODELS),
             ("actions", ACTION_SPACES),
@@ -249,15 +216,14 @@ class Checker:
             ("selection", SELECTORS),
         ):
             chosen = getattr(st, key)
-            if registry.is_plugin(chosen.kind):
-                self.run_hook(registry.entry(chosen.kind), chosen, (*at, key), ctx)
+            self.run_hook(registry.entry(chosen.kind), chosen, (*at, key), ctx)
 
-    def run_hook(self, entry, chosen, at: tuple, ctx) -> None:
-        from actsense.engine.build.registry import Problem
-
+    def run_hook(self, entry: Entry, chosen: Choice, at: tuple, ctx: CheckContext) -> None:
+        """Place each Problem of ``entry.check`` at its line (``at``: the YAML path of the key
+        holding the choice); a message that does not start with the choice's name gets it as a
+        prefix, so every problem says which choice it is about."""
         if entry.check is None:
             return
-        where = (*at, chosen.kind)
         try:
             problems = list(entry.check(chosen.body, ctx) or ())
         except (ValueError, TypeError) as exc:
@@ -266,8 +232,14 @@ class Checker:
             problems = [Problem(f"the check of {chosen.kind} ({entry.origin}) failed: {type(exc).__name__}: {exc}")]
         for p in problems:
             p = Problem(p) if isinstance(p, str) else p
-            path = where if p.field is None else (*where, *p.field.split("."))
-            self.add(path, f"{chosen.kind}: {p.message}", p.severity, which="value" if p.field else "key")
+            message = p.message if p.message.startswith(chosen.kind) else f"{chosen.kind}: {p.message}"
+            if p.key:
+                self.add(at, message, p.severity, which="key")
+            elif p.field is None:
+                self.add(at, message, p.severity, which="value")
+            else:
+                path = (*at, chosen.kind, *(p.field.split(".") if p.field else ()))
+                self.add(path, message, p.severity, which="value")
 
     # ------------------------------------------------------------------ arcs and paths
 
@@ -316,37 +288,19 @@ class Checker:
                 self.add((*at, "subtasks", n), f"subtask {n} has no way out: no arc leaves it", which="key")
 
     def check_event(self, at: tuple, arc, sources: list, level: Level) -> None:
-        kind = arc.when.kind
-        if kind == "mass_within" and self.spec.object.target is None:
-            self.add(
-                (*at, "when"), "mass_within cannot fire: the object has no target point (object.target)", which="value"
-            )
-        if kind == "finished":
-            if any(not isinstance(s, NestedSubtaskSpec) for s in sources):
-                self.add((*at, "when"), "finished fires only for a subtask that holds a nested graph", which="value")
-            if arc.when.body not in self.terminals:
-                self.unknown((*at, "when", "finished"), "terminal state", arc.when.body, self.terminals)
-        if kind == "entropy_below":
-            self.check_entropy_bound(at, arc, sources, level)
+        """The event's own check hook (it sees the arc's sources), and the arc's transfer."""
+        ctx = CheckContext(
+            self.spec,
+            level.q(arc.from_),
+            sources=tuple(sources),
+            spaces=level.spaces,
+            terminals=tuple(self.graph.terminals),
+            file=self.graph.file,
+            facts=self.facts,
+        )
+        self.run_hook(EVENT_REGISTRY.entry(arc.when.kind), arc.when, (*at, "when"), ctx)
         if arc.transfer in ("lift", "project") and arc.to in level.subtasks:
             self.check_transfer(at, arc, sources, level)
-        self.check_event_plugin(at, arc, level)
-
-    def check_entropy_bound(self, at: tuple, arc, sources: list, level: Level) -> None:
-        for s in sources:
-            if isinstance(s, NestedSubtaskSpec) or s.space not in level.spaces:
-                continue
-            ranges = level.spaces[s.space].ranges()
-            if ranges:
-                h0 = sum(math.log(hi - lo) for lo, hi in ranges.values() if hi > lo)
-                if arc.when.body >= h0:
-                    self.add(
-                        (*at, "when"),
-                        f"entropy_below {arc.when.body} fires at once: a uniform belief over "
-                        f"{s.space} has entropy {h0:.2f}",
-                        "warning",
-                        which="value",
-                    )
 
     def check_transfer(self, at: tuple, arc, sources: list, level: Level) -> None:
         dest = level.subtasks[arc.to]
@@ -361,13 +315,6 @@ class Checker:
                 self.add((*at, "transfer"), f"lift needs {dest.space} to hold every DOF of {s.space}", which="value")
             if arc.transfer == "project" and not b <= a:
                 self.add((*at, "transfer"), f"project needs {dest.space} to be a subset of {s.space}", which="value")
-
-    def check_event_plugin(self, at: tuple, arc, level: Level) -> None:
-        from actsense.engine.build.registry import EVENT_REGISTRY, CheckContext
-
-        if EVENT_REGISTRY.is_plugin(arc.when.kind):
-            ctx = CheckContext(self.spec, level.q(arc.from_))
-            self.run_hook(EVENT_REGISTRY.entry(arc.when.kind), arc.when, (*at, "when"), ctx)
 
     def check_policies(self) -> None:
         s = self.spec

@@ -1,4 +1,8 @@
-"""Events that fire task-graph arcs: predicates over the run's state after an action."""
+"""What the events that fire task-graph arcs look at: the run's state after an action.
+
+An event's builder (engine/build/builtins/events.py, or a plugin's) returns a
+:data:`Predicate` over :class:`RunState`.
+"""
 
 from __future__ import annotations
 
@@ -40,52 +44,3 @@ class RunState:
 
 
 Predicate = Callable[[RunState], bool]
-
-
-def contact(_: object) -> Predicate:
-    return lambda s: s.last is not None and s.last.contact
-
-
-def no_contact(_: object) -> Predicate:
-    return lambda s: s.last is not None and not s.last.contact
-
-
-def misses_in_a_row(n: int) -> Predicate:
-    return lambda s: s.misses_in_a_row >= n
-
-
-def mass_within(spec) -> Predicate:
-    return lambda s: s.mass_within(spec.radius) >= spec.at_least
-
-
-def entropy_below(h: float) -> Predicate:
-    return lambda s: s.entropy() < h
-
-
-def actions_over(n: int) -> Predicate:
-    return lambda s: s.actions_in_subtask >= n
-
-
-def time_over(t: float) -> Predicate:
-    return lambda s: s.now >= t
-
-
-def signal(name: str) -> Predicate:
-    return lambda s: name in s.signals
-
-
-def finished(name: str) -> Predicate:
-    return lambda s: s.finished == name
-
-
-EVENTS: dict[str, Callable[..., Predicate]] = {
-    "finished": finished,
-    "contact": contact,
-    "no_contact": no_contact,
-    "misses_in_a_row": misses_in_a_row,
-    "mass_within": mass_within,
-    "entropy_below": entropy_below,
-    "actions_over": actions_over,
-    "time_over": time_over,
-    "signal": signal,
-}

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from actsense.engine.spec.diagnostics import did_you_mean
-from actsense.engine.spec.models import TERMINALS, ArcSpec, MassWithinChoice, NestedSubtaskSpec, SpaceSpec, SubtaskSpec, TaskGraphSpec
+from actsense.engine.spec.models import TERMINALS, ArcSpec, NestedSubtaskSpec, SpaceSpec, SubtaskSpec, TaskGraphSpec
 
 SEP = "."
 
@@ -120,8 +120,9 @@ class ResolvedGraph:
         return [lv for lv in self.levels.values() if lv.parent == level.prefix and lv is not level]
 
 
-def _default_arcs() -> list[ArcSpec]:
-    return [ArcSpec.model_validate({"from": "*", "to": "localized", "when": MassWithinChoice()})]
+def _default_arcs(spec: TaskGraphSpec) -> list[ArcSpec]:
+    """localized on the tolerance: the arc of a graph that writes none (its spec's own arc model)."""
+    return [type(spec).parts.arc.model_validate({"from": "*", "to": "localized", "when": "mass_within"})]
 
 
 class _Walk:
@@ -166,7 +167,7 @@ class _Walk:
     def arcs(self, level: Level) -> None:
         states = set(level.subtasks) | set(self.g.terminals)
         default = level.arcs is None
-        for i, arc in enumerate(_default_arcs() if default else level.arcs):
+        for i, arc in enumerate(_default_arcs(self.g.spec) if default else level.arcs):
             here = None if (default or level.at is None) else (*level.at, "arcs", i)
             if arc.from_ != "*" and arc.from_ not in level.subtasks:
                 self.unknown(here and (*here, "from"), "subtask", arc.from_, level.subtasks)

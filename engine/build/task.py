@@ -6,7 +6,8 @@ run loop looks subtasks up by the qualified name of the current leaf state.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import copy
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -21,8 +22,9 @@ from actsense.primitives.spaces import DEFAULT_RESOLUTION, ConfigurationSpace
 from actsense.engine.build.events import Predicate
 from actsense.engine.build.graph import SEP, Level, ResolvedGraph, resolve_graph
 from actsense.engine.build.mesh_facts import load_object, rest_index
-from actsense.engine.build.registry import ACTION_SPACES, EVENT_REGISTRY, INFERENCE, MODELS, SELECTORS, BuildContext, BuildError
-from actsense.engine.spec.models import EventChoice, NestedSubtaskSpec, SubtaskSpec, TaskGraphSpec
+from actsense.engine.build.entry import BuildContext
+from actsense.engine.build.registry import ACTION_SPACES, EVENT_REGISTRY, INFERENCE, MODELS, SELECTORS, BuildError
+from actsense.engine.spec.models import Choice, NestedSubtaskSpec, SubtaskSpec, TaskGraphSpec
 
 
 @dataclass(frozen=True)
@@ -103,13 +105,48 @@ def build_space(name: str, spec, table_height: float) -> ConfigurationSpace:
     )
 
 
-def build_event(when: EventChoice, tolerance=None) -> tuple[str, Any, Predicate]:
+def build_event(when: Choice, ctx: BuildContext | None = None) -> tuple[str, Any, Predicate]:
+    """(name, settings, predicate) of an arc's event; ``ctx`` is the task's part of the context."""
     name = when.kind
     body = when.body
     settings = None if type(body).__name__ == "Empty" else body
+    tolerance = None if ctx is None else ctx.tolerance
     if name == "mass_within" and tolerance is not None:  # unset fields take the task's tolerance
         settings = type(tolerance)(radius=body.radius or tolerance.radius, at_least=body.at_least or tolerance.at_least)
-    return name, settings, EVENT_REGISTRY.build(name, settings, None)
+    return name, settings, EVENT_REGISTRY.build(name, settings, ctx)
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """The geometry kernel a subtask's filter and selector query: ``exact``, or ``grid`` with
+    ``resolution`` cells along the object's longest side."""
+
+    kind: str
+    resolution: int | None = None
+
+
+def choose_kernel(st: SubtaskSpec, model: ObjectModel) -> Kernel:
+    """Resolve `geometry: auto` and the grid resolution (from sigma_p, Section 6's noise): the
+    grid's error is about a quarter cell (p99), so a cell no larger than sigma_p keeps it small
+    against the measurement noise."""
+    sigma_p = getattr(st.inference.body, "sigma_p", 0.005)
+    longest = float(np.max(model.mesh.extents))
+    res = st.grid_resolution or int(np.clip(np.ceil(1.2 * longest / sigma_p) + 6, 128, 160))
+    if st.geometry == "exact":
+        return Kernel("exact")
+    if st.geometry == "auto" and model.grid_cell(res) > sigma_p:
+        return Kernel("exact")
+    return Kernel("grid", res)
+
+
+def _with_grid(model: ObjectModel, resolution: int | None) -> ObjectModel:
+    """``model`` for subtasks whose grid kernel has ``resolution`` cells (the finest any of them
+    asks for); a copy, so the model the builders made stays as they made it."""
+    if resolution is None:
+        return model
+    out = copy.copy(model)
+    out.grid_resolution = resolution
+    return out
 
 
 Resolver = Callable[[Path], TaskGraphSpec]
@@ -124,34 +161,60 @@ class _Builder:
         self.graph = graph
         o = spec.object
         self.base = load_object((graph.file.parent / o.mesh).resolve(), o.units, o.up, rest_index(spec))
-        self.models: dict[str, ObjectModel] = {"object": self.base}
         table = spec.scene.table_height
         p = spec.probe
         self.probe = Probe(p.radius, p.touch_speed, p.transit_speed, p.overhead)
         ws = spec.scene.workspace
         low = np.array([ws.x[0], ws.y[0], max(ws.z[0], table + self.probe.radius)])
         self.workspace = Workspace(low, np.array([ws.x[1], ws.y[1], ws.z[1]]), table)
+        target = None if o.target is None else np.array(o.target, dtype=float)
+        self.ctx = BuildContext(self.probe, self.workspace, self.base, target, spec.tolerance)
         self.terminals = list(graph.terminals)
-        self.subtasks: dict[str, Subtask] = {}
-        self.arcs: list[Arc] = []
 
-    def build(self) -> list:
-        """Every subtask and arc; -> the state tree of the top level."""
+    def at(self, qname: str, level: Level) -> tuple | None:
+        """The YAML path of a leaf (None: it comes from another file)."""
+        return None if level.at is None else (*level.at, "subtasks", qname.rsplit(SEP, 1)[-1])
+
+    def build(self) -> tuple[dict[str, Subtask], list[Arc], list]:
+        """Every subtask and arc, and the state tree of the top level."""
         table = self.spec.scene.table_height
         spaces: dict[str, dict[str, ConfigurationSpace]] = {}
         for level in self.graph.levels.values():
             outer = spaces.get(level.parent, {}) if level.parent is not None else {}
             spaces[level.prefix] = {**outer, **{n: build_space(n, s, table) for n, s in level.own_spaces.items()}}
-        for qname, (level, st) in self.graph.leaves.items():
-            at = None if level.at is None else (*level.at, "subtasks", qname.rsplit(SEP, 1)[-1])
-            self.subtasks[qname] = self.subtask(qname, st, spaces[level.prefix], at)
+        models, kernels = self.models()
+        subtasks = {
+            qname: self.subtask(
+                qname, st, spaces[level.prefix][st.space], models[st.model.kind], kernels[qname], self.at(qname, level)
+            )
+            for qname, (level, st) in self.graph.leaves.items()
+        }
         events: dict[tuple[str, int], tuple] = {}
+        arcs = []
         for e in self.graph.edges:
             if (e.scope, e.index) not in events:
-                events[e.scope, e.index] = build_event(e.when, self.spec.tolerance)
+                events[e.scope, e.index] = build_event(e.when, self.ctx)
             ev, settings, pred = events[e.scope, e.index]
-            self.arcs.append(Arc(e.source, e.dest, ev, settings, pred, e.transfer, e.scope, e.index))
-        return self.states(self.graph.levels[""])
+            arcs.append(Arc(e.source, e.dest, ev, settings, pred, e.transfer, e.scope, e.index))
+        return subtasks, arcs, self.states(self.graph.levels[""])
+
+    def models(self) -> tuple[dict[str, ObjectModel], dict[str, Kernel]]:
+        """(model kind -> the object model every leaf naming it shares, leaf -> its kernel): one
+        model per kind, its grid as fine as the finest any of its leaves asks for."""
+        built: dict[str, ObjectModel] = {}
+        kernels: dict[str, Kernel] = {}
+        for qname, (level, st) in self.graph.leaves.items():
+            kind = st.model.kind
+            if kind not in built:
+                at = self.at(qname, level)
+                built[kind] = _make(MODELS, st.model, self.ctx, at and (*at, "model"))
+            kernels[qname] = choose_kernel(st, built[kind])
+        finest: dict[str, int] = {}
+        for qname, (_, st) in self.graph.leaves.items():
+            if kernels[qname].kind == "grid":
+                kind = st.model.kind
+                finest[kind] = max(finest.get(kind, 0), kernels[qname].resolution)
+        return {kind: _with_grid(m, finest.get(kind)) for kind, m in built.items()}, kernels
 
     def states(self, level: Level) -> list:
         """The `transitions` state tree of one graph level."""
@@ -165,37 +228,22 @@ class _Builder:
             out.append({"name": name, "children": self.states(inner) + self.terminals, "initial": start})
         return out
 
-    def subtask(self, name: str, st: SubtaskSpec, spaces: dict, at: tuple | None = None) -> Subtask:
-        """The six primitives of one leaf; ``at`` (its YAML path) places a builder's refusal."""
-        space = spaces[st.space]
-        ctx = BuildContext(self.probe, self.workspace, None, space, object=self.base)
-        ctx.target = None if self.spec.object.target is None else np.array(self.spec.object.target, dtype=float)
-        ctx.tolerance = self.spec.tolerance
-        kind = st.model.kind
-        if kind not in self.models:
-            self.models[kind] = _make(MODELS, st.model, ctx, at and (*at, "model"))
-        model = self.models[kind]
-        ctx.model = model
-        ctx.geometry = kind = self.kernel(st, model)
+    def subtask(
+        self,
+        name: str,
+        st: SubtaskSpec,
+        space: ConfigurationSpace,
+        model: ObjectModel,
+        kernel: Kernel,
+        at: tuple | None,
+    ) -> Subtask:
+        """The primitives of one leaf on its shared ``model`` and its ``kernel``; ``at`` (its
+        YAML path) places a builder's refusal."""
+        ctx = replace(self.ctx, space=space, model=model, geometry=kernel.kind)
         actions = _make(ACTION_SPACES, st.actions, ctx, at and (*at, "actions"))
         inference = _make(INFERENCE, st.inference, ctx, at and (*at, "inference"))
-        ctx.inference = inference
-        selector = _make(SELECTORS, st.selection, ctx, at and (*at, "selection"))
-        return Subtask(name, space, model, actions, inference, selector, st.particles, kind)
-
-    def kernel(self, st: SubtaskSpec, model: ObjectModel) -> str:
-        """Resolve `geometry: auto` and the grid resolution (from sigma_p, Section 6's noise):
-        the grid's error is about a quarter cell (p99), so a cell no larger than sigma_p keeps it
-        small against the measurement noise."""
-        sigma_p = getattr(st.inference.body, "sigma_p", 0.005)
-        longest = float(np.max(model.mesh.extents))
-        res = st.grid_resolution or int(np.clip(np.ceil(1.2 * longest / sigma_p) + 6, 128, 160))
-        if st.geometry == "exact":
-            return "exact"
-        if st.geometry == "auto" and model.grid_cell(res) > sigma_p:
-            return "exact"
-        model.grid_resolution = max(model.grid_resolution or 0, res)
-        return "grid"
+        selector = _make(SELECTORS, st.selection, replace(ctx, inference=inference), at and (*at, "selection"))
+        return Subtask(name, space, model, actions, inference, selector, st.particles, kernel.kind)
 
 
 def _make(registry, chosen, ctx: BuildContext, at: tuple | None):
@@ -219,20 +267,19 @@ def build_task(
     if graph is None:
         graph = resolve_graph(spec, file, None if resolve is None else (lambda p, name: (resolve(p), "")))
     b = _Builder(graph)
-    states = b.build()
-    target = None if spec.object.target is None else np.array(spec.object.target, dtype=float)
+    subtasks, arcs, states = b.build()
     return TaskGraph(
         spec,
         file,
         spec.name or file.stem,
         b.base,
-        target,
+        b.ctx.target,
         b.probe,
         b.workspace,
-        b.subtasks,
+        subtasks,
         dict(graph.graphs),
         states + b.terminals,
-        b.arcs,
+        arcs,
         graph.start,
         b.terminals,
         dict(spec.policies),

@@ -276,7 +276,7 @@ def cmd_graph(args) -> int:
 
 
 def cmd_schema(args) -> int:
-    from actsense.engine.spec.reference import reference_markdown
+    from actsense.engine.build.reference import reference_markdown
     from actsense.engine.build.registry import spec_model
     from actsense.engine.spec.schema import schema_text
 

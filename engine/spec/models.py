@@ -3,12 +3,19 @@
 Every primitive choice is a one-key mapping (``{face_touches: {faces: 4}}``) or, where it
 needs no settings, its bare name (``selection: random``); both resolve through a
 discriminated union so an unknown name fails with the list of valid ones.
+
+The primitives' unions are not written here: each primitive declares its settings in its
+registry entry (engine/build/builtins/, and plugins), and :func:`task_spec` makes the model task
+files are validated with from those names and settings (``build.registry.spec_model``). The
+classes below that hold a choice (``SubtaskSpec``, ``ArcSpec``, ``GraphSpec``,
+``NestedSubtaskSpec``, ``TaskGraphSpec``) are the templates it types.
 """
 
 from __future__ import annotations
 
 import typing
-from typing import Annotated, Any, Callable, Literal, Union
+from dataclasses import dataclass
+from typing import Annotated, Any, Callable, ClassVar, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, create_model, model_validator
 
@@ -167,215 +174,61 @@ class LogSpec(Spec):
 # ---------------------------------------------------------------- primitive choices
 
 
-class ObjectRef(Choice):
-    object: Empty = Empty()
-
-
-class BoundingCylinderModel(Choice):
-    bounding_cylinder: Literal["object"] = "object"
-
-
-class ConvexHullModel(Choice):
-    convex_hull: Literal["object"] = "object"
-
-
-class BoundingBoxModel(Choice):
-    bounding_box: Literal["object"] = "object"
-
-
 def _model_tag(value: Any) -> str | None:
     return "object" if value is None else _choice_tag(value)
 
 
-ModelChoice = choice(
-    ObjectRef, BoundingCylinderModel, ConvexHullModel, BoundingBoxModel, what="object model", tag=_model_tag
-)
+#: the kinds of primitive choice (the registries' and entry-point groups' names, actsense.KIND),
+#: what one is called in messages, and the union's tag function
+CHOICE_KINDS: dict[str, tuple[str, Callable[[Any], str | None]]] = {
+    "models": ("object model", _model_tag),
+    "actions": ("action space", _choice_tag),
+    "inference": ("inference scheme", _choice_tag),
+    "selection": ("action selection", _choice_tag),
+    "events": ("event", _choice_tag),
+}
 
 
-class FaceTouchesSpec(Spec):
-    faces: Annotated[int, Field(ge=1)] = Field(4, description="Aim at this many of the largest planar faces")
-    standoff: Positive = Field(0.03, description="Start this far off the face along its normal (m)")
-    overshoot: Positive = Field(0.03, description="Move this far past the face before giving up (m)")
-    sides_only: bool = Field(True, description="Only faces within 60 degrees of vertical (touched sideways)")
-    reachable: bool = Field(
-        False,
-        description="Only offer touches that reach their face in the best-estimate pose (nothing in the "
-        "probe's way down to the standoff point or before the face): drops faces behind another part of "
-        "the object, such as a step's face above a lower section",
+def _camel(name: str) -> str:
+    return "".join(part[:1].upper() + part[1:] for part in name.split("_"))
+
+
+def _forbidding(body: type[BaseModel]) -> type[BaseModel]:
+    """``body``, or a subclass of it that rejects unknown keys (as every spec model does)."""
+    if body.model_config.get("extra") == "forbid":
+        return body
+    config = ConfigDict(**{**body.model_config, "extra": "forbid"})
+    return type(
+        body.__name__, (body,), {"model_config": config, "__module__": body.__module__, "__doc__": body.__doc__}
     )
 
 
-class FaceTouchesChoice(Choice):
-    face_touches: FaceTouchesSpec = FaceTouchesSpec()
+def choice_model(name: str, settings: Any) -> type[Choice]:
+    """The one-key Choice model ``{name: settings}`` (``NameChoice``).
 
-
-class ZigzagSpec(Spec):
-    """Section 7.2's S1: parallel sweeps across the table, back and forth (zig-zag)."""
-
-    spacing: Positive | Literal["auto"] = Field(
-        "auto",
-        description="Distance between sweep lines (m); auto: 0.9 x the narrowest solid width of the part's cross-section at the sweep height, over every yaw, probe diameter included",
-    )
-    height: Positive | Literal["auto"] = Field(
-        "auto",
-        description="Probe-centre height above the table (m); auto: from the part's cross-sections, the height whose section is widest at every yaw and fills the footprint best (never through a slot or bore), with a second height for later passes",
-    )
-    axis: Literal["x", "y"] = Field("x", description="Sweep lines run along this axis")
-    margin: NonNegative = Field(0.02, description="Start and end this far beyond where the object can be (m)")
-    speed: Positive | None = Field(None, description="Sweep speed (m/s); default the probe's touch speed")
-
-
-class ZigzagChoice(Choice):
-    zigzag: ZigzagSpec = ZigzagSpec()
-
-
-ActionChoice = choice(FaceTouchesChoice, ZigzagChoice, what="action space")
-
-
-class ParticleFilterSpec(Spec):
-    sigma_p: Positive = Field(0.005, description="Contact point noise (m), Eq. 12")
-    sigma_n: Positive = Field(0.1, description="Contact normal noise, Eq. 13")
-    alpha_length: Positive = Field(0.005, description="lambda of alpha(l) = exp(-l / lambda) (m), Eq. 6")
-    alpha_min: Annotated[float, Field(gt=0, lt=1)] = Field(1e-3, description="Floor of alpha(l)")
-    beta: Annotated[float, Field(gt=0, lt=1)] = Field(1e-3, description="False-contact rate, Eq. 6")
-    normal_outlier: Annotated[float, Field(ge=0, lt=1)] = Field(
-        0.01, description="Flat outlier weight in the normal likelihood (edge and vertex contacts); 0 = Eq. 13"
-    )
-    friction: NonNegative = Field(
-        0.0,
-        description="Coulomb mu the normal term allows for: a force probe's measured normal is tilted up to "
-        "atan mu off the face, opposite to the sliding; 0 = Eq. 13",
-    )
-    normal_model: Literal["arc", "cone"] = Field(
-        "arc",
-        description="With friction: the measured normal may lie on the arc from the face normal toward the "
-        "reversed motion (arc), or anywhere within atan mu of it (cone); the distance beyond is Gaussian in sigma_n",
-    )
-    sigma_contact: NonNegative = Field(0.001, description="Transition noise on contact, linear DOFs (m), Eq. 24")
-    sigma_contact_angle: NonNegative = Field(0.005, description="Transition noise on contact, angles (rad), Eq. 24")
-    resample_threshold: Annotated[float, Field(gt=0, le=1)] = Field(0.5, description="Resample when ESS < this * N")
-    roughening: NonNegative = Field(0.2, description="Gordon roughening constant K after resampling")
-    recovery_sigmas: Positive = Field(5.0, description="Recover when every particle misses a touch by this many sigmas")
-    min_ess: Annotated[float, Field(ge=0, le=1)] = Field(
-        0.05,
-        description="Temper the update (progressive correction) when it would leave fewer than this * N effective particles",
-    )
-    max_stages: Annotated[int, Field(ge=1, le=50)] = Field(
-        8, description="At most this many tempered stages per update"
-    )
-    regularization: NonNegative = Field(
-        0.75,
-        description="Scale of the regularised filter's kernel after resampling (x the Gaussian-optimal "
-        "bandwidth x the posterior's spread per DOF); 0: Gordon roughening instead",
-    )
-
-
-class ParticleFilterChoice(Choice):
-    particle_filter: ParticleFilterSpec = ParticleFilterSpec()
-
-
-InferenceChoice = choice(ParticleFilterChoice, what="inference scheme")
-
-
-class RandomChoice(Choice):
-    random: Empty = Empty()
-
-
-class SequentialChoice(Choice):
-    sequential: Empty = Empty()
-
-
-class GainSettings(Spec):
-    """Expected information gain (Eqs. 2, 26) with the subtask's filter's measurement model."""
-
-    hypotheses: Annotated[int, Field(ge=1, le=100_000)] = Field(
-        100, description="M: outcomes simulated per candidate, hypotheses drawn from the belief by weight"
-    )
-    particles: Annotated[int, Field(ge=1, le=100_000)] = Field(
-        1000, description="P: particles the posterior entropy is computed on (subsample by weight)"
-    )
-
-
-class EntropyMinSpec(GainSettings):
-    """Entropy minimization: the best expected gain over a full candidate set (Eq. 2)."""
-
-    candidates: Annotated[int, Field(ge=1, le=100_000)] = Field(
-        50, description="n: candidate moves scored per decision"
-    )
-
-
-class EntropyMinChoice(Choice):
-    entropy_min: EntropyMinSpec = EntropyMinSpec()
-
-
-class ActReasonSpec(GainSettings):
-    """act-reason (Algorithm 1): evaluate candidates while the best one still fits t_alloc."""
-
-    t_alloc: Literal["eq27"] | NonNegative = Field(
-        "eq27",
-        description="Time allowed per action, reasoning + execution (s): a number, or eq27: "
-        "t_rand + Pi (t_ent - t_rand), Pi = mass within tolerance / at_least (Eqs. 27, 28)",
-    )
-    candidates_max: Annotated[int, Field(ge=1, le=100_000)] = Field(
-        100, description="Candidate moves sampled per round of Algorithm 1 (bounds one round's work)"
-    )
-    n_full: Annotated[int, Field(ge=1, le=100_000)] = Field(
-        50, description="Candidates of a full entropy minimization, for t_ent = t_rand + t_prep + n_full t_eval"
-    )
-    t_eval_prior: NonNegative = Field(0.05, description="Evaluation time of one candidate before any is measured (s)")
-    t_prep_prior: NonNegative = Field(
-        0.05, description="Per-decision set-up time of the gain before any is measured (s)"
-    )
-    max_doublings: Annotated[int, Field(ge=0, le=64)] = Field(
-        6, description="Doublings of t_alloc on 'stay still' before a random candidate is taken"
-    )
-    objective: Literal["rate", "gain"] = Field(
-        "rate",
-        description="What the chosen move maximises: rate, expected information per second of its "
-        "(contact-aware) execution; gain, expected information (Algorithm 1 as written)",
-    )
-    stop: Literal["value", "budget"] = Field(
-        "value",
-        description="When a decision stops thinking: value, as soon as one more evaluation is expected "
-        "to lower the decision's information per second (thinking included), within t_alloc; budget, "
-        "only when t_alloc is used up (Algorithm 1 as written)",
-    )
-    min_evaluations: Annotated[int, Field(ge=2, le=100_000)] = Field(
-        3, description="Evaluations a decision always makes (within t_alloc) before the value stop may end it"
-    )
-    refine: Annotated[int, Field(ge=0, le=1000)] = Field(
-        0,
-        description="Re-score this many of a decision's best candidates on a fresh, larger hypothesis "
-        "sample and choose among them by it (0: no re-scoring)",
-    )
-    refine_hypotheses: Annotated[int, Field(ge=1, le=100_000)] = Field(
-        100, description="Hypotheses of the re-scoring sample"
-    )
-    screen: bool = Field(
-        True,
-        description="Rank each round's candidates first by a cheap estimate of their information (the "
-        "hypotheses' predicted observations, all candidates in one batch) per expected second, and give "
-        "only the best screen_top the full evaluation",
-    )
-    screen_top: Annotated[int, Field(ge=1, le=100_000)] = Field(
-        5, description="With screen: full evaluations per decision, best-screened first (within t_alloc)"
-    )
-
-
-class ActReasonChoice(Choice):
-    act_reason: ActReasonSpec = ActReasonSpec()
-
-
-SelectionChoice = choice(RandomChoice, SequentialChoice, EntropyMinChoice, ActReasonChoice, what="action selection")
+    ``settings``: None (no settings: ``{name: {}}`` or the bare name), a pydantic model (its
+    defaults make the bare name valid), or another type such as ``Annotated[int, Field(ge=1)]``
+    (required, unless it is a one-value Literal, whose value is its default).
+    """
+    if settings is None or (isinstance(settings, type) and issubclass(settings, BaseModel)):
+        body = _forbidding(settings or Empty)
+        required = any(f.is_required() for f in body.model_fields.values())
+        field: Any = (body, ... if required else body())
+    else:
+        inner = typing.get_args(settings)[0] if typing.get_origin(settings) is Annotated else settings
+        values = typing.get_args(inner) if typing.get_origin(inner) is Literal else ()
+        field = (settings, values[0] if len(values) == 1 else ...)
+    return create_model(f"{_camel(name)}Choice", __base__=Choice, __module__=__name__, **{name: field})
 
 
 class SubtaskSpec(Spec):
+    # the choices are typed by `task_spec`; a choice's default is written as its name
     space: str = Field(description="Name of a configuration space in `spaces`")
     particles: Annotated[int, Field(ge=10, le=2_000_000)] = Field(5000, description="Particle count")
-    model: ModelChoice = Field(ObjectRef(), description="Object model: the mesh or a shape derived from it")
-    actions: ActionChoice = Field(FaceTouchesChoice(), description="Action space")
-    inference: InferenceChoice = Field(ParticleFilterChoice(), description="Inference scheme")
-    selection: SelectionChoice = Field(RandomChoice(), description="Action-selection scheme")
+    model: Choice = Field("object", description="Object model: the mesh or a shape derived from it")
+    actions: Choice = Field("face_touches", description="Action space")
+    inference: Choice = Field("particle_filter", description="Inference scheme")
+    selection: Choice = Field("random", description="Action-selection scheme")
     geometry: Literal["auto", "exact", "grid"] = Field(
         "auto",
         description="Geometry kernel of the filter and selector: exact (AABB tree), grid (signed distance "
@@ -417,67 +270,13 @@ AnySubtask = Annotated[
 # ---------------------------------------------------------------- events and arcs
 
 
-class MassWithinSpec(Spec):
-    radius: Positive | None = Field(None, description="Tolerance radius (m); default the task's tolerance.radius")
-    at_least: Annotated[float, Field(gt=0, le=1)] | None = Field(
-        None, description="Probability mass required; default the task's tolerance.at_least"
-    )
-
-
-class MassWithinChoice(Choice):
-    mass_within: MassWithinSpec = MassWithinSpec()
-
-
-class MissesInARowChoice(Choice):
-    misses_in_a_row: Annotated[int, Field(ge=1)]
-
-
-class EntropyBelowChoice(Choice):
-    entropy_below: float
-
-
-class ActionsOverChoice(Choice):
-    actions_over: Annotated[int, Field(ge=0)]
-
-
-class TimeOverChoice(Choice):
-    time_over: NonNegative
-
-
-class SignalChoice(Choice):
-    signal: str
-
-
-class FinishedChoice(Choice):
-    finished: str = Field(description="A nested graph in this subtask reached this terminal state")
-
-
-class ContactChoice(Choice):
-    contact: Empty = Empty()
-
-
-class NoContactChoice(Choice):
-    no_contact: Empty = Empty()
-
-
-EventChoice = choice(
-    ContactChoice,
-    NoContactChoice,
-    MissesInARowChoice,
-    MassWithinChoice,
-    EntropyBelowChoice,
-    ActionsOverChoice,
-    TimeOverChoice,
-    SignalChoice,
-    FinishedChoice,
-    what="event",
-)
+# ---------------------------------------------------------------- arcs
 
 
 class ArcSpec(Spec):
     from_: str = Field(alias="from", description="Source subtask, or '*' for any subtask")
     to: str = Field(description="Target subtask or terminal state")
-    when: EventChoice
+    when: Choice  # typed by `task_spec`
     transfer: Literal["auto", "lift", "project", "reset"] = Field(
         "auto",
         description="How the belief moves to the target's space: keep shared DOFs and draw new ones "
@@ -603,6 +402,8 @@ BackendChoice = choice(SimChoice, PhysicsChoice, RemoteChoice, what="backend")
 class TaskGraphSpec(Spec):
     """A task graph: spaces, subtasks, arcs fired by events, a start and terminal states."""
 
+    parts: ClassVar[SpecParts | None] = None  # the models a `task_spec` class is made of
+
     version: Literal[1] = Field(description="The format's version: 1")
     name: str | None = Field(None, description="Name for logs and tables (default: the file's stem)")
     description: str | None = Field(None, description="Free text")
@@ -633,75 +434,62 @@ class TaskGraphSpec(Spec):
 TERMINALS = ("localized", "failed")
 
 
-GraphSpec.model_rebuild()
-NestedSubtaskSpec.model_rebuild()
-TaskGraphSpec.model_rebuild()
+# ---------------------------------------------------------------- the model task files are validated with
 
 
-# ---------------------------------------------------------------- the spec with installed plugins
+@dataclass(frozen=True)
+class SpecParts:
+    """The models :func:`task_spec` made, for the code that needs one of them (the default arc,
+    the reference): the choice models by kind and name, each kind's union, and the typed
+    templates."""
 
-#: the registry kind (entry-point group actsense.KIND) of each plugin-extensible union
-PLUGIN_UNIONS: dict[str, tuple[str, Any]] = {
-    "models": ("object model", ModelChoice),
-    "actions": ("action space", ActionChoice),
-    "inference": ("inference scheme", InferenceChoice),
-    "selection": ("action selection", SelectionChoice),
-    "events": ("event", EventChoice),
-}
-
-
-def plugin_choice(name: str, settings: type[BaseModel] | None) -> type[Choice]:
-    """The one-key Choice model of a plugin: ``{name: settings}`` (or the bare name)."""
-    body = settings or Empty
-    if body.model_config.get("extra") != "forbid":  # unknown keys are errors, as for built-ins
-        body = type(
-            body.__name__,
-            (body,),
-            {
-                "model_config": ConfigDict(**{**body.model_config, "extra": "forbid"}),
-                "__module__": body.__module__,
-                "__doc__": body.__doc__,
-            },
-        )
-    required = any(f.is_required() for f in body.model_fields.values())
-    default = ... if required else Field(default_factory=body)
-    return create_model(f"{name}_choice", __base__=Choice, __module__=__name__, **{name: (body, default)})
+    members: dict[str, dict[str, type[Choice]]]
+    unions: dict[str, Any]
+    subtask: type[SubtaskSpec]
+    nested: type[NestedSubtaskSpec]
+    graph: type[GraphSpec]
+    arc: type[ArcSpec]
 
 
-def _retyped(base: type[Spec], name: str, **types: Any) -> type[Spec]:
-    """A subclass of ``base`` whose fields ``types`` take new annotations (other field info kept)."""
+def _retyped(base: type[Spec], members: dict[str, type[Choice]] | None = None, **types: Any) -> type[Spec]:
+    """A subclass of ``base`` (same name) whose fields ``types`` take new annotations, other field
+    info kept; a default written as a choice's name becomes that choice (from ``members``)."""
     fields = {}
     for key, tp in types.items():
         f = base.model_fields[key]
         extra = {"description": f.description, "alias": f.alias}
         if f.default_factory is not None:
             fields[key] = (tp, Field(default_factory=f.default_factory, **extra))
+        elif isinstance(f.default, str) and members is not None:
+            fields[key] = (tp, Field(members[f.default].model_validate(f.default), **extra))
         else:
             fields[key] = (tp, Field(f.default, **extra))
-    return create_model(name, __base__=base, __module__=__name__, **fields)
+    return create_model(base.__name__, __base__=base, __module__=__name__, __doc__=base.__doc__, **fields)
 
 
-def extended_spec(plugins: dict[str, dict[str, Any]]) -> type[TaskGraphSpec]:
-    """TaskGraphSpec whose unions also hold the plugins (kind -> name -> settings model)."""
-    unions = {}
-    for kind, (what, union) in PLUGIN_UNIONS.items():
-        tag = _model_tag if kind == "models" else _choice_tag
-        extra = [plugin_choice(n, m) for n, m in sorted(plugins.get(kind, {}).items())]
-        unions[kind] = choice(*choice_members(union), *extra, what=what, tag=tag)
+def task_spec(choices: dict[str, dict[str, Any]]) -> type[TaskGraphSpec]:
+    """The TaskGraphSpec whose primitive choices are ``choices``: kind (a key of CHOICE_KINDS)
+    -> name -> settings type, in the order the union lists them. Its ``parts`` hold the models
+    it is made of."""
+    members = {kind: {n: choice_model(n, s) for n, s in choices[kind].items()} for kind in CHOICE_KINDS}
+    unions = {kind: choice(*members[kind].values(), what=what, tag=tag) for kind, (what, tag) in CHOICE_KINDS.items()}
+    subtask_members = {**members["models"], **members["actions"], **members["inference"], **members["selection"]}
     sub = _retyped(
         SubtaskSpec,
-        "SubtaskSpec",
+        subtask_members,
         model=unions["models"],
         actions=unions["actions"],
         inference=unions["inference"],
         selection=unions["selection"],
     )
-    arc = _retyped(ArcSpec, "ArcSpec", when=unions["events"])
-    graph = _retyped(GraphSpec, "GraphSpec", subtasks=dict[str, "AnyExtendedSubtask"], arcs=list[arc] | None)  # noqa: F821
-    nested = _retyped(NestedSubtaskSpec, "NestedSubtaskSpec", graph=graph)
+    arc = _retyped(ArcSpec, when=unions["events"])
+    graph = _retyped(GraphSpec, subtasks=dict[str, "AnyTypedSubtask"], arcs=list[arc] | None)  # noqa: F821
+    nested = _retyped(NestedSubtaskSpec, graph=graph)
     any_subtask = Annotated[
         Union[Annotated[sub, Tag("subtask")], Annotated[nested, Tag("graph")]], Discriminator(_subtask_tag)
     ]
-    graph.model_rebuild(_types_namespace={"AnyExtendedSubtask": any_subtask})
+    graph.model_rebuild(_types_namespace={"AnyTypedSubtask": any_subtask})
     nested.model_rebuild(force=True)
-    return _retyped(TaskGraphSpec, "TaskGraphSpec", subtasks=dict[str, any_subtask], arcs=list[arc] | None)
+    spec = _retyped(TaskGraphSpec, subtasks=dict[str, any_subtask], arcs=list[arc] | None)
+    spec.parts = SpecParts(members, unions, sub, nested, graph, arc)
+    return spec

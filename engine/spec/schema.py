@@ -6,15 +6,13 @@ import json
 
 from pydantic import BaseModel
 
-from actsense.engine.spec.models import TaskGraphSpec
-
 SCHEMA_ID = "https://actsense.dev/schemas/taskgraph.schema.json"
 
 
-def taskgraph_schema(model: type[BaseModel] = TaskGraphSpec) -> dict:
-    """The schema of task files validated by ``model``: TaskGraphSpec, the built-in choices only
-    (the committed schema, the same on every machine), or the spec extended by the installed
-    plugins (``build.registry.spec_model()``)."""
+def taskgraph_schema(model: type[BaseModel]) -> dict:
+    """The schema of task files validated by ``model`` (``build.registry.spec_model``): with the
+    built-in choices only, the committed schema (the same on every machine), or with the
+    installed plugins' too."""
     schema = model.model_json_schema(by_alias=True)
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["$id"] = SCHEMA_ID
@@ -28,5 +26,5 @@ def taskgraph_schema(model: type[BaseModel] = TaskGraphSpec) -> dict:
     return schema
 
 
-def schema_text(model: type[BaseModel] = TaskGraphSpec) -> str:
+def schema_text(model: type[BaseModel]) -> str:
     return json.dumps(taskgraph_schema(model), indent=2, sort_keys=True) + "\n"

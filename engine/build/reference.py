@@ -1,4 +1,5 @@
-"""docs/reference.md, the YAML reference, generated from the spec models (never edited by hand)."""
+"""docs/reference.md, the YAML reference, generated from the spec model of the built-in choices
+(``registry.spec_model(False)``; never edited by hand)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from typing import Any
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
+from actsense.engine.build.registry import spec_model
 from actsense.engine.spec import models as S
 
 HEADER = """# Task file reference
@@ -19,24 +21,30 @@ settings may be written as its bare name (`selection: random`). Lengths are metr
 times seconds.
 """
 
-SECTIONS: list[tuple[str, type[BaseModel], str]] = [
-    ("Task graph (top level)", S.TaskGraphSpec, ""),
-    ("object", S.ObjectSpec, ""),
-    ("scene", S.SceneSpec, ""),
-    ("scene.workspace", S.WorkspaceSpec, ""),
-    ("probe", S.ProbeSpec, ""),
-    ("tolerance", S.ToleranceSpec, "Also the settings of the `mass_within` event."),
-    ("limits", S.LimitsSpec, "Checked after every action, in every subtask; exceeding one ends the run in `failed`."),
-    ("spaces.NAME", S.SpaceSpec, "A configuration space: give a `[low, high]` range for each DOF it holds."),
-    ("subtasks.NAME", S.SubtaskSpec, "A subtask: the six primitives on one configuration space."),
-    (
-        "subtasks.NAME.graph",
-        S.GraphSpec,
-        "A nested task graph instead of a subtask (`{graph: {...}}`). Its "
-        "terminal states fire the parent's `finished` arcs; without one, the parent ends in the same terminal.",
-    ),
-    ("arcs[]", S.ArcSpec, 'Checked in order after every action; `from: "*"` is any subtask of the same graph.'),
-]
+
+def _sections(parts: S.SpecParts, spec: type[S.TaskGraphSpec]) -> list[tuple[str, type[BaseModel], str]]:
+    return [
+        ("Task graph (top level)", spec, ""),
+        ("object", S.ObjectSpec, ""),
+        ("scene", S.SceneSpec, ""),
+        ("scene.workspace", S.WorkspaceSpec, ""),
+        ("probe", S.ProbeSpec, ""),
+        ("tolerance", S.ToleranceSpec, "Also the settings of the `mass_within` event."),
+        (
+            "limits",
+            S.LimitsSpec,
+            "Checked after every action, in every subtask; exceeding one ends the run in `failed`.",
+        ),
+        ("spaces.NAME", S.SpaceSpec, "A configuration space: give a `[low, high]` range for each DOF it holds."),
+        ("subtasks.NAME", parts.subtask, "A subtask: the six primitives on one configuration space."),
+        (
+            "subtasks.NAME.graph",
+            parts.graph,
+            "A nested task graph instead of a subtask (`{graph: {...}}`). Its "
+            "terminal states fire the parent's `finished` arcs; without one, the parent ends in the same terminal.",
+        ),
+        ("arcs[]", parts.arc, 'Checked in order after every action; `from: "*"` is any subtask of the same graph.'),
+    ]
 
 
 def _type(tp: Any) -> str:
@@ -84,13 +92,9 @@ def _table(model: type[BaseModel]) -> list[str]:
     return rows
 
 
-def _choices(title: str, union: Any, intro: str) -> list[str]:
+def _choices(title: str, members: Any, intro: str) -> list[str]:
     out = [f"## {title}", "", intro, ""]
-    members = typing.get_args(typing.get_args(union)[0]) if typing.get_origin(union) is typing.Annotated else ()
-    if not members:
-        members = (typing.get_args(union)[0],)
-    for m in members:
-        model = typing.get_args(m)[0] if typing.get_origin(m) is typing.Annotated else m
+    for model in members:
         ((name, f),) = model.model_fields.items()
         body = typing.get_args(f.annotation)[0] if typing.get_origin(f.annotation) is typing.Annotated else f.annotation
         if isinstance(body, type) and issubclass(body, BaseModel) and body.model_fields:
@@ -103,23 +107,26 @@ def _choices(title: str, union: Any, intro: str) -> list[str]:
     return out
 
 
-def reference_markdown() -> str:
+def reference_markdown(spec: type[S.TaskGraphSpec] | None = None) -> str:
+    """The reference of ``spec`` (default: the built-in choices only, as committed)."""
+    spec = spec or spec_model(False)
+    parts = spec.parts
     out = [HEADER]
-    for title, model, note in SECTIONS:
+    for title, model, note in _sections(parts, spec):
         out += [f"## {title}", ""]
         if note:
             out += [note, ""]
         out += _table(model) + [""]
     out += _choices(
         "Object models (`subtasks.NAME.model`)",
-        S.ModelChoice,
+        parts.members["models"].values(),
         "`object` is the mesh itself; the others are shapes derived from it.",
     )
-    out += _choices("Action spaces (`subtasks.NAME.actions`)", S.ActionChoice, "")
-    out += _choices("Inference schemes (`subtasks.NAME.inference`)", S.InferenceChoice, "")
-    out += _choices("Action selection (`subtasks.NAME.selection`)", S.SelectionChoice, "")
-    out += _choices("Events (`arcs[].when`)", S.EventChoice, "Evaluated after every action.")
-    out += _choices("Backends (`backend`)", S.BackendChoice, "Defaults for the backend a run uses.")
+    out += _choices("Action spaces (`subtasks.NAME.actions`)", parts.members["actions"].values(), "")
+    out += _choices("Inference schemes (`subtasks.NAME.inference`)", parts.members["inference"].values(), "")
+    out += _choices("Action selection (`subtasks.NAME.selection`)", parts.members["selection"].values(), "")
+    out += _choices("Events (`arcs[].when`)", parts.members["events"].values(), "Evaluated after every action.")
+    out += _choices("Backends (`backend`)", S.choice_members(S.BackendChoice), "Defaults for the backend a run uses.")
     out += ["## backend.sim.true_pose", ""] + _table(S.PoseSpec) + [""]
     out += ["## backend.remote.timeouts", ""] + _table(S.RemoteTimeoutsSpec) + [""]
     return "\n".join(out).rstrip() + "\n"
