@@ -149,15 +149,9 @@ class Registry:
         return obj
 
 
-def _sequential(s, ctx: BuildContext):
-    from actsense.primitives.selection import SequentialSelector
-
-    return SequentialSelector()
-
-
 ACTION_SPACES = Registry("actions", actions.ENTRIES, actions.BASE)
 INFERENCE = Registry("inference", inference.ENTRIES, inference.BASE)
-SELECTORS = Registry("selection", {**selection.ENTRIES, "sequential": Entry(_sequential)}, selection.BASE)
+SELECTORS = Registry("selection", selection.ENTRIES, selection.BASE)
 MODELS = Registry("models", models.ENTRIES, models.BASE)
 EVENT_REGISTRY = Registry("events", events.ENTRIES, None)
 REGISTRIES: dict[str, Registry] = {r.kind: r for r in (ACTION_SPACES, INFERENCE, SELECTORS, MODELS, EVENT_REGISTRY)}

@@ -1,5 +1,5 @@
-"""Built-in action selection (``subtasks.NAME.selection``): random, entropy minimization and
-act-reason (Algorithm 1)."""
+"""Built-in action selection (``subtasks.NAME.selection``): random, sequential, entropy
+minimization and act-reason (Algorithm 1)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,12 @@ def build_random(s, ctx: BuildContext):
     from actsense.primitives.selection import RandomSelector
 
     return RandomSelector()
+
+
+def build_sequential(s, ctx: BuildContext):
+    from actsense.primitives.selection import SequentialSelector
+
+    return SequentialSelector()
 
 
 class GainSettings(Spec):
@@ -135,6 +141,7 @@ def build_act_reason(s: ActReasonSpec, ctx: BuildContext):
 
 ENTRIES = {
     "random": Entry(build_random, None, BASE),
+    "sequential": Entry(build_sequential, None, BASE),
     "entropy_min": Entry(build_entropy_min, EntropyMinSpec, BASE),
     "act_reason": Entry(build_act_reason, ActReasonSpec, BASE),
 }
