@@ -234,3 +234,29 @@ def test_value_error_prefix_is_stripped():
 def test_block_mapping_value_error_points_at_key():
     got = diagnose("name: n\nsubtasks:\n  - a\n")
     assert [x.format() for x in got] == ["t.yaml:2:1: error: subtasks: Input should be a valid dictionary"]
+
+
+# --- the built-ins' check hooks, placed like any plugin's ------------------------------------
+
+
+def test_built_in_event_checks_land_on_their_settings(tmp_path):
+    """finished's and entropy_below's checks are their entries' hooks (engine/build/builtins/)."""
+    from conftest import ROOT
+
+    from actsense.engine.build.loader import check_file
+
+    broken = ROOT / "tests" / "broken"
+    text = (broken / "finished_on_plain_subtask.yaml").read_text().replace("v_block.stl", str(broken / "v_block.stl"))
+    text = text.replace("when: {finished: localized}", "when: {finished: localised}")
+    text = text.replace("when: {mass_within: {radius: 0.005, at_least: 0.8}}", "when: {entropy_below: 50}")
+    path = tmp_path / "t.yaml"
+    path.write_text(text)
+    _, diags = check_file(path)
+    lines = text.splitlines()
+    where = {d.message: (d.line, d.col) for d in diags}
+    row = next(i for i, t in enumerate(lines, 1) if "localised" in t)
+    unknown = "finished: unknown terminal state 'localised' (did you mean 'localized'?)"
+    assert where[unknown] == (row, lines[row - 1].index("localised") + 1)
+    row = next(i for i, t in enumerate(lines, 1) if "entropy_below" in t)
+    msg = next(d for d in diags if d.message.startswith("entropy_below 50.0 fires at once"))
+    assert (msg.line, msg.col, msg.severity) == (row, lines[row - 1].index("{entropy_below") + 1, "warning")
