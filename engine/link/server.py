@@ -1,10 +1,41 @@
 """The robot side of the link: a TCP server hosting one Driver over protocol v1.
 
-Threads, per server: the accept loop. Per connection: its reader (reads every line, so `stop`
-and `ping` are handled while a move runs), a worker (runs moves one at a time), a state monitor
-(pushes `state` when the driver's safety state changes or it raises signals) and a heartbeat
-watchdog. No thread polls in a tight loop: each blocks in recv / accept / a queue / an event with
-a timeout. Every thread is joined on close.
+**Worker model.** One thread, the *front door*, runs a `selectors` event loop over the listening
+socket and every connection that has not yet sent a valid `hello` (a *pending* connection): it
+accepts, reads each first line without blocking, checks it and the token, and refuses the rest.
+A pending connection costs a file descriptor and the bytes it sent, never a thread. Only a
+connection whose hello passed (the right token, the robot free) becomes a *session*, with threads
+of its own: its reader (reads every line, so `stop` and `ping` are handled while a move runs), a
+worker (runs moves one at a time), a state monitor (pushes `state` when the driver's safety state
+changes or it raises signals), a heartbeat watchdog and a move watchdog. At most one session
+controls the robot, and besides it at most one is starting (waiting for the previous one to end
+its motion); every other hello is answered `BUSY` by the front door. So the number of threads
+does not grow with the number of connections.
+
+Why this split: a fixed pool of N threads for pending connections is held by N slow clients; a
+selector holds any number of them in one thread, and wakes only on readiness or the next
+deadline. The session keeps its threads because it runs blocking driver code (a move takes
+seconds and must stay stoppable mid-way), and shares no thread, queue or lock with the front door
+(which never calls the driver), so what other connections do cannot delay it. asyncio would give
+the same single loop at the cost of an async session or a bridge to the blocking driver;
+`selectors` is enough for reading one line.
+
+**Limits of the front door** (docs/robot-link.md):
+
+- *hello deadline*: ``hello_s`` (5 s) from accept to a valid hello, in total: bytes trickling in
+  do not extend it. Then `error NOT_READY` and close.
+- *pending cap*: ``max_pending`` connections (64, or (file limit - 32) / 2 when that is lower).
+  A new connection at the cap takes the place of the oldest pending one, which gets `error BUSY`
+  and is closed (unless its first line has just arrived: that line is handled instead), so
+  connections holding a slot without a hello never lock out a client that sends its hello
+  promptly. (Refusing the newcomer instead would let `max_pending` slow connections, renewed
+  every ``hello_s``, lock every client out.)
+- *accept errors*: EMFILE, ENFILE, ENOBUFS, ENOMEM and any unexpected error pause accepting for a
+  back-off (10 ms, doubling to 1 s, reset by the next accept) while pending connections are still
+  served and timed out (freeing descriptors); ECONNABORTED and the like are skipped. An error in
+  handling one connection drops that connection; an unexpected error of the loop itself is
+  logged and the loop goes on. Refusals are logged one per connection at INFO, and summed in one
+  WARNING every ``REPORT_S`` while they go on.
 
 Safety, whatever the client sends: each move is checked by `safety.check_move` before the
 driver sees it; a move runs under a duration watchdog; the motion is stopped when the client's
@@ -14,13 +45,18 @@ protective stop (a faulted move, or the driver reporting one) is latched until a
 
 from __future__ import annotations
 
+import errno
+import functools
 import hmac
 import inspect
 import ipaddress
 import logging
 import queue
+import selectors
 import socket
 import threading
+import time
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,11 +68,28 @@ from actsense.engine.wire import protocol as P
 from actsense.engine.link.drivers.base import Driver, MoveResult
 from actsense.engine.link.safety import Watchdog, check_move
 
+try:
+    import resource
+except ImportError:  # not on every platform: the pending cap then stays at MAX_PENDING
+    resource = None  # type: ignore[assignment]
+
 log = logging.getLogger("actsense.link.server")
 
-HANDSHAKE_S = 5.0  # s a new connection has to send its hello
+HANDSHAKE_S = 5.0  # s from accept to a valid hello, in total (the default of hello_s)
+MAX_PENDING = 64  # connections waiting for their hello, at most (the default of max_pending)
+FD_RESERVE = 32  # file descriptors left to the session, the driver and the process by the cap
+LISTEN_BACKLOG = 4096  # connections the kernel queues before accept (it caps this at somaxconn)
 STATE_POLL_S = 0.1  # s between reads of the driver's safety state and signals
-ACCEPT_WAKE_S = 0.25  # s: the accept loop's timeout (to notice close())
+ACCEPT_WAKE_S = 0.25  # s: the front door's longest wait (to notice close())
+BACKOFF_MIN_S, BACKOFF_MAX_S = 0.01, 1.0  # s: the pause after an accept error, doubling
+LOOP_ERROR_PAUSE_S = 0.05  # s the front door waits after an unexpected error of its own
+REPORT_S = 10.0  # s between the front door's WARNING summaries of refused connections
+#: accept errors that concern one connection only (already gone): skipped without a pause
+SKIP_ERRNOS = frozenset(
+    getattr(errno, name)
+    for name in ("ECONNABORTED", "ECONNRESET", "EPROTO", "EPERM", "EINTR", "ENETDOWN", "EHOSTUNREACH", "ENONET")
+    if hasattr(errno, name)
+)
 
 
 def is_loopback(host: str) -> bool:
@@ -62,6 +115,21 @@ def read_token_file(path: str) -> str:
     return token
 
 
+def pending_cap(requested: int | None = None) -> int:
+    """The pending cap: ``requested`` when given, else MAX_PENDING or, under a low file limit,
+    (soft limit - FD_RESERVE) / 2 (at least 1), so that pending connections alone never exhaust it."""
+    if requested is not None:
+        if requested < 1:
+            raise ActsenseError(f"max_pending {requested} must be at least 1")
+        return int(requested)
+    if resource is None:
+        return MAX_PENDING
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft == resource.RLIM_INFINITY:
+        return MAX_PENDING
+    return max(1, min(MAX_PENDING, (soft - FD_RESERVE) // 2))
+
+
 @dataclass
 class ServerStats:
     sessions: int = 0
@@ -69,6 +137,53 @@ class ServerStats:
     rejected: int = 0
     watchdog_stops: int = 0
     stops: int = 0
+    refused: int = 0  # connections the front door closed after their first line (bad line, token, busy)
+    hello_timeouts: int = 0  # connections closed at the hello deadline
+    pending_dropped: int = 0  # the oldest pending connection closed to make room at the cap
+    accept_errors: int = 0  # failed accept() calls (the front door went on)
+
+
+class _Pending:
+    """A connection that has not yet sent a valid hello: its socket, its bytes so far (in its
+    line reader), and its deadline (accept + hello_s)."""
+
+    __slots__ = ("conn", "peer", "reader", "deadline")
+
+    def __init__(self, conn: socket.socket, peer: str, deadline: float) -> None:
+        self.conn = conn
+        self.peer = peer
+        self.reader = P.LineReader(conn)
+        self.deadline = deadline
+
+
+def _peer_text(peer) -> str:
+    return f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) and len(peer) >= 2 else str(peer)
+
+
+@functools.lru_cache(maxsize=64)
+def _error_line(code: str, message: str) -> bytes:
+    """The encoded error message (cached: under a flood the same few are sent thousands of times)."""
+    return P.encode(P.ErrorMsg(code=code, message=message))
+
+
+def _close_quietly(conn: socket.socket, error: tuple[str, str] | None = None) -> None:
+    """Best effort, never blocking: discard what the peer sent (so the close is a FIN, not a
+    reset that could swallow the error line), send ``error`` (code, message), close."""
+    try:
+        conn.setblocking(False)
+        if error is not None:
+            try:
+                conn.recv(65536)
+            except OSError:
+                pass
+            conn.send(_error_line(*error))
+    except OSError:
+        pass
+    try:
+        conn.shutdown(socket.SHUT_RDWR)
+    except OSError:
+        pass
+    conn.close()
 
 
 class ProbeServer:
@@ -76,7 +191,9 @@ class ProbeServer:
 
     token : the shared secret (required to listen on a non-loopback address);
     heartbeat_s / watchdog_s : announced in the welcome; the server stops the motion and drops
-    the client after watchdog_s without a message."""
+    the client after watchdog_s without a message;
+    hello_s : a new connection's deadline for its hello, counted from accept;
+    max_pending : the pending cap (default: ``pending_cap()``)."""
 
     def __init__(
         self,
@@ -86,6 +203,8 @@ class ProbeServer:
         token: str | None = None,
         heartbeat_s: float = 0.5,
         watchdog_s: float = 2.0,
+        hello_s: float = HANDSHAKE_S,
+        max_pending: int | None = None,
     ) -> None:
         if not is_loopback(host) and not token:
             raise ActsenseError(
@@ -94,25 +213,45 @@ class ProbeServer:
             )
         if not 0 < heartbeat_s < watchdog_s:
             raise ActsenseError(f"heartbeat_s {heartbeat_s} must be positive and below watchdog_s {watchdog_s}")
+        if not hello_s > 0:
+            raise ActsenseError(f"hello_s {hello_s} must be positive")
         self.driver = driver
         self.info = driver.info
         self.token = token
         self.heartbeat_s = float(heartbeat_s)
         self.watchdog_s = float(watchdog_s)
+        self.hello_s = float(hello_s)
+        self.max_pending = pending_cap(max_pending)
         self.stats = ServerStats()
         self._takes_transit = "transit_speed" in inspect.signature(driver.guarded_move).parameters
         self._lock = threading.Lock()
         self._active: _Session | None = None
+        self._starting = 0  # sessions handed over by the front door and not yet in control (or refused)
         self._sessions: list[_Session] = []
         self._latched: str | None = None  # a protective stop waiting for a reset (its reason)
         self._closing = threading.Event()
+        self._serving = threading.Event()  # serve_forever has started
+        self._served = threading.Event()  # serve_forever has returned (every pending connection closed)
         try:
-            self._sock = socket.create_server((host, port))
+            self._sock = socket.create_server((host, port), backlog=LISTEN_BACKLOG)
         except OSError as exc:
             raise ActsenseError(f"--listen {host}:{port}: cannot listen: {exc.strerror or exc}") from None
-        self._sock.settimeout(ACCEPT_WAKE_S)
+        self._sock.setblocking(False)
         self.address: tuple[str, int] = self._sock.getsockname()[:2]
         self._thread: threading.Thread | None = None
+        # the front door's own state (touched by its thread only)
+        self._selector: selectors.BaseSelector | None = None
+        self._pending: OrderedDict[_Pending, None] = OrderedDict()  # oldest first (= first deadline)
+        self._accepting = False  # the listening socket is registered with the selector
+        self._accept_at = 0.0  # monotonic s: when accepting resumes after an error
+        self._backoff = 0.0  # s: the last pause after an accept error (0 after a good accept)
+        self._reported = ServerStats()  # the counts at the last WARNING summary
+        self._report_from = self._report_at = 0.0  # monotonic s: the last summary, the next
+
+    @property
+    def pending(self) -> int:
+        """Connections waiting for their hello now."""
+        return len(self._pending)
 
     # ------------------------------------------------------------ lifecycle
 
@@ -123,22 +262,56 @@ class ProbeServer:
         return self
 
     def serve_forever(self) -> None:
+        """The front door, until close(): accept, read hellos, time them out, hand sessions over."""
         log.info("listening on %s:%d (driver %s, %s)", *self.address, self.info.driver, self.info.model)
-        while not self._closing.is_set():
-            try:
-                conn, peer = self._sock.accept()
-            except TimeoutError:
-                self._reap()
-                continue
-            except OSError:
-                if self._closing.is_set():
-                    break
-                raise
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # small lines, no Nagle delay
-            session = _Session(self, conn, peer)
-            with self._lock:
-                self._sessions.append(session)
-            session.start()
+        self._serving.set()
+        self._selector = selectors.DefaultSelector()
+        self._report_from = time.monotonic()
+        self._report_at = self._report_from + REPORT_S
+        try:
+            self._resume_accepting()
+            while not self._closing.is_set():
+                try:
+                    self._serve_once()
+                except Exception:  # noqa: BLE001 - the front door must outlive its own bugs
+                    log.exception("front door: unexpected error; going on")
+                    self._closing.wait(LOOP_ERROR_PAUSE_S)
+        finally:
+            self._close_front_door()
+            self._served.set()
+
+    def _serve_once(self) -> None:
+        now = time.monotonic()
+        if not self._accepting and now >= self._accept_at:
+            self._resume_accepting()
+        accept = False
+        for key, _ in self._selector.select(self._wait_s(now)):
+            if key.data is None:
+                accept = True
+            else:
+                self._on_readable(key.data)
+        if accept:  # after the reads: a hello that arrived is read before its slot can be taken
+            self._accept_some()
+        now = time.monotonic()
+        self._expire(now)
+        self._reap()
+        self._report(now)
+
+    def _wait_s(self, now: float) -> float:
+        wait = ACCEPT_WAKE_S
+        if self._pending:
+            wait = min(wait, next(iter(self._pending)).deadline - now)
+        if not self._accepting:
+            wait = min(wait, self._accept_at - now)
+        return max(wait, 0.0)
+
+    def _close_front_door(self) -> None:
+        self._report(time.monotonic(), final=True)
+        while self._pending:
+            p, _ = self._pending.popitem(last=False)
+            _close_quietly(p.conn)
+        if self._selector is not None:
+            self._selector.close()
 
     def _reap(self) -> None:
         with self._lock:
@@ -154,15 +327,23 @@ class ProbeServer:
             self.driver.stop()
         except Exception:  # noqa: BLE001
             log.exception("driver.stop failed")
+        self._shutdown_sessions()  # their motion stops now
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join()
+        elif self._serving.is_set():
+            self._served.wait()
+        self._shutdown_sessions()  # and any the front door handed over meanwhile
+        with self._lock:
+            sessions = list(self._sessions)
+        for s in sessions:
+            s.join()
+        self._sock.close()
+
+    def _shutdown_sessions(self) -> None:
         with self._lock:
             sessions = list(self._sessions)
         for s in sessions:
             s.shutdown("server closing")
-        for s in sessions:
-            s.join()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join()
-        self._sock.close()
 
     def __enter__(self) -> "ProbeServer":
         return self
@@ -170,19 +351,219 @@ class ProbeServer:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    # ------------------------------------------------------------ the front door: accept
+
+    def _resume_accepting(self) -> None:
+        self._selector.register(self._sock, selectors.EVENT_READ, None)
+        self._accepting = True
+
+    def _pause_accepting(self, why: Exception) -> None:
+        self._backoff = min(max(2 * self._backoff, BACKOFF_MIN_S), BACKOFF_MAX_S)
+        self._accept_at = time.monotonic() + self._backoff
+        if self._accepting:
+            self._selector.unregister(self._sock)
+            self._accepting = False
+        log.warning(
+            "accept failed (%s: %s): not accepting for %.3g s; %d pending connections still served",
+            type(why).__name__,
+            why,
+            self._backoff,
+            len(self._pending),
+        )
+
+    def _accept_some(self) -> None:
+        """Accept up to a quarter of the cap: the next reads come before more connections can
+        take the slots of those just accepted."""
+        for _ in range(max(1, self.max_pending // 4)):
+            try:
+                conn, peer = self._sock.accept()
+            except BlockingIOError:
+                return
+            except Exception as exc:  # noqa: BLE001 - EMFILE, ENFILE, ...: pause, then go on
+                self.stats.accept_errors += 1
+                if isinstance(exc, OSError) and exc.errno in SKIP_ERRNOS:
+                    log.info("accept: a connection was gone before it was accepted (%s)", exc)
+                    continue
+                self._pause_accepting(exc)
+                return
+            self._backoff = 0.0
+            self._admit(conn, peer)
+
+    def _admit(self, conn: socket.socket, peer) -> None:
+        try:
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # small lines, no Nagle delay
+        except OSError:  # the peer is already gone
+            conn.close()
+            return
+        if self._closing.is_set():
+            conn.close()
+            return
+        if len(self._pending) >= self.max_pending:
+            self._make_room()
+        p = _Pending(conn, _peer_text(peer), time.monotonic() + self.hello_s)
+        try:
+            self._selector.register(conn, selectors.EVENT_READ, p)
+        except (OSError, ValueError) as exc:
+            log.warning("%s: cannot watch the connection (%s): closed", p.peer, exc)
+            conn.close()
+            return
+        self._pending[p] = None
+
+    def _make_room(self) -> None:
+        """Close the oldest pending connection, unless a line of it has arrived meanwhile (then
+        that line is handled, and the connection leaves the pending set either way)."""
+        oldest = next(iter(self._pending))
+        self._on_readable(oldest)
+        if oldest not in self._pending:
+            return
+        self.stats.pending_dropped += 1
+        log.info("%s: dropped at the pending cap (%d) for a new connection", oldest.peer, self.max_pending)
+        self._drop(
+            oldest,
+            "BUSY",
+            f"too many connections waiting for their hello (at most {self.max_pending}); "
+            "this one, the oldest, was closed to make room",
+        )
+
+    # ------------------------------------------------------------ the front door: hellos
+
+    def _drop(self, p: _Pending, code: str | None = None, message: str = "") -> None:
+        """Forget a pending connection and close it (after an error line when ``code``)."""
+        self._pending.pop(p, None)
+        try:
+            self._selector.unregister(p.conn)
+        except (KeyError, ValueError, OSError):
+            pass
+        _close_quietly(p.conn, None if code is None else (code, message))
+
+    def _expire(self, now: float) -> None:
+        while self._pending:
+            p = next(iter(self._pending))
+            if p.deadline > now:
+                return
+            self.stats.hello_timeouts += 1
+            log.info("%s: no hello within %g s: closed", p.peer, self.hello_s)
+            self._drop(p, "NOT_READY", f"no hello within {self.hello_s:g} s")
+
+    def _on_readable(self, p: _Pending) -> None:
+        try:
+            line = p.reader.readline()
+        except BlockingIOError:
+            return  # no whole line yet; what came so far stays in the reader
+        except P.ProtocolError as exc:
+            self._refuse(p, exc.code, exc.message)
+            return
+        except OSError as exc:
+            log.info("%s: connection lost before hello: %s", p.peer, exc)
+            self._drop(p)
+            return
+        if line is None:
+            log.info("%s: closed before hello", p.peer)
+            self._drop(p)
+            return
+        try:
+            self._on_first_line(p, line)
+        except Exception:  # noqa: BLE001 - one connection's trouble is that connection's
+            log.exception("%s: internal error before the session", p.peer)
+            self._drop(p, "INTERNAL", "the server failed to read the hello")
+
+    def _on_first_line(self, p: _Pending, line: bytes) -> None:
+        try:
+            msg = P.decode(line, "server")
+        except P.ProtocolError as exc:
+            return self._refuse(p, exc.code, exc.message)
+        if not isinstance(msg, P.Hello):
+            return self._refuse(p, "NOT_READY", f"the first message must be hello, got {msg.type}")
+        if self.token is not None:
+            given = (msg.token or "").encode("utf-8")
+            if not hmac.compare_digest(given, self.token.encode("utf-8")):
+                return self._refuse(p, "BAD_TOKEN", "wrong or missing token")
+        if not self._may_start():
+            return self._refuse(p, "BUSY", "another client controls the robot; one at a time")
+        self._hand_over(p, msg)
+
+    def _refuse(self, p: _Pending, code: str, message: str) -> None:
+        self.stats.refused += 1
+        log.info("%s: refused: %s: %s", p.peer, code, message)
+        self._drop(p, code, message)
+
+    def _may_start(self) -> bool:
+        """A new session may start: none is starting, and the controlling one (if any) is ending."""
+        with self._lock:
+            active = self._active
+            return self._starting == 0 and (active is None or active.closing.is_set())
+
+    def _hand_over(self, p: _Pending, hello: P.Hello) -> None:
+        """The hello passed: the connection leaves the front door and becomes a session."""
+        self._pending.pop(p, None)
+        self._selector.unregister(p.conn)
+        try:
+            session = _Session(self, p.conn, p.peer, p.reader, hello)
+        except Exception:  # noqa: BLE001 - e.g. no thread could be started
+            log.exception("%s: cannot start a session", p.peer)
+            _close_quietly(p.conn, ("INTERNAL", "the server could not start a session"))
+            return
+        with self._lock:
+            self._starting += 1
+            self._sessions.append(session)
+        try:
+            session.start()
+        except Exception:  # noqa: BLE001 - no thread could be started
+            log.exception("%s: cannot start a session", p.peer)
+            with self._lock:
+                self._sessions.remove(session)
+            session.abandon()
+
+    def _report(self, now: float, final: bool = False) -> None:
+        """One WARNING per REPORT_S while connections are being refused, with the counts (and
+        one for the counts since the last, when the server closes)."""
+        if now < self._report_at and not final:
+            return
+        s, r = self.stats, self._reported
+        new = (
+            s.refused - r.refused,
+            s.hello_timeouts - r.hello_timeouts,
+            s.pending_dropped - r.pending_dropped,
+            s.accept_errors - r.accept_errors,
+        )
+        if any(new):
+            log.warning(
+                "front door, last %.3g s: %d refused after their first line, %d without hello in time, "
+                "%d dropped at the pending cap, %d accept errors; %d pending now",
+                now - self._report_from,
+                *new,
+                len(self._pending),
+            )
+        self._reported = ServerStats(**vars(s))
+        self._report_from, self._report_at = now, now + REPORT_S
+
     # ------------------------------------------------------------ shared state
 
     def take_control(self, session: "_Session") -> bool:
+        """Make ``session`` the controlling one (True), or refuse (False); either way it is no
+        longer starting."""
         with self._lock:
             active = self._active
         if active is not None and active is not session and active.closing.is_set():
             active.finished.wait(HANDSHAKE_S)  # a session on its way out: wait for its motion to end
         with self._lock:
+            self._done_starting(session)
             if self._active is not None and self._active is not session:
                 return False
             self._active = session
             self.stats.sessions += 1
             return True
+
+    def _done_starting(self, session: "_Session") -> None:
+        """(Under the lock.) ``session`` no longer counts as starting; idempotent."""
+        if session.starting:
+            session.starting = False
+            self._starting -= 1
+
+    def done_starting(self, session: "_Session") -> None:
+        with self._lock:
+            self._done_starting(session)
 
     def release(self, session: "_Session") -> None:
         with self._lock:
@@ -234,13 +615,19 @@ class ProbeServer:
 
 
 class _Session:
-    """One client connection: reader (this object's thread), worker, monitor, watchdog."""
+    """One client connection past its hello: reader (this object's thread), worker, monitor,
+    watchdogs. ``reader`` holds what the front door read so far (lines after the hello included)."""
 
-    def __init__(self, server: ProbeServer, conn: socket.socket, peer) -> None:
+    def __init__(
+        self, server: ProbeServer, conn: socket.socket, peer: str, reader: P.LineReader, hello: P.Hello
+    ) -> None:
         self.server = server
         self.driver = server.driver
         self.conn = conn
-        self.peer = f"{peer[0]}:{peer[1]}"
+        self.peer = peer
+        self._lines = reader
+        self._hello = hello
+        self.starting = True  # counted in the server's starting sessions until it takes control or ends
         self.finished = threading.Event()
         self.closing = threading.Event()  # the session is ending (no new commands)
         self._closed = threading.Event()
@@ -259,6 +646,14 @@ class _Session:
 
     def start(self) -> None:
         self._reader.start()
+
+    def abandon(self) -> None:
+        """Undo a session whose reader never started: no longer starting, watchdogs ended, closed."""
+        self.server.done_starting(self)
+        self._heartbeat.close()
+        self._move_dog.close()
+        _close_quietly(self.conn, ("INTERNAL", "the server could not start a session"))
+        self.finished.set()
 
     def join(self) -> None:
         for t in (self._reader, self._worker, self._monitor):
@@ -320,12 +715,11 @@ class _Session:
     # ------------------------------------------------------------ the reader
 
     def _read_loop(self) -> None:
-        reader = P.LineReader(self.conn)
+        reader = self._lines
         try:
-            self.conn.settimeout(HANDSHAKE_S)
-            if not self._handshake(reader):
+            self.conn.settimeout(self.server.watchdog_s)  # blocking from here on, each recv bounded
+            if not self._begin():
                 return
-            self.conn.settimeout(self.server.watchdog_s)
             self._worker.start()
             self._monitor.start()
             self._heartbeat.arm(self.server.watchdog_s)
@@ -361,6 +755,7 @@ class _Session:
     def _finish(self) -> None:
         """Stop the motion, wait for the worker, release control, then close the socket."""
         self.closing.set()
+        self.server.done_starting(self)
         self._heartbeat.close()
         if self._controlling:
             self._stop_motion("session ended")
@@ -381,25 +776,9 @@ class _Session:
             pass
         self.finished.set()
 
-    def _handshake(self, reader: P.LineReader) -> bool:
-        try:
-            line = reader.readline()
-        except TimeoutError:
-            self.shutdown("no hello", ("NOT_READY", f"no hello within {HANDSHAKE_S:g} s"))
-            return False
-        if line is None:
-            self.shutdown("closed before hello")
-            return False
-        msg = P.decode(line, "server")
-        if not isinstance(msg, P.Hello):
-            self.shutdown("no hello", ("NOT_READY", f"the first message must be hello, got {msg.type}"))
-            return False
-        if self.server.token is not None:
-            given = (msg.token or "").encode("utf-8")
-            if not hmac.compare_digest(given, self.server.token.encode("utf-8")):
-                log.warning("%s: wrong or missing token", self.peer)
-                self.shutdown("bad token", ("BAD_TOKEN", "wrong or missing token"))
-                return False
+    def _begin(self) -> bool:
+        """Take control and welcome the client (its hello and token were checked by the front door)."""
+        msg = self._hello
         if not self.server.take_control(self):
             log.info("%s: refused: another client controls the robot", self.peer)
             self.shutdown("busy", ("BUSY", "another client controls the robot; one at a time"))

@@ -35,8 +35,12 @@ ERROR_CODES: dict[str, str] = {
     "VERSION_MISMATCH": "The message's `v` is not the server's protocol version. The connection closes.",
     "BAD_TOKEN": "`hello` without the token, or with a wrong one, on a server that requires one. The "
     "connection closes.",
-    "BUSY": "Another client controls the robot; only one at a time. The connection closes.",
-    "NOT_READY": "A message other than `hello` before the handshake, or a second `hello`. The connection closes.",
+    "BUSY": "Another client controls the robot (only one at a time); or, sent to a connection still "
+    "waiting for its `hello`, too many connections are waiting (the server's pending cap): the oldest "
+    "one makes room for a new one. The connection closes.",
+    "NOT_READY": "A message other than `hello` before the handshake, a second `hello`, or no `hello` "
+    "within the server's hello deadline (5 s from the connection, in total: bytes that trickle in do not "
+    "extend it). The connection closes.",
     "WATCHDOG": "No message from the client for `watchdog_s`: the motion was stopped. The connection closes.",
     "INTERNAL": "The server or its driver failed unexpectedly; the motion was stopped. The connection closes.",
 }
@@ -138,7 +142,7 @@ class ContactInfo(Model):
 
 
 class Hello(Message):
-    """First message of a connection."""
+    """First message of a connection, due within the server's hello deadline (5 s from connect)."""
 
     type: Literal["hello"] = "hello"
     client: Text = Field(description="Client name and version, e.g. 'actsense 0.1.0'")
