@@ -4,9 +4,10 @@ Connects with a timeout, checks the handshake (protocol version, the probe radiu
 task's, the task's workspace inside the robot's envelope), then sends each move with a deadline
 computed from the move's own duration. A background thread sends heartbeats; another reads every
 line the server sends (`state` pushes feed ``signals()``). On any fault -- connection lost,
-deadline passed, garbage or NaN in a message, a rejected move, a protective stop -- it sends
-`stop`, closes the link and raises BackendFault with the reason; it never reconnects and never
-re-sends a move.
+deadline passed, garbage or NaN in a message, a rejected move, a protective stop, a result no
+probe on the sent path could have produced (``result_checks.py``) -- it sends `stop`, closes the
+link and raises BackendFault with the reason; it never reconnects, never re-sends a move, and
+moves nothing more (not even home).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import queue
 import socket
 import threading
 import time
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +28,7 @@ from actsense.primitives.actions import GuardedMove, Observation, Probe, Workspa
 from actsense.engine.errors import BackendError
 from actsense.engine.wire import protocol as P
 from actsense.engine.backends.base import BackendFault, ProbeBackend
+from actsense.engine.backends.result_checks import check_result
 
 log = logging.getLogger("actsense.link.client")
 
@@ -148,6 +151,8 @@ class RemoteBackend(ProbeBackend):
             raise
         w = self.welcome
         self.simulated = "simulated" in w.capabilities
+        #: a simulated server's world restarts from its seed every session: resume replays through it
+        self.capabilities = frozenset({"simulated", "fast_forward"} if self.simulated else ())
         self.position = None if w.position is None else np.array(w.position, dtype=float)
         self.start_position = None if self.position is None else self.position.copy()  # the run starts there
         self.true_pose = None if w.true_pose is None else np.array(w.true_pose, dtype=float)
@@ -160,6 +165,19 @@ class RemoteBackend(ProbeBackend):
     def reported_true_pose(self, drawn: np.ndarray) -> np.ndarray | None:
         """A simulated server's ground truth (its welcome's); None for a real robot."""
         return self.true_pose
+
+    def describe(self) -> dict:
+        """The server's address, the guard (N), the timeouts (s) and the server's welcome (its
+        robot, driver, probe, limits, capabilities)."""
+        return {
+            "kind": "tcp",
+            "settings": {
+                "address": self.address,
+                "force_threshold": self.force_threshold,
+                "timeouts": dataclasses.asdict(self.timeouts),
+                "welcome": self.welcome.model_dump(mode="json"),
+            },
+        }
 
     # ------------------------------------------------------------ handshake
 
@@ -347,11 +365,23 @@ class RemoteBackend(ProbeBackend):
             guard=P.Guard(force_threshold=self.force_threshold),
             retract="path" if move.retract == "reverse" else "up",
         )
-        res = self._run(msg, transit + move.duration(self.probe), f"move {mid} ('{move.label}')")
+        label = f"move {mid} ('{move.label}')"
+        expected = transit + move.duration(self.probe)
+        res = self._run(msg, expected, label)
+        t = self.timeouts
+        why = check_result(
+            res,
+            move,
+            self.probe,
+            self.welcome.limits,
+            start=self.position,
+            expected_s=expected,
+            max_s=t.ack + expected * (1 + t.move_slack) + t.move_margin,  # the deadline _run allowed
+        )
+        if why is not None:  # a robot reporting the impossible is not moved again (not even home)
+            self._raise(f"impossible result for {label}: {why}")
         stop = np.array(res.stop_position, dtype=float)
         if res.outcome == "contact":
-            if res.contact is None:
-                self._raise(f"garbage from the server: move {mid} reports a contact without its point and normal")
             c = res.contact
             obs = Observation(
                 True,
