@@ -309,6 +309,29 @@ def test_garbage_lines_do_not_stall_the_controlling_session():
     assert slowest < server.watchdog_s, f"a round trip of the session took {slowest:.3f} s"
 
 
+def test_hellos_while_a_session_controls_are_busy_without_a_thread():
+    with ProbeServer(RecordingDriver()).start() as server:
+        c = RawClient(server.address)
+        try:
+            assert c.hello()["type"] == "welcome"
+            busy = settled(lambda: threading.active_count())
+            others = [RawClient(server.address) for _ in range(100)]
+            peak = busy
+            for o in others:
+                o.send({"type": "hello", "v": 1, "client": "second", "session": "s"})
+                peak = max(peak, threading.active_count())
+            replies = [read_reply(o.sock)[0] for o in others]
+            for o in others:
+                o.close()
+            assert all(r is not None and r["code"] == "BUSY" for r in replies), replies
+            assert peak == busy  # refused by the front door: no session, no thread
+            c.send({"type": "ping", "v": 1, "seq": 1})
+            assert c.recv_type("pong")["seq"] == 1  # the controlling session is undisturbed
+        finally:
+            c.close()
+    assert server.stats.sessions == 1
+
+
 def _garbage(address, n: int, replies: list) -> None:
     """n connections, each 10 garbage lines at once; the server's reply to each."""
     for _ in range(n):
