@@ -14,7 +14,7 @@ import pytest
 
 from actsense.engine.backends.sim import SimBackend
 from actsense.engine.build.loader import load_task
-from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.runlog.jsonl import read_records
 from actsense.engine.run.compose import make_run
 from actsense.primitives.actions import GuardedMove, Observation
 from actsense.primitives.belief import ParticleBelief
@@ -185,7 +185,7 @@ def test_misbehaving_backend_run_goes_on_with_a_sound_belief(task, tmp_path):
         w = run.belief.weights
         assert np.all(np.isfinite(w)) and abs(float(w.sum()) - 1.0) < 1e-9
         assert np.all(np.isfinite(run.belief.particles))
-        checked.append(record["belief"].get("refused"))
+        checked.append(record.belief.refused)
 
     log = tmp_path / "run.jsonl"
     run = make_run(task, 5, backend_factory=factory, log_path=log, on_action=on_action)
@@ -195,8 +195,8 @@ def test_misbehaving_backend_run_goes_on_with_a_sound_belief(task, tmp_path):
     assert len(checked) >= 12 and len(refused) >= 4
     assert any("not finite" in r for r in refused) and any("zero length" in r for r in refused)
     assert any("probe centre" in r for r in refused) and any("off the move" in r for r in refused)
-    recs = read_log(log)
-    logged = [r["belief"]["refused"] for r in recs if r["type"] == "action" and r["belief"].get("refused")]
+    recs = read_records(log)
+    logged = [r.belief.refused for r in recs if r.type == "action" and r.belief.refused]
     assert logged == refused
     assert np.isfinite(result.time["total_s"]) and result.final_state in ("localized", "failed")
 
@@ -220,5 +220,5 @@ def test_a_broken_backend_stops_the_run_safely(task, tmp_path):
     assert "observations were refused" in result.reason and "looks broken" in result.reason
     assert run.belief is before  # never touched
     assert np.isfinite(result.time["total_s"]) and result.time["total_s"] > 0  # the clock kept its sense
-    recs = read_log(log)
-    assert [r["type"] for r in recs].count("executed") == 3 and recs[-1]["type"] == "end"
+    recs = read_records(log)
+    assert [r.type for r in recs].count("executed") == 3 and recs[-1].type == "end"

@@ -58,7 +58,7 @@ def test_sim_clock_now_inside_nested_blocks(fake_time):
 
 def test_run_log_executed_before_action_with_a_weighted_particle_sample(tmp_path):
     from actsense.engine.build.loader import load_task
-    from actsense.engine.runlog.jsonl import read_log
+    from actsense.engine.runlog.jsonl import read_records
     from actsense.engine.run.compose import make_run
 
     from conftest import TASKS
@@ -70,14 +70,14 @@ def test_run_log_executed_before_action_with_a_weighted_particle_sample(tmp_path
     a = make_run(task, 3, compute_slowdown=0.0, log_path=tmp_path / "a.jsonl")
     a.run()
     a.log.close()
-    recs = read_log(tmp_path / "a.jsonl")
-    kinds = [r["type"] for r in recs if r["type"] in ("executed", "action")]
+    recs = read_records(tmp_path / "a.jsonl")
+    kinds = [r.type for r in recs if r.type in ("executed", "action")]
     assert kinds == ["executed", "action"] * (len(kinds) // 2) and kinds
     for r in recs:
-        if r["type"] == "action":
-            p = r["particles"]
-            x, w = np.array(p["x"]), np.array(p["w"])
-            assert p["dofs"] == list(r["belief"]["estimate"]) and x.shape == (len(w), len(p["dofs"]))
+        if r.type == "action":
+            p = r.particles
+            x, w = np.array(p.x), np.array(p.w)
+            assert p.dofs == list(r.belief.estimate) and x.shape == (len(w), len(p.dofs))
             assert 1 <= len(w) <= 50 and np.all(w > 0) and w.sum() == pytest.approx(1.0, abs=1e-5)
     # sampling more or no particles for the log does not change the run
     for n in (0, 500):
@@ -88,16 +88,16 @@ def test_run_log_executed_before_action_with_a_weighted_particle_sample(tmp_path
         b = make_run(t2, 3, compute_slowdown=0.0, log_path=tmp_path / f"b{n}.jsonl")
         b.run()
         b.log.close()
-        other = read_log(tmp_path / f"b{n}.jsonl")
+        other = read_records(tmp_path / f"b{n}.jsonl")
         assert _strip(other) == _strip(recs)
         if n == 0:
-            assert all(r["particles"] is None for r in other if r["type"] == "action")
+            assert all(r.particles is None for r in other if r.type == "action")
 
 
-def _strip(records: list[dict]) -> list[dict]:
+def _strip(records) -> list[dict]:
     """Run-log records without what may differ with log settings (samples, timing, fingerprint)."""
     drop = ("particles", "timing", "log", "task_fingerprint")
-    return [{k: v for k, v in r.items() if k not in drop} for r in records]
+    return [{k: v for k, v in r.model_dump(by_alias=True).items() if k not in drop} for r in records]
 
 
 def test_recording_clock_cuts_blocks_at_charges(monkeypatch):

@@ -8,7 +8,7 @@ import pytest
 
 from actsense.engine.cli.main import main
 from actsense.engine.build.loader import check_file, load_task
-from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.runlog.jsonl import read_records
 from actsense.engine.run.compose import make_sim_run
 from conftest import TASKS
 
@@ -23,13 +23,13 @@ def test_seeded_run_localizes_v_block(tmp_path):
     assert result.localized
     assert result.target_error_m < 0.005
     assert result.mass_within >= 0.8
-    records = read_log(tmp_path / "run.jsonl")
-    actions = [r for r in records if r["type"] == "action"]
-    assert len(actions) == result.actions
-    assert records[0]["type"] == "start" and records[-1]["type"] == "end"
+    records = read_records(tmp_path / "run.jsonl")
+    actions = [r for r in records if r.type == "action"]
+    assert len(actions) == result.actions == len([r for r in records if r.type == "executed"])
+    assert records[0].type == "start" and records[-1].type == "end"
+    assert records[0].backend.kind == "sim" and records[0].backend.settings["point_noise"] > 0
     for r in actions:
-        assert {"action", "observation", "belief", "timing"} <= set(r)
-        assert 1.0 <= r["belief"]["ess"] <= task.subtasks["S"].particles
+        assert 1.0 <= r.belief.ess <= task.subtasks["S"].particles
 
 
 def test_same_seed_same_run():

@@ -578,7 +578,7 @@ def test_report_makes_every_plot(tmp_path, serial_rows):
 
 def test_plot_of_a_fig8_run(tmp_path):
     from actsense.engine.experiments.plot import make_pictures
-    from actsense.engine.runlog.jsonl import read_log
+    from actsense.engine.runlog.jsonl import read_records
 
     log = tmp_path / "fig8.jsonl"
     assert (
@@ -599,10 +599,10 @@ def test_plot_of_a_fig8_run(tmp_path):
         )
         == 0
     )
-    actions = [r for r in read_log(log) if r["type"] == "action"]
+    actions = [r for r in read_records(log) if r.type == "action"]
     res = make_pictures(str(log), tmp_path / "pics", fps=4)
     assert len(res["frames"]) == len(actions) >= 3
-    assert {r["subtask"] for r in actions} == {"S1", "S2"}
+    assert {r.subtask for r in actions} == {"S1", "S2"}
     for f in (res["frames"][0], res["frames"][-1], res["progress"]):
         _not_blank(Path(f))
     import imageio.v2 as imageio
@@ -610,7 +610,7 @@ def test_plot_of_a_fig8_run(tmp_path):
     frames = imageio.mimread(res["gif"])
     assert len(frames) == len(actions)
     assert np.abs(frames[0].astype(float) - frames[-1].astype(float)).mean() > 1.0  # the picture changes
-    assert res["particles"] == any("particles" in r for r in actions)
+    assert res["particles"] == any(r.particles for r in actions)
 
 
 def test_plot_and_report_errors_are_one_line(tmp_path, capsys):

@@ -24,10 +24,15 @@ def trial(task, seed: int) -> dict:
     """One run -> what must not depend on anything but the seed."""
     from actsense.engine.run.compose import make_run
 
+    from actsense.engine.runlog.records import Move, ObservationRecord
+
     steps: list = []
-    run = make_run(
-        task, seed, on_action=lambda r, rec: steps.append([rec["subtask"], rec["action"], rec["observation"]])
-    )
+
+    def on_action(run, rec):  # the move and observation just learnt from, as the log writes them
+        ev = run.ctx.evidence[-1]
+        steps.append([rec.subtask, Move.of(ev.move).model_dump(), ObservationRecord.of(ev.obs).model_dump()])
+
+    run = make_run(task, seed, on_action=on_action)
     res = run.run()
     return {
         "steps": steps,
@@ -78,13 +83,17 @@ def test_seeds_in_two_orders_and_in_fresh_processes_agree_trial_by_trial():
 def test_bench_and_single_runs_agree_trial_by_trial(tmp_path):
     from actsense.engine.experiments.summary import run_trials
     from actsense.engine.build.loader import load_task
-    from actsense.engine.runlog.jsonl import read_log
+    from actsense.engine.runlog.jsonl import read_records
 
     bench = run_trials(str(TASK), SEEDS, OVERRIDES, log_dir=tmp_path)
     for r in bench["runs"]:
         task, _ = load_task(TASK, OVERRIDES)  # a freshly loaded task per single run
         single = trial(task, r["seed"])
-        logged = [[e["subtask"], e["action"], e["observation"]] for e in read_log(r["log"]) if e["type"] == "action"]
+        logged = [
+            [e.subtask, e.move.model_dump(), e.observation.model_dump()]
+            for e in read_records(r["log"])
+            if e.type == "executed"
+        ]
         assert logged == _json({"s": single["steps"]})["s"], f"seed {r['seed']}: bench ran it differently"
         assert r["estimate"] == single["estimate"] and r["path"] == single["path"]
         assert r["time"]["total_s"] == single["time"]

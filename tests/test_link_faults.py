@@ -18,7 +18,7 @@ from actsense.engine.link.drivers.sim import SimDriver
 from actsense.engine.run.remote import make_remote_run
 from actsense.engine.link.server import ProbeServer
 from actsense.engine.build.loader import load_task
-from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.runlog.jsonl import read_records
 from conftest import ROOT, TASKS
 from linkutil import FakeServer, RawClient, welcome_for
 
@@ -40,17 +40,17 @@ def _run(task, address, tmp_path, **kw):
     finally:
         if run.log is not None:
             run.log.close()
-    return result, read_log(log)
+    return result, read_records(log)
 
 
 def _assert_failed(result, records, *words):
     assert not result.localized and result.final_state == "failed"
     for w in words:
         assert w in result.reason, (w, result.reason)
-    types = [r["type"] for r in records]
+    types = [r.type for r in records]
     assert types[0] == "start" and types[-1] == "end"
-    assert records[-1]["final_state"] == "failed" and records[-1]["reason"] == result.reason
-    assert any(r["type"] == "arc" and r["to"] == "failed" for r in records)
+    assert records[-1].final_state == "failed" and records[-1].reason == result.reason
+    assert any(r.type == "arc" and r.to == "failed" for r in records)
 
 
 def _fake(task, on_move, welcome=None):
@@ -67,7 +67,7 @@ def test_server_never_answers_the_move_deadline(task, tmp_path):
         fake.close()
     _assert_failed(result, records, "no result for move", "deadline")
     assert fake.got_stop.is_set()  # the robot was told to stop
-    assert [r for r in records if r["type"] == "fault"]
+    assert [r for r in records if r.type == "fault"]
 
 
 def test_server_never_acknowledges(task, tmp_path):
@@ -213,7 +213,7 @@ def test_server_killed_mid_move(task, tmp_path):
         proc.wait()
         proc.stderr.close()
     _assert_failed(result, records, "connection lost")
-    assert [r["type"] for r in records].count("action") == 1  # the first move's evidence is logged
+    assert [r.type for r in records].count("action") == 1  # the first move's evidence is logged
 
 
 CLIENT = r"""

@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 from actsense.engine.build.loader import load_task
-from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.runlog.jsonl import read_records
 from actsense.engine.run.compose import make_sim_run
 from conftest import ROOT, TASKS
 
@@ -88,7 +88,7 @@ def test_loopback_run_equals_the_in_process_run(tmp_path):
     assert remote["true_pose"] == local["true_pose"]  # the sim driver reported its ground truth
     assert remote["target_error_m"] == local["target_error_m"]
     assert remote["actions"] == local["actions"] and remote["contacts"] == local["contacts"]
-    obs = lambda path: [r["observation"] for r in read_log(path) if r["type"] == "action"]  # noqa: E731
+    obs = lambda path: [r.observation for r in read_records(path) if r.type == "executed"]  # noqa: E731
     assert obs(remote_log) == obs(local_log) and len(obs(local_log)) == remote["actions"]
     print(
         f"\n[link loopback] seed {seed}: {remote['actions']} actions, estimate {remote['estimate']}, "

@@ -41,11 +41,11 @@ def _act_reason_trial():
         11,
         on_action=lambda r, rec: steps.append(
             (
-                rec["action"],
-                rec["observation"],
-                rec["selection"]["candidates_evaluated"],
-                rec["selection"]["t_alloc"],
-                rec["timing"]["t"],
+                r.ctx.evidence[-1].move.to_dict(),
+                r.ctx.evidence[-1].obs.to_dict(),
+                rec.selection.candidates_evaluated,
+                rec.selection.info["t_alloc"],
+                rec.timing.t,
             )
         ),
     )

@@ -206,9 +206,11 @@ def test_batched_gain_likelihoods_use_the_friction_term(v_block):
 
 def _sim_log(path, task_file, noise_p, noise_n, n, seed, friction=0.0):
     """A run log of n touches on the exact simulator (noise_p, noise_n) or, with friction, on the
-    physics probe: start record with the true pose, one action record per move."""
+    physics probe: start record with the true pose and the backend, one executed record per move."""
     from actsense.engine.backends.sim import SimBackend
     from actsense.engine.runlog.jsonl import RunLog
+    from actsense.engine.runlog.recording import task_fingerprint
+    from actsense.engine.runlog.records import BackendInfo, ExecutedRecord, Move, ObservationRecord, StartRecord
 
     task, _ = load_task(task_file)
     rng = np.random.default_rng(seed)
@@ -229,10 +231,22 @@ def _sim_log(path, task_file, noise_p, noise_n, n, seed, friction=0.0):
             false_negative_rate=0.0,
         )
     log = RunLog(path)
-    log.write({"type": "start", "task": task.name, "file": str(task_file), "true_pose": pose.tolist()})
+    log.write(
+        StartRecord(
+            task=task.name,
+            file=str(task_file),
+            start="S",
+            policy=None,
+            true_pose=pose.tolist(),
+            seed=seed,
+            task_fingerprint=task_fingerprint(task),
+            backend=BackendInfo(**be.describe()),
+        )
+    )
     try:
         for i, mv in enumerate(_moves(task, pose, n, rng)):
-            log.write({"type": "action", "i": i + 1, "action": mv.to_dict(), "observation": be.execute(mv).to_dict()})
+            obs = ObservationRecord.of(be.execute(mv))
+            log.write(ExecutedRecord(i=i + 1, subtask="S", move=Move.of(mv), observation=obs, t=0.0))
     finally:
         be.close()
         log.close()
@@ -260,11 +274,37 @@ def test_calibrate_prefers_a_friction_model_on_the_physics_probe(tmp_path):
     from actsense.engine.tools.calibrate import calibrate
 
     path = TASKS / "table2" / "solid_rectangle.yaml"
-    cal = calibrate([_sim_log(tmp_path / "phys.jsonl", path, 0, 0, 60, 7, friction=0.3)], friction=0.3)
+    cal = calibrate([_sim_log(tmp_path / "phys.jsonl", path, 0, 0, 60, 7, friction=0.3)])
+    assert cal["friction"] == 0.3 and "physics backend" in cal["friction_source"]  # from the start record
     assert cal["within_cone"] > 0.95
     assert cal["best_normal_model"] in ("arc", "cone")
     fits = cal["normal_models"]
     assert fits["arc"]["mean_log_density"] > fits["gaussian"]["mean_log_density"] + 0.5
+
+
+def test_calibrate_takes_mu_from_the_logs_of_runs_with_the_physics_backend(tmp_path, capsys):
+    """`actsense run` of a simulator task with `--backend physics` (friction 0.3): the start record
+    names the backend and its settings, and `actsense calibrate` takes mu from there."""
+    from actsense.engine.cli.main import main
+    from actsense.engine.runlog.recording import read_recording
+    from actsense.engine.tools.calibrate import calibrate
+
+    task = TASKS / "table2" / "solid_rectangle.yaml"  # `backend: sim`: the task says nothing of friction
+    logs = []
+    for seed in (1, 2):
+        log = tmp_path / f"phys{seed}.jsonl"
+        words = ["run", str(task), "--backend", "physics", "--seed", str(seed), "--quiet", "--log", str(log)]
+        assert main(words + ["--set", "limits.max_actions=5"]) in (0, 1)
+        logs.append(str(log))
+    start = read_recording(logs[0]).start
+    assert start.backend.kind == "physics" and start.backend.settings["friction"] == 0.3
+    assert start.backend.settings["contact_stiffness"] > 0 and "force_threshold" in start.backend.settings
+    cal = calibrate(logs)
+    assert cal["friction"] == 0.3 and cal["friction_source"] == "from the logs' start records (physics backend)"
+    assert calibrate(logs, friction=0.5)["friction"] == 0.5  # --friction overrides the logs
+    capsys.readouterr()
+    assert main(["calibrate", *logs]) == 0
+    assert "mu = 0.3 from the logs' start records (physics backend)" in capsys.readouterr().out
 
 
 def test_physics_driver_moves_the_probe_with_the_clients_guard():

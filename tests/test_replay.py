@@ -13,7 +13,7 @@ from actsense.engine.cli.main import main
 from actsense.engine.errors import ActsenseError
 from actsense.engine.build.loader import load_task
 from actsense.engine.runlog.recording import read_recording
-from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.runlog.jsonl import read_records
 from actsense.engine.run.compose import make_run
 from conftest import TASKS
 
@@ -76,14 +76,15 @@ def test_other_settings_take_the_moves_from_the_log(recorded, tmp_path):
         log_path=tmp_path / "re.jsonl",
     )
     assert 1 <= res.actions <= orig.actions
-    new = [r for r in read_log(tmp_path / "re.jsonl") if r["type"] == "executed"]
-    old = [r for r in read_log(log) if r["type"] == "executed"]
+    new = [r for r in read_records(tmp_path / "re.jsonl") if r.type == "executed"]
+    old = [r for r in read_records(log) if r.type == "executed"]
     assert len(new) == res.actions
     for a, b in zip(new, old):  # in order, the recorded moves and their observations
-        assert a["action"]["waypoints"] == b["action"]["waypoints"]
-        assert a["observation"] == b["observation"]
-    acts = [r for r in read_log(tmp_path / "re.jsonl") if r["type"] == "action"]
-    assert all(r["selection"].get("replayed") for r in acts)
+        assert a.move == b.move and a.observation == b.observation
+    acts = [r for r in read_records(tmp_path / "re.jsonl") if r.type == "action"]
+    assert all(r.selection.info.get("replayed") for r in acts)
+    start = read_records(tmp_path / "re.jsonl")[0]
+    assert start.backend.kind == "replay" and start.backend.settings["log"] == str(log)
 
 
 def test_a_replay_that_runs_out_of_observations_fails_saying_so(recorded):
@@ -105,16 +106,20 @@ def test_replay_backend_refuses_a_move_that_is_not_the_logged_one(recorded):
     assert b.execute(move).contact == rec.steps[0].obs.contact
 
 
-def test_bad_logs_are_one_line_errors(tmp_path):
+def test_bad_logs_are_one_line_errors(recorded, tmp_path):
     task, _ = load_task(TASK)
     with pytest.raises(ActsenseError, match="no such run log"):
         backend_factory(parse_backend(f"replay:{tmp_path / 'none.jsonl'}"), task)
+    start = recorded[0].read_text().splitlines()[0]
     bad = tmp_path / "bad.jsonl"
-    bad.write_text('{"type": "start"}\nnot json\n{"type": "end"}\n')
-    with pytest.raises(ActsenseError, match=r"bad.jsonl:2:1: not a JSON record"):
+    bad.write_text(start + '\nnot json\n{"type": "end"}\n')
+    with pytest.raises(ActsenseError, match=r"bad.jsonl:2: not a JSON record"):
+        read_recording(bad)
+    bad.write_text('{"type": "start"}\n' + start + "\n")
+    with pytest.raises(ActsenseError, match=r"bad.jsonl:1: not a run-log record"):
         read_recording(bad)
     torn = tmp_path / "torn.jsonl"
-    torn.write_text('{"type": "start", "seed": 1}\n{"type": "exec')  # killed mid-write: ignored
+    torn.write_text(start + '\n{"type": "exec')  # killed mid-write: ignored
     assert read_recording(torn).torn
 
 

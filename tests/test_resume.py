@@ -13,7 +13,7 @@ from actsense.engine.backends.base import BackendFault
 from actsense.engine.build.loader import load_task
 from actsense.engine.runlog.recording import read_recording
 from actsense.engine.run.resume import ResumeError, load_for_resume, prepare_resume
-from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.runlog.jsonl import read_records
 from actsense.engine.run.compose import make_run, sim_backend
 from conftest import TASKS
 
@@ -72,7 +72,7 @@ def test_interrupted_log_has_the_executed_touches(runs):
     d, _ = runs
     rec = read_recording(d / "cut.jsonl")
     assert len(rec.steps) == K
-    assert rec.start["seed"] == SEED and len(rec.start["task_fingerprint"]) == 64
+    assert rec.start.seed == SEED and len(rec.start.task_fingerprint) == 64
 
 
 def test_resumed_run_equals_the_uninterrupted_one(runs):
@@ -94,17 +94,19 @@ def test_resumed_run_equals_the_uninterrupted_one(runs):
     assert res.actions == full.actions and res.contacts == full.contacts and res.path == full.path
     assert res.true_pose == full.true_pose
 
-    recs = read_log(d / "resumed.jsonl")
-    assert recs[0]["type"] == "start" and recs[0]["resumed_from"] == str(d / "cut.jsonl")
-    executed = [r for r in recs if r["type"] == "executed"]
-    assert [r.get("replayed", False) for r in executed] == [True] * K + [False] * (full.actions - K)
-    # the replayed records are the original's (observations and beliefs)
-    orig = {r["i"]: r for r in read_log(d / "full.jsonl") if r["type"] == "action"}
-    for r in (r for r in recs if r["type"] == "action"):
-        assert r["observation"] == orig[r["i"]]["observation"]
-        assert r["belief"]["estimate"] == orig[r["i"]]["belief"]["estimate"]
-    arcs = lambda rs: [(r["from"], r["to"]) for r in rs if r["type"] == "arc"]  # noqa: E731
-    assert arcs(recs) == arcs(read_log(d / "full.jsonl"))
+    recs = read_records(d / "resumed.jsonl")
+    assert recs[0].type == "start" and recs[0].resumed_from == str(d / "cut.jsonl") and recs[0].replayed_actions == K
+    executed = [r for r in recs if r.type == "executed"]
+    assert [r.replayed for r in executed] == [True] * K + [False] * (full.actions - K)
+    # the replayed records are the original's (moves, observations and beliefs)
+    orig = read_records(d / "full.jsonl")
+    done = {r.i: r for r in orig if r.type == "executed"}
+    for r in executed:
+        assert (r.move, r.observation) == (done[r.i].move, done[r.i].observation)
+    believed = {r.i: r.belief.estimate for r in orig if r.type == "action"}
+    assert {r.i: r.belief.estimate for r in recs if r.type == "action"} == believed
+    arcs = lambda rs: [(r.from_, r.to) for r in rs if r.type == "arc"]  # noqa: E731
+    assert arcs(recs) == arcs(orig)
 
 
 def test_resume_refuses_another_seed_or_task(runs):
@@ -123,10 +125,8 @@ def test_a_tampered_log_is_caught_at_the_first_difference(runs, tmp_path):
     out = []
     for line in lines:
         r = json.loads(line)
-        if r["type"] in ("executed", "action") and r["i"] == 2:
+        if r["type"] == "executed" and r["i"] == 2:
             r["observation"]["stop"][0] += 0.01
-            if "exact" in r:
-                r["exact"]["observation"]["stop"][0] += 0.01
         out.append(json.dumps(r))
     bad = tmp_path / "tampered.jsonl"
     bad.write_text("\n".join(out) + "\n")
@@ -182,7 +182,7 @@ def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_p
     assert full.localized and full.actions > 3
 
     def drop_link(run, rec):
-        if rec["i"] == 3:
+        if rec.i == 3:
             run.backend.close()
 
     server, addr = serve()
@@ -199,7 +199,7 @@ def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_p
     finally:
         server.close()
     assert res.localized and res.estimate == full.estimate and res.actions == full.actions
-    replayed = [r.get("replayed", False) for r in read_log(tmp_path / "resumed.jsonl") if r["type"] == "executed"]
+    replayed = [r.replayed for r in read_records(tmp_path / "resumed.jsonl") if r.type == "executed"]
     assert replayed == [True] * 3 + [False] * (full.actions - 3)
 
 

@@ -6,8 +6,8 @@ geometry caches warm), times one whole run in a child, then forks the real CLI e
 after a seeded random delay spread over the run's lifetime (so kills land while loading, while
 moving, while updating, while writing). Two more cases kill the `actsense` console script
 itself (a fresh interpreter, so imports are killed too). Each log must be strict JSONL up to
-its last whole line, start with `start`, and hold every executed action (the `executed`
-records when the runner writes them, else the `action` records) numbered 1..k without a gap.
+its last whole line, start with `start`, and hold every executed action (its `executed`
+record) numbered 1..k without a gap, each `action` record after its `executed` record.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.runlog.jsonl import read_records
 
 ROOT = Path(__file__).resolve().parent.parent
 TASK = ROOT / "tasks" / "table2" / "v_block.yaml"
@@ -85,23 +85,21 @@ def check_log(path: Path) -> dict:
     for n, line in enumerate(lines, 1):  # every whole line: strict JSON (no NaN), one object
         rec = json.loads(line, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
         assert isinstance(rec, dict), (path, n)
-    records = read_log(path)
+    records = read_records(path)
     assert len(records) in (len(lines), len(lines) + 1)
     if records:
-        assert records[0]["type"] == "start", path
-    types = [r["type"] for r in records]
+        assert records[0].type == "start", path
+    types = [r.type for r in records]
     if "end" in types:
         assert types.index("end") == len(types) - 1
-    executed = [r["i"] for r in records if r["type"] == "executed"]
-    actions = [r["i"] for r in records if r["type"] == "action"]
-    done = executed if executed else actions
-    assert done == list(range(1, len(done) + 1)), (path, done)
-    if executed:  # every action record follows its executed record
-        assert set(actions) <= set(executed)
-        for r_i, rec in enumerate(records):
-            if rec["type"] == "action":
-                assert any(p["type"] == "executed" and p["i"] == rec["i"] for p in records[:r_i])
-    return {"records": len(records), "executed": len(done), "torn": bool(tail)}
+    executed = [r.i for r in records if r.type == "executed"]
+    actions = [r.i for r in records if r.type == "action"]
+    assert executed == list(range(1, len(executed) + 1)), (path, executed)
+    for r_i, rec in enumerate(records):  # every action record follows its executed record
+        if rec.type == "action":
+            assert any(p.type == "executed" and p.i == rec.i for p in records[:r_i])
+    assert set(actions) <= set(executed)
+    return {"records": len(records), "executed": len(executed), "torn": bool(tail)}
 
 
 def test_sigkill_at_random_points_leaves_a_valid_log(tmp_path):
@@ -116,7 +114,7 @@ def test_sigkill_at_random_points_leaves_a_valid_log(tmp_path):
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     assert report["whole_status"] in (0, 1)
     whole = check_log(tmp_path / "whole.jsonl")
-    assert whole["executed"] >= 3 and read_log(tmp_path / "whole.jsonl")[-1]["type"] == "end"
+    assert whole["executed"] >= 3 and read_records(tmp_path / "whole.jsonl")[-1].type == "end"
     killed = [c for c in report["cases"] if c["killed"]]
     assert len(killed) >= 20, report
     stats = [check_log(Path(c["log"])) for c in report["cases"]]

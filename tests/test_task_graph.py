@@ -7,7 +7,7 @@ import pytest
 
 from actsense.engine.cli.main import main
 from actsense.engine.build.loader import load_task
-from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.runlog.jsonl import read_records
 from actsense.engine.run.compose import make_sim_run
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.spaces import ConfigurationSpace
@@ -42,9 +42,9 @@ def test_backtracking_s2_s1_s2(tmp_path):
     run.log.close()
     assert res.path[:4] == ["S1", "S2", "S1", "S2"], res.path
     assert res.final_state == "localized"
-    arcs = [r for r in read_log(tmp_path / "r.jsonl") if r["type"] == "arc"]
-    assert [(a["from"], a["to"]) for a in arcs][:3] == [("S1", "S2"), ("S2", "S1"), ("S1", "S2")]
-    assert arcs[1]["event"] == "signal=recheck"
+    arcs = [r for r in read_records(tmp_path / "r.jsonl") if r.type == "arc"]
+    assert [(a.from_, a.to) for a in arcs][:3] == [("S1", "S2"), ("S2", "S1"), ("S1", "S2")]
+    assert arcs[1].event == "signal=recheck"
 
 
 def test_backtracking_on_misses_in_a_row():

@@ -61,3 +61,9 @@ class ProbeBackend(ABC):
         backend: that pose (the default, a simulator placing the part there), a recorded run's
         (a replay), a simulated server's, or None (a real robot: no target error)."""
         return drawn
+
+    def describe(self) -> dict:
+        """What the run log's ``start`` record says about this backend (``runlog.records.BackendInfo``):
+        {"kind": name, "settings": {every setting that shapes its observations, as JSON values}}.
+        The default: the class name and no settings."""
+        return {"kind": type(self).__name__, "settings": {}}

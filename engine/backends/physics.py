@@ -26,6 +26,7 @@ every observation records how far it has moved.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -407,6 +408,20 @@ class PhysicsBackend(ProbeBackend):
         info = self._info()
         info["force_n"] = np.round(force, 4).tolist()  # the mean sensed force while stopping (N, world)
         return Observation(True, stop, point, normal, travelled, exec_time, info=info)
+
+    def describe(self) -> dict:
+        """Every ``PhysicsSettings`` field (friction mu, contact stiffness N/m and damping N s/m,
+        force threshold N, force noise and bias N, position noise m, control rate Hz, ...), the
+        guard in force (N), the sensor bias drawn for this run (N, world) and the home (world m)."""
+        return {
+            "kind": "physics",
+            "settings": {
+                **dataclasses.asdict(self.settings),
+                "guard_force_threshold": float(self.force_threshold),
+                "force_bias_drawn": np.asarray(self.bias, dtype=float).tolist(),
+                "home_position": self.home_position.tolist(),
+            },
+        }
 
     def _info(self) -> dict:
         info = {"steps": self.last_trace.steps}

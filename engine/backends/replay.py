@@ -38,7 +38,7 @@ class ReplayBackend(ProbeBackend):
             raise BackendError(f"replay:{recording.path}: the recorded run executed no action")
         self.recording = recording
         self.cursor = 0
-        true = recording.start.get("true_pose")
+        true = recording.start.true_pose
         #: the recorded run's ground truth (None for a real robot): the result's errors are against it
         self.recorded_true_pose = None if true is None else np.asarray(true, dtype=float)
 
@@ -77,6 +77,17 @@ class ReplayBackend(ProbeBackend):
 
     def close(self) -> None:
         pass
+
+    def describe(self) -> dict:
+        """The log replayed, its action count and the backend that recorded it."""
+        return {
+            "kind": "replay",
+            "settings": {
+                "log": str(self.recording.path),
+                "actions": len(self.recording.steps),
+                "recorded_backend": self.recording.start.backend.model_dump(mode="json"),
+            },
+        }
 
 
 def build(choice, task):

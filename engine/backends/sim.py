@@ -109,3 +109,16 @@ class SimBackend(ProbeBackend):
 
     def close(self) -> None:
         pass
+
+    def describe(self) -> dict:
+        """The simulator's sensor settings (m, per-component std, rate, degrees) and home (world m)."""
+        return {
+            "kind": "sim",
+            "settings": {
+                "point_noise": float(self.point_noise),
+                "normal_noise": float(self.normal_noise),
+                "false_negative_rate": float(self.false_negative_rate),
+                "grazing_angle": round(float(np.degrees(np.arccos(self.cos_grazing))), 9),
+                "home_position": self.home_position.tolist(),
+            },
+        }

@@ -13,7 +13,10 @@ def add_parser(sub) -> None:
     )
     c.add_argument("logs", nargs="+", help="run logs (JSONL) of simulated, physics or measured-pose runs")
     c.add_argument(
-        "--friction", type=float, help="mu for the cone and arc models (default: the task's physics backend's, else 0)"
+        "--friction",
+        type=float,
+        help="mu for the cone and arc models (default: the one the logs' start records name for their backend: "
+        "the physics probe's friction, 0 for the exact simulator)",
     )
     c.add_argument("--task", help="the task file (default: the one named in each log's start record)")
     c.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo normalisation")

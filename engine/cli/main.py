@@ -67,17 +67,16 @@ class _Progress:
     def __call__(self, run, rec) -> None:
         if not self.enabled:
             return
-        b = rec["belief"]
         text = (
-            f"[{rec['subtask']}] action {rec['i']:3d}  contacts {run.contacts:3d}  "
-            f"mass within tol {b['mass_within'] * 100:5.1f} %  t {rec['timing']['t']:7.1f} s"
+            f"[{rec.subtask}] action {rec.i:3d}  contacts {run.contacts:3d}  "
+            f"mass within tol {rec.belief.mass_within * 100:5.1f} %  t {rec.timing.t:7.1f} s"
         )
         if self.tty:
             print("\r\033[K" + text, end="", file=self.stream, flush=True)  # \033[K: erase the old line's tail
             self.drawn = True
-        elif rec["subtask"] != self.subtask or rec["i"] % self.every == 0:
+        elif rec.subtask != self.subtask or rec.i % self.every == 0:
             print(text, file=self.stream, flush=True)
-        self.subtask = rec["subtask"]
+        self.subtask = rec.subtask
 
     def end(self) -> None:
         if self.drawn:
@@ -177,9 +176,9 @@ class _FaultWatch:
         self.log = log
         self.fault: str | None = None
 
-    def write(self, record: dict) -> None:
-        if record.get("type") == "fault":
-            self.fault = str(record.get("reason", "backend fault"))
+    def write(self, record) -> None:
+        if record.type == "fault":
+            self.fault = record.reason or "backend fault"
         if self.log is not None:
             self.log.write(record)
 
@@ -288,6 +287,8 @@ def cmd_schema(args) -> int:
         return EXIT_OK
     from actsense.engine.wire.protocol import protocol_schema_text
     from actsense.engine.wire.protocol_doc import protocol_markdown
+    from actsense.engine.runlog.records import runlog_schema_text
+    from actsense.engine.runlog.runlog_doc import runlog_markdown
 
     outputs = [(args.output, lambda: text)]
     if not args.with_plugins:  # the schema with plugins is the only output of --with-plugins
@@ -295,6 +296,8 @@ def cmd_schema(args) -> int:
             (args.reference, reference_markdown),
             (args.protocol_schema, protocol_schema_text),
             (args.protocol_doc, protocol_markdown),
+            (args.runlog_schema, runlog_schema_text),
+            (args.runlog_doc, runlog_markdown),
         ]
     for path, make in outputs:
         if path:
@@ -406,6 +409,12 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         help="also write the robot link protocol's JSON Schema here ('' for no)",
     )
     s.add_argument("--protocol-doc", default="docs/protocol.md", help="also write docs/protocol.md here ('' for no)")
+    s.add_argument(
+        "--runlog-schema",
+        default="schemas/runlog.schema.json",
+        help="also write the run log records' JSON Schema here ('' for no)",
+    )
+    s.add_argument("--runlog-doc", default="docs/runlog.md", help="also write docs/runlog.md here ('' for no)")
     s.add_argument(
         "--with-plugins",
         action="store_true",

@@ -8,11 +8,11 @@
 - ``run.gif``: those frames in order
 - ``progress.png``: mass within the tolerance and entropy against time, subtask changes marked
 
-What it reads from the log: ``start`` (``file``: the task, whose meshes are drawn;
-``true_pose``), each ``action`` (``subtask``, ``action.waypoints``, ``observation``: contact,
-stop, point, normal, travelled; ``belief``: estimate, mass_within, entropy; ``timing.t``; and
-``particles``: {"dofs", "x", "w"}, a weighted particle sample), ``arc`` and ``end``. A log
-without ``particles`` is drawn without them.
+What it reads from the log (``read_recording``): ``start`` (``file``: the task, whose meshes are
+drawn; ``true_pose``), each ``executed`` record (``move.waypoints``, ``move.label``,
+``observation``: contact, stop, point, normal, travelled), each ``action`` record (``subtask``;
+``belief``: estimate, mass_within, entropy; ``timing.t``; and ``particles``: dofs, x, w, a
+weighted particle sample), ``arc`` and ``end``. A log without ``particles`` is drawn without them.
 """
 
 from __future__ import annotations
@@ -24,7 +24,8 @@ import numpy as np
 from actsense.primitives.transforms import to_world_frame
 
 from actsense.engine.errors import ConfigError
-from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.runlog.recording import read_recording
+from actsense.engine.runlog.records import ActionRecord, ExecutedRecord
 from actsense.engine.experiments.deps import require
 from actsense.engine.experiments.report import pyplot
 
@@ -86,28 +87,22 @@ class RunPictures:
     def __init__(self, log: str | Path, task_file: str | None = None, overrides: list[str] | None = None) -> None:
         from actsense.engine.build.loader import load_task
 
-        try:
-            records = read_log(log)
-        except OSError as exc:
-            raise ConfigError(f"{log}: cannot read the run log ({exc.strerror})") from None
-        except ValueError as exc:
-            raise ConfigError(f"{log}: not a JSONL run log ({exc})") from None
-        start = next((r for r in records if r.get("type") == "start"), None)
-        if start is None:
-            raise ConfigError(f"{log}: no 'start' record: not an actsense run log")
-        self.actions = [r for r in records if r.get("type") == "action"]
+        rec = read_recording(log)
+        #: i -> the executed record (the move and the observation of action i)
+        self.executed: dict[int, ExecutedRecord] = {s.i: s.record for s in rec.steps}
+        self.actions: list[ActionRecord] = [a for i, a in sorted(rec.actions.items()) if i in self.executed]
         if not self.actions:
             raise ConfigError(f"{log}: the run made no action: nothing to draw")
-        self.arcs = [r for r in records if r.get("type") == "arc"]
-        self.end = next((r for r in records if r.get("type") == "end"), None)
-        file = task_file or start.get("file")
+        self.arcs = rec.arcs
+        self.end = rec.end
+        file = task_file or rec.start.file
         if not file or not Path(file).exists():
             raise ConfigError(f"{log}: the task file '{file}' it names is not here; give it with --task")
         self.task, _ = load_task(file, overrides)
-        self.name = start.get("task", self.task.name)
-        self.true_pose = None if start.get("true_pose") is None else np.asarray(start["true_pose"], dtype=float)
+        self.name = rec.start.task
+        self.true_pose = None if rec.start.true_pose is None else np.asarray(rec.start.true_pose, dtype=float)
         self._outlines: dict[int, np.ndarray] = {}
-        self.has_particles = any(a.get("particles") for a in self.actions)
+        self.has_particles = any(a.particles for a in self.actions)
 
     def model_edges(self, subtask: str | None) -> np.ndarray:
         model = self.task.subtasks[subtask].model if subtask in self.task.subtasks else self.task.object_model
@@ -116,24 +111,24 @@ class RunPictures:
             self._outlines[key] = silhouette(model.mesh)
         return self._outlines[key]
 
-    def estimate_pose(self, rec: dict) -> np.ndarray | None:
-        sub = self.task.subtasks.get(rec["subtask"])
-        est = rec["belief"].get("estimate") or {}
+    def estimate_pose(self, rec: ActionRecord) -> np.ndarray | None:
+        sub = self.task.subtasks.get(rec.subtask)
+        est = rec.belief.estimate
         if sub is None or not all(d in est for d in sub.space.dofs):
             return None
         return sub.space.full_poses(np.array([[est[d] for d in sub.space.dofs]], dtype=float))[0]
 
-    def particles_xy(self, rec: dict) -> tuple[np.ndarray, np.ndarray] | None:
-        p = rec.get("particles")
-        sub = self.task.subtasks.get(rec["subtask"])
-        if not p or sub is None or list(p["dofs"]) != list(sub.space.dofs):
+    def particles_xy(self, rec: ActionRecord) -> tuple[np.ndarray, np.ndarray] | None:
+        p = rec.particles
+        sub = self.task.subtasks.get(rec.subtask)
+        if not p or sub is None or list(p.dofs) != list(sub.space.dofs):
             return None
-        x = np.asarray(p["x"], dtype=float).reshape(-1, len(p["dofs"]))
+        x = np.asarray(p.x, dtype=float).reshape(-1, len(p.dofs))
         poses = sub.space.full_poses(x)
-        return poses[:, :2], np.asarray(p["w"], dtype=float)
+        return poses[:, :2], np.asarray(p.w, dtype=float)
 
     def extent(self) -> tuple[float, float, float, float]:
-        pts = [np.asarray(a["action"]["waypoints"])[:, :2] for a in self.actions]
+        pts = [np.asarray(self.executed[a.i].move.waypoints)[:, :2] for a in self.actions]
         if self.true_pose is not None:
             pts.append(outline_at(self.model_edges(None), self.true_pose).reshape(-1, 2))
         for a in self.actions:
@@ -174,17 +169,18 @@ def _draw_view(ax, pics: RunPictures, i: int, xlim, ylim, cmap, norm, zoomed: bo
     if est is not None:
         ax.add_collection(
             LineCollection(
-                outline_at(pics.model_edges(rec["subtask"]), est),
+                outline_at(pics.model_edges(rec.subtask), est),
                 colors="#d62728",
                 lw=1.4,
                 linestyles="--",
                 zorder=3,
-                label=f"{rec['subtask']} model at the estimate",
+                label=f"{rec.subtask} model at the estimate",
             )
         )
     for j, a in enumerate(pics.actions[: i + 1]):
-        obs = a["observation"]
-        path = travelled_path(np.asarray(a["action"]["waypoints"], dtype=float), obs.get("travelled"))
+        ex = pics.executed[a.i]
+        obs = ex.observation
+        path = travelled_path(np.asarray(ex.move.waypoints, dtype=float), obs.travelled)
         last = j == i
         ax.plot(
             path[:, 0],
@@ -195,10 +191,10 @@ def _draw_view(ax, pics: RunPictures, i: int, xlim, ylim, cmap, norm, zoomed: bo
             zorder=4,
             label="probe path (last bold)" if last else None,
         )
-        if last and obs.get("stop") is not None:
-            ax.plot(obs["stop"][0], obs["stop"][1], "o", ms=5, mfc="none", mec="#1f77b4", zorder=5)
-        if obs.get("contact") and obs.get("point") is not None:
-            p, n = np.asarray(obs["point"]), np.asarray(obs.get("normal") or [0, 0, 0])
+        if last:
+            ax.plot(obs.stop[0], obs.stop[1], "o", ms=5, mfc="none", mec="#1f77b4", zorder=5)
+        if obs.contact and obs.point is not None:
+            p, n = np.asarray(obs.point), np.asarray(obs.normal or [0, 0, 0])
             ax.plot(
                 p[0],
                 p[1],
@@ -207,7 +203,7 @@ def _draw_view(ax, pics: RunPictures, i: int, xlim, ylim, cmap, norm, zoomed: bo
                 ms=4,
                 zorder=6,
                 label="contact, measured normal"
-                if not any(b["observation"].get("contact") for b in pics.actions[:j])
+                if not any(pics.executed[b.i].observation.contact for b in pics.actions[:j])
                 else None,
             )
             scale = 0.012 if zoomed else 0.03
@@ -260,12 +256,12 @@ def draw_frame(plt, pics: RunPictures, i: int, extent, zoom: float):
         zoomed=True,
     )
     axes[1].set_title(f"zoom: ±{zoom * 100:.0f} cm about the true pose", fontsize=10)
-    b = rec["belief"]
-    obs = rec["observation"]
+    b = rec.belief
+    ex = pics.executed[rec.i]
     axes[0].set_title(
-        f"{pics.name}  action {rec['i']} [{rec['subtask']}] {rec['action'].get('label', '')}: "
-        f"{'contact' if obs.get('contact') else 'miss'}\n t = {rec['timing']['t']:.1f} s, "
-        f"mass within tol {b['mass_within'] * 100:.1f} %, entropy {b['entropy']:.2f}",
+        f"{pics.name}  action {rec.i} [{rec.subtask}] {ex.move.label}: "
+        f"{'contact' if ex.observation.contact else 'miss'}\n t = {rec.timing.t:.1f} s, "
+        f"mass within tol {b.mass_within * 100:.1f} %, entropy {b.entropy:.2f}",
         fontsize=10,
     )
     handles, labels = axes[0].get_legend_handles_labels()
@@ -286,9 +282,9 @@ def draw_frame(plt, pics: RunPictures, i: int, extent, zoom: float):
 
 
 def plot_progress(plt, pics: RunPictures, path: Path) -> None:
-    t = [a["timing"]["t"] for a in pics.actions]
-    m = [a["belief"]["mass_within"] for a in pics.actions]
-    h = [a["belief"]["entropy"] for a in pics.actions]
+    t = [a.timing.t for a in pics.actions]
+    m = [a.belief.mass_within for a in pics.actions]
+    h = [a.belief.entropy for a in pics.actions]
     fig, ax = plt.subplots(figsize=(8, 4.2))
     ax.step([0.0] + t, [0.0] + m, where="post", color="C0", lw=2, label="mass within the tolerance")
     at_least = pics.task.spec.tolerance.at_least
@@ -300,8 +296,8 @@ def plot_progress(plt, pics: RunPictures, path: Path) -> None:
     ax2.plot(t, h, "o-", color="C3", ms=3, lw=1.2, label="entropy")
     ax2.set_ylabel("entropy of the belief (nats, on its own space)", color="C3")
     for arc in pics.arcs:
-        ax.axvline(arc["t"], color="0.5", ls="--", lw=1)
-        ax.text(arc["t"], 1.0, f" {arc['from']}→{arc['to']}", fontsize=8, va="top", rotation=90, color="0.3")
+        ax.axvline(arc.t, color="0.5", ls="--", lw=1)
+        ax.text(arc.t, 1.0, f" {arc.from_}→{arc.to}", fontsize=8, va="top", rotation=90, color="0.3")
     ax.set_title(f"{pics.name}: progress")
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -331,7 +327,7 @@ def make_pictures(
         fig.canvas.draw()
         img = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
         if frames:
-            name = out / f"action-{pics.actions[i]['i']:03d}.png"
+            name = out / f"action-{pics.actions[i].i:03d}.png"
             fig.savefig(name, dpi=fig.dpi)
             written.append(str(name))
         plt.close(fig)

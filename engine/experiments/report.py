@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from actsense.engine.experiments.summary import summarize
-from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.errors import ActsenseError
+from actsense.engine.runlog.recording import read_recording
 from actsense.engine.experiments import paper
 from actsense.engine.experiments.deps import require
 from actsense.engine.experiments.results import dedupe, group, read_results
@@ -260,17 +261,16 @@ def plot_table3(plt, ours: list[tuple[str, float, dict]], path: Path) -> None:
 
 def _mass_curve(log: str) -> tuple[np.ndarray, np.ndarray] | None:
     try:
-        recs = read_log(log)
-    except (OSError, ValueError):
+        rec = read_recording(log)
+    except ActsenseError:  # a missing or broken log: the figure goes without that run
         return None
-    acts = [r for r in recs if r.get("type") == "action"]
-    end = next((r for r in recs if r.get("type") == "end"), None)
+    acts = [a for _, a in sorted(rec.actions.items())]
     if not acts:
         return None
-    t = [0.0] + [a["timing"]["t"] for a in acts]
-    m = [0.0] + [a["belief"]["mass_within"] for a in acts]
-    if end is not None:
-        t.append(end["time"]["total_s"])
+    t = [0.0] + [a.timing.t for a in acts]
+    m = [0.0] + [a.belief.mass_within for a in acts]
+    if rec.end is not None:
+        t.append(rec.end.time.total_s)
         m.append(m[-1])
     return np.asarray(t, dtype=float), np.asarray(m, dtype=float)
 

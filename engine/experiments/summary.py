@@ -28,8 +28,7 @@ def run_trials(
         per_action: list[float] = []
 
         def on_action(run, rec, per_action=per_action):
-            t = rec["timing"]
-            per_action.append(t["select_s"] + t["update_s"])
+            per_action.append(rec.timing.select_s + rec.timing.update_s)
 
         log = None if log_dir is None else Path(log_dir) / f"{task.name}-seed{seed}.jsonl"
         run = make_run(task, seed, log_path=log, on_action=on_action, clock=make_clock(clock, compute_slowdown))

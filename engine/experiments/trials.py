@@ -137,8 +137,8 @@ def run_trial(trial: Trial) -> dict:
         per_action: list[float] = []
 
         def on_action(run, rec):
-            t = rec["timing"].get("wall") or rec["timing"]  # wall seconds, not the run clock's
-            per_action.append(t["select_s"] + t["update_s"])
+            wall = rec.timing.wall  # wall seconds, not the run clock's
+            per_action.append(wall.select_s + wall.update_s)
 
         log = None if trial.log_dir is None else Path(trial.log_dir) / f"{trial.name}.jsonl"
         run = make_run(

@@ -35,7 +35,22 @@ from actsense.primitives.transforms import to_world_frame
 from actsense.engine.backends.base import BackendFault, ProbeBackend
 from actsense.engine.build.task import SEP, Arc, Subtask, TaskGraph
 from actsense.engine.build.events import RunState
-from actsense.engine.runlog.recording import move_record, obs_record, task_fingerprint
+from actsense.engine.runlog.recording import task_fingerprint
+from actsense.engine.runlog.records import (
+    ActionRecord,
+    ArcRecord,
+    BackendInfo,
+    Belief,
+    EndRecord,
+    ExecutedRecord,
+    FaultRecord,
+    Move,
+    ObservationRecord,
+    SelectionInfo,
+    StartRecord,
+    Timing,
+    WallTiming,
+)
 from actsense.engine.runlog.jsonl import RunLog
 
 
@@ -187,16 +202,15 @@ class TaskRun:
             if arc.event == "signal":
                 self.pending.discard(arc.settings)
             self._log(
-                {
-                    "type": "arc",
-                    "from": self._leaf,
-                    "to": self.state,
-                    "arc": f"{arc.source} -> {arc.dest}",
-                    "scope": arc.scope,
-                    "index": arc.index,
-                    "event": arc.describe(),
-                    "t": self.clock.now(),
-                }
+                ArcRecord(
+                    from_=self._leaf,
+                    to=self.state,
+                    arc=f"{arc.source} -> {arc.dest}",
+                    scope=arc.scope,
+                    index=arc.index,
+                    event=arc.describe(),
+                    t=self.clock.now(),
+                )
             )
             self.path.append(self.state)
             if self.state in self.task.subtasks:
@@ -235,15 +249,7 @@ class TaskRun:
             self.run_state.finished = None
             if self.state == self._leaf:  # no `finished` arc: the parent graph ends the same way
                 outer = graph.rsplit(SEP, 1)[0] + SEP + terminal if SEP in graph else terminal
-                self._log(
-                    {
-                        "type": "arc",
-                        "from": self.state,
-                        "to": outer,
-                        "event": f"finished={terminal}",
-                        "t": self.clock.now(),
-                    }
-                )
+                self._log(ArcRecord(from_=self.state, to=outer, event=f"finished={terminal}", t=self.clock.now()))
                 self.machine.set_state(outer)
                 self.path.append(outer)
 
@@ -291,15 +297,13 @@ class TaskRun:
         self.ctx.position = rest_position(move, obs)
         self.ctx.evidence.append(Evidence(move, obs))
         self._log(
-            {
-                "type": "executed",
-                "i": self.actions,
-                "subtask": sub.name,
-                "action": move.to_dict(),
-                "observation": obs.to_dict(),
-                "t": self.clock.now(),
-                "exact": {"action": move_record(move), "observation": obs_record(obs)},
-            }
+            ExecutedRecord(
+                i=self.actions,
+                subtask=sub.name,
+                move=Move.of(move),
+                observation=ObservationRecord.of(obs),
+                t=self.clock.now(),
+            )
         )  # resume / replay hook
         if obs.contact:
             self.contacts += 1
@@ -333,28 +337,29 @@ class TaskRun:
             signals=self._signals(),
         )
 
-    def _action_record(self, sub: Subtask, move, obs, sel: Selection, res: UpdateResult, timing: dict) -> dict:
+    def _action_record(self, sub: Subtask, move, obs, sel: Selection, res: UpdateResult, timing: dict) -> ActionRecord:
         tol = self.task.spec.tolerance
         with self.clock.computing():
             mass, entropy = self.run_state.mass_within(tol.radius), self.run_state.entropy()
             self.clock.charge("belief_rows", 2.0 * self.belief.n)
         wall = {"select_s": timing.pop("select_wall_s"), "update_s": timing.pop("update_wall_s")}
-        return {
-            "type": "action",
-            "i": self.actions,
-            "subtask": sub.name,
-            "action": move.to_dict(),
-            "observation": obs.to_dict(),
-            "belief": {
-                "estimate": self.belief.space.as_dict(self.belief.estimate()),
-                "mass_within": mass,
-                "entropy": entropy,
-                **res.diagnostics(),
-            },
-            "selection": {"candidates_evaluated": sel.candidates_evaluated, **sel.info},
-            "timing": {**timing, "exec_s": obs.exec_time, "t": self.clock.now(), "wall": wall},
-            "particles": particle_sample(self.belief, self.task.spec.log.particles, self.rng_log),
-        }
+        return ActionRecord(
+            i=self.actions,
+            subtask=sub.name,
+            belief=Belief(
+                estimate=self.belief.space.as_dict(self.belief.estimate()),
+                mass_within=mass,
+                entropy=entropy,
+                ess=res.ess,
+                resampled=res.resampled,
+                recovered=res.recovered,
+                refused=res.refused,
+                details=res.details,
+            ),
+            selection=SelectionInfo(candidates_evaluated=sel.candidates_evaluated, info=sel.info),
+            timing=Timing(**timing, exec_s=obs.exec_time, t=self.clock.now(), wall=WallTiming(**wall)),
+            particles=particle_sample(self.belief, self.task.spec.log.particles, self.rng_log),
+        )
 
     def _check_budgets(self) -> None:
         lim = self.task.spec.limits
@@ -381,14 +386,9 @@ class TaskRun:
             obs = self._execute(sub, sel.action)
         except BackendFault as exc:  # the probe was stopped; end the run with the reason (link engineer)
             self._log(
-                {
-                    "type": "fault",
-                    "i": self.actions + 1,
-                    "subtask": sub.name,
-                    "action": sel.action.to_dict(),
-                    "reason": str(exc),
-                    "t": self.clock.now(),
-                }
+                FaultRecord(
+                    i=self.actions + 1, subtask=sub.name, move=Move.of(sel.action), reason=str(exc), t=self.clock.now()
+                )
             )
             self.fail(str(exc))
             return
@@ -408,20 +408,20 @@ class TaskRun:
         src = self.state
         self.machine.set_state("failed")
         self.path.append("failed")
-        self._log({"type": "arc", "from": src, "to": "failed", "event": reason, "t": self.clock.now()})
+        self._log(ArcRecord(from_=src, to="failed", event=reason, t=self.clock.now()))
 
     def run(self) -> RunResult:
         self._log(
-            {
-                "type": "start",
-                "task": self.task.name,
-                "file": str(self.task.file),
-                "start": self.path[0],
-                "policy": self.policy,
-                "true_pose": None if self.true_pose is None else self.true_pose.tolist(),
-                "seed": self.seed,
-                "task_fingerprint": task_fingerprint(self.task),
-            }
+            StartRecord(
+                task=self.task.name,
+                file=str(self.task.file),
+                start=self.path[0],
+                policy=self.policy,
+                true_pose=None if self.true_pose is None else self.true_pose.tolist(),
+                seed=self.seed,
+                task_fingerprint=task_fingerprint(self.task),
+                backend=BackendInfo(**self.backend.describe()),
+            )
         )  # resume hook
         try:
             while not self.done:
@@ -430,7 +430,7 @@ class TaskRun:
             self.clock.advance(self.backend.home())
             self.backend.close()
         result = self.result()
-        self._log({"type": "end", **result.to_dict()})
+        self._log(EndRecord(**result.to_dict()))
         return result
 
     def result(self) -> RunResult:

@@ -40,6 +40,7 @@ from actsense.engine.backends.base import ProbeBackend
 from actsense.engine.backends.sim import SimBackend
 from actsense.engine.errors import ActsenseError
 from actsense.engine.runlog.recording import Recording, read_recording, task_fingerprint
+from actsense.engine.runlog.records import ActionRecord, ArcRecord, ExecutedRecord, Record, StartRecord
 
 MOVE_TOL = 2e-6  # m: exact logs agree to ~1e-15; logs older than full-precision `executed` records round to 1e-6
 ESTIMATE_TOL = 1e-6  # m / rad: a replayed belief estimate against the logged one (exact in the simulator)
@@ -69,33 +70,33 @@ class MarkingLog:
         self.inner = inner
         self.recording = recording
         self.replaying = bool(recording.steps)
-        self.arcs: list[dict] = []
+        self.arcs: list[ArcRecord] = []
 
     def __getattr__(self, name):
         return getattr(self.inner, name)
 
-    def write(self, record: dict) -> None:
-        rec = dict(record)
-        kind = rec.get("type")
-        if kind == "start":
-            rec["resumed_from"] = str(self.recording.path)
-            rec["replayed_actions"] = len(self.recording.steps)
-        elif self.replaying and kind in ("executed", "action", "arc"):
-            rec["replayed"] = True
-            if kind == "action":
+    def write(self, record: Record) -> None:
+        rec = record
+        if isinstance(rec, StartRecord):
+            rec = rec.model_copy(
+                update={"resumed_from": str(self.recording.path), "replayed_actions": len(self.recording.steps)}
+            )
+        elif self.replaying and isinstance(rec, (ExecutedRecord, ActionRecord, ArcRecord)):
+            rec = rec.model_copy(update={"replayed": True})
+            if isinstance(rec, ActionRecord):
                 self._check_action(rec)
-            elif kind == "arc":
+            elif isinstance(rec, ArcRecord):
                 self.arcs.append(rec)
         self.inner.write(rec)
 
-    def _check_action(self, rec: dict) -> None:
-        old = self.recording.actions.get(int(rec["i"]))
+    def _check_action(self, rec: ActionRecord) -> None:
+        old = self.recording.actions.get(rec.i)
         if old is None:  # the original died between `executed` and `action`
             return
-        a, b = rec["belief"]["estimate"], old["belief"]["estimate"]
-        if set(a) != set(b) or any(abs(float(a[k]) - float(b[k])) > ESTIMATE_TOL for k in a):
+        a, b = rec.belief.estimate, old.belief.estimate
+        if set(a) != set(b) or any(abs(a[k] - b[k]) > ESTIMATE_TOL for k in a):
             raise ResumeError(
-                f"resume diverged at action {rec['i']}: the replayed estimate {a} differs from the "
+                f"resume diverged at action {rec.i}: the replayed estimate {a} differs from the "
                 f"logged {b} ({self.recording.path})"
             )
 
@@ -106,8 +107,8 @@ class MarkingLog:
         self.replaying = False
         last = len(self.recording.steps)
         n = len(self.arcs)
-        logged = [(r.get("from"), r.get("to")) for r in self.recording.arcs][:n]
-        mine = [(r.get("from"), r.get("to")) for r in self.arcs]
+        logged = [(r.from_, r.to) for r in self.recording.arcs][:n]
+        mine = [(r.from_, r.to) for r in self.arcs]
         if mine != logged:
             raise ResumeError(f"resume diverged by action {last}: arcs {mine} replayed where the log has {logged}")
 
@@ -194,27 +195,23 @@ class ResumeBackend(ProbeBackend):
 def check_resumable(recording: Recording, task, seed: int | None) -> int:
     """The seed to resume with; ResumeError when the log does not belong to this task and seed."""
     start = recording.start
-    logged_seed = start.get("seed")
+    logged_seed = start.seed
     if logged_seed is None:
-        raise ResumeError(f"{recording.path}: the log records no seed (written by an older actsense); cannot resume")
+        raise ResumeError(f"{recording.path}: the log records no seed; cannot resume")
     if seed is not None and int(seed) != int(logged_seed):
         raise ResumeError(
             f"{recording.path}: recorded with --seed {logged_seed}, not {seed}; resume needs the same "
             "seed (leave --seed out to use the logged one)"
         )
-    fp = start.get("task_fingerprint")
+    fp = start.task_fingerprint
     mine = task_fingerprint(task)
-    if fp is None:
-        raise ResumeError(
-            f"{recording.path}: the log records no task fingerprint; cannot check it belongs to {task.file}"
-        )
     if fp != mine:
         raise ResumeError(
             f"{recording.path}: recorded with another task (fingerprint {fp[:12]}, "
-            f"{start.get('file')}) than {task.file} ({mine[:12]}); resume needs the same task file "
+            f"{start.file}) than {task.file} ({mine[:12]}); resume needs the same task file "
             "and --set overrides"
         )
-    if recording.end is not None and recording.end.get("localized"):
+    if recording.end is not None and recording.end.localized:
         raise ResumeError(f"{recording.path}: the recorded run already localized; nothing to resume")
     return int(logged_seed)
 
@@ -231,9 +228,9 @@ def prepare_resume(run, recording: Recording):
 
 def load_for_resume(path: str | Path, task, seed: int | None) -> tuple[Recording, int, dict | None]:
     """-> (recording, seed, the logged true pose as a DOF dict or None)."""
-    recording = read_recording(path, task.probe)
+    recording = read_recording(path)
     seed = check_resumable(recording, task, seed)
-    true = recording.start.get("true_pose")
+    true = recording.start.true_pose
     names = ("x", "y", "z", "roll", "pitch", "yaw")
     return recording, seed, None if true is None else dict(zip(names, map(float, true)))
 
@@ -250,7 +247,7 @@ def resume_arguments(args, task) -> Recording:
         raise ResumeError(f"--true-pose with --resume: the resumed run uses the logged true pose ({recording.path})")
     if pose is not None:
         args.true_pose = ",".join(f"{k}={v!r}" for k, v in pose.items())
-    logged = recording.start.get("policy")
+    logged = recording.start.policy
     if getattr(args, "policy", None) not in (None, logged):
         raise ResumeError(f"--policy {args.policy} with --resume: the log followed policy {logged}")
     args.policy = logged

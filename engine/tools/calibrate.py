@@ -1,7 +1,7 @@
 """Calibrate the measurement model from run logs whose true pose is known (pure functions).
 
-Every touch of a run is replayed against the part in its true pose (the log's ``start`` record)
-with the exact geometry kernel:
+Every touch of a run (its log's ``executed`` records) is replayed against the part in its true
+pose (the log's ``start`` record) with the exact geometry kernel:
 
 * sigma_p : RMS distance of the measured contact point to the nearest face (Eq. 12's residual),
   within 3 sigma (iterated clipping; the share beyond is reported as outliers)
@@ -12,6 +12,10 @@ with the exact geometry kernel:
 * beta : false contacts / moves that would not touch the part in its true pose (Eq. 6)
 * alpha : misses / moves that would; alpha_length fitted by maximum likelihood on
   alpha(l) = alpha_min + (1 - alpha_min) exp(-l / lambda) over the penetration l of each move
+
+mu (the cone and arc models' friction) is the one the logs' ``start`` records name for the
+backend that made them (the physics probe's ``friction``; 0 for the exact simulator), unless
+given explicitly.
 """
 
 from __future__ import annotations
@@ -20,13 +24,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from actsense.primitives.actions import GuardedMove, Observation
 from actsense.primitives.geometry import ExactGeometry
 from actsense.primitives.inference import MeasurementModel
 from actsense.primitives.transforms import to_object_frame, vectors_to_object_frame
 
 from actsense.engine.errors import ActsenseError
-from actsense.engine.runlog.jsonl import read_log
+from actsense.engine.runlog.recording import Recording, read_recording
+from actsense.engine.runlog.records import StartRecord
 
 MODELS = ("gaussian", "cone", "arc")
 
@@ -54,32 +58,26 @@ def _load_runs(paths: list[str], task_override: str | None):
     from actsense.engine.build.loader import load_task
 
     tasks: dict[str, object] = {}
-    out = []
+    out: list[tuple[str, object, Recording]] = []
     for path in paths:
-        try:
-            recs = read_log(path)
-        except (OSError, ValueError) as exc:
-            raise ActsenseError(f"{path}: cannot read the run log ({exc})") from None
-        start = next((r for r in recs if r.get("type") == "start"), None)
-        if start is None:
-            raise ActsenseError(f"{path}: no start record: not a run log")
-        if start.get("true_pose") is None:
+        rec = read_recording(path)
+        if rec.start.true_pose is None:
             raise ActsenseError(f"{path}: the run's true pose is unknown (a real run needs a measured pose)")
-        file = task_override or start.get("file")
+        file = task_override or rec.start.file
         if not file or not Path(file).is_file():
             raise ActsenseError(f"{path}: task file '{file}' not found; give it with --task")
         if file not in tasks:
             tasks[file] = load_task(file)[0]
-        end = next((r for r in recs if r.get("type") == "end"), None)
-        out.append((path, tasks[file], np.asarray(start["true_pose"], dtype=float), recs, end))
+        out.append((path, tasks[file], rec))
     return out
 
 
 def replay(paths: list[str], task_override: str | None = None) -> Touches:
-    """Replay every action record of the logs at its run's true pose."""
+    """Replay every executed move of the logs at its run's true pose."""
     contact, d, zn, nt, dirs, hit, pen, runs = [], [], [], [], [], [], [], []
     geos: dict[int, ExactGeometry] = {}
-    for path, task, pose, recs, end in _load_runs(paths, task_override):
+    for path, task, rec in _load_runs(paths, task_override):
+        pose, end = np.asarray(rec.start.true_pose, dtype=float), rec.end
         model = task.object_model
         geo = geos.setdefault(id(model), ExactGeometry(model.mesh))
         r = task.probe.radius
@@ -89,30 +87,21 @@ def replay(paths: list[str], task_override: str | None = None) -> Touches:
             {
                 "log": path,
                 "task": task.name,
-                "localized": bool(end and end.get("localized")),
-                "error_m": None if end is None else end.get("target_error_m"),
+                "localized": bool(end and end.localized),
+                "error_m": None if end is None else end.target_error_m,
                 "tolerance_m": tol.radius,
             }
         )
-        # "executed" records (written as soon as the backend answers) when the log has them, else
-        # the "action" records of older logs: one per touch either way
-        kind = "executed" if any(r.get("type") == "executed" for r in recs) else "action"
-        for rec in recs:
-            if rec.get("type") != kind or "action" not in rec or "observation" not in rec:
-                continue
-            a, o = rec["action"], rec["observation"]
-            w = np.asarray(a["waypoints"], dtype=float)
-            move = GuardedMove(w, np.ones(len(w) - 1), label=a.get("label", "move"))
+        for step in rec.steps:
+            move, obs = step.move, step.obs
+            w = move.waypoints
             local = to_object_frame(w, poses)[0]
             sweep = geo.sweep(np.stack([local[:-1], local[1:]], axis=1), r)
             hit.append(bool(sweep.hit.any()))
             pen.append(float(sweep.penetration.sum()))
-            contact.append(bool(o["contact"]))
-            if not o["contact"]:
+            contact.append(bool(obs.contact))
+            if not obs.contact:
                 continue
-            obs = Observation(
-                True, np.asarray(o["stop"]), np.asarray(o["point"]), np.asarray(o["normal"]), float(o["travelled"])
-            )
             k = len(obs.executed_path(move)) - 1
             seg = w[k] - w[k - 1]
             p_local = to_object_frame(obs.point[None], poses)[0]
@@ -188,10 +177,13 @@ def fit_alpha_length(t: Touches, alpha_min: float) -> float | None:
 
 
 def calibrate(paths: list[str], friction: float | None = None, task_override: str | None = None, seed: int = 0) -> dict:
-    """The measurement model's parameters from the logs -> a dict (see ``format_report``)."""
+    """The measurement model's parameters from the logs -> a dict (see ``format_report``).
+    ``friction``: mu for the cone and arc models; None takes the one the logs record."""
     t = replay(paths, task_override)
     if friction is None:
-        friction = _task_friction(paths, task_override)
+        friction, friction_source = logged_friction([read_recording(p).start for p in paths], paths)
+    else:
+        friction_source = "given with --friction"
     rng = np.random.default_rng(seed)
     n_contact = int(t.contact.sum())
     free = ~t.hit
@@ -213,6 +205,7 @@ def calibrate(paths: list[str], friction: float | None = None, task_override: st
         "moves": len(t.contact),
         "contacts": n_contact,
         "friction": friction,
+        "friction_source": friction_source,
         "sigma_p": clipped_rms(d_ok)[0] if d_ok.size else None,
         "point_outliers": clipped_rms(d_ok)[1] if d_ok.size else None,
         "point_residual_p50_m": float(np.median(d_ok)) if d_ok.size else None,
@@ -242,17 +235,35 @@ def calibrate(paths: list[str], friction: float | None = None, task_override: st
     }
 
 
-def _task_friction(paths, task_override) -> float:
-    """mu of the runs' physics backend (0 for the exact simulator)."""
-    from actsense.engine.build.loader import load_task
+def backend_friction(start: StartRecord) -> tuple[float | None, str]:
+    """-> (mu of the backend that made the run, or None when its log does not say, what it is):
+    the physics probe's ``friction``, 0 for the exact simulator (no friction), a replay's
+    recorded backend's."""
+    kind, settings = start.backend.kind, start.backend.settings
+    if kind == "replay" and isinstance(settings.get("recorded_backend"), dict):
+        kind = settings["recorded_backend"].get("kind", kind)
+        settings = settings["recorded_backend"].get("settings") or {}
+    if kind == "physics" and isinstance(settings.get("friction"), (int, float)):
+        return float(settings["friction"]), "physics backend"
+    if kind == "sim":
+        return 0.0, "exact simulator, no friction"
+    return None, f"{kind} backend"
 
-    for path in paths:
-        start = next((r for r in read_log(path) if r.get("type") == "start"), {})
-        file = task_override or start.get("file")
-        if file and Path(file).is_file():
-            spec = load_task(file)[0].spec.backend
-            return float(spec.body.friction) if spec.kind == "physics" else 0.0
-    return 0.0
+
+def logged_friction(starts: list[StartRecord], paths: list[str]) -> tuple[float, str]:
+    """-> (mu, where it came from) from the logs' start records; logs that disagree are an
+    error (give --friction); a backend that does not say gives 0."""
+    found = [(backend_friction(s), p) for s, p in zip(starts, paths)]
+    known = {mu for (mu, _), _ in found if mu is not None}
+    if len(known) > 1:
+        each = ", ".join(f"{p}: {mu:g}" for (mu, _), p in found if mu is not None)
+        raise ActsenseError(f"the logs were made with different friction ({each}); give one with --friction")
+    if not known:
+        what = sorted({what for (_, what), _ in found})
+        return 0.0, f"by default: the logs' backend ({', '.join(what)}) does not record it; give --friction"
+    mu = known.pop()
+    what = sorted({what for (m, what), _ in found if m is not None})
+    return mu, f"from the logs' start records ({', '.join(what)})"
 
 
 def suggested_settings(cal: dict, floor_p: float = 5e-4, floor_n: float = 0.02) -> dict:
@@ -277,8 +288,8 @@ def format_report(cal: dict) -> str:
     mm = lambda v: "-" if v is None else f"{v * 1000:.2f} mm"  # noqa: E731
     lines = [
         (
-            f"{cal['logs']} logs, {cal['moves']} moves, {cal['contacts']} contacts (mu = {cal['friction']:g}, "
-            f"atan mu = {cal['atan_mu_deg']:.1f} deg)"
+            f"{cal['logs']} logs, {cal['moves']} moves, {cal['contacts']} contacts (mu = {cal['friction']:g} "
+            f"{cal['friction_source']}; atan mu = {cal['atan_mu_deg']:.1f} deg)"
         ),
         (
             f"  contact point   sigma_p = {mm(cal['sigma_p'])} (RMS within 3 sigma; "

@@ -74,21 +74,18 @@ def _short(body) -> str:
 
 def visited_from_log(path: str | Path) -> tuple[set[str], set[tuple[str, str]]]:
     """States and (from, to) arcs of a run log."""
-    from actsense.engine.runlog.jsonl import read_log
+    from actsense.engine.runlog.jsonl import read_records
+    from actsense.engine.runlog.records import ActionRecord, ArcRecord, StartRecord
 
-    try:
-        records = read_log(path)
-    except (OSError, ValueError) as exc:
-        raise ActsenseError(f"{path}: cannot read the run log ({exc})") from None
     states, arcs = set(), set()
-    for r in records:
-        if r.get("type") == "start":
-            states.add(r.get("start", ""))
-        if r.get("type") == "arc":
-            states.update([r["from"], r["to"]])
-            arcs.add((r["from"], r["to"]))
-        if r.get("type") == "action":
-            states.add(r["subtask"])
+    for r in read_records(path):
+        if isinstance(r, StartRecord):
+            states.add(r.start)
+        elif isinstance(r, ArcRecord):
+            states.update([r.from_, r.to])
+            arcs.add((r.from_, r.to))
+        elif isinstance(r, ActionRecord):
+            states.add(r.subtask)
     return states, arcs
 
 

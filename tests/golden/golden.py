@@ -55,8 +55,8 @@ def digest(records: list[dict]) -> dict:
                 {
                     "i": r["i"],
                     "subtask": r["subtask"],
-                    "move": r["exact"]["action"],
-                    "observation": r["exact"]["observation"],
+                    "move": r["move"],
+                    "observation": {k: v for k, v in r["observation"].items() if k != "info"},
                 }
             )
         elif kind == "action":

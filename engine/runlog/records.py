@@ -1,0 +1,398 @@
+"""The run log's records, one pydantic model per ``type``: start, executed, action, arc, fault, end.
+
+A run log is JSONL, one record per line, in the order: one ``start``; per action an ``executed``
+record (written the moment the backend returns) and an ``action`` record (after the belief
+update); an ``arc`` record per state change; a ``fault`` record when the backend stopped the
+run; one ``end`` (absent when the process was killed). Units are SI throughout: metres,
+radians, seconds; every position is a probe-centre position in the task's world (table) frame.
+
+Each executed move and observation is written once, in the ``executed`` record, at full float
+precision (a JSON float round-trips a float64 exactly), so resume and replay rebuild the very
+``GuardedMove`` and ``Observation``; the ``action`` record refers to it by ``i``. A non-finite
+number (a broken backend's observation) is written as ``null`` so that every line is strict
+JSON (RFC 8259); fields that may hold one are typed "number or null" and read back as NaN.
+
+``docs/runlog.md`` and ``schemas/runlog.schema.json`` are generated from these models
+(`actsense schema`; a test checks that both are fresh).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, JsonValue, TypeAdapter, WithJsonSchema
+
+from actsense.primitives.actions import GuardedMove, Observation
+
+
+def _nan_if_null(v: Any) -> Any:
+    return math.nan if v is None else v
+
+
+def _plain(o: Any) -> Any:
+    """``o`` as plain JSON values: numpy arrays and scalars, tuples and paths converted."""
+    if isinstance(o, dict):
+        return {str(k): _plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_plain(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _plain(o.tolist())
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    return o
+
+
+#: a float that is written as null when it is not finite (NaN, +-inf) and read back as NaN
+Real = Annotated[
+    float,
+    BeforeValidator(_nan_if_null),
+    WithJsonSchema({"anyOf": [{"type": "number"}, {"type": "null"}]}),
+]
+Vec3 = Annotated[list[Real], Field(min_length=3, max_length=3)]
+Pose6 = Annotated[list[Real], Field(min_length=6, max_length=6)]
+#: free-form JSON (numpy values converted), for settings and diagnostics whose keys depend on the plugin
+Json = Annotated[JsonValue, BeforeValidator(_plain)]
+JsonObject = dict[str, Json]
+
+
+class Part(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Record(Part):
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+
+# ---------------------------------------------------------------- parts
+
+
+class Move(Part):
+    """A guarded move exactly as it was sent: enough to rebuild the identical ``GuardedMove``."""
+
+    label: str = Field(description="What the move is for, e.g. 'sweep 0', 'touch face 3'")
+    waypoints: list[Vec3] = Field(
+        min_length=2, description="Probe-centre polyline, m, world frame: the first waypoint is reached in transit"
+    )
+    speeds: list[float] = Field(description="m/s per guarded segment (one fewer than the waypoints)")
+    retract: str = Field(
+        description="How the probe leaves after the move: 'reverse' (back along the path to the first "
+        "waypoint) or 'up' (straight up to the first waypoint's height)"
+    )
+    aim: JsonObject = Field(
+        default_factory=dict,
+        description="The action space's description of the move: line and offset for sweeps; face, "
+        "point_object (object frame, m) and contact_at (m along the path) for touches",
+    )
+
+    @classmethod
+    def of(cls, move: GuardedMove) -> "Move":
+        return cls(
+            label=move.label,
+            waypoints=np.asarray(move.waypoints, dtype=float).tolist(),
+            speeds=np.asarray(move.speeds, dtype=float).reshape(-1).tolist(),
+            retract=move.retract,
+            aim=move.aim or {},
+        )
+
+    def to_move(self) -> GuardedMove:
+        return GuardedMove(
+            np.asarray(self.waypoints, dtype=float).reshape(-1, 3),
+            np.asarray(self.speeds, dtype=float).reshape(-1),
+            label=self.label,
+            aim=dict(self.aim),
+            retract=self.retract,
+        )
+
+
+class ObservationRecord(Part):
+    """What the probe felt, at full precision (non-finite values, from a broken backend, are null)."""
+
+    contact: bool = Field(description="A contact stopped the move")
+    stop: Vec3 = Field(description="Probe centre where the motion ended, m, world frame")
+    point: Vec3 | None = Field(description="Measured contact point z_P on the surface, m, world; null without contact")
+    normal: Vec3 | None = Field(
+        description="Measured unit surface normal z_n, out of the object, world; null without contact"
+    )
+    travelled: Real = Field(description="m along the move's path before it stopped")
+    exec_time: Real = Field(description="s the motion took (transit to the first waypoint included)")
+    info: JsonObject = Field(
+        default_factory=dict, description="Backend-specific facts, e.g. how far a free part was pushed (m)"
+    )
+
+    @classmethod
+    def of(cls, obs: Observation) -> "ObservationRecord":
+        vec = lambda v: None if v is None else np.asarray(v, dtype=float).tolist()  # noqa: E731
+        return cls(
+            contact=bool(obs.contact),
+            stop=vec(obs.stop),
+            point=vec(obs.point),
+            normal=vec(obs.normal),
+            travelled=float(obs.travelled),
+            exec_time=float(obs.exec_time),
+            info=obs.info or {},
+        )
+
+    def to_observation(self) -> Observation:
+        vec = lambda v: None if v is None else np.asarray(v, dtype=float)  # noqa: E731
+        return Observation(
+            self.contact,
+            vec(self.stop),
+            vec(self.point),
+            vec(self.normal),
+            float(self.travelled),
+            float(self.exec_time),
+            dict(self.info),
+        )
+
+
+class BackendInfo(Part):
+    """The probe backend that produced the run and every setting that shapes its observations."""
+
+    kind: str = Field(description="'sim', 'physics', 'tcp' (a robot behind `actsense serve`), 'replay', ...")
+    settings: JsonObject = Field(
+        default_factory=dict,
+        description="The backend's settings (`ProbeBackend.describe()`): the simulator's noise, the physics "
+        "probe's friction (mu), stiffness (N/m), force threshold (N), noise; a robot link's address and "
+        "the server's welcome; the log a replay reads",
+    )
+
+
+class Belief(Part):
+    """The belief after the update."""
+
+    estimate: dict[str, Real] = Field(description="Weighted mean per DOF of the subtask's space (m, rad)")
+    mass_within: Real = Field(description="Probability mass with the target within the task's tolerance radius")
+    entropy: Real = Field(description="Differential entropy of the belief, nats")
+    ess: Real = Field(description="Effective sample size before any resampling")
+    resampled: bool = Field(description="The posterior was resampled (equal weights)")
+    recovered: bool = Field(description="No particle explained the observation: the belief was drawn afresh")
+    refused: str | None = Field(description="Why the observation was not used (the belief is unchanged), or null")
+    details: JsonObject = Field(
+        default_factory=dict, description="The inference scheme's further diagnostics, e.g. tempering_stages"
+    )
+
+
+class SelectionInfo(Part):
+    """How the move was chosen."""
+
+    candidates_evaluated: int = Field(description="Candidate moves the selector scored")
+    info: JsonObject = Field(
+        default_factory=dict,
+        description="What the selector reports: index/of (sequential); gain, p_contact, t_exec (s)... "
+        "(entropy_min, act_reason); replayed (a replay backend's move); selection_differed and chose (a resumed "
+        "run whose selector chose another move than the logged one)",
+    )
+
+
+class WallTiming(Part):
+    select_s: float = Field(description="Wall seconds the selection really took")
+    update_s: float = Field(description="Wall seconds the update really took")
+
+
+class Timing(Part):
+    select_s: float = Field(description="Run-clock seconds charged to the selection")
+    update_s: float = Field(description="Run-clock seconds charged to the update")
+    exec_s: Real = Field(description="Motion time of the move, s")
+    t: float = Field(description="Run clock after the update, s")
+    wall: WallTiming = Field(description="The wall time selection and update really took")
+
+
+class ParticleSample(Part):
+    """A weighted sample of the posterior, for plots: at most ``log.particles`` distinct particles."""
+
+    dofs: list[str] = Field(description="The DOFs of the subtask's space, in column order")
+    x: list[list[Real]] = Field(description="One row per particle, a value per DOF (m, rad), rounded to 1e-6")
+    w: list[Real] = Field(description="Share of the draw each particle got (sums to 1)")
+
+
+class RunTime(Part):
+    total_s: Real = Field(description="Run clock at the end, s")
+    execution_s: Real = Field(description="Of which moving, s")
+    compute_s: Real = Field(description="Of which computing, s (charged by the clock)")
+
+
+# ---------------------------------------------------------------- records
+
+Replayed = Annotated[
+    bool, Field(description="Written again by a resumed run replaying its log's prefix (not executed anew)")
+]
+
+
+class StartRecord(Record):
+    """Once, first: what the run is (the task, the seed, the backend and its settings)."""
+
+    type: Literal["start"] = "start"
+    task: str = Field(description="The task's name")
+    file: str = Field(description="The task file")
+    start: str = Field(description="The first leaf subtask (qualified, e.g. FINE.TOUCH)")
+    policy: str | None = Field(description="The policy followed, or null")
+    true_pose: Pose6 | None = Field(
+        description="Ground truth [x, y, z, roll, pitch, yaw] (m, rad, world) the run is scored against; "
+        "null for a real robot"
+    )
+    seed: int | None = Field(description="Seed of every random stream")
+    task_fingerprint: str = Field(description="sha256 of the validated spec (overrides included) and the mesh")
+    backend: BackendInfo = Field(description="The backend that produced the run and its settings")
+    resumed_from: str | None = Field(None, description="A resumed run: the log it resumes")
+    replayed_actions: int | None = Field(None, description="A resumed run: the actions replayed from that log")
+
+
+class ExecutedRecord(Record):
+    """Per action, the moment the backend returned: the move and the observation (before the update,
+    so an executed touch is never lost)."""
+
+    type: Literal["executed"] = "executed"
+    i: int = Field(ge=1, description="Action number in the run, from 1")
+    subtask: str = Field(description="The qualified subtask that chose the move")
+    move: Move = Field(description="The move executed")
+    observation: ObservationRecord = Field(description="What the probe felt")
+    t: float = Field(description="Run clock after the motion, s")
+    replayed: Replayed = False
+
+
+class ActionRecord(Record):
+    """Per action, after the update: the belief, how the move was chosen, what it cost. The move and
+    the observation are those of the ``executed`` record with the same ``i``."""
+
+    type: Literal["action"] = "action"
+    i: int = Field(ge=1, description="Action number in the run, from 1 (the executed record's)")
+    subtask: str = Field(description="The qualified subtask that learnt from the observation")
+    belief: Belief = Field(description="The belief after the update")
+    selection: SelectionInfo = Field(description="How the move was chosen")
+    timing: Timing = Field(description="What choosing, moving and updating cost")
+    particles: ParticleSample | None = Field(description="Posterior sample, null with `log.particles: 0`")
+    replayed: Replayed = False
+
+
+class ArcRecord(Record):
+    """Per state change."""
+
+    type: Literal["arc"] = "arc"
+    from_: str = Field(alias="from", description="The leaf subtask or nested terminal left (qualified)")
+    to: str = Field(description="The state entered (qualified)")
+    arc: str | None = Field(
+        None,
+        description="The arc as declared, 'SOURCE -> DEST'; null for a nested terminal's default propagation "
+        "and for the end of a run by a limit",
+    )
+    scope: str | None = Field(None, description="The graph the arc belongs to ('' the top level)")
+    index: int | None = Field(None, description="The arc's position in its graph's arcs list")
+    event: str = Field(
+        description="What fired it: 'contact', 'misses_in_a_row=4', 'finished=localized', or why the run failed"
+    )
+    t: float = Field(description="Run clock, s")
+    replayed: Replayed = False
+
+
+class FaultRecord(Record):
+    """The backend could not execute a move (link lost, protective stop...): the run ends failed."""
+
+    type: Literal["fault"] = "fault"
+    i: int = Field(ge=1, description="The number the action would have had")
+    subtask: str = Field(description="The qualified subtask that chose the move")
+    move: Move = Field(description="The move that was sent or about to be")
+    reason: str = Field(description="The backend's message")
+    t: float = Field(description="Run clock, s")
+
+
+class EndRecord(Record):
+    """Once, last: the run's result (what `actsense run --json` prints). Absent when the process died."""
+
+    type: Literal["end"] = "end"
+    localized: bool = Field(description="The run ended in the terminal state `localized`")
+    final_state: str = Field(description="The terminal state reached")
+    estimate: dict[str, Real] = Field(description="Final estimate per DOF of the last subtask's space (m, rad)")
+    true_pose: dict[str, Real] | None = Field(description="Ground truth per DOF (m, rad), null for a real robot")
+    target_estimate: Vec3 | None = Field(description="The task target's estimated position, m, world")
+    target_error_m: Real | None = Field(description="Distance of the target estimate from the true target, m")
+    mass_within: Real = Field(description="Final probability mass within the tolerance")
+    actions: int = Field(description="Actions executed")
+    contacts: int = Field(description="Of which ended by a contact")
+    time: RunTime = Field(description="Where the run's time went")
+    path: list[str] = Field(description="States visited, in order")
+    log: str | None = Field(description="This log's path")
+    policy: str | None = Field(description="The policy followed, or null")
+    recoveries: int = Field(description="Updates that drew the belief afresh")
+    reason: str = Field(description="Why the run failed ('' otherwise)")
+    second_contact_s: Real | None = Field(description="Run clock at the second contact, s")
+    particles: dict[str, int] = Field(description="Particle count per subtask")
+
+
+RECORD_TYPES: tuple[type[Record], ...] = (
+    StartRecord,
+    ExecutedRecord,
+    ActionRecord,
+    ArcRecord,
+    FaultRecord,
+    EndRecord,
+)
+RunRecord = Annotated[Union[RECORD_TYPES], Field(discriminator="type")]  # noqa: UP007
+RECORDS: TypeAdapter = TypeAdapter(RunRecord)
+
+#: record types after which the log is fsync'ed (jsonl.py's module docstring)
+FSYNC_TYPES = frozenset({"start", "arc", "end"})
+
+
+def encode_record(record: Record) -> bytes:
+    """One record as one strict-JSON line (UTF-8, ending in a newline; NaN and inf as null)."""
+    return record.model_dump_json(by_alias=True).encode("utf-8") + b"\n"
+
+
+# ---------------------------------------------------------------- the schema
+
+SCHEMA_ID = "https://actsense.dev/schemas/runlog.schema.json"
+
+
+def runlog_schema() -> dict:
+    """JSON Schema (2020-12) of one run-log line."""
+    schema = RECORDS.json_schema(by_alias=True)
+    for d in schema.get("$defs", {}).values():  # every record carries its `type`
+        if d.get("properties", {}).get("type", {}).get("const"):
+            d["required"] = sorted(set(d.get("required", [])) | {"type"})
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["$id"] = SCHEMA_ID
+    schema["title"] = "actsense run log record"
+    schema["description"] = (
+        "One record per line (JSONL, strict JSON: non-finite numbers are null). SI units; positions are "
+        "probe-centre positions in the task's world (table) frame. Records: "
+        + ", ".join(m.model_fields["type"].default for m in RECORD_TYPES)
+        + "."
+    )
+    return schema
+
+
+def runlog_schema_text() -> str:
+    return json.dumps(runlog_schema(), indent=2, sort_keys=True) + "\n"
+
+
+__all__ = [
+    "ActionRecord",
+    "ArcRecord",
+    "BackendInfo",
+    "Belief",
+    "EndRecord",
+    "ExecutedRecord",
+    "FaultRecord",
+    "FSYNC_TYPES",
+    "Move",
+    "ObservationRecord",
+    "ParticleSample",
+    "RECORDS",
+    "RECORD_TYPES",
+    "Record",
+    "RunRecord",
+    "RunTime",
+    "SelectionInfo",
+    "StartRecord",
+    "Timing",
+    "WallTiming",
+    "encode_record",
+    "runlog_schema",
+    "runlog_schema_text",
+]
