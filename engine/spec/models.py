@@ -451,9 +451,10 @@ class SpecParts:
     arc: type[ArcSpec]
 
 
-def _retyped(base: type[Spec], members: dict[str, type[Choice]] | None = None, **types: Any) -> type[Spec]:
+def _retyped(base: type[Spec], members: dict[str, dict[str, type[Choice]]] | None = None, **types: Any) -> type[Spec]:
     """A subclass of ``base`` (same name) whose fields ``types`` take new annotations, other field
-    info kept; a default written as a choice's name becomes that choice (from ``members``)."""
+    info kept; a default written as a choice's name becomes that choice (``members``: field ->
+    the choice models of its union, by name)."""
     fields = {}
     for key, tp in types.items():
         f = base.model_fields[key]
@@ -461,7 +462,7 @@ def _retyped(base: type[Spec], members: dict[str, type[Choice]] | None = None, *
         if f.default_factory is not None:
             fields[key] = (tp, Field(default_factory=f.default_factory, **extra))
         elif isinstance(f.default, str) and members is not None:
-            fields[key] = (tp, Field(members[f.default].model_validate(f.default), **extra))
+            fields[key] = (tp, Field(members[key][f.default].model_validate(f.default), **extra))
         else:
             fields[key] = (tp, Field(f.default, **extra))
     return create_model(base.__name__, __base__=base, __module__=__name__, __doc__=base.__doc__, **fields)
@@ -473,14 +474,9 @@ def task_spec(choices: dict[str, dict[str, Any]]) -> type[TaskGraphSpec]:
     it is made of."""
     members = {kind: {n: choice_model(n, s) for n, s in choices[kind].items()} for kind in CHOICE_KINDS}
     unions = {kind: choice(*members[kind].values(), what=what, tag=tag) for kind, (what, tag) in CHOICE_KINDS.items()}
-    subtask_members = {**members["models"], **members["actions"], **members["inference"], **members["selection"]}
+    fields = {"model": "models", "actions": "actions", "inference": "inference", "selection": "selection"}
     sub = _retyped(
-        SubtaskSpec,
-        subtask_members,
-        model=unions["models"],
-        actions=unions["actions"],
-        inference=unions["inference"],
-        selection=unions["selection"],
+        SubtaskSpec, {key: members[kind] for key, kind in fields.items()}, **{k: unions[v] for k, v in fields.items()}
     )
     arc = _retyped(ArcSpec, when=unions["events"])
     graph = _retyped(GraphSpec, subtasks=dict[str, "AnyTypedSubtask"], arcs=list[arc] | None)  # noqa: F821
