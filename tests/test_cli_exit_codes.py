@@ -76,13 +76,27 @@ class _Run:
 
 
 def _records(n: int, switch_at: int):
+    from actsense.engine.runlog.records import ActionRecord, Belief, SelectionInfo, Timing, WallTiming
+
     for i in range(1, n + 1):
-        yield {
-            "subtask": "S1" if i < switch_at else "S2",
-            "i": i,
-            "belief": {"mass_within": 0.5},
-            "timing": {"t": float(i)},
-        }
+        yield ActionRecord(
+            i=i,
+            subtask="S1" if i < switch_at else "S2",
+            belief=Belief(
+                estimate={"x": 0.5},
+                mass_within=0.5,
+                entropy=0.0,
+                ess=10.0,
+                resampled=False,
+                recovered=False,
+                refused=None,
+            ),
+            selection=SelectionInfo(candidates_evaluated=1),
+            timing=Timing(
+                select_s=0.0, update_s=0.0, exec_s=1.0, t=float(i), wall=WallTiming(select_s=0.0, update_s=0.0)
+            ),
+            particles=None,
+        )
 
 
 def test_progress_animates_in_place_only_on_a_terminal():
