@@ -152,3 +152,13 @@ class FakeServer:
     def close(self):
         self.sock.close()
         self.thread.join(timeout=10)
+
+
+def make_remote_run(task, seed, address, *, timeouts=None, token_file=None, **plan):
+    """A run of ``task`` against the server at ``address`` ("HOST:PORT"), composed as `actsense run
+    --backend tcp://...` composes it; ``plan`` holds further RunPlan fields (``make_run``'s)."""
+    from actsense.engine.backends.table import BackendChoice
+    from actsense.engine.run.compose import make_run
+
+    choice = BackendChoice("tcp", address, token_file=token_file, timeouts=timeouts)
+    return make_run(task, seed, backend_factory=choice, **plan)

@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from actsense.engine.build.loader import check_file, load_task
-from actsense.engine.run.compose import make_sim_run
+from actsense.engine.run.compose import make_run
 from actsense.primitives.object_model import UNITS, UP, ObjectModel
 from conftest import MESHES, TASKS
 
@@ -91,7 +91,7 @@ def test_a_mm_y_up_export_localizes_as_the_metre_part(tmp_path, metres):
         task.write_text(task_text(mesh, extra))
         built, warnings = load_task(task, ["subtasks.S.particles=3000"])
         assert not warnings, [w.format() for w in warnings]
-        runs.append(make_sim_run(built, seed=4).run())
+        runs.append(make_run(built, seed=4).run())
     a, b = runs
     assert a.localized and b.localized
     assert a.actions == b.actions

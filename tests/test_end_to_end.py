@@ -9,7 +9,7 @@ import pytest
 from actsense.engine.cli.main import main
 from actsense.engine.build.loader import check_file, load_task
 from actsense.engine.runlog.jsonl import read_records
-from actsense.engine.run.compose import make_sim_run
+from actsense.engine.run.compose import make_run
 from conftest import TASKS
 
 TASK_FILES = sorted(p for p in TASKS.rglob("*.yaml"))
@@ -17,7 +17,7 @@ TASK_FILES = sorted(p for p in TASKS.rglob("*.yaml"))
 
 def test_seeded_run_localizes_v_block(tmp_path):
     task, _ = load_task(TASKS / "table2" / "v_block.yaml")
-    run = make_sim_run(task, seed=1, log_path=tmp_path / "run.jsonl")
+    run = make_run(task, seed=1, log_path=tmp_path / "run.jsonl")
     result = run.run()
     run.log.close()
     assert result.localized
@@ -34,9 +34,9 @@ def test_seeded_run_localizes_v_block(tmp_path):
 
 def test_same_seed_same_run():
     task, _ = load_task(TASKS / "table2" / "v_block.yaml", ["subtasks.S.particles=3000"])
-    a = make_sim_run(task, seed=7).run()
+    a = make_run(task, seed=7).run()
     task, _ = load_task(TASKS / "table2" / "v_block.yaml", ["subtasks.S.particles=3000"])
-    b = make_sim_run(task, seed=7).run()
+    b = make_run(task, seed=7).run()
     assert a.estimate == b.estimate
     assert a.actions == b.actions and a.true_pose == b.true_pose
     assert a.time["execution_s"] == b.time["execution_s"]
@@ -44,7 +44,7 @@ def test_same_seed_same_run():
 
 def test_given_true_pose_is_used():
     task, _ = load_task(TASKS / "table2" / "solid_rectangle.yaml")
-    run = make_sim_run(task, seed=2, true_pose={"x": 0.52, "y": -0.01, "yaw": 0.2})
+    run = make_run(task, seed=2, true_pose={"x": 0.52, "y": -0.01, "yaw": 0.2})
     res = run.run()
     assert res.true_pose["x"] == 0.52 and res.true_pose["yaw"] == 0.2
     assert res.localized and res.target_error_m < 0.005
@@ -57,7 +57,7 @@ def test_every_task_file_validates_and_runs(path):
     spec, diags = check_file(path)
     assert spec is not None and not diags, [d.format() for d in diags]
     task, _ = load_task(path)
-    result = make_sim_run(task, seed=0).run()
+    result = make_run(task, seed=0).run()
     assert result.actions > 0
     assert result.path[0] == task.leaf_start(task.start) and result.path[-1] == result.final_state
     assert result.localized == (result.final_state == "localized")

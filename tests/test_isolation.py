@@ -81,20 +81,23 @@ def test_seeds_in_two_orders_and_in_fresh_processes_agree_trial_by_trial():
 
 
 def test_bench_and_single_runs_agree_trial_by_trial(tmp_path):
-    from actsense.engine.experiments.summary import run_trials
     from actsense.engine.build.loader import load_task
+    from actsense.engine.experiments.results import run_from_row
+    from actsense.engine.experiments.trials import Trial, run_trial
     from actsense.engine.runlog.jsonl import read_records
 
-    bench = run_trials(str(TASK), SEEDS, OVERRIDES, log_dir=tmp_path)
-    for r in bench["runs"]:
+    for seed in SEEDS:
+        r = run_from_row(
+            run_trial(Trial(str(TASK.resolve()), seed, base_overrides=tuple(OVERRIDES), log_dir=str(tmp_path)))
+        )
         task, _ = load_task(TASK, OVERRIDES)  # a freshly loaded task per single run
-        single = trial(task, r["seed"])
+        single = trial(task, seed)
         logged = [
             [e.subtask, e.move.model_dump(), e.observation.model_dump()]
             for e in read_records(r["log"])
             if e.type == "executed"
         ]
-        assert logged == _json({"s": single["steps"]})["s"], f"seed {r['seed']}: bench ran it differently"
+        assert logged == _json({"s": single["steps"]})["s"], f"seed {seed}: the bench trial ran it differently"
         assert r["estimate"] == single["estimate"] and r["path"] == single["path"]
         assert r["time"]["total_s"] == single["time"]
 
@@ -119,7 +122,8 @@ def test_a_backend_reports_where_the_probe_is_and_the_ground_truth():
     import numpy as np
     from actsense.engine.backends.sim import SimBackend
     from actsense.engine.build.loader import load_task
-    from actsense.engine.run.compose import make_run, sim_backend
+    from actsense.engine.backends.sim import sim_backend
+    from actsense.engine.run.compose import make_run
 
     task = load_task(str(TASK), OVERRIDES)[0]
     at = np.array([0.31, -0.12, 0.27])

@@ -7,7 +7,6 @@ import ast
 from pathlib import Path
 
 import networkx as nx
-import pytest
 
 from conftest import ROOT
 
@@ -84,7 +83,6 @@ def _layer(module: str) -> str | None:
     return parts[2] if parts[:2] == ["actsense", "engine"] and len(parts) > 2 else None
 
 
-@pytest.mark.xfail(strict=True, reason="run/: compose, backend_choice and remote import each other until the run plan")
 def test_no_import_cycle():
     cycles = [sorted(c) for c in nx.strongly_connected_components(_graph()) if len(c) > 1]
     assert not cycles, f"modules that import each other (directly or through others): {cycles}"

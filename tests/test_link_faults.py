@@ -15,10 +15,10 @@ import pytest
 from actsense.engine.backends.remote import RemoteTimeouts
 from actsense.engine.wire import protocol as P
 from actsense.engine.link.drivers.sim import SimDriver
-from actsense.engine.run.remote import make_remote_run
 from actsense.engine.link.server import ProbeServer
 from actsense.engine.build.loader import load_task
 from actsense.engine.runlog.jsonl import read_records
+from linkutil import make_remote_run
 from conftest import ROOT, TASKS
 from linkutil import FakeServer, RawClient, welcome_for
 

@@ -9,7 +9,7 @@ import sys
 
 from actsense.engine.build.loader import load_task
 from actsense.engine.runlog.jsonl import read_records
-from actsense.engine.run.compose import make_sim_run
+from actsense.engine.run.compose import make_run
 from conftest import ROOT, TASKS
 
 TASK_FILE = TASKS / "table2" / "v_block.yaml"
@@ -79,7 +79,7 @@ def test_loopback_run_equals_the_in_process_run(tmp_path):
 
     task = load_task(TASK_FILE, [FAST[1]])[0]
     local_log = tmp_path / "local.jsonl"
-    run = make_sim_run(task, seed, log_path=local_log)
+    run = make_run(task, seed, log_path=local_log)
     local = run.run().to_dict()
     run.log.close()
 

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from actsense.engine.run.backend_choice import BUILDERS, backend_factory, parse_backend
+from actsense.engine.backends.table import BACKENDS, parse_backend
 from actsense.engine.backends.replay import ReplayBackend
 from actsense.engine.cli.main import main
 from actsense.engine.errors import ActsenseError
@@ -34,8 +34,7 @@ def recorded(tmp_path_factory):
 
 def _replay(log, sets, seed=SEED, log_path=None):
     task, _ = load_task(TASK, sets)
-    factory = backend_factory(parse_backend(f"replay:{log}"), task)
-    run = make_run(task, seed, backend_factory=factory, log_path=log_path)
+    run = make_run(task, seed, backend_factory=parse_backend(f"replay:{log}"), log_path=log_path)
     res = run.run()
     if run.log is not None:
         run.log.close()
@@ -43,7 +42,7 @@ def _replay(log, sets, seed=SEED, log_path=None):
 
 
 def test_replay_is_registered():
-    assert "replay" in BUILDERS
+    assert "replay" in BACKENDS
 
 
 def test_same_settings_reproduce_the_recorded_belief(recorded):
@@ -109,7 +108,7 @@ def test_replay_backend_refuses_a_move_that_is_not_the_logged_one(recorded):
 def test_bad_logs_are_one_line_errors(recorded, tmp_path):
     task, _ = load_task(TASK)
     with pytest.raises(ActsenseError, match="no such run log"):
-        backend_factory(parse_backend(f"replay:{tmp_path / 'none.jsonl'}"), task)
+        make_run(task, 0, backend_factory=parse_backend(f"replay:{tmp_path / 'none.jsonl'}"))
     start = recorded[0].read_text().splitlines()[0]
     bad = tmp_path / "bad.jsonl"
     bad.write_text(start + '\nnot json\n{"type": "end"}\n')

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from actsense.engine.backends.base import ProbeBackend
@@ -12,9 +11,10 @@ from actsense.engine.cli.main import main
 from actsense.engine.backends.base import BackendFault
 from actsense.engine.build.loader import load_task
 from actsense.engine.runlog.recording import read_recording
-from actsense.engine.run.resume import ResumeError, load_for_resume, prepare_resume
+from actsense.engine.run.resume import ResumeError, load_for_resume
 from actsense.engine.runlog.jsonl import read_records
-from actsense.engine.run.compose import make_run, sim_backend
+from actsense.engine.backends.sim import sim_backend
+from actsense.engine.run.compose import make_run
 from conftest import TASKS
 
 TASK = TASKS / "fig8" / "v_block_decoupled.yaml"
@@ -80,13 +80,8 @@ def test_resumed_run_equals_the_uninterrupted_one(runs):
     task = _task()
     recording, seed, pose = load_for_resume(d / "cut.jsonl", task, None)
     assert seed == SEED
-    run = make_run(
-        task,
-        seed,
-        true_pose=np.array([pose[k] for k in ("x", "y", "z", "roll", "pitch", "yaw")]),
-        log_path=d / "resumed.jsonl",
-    )
-    prepare_resume(run, recording)
+    assert pose is not None  # the logged true pose: the resumed run takes it
+    run = make_run(task, seed, resume=recording, log_path=d / "resumed.jsonl")
     res = run.run()
     run.log.close()
     assert res.localized
@@ -132,8 +127,7 @@ def test_a_tampered_log_is_caught_at_the_first_difference(runs, tmp_path):
     bad.write_text("\n".join(out) + "\n")
     task = _task()
     recording, seed, pose = load_for_resume(bad, task, None)
-    run = make_run(task, seed, true_pose=np.array(list(pose.values())), log_path=tmp_path / "r.jsonl")
-    prepare_resume(run, recording)
+    run = make_run(task, seed, resume=recording, log_path=tmp_path / "r.jsonl")
     with pytest.raises(ResumeError, match="diverged at action 2"):
         run.run()
     run.log.close()
@@ -163,7 +157,7 @@ def test_cli_resume(runs, tmp_path, capsys):
 
 def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_path):
     from actsense.engine.link.drivers.sim import SimDriver
-    from actsense.engine.run.remote import make_remote_run
+    from linkutil import make_remote_run
     from actsense.engine.link.server import ProbeServer
 
     task = load_task(TASKS / "table2" / "v_block.yaml", ["subtasks.S.particles=2000"])[0]
@@ -192,8 +186,7 @@ def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_p
         run.log.close()
         assert cut.final_state == "failed" and "connection" in cut.reason
         recording, seed, _ = load_for_resume(tmp_path / "cut.jsonl", task, None)
-        run = make_remote_run(task, seed, addr, log_path=tmp_path / "resumed.jsonl")
-        prepare_resume(run, recording)
+        run = make_remote_run(task, seed, addr, log_path=tmp_path / "resumed.jsonl", resume=recording)
         res = run.run()
         run.log.close()
     finally:
@@ -206,7 +199,9 @@ def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_p
 def test_a_selection_that_differs_while_replaying_executes_the_logged_move(runs):
     """On a wall clock a time-budgeted selector may choose otherwise during the replay: the
     logged move is what the robot did, so it is the one executed, and the record says so."""
-    from actsense.engine.run.resume import ResumeBackend
+    from types import SimpleNamespace
+
+    from actsense.engine.run.resume import ResumeSource
     from actsense.primitives.selection import Selection
 
     d, _ = runs
@@ -216,14 +211,28 @@ def test_a_selection_that_differs_while_replaying_executes_the_logged_move(runs)
         def execute(self, move):
             raise AssertionError("the robot moved during the replay")
 
-    b = ResumeBackend(Robot(None, 0), recording, None)
+    class Chooses:  # a selector source that picks ``pick`` next
+        pick = None
+        replaying = False
+
+        def select(self, run, sub):
+            return self.pick, {}
+
+        def execute(self, run, move):
+            return run.backend.execute(move)
+
+    inner = Chooses()
+    src = ResumeSource(recording, None, inner)
+    run = SimpleNamespace(backend=Robot(None, 0))
     logged = recording.steps[0].move
     other = type(logged)(logged.waypoints + 0.02, logged.speeds, label="another touch")
-    sel = b.review_selection(Selection(other, 7, {"t_alloc": 1.0}))
+    inner.pick = Selection(other, 7, {"t_alloc": 1.0})
+    sel, _ = src.select(run, None)
     assert sel.action is logged and sel.candidates_evaluated == 7
     assert sel.info["selection_differed"] and sel.info["chose"] == "another touch" and sel.info["t_alloc"] == 1.0
-    assert b.execute(sel.action) is recording.steps[0].obs and b.differed == [1]
-    same = b.review_selection(Selection(recording.steps[1].move, 1))
+    assert src.execute(run, sel.action) is recording.steps[0].obs and src.differed == [1]
+    inner.pick = Selection(recording.steps[1].move, 1)
+    same, _ = src.select(run, None)
     assert "selection_differed" not in same.info
 
 
@@ -240,9 +249,8 @@ def test_act_reason_resumes_exactly_on_the_cost_model_clock(tmp_path):
     run.run()
     run.log.close()
     recording, seed, pose = load_for_resume(tmp_path / "cut.jsonl", task, None)
-    run = make_run(task, seed, true_pose=np.array(list(pose.values())), log_path=tmp_path / "res.jsonl")
-    prepare_resume(run, recording)
+    run = make_run(task, seed, resume=recording, log_path=tmp_path / "res.jsonl")
     res = run.run()
     run.log.close()
     assert full.localized and res.estimate == full.estimate and res.actions == full.actions
-    assert run.backend.differed == []
+    assert run.source.differed == []

@@ -8,7 +8,7 @@ import pytest
 from actsense.engine.cli.main import main
 from actsense.engine.build.loader import load_task
 from actsense.engine.runlog.jsonl import read_records
-from actsense.engine.run.compose import make_sim_run
+from actsense.engine.run.compose import make_run
 from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.spaces import ConfigurationSpace
 from actsense.primitives.transfer import transfer
@@ -20,7 +20,7 @@ FAST = ["subtasks.S2.particles=30000"]
 
 def test_decoupled_run_goes_s1_s2_and_localizes():
     task, _ = load_task(DECOUPLED, FAST)
-    res = make_sim_run(task, seed=3).run()
+    res = make_run(task, seed=3).run()
     assert res.path[0] == "S1" and res.path[-1] == "localized" and "S2" in res.path
     assert res.localized and res.target_error_m < 0.01
 
@@ -37,7 +37,7 @@ def test_backtracking_s2_s1_s2(tmp_path):
             " {from: '*', to: failed, when: {time_over: 400}}]",
         ],
     )
-    run = make_sim_run(task, seed=2, log_path=tmp_path / "r.jsonl", signals=[(0.0, "recheck")])
+    run = make_run(task, seed=2, log_path=tmp_path / "r.jsonl", signals=[(0.0, "recheck")])
     res = run.run()
     run.log.close()
     assert res.path[:4] == ["S1", "S2", "S1", "S2"], res.path
@@ -51,7 +51,7 @@ def test_backtracking_on_misses_in_a_row():
     """A touch budget of one miss forces S2 -> S1 whenever S2 misses."""
     task, _ = load_task(DECOUPLED, FAST + ["arcs.2.when={misses_in_a_row: 1}"])
     for seed in range(6):
-        res = make_sim_run(task, seed=seed).run()
+        res = make_run(task, seed=seed).run()
         if "S1" in res.path[1:]:
             i = res.path.index("S1", 1)
             assert res.path[i - 1] == "S2"
@@ -62,7 +62,7 @@ def test_backtracking_on_misses_in_a_row():
 def test_six_dof_run():
     path = TASKS / "examples" / "angle_block_6dof.yaml"
     task, _ = load_task(path, ["subtasks.S6.particles=30000"])
-    res = make_sim_run(task, seed=1).run()
+    res = make_run(task, seed=1).run()
     assert "S6" in res.path
     assert set(res.estimate) == {"x", "y", "z", "roll", "pitch", "yaw"}
     assert res.final_state in ("localized", "failed")
@@ -105,7 +105,7 @@ def test_nested_graph_inline(tmp_path):
     p.write_text(_nested_text(INNER).replace("../../tasks", str(TASKS)))
     task, _ = load_task(p)
     assert set(task.subtasks) == {"COARSE", "FINE.A", "FINE.B"}
-    res = make_sim_run(task, seed=4).run()
+    res = make_run(task, seed=4).run()
     assert res.path[:3] == ["COARSE", "FINE.A", "FINE.B"]
     assert res.path[-2:] == ["FINE.localized", "localized"]
     assert res.localized
@@ -125,7 +125,7 @@ subtasks:
     outer.write_text(_nested_text("      file: inner.yaml").replace("../../tasks", str(TASKS)))
     task, _ = load_task(outer)
     assert "FINE.A" in task.subtasks
-    assert make_sim_run(task, seed=1).run().localized
+    assert make_run(task, seed=1).run().localized
     inner.write_text(inner.read_text().replace("space: C2", "space: C9"))
     assert main(["validate", str(outer)]) == 2
     out = capsys.readouterr().out
@@ -138,9 +138,9 @@ def test_policies_restrict_the_path(tmp_path):
     text += "policies:\n  coarse_only: [S1]\n  full: [S1, S2]\ndefault_policy: full\n"
     p.write_text(text)
     task, _ = load_task(p, FAST + ["limits.max_actions=8"])
-    res = make_sim_run(task, seed=1, policy="coarse_only").run()
+    res = make_run(task, seed=1, policy="coarse_only").run()
     assert res.policy == "coarse_only" and "S2" not in res.path and res.final_state == "failed"
-    res = make_sim_run(task, seed=1).run()
+    res = make_run(task, seed=1).run()
     assert res.policy == "full" and "S2" in res.path
     assert main(["run", str(p), "--policy", "nope", "--quiet"]) == 2
 
@@ -177,7 +177,7 @@ def test_zigzag_sweeps_stay_in_the_workspace_and_cover_the_region():
 @pytest.mark.parametrize("fmt", ["mermaid", "dot"])
 def test_graph_command_marks_the_path(fmt, tmp_path, capsys):
     task, _ = load_task(DECOUPLED, FAST)
-    run = make_sim_run(task, seed=3, log_path=tmp_path / "r.jsonl")
+    run = make_run(task, seed=3, log_path=tmp_path / "r.jsonl")
     run.run()
     run.log.close()
     assert main(["graph", str(DECOUPLED), "--format", fmt, "--log", str(tmp_path / "r.jsonl")]) == 0

@@ -20,8 +20,20 @@ class ProbeBackend(ABC):
     """Executes guarded moves and reports what the probe felt.
 
     Must provide ``execute``, ``home`` and ``close``. ``execute`` is only ever given moves the
-    engine has checked against the workspace; a backend checks again before moving.
+    engine has checked against the workspace; a backend checks again before moving. Whoever
+    builds a backend closes it (``run/compose.py`` for the backends of a run plan).
+
+    What a backend can do beyond that it declares in ``capabilities``:
+
+    simulated      : a simulator, not a robot (a run's default clock is the cost model's)
+    fast_forward   : a resumed run replays the logged moves through it, so its world (sensor
+                     noise stream, probe position) stands where the original run left it;
+                     without it the logged observations are taken and the robot never moves
+    dictates_moves : it serves a recorded run's moves (``recording``): the run takes them
+                     instead of asking its selectors (``backends/replay.py``)
     """
+
+    capabilities: frozenset[str] = frozenset()
 
     @abstractmethod
     def execute(self, move: GuardedMove) -> Observation:
@@ -36,28 +48,17 @@ class ProbeBackend(ABC):
     def close(self) -> None:
         """Release the robot or the connection."""
 
-    def next_move(self) -> "tuple[GuardedMove | None, str] | None":
-        """None (the default): the run's selector chooses the next move. A backend that dictates
-        the moves (a replay of a run log, ``backends/replay.py``) returns (move, why), or
-        (None, why the run ends)."""
-        return None
-
-    def review_selection(self, selection):
-        """The selector's ``Selection`` as it is to be executed: unchanged by default. A resume
-        backend replaying a logged prefix substitutes the logged move (``engine/run/resume.py``)."""
-        return selection
-
     def signals(self) -> set[str]:
         """Operator signals raised since the last call (names); none by default."""
         return set()
 
     #: Where the probe is when the run starts, when the backend knows better than the task (a
-    #: robot reports it at connection; (3,) world m): ``make_run`` starts the run there. None:
+    #: robot reports it at connection; (3,) world m): the run starts there. None:
     #: the workspace's home.
     start_position: np.ndarray | None = None
 
     def reported_true_pose(self, drawn: np.ndarray) -> np.ndarray | None:
-        """The ground truth the run is scored against, given the pose ``make_run`` drew for the
+        """The ground truth the run is scored against, given the pose the run's world drew for the
         backend: that pose (the default, a simulator placing the part there), a recorded run's
         (a replay), a simulated server's, or None (a real robot: no target error)."""
         return drawn

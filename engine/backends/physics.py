@@ -117,6 +117,8 @@ class PhysicsBackend(ProbeBackend):
     One p.DIRECT client per backend, disconnected on ``close()``.
     """
 
+    capabilities = frozenset({"simulated"})
+
     def __init__(
         self,
         model: ObjectModel,

@@ -24,14 +24,15 @@ import numpy as np
 from actsense.primitives.actions import GuardedMove, Observation
 
 from actsense.engine.errors import BackendError
-from actsense.engine.runlog.recording import Recording, read_recording
+from actsense.engine.runlog.equality import same_move
+from actsense.engine.runlog.recording import Recording
 from actsense.engine.backends.base import ProbeBackend
 
 
 class ReplayBackend(ProbeBackend):
     """Serves a recording's (move, observation) pairs in order."""
 
-    dictates_moves = True
+    capabilities = frozenset({"dictates_moves"})
 
     def __init__(self, recording: Recording) -> None:
         if not recording.steps:
@@ -61,10 +62,7 @@ class ReplayBackend(ProbeBackend):
         if self.cursor >= len(self.recording.steps):
             raise BackendError(f"replay:{self.recording.path}: no recorded observation left")
         step = self.recording.steps[self.cursor]
-        if move is not step.move and not (
-            move.waypoints.shape == step.move.waypoints.shape
-            and np.allclose(move.waypoints, step.move.waypoints, atol=1e-9)
-        ):
+        if move is not step.move and not same_move(move, step.move):
             raise BackendError(
                 f"replay:{self.recording.path}: the engine sent '{move.label}', but the recorded "
                 f"action {step.i} is '{step.move.label}' (replay takes moves from the log only)"
@@ -90,15 +88,4 @@ class ReplayBackend(ProbeBackend):
         }
 
 
-def build(choice, task):
-    """BUILDERS["replay"]: the log is read once, here, so a bad path fails before the run."""
-    recording = read_recording(choice.target, task.probe)
-
-    def factory(task, true_pose, rng) -> ReplayBackend:
-        return ReplayBackend(recording)
-
-    factory.recording = recording
-    return factory
-
-
-__all__ = ["ReplayBackend", "build"]
+__all__ = ["ReplayBackend"]

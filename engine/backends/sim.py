@@ -13,6 +13,8 @@ from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.transforms import pose_matrices
 
 from actsense.engine.backends.base import ProbeBackend
+from actsense.engine.errors import BackendError
+from actsense.engine.spec.models import SimBackendSpec
 
 
 class SimBackend(ProbeBackend):
@@ -36,6 +38,7 @@ class SimBackend(ProbeBackend):
         grazing_angle: float = 75.0,
         home_position: np.ndarray | None = None,
     ) -> None:
+        self.capabilities = frozenset({"simulated", "fast_forward"})
         self.model = model
         self.geometry = model.geometry("exact")  # the cached exact kernel (built once per mesh, kept on disk)
         self.true_pose = np.asarray(true_pose, dtype=float)
@@ -122,3 +125,24 @@ class SimBackend(ProbeBackend):
                 "home_position": self.home_position.tolist(),
             },
         }
+
+
+def sim_backend(task, true_pose: np.ndarray | None, rng: np.random.Generator) -> SimBackend:
+    """The built-in simulator configured by the task's ``backend: sim`` settings (their defaults
+    when the task names another backend, so any task can run in the simulator on the same seeds)."""
+    if true_pose is None:
+        raise BackendError("the simulator needs a true pose")
+    spec = task.spec.backend
+    sim = spec.body if spec.kind == "sim" else SimBackendSpec()
+    return SimBackend(
+        task.object_model,
+        true_pose,
+        task.probe,
+        task.workspace,
+        rng,
+        point_noise=sim.point_noise,
+        normal_noise=sim.normal_noise,
+        false_negative_rate=sim.false_negative_rate,
+        grazing_angle=sim.grazing_angle,
+        home_position=task.workspace.home_position(),
+    )

@@ -23,10 +23,10 @@ def cmd_link(args) -> int:
     """`actsense link status|reset tcp://HOST:PORT`: one short session with the server."""
     import socket
 
-    from actsense.engine.run.backend_choice import parse_backend
+    from actsense.engine.backends.table import parse_backend
     from actsense.engine.errors import BackendError
     from actsense.engine.wire import protocol as P
-    from actsense.engine.run.remote import read_token
+    from actsense.engine.backends.connect import read_token
 
     choice = parse_backend(args.address if args.address.startswith("tcp://") else f"tcp://{args.address}")
     host, _, port = choice.target.rpartition(":")

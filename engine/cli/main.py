@@ -21,6 +21,8 @@ import sys
 from pathlib import Path
 
 from actsense.engine.cli.options import parse_pose, parse_signals
+from actsense.engine.run.plan import RunPlan
+from actsense.engine.spec.safe_names import log_path_in
 from actsense.engine.errors import ActsenseError, BackendError, SpecError, WorkspaceError
 
 EXIT_OK, EXIT_NOT_LOCALIZED, EXIT_INVALID, EXIT_FAULT, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
@@ -84,111 +86,60 @@ class _Progress:
 
 
 def cmd_run(args) -> int:
-    from actsense.engine.run.clock import make_clock
+    """`actsense run`: the arguments read into a RunPlan, the run composed and run, the summary."""
     from actsense.engine.build.loader import load_task
-    from actsense.engine.spec.safe_names import log_path_in
-    from actsense.engine.run.compose import make_sim_run
+    from actsense.engine.run.compose import compose_run
+    from actsense.engine.run.listeners import FaultWatch, OnAction
 
     _plugin_warnings()
     task, warnings = load_task(args.task, args.set)
     _print_warnings(warnings)
-    recording = None
-    if args.resume:  # resume hook: seed, true pose and policy from the log (engine/run/resume.py)
-        from actsense.engine.run.resume import resume_arguments
-
-        recording = resume_arguments(args, task)
-    args.seed = 0 if args.seed is None else args.seed
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    log_path = args.log or log_path_in("runs", task.name, args.seed, stamp, os.getpid())
-    progress = _Progress(not args.quiet)
-    from actsense.engine.run.backend_choice import backend_factory, task_backend_choice
-
-    choice = task_backend_choice(args.backend, task)
-    if choice.kind == "tcp":  # a robot behind `actsense serve` (engine/link)
-        from actsense.engine.run.remote import make_remote_run
-
-        run = make_remote_run(
-            task,
-            args.seed,
-            choice.target,
-            token_file=args.token_file,
-            log_path=log_path,
-            compute_slowdown=args.compute_slowdown,
-            on_action=progress,
-            policy=args.policy,
-            signals=parse_signals(args.signal),
-        )
-    elif choice.kind == "sim" and task.spec.backend.kind == "sim":
-        run = make_sim_run(
-            task,
-            args.seed,
-            parse_pose(args.true_pose),
-            log_path,
-            args.compute_slowdown,
-            progress,
-            policy=args.policy,
-            signals=parse_signals(args.signal),
-            clock=make_clock(args.clock, args.compute_slowdown),
-        )
-    else:  # physics, replay: their engineers' builders in engine/run/backend_choice.py
-        from actsense.engine.run.compose import make_run
-
-        factory = backend_factory(choice, task)
-        run = make_run(
-            task,
-            args.seed,
-            backend_factory=factory,
-            true_pose=parse_pose(args.true_pose),
-            log_path=log_path,
-            clock=make_clock(args.clock, args.compute_slowdown),
-            on_action=progress,
-            policy=args.policy,
-            signals=parse_signals(args.signal),
-        )
-    if recording is not None:
-        from actsense.engine.run.resume import prepare_resume
-
-        prepare_resume(run, recording)
-    watch = _FaultWatch(run.log)
-    run.log = watch  # the run writes its records through the watch (the CLI composes the run)
+    recording, seed = _resume(args, task)
+    progress, watch = _Progress(not args.quiet), FaultWatch()
+    plan = RunPlan(
+        task,
+        seed,
+        backend=_backend_choice(args, task),
+        true_pose=parse_pose(args.true_pose),
+        clock=args.clock,
+        compute_slowdown=args.compute_slowdown,
+        log_path=args.log or log_path_in("runs", task.name, seed, time.strftime("%Y%m%d-%H%M%S"), os.getpid()),
+        listeners=(OnAction(progress), watch),
+        policy=args.policy,
+        signals=tuple(parse_signals(args.signal)),
+        resume=recording,
+    )
     try:
         with _Running():
-            result = run.run()
+            result = compose_run(plan).run()
     finally:
         progress.end()
-        watch.close()
     res = result.to_dict()
-    if args.json:
-        print(json.dumps(res, indent=2))
-    else:
-        print(_summary(res))
+    print(json.dumps(res, indent=2) if args.json else _summary(res))
     if watch.fault is not None:  # the backend stopped the run: a fault, not a failed localization
         print(f"actsense: fault: {watch.fault}", file=sys.stderr)
         return EXIT_FAULT
     return EXIT_OK if result.localized else EXIT_NOT_LOCALIZED
 
 
-class _FaultWatch:
-    """Passes the run's log records on, noting a `fault` record (the run loop ends a run in
-    `failed` on a BackendFault and logs why): that run's exit status is a fault's."""
+def _resume(args, task):
+    """-> (the recording `--resume` names, checked against the task and seed, or None; the seed)."""
+    if not args.resume:
+        return None, 0 if args.seed is None else args.seed
+    from actsense.engine.run.resume import load_for_resume
 
-    def __init__(self, log) -> None:
-        self.log = log
-        self.fault: str | None = None
+    recording, seed, _ = load_for_resume(args.resume, task, args.seed)
+    return recording, seed
 
-    def write(self, record) -> None:
-        if record.type == "fault":
-            self.fault = record.reason or "backend fault"
-        if self.log is not None:
-            self.log.write(record)
 
-    @property
-    def path(self):
-        return None if self.log is None else self.log.path
+def _backend_choice(args, task):
+    """`--backend` (else the task's own), with `--token-file` for a robot."""
+    from dataclasses import replace
 
-    def close(self) -> None:
-        if self.log is not None:
-            self.log.close()
+    from actsense.engine.backends.table import parse_backend, task_backend_choice
+
+    choice = parse_backend(args.backend) if args.backend else task_backend_choice(task)
+    return replace(choice, token_file=args.token_file) if choice.kind == "tcp" else choice
 
 
 def _summary(r: dict) -> str:
@@ -313,10 +264,10 @@ def _clock_option(p) -> None:
     p.add_argument(
         "--clock",
         choices=["model", "wall"],
-        default="model",
+        default=None,
         help="how computation is charged to the simulated clock: model (a cost model of the counted "
-        "work, fitted by `actsense benchmark clock`: the same seed gives the same run on any machine; "
-        "default) or wall (the measured wall time)",
+        "work, fitted by `actsense benchmark clock`: the same seed gives the same run on any machine) "
+        "or wall (the measured wall time); default: model for a simulator, real time for a robot",
     )
 
 

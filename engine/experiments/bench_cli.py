@@ -82,7 +82,7 @@ def plan(args) -> list[Trial]:
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     points = expand(args.grid, args.compute_slowdown)
     log_dir = str(Path(args.log_dir).resolve()) if args.log_dir else None
-    backend = getattr(args, "backend", None) or "sim"
+    backend = getattr(args, "backend", None) or ""
     trials = []
     for path in args.tasks:
         file = str(Path(path).resolve())

@@ -1,52 +1,10 @@
-"""`actsense bench`: seeded trials of task graphs, summarised in a table (pure functions)."""
+"""A bench's trials summarised per task: rates with Wilson intervals, means with t intervals, a table (pure functions)."""
 
 from __future__ import annotations
 
 import statistics
-from pathlib import Path
 
 import numpy as np
-
-from actsense.engine.run.clock import make_clock
-from actsense.engine.build.loader import load_task
-from actsense.engine.run.compose import make_run
-
-
-def run_trials(
-    path: str,
-    seeds: list[int],
-    overrides: list[str] | None = None,
-    log_dir: str | Path | None = None,
-    compute_slowdown: float = 1.0,
-    progress=None,
-    clock: str = "model",
-) -> dict:
-    """Run ``path`` once per seed in the simulator -> {"task", "file", "runs": [...]}."""
-    task, _ = load_task(path, overrides)
-    runs = []
-    for seed in seeds:
-        per_action: list[float] = []
-
-        def on_action(run, rec, per_action=per_action):
-            per_action.append(rec.timing.select_s + rec.timing.update_s)
-
-        log = None if log_dir is None else Path(log_dir) / f"{task.name}-seed{seed}.jsonl"
-        run = make_run(task, seed, log_path=log, on_action=on_action, clock=make_clock(clock, compute_slowdown))
-        res = run.run().to_dict()
-        if run.log is not None:
-            run.log.close()
-        res["seed"] = seed
-        res["compute_per_action_s"] = per_action
-        runs.append(res)
-        if progress is not None:
-            progress(task.name, seed, res)
-    tol = task.spec.tolerance
-    return {
-        "task": task.name,
-        "file": str(path),
-        "runs": runs,
-        "tolerance": {"radius": tol.radius, "at_least": tol.at_least},
-    }
 
 
 def _mean_std(values: list[float]) -> tuple[float | None, float | None]:

@@ -32,7 +32,7 @@ class Trial:
     settings: tuple = ()  # ((path, value), ...) in grid order
     base_overrides: tuple = ()  # --set items, applied before the grid's
     log_dir: str | None = None
-    backend: str = "sim"
+    backend: str = ""  # --backend text; "" = the task file's own backend
     index: int = field(default=0, compare=False)  # its place in the bench (for ordering)
 
     @property
@@ -107,12 +107,13 @@ def load_cached(file: str, overrides: list[str]):
     return task
 
 
-def _backend_factory(text: str, task):
-    if text in ("", "sim"):
+def _backend_choice(text: str):
+    """The trial's ``--backend`` (None: the task's own)."""
+    if not text:
         return None
-    from actsense.engine.run.backend_choice import backend_factory, parse_backend
+    from actsense.engine.backends.table import parse_backend
 
-    return backend_factory(parse_backend(text), task)
+    return parse_backend(text)
 
 
 def run_trial(trial: Trial) -> dict:
@@ -144,7 +145,7 @@ def run_trial(trial: Trial) -> dict:
         run = make_run(
             task,
             trial.seed,
-            backend_factory=_backend_factory(trial.backend, task),
+            backend_factory=_backend_choice(trial.backend),
             log_path=log,
             on_action=on_action,
             compute_slowdown=trial.compute_slowdown,

@@ -1,39 +1,34 @@
-"""Set up one run: seeded random streams, the backend, the clock and the log."""
+"""Compose a run from its plan: the one place where a task, a seed and a backend become a run.
+
+RunPlan ──> prepare the task's kernels (never charged to the run's clock)
+        ──> the seed's World (streams, true pose; a resumed run's logged one)
+        ──> the backend (``backends/table.py``), its ground truth and start position
+        ──> the clock (the plan's, else the backend's default) and the policy
+        ──> the move source (selectors, a replay, a resume prefix)
+        ──> TaskRun + listeners: the log writer first, then the plan's, and what closes the backend
+"""
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Callable
+from dataclasses import replace
 
 import numpy as np
 
 from actsense.primitives.errors import ActsenseError
 
-from actsense.engine.backends.base import ProbeBackend
-from actsense.engine.backends.sim import SimBackend
+from actsense.engine.backends.table import BackendChoice, build_backend, default_clock, task_backend_choice
+from actsense.engine.backends.world import World
 from actsense.engine.build.task import TaskGraph
-from actsense.engine.run.clock import make_clock
-from actsense.engine.run.prepare import prepare_task
-from actsense.engine.runlog.jsonl import RunLog
+from actsense.engine.run.clock import WallClock, make_clock
+from actsense.engine.run.listeners import Closes, LogWriter, OnAction
 from actsense.engine.run.loop import TaskRun
+from actsense.engine.run.plan import RunPlan
+from actsense.engine.run.prepare import prepare_task
+from actsense.engine.run.resume import MarkingLog, ResumeError, ResumeSource
+from actsense.engine.run.sources import ReplaySource
+from actsense.engine.runlog.jsonl import RunLog
 
-
-STREAMS = ("inference", "sensor", "truth", "policy", "selection", "log")
-
-
-def seeded_streams(seed: int) -> dict[str, np.random.Generator]:
-    """Independent generators, each a pure function of ``seed``:
-
-    inference : the filter's updates and the belief transfers on arcs (so replaying a run's
-                logged observations through the filter reproduces its beliefs)
-    selection : the action selectors' draws
-    sensor    : the simulated sensor's noise (a backend's)
-    truth     : the simulated ground-truth pose
-    policy    : the draw of a random default policy
-    log       : the particle samples written to the run log (logging never changes the run)
-    """
-    children = np.random.SeedSequence(seed).spawn(len(STREAMS))
-    return {name: np.random.default_rng(ss) for name, ss in zip(STREAMS, children)}
+DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
 
 
 def choose_policy(task: TaskGraph, name: str | None, rng: np.random.Generator) -> str | None:
@@ -52,142 +47,84 @@ def choose_policy(task: TaskGraph, name: str | None, rng: np.random.Generator) -
     return default or next(iter(task.policies))
 
 
-def true_pose_for(task: TaskGraph, given: dict | None, rng: np.random.Generator) -> np.ndarray:
-    """The ground truth: given DOFs as given; every other DOF drawn uniformly over the range of
-    the start subtask's space, or else of the first subtask's space that has it; else fixed."""
-    names = ("x", "y", "z", "roll", "pitch", "yaw")
-    start = task.subtasks[task.leaf_start(task.start)].space
-    spaces = [start] + [s.space for s in task.subtasks.values()]
-    pose = start.full_poses(start.sample_uniform(1, rng))[0]
-    for i, dof in enumerate(names):
-        if dof in start.dofs:
-            continue
-        for sp in spaces[1:]:
-            if dof in sp.dofs:
-                j = sp.dofs.index(dof)
-                pose[i] = rng.uniform(sp.low[j], sp.high[j])
-                break
-    for k, v in (given or {}).items():
-        if k not in names:
-            raise ActsenseError(f"--true-pose: unknown DOF '{k}' (DOFs: {', '.join(names)})")
-        if v is not None:
-            pose[names.index(k)] = float(v)
-    return pose
+def _resumed(plan: RunPlan) -> RunPlan:
+    """A resumed run's plan: the logged true pose and policy (a different one given is an error)."""
+    rec = plan.resume
+    if rec is None:
+        return plan
+    if plan.true_pose is not None:
+        raise ResumeError(f"--true-pose with --resume: the resumed run uses the logged true pose ({rec.path})")
+    logged = rec.start.policy
+    if plan.policy not in (None, logged):
+        raise ResumeError(f"--policy {plan.policy} with --resume: the log followed policy {logged}")
+    true = rec.start.true_pose
+    pose = None if true is None else dict(zip(DOFS, map(float, true)))
+    return replace(plan, true_pose=pose, policy=logged)
 
 
-BackendFactory = Callable[[TaskGraph, "np.ndarray | None", np.random.Generator], ProbeBackend]
+def _backend(plan: RunPlan, world: World):
+    """-> (backend, the BackendChoice it was built from, or None for a builder of the plan's own)."""
+    task = plan.task
+    if callable(plan.backend) and not isinstance(plan.backend, BackendChoice):
+        return plan.backend(task, world.true_pose, world.streams["sensor"]), None
+    choice = plan.backend or task_backend_choice(task)
+    if choice.kind == "tcp":
+        choice = replace(choice, session=str(plan.log_path or ""))
+    return build_backend(choice, task, world), choice
 
 
-def sim_backend(task: TaskGraph, true_pose: np.ndarray | None, rng: np.random.Generator) -> SimBackend:
-    """The built-in simulator configured by the task's ``backend: sim`` settings (their defaults
-    when the task names another backend, so any task can run in the simulator on the same seeds)."""
-    from actsense.engine.spec.models import SimBackendSpec
-
-    spec = task.spec.backend
-    if true_pose is None:
-        raise ActsenseError("the simulator needs a true pose")
-    sim = spec.body if spec.kind == "sim" else SimBackendSpec()
-    return SimBackend(
-        task.object_model,
-        true_pose,
-        task.probe,
-        task.workspace,
-        rng,
-        point_noise=sim.point_noise,
-        normal_noise=sim.normal_noise,
-        false_negative_rate=sim.false_negative_rate,
-        grazing_angle=sim.grazing_angle,
-        home_position=task.workspace.home_position(),
-    )
+def _clock(plan: RunPlan, choice: BackendChoice | None, backend):
+    kind = plan.clock
+    if kind is None:
+        kind = "model" if choice is None else default_clock(choice, backend)
+        if kind == "wall" and choice is not None:  # a robot: real time, not a simulation's
+            return WallClock()
+    if isinstance(kind, str):
+        return make_clock(kind, plan.compute_slowdown)
+    return kind
 
 
-def default_clock(compute_slowdown: float = 1.0):
-    """The clock of a simulated run when none is given: the deterministic cost-model clock."""
-    return make_clock("model", compute_slowdown)
-
-
-def make_run(
-    task: TaskGraph,
-    seed: int,
-    *,
-    backend_factory: BackendFactory | None = None,
-    clock=None,
-    true_pose: dict | np.ndarray | None = None,
-    log_path: str | Path | None = None,
-    on_action=None,
-    policy: str | None = None,
-    signals: list[tuple[float, str]] | None = None,
-    compute_slowdown: float = 1.0,
-) -> TaskRun:
-    """A TaskRun fully determined by ``task`` and ``seed`` (and the given pose, backend, clock).
-
-    backend_factory : ``f(task, true_pose (6,) | None, rng) -> ProbeBackend``, rng the seed's
-                      "sensor" stream; None = the built-in simulator (``sim_backend``), or the
-                      physics probe when the task's ``backend:`` is ``physics``
-    clock           : a clock instance; None = ``default_clock(compute_slowdown)``
-    true_pose       : DOF -> value (the rest drawn by the seed's "truth" stream, or taken from the
-                      task's ``backend.sim.true_pose``) or a full (6,) pose
-    The task graph is not changed: any number of runs, in any order, give the same results.
-    """
-    prepare_task(task)  # compile kernels and build geometry now: never charged to the run
-    streams = seeded_streams(seed)
-    if isinstance(true_pose, np.ndarray):
-        pose = np.asarray(true_pose, dtype=float).reshape(6)
-    else:
-        given = dict(true_pose or {})
-        spec = task.spec.backend
-        if not given and spec.kind in ("sim", "physics") and spec.body.true_pose is not None:
-            given = {k: v for k, v in spec.body.true_pose.model_dump().items() if v is not None}
-        pose = true_pose_for(task, given, streams["truth"])
-    if backend_factory is None and task.spec.backend.kind == "physics":  # the task's own physics probe
-        from actsense.engine.run.backend_choice import task_backend_factory
-
-        backend_factory = task_backend_factory(task)
-    factory = backend_factory or sim_backend
-    backend = factory(task, pose, streams["sensor"])
-    report = getattr(backend, "reported_true_pose", None)  # ProbeBackend's: a replay's, a robot's (None)
-    if report is not None:
-        rec = report(pose)
-        pose = None if rec is None else np.asarray(rec, dtype=float).reshape(6)
-    start = getattr(backend, "start_position", None)  # where a robot says its probe is
-    log = RunLog(log_path) if log_path is not None else None
-    clock = clock if clock is not None else default_clock(compute_slowdown)
-    chosen = choose_policy(task, policy, streams["policy"])
-    return TaskRun(
+def compose_run(plan: RunPlan) -> TaskRun:
+    """The TaskRun ``plan`` describes, fully determined by it: the task graph is not changed, so
+    any number of runs, in any order and in any process, give the same results."""
+    plan = _resumed(plan)
+    task = plan.task
+    prepare_task(task)
+    world = World.draw(task, plan.seed, plan.true_pose)
+    backend, choice = _backend(plan, world)
+    truth = backend.reported_true_pose(world.true_pose)
+    start = backend.start_position
+    source = None
+    marking = None
+    if "dictates_moves" in backend.capabilities:
+        source = ReplaySource()
+    elif plan.resume is not None:
+        marking = MarkingLog(RunLog(plan.log_path), plan.resume) if plan.log_path is not None else None
+        source = ResumeSource(plan.resume, marking)
+    run = TaskRun(
         task,
         backend,
-        clock,
-        streams,
-        log=log,
-        true_pose=pose,
-        on_action=on_action,
-        policy=chosen,
-        signals=signals,
-        seed=seed,
+        _clock(plan, choice, backend),
+        world.streams,
+        true_pose=None if truth is None else np.asarray(truth, dtype=float).reshape(6),
+        policy=choose_policy(task, plan.policy, world.streams["policy"]),
+        signals=list(plan.signals),
         start_position=None if start is None else np.asarray(start, dtype=float).copy(),
+        seed=plan.seed,
+        source=source,
     )
+    if plan.log_path is not None:
+        run.attach(LogWriter(marking if marking is not None else RunLog(plan.log_path)))
+    for listener in plan.listeners:
+        run.attach(listener)
+    return run.attach(Closes(backend))
 
 
-def make_sim_run(
-    task: TaskGraph,
-    seed: int,
-    true_pose: dict | None = None,
-    log_path: str | Path | None = None,
-    compute_slowdown: float = 1.0,
-    on_action=None,
-    policy: str | None = None,
-    signals: list[tuple[float, str]] | None = None,
-    clock=None,
-) -> TaskRun:
-    """``make_run`` against the built-in simulator (kept for existing callers)."""
-    return make_run(
-        task,
-        seed,
-        true_pose=true_pose,
-        log_path=log_path,
-        compute_slowdown=compute_slowdown,
-        on_action=on_action,
-        policy=policy,
-        signals=signals,
-        clock=clock,
+def make_run(task: TaskGraph, seed: int = 0, *, backend_factory=None, on_action=None, signals=None, **plan) -> TaskRun:
+    """``compose_run(RunPlan(task, seed, ...))`` for callers that hold a task and a few settings:
+    ``backend_factory`` is ``RunPlan.backend``, ``on_action(run, record)`` is called after every
+    action (an ``OnAction`` listener); every other keyword is a RunPlan field."""
+    listeners = tuple(plan.pop("listeners", ())) + ((OnAction(on_action),) if on_action is not None else ())
+    return compose_run(
+        RunPlan(task, seed, backend=backend_factory, listeners=listeners, signals=tuple(signals or ()), **plan)
     )

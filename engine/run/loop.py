@@ -51,7 +51,8 @@ from actsense.engine.runlog.records import (
     Timing,
     WallTiming,
 )
-from actsense.engine.runlog.jsonl import RunLog
+from actsense.engine.run.listeners import Listener, LogWriter
+from actsense.engine.run.sources import SelectorSource
 
 
 class _DotState(NestedState):
@@ -112,9 +113,12 @@ def particle_sample(belief: ParticleBelief, k: int, rng: np.random.Generator) ->
 class TaskRun:
     """One run of a task graph against a backend; the `transitions` model.
 
-    streams        : {"inference", "selection"[, "log"]} generators (``session.seeded_streams``)
+    streams        : {"inference", "selection"[, "log"]} generators (``backends.world.seeded_streams``)
     start_position : (3,) world m, where the probe waits at the start (default: the workspace's
                      home, centre of its top face, where the simulator starts and homes)
+    source         : where the moves come from (``sources.py``; default the subtasks' selectors)
+    Listeners (``attach``) see every record and the end; ``run/compose.py`` builds a run from a
+    ``RunPlan`` and attaches its log writer and whatever the plan lists.
     """
 
     def __init__(
@@ -123,13 +127,13 @@ class TaskRun:
         backend: ProbeBackend,
         clock,
         streams: Mapping[str, np.random.Generator],
-        log: RunLog | None = None,
+        *,
         true_pose: np.ndarray | None = None,
-        on_action=None,
         policy: str | None = None,
         signals: list[tuple[float, str]] | None = None,
         start_position: np.ndarray | None = None,
         seed: int | None = None,
+        source=None,
     ) -> None:
         self.task = task
         self.seed = seed  # for the log's start record (resume checks it)
@@ -138,9 +142,9 @@ class TaskRun:
         self.rng_inference = streams["inference"]
         self.rng_selection = streams["selection"]
         self.rng_log = streams["log"] if "log" in streams else np.random.default_rng(0)
-        self.log = log
+        self.listeners: list[Listener] = []
+        self.source = source if source is not None else SelectorSource()
         self.true_pose = true_pose
-        self.on_action = on_action
         self.policy = policy
         self.allowed = None if policy is None else set(task.policies[policy])
         self.scheduled = sorted(signals or [])
@@ -177,6 +181,16 @@ class TaskRun:
             self.machine.add_transition(
                 "check_arcs", arc.source, arc.dest, conditions=[self._condition(arc)], after=[self._after(arc)]
             )
+
+    def attach(self, listener: Listener) -> "TaskRun":
+        """Add a listener (``listeners.py``): it sees every record from now on, and the end."""
+        self.listeners.append(listener)
+        return self
+
+    @property
+    def log(self):
+        """The run log the run writes (its first ``LogWriter``'s), or None."""
+        return next((x.log for x in self.listeners if isinstance(x, LogWriter)), None)
 
     @property
     def probe_position(self) -> np.ndarray | None:
@@ -255,9 +269,9 @@ class TaskRun:
 
     # ------------------------------------------------------------ the loop
 
-    def _log(self, record: dict) -> None:
-        if self.log is not None:
-            self.log.write(record)
+    def _log(self, record) -> None:
+        for listener in self.listeners:
+            listener.on_record(self, record)
 
     @property
     def done(self) -> bool:
@@ -265,33 +279,17 @@ class TaskRun:
 
     def _signals(self) -> set[str]:
         """Signals pending: raised by the backend or the schedule, kept until an arc takes them."""
-        self.pending |= set(self.backend.signals())
+        if not self.source.replaying:  # a replayed prefix's signals were the original run's
+            self.pending |= set(self.backend.signals())
         now = self.clock.now()
         while self.scheduled and self.scheduled[0][0] <= now:
             self.pending.add(self.scheduled.pop(0)[1])
         return self.pending
 
-    def _select(self, sub: Subtask) -> tuple[Selection, dict]:
-        """The selector's choice, charged to the clock -> (selection, timing)."""
-        dictated = self.backend.next_move()
-        if dictated is not None:  # a replay backend dictates the logged moves (backends/replay.py)
-            move, why = dictated
-            return Selection(move, 0, {"replayed": why} if move is not None else {"end": why}), {
-                "select_s": 0.0,
-                "select_wall_s": 0.0,
-            }
-        t0, w0 = self.clock.now(), time.perf_counter()
-        with self.clock.computing():
-            sel = sub.selector.select(
-                self.belief, sub.actions, self.ctx, self.rng_selection, self.memory[sub.name].selector
-            )
-        sel = self.backend.review_selection(sel)  # a resumed run's replayed prefix: the logged move
-        return sel, {"select_s": self.clock.now() - t0, "select_wall_s": time.perf_counter() - w0}
-
     def _execute(self, sub: Subtask, move: GuardedMove) -> Observation:
         """Check the move, send it, advance the clock; the `executed` record is written at once."""
         self.task.workspace.check(move)  # never send the robot outside the workspace
-        obs = self.backend.execute(move)
+        obs = self.source.execute(self, move)
         self.clock.advance(motion_time(move, obs, self.task.probe))  # a NaN exec_time never reaches the clock
         self.actions += 1
         self.ctx.position = rest_position(move, obs)
@@ -376,7 +374,7 @@ class TaskRun:
     def step(self) -> None:
         """One action: select, execute, update, fire arcs."""
         sub = self.task.subtasks[self.state]
-        sel, timing = self._select(sub)
+        sel, timing = self.source.select(self, sub)
         if sel.action is None:
             self.fail(
                 sel.info.get("end") or f"subtask {sub.name}: the action space offers no move inside the workspace"
@@ -384,7 +382,7 @@ class TaskRun:
             return
         try:
             obs = self._execute(sub, sel.action)
-        except BackendFault as exc:  # the probe was stopped; end the run with the reason (link engineer)
+        except BackendFault as exc:  # the backend stopped the probe: end the run with the reason
             self._log(
                 FaultRecord(
                     i=self.actions + 1, subtask=sub.name, move=Move.of(sel.action), reason=str(exc), t=self.clock.now()
@@ -396,8 +394,6 @@ class TaskRun:
         self._observe(obs)
         record = self._action_record(sub, sel.action, obs, sel, res, {**timing, **t_update})
         self._log(record)
-        if self.on_action is not None:
-            self.on_action(self, record)
         with self.clock.computing():
             self._fire()
         if not self.done:
@@ -411,6 +407,8 @@ class TaskRun:
         self._log(ArcRecord(from_=src, to="failed", event=reason, t=self.clock.now()))
 
     def run(self) -> RunResult:
+        """Run to a terminal state; the probe goes home at the end (also after a fault), then
+        every listener's ``on_end`` (the log is closed, what the plan built is released)."""
         self._log(
             StartRecord(
                 task=self.task.name,
@@ -424,14 +422,17 @@ class TaskRun:
             )
         )  # resume hook
         try:
-            while not self.done:
-                self.step()
+            try:
+                while not self.done:
+                    self.step()
+            finally:
+                self.clock.advance(self.backend.home())
+            result = self.result()
+            self._log(EndRecord(**result.to_dict()))
+            return result
         finally:
-            self.clock.advance(self.backend.home())
-            self.backend.close()
-        result = self.result()
-        self._log(EndRecord(**result.to_dict()))
-        return result
+            for listener in self.listeners:
+                listener.on_end(self)
 
     def result(self) -> RunResult:
         tol = self.task.spec.tolerance

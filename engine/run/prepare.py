@@ -1,13 +1,12 @@
 """Warm-up before the clock starts: compile the numba kernels, build (or load) every geometry
 structure a task's subtasks query, so none of it is charged to a run.
 
-``prepare_task(task)`` is called by ``session.make_run`` before the run's clock exists; it is
+``prepare_task(task)`` is called by ``compose_run`` before the run's clock exists; it is
 idempotent and cheap once done (the structures are cached in memory and on disk). It also calls
 every subtask's selector and inference scheme once on a tiny belief (``exercise``): numba
 compiles a kernel per array layout and type, and only the real calls show which ones a task
-needs. What is done
-only once per machine (compiling the kernels: ~6 s on a 2-core machine; building a mesh's
-exact kernel and distance grids: seconds per mesh) is announced in one line on stderr, so a
+needs. What is done only once per machine (compiling the kernels, building a mesh's exact
+kernel and distance grids: seconds each, docs/performance.md) is announced in one line on stderr, so a
 user knows why the first run waits.
 
 Once per machine is tracked by a marker file in the geometry cache directory

@@ -1,23 +1,23 @@
 """`actsense run TASK --resume RUN.jsonl`: rebuild a run from its log and carry on live.
 
-How it works. The run is made again with the logged seed, so its streams start where the
-original's did. Its backend is wrapped in a ``ResumeBackend`` that, for the first k moves (the
-k ``executed`` records of the log), does not touch the robot: after each selection the logged
-move is the one executed (``review_selection``; the selector still runs, so its stream and
-memory advance as they did), and the logged observation is handed back (``executed`` records are
-full precision). The filter and the arcs run exactly as they did (same seed => same selection
-and inference draws), so after k moves the belief, the selector memories, the subtask and the
-clock are those of the original run at its last executed touch. Where a selection depends on
-wall time (act-reason on a wall clock) the engine may choose otherwise while replaying: the
-logged move is executed all the same, the action record says ``selection_differed``, and the
-belief is still the original's. From move k + 1 on, the wrapper passes
-moves to the live backend: no touch is repeated, none is lost.
+How it works. The run plan names the log to resume (``RunPlan.resume``); the run is composed
+again with the logged seed, true pose and policy, so its streams start where the original's
+did. Its moves come from a ``ResumeSource``: for the first k moves (the k ``executed`` records
+of the log) the selector still runs (so its stream and memory advance as they did) but the
+logged move is the one executed, and the logged observation is handed back without touching the
+robot (``executed`` records are full precision). The filter and the arcs run exactly as they
+did (same seed => same selection and inference draws), so after k moves the belief, the
+selector memories, the subtask and the clock are those of the original run at its last executed
+touch. Where a selection depends on wall time (act-reason on a wall clock) the engine may choose
+otherwise while replaying: the logged move is executed all the same, the action record says
+``selection_differed``, and the belief is still the original's. From move k + 1 on, the moves go
+to the live backend: no touch is repeated, none is lost.
 
 Simulators: the simulator's own state (its sensor-noise stream, the probe position) must
 advance too, or the continued run would draw other noise than the uninterrupted run. So a
-simulated backend (the in-process SimBackend, or a remote driver that announces the "simulated"
-capability: `serve --driver sim` restarts its world from the seed on every session) is
-fast-forwarded by executing the logged move in the simulator (it costs no touch), and its
+backend that declares the ``fast_forward`` capability (the in-process simulator, or a remote
+driver that announces ``simulated``: `serve --driver sim` restarts its world from the seed on
+every session) is fast-forwarded by executing the logged move in the simulator (it costs no touch), and its
 observation must equal the logged one. A real robot is never asked to move during the replay.
 
 Guards: the task's fingerprint (validated spec with overrides, and the mesh) and the seed must
@@ -31,35 +31,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 
 from actsense.primitives.actions import GuardedMove, Observation
 from actsense.primitives.selection import Selection
 
-from actsense.engine.backends.base import ProbeBackend
-from actsense.engine.backends.sim import SimBackend
+from actsense.engine.run.sources import SelectorSource
+from actsense.engine.runlog.equality import same_move, same_observation
 from actsense.engine.errors import ActsenseError
 from actsense.engine.runlog.recording import Recording, read_recording, task_fingerprint
 from actsense.engine.runlog.records import ActionRecord, ArcRecord, ExecutedRecord, Record, StartRecord
 
-MOVE_TOL = 2e-6  # m: exact logs agree to ~1e-15; logs older than full-precision `executed` records round to 1e-6
 ESTIMATE_TOL = 1e-6  # m / rad: a replayed belief estimate against the logged one (exact in the simulator)
 
 
 class ResumeError(ActsenseError):
     """A log cannot be resumed with this task and seed, or the replay diverged from it."""
-
-
-def _same_move(a: GuardedMove, b: GuardedMove) -> bool:
-    return a.waypoints.shape == b.waypoints.shape and bool(np.allclose(a.waypoints, b.waypoints, atol=MOVE_TOL))
-
-
-def _same_obs(a: Observation, b: Observation) -> bool:
-    if a.contact != b.contact or not np.allclose(a.stop, b.stop, atol=MOVE_TOL):
-        return False
-    if a.contact:
-        return bool(np.allclose(a.point, b.point, atol=MOVE_TOL) and np.allclose(a.normal, b.normal, atol=MOVE_TOL))
-    return True
 
 
 class MarkingLog:
@@ -113,83 +99,61 @@ class MarkingLog:
             raise ResumeError(f"resume diverged by action {last}: arcs {mine} replayed where the log has {logged}")
 
 
-class ResumeBackend(ProbeBackend):
-    """The live backend behind a replayed prefix (see the module docstring)."""
+class ResumeSource:
+    """The moves of a resumed run (see the module docstring): the logged prefix, then the
+    selectors'. ``inner`` chooses every move (so its streams and memories advance as in the
+    original run); during the prefix the logged move is the one executed."""
 
-    def __init__(self, live: ProbeBackend, recording: Recording, log: MarkingLog | None) -> None:
-        self.live = live
+    def __init__(self, recording: Recording, log: MarkingLog | None, inner=None) -> None:
         self.recording = recording
         self.log = log
+        self.inner = inner if inner is not None else SelectorSource()
         self.cursor = 0
         self.differed: list[int] = []  # replayed actions whose selection differed from the log
-        # a simulator (in-process, or a remote driver with the "simulated" capability) is
-        # fast-forwarded; a real robot never moves during the replay
-        self.simulated = (
-            isinstance(live, SimBackend)
-            or getattr(live, "simulated", False) is True
-            or callable(getattr(live, "fast_forward", None))
-        )
-
-    def __getattr__(self, name):
-        return getattr(self.live, name)
-
-    def next_move(self):
-        """The live backend's (a ProbeBackend method, so ``__getattr__`` would not forward it)."""
-        return self.live.next_move()
 
     @property
     def replaying(self) -> bool:
         return self.cursor < len(self.recording.steps)
 
-    def review_selection(self, sel: Selection) -> Selection:
-        """The runner's hook after every selection: during the replayed prefix the move executed
-        is the logged one (it is what the robot did). The selector still ran, so its stream and
-        memory advanced as in the original run; when its choice differs (a selection that depends
-        on wall time), the logged move is taken and the action record says ``selection_differed``."""
+    def select(self, run, sub) -> tuple[Selection, dict]:
+        """The selector's choice; during the replayed prefix the logged move (it is what the
+        robot did). When the choice differs (a selection that depends on wall time), the logged
+        move is taken and the action record says ``selection_differed``."""
+        sel, timing = self.inner.select(run, sub)
         if not self.replaying:
-            return sel
+            return sel, timing
         step = self.recording.steps[self.cursor]
-        if sel.action is not None and _same_move(sel.action, step.move):
-            return sel
+        if sel.action is not None and same_move(sel.action, step.move):
+            return sel, timing
         self.differed.append(step.i)
-        return Selection(
-            step.move,
-            sel.candidates_evaluated,
-            {**sel.info, "selection_differed": True, "chose": None if sel.action is None else sel.action.label},
-        )
+        info = {**sel.info, "selection_differed": True, "chose": None if sel.action is None else sel.action.label}
+        return Selection(step.move, sel.candidates_evaluated, info), timing
 
-    def execute(self, move: GuardedMove) -> Observation:
+    def execute(self, run, move: GuardedMove) -> Observation:
+        """The live backend's observation after the prefix. During it: a backend that declares
+        ``fast_forward`` (a simulator) executes the logged move, which must observe what the log
+        says; any other (a robot) is never moved, and the logged observation is returned."""
         if not self.replaying:
             if self.log is not None:
                 self.log.end_replay()
-            return self.live.execute(move)
+            return self.inner.execute(run, move)
         step = self.recording.steps[self.cursor]
         logged = step.move
-        if not _same_move(move, logged):  # review_selection makes them equal; a bug otherwise
+        if not same_move(move, logged):  # select makes them equal; a bug otherwise
             raise ResumeError(
                 f"resume: action {step.i} would send '{move.label}' where the log has '{logged.label}' "
                 f"({self.recording.path}:{step.line})"
             )
         self.cursor += 1
-        if self.simulated:
-            ff = getattr(self.live, "fast_forward", None)
-            obs = ff(move, step.obs) if ff is not None else self.live.execute(move)
-            if not _same_obs(obs, step.obs):
+        if "fast_forward" in run.backend.capabilities:
+            obs = self.inner.execute(run, move)
+            if not same_observation(obs, step.obs):
                 raise ResumeError(
                     f"resume diverged at action {step.i}: the simulator observes {obs.to_dict()}, "
                     f"the log has {step.obs.to_dict()} (another true pose or sensor settings?)"
                 )
             return obs
         return step.obs
-
-    def home(self) -> float:
-        return self.live.home()
-
-    def close(self) -> None:
-        self.live.close()
-
-    def signals(self) -> set[str]:
-        return set() if self.replaying else self.live.signals()
 
 
 def check_resumable(recording: Recording, task, seed: int | None) -> int:
@@ -216,16 +180,6 @@ def check_resumable(recording: Recording, task, seed: int | None) -> int:
     return int(logged_seed)
 
 
-def prepare_resume(run, recording: Recording):
-    """Wrap a freshly made run (same task, seed) so it replays ``recording`` and then goes on live."""
-    log = None
-    if run.log is not None:
-        log = MarkingLog(run.log, recording)
-        run.log = log
-    run.backend = ResumeBackend(run.backend, recording, log)
-    return run
-
-
 def load_for_resume(path: str | Path, task, seed: int | None) -> tuple[Recording, int, dict | None]:
     """-> (recording, seed, the logged true pose as a DOF dict or None)."""
     recording = read_recording(path)
@@ -235,20 +189,4 @@ def load_for_resume(path: str | Path, task, seed: int | None) -> tuple[Recording
     return recording, seed, None if true is None else dict(zip(names, map(float, true)))
 
 
-__all__ = ["MarkingLog", "ResumeBackend", "ResumeError", "check_resumable", "load_for_resume", "prepare_resume"]
-
-
-def resume_arguments(args, task) -> Recording:
-    """`actsense run --resume RUN.jsonl`: check the log against the task and ``args.seed`` (None =
-    not given), then set the seed, true pose and policy of ``args`` to the logged ones."""
-    recording, seed, pose = load_for_resume(args.resume, task, args.seed)
-    args.seed = seed
-    if getattr(args, "true_pose", None):
-        raise ResumeError(f"--true-pose with --resume: the resumed run uses the logged true pose ({recording.path})")
-    if pose is not None:
-        args.true_pose = ",".join(f"{k}={v!r}" for k, v in pose.items())
-    logged = recording.start.policy
-    if getattr(args, "policy", None) not in (None, logged):
-        raise ResumeError(f"--policy {args.policy} with --resume: the log followed policy {logged}")
-    args.policy = logged
-    return recording
+__all__ = ["MarkingLog", "ResumeError", "ResumeSource", "check_resumable", "load_for_resume"]

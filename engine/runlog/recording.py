@@ -104,9 +104,8 @@ def recording_from(path: Path, numbered: list[tuple[int, Record]], torn: bool = 
     )
 
 
-def read_recording(path: str | Path, probe=None) -> Recording:
-    """Read a run log; every problem is a one-line ActsenseError naming file:line. ``probe`` is
-    not used (each executed record carries its move's speeds); callers may pass the task's."""
+def read_recording(path: str | Path) -> Recording:
+    """Read a run log; every problem is a one-line ActsenseError naming file:line."""
     p = Path(path)
     numbered, torn = read_numbered(p)
     return recording_from(p, numbered, torn)

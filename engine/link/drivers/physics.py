@@ -9,15 +9,12 @@ is the client's ``force_threshold``. Every new session restarts the world from t
 
 from __future__ import annotations
 
-from actsense.engine.link.drivers.sim import SimDriver, drawn_pose
+from actsense.engine.link.drivers.sim import SimDriver, world_backend
 
 
 def physics_world(task, seed: int, true_pose: dict | None = None):
     """(true pose (6,), PhysicsBackend) for ``task`` and ``seed``, as an in-process physics run draws them."""
-    from actsense.engine.backends.physics import physics_factory
-
-    pose, streams = drawn_pose(task, seed, true_pose, ("sim", "physics"))
-    return pose, physics_factory(task)(task, pose, streams["sensor"])
+    return world_backend(task, seed, true_pose, "physics", ("sim", "physics"))
 
 
 class PhysicsDriver(SimDriver):

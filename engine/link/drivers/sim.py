@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from actsense.primitives.errors import ActsenseError
 
+from actsense.engine.backends.table import BackendChoice, build_backend
+from actsense.engine.backends.world import World
 from actsense.engine.link.drivers.backend_driver import BackendDriver, limits_for_task
 from actsense.engine.link.drivers.base import DriverInfo
 
@@ -19,27 +21,18 @@ DEFAULT_MAX_FORCE = 50.0  # N
 DEFAULT_MAX_MOVE_S = 600.0  # s
 
 
-def drawn_pose(task, seed: int, true_pose: dict | None, kinds: tuple[str, ...]):
-    """(true pose (6,), seeded streams) as an in-process run of ``task`` draws them: the given
-    DOFs, else the task's ``backend.<kind>.true_pose`` for a backend of one of ``kinds``, the
-    rest from the "truth" stream."""
-    from actsense.engine.run.compose import seeded_streams, true_pose_for
-
-    spec = task.spec.backend
-    streams = seeded_streams(seed)
-    given = dict(true_pose or {})
-    if not given and spec.kind in kinds and spec.body.true_pose is not None:
-        given = {k: v for k, v in spec.body.true_pose.model_dump().items() if v is not None}
-    return true_pose_for(task, given, streams["truth"]), streams
+def world_backend(task, seed: int, true_pose: dict | None, kind: str, pose_kinds: tuple[str, ...]):
+    """(true pose (6,), backend) of ``kind`` (``backends/table.py``) for ``task`` and ``seed``,
+    drawn as an in-process run draws them (``backends.world.World``): the given DOFs, else the
+    task's ``backend.<k>.true_pose`` for a backend of one of ``pose_kinds``, the rest by the seed."""
+    world = World.draw(task, seed, true_pose, pose_kinds)
+    return world.true_pose, build_backend(BackendChoice(kind), task, world)
 
 
 def sim_world(task, seed: int, true_pose: dict | None = None):
     """(true pose (6,), SimBackend) for ``task`` and ``seed``, drawn as an in-process sim run draws
     them (a task written for a robot gets the simulator's default sensor model)."""
-    from actsense.engine.run.compose import sim_backend
-
-    pose, streams = drawn_pose(task, seed, true_pose, ("sim",))
-    return pose, sim_backend(task, pose, streams["sensor"])
+    return world_backend(task, seed, true_pose, "sim", ("sim",))
 
 
 class SimDriver(BackendDriver):

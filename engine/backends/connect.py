@@ -1,13 +1,9 @@
-"""A run against a robot behind `actsense serve`: connect, choose the clock, build the TaskRun.
-
-The clock fits the driver: a simulated driver (capability ``simulated``) runs on the simulated
-clock, advanced by each move's reported ``duration_s`` exactly as the in-process simulator's
-runs are; a real robot runs on wall time. A sim driver that reports its ground truth (capability
-``sim_truth``) lets the run report its target error.
+"""A robot behind `actsense serve`, for a task: address, token and timeouts from the task's
+``backend: {remote: ...}`` settings (or the command line).
 
 A link that cannot be opened (refused, wrong version or token, workspace outside the robot's
-envelope) still makes a run: it ends in ``failed`` before any move, with the reason, and leaves a
-complete log.
+envelope) still makes a run: an ``UnavailableBackend`` fails the first move with the reason, so
+the run ends in ``failed`` before any motion and leaves a complete log.
 """
 
 from __future__ import annotations
@@ -20,11 +16,8 @@ from actsense.primitives.actions import GuardedMove, Observation
 
 from actsense.engine.backends.base import BackendFault, ProbeBackend
 from actsense.engine.backends.remote import RemoteBackend, RemoteTimeouts
-from actsense.engine.run.clock import WallClock
-from actsense.engine.run.compose import default_clock
 from actsense.engine.errors import BackendError, ConfigError
-
-DOFS = ("x", "y", "z", "roll", "pitch", "yaw")
+from actsense.engine.spec.models import RemoteBackendSpec
 
 
 class UnavailableBackend(ProbeBackend):
@@ -46,15 +39,14 @@ class UnavailableBackend(ProbeBackend):
         pass
 
 
-def remote_settings(task):
+def remote_settings(task) -> RemoteBackendSpec:
     """The task's `backend: {remote: ...}` settings, or the defaults."""
-    from actsense.engine.spec.models import RemoteBackendSpec
-
     spec = task.spec.backend
     return spec.body if spec.kind == "remote" else RemoteBackendSpec()
 
 
 def read_token(path: str | Path, base: Path | None = None) -> str:
+    """The shared secret in the file at ``path`` (relative to ``base`` when given)."""
     p = Path(path)
     if not p.is_absolute() and base is not None:
         p = base / p
@@ -98,52 +90,14 @@ def connect_for_task(
     )
 
 
-def make_remote_run(
-    task,
-    seed: int,
-    address: str | None = None,
-    *,
-    token_file: str | None = None,
-    log_path=None,
-    compute_slowdown: float = 1.0,
-    on_action=None,
-    policy: str | None = None,
-    signals=None,
-    timeouts: RemoteTimeouts | None = None,
-):
-    """A TaskRun against the robot at ``address`` (a run that fails at once when the link does not open)."""
+def connect_or_unavailable(
+    task, address: str, token_file: str | None, session: str = "", timeouts: RemoteTimeouts | None = None
+) -> ProbeBackend:
+    """``connect_for_task``, or an UnavailableBackend with the reason when the link does not open
+    (a bad setting, e.g. an unreadable token file, is still a ConfigError)."""
     try:
-        backend = connect_for_task(task, address, token_file, session=str(log_path or ""), timeouts=timeouts)
+        return connect_for_task(task, address, token_file, session=session, timeouts=timeouts)
     except ConfigError:
         raise
     except BackendError as exc:
-        backend = None
-        unavailable = UnavailableBackend(str(exc))
-    if backend is not None:
-        clock = default_clock(compute_slowdown) if backend.simulated else WallClock()
-        pose = backend.true_pose
-        run = _task_run(task, seed, backend, clock, pose, log_path, on_action, policy, signals)
-    else:
-        run = _task_run(
-            task, seed, unavailable, default_clock(compute_slowdown), None, log_path, on_action, policy, signals
-        )
-    return run
-
-
-def _task_run(task, seed, backend, clock, pose: np.ndarray | None, log_path, on_action, policy, signals):
-    """The run, built as the in-process simulator's runs are (the same seeded streams)."""
-    from actsense.engine.run.compose import make_run
-
-    # the backend reports the ground truth (None for a real robot) and where the probe is
-    # (``ProbeBackend.reported_true_pose``, ``start_position``): make_run takes them
-    return make_run(
-        task,
-        seed,
-        backend_factory=lambda _task, _pose, _rng: backend,
-        clock=clock,
-        true_pose=pose,
-        log_path=log_path,
-        on_action=on_action,
-        policy=policy,
-        signals=signals,
-    )
+        return UnavailableBackend(str(exc))
