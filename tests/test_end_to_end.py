@@ -51,18 +51,12 @@ def test_given_true_pose_is_used():
 
 
 @pytest.mark.parametrize("path", TASK_FILES, ids=lambda p: str(p.relative_to(TASKS)))
-def test_every_task_file_validates_and_runs(path):
+def test_every_task_file_validates(path):
+    """Every bundled task validates clean; tests/test_golden.py runs each on three seeds."""
     text = path.read_text()
     assert text.startswith("# yaml-language-server: $schema=")
     spec, diags = check_file(path)
     assert spec is not None and not diags, [d.format() for d in diags]
-    task, _ = load_task(path)
-    result = make_run(task, seed=0).run()
-    assert result.actions > 0
-    assert result.path[0] == task.leaf_start(task.start) and result.path[-1] == result.final_state
-    assert result.localized == (result.final_state == "localized")
-    if result.localized:  # every bundled task stops on the mass rule
-        assert result.mass_within >= task.spec.tolerance.at_least - 1e-9
 
 
 def test_cli_run_json(tmp_path, capsys):

@@ -26,4 +26,6 @@ def test_golden_run_is_unchanged(case):
         pytest.importorskip("pybullet")
     got = golden.run_case(case)
     assert got["steps"], "the run made no move"
+    end = got["end"]
+    assert end["path"][-1] == end["final_state"] and end["localized"] == (end["final_state"] == "localized")
     assert golden.differences(case["name"], got, WANT[case["name"]]) == []

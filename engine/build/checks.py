@@ -1,4 +1,4 @@
-"""The meaning pass (STYLE 3, second pass) over a structurally valid spec and its resolved graph.
+"""The meaning pass, the second of loading's two (structure, then meaning), over a structurally valid spec and its resolved graph.
 
 Every check reads the :class:`ResolvedGraph` (engine/build/graph.py) and the mesh's cached facts
 (engine/build/mesh_facts.py); nothing here walks the spec's graph or loads a mesh itself. Each

@@ -1,4 +1,4 @@
-"""Two-pass loading (STYLE 3): structure (pydantic), then meaning; every problem collected.
+"""Two-pass loading: structure (pydantic) first, then meaning; every problem of both passes collected.
 
 ``check_file`` returns every diagnostic of a file (for ``actsense validate``); ``load_task``
 raises SpecError on any error and returns the built TaskGraph otherwise. Nested graph files

@@ -1,7 +1,7 @@
 """What the checks need to know about a mesh, cached by the file's content hash.
 
 ``actsense validate`` asks a few facts of the task's mesh (does it load, its bounds, height,
-radius, yaw symmetries, unit warnings). Loading a mesh means importing trimesh (about 1.4 s),
+radius, yaw symmetries, unit warnings). Loading a mesh means importing trimesh (over a second: docs/performance.md),
 so the facts are kept on disk per (sha256 of the file's bytes, units, up, rest) under
 ``$ACTSENSE_CACHE_DIR`` (default ``~/.cache/actsense``) in ``mesh-facts/``: a second validate
 of the same mesh imports no geometry library at all. A changed file has another hash.
@@ -23,7 +23,7 @@ from pathlib import Path
 from actsense.primitives.errors import MeshError
 
 #: bump when the facts change meaning
-FACTS_VERSION = 2  # 2: the size and offset limits of primitives.object_model moved to 1,000 m
+FACTS_VERSION = 2
 _PATH = "\0path\0"  # stands for the mesh's path inside stored notes
 _MEMORY: dict[tuple, object] = {}
 

@@ -1,4 +1,4 @@
-"""Build runtime objects from a validated spec, once (STYLE 1: spec, runtime, tools apart).
+"""Build runtime objects from a validated spec, once; the spec, the runtime objects and the tools stay apart.
 
 Nested graphs are flattened into qualified names ("FINE.A"): the statechart nests them, the
 run loop looks subtasks up by the qualified name of the current leaf state.
