@@ -66,10 +66,17 @@ def test_floats_round_trip_bit_exactly():
             "BAD_MESSAGE",
         ),
         (
-            b'{"type": "guarded_move", "v": 1, "id": "m", "waypoints": [{"p": [0, 0, 1], "speed": 1}],'
-            b' "guard": {"force_threshold": 5}}',
+            b'{"type": "guarded_move", "v": 1, "id": "m", "waypoints": [{"p": [0, 0, 1], "speed": "0.05"},'
+            b' {"p": [0, 0, 0], "speed": 1}], "guard": {"force_threshold": 5}}',
             "BAD_MESSAGE",
-        ),  # one waypoint
+        ),  # a number as a string is a wrong type, not coerced
+        (
+            b'{"type": "guarded_move", "v": 1, "id": "m", "waypoints": [{"p": [0, 0, 1], "speed": 1},'
+            b' {"p": [0, 0, 0], "speed": 1}], "guard": {"force_threshold": true}}',
+            "BAD_MESSAGE",
+        ),  # a boolean is not 1 N
+        (b'{"type": "ping", "v": 1, "seq": 1.0}', "BAD_MESSAGE"),  # an integer field takes an integer
+        (b'{"type": "ping", "v": true, "seq": 1}', "BAD_MESSAGE"),  # v is the integer 1
         (b'{"type": "welcome", "v": 1}', "BAD_MESSAGE"),  # a server message sent to the server
     ],
 )

@@ -650,3 +650,45 @@ def test_digital_inputs_raise_operator_signals_on_their_rising_edge():
     robot.inputs = 0b1001
     assert driver.signals() == ["stop_search"]
     driver.close()
+
+
+@pytest.mark.parametrize("retract", ["path", "up"])
+def test_a_move_takes_no_longer_than_the_server_counts_for_it(retract):
+    """The driver declares its transit and retract speed (transit_speed) and its settle time as its
+    limits, so the server's duration check (safety.motion_time) bounds what a move really takes."""
+    from actsense.engine.link.safety import motion_time
+
+    driver, robot, _log, _ = make()
+    lim = driver.info.limits
+    c = driver.config
+    assert (lim.transit_speed, lim.retract_speed, lim.overhead_s) == (c.transit_speed, c.transit_speed, c.settle_s)
+    here = driver.position()
+    w = np.array([[0.0, 0.0, 0.2], [0.0, 0.0, 0.1], [0.1, 0.0, 0.1]])
+    speeds = np.array([0.05, 0.02])
+    res = driver.guarded_move(w, speeds, 5.0, retract, threading.Event())
+    assert res.outcome == "no_contact", res.message
+    counted = motion_time(w, np.concatenate([[c.max_speed], speeds]), lim, retract, here)
+    assert res.duration_s <= counted
+    assert res.duration_s > counted - c.settle_s - 0.5  # the count is a bound, not a guess
+    driver.close()
+
+
+def test_a_stop_during_the_retract_reports_where_the_arm_is_and_the_outward_distance():
+    driver, robot, log, _ = make()
+    robot.pose[:3] = [0.3, 0.0, 0.1]  # at the first waypoint: no transit
+    w = np.array([[0.0, 0.0, 0.1], [0.1, 0.0, 0.1]])  # 5 s at 0.02 m/s, then 1 s of retract at 0.1 m/s
+    abort = threading.Event()
+    sleep = driver._sleep
+
+    def sleep_then_abort(dt):
+        sleep(dt)
+        if robot.time.t > 5.5:
+            abort.set()
+
+    driver._sleep = sleep_then_abort
+    res = driver.guarded_move(w, np.array([0.02]), 4.0, "path", abort)
+    assert res.outcome == "aborted" and "retract" in res.message, res.message
+    assert res.travelled == pytest.approx(0.1, abs=1e-3)  # the outward motion, the retract not counted
+    assert 0.02 < res.stop_position[0] < 0.08  # on the way back, where the arm stopped
+    np.testing.assert_allclose(res.stop_position, driver.position())
+    driver.close()

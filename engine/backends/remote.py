@@ -1,7 +1,8 @@
 """The engine side of the robot link: a ProbeBackend that talks protocol v1 to `actsense serve`.
 
-Connects with a timeout, checks the handshake (protocol version, the probe radius against the
-task's, the task's workspace inside the robot's envelope), then sends each move with a deadline
+Connects with a timeout, checks the handshake (protocol version, the heartbeat period between
+MIN_HEARTBEAT_S and the watchdog, the probe radius against the task's, the task's workspace
+inside the robot's envelope), then sends each move with a deadline
 computed from the move's own duration. A background thread sends heartbeats; another reads every
 line the server sends (`state` pushes feed ``signals()``). On any fault -- connection lost,
 deadline passed, garbage or NaN in a message, a rejected move, a protective stop, a result no
@@ -52,6 +53,22 @@ class RemoteTimeouts:
 
 def _fmt(v) -> str:
     return f"{float(v):.4f}"
+
+
+def check_timing(welcome: P.Welcome) -> None:
+    """Refuse a welcome whose heartbeat the client should not obey: below MIN_HEARTBEAT_S (a
+    flood of pings), or not below the watchdog (the server would drop the client between pings)."""
+    hb, dog = welcome.heartbeat_s, welcome.watchdog_s
+    if hb < P.MIN_HEARTBEAT_S:
+        raise BackendError(
+            f"robot link: the server asks for a heartbeat every {hb:g} s, below the floor of "
+            f"{P.MIN_HEARTBEAT_S:g} s; start it with a longer --heartbeat-s"
+        )
+    if hb >= dog:
+        raise BackendError(
+            f"robot link: the server asks for a heartbeat every {hb:g} s, not below its watchdog of {dog:g} s "
+            "(it would drop the client between two pings); start it with --heartbeat-s below --watchdog-s"
+        )
 
 
 def check_envelope(
@@ -145,6 +162,7 @@ class RemoteBackend(ProbeBackend):
         self._reader_lines = P.LineReader(self._sock)
         try:
             self.welcome = self._handshake(client, session, token)
+            check_timing(self.welcome)
             check_envelope(self.welcome, probe, workspace, self.force_threshold)
         except BaseException:
             self._sock.close()

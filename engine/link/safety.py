@@ -1,11 +1,13 @@
 """The robot side's own safety checks: run by the server on every move, whatever the client sent.
 
-A move passes when (1) every segment's swept probe sphere stays inside the envelope box and
-above the table, the transit from the probe's current position to the first waypoint included;
-(2) every speed is positive and at most ``max_speed``; (3) the force threshold is positive and
-at most ``max_force``; (4) the path at its speeds takes at most ``max_move_s``. The retract
-needs no check of its own: it runs back along the checked path ("path") or straight up or down
-from a point of it to the first waypoint's height ("up"), which stays in the same convex box.
+A move passes when (0) it has 2 to ``MAX_WAYPOINTS`` waypoints, one speed each; (1) every
+segment's swept probe sphere stays inside the envelope box and above the table, the transit from
+the probe's current position to the first waypoint included; (2) every speed is positive and at
+most ``max_speed``; (3) the force threshold is positive and at most ``max_force``; (4) the whole
+motion takes at most ``max_move_s`` (``motion_time``: the transit, the path, the longest retract
+the move can need, the driver's overhead). The retract needs no envelope check of its own: it
+runs back along the checked path ("path") or straight up or down from a point of it to the first
+waypoint's height ("up"), which stays in the same convex box.
 
 **Lemma (swept sphere in a box).** Let E = [l, h] be a box, B_r the closed ball of radius r
 about the origin, S = [a, b] a segment. Then the swept sphere S ⊕ B_r lies in E iff a and b
@@ -34,6 +36,7 @@ from typing import Callable
 import numpy as np
 
 from actsense.engine.link.drivers.base import DriverLimits
+from actsense.engine.wire.protocol import MAX_WAYPOINTS
 
 TOL = 1e-9  # m; a waypoint this close outside the allowed box still passes (float round-off)
 
@@ -80,6 +83,36 @@ def path_time(waypoints: np.ndarray, speeds: np.ndarray, position: np.ndarray | 
     return t
 
 
+def retract_length(waypoints: np.ndarray, retract: str) -> float:
+    """m: the longest retract the move can need, wherever it stops. "path": back along the whole
+    path; "up": straight up or down to the first waypoint's height from the point of the path
+    farthest from it in z (a polyline's z extremes are at its waypoints)."""
+    w = np.asarray(waypoints, dtype=float)
+    if retract == "up":
+        return float(np.max(np.abs(w[1:, 2] - w[0, 2]))) if len(w) > 1 else 0.0
+    return float(np.sum(np.linalg.norm(np.diff(w, axis=0), axis=1)))
+
+
+def motion_time(
+    waypoints: np.ndarray,
+    speeds: np.ndarray,
+    limits: DriverLimits,
+    retract: str = "path",
+    position: np.ndarray | None = None,
+) -> float:
+    """s the whole move may take: the transit from ``position`` (when known) at the driver's
+    ``transit_speed`` (else speeds[0]), each segment at its speed, the longest retract
+    (``retract_length``) at ``retract_speed`` (else ``max_speed``), and ``overhead_s``.
+
+    waypoints : (K, 3) m; speeds : (K,) m/s, speeds[k] the speed on the way to waypoint k."""
+    w = np.asarray(waypoints, dtype=float)
+    s = np.asarray(speeds, dtype=float)
+    transit = s[0] if limits.transit_speed is None else float(limits.transit_speed)
+    path = path_time(w, np.concatenate([[transit], s[1:]]), position)
+    back = limits.max_speed if limits.retract_speed is None else float(limits.retract_speed)
+    return path + retract_length(w, retract) / back + float(limits.overhead_s)
+
+
 def check_move(
     waypoints: np.ndarray,
     speeds: np.ndarray,
@@ -87,15 +120,20 @@ def check_move(
     limits: DriverLimits,
     radius: float,
     position: np.ndarray | None = None,
+    retract: str = "path",
 ) -> Verdict | None:
     """None when the move may run, else the first failed check (code, message).
 
     waypoints : (K, 3) m, world; speeds : (K,) m/s (speeds[0]: the transit to waypoints[0]);
-    force_threshold : N; position : (3,) m, the probe centre now, when the driver knows it."""
+    force_threshold : N; position : (3,) m, the probe centre now, when the driver knows it;
+    retract : "path" | "up", for the move's time."""
     w = np.asarray(waypoints, dtype=float)
     s = np.asarray(speeds, dtype=float)
-    if w.ndim != 2 or w.shape[1] != 3 or len(w) < 2 or s.shape != (len(w),):
-        return Verdict("BAD_MOVE", f"expected K >= 2 waypoints (K, 3) with K speeds, got {w.shape} and {s.shape}")
+    if w.ndim != 2 or w.shape[1] != 3 or not 2 <= len(w) <= MAX_WAYPOINTS or s.shape != (len(w),):
+        return Verdict(
+            "BAD_MOVE",
+            f"expected 2 to {MAX_WAYPOINTS} waypoints (K, 3) with K speeds, got {w.shape} and {s.shape}",
+        )
     if not (np.all(np.isfinite(w)) and np.all(np.isfinite(s)) and np.isfinite(force_threshold)):
         return Verdict("BAD_MOVE", "a waypoint, speed or force threshold is not a finite number")
     pts = w if position is None else np.vstack([np.asarray(position, dtype=float)[None], w])
@@ -129,9 +167,13 @@ def check_move(
         return Verdict("SPEED_LIMIT", f"waypoint {k} speed {s[k]:.6g} m/s; allowed (0, {limits.max_speed:.6g}] m/s")
     if not 0 < force_threshold <= limits.max_force:
         return Verdict("FORCE_LIMIT", f"force threshold {force_threshold:.6g} N; allowed (0, {limits.max_force:.6g}] N")
-    t = path_time(w, s, position)
+    t = motion_time(w, s, limits, retract, position)
     if t > limits.max_move_s:
-        return Verdict("DURATION_LIMIT", f"the path takes {t:.3f} s at its speeds; at most {limits.max_move_s:.3f} s")
+        return Verdict(
+            "DURATION_LIMIT",
+            f"the move may take {t:.3f} s (transit, path at its speeds, {retract} retract, overhead); "
+            f"at most {limits.max_move_s:.3f} s",
+        )
     return None
 
 

@@ -36,10 +36,15 @@ the same single loop at the cost of an async session or a bridge to the blocking
   handling one connection drops that connection; an unexpected error of the loop itself is
   logged and the loop goes on. Refusals are logged one per connection at INFO, and summed in one
   WARNING every ``REPORT_S`` while they go on.
+- *a hello while the robot is controlled*: held up to ``BUSY_GRACE_S`` (0.25 s) in case the
+  controlling session is ending (its client's `bye` may still be in flight when the same client
+  reconnects), then `error BUSY`. Held hellos count in the pending cap and keep their deadline.
 
 Safety, whatever the client sends: each move is checked by `safety.check_move` before the
-driver sees it; a move runs under a duration watchdog; the motion is stopped when the client's
-messages stop for `watchdog_s`, when its socket closes, on a bad line, and on `stop`. A
+driver sees it; a move runs under an overrun watchdog of ``OVERRUN_FACTOR`` x its own worst-case
+time (``safety.motion_time``, in the driver's wall time) + ``OVERRUN_MARGIN_S``; the motion is
+stopped when the client's messages stop for `watchdog_s`, when its socket closes, on a bad line,
+and on `stop` (answered `stopped` once the driver has returned the move, i.e. at rest). A
 protective stop (a faulted move, or the driver reporting one) is latched until a `reset`.
 """
 
@@ -66,7 +71,7 @@ from actsense.primitives.errors import ActsenseError
 
 from actsense.engine.wire import protocol as P
 from actsense.engine.link.drivers.base import Driver, MoveResult
-from actsense.engine.link.safety import Watchdog, check_move
+from actsense.engine.link.safety import Watchdog, check_move, motion_time
 
 try:
     import resource
@@ -84,6 +89,9 @@ ACCEPT_WAKE_S = 0.25  # s: the front door's longest wait (to notice close())
 BACKOFF_MIN_S, BACKOFF_MAX_S = 0.01, 1.0  # s: the pause after an accept error, doubling
 LOOP_ERROR_PAUSE_S = 0.05  # s the front door waits after an unexpected error of its own
 REPORT_S = 10.0  # s between the front door's WARNING summaries of refused connections
+BUSY_GRACE_S = 0.25  # s a hello that finds the robot controlled waits for the controlling session to end
+HOLD_POLL_S = 0.01  # s between the front door's looks at whether a held hello may start
+OVERRUN_FACTOR, OVERRUN_MARGIN_S = 1.5, 2.0  # a move is stopped after 1.5 x its worst-case time + 2 s
 #: accept errors that concern one connection only (already gone): skipped without a pause
 SKIP_ERRNOS = frozenset(
     getattr(errno, name)
@@ -147,13 +155,15 @@ class _Pending:
     """A connection that has not yet sent a valid hello: its socket, its bytes so far (in its
     line reader), and its deadline (accept + hello_s)."""
 
-    __slots__ = ("conn", "peer", "reader", "deadline")
+    __slots__ = ("conn", "peer", "reader", "deadline", "hello", "held_until")
 
     def __init__(self, conn: socket.socket, peer: str, deadline: float) -> None:
         self.conn = conn
         self.peer = peer
         self.reader = P.LineReader(conn)
         self.deadline = deadline
+        self.hello: P.Hello | None = None  # a valid hello held while the robot is controlled
+        self.held_until = 0.0  # monotonic s: when a held hello is refused BUSY
 
 
 def _peer_text(peer) -> str:
@@ -211,8 +221,10 @@ class ProbeServer:
                 f"--listen {host}: refusing to listen on a non-loopback address without "
                 "--token-file (a shared secret every client must send)"
             )
-        if not 0 < heartbeat_s < watchdog_s:
-            raise ActsenseError(f"heartbeat_s {heartbeat_s} must be positive and below watchdog_s {watchdog_s}")
+        if not P.MIN_HEARTBEAT_S <= heartbeat_s < watchdog_s:
+            raise ActsenseError(
+                f"heartbeat_s {heartbeat_s} must be at least {P.MIN_HEARTBEAT_S:g} s and below watchdog_s {watchdog_s}"
+            )
         if not hello_s > 0:
             raise ActsenseError(f"hello_s {hello_s} must be positive")
         self.driver = driver
@@ -242,6 +254,7 @@ class ProbeServer:
         # the front door's own state (touched by its thread only)
         self._selector: selectors.BaseSelector | None = None
         self._pending: OrderedDict[_Pending, None] = OrderedDict()  # oldest first (= first deadline)
+        self._held: list[_Pending] = []  # pending connections whose hello waits for the robot (oldest first)
         self._accepting = False  # the listening socket is registered with the selector
         self._accept_at = 0.0  # monotonic s: when accepting resumes after an error
         self._backoff = 0.0  # s: the last pause after an accept error (0 after a good accept)
@@ -293,6 +306,7 @@ class ProbeServer:
         if accept:  # after the reads: a hello that arrived is read before its slot can be taken
             self._accept_some()
         now = time.monotonic()
+        self._retry_held(now)
         self._expire(now)
         self._reap()
         self._report(now)
@@ -301,12 +315,15 @@ class ProbeServer:
         wait = ACCEPT_WAKE_S
         if self._pending:
             wait = min(wait, next(iter(self._pending)).deadline - now)
+        if self._held:
+            wait = min(wait, HOLD_POLL_S)
         if not self._accepting:
             wait = min(wait, self._accept_at - now)
         return max(wait, 0.0)
 
     def _close_front_door(self) -> None:
         self._report(time.monotonic(), final=True)
+        self._held.clear()
         while self._pending:
             p, _ = self._pending.popitem(last=False)
             _close_quietly(p.conn)
@@ -431,6 +448,8 @@ class ProbeServer:
     def _drop(self, p: _Pending, code: str | None = None, message: str = "") -> None:
         """Forget a pending connection and close it (after an error line when ``code``)."""
         self._pending.pop(p, None)
+        if p.hello is not None and p in self._held:
+            self._held.remove(p)
         try:
             self._selector.unregister(p.conn)
         except (KeyError, ValueError, OSError):
@@ -447,26 +466,32 @@ class ProbeServer:
             self._drop(p, "NOT_READY", f"no hello within {self.hello_s:g} s")
 
     def _on_readable(self, p: _Pending) -> None:
-        try:
-            line = p.reader.readline()
-        except BlockingIOError:
-            return  # no whole line yet; what came so far stays in the reader
-        except P.ProtocolError as exc:
-            self._refuse(p, exc.code, exc.message)
+        """Read what arrived: empty lines are skipped (as in a session), the first other line is
+        the hello; a held hello's connection is not read (what follows belongs to its session)."""
+        while p in self._pending and p.hello is None:
+            try:
+                line = p.reader.readline()
+            except BlockingIOError:
+                return  # no whole line yet; what came so far stays in the reader
+            except P.ProtocolError as exc:
+                self._refuse(p, exc.code, exc.message)
+                return
+            except OSError as exc:
+                log.info("%s: connection lost before hello: %s", p.peer, exc)
+                self._drop(p)
+                return
+            if line is None:
+                log.info("%s: closed before hello", p.peer)
+                self._drop(p)
+                return
+            if not line.strip():
+                continue
+            try:
+                self._on_first_line(p, line)
+            except Exception:  # noqa: BLE001 - one connection's trouble is that connection's
+                log.exception("%s: internal error before the session", p.peer)
+                self._drop(p, "INTERNAL", "the server failed to read the hello")
             return
-        except OSError as exc:
-            log.info("%s: connection lost before hello: %s", p.peer, exc)
-            self._drop(p)
-            return
-        if line is None:
-            log.info("%s: closed before hello", p.peer)
-            self._drop(p)
-            return
-        try:
-            self._on_first_line(p, line)
-        except Exception:  # noqa: BLE001 - one connection's trouble is that connection's
-            log.exception("%s: internal error before the session", p.peer)
-            self._drop(p, "INTERNAL", "the server failed to read the hello")
 
     def _on_first_line(self, p: _Pending, line: bytes) -> None:
         try:
@@ -480,8 +505,28 @@ class ProbeServer:
             if not hmac.compare_digest(given, self.token.encode("utf-8")):
                 return self._refuse(p, "BAD_TOKEN", "wrong or missing token")
         if not self._may_start():
-            return self._refuse(p, "BUSY", "another client controls the robot; one at a time")
+            return self._hold(p, msg)
         self._hand_over(p, msg)
+
+    def _hold(self, p: _Pending, hello: P.Hello) -> None:
+        """Keep a valid hello for up to BUSY_GRACE_S while the robot is controlled: if the
+        controlling session ends meanwhile (a bye in flight), the hello gets control."""
+        p.hello = hello
+        p.held_until = min(time.monotonic() + BUSY_GRACE_S, p.deadline)
+        try:
+            self._selector.unregister(p.conn)  # its next lines are its session's
+        except (KeyError, ValueError, OSError):
+            pass
+        self._held.append(p)
+
+    def _retry_held(self, now: float) -> None:
+        """Hand a held hello over once the robot may start a session; refuse it BUSY at its time."""
+        for p in list(self._held):
+            if self._may_start():
+                self._held.remove(p)
+                self._hand_over(p, p.hello)
+            elif now >= p.held_until or self._closing.is_set():
+                self._refuse(p, "BUSY", "another client controls the robot; one at a time")
 
     def _refuse(self, p: _Pending, code: str, message: str) -> None:
         self.stats.refused += 1
@@ -497,7 +542,8 @@ class ProbeServer:
     def _hand_over(self, p: _Pending, hello: P.Hello) -> None:
         """The hello passed: the connection leaves the front door and becomes a session."""
         self._pending.pop(p, None)
-        self._selector.unregister(p.conn)
+        if p.hello is None:
+            self._selector.unregister(p.conn)
         try:
             session = _Session(self, p.conn, p.peer, p.reader, hello)
         except Exception:  # noqa: BLE001 - e.g. no thread could be started
@@ -605,6 +651,9 @@ class ProbeServer:
                 max_move_s=lim.max_move_s,
                 envelope=P.Envelope(low=tuple(map(float, lim.envelope_low)), high=tuple(map(float, lim.envelope_high))),
                 table_z=float(lim.table_z),
+                transit_speed=None if lim.transit_speed is None else float(lim.transit_speed),
+                retract_speed=None if lim.retract_speed is None else float(lim.retract_speed),
+                overhead_s=float(lim.overhead_s),
             ),
             heartbeat_s=self.heartbeat_s,
             watchdog_s=self.watchdog_s,
@@ -634,6 +683,8 @@ class _Session:
         self._send_lock = threading.Lock()
         self._jobs: queue.Queue = queue.Queue()
         self._busy_id: str | None = None  # the move (or home) accepted and not yet answered
+        self._busy_lock = threading.Lock()  # _busy_id and _stops_pending change together
+        self._stops_pending = 0  # stops received during the running move, acknowledged at its end
         self._abort = threading.Event()
         self._ids: set[str] = set()
         self._controlling = False
@@ -801,9 +852,13 @@ class _Session:
         if isinstance(msg, P.Ping):
             self.send(P.Pong(seq=msg.seq))
         elif isinstance(msg, P.StopMsg):
-            busy = self._busy_id
+            with self._busy_lock:
+                busy = self._busy_id
+                if busy is not None:  # acknowledged by the worker once the driver has returned the move
+                    self._stops_pending += 1
             self._stop_motion("stop requested")
-            self.send(P.Stopped(id=busy))
+            if busy is None:
+                self.send(P.Stopped(id=None))  # nothing runs: at rest now
         elif isinstance(msg, (P.GuardedMoveMsg, P.HomeMsg, P.ResetMsg)):
             self._command(msg)
         elif isinstance(msg, P.Bye):
@@ -845,19 +900,16 @@ class _Session:
         else:
             w = np.array([wp.p for wp in msg.waypoints], dtype=float)
             s = np.array([wp.speed for wp in msg.waypoints], dtype=float)
-            verdict = check_move(
-                w,
-                s,
-                msg.guard.force_threshold,
-                self.server.info.limits,
-                self.server.info.probe_radius,
-                self.driver.position(),
-            )
+            lim, here = self.server.info.limits, self.driver.position()
+            verdict = check_move(w, s, msg.guard.force_threshold, lim, self.server.info.probe_radius, here, msg.retract)
             if verdict is not None:
                 return self._reject(msg.id, verdict.code, verdict.message)
-            job = ("move", msg.id, (w, s, msg.guard.force_threshold, msg.retract))
+            planned = motion_time(w, s, lim, msg.retract, here)
+            job = ("move", msg.id, (w, s, msg.guard.force_threshold, msg.retract, planned))
         self._abort.clear()
-        self._busy_id = msg.id
+        with self._busy_lock:
+            self._busy_id = msg.id
+            self._stops_pending = 0
         log.info("%s: accepted %s", self.peer, msg.id)
         self.send(P.Accepted(id=msg.id))
         self._jobs.put(job)
@@ -885,13 +937,12 @@ class _Session:
             if job is None:
                 return
             kind, mid, args = job
-            lim = self.server.info.limits
-            self._move_dog.arm(1.5 * lim.max_move_s + 2.0)
+            self._move_dog.arm(self._overrun_s(args[-1] if kind == "move" else None))
             try:
                 if kind == "home":
                     res = self.driver.home(self._abort)
                 else:
-                    w, s, force, retract = args
+                    w, s, force, retract, _ = args
                     kw = {"transit_speed": float(s[0])} if self.server._takes_transit else {}
                     res = self.driver.guarded_move(w, s[1:], force, retract, self._abort, **kw)
                     self.server.stats.moves += 1
@@ -902,6 +953,22 @@ class _Session:
             finally:
                 self._move_dog.disarm()
             self._answer(mid, res)
+
+    def _overrun_s(self, planned: float | None) -> float:
+        """s of wall time after which the running move counts as overrun and is stopped:
+        OVERRUN_FACTOR x its worst-case time (``planned`` s of motion; a home, which has none,
+        counts as max_move_s) in the driver's wall time, + OVERRUN_MARGIN_S. A driver whose wall
+        time is not tied to the motion (``wall_s`` None) gets max_move_s of wall time."""
+        lim = self.server.info.limits
+        motion = float(lim.max_move_s) if planned is None else float(planned)
+        try:
+            wall = self.driver.wall_s(motion)
+        except Exception:  # noqa: BLE001 - a driver that cannot say gets the motion's own time
+            log.exception("driver.wall_s failed")
+            wall = motion
+        if wall is None:
+            wall = float(lim.max_move_s)
+        return OVERRUN_FACTOR * float(wall) + OVERRUN_MARGIN_S
 
     def _answer(self, mid: str, res: MoveResult) -> None:
         try:
@@ -940,7 +1007,11 @@ class _Session:
             )
         if msg.outcome == "faulted":
             self.server.latch(msg.message or f"move {mid} faulted")
-        self._busy_id = None
+        with self._busy_lock:
+            self._busy_id = None
+            stops, self._stops_pending = self._stops_pending, 0
+        for _ in range(stops):  # the driver has returned the move: the robot is at rest
+            self.send(P.Stopped(id=mid))
         self.send(msg)
         self._push_state()
 

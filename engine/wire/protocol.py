@@ -6,6 +6,12 @@ bytes including the newline. Every message carries ``type`` (the discriminator) 
 is a probe-centre position in the task's world (table) frame. Every float must be finite (NaN
 and infinities are rejected, and so are unknown fields).
 
+Types are strict: a number field takes a JSON number only (an integer such as ``1`` is taken as
+``1.0``, since JSON writers print whole floats that way), never a string (``"0.05"``) nor a
+boolean (``true``); an integer field (``seq``) takes an integer only. The model checks structure
+(types, finiteness, required fields); the ranges a robot allows (speeds, the force threshold, the
+number of waypoints) are the server's safety check, answered with ``rejected``, not ``error``.
+
 ``docs/protocol.md`` and ``schemas/probe-protocol.schema.json`` are generated from these models
 (`actsense schema`; a test checks that both are fresh).
 """
@@ -17,20 +23,22 @@ import math
 from typing import Annotated, Any, Literal, Union
 
 import pydantic_core
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, Strict, TypeAdapter, ValidationError, field_validator
 
 from actsense.primitives.errors import ActsenseError
 
 PROTOCOL_VERSION = 1
 MAX_LINE_BYTES = 1 << 20  # 1 MiB, newline included
-MAX_WAYPOINTS = 1000
+MAX_WAYPOINTS = 1000  # a guarded_move with more (or fewer than 2) is rejected BAD_MOVE
+MIN_HEARTBEAT_S = 0.01  # s: the shortest heartbeat period a server may ask for (the client refuses less)
 ID_PATTERN = r"^[A-Za-z0-9_.:-]{1,64}$"
 
 # ---------------------------------------------------------------- codes
 
 ERROR_CODES: dict[str, str] = {
     "BAD_MESSAGE": "The line is not JSON, not an object, an unknown type, a missing or unknown field, a wrong "
-    "type, or a non-finite number. The connection closes.",
+    "type (a string or a boolean where a number belongs, a float where an integer belongs), or a non-finite "
+    "number. The connection closes.",
     "LINE_TOO_LONG": f"A line longer than {MAX_LINE_BYTES} bytes. The connection closes.",
     "VERSION_MISMATCH": "The message's `v` is not the server's protocol version. The connection closes.",
     "BAD_TOKEN": "`hello` without the token, or with a wrong one, on a server that requires one. The "
@@ -49,10 +57,12 @@ REJECT_CODES: dict[str, str] = {
     "OUTSIDE_ENVELOPE": "A segment's swept probe sphere leaves the envelope box (or the transit from the current "
     "position to the first waypoint does).",
     "BELOW_TABLE": "A segment's swept probe sphere goes below the table surface.",
-    "SPEED_LIMIT": "A waypoint's speed is above `limits.max_speed` (or not positive).",
-    "FORCE_LIMIT": "`guard.force_threshold` is above `limits.max_force` (or not positive).",
-    "DURATION_LIMIT": "The path at its speeds takes longer than `limits.max_move_s`.",
-    "BAD_MOVE": "Fewer than 2 waypoints or more than the maximum, or a command the driver does not support.",
+    "SPEED_LIMIT": "A waypoint's speed is above `limits.max_speed`, zero or negative.",
+    "FORCE_LIMIT": "`guard.force_threshold` is above `limits.max_force`, zero or negative.",
+    "DURATION_LIMIT": "The whole motion (transit, path, retract, overhead; see `limits.max_move_s`) may take "
+    "longer than `limits.max_move_s`.",
+    "BAD_MOVE": f"Fewer than 2 waypoints or more than {MAX_WAYPOINTS}, or a command the driver does not support "
+    "(`home` without the capability).",
     "DUPLICATE_ID": "The id was already used in this session (a move is never run twice).",
     "BUSY": "A move or home is still running; wait for its `result` (or send `stop`).",
     "NOT_READY": "The robot is not ready to move (e.g. still stopping).",
@@ -66,9 +76,11 @@ Outcome = Literal["contact", "no_contact", "aborted", "faulted"]
 Safety = Literal["ok", "protective_stop", "emergency_stop"]
 NormalSource = Literal["ft", "model", "sim"]
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegFinite = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+# strict: a JSON number only (an integer is taken as a float), never a string or a boolean
+Finite = Annotated[float, Strict(), Field(allow_inf_nan=False)]
+PositiveFinite = Annotated[float, Strict(), Field(gt=0, allow_inf_nan=False)]
+NonNegFinite = Annotated[float, Strict(), Field(ge=0, allow_inf_nan=False)]
+Count = Annotated[int, Strict(), Field(ge=0)]
 Vec3 = Annotated[tuple[Finite, Finite, Finite], Field(description="[x, y, z] m, world frame")]
 MsgId = Annotated[str, Field(pattern=ID_PATTERN, description="Client-chosen, unique per session")]
 Text = Annotated[str, Field(max_length=4096)]
@@ -87,14 +99,19 @@ class Message(Model):
 
 class Waypoint(Model):
     p: Vec3 = Field(description="Probe-centre position to reach, m, world frame")
-    speed: PositiveFinite = Field(
+    speed: Finite = Field(
         description="m/s on the way to this waypoint: for the first waypoint, the transit from the current "
-        "position; for the others, the segment from the previous waypoint (guarded)"
+        "position (unless `limits.transit_speed` is set: the robot then transits at that speed); for the "
+        "others, the segment from the previous waypoint (guarded). Must be in (0, `limits.max_speed`]: "
+        "otherwise the move is rejected SPEED_LIMIT"
     )
 
 
 class Guard(Model):
-    force_threshold: PositiveFinite = Field(description="N; the motion stops when the sensed force exceeds it")
+    force_threshold: Finite = Field(
+        description="N; the motion stops when the sensed force exceeds it. Must be in (0, `limits.max_force`]: "
+        "otherwise the move is rejected FORCE_LIMIT"
+    )
 
 
 class Robot(Model):
@@ -114,9 +131,25 @@ class Envelope(Model):
 class Limits(Model):
     max_speed: PositiveFinite = Field(description="m/s, on every waypoint's speed")
     max_force: PositiveFinite = Field(description="N, the highest allowed guard.force_threshold")
-    max_move_s: PositiveFinite = Field(description="s, the longest a move's path may take at its speeds")
+    max_move_s: PositiveFinite = Field(
+        description="s, the longest a move may take, counted as the server counts it: the transit from the "
+        "current position (at `transit_speed`, else at the first waypoint's speed), every segment at its "
+        "speed, the longest retract the move can need (back along the whole path for 'path'; from the waypoint "
+        "farthest in z from the first one for 'up') at `retract_speed`, and `overhead_s`"
+    )
     envelope: Envelope = Field(description="The whole swept probe sphere stays inside this box")
     table_z: Finite = Field(0.0, description="Table surface height, m, world; the probe sphere stays above it")
+    transit_speed: PositiveFinite | None = Field(
+        None,
+        description="m/s the robot moves the transit to the first waypoint at, whatever that waypoint's speed "
+        "says (which is still checked against max_speed); null: at the first waypoint's speed",
+    )
+    retract_speed: PositiveFinite | None = Field(
+        None, description="m/s the robot retracts at after the stop; null: at max_speed"
+    )
+    overhead_s: NonNegFinite = Field(
+        0.0, description="s a move takes besides its motion (e.g. a simulator's modelled time per action)"
+    )
 
 
 class ContactInfo(Model):
@@ -151,11 +184,19 @@ class Hello(Message):
 
 
 class GuardedMoveMsg(Message):
-    """Follow the waypoints until the force exceeds the threshold or the path ends, then retract."""
+    """Follow the waypoints until the force exceeds the threshold or the path ends, then retract.
+
+    The transit from the current position to the first waypoint is not guarded by every driver: the
+    simulator drivers (`sim`, `physics`) move through anything on the way and report no contact for
+    it, a robot driver may guard it and fault on a contact (the `ur` driver does). So a client plans
+    every transit clear of the part; the engine does: a face touch starts above the tallest pose of the
+    part and its retract returns there, a sweep line starts and ends beyond the part's reach."""
 
     type: Literal["guarded_move"] = "guarded_move"
     id: MsgId
-    waypoints: list[Waypoint] = Field(min_length=2, max_length=MAX_WAYPOINTS, description="The polyline, in order")
+    waypoints: list[Waypoint] = Field(
+        description=f"The polyline, in order: 2 to {MAX_WAYPOINTS} waypoints (otherwise rejected BAD_MOVE)"
+    )
     guard: Guard = Field(description="When the motion stops")
     retract: Literal["path", "up"] = Field(
         "path",
@@ -165,7 +206,11 @@ class GuardedMoveMsg(Message):
 
 
 class HomeMsg(Message):
-    """Go to the robot's home position."""
+    """Go to the robot's home position (the driver's own, inside its envelope), unguarded by the client's
+    force threshold. The server checks its state only: no move running (`BUSY`), no latched protective
+    or emergency stop (`PROTECTIVE_STOP`, `EMERGENCY_STOP`), the capability `home` (else `BAD_MOVE`);
+    the path home is the driver's to check (the `ur` driver checks it against its envelope, the
+    simulators go straight there). Answered like a move: `accepted` and one `result`."""
 
     type: Literal["home"] = "home"
     id: MsgId
@@ -178,7 +223,9 @@ class StopMsg(Message):
 
 
 class ResetMsg(Message):
-    """Clear a latched protective stop (an explicit operator decision)."""
+    """Clear a latched protective stop (an explicit operator decision). Answered `accepted` (cleared:
+    a `state` with safety ok follows) or `rejected` (`PROTECTIVE_STOP`, `EMERGENCY_STOP`, `BUSY`,
+    `DUPLICATE_ID`); nothing moves, so no `result` follows. A reset with nothing latched is accepted."""
 
     type: Literal["reset"] = "reset"
     id: MsgId
@@ -188,11 +235,13 @@ class Ping(Message):
     """Heartbeat; send one at least every `heartbeat_s`."""
 
     type: Literal["ping"] = "ping"
-    seq: int = Field(ge=0, description="Counter, echoed in the pong")
+    seq: Count = Field(description="Counter, echoed in the pong")
 
 
 class Bye(Message):
-    """The client is done; the server closes the connection."""
+    """The client is done: the server stops any motion, releases control, then closes the connection,
+    so a client that connects once the connection has closed gets control. A hello arriving while the
+    controlling session is ending (its bye in flight) is held briefly rather than refused `BUSY`."""
 
     type: Literal["bye"] = "bye"
 
@@ -208,7 +257,10 @@ class Welcome(Message):
     capabilities: list[Text] = Field(description="e.g. guarded_move, home, reset, wrench, simulated, sim_truth")
     probe: ProbeInfo = Field(description="The probe mounted on the robot (must match the task's)")
     limits: Limits = Field(description="What the server allows; every move is checked against them")
-    heartbeat_s: PositiveFinite = Field(description="s; the client sends a ping at least this often")
+    heartbeat_s: PositiveFinite = Field(
+        description=f"s; the client sends a ping at least this often. At least {MIN_HEARTBEAT_S:g} s and below "
+        "watchdog_s: a client refuses a welcome outside that range"
+    )
     watchdog_s: PositiveFinite = Field(
         description="s without any client message after which the server stops the motion and closes the connection"
     )
@@ -217,7 +269,9 @@ class Welcome(Message):
     true_pose: tuple[Finite, Finite, Finite, Finite, Finite, Finite] | None = Field(
         None,
         description="Simulated drivers only (capability sim_truth): the ground-truth object pose "
-        "[x, y, z, roll, pitch, yaw] (m, rad), so the client can report the target error",
+        "[x, y, z, roll, pitch, yaw] (m, rad), object frame to world: p_world = R p_object + [x, y, z] with "
+        "R = Rz(yaw) Ry(pitch) Rx(roll) (extrinsic x-y-z: roll about world x first, then pitch about y, then "
+        "yaw about z), so the client can report the target error",
     )
 
 
@@ -254,8 +308,15 @@ class Result(Message):
         description="contact: the guard tripped; no_contact: the path ended; aborted: "
         "stopped by a stop or the watchdog; faulted: the robot faulted (protective stop)"
     )
-    stop_position: Vec3 = Field(description="Where the probe centre came to rest before the retract, m, world")
-    travelled: NonNegFinite = Field(description="m along the path before the stop")
+    stop_position: Vec3 = Field(
+        description="m, world: for contact and no_contact, where the probe centre came to rest before the "
+        "retract; for aborted and faulted, where it was when the motion stopped: on the transit, on the path, "
+        "or on the retract (a stop during the retract reports that point of the retract, not the earlier stop)"
+    )
+    travelled: NonNegFinite = Field(
+        description="m along the path (from the first waypoint) before the outward motion ended; the retract "
+        "does not count"
+    )
     duration_s: NonNegFinite = Field(description="s the motion took, transit and retract included")
     contact: ContactInfo | None = Field(None, description="Present exactly when outcome is contact")
     message: Text = Field("", description="Why, for aborted and faulted")
@@ -263,7 +324,7 @@ class Result(Message):
 
 class Pong(Message):
     type: Literal["pong"] = "pong"
-    seq: int = Field(ge=0, description="The ping's seq")
+    seq: Count = Field(description="The ping's seq")
 
 
 class State(Message):
@@ -278,7 +339,9 @@ class State(Message):
 
 
 class Stopped(Message):
-    """Acknowledges a stop: the robot is at rest (the running move's result follows, if any)."""
+    """Acknowledges a stop once the robot is at rest: with a move (or home) running, when the driver has
+    ended it (right before its `result`, outcome aborted unless it ended otherwise meanwhile); with
+    nothing running, at once. One `stopped` per `stop`."""
 
     type: Literal["stopped"] = "stopped"
     id: MsgId | None = Field(None, description="The move that was running, if any")
@@ -339,6 +402,8 @@ def decode(line: bytes | str, side: str = "any") -> Message:
         raise ProtocolError("BAD_MESSAGE", f"expected a JSON object, got {type(raw).__name__}")
     if "v" not in raw:
         raise ProtocolError("BAD_MESSAGE", f"a '{raw.get('type', '?')}' message without its protocol version 'v'")
+    if isinstance(raw["v"], bool) or not isinstance(raw["v"], int):
+        raise ProtocolError("BAD_MESSAGE", f"protocol version 'v' must be an integer, got {raw['v']!r}")
     if raw["v"] != PROTOCOL_VERSION:
         raise ProtocolError("VERSION_MISMATCH", f"protocol version {raw['v']!r}; this side speaks {PROTOCOL_VERSION}")
     adapter = {"server": _CLIENT, "client": _SERVER}.get(side, _ANY)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import inspect
+import json
+
 from pydantic import BaseModel
 
 from actsense.engine.wire import protocol as P
@@ -56,8 +59,9 @@ def _table(model: type[BaseModel]) -> list[str]:
             desc = "The message type"
         if name == "id" and not desc:
             desc = "Client-chosen id, unique per session (`[A-Za-z0-9_.:-]{1,64}`)"
-        req = "yes" if name in required else f"no (default `{field.default!r}`)".replace("'", '"')
-        if name not in required and field.default is None:
+        default = field.get_default(call_default_factory=True)
+        req = "yes" if name in required else f"no (default `{json.dumps(default)}`)"
+        if name not in required and default is None:
             req = "no"
         rows.append(f"| `{name}` | {_jtype(prop)} | {req} | {desc} |")
     return rows
@@ -79,6 +83,9 @@ def _examples() -> dict[str, P.Message]:
             max_move_s=600.0,
             envelope=P.Envelope(low=(0.095, -0.405, 0.0), high=(0.905, 0.405, 0.405)),
             table_z=0.0,
+            transit_speed=0.25,
+            retract_speed=0.25,
+            overhead_s=0.5,
         ),
         heartbeat_s=0.5,
         watchdog_s=2.0,
@@ -196,11 +203,18 @@ client sent, and stops the motion on any doubt.
 
 - TCP. One message per line: a UTF-8 JSON object followed by `\\n` (newline-delimited JSON). A line
   is at most {P.MAX_LINE_BYTES} bytes, newline included; a longer one is an error
-  (`LINE_TOO_LONG`). Empty lines are ignored.
-- Every message has `type` (which message) and `v` (the protocol version, `{V}`). A message with
-  another `v` gets `error VERSION_MISMATCH`; an unknown `type`, a missing or unknown field, a
-  wrong type, or a non-finite number (`NaN`, `Infinity`) gets `error BAD_MESSAGE`. Either closes
-  the connection (and stops the motion).
+  (`LINE_TOO_LONG`). Empty (or blank) lines are ignored, before `hello` too.
+- Every message has `type` (which message) and `v` (the protocol version, the integer `{V}`). A
+  message with another `v` gets `error VERSION_MISMATCH`; an unknown `type`, a missing or unknown
+  field, a wrong type, or a non-finite number (`NaN`, `Infinity`) gets `error BAD_MESSAGE`. Either
+  closes the connection (and stops the motion).
+- Types are strict. A number field takes a JSON number only: `1` is taken as `1.0` (JSON writers
+  print whole floats that way), but `"0.05"` or `true` is a wrong type (`BAD_MESSAGE`), never
+  coerced. An integer field (`seq`) takes an integer only (`1.0` is a wrong type).
+- Structure is the message's, ranges are the robot's: a well-formed `guarded_move` whose values are
+  out of range (a speed or force threshold zero, negative or above the limit, fewer than 2 or more
+  than {P.MAX_WAYPOINTS} waypoints) is answered `rejected` with its code (`SPEED_LIMIT`,
+  `FORCE_LIMIT`, `BAD_MOVE`), and the connection stays open.
 - Units: SI. Positions in metres, speeds in m/s, forces in N, torques in N m, times in s, angles
   in radians. Every position is the **probe centre** in the task's **world (table) frame**: z up,
   the table surface at `limits.table_z`.
@@ -233,24 +247,29 @@ stateDiagram-v2
 1. **Connected.** The client sends `hello` first. The server answers `welcome` and then a first
    `state`, or an `error` and closes: `VERSION_MISMATCH`, `BAD_TOKEN`, `BUSY` (another client
    controls the robot: one at a time), `NOT_READY` (no hello within 5 s, or another message first).
+   A hello that finds the robot controlled is held up to 0.25 s before `BUSY`, in case the
+   controlling session is ending (a client's `bye` still in flight when it reconnects).
 2. **Ready.** The client sends `guarded_move` or `home`; the server answers `accepted` (the motion
    starts) or `rejected` (it failed a check; nothing moved). The client sends a `ping` at least every
    `heartbeat_s`; the server answers each with `pong`.
 3. **Moving.** Exactly one `result` follows every `accepted`. Meanwhile the server keeps reading:
-   `ping` is answered, `stop` stops the motion at once and is answered with `stopped` (the result,
-   outcome `aborted`, follows), another move is `rejected` with `BUSY`.
+   `ping` is answered, `stop` stops the motion at once and is answered with `stopped` once the robot
+   is at rest (the driver has ended the move; its `result`, outcome `aborted`, follows right after),
+   another move is `rejected` with `BUSY`. A `stop` with nothing running is answered `stopped` at
+   once.
 4. **Latched.** A `faulted` result or a protective stop reported by the robot latches: every move is
    rejected with `PROTECTIVE_STOP` (or `EMERGENCY_STOP`) until the client sends `reset` (an explicit
    operator decision, never automatic) and the robot reports ok again. The latch outlives the
    connection.
 5. **Closed.** On `bye`, on a closed socket, on a bad line, and when no message arrives for
-   `watchdog_s` (`error WATCHDOG`), the server stops the motion first and then closes. The next
-   client may connect.
+   `watchdog_s` (`error WATCHDOG`), the server stops the motion first, releases control, and then
+   closes: a client that connects once the connection has closed gets control.
 
 ## What the server checks before every move
 
 A move passes only when every check passes; otherwise it is `rejected` and nothing moves.
 
+0. **Shape.** 2 to {P.MAX_WAYPOINTS} waypoints. Code `BAD_MOVE`.
 1. **Envelope and table.** The whole probe sphere (radius `probe.radius`) stays inside the box
    `limits.envelope` and above the table (`z >= limits.table_z`), along every segment, the transit
    from the current position to the first waypoint included. Equivalently (the swept sphere of a
@@ -259,8 +278,13 @@ A move passes only when every check passes; otherwise it is `rejected` and nothi
    <= envelope.high - r` and `p.z >= table_z + r`. Codes `OUTSIDE_ENVELOPE`, `BELOW_TABLE`.
 2. **Speed.** Every waypoint's `speed` is in `(0, limits.max_speed]`. Code `SPEED_LIMIT`.
 3. **Force.** `guard.force_threshold` is in `(0, limits.max_force]`. Code `FORCE_LIMIT`.
-4. **Duration.** The path at its speeds (transit + segments) takes at most `limits.max_move_s`. Code
-   `DURATION_LIMIT`. A move still running after 1.5 × `max_move_s` + 2 s is stopped.
+4. **Duration.** The whole motion may take at most `limits.max_move_s`, counted at its worst: the
+   transit from the current position (at `limits.transit_speed` when set, else at
+   `waypoints[0].speed`), every segment at its speed, the longest retract the move can need (back
+   along the whole path for `"path"`; for `"up"`, from the waypoint farthest in z from the first one)
+   at `limits.retract_speed` (else `max_speed`), and `limits.overhead_s`. Code `DURATION_LIMIT`.
+   A move still running after 1.5 × that time (in the robot's wall time) + 2 s is stopped (outcome
+   `aborted`): a move that passed the check is never stopped for its duration.
 5. **State.** No other move is running (`BUSY`), the id is new (`DUPLICATE_ID`), no protective or
    emergency stop (`PROTECTIVE_STOP`, `EMERGENCY_STOP`).
 
@@ -270,12 +294,28 @@ inside the same convex box.
 
 ## Motion semantics
 
-- `guarded_move`: go from the current position to `waypoints[0]` at `waypoints[0].speed`, then along
-  each segment `waypoints[k-1] -> waypoints[k]` at `waypoints[k].speed`, stopping as soon as the
-  sensed force exceeds `guard.force_threshold` (outcome `contact`) or at the last waypoint (outcome
-  `no_contact`); then retract. `stop_position` is where the probe came to rest *before* the
-  retract; `travelled` the length of path (from `waypoints[0]`) covered before the stop;
-  `duration_s` the whole motion's time, transit and retract included.
+- `guarded_move`: go from the current position to `waypoints[0]` at `waypoints[0].speed` (or at
+  `limits.transit_speed` when the robot sets one), then along each segment `waypoints[k-1] ->
+  waypoints[k]` at `waypoints[k].speed`, stopping as soon as the sensed force exceeds
+  `guard.force_threshold` (outcome `contact`) or at the last waypoint (outcome `no_contact`); then
+  retract. `stop_position` is where the probe came to rest *before* the retract; `travelled` the
+  length of path (from `waypoints[0]`) covered before the stop; `duration_s` the whole motion's
+  time, transit and retract included.
+- **The transit is not guarded by every robot.** The simulator drivers move the transit through
+  anything in the way and report no contact for it; a robot driver may guard it and fault on a
+  contact (the `ur` driver does). A client plans every transit clear of the part, as the engine does:
+  a face touch starts above the tallest pose of the part and retracts back there, a sweep line
+  starts and ends beyond the part's reach.
+- A move stopped early (`aborted`, `faulted`) reports as `stop_position` where the probe was when it
+  stopped: on the transit, on the path, or on the retract (a stop during the retract reports that
+  point of the retract); `travelled` never counts the retract.
+- `home` goes to the robot's own home position. The server checks its state only (no move running,
+  no latched stop, the `home` capability); the path home is the driver's (the `ur` driver checks it
+  against its envelope). It is answered like a move: `accepted`, then one `result`.
+- `reset` is answered `accepted` (the latch is cleared; a `state` ok follows) or `rejected`; nothing
+  moves, so no `result` follows.
+- `welcome.true_pose` (simulators only) is `[x, y, z, roll, pitch, yaw]`, object frame to world:
+  `p_world = R p_object + [x, y, z]`, `R = Rz(yaw) Ry(pitch) Rx(roll)` (extrinsic x-y-z).
 - On `contact`, `contact.point` is the measured contact point on the surface (for a force probe:
   the stop position minus `radius` × the normal), `contact.normal` the unit surface normal pointing
   out of the object, `normal_source` where the normal came from (`ft`: the force direction of a
@@ -301,8 +341,10 @@ Unknown capabilities are ignored by the client; a server may add its own.
 ## Timing and liveness
 
 - The client sends `ping` at least every `heartbeat_s` (the welcome says how often), also during
-  moves. The server stops the motion and closes the connection after `watchdog_s` without any
-  message from the client (`error WATCHDOG`).
+  moves. A server announces a `heartbeat_s` of at least {P.MIN_HEARTBEAT_S:g} s and below
+  `watchdog_s`; the client refuses a welcome outside that range (it would flood the link, or be
+  dropped between two pings). The server stops the motion and closes the connection after
+  `watchdog_s` without any message from the client (`error WATCHDOG`).
 - The client expects a message from the server (a `pong` at least) within `watchdog_s`; it gives
   each move a deadline computed from the move's own duration (ack timeout + expected duration ×
   (1 + slack) + margin; `backend.remote.timeouts` in the task file); on a missed deadline it sends
@@ -409,7 +451,7 @@ def protocol_markdown() -> str:
     for side, msgs in (("client -> server", P.CLIENT_MESSAGES), ("server -> client", P.SERVER_MESSAGES)):
         for m in msgs:
             name = m.model_fields["type"].default
-            out += [f"### `{name}` ({side})", "", (m.__doc__ or "").strip(), ""] + _table(m) + [""]
+            out += [f"### `{name}` ({side})", "", inspect.cleandoc(m.__doc__ or ""), ""] + _table(m) + [""]
             out += _example(ex[name]) + [""]
     out += ["## Parts", ""]
     for m in (P.Waypoint, P.Guard, P.Robot, P.ProbeInfo, P.Limits, P.Envelope, P.ContactInfo):

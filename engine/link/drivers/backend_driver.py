@@ -3,7 +3,9 @@
 
 ``realtime`` (>= 0) makes a move take ``realtime * duration_s`` of wall time (0: return at
 once), interruptible by ``abort`` / ``stop``: a stand-in robot whose motions can be cut mid-way,
-which is what the link's fault tests need.
+which is what the link's fault tests need. A move cut short stops where the simulated probe was
+at that moment of its timeline: the transit (at the probe's transit speed), the path at its
+speeds up to the stop, the retract (at the transit speed), then the overhead at rest.
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ RETRACTS = {"path": "reverse", "up": "up"}
 def limits_for_task(task, max_force: float = 50.0, max_move_s: float = 600.0) -> DriverLimits:
     """The limits of a simulated robot built from a task: the envelope is the task's workspace
     (a probe-centre box) grown by the probe radius, so the probe centre may go exactly where the
-    workspace allows; the table is the task's; max_speed the faster of the probe's two speeds."""
+    workspace allows; the table is the task's; max_speed the faster of the probe's two speeds.
+    The simulator moves the transit and the retract at the probe's transit speed and adds the
+    probe's overhead to every move, so the limits say so (the server counts them in a move's time)."""
     ws, probe = task.workspace, task.probe
     r = probe.radius
     return DriverLimits(
@@ -35,7 +39,45 @@ def limits_for_task(task, max_force: float = 50.0, max_move_s: float = 600.0) ->
         envelope_low=np.asarray(ws.low, dtype=float) - r,
         envelope_high=np.asarray(ws.high, dtype=float) + r,
         table_z=float(ws.table_z),
+        transit_speed=float(probe.transit_speed),
+        retract_speed=float(probe.transit_speed),
+        overhead_s=float(probe.overhead),
     )
+
+
+def position_at(
+    move: GuardedMove, start: np.ndarray | None, travelled: float, probe: Probe, t: float
+) -> tuple[np.ndarray, float, str]:
+    """Where a simulated move is ``t`` s after it began: (probe centre (3,) m, m along the path
+    so far, the phase: "transit" | "path" | "retract" | "rest").
+
+    The timeline: the transit from ``start`` to the first waypoint at ``probe.transit_speed``,
+    the path at its speeds up to ``travelled`` m (where the move stops), the retract at
+    ``probe.transit_speed`` (back along the path, or straight to the first waypoint's height),
+    then at rest at ``move.rest_position`` (the overhead)."""
+    w = move.waypoints
+    v = probe.transit_speed
+    if start is not None:
+        gap = float(np.linalg.norm(w[0] - start))
+        if t < gap / v:
+            return start + (t * v / gap) * (w[0] - start), 0.0, "transit"
+        t -= gap / v
+    cum = np.concatenate([[0.0], np.cumsum(move.lengths)])
+    seg_t = np.clip(travelled - cum[:-1], 0.0, move.lengths) / move.speeds
+    if t < float(np.sum(seg_t)):
+        k = int(np.searchsorted(np.cumsum(seg_t), t, side="right"))
+        along = float(cum[k] + (t - float(np.sum(seg_t[:k]))) * move.speeds[k])
+        return move.point_at(along), along, "path"
+    t -= float(np.sum(seg_t))
+    stop = move.point_at(travelled)
+    rest = move.rest_position(travelled)
+    if move.retract == "up":
+        back = abs(float(rest[2] - stop[2]))
+        if t * v < back:
+            return stop + (t * v / back) * (rest - stop), travelled, "retract"
+    elif t * v < travelled:
+        return move.point_at(travelled - t * v), travelled, "retract"
+    return rest, travelled, "rest"
 
 
 class BackendDriver(Driver):
@@ -66,6 +108,10 @@ class BackendDriver(Driver):
     def position(self) -> np.ndarray | None:
         p = getattr(self.backend, "position", None)
         return None if p is None else np.asarray(p, dtype=float).copy()
+
+    def wall_s(self, motion_s: float) -> float | None:
+        """``realtime`` x the motion's time; None at realtime 0 (a move is computed at once)."""
+        return self.realtime * float(motion_s) if self.realtime > 0 else None
 
     def _wait(self, seconds: float, abort: threading.Event) -> float | None:
         """Let ``realtime * seconds`` of wall time pass (one blocking wait on ``abort``, which
@@ -101,11 +147,11 @@ class BackendDriver(Driver):
         self.moves += 1
         cut = self._wait(obs.exec_time, abort)
         if cut is not None:
-            travelled = cut * obs.travelled
-            stop = move.point_at(travelled)
+            elapsed = cut * obs.exec_time
+            stop, travelled, phase = position_at(move, start_pos, float(obs.travelled), self.probe, elapsed)
             if hasattr(self.backend, "position"):
-                self.backend.position = stop.copy()  # it stopped where it was, no retract
-            return MoveResult("aborted", stop, travelled, cut * obs.exec_time, message="stopped mid-move")
+                self.backend.position = stop.copy()  # it stopped where it was
+            return MoveResult("aborted", stop, travelled, elapsed, message=f"stopped during the {phase}")
         contact = None
         if obs.contact:
             contact = Contact(

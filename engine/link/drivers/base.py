@@ -23,7 +23,14 @@ class DriverLimits:
     """What the robot side allows. envelope_low/high : (3,) m, the box the whole probe sphere
     stays inside (so the probe centre stays in the box shrunk by the probe radius); table_z : m,
     the table surface (the probe sphere never goes below it); max_speed m/s; max_force N, the
-    highest guard threshold; max_move_s s, the longest a path may take at its speeds."""
+    highest guard threshold; max_move_s s, the longest a move may take (``safety.motion_time``:
+    transit, path, the longest retract, overhead).
+
+    transit_speed : m/s the driver moves the transit to the first waypoint at, whatever the
+    client asked (None: the client's first-waypoint speed); retract_speed : m/s of the retract
+    (None: max_speed); overhead_s : s a move takes besides its motion (a simulator's modelled
+    time per action). The server counts all three in a move's time, so declare them as the
+    robot moves."""
 
     max_speed: float
     max_force: float
@@ -31,6 +38,9 @@ class DriverLimits:
     envelope_low: np.ndarray
     envelope_high: np.ndarray
     table_z: float = 0.0
+    transit_speed: float | None = None
+    retract_speed: float | None = None
+    overhead_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -87,7 +97,11 @@ class Driver(ABC):
         The probe first goes from where it is to ``waypoints[0]``. A driver whose signature also
         takes a ``transit_speed`` keyword (m/s) is given the client's speed for that transit (the
         first waypoint's ``speed`` in the protocol, checked against ``max_speed``); otherwise it
-        chooses its own transit speed, at most ``limits.max_speed``."""
+        chooses its own transit speed, at most ``limits.max_speed``, declared as
+        ``limits.transit_speed`` (so the server counts it in the move's time).
+
+        An aborted or faulted result's ``stop_position`` is where the probe was when the motion
+        stopped, on the retract if it stopped there; ``travelled`` never counts the retract."""
 
     @abstractmethod
     def home(self, abort: threading.Event) -> MoveResult:
@@ -95,7 +109,15 @@ class Driver(ABC):
 
     @abstractmethod
     def stop(self) -> None:
-        """Stop the motion now (decelerate to rest). Idempotent; safe from any thread."""
+        """Stop the motion now (decelerate to rest). Idempotent; safe from any thread. The robot
+        counts as at rest once the running ``guarded_move`` / ``home`` has returned (the server
+        acknowledges a stop with ``stopped`` then), so those return only when it is."""
+
+    def wall_s(self, motion_s: float) -> float | None:
+        """s of wall time a motion of ``motion_s`` s (as ``duration_s`` counts it) takes here,
+        for the server's overrun watchdog; None when the driver's wall time is not tied to the
+        motion (a simulator that computes a move at once). Default: the motion's own time."""
+        return float(motion_s)
 
     def begin_session(self) -> None:
         """A new client took control (after its handshake); e.g. a simulator restarts its world."""

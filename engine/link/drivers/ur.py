@@ -330,7 +330,18 @@ class URDriver(Driver):
         else:
             self.tool_rotvec = np.asarray(self.rtde_r.getActualTCPPose()[3:6], dtype=float)
         low, high = np.asarray(config.envelope.low, float), np.asarray(config.envelope.high, float)
-        self._limits = DriverLimits(config.max_speed, config.max_force, config.max_move_s, low, high, config.table_z)
+        # the transit and the retract run at transit_speed; a contact waits up to settle_s at rest
+        self._limits = DriverLimits(
+            config.max_speed,
+            config.max_force,
+            config.max_move_s,
+            low,
+            high,
+            config.table_z,
+            transit_speed=config.transit_speed,
+            retract_speed=config.transit_speed,
+            overhead_s=config.settle_s,
+        )
         self._home = (
             np.asarray(config.home, float)
             if config.home is not None
@@ -578,6 +589,14 @@ class URDriver(Driver):
         not_ready = self._ready()
         if not_ready:
             return result("faulted", here, 0.0, t_start, message=not_ready)
+        outward: float | None = None  # m along the path once the outward motion has ended (the retract's start)
+
+        def stopped_at() -> tuple[np.ndarray, float]:
+            """Where the arm is now and how far along the path it got: during the retract, the
+            outward distance (the retract does not count), else the projection on the path."""
+            pos = self.position()
+            return pos, (_travelled(w, pos) if outward is None else outward)
+
         try:
             # 1. transit to the first waypoint, contact detection on (a contact there is a fault)
             if float(np.linalg.norm(w[0] - here)) > 1e-4:
@@ -595,18 +614,19 @@ class URDriver(Driver):
                 self._settle()
                 stop = self.position()
                 contact = self._contact(stop, w, hit.why)
-            travelled = _travelled(w, stop)
+            travelled = outward = _travelled(w, stop)
             # 3. retract
             back = _retract_path(w, stop, travelled, retract)
             if len(back):
                 self._follow(back, np.full(len(back), c.transit_speed), abort, guard=None)
         except _Aborted:
-            return result(
-                "aborted", self.position(), _travelled(w, self.position()), t_start, message="stopped on request"
-            )
+            pos, along = stopped_at()
+            phase = "during the retract" if outward is not None else "on request"
+            return result("aborted", pos, along, t_start, message=f"stopped {phase}")
         except _Fault as f:
             self._stop_motion()
-            return result("faulted", self.position(), _travelled(w, self.position()), t_start, message=str(f))
+            pos, along = stopped_at()
+            return result("faulted", pos, along, t_start, message=str(f))
         except RuntimeError as exc:  # ur_rtde reports a lost link or a controller error this way
             self._stop_motion()
             return result("faulted", here, 0.0, t_start, message=f"ur_rtde: {_one_line(exc)}")
