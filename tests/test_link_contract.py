@@ -319,22 +319,22 @@ def test_a_stop_during_the_retract_reports_where_the_probe_was():
 def test_a_realtime_sim_stopped_during_its_retract_reports_a_point_of_the_retract(task):
     fast = SimDriver(task, seed=1)
     here = fast.position()
-    w = np.array([CORNER, CORNER + [0.0, 0.1, 0.0]])  # far from the part: no contact
-    speeds = np.array([0.1])
+    w = np.array([CORNER, CORNER + [0.0, 0.3, 0.0]])  # far from the part: no contact
+    speeds = np.array([0.25])
     ref = fast.guarded_move(w, speeds, 5.0, "path", threading.Event())
     assert ref.outcome == "no_contact"
     transit = float(np.linalg.norm(w[0] - here)) / task.probe.transit_speed
-    t_retract = transit + 1.0  # the path takes 1.0 s; the retract 0.4 s
+    t_retract = transit + 1.2  # the path takes 1.2 s; the retract 1.2 s (at 0.25 m/s)
     driver = SimDriver(task, seed=1, realtime=0.5)
     abort = threading.Event()
-    timer = threading.Timer(0.5 * (t_retract + 0.2), abort.set)  # half-way along the retract
+    timer = threading.Timer(0.5 * (t_retract + 0.6), abort.set)  # half-way along the retract, in wall s
     timer.start()
     res = driver.guarded_move(w, speeds, 5.0, "path", abort)
     timer.join()
     assert res.outcome == "aborted" and "retract" in res.message, res
-    assert res.travelled == pytest.approx(0.1)
+    assert res.travelled == pytest.approx(0.3)
     y = res.stop_position[1] - w[0][1]
-    assert 0.0 < y < 0.1 and abs(y - 0.05) < 0.03, res.stop_position  # back along the path, not at its end
+    assert 0.0 < y < 0.3 and abs(y - 0.15) < 0.1, res.stop_position  # back along the path, not at its end
     np.testing.assert_allclose(driver.position(), res.stop_position)
     fast.close()
     driver.close()
