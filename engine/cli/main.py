@@ -164,9 +164,9 @@ def _summary(r: dict) -> str:
 
 
 def cmd_bench(args) -> int:
-    from actsense.engine.experiments.bench_cli import cmd_bench as bench
+    from actsense.engine.cli.bench import cmd_bench as bench
 
-    return bench(args)  # 0: every trial localized, 1: some did not (engine/experiments/bench_cli.py)
+    return bench(args)  # 0: every trial localized, 1: some did not (engine/cli/bench.py)
 
 
 def cmd_validate(args) -> int:
@@ -327,7 +327,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="seeded trials of task graphs: parallel on Dask, sweeps, results as data")
     b.add_argument("tasks", nargs="+", help="task graph YAML files")
-    from actsense.engine.experiments.bench_cli import add_arguments as bench_arguments
+    from actsense.engine.cli.bench import add_arguments as bench_arguments
 
     bench_arguments(b)
     overrides(b)

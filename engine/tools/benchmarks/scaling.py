@@ -73,7 +73,7 @@ def compare(serial: list[dict], parallel: list[dict]) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from actsense.engine.experiments.bench_cli import plan
+    from actsense.engine.experiments.plan import plan
     from actsense.engine.experiments.executor import default_workers
 
     if not args.tasks:

@@ -8,12 +8,11 @@ import sys
 import time
 from pathlib import Path
 
-from actsense.engine.errors import ConfigError
 from actsense.engine.experiments.deps import available
-from actsense.engine.experiments.grid import expand, overrides_of
 from actsense.engine.experiments.progress import Progress
 from actsense.engine.experiments.results import PartialWriter, dedupe, group, read_results, write_results
-from actsense.engine.experiments.trials import Trial, trial_key
+from actsense.engine.experiments.plan import plan
+from actsense.engine.experiments.trials import trial_key
 
 EXIT_OK, EXIT_ERRORS, EXIT_INTERRUPTED = 0, 1, 130
 
@@ -70,40 +69,6 @@ def _summary_path(results: Path) -> Path:
 def _default_results(log_dir: Path) -> Path:
     ext = ".parquet" if available("pyarrow") else ".csv"
     return log_dir / f"results-{time.strftime('%Y%m%d-%H%M%S')}{ext}"
-
-
-def plan(args) -> list[Trial]:
-    """The bench's trials, in order: task file, grid point, seed. Every task is loaded once at
-    every grid point first, so a bad file or override stops the bench before anything runs."""
-    from actsense.engine.build.loader import load_task
-
-    if args.seeds < 1:
-        raise ConfigError(f"--seeds {args.seeds}: at least 1")
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
-    points = expand(args.grid, args.compute_slowdown)
-    log_dir = str(Path(args.log_dir).resolve()) if args.log_dir else None
-    backend = getattr(args, "backend", None) or ""
-    trials = []
-    for path in args.tasks:
-        file = str(Path(path).resolve())
-        for i, point in enumerate(points):
-            _, warnings = load_task(file, list(args.set) + overrides_of(point))
-            if i == 0:
-                for w in warnings:
-                    print(w.format(), file=sys.stderr)
-            for seed in seeds:
-                trials.append(
-                    Trial(
-                        file=file,
-                        seed=seed,
-                        settings=tuple(point.items()),
-                        base_overrides=tuple(args.set),
-                        log_dir=log_dir,
-                        backend=backend,
-                        index=len(trials),
-                    )
-                )
-    return trials
 
 
 def cmd_bench(args) -> int:
@@ -176,4 +141,4 @@ def cmd_bench(args) -> int:
     return EXIT_OK if ok else EXIT_ERRORS
 
 
-__all__ = ["add_arguments", "cmd_bench", "plan"]
+__all__ = ["add_arguments", "cmd_bench"]
