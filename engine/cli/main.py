@@ -9,6 +9,7 @@ bug (set ACTSENSE_DEBUG=1 to see one). The exit status says what happened (docs/
 3 runtime or backend fault: the backend or the robot failed, a motion was refused, I/O failed
 4 internal error: a bug in actsense or in a plugin (ACTSENSE_DEBUG=1 shows the traceback)
 130 interrupted (Ctrl-C)
+141 stdout closed by its reader (`| head`): 128 + SIGPIPE, as a Unix tool killed by it; nothing printed
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
+import signal
 import time
 import sys
 from pathlib import Path
@@ -23,9 +26,10 @@ from pathlib import Path
 from actsense.engine.cli.options import parse_pose, parse_signals
 from actsense.engine.run.plan import RunPlan
 from actsense.engine.spec.safe_names import log_path_in
-from actsense.engine.errors import ActsenseError, BackendError, SpecError, WorkspaceError
+from actsense.engine.errors import ActsenseError, BackendError, ConfigError, SpecError, WorkspaceError
 
 EXIT_OK, EXIT_NOT_LOCALIZED, EXIT_INVALID, EXIT_FAULT, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
+EXIT_CLOSED_STDOUT = 128 + signal.SIGPIPE  # what a shell reports for a tool killed by SIGPIPE
 
 
 class _Running:
@@ -112,6 +116,10 @@ def cmd_run(args) -> int:
     try:
         with _Running():
             result = compose_run(plan).run()
+    except KeyboardInterrupt:
+        progress.end()
+        _interrupted(args, plan.log_path)
+        return EXIT_INTERRUPTED
     finally:
         progress.end()
     res = result.to_dict()
@@ -120,6 +128,22 @@ def cmd_run(args) -> int:
         print(f"actsense: fault: {watch.fault}", file=sys.stderr)
         return EXIT_FAULT
     return EXIT_OK if result.localized else EXIT_NOT_LOCALIZED
+
+
+def _interrupted(args, log_path) -> None:
+    """Ctrl-C during a run: where its log is and the command that carries it on (`--resume`
+    replays the logged touches, then goes on live)."""
+    print("\nactsense: interrupted", file=sys.stderr)
+    if not Path(log_path).is_file():
+        return
+    words = ["actsense", "run", args.task, "--resume", str(log_path)]
+    for flag, value in (("--backend", args.backend), ("--token-file", args.token_file), ("--policy", args.policy)):
+        if value:
+            words += [flag, value]
+    for override in args.set:
+        words += ["--set", override]
+    print(f"actsense: the run log is {log_path}", file=sys.stderr)
+    print(f"actsense: carry on with: {shlex.join(words)}", file=sys.stderr)
 
 
 def _resume(args, task):
@@ -169,13 +193,30 @@ def cmd_bench(args) -> int:
     return bench(args)  # 0: every trial localized, 1: some did not (engine/cli/bench.py)
 
 
+def _task_files(paths: list[str]) -> list[str]:
+    """The files `validate` checks: each file as given, and every *.yaml below each folder
+    (sorted); a folder with none is an invalid invocation."""
+    out = []
+    for path in paths:
+        if Path(path).is_dir():
+            found = sorted(str(f) for f in Path(path).rglob("*.yaml") if f.is_file())
+            if not found:
+                raise ConfigError(f"{path}: no *.yaml task file in this folder")
+            out += found
+        else:
+            out.append(path)
+    return out
+
+
 def cmd_validate(args) -> int:
     from actsense.engine.build.loader import check_file
 
     _plugin_warnings()
+    if args.json:
+        args.format = "json"
     worst = EXIT_OK
     report = []
-    for path in args.files:
+    for path in _task_files(args.files):
         try:
             _, diags = check_file(path, args.set)
         except SpecError as exc:
@@ -271,6 +312,15 @@ def _clock_option(p) -> None:
     )
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("actsense")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser; ``command`` (the subcommand about to run, None for all) lets the parser skip
     importing other commands' modules to build their options (`serve` imports its drivers,
@@ -278,6 +328,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="actsense", description="Touch-based active sensing with DOF-decoupling task graphs."
     )
+    p.add_argument("--version", action="version", version=f"actsense {_version()}")
     sub = p.add_subparsers(dest="command", required=True)
 
     def overrides(sp):
@@ -310,7 +361,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     )
     r.add_argument("--true-pose", help="simulated ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: drawn by the seed)")
     r.add_argument("--json", action="store_true", help="print one JSON object with the result")
-    r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>.jsonl)")
+    r.add_argument("--log", help="run log path (JSONL; default runs/<task>-seed<N>-<date>-<time>-<pid>.jsonl)")
     r.add_argument("--compute-slowdown", type=float, default=1.0, help="scale compute time on the simulated clock")
     _clock_option(r)
     r.add_argument("--quiet", action="store_true", help="no progress line")
@@ -334,8 +385,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bench)
 
     v = sub.add_parser("validate", help="check task files; one line per problem")
-    v.add_argument("files", nargs="+")
-    v.add_argument("--format", choices=["text", "json"], default="text")
+    v.add_argument("files", nargs="+", help="task graph YAML files, or folders (every *.yaml below them)")
+    v.add_argument("--json", action="store_true", help="print one JSON object with every file's diagnostics")
+    v.add_argument("--format", choices=["text", "json"], default="text", help="text, or json (the same as --json)")
     overrides(v)
     v.set_defaults(func=cmd_validate)
 
@@ -407,6 +459,91 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return p
 
 
+def _stdout_closed() -> bool:
+    """Whether stdout's reader has gone (`actsense ... | head` after head exits): a pipe whose
+    read end is closed polls as an error."""
+    import select
+
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        return True
+    except (OSError, ValueError):
+        return False
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLERR)
+        return any(ev & select.POLLERR for _, ev in poller.poll(0))
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _discard_stdout() -> None:
+    """Point stdout at /dev/null, so that Python's flush at exit does not fail on the closed pipe."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
+
+
+def _plugin_of(exc: BaseException) -> str | None:
+    """'KIND NAME (entry point)' of the installed plugin whose code raised ``exc`` (the innermost
+    frame of the traceback that lies in a plugin's module), else None."""
+    from actsense.engine.build.registry import REGISTRIES
+
+    owners = {}
+    for kind, registry in REGISTRIES.items():
+        for name, entry in (registry._plugins or {}).items():
+            builder = getattr(entry.build, "__module__", None)
+            modules = {builder}
+            where = entry.origin  # its entry point; registered in-process: its builder
+            if entry.origin != "built-in":
+                modules.add(entry.origin.split(":")[0])
+            else:
+                where = f"{builder}:{getattr(entry.build, '__qualname__', '?')}"
+            for module in modules - {None}:
+                if module.split(".")[0] == "actsense":
+                    continue
+                owners.setdefault(module, f"{registry.what} '{name}' ({where})")
+    tb, found = exc.__traceback__, None
+    while tb is not None:
+        module = tb.tb_frame.f_globals.get("__name__", "")
+        for owner_module, plugin in owners.items():
+            if module == owner_module or module.startswith(owner_module.split(".")[0] + "."):
+                found = plugin
+        tb = tb.tb_next
+    return found
+
+
+def _broken_pipe() -> int:
+    """A BrokenPipeError: stdout's reader left (quietly, 141), or another pipe or socket (a fault)."""
+    if not _stdout_closed():
+        print("actsense: fault: broken pipe (the other end closed the connection)", file=sys.stderr)
+        return EXIT_FAULT
+    _discard_stdout()
+    return EXIT_CLOSED_STDOUT
+
+
+def _bug(exc: Exception) -> int:
+    """An unexpected exception: one line naming the plugin it came from, else actsense."""
+    plugin = _plugin_of(exc)
+    if plugin is not None:
+        print(
+            f"actsense: error in the plugin {plugin}: {type(exc).__name__}: {exc} (a bug in that plugin, "
+            "not in actsense; rerun with ACTSENSE_DEBUG=1 for the traceback and report it to its authors)",
+            file=sys.stderr,
+        )
+    else:
+        print(
+            f"actsense: internal error: {type(exc).__name__}: {exc} (a bug; rerun with ACTSENSE_DEBUG=1 "
+            "for the traceback and report it)",
+            file=sys.stderr,
+        )
+    return EXIT_INTERNAL
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; every outcome is an exit status (module docstring, docs/cli.md)."""
     words = sys.argv[1:] if argv is None else argv
@@ -427,6 +564,8 @@ def main(argv: list[str] | None = None) -> int:
     except ActsenseError as exc:
         print(f"actsense: {'fault' if _Running.active else 'error'}: {exc}", file=sys.stderr)
         return EXIT_FAULT if _Running.active else EXIT_INVALID
+    except BrokenPipeError:
+        return _broken_pipe()
     except OSError as exc:  # a log or an output file that cannot be written, a lost connection
         print(f"actsense: fault: {exc}", file=sys.stderr)
         return EXIT_FAULT
@@ -436,12 +575,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a bug: say so briefly, keep the traceback for ACTSENSE_DEBUG
         if os.environ.get("ACTSENSE_DEBUG"):
             raise
-        print(
-            f"actsense: internal error: {type(exc).__name__}: {exc} (a bug; rerun with ACTSENSE_DEBUG=1 "
-            "for the traceback and report it)",
-            file=sys.stderr,
-        )
-        return EXIT_INTERNAL
+        return _bug(exc)
     finally:
         _Running.active = False
 

@@ -9,7 +9,8 @@ finished by a loop). `fsync` makes the file survive a power cut or a kernel cras
 a disk round trip (ms), so it is done at the points where losing the tail would lose a
 decision rather than one more touch: on `start`, every `arc`, the `end` and `close`
 (`FSYNC_TYPES`). A killed process loses nothing either way; a power cut can lose the records
-after the last arc, which the next run repeats.
+after the last arc, which the next run repeats. Only a regular file is fsynced: a log sent to a
+character device or a pipe (`--log /dev/null`) has no disk to reach, and fsync refuses it.
 
 Values: NaN and +-inf (a broken backend's observation) are written as `null`, so every line is
 strict JSON (RFC 8259); the models read them back as NaN.
@@ -22,6 +23,7 @@ not a record) is a `ConfigError` (an `ActsenseError`) naming the file and line.
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
 
 import pydantic_core
@@ -38,6 +40,7 @@ class RunLog:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND, 0o644)
+        self._sync = stat.S_ISREG(os.fstat(self._fd).st_mode)  # fsync: regular files only (module)
 
     def write(self, record: Record) -> None:
         if self._fd is None:
@@ -46,13 +49,14 @@ class RunLog:
         while data:  # one write in practice; a short write is finished, never dropped
             n = os.write(self._fd, data)
             data = data[n:]
-        if record.type in FSYNC_TYPES:
+        if self._sync and record.type in FSYNC_TYPES:
             os.fsync(self._fd)
 
     def close(self) -> None:
         if self._fd is not None:
             try:
-                os.fsync(self._fd)
+                if self._sync:
+                    os.fsync(self._fd)
             finally:
                 os.close(self._fd)
                 self._fd = None

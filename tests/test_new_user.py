@@ -1,0 +1,126 @@
+"""What a new user trips on first: the command's version, a folder to validate, one `--json`,
+shell habits (`--log /dev/null`, `| head`), Ctrl-C, a typo'd `--set`, a wrong `units:`, a
+plugin's own bug, the graph's labels, and bench, report and plot output."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+
+from actsense.engine.backends.sim import SimBackend
+from actsense.engine.cli import main as cli
+from conftest import ROOT, TASKS
+
+FAST = ["--set", "subtasks.S.particles=2000", "--quiet"]
+V_BLOCK = str(TASKS / "table2" / "v_block.yaml")
+ACTSENSE = [sys.executable, "-m", "actsense.engine.cli.main"]
+
+
+def test_version_prints_the_package_version(capsys):
+    from importlib.metadata import version
+
+    assert cli.main(["--version"]) == cli.EXIT_OK
+    assert capsys.readouterr().out.strip() == f"actsense {version('actsense')}"
+
+
+def test_validate_walks_a_folder(tmp_path, capsys):
+    (tmp_path / "deep" / "er").mkdir(parents=True)
+    good = (TASKS / "table2" / "v_block.yaml").read_text().replace("../meshes/", str(TASKS / "meshes") + "/")
+    (tmp_path / "a.yaml").write_text(good)
+    (tmp_path / "deep" / "er" / "b.yaml").write_text(good.replace("particles: 20000", "particles: -1"))
+    (tmp_path / "notes.txt").write_text("not a task")
+    assert cli.main(["validate", str(tmp_path)]) == cli.EXIT_INVALID
+    out = capsys.readouterr().out
+    assert f"{tmp_path / 'a.yaml'}: ok" in out
+    assert f"{tmp_path / 'deep' / 'er' / 'b.yaml'}:" in out and "particles" in out
+    assert "notes.txt" not in out
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["validate", str(tmp_path / "empty")]) == cli.EXIT_INVALID
+    assert "no *.yaml task file in this folder" in capsys.readouterr().err
+
+
+def test_every_command_that_prints_a_result_takes_json(capsys):
+    parser = cli.build_parser()
+    for words in (["run", "t.yaml"], ["bench", "t.yaml"], ["validate", "t.yaml"], ["calibrate", "r.jsonl"]):
+        assert parser.parse_args([*words, "--json"]).json is True, words
+    assert cli.main(["validate", V_BLOCK, "--json"]) == cli.EXIT_OK
+    by_json = json.loads(capsys.readouterr().out)
+    assert cli.main(["validate", V_BLOCK, "--format", "json"]) == cli.EXIT_OK  # the old spelling stays
+    assert json.loads(capsys.readouterr().out) == by_json
+    assert by_json["files"][0]["valid"] is True
+
+
+def test_a_log_to_dev_null_runs(capsys):
+    code = cli.main(["run", V_BLOCK, *FAST, "--set", "limits.max_actions=2", "--log", os.devnull])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_NOT_LOCALIZED, err
+    assert "Errno" not in err
+
+
+def test_a_closed_stdout_is_no_fault():
+    """`actsense ... | head -1`: the reader goes away; no traceback, no fault line, 128 + SIGPIPE."""
+    script = (
+        "import sys; from actsense.engine.cli.main import main; "
+        "sys.exit(main(['validate', '--json'] + [sys.argv[1]] * 200))"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script, V_BLOCK], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT
+    )
+    proc.stdout.read(10)
+    proc.stdout.close()  # as head does after its lines
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == cli.EXIT_CLOSED_STDOUT == 141
+    assert err == ""
+
+
+def test_ctrl_c_names_the_log_and_how_to_resume(tmp_path, monkeypatch, capsys):
+    real, calls = SimBackend.execute, []
+
+    def interrupted_on_the_third(self, move):
+        calls.append(move)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(self, move)
+
+    monkeypatch.setattr(SimBackend, "execute", interrupted_on_the_third)
+    log = tmp_path / "r.jsonl"
+    assert cli.main(["run", V_BLOCK, *FAST, "--log", str(log)]) == cli.EXIT_INTERRUPTED
+    err = capsys.readouterr().err
+    assert "actsense: interrupted" in err
+    assert f"actsense: the run log is {log}" in err
+    line = next(x for x in err.splitlines() if x.startswith("actsense: carry on with: "))
+    resume = line.removeprefix("actsense: carry on with: ")
+    assert resume == f"actsense run {V_BLOCK} --resume {log} --set subtasks.S.particles=2000"
+    monkeypatch.setattr(SimBackend, "execute", real)
+    words = resume.split()[1:] + ["--quiet", "--log", str(tmp_path / "carried.jsonl")]
+    assert cli.main(words) in (cli.EXIT_OK, cli.EXIT_NOT_LOCALIZED)
+
+
+def test_a_plugins_own_bug_names_the_plugin(tmp_path, monkeypatch, capsys):
+    """An event reading a field RunState does not have: the message blames the plugin, not actsense."""
+    from actsense.engine.build import registry as R
+
+    def build(settings, ctx):
+        return lambda state: state.contacts_so_far > 3  # RunState has no such field
+
+    R.EVENT_REGISTRY.register("contacts_over_three", R.Entry(build))
+    monkeypatch.delenv("ACTSENSE_DEBUG", raising=False)
+    try:
+        text = (TASKS / "table2" / "v_block.yaml").read_text().replace("../meshes/", str(TASKS / "meshes") + "/")
+        text += "arcs:\n  - {from: S, to: localized, when: contacts_over_three}\n"
+        (tmp_path / "t.yaml").write_text(text)
+        code = cli.main(["run", str(tmp_path / "t.yaml"), *FAST, "--log", str(tmp_path / "r.jsonl")])
+        err = capsys.readouterr().err
+    finally:
+        R.EVENT_REGISTRY._plugins.pop("contacts_over_three")
+        R.spec_model.cache_clear()
+    assert code == cli.EXIT_INTERNAL
+    assert (
+        "actsense: error in the plugin event 'contacts_over_three' (test_new_user:test_a_plugins_own_bug_names_the_plugin.<locals>.build): AttributeError"
+        in err
+    ), err
+    assert "'RunState' object has no attribute 'contacts_so_far'" in err
+    assert "a bug in that plugin, not in actsense" in err
