@@ -124,3 +124,40 @@ def test_a_plugins_own_bug_names_the_plugin(tmp_path, monkeypatch, capsys):
     ), err
     assert "'RunState' object has no attribute 'contacts_so_far'" in err
     assert "a bug in that plugin, not in actsense" in err
+
+
+def test_a_set_into_a_subtask_that_does_not_exist_is_refused(capsys):
+    from actsense.engine.build.loader import check_file
+
+    assert cli.main(["validate", V_BLOCK, "--set", "subtasks.S9.particles=3"]) == cli.EXIT_INVALID
+    err = capsys.readouterr().err
+    assert "--set 'subtasks.S9.particles=3': there is no subtasks entry 'S9'; did you mean 'S'? (known: S)" in err
+    assert cli.main(["validate", V_BLOCK, "--set", "spaces.Q.x=[0,1]"]) == cli.EXIT_INVALID
+    assert "there is no spaces entry 'Q' (known: C)" in capsys.readouterr().err
+    # new optional fields the spec allows, and a whole new entry, are still set
+    spec, diags = check_file(
+        V_BLOCK,
+        [
+            "backend.sim.true_pose.x=0.5",
+            "subtasks.S.geometry=grid",
+            "spaces.D={x: [0.4, 0.6]}",
+        ],
+    )
+    assert not [d for d in diags if d.severity == "error"], diags
+    assert spec.backend.sim.true_pose.x == 0.5 and spec.subtasks["S"].geometry == "grid"
+    assert set(spec.spaces) == {"C", "D"}
+
+
+def test_the_named_mappings_are_the_specs_named_entries():
+    import typing
+
+    from actsense.engine.spec import models as S
+    from actsense.engine.spec.yamlio import NAMED_ENTRIES
+
+    named = {
+        name
+        for model in (S.TaskGraphSpec, S.GraphSpec)
+        for name, f in model.model_fields.items()
+        if typing.get_origin(f.annotation) is dict
+    }
+    assert named == NAMED_ENTRIES

@@ -30,7 +30,7 @@ from typing import Any, Iterator
 import yaml
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
-from actsense.engine.spec.diagnostics import Diagnostic, sort_diagnostics
+from actsense.engine.spec.diagnostics import Diagnostic, did_you_mean, sort_diagnostics
 from actsense.engine.errors import ActsenseError, SpecError
 
 Pos = tuple[int, int]
@@ -505,12 +505,29 @@ def _split_override(item: str) -> tuple[list[str], str]:
     return segments, value
 
 
+#: The task file's mappings of entries the user names (spaces, subtasks and policies, at the top
+#: level and in a nested graph: the spec's ``dict[str, ...]`` fields). `--set` may add a whole
+#: entry (``subtasks.S9={...}``) but not reach into one that does not exist: that is a typo.
+NAMED_ENTRIES = frozenset({"spaces", "subtasks", "policies"})
+
+
+def _unknown_entry(item: str, segments: list[str], known: list[str]) -> str:
+    where, name = ".".join(segments[:-1]), segments[-1]
+    hint = did_you_mean(name, known)
+    return (
+        f"--set {item!r}: there is no {where} entry '{name}'"
+        + (f"; did you mean '{hint}'?" if hint else "")
+        + f" (known: {', '.join(known) or 'none'})"
+    )
+
+
 def apply_overrides(data: dict, marks: Marks, overrides: list[str], warnings: list[Diagnostic] | None = None) -> dict:
     """Apply `--set dotted.path=value` items to `data` and `marks`, in place; return `data`.
 
     The value is parsed as YAML by the same loader (`particles=5000` is an int). Missing
-    (or null) intermediate mappings are created; digit segments index lists (index ==
-    length appends). Set values are marked with the origin `<--set dotted.path>` at 1:1.
+    (or null) intermediate mappings are created, except an entry of a named mapping
+    (``NAMED_ENTRIES``: `subtasks.S9.particles` when there is no S9 is refused, naming the known
+    ones); digit segments index lists (index == length appends). Set values are marked with the origin `<--set dotted.path>` at 1:1.
     Warnings from parsing values are appended to `warnings` if given.
     ActsenseError on a malformed item or a path that cannot be set; SpecError on bad YAML.
     """
@@ -529,6 +546,8 @@ def apply_overrides(data: dict, marks: Marks, overrides: list[str], warnings: li
             where = ".".join(segments[:i]) or "the top level"
             if isinstance(cur, dict):
                 key: Any = seg
+                if not last and key not in cur and path and path[-1] in NAMED_ENTRIES:
+                    raise ActsenseError(_unknown_entry(item, segments[: i + 1], list(cur)))
                 if not last and not isinstance(cur.get(key), (dict, list)):
                     if cur.get(key) is not None:
                         raise ActsenseError(
