@@ -74,12 +74,12 @@ def test_the_millimetre_warning_names_the_line_to_add(tmp_path, metres):
     task = tmp_path / "t.yaml"
     task.write_text(task_text(path, ""))
     _, diags = check_file(task)
-    (w,) = [d for d in diags if "millimetres" in d.message]
+    (w,) = [d for d in diags if "object.units" in d.message]
     assert w.severity == "warning" and (w.line, w.col) == (9, 9)
-    assert "add the line `units: mm` under `object:`" in w.message
+    assert "add the line `units: mm` (it is then " in w.message and "under `object:`" in w.message
     task.write_text(task_text(path, "  units: mm\n"))
     spec, diags = check_file(task)
-    assert spec is not None and not [d for d in diags if "millimetres" in d.message]
+    assert spec is not None and not [d for d in diags if "units" in d.message]
 
 
 def test_a_mm_y_up_export_localizes_as_the_metre_part(tmp_path, metres):

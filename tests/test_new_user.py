@@ -161,3 +161,71 @@ def test_the_named_mappings_are_the_specs_named_entries():
         if typing.get_origin(f.annotation) is dict
     }
     assert named == NAMED_ENTRIES
+
+
+def _task_with_mesh(tmp_path, mesh_lines: str, extents=None) -> str:
+    """v_block's task with its object's mesh lines replaced (and a box mesh of ``extents`` units)."""
+    text = (TASKS / "table2" / "v_block.yaml").read_text().replace("../meshes/", str(TASKS / "meshes") + "/")
+    if extents is not None:
+        import trimesh
+
+        trimesh.creation.box(extents=extents).apply_translation((0, 0, extents[2] / 2)).export(tmp_path / "box.stl")
+    text = text.replace(f"  mesh: {TASKS / 'meshes'}/v_block.stl\n", mesh_lines)
+    (tmp_path / "t.yaml").write_text(text)
+    return str(tmp_path / "t.yaml")
+
+
+def _diags(path, *sets):
+    from actsense.engine.build.loader import check_file
+
+    return check_file(path, list(sets))[1]
+
+
+def test_a_metre_mesh_declared_mm_is_an_error_at_its_units(tmp_path):
+    path = _task_with_mesh(tmp_path, f"  mesh: {TASKS / 'meshes'}/v_block.stl\n  units: mm\n")
+    errors = [d for d in _diags(path) if d.severity == "error"]
+    assert [(d.line, d.col) for d in errors] == [(10, 10)]  # the `mm` of `units: mm`
+    msg = errors[0].message
+    assert msg.startswith("object.units is mm: the mesh v_block.stl is then 175 µm across"), msg
+    assert "smaller than the probe's radius (5 mm)" in msg and msg.endswith(
+        "if the file is in other units, write `units: m` (it is then 175 mm)"
+    )
+    assert "give its `units:`" not in " ".join(d.message for d in _diags(path))
+
+
+def test_the_unit_hint_names_every_plausible_unit(tmp_path):
+    """A 7.25-unit part with no `units:` is 7.25 m: inches and centimetres fit the workspace
+    (millimetres would make it smaller than the probe)."""
+    path = _task_with_mesh(tmp_path, f"  mesh: {tmp_path / 'box.stl'}\n", extents=(7.25, 4.0, 2.0))
+    (d,) = [d for d in _diags(path, "object.target=[0,0,0]") if "object.units" in d.message]
+    assert d.severity == "warning" and (d.line, d.col) == (9, 9)
+    assert d.message.startswith("object.units is m (the default): the mesh box.stl is then 7.25 m across")
+    assert d.message.endswith(
+        "add the line `units: cm` (it is then 72.5 mm) or `units: in` (it is then 184 mm) under `object:`"
+    ), d.message
+    assert "`units: mm`" not in d.message
+    inches = _task_with_mesh(tmp_path, f"  mesh: {tmp_path / 'box.stl'}\n  units: in\n", extents=(7.25, 4.0, 2.0))
+    assert not [d for d in _diags(inches, "object.target=[0,0,0]") if "units" in d.message]
+
+
+def test_a_space_wholly_outside_the_workspace_is_an_error(capsys):
+    assert cli.main(["validate", V_BLOCK, "--set", "spaces.C.x=[1.45, 1.55]"]) == cli.EXIT_INVALID
+    out = capsys.readouterr().out
+    assert (
+        "<--set spaces.C.x>:1:1: error: space C: the object's x range [1.45, 1.55] lies wholly outside the "
+        "workspace's x range [0.1, 0.9] (scene.workspace.x): no move can reach the object"
+    ) in out
+    assert cli.main(["validate", V_BLOCK, "--set", "spaces.C.x=[0.05, 0.55]"]) == cli.EXIT_OK  # partly: a warning
+    assert "leaves the workspace" in capsys.readouterr().out
+
+
+def test_a_true_pose_outside_its_space_is_an_error(tmp_path, capsys):
+    code = cli.main(["run", V_BLOCK, *FAST, "--true-pose", "x=2.0", "--log", str(tmp_path / "r.jsonl")])
+    assert code == cli.EXIT_INVALID
+    err = capsys.readouterr().err
+    assert (
+        f"actsense: error: {V_BLOCK}:18:10: --true-pose x: x=2 lies outside the x range of space C [0.45, 0.55]" in err
+    )
+    assert not (tmp_path / "r.jsonl").exists()
+    (d,) = [d for d in _diags(V_BLOCK, "backend.sim.true_pose.yaw=3") if d.severity == "error"]
+    assert d.message.startswith("backend.sim.true_pose.yaw: yaw=3 lies outside the yaw range of space C [-0.5, 0.5]")

@@ -19,12 +19,41 @@ from actsense.primitives.complexity import DEFAULT_RESOLUTION, complexity
 
 from actsense.engine.build.entry import CheckContext, Entry, Problem
 from actsense.engine.build.graph import Edge, Level, ResolvedGraph
-from actsense.engine.build.mesh_facts import MeshFacts, mesh_facts, rest_index
+from actsense.engine.build.mesh_facts import UNIT_M, MeshFacts, is_size_note, mesh_facts, rest_index
 from actsense.engine.build.registry import ACTION_SPACES, EVENT_REGISTRY, INFERENCE, MODELS, SELECTORS
 from actsense.engine.spec.diagnostics import Diagnostic, did_you_mean
 from actsense.engine.spec.models import Choice, NestedSubtaskSpec, SubtaskSpec
 from actsense.engine.spec.safe_names import name_diagnostics
 from actsense.engine.spec.yamlio import LoadedYaml
+
+
+def _length(m: float) -> str:
+    """A length in the unit a person would say it in."""
+    if m >= 1.0:
+        return f"{m:.3g} m"
+    if m >= 0.001:
+        return f"{m * 1000:.3g} mm"
+    return f"{m * 1e6:.3g} µm"
+
+
+def pose_outside_spaces(pose: dict, spaces: dict[str, dict]) -> list[tuple[str, str]]:
+    """[(dof, why)] for each DOF of ``pose`` (dof -> value or None) that lies outside the range of
+    every space having it (``spaces``: name -> {dof: (low, high)}); DOFs no space has are fine."""
+    out = []
+    for dof, v in pose.items():
+        if v is None:
+            continue
+        having = {name: r[dof] for name, r in spaces.items() if dof in r}
+        if having and not any(lo <= v <= hi for lo, hi in having.values()):
+            ranges = ", ".join(f"space {n} [{lo:g}, {hi:g}]" for n, (lo, hi) in having.items())
+            out.append(
+                (
+                    dof,
+                    f"{dof}={v:g} lies outside the {dof} range of {ranges}: the belief is drawn inside the "
+                    "spaces, so it never holds this pose and the run cannot localize",
+                )
+            )
+    return out
 
 
 class Checker:
@@ -57,6 +86,7 @@ class Checker:
             if level.at is not None:
                 self.check_level(level)
         self.check_policies()
+        self.check_true_pose()
         return self.out
 
     # ------------------------------------------------------------------ object and scene
@@ -82,7 +112,9 @@ class Checker:
             self.add(("object", "mesh"), str(exc), which="value")
             return
         for note in self.facts.notes:
-            self.add(("object", "mesh"), note, "warning", which="value")
+            if not is_size_note(note):  # the size is judged against the declared units below
+                self.add(("object", "mesh"), note, "warning", which="value")
+        self.check_units(path)
         self.check_symmetry()
         lo, hi = self.facts.bounds
         t = o.target
@@ -94,6 +126,56 @@ class Checker:
                 "warning",
                 which="value",
             )
+
+    def check_units(self, path) -> None:
+        """The mesh's size read in its `units:` against the probe and the workspace: smaller than the
+        probe's radius it cannot be localized (an error); under 2 mm or over 5 m it is suspicious
+        (a warning). Either names the units that give a plausible part, each with its size."""
+        o, s = self.spec.object, self.spec
+        lo, hi = self.facts.bounds
+        size = max(h - low for low, h in zip(lo, hi))  # m, as read in o.units
+        if 0.002 <= size <= 5.0:
+            return
+        raw = size / UNIT_M[o.units]
+        ws = s.scene.workspace
+        reach = max(ws.x[1] - ws.x[0], ws.y[1] - ws.y[0], ws.z[1] - ws.z[0])
+        others = [
+            f"`units: {u}` (it is then {_length(raw * m)})"
+            for u, m in UNIT_M.items()
+            if u != o.units and 2.0 * s.probe.radius <= raw * m <= reach
+        ]
+        given = "units" in o.model_fields_set
+        told = (
+            f"object.units is {o.units}{'' if given else ' (the default)'}: the mesh {path.name} is then "
+            f"{_length(size)} across ({raw:.4g} units)"
+        )
+        hint = ""
+        if others:
+            fix = f"write {' or '.join(others)}" if given else f"add the line {' or '.join(others)} under `object:`"
+            hint = f"; if the file is in other units, {fix}"
+        at = ("object", "units") if given else ("object", "mesh")
+        if size < s.probe.radius:
+            why = f"smaller than the probe's radius ({_length(s.probe.radius)}), so no touch can localize it"
+            self.add(at, f"{told}, {why}{hint}", which="value")
+        else:
+            self.add(at, f"{told}, {'under 2 mm' if size < 0.002 else 'over 5 m'}{hint}", "warning", which="value")
+
+    def check_true_pose(self) -> None:
+        """A simulated backend's `true_pose` outside every space with that DOF: the belief never
+        holds it (particles are drawn inside the spaces), so the run cannot localize."""
+        b = self.spec.backend
+        pose = getattr(b.body, "true_pose", None) if b.kind in ("sim", "physics") else None
+        if pose is None:
+            return
+        spaces = {name: sp.ranges() for name, sp in self.all_spaces().items()}
+        for dof, message in pose_outside_spaces(pose.model_dump(), spaces):
+            self.add(("backend", b.kind, "true_pose", dof), f"backend.{b.kind}.true_pose.{dof}: {message}")
+
+    def all_spaces(self) -> dict:
+        out = {}
+        for level in self.graph.levels.values():
+            out.update(level.spaces)
+        return out
 
     def check_symmetry(self) -> None:
         """A target off an axis of symmetry cannot be localized when the yaw prior spans the turn."""
@@ -151,7 +233,14 @@ class Checker:
                     self.add((*at, name, "fixed", dof), f"{dof} is both a DOF of space {name} and fixed")
             for axis in ("x", "y"):
                 r, wr = getattr(sp, axis), getattr(ws, axis)
-                if r is not None and (r[0] < wr[0] or r[1] > wr[1]):
+                if r is not None and (r[1] < wr[0] or r[0] > wr[1]):
+                    self.add(
+                        (*at, name, axis),
+                        f"space {name}: the object's {axis} range {list(r)} lies wholly outside the workspace's "
+                        f"{axis} range {list(wr)} (scene.workspace.{axis}): no move can reach the object",
+                        which="value",
+                    )
+                elif r is not None and (r[0] < wr[0] or r[1] > wr[1]):
                     self.add(
                         (*at, name, axis),
                         f"the object's {axis} range {list(r)} leaves the workspace {list(wr)}",

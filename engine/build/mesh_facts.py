@@ -22,6 +22,10 @@ from pathlib import Path
 
 from actsense.primitives.errors import MeshError
 
+#: metres per unit of each `object.units` (as primitives/object_model.py reads them; kept here so
+#: that validate's unit checks import no geometry library)
+UNIT_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+
 #: bump when the facts change meaning
 FACTS_VERSION = 2
 _PATH = "\0path\0"  # stands for the mesh's path inside stored notes
@@ -39,6 +43,12 @@ class MeshFacts:
     radius_xy: float
     yaw_symmetries: list
     notes: list
+
+
+def is_size_note(note: str) -> bool:
+    """Whether a mesh note is the loader's guess at the units from the size alone (the checks
+    judge the size against the declared units, the probe and the workspace instead)."""
+    return " units across; if it is in millimetres" in note or " mm across (read in " in note
 
 
 def rest_index(spec) -> int | None:

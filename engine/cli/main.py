@@ -23,7 +23,7 @@ import time
 import sys
 from pathlib import Path
 
-from actsense.engine.cli.options import parse_pose, parse_signals
+from actsense.engine.cli.options import check_true_pose, parse_pose, parse_signals
 from actsense.engine.run.plan import RunPlan
 from actsense.engine.spec.safe_names import log_path_in
 from actsense.engine.errors import ActsenseError, BackendError, ConfigError, SpecError, WorkspaceError
@@ -99,6 +99,7 @@ def cmd_run(args) -> int:
     task, warnings = load_task(args.task, args.set)
     _print_warnings(warnings)
     recording, seed = _resume(args, task)
+    check_true_pose(task, parse_pose(args.true_pose))
     progress, watch = _Progress(not args.quiet), FaultWatch()
     plan = RunPlan(
         task,

@@ -33,3 +33,25 @@ def parse_signals(items: list[str]) -> list[tuple[float, str]]:
         if not name.strip():
             raise ConfigError(f"--signal: expected NAME@SECONDS, got '{item}'")
     return out
+
+
+def check_true_pose(task, given: dict | None) -> None:
+    """ConfigError when a `--true-pose` DOF lies outside every space of the task that has it: the
+    belief is drawn inside the spaces, so the run could never localize (one line, naming the
+    space's range as FILE:LINE:COL)."""
+    from actsense.engine.build.checks import pose_outside_spaces
+    from actsense.engine.spec.yamlio import load_yaml
+
+    if not given:
+        return
+    spaces = {}
+    for sub in task.subtasks.values():
+        sp = sub.space
+        spaces[sp.name] = {d: (float(lo), float(hi)) for d, lo, hi in zip(sp.dofs, sp.low, sp.high)}
+    problems = pose_outside_spaces(given, spaces)
+    if not problems:
+        return
+    dof, why = problems[0]
+    name = next(n for n, r in spaces.items() if dof in r)
+    file, line, col = load_yaml(task.file).marks.locate(("spaces", name, dof), "value")
+    raise ConfigError(f"{file}:{line}:{col}: --true-pose {dof}: {why}")
