@@ -229,3 +229,16 @@ def test_a_true_pose_outside_its_space_is_an_error(tmp_path, capsys):
     assert not (tmp_path / "r.jsonl").exists()
     (d,) = [d for d in _diags(V_BLOCK, "backend.sim.true_pose.yaw=3") if d.severity == "error"]
     assert d.message.startswith("backend.sim.true_pose.yaw: yaw=3 lies outside the yaw range of space C [-0.5, 0.5]")
+
+
+def test_the_graph_labels_a_bare_mass_within_with_the_tolerance_it_uses(tmp_path, capsys):
+    text = (TASKS / "table2" / "v_block.yaml").read_text().replace("../meshes/", str(TASKS / "meshes") + "/")
+    text += "arcs:\n  - {from: S, to: localized, when: mass_within}\n  - {from: S, to: failed, when: {mass_within: {radius: 0.01}}}\n"
+    (tmp_path / "t.yaml").write_text(text)
+    assert cli.main(["graph", str(tmp_path / "t.yaml")]) == cli.EXIT_OK
+    out = capsys.readouterr().out
+    assert "S --> localized : mass_within: radius=0.005, at_least=0.8" in out
+    assert "S --> failed : mass_within: radius=0.01, at_least=0.8" in out
+    assert "None" not in out
+    assert cli.main(["graph", V_BLOCK]) == cli.EXIT_OK  # no arcs: the default stop rule
+    assert "S --> localized : mass_within (tolerance): radius=0.005, at_least=0.8" in capsys.readouterr().out

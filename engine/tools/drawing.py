@@ -31,10 +31,16 @@ def _describe(st) -> str:
     return f"{st.space} | {st.model.kind} | {st.actions.kind} | {st.selection.kind}"
 
 
-def _label(e: Edge) -> str:
+def _label(e: Edge, tolerance) -> str:
+    """An arc's event and its settings as the run uses them: a `mass_within` setting left out is
+    the task's `tolerance` (as engine/build/task.py builds it)."""
     if e.default:
-        return "mass_within (tolerance)"
+        return f"mass_within (tolerance): radius={tolerance.radius}, at_least={tolerance.at_least}"
     body = e.when.body
+    if e.when.kind == "mass_within":
+        body = body.model_copy(
+            update={"radius": body.radius or tolerance.radius, "at_least": body.at_least or tolerance.at_least}
+        )
     label = e.when.kind if type(body).__name__ == "Empty" else f"{e.when.kind}: {_short(body)}"
     return label if e.transfer == "auto" else f"{label} [{e.transfer}]"
 
@@ -59,7 +65,7 @@ def collect(graph: ResolvedGraph) -> Drawing:
                 d.terminals.add(level.q(t))
                 members.append(level.q(t))
             d.clusters[level.prefix] = members
-    d.edges += [(e.source, e.dest, _label(e)) for e in graph.edges]
+    d.edges += [(e.source, e.dest, _label(e, graph.spec.tolerance)) for e in graph.edges]
     for t in graph.terminals:
         d.nodes[t] = t
         d.terminals.add(t)
