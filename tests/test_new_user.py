@@ -9,6 +9,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 
 from actsense.engine.backends.sim import SimBackend
 from actsense.engine.cli import main as cli
@@ -242,3 +244,25 @@ def test_the_graph_labels_a_bare_mass_within_with_the_tolerance_it_uses(tmp_path
     assert "None" not in out
     assert cli.main(["graph", V_BLOCK]) == cli.EXIT_OK  # no arcs: the default stop rule
     assert "S --> localized : mass_within (tolerance): radius=0.005, at_least=0.8" in capsys.readouterr().out
+
+
+def test_bench_logs_and_run_logs_are_named_by_the_task(tmp_path, monkeypatch):
+    from actsense.engine.experiments.trials import Trial
+
+    trial = Trial(file=V_BLOCK, seed=10, base_overrides=("subtasks.S.particles=2000",))
+    stem, digest, seed = trial.name.rsplit("-", 2)
+    assert stem == "table2_v_block" and len(digest) == 8 and seed == "seed10"
+    renamed = Trial(file=V_BLOCK, seed=10, base_overrides=("name=my part",))
+    assert renamed.name.startswith("my_part-")
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["run", V_BLOCK, *FAST, "--set", "limits.max_actions=1"]) == cli.EXIT_NOT_LOCALIZED
+    (log,) = (tmp_path / "runs").iterdir()
+    assert log.name.startswith("table2_v_block-seed0-")
+
+
+def test_pybullet_is_imported_without_its_banner():
+    pytest.importorskip("pybullet")
+    script = "from actsense.engine.backends.physics import import_pybullet; import_pybullet(); print('imported')"
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "imported\n" and "pybullet build time" not in proc.stderr, (proc.stdout, proc.stderr)

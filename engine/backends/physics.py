@@ -44,12 +44,46 @@ INSTALL_HINT = "the physics backend needs PyBullet: pip install 'actsense[physic
 
 
 def import_pybullet():
-    """The pybullet module, or a one-line ConfigError naming the extra to install."""
+    """The pybullet module, or a one-line ConfigError naming the extra to install.
+
+    PyBullet's C code prints its build banner ("pybullet build time: ...") on import, straight to
+    the process's file descriptors, past sys.stdout and sys.stderr: both descriptors point at
+    /dev/null while it is imported, so a run's output and a pipe's stay the user's."""
     try:
-        import pybullet
+        with _quiet_fds():
+            import pybullet
     except ImportError:
         raise ConfigError(INSTALL_HINT) from None
     return pybullet
+
+
+class _quiet_fds:
+    """File descriptors 1 and 2 on /dev/null inside the block (C code's prints included)."""
+
+    def __enter__(self):
+        import sys
+
+        self.saved = []
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError, AttributeError):
+                pass
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            for fd in (1, 2):
+                try:
+                    self.saved.append((fd, os.dup(fd)))
+                except OSError:  # closed: nothing to silence
+                    continue
+                os.dup2(devnull, fd)
+        finally:
+            os.close(devnull)
+
+    def __exit__(self, *exc):
+        for fd, copy in self.saved:
+            os.dup2(copy, fd)
+            os.close(copy)
 
 
 @dataclass(frozen=True)

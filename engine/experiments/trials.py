@@ -61,9 +61,32 @@ class Trial:
 
     @property
     def name(self) -> str:
-        """A stable short name: 'stem-<hash of settings>-seedN'."""
+        """A stable short name, '<task name>-<hash of settings>-seedN': led by the task's `name:`
+        as `actsense run`'s logs are (`<task name>-seedN-<time>-<pid>`), so that a bench's logs
+        and a run's of the same task sort together."""
+        from actsense.engine.spec.safe_names import safe_component
+
         digest = hashlib.sha1(self.settings_json.encode()).hexdigest()[:8]
-        return f"{Path(self.file).stem}-{digest}-seed{self.seed}"
+        return f"{safe_component(task_name(self.file, self.overrides))}-{digest}-seed{self.seed}"
+
+
+_NAMES: dict = {}  # (file, overrides, file state) -> the task's name
+
+
+def task_name(file: str, overrides: list[str]) -> str:
+    """The `name:` of a task file after its --set overrides (its YAML only: nothing is built),
+    else the file's stem when it cannot be read (the trial then reports why)."""
+    from actsense.engine.spec.yamlio import apply_overrides, load_yaml
+
+    key = (file, tuple(overrides), _file_state(file))
+    if key not in _NAMES:
+        try:
+            loaded = load_yaml(file)
+            name = apply_overrides(loaded.data, loaded.marks, list(overrides)).get("name")
+        except ActsenseError:
+            name = None
+        _NAMES[key] = name if isinstance(name, str) and name else Path(file).stem
+    return _NAMES[key]
 
 
 def trial_key(row: dict) -> tuple[str, str, int]:
