@@ -611,6 +611,14 @@ def test_plot_of_a_fig8_run(tmp_path):
     assert len(frames) == len(actions)
     assert np.abs(frames[0].astype(float) - frames[-1].astype(float)).mean() > 1.0  # the picture changes
     assert res["particles"] == any(r.particles for r in actions)
+    from PIL import Image
+
+    with Image.open(res["gif"]) as gif:  # --fps 4: 250 ms a frame, the last held 3 s
+        delays = []
+        for k in range(gif.n_frames):
+            gif.seek(k)
+            delays.append(gif.info["duration"])
+    assert delays == [250] * (len(actions) - 1) + [3000]
 
 
 def test_plot_and_report_errors_are_one_line(tmp_path, capsys):

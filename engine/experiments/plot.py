@@ -305,6 +305,13 @@ def plot_progress(plt, pics: RunPictures, path: Path) -> None:
     plt.close(fig)
 
 
+def gif_durations_ms(n: int, fps: float) -> list[int]:
+    """Each frame's delay in milliseconds (imageio 2.38's GIF writer, through Pillow, reads
+    `duration` in ms): 1000 / fps, and the last frame held 3 s. A GIF stores delays in
+    hundredths of a second, so fps above 50 plays at 50."""
+    return [max(20, round(1000.0 / fps))] * (n - 1) + [3000]
+
+
 def make_pictures(
     log: str,
     out: Path,
@@ -316,6 +323,8 @@ def make_pictures(
     frames: bool = True,
 ) -> dict:
     """Write the frames, the GIF and the progress plot -> {"frames": [...], "gif", "progress"}."""
+    if not fps > 0:
+        raise ConfigError(f"--fps {fps}: the GIF's frames per second must be above 0")
     plt = pyplot()
     imageio = require("imageio.v2", "actsense plot (the GIF)")
     pics = RunPictures(log, task_file, overrides)
@@ -333,8 +342,7 @@ def make_pictures(
         plt.close(fig)
         images.append(img)
     gif = out / "run.gif"
-    durations = [1.0 / fps] * (len(images) - 1) + [3.0]  # hold the last frame
-    imageio.mimsave(gif, images, duration=durations, loop=0)
+    imageio.mimsave(gif, images, duration=gif_durations_ms(len(images), fps), loop=0)
     progress = out / "progress.png"
     plot_progress(plt, pics, progress)
     return {"frames": written, "gif": str(gif), "progress": str(progress), "particles": pics.has_particles}

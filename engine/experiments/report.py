@@ -275,9 +275,22 @@ def _mass_curve(log: str) -> tuple[np.ndarray, np.ndarray] | None:
     return np.asarray(t, dtype=float), np.asarray(m, dtype=float)
 
 
-def plot_fig9(plt, series: dict[str, list[tuple[np.ndarray, np.ndarray]]], at_least: float, path: Path) -> None:
+def fig9_end(series: dict[str, list[tuple[np.ndarray, np.ndarray]]], slowest_localized: float = 0.0) -> float:
+    """The time axis' end: past the slowest localized trial (its curve reaches the stop level in
+    view), else the 90th percentile of the runs' ends (a run that used up its budget does not
+    stretch the axis)."""
+    return max(np.percentile([c[0][-1] for cs in series.values() for c in cs], 90), slowest_localized, 1.0)
+
+
+def plot_fig9(
+    plt,
+    series: dict[str, list[tuple[np.ndarray, np.ndarray]]],
+    at_least: float,
+    path: Path,
+    slowest_localized: float = 0.0,
+) -> None:
     fig, ax = plt.subplots(figsize=(10.5, 4.5), layout="constrained")
-    t_end = max(np.percentile([c[0][-1] for cs in series.values() for c in cs], 90), 1.0)
+    t_end = fig9_end(series, slowest_localized)
     grid = np.linspace(0.0, t_end, 400)
     for i, (key, curves) in enumerate(sorted(series.items())):
         color = f"C{i}"
@@ -477,7 +490,7 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
     )
     several = len(_slowdowns([s for _, s in chosen])) > 1
     series: dict[str, list] = {}
-    missing = 0
+    missing, slowest = 0, 0.0
     at_least = 0.8
     for g, s in chosen:
         key = _selector_key(s, several) if s["task"] in paper.TABLE3_TASKS else s["label"]
@@ -487,6 +500,8 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
                 missing += 1
             else:
                 series.setdefault(key, []).append(curve)
+                if r.get("localized"):
+                    slowest = max(slowest, float(curve[0][-1]))
     if series:
         doc.h("Mass within the tolerance against time (the paper's Fig. 9)")
         doc.p(
@@ -494,7 +509,7 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
             "median and quartiles over the trials; the paper plots progress, this mass over the stop level."
             + (f" {missing} runs had no readable log." if missing else "")
         )
-        plot_fig9(plt, series, at_least, out / "fig9_mass_within.png")
+        plot_fig9(plt, series, at_least, out / "fig9_mass_within.png", slowest)
         doc.img("fig9_mass_within.png", "Mass within tolerance against time per selector")
         plots.append("fig9_mass_within.png")
     elif missing:
