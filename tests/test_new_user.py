@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 
@@ -266,3 +267,70 @@ def test_pybullet_is_imported_without_its_banner():
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == "imported\n" and "pybullet build time" not in proc.stderr, (proc.stdout, proc.stderr)
+
+
+def test_the_gif_delays_are_milliseconds(tmp_path):
+    pytest.importorskip("imageio")
+    from PIL import Image
+
+    import imageio.v2 as imageio
+    from actsense.engine.experiments.plot import gif_durations_ms
+
+    assert gif_durations_ms(3, 2.0) == [500, 500, 3000]
+    frames = [np.full((8, 8, 3), 60 * i, np.uint8) for i in range(3)]
+    imageio.mimsave(tmp_path / "g.gif", frames, duration=gif_durations_ms(3, 5.0), loop=0)
+    with Image.open(tmp_path / "g.gif") as gif:
+        delays = []
+        for k in range(gif.n_frames):
+            gif.seek(k)
+            delays.append(gif.info["duration"])
+    assert delays == [200, 200, 3000]
+
+
+def test_fig9_reaches_the_slowest_localized_trial():
+    from actsense.engine.experiments.report import fig9_end
+
+    quick = [(np.array([0.0, t]), np.array([0.0, 0.9])) for t in np.linspace(10, 20, 19)]
+    slow = (np.array([0.0, 95.0]), np.array([0.0, 0.9]))
+    series = {"random": [*quick, slow]}
+    assert fig9_end(series) < 95.0  # the 90th percentile alone stops before it
+    assert fig9_end(series, slowest_localized=95.0) >= 95.0
+
+
+def test_every_page_the_docs_and_tasks_cite_exists():
+    """A page named in a doc, the README or a task file's comments (`docs/x.md`, `[..](x.md)`,
+    `DESIGN.md`) is there; the physics tasks point at the physics page."""
+    import re
+
+    missing = set()
+    for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "tasks").rglob("*.yaml"))]:
+        for name in re.findall(r"(?<![\w/.-])([\w/.-]*\w\.md)\b", path.read_text(encoding="utf-8")):
+            if "://" in name or name.startswith("/") or any(part.isupper() for part in name.split("/")[:-1]):
+                continue  # a URL, an absolute path, or a placeholder such as DIR/report.md
+            if not any((base / name).exists() for base in (path.parent, ROOT, ROOT / "docs")):
+                missing.add(f"{path.relative_to(ROOT)} -> {name}")
+    assert not missing, sorted(missing)
+    for task in (ROOT / "tasks" / "physics").glob("*.yaml"):
+        head = "".join(task.read_text().splitlines(keepends=True)[:4])
+        assert "docs/physics.md" in head and "docs/backends.md" not in head, task.name
+
+
+def test_the_readme_says_which_extras_the_bench_report_and_plot_want():
+    text = (ROOT / "README.md").read_text()
+    commands = text.split("```bash\n", 1)[1].split("```", 1)[0]
+    assert ".venv/bin/python -m pytest -q\n" in commands  # CI runs this line: it stays as it is
+    said = text.split("```", 2)[2].split("##", 1)[0]
+    assert "about 5 minutes on 2 cores" in said
+    assert "`dask` extra" in said and "`report` extra" in said and "'.[dask,report]'" in said
+
+
+def test_the_cli_page_lists_every_command():
+    parser = cli.build_parser()
+    (sub,) = [a for a in parser._actions if a.dest == "command"]
+    page = (ROOT / "docs" / "cli.md").read_text()
+    usage = page.split("```console\n", 1)[1].split("```", 1)[0]
+    table = page.split("| command | what it does |", 1)[1].split("\n\n", 1)[0]
+    for name in sub.choices:
+        assert name in usage, name
+        assert f"[`{name}`]" in table or f"| `{name}` |" in table, name
+    assert len(sub.choices) == 11

@@ -1,6 +1,6 @@
 # yaml-language-server: $schema=../../schemas/taskgraph.schema.json
 # Table 2 against the physics probe (PyBullet: mu = 0.3, a 2 N stop threshold, a wrist F/T sensor's
-# noise and bias; docs/backends.md). The filter's settings come from `actsense calibrate` on 20
+# noise and bias; docs/physics.md). The filter's settings come from `actsense calibrate` on 20
 # physics runs: friction tilts the measured normal up to atan mu toward the reversed motion (the
 # arc normal model), the contact point is good to a fraction of a millimetre.
 # As in paper Section 7.1 / Table 2: localize feature_part in (x, y, yaw) from an initial uncertainty of

@@ -1,6 +1,6 @@
 # yaml-language-server: $schema=../../schemas/taskgraph.schema.json
 # Fig. 8's decoupled graph against the physics probe (PyBullet: mu = 0.3, a 2 N stop threshold,
-# a wrist F/T sensor's noise and bias; docs/backends.md); S2's filter settings from `actsense calibrate`.
+# a wrist F/T sensor's noise and bias; docs/physics.md); S2's filter settings from `actsense calibrate`.
 # As in paper Section 7.2 / Figure 7: the v-block anywhere in (0.4 m, 0.4 m, 2 pi), found with the
 # DOF-decoupling task graph. S1 searches (x, y) with the yaw-free bounding cylinder and zig-zag
 # sweeps across the table; the first contact lifts the belief to (x, y, yaw), where S2 touches
