@@ -334,3 +334,18 @@ def test_the_cli_page_lists_every_command():
         assert name in usage, name
         assert f"[`{name}`]" in table or f"| `{name}` |" in table, name
     assert len(sub.choices) == 11
+
+
+def test_the_reference_has_a_log_section_and_every_key_a_meaning():
+    from actsense.engine.build.reference import reference_markdown
+
+    text = reference_markdown()
+    assert "\n## log\n" in text and "| `particles` | int | `200` |" in text.split("\n## log\n", 1)[1]
+    empty = [row for row in text.splitlines() if row.startswith("| `") and row.endswith("|  |")]
+    assert not empty, empty
+    assert (ROOT / "docs" / "reference.md").read_text() == text  # committed as generated
+
+
+def test_run_help_names_the_default_log_as_it_is_made():
+    help_text = cli.build_parser("run")._subparsers._group_actions[0].choices["run"].format_help()
+    assert "runs/<task>-seed<N>-<date>-<time>-<pid>.jsonl" in " ".join(help_text.split())

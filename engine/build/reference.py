@@ -44,6 +44,7 @@ def _sections(parts: S.SpecParts, spec: type[S.TaskGraphSpec]) -> list[tuple[str
             "terminal states fire the parent's `finished` arcs; without one, the parent ends in the same terminal.",
         ),
         ("arcs[]", parts.arc, 'Checked in order after every action; `from: "*"` is any subtask of the same graph.'),
+        ("log", S.LogSpec, "What the run log records besides every move, observation and arc (docs/runlog.md)."),
     ]
 
 

@@ -136,12 +136,24 @@ class ProbeSpec(Spec):
 class SpaceSpec(Spec):
     """Ranges over a subset of the pose DOFs; DOFs left out are fixed by the scene."""
 
-    x: Range | None = None
-    y: Range | None = None
-    z: Range | None = None
-    roll: Range | None = None
-    pitch: Range | None = None
-    yaw: Range | None = None
+    x: Range | None = Field(
+        None, description="[low, high] of the object's x (m, world frame); left out: not a DOF here (see `fixed`)"
+    )
+    y: Range | None = Field(
+        None, description="[low, high] of the object's y (m, world frame); left out: not a DOF here (see `fixed`)"
+    )
+    z: Range | None = Field(
+        None, description="[low, high] of the object's z (m, world frame); left out: not a DOF here (see `fixed`)"
+    )
+    roll: Range | None = Field(
+        None, description="[low, high] of the object's roll (rad); left out: not a DOF here (see `fixed`)"
+    )
+    pitch: Range | None = Field(
+        None, description="[low, high] of the object's pitch (rad); left out: not a DOF here (see `fixed`)"
+    )
+    yaw: Range | None = Field(
+        None, description="[low, high] of the object's yaw (rad); left out: not a DOF here (see `fixed`)"
+    )
     fixed: dict[DofName, float] = Field(
         default_factory=dict, description="Values of DOFs not in the space (default: z = table height, angles 0)"
     )
@@ -246,9 +258,13 @@ class GraphSpec(Spec):
     spaces: dict[str, SpaceSpec] = Field(
         default_factory=dict, description="Spaces of the inner graph (add to the outer ones)"
     )
-    subtasks: dict[str, "AnySubtask"] = Field(default_factory=dict)
-    arcs: list["ArcSpec"] | None = None
-    start: str | None = None
+    subtasks: dict[str, "AnySubtask"] = Field(
+        default_factory=dict, description="Subtasks (or nested graphs) of the inner graph, by name"
+    )
+    arcs: list["ArcSpec"] | None = Field(
+        None, description="Arcs between the inner subtasks and to its terminals; default: localized on the tolerance"
+    )
+    start: str | None = Field(None, description="First inner subtask (default: the only one)")
 
 
 class NestedSubtaskSpec(Spec):
@@ -276,7 +292,7 @@ AnySubtask = Annotated[
 class ArcSpec(Spec):
     from_: str = Field(alias="from", description="Source subtask, or '*' for any subtask")
     to: str = Field(description="Target subtask or terminal state")
-    when: Choice  # typed by `task_spec`
+    when: Choice = Field(description="The event that fires the arc, by name (see Events below)")  # typed by `task_spec`
     transfer: Literal["auto", "lift", "project", "reset"] = Field(
         "auto",
         description="How the belief moves to the target's space: keep shared DOFs and draw new ones "
@@ -290,12 +306,12 @@ class ArcSpec(Spec):
 class PoseSpec(Spec):
     """A pose; DOFs left out are drawn from the prior by the seed."""
 
-    x: float | None = None
-    y: float | None = None
-    z: float | None = None
-    roll: float | None = None
-    pitch: float | None = None
-    yaw: float | None = None
+    x: float | None = Field(None, description="x of the pose (m, world frame); left out: drawn by the seed")
+    y: float | None = Field(None, description="y of the pose (m, world frame); left out: drawn by the seed")
+    z: float | None = Field(None, description="z of the pose (m, world frame); left out: drawn by the seed")
+    roll: float | None = Field(None, description="roll of the pose (rad, world frame); left out: drawn by the seed")
+    pitch: float | None = Field(None, description="pitch of the pose (rad, world frame); left out: drawn by the seed")
+    yaw: float | None = Field(None, description="yaw of the pose (rad, world frame); left out: drawn by the seed")
 
 
 class SimBackendSpec(Spec):
