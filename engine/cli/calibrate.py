@@ -20,7 +20,9 @@ def add_parser(sub) -> None:
     )
     c.add_argument("--task", help="the task file (default: the one named in each log's start record)")
     c.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo normalisation")
-    c.add_argument("--json", action="store_true")
+    c.add_argument(
+        "--json", action="store_true", help="print one JSON object: the estimates and the suggested settings"
+    )
     c.set_defaults(func=run)
 
 
