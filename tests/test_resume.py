@@ -189,9 +189,11 @@ def test_dropped_link_resumed_over_tcp_equals_the_uninterrupted_remote_run(tmp_p
         run = make_remote_run(task, seed, addr, log_path=tmp_path / "resumed.jsonl", resume=recording)
         res = run.run()
         run.log.close()
+        moves = server.stats.moves  # the server keeps the run's world: the 3 logged moves are not sent again
     finally:
         server.close()
     assert res.localized and res.estimate == full.estimate and res.actions == full.actions
+    assert moves == full.actions
     replayed = [r.replayed for r in read_records(tmp_path / "resumed.jsonl") if r.type == "executed"]
     assert replayed == [True] * 3 + [False] * (full.actions - 3)
 

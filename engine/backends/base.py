@@ -27,8 +27,16 @@ class ProbeBackend(ABC):
 
     simulated      : a simulator, not a robot (a run's default clock is the cost model's)
     fast_forward   : a resumed run replays the logged moves through it, so its world (sensor
-                     noise stream, probe position) stands where the original run left it;
-                     without it the logged observations are taken and the robot never moves
+                     noise stream, probe position) stands where the original run left it; a
+                     simulator whose world restarts with every run (the in-process one, a remote
+                     one without move_results). Without it the logged observations are taken and
+                     the robot never moves
+    move_results   : its world outlives the connection and keeps the result of every move by run
+                     and id (a link to `actsense serve`): a resumed run goes on with the logged run
+                     id (``continue_run(run_id, moves)``) and asks it for the move in flight when
+                     the log was cut (``recover(move)``: its observation, or None when it never ran)
+                     instead of sending it again; a simulated server keeps the run's world, so the
+                     logged prefix is not sent again
     dictates_moves : it serves a recorded run's moves (``recording``): the run takes them
                      instead of asking its selectors (``backends/replay.py``)
     """

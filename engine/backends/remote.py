@@ -7,8 +7,15 @@ computed from the move's own duration. A background thread sends heartbeats; ano
 line the server sends (`state` pushes feed ``signals()``). On any fault -- connection lost,
 deadline passed, garbage or NaN in a message, a rejected move, a protective stop, a result no
 probe on the sent path could have produced (``result_checks.py``) -- it sends `stop`, closes the
-link and raises BackendFault with the reason; it never reconnects, never re-sends a move, and
-moves nothing more (not even home).
+link and raises BackendFault with the reason (naming the move id in flight); it never reconnects
+after a fault, never re-sends a move, and moves nothing more (not even home).
+
+Every session names its run (``hello.run``, a random ``run_id`` the run log's ``start`` record keeps
+in ``backend.settings``) and every move is ``mN``, N the run's move number: with a server that
+announces ``move_results`` the pair names one move for ever. A resumed run goes on with the logged
+run id (``continue_run``: one more handshake, before any move, so a simulated server keeps or
+rebuilds that run's world) and asks ``result_of`` the move in flight when its log was cut
+(``recover``) before sending it.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import queue
 import socket
 import threading
 import time
+import uuid
 import dataclasses
 from dataclasses import dataclass
 
@@ -34,6 +42,7 @@ from actsense.engine.backends.result_checks import check_result
 log = logging.getLogger("actsense.link.client")
 
 RADIUS_TOL = 1e-6  # m: the robot's probe radius must equal the task's within this
+MAX_RETRIES = 100  # retry ids (.r1 ...) a resumed run tries for a move cut short again and again
 _DONE = object()  # wakes a waiting execute() after a fault
 
 
@@ -114,6 +123,19 @@ def check_envelope(
         )
 
 
+def remote_capabilities(announced) -> frozenset[str]:
+    """The backend capabilities of a link to a server announcing ``announced``: ``simulated`` from
+    a simulator; ``move_results`` when the server keeps results by id (a resumed run asks it for
+    the move in flight; a simulated one keeps the run's world, so the logged prefix is not sent
+    again); ``fast_forward`` only for a simulator without ``move_results``, whose world restarts
+    from its seed every session (the resumed run replays the logged moves through it)."""
+    caps = set(announced)
+    out = {c for c in ("simulated", "move_results") if c in caps}
+    if "simulated" in caps and "move_results" not in caps:
+        out.add("fast_forward")
+    return frozenset(out)
+
+
 class RemoteBackend(ProbeBackend):
     """A robot behind `actsense serve` at ``address`` ("HOST:PORT").
 
@@ -137,18 +159,36 @@ class RemoteBackend(ProbeBackend):
         self.workspace = workspace
         self.force_threshold = float(force_threshold)
         self.timeouts = timeouts
+        self._client, self._session, self._token = client, session, token
+        self._signals: set[str] = set()
+        self._signals_lock = threading.Lock()
+        self._send_lock = threading.Lock()
+        #: the run's id (16 hex digits, ``hello.run``), unique across sessions and servers; a move's id
+        #: is ``mN``, N the run's move number, so (run, id) names one move of one run for ever and a
+        #: server with ``move_results`` tells a move it has run from a new one; a resumed run takes
+        #: the original's run id and goes on counting (``continue_run``)
+        self.run_id = uuid.uuid4().hex[:16]
+        self._n = 0  # moves of the run so far (the last move id's N)
+        self._retry_id: str | None = None  # the id the next move is sent under, when ``recover`` chose one
+        self._homes = 0
+        self.moves_sent = 0
+        self._connect()
+        w = self.welcome
+        self.position = None if w.position is None else np.array(w.position, dtype=float)
+        self.start_position = None if self.position is None else self.position.copy()  # the run starts there
+        self.true_pose = None if w.true_pose is None else np.array(w.true_pose, dtype=float)
+
+    def _connect(self) -> None:
+        """Connect, handshake (``hello.run`` = ``run_id``), check the welcome, start both threads."""
+        address, timeouts = self.address, self.timeouts
         host, _, port = address.rpartition(":")
         self._fault: str | None = None
         self._closed = threading.Event()
-        self._send_lock = threading.Lock()
         self._inbox: queue.Queue = queue.Queue()
-        self._signals: set[str] = set()
-        self._signals_lock = threading.Lock()
         self.safety = "ok"
         self._last_rx = time.monotonic()
-        self._n = 0
         self._saying_bye = False  # close() sent bye: the server's end of stream is expected
-        self.moves_sent = 0
+        self._tag = uuid.uuid4().hex[:6]  # this session's, in home ids (a home is never resumed)
         try:
             self._sock = socket.create_connection((host.strip("[]"), int(port)), timeout=timeouts.connect)
         except (ConnectionRefusedError, TimeoutError, socket.gaierror, OSError) as exc:
@@ -161,38 +201,90 @@ class RemoteBackend(ProbeBackend):
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._reader_lines = P.LineReader(self._sock)
         try:
-            self.welcome = self._handshake(client, session, token)
+            self.welcome = self._handshake(self._client, self._session, self._token)
             check_timing(self.welcome)
-            check_envelope(self.welcome, probe, workspace, self.force_threshold)
+            check_envelope(self.welcome, self.probe, self.workspace, self.force_threshold)
         except BaseException:
             self._sock.close()
             raise
         w = self.welcome
         self.simulated = "simulated" in w.capabilities
-        #: a simulated server's world restarts from its seed every session: resume replays through it
-        self.capabilities = frozenset({"simulated", "fast_forward"} if self.simulated else ())
-        self.position = None if w.position is None else np.array(w.position, dtype=float)
-        self.start_position = None if self.position is None else self.position.copy()  # the run starts there
-        self.true_pose = None if w.true_pose is None else np.array(w.true_pose, dtype=float)
+        self.move_results = "move_results" in w.capabilities
+        self.capabilities = remote_capabilities(w.capabilities)
         self._sock.settimeout(max(w.heartbeat_s, 0.05))
         self._reader = threading.Thread(target=self._read_loop, name="link-client-reader", daemon=True)
         self._beater = threading.Thread(target=self._beat_loop, name="link-client-heartbeat", daemon=True)
         self._reader.start()
         self._beater.start()
 
+    def continue_run(self, run_id: str, moves: int) -> None:
+        """Carry on run ``run_id`` (a resumed run's, from its log) after its first ``moves`` moves: the
+        next move is ``m{moves + 1}``. A server with ``move_results`` is connected to again
+        with that run in the hello, before any move, so a simulated driver goes on in (or rebuilds)
+        that run's world."""
+        self._n = int(moves)
+        if run_id == self.run_id:
+            return
+        self.run_id = run_id
+        if self.move_results and self._fault is None:
+            self.close()
+            self._connect()
+
+    def recover(self, move: GuardedMove) -> Observation | None:
+        """The move in flight when the run was cut (the next one, ``mN``): asks the server
+        ``result_of`` it (and of its retries ``mN.rK``) instead of sending it. A stored contact or
+        no_contact result is its observation (checked like any result); a move cut short
+        (``aborted``) is retried under the next retry id; ``unknown``: it never ran, and the next
+        ``execute`` sends it under that id. None when it is to be sent; BackendFault on a fault."""
+        if not self.move_results:
+            return None
+        n = self._n + 1
+        base = f"m{n}"
+        for k in range(MAX_RETRIES + 1):
+            mid = base if k == 0 else f"m{n}.r{k}"
+            res = self._ask(mid)
+            if res is None:
+                self._retry_id = None if k == 0 else mid
+                return None
+            if res.outcome == "faulted":
+                self._raise(f"move {mid} ('{move.label}') had faulted on the robot: {res.message}")
+            if res.outcome != "aborted":
+                self._n = n
+                diagonal = float(np.linalg.norm(self.workspace.high - self.workspace.low))
+                transit = diagonal / self.probe.transit_speed  # unknown start: the longest transit
+                return self._observation(res, move, f"move {mid} ('{move.label}')", None, transit)
+        self._raise(f"move {base} ('{move.label}') was cut short {MAX_RETRIES + 1} times; giving up")
+        return None
+
+    def _ask(self, mid: str) -> P.Result | None:
+        """``result_of mid``: the stored result, or None (``unknown``)."""
+        if self._fault is not None:
+            raise BackendFault(self._fault)
+        try:
+            self._send(P.ResultOf(id=mid))
+        except OSError as exc:
+            self._raise(f"connection lost while asking for the result of {mid} ({exc.strerror or exc})")
+        t = self.timeouts
+        msg = self._wait_for(
+            mid, (P.Result, P.Unknown), time.monotonic() + t.ack, f"no answer to result_of {mid} within {t.ack:g} s"
+        )
+        return None if isinstance(msg, P.Unknown) else msg
+
     def reported_true_pose(self, drawn: np.ndarray) -> np.ndarray | None:
         """A simulated server's ground truth (its welcome's); None for a real robot."""
         return self.true_pose
 
     def describe(self) -> dict:
-        """The server's address, the guard (N), the timeouts (s) and the server's welcome (its
-        robot, driver, probe, limits, capabilities)."""
+        """The server's address, the guard (N), the timeouts (s), the run id (the prefix of every move
+        id; a resumed run goes on with it) and the server's welcome (its robot, driver, probe, limits,
+        capabilities)."""
         return {
             "kind": "tcp",
             "settings": {
                 "address": self.address,
                 "force_threshold": self.force_threshold,
                 "timeouts": dataclasses.asdict(self.timeouts),
+                "run_id": self.run_id,
                 "welcome": self.welcome.model_dump(mode="json"),
             },
         }
@@ -202,7 +294,9 @@ class RemoteBackend(ProbeBackend):
     def _handshake(self, client: str, session: str, token: str | None) -> P.Welcome:
         self._sock.settimeout(self.timeouts.handshake)
         try:
-            self._sock.sendall(P.encode(P.Hello(client=client, session=session or f"pid {os.getpid()}", token=token)))
+            self._sock.sendall(
+                P.encode(P.Hello(client=client, session=session or f"pid {os.getpid()}", token=token, run=self.run_id))
+            )
             deadline = time.monotonic() + self.timeouts.handshake
             while True:
                 self._sock.settimeout(max(deadline - time.monotonic(), 0.001))
@@ -272,7 +366,7 @@ class RemoteBackend(ProbeBackend):
             elif isinstance(msg, P.ErrorMsg):
                 self._trip(f"the server ended the session: {msg.code}: {msg.message}")
                 return
-            elif isinstance(msg, (P.Accepted, P.Rejected, P.Result, P.Stopped)):
+            elif isinstance(msg, (P.Accepted, P.Rejected, P.Result, P.Unknown, P.Stopped)):
                 self._inbox.put(msg)
             # pong: liveness only
 
@@ -323,9 +417,13 @@ class RemoteBackend(ProbeBackend):
 
     # ------------------------------------------------------------ commands
 
-    def _next_id(self, kind: str) -> str:
+    def _move_id(self) -> str:
+        """The next move's id: ``mN`` (N the run's move number), or the retry id ``recover`` chose."""
+        if self._retry_id is not None:
+            mid, self._retry_id = self._retry_id, None
+            return mid
         self._n += 1
-        return f"{kind}{self._n}"
+        return f"m{self._n}"
 
     def _wait_for(self, mid: str, kinds: tuple, deadline: float, what: str):
         while True:
@@ -375,7 +473,7 @@ class RemoteBackend(ProbeBackend):
         w = move.waypoints
         transit_speed = self.probe.transit_speed
         transit = 0.0 if self.position is None else float(np.linalg.norm(w[0] - self.position)) / transit_speed
-        mid = self._next_id("m")
+        mid = self._move_id()
         msg = P.GuardedMoveMsg(
             id=mid,
             waypoints=[P.Waypoint(p=tuple(map(float, w[0])), speed=float(transit_speed))]
@@ -384,15 +482,27 @@ class RemoteBackend(ProbeBackend):
             retract="path" if move.retract == "reverse" else "up",
         )
         label = f"move {mid} ('{move.label}')"
+        try:
+            res = self._run(msg, transit + move.duration(self.probe), label)
+        except BackendFault as exc:  # the fault record names the move in flight
+            if mid in str(exc):
+                raise
+            raise BackendFault(f"{exc} (move {mid} in flight)") from None
+        return self._observation(res, move, label, self.position, transit)
+
+    def _observation(
+        self, res: P.Result, move: GuardedMove, label: str, start: np.ndarray | None, transit: float
+    ) -> Observation:
+        """``res`` for ``move`` as an observation, once ``check_result`` finds it possible (``start``:
+        where the probe was when it was sent, None when unknown; ``transit``: s of transit allowed)."""
         expected = transit + move.duration(self.probe)
-        res = self._run(msg, expected, label)
         t = self.timeouts
         why = check_result(
             res,
             move,
             self.probe,
             self.welcome.limits,
-            start=self.position,
+            start=start,
             expected_s=expected,
             max_s=t.ack + expected * (1 + t.move_slack) + t.move_margin,  # the deadline _run allowed
         )
@@ -418,7 +528,8 @@ class RemoteBackend(ProbeBackend):
         """Home the robot; after a fault nothing moves (returns 0)."""
         if self._fault is not None:
             return 0.0
-        mid = self._next_id("h")
+        self._homes += 1
+        mid = f"h{self._homes}.{self._tag}"  # never resumed: unique per session
         # the way home is unknown here: allow twice the workspace's diagonal at transit speed
         diagonal = float(np.linalg.norm(self.workspace.high - self.workspace.low))
         expected = 2.0 * diagonal / self.probe.transit_speed

@@ -45,6 +45,13 @@ def add_parser(sub) -> None:
         default=2.0,
         help="stop the motion after this long without a client message, s (default 2)",
     )
+    s.add_argument(
+        "--journal",
+        metavar="FILE",
+        help="append the result of every move to FILE (one fsync'd JSON line each) and read it back at start: "
+        "a move is never run twice, even across a kill of the server, and a simulated driver rebuilds a run's "
+        "world from it (docs/protocol.md, result_of)",
+    )
     s.add_argument("--task", help="simulated drivers: the task file whose world (mesh, table, workspace) to simulate")
     s.add_argument("--seed", type=int, default=0, help="simulated drivers: the seed, as for `actsense run` (default 0)")
     s.add_argument("--true-pose", help="simulated drivers: ground truth, e.g. x=0.5,y=0.01,yaw=0.2 (default: by seed)")
@@ -81,7 +88,15 @@ def cmd_serve(args) -> int:
     args.true_pose_dict = parse_pose(args.true_pose)
     driver = build_driver(args.driver, args)
     try:
-        server = ProbeServer(driver, host, port, token=token, heartbeat_s=args.heartbeat_s, watchdog_s=args.watchdog_s)
+        server = ProbeServer(
+            driver,
+            host,
+            port,
+            token=token,
+            heartbeat_s=args.heartbeat_s,
+            watchdog_s=args.watchdog_s,
+            journal=args.journal,
+        )
     except BaseException:
         driver.close()
         raise

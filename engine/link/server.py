@@ -55,7 +55,9 @@ import functools
 import hmac
 import inspect
 import ipaddress
+import json
 import logging
+import os
 import queue
 import selectors
 import socket
@@ -63,6 +65,7 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pydantic import ValidationError
@@ -151,6 +154,101 @@ class ServerStats:
     accept_errors: int = 0  # failed accept() calls (the front door went on)
 
 
+class MoveStore:
+    """The results of the moves (and homes) this server has run, by run and id (capability
+    ``move_results``; the run is the session's ``hello.run``, None without one): the last ``kept`` in memory, and, with ``journal`` (a file path), every one
+    of them appended to that file as one JSON line ``{"run", "id", "kind", "request", "result"}``,
+    flushed and fsync'd before the result is sent, so a result the client may have seen is on disk
+    even if the server is killed. At start the journal is read back (a torn last line, from a kill
+    mid-write, is skipped); the (run, id) pairs it holds are remembered for ever, so a run's move is
+    never run twice. Sessions without a run keep the old rule (ids unique within a session): their
+    results are kept under run None, the latest for an id.
+
+    ``request`` is the client's message as received; ``result`` the ``result`` message sent."""
+
+    def __init__(self, journal: str | Path | None = None, kept: int = P.MOVE_RESULTS_KEPT) -> None:
+        self.kept = int(kept)
+        self.path = None if journal is None else Path(journal)
+        self._lock = threading.Lock()
+        self._recent: OrderedDict[tuple, dict] = OrderedDict()  # (run, id) -> entry, oldest first
+        self._ids: set[tuple] = set()  # every (run, id) of the journal and of this process
+        self._file = None
+        if self.path is not None:
+            for entry in self._read():
+                self._remember(entry)
+            try:
+                self._file = open(self.path, "a", encoding="utf-8")
+            except OSError as exc:
+                raise ActsenseError(f"--journal {self.path}: cannot open it: {exc.strerror}") from None
+
+    def _read(self) -> list[dict]:
+        if self.path is None or not self.path.exists():
+            return []
+        out = []
+        with open(self.path, encoding="utf-8") as f:
+            lines = f.read().split("\n")
+        for n, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            try:
+                entry = json.loads(line)
+            except ValueError:
+                if n >= len(lines) - 1:  # the last line, cut by a kill mid-write: that move never answered
+                    continue
+                raise ActsenseError(f"--journal {self.path}:{n}: not a JSON line") from None
+            if not isinstance(entry, dict) or not {"id", "kind", "request", "result"} <= set(entry):
+                raise ActsenseError(f"--journal {self.path}:{n}: not a journal entry (id, kind, request, result)")
+            out.append(entry)
+        return out
+
+    def _remember(self, entry: dict) -> None:
+        key = (entry.get("run"), entry["id"])
+        self._ids.add(key)
+        self._recent[key] = entry
+        self._recent.move_to_end(key)
+        while len(self._recent) > self.kept:
+            self._recent.popitem(last=False)
+
+    def has_run(self, run: str | None, mid: str) -> bool:
+        with self._lock:
+            return (run, mid) in self._ids
+
+    def result_of(self, run: str | None, mid: str) -> P.Result | None:
+        """The result sent for move ``mid`` of ``run``, None when unknown (never run, or forgotten
+        without a journal)."""
+        with self._lock:
+            entry = self._recent.get((run, mid))
+        if entry is None and self.path is not None and self.has_run(run, mid):
+            entry = next((e for e in reversed(self._read()) if (e.get("run"), e["id"]) == (run, mid)), None)
+        return None if entry is None else P.Result.model_validate(entry["result"])
+
+    def add(self, run: str | None, mid: str, kind: str, request: dict, result: P.Result) -> None:
+        """Keep one result (and journal it, fsync'd) before it is sent."""
+        entry = {"run": run, "id": mid, "kind": kind, "request": request, "result": result.model_dump(mode="json")}
+        with self._lock:
+            if self._file is not None:
+                self._file.write(json.dumps(entry, separators=(",", ":")) + "\n")
+                self._file.flush()
+                os.fsync(self._file.fileno())
+            self._remember(entry)
+
+    def moves(self, run: str | None = None) -> list[dict]:
+        """The entries of ``run`` (every entry when None) in the order they ran: from the journal
+        when there is one, else the ones still in memory."""
+        if self.path is not None:
+            entries = self._read()
+        else:
+            with self._lock:
+                entries = list(self._recent.values())
+        return [e for e in entries if run is None or e.get("run") == run]
+
+    def close(self) -> None:
+        with self._lock:
+            if self._file is not None:
+                self._file.close()
+                self._file = None
+
+
 class _Pending:
     """A connection that has not yet sent a valid hello: its socket, its bytes so far (in its
     line reader), and its deadline (accept + hello_s)."""
@@ -203,7 +301,8 @@ class ProbeServer:
     heartbeat_s / watchdog_s : announced in the welcome; the server stops the motion and drops
     the client after watchdog_s without a message;
     hello_s : a new connection's deadline for its hello, counted from accept;
-    max_pending : the pending cap (default: ``pending_cap()``)."""
+    max_pending : the pending cap (default: ``pending_cap()``);
+    journal : a file the result of every move is appended to (``MoveStore``), read back at start."""
 
     def __init__(
         self,
@@ -215,6 +314,7 @@ class ProbeServer:
         watchdog_s: float = 2.0,
         hello_s: float = HANDSHAKE_S,
         max_pending: int | None = None,
+        journal: str | Path | None = None,
     ) -> None:
         if not is_loopback(host) and not token:
             raise ActsenseError(
@@ -235,6 +335,7 @@ class ProbeServer:
         self.hello_s = float(hello_s)
         self.max_pending = pending_cap(max_pending)
         self.stats = ServerStats()
+        self.moves = MoveStore(journal)
         self._takes_transit = "transit_speed" in inspect.signature(driver.guarded_move).parameters
         self._lock = threading.Lock()
         self._active: _Session | None = None
@@ -247,6 +348,7 @@ class ProbeServer:
         try:
             self._sock = socket.create_server((host, port), backlog=LISTEN_BACKLOG)
         except OSError as exc:
+            self.moves.close()
             raise ActsenseError(f"--listen {host}:{port}: cannot listen: {exc.strerror or exc}") from None
         self._sock.setblocking(False)
         self.address: tuple[str, int] = self._sock.getsockname()[:2]
@@ -355,6 +457,7 @@ class ProbeServer:
         for s in sessions:
             s.join()
         self._sock.close()
+        self.moves.close()
 
     def _shutdown_sessions(self) -> None:
         with self._lock:
@@ -643,7 +746,7 @@ class ProbeServer:
         true_pose = i.extra.get("true_pose") if "sim_truth" in i.capabilities else None
         return P.Welcome(
             robot=P.Robot(model=i.model, driver=i.driver),
-            capabilities=list(i.capabilities),
+            capabilities=list(dict.fromkeys([*i.capabilities, "move_results"])),
             probe=P.ProbeInfo(radius=i.probe_radius),
             limits=P.Limits(
                 max_speed=lim.max_speed,
@@ -836,7 +939,7 @@ class _Session:
             return False
         self._controlling = True
         try:
-            self.driver.begin_session()
+            self.driver.begin_run(msg.run, self.server.moves)
             welcome = self.server.welcome(msg)
         except Exception as exc:  # noqa: BLE001
             log.exception("%s: the driver failed to start a session", self.peer)
@@ -861,6 +964,8 @@ class _Session:
                 self.send(P.Stopped(id=None))  # nothing runs: at rest now
         elif isinstance(msg, (P.GuardedMoveMsg, P.HomeMsg, P.ResetMsg)):
             self._command(msg)
+        elif isinstance(msg, P.ResultOf):
+            self._result_of(msg)
         elif isinstance(msg, P.Bye):
             log.info("%s: bye", self.peer)
             return False  # _finish stops, releases control, then closes (so a next client finds it free)
@@ -874,10 +979,23 @@ class _Session:
         log.info("%s: rejected %s: %s: %s", self.peer, mid, code, message)
         self.send(P.Rejected(id=mid, code=code, message=message))
 
+    def _result_of(self, msg: P.ResultOf) -> None:
+        """The stored result of ``msg.id``, or ``unknown``; nothing moves (``BUSY`` while a move runs)."""
+        if self._busy_id is not None:
+            return self._reject(msg.id, "BUSY", f"{self._busy_id} is still running")
+        res = self.server.moves.result_of(self._hello.run, msg.id)
+        log.info("%s: result_of %s: %s", self.peer, msg.id, "unknown" if res is None else res.outcome)
+        self.send(P.Unknown(id=msg.id) if res is None else res)
+
     def _command(self, msg) -> None:
         caps = self.server.info.capabilities
         if msg.id in self._ids:
             return self._reject(msg.id, "DUPLICATE_ID", f"id {msg.id} was already used in this session")
+        run = self._hello.run
+        if run is not None and not isinstance(msg, P.ResetMsg) and self.server.moves.has_run(run, msg.id):
+            return self._reject(
+                msg.id, "DUPLICATE_ID", f"move {msg.id} of run {run} has already run (result_of gives its result)"
+            )
         self._ids.add(msg.id)
         if self._busy_id is not None:
             return self._reject(msg.id, "BUSY", f"{self._busy_id} is still running")
@@ -896,7 +1014,7 @@ class _Session:
         if isinstance(msg, P.HomeMsg):
             if "home" not in caps:
                 return self._reject(msg.id, "BAD_MOVE", "this driver has no home position")
-            job = ("home", msg.id, None)
+            job = ("home", msg.id, None, msg)
         else:
             w = np.array([wp.p for wp in msg.waypoints], dtype=float)
             s = np.array([wp.speed for wp in msg.waypoints], dtype=float)
@@ -905,7 +1023,7 @@ class _Session:
             if verdict is not None:
                 return self._reject(msg.id, verdict.code, verdict.message)
             planned = motion_time(w, s, lim, msg.retract, here)
-            job = ("move", msg.id, (w, s, msg.guard.force_threshold, msg.retract, planned))
+            job = ("move", msg.id, (w, s, msg.guard.force_threshold, msg.retract, planned), msg)
         self._abort.clear()
         with self._busy_lock:
             self._busy_id = msg.id
@@ -936,7 +1054,7 @@ class _Session:
             job = self._jobs.get()
             if job is None:
                 return
-            kind, mid, args = job
+            kind, mid, args, request = job
             self._move_dog.arm(self._overrun_s(args[-1] if kind == "move" else None))
             try:
                 if kind == "home":
@@ -952,7 +1070,7 @@ class _Session:
                 res = MoveResult("faulted", np.full(3, 0.0), 0.0, 0.0, message=f"driver error: {exc}")
             finally:
                 self._move_dog.disarm()
-            self._answer(mid, res)
+            self._answer(mid, res, kind, request)
 
     def _overrun_s(self, planned: float | None) -> float:
         """s of wall time after which the running move counts as overrun and is stopped:
@@ -970,7 +1088,7 @@ class _Session:
             wall = float(lim.max_move_s)
         return OVERRUN_FACTOR * float(wall) + OVERRUN_MARGIN_S
 
-    def _answer(self, mid: str, res: MoveResult) -> None:
+    def _answer(self, mid: str, res: MoveResult, kind: str, request: P.Message) -> None:
         try:
             c = res.contact
             contact = None
@@ -1007,6 +1125,10 @@ class _Session:
             )
         if msg.outcome == "faulted":
             self.server.latch(msg.message or f"move {mid} faulted")
+        try:  # kept (and journaled) before it is sent: a result the client may see is on record
+            self.server.moves.add(self._hello.run, mid, kind, request.model_dump(mode="json"), msg)
+        except OSError as exc:
+            log.error("%s: cannot journal the result of %s: %s", self.peer, mid, exc)
         with self._busy_lock:
             self._busy_id = None
             stops, self._stops_pending = self._stops_pending, 0

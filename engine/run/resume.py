@@ -14,11 +14,21 @@ otherwise while replaying: the logged move is executed all the same, the action 
 to the live backend: no touch is repeated, none is lost.
 
 Simulators: the simulator's own state (its sensor-noise stream, the probe position) must
-advance too, or the continued run would draw other noise than the uninterrupted run. So a
-backend that declares the ``fast_forward`` capability (the in-process simulator, or a remote
-driver that announces ``simulated``: `serve --driver sim` restarts its world from the seed on
-every session) is fast-forwarded by executing the logged move in the simulator (it costs no touch), and its
-observation must equal the logged one. A real robot is never asked to move during the replay.
+advance too, or the continued run would draw other noise than the uninterrupted run. A backend
+that declares the ``fast_forward`` capability (the in-process simulator; a remote simulator
+without ``move_results``, whose world restarts from its seed every session) is fast-forwarded by
+executing the logged move in the simulator (it costs no touch), and its observation must equal
+the logged one. A backend with ``move_results`` (a link to `actsense serve`, which keeps every
+move's result by id, and a simulated driver the world of the run) is not: the logged prefix is
+never sent again, the backend goes on with the logged run id (``continue_run``: a simulated
+server keeps or rebuilds that run's world) and move count. A real robot is never asked to move
+during the replay.
+
+The move in flight. When the log ends in a ``fault`` for the action after the logged prefix (the
+link broke with that move sent, or about to be), a backend with ``move_results`` is asked for it
+(``recover``: the server's ``result_of``) before it is sent: a stored result is that action's
+observation (checked like any result; the logged fault's move is the action, whatever the
+selector chooses now); ``unknown`` means it never ran, and the selector's move is sent.
 
 Guards: the task's fingerprint (validated spec with overrides, and the mesh) and the seed must
 equal the logged ones; every replayed belief estimate and arc must be the logged one, and a
@@ -64,9 +74,12 @@ class MarkingLog:
     def write(self, record: Record) -> None:
         rec = record
         if isinstance(rec, StartRecord):
-            rec = rec.model_copy(
-                update={"resumed_from": str(self.recording.path), "replayed_actions": len(self.recording.steps)}
-            )
+            update = {"resumed_from": str(self.recording.path), "replayed_actions": len(self.recording.steps)}
+            logged = self.recording.start.backend.settings.get("run_id")
+            if logged and "run_id" in rec.backend.settings:  # the link goes on with the logged run id
+                backend = rec.backend.model_copy(update={"settings": {**rec.backend.settings, "run_id": logged}})
+                update["backend"] = backend
+            rec = rec.model_copy(update=update)
         elif self.replaying and isinstance(rec, (ExecutedRecord, ActionRecord, ArcRecord)):
             rec = rec.model_copy(update={"replayed": True})
             if isinstance(rec, ActionRecord):
@@ -110,6 +123,22 @@ class ResumeSource:
         self.inner = inner if inner is not None else SelectorSource()
         self.cursor = 0
         self.differed: list[int] = []  # replayed actions whose selection differed from the log
+        k = len(recording.steps)
+        faults = [f for f in recording.faults if f.i == k + 1]
+        #: the logged move that was in flight when the log was cut (None: the log ends otherwise)
+        self.in_flight: GuardedMove | None = faults[-1].move.to_move() if faults else None
+        self.recovered: Observation | None = None  # the server's result for it, taken as the observation
+        self._begun = False
+
+    def _begin(self, run) -> None:
+        """Before the first move: a backend with ``move_results`` goes on with the logged run id,
+        after the logged moves (none when it is fast-forwarded: the prefix is sent again then)."""
+        self._begun = True
+        backend = run.backend
+        logged = self.recording.start.backend.settings.get("run_id")
+        if logged and hasattr(backend, "continue_run"):
+            sent = 0 if "fast_forward" in backend.capabilities else len(self.recording.steps)
+            backend.continue_run(str(logged), sent)
 
     @property
     def replaying(self) -> bool:
@@ -119,15 +148,32 @@ class ResumeSource:
         """The selector's choice; during the replayed prefix the logged move (it is what the
         robot did). When the choice differs (a selection that depends on wall time), the logged
         move is taken and the action record says ``selection_differed``."""
+        if not self._begun:
+            self._begin(run)
         sel, timing = self.inner.select(run, sub)
         if not self.replaying:
-            return sel, timing
+            return self._select_in_flight(run, sel), timing
         step = self.recording.steps[self.cursor]
         if sel.action is not None and same_move(sel.action, step.move):
             return sel, timing
         self.differed.append(step.i)
         info = {**sel.info, "selection_differed": True, "chose": None if sel.action is None else sel.action.label}
         return Selection(step.move, sel.candidates_evaluated, info), timing
+
+    def _select_in_flight(self, run, sel: Selection) -> Selection:
+        """At the move in flight when the log was cut: ask the backend for its result (once). When
+        it has one, that move is the action (its observation is the result), as in the replay."""
+        move, self.in_flight = self.in_flight, None
+        if move is None or "move_results" not in run.backend.capabilities:
+            return sel
+        obs = run.backend.recover(move)
+        if obs is None:
+            return sel
+        self.recovered = obs
+        if sel.action is not None and same_move(sel.action, move):
+            return sel
+        info = {**sel.info, "selection_differed": True, "chose": None if sel.action is None else sel.action.label}
+        return Selection(move, sel.candidates_evaluated, info)
 
     def execute(self, run, move: GuardedMove) -> Observation:
         """The live backend's observation after the prefix. During it: a backend that declares
@@ -136,6 +182,9 @@ class ResumeSource:
         if not self.replaying:
             if self.log is not None:
                 self.log.end_replay()
+            if self.recovered is not None:  # the in-flight move had run: its stored result
+                obs, self.recovered = self.recovered, None
+                return obs
             return self.inner.execute(run, move)
         step = self.recording.steps[self.cursor]
         logged = step.move

@@ -32,6 +32,7 @@ MAX_LINE_BYTES = 1 << 20  # 1 MiB, newline included
 MAX_WAYPOINTS = 1000  # a guarded_move with more (or fewer than 2) is rejected BAD_MOVE
 MIN_HEARTBEAT_S = 0.01  # s: the shortest heartbeat period a server may ask for (the client refuses less)
 ID_PATTERN = r"^[A-Za-z0-9_.:-]{1,64}$"
+MOVE_RESULTS_KEPT = 1000  # results a server with `move_results` keeps in memory, by id (its journal keeps all)
 
 # ---------------------------------------------------------------- codes
 
@@ -63,9 +64,12 @@ REJECT_CODES: dict[str, str] = {
     "longer than `limits.max_move_s`.",
     "BAD_MOVE": f"Fewer than 2 waypoints or more than {MAX_WAYPOINTS}, or a command the driver does not support "
     "(`home` without the capability).",
-    "DUPLICATE_ID": "The id was already used in this session (a move is never run twice).",
+    "DUPLICATE_ID": "The id was already used in this session, or (a server with `move_results`, a session "
+    "with `hello.run`) names a move the server has run for that run in any session since its journal began: "
+    "a move is never run twice; `result_of` gives its result.",
     "BUSY": "A move or home is still running; wait for its `result` (or send `stop`).",
     "NOT_READY": "The robot is not ready to move (e.g. still stopping).",
+    "NO_MOVE_RESULTS": "`result_of` to a server without the capability `move_results`.",
     "PROTECTIVE_STOP": "A protective stop is latched; it needs an explicit `reset`.",
     "EMERGENCY_STOP": "The robot is in an emergency stop; release it on the robot, then `reset`.",
 }
@@ -82,7 +86,12 @@ PositiveFinite = Annotated[float, Strict(), Field(gt=0, allow_inf_nan=False)]
 NonNegFinite = Annotated[float, Strict(), Field(ge=0, allow_inf_nan=False)]
 Count = Annotated[int, Strict(), Field(ge=0)]
 Vec3 = Annotated[tuple[Finite, Finite, Finite], Field(description="[x, y, z] m, world frame")]
-MsgId = Annotated[str, Field(pattern=ID_PATTERN, description="Client-chosen, unique per session")]
+MsgId = Annotated[
+    str,
+    Field(
+        pattern=ID_PATTERN, description="Client-chosen, unique per session (per run, with hello.run and move_results)"
+    ),
+]
 Text = Annotated[str, Field(max_length=4096)]
 
 
@@ -181,6 +190,12 @@ class Hello(Message):
     client: Text = Field(description="Client name and version, e.g. 'actsense 0.1.0'")
     session: Text = Field(description="Free text naming the run (its log file), echoed in the welcome")
     token: Text | None = Field(None, description="The shared secret, when the server requires one")
+    run: MsgId | None = Field(
+        None,
+        description="The run this session belongs to, the same in every session of one run (a resumed run "
+        "sends the original's): a simulated driver with `move_results` keeps (or restores) that run's world "
+        "across sessions; null: a session of its own (a simulator starts its world afresh)",
+    )
 
 
 class GuardedMoveMsg(Message):
@@ -213,6 +228,19 @@ class HomeMsg(Message):
     simulators go straight there). Answered like a move: `accepted` and one `result`."""
 
     type: Literal["home"] = "home"
+    id: MsgId
+
+
+class ResultOf(Message):
+    """Ask how a move (or home) sent earlier, in this session or an earlier one of the same run
+    (`hello.run`), ended: answered with
+    the `result` the server sent for it (the same fields) when it has run, or `unknown` when this
+    server never ran it (it was never received, or rejected, or the server stopped before it ended).
+    Nothing moves. Needs the capability `move_results` (else `rejected NO_MOVE_RESULTS`); while a
+    move runs it is `rejected BUSY`. A client that lost the link mid-move asks this before sending the
+    move again: a move is never run twice."""
+
+    type: Literal["result_of"] = "result_of"
     id: MsgId
 
 
@@ -254,7 +282,9 @@ class Welcome(Message):
 
     type: Literal["welcome"] = "welcome"
     robot: Robot = Field(description="What the server moves")
-    capabilities: list[Text] = Field(description="e.g. guarded_move, home, reset, wrench, simulated, sim_truth")
+    capabilities: list[Text] = Field(
+        description="e.g. guarded_move, home, reset, wrench, simulated, sim_truth, move_results"
+    )
     probe: ProbeInfo = Field(description="The probe mounted on the robot (must match the task's)")
     limits: Limits = Field(description="What the server allows; every move is checked against them")
     heartbeat_s: PositiveFinite = Field(
@@ -322,6 +352,14 @@ class Result(Message):
     message: Text = Field("", description="Why, for aborted and faulted")
 
 
+class Unknown(Message):
+    """The answer to `result_of` for a move this server has not run (or no longer remembers: it keeps the
+    last `MOVE_RESULTS_KEPT` results, and every result of its journal)."""
+
+    type: Literal["unknown"] = "unknown"
+    id: MsgId
+
+
 class Pong(Message):
     type: Literal["pong"] = "pong"
     seq: Count = Field(description="The ping's seq")
@@ -347,8 +385,8 @@ class Stopped(Message):
     id: MsgId | None = Field(None, description="The move that was running, if any")
 
 
-CLIENT_MESSAGES = (Hello, GuardedMoveMsg, HomeMsg, StopMsg, ResetMsg, Ping, Bye)
-SERVER_MESSAGES = (Welcome, ErrorMsg, Accepted, Rejected, Result, Pong, State, Stopped)
+CLIENT_MESSAGES = (Hello, GuardedMoveMsg, HomeMsg, ResultOf, StopMsg, ResetMsg, Ping, Bye)
+SERVER_MESSAGES = (Welcome, ErrorMsg, Accepted, Rejected, Result, Unknown, Pong, State, Stopped)
 
 ClientMessage = Annotated[Union[CLIENT_MESSAGES], Field(discriminator="type")]  # type: ignore[valid-type]
 ServerMessage = Annotated[Union[SERVER_MESSAGES], Field(discriminator="type")]  # type: ignore[valid-type]

@@ -127,6 +127,8 @@ def _examples() -> dict[str, P.Message]:
         "stop": P.StopMsg(),
         "stopped": P.Stopped(id="m4"),
         "reset": P.ResetMsg(id="r1"),
+        "result_of": P.ResultOf(id="m4"),
+        "unknown": P.Unknown(id="m4"),
         "ping": P.Ping(seq=17),
         "pong": P.Pong(seq=17),
         "bye": P.Bye(),
@@ -219,7 +221,10 @@ client sent, and stops the motion on any doubt.
   in radians. Every position is the **probe centre** in the task's **world (table) frame**: z up,
   the table surface at `limits.table_z`.
 - Ids (`id`) are chosen by the client, unique within a session (`[A-Za-z0-9_.:-]{{1,64}}`); a
-  reused id is rejected (`DUPLICATE_ID`): a move is never run twice.
+  reused id is rejected (`DUPLICATE_ID`): a move is never run twice. A session that names its run
+  (`hello.run`) on a server with `move_results` has the ids of that run's every session (and, with
+  a journal, from before a restart): its move ids are unique within the run (the engine's: `mN`,
+  the run's move number; [below](#moves-that-survive-the-link-result_of)).
 - The server listens on 127.0.0.1 unless told otherwise, and requires a shared token
   (`hello.token`, compared in constant time) on any other address. Put it behind a VPN or an SSH
   tunnel on an untrusted network: the protocol has no encryption of its own.
@@ -232,7 +237,7 @@ stateDiagram-v2
     Connected --> Closed: no hello in 5 s / bad token / version / BUSY (error, close)
     Connected --> Ready: hello -> welcome, state
     Ready --> Moving: guarded_move or home -> accepted
-    Ready --> Ready: rejected (nothing moves) / ping -> pong / reset -> accepted
+    Ready --> Ready: rejected (nothing moves) / ping -> pong / reset -> accepted / result_of -> result or unknown
     Moving --> Moving: ping -> pong / stop -> stopped / a second move -> rejected BUSY
     Moving --> Ready: result (contact, no_contact, aborted)
     Moving --> Latched: result faulted / state protective_stop
@@ -335,8 +340,41 @@ inside the same convex box.
 | `wrench` | results carry the measured `contact.wrench` |
 | `simulated` | a simulator, not a robot: the client runs on the simulated clock, advanced by each move's `duration_s` |
 | `sim_truth` | a simulator that reports its ground truth (`welcome.true_pose`), so the client can report the target error |
+| `move_results` | the server keeps the result of every move (and home) it has run, by id: the last {P.MOVE_RESULTS_KEPT} in memory, all of them in its journal when it keeps one (`actsense serve --journal FILE`); it answers `result_of`, rejects a move whose id it has run for the session's run (`hello.run`) in any session (`DUPLICATE_ID`), and a simulated driver keeps the world of a run across that run's sessions ([below](#moves-that-survive-the-link-result_of)) |
 
 Unknown capabilities are ignored by the client; a server may add its own.
+
+## Moves that survive the link (`result_of`)
+
+A link can break after the robot has run a move and before its `result` reaches the client. A
+server with the capability `move_results` keeps each result it sends, by run (`hello.run`; a session
+without one counts as run null, whose ids are unique per session only) and id, before sending it
+(with a journal: one JSON line `{{"run", "id", "request", "result"}}` appended and fsync'd per move,
+read back when the server starts, so it survives the server being killed). A client that lost the
+link mid-move connects again with the same `hello.run` and sends `result_of {{id}}` before sending
+that move again:
+
+- `result` (the stored one): the move ran; its result is the answer to the move, checked like any
+  result. An `aborted` result says the move was cut short: it did not end as asked, and a client
+  that still wants it sends it again under a new id.
+- `unknown`: the move never ran on this robot (never received, rejected, or cut by the server's
+  own end before its result); sending it, under the same id, runs it once.
+
+The engine names its run in `hello.run` (16 random hex digits, the same in a resumed run) and its
+moves `mN`, N the run's move number (a resumed run goes on counting); a retry of a move cut short
+is `mN.rK`, a home `hK.SESSION` (homes are never resumed).
+
+**A simulated world follows its run, not the session.** A simulated driver with `move_results`
+(`serve --driver sim|physics`) keeps one world per run: a session whose `hello.run` names the run
+of the world it has goes on in that world (its sensor-noise stream, its probe position) as if the
+link had never dropped; a session of another run, or without `run`, starts the seed's world afresh.
+When the world of a run is gone (the server restarted, or another run came between), the driver
+rebuilds it: the seed's world, then that run's moves in the order they ran, taken from the journal
+(else from the results in memory) and re-simulated inside the driver, each of which must give the
+stored result again (else the session is refused `INTERNAL`). Re-simulating moves nothing and sends
+nothing: the journal holds every id once. So a run cut at any point and carried on against the
+same server, or a restarted one with its journal, makes the observations of the uninterrupted run
+and the client does not send the moves already run again.
 
 ## Timing and liveness
 

@@ -22,6 +22,7 @@ from actsense.engine.backends.base import ProbeBackend
 from actsense.engine.link.drivers.base import Contact, Driver, DriverInfo, DriverLimits, MoveResult
 
 RETRACTS = {"path": "reverse", "up": "up"}
+NOT_STARTED = "stopped before the move started"  # an aborted move the backend never executed
 
 
 def limits_for_task(task, max_force: float = 50.0, max_move_s: float = 600.0) -> DriverLimits:
@@ -132,7 +133,7 @@ class BackendDriver(Driver):
         start_pos = self.position()
         if abort.is_set():
             here = w[0] if start_pos is None else start_pos
-            return MoveResult("aborted", here, 0.0, 0.0, message="stopped before the move started")
+            return MoveResult("aborted", here, 0.0, 0.0, message=NOT_STARTED)
         move = GuardedMove(w, np.asarray(speeds, dtype=float), label="link", retract=RETRACTS[retract])
         try:
             obs: Observation = self.backend.execute(move)

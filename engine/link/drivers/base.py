@@ -122,6 +122,15 @@ class Driver(ABC):
     def begin_session(self) -> None:
         """A new client took control (after its handshake); e.g. a simulator restarts its world."""
 
+    def begin_run(self, run: str | None, moves) -> None:
+        """A new client took control for ``run`` (its ``hello.run``; None: a session of its own).
+        ``moves`` is the server's ``MoveStore``: ``moves.moves(run)`` lists the entries
+        ({"run", "id", "kind", "request", "result"}) of the moves run for ``run`` (every run's when
+        None), in order, e.g. for a simulator to rebuild the world of a run it no longer holds.
+        The server calls this, not ``begin_session``; the default calls ``begin_session`` (a robot's
+        world is the physical one: nothing to restore)."""
+        self.begin_session()
+
     def safety_state(self) -> str:
         """ok | protective_stop | emergency_stop, as the robot reports it."""
         return "ok"
