@@ -496,7 +496,7 @@ def _plugin_of(exc: BaseException) -> str | None:
 
     owners = {}
     for kind, registry in REGISTRIES.items():
-        for name, entry in (registry._plugins or {}).items():
+        for name, entry in registry.plugins().items():
             builder = getattr(entry.build, "__module__", None)
             modules = {builder}
             where = entry.origin  # its entry point; registered in-process: its builder
