@@ -319,3 +319,73 @@ def test_a_move_cut_short_by_the_dropped_link_is_sent_again_under_a_retry_id(tas
     assert ids[CUT_AT - 1 : CUT_AT + 1] == [f"m{CUT_AT}", f"m{CUT_AT}.r1"] and len(ids) == len(set(ids))
     assert entries[CUT_AT - 1]["result"]["outcome"] == "aborted"
     assert res.actions >= CUT_AT and res.final_state in ("localized", "failed")
+
+
+def test_a_result_the_journal_cannot_keep_latches_a_protective_stop(task, monkeypatch):
+    with ProbeServer(SimDriver(task, seed=SEED), "127.0.0.1", 0).start() as server:
+
+        def disk_full(*args):
+            raise OSError(28, "No space left on device")
+
+        monkeypatch.setattr(server.moves, "add", disk_full)
+        c = RawClient(server.address)
+        try:
+            c.send({"type": "hello", "v": 1, "client": "t", "session": "s", "run": "R"})
+            c.recv_type("welcome")
+            p = [float(v) for v in task.workspace.high]
+            move = {
+                "type": "guarded_move",
+                "v": 1,
+                "id": "m1",
+                "guard": {"force_threshold": 5.0},
+                "waypoints": [{"p": p, "speed": 0.1}, {"p": [p[0] - 0.05, p[1], p[2]], "speed": 0.05}],
+            }
+            c.send(move)
+            assert c.recv_type("result")["id"] == "m1"  # the robot moved: the client still hears of it
+            assert c.recv_type("state")["safety"] == "protective_stop"
+            c.send({**move, "id": "m2"})
+            assert c.recv_type("rejected")["code"] == "PROTECTIVE_STOP"
+        finally:
+            c.close()
+
+
+def test_a_server_older_than_hello_run_gets_a_hello_without_it_and_is_fast_forwarded(task):
+    """A server that refuses ``hello.run`` as an unknown field (it predates ``move_results``): the
+    client connects once more without it, and resumes through such a simulator by fast-forwarding."""
+    from actsense.engine.backends.remote import RemoteBackend
+    from linkutil import welcome_for
+
+    sock = socket.create_server(("127.0.0.1", 0))
+    sock.settimeout(10)
+    hellos = []
+
+    def old_server():
+        for _ in range(2):
+            conn, _ = sock.accept()
+            with conn:
+                hello = json.loads(P.LineReader(conn).readline())
+                hellos.append(hello)
+                if "run" in hello:
+                    conn.sendall(
+                        P.encode(
+                            P.ErrorMsg(
+                                code="BAD_MESSAGE", message="bad 'hello' message: run: Extra inputs are not permitted"
+                            )
+                        )
+                    )
+                    continue
+                conn.sendall(P.encode(welcome_for(task)))
+                reader = P.LineReader(conn)
+                while (line := reader.readline()) is not None and json.loads(line)["type"] != "bye":
+                    pass
+
+    t = threading.Thread(target=old_server, daemon=True)
+    t.start()
+    backend = RemoteBackend("%s:%d" % sock.getsockname()[:2], task.probe, task.workspace)
+    try:
+        assert backend.capabilities == {"simulated", "fast_forward"}
+    finally:
+        backend.close()
+        t.join(timeout=10)
+        sock.close()
+    assert "run" in hellos[0] and "run" not in hellos[1]

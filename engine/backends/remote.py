@@ -123,6 +123,10 @@ def check_envelope(
         )
 
 
+class _RunRefused(Exception):
+    """The server refused ``hello.run`` as an unknown field: it predates ``move_results``."""
+
+
 def remote_capabilities(announced) -> frozenset[str]:
     """The backend capabilities of a link to a server announcing ``announced``: ``simulated`` from
     a simulator; ``move_results`` when the server keeps results by id (a resumed run asks it for
@@ -172,6 +176,7 @@ class RemoteBackend(ProbeBackend):
         self._retry_id: str | None = None  # the id the next move is sent under, when ``recover`` chose one
         self._homes = 0
         self.moves_sent = 0
+        self._hello_run = True  # False for a server that refused hello.run (older than move_results)
         self._connect()
         w = self.welcome
         self.position = None if w.position is None else np.array(w.position, dtype=float)
@@ -204,6 +209,10 @@ class RemoteBackend(ProbeBackend):
             self.welcome = self._handshake(self._client, self._session, self._token)
             check_timing(self.welcome)
             check_envelope(self.welcome, self.probe, self.workspace, self.force_threshold)
+        except _RunRefused:  # a server older than hello.run (and move_results): once more without it
+            self._sock.close()
+            self._hello_run = False
+            return self._connect()
         except BaseException:
             self._sock.close()
             raise
@@ -294,9 +303,11 @@ class RemoteBackend(ProbeBackend):
     def _handshake(self, client: str, session: str, token: str | None) -> P.Welcome:
         self._sock.settimeout(self.timeouts.handshake)
         try:
-            self._sock.sendall(
-                P.encode(P.Hello(client=client, session=session or f"pid {os.getpid()}", token=token, run=self.run_id))
-            )
+            hello = P.Hello(client=client, session=session or f"pid {os.getpid()}", token=token, run=self.run_id)
+            if self._hello_run:
+                self._sock.sendall(P.encode(hello))
+            else:  # a server older than hello.run refuses the field, even as null
+                self._sock.sendall(hello.model_dump_json(exclude={"run"}).encode("utf-8") + b"\n")
             deadline = time.monotonic() + self.timeouts.handshake
             while True:
                 self._sock.settimeout(max(deadline - time.monotonic(), 0.001))
@@ -304,6 +315,13 @@ class RemoteBackend(ProbeBackend):
                 if line is None:
                     raise BackendError(f"robot link: tcp://{self.address} closed the connection during the handshake")
                 msg = P.decode(line, "client")
+                if (
+                    isinstance(msg, P.ErrorMsg)
+                    and self._hello_run
+                    and msg.code == "BAD_MESSAGE"
+                    and "run" in msg.message
+                ):
+                    raise _RunRefused(msg.message)
                 if isinstance(msg, P.ErrorMsg):
                     raise BackendError(
                         f"robot link: tcp://{self.address} refused the connection: {msg.code}: {msg.message}"

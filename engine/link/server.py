@@ -1127,8 +1127,9 @@ class _Session:
             self.server.latch(msg.message or f"move {mid} faulted")
         try:  # kept (and journaled) before it is sent: a result the client may see is on record
             self.server.moves.add(self._hello.run, mid, kind, request.model_dump(mode="json"), msg)
-        except OSError as exc:
+        except OSError as exc:  # a move off the record could run twice after a restart: nothing more moves
             log.error("%s: cannot journal the result of %s: %s", self.peer, mid, exc)
+            self.server.latch(f"cannot journal the result of {mid}: {exc.strerror or exc}")
         with self._busy_lock:
             self._busy_id = None
             stops, self._stops_pending = self._stops_pending, 0

@@ -32,7 +32,7 @@ MAX_LINE_BYTES = 1 << 20  # 1 MiB, newline included
 MAX_WAYPOINTS = 1000  # a guarded_move with more (or fewer than 2) is rejected BAD_MOVE
 MIN_HEARTBEAT_S = 0.01  # s: the shortest heartbeat period a server may ask for (the client refuses less)
 ID_PATTERN = r"^[A-Za-z0-9_.:-]{1,64}$"
-MOVE_RESULTS_KEPT = 1000  # results a server with `move_results` keeps in memory, by id (its journal keeps all)
+MOVE_RESULTS_KEPT = 1000  # results a server with `move_results` keeps in memory (its journal keeps all)
 
 # ---------------------------------------------------------------- codes
 
@@ -69,7 +69,6 @@ REJECT_CODES: dict[str, str] = {
     "a move is never run twice; `result_of` gives its result.",
     "BUSY": "A move or home is still running; wait for its `result` (or send `stop`).",
     "NOT_READY": "The robot is not ready to move (e.g. still stopping).",
-    "NO_MOVE_RESULTS": "`result_of` to a server without the capability `move_results`.",
     "PROTECTIVE_STOP": "A protective stop is latched; it needs an explicit `reset`.",
     "EMERGENCY_STOP": "The robot is in an emergency stop; release it on the robot, then `reset`.",
 }
@@ -233,12 +232,12 @@ class HomeMsg(Message):
 
 class ResultOf(Message):
     """Ask how a move (or home) sent earlier, in this session or an earlier one of the same run
-    (`hello.run`), ended: answered with
-    the `result` the server sent for it (the same fields) when it has run, or `unknown` when this
-    server never ran it (it was never received, or rejected, or the server stopped before it ended).
-    Nothing moves. Needs the capability `move_results` (else `rejected NO_MOVE_RESULTS`); while a
-    move runs it is `rejected BUSY`. A client that lost the link mid-move asks this before sending the
-    move again: a move is never run twice."""
+    (`hello.run`), ended: answered with the `result` the server sent for it (the same fields) when it
+    has run, or `unknown` when this server never ran it (it was never received, or rejected, or the
+    server stopped before it ended). Nothing moves. Only to a server with the capability
+    `move_results` (one without it answers an unknown type: `error BAD_MESSAGE`); while a move runs it
+    is `rejected BUSY`. A client that lost the link mid-move asks this before sending the move again:
+    a move is never run twice."""
 
     type: Literal["result_of"] = "result_of"
     id: MsgId
@@ -353,8 +352,8 @@ class Result(Message):
 
 
 class Unknown(Message):
-    """The answer to `result_of` for a move this server has not run (or no longer remembers: it keeps the
-    last `MOVE_RESULTS_KEPT` results, and every result of its journal)."""
+    """The answer to `result_of` for a move this server has not run, or no longer remembers (it keeps
+    the last 1000 results in memory, and every result of its journal)."""
 
     type: Literal["unknown"] = "unknown"
     id: MsgId

@@ -376,6 +376,12 @@ nothing: the journal holds every id once. So a run cut at any point and carried 
 same server, or a restarted one with its journal, makes the observations of the uninterrupted run
 and the client does not send the moves already run again.
 
+**Servers without `move_results`.** `hello.run`, `result_of` and `unknown` belong with the
+capability: a server without it may refuse a `hello` carrying `run` as an unknown field (`error
+BAD_MESSAGE` naming `run`). The engine then connects once more with a `hello` without `run`, never
+sends `result_of`, and, when the server is a simulator, resumes a run by fast-forwarding it (the
+logged moves sent again to a world that restarts with every session).
+
 ## Timing and liveness
 
 - The client sends `ping` at least every `heartbeat_s` (the welcome says how often), also during
