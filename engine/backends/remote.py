@@ -237,7 +237,11 @@ class RemoteBackend(ProbeBackend):
         self.run_id = run_id
         if self.move_results and self._fault is None:
             self.close()
-            self._connect()
+            try:
+                self._connect()
+            except BackendError as exc:  # the run ends failed, like a link lost mid-run
+                self._fault = str(exc)
+                raise BackendFault(self._fault) from None
 
     def recover(self, move: GuardedMove) -> Observation | None:
         """The move in flight when the run was cut (the next one, ``mN``): asks the server

@@ -26,9 +26,10 @@ during the replay.
 
 The move in flight. When the log ends in a ``fault`` for the action after the logged prefix (the
 link broke with that move sent, or about to be), a backend with ``move_results`` is asked for it
-(``recover``: the server's ``result_of``) before it is sent: a stored result is that action's
-observation (checked like any result; the logged fault's move is the action, whatever the
-selector chooses now); ``unknown`` means it never ran, and the selector's move is sent.
+(``recover``: the server's ``result_of``) before it is sent; the logged fault's move is that
+action, whatever the selector chooses now (marked ``selection_differed`` when it differs). A
+stored result is its observation (checked like any result); ``unknown`` means it never ran, and
+it is sent.
 
 Guards: the task's fingerprint (validated spec with overrides, and the mesh) and the seed must
 equal the logged ones; every replayed belief estimate and arc must be the logged one, and a
@@ -127,7 +128,6 @@ class ResumeSource:
         faults = [f for f in recording.faults if f.i == k + 1]
         #: the logged move that was in flight when the log was cut (None: the log ends otherwise)
         self.in_flight: GuardedMove | None = faults[-1].move.to_move() if faults else None
-        self.recovered: Observation | None = None  # the server's result for it, taken as the observation
         self._begun = False
 
     def _begin(self, run) -> None:
@@ -148,8 +148,6 @@ class ResumeSource:
         """The selector's choice; during the replayed prefix the logged move (it is what the
         robot did). When the choice differs (a selection that depends on wall time), the logged
         move is taken and the action record says ``selection_differed``."""
-        if not self._begun:
-            self._begin(run)
         sel, timing = self.inner.select(run, sub)
         if not self.replaying:
             return self._select_in_flight(run, sel), timing
@@ -161,15 +159,12 @@ class ResumeSource:
         return Selection(step.move, sel.candidates_evaluated, info), timing
 
     def _select_in_flight(self, run, sel: Selection) -> Selection:
-        """At the move in flight when the log was cut: ask the backend for its result (once). When
-        it has one, that move is the action (its observation is the result), as in the replay."""
-        move, self.in_flight = self.in_flight, None
+        """At the move in flight when the log was cut, on a backend with ``move_results``: that move
+        is the action (the robot may have run it; ``execute`` asks), as in the replay."""
+        move = self.in_flight
         if move is None or "move_results" not in run.backend.capabilities:
+            self.in_flight = None
             return sel
-        obs = run.backend.recover(move)
-        if obs is None:
-            return sel
-        self.recovered = obs
         if sel.action is not None and same_move(sel.action, move):
             return sel
         info = {**sel.info, "selection_differed": True, "chose": None if sel.action is None else sel.action.label}
@@ -179,12 +174,16 @@ class ResumeSource:
         """The live backend's observation after the prefix. During it: a backend that declares
         ``fast_forward`` (a simulator) executes the logged move, which must observe what the log
         says; any other (a robot) is never moved, and the logged observation is returned."""
+        if not self._begun:
+            self._begin(run)
         if not self.replaying:
             if self.log is not None:
                 self.log.end_replay()
-            if self.recovered is not None:  # the in-flight move had run: its stored result
-                obs, self.recovered = self.recovered, None
-                return obs
+            if self.in_flight is not None:  # asked for before it is sent: the robot may have run it
+                self.in_flight = None
+                obs = run.backend.recover(move)
+                if obs is not None:
+                    return obs
             return self.inner.execute(run, move)
         step = self.recording.steps[self.cursor]
         logged = step.move
