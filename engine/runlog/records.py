@@ -158,8 +158,9 @@ class BackendInfo(Part):
     settings: JsonObject = Field(
         default_factory=dict,
         description="The backend's settings (`ProbeBackend.describe()`): the simulator's noise, the physics "
-        "probe's friction (mu), stiffness (N/m), force threshold (N), noise; a robot link's address and "
-        "the server's welcome; the log a replay reads",
+        "probe's friction (mu), stiffness (N/m), force threshold (N), noise; a robot link's address, "
+        "its run id (`run_id`: hello.run, which a resumed run goes on with) and the server's welcome; the log "
+        "a replay reads",
     )
 
 
