@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import socket
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -692,3 +693,46 @@ def test_a_stop_during_the_retract_reports_where_the_arm_is_and_the_outward_dist
     assert 0.02 < res.stop_position[0] < 0.08  # on the way back, where the arm stopped
     np.testing.assert_allclose(res.stop_position, driver.position())
     driver.close()
+
+
+def test_served_ur_driver_keeps_each_result_for_result_of_and_never_reruns_a_runs_move():
+    """Behind `actsense serve` (capability move_results): a move of a run is answered by result_of in a
+    later session of that run, and sending it again is refused, so the arm never runs it twice."""
+    from actsense.engine.link.server import ProbeServer
+    from linkutil import RawClient
+
+    driver, _robot, log, _ = make()
+    w = np.array([[0.0, 0.0, 0.2], [0.0, 0.0, 0.1]])
+    assert driver.guarded_move(w, np.array([0.02]), 5.0, "path", threading.Event()).outcome == "no_contact"
+    move = {  # from where the arm rests now (the first waypoint), inside the envelope
+        "type": "guarded_move",
+        "v": 1,
+        "id": "m1",
+        "guard": {"force_threshold": 5.0},
+        "waypoints": [{"p": [0.0, 0.0, 0.2], "speed": 0.05}, {"p": [0.0, 0.0, 0.1], "speed": 0.02}],
+    }
+    hello = {"type": "hello", "v": 1, "client": "t", "session": "s", "run": "R"}
+    with ProbeServer(driver, "127.0.0.1", 0).start() as server:
+        c = RawClient(server.address)
+        try:
+            c.send(hello)
+            assert "move_results" in c.recv_type("welcome")["capabilities"]
+            c.send(move)
+            first = c.recv_type("result")
+            assert first["outcome"] == "no_contact", first
+            c.send({"type": "bye", "v": 1})
+        finally:
+            c.close()
+        time.sleep(0.1)
+        moves = len([n for n, _ in log if n == "c.moveL"])
+        c = RawClient(server.address)
+        try:
+            c.send(hello)
+            c.recv_type("welcome")
+            c.send({"type": "result_of", "v": 1, "id": "m1"})
+            assert c.recv_type("result", "unknown") == first
+            c.send(move)
+            assert c.recv_type("rejected")["code"] == "DUPLICATE_ID"
+        finally:
+            c.close()
+        assert len([n for n, _ in log if n == "c.moveL"]) == moves  # the arm did not move again
