@@ -389,3 +389,31 @@ def test_a_server_older_than_hello_run_gets_a_hello_without_it_and_is_fast_forwa
         t.join(timeout=10)
         sock.close()
     assert "run" in hellos[0] and "run" not in hellos[1]
+
+
+def test_a_simulated_server_restarted_without_its_journal_is_fast_forwarded(task, reference, tmp_path):
+    """The server lost the run (a new process, no journal): it has no result for the last logged
+    move, so its world is the seed's; the resumed run replays the logged moves through it, under ids
+    this server never ran, and ends as the uninterrupted run."""
+
+    def drop_link(run, rec):
+        if rec.i == CUT_AT - 1:
+            run.backend.close()
+
+    with ProbeServer(SimDriver(task, seed=SEED), "127.0.0.1", 0).start() as server:
+        run = make_remote_run(
+            task, SEED, "%s:%d" % server.address, log_path=tmp_path / "cut.jsonl", on_action=drop_link
+        )
+        cut = run.run()
+        run.log.close()
+    assert cut.final_state == "failed"
+    with ProbeServer(SimDriver(task, seed=SEED), "127.0.0.1", 0).start() as server:
+        recording, seed, _ = load_for_resume(tmp_path / "cut.jsonl", task, None)
+        run = make_remote_run(
+            task, seed, "%s:%d" % server.address, log_path=tmp_path / "resumed.jsonl", resume=recording
+        )
+        res = run.run()
+        run.log.close()
+        ids = [e["id"] for e in server.moves.moves() if e["kind"] == "move"]
+    assert res.localized and res.estimate == reference.estimate and res.actions == reference.actions
+    assert ids == [f"m{i}" for i in range(1, reference.actions + 1)]

@@ -232,6 +232,7 @@ class RemoteBackend(ProbeBackend):
         with that run in the hello, before any move, so a simulated driver goes on in (or rebuilds)
         that run's world."""
         self._n = int(moves)
+        self._retry_id = None
         if run_id == self.run_id:
             return
         self.run_id = run_id
@@ -268,6 +269,10 @@ class RemoteBackend(ProbeBackend):
                 return self._observation(res, move, f"move {mid} ('{move.label}')", None, transit)
         self._raise(f"move {base} ('{move.label}') was cut short {MAX_RETRIES + 1} times; giving up")
         return None
+
+    def knows_move(self, n: int) -> bool:
+        """Whether the server has a result for move ``mN`` of the run (False without ``move_results``)."""
+        return self.move_results and self._ask(f"m{int(n)}") is not None
 
     def _ask(self, mid: str) -> P.Result | None:
         """``result_of mid``: the stored result, or None (``unknown``)."""

@@ -21,8 +21,9 @@ executing the logged move in the simulator (it costs no touch), and its observat
 the logged one. A backend with ``move_results`` (a link to `actsense serve`, which keeps every
 move's result by id, and a simulated driver the world of the run) is not: the logged prefix is
 never sent again, the backend goes on with the logged run id (``continue_run``: a simulated
-server keeps or rebuilds that run's world) and move count. A real robot is never asked to move
-during the replay.
+server keeps or rebuilds that run's world) and move count; only a simulated server that has no
+result for the last logged move (restarted without its journal: its world is the seed's) is
+fast-forwarded after all. A real robot is never asked to move during the replay.
 
 The move in flight. When the log ends in a ``fault`` for the action after the logged prefix (the
 link broke with that move sent, or about to be), a backend with ``move_results`` is asked for it
@@ -129,16 +130,24 @@ class ResumeSource:
         #: the logged move that was in flight when the log was cut (None: the log ends otherwise)
         self.in_flight: GuardedMove | None = faults[-1].move.to_move() if faults else None
         self._begun = False
+        self.fast_forward = False  # the logged moves go through the backend (decided by _begin)
 
     def _begin(self, run) -> None:
         """Before the first move: a backend with ``move_results`` goes on with the logged run id,
         after the logged moves (none when it is fast-forwarded: the prefix is sent again then)."""
         self._begun = True
         backend = run.backend
+        caps = backend.capabilities
+        self.fast_forward = "fast_forward" in caps
         logged = self.recording.start.backend.settings.get("run_id")
         if logged and hasattr(backend, "continue_run"):
-            sent = 0 if "fast_forward" in backend.capabilities else len(self.recording.steps)
-            backend.continue_run(str(logged), sent)
+            k = len(self.recording.steps)
+            backend.continue_run(str(logged), 0 if self.fast_forward else k)
+            if k and {"simulated", "move_results"} <= caps and not backend.knows_move(k):
+                # a simulated server that lost the run (restarted without its journal): its world is
+                # the seed's, so the logged moves are fast-forwarded through it, under ids it never ran
+                self.fast_forward = True
+                backend.continue_run(str(logged), 0)
 
     @property
     def replaying(self) -> bool:
@@ -193,7 +202,7 @@ class ResumeSource:
                 f"({self.recording.path}:{step.line})"
             )
         self.cursor += 1
-        if "fast_forward" in run.backend.capabilities:
+        if self.fast_forward:
             obs = self.inner.execute(run, move)
             if not same_observation(obs, step.obs):
                 raise ResumeError(
