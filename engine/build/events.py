@@ -28,6 +28,9 @@ class RunState:
     signals: set[str] = field(default_factory=set)
     finished: str | None = None  # terminal a nested graph just reached
     cache: dict = field(default_factory=dict)
+    # the info of the selection that chose the last move (``Selection.info``; a confirming
+    # touch's prediction is its "confirm" entry, read by the events confirmed / refuted)
+    selection: dict | None = None
 
     def mass_within(self, radius: float) -> float:
         if self.target is None:
@@ -41,6 +44,18 @@ class RunState:
         if "entropy" not in self.cache:
             self.cache["entropy"] = self.belief.entropy()
         return self.cache["entropy"]
+
+    def verification(self) -> tuple[bool, str] | None:
+        """The last move's confirming test (primitives/verification.py) -> (passed, why), or None
+        when the last move was no confirming touch."""
+        pred = (self.selection or {}).get("confirm")
+        if pred is None or self.last is None:
+            return None
+        if "verification" not in self.cache:
+            from actsense.primitives.verification import verdict
+
+            self.cache["verification"] = verdict(pred, self.last)
+        return self.cache["verification"]
 
 
 Predicate = Callable[[RunState], bool]

@@ -322,8 +322,8 @@ class TaskRun:
         self.last_refusal = res.refused or ""
         return res, {"update_s": self.clock.now() - t0, "update_wall_s": time.perf_counter() - w0}
 
-    def _observe(self, obs: Observation) -> None:
-        """The state events see after this action."""
+    def _observe(self, obs: Observation, selection: dict | None = None) -> None:
+        """The state events see after this action (``selection``: the info of the move's selection)."""
         rs = self.run_state
         self.run_state = RunState(
             self.belief,
@@ -332,6 +332,7 @@ class TaskRun:
             now=self.clock.now(),
             actions_in_subtask=rs.actions_in_subtask + 1,
             misses_in_a_row=0 if obs.contact else rs.misses_in_a_row + 1,
+            selection=selection,
             signals=self._signals(),
         )
 
@@ -391,7 +392,7 @@ class TaskRun:
             self.fail(str(exc))
             return
         res, t_update = self._update(sub, sel.action, obs)
-        self._observe(obs)
+        self._observe(obs, sel.info)
         record = self._action_record(sub, sel.action, obs, sel, res, {**timing, **t_update})
         self._log(record)
         with self.clock.computing():

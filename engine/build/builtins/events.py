@@ -10,7 +10,7 @@ from pydantic import Field
 
 from actsense.engine.build.entry import CheckContext, Entry, Problem
 from actsense.engine.spec.diagnostics import did_you_mean
-from actsense.engine.spec.models import NonNegative, NestedSubtaskSpec, Positive, Spec
+from actsense.engine.spec.models import NonNegative, NestedSubtaskSpec, Positive, Spec, _choice_tag
 
 
 def build_contact(_, ctx):
@@ -96,6 +96,43 @@ ENTRIES = {
     "contact": Entry(build_contact),
     "no_contact": Entry(build_no_contact),
     "misses_in_a_row": Entry(build_misses_in_a_row, Annotated[int, Field(ge=1)]),
+def build_confirmed(_, ctx):
+    """The last move was a confirming touch (selection ``confirm``) that passed its test, and the
+    last of the streak of passes its selector asks for (``touches``)."""
+
+    def confirmed(s) -> bool:
+        v = s.verification()
+        return v is not None and v[0] and s.selection["confirm"]["index"] >= s.selection["confirm"]["of"]
+
+    return confirmed
+
+
+def build_refuted(_, ctx):
+    """The last move was a confirming touch (selection ``confirm``) and it failed its test."""
+
+    def refuted(s) -> bool:
+        v = s.verification()
+        return v is not None and not v[0]
+
+    return refuted
+
+
+def check_verification(_, ctx: CheckContext) -> list[Problem]:
+    """confirmed / refuted read a confirming touch's prediction: only ``confirm`` makes one."""
+    out = []
+    for s in ctx.sources:
+        if isinstance(s, NestedSubtaskSpec):
+            out.append(Problem("fires only after a confirming touch: a nested graph makes none", key=True))
+        elif _choice_tag(s.selection) != "confirm":
+            out.append(
+                Problem(
+                    f"never fires: the subtask's selection is {_choice_tag(s.selection)}, not confirm "
+                    "(only a confirming touch has a prediction to test)",
+                )
+            )
+    return out
+
+
     "mass_within": Entry(build_mass_within, MassWithinSpec, check=check_mass_within),
     "entropy_below": Entry(build_entropy_below, float, check=check_entropy_below),
     "actions_over": Entry(build_actions_over, Annotated[int, Field(ge=0)]),
@@ -107,3 +144,5 @@ ENTRIES = {
         check=check_finished,
     ),
 }
+    "confirmed": Entry(build_confirmed, check=check_verification),
+    "refuted": Entry(build_refuted, check=check_verification),

@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from actsense.engine.build.entry import BuildContext, Entry
+from actsense.engine.build.entry import BuildContext, CheckContext, Entry, Problem
 from actsense.engine.spec.models import NonNegative, Spec
 
 BASE = "actsense.primitives.selection:ActionSelector"
@@ -139,9 +139,71 @@ def build_act_reason(s: ActReasonSpec, ctx: BuildContext):
     )
 
 
+class ConfirmSpec(Spec):
+    """Confirming touches: the candidate that best tells the estimate from its alternatives.
+
+    The most powerful acceptance test among those within the false-alarm bound; the estimate's prediction
+    goes to the events ``confirmed`` / ``refuted`` (primitives/verification.py)."""
+
+    candidates: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        30, description="Candidate moves drawn from the action space and scored per decision"
+    )
+    hypotheses: Annotated[int, Field(ge=1, le=100_000)] = Field(
+        32,
+        description="At most this many particles drawn by weight from the belief's outer tail (target beyond "
+        "the tolerance radius), and as many from within it (for the false-alarm rate)",
+    )
+    k: Annotated[float, Field(gt=0, le=100)] = Field(
+        2.0,
+        description="The test's bound in the filter's sigmas: the contact point within k sigma_p of the "
+        "predicted face along its normal, the normal within k sigma_n (with the filter's friction allowance)",
+    )
+    shift: Annotated[float, Field(gt=0)] | None = Field(
+        None,
+        description="Offset (m; angles: m over the object's bounding radius) of the synthetic alternatives, "
+        "the estimate shifted both ways along each DOF by it, 2, 4 and 8 times it; default 2 k sigma_p",
+    )
+    touches: Annotated[int, Field(ge=1, le=100)] = Field(
+        2,
+        description="Confirming touches that must pass in a row (in one entry of the subtask) before "
+        "confirmed fires; each aimed at the alternatives the passed ones do not rule out",
+    )
+    false_alarm: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.05,
+        description="Largest share of the belief's poses within tolerance (drawn by weight) whose outcome may "
+        "fail the chosen touch's test: a touch near an edge would refute a right estimate",
+    )
+
+
+def build_confirm(s: ConfirmSpec, ctx: BuildContext):
+    from actsense.primitives.verification import ConfirmSelector
+
+    if ctx.target is None:
+        raise ValueError("confirm needs the object's target point (object.target)")
+    tol = ctx.tolerance
+    return ConfirmSelector(
+        _gain(GainSettings(hypotheses=1, particles=1), ctx),
+        ctx.target,
+        0.005 if tol is None else tol.radius,
+        s.candidates,
+        s.hypotheses,
+        s.k,
+        s.shift,
+        s.touches,
+        s.false_alarm,
+    )
+
+
+def check_confirm(s: ConfirmSpec, ctx: CheckContext) -> list[Problem]:
+    if ctx.task.object.target is None:
+        return [Problem("confirm needs the object's target point (object.target)")]
+    return []
+
+
 ENTRIES = {
     "random": Entry(build_random, None, BASE),
     "sequential": Entry(build_sequential, None, BASE),
     "entropy_min": Entry(build_entropy_min, EntropyMinSpec, BASE),
     "act_reason": Entry(build_act_reason, ActReasonSpec, BASE),
+    "confirm": Entry(build_confirm, ConfirmSpec, BASE, check=check_confirm),
 }

@@ -1,0 +1,320 @@
+"""Verified localization (primitives/verification.py, selection ``confirm``, events
+``confirmed`` / ``refuted``): the confirming touch is the most discriminating candidate (against
+a looped reference), a right estimate is confirmed, a wrong mode on a part with two look-alike
+faces is refuted and the run goes back to localizing, and bad settings are placed at their line."""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from actsense.engine.build.events import RunState
+from actsense.engine.build.loader import check_file, load_task
+from actsense.engine.run.compose import make_run
+from actsense.primitives.belief import ParticleBelief
+from actsense.primitives.context import NullClock, RunContext
+from actsense.primitives.verification import ConfirmMemory, ConfirmSelector, mode_belief, verdict
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from procedural_parts import TARGETS, write_parts  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+TABLE2 = ROOT / "tasks" / "table2" / "v_block_verified.yaml"
+
+# A T-slot block (0.25 x 0.1 x 0.07 m): its outer side face y = +0.05 and the channel wall
+# y = -0.03 both face +y, 80 mm apart: the look-alike pair of docs/trust.md's seed 66.
+LOOK_ALIKE_SHIFT = np.array([0.0, -0.08, 0.0])
+TRUE_POSE = {"x": 0.5, "y": 0.0, "yaw": 0.05}
+
+T_SLOT_TASK = """\
+version: 1
+name: t_slot_verify
+object: {{mesh: {mesh}, target: {target}}}
+scene: {{table_height: 0.0, workspace: {{x: [0.1, 0.9], y: [-0.4, 0.4], z: [0.0, 0.4]}}}}
+probe: {{radius: 0.005, touch_speed: 0.05, transit_speed: 0.25, overhead: 0.5}}
+tolerance: {{radius: 0.005, at_least: 0.8}}
+limits: {{max_actions: 120, max_time: 900}}
+spaces:
+  C: {{x: [0.4, 0.6], y: [-0.15, 0.15], yaw: [-0.3, 0.3]}}
+subtasks:
+  S:
+    space: C
+    particles: 2000
+    actions: {{face_touches: {{faces: 8, standoff: 0.03, overshoot: 0.04}}}}
+    inference: {{particle_filter: {{sigma_p: 0.005, sigma_n: 0.1, alpha_length: 0.005}}}}
+    selection: random
+  V:
+    space: C
+    particles: 2000
+    actions: {{face_touches: {{faces: 8, standoff: 0.03, overshoot: 0.04}}}}
+    inference: {{particle_filter: {{sigma_p: 0.005, sigma_n: 0.1, alpha_length: 0.005}}}}
+    selection: {{confirm: {{touches: 2}}}}
+arcs:
+  - {{from: S, to: V, when: {{mass_within: {{radius: 0.005, at_least: 0.8}}}}}}
+  - {{from: V, to: localized, when: confirmed}}
+  - {{from: V, to: S, when: refuted}}
+start: V
+backend:
+  sim: {{point_noise: 0.001, normal_noise: 0.03, false_negative_rate: 0.1, grazing_angle: 75,
+         true_pose: {{x: {x}, y: {y}, yaw: {yaw}}}}}
+"""
+
+
+@pytest.fixture(scope="module")
+def t_slot_task(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("verify")
+    mesh = write_parts(tmp)["t_slot_block"]
+    path = tmp / "t_slot_verify.yaml"
+    path.write_text(T_SLOT_TASK.format(mesh=mesh, target=TARGETS["t_slot_block"], **TRUE_POSE))
+    return load_task(path)[0]
+
+
+def _belief_at(space, centre: np.ndarray, n: int, spread: np.ndarray, rng) -> ParticleBelief:
+    """n particles drawn about ``centre`` ((D,) m, rad) with ``spread`` ((D,) sd), equal weights."""
+    parts = space.clip(centre[None, :] + rng.normal(size=(n, len(centre))) * spread[None, :])
+    return ParticleBelief(space, parts, np.full(n, -np.log(n)))
+
+
+# ------------------------------------------------------------------ the most discriminating touch
+
+
+def _reference_fails(pred, out, bound_p: float, bound_n: float) -> bool:
+    """The acceptance test written out for one outcome (frictionless filter)."""
+    if bool(pred.contact[0]) != bool(out.contact[0]):
+        return True
+    if not pred.contact[0]:
+        return False
+    off = abs(float((out.point[0] - pred.point[0]) @ pred.normal[0]))
+    dn = float(np.linalg.norm(out.normal[0] - pred.normal[0]))
+    return off > bound_p or dn > bound_n
+
+
+def _reference_scores(sel: ConfirmSelector, moves, poses, is_alt, caught=None) -> np.ndarray:
+    """The power of the test among moves within the false-alarm bound (else -1 - the false alarm),
+    one move and one hypothesis at a time (slow, plain); ``caught`` alternatives do not count in
+    the power (the inside draws always count in the false alarm)."""
+    inside = ~is_alt
+    if caught is not None:
+        is_alt = is_alt & ~caught
+    out = []
+    for m in moves:
+        pred = sel.gain.simulate_outcomes(m, poses[:1])
+        bad = np.array(
+            [
+                _reference_fails(
+                    pred, sel.gain.simulate_outcomes(m, poses[h : h + 1]), sel.bounds.point, sel.bounds.normal
+                )
+                for h in range(1, poses.shape[0])
+            ]
+        )
+        power, false = bad[is_alt].mean(), bad[inside].mean()
+        out.append(power if false <= sel.false_alarm else -1.0 - false)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", [3, 11])
+def test_confirming_touch_is_the_most_discriminating(seed):
+    """On a small two-mode belief (80 % on the true pose, 20 % 30 mm off), the selector's scores
+    equal the looped reference's to 1e-12 and it takes their best candidate."""
+    task = load_task(TABLE2)[0]
+    sub = task.subtasks["V"]
+    sel = sub.selector
+    space = sub.space
+    rng = np.random.default_rng(seed)
+    truth = np.array([0.5, 0.01, 0.1])
+    main = _belief_at(space, truth, 160, np.array([0.001, 0.001, 0.005]), rng)
+    wrong = _belief_at(space, truth + np.array([0.03, 0.0, 0.0]), 40, np.array([0.001, 0.001, 0.005]), rng)
+    belief = ParticleBelief(space, np.concatenate([main.particles, wrong.particles]), np.full(200, -np.log(200)))
+
+    draw = np.random.default_rng(100 + seed)
+    moves = sub.actions.candidates(mode_belief(belief), draw, sel.n)
+    poses, is_alt, n_tail = sel.hypotheses(belief, draw)
+    assert n_tail > 0 and is_alt.sum() > n_tail  # tail draws and the shifted estimates
+    fast, _ = sel.scores(moves, poses, is_alt)
+    slow = _reference_scores(sel, moves, poses, is_alt)
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-12)
+    assert slow.max() > slow.min()  # the candidates differ: the choice means something
+    # after passed touches: the alternatives they ruled out leave the power, not the false alarm
+    caught = is_alt & (np.arange(len(is_alt)) % 2 == 0)
+    np.testing.assert_allclose(
+        sel.scores(moves, poses, is_alt, caught)[0], _reference_scores(sel, moves, poses, is_alt, caught), atol=1e-12
+    )
+
+    ctx = RunContext(NullClock(), task.workspace.home_position(), [])
+    chosen = sel.select(belief, sub.actions, ctx, np.random.default_rng(100 + seed), ConfirmMemory())
+    best = moves[int(np.argmax(slow))]
+    np.testing.assert_array_equal(chosen.action.waypoints, best.waypoints)
+    assert chosen.info["power"] == pytest.approx(slow.max(), abs=1e-12)
+    assert chosen.info["false_alarm"] <= sel.false_alarm
+    pred = chosen.info["confirm"]
+    assert pred["index"] == 1 and pred["of"] == 2
+
+
+def test_mode_belief_keeps_one_of_two_antipodal_yaw_modes():
+    """Two yaw modes nearly a half turn apart (0.4 and 0.4 - pi + 0.1 rad), 55 % and 45 %: their
+    circular mean is more than 0.2 rad off both; the mode's estimate is the heavier mode's yaw
+    (within 0.01 rad) and the belief's x and y (within 0.5 mm)."""
+    from actsense.primitives.spaces import ConfigurationSpace
+
+    space = ConfigurationSpace("C", ("x", "y", "yaw"), np.array([0.3, -0.2, -np.pi]), np.array([0.7, 0.2, np.pi]))
+    rng = np.random.default_rng(5)
+    n = 2000
+    parts = np.column_stack([rng.normal(0.5, 1e-3, n), rng.normal(0.0, 1e-3, n), rng.normal(0.4, 0.01, n)])
+    parts[: int(0.45 * n), 2] += 0.1 - np.pi
+    belief = ParticleBelief(space, parts, np.full(n, -np.log(n)))
+    assert abs(belief.estimate()[2] - 0.4) > 0.2
+    est = mode_belief(belief).estimate()
+    assert abs(est[2] - 0.4) < 0.01
+    np.testing.assert_allclose(est[:2], [0.5, 0.0], atol=5e-4)
+
+
+def test_verdict_bounds():
+    """Within k sigma_p along the predicted normal passes, beyond fails; contact vs miss counts."""
+    from actsense.primitives.actions import Observation
+
+    pred = {
+        "contact": True,
+        "point": [0.5, 0.0, 0.02],
+        "normal": [1.0, 0.0, 0.0],
+        "direction": [-1.0, 0.0, 0.0],
+        "point_bound": 0.01,
+        "normal_bound": 0.2,
+        "friction": 0.0,
+        "model": "arc",
+    }
+    stop = np.array([0.5, 0.0, 0.02])
+
+    def at(dx, dy=0.0, n=(1.0, 0.0, 0.0)):
+        return Observation(True, stop, point=np.array([0.5 + dx, dy, 0.02]), normal=np.array(n))
+
+    assert verdict(pred, at(0.009))[0]
+    assert verdict(pred, at(0.0, dy=0.05))[0]  # sliding along the face tells nothing
+    assert not verdict(pred, at(0.011))[0]
+    assert not verdict(pred, at(0.0, n=(np.cos(0.3), np.sin(0.3), 0.0)))[0]  # 0.3 rad: chord 0.30 > 0.2
+    assert not verdict(pred, Observation(False, stop))[0]
+    assert not verdict(pred, at(float("nan")))[0]
+    assert verdict({**pred, "contact": False, "point": None, "normal": None}, Observation(False, stop))[0]
+
+
+# ------------------------------------------------------------------ right and wrong estimates
+
+
+def _run_from(task, centre: np.ndarray, seed: int):
+    """A run of the T-slot task that starts in V with its belief put about ``centre``; it steps
+    until it leaves V (at most 6 actions) -> the run (``run.records``: its action records)."""
+    records = []
+    run = make_run(task, seed, on_action=lambda r, rec: records.append(rec))
+    run.records = records
+    space = task.subtasks["V"].space
+    run.belief = _belief_at(space, centre, 2000, np.array([0.0007, 0.0007, 0.003]), np.random.default_rng(seed))
+    run.run_state = RunState(run.belief, task.target)
+    run.start_belief = run.belief.copy()
+    for _ in range(6):
+        run.step()
+        if run.state != "V":
+            break
+    return run
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_right_estimate_is_confirmed(t_slot_task, seed):
+    """A belief within 1 mm of the true pose: two touches pass, localized (seeds 0-3, all)."""
+    truth = np.array([TRUE_POSE["x"], TRUE_POSE["y"], TRUE_POSE["yaw"]])
+    run = _run_from(t_slot_task, truth, seed)
+    assert run.path == ["V", "localized"], run.path
+    assert run.actions == 2
+    assert run.result().target_error_m < 0.005
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_wrong_mode_is_refuted_and_the_run_goes_back(t_slot_task, seed):
+    """A belief 80 mm across the block (the outer side face taken for the channel wall, which
+    faces the same way) holds all its mass within 1 mm, so the stop rule would take it. A
+    confirming touch fails before two pass (seeds 0-3, all: two at the first touch, two at the
+    second), the run goes back to S, and the failed touch is evidence: it is in the run's evidence
+    and went through the filter (the belief moved)."""
+    truth = np.array([TRUE_POSE["x"], TRUE_POSE["y"], TRUE_POSE["yaw"]])
+    wrong = truth + LOOK_ALIKE_SHIFT
+    run = _run_from(t_slot_task, wrong, seed)
+    assert run.path == ["V", "S"], run.path
+    assert run.actions <= 2 and len(run.ctx.evidence) == run.actions
+    confirm = run.records[-1].selection.info["confirm"]
+    assert confirm["index"] == run.actions and confirm["contact"]
+    start = run.start_belief
+    assert not (np.array_equal(run.belief.particles, start.particles) and np.allclose(run.belief.log_w, start.log_w))
+
+
+def test_the_whole_graph_finds_the_t_slot_block(t_slot_task):
+    """From the wrong mode, the run goes back, localizes again, passes two confirming touches in a
+    row and ends within tolerance (seed 0)."""
+    truth = np.array([TRUE_POSE["x"], TRUE_POSE["y"], TRUE_POSE["yaw"]])
+    run = make_run(t_slot_task, 0)
+    run.belief = _belief_at(
+        run.task.subtasks["V"].space,
+        truth + LOOK_ALIKE_SHIFT,
+        2000,
+        np.array([7e-4, 7e-4, 3e-3]),
+        np.random.default_rng(0),
+    )
+    run.run_state = RunState(run.belief, t_slot_task.target)
+    res = run.run()
+    assert res.path[:2] == ["V", "S"] and res.path[-2:] == ["V", "localized"], res.path
+    assert res.target_error_m < 0.005
+
+
+# ------------------------------------------------------------------ diagnostics
+
+
+def _lines(text: str, needle: str) -> tuple[int, int]:
+    """1-based (line, column) of the first ``needle`` in ``text``."""
+    for i, line in enumerate(text.splitlines(), 1):
+        if needle in line:
+            return i, line.index(needle) + 1
+    raise AssertionError(needle)
+
+
+def _table2_text() -> str:
+    """The verified Table 2 task, its mesh named by absolute path (the copy lives elsewhere)."""
+    return TABLE2.read_text().replace("../meshes/v_block.stl", str(ROOT / "tasks" / "meshes" / "v_block.stl"))
+
+
+def test_bad_setting_name_is_placed_at_its_line(tmp_path):
+    text = _table2_text().replace("{confirm: {touches: 2}}", "{confirm: {touchez: 2}}")
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    spec, diags = check_file(path)
+    assert spec is None
+    errors = [d for d in diags if d.severity == "error"]
+    assert len(errors) == 1
+    line, _ = _lines(text, "touchez")
+    assert errors[0].line == line
+    assert re.fullmatch(
+        rf".*bad\.yaml:{line}:\d+: error: .*unknown key 'touchez' \(did you mean 'touches'\?\)", errors[0].format()
+    ), errors[0].format()
+
+
+def test_confirmed_from_a_subtask_that_makes_no_confirming_touch(tmp_path):
+    text = _table2_text().replace(
+        "{from: V, to: localized, when: confirmed}", "{from: S, to: localized, when: confirmed}"
+    )
+    path = tmp_path / "never.yaml"
+    path.write_text(text)
+    _, diags = check_file(path)
+    errors = [d for d in diags if d.severity == "error"]
+    assert len(errors) == 1, [d.format() for d in diags]
+    line, col = _lines(text, "when: confirmed")
+    assert errors[0].line == line
+    assert "never fires" in errors[0].message and "random" in errors[0].message
+
+
+def test_bad_k_value(tmp_path):
+    text = _table2_text().replace("{confirm: {touches: 2}}", "{confirm: {touches: 2, k: -1}}")
+    path = tmp_path / "k.yaml"
+    path.write_text(text)
+    _, diags = check_file(path)
+    errors = [d for d in diags if d.severity == "error"]
+    assert len(errors) == 1 and errors[0].line == _lines(text, "k: -1")[0]
