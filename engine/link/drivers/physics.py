@@ -4,7 +4,9 @@ Its world comes from a task file, drawn exactly as `actsense run --backend physi
 from the seed: the mesh, the table, the ground-truth pose ("truth" stream, or --true-pose / the
 task's backend true_pose) and the F/T sensor's noise and bias ("sensor"); the physics settings
 are the task's ``backend: {physics: ...}`` (their defaults otherwise). Each move's guard force
-is the client's ``force_threshold``. Every new session restarts the world from the seed.
+is the client's ``force_threshold``. The world follows the run, as the simulator driver's does
+(``SimDriver.begin_run``): a session of the run whose world the driver holds goes on in it; any
+other starts from the seed, rebuilding that run's stored moves.
 """
 
 from __future__ import annotations
