@@ -59,3 +59,5 @@ class RunState:
 
 
 Predicate = Callable[[RunState], bool]
+#: A predicate may carry ``consumes``: the operator signals the arc it fires takes off the run's
+#: pending set (``signal`` does: a signal moves the run once). None by default.

@@ -213,8 +213,7 @@ class TaskRun:
     def _after(self, arc: Arc):
         def after(event) -> None:
             src = self._subtask  # the last subtask the belief belongs to (not a nested terminal)
-            if arc.event == "signal":
-                self.pending.discard(arc.settings)
+            self.pending -= getattr(arc.predicate, "consumes", frozenset())
             self._log(
                 ArcRecord(
                     from_=self._leaf,
@@ -332,8 +331,8 @@ class TaskRun:
             now=self.clock.now(),
             actions_in_subtask=rs.actions_in_subtask + 1,
             misses_in_a_row=0 if obs.contact else rs.misses_in_a_row + 1,
-            selection=selection,
             signals=self._signals(),
+            selection=selection,
         )
 
     def _action_record(self, sub: Subtask, move, obs, sel: Selection, res: UpdateResult, timing: dict) -> ActionRecord:

@@ -74,7 +74,11 @@ def build_time_over(t: float, ctx):
 
 
 def build_signal(name: str, ctx):
-    return lambda s: name in s.signals
+    def raised(s) -> bool:
+        return name in s.signals
+
+    raised.consumes = frozenset({name})  # the arc it fires takes the signal (engine/build/events.py)
+    return raised
 
 
 def build_finished(name: str, ctx):
@@ -92,10 +96,6 @@ def check_finished(name: str, ctx: CheckContext) -> list[Problem]:
     return out
 
 
-ENTRIES = {
-    "contact": Entry(build_contact),
-    "no_contact": Entry(build_no_contact),
-    "misses_in_a_row": Entry(build_misses_in_a_row, Annotated[int, Field(ge=1)]),
 def build_confirmed(_, ctx):
     """The last move was a confirming touch (selection ``confirm``) that passed its test, and the
     last of the streak of passes its selector asks for (``touches``)."""
@@ -133,6 +133,10 @@ def check_verification(_, ctx: CheckContext) -> list[Problem]:
     return out
 
 
+ENTRIES = {
+    "contact": Entry(build_contact),
+    "no_contact": Entry(build_no_contact),
+    "misses_in_a_row": Entry(build_misses_in_a_row, Annotated[int, Field(ge=1)]),
     "mass_within": Entry(build_mass_within, MassWithinSpec, check=check_mass_within),
     "entropy_below": Entry(build_entropy_below, float, check=check_entropy_below),
     "actions_over": Entry(build_actions_over, Annotated[int, Field(ge=0)]),
@@ -143,6 +147,6 @@ def check_verification(_, ctx: CheckContext) -> list[Problem]:
         Annotated[str, Field(description="A nested graph in this subtask reached this terminal state")],
         check=check_finished,
     ),
-}
     "confirmed": Entry(build_confirmed, check=check_verification),
     "refuted": Entry(build_refuted, check=check_verification),
+}

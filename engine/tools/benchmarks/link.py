@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -41,6 +43,25 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--moves", type=int, default=300, help="guarded moves to time (default 300)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--target-ms", type=float, default=5.0, help="pass when the median link cost is below (ms)")
+    p.add_argument(
+        "--soak-every",
+        type=int,
+        default=0,
+        metavar="N",
+        help="a soak: every N moves print this process's resident memory and thread count (client and "
+        "server share the process), so growth over a long session shows (default 0: off)",
+    )
+
+
+def _rss_mib() -> float:
+    """This process's resident set size (MiB), from /proc (0 where there is none)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
 
 
 def _run(args) -> int:
@@ -56,17 +77,22 @@ def _run(args) -> int:
     rng = np.random.default_rng(args.seed)
     belief = ParticleBelief.uniform(sub.space, 100, rng)
     moves = []
-    while len(moves) < args.moves:
+    while len(moves) < min(args.moves, 2000):  # a long soak cycles through 2,000 distinct moves
         moves += sub.actions.candidates(belief, rng, min(50, args.moves - len(moves)))
     with ProbeServer(driver, heartbeat_s=0.5, watchdog_s=5.0).start() as server:
         timed = _Timed(driver)
         client = RemoteBackend(f"{server.address[0]}:{server.address[1]}", task.probe, task.workspace)
         rtt = []
         try:
-            for m in moves[: args.moves]:
+            for k in range(args.moves):
                 t0 = time.perf_counter()
-                client.execute(m)
+                client.execute(moves[k % len(moves)])
                 rtt.append(time.perf_counter() - t0)
+                if args.soak_every and (k + 1) % args.soak_every == 0:
+                    print(
+                        f"  after {k + 1:7d} moves: resident {_rss_mib():7.1f} MiB, {threading.active_count()} threads",
+                        flush=True,
+                    )
         finally:
             client.close()
     rtt_a = np.array(rtt)
@@ -77,7 +103,8 @@ def _run(args) -> int:
     print(f"  round trip      median {np.median(rtt_a) * 1000:.3f} ms")
     print(f"  driver's time   median {np.median(own) * 1000:.3f} ms")
     print(
-        f"  link cost       median {med:.3f} ms, p90 {np.percentile(cost, 90):.3f} ms, max {cost.max():.3f} ms "
+        f"  link cost       median {med:.3f} ms, p90 {np.percentile(cost, 90):.3f} ms, "
+        f"p99 {np.percentile(cost, 99):.3f} ms, max {cost.max():.3f} ms "
         f"(round trip minus the driver's own time per move)"
     )
     try:
