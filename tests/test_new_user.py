@@ -65,9 +65,10 @@ def test_a_log_to_dev_null_runs(capsys):
 
 def test_a_closed_stdout_is_no_fault():
     """`actsense ... | head -1`: the reader goes away; no traceback, no fault line, 128 + SIGPIPE."""
+    # ~250 kB of JSON, several times a pipe's buffer: the writer is still writing when the reader goes
     script = (
         "import sys; from actsense.engine.cli.main import main; "
-        "sys.exit(main(['validate', '--json'] + [sys.argv[1]] * 200))"
+        "sys.exit(main(['validate', '--json'] + [sys.argv[1]] * 2000))"
     )
     proc = subprocess.Popen(
         [sys.executable, "-c", script, V_BLOCK], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT
