@@ -319,7 +319,8 @@ def test_every_page_the_docs_and_tasks_cite_exists():
 def test_the_readme_says_which_extras_the_bench_report_and_plot_want():
     text = (ROOT / "README.md").read_text()
     commands = text.split("```bash\n", 1)[1].split("```", 1)[0]
-    assert ".venv/bin/python -m pytest -q\n" in commands  # CI runs this line: it stays as it is
+    ci_line = (ROOT / ".ci" / "run").read_text().strip().splitlines()[-1]
+    assert "pytest" in ci_line and ci_line in commands.splitlines()  # CI runs exactly the README's command
     said = text.split("```", 2)[2].split("##", 1)[0]
     assert "about 5 minutes on 2 cores" in said
     assert "`dask` extra" in said and "`report` extra" in said and "'.[dask,report]'" in said
