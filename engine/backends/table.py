@@ -3,7 +3,7 @@
     kind     text on the command line      builds                         default clock
     sim      sim                           the exact simulator            model
     physics  physics                       the PyBullet force probe       model
-    tcp      tcp://HOST:PORT               a robot behind `actsense serve` model if it says `simulated`, else wall time
+    tcp      tcp://HOST:PORT               a robot behind `actsense serve` model if it says `simulated`, else real time
     replay   replay:RUN.jsonl              a recorded run's observations  model
 
 A builder takes the choice, the task and the seed's ``World`` and returns a ``ProbeBackend``;
@@ -18,9 +18,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from actsense.engine.errors import ConfigError
-
-#: a run's clock when the plan names none: "model" (the cost-model clock) or "wall" (real time)
-CLOCKS = ("model", "wall")
 
 
 @dataclass(frozen=True)
@@ -44,7 +41,7 @@ class BackendChoice:
 @dataclass(frozen=True)
 class BackendKind:
     """One row of the table: ``build(choice, task, world) -> ProbeBackend`` and the clock a run
-    on it uses when the plan names none (``default_clock(backend) -> "model" | "wall"``)."""
+    on it uses when the plan names none (``default_clock(backend) -> "model" | "real"``: the cost-model clock, or real time for a robot)."""
 
     name: str
     usage: str
@@ -78,7 +75,7 @@ def _replay(choice: BackendChoice, task, world):
 
 
 def _robot_clock(backend) -> str:
-    return "model" if "simulated" in backend.capabilities else "wall"
+    return "model" if "simulated" in backend.capabilities else "real"
 
 
 BACKENDS: dict[str, BackendKind] = {

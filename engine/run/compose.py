@@ -77,8 +77,8 @@ def _clock(plan: RunPlan, choice: BackendChoice | None, backend):
     kind = plan.clock
     if kind is None:
         kind = "model" if choice is None else default_clock(choice, backend)
-        if kind == "wall" and choice is not None:  # a robot: real time, not a simulation's
-            return WallClock()
+    if kind == "real":  # a robot's default: time as it passes, not a simulation's
+        return WallClock()
     if isinstance(kind, str):
         return make_clock(kind, plan.compute_slowdown)
     return kind
