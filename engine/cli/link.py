@@ -4,6 +4,8 @@ is built for every command."""
 
 from __future__ import annotations
 
+import json
+
 
 def add_parser(sub) -> None:
     k = sub.add_parser("link", help="talk to a robot server: its status, or reset a latched protective stop")
@@ -16,6 +18,12 @@ def add_parser(sub) -> None:
     k.add_argument("address", metavar="tcp://HOST:PORT")
     k.add_argument("--token-file", help="file holding the server's shared secret")
     k.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for each answer (default 5)")
+    k.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object: the robot, its limits, its safety state (and the reset)",
+    )
+    k.add_argument("--format", choices=["text", "json"], default="text", help="text, or json (the same as --json)")
     k.set_defaults(func=cmd_link)
 
 
@@ -52,28 +60,28 @@ def cmd_link(args) -> int:
         sock.sendall(P.encode(P.Hello(client="actsense link", session=f"link {args.action}", token=token)))
         w = expect("welcome")
         state = expect("state")
-        env = w.limits.envelope
-        print(f"robot     {w.robot.model} (driver {w.robot.driver}), capabilities {', '.join(w.capabilities)}")
-        print(
-            f"probe     radius {w.probe.radius * 1000:.3f} mm"
-            + ("" if w.position is None else f", at {', '.join(f'{v:.4f}' for v in w.position)} m")
-        )
-        print(f"envelope  {list(env.low)} .. {list(env.high)} m, table at z = {w.limits.table_z:g} m")
-        print(
-            f"limits    speed <= {w.limits.max_speed:g} m/s, force <= {w.limits.max_force:g} N, "
-            f"path <= {w.limits.max_move_s:g} s; heartbeat {w.heartbeat_s:g} s, watchdog {w.watchdog_s:g} s"
-        )
-        print(f"safety    {state.safety}")
+        status = {
+            "address": f"tcp://{choice.target}",
+            "robot": w.robot.model_dump(mode="json"),
+            "capabilities": list(w.capabilities),
+            "probe": w.probe.model_dump(mode="json"),
+            "position": None if w.position is None else list(w.position),
+            "limits": w.limits.model_dump(mode="json"),
+            "heartbeat_s": w.heartbeat_s,
+            "watchdog_s": w.watchdog_s,
+            "safety": state.safety,
+        }
         code = 0 if state.safety == "ok" else 1
         if args.action == "reset":
             sock.sendall(P.encode(P.ResetMsg(id="reset1")))
             ans = expect("accepted", "rejected")
             if isinstance(ans, P.Rejected):
-                print(f"reset     refused: {ans.code}: {ans.message}")
+                status["reset"] = {"done": False, "code": ans.code, "message": ans.message}
                 code = 1
             else:
-                print(f"reset     done; safety {expect('state').safety}")
+                status["reset"] = {"done": True, "safety": expect("state").safety}
                 code = 0
+        print(json.dumps(status, indent=2) if args.json or args.format == "json" else _status_text(status))
         sock.sendall(P.encode(P.Bye()))
         while reader.readline() is not None:  # the server releases control, then closes
             pass
@@ -84,3 +92,24 @@ def cmd_link(args) -> int:
         raise BackendError(f"tcp://{choice.target}: {exc.code}: {exc.message}") from None
     finally:
         sock.close()
+
+
+def _status_text(status: dict) -> str:
+    """The status (and the reset's outcome) as aligned lines, as `link status` prints them."""
+    robot, limits, env = status["robot"], status["limits"], status["limits"]["envelope"]
+    position = status["position"]
+    lines = [
+        f"robot     {robot['model']} (driver {robot['driver']}), capabilities {', '.join(status['capabilities'])}",
+        f"probe     radius {status['probe']['radius'] * 1000:.3f} mm"
+        + ("" if position is None else f", at {', '.join(f'{v:.4f}' for v in position)} m"),
+        f"envelope  {env['low']} .. {env['high']} m, table at z = {limits['table_z']:g} m",
+        f"limits    speed <= {limits['max_speed']:g} m/s, force <= {limits['max_force']:g} N, "
+        f"path <= {limits['max_move_s']:g} s; heartbeat {status['heartbeat_s']:g} s, watchdog {status['watchdog_s']:g} s",
+        f"safety    {status['safety']}",
+    ]
+    reset = status.get("reset")
+    if reset is not None and not reset["done"]:
+        lines.append(f"reset     refused: {reset['code']}: {reset['message']}")
+    elif reset is not None:
+        lines.append(f"reset     done; safety {reset['safety']}")
+    return "\n".join(lines)
