@@ -14,12 +14,13 @@ from actsense.engine.backends.remote import RemoteBackend, RemoteTimeouts
 from actsense.engine.backends.result_checks import CONTACT_TOL, PATH_TOL, check_result
 from actsense.engine.build.loader import load_task
 from actsense.engine.link.drivers.sim import SimDriver
+from actsense.engine.link.drivers.base import Contact, MoveResult
 from actsense.engine.link.server import ProbeServer
 from actsense.engine.runlog.jsonl import read_records
 from actsense.engine.wire import protocol as P
 from actsense.primitives.actions import GuardedMove
 from conftest import TASKS
-from linkutil import FakeServer, make_remote_run, welcome_for
+from linkutil import FakeServer, RawClient, RecordingDriver, make_remote_run, welcome_for
 
 TASK_FILE = TASKS / "table2" / "v_block.yaml"
 FAST = ["subtasks.S.particles=2000"]
@@ -394,3 +395,83 @@ def test_the_simulator_driver_never_trips_the_check(task):
             be.close()
     assert driver.moves == 240
     assert 60 <= sum(outcomes) <= 230  # both contacts and misses were checked
+
+
+# ------------------------------------------------------------ the server checks its own driver
+
+
+class _LyingDriver(RecordingDriver):
+    """Answers each move with ``lie(waypoints)``: a MoveResult a probe on that path cannot give."""
+
+    def __init__(self, lie):
+        super().__init__()
+        self.lie = lie
+
+    def guarded_move(self, waypoints, speeds, force_threshold, retract, abort):
+        self.moves.append(np.asarray(waypoints))
+        return self.lie(np.asarray(waypoints, dtype=float))
+
+
+def _touch_at(stop, point, normal=(0.0, 0.0, 1.0), travelled=0.05):
+    return MoveResult(
+        "contact", np.asarray(stop, float), travelled, 0.5, Contact(np.asarray(point, float), np.asarray(normal, float))
+    )
+
+
+SERVER_LIES = {
+    "contact 1 m away": lambda w: _touch_at(w[-1], w[-1] + [1.0, 0.0, 0.0]),
+    "stop off the path": lambda w: _touch_at(w[-1] + [0.05, 0.0, 0.0], w[-1] + [0.05, 0.0, -0.01]),
+    "faster than the robot": lambda w: MoveResult("no_contact", w[-1], 0.1, 1e-4),
+    "a miss that stopped short": lambda w: MoveResult("no_contact", w[0], 0.0, 0.2),
+}
+
+
+@pytest.mark.parametrize("kind", list(SERVER_LIES))
+def test_the_server_faults_an_impossible_result_of_its_own_driver(kind):
+    """What the driver reports is checked on the robot side before it is sent (the client's own
+    check_result, against the limits the welcome states): a lie goes out as `faulted`, latches a
+    protective stop, and the next move is rejected until a reset."""
+    driver = _LyingDriver(SERVER_LIES[kind])
+    with ProbeServer(driver).start() as server:
+        c = RawClient(server.address)
+        try:
+            c.hello()
+            c.send(_server_move("m1"))
+            res = c.recv_type("result")
+            assert res["outcome"] == "faulted", res
+            assert "impossible for the move sent" in res["message"], res["message"]
+            assert c.recv_type("state")["safety"] == "protective_stop"
+            c.send(_server_move("m2"))
+            assert c.recv_type("rejected")["code"] == "PROTECTIVE_STOP"
+        finally:
+            c.close()
+    assert len(driver.moves) == 1  # nothing moved after the lie
+
+
+def test_the_server_sends_a_possible_result_of_its_driver_unchanged():
+    """A legal touch (the point at the radius, the stop on the path) goes out as the driver gave it."""
+    r = RecordingDriver().info.probe_radius
+
+    def touch(w):
+        stop = w[0] + 0.5 * (w[-1] - w[0])
+        return _touch_at(stop, stop - [0.0, 0.0, r], travelled=float(np.linalg.norm(stop - w[0])))
+
+    with ProbeServer(_LyingDriver(touch)).start() as server:
+        c = RawClient(server.address)
+        try:
+            c.hello()
+            c.send(_server_move("m1"))
+            res = c.recv_type("result")
+            assert res["outcome"] == "contact" and np.allclose(res["stop_position"], [0.5, 0.5, 0.25])
+        finally:
+            c.close()
+
+
+def _server_move(mid: str) -> dict:
+    return {
+        "type": "guarded_move",
+        "v": 1,
+        "id": mid,
+        "guard": {"force_threshold": 5},
+        "waypoints": [{"p": [0.5, 0.5, 0.3], "speed": 0.5}, {"p": [0.5, 0.5, 0.2], "speed": 0.5}],
+    }

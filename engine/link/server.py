@@ -72,7 +72,11 @@ from pydantic import ValidationError
 
 from actsense.primitives.errors import ActsenseError
 
+from actsense.primitives.actions import GuardedMove, Probe
+
+from actsense.engine.backends.result_checks import check_result
 from actsense.engine.wire import protocol as P
+from actsense.engine.link.drivers.backend_driver import RETRACTS
 from actsense.engine.link.drivers.base import Driver, MoveResult
 from actsense.engine.link.safety import Watchdog, check_move, motion_time
 
@@ -247,6 +251,20 @@ class MoveStore:
             if self._file is not None:
                 self._file.close()
                 self._file = None
+
+
+@dataclass(frozen=True)
+class _Job:
+    """An accepted guarded move: (K, 3) waypoints, (K,) speeds (the first one the transit's),
+    the guard's force N, the retract (protocol spelling), ``planned`` s of worst-case motion,
+    ``start`` (3,) m where the probe was when it was accepted (None: the driver cannot say)."""
+
+    waypoints: np.ndarray
+    speeds: np.ndarray
+    force: float
+    retract: str
+    planned: float
+    start: np.ndarray | None
 
 
 class _Pending:
@@ -739,25 +757,29 @@ class ProbeServer:
             self._latched = reason
             log.warning("protective stop latched: %s", reason)
 
+    def wire_limits(self) -> P.Limits:
+        """The driver's limits as the welcome states them."""
+        lim = self.info.limits
+        return P.Limits(
+            max_speed=lim.max_speed,
+            max_force=lim.max_force,
+            max_move_s=lim.max_move_s,
+            envelope=P.Envelope(low=tuple(map(float, lim.envelope_low)), high=tuple(map(float, lim.envelope_high))),
+            table_z=float(lim.table_z),
+            transit_speed=None if lim.transit_speed is None else float(lim.transit_speed),
+            retract_speed=None if lim.retract_speed is None else float(lim.retract_speed),
+            overhead_s=float(lim.overhead_s),
+        )
+
     def welcome(self, hello: P.Hello) -> P.Welcome:
         i = self.info
-        lim = i.limits
         pos = self.driver.position()
         true_pose = i.extra.get("true_pose") if "sim_truth" in i.capabilities else None
         return P.Welcome(
             robot=P.Robot(model=i.model, driver=i.driver),
             capabilities=list(dict.fromkeys([*i.capabilities, "move_results"])),
             probe=P.ProbeInfo(radius=i.probe_radius),
-            limits=P.Limits(
-                max_speed=lim.max_speed,
-                max_force=lim.max_force,
-                max_move_s=lim.max_move_s,
-                envelope=P.Envelope(low=tuple(map(float, lim.envelope_low)), high=tuple(map(float, lim.envelope_high))),
-                table_z=float(lim.table_z),
-                transit_speed=None if lim.transit_speed is None else float(lim.transit_speed),
-                retract_speed=None if lim.retract_speed is None else float(lim.retract_speed),
-                overhead_s=float(lim.overhead_s),
-            ),
+            limits=self.wire_limits(),
             heartbeat_s=self.heartbeat_s,
             watchdog_s=self.watchdog_s,
             session=hello.session,
@@ -1023,7 +1045,7 @@ class _Session:
             if verdict is not None:
                 return self._reject(msg.id, verdict.code, verdict.message)
             planned = motion_time(w, s, lim, msg.retract, here)
-            job = ("move", msg.id, (w, s, msg.guard.force_threshold, msg.retract, planned), msg)
+            job = ("move", msg.id, _Job(w, s, msg.guard.force_threshold, msg.retract, planned, here), msg)
         self._abort.clear()
         with self._busy_lock:
             self._busy_id = msg.id
@@ -1055,14 +1077,15 @@ class _Session:
             if job is None:
                 return
             kind, mid, args, request = job
-            self._move_dog.arm(self._overrun_s(args[-1] if kind == "move" else None))
+            self._move_dog.arm(self._overrun_s(None if args is None else args.planned))
             try:
                 if kind == "home":
                     res = self.driver.home(self._abort)
                 else:
-                    w, s, force, retract, _ = args
-                    kw = {"transit_speed": float(s[0])} if self.server._takes_transit else {}
-                    res = self.driver.guarded_move(w, s[1:], force, retract, self._abort, **kw)
+                    kw = {"transit_speed": float(args.speeds[0])} if self.server._takes_transit else {}
+                    res = self.driver.guarded_move(
+                        args.waypoints, args.speeds[1:], args.force, args.retract, self._abort, **kw
+                    )
                     self.server.stats.moves += 1
             except Exception as exc:  # noqa: BLE001 - a driver bug is a fault, and the robot stops
                 log.exception("%s: driver failed during %s", self.peer, mid)
@@ -1070,7 +1093,7 @@ class _Session:
                 res = MoveResult("faulted", np.full(3, 0.0), 0.0, 0.0, message=f"driver error: {exc}")
             finally:
                 self._move_dog.disarm()
-            self._answer(mid, res, kind, request)
+            self._answer(mid, res, kind, request, args)
 
     def _overrun_s(self, planned: float | None) -> float:
         """s of wall time after which the running move counts as overrun and is stopped:
@@ -1088,7 +1111,21 @@ class _Session:
             wall = float(lim.max_move_s)
         return OVERRUN_FACTOR * float(wall) + OVERRUN_MARGIN_S
 
-    def _answer(self, mid: str, res: MoveResult, kind: str, request: P.Message) -> None:
+    def _impossible(self, msg: P.Result, job: "_Job") -> str | None:
+        """Why the driver's ``msg`` for ``job`` cannot be true (``check_result``, the client's own
+        check, against this server's limits), None when it is possible."""
+        move = GuardedMove(job.waypoints, job.speeds[1:], label="link", retract=RETRACTS[job.retract])
+        return check_result(
+            msg,
+            move,
+            Probe(radius=self.server.info.probe_radius),
+            self.server.wire_limits(),
+            start=job.start,
+            expected_s=job.planned,
+            max_s=OVERRUN_FACTOR * job.planned + OVERRUN_MARGIN_S,  # what the move watchdog allows
+        )
+
+    def _answer(self, mid: str, res: MoveResult, kind: str, request: P.Message, job: "_Job | None") -> None:
         try:
             c = res.contact
             contact = None
@@ -1110,11 +1147,15 @@ class _Session:
                 contact=contact,
                 message=res.message,
             )
+            why = None if job is None or msg.outcome not in ("contact", "no_contact") else self._impossible(msg, job)
+            if why is not None:
+                raise ValueError(f"impossible for the move sent: {why}")
         except (ValidationError, ValueError, TypeError) as exc:
             self._stop_motion("driver returned an invalid result")
-            self.server.latch(f"the driver returned an invalid result for {mid}")
             text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            self.server.latch(f"the driver returned an invalid result for {mid}: {text}")
             pos = self.driver.position()
+            pos = None if pos is None or not np.all(np.isfinite(pos)) else pos
             msg = P.Result(
                 id=mid,
                 outcome="faulted",

@@ -327,8 +327,11 @@ inside the same convex box.
   force/torque sensor; `model`: the robot's own model; `sim`: a simulator), `wrench` the measured
   `[fx, fy, fz, tx, ty, tz]` at the stop, when there is one.
 - `aborted`: stopped by `stop`, the watchdog or the duration limit; `faulted`: the robot faulted
-  (a protective stop, a controller error); `message` says why. The client treats both as the end of
-  the run: it never re-sends the move.
+  (a protective stop, a controller error), or its driver reported a result no probe on the sent
+  path could give (`actsense serve` checks every contact and miss its driver reports as the engine
+  does, against the welcome's limits, before sending it: off the path or the envelope, a contact
+  point not at the probe radius, faster than `max_speed`); `message` says why. The client treats
+  both as the end of the run: it never re-sends the move.
 
 ## Capabilities (`welcome.capabilities`)
 
