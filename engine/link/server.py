@@ -78,6 +78,7 @@ from actsense.engine.backends.result_checks import check_result
 from actsense.engine.wire import protocol as P
 from actsense.engine.link.drivers.backend_driver import RETRACTS
 from actsense.engine.link.drivers.base import Driver, MoveResult
+from actsense.engine.link.ids import IdSet
 from actsense.engine.link.safety import Watchdog, check_move, motion_time
 
 try:
@@ -175,7 +176,7 @@ class MoveStore:
         self.path = None if journal is None else Path(journal)
         self._lock = threading.Lock()
         self._recent: OrderedDict[tuple, dict] = OrderedDict()  # (run, id) -> entry, oldest first
-        self._ids: set[tuple] = set()  # every (run, id) of the journal and of this process
+        self._ids: dict[str | None, IdSet] = {}  # run -> every id of the journal and of this process
         self._file = None
         if self.path is not None:
             for entry in self._read():
@@ -207,7 +208,11 @@ class MoveStore:
 
     def _remember(self, entry: dict) -> None:
         key = (entry.get("run"), entry["id"])
-        self._ids.add(key)
+        if key[0] is not None:  # a session without a run checks its ids itself
+            ids = self._ids.get(key[0])
+            if ids is None:
+                ids = self._ids[key[0]] = IdSet()
+            ids.add(key[1])
         self._recent[key] = entry
         self._recent.move_to_end(key)
         while len(self._recent) > self.kept:
@@ -215,7 +220,8 @@ class MoveStore:
 
     def has_run(self, run: str | None, mid: str) -> bool:
         with self._lock:
-            return (run, mid) in self._ids
+            ids = self._ids.get(run)
+            return ids is not None and mid in ids
 
     def result_of(self, run: str | None, mid: str) -> P.Result | None:
         """The result sent for move ``mid`` of ``run``, None when unknown (never run, or forgotten
@@ -811,7 +817,7 @@ class _Session:
         self._busy_lock = threading.Lock()  # _busy_id and _stops_pending change together
         self._stops_pending = 0  # stops received during the running move, acknowledged at its end
         self._abort = threading.Event()
-        self._ids: set[str] = set()
+        self._ids = IdSet()
         self._controlling = False
         self._reader = threading.Thread(target=self._read_loop, name=f"link-reader-{self.peer}", daemon=True)
         self._worker = threading.Thread(target=self._work_loop, name=f"link-worker-{self.peer}", daemon=True)
