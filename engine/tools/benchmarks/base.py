@@ -13,3 +13,15 @@ class Benchmark:
     help: str
     add_arguments: Callable[[argparse.ArgumentParser], None]
     run: Callable[[argparse.Namespace], int]
+
+
+def add_json_arguments(p: argparse.ArgumentParser) -> None:
+    """``--json`` (one JSON object on stdout instead of the text report) and its alias
+    ``--format json``, as the other commands spell them."""
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the text report")
+    p.add_argument("--format", choices=["text", "json"], default="text", help="text, or json (the same as --json)")
+
+
+def wants_json(args: argparse.Namespace) -> bool:
+    """True when ``--json`` or ``--format json`` was given."""
+    return bool(getattr(args, "json", False) or getattr(args, "format", "text") == "json")

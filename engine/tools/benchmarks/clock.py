@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actsense.engine.tools.benchmarks.base import Benchmark
+from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, wants_json
 
 ROOT = Path(__file__).resolve().parent.parent
 #: (task file, overrides): the bundled tasks (grid kernels where `geometry: auto` picks them) and
@@ -152,14 +152,14 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         help="hold the coefficients engine/run/clock.py already has and fit only kinds of work it lacks "
         "(a new primitive's), so the figures measured on the current table stay comparable",
     )
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_json_arguments(p)
 
 
 def _run(args) -> int:
     import sys
 
     tasks = [(t, []) for t in args.tasks] if args.tasks else [(str(ROOT / t), o) for t, o in DEFAULT_TASKS]
-    say = (lambda s: print(s, file=sys.stderr, flush=True)) if not args.json else None
+    say = (lambda s: print(s, file=sys.stderr, flush=True)) if not wants_json(args) else None
     train = record_runs(tasks, list(range(args.seeds)), args.timer, say)
     test = (
         record_runs(tasks, list(range(args.seeds, args.seeds + args.holdout)), args.timer, say) if args.holdout else []
@@ -183,7 +183,7 @@ def _run(args) -> int:
     for r in train + test:
         r.pop("other")
         r.pop("segments", None)
-    if args.json:
+    if wants_json(args):
         print(json.dumps(result, indent=2, default=float))
         return 0
     print(

@@ -11,6 +11,7 @@ baseline is not). tests/test_wild_meshes.py checks the same meshes' outcomes.
 from __future__ import annotations
 
 import argparse
+import json
 import struct
 import tempfile
 import time
@@ -25,7 +26,7 @@ import trimesh
 from actsense.primitives.errors import MeshError
 from actsense.primitives.object_model import MAX_FACES, ObjectModel
 
-from actsense.engine.tools.benchmarks.base import Benchmark
+from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, wants_json
 
 
 def _box(extents=(0.1, 0.08, 0.05), at=(0.0, 0.0, 0.025)) -> trimesh.Trimesh:
@@ -221,6 +222,7 @@ def measure(path: Path) -> dict:
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--only", nargs="*", choices=list(WILD), help="these meshes only")
     p.add_argument("--markdown", action="store_true", help="a Markdown table (for a report)")
+    add_json_arguments(p)
 
 
 def _run(args) -> int:
@@ -232,9 +234,13 @@ def _run(args) -> int:
             path = write(Path(tmp))
             r = measure(path)
             path.unlink()
+            r["messages"] = [m.replace(str(path), path.name) for m in r["messages"]]
             sep = "<br>" if args.markdown else " | "
-            msg = sep.join(m.replace(str(path), path.name) for m in r["messages"]) or "-"
+            msg = sep.join(r["messages"]) or "-"
             rows.append((name, what, r, msg))
+    if wants_json(args):
+        print(json.dumps({"meshes": [{"mesh": name, "what": what, **r} for name, what, r, _ in rows]}, indent=2))
+        return 0
     if args.markdown:
         print("| mesh | what it is | gets | wall | CPU | peak memory | message |")
         print("|---|---|---|---|---|---|---|")

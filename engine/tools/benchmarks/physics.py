@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actsense.engine.tools.benchmarks.base import Benchmark
+from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, wants_json
 
 PARTS = ("solid_rectangle", "cylinder_box", "feature_part", "v_block")
 
@@ -26,7 +26,7 @@ def _arguments(p) -> None:
     p.add_argument("--mu", type=float, action="append", help="friction values (default 0, 0.3, 0.8)")
     p.add_argument("--timing-touches", type=int, default=30, help="10 cm touches timed (default 30)")
     p.add_argument("--first-seed", type=int, default=0)
-    p.add_argument("--json", action="store_true")
+    add_json_arguments(p)
 
 
 def _tasks_dir() -> Path:
@@ -233,7 +233,7 @@ def _run(args) -> int:
     mus = args.mu or [0.0, 0.3, 0.8]
     rows = compare(args.moves, mus, args.first_seed) if args.moves > 0 else []
     timing = [time_touch(args.timing_touches, True), time_touch(max(args.timing_touches // 3, 3), False)]
-    if args.json:
+    if wants_json(args):
         print(json.dumps({"comparison": rows, "timing": timing}, indent=2))
     else:
         print(format_tables(rows, timing))

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actsense.engine.tools.benchmarks.base import Benchmark
+from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, wants_json
 from actsense.engine.experiments.results import identity
 
 
@@ -41,7 +41,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         help="serial and parallel benches this many times each, alternating (the machine's speed drifts "
         "between minutes: the mean speed-up over pairs, with its 95%% interval)",
     )
-    p.add_argument("--json", action="store_true")
+    add_json_arguments(p)
 
 
 def _timed(trials, **where) -> tuple[float, list[dict], str]:
@@ -138,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         "trial_errors": errors,
         "load_average_1min": {"before": load0[0], "after": load2[0]},
     }
-    if args.json:
+    if wants_json(args):
         print(json.dumps(out, indent=2))
     else:
         print(f"trials          {len(trials)}")

@@ -19,7 +19,7 @@ import sys
 import tempfile
 import time
 
-from actsense.engine.tools.benchmarks.base import Benchmark
+from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, wants_json
 
 DEFAULT_TASK = "tasks/table2/v_block.yaml"
 
@@ -28,7 +28,7 @@ def _add_arguments(p) -> None:
     p.add_argument("files", nargs="*", default=[DEFAULT_TASK], help=f"task files (default {DEFAULT_TASK})")
     p.add_argument("--runs", type=int, default=15, help="timed runs per file after the first (default 15)")
     p.add_argument("--cold", action="store_true", help="an empty mesh-facts cache for every run")
-    p.add_argument("--json", action="store_true")
+    add_json_arguments(p)
 
 
 def _cpu() -> float:
@@ -68,7 +68,7 @@ def _run(args) -> int:
     baseline = statistics.median([_time([sys.executable, "-c", "pass"]) for _ in range(5)])
     rows = [_measure(p, max(1, args.runs), args.cold) for p in args.files]
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    if args.json:
+    if wants_json(args):
         print(json.dumps({"files": rows, "python_startup_s": baseline, "load_average": load}, indent=2))
         return 0
     print(

@@ -1,0 +1,96 @@
+"""Every `actsense benchmark` prints one JSON object with --json (or --format json), on sizes
+small enough for the suite; and the update profile's stages add up to its total."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from actsense.engine.cli.main import main
+from actsense.engine.tools.benchmarks.registry import benchmarks
+
+
+def _json_of(capsys, argv: list[str], code: int = 0) -> dict:
+    assert main(argv) == code
+    out = capsys.readouterr().out
+    return json.loads(out)  # the whole of stdout is one object
+
+
+@pytest.mark.parametrize("name", sorted(benchmarks()))
+def test_every_benchmark_takes_json_and_its_format_alias(name):
+    import argparse
+
+    from actsense.engine.tools.benchmarks.base import wants_json
+
+    p = argparse.ArgumentParser()
+    benchmarks()[name].add_arguments(p)
+    assert wants_json(p.parse_args(["--json"])) and wants_json(p.parse_args(["--format", "json"]))
+    assert not wants_json(p.parse_args([]))
+
+
+def test_meshes_json(capsys):
+    r = _json_of(capsys, ["benchmark", "meshes", "--only", "empty", "open_shell", "--json"])
+    assert [m["mesh"] for m in r["meshes"]] == ["empty", "open_shell"]
+    assert r["meshes"][0]["outcome"] == "error" and r["meshes"][1]["outcome"] == "warnings"
+    assert all(m["seconds"] >= 0 and m["peak_mib"] >= 0 for m in r["meshes"])
+    again = _json_of(capsys, ["benchmark", "meshes", "--only", "empty", "--format", "json"])
+    assert again["meshes"][0]["messages"] == r["meshes"][0]["messages"]
+
+
+def test_link_json(capsys):
+    r = _json_of(capsys, ["benchmark", "link", "--moves", "6", "--soak-every", "3", "--target-ms", "1e9", "--json"])
+    assert r["moves"] == 6 and r["met"] is True
+    assert [s["moves"] for s in r["soak"]] == [3, 6]
+    assert r["link_cost_ms"]["median"] <= r["link_cost_ms"]["max"]
+
+
+def test_geometry_json(capsys):
+    argv = ["benchmark", "geometry", "--only", "notched_cube", "--sizes", "200", "--no-large", "--no-pipeline"]
+    r = _json_of(capsys, argv + ["--json"])
+    (mesh,) = r["kernel"]["meshes"]
+    assert mesh["name"] == "notched_cube" and [q["n"] for q in mesh["queries"]] == [200]
+    assert mesh["queries"][0]["nearest"]["grid_x"] > 0 and r["pipeline"] is None
+
+
+def test_geometry_unknown_mesh_is_one_line(capsys):
+    assert main(["benchmark", "geometry", "--only", "no_such_part", "--json"]) != 0
+    err = capsys.readouterr().err
+    assert "no_such_part" in err and "Traceback" not in err
+
+
+def test_update_profile_json_stages_add_up(capsys):
+    argv = ["benchmark", "update-profile", "--particles", "400", "--repeats", "1"]
+    argv += ["--candidates", "2", "--hypotheses", "4", "--outcome-particles", "40", "--format", "json"]
+    r = _json_of(capsys, argv)
+    for case in ("contact", "miss"):
+        b = r["update"][case]
+        assert b["missing"] == []
+        assert sum(s["ms"] for s in b["stages"]) == pytest.approx(b["total_ms"])
+        assert sum(s["share"] for s in b["stages"]) == pytest.approx(1.0)
+        assert all(s["ms"] >= 0 for s in b["stages"][:-1])
+    stages = {s["stage"]: s for s in r["update"]["contact"]["stages"]}
+    assert stages["contact point term: nearest kernel"]["calls"] >= 1
+    assert stages["normal term (friction arc model)"]["calls"] >= 1
+    assert r["update"]["miss"]["stages"][0]["calls"] == 1  # the observation checks, once
+    d = r["decision"]
+    assert d["missing"] == [] and sum(s["share"] for s in d["stages"]) == pytest.approx(1.0)
+    assert {s["stage"]: s["calls"] for s in d["stages"]}["entropy (Boers et al.)"] == 2  # one per candidate
+
+
+def test_stage_timer_is_exclusive_and_restores():
+    import time
+    import types
+
+    from actsense.engine.tools.benchmarks.stages import Stage, StageTimer
+
+    ns = types.SimpleNamespace()
+    ns.inner = lambda: time.sleep(0.02)
+    ns.outer = lambda: (time.sleep(0.01), ns.inner())
+    original = ns.inner
+    timer = StageTimer([Stage("inner", ns, "inner"), Stage("outer", ns, "outer"), Stage("gone", ns, "nope")])
+    with timer:
+        ns.outer()
+    assert ns.inner is original and timer.missing == ["SimpleNamespace.nope"]
+    assert 0.02 <= timer.seconds["inner"] < 0.2
+    assert 0.01 <= timer.seconds["outer"] < timer.seconds["inner"]  # its child's time taken off
