@@ -457,6 +457,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         add_plot(sub)
     else:
         sub.add_parser("plot", help="pictures of one run")
+    from actsense.engine.cli.export import add_parser as add_export  # light: argparse only
+
+    add_export(sub)
     return p
 
 
