@@ -101,6 +101,11 @@ def cmd_run(args) -> int:
     recording, seed = _resume(args, task)
     check_true_pose(task, parse_pose(args.true_pose))
     progress, watch = _Progress(not args.quiet), FaultWatch()
+    view = None
+    if args.view:
+        from actsense.engine.cli.view import open_run_view
+
+        view = open_run_view(task, args)
     plan = RunPlan(
         task,
         seed,
@@ -109,7 +114,7 @@ def cmd_run(args) -> int:
         clock=args.clock,
         compute_slowdown=args.compute_slowdown,
         log_path=args.log or log_path_in("runs", task.name, seed, time.strftime("%Y%m%d-%H%M%S"), os.getpid()),
-        listeners=(OnAction(progress), watch),
+        listeners=(OnAction(progress), watch) + (() if view is None else (view.feed(),)),
         policy=args.policy,
         signals=tuple(parse_signals(args.signal)),
         resume=recording,
@@ -120,11 +125,17 @@ def cmd_run(args) -> int:
     except KeyboardInterrupt:
         progress.end()
         _interrupted(args, plan.log_path)
+        if view is not None:
+            view.close()
         return EXIT_INTERRUPTED
     finally:
         progress.end()
     res = result.to_dict()
-    print(json.dumps(res, indent=2) if args.json else _summary(res))
+    print(json.dumps(res, indent=2) if args.json else _summary(res), flush=view is not None)
+    if view is not None:
+        from actsense.engine.cli.view import keep_run_view
+
+        keep_run_view(view)
     if watch.fault is not None:  # the backend stopped the run: a fault, not a failed localization
         print(f"actsense: fault: {watch.fault}", file=sys.stderr)
         return EXIT_FAULT
@@ -392,6 +403,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     overrides(v)
     v.set_defaults(func=cmd_validate)
 
+    r.add_argument("--view", action="store_true", help="serve a live 3D view of the run in the browser (docs/view.md)")
+    r.add_argument("--view-wait", action="store_true", help="with --view: wait for a browser before the first move")
+    from actsense.engine.cli.view import view_options  # light: argparse only
+
+    view_options(r, prefix="view-")
     g = sub.add_parser("graph", help="draw a task graph (Mermaid, Graphviz dot, or PNG through Graphviz)")
     g.add_argument("file")
     g.add_argument("--format", choices=["mermaid", "dot", "png"], default="mermaid")
@@ -457,6 +473,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         add_plot(sub)
     else:
         sub.add_parser("plot", help="pictures of one run")
+    from actsense.engine.cli.view import add_parser as add_view  # light: argparse only
+
+    add_view(sub)
     from actsense.engine.cli.export import add_parser as add_export  # light: argparse only
 
     add_export(sub)

@@ -25,7 +25,8 @@ from actsense.primitives.transforms import to_world_frame
 
 from actsense.engine.errors import ConfigError
 from actsense.engine.runlog.recording import read_recording
-from actsense.engine.runlog.records import ActionRecord, ExecutedRecord
+from actsense.engine.runlog.records import ActionRecord
+from actsense.engine.experiments.scene import RunScene, load_task_of
 from actsense.engine.experiments.deps import require
 from actsense.engine.experiments.report import pyplot
 
@@ -68,64 +69,29 @@ def outline_at(edges_obj: np.ndarray, pose: np.ndarray) -> np.ndarray:
     return pts.reshape(-1, 2, 3)[:, :, :2]
 
 
-def travelled_path(waypoints: np.ndarray, travelled: float | None) -> np.ndarray:
-    """The waypoints up to ``travelled`` m along the path (the stop point last)."""
-    if travelled is None:
-        return waypoints
-    seg = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    k = int(np.searchsorted(cum, travelled, side="right"))
-    if k >= len(waypoints):
-        return waypoints
-    frac = (travelled - cum[k - 1]) / max(seg[k - 1], 1e-12)
-    return np.vstack([waypoints[:k], waypoints[k - 1] + frac * (waypoints[k] - waypoints[k - 1])])
-
-
-class RunPictures:
-    """The geometry and records of one run, ready to draw."""
+class RunPictures(RunScene):
+    """The geometry and records of one run, ready to draw (the scene of ``scene.py``, with its
+    outlines seen from above)."""
 
     def __init__(self, log: str | Path, task_file: str | None = None, overrides: list[str] | None = None) -> None:
-        from actsense.engine.build.loader import load_task
-
         rec = read_recording(log)
-        #: i -> the executed record (the move and the observation of action i)
-        self.executed: dict[int, ExecutedRecord] = {s.i: s.record for s in rec.steps}
-        self.actions: list[ActionRecord] = [a for i, a in sorted(rec.actions.items()) if i in self.executed]
+        super().__init__(load_task_of(log, task_file or rec.start.file, overrides), rec.start.task, rec.start.true_pose)
+        for r in rec.records:
+            self.add(r)
         if not self.actions:
             raise ConfigError(f"{log}: the run made no action: nothing to draw")
-        self.arcs = rec.arcs
-        self.end = rec.end
-        file = task_file or rec.start.file
-        if not file or not Path(file).exists():
-            raise ConfigError(f"{log}: the task file '{file}' it names is not here; give it with --task")
-        self.task, _ = load_task(file, overrides)
-        self.name = rec.start.task
-        self.true_pose = None if rec.start.true_pose is None else np.asarray(rec.start.true_pose, dtype=float)
         self._outlines: dict[int, np.ndarray] = {}
-        self.has_particles = any(a.particles for a in self.actions)
 
     def model_edges(self, subtask: str | None) -> np.ndarray:
-        model = self.task.subtasks[subtask].model if subtask in self.task.subtasks else self.task.object_model
+        model = self.model(subtask)
         key = id(model)
         if key not in self._outlines:
             self._outlines[key] = silhouette(model.mesh)
         return self._outlines[key]
 
-    def estimate_pose(self, rec: ActionRecord) -> np.ndarray | None:
-        sub = self.task.subtasks.get(rec.subtask)
-        est = rec.belief.estimate
-        if sub is None or not all(d in est for d in sub.space.dofs):
-            return None
-        return sub.space.full_poses(np.array([[est[d] for d in sub.space.dofs]], dtype=float))[0]
-
     def particles_xy(self, rec: ActionRecord) -> tuple[np.ndarray, np.ndarray] | None:
-        p = rec.particles
-        sub = self.task.subtasks.get(rec.subtask)
-        if not p or sub is None or list(p.dofs) != list(sub.space.dofs):
-            return None
-        x = np.asarray(p.x, dtype=float).reshape(-1, len(p.dofs))
-        poses = sub.space.full_poses(x)
-        return poses[:, :2], np.asarray(p.w, dtype=float)
+        poses = self.particle_poses(rec)
+        return None if poses is None else (poses[0][:, :2], poses[1])
 
     def extent(self) -> tuple[float, float, float, float]:
         pts = [np.asarray(self.executed[a.i].move.waypoints)[:, :2] for a in self.actions]
@@ -180,7 +146,7 @@ def _draw_view(ax, pics: RunPictures, i: int, xlim, ylim, cmap, norm, zoomed: bo
     for j, a in enumerate(pics.actions[: i + 1]):
         ex = pics.executed[a.i]
         obs = ex.observation
-        path = travelled_path(np.asarray(ex.move.waypoints, dtype=float), obs.travelled)
+        path = pics.path(a)
         last = j == i
         ax.plot(
             path[:, 0],
