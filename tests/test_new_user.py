@@ -335,7 +335,7 @@ def test_the_cli_page_lists_every_command():
     for name in sub.choices:
         assert name in usage, name
         assert f"[`{name}`]" in table or f"| `{name}` |" in table, name
-    assert len(sub.choices) == 12
+    assert len(sub.choices) == 13
 
 
 def test_the_reference_has_a_log_section_and_every_key_a_meaning():
