@@ -275,8 +275,12 @@ def test_calibrate_prefers_a_friction_model_on_the_physics_probe(tmp_path):
 
     path = TASKS / "table2" / "solid_rectangle.yaml"
     cal = calibrate([_sim_log(tmp_path / "phys.jsonl", path, 0, 0, 60, 7, friction=0.3)])
-    assert cal["friction"] == 0.3 and "physics backend" in cal["friction_source"]  # from the start record
-    assert cal["within_cone"] > 0.95
+    assert cal["backend_friction"] == 0.3  # the start record's mu: reported, never used
+    # every touch comes in 12.6 deg off the normal and sticks: mu is at least tan(12.6 deg), no more is known
+    est = cal["friction_estimate"]
+    assert est["value"] is None and est["interval"][1] is None and 0.2 < est["interval"][0] <= 0.3
+    assert cal["friction"] == est["interval"][0] and "lower bound" in cal["friction_source"]
+    assert cal["normal_angle_deg"]["p90"] < np.degrees(np.arctan(0.3)) + 2.0  # within the true cone
     assert cal["best_normal_model"] in ("arc", "cone")
     fits = cal["normal_models"]
     assert fits["arc"]["mean_log_density"] > fits["gaussian"]["mean_log_density"] + 0.5
@@ -284,7 +288,7 @@ def test_calibrate_prefers_a_friction_model_on_the_physics_probe(tmp_path):
 
 def test_calibrate_takes_mu_from_the_logs_of_runs_with_the_physics_backend(tmp_path, capsys):
     """`actsense run` of a simulator task with `--backend physics` (friction 0.3): the start record
-    names the backend and its settings, and `actsense calibrate` takes mu from there."""
+    names the backend and its settings; `actsense calibrate` reports that mu beside its estimate."""
     from actsense.engine.cli.main import main
     from actsense.engine.runlog.recording import read_recording
     from actsense.engine.tools.calibrate import calibrate
@@ -300,11 +304,11 @@ def test_calibrate_takes_mu_from_the_logs_of_runs_with_the_physics_backend(tmp_p
     assert start.backend.kind == "physics" and start.backend.settings["friction"] == 0.3
     assert start.backend.settings["contact_stiffness"] > 0 and "force_threshold" in start.backend.settings
     cal = calibrate(logs)
-    assert cal["friction"] == 0.3 and cal["friction_source"] == "from the logs' start records (physics backend)"
-    assert calibrate(logs, friction=0.5)["friction"] == 0.5  # --friction overrides the logs
+    assert cal["backend_friction"] == 0.3 and cal["friction_source"].startswith("estimated")
+    assert calibrate(logs, friction=0.5)["friction"] == 0.5  # --friction overrides the estimate
     capsys.readouterr()
     assert main(["calibrate", *logs]) == 0
-    assert "mu = 0.3 from the logs' start records (physics backend)" in capsys.readouterr().out
+    assert "the logs' backend (physics backend) was set to mu = 0.3" in capsys.readouterr().out
 
 
 def test_physics_driver_moves_the_probe_with_the_clients_guard():

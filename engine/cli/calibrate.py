@@ -8,15 +8,16 @@ import json
 def add_parser(sub) -> None:
     c = sub.add_parser(
         "calibrate",
-        help="estimate sigma_p, sigma_n, the normal model, false-contact and miss "
-        "rates from run logs whose true pose is known; print the YAML to paste",
+        help="estimate the friction mu, sigma_p, sigma_n (each with a 95 %% interval), the normal model, "
+        "false-contact and miss rates from run logs whose true pose is known; print the YAML to paste",
     )
     c.add_argument("logs", nargs="+", help="run logs (JSONL) of simulated, physics or measured-pose runs")
     c.add_argument(
         "--friction",
         type=float,
-        help="mu for the cone and arc models (default: the one the logs' start records name for their backend: "
-        "the physics probe's friction, 0 for the exact simulator)",
+        help="mu for the cone and arc models (default: estimated from the touches, the upper end of its "
+        "95 %% interval, or its lower bound when the touches bound it from below only); the estimate is "
+        "reported either way",
     )
     c.add_argument("--task", help="the task file (default: the one named in each log's start record)")
     c.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo normalisation")
