@@ -14,8 +14,12 @@ from actsense.engine.link.ids import IdSet
 ID_CHARS = string.ascii_letters + string.digits + "_.:-"
 ids = st.one_of(
     st.text(ID_CHARS, min_size=1, max_size=64),
-    st.builds(lambda p, n, s: f"{p}{n}{s}", st.sampled_from(["m", "h", "", "x:"]), st.integers(0, 10**20),
-              st.sampled_from(["", ".r1", ".r2", ".ab12", "0"])),
+    st.builds(
+        lambda p, n, s: f"{p}{n}{s}",
+        st.sampled_from(["m", "h", "", "x:"]),
+        st.integers(0, 10**20),
+        st.sampled_from(["", ".r1", ".r2", ".ab12", "0"]),
+    ),
     st.builds(lambda n: f"m{n:04d}", st.integers(0, 20)),  # leading zeros: not the same text as m7
 )
 
