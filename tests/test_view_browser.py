@@ -223,7 +223,7 @@ def test_without_the_view_extra_a_one_line_error(tmp_path):
     ):
         p = subprocess.run([sys.executable, "-c", code, *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert p.returncode == 2, p.stderr
-        assert p.stderr.strip().splitlines() == ["actsense: the live view needs viser: pip install 'actsense[view]'"], (
-            p.stderr
-        )
+        assert p.stderr.strip().splitlines() == [
+            "actsense: error: the live view needs viser: pip install 'actsense[view]'"
+        ], p.stderr
         assert not (tmp_path / "r.jsonl").exists()  # nothing ran
