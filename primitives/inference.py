@@ -277,6 +277,9 @@ class ParticleFilter(InferenceScheme):
                           posterior, slowing convergence) and the multimodal choice (0.5: copies
                           stay too close, confidently wrong modes come back); docs/trust.md
                           gives the runs that chose it
+    noise_check         : false-alarm rate of the noise-model check before a stop rule declares
+                          localized (``refinement.noise_test`` on the accepted contacts'
+                          residuals; the run loop applies it); 0: no check
     """
 
     model: ObjectModel
@@ -290,6 +293,7 @@ class ParticleFilter(InferenceScheme):
     min_ess: float = 0.05
     max_stages: int = 8
     regularization: float = 0.75
+    noise_check: float = 0.0
 
     def check(self, belief: ParticleBelief, move: GuardedMove, obs: Observation) -> ObservationCheck:
         """The observation cleaned (unit normal), or refused with a reason (observation_checks)."""

@@ -189,6 +189,7 @@ def _summary(r: dict) -> str:
         true = ", ".join(f"{k}={r['true_pose'][k]:.4f}" for k in r["estimate"])
         lines.append(f"  true pose     {true}")
         lines.append(f"  target error  {r['target_error_m'] * 1000:.2f} mm")
+    lines += _refined_lines(r)
     t = r["time"]
     lines += [
         f"  mass within   {r['mass_within'] * 100:.1f} % of the tolerance",
@@ -197,6 +198,23 @@ def _summary(r: dict) -> str:
         f"  log           {r['log']}",
     ]
     return "\n".join(lines)
+
+
+def _refined_lines(r: dict) -> list[str]:
+    """The least-squares refinement beside the filter's estimate (docs/refinement.md)."""
+    ref = r.get("refined")
+    if not ref:
+        return [] if not r.get("noise_alarms") else [f"  noise check   refused `localized` {r['noise_alarms']}x"]
+    est = ", ".join(f"{k}={v:.4f}" for k, v in ref["estimate"].items())
+    mm = lambda v: "n/a" if v is None else f"{v * 1000:.2f} mm"  # noqa: E731
+    line = f"  refined       {est} ({ref['contacts']} contacts; predicted RMS {mm(ref['target_std_m'])}"
+    line += f", Cramér-Rao {mm(ref['crb_target_m'])} at the {ref['crb_at'].replace('_', ' ')}"
+    if ref["target_error_m"] is not None:
+        line += f", error {mm(ref['target_error_m'])}"
+    out = [line + ")"]
+    if r.get("noise_alarms"):
+        out.append(f"  noise check   refused `localized` {r['noise_alarms']}x: the noise model looked too confident")
+    return out
 
 
 def cmd_bench(args) -> int:

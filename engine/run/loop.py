@@ -45,6 +45,7 @@ from actsense.engine.runlog.records import (
     ExecutedRecord,
     FaultRecord,
     Move,
+    NoiseCheckRecord,
     ObservationRecord,
     SelectionInfo,
     StartRecord,
@@ -52,6 +53,7 @@ from actsense.engine.runlog.records import (
     WallTiming,
 )
 from actsense.engine.run.listeners import Listener, LogWriter
+from actsense.engine.run.refined import AcceptedContact, accepted_contact, check_noise, refine_subtask
 from actsense.engine.run.sources import SelectorSource
 
 
@@ -82,6 +84,8 @@ class RunResult:
     reason: str = ""
     second_contact_s: float | None = None
     particles: dict = field(default_factory=dict)
+    refined: dict | None = None  # the least-squares refinement beside ``estimate`` (run/refined.py)
+    noise_alarms: int = 0  # arcs into `localized` the noise check refused
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -158,6 +162,10 @@ class TaskRun:
         self.last_refusal = ""
         self.second_contact_s: float | None = None
         self.reason = ""
+        self.accepted: list[AcceptedContact] = []  # contacts the inference took in, for the refinement
+        self.noise_alarms = 0
+        self.noise_alarm = ""  # the last refusal's reason
+        self.refined = None
         if start_position is None:
             start_position = task.workspace.home_position()
         self.ctx = RunContext(clock, np.asarray(start_position, dtype=float), [])
@@ -208,7 +216,44 @@ class TaskRun:
         return any(a.startswith(dest + SEP) for a in self.allowed)  # a nested graph the policy enters
 
     def _condition(self, arc: Arc):
-        return lambda event: self._enabled(arc.dest) and bool(arc.predicate(self.run_state))
+        def condition(event) -> bool:
+            if not (self._enabled(arc.dest) and bool(arc.predicate(self.run_state))):
+                return False
+            return arc.dest != "localized" or self._noise_consistent(arc)
+
+        return condition
+
+    def _noise_consistent(self, arc: Arc) -> bool:
+        """A subtask whose filter checks its noise model (``noise_check``) declares localized only
+        when the residuals of its accepted contacts fit the model (run/refined.py); logged."""
+        sub = self.task.subtasks[self._subtask]
+        w0 = time.perf_counter()
+        checked = check_noise(self.task, sub, self.belief, self.accepted)
+        if checked is None:
+            return True
+        test, contacts = checked
+        self._log(
+            NoiseCheckRecord(
+                subtask=sub.name,
+                arc=f"{arc.source} -> {arc.dest}",
+                contacts=contacts,
+                points_chi2=test.points_chi2,
+                points_dof=test.points_dof,
+                points_p=test.points_p,
+                sigma_p_fit=test.sigma_p_fit,
+                normals_beyond=test.normals_beyond,
+                normals=test.normals,
+                normals_p=test.normals_p,
+                false_alarm=test.false_alarm,
+                refused=test.too_confident,
+                t=self.clock.now(),
+                wall_s=time.perf_counter() - w0,
+            )
+        )
+        if test.too_confident:
+            self.noise_alarms += 1
+            self.noise_alarm = f"subtask {sub.name}: the noise model looks too confident ({test.describe()})"
+        return not test.too_confident
 
     def _after(self, arc: Arc):
         def after(event) -> None:
@@ -316,6 +361,10 @@ class TaskRun:
                 self.belief, move, obs, self.ctx, self.rng_inference, self.memory[sub.name].inference
             )
         self.belief = res.belief
+        if not res.refused:
+            contact = accepted_contact(sub.name, move, obs)
+            if contact is not None:
+                self.accepted.append(contact)
         self.recoveries += int(res.recovered)
         self.refused_in_a_row = self.refused_in_a_row + 1 if res.refused else 0
         self.last_refusal = res.refused or ""
@@ -427,12 +476,21 @@ class TaskRun:
                     self.step()
             finally:
                 self.clock.advance(self.backend.home())
+            self.refine()
             result = self.result()
             self._log(EndRecord(**result.to_dict()))
             return result
         finally:
             for listener in self.listeners:
                 listener.on_end(self)
+
+    def refine(self) -> None:
+        """The least-squares refinement of the last subtask's belief over its accepted contacts,
+        beside the filter's estimate (run/refined.py); after the run's time is taken, so it is
+        never charged to the run clock and never changes what the run did."""
+        sub = self.task.subtasks[self._subtask]
+        found = refine_subtask(self.task, sub, self.belief, self.accepted, self.true_pose)
+        self.refined = None if found is None else found.model_dump()
 
     def result(self) -> RunResult:
         tol = self.task.spec.tolerance
@@ -464,10 +522,19 @@ class TaskRun:
             log=None if self.log is None else str(self.log.path),
             policy=self.policy,
             recoveries=self.recoveries,
-            reason=self.reason,
+            reason=self._reason(),
             second_contact_s=self.second_contact_s,
             particles={name: s.particles for name, s in self.task.subtasks.items()},
+            refined=self.refined,
+            noise_alarms=self.noise_alarms,
         )
+
+    def _reason(self) -> str:
+        """Why the run failed; a run the noise check kept from declaring localized says so."""
+        if self.state == "localized" or not self.noise_alarm:
+            return self.reason
+        refused = f"localized refused {self.noise_alarms}x: {self.noise_alarm}"
+        return f"{self.reason}; {refused}" if self.reason else refused
 
 
 __all__ = ["TaskRun", "RunResult", "ActsenseError"]

@@ -1,8 +1,10 @@
-"""The run log's records, one pydantic model per ``type``: start, executed, action, arc, fault, end.
+"""The run log's records, one pydantic model per ``type``: start, executed, action, arc, fault,
+noise_check, end.
 
 A run log is JSONL, one record per line, in the order: one ``start``; per action an ``executed``
 record (written the moment the backend returns) and an ``action`` record (after the belief
-update); an ``arc`` record per state change; a ``fault`` record when the backend stopped the
+update); a ``noise_check`` record when a stop rule into ``localized`` is tested against the noise
+model; an ``arc`` record per state change; a ``fault`` record when the backend stopped the
 run; one ``end`` (absent when the process was killed). Units are SI throughout: metres,
 radians, seconds; every position is a probe-centre position in the task's world (table) frame.
 
@@ -212,6 +214,36 @@ class ParticleSample(Part):
     w: list[Real] = Field(description="Share of the draw each particle got (sums to 1)")
 
 
+class Refined(Part):
+    """The least-squares refinement of the estimate over the run's accepted contacts of the
+    subtask's space, beside the filter's estimate (which the run's decisions used); see
+    docs/refinement.md. Covariances are (J^T J)^-1 of the residuals in sigma_p / sigma_n units."""
+
+    subtask: str = Field(description="The subtask whose space and model were refined over (qualified)")
+    contacts: int = Field(description="Accepted contacts used")
+    normals_used: int = Field(description="Of which the normal took part too (the model trusts it: no friction)")
+    estimate: dict[str, Real] = Field(description="Refined estimate per DOF (m, rad)")
+    std: dict[str, Real] | None = Field(description="Standard deviation per DOF from the covariance, null if singular")
+    covariance: list[list[Real]] | None = Field(
+        description="Covariance over the space's DOFs (m, rad), null when the touches leave a DOF free"
+    )
+    target_estimate: Vec3 | None = Field(description="The target's position under the refined estimate, m, world")
+    target_std_m: Real | None = Field(description="sqrt(trace) of the target's covariance, m (the RMS error it predicts)")
+    target_error_m: Real | None = Field(description="Distance of the refined target from the true target, m")
+    crb_std: dict[str, Real] | None = Field(description="Cramér-Rao bound per DOF, standard deviation (m, rad)")
+    crb_target_m: Real | None = Field(description="sqrt(trace) of the Cramér-Rao bound on the target's position, m")
+    crb_at: str = Field(description="Where the bound was taken: 'true_pose' when known, else 'estimate'")
+    chi2: Real = Field(description="Sum of squared normalized residuals at the optimum")
+    residual_dof: int = Field(description="Residual components minus the DOFs")
+    nees: Real | None = Field(
+        description="Normalized error e^T C^-1 e of the refined estimate against the true pose (yaw folded by "
+        "the part's symmetries); chi^2 with D dof if the covariance is right; null without a true pose"
+    )
+    iterations: int = Field(description="Residual evaluations of the solver")
+    converged: bool = Field(description="The solver met its tolerance")
+    wall_s: float = Field(description="Wall seconds the refinement took (never charged to the run clock)")
+
+
 class RunTime(Part):
     total_s: Real = Field(description="Run clock at the end, s")
     execution_s: Real = Field(description="Of which moving, s")
@@ -302,6 +334,29 @@ class FaultRecord(Record):
     t: float = Field(description="Run clock, s")
 
 
+class NoiseCheckRecord(Record):
+    """A stop rule fired into `localized` in a subtask whose filter checks its noise model
+    (`noise_check`): the residuals of its accepted contacts at the refined estimate against the
+    model's distribution (docs/refinement.md). When they say the model is too confident the arc
+    is refused and the subtask goes on."""
+
+    type: Literal["noise_check"] = "noise_check"
+    subtask: str = Field(description="The qualified subtask")
+    arc: str = Field(description="The arc refused or let through")
+    contacts: int = Field(description="Accepted contacts tested")
+    points_chi2: Real = Field(description="Sum of squared point residuals / sigma_p^2")
+    points_dof: int = Field(description="Its degrees of freedom (contacts - DOFs)")
+    points_p: Real = Field(description="P(chi^2 >= points_chi2) under the model")
+    sigma_p_fit: Real = Field(description="The point noise the residuals suggest, m")
+    normals_beyond: int = Field(description="Normals beyond 3 sigma_n of their face's (friction allowed for)")
+    normals: int = Field(description="Normals tested")
+    normals_p: Real = Field(description="Binomial P(that many or more) at the model's rate")
+    false_alarm: float = Field(description="The stated false-alarm rate (half to each test)")
+    refused: bool = Field(description="The model looked too confident: the arc was refused")
+    t: float = Field(description="Run clock, s")
+    wall_s: float = Field(description="Wall seconds the check took")
+
+
 class EndRecord(Record):
     """Once, last: the run's result (what `actsense run --json` prints). Absent when the process died."""
 
@@ -323,6 +378,10 @@ class EndRecord(Record):
     reason: str = Field(description="Why the run failed ('' otherwise)")
     second_contact_s: Real | None = Field(description="Run clock at the second contact, s")
     particles: dict[str, int] = Field(description="Particle count per subtask")
+    refined: Refined | None = Field(
+        None, description="The least-squares refinement beside the filter's estimate; null with too few contacts"
+    )
+    noise_alarms: int = Field(0, description="Arcs into `localized` refused by the noise check")
 
 
 RECORD_TYPES: tuple[type[Record], ...] = (
@@ -331,6 +390,7 @@ RECORD_TYPES: tuple[type[Record], ...] = (
     ActionRecord,
     ArcRecord,
     FaultRecord,
+    NoiseCheckRecord,
     EndRecord,
 )
 RunRecord = Annotated[Union[RECORD_TYPES], Field(discriminator="type")]  # noqa: UP007
@@ -382,11 +442,13 @@ __all__ = [
     "FaultRecord",
     "FSYNC_TYPES",
     "Move",
+    "NoiseCheckRecord",
     "ObservationRecord",
     "ParticleSample",
     "RECORDS",
     "RECORD_TYPES",
     "Record",
+    "Refined",
     "RunRecord",
     "RunTime",
     "SelectionInfo",

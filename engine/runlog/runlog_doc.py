@@ -70,6 +70,7 @@ PARTS = (
     R.WallTiming,
     R.ParticleSample,
     R.RunTime,
+    R.Refined,
 )
 
 HEADER = """# Run log format

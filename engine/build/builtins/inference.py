@@ -48,6 +48,12 @@ class ParticleFilterSpec(Spec):
         description="Scale of the regularised filter's kernel after resampling (x the Gaussian-optimal "
         "bandwidth x the posterior's spread per DOF); 0: Gordon roughening instead",
     )
+    noise_check: Annotated[float, Field(ge=0, lt=0.5)] = Field(
+        0.0,
+        description="Before a stop rule declares localized, test the noise model on the accepted contacts' "
+        "residuals at the least-squares estimate, with this false-alarm rate; refuse the arc when sigma_p or "
+        "sigma_n look too confident (docs/refinement.md); 0 = no check",
+    )
 
 
 def build_particle_filter(s: ParticleFilterSpec, ctx: BuildContext):
@@ -68,6 +74,7 @@ def build_particle_filter(s: ParticleFilterSpec, ctx: BuildContext):
         s.min_ess,
         s.max_stages,
         s.regularization,
+        noise_check=s.noise_check,
     )
 
 
