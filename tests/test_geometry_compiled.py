@@ -85,9 +85,9 @@ def test_sweep_equals_numpy(grid, monkeypatch, radius, scenario):
 def test_parallel_equals_serial(grid, monkeypatch):
     rng = np.random.default_rng(2)
     seg = _segments(grid.mesh.bounds, 3000, rng)
-    monkeypatch.setattr(compiled, "PARALLEL_MIN", 1)
+    monkeypatch.setattr(compiled, "PARALLEL_ROWS", dict.fromkeys(compiled.PARALLEL_ROWS, 1))
     a = grid.sweep(seg, 0.005), grid.nearest(seg[:, 0])
-    monkeypatch.setattr(compiled, "PARALLEL_MIN", 10**9)
+    monkeypatch.setattr(compiled, "PARALLEL_ROWS", dict.fromkeys(compiled.PARALLEL_ROWS, 10**9))
     b = grid.sweep(seg, 0.005), grid.nearest(seg[:, 0])
     for x, y in zip(a, b):
         for u, v in zip(x, y):
@@ -159,3 +159,26 @@ def test_yaw_object_frame_equals_numpy(monkeypatch):
             1, 0
         ][:, None]
         np.testing.assert_allclose(a[0][..., 0], ref_x, atol=1e-12)
+
+
+def test_warm_up_compiles_the_types_real_calls_use(grid):
+    """After warm_up, the filter's calls (read-only inputs included) add no machine-code version:
+    a run compiles nothing beyond what warm_up (inside the "compiling ..." notice) did."""
+    from actsense.primitives.transforms import to_object_frame, vectors_to_object_frame
+
+    compiled.warm_up()
+    loops = compiled._loops()
+    names = ("_signed_parallel", "_nearest_parallel", "_sweep_parallel", "_yaw_frame_parallel")
+    before = {k: len(getattr(loops, k).signatures) for k in names}
+    assert all(v == 1 for v in before.values()), before
+    rng = np.random.default_rng(3)
+    pts = _box_points(grid.mesh.bounds, 50, rng)
+    seg = _segments(grid.mesh.bounds, 50, rng)
+    pts.setflags(write=False)
+    seg.setflags(write=False)
+    poses = np.zeros((40, 6))
+    poses[:, 5] = rng.uniform(-1, 1, 40)
+    poses.setflags(write=False)
+    grid.nearest(pts), grid.signed_distance(pts), grid.sweep(seg, 0.005), grid.sweep(seg[:, ::-1], 0.005, False)
+    to_object_frame(pts[:3], poses), vectors_to_object_frame(pts[:1], poses)
+    assert {k: len(getattr(loops, k).signatures) for k in names} == before

@@ -3,7 +3,7 @@
 The numpy implementation (``DistanceGrid.lookup`` / ``outside``, ``tracing.sphere_trace``)
 iterates over shrinking masks with many gathers; here each point or segment is one compiled
 loop (``numba_loops.py``), parallel over rows (``prange``, numba's thread count) from
-PARALLEL_MIN rows, on one thread below. Same arithmetic, same semantics:
+``PARALLEL_ROWS[kernel]`` rows, on one thread below. Same arithmetic, same semantics:
 
 - ``grid_signed`` / ``grid_nearest``: ``DistanceGrid.lookup`` (float32 node values, their
   differences taken in float32 as numpy does) and ``DistanceGrid.outside``, point by point;
@@ -39,8 +39,14 @@ import numpy as np
 ENABLED = os.environ.get("ACTSENSE_NUMBA", "1") != "0"
 #: The kernels module once imported; False when numba cannot be imported (numpy path).
 _LOOPS = None
-#: Batches of at least this many rows run in parallel (below it, thread start-up dominates).
-PARALLEL_MIN = 2048
+#: Rows from which each kernel runs on numba's threads; below, on the calling thread alone. A
+#: parallel region ends when its slowest thread does: on a machine whose other cores are busy,
+#: the helper thread waits a scheduler time slice (milliseconds) before it runs, which only a
+#: batch of several milliseconds of one thread's work can pay for. The rows per kernel are
+#: about that much work (a nearest row is a few memory reads that scattered points miss the
+#: caches with, a sweep row tens of lookups, a frame row a few multiplications);
+#: docs/performance.md gives the measurements. Results do not depend on the thread count.
+PARALLEL_ROWS = {"signed": 32768, "nearest": 32768, "sweep": 16384, "yaw_frame": 1 << 20}
 
 
 def _loops():
@@ -62,9 +68,9 @@ def enabled() -> bool:
 
 
 def _run(name: str, n: int, *args) -> None:
-    """Run the parallel loop ``name`` over n rows (on one thread below PARALLEL_MIN rows)."""
+    """Run the parallel loop ``name`` over n rows (on one thread below PARALLEL_ROWS[name])."""
     fn = getattr(_loops(), f"_{name}_parallel")
-    if n >= PARALLEL_MIN:
+    if n >= PARALLEL_ROWS[name]:
         fn(*args)
         return
     with threads(1):
@@ -93,9 +99,17 @@ def threads(n: int):
 def yaw_object_frame(points: np.ndarray, t: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
     """points (M, 3) into N yaw-only object frames: translation t (N, 3), cos / sin of the yaw
     (N,) -> (N, M, 3), the same arithmetic as ``transforms.to_object_frame``'s numpy path."""
+    points, t, c, s = (_rows(a) for a in (points, t, c, s))
     out = np.empty((t.shape[0], points.shape[0], 3))
     _run("yaw_frame", t.shape[0] * points.shape[0], points, t, c, s, out)
     return out
+
+
+def _rows(a: np.ndarray) -> np.ndarray:
+    """a as a C-contiguous, writable float64 array (a copy only when it is not one already):
+    one argument type per kernel, so no call compiles a second version (``warm_up``)."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    return a if a.flags.writeable else a.copy()
 
 
 def _grid_args(grid):
@@ -105,6 +119,7 @@ def _grid_args(grid):
 
 def grid_signed(grid, p: np.ndarray) -> np.ndarray:
     """``DistanceGrid.signed`` compiled: (N, 3) float64 -> (N,) metres."""
+    p = _rows(p)
     out = np.empty(len(p))
     _run("signed", len(p), p, *_grid_args(grid), out)
     return out
@@ -112,7 +127,9 @@ def grid_signed(grid, p: np.ndarray) -> np.ndarray:
 
 def grid_nearest(grid, p: np.ndarray, face_flat: np.ndarray, face_normals: np.ndarray):
     """``GridGeometry.nearest``'s arrays compiled: (N, 3) -> signed (N,), face (N,) int64,
-    point (N, 3), normal (N, 3)."""
+    point (N, 3), normal (N, 3). face_normals : (F, 3) float64, read-only (as trimesh hands
+    them out and ``GridGeometry`` keeps them)."""
+    p = _rows(p)
     n = len(p)
     s, face = np.empty(n), np.empty(n, dtype=np.int64)
     point, normal = np.empty((n, 3)), np.empty((n, 3))
@@ -124,6 +141,7 @@ def grid_sweep(grid, seg: np.ndarray, radius: float, bounds: np.ndarray, min_ste
     """``sweep_segments`` with the grid tracer, compiled: (N, 2, 3) -> hit, t_first, distance,
     penetration (see the module docstring). extrapolate: outside the grid box use
     ``DistanceGrid.outside`` (else the clamped trilinear value)."""
+    seg = _rows(seg)
     n = len(seg)
     pad = float(radius) + 1e-9
     lo = np.ascontiguousarray(bounds[0] - pad, dtype=np.float64)
@@ -137,7 +155,13 @@ def grid_sweep(grid, seg: np.ndarray, radius: float, bounds: np.ndarray, min_ste
 
 
 def warm_up() -> float:
-    """Compile (or load from the cache) every kernel on a tiny grid; returns the seconds spent."""
+    """Compile (or load from the cache) every kernel on a tiny grid; returns the seconds spent.
+
+    numba compiles one machine-code version per argument type, and an array's layout and
+    writability are part of its type: the arrays here are typed as the real calls' are (face
+    normals read-only, as trimesh hands them out; contiguous frames and angles), so a run
+    compiles nothing more after this.
+    """
     import time
 
     from actsense.primitives.geometry.distance_grid import DistanceGrid
@@ -149,11 +173,11 @@ def warm_up() -> float:
     grid = DistanceGrid(np.zeros(3), 0.1, sdf)
     faces = np.zeros((8, 8, 8), dtype=np.int32).ravel()
     normals = np.array([[0.0, 0.0, 1.0]])
+    normals.setflags(write=False)
     bounds = np.array([[0.1, 0.1, 0.1], [0.6, 0.6, 0.6]])
-    for n in (4, PARALLEL_MIN):
-        p = np.random.default_rng(0).random((n, 3))
-        grid_signed(grid, p)
-        grid_nearest(grid, p, faces, normals)
-        grid_sweep(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
-        yaw_object_frame(p[:2], p, p[:, 0], p[:, 1])
+    p = np.random.default_rng(0).random((4, 3))
+    grid_signed(grid, p)
+    grid_nearest(grid, p, faces, normals)
+    grid_sweep(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
+    yaw_object_frame(p[:2], p, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
     return time.perf_counter() - t0

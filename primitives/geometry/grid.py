@@ -66,7 +66,9 @@ class GridGeometry(MeshGeometry):
         arrays: dict | None = None,
     ):
         self.mesh = mesh
-        self.face_normals = np.ascontiguousarray(mesh.face_normals, dtype=np.float64)
+        # a read-only copy: one argument type for the compiled kernels, whatever the mesh holds
+        self.face_normals = np.array(mesh.face_normals, dtype=np.float64, order="C")
+        self.face_normals.setflags(write=False)
         self.bounds = np.asarray(mesh.bounds, dtype=np.float64)
         self.closed = bool(mesh.is_watertight and mesh.is_winding_consistent)
         if arrays is None:
