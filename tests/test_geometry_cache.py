@@ -129,3 +129,27 @@ def test_exact_bound_grid_from_disk(tmp_path, monkeypatch):
     np.testing.assert_array_equal(e1.bound_grid.sdf, e2.bound_grid.sdf)
     seg = np.random.default_rng(1).uniform(-0.1, 0.2, (200, 2, 3))
     np.testing.assert_array_equal(e1.sweep(seg, 0.01).t_first, e2.sweep(seg, 0.01).t_first)
+
+
+def test_compiled_kernels_are_cached_beside_the_geometry_cache(tmp_path):
+    """Without NUMBA_CACHE_DIR, numba's machine code goes to numba/ in actsense's cache
+    directory (a writable place a fresh install finds, beside the compiled-kernels marker);
+    NUMBA_CACHE_DIR, when set, wins. In a fresh process, since numba reads it at import."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import os\n"
+        "from actsense.primitives.geometry import compiled\n"
+        "compiled._loops()\n"
+        "from numba.core import config\n"
+        "print(os.environ['NUMBA_CACHE_DIR']); print(config.CACHE_DIR)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["ACTSENSE_CACHE_DIR"] = str(tmp_path / "geo")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == [str(tmp_path / "geo" / "numba")] * 2
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "mine")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == [str(tmp_path / "mine")] * 2

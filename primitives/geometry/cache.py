@@ -23,6 +23,7 @@ import trimesh
 from actsense.primitives.geometry.base import MeshGeometry
 from actsense.primitives.geometry.exact import ExactGeometry
 from actsense.primitives.geometry.grid import GridGeometry
+from actsense.primitives.geometry.paths import default_cache_dir
 
 #: Bump when the stored arrays change meaning: a file of another version is rebuilt.
 FORMAT_VERSION = 2
@@ -52,12 +53,6 @@ def mesh_hash(mesh: trimesh.Trimesh) -> str:
     h.update(v.tobytes())
     h.update(f.tobytes())
     return h.hexdigest()
-
-
-def default_cache_dir() -> Path:
-    """``$ACTSENSE_CACHE_DIR`` or ``~/.cache/actsense``."""
-    env = os.environ.get("ACTSENSE_CACHE_DIR")
-    return Path(env) if env else Path.home() / ".cache" / "actsense"
 
 
 def clear_memory_cache() -> None:

@@ -23,9 +23,11 @@ loop (``numba_loops.py``), parallel over rows (``prange``, numba's thread count)
 ``ENABLED`` is the one switch: False (or numba not importable, or the environment variable
 ``ACTSENSE_NUMBA=0``) makes ``GridGeometry`` and ``transforms`` use the numpy path. numba is
 imported on first use, so a process that never queries a grid does not pay for its import.
-``cache=True`` stores the machine code next to ``numba_loops.py`` (``__pycache__``): the first
-call on a new machine compiles every kernel (``warm_up``), later processes load the compiled
-code instead, which is much faster (docs/performance.md gives the times).
+``cache=True`` stores the machine code in ``paths.numba_cache_dir()`` (``NUMBA_CACHE_DIR``, else
+``numba/`` in actsense's cache directory, beside the marker ``engine/run/prepare.py`` keeps of
+it; numba falls back on ``__pycache__`` next to ``numba_loops.py`` when that is not writable):
+the first call on a new machine compiles every kernel (``warm_up``), later processes load the
+compiled code instead, which is much faster (docs/performance.md gives the times).
 """
 
 from __future__ import annotations
@@ -34,6 +36,12 @@ import contextlib
 import os
 
 import numpy as np
+
+from actsense.primitives.geometry.paths import numba_cache_dir
+
+# numba reads NUMBA_CACHE_DIR when it is imported (on first use, below); processes started from
+# this one (a bench's workers) inherit the same place
+os.environ.setdefault("NUMBA_CACHE_DIR", str(numba_cache_dir()))
 
 #: Use the compiled loops when numba imports (False: the numpy path; env ACTSENSE_NUMBA=0 too).
 ENABLED = os.environ.get("ACTSENSE_NUMBA", "1") != "0"
@@ -54,12 +62,22 @@ def _loops():
     global _LOOPS
     if _LOOPS is None:
         try:
+            _place_cache()
             from actsense.primitives.geometry import numba_loops
         except ImportError:  # numba missing or unusable with this numpy: the numpy path
             _LOOPS = False
         else:
             _LOOPS = numba_loops
     return _LOOPS
+
+
+def _place_cache() -> None:
+    """numba imported before this module read no NUMBA_CACHE_DIR: give it the same place."""
+    import sys
+
+    config = getattr(sys.modules.get("numba.core.config"), "CACHE_DIR", None)
+    if config is not None and not config:
+        sys.modules["numba.core.config"].CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
 
 def enabled() -> bool:
