@@ -20,6 +20,11 @@ def test_golden_file_holds_every_case():
     assert sorted(WANT) == sorted(c["name"] for c in CASES)
 
 
+def test_the_recorded_machine_is_named():
+    want = golden.recorded_machine()
+    assert want is not None and set(want) == set(golden.machine())
+
+
 @pytest.mark.parametrize("case", CASES, ids=[c["name"] for c in CASES])
 def test_golden_run_is_unchanged(case):
     if case["task"].startswith("tasks/physics/"):
@@ -28,4 +33,7 @@ def test_golden_run_is_unchanged(case):
     assert got["steps"], "the run made no move"
     end = got["end"]
     assert end["path"][-1] == end["final_state"] and end["localized"] == (end["final_state"] == "localized")
+    why = golden.other_machine()
+    if why:  # the run still ran and ended consistently; bit-exactness holds only where it was recorded
+        pytest.skip(f"{why}: not compared bit for bit")
     assert golden.differences(case["name"], got, WANT[case["name"]]) == []

@@ -6,6 +6,13 @@ Record (only when behaviour is meant to change, with the reason in the commit me
     python tests/golden/golden.py record
 Check (tests/test_golden.py does this):
     python tests/golden/golden.py check [NAME...]
+
+The runs are reproduced to the last bit on the machine and library versions that recorded them
+(``machine.json``: the CPU, numpy, scipy, numba, llvmlite, trimesh, pybullet). Elsewhere the last
+digits differ (numba compiles for the host CPU; numpy's and BLAS's kernels depend on the CPU and
+the release), a touch's decision can flip on them, and the runs part ways: there the check says so
+instead of comparing, and ``record`` on the commit before a change makes a baseline for that
+machine.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import platform
 import subprocess
 import sys
 import tempfile
@@ -21,6 +29,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 TASKS = ROOT / "tasks"
 GOLDEN = Path(__file__).resolve().parent / "runs.json"
+MACHINE = Path(__file__).resolve().parent / "machine.json"
+LIBRARIES = ("numpy", "scipy", "numba", "llvmlite", "trimesh", "pybullet")
 SEEDS = (0, 1, 2)
 LINK_TASK = TASKS / "table2" / "v_block.yaml"
 LINK_SEED = 4
@@ -147,12 +157,49 @@ def load() -> dict:
     return json.loads(GOLDEN.read_text())
 
 
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine() -> dict:
+    """What the runs' last digits depend on: the CPU, Python and the numeric libraries."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"cpu": _cpu(), "arch": platform.machine(), "python": platform.python_version()}
+    for name in LIBRARIES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def recorded_machine() -> dict | None:
+    return json.loads(MACHINE.read_text()) if MACHINE.exists() else None
+
+
+def other_machine() -> str | None:
+    """Why this machine cannot reproduce the recorded runs bit for bit (None: it is theirs)."""
+    want, here = recorded_machine(), machine()
+    if want is None or want == here:
+        return None
+    diff = ", ".join(f"{k} {want.get(k)} there, {here.get(k)} here" for k in here if want.get(k) != here.get(k))
+    return f"the golden runs were recorded on another machine ({diff})"
+
+
 def record() -> None:
     runs = {}
     for case in cases():
         runs[case["name"]] = run_case(case)
         print(case["name"], runs[case["name"]]["end"]["final_state"], len(runs[case["name"]]["steps"]), flush=True)
     GOLDEN.write_text(json.dumps(runs, indent=1, sort_keys=True) + "\n")
+    MACHINE.write_text(json.dumps(machine(), indent=1, sort_keys=True) + "\n")
 
 
 def differences(name: str, got: dict, want: dict) -> list[str]:
@@ -177,6 +224,10 @@ def main(argv: list[str]) -> int:
         return 0
     want = load()
     names = argv[1:] or list(want)
+    why = other_machine()
+    if why:
+        print(f"cannot check: {why}; record a baseline here on the commit before the change")
+        return 2
     bad = []
     for case in cases():
         if case["name"] in names:
