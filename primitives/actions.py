@@ -200,6 +200,10 @@ class ActionSpace(ABC):
         self.probe = probe
         self.workspace = workspace
 
+    def why_none(self, belief: ParticleBelief) -> str | None:
+        """Why ``candidates`` offers no move for ``belief``, in one line (None: it cannot say)."""
+        return None
+
     def t_exec(self, move: GuardedMove, position: np.ndarray | None = None) -> float:
         """Estimated execution time (s) of a move that runs to its end: the transit from
         ``position`` ((3,) world m, where the probe waits: ``RunContext.position``; None = no
@@ -309,13 +313,41 @@ class FaceTouches(ActionSpace):
         centre = v.mean(axis=1)
         return centre + self.inset * (pts - centre)
 
+    def _touch(self, k: int, p_obj: np.ndarray, R: np.ndarray, t: np.ndarray) -> GuardedMove | str:
+        """The touch of patch ``k`` at object-frame point ``p_obj`` with the object at (R, t), or
+        why there is none (its contact below the table, its start or approach outside the
+        workspace)."""
+        r = self.probe.radius
+        min_z = self.workspace.table_z + r + self.clearance
+        p = R @ p_obj + t
+        nrm = R @ self.patches[k].normal
+        contact_centre = p + r * nrm
+        if contact_centre[2] < min_z:
+            return "below the table"
+        start = p + (r + self.standoff) * nrm
+        end = p + r * nrm - self.overshoot * nrm
+        end[2] = max(end[2], min_z)
+        above = np.array([start[0], start[1], max(self._z_safe, start[2])])
+        end = self.workspace.clip_segment_end(start, end) if self.workspace.contains(above[None])[0] else None
+        if end is None:
+            return "outside the workspace"
+        return GuardedMove(
+            np.vstack([above, start, end]),
+            np.array([self.probe.transit_speed, self.probe.touch_speed]),
+            label=f"touch face {k}",
+            aim={
+                "face": k,
+                "point_object": np.round(p_obj, 5).tolist(),
+                # where the probe meets the face if the estimate is right (m along the path)
+                "contact_at": float(np.linalg.norm(start - above) + self.standoff),
+            },
+        )
+
     def candidates(self, belief: ParticleBelief, rng: np.random.Generator, n: int) -> list[GuardedMove]:
         if not self.patches:
             return []
         T = pose_matrices(belief.estimate_pose()[None, :])[0]
         R, t = T[:3, :3], T[:3, 3]
-        r = self.probe.radius
-        min_z = self.workspace.table_z + r + self.clearance
         out: list[GuardedMove] = []
         pending: list[GuardedMove] = []  # drawn, their approach not checked yet
         tries = 0
@@ -326,38 +358,37 @@ class FaceTouches(ActionSpace):
                 continue
             tries += 1
             k = int(rng.integers(len(self.patches)))
-            patch = self.patches[k]
-            p_obj = self._aim_points(patch, rng, 1)[0]
-            p = R @ p_obj + t
-            nrm = R @ patch.normal
-            contact_centre = p + r * nrm
-            if contact_centre[2] < min_z:
-                continue
-            start = p + (r + self.standoff) * nrm
-            end = p + r * nrm - self.overshoot * nrm
-            end[2] = max(end[2], min_z)
-            above = np.array([start[0], start[1], max(self._z_safe, start[2])])
-            end = self.workspace.clip_segment_end(start, end) if self.workspace.contains(above[None])[0] else None
-            if end is None:
-                continue
-            waypoints = np.vstack([above, start, end])
-            speeds = np.array([self.probe.transit_speed, self.probe.touch_speed])
-            pending.append(
-                GuardedMove(
-                    waypoints,
-                    speeds,
-                    label=f"touch face {k}",
-                    aim={
-                        "face": k,
-                        "point_object": np.round(p_obj, 5).tolist(),
-                        # where the probe meets the face if the estimate is right (m along the path)
-                        "contact_at": float(np.linalg.norm(start - above) + self.standoff),
-                    },
-                )
-            )
+            move = self._touch(k, self._aim_points(self.patches[k], rng, 1)[0], R, t)
+            if isinstance(move, GuardedMove):
+                pending.append(move)
         if pending and len(out) < n:
             out += self._reachable(pending, belief.estimate_pose())
         return out[:n]
+
+    def why_none(self, belief: ParticleBelief, draws: int = 200) -> str | None:
+        """Why ``candidates`` finds no touch in the belief's best-estimate pose: ``draws`` aims
+        (a fixed seed: the run's random numbers are not used) counted by what stops them."""
+        if not self.patches:
+            return "the object model has no face this action space may touch (see `faces`, `sides_only`)"
+        rng = np.random.default_rng(0)
+        pose = belief.estimate_pose()
+        T = pose_matrices(pose[None, :])[0]
+        counts: dict[str, int] = {}
+        moves = []
+        for _ in range(draws):
+            k = int(rng.integers(len(self.patches)))
+            move = self._touch(k, self._aim_points(self.patches[k], rng, 1)[0], T[:3, :3], T[:3, 3])
+            if isinstance(move, GuardedMove):
+                moves.append(move)
+            else:
+                counts[move] = counts.get(move, 0) + 1
+        blocked = len(moves) - len(self._reachable(moves, pose))
+        if blocked:
+            counts["blocked by another part of the object before their face (reachable)"] = blocked
+        if not counts:
+            return None
+        parts = ", ".join(f"{c} {why}" for why, c in sorted(counts.items(), key=lambda kv: -kv[1]))
+        return f"no face touch is possible in the estimated pose {np.round(pose, 4).tolist()}: of {draws} aims, {parts}"
 
     def _reachable(self, moves: list[GuardedMove], pose: np.ndarray) -> list[GuardedMove]:
         """With ``reachable``, the moves that reach their aimed face in ``pose`` ((6,) the best

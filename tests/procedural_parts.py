@@ -140,6 +140,59 @@ def bored_block(length=0.16, width=0.1, height=0.06, bore=0.036, sections=48) ->
     return mesh
 
 
+def cut_out_plate(side=0.2, thickness=0.016, hexagon=0.028, hole=0.012, sections=32) -> trimesh.Trimesh:
+    """A thin triangular plate (an equilateral triangle of ``side`` m, ``thickness`` m thick) with
+    three hexagonal cut-outs (across flats ``hexagon`` m) and a round tab hole near one corner:
+    side faces only ``thickness`` high, so a side touch aimed a little off lands on the top."""
+    from shapely.affinity import translate
+    from shapely.geometry import Point, Polygon
+
+    h = side * np.sqrt(3) / 2
+    tri = Polygon([(-side / 2, -h / 3), (side / 2, -h / 3), (0.0, 2 * h / 3)])
+    r = hexagon / np.sqrt(3)
+    hexagon_at = lambda x, y: Polygon(  # noqa: E731
+        [(x + r * np.cos(a), y + r * np.sin(a)) for a in np.arange(6) * np.pi / 3]
+    )
+    profile = tri
+    for x, y in ((-0.045, -0.02), (0.045, -0.02), (0.0, 0.035)):
+        profile = profile.difference(hexagon_at(x, y))
+    profile = profile.difference(translate(Point(0.0, 0.0).buffer(hole / 2, sections // 4), 0.0, 0.09))
+    return trimesh.creation.extrude_polygon(profile, thickness)
+
+
+def stepped_block(length=0.2, width=0.1, low=0.03, high=0.06, step_at=0.02) -> trimesh.Trimesh:
+    """A block ``low`` m high with a raised section ``high`` m high over x < ``step_at``: a step
+    face at the height a side touch of the low section aims at."""
+    L, W = length / 2, width / 2
+    return boxes_part([(-L, L, -W, W, 0.0, low), (-L, step_at, -W, W, 0.0, high)])
+
+
+def notched_block(length=0.16, width=0.1, height=0.06, notch=0.012) -> trimesh.Trimesh:
+    """A box with a square notch down one vertical edge: symmetric under a half turn but for the
+    notch, so the yaw modes differ only where the notch is."""
+    L, W = length / 2, width / 2
+    return boxes_part([(-L, L, -W, W, 0.0, height)], [(L - notch, L + 1, W - notch, W + 1, -1, height + 1)])
+
+
+#: parts of other families (not symmetric under a half turn): FAMILIES[name] = (make, target)
+FAMILIES = {
+    "cut_out_plate": (cut_out_plate, [0.0, 0.0, 0.016]),
+    "stepped_block": (stepped_block, [0.0, 0.0, 0.03]),
+    "notched_block": (notched_block, [0.0, 0.0, 0.06]),
+}
+
+
+def write_families(out: str | Path) -> dict[str, Path]:
+    """Write every part of FAMILIES as OUT/<name>.stl -> {name: path}."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, (make, _) in FAMILIES.items():
+        paths[name] = out / f"{name}.stl"
+        make().export(paths[name])
+    return paths
+
+
 PARTS = {
     "t_slot_block": t_slot_block,
     "pocketed_block": pocketed_block,

@@ -69,3 +69,44 @@ def test_reachable_changes_nothing_where_nothing_is_blocked():
     on = a_on.candidates(belief, np.random.default_rng(9), 60)
     assert [m.label for m in off] == [m.label for m in on]
     assert all(np.array_equal(a.waypoints, b.waypoints) for a, b in zip(off, on))
+
+
+def test_when_no_touch_is_left_the_reason_is_named():
+    """An action space that runs dry says why, in the estimated pose: every touch blocked before
+    its face (only cylinder_box's step faces left, with reachable), or outside the workspace."""
+    actions, belief = _touches("cylinder_box.stl", True)
+    actions.patches = [p for p in actions.patches if p.normal[0] > 0.99]  # the two step faces
+    assert actions.candidates(belief, np.random.default_rng(5), 20) == []
+    why = actions.why_none(belief)
+    assert why.startswith("no face touch is possible in the estimated pose")
+    assert "200 blocked by another part of the object before their face" in why
+
+    actions, belief = _touches("v_block.stl", False)
+    actions.workspace = Workspace(np.array([0.1, -0.4, 0.0]), np.array([0.3, 0.4, 0.4]))  # ends short of the part
+    assert actions.candidates(belief, np.random.default_rng(5), 20) == []
+    why = actions.why_none(belief)
+    assert "of 200 aims" in why and "outside the workspace" in why and "blocked" not in why
+
+
+def test_the_run_ends_with_the_action_spaces_reason():
+    """The selector source puts the action space's reason in the run's end."""
+    from types import SimpleNamespace
+
+    from actsense.engine.run.clock import make_clock
+    from actsense.engine.run.sources import SelectorSource
+    from actsense.primitives.selection import Selection
+
+    sub = SimpleNamespace(
+        name="S2",
+        selector=SimpleNamespace(select=lambda *a: Selection(None, 0)),
+        actions=SimpleNamespace(why_none=lambda belief: "no face touch is possible: 200 outside the workspace"),
+    )
+    run = SimpleNamespace(
+        clock=make_clock("model"),
+        belief=None,
+        ctx=None,
+        rng_selection=None,
+        memory={"S2": SimpleNamespace(selector=None)},
+    )
+    sel, _ = SelectorSource().select(run, sub)
+    assert sel.info["end"] == "subtask S2: no face touch is possible: 200 outside the workspace"

@@ -403,6 +403,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         metavar="NAME@SECONDS",
         help="raise the operator signal NAME once the run clock passes SECONDS (repeatable)",
     )
+    r.add_argument("--view", action="store_true", help="serve a live 3D view of the run in the browser (docs/view.md)")
+    r.add_argument("--view-wait", action="store_true", help="with --view: wait for a browser before the first move")
+    from actsense.engine.cli.view import view_options  # light: argparse only
+
+    view_options(r, prefix="view-")
     overrides(r)
     r.set_defaults(func=cmd_run)
 
@@ -421,11 +426,6 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     overrides(v)
     v.set_defaults(func=cmd_validate)
 
-    r.add_argument("--view", action="store_true", help="serve a live 3D view of the run in the browser (docs/view.md)")
-    r.add_argument("--view-wait", action="store_true", help="with --view: wait for a browser before the first move")
-    from actsense.engine.cli.view import view_options  # light: argparse only
-
-    view_options(r, prefix="view-")
     g = sub.add_parser("graph", help="draw a task graph (Mermaid, Graphviz dot, or PNG through Graphviz)")
     g.add_argument("file")
     g.add_argument("--format", choices=["mermaid", "dot", "png"], default="mermaid")
@@ -473,6 +473,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     from actsense.engine.cli.calibrate import add_parser as add_calibrate  # light: argparse only
 
     add_calibrate(sub)
+    from actsense.engine.cli.view import add_parser as add_view  # light: argparse only
+
+    add_view(sub)
     if command in (None, "benchmark"):
         from actsense.engine.tools.benchmarks.registry import add_parser as add_benchmarks
 
@@ -491,9 +494,6 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         add_plot(sub)
     else:
         sub.add_parser("plot", help="pictures of one run")
-    from actsense.engine.cli.view import add_parser as add_view  # light: argparse only
-
-    add_view(sub)
     from actsense.engine.cli.export import add_parser as add_export  # light: argparse only
 
     add_export(sub)

@@ -13,6 +13,7 @@ replaying                               : True while the moves are a recording's
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 from actsense.primitives.actions import GuardedMove, Observation
 from actsense.primitives.selection import Selection
@@ -29,6 +30,10 @@ class SelectorSource:
             sel = sub.selector.select(
                 run.belief, sub.actions, run.ctx, run.rng_selection, run.memory[sub.name].selector
             )
+        if sel.action is None and "end" not in sel.info:  # the action space may say why it ran dry
+            why = sub.actions.why_none(run.belief)
+            if why:
+                sel = replace(sel, info={**sel.info, "end": f"subtask {sub.name}: {why}"})
         return sel, {"select_s": run.clock.now() - t0, "select_wall_s": time.perf_counter() - w0}
 
     def execute(self, run, move: GuardedMove) -> Observation:

@@ -228,7 +228,9 @@ class Refined(Part):
         description="Covariance over the space's DOFs (m, rad), null when the touches leave a DOF free"
     )
     target_estimate: Vec3 | None = Field(description="The target's position under the refined estimate, m, world")
-    target_std_m: Real | None = Field(description="sqrt(trace) of the target's covariance, m (the RMS error it predicts)")
+    target_std_m: Real | None = Field(
+        description="sqrt(trace) of the target's covariance, m (the RMS error it predicts)"
+    )
     target_error_m: Real | None = Field(description="Distance of the refined target from the true target, m")
     crb_std: dict[str, Real] | None = Field(description="Cramér-Rao bound per DOF, standard deviation (m, rad)")
     crb_target_m: Real | None = Field(description="sqrt(trace) of the Cramér-Rao bound on the target's position, m")
