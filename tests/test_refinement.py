@@ -186,8 +186,9 @@ def test_a_run_reports_the_refinement_beside_the_filter_estimate(tmp_path):
 
 
 def test_noise_check_refuses_localized_when_the_sim_is_noisier(tmp_path):
-    """The task's filter assumes 1 mm and 0.03; the simulator's noise is 3 times that: the check
-    refuses the stop rule and says so in the log and the reason."""
+    """The task's filter assumes 1 mm and 0.03; the simulator's noise is twice that (at 3 times the
+    observation checks refuse the contacts first): the check refuses the stop rule and says so in
+    the log and the reason."""
     from actsense.engine.build.loader import load_task
     from actsense.engine.run.compose import make_run
 
@@ -196,13 +197,13 @@ def test_noise_check_refuses_localized_when_the_sim_is_noisier(tmp_path):
         f"{pf}.sigma_p=0.001",
         f"{pf}.sigma_n=0.03",
         f"{pf}.noise_check=0.01",
-        "backend.sim.point_noise=0.003",
-        "backend.sim.normal_noise=0.09",
+        "backend.sim.point_noise=0.002",
+        "backend.sim.normal_noise=0.06",
         "limits.max_actions=40",
     ]
     task = load_task(ROOT / "tasks" / "table2" / "cylinder_box.yaml", sets)[0]
     log = tmp_path / "run.jsonl"
-    res = make_run(task, 1, log_path=log).run().to_dict()
+    res = make_run(task, 2, log_path=log).run().to_dict()
     checks = [r for r in map(json.loads, log.read_text().splitlines()) if r["type"] == "noise_check"]
     assert checks and checks[0]["refused"]
     assert res["noise_alarms"] >= 1

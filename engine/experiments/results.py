@@ -63,6 +63,8 @@ def row_from_result(base: dict, res: dict, wall_s: float) -> dict:
             row.update(total_s=v["total_s"], execution_s=v["execution_s"], compute_s=v["compute_s"])
         elif k == "path":
             row["path"] = " -> ".join(v)
+        elif k == "refined" and isinstance(v, dict):  # its solver's wall time is not the trial's
+            row[k] = {name: x for name, x in v.items() if name != "wall_s"}
         else:
             row[k] = v
     row["error"] = None

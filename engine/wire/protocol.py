@@ -432,7 +432,8 @@ def decode(line: bytes | str, side: str = "any") -> Message:
     if len(line) > MAX_LINE_BYTES:
         raise ProtocolError("LINE_TOO_LONG", f"line of {len(line)} bytes exceeds {MAX_LINE_BYTES}")
     try:
-        raw: Any = pydantic_core.from_json(line, allow_inf_nan=True)
+        # keys only: a long session's values (every move's id, messages) would fill the cache
+        raw: Any = pydantic_core.from_json(line, allow_inf_nan=True, cache_strings="keys")
     except ValueError as exc:
         raise ProtocolError("BAD_MESSAGE", f"not JSON: {exc}") from None
     if not isinstance(raw, dict):
