@@ -209,6 +209,10 @@ def test_noise_check_refuses_localized_when_the_sim_is_noisier(tmp_path):
     assert res["noise_alarms"] >= 1
     if not res["localized"]:
         assert "too confident" in res["reason"]
+    refused = [c["refused"] for c in checks]
+    if refused[-3:] == [True] * 3:  # three refusals in a row end the run, before its budget
+        assert res["final_state"] == "failed" and "refused localized 3 times in a row" in res["reason"]
+        assert res["actions"] < 40
 
 
 def test_noise_check_is_a_validated_option():

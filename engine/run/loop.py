@@ -56,6 +56,11 @@ from actsense.engine.run.listeners import Listener, LogWriter
 from actsense.engine.run.refined import AcceptedContact, accepted_contact, check_noise, refine_subtask
 from actsense.engine.run.sources import SelectorSource
 
+#: arcs into `localized` the noise check refuses in a row before the run ends `failed`: each
+#: refusal already says the residuals do not fit the model at the stated false-alarm rate; more
+#: touches of the same probe add evidence for the same verdict, not a chance to pass it
+NOISE_REFUSALS_TO_FAIL = 3
+
 
 class _DotState(NestedState):
     separator = SEP
@@ -165,6 +170,7 @@ class TaskRun:
         self.accepted: list[AcceptedContact] = []  # contacts the inference took in, for the refinement
         self.noise_alarms = 0
         self.noise_alarm = ""  # the last refusal's reason
+        self.noise_refused_in_a_row = 0
         self.refined = None
         if start_position is None:
             start_position = task.workspace.home_position()
@@ -252,7 +258,10 @@ class TaskRun:
         )
         if test.too_confident:
             self.noise_alarms += 1
+            self.noise_refused_in_a_row += 1
             self.noise_alarm = f"subtask {sub.name}: the noise model looks too confident ({test.describe()})"
+        else:
+            self.noise_refused_in_a_row = 0
         return not test.too_confident
 
     def _after(self, arc: Arc):
@@ -414,6 +423,11 @@ class TaskRun:
             self.fail(
                 f"the backend's last {self.refused_in_a_row} observations were refused (the last: "
                 f"{self.last_refusal}); stopping: the backend looks broken"
+            )
+        elif self.noise_refused_in_a_row >= NOISE_REFUSALS_TO_FAIL:
+            self.fail(
+                f"the noise check refused localized {self.noise_refused_in_a_row} times in a row: the filter's "
+                "noise model is too confident for this probe (calibrate it: actsense calibrate)"
             )
         elif self.actions >= lim.max_actions:
             self.fail(f"action budget of {lim.max_actions} used up")
