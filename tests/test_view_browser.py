@@ -122,16 +122,30 @@ def _click(driver, label: str, times: int = 1) -> None:
 
 
 def _scene_shot(driver, name: str) -> np.ndarray:
-    """A screenshot (saved under SHOTS), cropped to the 3D scene left of the panel, as (H, W, 3) floats."""
-    time.sleep(1.0)  # the last scene update reaches the next rendered frame
+    """A screenshot (saved under SHOTS), cropped to the 3D scene left of the panel, as (H, W, 3)
+    floats, once the scene has settled: the last update reaches a later rendered frame, later
+    still on a loaded machine (software WebGL), so shots are taken until two in a row agree."""
     from PIL import Image
 
-    png = driver.get_screenshot_as_png()
+    def shot() -> tuple[bytes, np.ndarray]:
+        png = driver.get_screenshot_as_png()
+        img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
+        h, w, _ = img.shape
+        return png, img[int(0.25 * h) : int(0.95 * h), : int(0.58 * w)]  # below the GL notice, left of the panel
+
+    time.sleep(1.0)
+    png, img = shot()
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline:
+        time.sleep(0.75)
+        png, nxt = shot()
+        settled = np.abs(nxt - img).mean() < 0.05
+        img = nxt
+        if settled:
+            break
     SHOTS.mkdir(parents=True, exist_ok=True)
     (SHOTS / name).write_bytes(png)
-    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
-    h, w, _ = img.shape
-    return img[int(0.25 * h) : int(0.95 * h), : int(0.58 * w)]  # below the GL notice, left of the panel
+    return img
 
 
 def _not_blank(img: np.ndarray) -> None:
