@@ -286,9 +286,13 @@ def test_separate_scheduler_and_worker_give_the_local_results(tmp_path, local_ro
     ]
     try:
         deadline = time.monotonic() + 60
-        while not sched_file.exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        address = json.loads(sched_file.read_text())["address"]
+        address = None
+        while address is None and time.monotonic() < deadline:  # the file appears before it is written
+            try:
+                address = json.loads(sched_file.read_text())["address"]
+            except (OSError, ValueError, KeyError):
+                time.sleep(0.2)
+        assert address, f"the dask scheduler wrote no address to {sched_file} within 60 s"
         procs.append(
             subprocess.Popen(
                 [
