@@ -77,13 +77,44 @@ class ParticleBelief:
         """(N, 6) full poses, fixed DOFs filled in."""
         return self.space.full_poses(self.particles)
 
+    def face_probabilities(self) -> dict[int, float]:
+        """{face number: probability mass} over the face DOF's values ({} without one)."""
+        faces = self.space.faces
+        if faces is None:
+            return {}
+        mass = np.bincount(faces.index(self.particles[:, -1]), weights=self.weights, minlength=len(faces.numbers))
+        return {int(n): float(m) for n, m in zip(faces.numbers, mass)}
+
+    def face_estimate(self) -> tuple[int, float]:
+        """(face, mass) with a face DOF: the group of faces alike to touch with most weight, its
+        face of most weight (the weighted mode), and the group's mass. (0, 1.0) without one."""
+        faces = self.space.faces
+        if faces is None:
+            return 0, 1.0
+        mass = np.bincount(faces.index(self.particles[:, -1]), weights=self.weights, minlength=len(faces.numbers))
+        labels, inverse = np.unique(faces.groups, return_inverse=True)
+        group_mass = np.bincount(inverse, weights=mass, minlength=len(labels))
+        best = int(np.argmax(group_mass))
+        in_group = inverse == best
+        face = int(faces.numbers[np.flatnonzero(in_group)[int(np.argmax(mass[in_group]))]])
+        return face, float(group_mass[best])
+
     def estimate(self) -> np.ndarray:
-        """(D,) weighted mean; angular DOFs by circular mean."""
+        """(D,) weighted mean; angular DOFs by circular mean. With a face DOF: the face estimate
+        (``face_estimate``), and the other DOFs' means over the particles on that face."""
         w = self.weights
-        est = weighted_sum(w, self.particles)
+        parts = self.particles
+        if self.space.faces is not None:
+            face, _ = self.face_estimate()
+            on = parts[:, -1] == face
+            w = np.where(on, w, 0.0)
+            w = w / w.sum()
+        est = weighted_sum(w, parts)
+        if self.space.faces is not None:
+            est[-1] = face
         ang = self.space.angular_mask
         if ang.any():
-            a = self.particles[:, ang]
+            a = parts[:, ang]
             est[ang] = np.arctan2(weighted_sum(w, np.sin(a)), weighted_sum(w, np.cos(a)))
             # keep a non-periodic angle range's estimate inside its range
             lo, hi = self.space.low[ang], self.space.high[ang]
@@ -114,16 +145,36 @@ class ParticleBelief:
         """(N, 3) world positions of the object-frame target point under every particle."""
         return to_world_frame(np.asarray(target, dtype=float)[None, :], self.poses())[:, 0, :]
 
+    def _on_face(self) -> np.ndarray:
+        """(N,) weights of the particles on the estimated face or one alike to it (its group),
+        normalised (the weights without a face DOF)."""
+        w = self.weights
+        faces = self.space.faces
+        if faces is None:
+            return w
+        face, _ = self.face_estimate()
+        group = faces.groups[faces.index(self.particles[:, -1])]
+        on = np.where(group == faces.group_of(face), w, 0.0)
+        return on / on.sum()
+
     def target_estimate(self, target: np.ndarray) -> np.ndarray:
-        """(3,) weighted mean of the target's world positions."""
-        return weighted_sum(self.weights, self.target_points(target))
+        """(3,) weighted mean of the target's world positions (with a face DOF: over the
+        particles on the estimated face's group; a target on the part's symmetry axis lies at
+        one point under every face of a group)."""
+        return weighted_sum(self._on_face(), self.target_points(target))
 
     def mass_within(self, target: np.ndarray, radius: float) -> float:
         """Probability mass whose target point lies within ``radius`` (m) of the target estimate.
 
         The paper's stop rule (80 % within 5 mm) and the numerator of its progress metric Eq. 28.
+        With a face DOF only the mass on the estimated face (or one alike to it) counts: a pose is
+        localized with its face, so the rule never fires while the face is in doubt.
         """
         pts = self.target_points(target)
+        if self.space.faces is not None:
+            on = self._on_face()
+            inside = (np.linalg.norm(pts - weighted_sum(on, pts), axis=1) <= radius) & (on > 0)
+            return float(self.weights[inside].sum())
         centre = weighted_sum(self.weights, pts)
         inside = np.linalg.norm(pts - centre, axis=1) <= radius
         return float(self.weights[inside].sum())

@@ -312,6 +312,7 @@ class ParticleFilter(InferenceScheme):
         if not contact:
             return belief
         sig = np.where(belief.space.angular_mask, self.sigma_contact[1], self.sigma_contact[0])
+        sig = np.where(belief.space.discrete_mask, 0.0, sig)  # the face is never blurred
         moved = belief.particles + rng.normal(size=belief.particles.shape) * sig
         return ParticleBelief(belief.space, belief.space.clip(moved), belief.log_w)
 
@@ -366,7 +367,7 @@ class ParticleFilter(InferenceScheme):
             s = np.sqrt(weighted_sum(w, dev * dev)) * scale
             h = (4.0 / (n * (d + 2.0))) ** (1.0 / (d + 4.0))
             sig = np.maximum(sig, self.regularization * h * s)
-        return sig
+        return np.where(belief.space.discrete_mask, 0.0, sig)  # the face is never blurred
 
     def resample(self, belief: ParticleBelief, rng: np.random.Generator) -> ParticleBelief:
         """Systematic resampling with regularisation (``jitter_sigma``); equal weights after."""

@@ -262,26 +262,81 @@ UP = {
 }
 
 
-def stable_rest(mesh: trimesh.Trimesh, n: int = 1) -> np.ndarray:
-    """(4, 4) transform that sets ``mesh`` down on its n-th most probable stable pose (1-based),
-    by ``trimesh.poses.compute_stable_poses`` (quasi-static toppling from the centre of mass),
-    then moves the centre of mass over the origin: the part rests on z = 0 about its own axis.
+def stable_poses(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    """Every stable resting pose of ``mesh``, most probable first -> (transforms (K, 4, 4),
+    probabilities (K,)), by ``trimesh.poses.compute_stable_poses`` (quasi-static toppling from
+    the centre of mass); each transform sets the mesh down on z = 0 with its centre of mass over
+    the origin. Pose n (1-based) is the n-th row, as ``rest: {stable: n}`` numbers them.
 
-    Ties in probability are broken by the resting normal, so the choice does not depend on
-    rounding noise in the file. Raises MeshError when the mesh has fewer than n stable poses.
+    Ties in probability are broken by the resting normal, so the order does not depend on
+    rounding noise in the file.
     """
     com = mesh.center_mass if mesh.is_watertight else mesh.convex_hull.center_mass
     transforms, probs = trimesh.poses.compute_stable_poses(mesh, center_mass=com)
+    keys = [(-round(float(p), 6), *np.round(t[2, :3], 4).tolist()) for t, p in zip(transforms, probs)]
+    order = sorted(range(len(keys)), key=keys.__getitem__)
+    out = np.zeros((len(order), 4, 4))
+    for k, i in enumerate(order):  # a few stable poses, not particles
+        tf = np.array(transforms[i], dtype=float)
+        moved = tf[:3, :3] @ com + tf[:3, 3]
+        tf[:2, 3] -= moved[:2]
+        out[k] = tf
+    return out, np.array([float(probs[i]) for i in order])
+
+
+def face_groups(mesh: trimesh.Trimesh, transforms: np.ndarray, tol: float = 5e-4) -> np.ndarray:
+    """(K,) int: stable poses that touch cannot tell apart share a number (the first pose's index).
+
+    Poses f and g are alike when the mesh set down on g is the mesh set down on f turned about
+    the vertical by some yaw (to within ``tol`` m on sampled surface points): a part whose
+    symmetry maps one resting face onto another. Candidate turns pair the vertex of f farthest
+    from the vertical axis with the vertices of g at the same radius and height.
+    """
+    k = len(transforms)
+    group = np.arange(k)
+    if k < 2:
+        return group
+    pts, _ = trimesh.sample.sample_surface(mesh, 300, seed=0)
+    rested = []
+    for tf in transforms:
+        m = mesh.copy()
+        m.apply_transform(tf)
+        rested.append(m)
+    for g in range(1, k):
+        vg = rested[g].vertices
+        query = trimesh.proximity.ProximityQuery(rested[g])
+        for f in range(g):
+            if group[f] != f or abs(rested[f].bounds[1, 2] - rested[g].bounds[1, 2]) > tol:
+                continue
+            vf = rested[f].vertices
+            r_f = np.linalg.norm(vf[:, :2], axis=1)
+            i = int(np.argmax(r_f))
+            r_g = np.linalg.norm(vg[:, :2], axis=1)
+            like = np.flatnonzero((np.abs(r_g - r_f[i]) < tol) & (np.abs(vg[:, 2] - vf[i, 2]) < tol))
+            a = pts @ transforms[f][:3, :3].T + transforms[f][:3, 3]
+            for j in like[:64]:
+                turn = np.arctan2(vg[j, 1], vg[j, 0]) - np.arctan2(vf[i, 1], vf[i, 0])
+                c, s_ = np.cos(turn), np.sin(turn)
+                b = a @ np.array([[c, s_, 0.0], [-s_, c, 0.0], [0.0, 0.0, 1.0]])
+                _, dist, _ = query.on_surface(b)
+                if float(np.max(dist)) < tol:
+                    group[g] = f
+                    break
+            if group[g] != g:
+                break
+    return group
+
+
+def stable_rest(mesh: trimesh.Trimesh, n: int = 1) -> np.ndarray:
+    """(4, 4) transform that sets ``mesh`` down on its n-th most probable stable pose (1-based)
+    (see `stable_poses`): the part rests on z = 0 about its own axis. Raises MeshError when the
+    mesh has fewer than n stable poses."""
+    transforms, _ = stable_poses(mesh)
     if len(transforms) < n:
         raise MeshError(
             f"the mesh has {len(transforms)} stable resting pose(s); rest: {{stable: {n}}} asks for pose {n}"
         )
-    keys = [(-round(float(p), 6), *np.round(t[2, :3], 4).tolist()) for t, p in zip(transforms, probs)]
-    order = sorted(range(len(keys)), key=keys.__getitem__)
-    tf = np.array(transforms[order[n - 1]], dtype=float)
-    moved = tf[:3, :3] @ com + tf[:3, 3]
-    tf[:2, 3] -= moved[:2]
-    return tf
+    return transforms[n - 1]
 
 
 def place_mesh(mesh: trimesh.Trimesh, units: str = "m", up: str = "z", rest: int | None = None) -> trimesh.Trimesh:
@@ -398,6 +453,18 @@ class ObjectModel:
     def height(self) -> float:
         """Top of the object above its resting plane, metres."""
         return float(self.mesh.bounds[1, 2])
+
+    @cached_property
+    def stable_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """(transforms (K, 4, 4), probabilities (K,)) of the mesh's stable poses, most probable
+        first (see `stable_poses`); what a space's face DOF ranges over."""
+        return stable_poses(self.mesh)
+
+    @cached_property
+    def face_groups(self) -> np.ndarray:
+        """(K,) int over the stable poses: poses touch cannot tell apart (the part's symmetry maps
+        one onto the other) share a number (see `face_groups`)."""
+        return face_groups(self.mesh, self.stable_poses[0])
 
     @cached_property
     def radius_xy(self) -> float:

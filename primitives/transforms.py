@@ -108,3 +108,18 @@ def to_world_frame(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles into [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def rpy_from_matrices(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations -> (N, 3) roll, pitch, yaw with R = Rz(yaw) Ry(pitch) Rx(roll).
+
+    At pitch = +-pi/2 (a part lying on a side face: roll and yaw turn about the same axis) the
+    roll is taken as 0 and the whole turn as yaw, so rotation_matrices gives R back.
+    """
+    R = np.asarray(R, dtype=float).reshape(-1, 3, 3)
+    s = np.clip(-R[:, 2, 0], -1.0, 1.0)
+    pitch = np.arcsin(s)
+    lock = np.abs(s) > 1.0 - 1e-12
+    roll = np.where(lock, 0.0, np.arctan2(R[:, 2, 1], R[:, 2, 2]))
+    yaw = np.where(lock, np.arctan2(-R[:, 0, 1], R[:, 1, 1]), np.arctan2(R[:, 1, 0], R[:, 0, 0]))
+    return np.stack([roll, pitch, yaw], axis=1)

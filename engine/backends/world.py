@@ -38,6 +38,9 @@ def true_pose_for(task, given: Mapping[str, float] | None, rng: np.random.Genera
     of the start subtask's space, or else of the first subtask's space that has it; else fixed."""
     start = task.subtasks[task.leaf_start(task.start)].space
     spaces = [start] + [s.space for s in task.subtasks.values()]
+    face_space = next((sp for sp in spaces if sp.faces is not None), None)
+    if face_space is not None:
+        return _true_pose_on_face(task, face_space, given, rng)
     pose = start.full_poses(start.sample_uniform(1, rng))[0]
     for i, dof in enumerate(DOFS):
         if dof in start.dofs:
@@ -53,6 +56,37 @@ def true_pose_for(task, given: Mapping[str, float] | None, rng: np.random.Genera
         if v is not None:
             pose[DOFS.index(k)] = float(v)
     return pose
+
+
+def _true_pose_on_face(task, space, given: Mapping[str, float] | None, rng: np.random.Generator) -> np.ndarray:
+    """The ground truth (6,) of a task with a face DOF: the part dropped on a face drawn with
+    trimesh's probabilities (over the faces the first space with a face keeps; a user's prior
+    is the belief's, not the world's), x, y and yaw uniform over that space, given values as
+    given (``face`` among them); z, roll and pitch come from the face."""
+    from dataclasses import replace
+
+    from actsense.primitives.spaces import FACE, Faces
+
+    faces = space.faces
+    probs = task.object_model.stable_poses[1][faces.numbers - 1]
+    prior = probs if probs.sum() > 0 else np.ones(len(probs))
+    world = replace(space, faces=Faces(faces.numbers, prior, faces.transforms))
+    particle = world.sample_uniform(1, rng)[0]
+    for k, v in (given or {}).items():
+        if k not in (*DOFS, FACE):
+            raise ActsenseError(f"--true-pose: unknown DOF '{k}' (DOFs: {', '.join((*DOFS, FACE))})")
+        if v is None:
+            continue
+        if k not in space.dofs:
+            raise ActsenseError(
+                f"--true-pose: {k} is set by the resting face in space {space.name} (give x, y, yaw and face)"
+            )
+        if k == FACE and int(v) not in faces.numbers.tolist():
+            raise ActsenseError(
+                f"--true-pose: face {v:g} is not one space {space.name} keeps ({', '.join(map(str, faces.numbers))})"
+            )
+        particle[space.dofs.index(k)] = float(v)
+    return space.full_poses(particle[None])[0]
 
 
 def task_true_pose(task, kinds: tuple[str, ...] = ("sim", "physics")) -> dict[str, float]:

@@ -19,7 +19,15 @@ from actsense.primitives.complexity import DEFAULT_RESOLUTION, complexity
 
 from actsense.engine.build.entry import CheckContext, Entry, Problem
 from actsense.engine.build.graph import Edge, Level, ResolvedGraph
-from actsense.engine.build.mesh_facts import UNIT_M, MeshFacts, is_size_note, mesh_facts, rest_index
+from actsense.engine.build.faces import face_choice, weights_note
+from actsense.engine.build.mesh_facts import (
+    UNIT_M,
+    MeshFacts,
+    is_size_note,
+    mesh_facts,
+    rest_index,
+    stable_pose_probabilities,
+)
 from actsense.engine.build.registry import ACTION_SPACES, EVENT_REGISTRY, INFERENCE, MODELS, SELECTORS
 from actsense.engine.spec.diagnostics import Diagnostic, did_you_mean
 from actsense.engine.spec.models import Choice, NestedSubtaskSpec, SubtaskSpec
@@ -222,8 +230,10 @@ class Checker:
         ws = self.spec.scene.workspace
         for name, sp in spaces.items():
             ranges = sp.ranges()
-            if not ranges:
+            if not ranges and sp.face is None:
                 self.add((*at, name), f"space {name} has no DOF: give at least one of x, y, z, roll, pitch, yaw")
+            if sp.face is not None:
+                self.check_face(name, sp, (*at, name))
             for dof, (lo, hi) in ranges.items():
                 if not hi > lo:
                     word = "empty" if hi == lo else "inverted"
@@ -248,6 +258,27 @@ class Checker:
                         which="value",
                     )
 
+    def check_face(self, name: str, sp, at: tuple) -> None:
+        """The face DOF: z, roll and pitch come from the face; its numbers name stable poses of
+        the part; a choice needs more than one stable pose; user weights are sensible."""
+        for dof in ("z", "roll", "pitch"):
+            if getattr(sp, dof) is not None:
+                self.add((*at, dof), f"space {name}: with a face DOF, {dof} comes from the face; leave it out")
+            if dof in sp.fixed:
+                self.add((*at, "fixed", dof), f"space {name}: with a face DOF, {dof} comes from the face; leave it out")
+        if self.facts is None:  # the mesh did not load (reported there)
+            return
+        o = self.spec.object
+        try:
+            probs = stable_pose_probabilities(self.graph.file.parent / o.mesh, o.units, o.up, rest_index(self.spec))
+            face_choice(sp.face, probs)
+        except (MeshError, ValueError) as exc:
+            self.add((*at, "face"), f"space {name}: {exc}", which="value")
+            return
+        note = weights_note(sp.face)
+        if note:
+            self.add((*at, "face"), f"space {name}: {note}", "warning", which="value")
+
     def check_subtask(self, level: Level, name: str, st: SubtaskSpec) -> None:
         at = (*level.at, "subtasks", name)
         space = level.spaces.get(st.space)
@@ -266,7 +297,7 @@ class Checker:
             return
         cells = complexity(
             [hi - lo for lo, hi in ranges.values()], [space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d in ranges]
-        )
+        ) * _face_count(space.face)
         if not math.isfinite(cells) or cells > 1e18:  # ranges far beyond any workspace (warned there)
             self.add(
                 (*at, "particles"),
@@ -414,3 +445,11 @@ class Checker:
                     self.unknown(("policies", pname, i), "subtask", n, names)
         if s.default_policy is not None and s.default_policy != "random" and s.default_policy not in s.policies:
             self.unknown(("default_policy",), "policy", s.default_policy, list(s.policies) + ["random"])
+
+
+def _face_count(face) -> int:
+    """How many values a space spec's face DOF has (1 without one; `any` counts as 2, its
+    least: the mesh's count is not needed to warn about too few particles)."""
+    if face is None:
+        return 1
+    return 2 if face == "any" else max(len(face), 1)

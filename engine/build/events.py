@@ -40,6 +40,13 @@ class RunState:
             self.cache[key] = self.belief.mass_within(self.target, radius)
         return self.cache[key]
 
+    def face_mass(self) -> float:
+        """The probability mass on the estimated face and those alike to it (1 without a face
+        DOF: the face is given)."""
+        if "face_mass" not in self.cache:
+            self.cache["face_mass"] = self.belief.face_estimate()[1]
+        return self.cache["face_mass"]
+
     def entropy(self) -> float:
         if "entropy" not in self.cache:
             self.cache["entropy"] = self.belief.entropy()

@@ -120,7 +120,30 @@ def mesh_facts(path: str | Path, units: str = "m", up: str = "z", rest: int | No
     return facts
 
 
-def _store(target: Path, data: dict) -> None:
+def stable_pose_probabilities(path: str | Path, units: str = "m", up: str = "z", rest: int | None = None) -> list:
+    """The probabilities of the placed mesh's stable poses, most probable first (pose n is the
+    n-th; see primitives.object_model.stable_poses), from the disk cache when seen before.
+
+    Raises MeshError when the file cannot be read as a mesh.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"{path}: mesh file not found")
+    _, key = _key(path, units, up, rest)
+    stored = _cache_dir() / f"{key}.stable.json"
+    try:
+        return [float(p) for p in json.loads(stored.read_text(encoding="utf-8"))]
+    except (OSError, ValueError, TypeError):
+        pass
+    from actsense.primitives.object_model import stable_poses
+
+    _, probs = stable_poses(load_object(path, units, up, rest).mesh)
+    out = [float(p) for p in probs]
+    _store(stored, out)
+    return out
+
+
+def _store(target: Path, data) -> None:
     """Write atomically; a cache that cannot be written is only slower."""
     try:
         target.parent.mkdir(parents=True, exist_ok=True)

@@ -17,9 +17,10 @@ from actsense.primitives.actions import ActionSpace, Probe, Workspace
 from actsense.primitives.inference import InferenceScheme
 from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.selection import ActionSelector
-from actsense.primitives.spaces import DEFAULT_RESOLUTION, ConfigurationSpace
+from actsense.primitives.spaces import DEFAULT_RESOLUTION, FACE, ConfigurationSpace, Faces
 
 from actsense.engine.build.events import Predicate
+from actsense.engine.build.faces import face_choice
 from actsense.engine.build.graph import SEP, Level, ResolvedGraph, resolve_graph
 from actsense.engine.build.mesh_facts import load_object, rest_index
 from actsense.engine.build.entry import BuildContext
@@ -91,18 +92,31 @@ def _plain(v: Any) -> Any:
     return v.model_dump() if hasattr(v, "model_dump") else v
 
 
-def build_space(name: str, spec, table_height: float) -> ConfigurationSpace:
+def build_space(name: str, spec, table_height: float, model: ObjectModel | None = None) -> ConfigurationSpace:
+    """The ConfigurationSpace of a space spec; ``model`` (the task's object) gives the stable
+    poses a face DOF ranges over."""
     ranges = spec.ranges()
     fixed = {"z": table_height, **spec.fixed}
     res = [spec.resolution.get(d, DEFAULT_RESOLUTION[d]) for d in ranges] if spec.resolution else None
-    return ConfigurationSpace(
-        name,
-        tuple(ranges),
-        np.array([r[0] for r in ranges.values()]),
-        np.array([r[1] for r in ranges.values()]),
-        fixed=fixed,
-        resolution=res,
-    )
+    low = [r[0] for r in ranges.values()]
+    high = [r[1] for r in ranges.values()]
+    dofs = tuple(ranges)
+    faces = None
+    if spec.face is not None:
+        if model is None:
+            raise BuildError(None, f"space {name}: a face DOF needs the object model")
+        transforms, probs = model.stable_poses
+        try:
+            numbers, prior = face_choice(spec.face, probs.tolist())
+        except ValueError as exc:
+            raise BuildError(None, f"space {name}: {exc}") from None
+        kept = np.array(numbers) - 1
+        faces = Faces(np.array(numbers), np.array(prior), transforms[kept], model.face_groups[kept] + 1)
+        dofs += (FACE,)
+        low.append(min(numbers) - 0.5)
+        high.append(max(numbers) + 0.5)
+        res = None if res is None else [*res, 1.0]
+    return ConfigurationSpace(name, dofs, np.array(low), np.array(high), fixed=fixed, resolution=res, faces=faces)
 
 
 def build_event(when: Choice, ctx: BuildContext | None = None) -> tuple[str, Any, Predicate]:
@@ -181,7 +195,8 @@ class _Builder:
         spaces: dict[str, dict[str, ConfigurationSpace]] = {}
         for level in self.graph.levels.values():
             outer = spaces.get(level.parent, {}) if level.parent is not None else {}
-            spaces[level.prefix] = {**outer, **{n: build_space(n, s, table) for n, s in level.own_spaces.items()}}
+            own = {n: build_space(n, s, table, self.base) for n, s in level.own_spaces.items()}
+            spaces[level.prefix] = {**outer, **own}
         models, kernels = self.models()
         subtasks = {
             qname: self.subtask(

@@ -179,15 +179,22 @@ def _backend_choice(args, task):
 
 
 def _summary(r: dict) -> str:
-    est = ", ".join(f"{k}={v:.4f}" for k, v in r["estimate"].items())
+    est = ", ".join(f"{k}={v:.4f}" if k != "face" else f"face={v}" for k, v in r["estimate"].items())
     lines = [
         f"{'LOCALIZED' if r['localized'] else 'NOT LOCALIZED'} ({r['final_state']}) after {r['actions']} actions, "
         f"{r['contacts']} contacts" + (f": {r['reason']}" if r["reason"] else ""),
         f"  estimate      {est}",
     ]
+    face = r.get("face")
+    if face is not None:
+        alike = "" if len(face["alike"]) < 2 else f", alike to touch: {', '.join(map(str, face['alike']))}"
+        lines.append(f"  face          {face['estimate']} ({face['probability'] * 100:.1f} % of the mass{alike})")
     if r["true_pose"] is not None:
-        true = ", ".join(f"{k}={r['true_pose'][k]:.4f}" for k in r["estimate"])
-        lines.append(f"  true pose     {true}")
+        given = face["true_dofs"] if face is not None else r["true_pose"]
+        true = ", ".join(f"{k}={given[k]:.4f}" if k != "face" else f"face={given[k]}" for k in r["estimate"])
+        lines.append(
+            f"  true pose     {true}" + ("" if face is None else f" ({'right' if face['right'] else 'WRONG'} face)")
+        )
         lines.append(f"  target error  {r['target_error_m'] * 1000:.2f} mm")
     lines += _refined_lines(r)
     t = r["time"]

@@ -91,6 +91,7 @@ class RunResult:
     particles: dict = field(default_factory=dict)
     refined: dict | None = None  # the least-squares refinement beside ``estimate`` (run/refined.py)
     noise_alarms: int = 0  # arcs into `localized` the noise check refused
+    face: dict | None = None  # the resting face, when the last subtask's space has a face DOF
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -541,7 +542,32 @@ class TaskRun:
             particles={name: s.particles for name, s in self.task.subtasks.items()},
             refined=self.refined,
             noise_alarms=self.noise_alarms,
+            face=self._face_outcome(),
         )
+
+    def _face_outcome(self) -> dict | None:
+        """The face estimate (the weighted mode), its mass, every face's mass and, in a
+        simulated run, the true face and whether the estimate is right; None without a face DOF."""
+        space = self.belief.space
+        if space.faces is None:
+            return None
+        probs = self.belief.face_probabilities()
+        est, group_mass = self.belief.face_estimate()
+        true = true_dofs = None
+        if self.true_pose is not None:
+            truth = space.from_full_poses(np.asarray(self.true_pose, dtype=float)[None])[0]
+            true_dofs = space.as_dict(truth)
+            true = true_dofs["face"]
+        alike = [int(n) for n, g in zip(space.faces.numbers, space.faces.groups) if g == space.faces.group_of(est)]
+        return {
+            "estimate": est,
+            "probability": group_mass,
+            "alike": alike,
+            "probabilities": {str(k): v for k, v in probs.items()},
+            "true": true,
+            "right": None if true is None else space.faces.group_of(true) == space.faces.group_of(est),
+            "true_dofs": true_dofs,
+        }
 
     def _reason(self) -> str:
         """Why the run failed; a run the noise check kept from declaring localized says so."""

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from actsense.primitives.actions import GuardedMove, Observation
+from actsense.primitives.belief import ParticleBelief
+from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.refinement import (
     Contacts,
     NoiseTest,
@@ -28,6 +30,7 @@ from actsense.primitives.refinement import (
     target_covariance,
     target_position,
 )
+from actsense.primitives.spaces import ConfigurationSpace
 
 from actsense.engine.build.task import Subtask
 from actsense.engine.runlog.records import Refined
@@ -73,6 +76,35 @@ def subtask_contacts(task, sub: Subtask, accepted: list[AcceptedContact]) -> Con
     )
 
 
+#: (mesh id, face) -> the object model set down on that face (its kernels are built once)
+_ON_FACE: dict[tuple[int, int], ObjectModel] = {}
+
+
+def given_face(model: ObjectModel, belief, target: np.ndarray | None):
+    """A belief with a face DOF, seen with its estimated face given -> (model, belief, target,
+    face): the model set down on that face (S_f applied to its mesh), the belief over the other
+    DOFs (particles on other faces weigh nothing), the target in that frame. Without a face DOF
+    the arguments come back as they are, face None. The least-squares refinement is continuous:
+    it refines the pose given the face, never the face."""
+    space = belief.space
+    if space.faces is None:
+        return model, belief, target, None
+    face = int(round(float(belief.estimate()[-1])))
+    tf = space.faces.transforms[int(space.faces.index(np.array([face]))[0])]
+    key = (id(model.mesh), face)
+    if key not in _ON_FACE:
+        mesh = model.mesh.copy()
+        mesh.apply_transform(tf)
+        _ON_FACE[key] = ObjectModel(f"{model.name}@face{face}", mesh, source=model.source)
+    plain = ConfigurationSpace(
+        space.name, space.dofs[:-1], space.low[:-1], space.high[:-1], {"z": space.fixed["z"]}, space.resolution[:-1]
+    )
+    on = belief.particles[:, -1] == face
+    sub = ParticleBelief(plain, belief.particles[:, :-1], np.where(on, belief.log_w, -np.inf))
+    t = None if target is None else tf[:3, :3] @ target + tf[:3, 3]
+    return _ON_FACE[key], sub, t, face
+
+
 def _starts(belief) -> list[np.ndarray]:
     """The heaviest mode's neighbourhood mean first, then the filter's estimate."""
     return [mode_start(belief.space, belief.particles, belief.weights), belief.estimate()]
@@ -85,8 +117,13 @@ def refine_subtask(task, sub: Subtask, belief, accepted: list[AcceptedContact], 
     if mm is None:
         return None
     w0 = time.perf_counter()
-    space, model = sub.space, sub.model
     contacts = subtask_contacts(task, sub, accepted)
+    face_space = belief.space
+    model, belief, target, face = given_face(sub.model, belief, task.target)
+    space = belief.space
+    if face is not None and true_pose is not None:
+        truth = face_space.from_full_poses(np.asarray(true_pose, dtype=float)[None])[0]
+        true_pose = None if int(truth[-1]) != face else space.full_poses(truth[None, :-1])[0]
     ref = refine(model, space, _starts(belief), contacts, mm.sigma_p, mm.sigma_n, mm.friction <= 0.0)
     if ref is None:
         return None
@@ -95,7 +132,6 @@ def refine_subtask(task, sub: Subtask, belief, accepted: list[AcceptedContact], 
     cov = ref.covariance
     truth = None if true_pose is None else space.from_full_poses(np.asarray(true_pose, dtype=float)[None])[0]
     crb = cramer_rao(model, space, x if truth is None else truth, contacts, mm.sigma_p, mm.sigma_n, ref.normals_used)
-    target = task.target
     t_est = None if target is None else target_position(space, x, target)
     t_err = None
     if target is not None and truth is not None:
@@ -114,7 +150,7 @@ def refine_subtask(task, sub: Subtask, belief, accepted: list[AcceptedContact], 
         subtask=sub.name,
         contacts=contacts.m,
         normals_used=int(ref.normals_used.sum()),
-        estimate=space.as_dict(x),
+        estimate={**space.as_dict(x), **({} if face is None else {"face": face})},
         std=None if cov is None else dict(zip(dofs, np.sqrt(np.diag(cov)).tolist())),
         covariance=None if cov is None else cov.tolist(),
         target_estimate=None if t_est is None else t_est.tolist(),
@@ -142,14 +178,16 @@ def check_noise(task, sub: Subtask, belief, accepted: list[AcceptedContact]) -> 
     if alpha <= 0.0 or mm is None:
         return None
     contacts = subtask_contacts(task, sub, accepted)
+    model, belief, _, face = given_face(sub.model, belief, None)
+    geometry = sub.geometry if face is None else "exact"  # a face's own model has no grid built
     ref = refine(
-        sub.model, sub.space, _starts(belief), contacts, mm.sigma_p, mm.sigma_n, mm.friction <= 0.0, sub.geometry
+        model, belief.space, _starts(belief), contacts, mm.sigma_p, mm.sigma_n, mm.friction <= 0.0, geometry
     )  # on the filter's own kernel: what the filter sees, and no other kernel to build mid-run
     if ref is None:
         return None
-    z_local, n_face, d_local = local_normals(sub.model, sub.geometry, sub.space, ref.estimate, contacts)
+    z_local, n_face, d_local = local_normals(model, geometry, belief.space, ref.estimate, contacts)
     dn = mm.normal_residual(z_local, n_face, d_local if mm.normal_model == "arc" else None)
-    test = noise_test(ref.point_residuals, dn, sub.space.dim, mm.sigma_p, mm.sigma_n, mm.normal_outlier, alpha)
+    test = noise_test(ref.point_residuals, dn, belief.space.dim, mm.sigma_p, mm.sigma_n, mm.normal_outlier, alpha)
     return test, contacts.m
 
 

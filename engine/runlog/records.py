@@ -359,6 +359,24 @@ class NoiseCheckRecord(Record):
     wall_s: float = Field(description="Wall seconds the check took")
 
 
+class FaceOutcome(Part):
+    """The resting face at the end of a run whose last space has a face DOF."""
+
+    estimate: int = Field(description="The face estimate: the stable pose of most probability mass (1-based)")
+    probability: Real = Field(description="The probability mass on that face and those alike to it")
+    alike: list[int] = Field(
+        description="The kept faces touch cannot tell from it (the part's symmetry maps one onto the other), "
+        "itself included"
+    )
+    probabilities: dict[str, Real] = Field(description="Probability mass per kept face number")
+    true: int | None = Field(description="The true face in a simulated run, null for a real robot")
+    right: bool | None = Field(description="The estimate is the true face or one alike to it; null for a real robot")
+    true_dofs: dict[str, Real] | None = Field(
+        description="The ground truth over the space's DOFs (x, y of the centre of mass, yaw, face), as the "
+        "estimate is given; null for a real robot"
+    )
+
+
 class EndRecord(Record):
     """Once, last: the run's result (what `actsense run --json` prints). Absent when the process died."""
 
@@ -384,6 +402,7 @@ class EndRecord(Record):
         None, description="The least-squares refinement beside the filter's estimate; null with too few contacts"
     )
     noise_alarms: int = Field(0, description="Arcs into `localized` refused by the noise check")
+    face: FaceOutcome | None = Field(None, description="The resting face, when the last space has a face DOF")
 
 
 RECORD_TYPES: tuple[type[Record], ...] = (

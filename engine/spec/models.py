@@ -154,6 +154,17 @@ class SpaceSpec(Spec):
     yaw: Range | None = Field(
         None, description="[low, high] of the object's yaw (rad); left out: not a DOF here (see `fixed`)"
     )
+    face: Literal["any"] | list[Annotated[int, Field(ge=1)]] | dict[Annotated[int, Field(ge=1)], NonNegative] | None = (
+        Field(
+            None,
+            description="The resting face as a discrete DOF, over the part's stable poses (numbered as `rest: "
+            "{stable: n}` numbers them, on the mesh as placed by `units`, `up` and `rest`): `any` for every "
+            "stable pose with trimesh's probabilities, a list of numbers to keep (trimesh's probabilities, "
+            "renormalised), or {number: weight} for your own prior (relative weights). A particle (x, y, yaw, "
+            "face) is the part set down on that face, its centre of mass over (x, y), turned by yaw; z, roll "
+            "and pitch come from the face. One number: the face is given",
+        )
+    )
     fixed: dict[DofName, float] = Field(
         default_factory=dict, description="Values of DOFs not in the space (default: z = table height, angles 0)"
     )

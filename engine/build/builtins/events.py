@@ -42,6 +42,21 @@ def check_mass_within(spec: MassWithinSpec, ctx: CheckContext) -> list[Problem]:
     return []
 
 
+def build_face_decided(at_least: float, ctx):
+    return lambda s: s.face_mass() >= at_least
+
+
+def check_face_decided(at_least: float, ctx: CheckContext) -> list[Problem]:
+    """face_decided needs a face DOF in the arc's source subtasks (without one it fires at once)."""
+    out = []
+    for s in ctx.sources:
+        if isinstance(s, NestedSubtaskSpec) or s.space not in ctx.spaces:
+            continue
+        if ctx.spaces[s.space].face is None:
+            out.append(Problem(f"face_decided fires at once: space {s.space} has no face DOF (`face`)"))
+    return out
+
+
 def build_entropy_below(h: float, ctx):
     return lambda s: s.entropy() < h
 
@@ -139,6 +154,7 @@ ENTRIES = {
     "misses_in_a_row": Entry(build_misses_in_a_row, Annotated[int, Field(ge=1)]),
     "mass_within": Entry(build_mass_within, MassWithinSpec, check=check_mass_within),
     "entropy_below": Entry(build_entropy_below, float, check=check_entropy_below),
+    "face_decided": Entry(build_face_decided, Annotated[float, Field(gt=0, le=1)], check=check_face_decided),
     "actions_over": Entry(build_actions_over, Annotated[int, Field(ge=0)]),
     "time_over": Entry(build_time_over, NonNegative),
     "signal": Entry(build_signal, str),
