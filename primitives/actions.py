@@ -263,6 +263,9 @@ class FaceTouches(ActionSpace):
     horizontal when ``sides_only``), a point on it, start ``standoff`` m off the face along its
     normal, and move against the normal until ``overshoot`` m past the face. With ``reachable``,
     only touches that reach their face in the best-estimate pose are offered (``_reachable``).
+    With ``any_face`` (a space with a face DOF: which way is up depends on the face) the
+    patches are not sorted out by their object-frame normal; a touch's patch must look sideways
+    (``sides_only``) or not down in the best-estimate pose itself.
     """
 
     def __init__(
@@ -277,10 +280,13 @@ class FaceTouches(ActionSpace):
         inset: float = 0.6,
         clearance: float = 0.002,
         reachable: bool = False,
+        any_face: bool = False,
     ) -> None:
         super().__init__(probe, workspace)
         self.model = model
         self.reachable = bool(reachable)
+        self.any_face = bool(any_face)
+        self.sides_only = bool(sides_only)
         self.standoff = standoff
         self.overshoot = overshoot
         self.inset = inset
@@ -289,6 +295,9 @@ class FaceTouches(ActionSpace):
         min_z = workspace.table_z + probe.radius + clearance
         usable = []
         for p in model.patches:
+            if any_face:  # up depends on the face: judged in the estimated pose (_touch)
+                usable.append(p)
+                continue
             if sides_only and abs(p.normal[2]) > 0.5:
                 continue
             if p.normal[2] < -0.3:  # faces looking down cannot be touched from above the table
@@ -321,6 +330,10 @@ class FaceTouches(ActionSpace):
         min_z = self.workspace.table_z + r + self.clearance
         p = R @ p_obj + t
         nrm = R @ self.patches[k].normal
+        if self.any_face and self.sides_only and abs(nrm[2]) > 0.5:
+            return "not a side face in this pose"
+        if self.any_face and nrm[2] < -0.3:
+            return "looking down in this pose"
         contact_centre = p + r * nrm
         if contact_centre[2] < min_z:
             return "below the table"

@@ -211,3 +211,30 @@ def test_stable_pose_probabilities_are_cached(tmp_path, monkeypatch):
     assert list((tmp_path / "mesh-facts").glob("*.stable.json"))
     monkeypatch.setattr(mesh_facts, "load_object", lambda *a, **k: pytest.fail("loaded again"))
     assert mesh_facts.stable_pose_probabilities(MESH) == first
+
+
+def test_bundled_any_face_graph_validates_and_ends_on_the_right_face():
+    from actsense.engine.run.compose import make_run
+
+    path = ROOT / "tasks" / "examples" / "any_face_v_block.yaml"
+    assert [d for d in check_file(path)[1] if d.severity == "error"] == []
+    task, _ = load_task(path)
+    r = make_run(task, 2).run().to_dict()
+    assert r["localized"] and r["path"][0] == "FACE" and "POSE" in r["path"]
+    assert r["face"]["right"] and r["face"]["true"] == r["face"]["estimate"]
+    assert r["target_error_m"] < 0.005
+
+
+def test_face_touches_judge_up_in_the_estimated_pose(tmp_path):
+    """On a space with a face, a patch is offered by where it looks in the estimated pose: a
+    touch never starts below the part's top looking down."""
+    task, _ = load_task(_write(tmp_path, "[3]"))
+    sub = task.subtasks["S"]
+    belief = ParticleBelief.uniform(sub.space, 2000, np.random.default_rng(7))
+    moves = sub.actions.candidates(belief, np.random.default_rng(8), 40)
+    assert moves
+    T = pose_matrices(belief.estimate_pose()[None])[0]
+    for m in moves:
+        k = m.aim["face"]
+        assert (T[:3, :3] @ sub.actions.patches[k].normal)[2] >= -0.3
+        assert abs((T[:3, :3] @ sub.actions.patches[k].normal)[2]) <= 0.5  # sides_only by default

@@ -37,6 +37,7 @@ def build_face_touches(s: FaceTouchesSpec, ctx: BuildContext):
         overshoot=s.overshoot,
         sides_only=s.sides_only,
         reachable=s.reachable,
+        any_face=ctx.space is not None and ctx.space.faces is not None,
     )
 
 
