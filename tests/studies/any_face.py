@@ -4,10 +4,11 @@ given (the same graph's POSE subtask alone, its space's face the true one), the 
 seeds and simulator (cost-model clock).
 
 Per run: localized or not; the face estimate right (the true face, or one the part's symmetry
-maps onto it) or wrong; the pose error: the largest distance of the part's vertices, placed by
-the estimate, from the true part's surface (it sees a wrong yaw, and no symmetry of the part);
-actions and task time. The target (stop rule) is the part's centre of mass: the one point every
-symmetry of a part keeps, so faces alike to touch agree on it. One line per run, then a table.
+maps onto it) or wrong; the target error; the pose error: the largest distance of the part's
+vertices, placed by the estimate, from the true part's surface (it sees a wrong yaw, and no
+symmetry of the part); actions and task time. The target (stop rule) is the part's centre of
+mass: the one point every symmetry of a part keeps, so faces alike to touch agree on it; it does
+not see the yaw, the pose error does. One line per run, then a table.
 
     python tests/studies/any_face.py --seeds 300:305 --workers 2
 """
@@ -80,6 +81,7 @@ def trial(job: tuple[str, str, int]) -> dict:
             "right": bool(r["face"]["right"]),
             "face": r["face"]["estimate"],
             "pose_error_mm": 1000 * err,
+            "target_error_mm": 1000 * r["target_error_m"],
             "actions": r["actions"],
             "time_s": r["time"]["total_s"],
             "path": ">".join(r["path"]),
@@ -99,30 +101,43 @@ def _jobs(seeds: range, tmp: str) -> list[tuple[str, str, int]]:
 
 def _summary(rows: list[dict]) -> str:
     out = [
-        "| part | runs | any face: localized, right face, within 5 mm | localized on a wrong face "
-        "| mean actions / time (s) | face given: localized within 5 mm | mean actions / time (s) |",
-        "|---|---|---|---|---|---|---|",
+        "| part | runs | any face: localized, right face, target within 5 mm | of which every vertex within 5 mm "
+        "| localized on a wrong face | mean actions / time (s) | face given: localized, target within 5 mm "
+        "| of which every vertex within 5 mm | mean actions / time (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    total = {"n": 0, "ok": 0, "wrong": 0, "given_ok": 0}
+    keys = ("n", "ok", "ok_v", "wrong", "g_ok", "g_ok_v")
+    total = dict.fromkeys(keys, 0)
     for part in dict.fromkeys(r["part"] for r in rows):
         mine = [r for r in rows if r["part"] == part]
         a = [r["any"] for r in mine]
         g = [r["given"] for r in mine]
-        ok = sum(x["localized"] and x["right"] and x["pose_error_mm"] <= 5.0 for x in a)
-        wrong = sum(x["localized"] and not x["right"] for x in a)
-        g_ok = sum(x["localized"] and x["pose_error_mm"] <= 5.0 for x in g)
-        total["n"] += len(mine)
-        total["ok"] += ok
-        total["wrong"] += wrong
-        total["given_ok"] += g_ok
+        good = [x["localized"] and x["right"] and x["target_error_mm"] <= 5.0 for x in a]
+        g_good = [x["localized"] and x["target_error_mm"] <= 5.0 for x in g]
+        counts = {
+            "n": len(mine),
+            "ok": sum(good),
+            "ok_v": sum(ok and x["pose_error_mm"] <= 5.0 for ok, x in zip(good, a)),
+            "wrong": sum(x["localized"] and not x["right"] for x in a),
+            "g_ok": sum(g_good),
+            "g_ok_v": sum(ok and x["pose_error_mm"] <= 5.0 for ok, x in zip(g_good, g)),
+        }
+        for k in keys:
+            total[k] += counts[k]
         out.append(
-            f"| {part} | {len(mine)} | {ok} | {wrong} | {np.mean([x['actions'] for x in a]):.1f} / "
-            f"{np.mean([x['time_s'] for x in a]):.0f} | {g_ok} | {np.mean([x['actions'] for x in g]):.1f} / "
-            f"{np.mean([x['time_s'] for x in g]):.0f} |"
+            f"| {part} | {counts['n']} | {counts['ok']} | {counts['ok_v']} | {counts['wrong']} "
+            f"| {np.mean([x['actions'] for x in a]):.1f} / {np.mean([x['time_s'] for x in a]):.0f} "
+            f"| {counts['g_ok']} | {counts['g_ok_v']} "
+            f"| {np.mean([x['actions'] for x in g]):.1f} / {np.mean([x['time_s'] for x in g]):.0f} |"
         )
+    n = max(total["n"], 1)
+    a_all = [r["any"] for r in rows]
+    g_all = [r["given"] for r in rows]
     out.append(
-        f"| all | {total['n']} | {total['ok']} ({100 * total['ok'] / max(total['n'], 1):.0f} %) | {total['wrong']} "
-        f"| | {total['given_ok']} ({100 * total['given_ok'] / max(total['n'], 1):.0f} %) | |"
+        f"| all | {total['n']} | {total['ok']} ({100 * total['ok'] / n:.0f} %) | {total['ok_v']} | {total['wrong']} "
+        f"| {np.mean([x['actions'] for x in a_all]):.1f} / {np.mean([x['time_s'] for x in a_all]):.0f} "
+        f"| {total['g_ok']} ({100 * total['g_ok'] / n:.0f} %) | {total['g_ok_v']} "
+        f"| {np.mean([x['actions'] for x in g_all]):.1f} / {np.mean([x['time_s'] for x in g_all]):.0f} |"
     )
     return "\n".join(out)
 
@@ -149,7 +164,8 @@ def main(argv=None) -> int:
                     state = "localized" if x["localized"] else "failed"
                     face = f"face {x['face']} {'right' if x['right'] else 'WRONG'}"
                     cells.append(
-                        f"{label}: {state:9s} {face:13s} {x['pose_error_mm']:7.2f} mm {x['actions']:3d} actions "
+                        f"{label}: {state:9s} {face:13s} target {x['target_error_mm']:6.2f} mm, vertices "
+                        f"{x['pose_error_mm']:6.2f} mm {x['actions']:3d} actions "
                         f"{x['time_s']:6.1f} s {x['path']}"
                     )
                 print(
