@@ -238,3 +238,21 @@ def test_face_touches_judge_up_in_the_estimated_pose(tmp_path):
         k = m.aim["face"]
         assert (T[:3, :3] @ sub.actions.patches[k].normal)[2] >= -0.3
         assert abs((T[:3, :3] @ sub.actions.patches[k].normal)[2]) <= 0.5  # sides_only by default
+
+
+def test_bench_summary_counts_wrong_faces():
+    from actsense.engine.experiments.summary import face_counts, format_table, summarize
+
+    def run(seed, localized, right):
+        face = {"estimate": 1, "right": right}
+        t = {"total_s": 10.0, "execution_s": 9.0, "compute_s": 1.0}
+        return {
+            "seed": seed, "localized": localized, "target_error_m": 0.001, "compute_per_action_s": [0.01],
+            "second_contact_s": 2.0, "actions": 5, "contacts": 4, "time": t, "recoveries": 0, "face": face,
+        }  # fmt: skip
+
+    runs = [run(0, True, True), run(1, True, False), run(2, False, False)]
+    assert face_counts(runs) == {"localized_right_face": 1, "localized_wrong_face": 1, "wrong_face_seeds": [1]}
+    assert face_counts([{**r, "face": None} for r in runs]) == {}
+    s = summarize({"task": "t", "file": "f", "runs": runs})
+    assert "2/3 (1 wrong face)" in format_table([s])

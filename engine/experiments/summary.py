@@ -70,6 +70,21 @@ def summarize(trials: dict) -> dict:
         "recoveries": int(sum(r["recoveries"] for r in runs)),
         "failed_seeds": [r["seed"] for r in runs if not r["localized"]],
         **calibration(trials),
+        **face_counts(runs),
+    }
+
+
+def face_counts(runs: list[dict]) -> dict:
+    """With a resting-face DOF (docs/any-face.md): the localized runs on the right face (or one
+    alike to it) and on a wrong one; {} when no run has a face, so other summaries keep their keys."""
+    faced = [r for r in runs if r.get("face")]
+    if not faced:
+        return {}
+    ok = [r for r in faced if r["localized"] and r["face"].get("right") is not None]
+    return {
+        "localized_right_face": sum(bool(r["face"]["right"]) for r in ok),
+        "localized_wrong_face": sum(not r["face"]["right"] for r in ok),
+        "wrong_face_seeds": [r["seed"] for r in ok if not r["face"]["right"]],
     }
 
 
@@ -141,7 +156,9 @@ def format_table(summaries: list[dict]) -> str:
     rows = [
         [
             s.get("label", s["task"]),
-            f"{s['localized']}/{s['trials']}" + (f" ({s['errors']} err)" if s.get("errors") else ""),
+            f"{s['localized']}/{s['trials']}"
+            + (f" ({s['errors']} err)" if s.get("errors") else "")
+            + (f" ({s['localized_wrong_face']} wrong face)" if "localized_wrong_face" in s else ""),
             rate(s),
             pm(s["target_error_mean_m"], s.get("target_error_ci95_m"), 1000, "{:.2f}"),
             f(s["target_error_std_m"], 1000, "{:.2f}"),
