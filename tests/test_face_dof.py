@@ -256,3 +256,10 @@ def test_bench_summary_counts_wrong_faces():
     assert face_counts([{**r, "face": None} for r in runs]) == {}
     s = summarize({"task": "t", "file": "f", "runs": runs})
     assert "2/3 (1 wrong face)" in format_table([s])
+
+
+def test_particle_warning_counts_every_face(tmp_path):
+    path = tmp_path / "task.yaml"
+    path.write_text(TASK.format(mesh=MESH, face="any").replace("particles: 40000", "particles: 5000"))
+    warned = [d[2] for d in _diags(str(path)) if d[0] == "warning" and "complexity" in d[2]]
+    assert warned and "301,594 cells" in warned[0]  # 20 x 20 x 125.7 (yaw) x 6 faces

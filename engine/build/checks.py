@@ -258,6 +258,22 @@ class Checker:
                         which="value",
                     )
 
+    def face_count(self, face) -> int:
+        """How many values a space spec's face DOF has: 1 without one, the mesh's stable poses
+        for `any` (2, their least, when the mesh did not load), else the numbers given."""
+        if face is None:
+            return 1
+        if face != "any":
+            return max(len(face), 1)
+        if self.facts is None:
+            return 2
+        o = self.spec.object
+        try:
+            probs = stable_pose_probabilities(self.graph.file.parent / o.mesh, o.units, o.up, rest_index(self.spec))
+        except MeshError:
+            return 2
+        return max(len(probs), 1)
+
     def check_face(self, name: str, sp, at: tuple) -> None:
         """The face DOF: z, roll and pitch come from the face; its numbers name stable poses of
         the part; a choice needs more than one stable pose; user weights are sensible."""
@@ -297,7 +313,7 @@ class Checker:
             return
         cells = complexity(
             [hi - lo for lo, hi in ranges.values()], [space.resolution.get(d, DEFAULT_RESOLUTION[d]) for d in ranges]
-        ) * _face_count(space.face)
+        ) * self.face_count(space.face)
         if not math.isfinite(cells) or cells > 1e18:  # ranges far beyond any workspace (warned there)
             self.add(
                 (*at, "particles"),
@@ -445,11 +461,3 @@ class Checker:
                     self.unknown(("policies", pname, i), "subtask", n, names)
         if s.default_policy is not None and s.default_policy != "random" and s.default_policy not in s.policies:
             self.unknown(("default_policy",), "policy", s.default_policy, list(s.policies) + ["random"])
-
-
-def _face_count(face) -> int:
-    """How many values a space spec's face DOF has (1 without one; `any` counts as 2, its
-    least: the mesh's count is not needed to warn about too few particles)."""
-    if face is None:
-        return 1
-    return 2 if face == "any" else max(len(face), 1)
