@@ -263,3 +263,52 @@ def test_particle_warning_counts_every_face(tmp_path):
     path.write_text(TASK.format(mesh=MESH, face="any").replace("particles: 40000", "particles: 5000"))
     warned = [d[2] for d in _diags(str(path)) if d[0] == "warning" and "complexity" in d[2]]
     assert warned and "301,594 cells" in warned[0]  # 20 x 20 x 125.7 (yaw) x 6 faces
+
+
+def test_the_robot_link_carries_the_face_unchanged(tmp_path):
+    """The any-face graph over loopback TCP (serve --driver sim, the face given by --true-pose)
+    makes the same run as in process: the wire needs nothing new, its contract is poses."""
+    import json
+    import subprocess
+    import sys
+
+    from actsense.engine.run.compose import make_run
+
+    path = ROOT / "tasks" / "examples" / "any_face_v_block.yaml"
+    seed, truth = 2, "x=0.49,y=0.02,yaw=0.7,face=3"
+    words = ["--seed", str(seed), "--true-pose", truth]
+    serve = subprocess.Popen(
+        [sys.executable, "-m", "actsense.engine.cli.main", "serve", "--driver", "sim", "--task", str(path)]
+        + words
+        + ["--listen", "127.0.0.1:0"],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        address = None
+        for line in serve.stderr:
+            if "connect with --backend tcp://" in line:
+                address = line.rsplit("tcp://", 1)[1].strip()
+                break
+        assert address, "the server did not start"
+        out = subprocess.run(
+            [sys.executable, "-m", "actsense.engine.cli.main", "run", str(path), "--backend", f"tcp://{address}"]
+            + words
+            + ["--json", "--quiet", "--log", str(tmp_path / "remote.jsonl")],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=600,
+        )
+        assert out.returncode == 0, out.stderr
+        remote = json.loads(out.stdout)
+    finally:
+        serve.terminate()
+        serve.wait(timeout=30)
+        serve.stderr.close()
+    local = make_run(load_task(path)[0], seed, true_pose={"x": 0.49, "y": 0.02, "yaw": 0.7, "face": 3}).run().to_dict()
+    assert remote["face"]["true"] == 3 and remote["face"] == local["face"]
+    assert remote["estimate"] == local["estimate"] and remote["actions"] == local["actions"]
+    assert remote["localized"] and remote["face"]["right"]
