@@ -47,6 +47,7 @@ from actsense.primitives.belief import ParticleBelief
 from actsense.primitives.context import RunContext
 from actsense.primitives.inference import MeasurementModel, ParticleFilter, systematic_resample
 from actsense.primitives.information import InformationGain
+from actsense.primitives.recheck import Recheck, alternatives
 from actsense.primitives.selection import ActionSelector, Selection, charge
 from actsense.primitives.transforms import to_world_frame
 
@@ -100,7 +101,10 @@ def fails(
 
 def verdict(prediction: dict, obs: Observation) -> tuple[bool, str]:
     """The confirming touch's outcome against the logged prediction (``Selection.info["confirm"]``)
-    -> (passed, why). A refused or NaN observation never passes."""
+    -> (passed, why). A refused or NaN observation never passes; neither does any touch of a
+    decision that found no test with power (its ``untestable`` reason, ``ConfirmSelector``)."""
+    if prediction.get("untestable"):
+        return False, prediction["untestable"]
     t = Thresholds(prediction["point_bound"], prediction["normal_bound"], prediction["friction"], prediction["model"])
     contact = bool(obs.contact)
     if contact and (obs.point is None or obs.normal is None):
@@ -190,8 +194,18 @@ class ConfirmSelector(ActionSelector):
                  synthetic alternatives' offset (None: twice the point bound, 2 k sigma_p); false_alarm : the
                  largest share of the inside draws a chosen touch may fail (a touch near an edge,
                  where a pose within tolerance meets another face, would refute a right estimate)
+    pf         : the subtask's ``ParticleFilter``, for the global re-check (None: no re-check)
+    recheck    : the re-check's settings (``primitives/recheck.py``; None: no re-check)
+    aimed      : moves drawn from the action space aimed at each global alternative's pose
+    min_power  : while an alternative of the global re-check stands, a passed touch counts towards
+                 ``touches`` only when at least this share of those would have failed it; otherwise
+                 only when one stand-in at least would have (a touch that could not fail never counts)
+    patience   : decisions in a row with no candidate of that power after which the touch of the
+                 next decision fails whatever it observes (``untestable``): the estimate cannot be
+                 put to a test, and the graph's ``refuted`` arc says so
     Compute per decision: one sweep of (G * H * K) segments and one nearest query of the contacts,
-    H <= 2 hypotheses + 8 D + 1; charged to ``ctx.clock`` as the kernel work it is.
+    H <= 2 hypotheses + 8 D + 1 + alternatives; the re-check's passes over the run's evidence;
+    charged to ``ctx.clock`` as the kernel work it is.
     """
 
     def __init__(
@@ -205,6 +219,12 @@ class ConfirmSelector(ActionSelector):
         shift: float | None = None,
         touches: int = 2,
         false_alarm: float = 0.05,
+        *,
+        pf: ParticleFilter | None = None,
+        recheck: Recheck | None = None,
+        aimed: int = 10,
+        min_power: float = 0.0,
+        patience: int = 2,
     ) -> None:
         self.gain = gain
         self.target = np.asarray(target, dtype=float)
@@ -216,6 +236,11 @@ class ConfirmSelector(ActionSelector):
         self.shift = 2.0 * self.bounds.point if shift is None else float(shift)
         self.touches = int(touches)
         self.false_alarm = float(false_alarm)
+        self.pf = pf
+        self.recheck = recheck if pf is not None else None
+        self.aimed = int(aimed)
+        self.min_power = float(min_power)
+        self.patience = int(patience)
 
     def start_run(self) -> "ConfirmMemory":
         return ConfirmMemory()
@@ -224,20 +249,26 @@ class ConfirmSelector(ActionSelector):
         return ConfirmMemory()  # a streak of passed touches starts over on every entry
 
     def _judge_last(self, ctx: RunContext, memory: "ConfirmMemory") -> None:
-        """Move the previous confirming touch into the streak if it passed; a failure ends it."""
+        """Move the previous confirming touch into the streak if it passed and counts (it had the
+        power, ``min_power``); a passed touch without it leaves the streak as it is; a failure
+        ends it."""
         pending, memory.pending = memory.pending, None
         last = ctx.evidence[-1] if ctx.evidence else None
         same = last is not None and pending is not None and last.move.waypoints.shape == pending[0].waypoints.shape
         if not (same and np.allclose(last.move.waypoints, pending[0].waypoints, rtol=0.0, atol=1e-9)):
             return
-        if verdict(pending[1], ctx.evidence[-1].obs)[0]:
-            memory.streak.append(pending)
-        else:
+        if not verdict(pending[1], ctx.evidence[-1].obs)[0]:
             memory.streak.clear()
+        elif pending[1].get("counts", True):
+            memory.streak.append(pending)
 
-    def hypotheses(self, belief: ParticleBelief, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
-        """-> (poses (1 + A + I, 6): the estimate of the belief's heaviest mode (``mode_belief``), A
-        alternatives, I inside draws; is_alt (A + I,) bool; A)."""
+    def hypotheses(
+        self, belief: ParticleBelief, rng: np.random.Generator, found: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+        """-> (poses (1 + A + I + F, 6): the estimate of the belief's heaviest mode
+        (``mode_belief``), A stand-in alternatives, I inside draws, the F global alternatives
+        ``found`` ((F, D), the re-check's; None: none); is_alt (A + I + F,) bool; A's tail draws;
+        is_global (A + I + F,) bool, the F)."""
         est = mode_belief(belief).estimate()
         pts = belief.target_points(self.target)
         inside = np.linalg.norm(pts - belief.target_estimate(self.target), axis=1) <= self.radius
@@ -249,10 +280,12 @@ class ConfirmSelector(ActionSelector):
         shifted = shifted[
             np.linalg.norm(moved - centre, axis=1) > self.radius
         ]  # clipped into tolerance: no alternative
+        found = belief.particles[:0] if found is None else found
         alt = np.concatenate([tail, shifted])
-        poses = belief.space.full_poses(np.concatenate([est[None], alt, near]))
-        is_alt = np.concatenate([np.ones(len(alt), bool), np.zeros(len(near), bool)])
-        return poses, is_alt, len(tail)
+        poses = belief.space.full_poses(np.concatenate([est[None], alt, near, found]))
+        is_alt = np.concatenate([np.ones(len(alt), bool), np.zeros(len(near), bool), np.ones(len(found), bool)])
+        is_global = np.concatenate([np.zeros(len(alt) + len(near), bool), np.ones(len(found), bool)])
+        return poses, is_alt, len(tail), is_global
 
     def caught(self, streak: list, poses: np.ndarray) -> tuple[np.ndarray, dict]:
         """(H,) bool: the hypotheses poses[1:] that a touch of the streak (passed, with its
@@ -278,17 +311,29 @@ class ConfirmSelector(ActionSelector):
         return out, work
 
     def scores(
-        self, moves: list[GuardedMove], poses: np.ndarray, is_alt: np.ndarray, caught: np.ndarray | None = None
+        self,
+        moves: list[GuardedMove],
+        poses: np.ndarray,
+        is_alt: np.ndarray,
+        caught: np.ndarray | None = None,
+        is_global: np.ndarray | None = None,
     ) -> tuple[np.ndarray, dict]:
         """(G,) score of every move's test (module docstring); outcomes under poses[0] are the prediction.
         caught : (H,) bool, alternatives a passed touch of the streak already rules out (not counted
-        in the power; None: none). -> (scores, {"power", "false_alarm", "prediction": (contact,
-        point, normal) per move, "work"})."""
+        in the power; None: none); is_global : (H,) bool, the global re-check's alternatives among
+        is_alt (None: none). While a global alternative is not ruled out, the power that scores a
+        move is its power against those (the stand-ins' power breaks ties); else against the
+        stand-ins. -> (scores, {"power", "power_standins", "false_alarm", "prediction": (contact,
+        point, normal) per move, "bad": (G, H) the test fails under poses[1:], "work"})."""
         inside = ~is_alt
-        alive = is_alt if caught is None else is_alt & ~caught
-        alive = alive if alive.any() else is_alt  # every alternative ruled out: count them all again
+        glob = np.zeros(len(is_alt), bool) if is_global is None else is_global
+        stand = is_alt & ~glob
+        alive = stand if caught is None else stand & ~caught
+        alive = alive if alive.any() else stand  # every stand-in ruled out: count them all again
+        alive_g = glob if caught is None else glob & ~caught
         g = len(moves)
         power, false, work = np.zeros(g), np.zeros(g), {}
+        bad_all = np.zeros((g, len(is_alt)), bool)
         pc, pp, pn = np.zeros(g, bool), np.full((g, 3), np.nan), np.full((g, 3), np.nan)
         by_k: dict[int, list[int]] = {}  # moves batched by their number of waypoints
         for i, m in enumerate(moves):
@@ -312,11 +357,47 @@ class ConfirmSelector(ActionSelector):
                 np.repeat(direction[:, None], h, axis=1),
             )  # (G', H)
             gi = np.asarray(idx)
+            bad_all[gi] = bad
             power[gi] = bad[:, alive].mean(axis=1) if alive.any() else 0.0
             false[gi] = bad[:, inside].mean(axis=1) if inside.any() else 0.0
             pc[gi], pp[gi], pn[gi] = contact[:, 0], point[:, 0], normal[:, 0]
-        score = np.where(false <= self.false_alarm + 1e-12, power, -1.0 - false)
-        return score, {"power": power, "false_alarm": false, "prediction": (pc, pp, pn), "work": work}
+        within = false <= self.false_alarm + 1e-12
+        if alive.sum() < stand.sum() and not (within & (power > 0)).any():
+            # no touch could fail under a stand-in left standing: test them all again
+            power = bad_all[:, stand].mean(axis=1)
+        power_s = power
+        if alive_g.any():
+            power = bad_all[:, alive_g].mean(axis=1)
+            score = np.where(false <= self.false_alarm + 1e-12, power + 1e-3 * power_s, -1.0 - false)
+        else:
+            score = np.where(false <= self.false_alarm + 1e-12, power, -1.0 - false)
+        return score, {
+            "power": power,
+            "power_standins": power_s,
+            "false_alarm": false,
+            "prediction": (pc, pp, pn),
+            "bad": bad_all,
+            "work": work,
+        }
+
+    def _recheck(self, belief: ParticleBelief, poses: np.ndarray, is_alt: np.ndarray, ctx: RunContext, rng):
+        """The global re-check's alternatives (``primitives/recheck.py``) over the run's evidence,
+        with the estimate and the inside draws (poses[0], poses[1:][~is_alt]) as the reference
+        -> ((F, D) alternatives, info for the log); charged to ``ctx.clock``."""
+        if self.recheck is None or not ctx.evidence:
+            return belief.particles[:0], {}
+        space = belief.space
+        ref = space.from_full_poses(np.concatenate([poses[:1], poses[1:][~is_alt]]))
+        found, ll, l_ref, work = alternatives(
+            self.pf, space, ctx.evidence, ref, self.target, self.radius, self.recheck, rng
+        )
+        charge(ctx.clock, work)
+        info = {
+            "global": int(len(found)),
+            "l_ref": round(l_ref, 3),
+            "l_global": [round(float(v), 3) for v in ll],
+        }
+        return found, info
 
     def select(self, belief, actions: ActionSpace, ctx: RunContext, rng, memory: "ConfirmMemory | None" = None):
         memory = ConfirmMemory() if memory is None else memory
@@ -324,14 +405,33 @@ class ConfirmSelector(ActionSelector):
         moves = actions.candidates(mode_belief(belief), rng, self.n)  # aimed at the mode's estimate
         if not moves:
             return Selection(None, 0)
-        poses, is_alt, n_tail = self.hypotheses(belief, rng)
+        poses, is_alt, n_tail, _ = self.hypotheses(belief, rng)
         charge(ctx.clock, {"particles": float(3 * belief.n), "call": 1.0})
+        found, global_info = self._recheck(belief, poses, is_alt, ctx, rng)
+        if len(found):
+            for alt in found:  # touches aimed at each alternative's faces, too (at most ``alternatives``)
+                moves = moves + actions.candidates(
+                    ParticleBelief(belief.space, alt[None], np.zeros(1)), rng, self.aimed
+                )
+            poses = np.concatenate([poses, belief.space.full_poses(found)])
+            is_alt = np.concatenate([is_alt, np.ones(len(found), bool)])
+        is_global = np.concatenate([np.zeros(len(is_alt) - len(found), bool), np.ones(len(found), bool)])
         caught, work = self.caught(memory.streak, poses)
         charge(ctx.clock, work)
-        score, d = self.scores(moves, poses, is_alt, caught)
+        score, d = self.scores(moves, poses, is_alt, caught, is_global)
         charge(ctx.clock, d["work"])
         best = int(np.argmax(score))
         pc, pp, pn = d["prediction"]
+        power = float(d["power"][best])
+        alive_g = is_global & ~caught
+        # a touch that passes rules out the alternatives it would have failed; one still standing
+        # after the last touch of the streak needs one more
+        standing = bool((alive_g & ~d["bad"][best]).any())
+        # a passed touch counts only if it could have failed: with min_power against the global
+        # alternatives while one stands, under at least one stand-in otherwise
+        counts = (not is_alt.any()) or (power >= self.min_power - 1e-12 if alive_g.any() else power > 0.0)
+        memory.powerless = 0 if counts else memory.powerless + 1
+        index = len(memory.streak) + 1
         seg = moves[best].waypoints[-1] - moves[best].waypoints[-2]
         prediction = {
             "contact": bool(pc[best]),
@@ -342,19 +442,31 @@ class ConfirmSelector(ActionSelector):
             "normal_bound": self.bounds.normal,
             "friction": self.bounds.friction,
             "model": self.bounds.normal_model,
-            "index": len(memory.streak) + 1,  # this touch's place in the streak of passes
-            "of": self.touches,  # passes in a row that confirm
+            "index": index,  # this touch's place in the streak of passes
+            "of": max(self.touches, index + 1) if standing else self.touches,  # passes in a row that confirm
         }
+        if self.min_power > 0 or self.recheck is not None:
+            prediction["counts"] = bool(counts)
+            if memory.powerless >= self.patience:
+                if alive_g.any():
+                    short = f"power {self.min_power:g} against {int(alive_g.sum())} alternatives of the global re-check"
+                else:
+                    short = "any power against the stand-in alternatives"
+                prediction["untestable"] = (
+                    f"no confirming touch could fail: {memory.powerless} decisions in a row found no touch with "
+                    f"{short} (best {power:.2f})"
+                )
         memory.pending = (moves[best], prediction)
         return Selection(
             moves[best],
             len(moves),
             {
                 "confirm": prediction,
-                "power": float(d["power"][best]),
+                "power": power,
                 "false_alarm": float(d["false_alarm"][best]),
                 "alternatives": int(is_alt.sum()),
                 "tail": n_tail,
+                **global_info,
                 "t_exec": float(actions.t_exec(moves[best], ctx.position)),
             },
         )
@@ -363,15 +475,18 @@ class ConfirmSelector(ActionSelector):
 @dataclass
 class ConfirmMemory:
     """A confirming selector's per-run memory: the touches that passed in a row in this entry of
-    the subtask, each (move, prediction), and the last touch chosen, not yet judged."""
+    the subtask, each (move, prediction), the last touch chosen, not yet judged, and how many
+    decisions in a row found no touch with the power to count (``min_power``)."""
 
     streak: list = field(default_factory=list)
     pending: tuple | None = None
+    powerless: int = 0
 
 
 def confirm_selector(pf: ParticleFilter, target, radius: float, **settings) -> ConfirmSelector:
-    """A ``ConfirmSelector`` on the filter ``pf`` (same model, kernel and noise)."""
-    return ConfirmSelector(InformationGain.from_filter(pf, 1, 1), target, radius, **settings)
+    """A ``ConfirmSelector`` on the filter ``pf`` (same model, kernel and noise; its global
+    re-check, when ``recheck`` is given, scores with ``pf`` too)."""
+    return ConfirmSelector(InformationGain.from_filter(pf, 1, 1), target, radius, pf=pf, **settings)
 
 
 __all__ = [

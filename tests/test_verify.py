@@ -96,11 +96,11 @@ def _reference_fails(pred, out, bound_p: float, bound_n: float) -> bool:
 def _reference_scores(sel: ConfirmSelector, moves, poses, is_alt, caught=None) -> np.ndarray:
     """The power of the test among moves within the false-alarm bound (else -1 - the false alarm),
     one move and one hypothesis at a time (slow, plain); ``caught`` alternatives do not count in
-    the power (the inside draws always count in the false alarm)."""
+    the power (the inside draws always count in the false alarm), unless no move within the bound
+    could fail under one of those left: then all of them count again."""
     inside = ~is_alt
-    if caught is not None:
-        is_alt = is_alt & ~caught
-    out = []
+    alive = is_alt if caught is None else is_alt & ~caught
+    rows = []
     for m in moves:
         pred = sel.gain.simulate_outcomes(m, poses[:1])
         bad = np.array(
@@ -111,9 +111,12 @@ def _reference_scores(sel: ConfirmSelector, moves, poses, is_alt, caught=None) -
                 for h in range(1, poses.shape[0])
             ]
         )
-        power, false = bad[is_alt].mean(), bad[inside].mean()
-        out.append(power if false <= sel.false_alarm else -1.0 - false)
-    return np.array(out)
+        rows.append((bad[alive].mean(), bad[is_alt].mean(), bad[inside].mean()))
+    power, again, false = np.array(rows).T
+    ok = false <= sel.false_alarm
+    if alive.sum() < is_alt.sum() and not (ok & (power > 0)).any():
+        power = again  # no touch could fail under one of those left: all of them count again
+    return np.where(ok, power, -1.0 - false)
 
 
 @pytest.mark.parametrize("seed", [3, 11])
@@ -132,7 +135,8 @@ def test_confirming_touch_is_the_most_discriminating(seed):
 
     draw = np.random.default_rng(100 + seed)
     moves = sub.actions.candidates(mode_belief(belief), draw, sel.n)
-    poses, is_alt, n_tail = sel.hypotheses(belief, draw)
+    poses, is_alt, n_tail, is_global = sel.hypotheses(belief, draw)
+    assert not is_global.any()  # the global re-check's alternatives come in select, from the evidence
     assert n_tail > 0 and is_alt.sum() > n_tail  # tail draws and the shifted estimates
     fast, _ = sel.scores(moves, poses, is_alt)
     slow = _reference_scores(sel, moves, poses, is_alt)
@@ -264,6 +268,169 @@ def test_the_whole_graph_finds_the_t_slot_block(t_slot_task):
     res = run.run()
     assert res.path[:2] == ["V", "S"] and res.path[-2:] == ["V", "localized"], res.path
     assert res.target_error_m < 0.005
+
+
+# ------------------------------------------------------------------ the global re-check and the power bound
+
+
+def _prediction(sel: ConfirmSelector, point, normal, direction) -> dict:
+    """A passed contact touch's logged prediction (the fields ``verdict`` and ``caught`` read)."""
+    return {
+        "contact": True,
+        "point": np.asarray(point).tolist(),
+        "normal": np.asarray(normal).tolist(),
+        "direction": np.asarray(direction).tolist(),
+        "point_bound": sel.bounds.point,
+        "normal_bound": sel.bounds.normal,
+        "friction": sel.bounds.friction,
+        "model": sel.bounds.normal_model,
+    }
+
+
+def _outcome(sel: ConfirmSelector, move, pose: np.ndarray):
+    """The noise-free observation of ``move`` under the (6,) pose, as the simulator reports it."""
+    from actsense.primitives.actions import Observation
+
+    c, stop, p, n, tr, _ = sel.gain.simulate_moves(move.waypoints[None], pose[None])
+    hit = bool(c[0, 0])
+    return Observation(hit, stop[0, 0], p[0, 0] if hit else None, n[0, 0] if hit else None, float(tr[0, 0]))
+
+
+def test_global_recheck_finds_the_mode_the_belief_lost(t_slot_task):
+    """A belief on the wrong mode (80 mm across the T-slot block, 2000 particles within 1 mm), six
+    touches that both it and the truth explain (on the look-alike faces, observed under the truth),
+    and a streak of passes that rules out every stand-in alternative (its shifted estimates, 0.1 m
+    a step): the stand-ins cannot stand for the truth. The global re-check finds an alternative
+    within 5 mm of the true target, and the confirming touch it chooses fails under the truth in
+    each of seeds 0-3 (the run would be refuted). Without the re-check, at least one of those seeds
+    chooses a touch the truth passes: the hole the re-check closes."""
+    from actsense.primitives import recheck
+    from actsense.primitives.context import Evidence
+    from actsense.primitives.transforms import to_world_frame
+    from actsense.primitives.verification import fails
+
+    sub = t_slot_task.subtasks["V"]
+    sel, space, target = sub.selector, sub.space, t_slot_task.target
+    assert sel.recheck is not None and sel.min_power == 0.5  # the defaults of confirm
+    truth = np.array([TRUE_POSE["x"], TRUE_POSE["y"], TRUE_POSE["yaw"]])
+    true_pose = space.full_poses(truth[None])[0]
+    true_target = to_world_frame(target[None], true_pose[None])[0, 0]
+    without = []
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        belief = _belief_at(space, truth + LOOK_ALIKE_SHIFT, 2000, np.array([7e-4, 7e-4, 3e-3]), rng)
+        est = mode_belief(belief).estimate()
+        moves = sub.actions.candidates(mode_belief(belief), rng, 200)
+        wps = np.stack([m.waypoints for m in moves])
+        c, _, p, n, _, _ = sel.gain.simulate_moves(wps, space.full_poses(np.stack([est, truth])))
+        d = np.diff(wps, axis=1)[:, -1]
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        agree = np.flatnonzero(c[:, 0] & ~fails(sel.bounds, c[:, 0], p[:, 0], n[:, 0], c[:, 1], p[:, 1], n[:, 1], d))
+        assert len(agree) >= 6
+        streak = [(moves[i], _prediction(sel, p[i, 0], n[i, 0], d[i])) for i in agree[:6]]
+        evidence = [Evidence(moves[i], _outcome(sel, moves[i], true_pose)) for i in agree[:6]]
+        for rc in (sel.recheck, None):
+            s = ConfirmSelector(
+                sel.gain, target, sel.radius, shift=0.1, touches=2, pf=sel.pf, recheck=rc, min_power=sel.min_power
+            )
+            poses, is_alt, _, _ = s.hypotheses(belief, np.random.default_rng(seed))
+            assert s.caught(streak, poses)[0][is_alt].all()  # every stand-in ruled out
+            ctx = RunContext(NullClock(), t_slot_task.workspace.home_position(), list(evidence))
+            chosen = s.select(belief, sub.actions, ctx, np.random.default_rng(100 + seed), ConfirmMemory(list(streak)))
+            passed, why = verdict(chosen.info["confirm"], _outcome(sel, chosen.action, true_pose))
+            if rc is None:
+                without.append(passed)
+                continue
+            assert chosen.info["global"] >= 1 and chosen.info["power"] >= s.min_power
+            assert not passed, (seed, why)
+            ref = space.from_full_poses(poses[:1])
+            alts, ll, l_ref, _ = recheck.alternatives(
+                s.pf, space, evidence, ref, target, s.radius, s.recheck, np.random.default_rng(seed)
+            )
+            found = to_world_frame(target[None], space.full_poses(alts))[:, 0]
+            assert np.min(np.linalg.norm(found - true_target, axis=1)) < 0.005
+            assert np.all(ll >= l_ref - s.recheck.margin)
+    assert any(without), without
+
+
+class _OneMove:
+    """An action space offering one fixed move (duck-typed: candidates and t_exec)."""
+
+    def __init__(self, actions, move) -> None:
+        self.inner, self.move = actions, move
+
+    def candidates(self, belief, rng, n):
+        return [self.move]
+
+    def t_exec(self, move, position=None):
+        return self.inner.t_exec(move, position)
+
+
+def test_a_touch_that_could_not_fail_does_not_count(t_slot_task):
+    """The only candidate passes 0.17 m clear of every pose the belief or its alternatives hold:
+    it is predicted to miss and misses, a pass that could not have failed. It does not count
+    (``confirmed`` does not fire, the streak stays empty); after ``patience`` (2) such decisions
+    the touch fails whatever it observes and ``refuted`` fires with the reason. With the power
+    bound off and no re-check (the earlier verification) the same touch confirms."""
+    from actsense.engine.build.builtins.events import build_confirmed, build_refuted
+    from actsense.primitives.actions import GuardedMove
+    from actsense.primitives.context import Evidence
+
+    sub = t_slot_task.subtasks["V"]
+    sel, space = sub.selector, sub.space
+    truth = np.array([TRUE_POSE["x"], TRUE_POSE["y"], TRUE_POSE["yaw"]])
+    belief = _belief_at(space, truth, 2000, np.array([7e-4, 7e-4, 3e-3]), np.random.default_rng(0))
+    move = GuardedMove(np.array([[0.2, 0.37, 0.03], [0.3, 0.37, 0.03]]), np.array([0.05]))
+    actions = _OneMove(sub.actions, move)
+    confirmed, refuted = build_confirmed(None, None), build_refuted(None, None)
+    miss = _outcome(sel, move, space.full_poses(truth[None])[0])
+    assert not miss.contact
+
+    def decide(s, ctx, memory, rng):
+        chosen = s.select(belief, actions, ctx, rng, memory)
+        ctx.evidence.append(Evidence(move, miss))
+        state = RunState(belief, t_slot_task.target, last=miss, selection=chosen.info)
+        return chosen, confirmed(state), refuted(state), state.verification()
+
+    ctx = RunContext(NullClock(), t_slot_task.workspace.home_position(), [])
+    memory, rng = ConfirmMemory(), np.random.default_rng(1)
+    first, c1, r1, v1 = decide(sel, ctx, memory, rng)
+    assert first.info["power"] == 0.0 and first.info["confirm"]["counts"] is False
+    assert v1[0] and not c1 and not r1  # passed, as predicted, and not counted
+    second, c2, r2, v2 = decide(sel, ctx, memory, rng)
+    assert memory.streak == [] and second.info["confirm"]["index"] == 1
+    assert not c2 and r2 and v2[1].startswith("no confirming touch could fail"), v2
+
+    old = ConfirmSelector(sel.gain, t_slot_task.target, sel.radius, touches=1)
+    ctx = RunContext(NullClock(), t_slot_task.workspace.home_position(), [])
+    chosen, c, r, v = decide(old, ctx, ConfirmMemory(), np.random.default_rng(1))
+    assert chosen.info["power"] == 0.0 and v[0] and c and not r
+
+
+def test_contact_proposals_explain_their_contact():
+    """Every proposal of the re-check puts a surface point of the part on the logged contact (its
+    distance to the surface, in the proposal's frame, 0 to 1e-9 m) with the face normal along the
+    measured one in the horizontal plane, on a space free in x, y, z and yaw."""
+    from actsense.primitives.object_model import ObjectModel
+    from actsense.primitives.recheck import contact_proposals
+    from actsense.primitives.spaces import ConfigurationSpace
+    from actsense.primitives.transforms import to_object_frame, vectors_to_object_frame
+
+    model = ObjectModel.from_file(ROOT / "tasks" / "meshes" / "v_block.stl")
+    space = ConfigurationSpace(
+        "C", ("x", "y", "z", "yaw"), np.array([-1.0, -1.0, -1.0, -np.pi]), np.array([1.0, 1.0, 1.0, np.pi])
+    )
+    point, normal = np.array([[0.5, 0.1, 0.02]]), np.array([[np.cos(0.7), np.sin(0.7), 0.0]])
+    props = contact_proposals(model, space, point, normal, 500, np.random.default_rng(4))
+    poses = space.full_poses(props)
+    local = to_object_frame(point, poses)[:, 0]
+    near = model.geometry("exact").nearest(local)
+    assert np.max(near.distance) < 1e-9
+    n_local = vectors_to_object_frame(normal, poses)[:, 0]
+    side = np.hypot(near.normal[:, 0], near.normal[:, 1]) > 0.3  # faces yaw can turn to the normal
+    assert side.sum() > 100
+    cos = np.einsum("ij,ij->i", n_local[side, :2], near.normal[side, :2]) / np.hypot(*near.normal[side, :2].T)
+    assert np.min(cos) > 1.0 - 1e-9
 
 
 # ------------------------------------------------------------------ diagnostics

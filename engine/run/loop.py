@@ -170,6 +170,8 @@ class TaskRun:
         self.accepted: list[AcceptedContact] = []  # contacts the inference took in, for the refinement
         self.noise_alarms = 0
         self.noise_alarm = ""  # the last refusal's reason
+        self.refutations = 0  # confirming touches that failed (selection confirm)
+        self.refutation = ""  # the last one's reason
         self.noise_refused_in_a_row = 0
         self.refined = None
         if start_position is None:
@@ -455,6 +457,10 @@ class TaskRun:
             return
         res, t_update = self._update(sub, sel.action, obs)
         self._observe(obs, sel.info)
+        verified = self.run_state.verification()  # a confirming touch's verdict (confirm selection)
+        if verified is not None and not verified[0]:
+            self.refutations += 1
+            self.refutation = f"subtask {sub.name}: {verified[1]}"
         record = self._action_record(sub, sel.action, obs, sel, res, {**timing, **t_update})
         self._log(record)
         with self.clock.computing():
@@ -544,11 +550,16 @@ class TaskRun:
         )
 
     def _reason(self) -> str:
-        """Why the run failed; a run the noise check kept from declaring localized says so."""
-        if self.state == "localized" or not self.noise_alarm:
+        """Why the run failed; a run the noise check kept from declaring localized says so, and so
+        does one whose confirming touches were refuted."""
+        if self.state == "localized":
             return self.reason
-        refused = f"localized refused {self.noise_alarms}x: {self.noise_alarm}"
-        return f"{self.reason}; {refused}" if self.reason else refused
+        parts = [self.reason] if self.reason else []
+        if self.noise_alarm:
+            parts.append(f"localized refused {self.noise_alarms}x: {self.noise_alarm}")
+        if self.refutations:
+            parts.append(f"confirming touches refuted {self.refutations}x, the last: {self.refutation}")
+        return "; ".join(parts)
 
 
 __all__ = ["TaskRun", "RunResult", "ActsenseError"]

@@ -97,18 +97,21 @@ def check_finished(name: str, ctx: CheckContext) -> list[Problem]:
 
 
 def build_confirmed(_, ctx):
-    """The last move was a confirming touch (selection ``confirm``) that passed its test, and the
-    last of the streak of passes its selector asks for (``touches``)."""
+    """The last move was a confirming touch (selection ``confirm``) that passed its test, had the
+    power to count (``min_power``), and was the last of the streak of passes its selector asks
+    for (``touches``, one more while an alternative of the global re-check stands)."""
 
     def confirmed(s) -> bool:
         v = s.verification()
-        return v is not None and v[0] and s.selection["confirm"]["index"] >= s.selection["confirm"]["of"]
+        pred = s.selection["confirm"] if v is not None else None
+        return v is not None and v[0] and pred.get("counts", True) and pred["index"] >= pred["of"]
 
     return confirmed
 
 
 def build_refuted(_, ctx):
-    """The last move was a confirming touch (selection ``confirm``) and it failed its test."""
+    """The last move was a confirming touch (selection ``confirm``) and it failed its test, or its
+    selector found no touch with the power to test the estimate (``patience``)."""
 
     def refuted(s) -> bool:
         v = s.verification()

@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 from pydantic import Field
 
 from actsense.engine.build.entry import BuildContext, CheckContext, Entry, Problem
-from actsense.engine.spec.models import NonNegative, Spec
+from actsense.engine.spec.models import NonNegative, Positive, Spec
 
 BASE = "actsense.primitives.selection:ActionSelector"
 
@@ -139,6 +139,42 @@ def build_act_reason(s: ActReasonSpec, ctx: BuildContext):
     )
 
 
+class RecheckSpec(Spec):
+    """The global re-check of a verification (primitives/recheck.py): poses anywhere in the
+    subtask's space that explain every logged contact and miss about as well as the estimate."""
+
+    proposals: Annotated[int, Field(ge=1, le=1_000_000)] = Field(
+        2000,
+        description="Candidate poses of the first pass: half drawn uniformly over the space, half each "
+        "putting a random surface point of the part on a logged contact",
+    )
+    rounds: Annotated[int, Field(ge=0, le=100)] = Field(
+        4, description="Refinement rounds: the best candidates' Gaussian copies, at a spread halved every round"
+    )
+    keep: Annotated[int, Field(ge=1, le=100_000)] = Field(64, description="Candidates kept and refined per round")
+    copies: Annotated[int, Field(ge=1, le=1000)] = Field(8, description="Copies of each kept candidate per round")
+    spread: Positive = Field(
+        0.01, description="The first round's spread (m; angles: m over the object's bounding radius)"
+    )
+    margin: NonNegative = Field(
+        6.0,
+        description="Nats: a pose whose log-likelihood of the run's evidence lies within this of the "
+        "best of the estimate and the belief's poses within tolerance is an alternative",
+    )
+    beyond: Positive | None = Field(
+        None,
+        description="An alternative's target lies farther than this from the estimate's (m); default twice "
+        "the tolerance radius",
+    )
+    alternatives: Annotated[int, Field(ge=1, le=100)] = Field(
+        8, description="At most this many distinct alternatives (targets a tolerance radius apart), best first"
+    )
+    kernel: Literal["grid", "exact"] = Field(
+        "grid",
+        description="Geometry kernel of the search (the survivors are rescored on the filter's own kernel)",
+    )
+
+
 class ConfirmSpec(Spec):
     """Confirming touches: the candidate that best tells the estimate from its alternatives.
 
@@ -173,9 +209,30 @@ class ConfirmSpec(Spec):
         description="Largest share of the belief's poses within tolerance (drawn by weight) whose outcome may "
         "fail the chosen touch's test: a touch near an edge would refute a right estimate",
     )
+    recheck: RecheckSpec | None = Field(
+        default_factory=RecheckSpec,
+        description="Search the whole space for poses that explain the run's touches about as well as the "
+        "estimate, with the filter's measurement model; the touches must tell those apart too (null: only "
+        "the belief's tail and the shifted estimates)",
+    )
+    aimed: Annotated[int, Field(ge=0, le=100_000)] = Field(
+        10, description="Candidate moves aimed at each alternative the re-check found, besides the others"
+    )
+    min_power: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.5,
+        description="While an alternative of the re-check stands, a passed touch counts towards touches only if "
+        "at least this share of those alternatives would have failed it; otherwise only if one of the belief's "
+        "tail draws or shifted estimates at least would have (a touch that could not fail never counts)",
+    )
+    patience: Annotated[int, Field(ge=1, le=100)] = Field(
+        2,
+        description="Decisions in a row finding no touch with min_power after which the next touch fails "
+        "whatever it observes: refuted, with the reason in the run's end",
+    )
 
 
 def build_confirm(s: ConfirmSpec, ctx: BuildContext):
+    from actsense.primitives.recheck import Recheck
     from actsense.primitives.verification import ConfirmSelector
 
     if ctx.target is None:
@@ -191,6 +248,11 @@ def build_confirm(s: ConfirmSpec, ctx: BuildContext):
         s.shift,
         s.touches,
         s.false_alarm,
+        pf=ctx.inference,
+        recheck=None if s.recheck is None else Recheck(**s.recheck.model_dump()),
+        aimed=s.aimed,
+        min_power=s.min_power,
+        patience=s.patience,
     )
 
 
