@@ -31,6 +31,23 @@ longer holds, up to a part's width away), P_in over up to ``hypotheses`` particl
 candidate under every hypothesis is one batched sweep (``simulate_moves``); the test is applied
 to the (G, H) outcomes at once, no loop over hypotheses or particles.
 
+The stand-ins cannot hold a mode the belief lost, and touches on faces that mode shares with x^
+rule every stand-in out and pass. With ``recheck`` (primitives/recheck.py) every decision also
+searches the subtask's whole space against the run's evidence with the filter's measurement
+model; poses that explain it within a margin of x^ and whose target lies beyond twice the
+tolerance radius join the alternatives as global ones (touches aimed at them join the
+candidates), and while one is not ruled out the power that scores a touch is its power against
+those:
+
+    power_g(a) = P_global[ test(a) fails ]  (alive global alternatives; the stand-ins' power
+                                             breaks ties)
+
+A touch counts only if it could have failed: a passed touch joins the streak only when its power
+is at least ``min_power`` against the alive global alternatives, or above 0 against the stand-ins
+when none is alive (``counts`` in the prediction). After ``patience`` decisions in a row without
+such a touch, the touch fails whatever it observes (``untestable``, with the reason): the estimate
+cannot be put to a test, and ``refuted`` says so.
+
 The selector writes its prediction into ``Selection.info["confirm"]`` (JSON-able, logged); after
 the touch the events ``confirmed`` / ``refuted`` read it and the observation (``verdict``). The
 observation goes through the subtask's filter in either case, so a refuting touch is evidence.
@@ -199,7 +216,9 @@ class ConfirmSelector(ActionSelector):
     aimed      : moves drawn from the action space aimed at each global alternative's pose
     min_power  : while an alternative of the global re-check stands, a passed touch counts towards
                  ``touches`` only when at least this share of those would have failed it; otherwise
-                 only when one stand-in at least would have (a touch that could not fail never counts)
+                 only when one stand-in at least would have (a touch that could not fail never counts);
+                 0: every passed touch counts, as before the bound (with ``recheck`` None, the
+                 verification as it was without either)
     patience   : decisions in a row with no candidate of that power after which the touch of the
                  next decision fails whatever it observes (``untestable``): the estimate cannot be
                  put to a test, and the graph's ``refuted`` arc says so
@@ -362,7 +381,7 @@ class ConfirmSelector(ActionSelector):
             false[gi] = bad[:, inside].mean(axis=1) if inside.any() else 0.0
             pc[gi], pp[gi], pn[gi] = contact[:, 0], point[:, 0], normal[:, 0]
         within = false <= self.false_alarm + 1e-12
-        if alive.sum() < stand.sum() and not (within & (power > 0)).any():
+        if self.min_power > 0 and alive.sum() < stand.sum() and not (within & (power > 0)).any():
             # no touch could fail under a stand-in left standing: test them all again
             power = bad_all[:, stand].mean(axis=1)
         power_s = power
@@ -429,7 +448,11 @@ class ConfirmSelector(ActionSelector):
         standing = bool((alive_g & ~d["bad"][best]).any())
         # a passed touch counts only if it could have failed: with min_power against the global
         # alternatives while one stands, under at least one stand-in otherwise
-        counts = (not is_alt.any()) or (power >= self.min_power - 1e-12 if alive_g.any() else power > 0.0)
+        counts = (
+            self.min_power <= 0
+            or not is_alt.any()
+            or (power >= self.min_power - 1e-12 if alive_g.any() else power > 0.0)
+        )
         memory.powerless = 0 if counts else memory.powerless + 1
         index = len(memory.streak) + 1
         seg = moves[best].waypoints[-1] - moves[best].waypoints[-2]

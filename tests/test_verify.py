@@ -114,7 +114,7 @@ def _reference_scores(sel: ConfirmSelector, moves, poses, is_alt, caught=None) -
         rows.append((bad[alive].mean(), bad[is_alt].mean(), bad[inside].mean()))
     power, again, false = np.array(rows).T
     ok = false <= sel.false_alarm
-    if alive.sum() < is_alt.sum() and not (ok & (power > 0)).any():
+    if sel.min_power > 0 and alive.sum() < is_alt.sum() and not (ok & (power > 0)).any():
         power = again  # no touch could fail under one of those left: all of them count again
     return np.where(ok, power, -1.0 - false)
 

@@ -6,6 +6,7 @@ worst error, mean actions and time (cost-model clock: a seed gives the same run 
 
     python tests/studies/verification.py --seeds 40:80 --workers 1 --json verification.json
     python tests/studies/verification.py --seeds 40:80 --only "v_block verified" --touches 2
+    python tests/studies/verification.py --seeds 40:80 --only "v_block verified" --without-recheck
     python tests/studies/verification.py --report verification.json.partial.jsonl
 """
 
@@ -97,6 +98,12 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--touches", type=int, default=None, help="override the confirming touches of V")
+    ap.add_argument(
+        "--without-recheck",
+        action="store_true",
+        help="verified configurations without the global re-check and the power bound (recheck: null, "
+        "min_power: 0): the verification before them, for an A/B in one checkout",
+    )
     ap.add_argument("--report", default=None, help="print the table of a (partial) JSONL of runs and stop")
     a = ap.parse_args(argv)
     if a.report:
@@ -111,6 +118,15 @@ def main(argv=None) -> int:
         touches = f"subtasks.V.selection.confirm.touches={a.touches}"
         cfg = {
             f"{k} touches={a.touches}" if p == VERIFIED else k: (p, s + [touches] if p == VERIFIED else s)
+            for k, (p, s) in cfg.items()
+        }
+    if a.without_recheck:
+        conf = "subtasks.V.selection.confirm"
+        cfg = {
+            f"{k} without recheck" if p == VERIFIED else k: (
+                p,
+                s + [f"{conf}.recheck=null", f"{conf}.min_power=0"] if p == VERIFIED else s,
+            )
             for k, (p, s) in cfg.items()
         }
     for seed in range(lo, hi):  # seed-major: a study cut short still pairs its seeds

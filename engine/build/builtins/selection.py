@@ -222,7 +222,8 @@ class ConfirmSpec(Spec):
         0.5,
         description="While an alternative of the re-check stands, a passed touch counts towards touches only if "
         "at least this share of those alternatives would have failed it; otherwise only if one of the belief's "
-        "tail draws or shifted estimates at least would have (a touch that could not fail never counts)",
+        "tail draws or shifted estimates at least would have (a touch that could not fail never counts); 0: every "
+        "passed touch counts",
     )
     patience: Annotated[int, Field(ge=1, le=100)] = Field(
         2,
