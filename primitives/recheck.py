@@ -222,7 +222,8 @@ def screen(
     l_ref, ll = float(np.max(ll[: len(reference)])), ll[len(reference) :]
     centre = to_world_frame(target[None], space.full_poses(reference[:1]))[0, 0]
     tgt = to_world_frame(target[None], space.full_poses(found))[:, 0]
-    far = (np.linalg.norm(tgt - centre, axis=1) > settings.beyond_of(radius)) & (ll >= l_ref - settings.margin)
+    far = np.linalg.norm(tgt - centre, axis=1) > settings.beyond_of(radius)
+    far &= np.isfinite(ll) & (ll >= l_ref - settings.margin)  # a pose a logged move rules out is none
     order = np.flatnonzero(far)[np.argsort(-ll[far], kind="stable")]
     pick = distinct(tgt, order, radius, settings.alternatives)
     return found[pick], ll[pick], l_ref, work

@@ -413,7 +413,7 @@ class ConfirmSelector(ActionSelector):
         charge(ctx.clock, work)
         info = {
             "global": int(len(found)),
-            "l_ref": round(l_ref, 3),
+            "l_ref": round(l_ref, 3) if np.isfinite(l_ref) else None,  # the log holds finite numbers only
             "l_global": [round(float(v), 3) for v in ll],
         }
         return found, info
