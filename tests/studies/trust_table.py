@@ -290,6 +290,22 @@ def print_table(runs: list[dict]) -> dict:
                 f"| {cal} | {s['actions_mean']:.1f} | {s['time_mean_s']:.1f} | {s['refuted_mean']:.2f} "
                 f"| {paired(plain, rs) if verified else ''} |"
             )
+    print(
+        "\n| backend | verified | runs | localized | within tol | beyond tol | beyond 2x tol | failed | mean actions |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for backend in dict.fromkeys(r["backend"] for r in runs):
+        for verified in (False, True):
+            rs = [r for r in runs if r["backend"] == backend and r["verified"] == verified]
+            if not rs:
+                continue
+            ok = [r for r in rs if r["localized"]]
+            w = sum(r["target_error_m"] <= r["tolerance"] for r in ok)
+            far = sum(r["target_error_m"] > 2 * r["tolerance"] for r in ok)
+            print(
+                f"| {backend} | {'yes' if verified else 'no'} | {len(rs)} | {len(ok)} | {w} | {len(ok) - w} | {far} "
+                f"| {len(rs) - len(ok)} | {np.mean([r['actions'] for r in rs]):.1f} |"
+            )
     print(f"\n{total} runs; rows with calibration below at_least: {below or 'none'}")
     print(f"localized beyond 2x the tolerance (family, mu, verified, seed, mm): {beyond or 'none'}")
     if errors:
