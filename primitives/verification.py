@@ -69,6 +69,11 @@ from actsense.primitives.selection import ActionSelector, Selection, charge
 from actsense.primitives.transforms import to_world_frame
 
 
+#: The friction coefficient standing for "any": atan of it is 90 degrees to within 1e-4 degrees,
+#: so the allowed arc ends at the reversed motion (``MeasurementModel.normal_residual``'s limit).
+ANY_FRICTION = 1e6
+
+
 @dataclass(frozen=True)
 class Thresholds:
     """The acceptance test's bounds: point (m, along the predicted normal), normal (chord)."""
@@ -79,8 +84,16 @@ class Thresholds:
     normal_model: str = "arc"
 
     @classmethod
-    def of(cls, mm: MeasurementModel, k: float) -> "Thresholds":
-        return cls(k * mm.sigma_p, k * mm.sigma_n, mm.friction, mm.normal_model)
+    def of(cls, mm: MeasurementModel, k: float, friction: str = "filter") -> "Thresholds":
+        """The bounds for the filter ``mm`` at k sigmas. ``friction``: "filter" allows the normal
+        the tilt of the filter's own mu; "any" (only where the filter models friction with the arc
+        model) the whole arc from the face normal toward the reversed motion, whatever mu is: a
+        probe with more friction than the filter assumes tilts its normals farther along that arc,
+        which says nothing against the pose, while a wrong face still lies off the arc."""
+        mu = mm.friction
+        if friction == "any" and mu > 0 and mm.normal_model == "arc":
+            mu = ANY_FRICTION
+        return cls(k * mm.sigma_p, k * mm.sigma_n, mu, mm.normal_model)
 
     def normal_residual(self, z_n: np.ndarray, n_hat: np.ndarray, direction: np.ndarray | None) -> np.ndarray:
         """(N,) ||z_n - n~||: the filter's residual with its friction allowance."""
@@ -152,7 +165,15 @@ def verdict(prediction: dict, obs: Observation) -> tuple[bool, str]:
     else:
         off = abs(float((point - p_hat) @ n_hat))
         why = f"point {1000 * off:.1f} mm off the predicted face (bound {1000 * t.point:.1f} mm)"
+        dn = float(t.normal_residual(normal[None], n_hat[None], direction)[0])
+        if dn > t.normal:
+            why += f", normal {_chord_deg(dn):.1f} deg off what friction allows (bound {_chord_deg(t.normal):.1f} deg)"
     return (not bool(failed)), why
+
+
+def _chord_deg(chord: float) -> float:
+    """The angle (degrees) between two unit vectors whose difference has length ``chord``."""
+    return float(np.degrees(2.0 * np.arcsin(min(chord / 2.0, 1.0))))
 
 
 def shifted_poses(estimate: np.ndarray, space, shift: float, radius: float, scales: int = 4) -> np.ndarray:
@@ -244,13 +265,14 @@ class ConfirmSelector(ActionSelector):
         aimed: int = 10,
         min_power: float = 0.0,
         patience: int = 2,
+        friction: str = "filter",
     ) -> None:
         self.gain = gain
         self.target = np.asarray(target, dtype=float)
         self.radius = float(radius)
         self.n = int(candidates)
         self.m = int(hypotheses)
-        self.bounds = Thresholds.of(gain.measurement, float(k))
+        self.bounds = Thresholds.of(gain.measurement, float(k), friction)
         self.k = float(k)
         self.shift = 2.0 * self.bounds.point if shift is None else float(shift)
         self.touches = int(touches)

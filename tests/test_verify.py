@@ -204,6 +204,41 @@ def test_verdict_bounds():
     assert verdict({**pred, "contact": False, "point": None, "normal": None}, Observation(False, stop))[0]
 
 
+def test_friction_any_passes_a_normal_tilted_farther_along_the_arc():
+    """A probe with more friction than the filter assumes tilts the normal farther toward the
+    reversed motion: ``friction: any`` passes it, the filter's own mu refutes it, and a normal off
+    that arc (another face) fails either way; the reason names the normal."""
+    from actsense.primitives.actions import Observation
+    from actsense.primitives.inference import MeasurementModel
+    from actsense.primitives.verification import Thresholds
+
+    mm = MeasurementModel(sigma_p=0.0005, sigma_n=0.021, friction=0.3, normal_model="arc")
+    base = {"contact": True, "point": [0.5, 0.0, 0.02], "normal": [1.0, 0.0, 0.0], "model": "arc"}
+    # the probe moved in -x and along +y: the reversed motion leans toward -y, 45 deg off the normal
+    d = np.array([-1.0, 1.0, 0.0]) / np.sqrt(2.0)
+    stop = np.array([0.5, 0.0, 0.02])
+
+    def prediction(friction: str) -> dict:
+        t = Thresholds.of(mm, 2.0, friction)
+        return {**base, "direction": list(d), "point_bound": t.point, "normal_bound": t.normal, "friction": t.friction}
+
+    def tilted(angle: float, axis=(0.0, -1.0, 0.0)):
+        n = np.cos(angle) * np.array([1.0, 0.0, 0.0]) + np.sin(angle) * np.asarray(axis)
+        return Observation(True, stop, point=stop.copy(), normal=n)
+
+    mu06 = tilted(np.arctan(0.6))  # 31 deg along the arc: mu 0.6 sliding
+    assert verdict(prediction("any"), mu06)[0]
+    ok, why = verdict(prediction("filter"), mu06)
+    assert not ok and "normal" in why and "friction allows" in why
+    assert verdict(prediction("filter"), tilted(np.arctan(0.3)))[0]  # within the filter's own mu
+    for friction in ("any", "filter"):
+        assert not verdict(prediction(friction), tilted(0.5, axis=(0.0, 1.0, 0.0)))[0]  # away from the motion
+        assert not verdict(prediction(friction), tilted(np.radians(60)))[0]  # past the reversed motion
+    # a filter without friction keeps its bound: "any" changes nothing there
+    plain = MeasurementModel(sigma_p=0.001, sigma_n=0.03)
+    assert Thresholds.of(plain, 2.0, "any") == Thresholds.of(plain, 2.0, "filter")
+
+
 # ------------------------------------------------------------------ right and wrong estimates
 
 

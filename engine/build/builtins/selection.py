@@ -192,7 +192,7 @@ class ConfirmSpec(Spec):
     k: Annotated[float, Field(gt=0, le=100)] = Field(
         2.0,
         description="The test's bound in the filter's sigmas: the contact point within k sigma_p of the "
-        "predicted face along its normal, the normal within k sigma_n (with the filter's friction allowance)",
+        "predicted face along its normal, the normal within k sigma_n (with the friction allowance of friction)",
     )
     shift: Annotated[float, Field(gt=0)] | None = Field(
         None,
@@ -225,6 +225,12 @@ class ConfirmSpec(Spec):
         "tail draws or shifted estimates at least would have (a touch that could not fail never counts); 0: every "
         "passed touch counts",
     )
+    friction: Literal["any", "filter"] = Field(
+        "any",
+        description="The normal test's friction allowance where the filter models friction (arc model): any, "
+        "the whole arc from the face normal toward the reversed motion (a probe with more friction than the "
+        "filter assumes passes; a wrong face does not); filter, only up to the filter's own mu",
+    )
     patience: Annotated[int, Field(ge=1, le=100)] = Field(
         2,
         description="Decisions in a row finding no touch with min_power after which the next touch fails "
@@ -254,6 +260,7 @@ def build_confirm(s: ConfirmSpec, ctx: BuildContext):
         aimed=s.aimed,
         min_power=s.min_power,
         patience=s.patience,
+        friction=s.friction,
     )
 
 
