@@ -194,6 +194,12 @@ class RunView:
         size = hi - lo
         s = self.server.scene
         s.set_up_direction("+z")
+        # No image-based lighting and no shadow maps: with viser's default environment map the
+        # page keeps redrawing while any lit mesh is shown, even when nothing changes, and shadow
+        # maps double what each frame costs; rendered in software, the two took about half a core
+        # from the run on a small machine (docs/view.md). The default lights alone light the parts.
+        s.configure_environment_map(hdri=None)
+        s.configure_default_lights(cast_shadow=False)
         s.add_box(
             "/table",
             color=(225, 220, 205),
