@@ -273,26 +273,12 @@ def test_the_robot_link_carries_the_face_unchanged(tmp_path):
     import sys
 
     from actsense.engine.run.compose import make_run
+    from serving import serving
 
     path = ROOT / "tasks" / "examples" / "any_face_v_block.yaml"
     seed, truth = 2, "x=0.49,y=0.02,yaw=0.7,face=3"
     words = ["--seed", str(seed), "--true-pose", truth]
-    serve = subprocess.Popen(
-        [sys.executable, "-m", "actsense.engine.cli.main", "serve", "--driver", "sim", "--task", str(path)]
-        + words
-        + ["--listen", "127.0.0.1:0"],
-        stderr=subprocess.PIPE,
-        stdout=subprocess.DEVNULL,
-        text=True,
-        cwd=ROOT,
-    )
-    try:
-        address = None
-        for line in serve.stderr:
-            if "connect with --backend tcp://" in line:
-                address = line.rsplit("tcp://", 1)[1].strip()
-                break
-        assert address, "the server did not start"
+    with serving(["--driver", "sim", "--task", str(path), *words], ROOT) as (address, _):
         out = subprocess.run(
             [sys.executable, "-m", "actsense.engine.cli.main", "run", str(path), "--backend", f"tcp://{address}"]
             + words
@@ -304,10 +290,6 @@ def test_the_robot_link_carries_the_face_unchanged(tmp_path):
         )
         assert out.returncode == 0, out.stderr
         remote = json.loads(out.stdout)
-    finally:
-        serve.terminate()
-        serve.wait(timeout=30)
-        serve.stderr.close()
     local = make_run(load_task(path)[0], seed, true_pose={"x": 0.49, "y": 0.02, "yaw": 0.7, "face": 3}).run().to_dict()
     assert remote["face"]["true"] == 3 and remote["face"] == local["face"]
     assert remote["estimate"] == local["estimate"] and remote["actions"] == local["actions"]

@@ -11,6 +11,7 @@ from actsense.engine.build.loader import load_task
 from actsense.engine.runlog.jsonl import read_records
 from actsense.engine.run.compose import make_run
 from conftest import ROOT, TASKS
+from serving import serving
 
 TASK_FILE = TASKS / "table2" / "v_block.yaml"
 FAST = ["--set", "subtasks.S.particles=5000"]
@@ -18,34 +19,8 @@ FAST = ["--set", "subtasks.S.particles=5000"]
 
 def test_loopback_run_equals_the_in_process_run(tmp_path):
     seed = 4
-    serve = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "actsense.engine.cli.main",
-            "serve",
-            "--driver",
-            "sim",
-            "--task",
-            str(TASK_FILE),
-            "--seed",
-            str(seed),
-            "--listen",
-            "127.0.0.1:0",
-            *FAST,
-        ],
-        stderr=subprocess.PIPE,
-        stdout=subprocess.DEVNULL,
-        text=True,
-        cwd=ROOT,
-    )
-    try:
-        address = None
-        for line in serve.stderr:
-            if "connect with --backend tcp://" in line:
-                address = line.rsplit("tcp://", 1)[1].strip()
-                break
-        assert address, "the server did not start"
+    args = ["--driver", "sim", "--task", str(TASK_FILE), "--seed", str(seed), *FAST]
+    with serving(args, ROOT) as (address, serve):
         remote_log = tmp_path / "remote.jsonl"
         out = subprocess.run(
             [
@@ -71,10 +46,6 @@ def test_loopback_run_equals_the_in_process_run(tmp_path):
         )
         assert out.returncode == 0, out.stderr
         remote = json.loads(out.stdout)
-    finally:
-        serve.terminate()
-        serve.wait(timeout=30)
-        serve.stderr.close()
     assert serve.returncode == 0  # SIGTERM: a clean stop
 
     task = load_task(TASK_FILE, [FAST[1]])[0]

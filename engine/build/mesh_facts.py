@@ -96,10 +96,7 @@ def mesh_facts(path: str | Path, units: str = "m", up: str = "z", rest: int | No
     Raises MeshError when the file cannot be read as a mesh.
     """
     path = Path(path)
-    if not path.is_file():
-        raise MeshError(f"{path}: mesh file not found")
-    _, key = _key(path, units, up, rest)
-    stored = _cache_dir() / f"{key}.json"
+    stored = _stored(path, units, up, rest, ".json")
     try:
         raw = json.loads(stored.read_text(encoding="utf-8"))
         facts = MeshFacts(**raw)
@@ -127,10 +124,7 @@ def stable_pose_probabilities(path: str | Path, units: str = "m", up: str = "z",
     Raises MeshError when the file cannot be read as a mesh.
     """
     path = Path(path)
-    if not path.is_file():
-        raise MeshError(f"{path}: mesh file not found")
-    _, key = _key(path, units, up, rest)
-    stored = _cache_dir() / f"{key}.stable.json"
+    stored = _stored(path, units, up, rest, ".stable.json")
     try:
         return [float(p) for p in json.loads(stored.read_text(encoding="utf-8"))]
     except (OSError, ValueError, TypeError):
@@ -141,6 +135,13 @@ def stable_pose_probabilities(path: str | Path, units: str = "m", up: str = "z",
     out = [float(p) for p in probs]
     _store(stored, out)
     return out
+
+
+def _stored(path: Path, units: str, up: str, rest: int | None, suffix: str) -> Path:
+    """Where the disk cache keeps a fact of this mesh file and placement; MeshError if no file."""
+    if not path.is_file():
+        raise MeshError(f"{path}: mesh file not found")
+    return _cache_dir() / f"{_key(path, units, up, rest)[1]}{suffix}"
 
 
 def _store(target: Path, data) -> None:

@@ -21,7 +21,6 @@ import contextlib
 import io
 import json
 import platform
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -117,39 +116,12 @@ def run_case(case: dict) -> dict:
 
 
 def _run_link(case: dict, words: list[str], log: Path) -> dict:
-    serve = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "actsense.engine.cli.main",
-            "serve",
-            "--driver",
-            "sim",
-            "--task",
-            str(ROOT / case["task"]),
-            "--seed",
-            str(case["seed"]),
-            "--listen",
-            "127.0.0.1:0",
-        ],
-        stderr=subprocess.PIPE,
-        stdout=subprocess.DEVNULL,
-        text=True,
-        cwd=ROOT,
-    )
-    try:
-        address = None
-        for line in serve.stderr:
-            if "connect with --backend tcp://" in line:
-                address = line.rsplit("tcp://", 1)[1].strip()
-                break
-        if address is None:
-            raise RuntimeError("the server did not start")
+    sys.path.insert(0, str(ROOT / "tests"))
+    from serving import serving
+
+    args = ["--driver", "sim", "--task", str(ROOT / case["task"]), "--seed", str(case["seed"])]
+    with serving(args, ROOT) as (address, _):
         _cli(words + ["--backend", f"tcp://{address}"])
-    finally:
-        serve.terminate()
-        serve.wait(timeout=30)
-        serve.stderr.close()
     return digest(_records(log))
 
 
