@@ -178,8 +178,13 @@ def _backend_choice(args, task):
     return replace(choice, token_file=args.token_file) if choice.kind == "tcp" else choice
 
 
+def _pose_text(pose: dict) -> str:
+    """x=0.4731, y=-0.0456, yaw=-0.0842, face=3: the face a stable pose's number, the rest to 0.1 mm."""
+    return ", ".join(f"face={int(round(v))}" if k == "face" else f"{k}={v:.4f}" for k, v in pose.items())
+
+
 def _summary(r: dict) -> str:
-    est = ", ".join(f"{k}={v:.4f}" if k != "face" else f"face={v}" for k, v in r["estimate"].items())
+    est = _pose_text(r["estimate"])
     lines = [
         f"{'LOCALIZED' if r['localized'] else 'NOT LOCALIZED'} ({r['final_state']}) after {r['actions']} actions, "
         f"{r['contacts']} contacts" + (f": {r['reason']}" if r["reason"] else ""),
@@ -191,7 +196,7 @@ def _summary(r: dict) -> str:
         lines.append(f"  face          {face['estimate']} ({face['probability'] * 100:.1f} % of the mass{alike})")
     if r["true_pose"] is not None:
         given = face["true_dofs"] if face is not None else r["true_pose"]
-        true = ", ".join(f"{k}={given[k]:.4f}" if k != "face" else f"face={given[k]}" for k in r["estimate"])
+        true = _pose_text({k: given[k] for k in r["estimate"]})
         lines.append(
             f"  true pose     {true}" + ("" if face is None else f" ({'right' if face['right'] else 'WRONG'} face)")
         )
@@ -212,7 +217,7 @@ def _refined_lines(r: dict) -> list[str]:
     ref = r.get("refined")
     if not ref:
         return [] if not r.get("noise_alarms") else [f"  noise check   refused `localized` {r['noise_alarms']}x"]
-    est = ", ".join(f"{k}={v:.4f}" for k, v in ref["estimate"].items())
+    est = _pose_text(ref["estimate"])
     mm = lambda v: "n/a" if v is None else f"{v * 1000:.2f} mm"  # noqa: E731
     line = f"  refined       {est} ({ref['contacts']} contacts; predicted RMS {mm(ref['target_std_m'])}"
     line += f", Cramér-Rao {mm(ref['crb_target_m'])} at the {ref['crb_at'].replace('_', ' ')}"
