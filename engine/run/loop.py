@@ -31,6 +31,7 @@ from actsense.primitives.observation_checks import MAX_REFUSED_IN_A_ROW, motion_
 from actsense.primitives.selection import Selection
 from actsense.primitives.transfer import transfer
 from actsense.primitives.transforms import to_world_frame
+from actsense.primitives.verification import mode_belief
 
 from actsense.engine.backends.base import BackendFault, ProbeBackend
 from actsense.engine.build.task import SEP, Arc, Subtask, TaskGraph
@@ -527,7 +528,9 @@ class TaskRun:
         return RunResult(
             localized=self.state == "localized",
             final_state=self.state,
-            estimate=self.belief.space.as_dict(self.belief.estimate()),
+            # the pose of the belief's heaviest mode in its angles: of a part symmetric under a
+            # half turn the belief keeps both yaw modes, and their circular mean is neither pose
+            estimate=self.belief.space.as_dict(mode_belief(self.belief).estimate()),
             true_pose=true,
             target_estimate=None if target_est is None else [float(v) for v in target_est],
             target_error_m=err,
