@@ -383,7 +383,10 @@ class EndRecord(Record):
     type: Literal["end"] = "end"
     localized: bool = Field(description="The run ended in the terminal state `localized`")
     final_state: str = Field(description="The terminal state reached")
-    estimate: dict[str, Real] = Field(description="Final estimate per DOF of the last subtask's space (m, rad)")
+    estimate: dict[str, Real] = Field(
+        description="Final estimate per DOF of the last subtask's space (m, rad): the pose of the belief's "
+        "heaviest mode in its angles (the weighted mean of the particles within pi/2 of the peak in each angle)"
+    )
     true_pose: dict[str, Real] | None = Field(description="Ground truth per DOF (m, rad), null for a real robot")
     target_estimate: Vec3 | None = Field(description="The task target's estimated position, m, world")
     target_error_m: Real | None = Field(description="Distance of the target estimate from the true target, m")
