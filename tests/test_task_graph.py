@@ -214,3 +214,20 @@ def test_building_decides_the_kernel_without_changing_the_shared_model():
     exact, _ = load_task(DECOUPLED, [*FAST, "subtasks.S2.geometry=exact"])
     assert exact.subtasks["S2"].geometry == "exact" and exact.subtasks["S2"].model.grid_resolution is None
     assert choose_kernel(exact.spec.subtasks["S2"], exact.object_model) == Kernel("exact")
+
+
+def test_a_run_an_arc_sends_to_failed_names_the_arc(tmp_path):
+    """A run that ends `failed` by a graph arc (here: more than two actions) says which, and from
+    which subtask, in its reason; it is not an empty reason."""
+    text = (TASKS / "table2" / "v_block.yaml").read_text().replace("../meshes/", f"{TASKS / 'meshes'}/")
+    text += (
+        "arcs:\n"
+        "  - {from: S, to: localized, when: {mass_within: {radius: 0.005, at_least: 0.8}}}\n"
+        '  - {from: "*", to: failed, when: {actions_over: 2}}\n'
+        "start: S\n"
+    )
+    path = tmp_path / "short.yaml"
+    path.write_text(text)
+    res = make_run(load_task(path, ["subtasks.S.particles=5000"])[0], seed=1).run()
+    assert res.final_state == "failed" and res.actions == 2
+    assert res.reason == "subtask S: actions_over=2 (arc S -> failed)"

@@ -284,6 +284,8 @@ class TaskRun:
                 )
             )
             self.path.append(self.state)
+            if self.state in self.task.terminals and self.state != "localized" and not self.reason:
+                self.reason = f"subtask {src}: {arc.describe()} (arc {arc.source} -> {arc.dest})"
             if self.state in self.task.subtasks:
                 self._enter(src, self.state, arc.transfer)
                 self._subtask = self.state
