@@ -241,3 +241,30 @@ def test_without_the_view_extra_a_one_line_error(tmp_path):
             "actsense: error: the live view needs viser: pip install 'actsense[view]'"
         ], p.stderr
         assert not (tmp_path / "r.jsonl").exists()  # nothing ran
+
+
+def test_the_status_names_the_resting_face(tmp_path):
+    """A task with a face DOF: the panel's status says the estimated resting face after each
+    action, and at the end whether it is the right one (no browser needed)."""
+    pytest.importorskip("viser", reason="viser is missing: pip install -e '.[view]'")
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run.compose import compose_run
+    from actsense.engine.run.plan import RunPlan
+    from actsense.engine.tools.view.feed import DONE, LogFollower
+    from actsense.engine.tools.view.page import RunView
+
+    task = load_task(ROOT / "tasks" / "examples" / "any_face_v_block.yaml")[0]
+    log = tmp_path / "any_face.jsonl"
+    res = compose_run(RunPlan(task, 5, log_path=str(log))).run()
+    view = RunView(task, port=0)
+    try:
+        for record in LogFollower(log).read_new():
+            view.put(record)
+        view.put(DONE)
+        assert view.done.wait(60)
+        n = view._count()
+        first, last = view._status_html(1), view._status_html(n)
+    finally:
+        view.close()
+    assert n == res.actions and re.search(r"resting face \d", first)
+    assert f"resting face {res.face['estimate']} (" in last and "the right face" in last
