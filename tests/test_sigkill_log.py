@@ -3,8 +3,9 @@
 A driver process imports actsense and runs the task once (imports, JIT compilation and
 geometry caches warm), times one whole run in a child, then forks the real CLI entry
 (`actsense.engine.cli.main.main(["run", ...])`) again and again and kills each child with SIGKILL
-after a seeded random delay spread over the run's lifetime (so kills land while loading, while
-moving, while updating, while writing). Two more cases kill the `actsense` console script
+after a seeded random delay, one in each of equal slices of the run's lifetime (so kills land
+while loading, while moving, while updating, while writing, however the run's time is shared
+between them). Two more cases kill the `actsense` console script
 itself (a fresh interpreter, so imports are killed too). Each log must be strict JSONL up to
 its last whole line, start with `start`, and hold every executed action (its `executed`
 record) numbered 1..k without a gap, each `action` record after its `executed` record.
@@ -64,7 +65,7 @@ DRIVER = textwrap.dedent("""
     for k in range(2 * kills):  # the same run (seed 0) each time, killed at a random moment
         if sum(c["killed"] for c in cases) >= kills:
             break
-        delay = float(rng.uniform(0.0, whole))
+        delay = whole * ((k % kills) + float(rng.uniform())) / kills  # one kill per slice of the run
         log = os.path.join(out, f"kill{k}.jsonl")
         pid = child(log, 0)
         time.sleep(delay)
