@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -294,3 +296,49 @@ def test_the_robot_link_carries_the_face_unchanged(tmp_path):
     assert remote["face"]["true"] == 3 and remote["face"] == local["face"]
     assert remote["estimate"] == local["estimate"] and remote["actions"] == local["actions"]
     assert remote["localized"] and remote["face"]["right"]
+
+
+def test_plot_titles_and_the_report_name_the_face(tmp_path):
+    """`actsense plot` frames name the estimated face after each action and, on the last, the
+    face the run ended on; `actsense report` has a resting-face table for a task with a face."""
+    pytest.importorskip("matplotlib")
+    from actsense.engine.experiments import executor
+    from actsense.engine.experiments.plot import RunPictures, draw_frame, pyplot
+    from actsense.engine.experiments.report import build_report
+    from actsense.engine.experiments.results import write_results
+    from actsense.engine.experiments.trials import Trial
+
+    path = ROOT / "tasks" / "examples" / "any_face_v_block.yaml"
+    fast = ("subtasks.FACE.particles=4000", "subtasks.POSE.particles=8000")
+    trials = [
+        Trial(file=str(path), seed=s, settings=(("compute_slowdown", 0.0),), base_overrides=fast,
+              log_dir=str(tmp_path), index=i)
+        for i, s in enumerate((2, 3))
+    ]  # fmt: skip
+    rows = []
+    executor.run(trials, rows.append, workers=1)
+    assert all(r["error"] is None for r in rows), [r["error"] for r in rows]
+    row = min(rows, key=lambda r: r["seed"])
+    plt = pyplot()
+    pics = RunPictures(row["log"])
+    extent = pics.extent()
+    titles = []
+    for i in (0, len(pics.actions) - 1):
+        fig = draw_frame(plt, pics, i, extent, 0.06)
+        titles.append(fig.axes[0].get_title())
+        plt.close(fig)
+    assert "resting face " in titles[0] and "the run ended" not in titles[0]
+    face = pics.end.face
+    assert f"the run ended: {pics.end.final_state}, resting face {face.estimate} (" in titles[1]
+    assert ("the right face" in titles[1]) == bool(face.right)
+
+    write_results(tmp_path / "r.parquet", rows)
+    build_report([str(tmp_path / "r.parquet")], tmp_path / "report")
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "## The resting face" in md
+    section = md.split("## The resting face", 1)[1]
+    line = next(x for x in section.splitlines() if x.startswith("| any_face_v_block"))
+    localized = sum(r["localized"] for r in rows)
+    faces = [json.loads(r["face"]) if isinstance(r["face"], str) else r["face"] for r in rows]
+    right = sum(bool(r["localized"] and f["right"]) for r, f in zip(rows, faces))
+    assert f"| 2 | {localized} | {right} | {localized - right} |" in line

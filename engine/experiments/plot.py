@@ -26,7 +26,7 @@ from actsense.primitives.transforms import to_world_frame
 from actsense.engine.errors import ConfigError
 from actsense.engine.runlog.recording import read_recording
 from actsense.engine.runlog.records import ActionRecord
-from actsense.engine.experiments.scene import RunScene, load_task_of
+from actsense.engine.experiments.scene import RunScene, end_face_words, face_words, load_task_of
 from actsense.engine.experiments.deps import require
 from actsense.engine.experiments.report import pyplot
 
@@ -224,10 +224,12 @@ def draw_frame(plt, pics: RunPictures, i: int, extent, zoom: float):
     axes[1].set_title(f"zoom: ±{zoom * 100:.0f} cm about the true pose", fontsize=10)
     b = rec.belief
     ex = pics.executed[rec.i]
+    last = rec is pics.actions[-1] and pics.end is not None
     axes[0].set_title(
         f"{pics.name}  action {rec.i} [{rec.subtask}] {ex.move.label}: "
         f"{'contact' if ex.observation.contact else 'miss'}\n t = {rec.timing.t:.1f} s, "
-        f"mass within tol {b.mass_within * 100:.1f} %, entropy {b.entropy:.2f}",
+        f"mass within tol {b.mass_within * 100:.1f} %, entropy {b.entropy:.2f}{face_words(b.estimate)}"
+        + (f"\nthe run ended: {pics.end.final_state}{end_face_words(pics.end)}" if last else ""),
         fontsize=10,
     )
     handles, labels = axes[0].get_legend_handles_labels()

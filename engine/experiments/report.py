@@ -378,6 +378,28 @@ def build_report(result_files: list[str], out: Path, title: str = "actsense benc
         doc.img(name, cap)
         plots.append(name)
 
+    faced = [s for s in summaries if "localized_right_face" in s]
+    if faced:
+        doc.h("The resting face")
+        doc.p(
+            "Tasks whose space has the resting face as a DOF: of the localized runs with a known true face, "
+            "those on the true face or one alike to it (that touch cannot tell apart) and those on another."
+        )
+        doc.table(
+            ["task", "trials", "localized", "on the right face", "on a wrong face", "wrong-face seeds"],
+            [
+                [
+                    s["label"],
+                    s["trials"],
+                    s["localized"],
+                    s["localized_right_face"],
+                    s["localized_wrong_face"],
+                    ", ".join(str(x) for x in s["wrong_face_seeds"]) or "-",
+                ]
+                for s in faced
+            ],
+        )
+
     order = list(paper.TABLE2)
     t2 = sorted(
         [(paper.TABLE2_TASKS[s["task"]], s) for s in summaries if s["task"] in paper.TABLE2_TASKS],

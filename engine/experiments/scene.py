@@ -36,6 +36,21 @@ def travelled_path(waypoints: np.ndarray, travelled: float | None) -> np.ndarray
     return np.vstack([waypoints[:k], waypoints[k - 1] + frac * (waypoints[k] - waypoints[k - 1])])
 
 
+def face_words(estimate: dict) -> str:
+    """ ", resting face n" when the belief's space has the resting-face DOF (a stable pose's number),
+    else ""."""
+    return f", resting face {int(round(estimate['face']))}" if "face" in estimate else ""
+
+
+def end_face_words(end: EndRecord | None) -> str:
+    """The run's end face: ", resting face n (p % of the mass, the right face)", or "" without one."""
+    face = None if end is None else end.face
+    if face is None:
+        return ""
+    right = "" if face.right is None else (", the right face" if face.right else ", the WRONG face")
+    return f", resting face {face.estimate} ({face.probability * 100:.0f} % of the mass{right})"
+
+
 class RunScene:
     """A run's task and records, in the order the run made them (``add`` one at a time)."""
 

@@ -32,7 +32,7 @@ import numpy as np
 from actsense.primitives.transforms import rotation_matrices
 
 from actsense.engine.errors import ConfigError
-from actsense.engine.experiments.scene import RunScene
+from actsense.engine.experiments.scene import RunScene, end_face_words, face_words
 from actsense.engine.runlog.records import StartRecord
 from actsense.engine.tools.view.feed import DONE, ViewFeed
 
@@ -399,18 +399,14 @@ class RunView:
                 f"t = {a.timing.t:.1f} s, mass within tol {b.mass_within * 100:.1f} %, "
                 f"entropy {b.entropy:.2f}, contacts {contacts}"
             )
-            if "face" in b.estimate:  # the resting face, a stable pose's number
-                body += f", resting face {int(round(b.estimate['face']))}"
+            body += face_words(b.estimate)
         live = "live" if self._shown is None else "scrubbing"
         end = ""
         if sc.end is not None and k == n:
             end = f"<br>the run ended: <b>{html.escape(sc.end.final_state)}</b>"
             if sc.end.reason:
                 end += f" ({html.escape(sc.end.reason)})"
-            face = getattr(sc.end, "face", None)
-            if face is not None:
-                right = "" if face.right is None else (", the right face" if face.right else ", the WRONG face")
-                end += f", resting face {face.estimate} ({face.probability * 100:.0f} % of the mass{right})"
+            end += end_face_words(sc.end)
         return (
             f'<div class="as-status" data-action="{k}" data-actions="{n}" data-subtask="{html.escape(sub)}" '
             f'data-contacts="{contacts}" data-mode="{live}" style="font-size:0.85em;line-height:1.4">'
