@@ -12,9 +12,14 @@ from typing import Callable
 
 class Listener:
     """Override what you need: ``on_record(run, record)`` for every record the run makes,
-    ``on_end(run)`` once when the run is over (after its last record, also after a crash)."""
+    ``on_move(run, move)`` just before a checked move goes to the backend (the run then waits
+    for the robot: work done now does not hold the run up), ``on_end(run)`` once when the run is
+    over (after its last record, also after a crash)."""
 
     def on_record(self, run, record) -> None:
+        pass
+
+    def on_move(self, run, move) -> None:
         pass
 
     def on_end(self, run) -> None:

@@ -348,6 +348,8 @@ class TaskRun:
     def _execute(self, sub: Subtask, move: GuardedMove) -> Observation:
         """Check the move, send it, advance the clock; the `executed` record is written at once."""
         self.task.workspace.check(move)  # never send the robot outside the workspace
+        for listener in self.listeners:
+            listener.on_move(self, move)
         obs = self.source.execute(self, move)
         self.clock.advance(motion_time(move, obs, self.task.probe))  # a NaN exec_time never reaches the clock
         self.actions += 1

@@ -5,17 +5,23 @@ drifts over all of them alike): ``none`` (no view), ``server`` (the view attache
 ``browser`` (the view attached and a headless Chromium showing the page, WebGL in software),
 ``browser-viser`` (the same with viser's default lighting, an environment map and shadow maps,
 which the view turns off).
+With ``--realtime F`` every run goes the way it meets a robot: through the robot link to a
+loopback ``actsense serve --driver sim`` whose moves take F times their motion time of wall time
+(1: a robot's pace), so the page draws between touches as it would next to a robot.
 Prints each side's mean wall seconds with a 95 % confidence interval, each side's paired
 difference from ``none`` in per cent with its interval, and the CPU seconds the browser's
-processes used per second of each side's runs (a figure the machine's other load does not
-inflate the way it inflates wall time). Needs viser and, for ``browser``, selenium, psutil and
+processes used per second of each side's runs and the CPU seconds of the run's own process (all
+its threads: the run, the view's render thread, viser's event loop) per run (figures the machine's
+other load does not inflate the way it inflates wall time). Needs viser and, for ``browser``, selenium, psutil and
 /usr/bin/chromium with /usr/bin/chromedriver.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -100,8 +106,11 @@ def _at_rest(view, driver, seconds: float) -> dict:
     return out
 
 
-def _print(task: str, seeds: int, sides: list, wall: dict, cpu: dict, frames: int) -> None:
-    print(f"{task}: run wall time, seeds 1..{seeds}, sides interleaved ({frames} view frames drawn)")
+def _print(task: str, seeds: int, sides: list, wall: dict, cpu: dict, own: dict, frames: int, realtime) -> None:
+    how = (
+        "in-process simulator" if realtime is None else f"through the link, a simulated robot at realtime {realtime:g}"
+    )
+    print(f"{task}: run wall time, seeds 1..{seeds}, sides interleaved, {how} ({frames} view frames drawn)")
     base = np.asarray(wall[sides[0]])
     for side in sides:
         m, ci = mean_ci(wall[side])
@@ -109,6 +118,8 @@ def _print(task: str, seeds: int, sides: list, wall: dict, cpu: dict, frames: in
         if side != sides[0]:
             dm, dci = mean_ci(100.0 * (np.asarray(wall[side]) - base) / base)
             line += f"   vs {sides[0]}: {dm:+.1f} % ± {dci:.1f} (paired)"
+        om, oci = mean_ci(own[side])
+        line += f"   run process CPU {om:.2f} ± {oci:.2f} s"
         if cpu[side]:
             cm, cci = mean_ci(cpu[side])
             line += f"   browser CPU {cm:.2f} ± {cci:.2f} s per s"
@@ -116,7 +127,9 @@ def _print(task: str, seeds: int, sides: list, wall: dict, cpu: dict, frames: in
 
 
 def main(argv=None) -> int:
+    from actsense.engine.backends.table import parse_backend
     from actsense.engine.build.loader import load_task
+    from actsense.engine.link.loopback import serving
     from actsense.engine.run.compose import compose_run
     from actsense.engine.run.plan import RunPlan
     from actsense.engine.tools.view.page import RunView
@@ -126,6 +139,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=8, help="seeds 1..N (default 8)")
     ap.add_argument("--sides", default="none,server,browser")
     ap.add_argument("--log-dir", default="/tmp/actsense-view-bench")
+    ap.add_argument(
+        "--realtime",
+        type=float,
+        default=None,
+        metavar="F",
+        help="run through the robot link to a simulated robot whose moves take F x their motion time "
+        "(1: a robot's pace; default: the simulator in-process, as fast as it computes)",
+    )
     ap.add_argument(
         "--rest", type=float, default=15.0, help="seconds of the page at rest to measure per lighting (0: none)"
     )
@@ -140,20 +161,29 @@ def main(argv=None) -> int:
     def one(seed: int, side: str) -> float:
         listeners = () if side == "none" else (view.feed(),)
         _show_side(view, driver, side)
-        plan = RunPlan(task, seed, log_path=f"{args.log_dir}/{side}-seed{seed}.jsonl", listeners=listeners)
-        run = compose_run(plan)
-        c0 = browser_cpu_seconds() if driver is not None else 0.0
-        t0 = time.perf_counter()
-        run.run()
-        dt = time.perf_counter() - t0
+        log = f"{args.log_dir}/{side}-seed{seed}.jsonl"
+        with contextlib.ExitStack() as stack:
+            backend = None
+            if args.realtime is not None:
+                server = ["--driver", "sim", "--task", str(args.task), "--seed", str(seed)]
+                address, _ = stack.enter_context(serving(server + ["--realtime", str(args.realtime)], Path.cwd()))
+                backend = parse_backend(f"tcp://{address}")
+            run = compose_run(RunPlan(task, seed, backend=backend, log_path=log, listeners=listeners))
+            c0 = browser_cpu_seconds() if driver is not None else 0.0
+            t0, p0 = time.perf_counter(), time.process_time()
+            run.run()
+            dt = time.perf_counter() - t0
+            own[side].append(time.process_time() - p0)
         if driver is not None:
             cpu[side].append((browser_cpu_seconds() - c0) / dt)
         return dt
 
     wall = {s: [] for s in sides}
     cpu: dict[str, list] = {s: [] for s in sides}
+    own: dict[str, list] = {s: [] for s in sides}  # CPU s of this process (every thread) per run
     one(0, "none")  # warm-up: kernels and caches
     cpu["none"].clear()
+    own["none"].clear()
     for seed in range(1, args.seeds + 1):
         order = sides if seed % 2 else sides[::-1]
         for side in order:
@@ -163,7 +193,7 @@ def main(argv=None) -> int:
     if driver is not None:
         driver.quit()
     view.close()
-    _print(args.task, args.seeds, sides, wall, cpu, frames)
+    _print(args.task, args.seeds, sides, wall, cpu, own, frames, args.realtime)
     for side, per_s in rest.items():
         print(f"  page at rest after the runs, {side:13s}: browser CPU {per_s:.2f} s per s")
     return 0
