@@ -94,3 +94,22 @@ def test_stage_timer_is_exclusive_and_restores():
     assert ns.inner is original and timer.missing == ["SimpleNamespace.nope"]
     assert 0.02 <= timer.seconds["inner"] < 0.2
     assert 0.01 <= timer.seconds["outer"] < timer.seconds["inner"]  # its child's time taken off
+
+
+def test_pace_rows_ratio_against_the_target_either_way():
+    from actsense.engine.tools.benchmarks.pace import format_pace, rows_of
+
+    rows = {r["key"]: r for r in rows_of({"contact_update_ms": 16.0, "grid_nearest_x": 1500.0, "warm_run_s": 1.2})}
+    assert rows["contact_update_ms"]["ratio"] == 2.0 and rows["contact_update_ms"]["met"] is False
+    assert rows["grid_nearest_x"]["ratio"] == 2.0 and rows["grid_nearest_x"]["met"] is False  # at least 3,000x
+    assert rows["warm_run_s"]["ratio"] == pytest.approx(0.8) and rows["warm_run_s"]["met"] is True
+    assert rows["decision_s"]["value"] is None and rows["decision_s"]["met"] is None
+    text = format_pace({"cores": 2, "load_before": 0.5, "load_after": 0.7, "rows": list(rows.values())})
+    assert "16 ms" in text and "not met" in text and "decision" not in text  # unmeasured rows are left out
+
+
+def test_pace_time_to_the_first_move_is_a_fresh_process_s_start_up():
+    from actsense.engine.tools.benchmarks.pace import first_move_s
+
+    t = first_move_s(1)
+    assert 0.0 < t < 120.0

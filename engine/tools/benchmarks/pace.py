@@ -1,0 +1,206 @@
+"""`actsense benchmark pace`: the figures a user feels, each against its target, in one command.
+
+Rows (each a figure, its target and the ratio of the two, > 1 where the target is not met):
+
+- contact update: one ``ParticleFilter.update`` of 20,000 particles after a contact,
+  feature_part, grid kernels (`benchmark geometry`'s pipeline), median ms;
+- decision: one entropy-minimization decision (50 candidates x 100 hypotheses x 1,000
+  particles), grid kernels, median s;
+- grid nearest against trimesh: queries per second of the grid's nearest face over
+  ``trimesh.proximity.closest_point`` on feature_part, 10,000 points;
+- first compile: the compiled kernels' ``warm_up`` in a fresh process with an empty numba
+  cache (what a first run on a fresh install waits for), s;
+- time to the first move: a fresh process from its start to the first move sent by a
+  ``tasks/table2/v_block.yaml`` run (imports, task, caches warm), median s;
+- warm run: `actsense run tasks/table2/v_block.yaml --seed 1` in a fresh process, wall, caches
+  warm, median s;
+- with ``--suite``: the test command of the README (`pytest -q -n auto`), wall s;
+- with ``--table2``: the Table 2 bench (4 tasks x 20 seeds) with ``--workers 1`` (three times:
+  its spread run to run) and with the default workers, wall s.
+
+Every figure is wall time on this machine as it is now: the load average is printed with them,
+and a figure taken while other work shares the cores is not the machine's.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, wants_json
+
+ROOT = Path(__file__).resolve().parents[3]
+RUN_TASK = ROOT / "tasks" / "table2" / "v_block.yaml"
+
+#: (key, what, unit, target, "max": the figure must stay at or below the target / "min": at or above)
+TARGETS = (
+    ("contact_update_ms", "contact update, 20,000 particles, feature_part, grid", "ms", 8.0, "max"),
+    ("decision_s", "entropy-min decision, 50 x 100 x 1,000, grid", "s", 0.5, "max"),
+    ("grid_nearest_x", "grid nearest face against trimesh, 10,000 points", "x", 3000.0, "min"),
+    ("first_compile_s", "first compile of the kernels (empty numba cache)", "s", 3.0, "max"),
+    ("first_move_s", "fresh process to the first move of a v_block run", "s", None, "max"),
+    ("warm_run_s", "`actsense run` of a v_block task, warm caches", "s", 1.5, "max"),
+    ("suite_s", "test suite, `pytest -q -n auto`", "s", 180.0, "max"),
+    ("table2_serial_s", "Table 2 bench, --workers 1 (median of 3)", "s", None, "max"),
+    ("table2_serial_spread", "Table 2 bench, --workers 1: (max - min) / median of 3", "", 0.05, "max"),
+    ("table2_parallel_s", "Table 2 bench, default workers", "s", 30.0, "max"),
+)
+
+#: a fresh process: from its start (``ACTSENSE_T0``, the parent's clock before the launch) to
+#: the first move the run sends, on the same clock (time.time: both processes read it)
+_FIRST_MOVE = """
+import os, sys, time
+from actsense.engine.build.loader import load_task
+from actsense.engine.run.compose import compose_run
+from actsense.engine.run.listeners import Listener
+from actsense.engine.run.plan import RunPlan
+
+class FirstMove(Listener):
+    seen = None
+    def on_move(self, run, move):
+        if FirstMove.seen is None:
+            FirstMove.seen = time.time()
+
+task, _ = load_task(sys.argv[1])
+compose_run(RunPlan(task, 1, listeners=(FirstMove(),))).run()
+print(FirstMove.seen - float(os.environ["ACTSENSE_T0"]))
+"""
+
+
+def _python(code: str, env: dict | None = None, args: tuple = ()) -> str:
+    out = subprocess.run(
+        [sys.executable, "-c", code, *args],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **(env or {})},
+        cwd=ROOT,
+        check=True,
+    )
+    return out.stdout.strip().splitlines()[-1]
+
+
+def _wall(cmd: list[str], env: dict | None = None) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, capture_output=True, env={**os.environ, **(env or {})}, cwd=ROOT, check=True)
+    return time.perf_counter() - t0
+
+
+def first_compile_s() -> float:
+    """``compiled.warm_up()`` in a fresh process with an empty numba cache."""
+    with tempfile.TemporaryDirectory(prefix="actsense-pace-") as tmp:
+        code = "from actsense.primitives.geometry import compiled; print(compiled.warm_up())"
+        return float(_python(code, {"NUMBA_CACHE_DIR": tmp, "ACTSENSE_CACHE_DIR": tmp}))
+
+
+def first_move_s(repeats: int) -> float:
+    """Median over ``repeats`` fresh processes (after one that warms the caches)."""
+    times = []
+    for k in range(repeats + 1):
+        t = float(_python(_FIRST_MOVE, {"ACTSENSE_T0": repr(time.time())}, (str(RUN_TASK),)))
+        if k:
+            times.append(t)
+    return statistics.median(times)
+
+
+def warm_run_s(repeats: int) -> float:
+    with tempfile.TemporaryDirectory(prefix="actsense-pace-") as tmp:
+        cmd = [sys.executable, "-m", "actsense.engine.cli.main", "run", str(RUN_TASK), "--seed", "1", "--quiet"]
+        cmd += ["--log", str(Path(tmp) / "run.jsonl")]
+        _wall(cmd)  # the caches warm
+        return statistics.median(_wall(cmd) for _ in range(repeats))
+
+
+def table2_s(workers: int | None, out: Path) -> float:
+    """The Table 2 bench (its four tasks, 20 seeds each), wall s; logs and results under ``out``."""
+    tasks = sorted(str(p) for p in (ROOT / "tasks" / "table2").glob("*.yaml") if "verified" not in p.name)
+    cmd = [sys.executable, "-m", "actsense.engine.cli.main", "bench", *tasks, "--seeds", "20", "--quiet"]
+    cmd += ["--log-dir", str(out), "--results", str(out / "results.csv")]
+    if workers is not None:
+        cmd += ["--workers", str(workers)]
+    return _wall(cmd)
+
+
+def run_pace(repeats: int = 3, suite: bool = False, table2: bool = False) -> dict:
+    import numpy as np
+
+    from actsense.engine.tools.benchmarks.geometry import bundled_meshes
+    from actsense.engine.tools.benchmarks.kernel import run_geometry_benchmark
+    from actsense.engine.tools.benchmarks.pipeline import run_pipeline_benchmark
+
+    feature = next(m for m in bundled_meshes() if m.stem == "feature_part")
+    load = os.getloadavg()[0]
+    fig: dict[str, float | None] = {k: None for k, *_ in TARGETS}
+    pipe = run_pipeline_benchmark(feature, np.random.default_rng(0))
+    fig["contact_update_ms"] = pipe["update"]["grid/contact"] * 1000
+    fig["decision_s"] = (pipe.get("decision") or {}).get("grid")
+    geo = run_geometry_benchmark([feature], sizes=(10_000,), rng=np.random.default_rng(0), ensure_large=False)
+    fig["grid_nearest_x"] = geo["meshes"][0]["queries"][0]["nearest"].get("grid_x")
+    fig["first_compile_s"] = first_compile_s()
+    fig["first_move_s"] = first_move_s(repeats)
+    fig["warm_run_s"] = warm_run_s(repeats)
+    if suite:
+        fig["suite_s"] = _wall([sys.executable, "-m", "pytest", "-q", "-n", "auto"])
+    if table2:
+        with tempfile.TemporaryDirectory(prefix="actsense-pace-") as tmp:
+            serial = [table2_s(1, Path(tmp) / f"serial{k}") for k in range(3)]
+            fig["table2_serial_s"] = statistics.median(serial)
+            fig["table2_serial_spread"] = (max(serial) - min(serial)) / statistics.median(serial)
+            fig["table2_parallel_s"] = table2_s(None, Path(tmp) / "parallel")
+    return {"load_before": load, "load_after": os.getloadavg()[0], "cores": os.cpu_count(), "rows": rows_of(fig)}
+
+
+def rows_of(fig: dict) -> list[dict]:
+    """key -> figure (None: not measured) -> one row per ``TARGETS`` entry, with its ratio to the
+    target (above 1: not met) and whether it is met (None without a target or a figure)."""
+    rows = []
+    for key, what, unit, target, sense in TARGETS:
+        value = fig.get(key)
+        ratio = None
+        if value is not None and target:
+            ratio = value / target if sense == "max" else (target / value if value > 0 else float("inf"))
+        rows.append({"key": key, "what": what, "unit": unit, "value": value, "target": target, "sense": sense,
+                     "ratio": ratio, "met": None if ratio is None else ratio <= 1.0})  # fmt: skip
+    return rows
+
+
+def format_pace(r: dict) -> str:
+    lines = [
+        f"the figures a user feels, against their targets ({r['cores']} cores, load average "
+        f"{r['load_before']:.1f} before, {r['load_after']:.1f} after)",
+        f"  {'figure':58s} {'measured':>10s} {'target':>10s} {'ratio':>7s}",
+    ]
+    for row in r["rows"]:
+        if row["value"] is None:
+            continue
+        sign = "<=" if row["sense"] == "max" else ">="
+        target = "-" if row["target"] is None else f"{sign} {row['target']:g}"
+        ratio = "-" if row["ratio"] is None else f"{row['ratio']:.2f}"
+        met = "" if row["met"] is None else ("  met" if row["met"] else "  not met")
+        value = f"{row['value']:.3g} {row['unit']}".strip()
+        lines.append(f"  {row['what']:58s} {value:>10s} {target:>10s} {ratio:>7s}{met}")
+    lines.append("  ratio: measured / target (target / measured for a 'at least' row); above 1: not met")
+    return "\n".join(lines)
+
+
+def _arguments(p) -> None:
+    p.add_argument("--repeats", type=int, default=3, help="fresh processes per start-up figure (median; default 3)")
+    p.add_argument("--suite", action="store_true", help="also time the test suite (several minutes)")
+    p.add_argument("--table2", action="store_true", help="also time the Table 2 bench, serial x3 and parallel")
+    add_json_arguments(p)
+
+
+def _run(args) -> int:
+    r = run_pace(args.repeats, args.suite, args.table2)
+    print(json.dumps(r, indent=2) if wants_json(args) else format_pace(r))
+    return 0
+
+
+BENCHMARK = Benchmark(
+    "pace", "the figures a user feels (update, decision, first run, ...) against targets", _arguments, _run
+)
