@@ -4,8 +4,7 @@ Same task, same seeds on every side, the sides interleaved seed by seed (so a ma
 drifts over all of them alike): ``none`` (no view), ``server`` (the view attached, no browser),
 ``browser`` (the view attached and a headless Chromium showing the page, WebGL in software),
 ``browser-viser`` (the same with viser's default lighting, an environment map and shadow maps,
-which the view turns off), ``browser-eager`` (the page drawing each action at once, not waiting
-for the run's next move: ``RunView.hold_s`` 0).
+which the view turns off).
 With ``--realtime F`` every run goes the way it meets a robot: through the robot link to a
 loopback ``actsense serve --driver sim`` whose moves take F times their motion time of wall time
 (1: a robot's pace), so the page draws between touches as it would next to a robot.
@@ -69,7 +68,6 @@ def _browser(url: str):
 def _show_side(view, driver, side: str) -> None:
     """Set the page up for ``side``: its lighting, and the browser on the page or off it."""
     browser = side.startswith("browser")
-    view.hold_s = 0.0 if side == "browser-eager" else 1.0
     if browser:
         viser_lights = side == "browser-viser"
         view.server.scene.configure_environment_map(hdri="city" if viser_lights else None)

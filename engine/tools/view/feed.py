@@ -19,8 +19,6 @@ from actsense.engine.runlog.records import RECORDS
 
 #: put on the queue when no more records will come (the run is over, the log is complete)
 DONE = object()
-#: put on the queue when the run has sent a move and waits for the robot: a good time to draw
-MOVING = object()
 
 
 class ViewFeed(Listener):
@@ -31,9 +29,6 @@ class ViewFeed(Listener):
 
     def on_record(self, run, record) -> None:
         self.queue.put(record)
-
-    def on_move(self, run, move) -> None:
-        self.queue.put(MOVING)
 
     def on_end(self, run) -> None:
         self.queue.put(DONE)
@@ -110,4 +105,4 @@ def wait_for_start(follower: LogFollower, timeout_s: float) -> list:
         time.sleep(follower.poll_s)
 
 
-__all__ = ["DONE", "MOVING", "LogFollower", "ViewFeed", "wait_for_start"]
+__all__ = ["DONE", "LogFollower", "ViewFeed", "wait_for_start"]

@@ -4,9 +4,7 @@
 the render thread takes every record waiting, adds them to a ``RunScene``
 (``experiments/scene.py``, the scene `actsense plot` draws), and draws one frame: the records
 are all kept, the frames in between are skipped, so a slow browser or a burst of records never
-queues work behind the run. Frames are drawn at most ``max_fps`` times a second and, fed by a
-running run, when it has sent its next move and waits for the robot (``ViewFeed.on_move``): the
-page is drawn while the probe moves, not while the run computes.
+queues work behind the run. Frames are drawn at most ``max_fps`` times a second.
 
 The page: the table and the workspace's box; the part at the true pose (grey, when known) and
 the subtask's model at the belief's estimate (red: S1's bounding cylinder, S2's mesh); the
@@ -36,7 +34,7 @@ from actsense.primitives.transforms import rotation_matrices
 from actsense.engine.errors import ConfigError
 from actsense.engine.experiments.scene import RunScene, end_face_words, face_words
 from actsense.engine.runlog.records import StartRecord
-from actsense.engine.tools.view.feed import DONE, MOVING, ViewFeed
+from actsense.engine.tools.view.feed import DONE, ViewFeed
 
 #: viridis at 9 stops (matplotlib's table), interpolated per particle: no matplotlib needed
 _VIRIDIS = np.array(
@@ -108,12 +106,6 @@ class RunView:
         self.done = threading.Event()  # every record is in (the run is over, the log complete)
         self.frames_drawn = 0
         self._min_dt = 1.0 / max_fps
-        #: a run's feed says when it has sent a move (``MOVING``): from then on a frame is drawn
-        #: while the run waits for the robot, not while it computes its next move (the page and the
-        #: browser then take no CPU time from the run), unless that takes longer than ``hold_s``
-        self.hold_s = 1.0
-        self._paced = False
-        self._go = False
         self._shown: int | None = None  # actions shown; None: follow the run
         self._dirty = threading.Event()
         self._closed = threading.Event()
@@ -157,42 +149,34 @@ class RunView:
 
     def _loop(self) -> None:
         last = 0.0
-        waiting = None  # since when records not yet drawn have waited
         while not self._closed.is_set():
-            if self._drain(timeout=0.1) and waiting is None:
-                waiting = time.monotonic()
-            if not self._dirty.is_set():
-                if waiting is None:
-                    continue
-                if self._paced and not self._go and time.monotonic() - waiting < self.hold_s:
-                    continue  # the run is computing its next move: draw once it waits for the robot
+            got = self._drain(timeout=0.1)
+            if self._dirty.is_set():
+                got = True
+            if not got:
+                continue
             wait = last + self._min_dt - time.monotonic()
             if wait > 0 and self._closed.wait(wait):
                 return
             self._drain(timeout=0)  # what came while waiting is drawn in this frame too
             self._dirty.clear()
-            waiting, self._go = None, False
             self._draw()
             last = time.monotonic()
 
     def _drain(self, timeout: float) -> bool:
-        """Add every waiting record to the scene (blocking up to ``timeout`` s for the first):
-        True if a record (not only a marker) came."""
+        """Add every waiting record to the scene (blocking up to ``timeout`` s for the first)."""
         got = False
         try:
             item = self.queue.get(timeout=timeout) if timeout > 0 else self.queue.get_nowait()
             while True:
-                got = self._take(item) or got
+                got = True
+                self._take(item)
                 item = self.queue.get_nowait()
         except queue.Empty:
             pass
         return got
 
-    def _take(self, item) -> bool:
-        if item is MOVING:
-            self._paced = self._go = True
-            return False
-        self._go = item is DONE  # a record made since the last move: the run computes again
+    def _take(self, item) -> None:
         if item is DONE:
             self.done.set()
         elif isinstance(item, StartRecord):
@@ -200,7 +184,6 @@ class RunView:
             self._draw_truth()
         elif self.scene is not None:
             self.scene.add(item)
-        return True
 
     # ------------------------------------------------------------ the static scene
 
