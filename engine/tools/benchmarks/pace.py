@@ -182,7 +182,9 @@ def format_pace(r: dict) -> str:
         target = "-" if row["target"] is None else f"{sign} {row['target']:g}"
         ratio = "-" if row["ratio"] is None else f"{row['ratio']:.2f}"
         met = "" if row["met"] is None else ("  met" if row["met"] else "  not met")
-        value = f"{row['value']:.3g} {row['unit']}".strip()
+        v = row["value"]
+        value = f"{v:,.0f} {row['unit']}" if abs(v) >= 1000 else f"{v:.3g} {row['unit']}"
+        value = value.strip()
         lines.append(f"  {row['what']:58s} {value:>10s} {target:>10s} {ratio:>7s}{met}")
     lines.append("  ratio: measured / target (target / measured for a 'at least' row); above 1: not met")
     return "\n".join(lines)
