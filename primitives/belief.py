@@ -9,8 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import logsumexp
 
+from actsense.primitives.logsumexp import logsumexp
 from actsense.primitives.spaces import ConfigurationSpace
 from actsense.primitives.transforms import to_world_frame, wrap_angle
 

@@ -47,11 +47,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.special import logsumexp
 
 from actsense.primitives.actions import GuardedMove
 from actsense.primitives.belief import ParticleBelief, weighted_sum
 from actsense.primitives.inference import MeasurementModel, ParticleFilter, systematic_resample
+from actsense.primitives.logsumexp import logsumexp
 from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.screening import ScreenResult
 from actsense.primitives.screening import screen as screen_moves

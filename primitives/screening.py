@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.special import logsumexp
 
 from actsense.primitives.actions import GuardedMove
+from actsense.primitives.logsumexp import logsumexp
 
 if TYPE_CHECKING:
     from actsense.primitives.information import GainSample, InformationGain
