@@ -21,6 +21,13 @@ from actsense.primitives.observation_checks import ObservationCheck, check_obser
 from actsense.primitives.transforms import to_object_frame, vectors_to_object_frame
 
 
+def _compiled_terms() -> bool:
+    """True when the likelihood terms' compiled passes are used (``geometry.compiled``'s switch)."""
+    from actsense.primitives.geometry import compiled  # numba, loaded on first use
+
+    return compiled.enabled()
+
+
 @dataclass
 class MeasurementModel:
     """Section 6's contact-detection and touch likelihoods.
@@ -59,6 +66,19 @@ class MeasurementModel:
         z_n, n_face : (N, 3) unit vectors (object frame); direction : (N, 3) unit motion
         direction at the contact (object frame), needed by the "arc" model (None: "cone").
         """
+        arc = self.friction > 0.0 and self.normal_model != "cone" and direction is not None
+        if _compiled_terms() and (arc or self.friction <= 0.0):
+            from actsense.primitives.geometry import compiled
+
+            if not arc:
+                return compiled.chord(z_n, n_face)
+            return compiled.arc_residual(z_n, n_face, direction, float(np.arctan(self.friction)))
+        return self.normal_residual_numpy(z_n, n_face, direction)
+
+    def normal_residual_numpy(
+        self, z_n: np.ndarray, n_face: np.ndarray, direction: np.ndarray | None = None
+    ) -> np.ndarray:
+        """``normal_residual`` in numpy (the compiled path's reference, bit for bit)."""
         if self.friction <= 0.0:
             return np.linalg.norm(z_n - n_face, axis=1)
         phi_max = float(np.arctan(self.friction))

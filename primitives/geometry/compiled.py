@@ -19,6 +19,9 @@ loop (``numba_loops.py``), parallel over rows (``prange``, numba's thread count)
   differs on ~1 segment in 4,000 and first contact up to ~0.6 mm on a few grazing ones, inside
   the grid's own error against the exact kernel (tests/test_geometry_compiled.py).
 - ``yaw_object_frame``: ``transforms.to_object_frame``'s yaw-only path, bit for bit.
+- ``arc_residual`` / ``chord``: ``MeasurementModel.normal_residual`` (the arc model, and
+  without friction), bit for bit: the products and sums in numpy's order, numpy's own
+  arctan2 between the two passes (cos and sin are the C library's in both).
 
 ``ENABLED`` is the one switch: False (or numba not importable, or the environment variable
 ``ACTSENSE_NUMBA=0``) makes ``GridGeometry`` and ``transforms`` use the numpy path. numba is
@@ -54,7 +57,15 @@ _LOOPS = None
 #: about that much work (a nearest row is a few memory reads that scattered points miss the
 #: caches with, a sweep row tens of lookups, a frame row a few multiplications);
 #: docs/performance.md gives the measurements. Results do not depend on the thread count.
-PARALLEL_ROWS = {"signed": 32768, "nearest": 32768, "sweep": 16384, "yaw_frame": 1 << 20}
+PARALLEL_ROWS = {
+    "signed": 32768,
+    "nearest": 32768,
+    "sweep": 16384,
+    "yaw_frame": 1 << 20,
+    "arc_prepare": 1 << 20,
+    "arc_finish": 1 << 20,
+    "chord": 1 << 20,
+}
 
 
 def _loops():
@@ -120,6 +131,32 @@ def yaw_object_frame(points: np.ndarray, t: np.ndarray, c: np.ndarray, s: np.nda
     points, t, c, s = (_rows(a) for a in (points, t, c, s))
     out = np.empty((t.shape[0], points.shape[0], 3))
     _run("yaw_frame", t.shape[0] * points.shape[0], points, t, c, s, out)
+    return out
+
+
+def chord(z: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(N,) ||z - n|| of (N, 3) rows, as ``np.linalg.norm(z - n, axis=1)`` computes it."""
+    z, n = _rows(z), _rows(n)
+    out = np.empty(z.shape[0])
+    _run("chord", z.shape[0], z, n, out)
+    return out
+
+
+def arc_residual(z: np.ndarray, n: np.ndarray, d: np.ndarray, phi_max: float) -> np.ndarray:
+    """``MeasurementModel.normal_residual``'s arc model, bit for bit: (N,) ||z - n~||, n~ the
+    normal friction of angle up to phi_max tilts n toward -d. z, n, d : (N, 3) unit vectors.
+
+    Two compiled passes (the dot products and the tangent direction u; cos, sin and the final
+    norm) around numpy's arctan2 on (N,) arrays, which numba's own would not reproduce."""
+    z, n, d = _rows(z), _rows(n), _rows(d)
+    rows = z.shape[0]
+    cos_zn, c, st, zu = np.empty(rows), np.empty(rows), np.empty(rows), np.empty(rows)
+    u = np.empty((rows, 3))
+    _run("arc_prepare", rows, z, n, d, cos_zn, c, st, u, zu)
+    limit = np.minimum(phi_max, np.arctan2(st, c))  # never tilted past the reversed motion
+    phi = np.clip(np.arctan2(zu, cos_zn), 0.0, limit)
+    out = np.empty(rows)
+    _run("arc_finish", rows, z, n, u, np.ascontiguousarray(phi), out)
     return out
 
 
@@ -198,4 +235,6 @@ def warm_up() -> float:
     grid_nearest(grid, p, faces, normals)
     grid_sweep(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
     yaw_object_frame(p[:2], p, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
+    arc_residual(p, p[::-1], p, 0.3)
+    chord(p, p[::-1])
     return time.perf_counter() - t0

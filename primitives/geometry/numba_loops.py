@@ -1,5 +1,5 @@
-"""numba loops of the grid kernel and of the yaw-only object-frame transform (imported by
-``compiled`` on first use; see its docstring).
+"""numba loops of the grid kernel, of the yaw-only object-frame transform and of the normal
+term's arithmetic (imported by ``compiled`` on first use; see its docstring).
 
 Point kernels (``_lookup``, ``_gradient``, ``_outside``, ``_signed``) repeat
 ``DistanceGrid.lookup`` / ``outside`` for one point; ``_trace`` repeats ``tracing.sphere_trace``
@@ -341,3 +341,56 @@ def _yaw_frame_parallel(points, t, c, s, out):
             out[n, m, 0] = x * cn + y * sn
             out[n, m, 1] = y * cn - x * sn
             out[n, m, 2] = points[m, 2] - tz
+
+
+# ------------------------------------------------------------------ the normal term's arithmetic
+# ``MeasurementModel.normal_residual`` in two passes around numpy's arctan2 (numpy's runs on the
+# vector unit and differs from the C library's, numba's, in the last bits; numpy's float64 cos and
+# sin are the C library's, so they run here): each line repeats the numpy expression's operations in its order. A dot product
+# as ``np.einsum("ij,ij->i")`` sums it on this CPU's vector unit, ((x0 y0 + x2 y2) + x1 y1) + 0
+# (the + 0 turns a -0 into +0, as einsum's zero-filled lanes do: arctan2 tells them apart); a norm as
+# ``np.linalg.norm(axis=1)`` does, sqrt((x0^2 + x1^2) + x2^2).
+@njit(cache=True, nogil=True, parallel=True)
+def _arc_prepare_parallel(z, nf, d, cos_zn, c, st, u, zu):
+    """Per row: cos_zn = clip(z . n, -1, 1); w = -d, c = w . n, t = w - c n, st = |t|,
+    u = t / st (0 where st <= 1e-9), zu = z . u."""
+    for i in prange(z.shape[0]):
+        z0, z1, z2 = z[i, 0], z[i, 1], z[i, 2]
+        n0, n1, n2 = nf[i, 0], nf[i, 1], nf[i, 2]
+        cz = ((z0 * n0 + z2 * n2) + z1 * n1) + 0.0
+        if cz < -1.0:
+            cz = -1.0
+        elif cz > 1.0:
+            cz = 1.0
+        cos_zn[i] = cz
+        w0, w1, w2 = -d[i, 0], -d[i, 1], -d[i, 2]
+        cc = ((w0 * n0 + w2 * n2) + w1 * n1) + 0.0
+        c[i] = cc
+        t0, t1, t2 = w0 - cc * n0, w1 - cc * n1, w2 - cc * n2
+        s = math.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
+        st[i] = s
+        if s > 1e-9:
+            u0, u1, u2 = t0 / s, t1 / s, t2 / s
+        else:
+            u0, u1, u2 = 0.0, 0.0, 0.0
+        u[i, 0], u[i, 1], u[i, 2] = u0, u1, u2
+        zu[i] = ((z0 * u0 + z2 * u2) + z1 * u1) + 0.0
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _arc_finish_parallel(z, nf, u, phi, out):
+    """Per row: |z - (cos(phi) n + sin(phi) u)|."""
+    for i in prange(z.shape[0]):
+        cp, sp = math.cos(phi[i]), math.sin(phi[i])
+        e0 = z[i, 0] - (cp * nf[i, 0] + sp * u[i, 0])
+        e1 = z[i, 1] - (cp * nf[i, 1] + sp * u[i, 1])
+        e2 = z[i, 2] - (cp * nf[i, 2] + sp * u[i, 2])
+        out[i] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _chord_parallel(z, nf, out):
+    """Per row: |z - n| (the normal residual without friction)."""
+    for i in prange(z.shape[0]):
+        e0, e1, e2 = z[i, 0] - nf[i, 0], z[i, 1] - nf[i, 1], z[i, 2] - nf[i, 2]
+        out[i] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
