@@ -18,7 +18,7 @@ from actsense.primitives.belief import ParticleBelief, normalize_log_weights, we
 from actsense.primitives.context import RunContext
 from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.observation_checks import ObservationCheck, check_observation
-from actsense.primitives.transforms import to_object_frame, vectors_to_object_frame
+from actsense.primitives.transforms import ObjectFrames, object_frames, to_object_frame, vectors_to_object_frame
 
 
 def _compiled_terms() -> bool:
@@ -118,13 +118,15 @@ class MeasurementModel:
         a = self.alpha_min + (1.0 - self.alpha_min) * np.exp(-penetration / self.alpha_length)
         return np.log(a)
 
-    def log_free(self, model: ObjectModel, kind: str, path: np.ndarray, poses: np.ndarray, radius: float) -> np.ndarray:
+    def log_free(
+        self, model: ObjectModel, kind: str, path: np.ndarray, poses: np.ndarray | ObjectFrames, radius: float
+    ) -> np.ndarray:
         """log P_free(x, tau) (Eq. 7) for every pose: the probe swept along ``path``.
 
-        path : (K, 3) world waypoints; poses : (N, 6) -> (N,) log-likelihoods.
+        path : (K, 3) world waypoints; poses : (N, 6) or their ObjectFrames -> (N,) log-likelihoods.
         Penetration lengths add over the path's segments; no penetration gives log(1 - beta).
         """
-        n = poses.shape[0]
+        n = len(poses)
         if path.shape[0] < 2:
             return np.full(n, np.log1p(-self.beta))
         local = to_object_frame(path, poses)  # (N, K, 3)
@@ -140,15 +142,16 @@ class MeasurementModel:
         kind: str,
         point: np.ndarray,
         normal: np.ndarray,
-        poses: np.ndarray,
+        poses: np.ndarray | ObjectFrames,
         direction: np.ndarray | None = None,
     ):
         """Eqs. 12-17 with the hard-assigned nearest face f* (Eq. 16).
 
-        point, normal : (3,) measured z_P and z_n (world); poses : (N, 6)
+        point, normal : (3,) measured z_P and z_n (world); poses : (N, 6) or their ObjectFrames
         direction : (3,) unit motion direction at the contact (world), for the friction model
         -> (d, dn): (N,) distance of z_P to f* (m) and ||z_n - n~|| (unitless; n~ = n* at mu = 0).
         """
+        poses = object_frames(poses)
         p_local = to_object_frame(point[None, :], poses)[:, 0, :]
         n_local = vectors_to_object_frame(normal[None, :], poses)[:, 0, :]
         near = model.geometry(kind).nearest(p_local)
@@ -167,6 +170,7 @@ class MeasurementModel:
         Gaussian point and normal terms (P(C | x, phi_c) = 1 - alpha is a constant and drops out).
         """
         path = obs.executed_path(move)
+        poses = object_frames(poses)  # the cos and sin of the yaws once for every transform below
         log_free = self.log_free(model, kind, path, poses, radius)
         if not obs.contact:
             return log_free, None

@@ -55,7 +55,7 @@ from actsense.primitives.logsumexp import logsumexp
 from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.screening import ScreenResult
 from actsense.primitives.screening import screen as screen_moves
-from actsense.primitives.transforms import rotation_matrices, to_object_frame, vectors_to_object_frame
+from actsense.primitives.transforms import object_frames, rotation_matrices, to_object_frame, vectors_to_object_frame
 
 
 @dataclass
@@ -331,6 +331,7 @@ class InformationGain:
         w = move.waypoints
         k = w.shape[0] - 1
         p = poses.shape[0]
+        poses = object_frames(poses)  # the cos and sin of the yaws once for every transform below
         local_w = to_object_frame(w, poses)  # (P, K+1, 3)
         full = geo.sweep(np.stack([local_w[:, :-1], local_w[:, 1:]], axis=2).reshape(-1, 2, 3), r)
         pen_full = full.penetration.reshape(p, k)

@@ -45,58 +45,100 @@ def pose_matrices(poses: np.ndarray) -> np.ndarray:
     return T
 
 
-def _rotate_into(d: np.ndarray, rpy: np.ndarray) -> np.ndarray:
-    """Row vectors d (N, M, 3) times each R(rpy[n]) (N, 3, 3): R^T d, into the object frames.
+class ObjectFrames:
+    """N object frames of (N, 6) poses with what the world -> object transforms need computed
+    once: a likelihood moves a path, a contact point, a normal and a direction into the same
+    frames, and the cosine and sine of N yaws cost more than the rotations they serve.
+
+    poses : (N, 6) -> t (N, 3) translations; yaw_only (no roll or pitch: a part resting on the
+    table); cos, sin (N,) of the yaw when yaw_only, else R (N, 3, 3) (``rotation_matrices``).
+    """
+
+    __slots__ = ("rpy", "t", "yaw_only", "cos", "sin", "R", "_zeros")
+
+    def __init__(self, poses: np.ndarray) -> None:
+        poses = np.atleast_2d(np.asarray(poses, dtype=float))
+        self.rpy = poses[:, 3:6]
+        self.t = np.ascontiguousarray(poses[:, :3])
+        self.yaw_only = not self.rpy[:, :2].any()
+        self.cos = self.sin = self.R = None
+        if self.yaw_only:
+            self.cos = np.cos(self.rpy[:, 2])
+            self.sin = np.sin(self.rpy[:, 2])
+        else:
+            self.R = rotation_matrices(self.rpy)
+        self._zeros = None
+
+    def __len__(self) -> int:
+        return self.t.shape[0]
+
+    @property
+    def zeros(self) -> np.ndarray:
+        """(N, 3) zero translations (for directions)."""
+        if self._zeros is None:
+            self._zeros = np.zeros((len(self), 3))
+        return self._zeros
+
+
+def object_frames(poses: "np.ndarray | ObjectFrames") -> ObjectFrames:
+    """``ObjectFrames`` of (N, 6) poses (frames already made are returned as they are)."""
+    return poses if isinstance(poses, ObjectFrames) else ObjectFrames(poses)
+
+
+def _rotate_into(d: np.ndarray, frames: ObjectFrames) -> np.ndarray:
+    """Row vectors d (N, M, 3) times each frame's rotation R_n: R^T d, into the object frames.
 
     Resting on the table (no roll or pitch) the yaw rotation is applied component-wise, a few
     elementwise passes instead of N small matrix products (the same values as ``d @ R`` up to
     rounding, |diff| ~1e-16 m).
     """
-    if not rpy[:, :2].any():
-        c = np.cos(rpy[:, 2])[:, None]
-        s = np.sin(rpy[:, 2])[:, None]
+    if frames.yaw_only:
+        c = frames.cos[:, None]
+        s = frames.sin[:, None]
         x, y = d[..., 0], d[..., 1]
         out = np.empty(d.shape)
         out[..., 0] = x * c + y * s
         out[..., 1] = y * c - x * s
         out[..., 2] = d[..., 2]
         return out
-    return np.matmul(d, rotation_matrices(rpy))  # row vectors: (p - t) R = (R^T (p - t))^T
+    return np.matmul(d, frames.R)  # row vectors: (p - t) R = (R^T (p - t))^T
 
 
-def _yaw_compiled(points: np.ndarray, t: np.ndarray, rpy: np.ndarray) -> np.ndarray | None:
+def _yaw_compiled(points: np.ndarray, t: np.ndarray, frames: ObjectFrames) -> np.ndarray | None:
     """The yaw-only path as one compiled loop (geometry.compiled); None when it does not apply."""
-    if rpy[:, :2].any():
+    if not frames.yaw_only:
         return None
     from actsense.primitives.geometry import compiled  # the kernels' switch (numba, loaded on first use)
 
     if not compiled.enabled():
         return None
-    return compiled.yaw_object_frame(points, t, np.cos(rpy[:, 2]), np.sin(rpy[:, 2]))
+    return compiled.yaw_object_frame(points, t, frames.cos, frames.sin)
 
 
-def to_object_frame(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
+def to_object_frame(points: np.ndarray, poses: "np.ndarray | ObjectFrames") -> np.ndarray:
     """World points into every particle's object frame.
 
-    points : (M, 3) metres, world; poses : (N, 6) -> (N, M, 3) metres, object frames.
+    points : (M, 3) metres, world; poses : (N, 6) or their ``ObjectFrames`` -> (N, M, 3)
+    metres, object frames.
     """
-    poses = np.asarray(poses, dtype=float)
+    frames = object_frames(poses)
     pts = np.ascontiguousarray(points, dtype=float)
-    out = _yaw_compiled(pts, np.ascontiguousarray(poses[:, :3]), poses[:, 3:6])
+    out = _yaw_compiled(pts, frames.t, frames)
     if out is not None:
         return out
-    d = pts[None, :, :] - poses[:, None, :3]
-    return _rotate_into(d, poses[:, 3:6])
+    d = pts[None, :, :] - frames.t[:, None, :]
+    return _rotate_into(d, frames)
 
 
-def vectors_to_object_frame(vectors: np.ndarray, poses: np.ndarray) -> np.ndarray:
-    """World directions (M, 3) into every particle's object frame -> (N, M, 3)."""
-    poses = np.asarray(poses, dtype=float)
+def vectors_to_object_frame(vectors: np.ndarray, poses: "np.ndarray | ObjectFrames") -> np.ndarray:
+    """World directions (M, 3) into every particle's object frame -> (N, M, 3); poses (N, 6)
+    or their ``ObjectFrames``."""
+    frames = object_frames(poses)
     v = np.ascontiguousarray(vectors, dtype=float)
-    out = _yaw_compiled(v, np.zeros((poses.shape[0], 3)), poses[:, 3:6])
+    out = _yaw_compiled(v, frames.zeros, frames)
     if out is not None:
         return out
-    return _rotate_into(np.broadcast_to(v[None, :, :], (poses.shape[0],) + v.shape), poses[:, 3:6])
+    return _rotate_into(np.broadcast_to(v[None, :, :], (len(frames),) + v.shape), frames)
 
 
 def to_world_frame(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
