@@ -504,13 +504,25 @@ class ObjectModel:
     #: grid cells along the longest side for the "grid" kernel (None: the kernel's default)
     grid_resolution: int | None = None
 
+    def __getstate__(self) -> dict:
+        """Pickled without the kept kernels (the exact kernel's tree cannot be pickled; a copy
+        gets them from the cache)."""
+        state = self.__dict__.copy()
+        state.pop("_geometries", None)
+        return state
+
     def geometry(self, kind: str = "exact", resolution: int | None = None):
-        """The batched query kernel for this mesh (built once, cached by mesh hash)."""
+        """The batched query kernel for this mesh (built once, cached by mesh hash; kept on the
+        model too, so that a likelihood's calls do not hash the mesh again each time)."""
         from actsense.primitives.geometry import geometry_for
 
         if kind == "grid" and resolution is None:
             resolution = self.grid_resolution
-        return geometry_for(self.mesh, kind=kind, resolution=resolution)
+        kept = self.__dict__.setdefault("_geometries", {})
+        key = (kind, resolution)
+        if key not in kept:
+            kept[key] = geometry_for(self.mesh, kind=kind, resolution=resolution)
+        return kept[key]
 
     def grid_cell(self, resolution: int) -> float:
         """Cell size (m) of a grid with ``resolution`` cells along the padded longest side
