@@ -345,26 +345,16 @@ class InformationGain:
             cum = np.concatenate([[0.0], np.cumsum(move.lengths)])
             m = np.searchsorted(cum, outcomes.travelled[c], side="right")
             m = np.clip(m, 1, k)
-            stops = outcomes.stop[c]
-            local_stop = to_object_frame(stops, poses)  # (P, U_c, 3)
-            starts = local_w[:, m - 1]  # (P, U_c, 3)
-            part = geo.sweep(np.stack([starts, local_stop], axis=2).reshape(-1, 2, 3), r)
-            pen_part = part.penetration.reshape(p, c.size)
-            hit_part = part.hit.reshape(p, c.size)
             # full segments 0 .. m-2 precede the partial one
             cpen = np.concatenate([np.zeros((p, 1)), np.cumsum(pen_full, axis=1)], axis=1)
             chit = np.concatenate([np.zeros((p, 1), dtype=np.int64), np.cumsum(hit_full, axis=1)], axis=1)
-            pen = cpen[:, m - 1] + pen_part
-            hit = (chit[:, m - 1] > 0) | hit_part
-            log_free = np.where(hit & (pen > 0), mm.log_alpha(pen), log_no_pen)  # (P, U_c)
-            p_local = to_object_frame(outcomes.point[c], poses)  # (P, U_c, 3)
-            n_local = vectors_to_object_frame(outcomes.normal[c], poses)
-            near = geo.nearest(p_local.reshape(-1, 3))
-            d = near.distance.reshape(p, c.size)
             seg = w[m] - w[m - 1]  # (U_c, 3) the motion direction of each contact's segment
             seg = seg / np.maximum(np.linalg.norm(seg, axis=1, keepdims=True), 1e-12)
-            d_local = vectors_to_object_frame(seg, poses).reshape(-1, 3) if mm.friction > 0 else None
-            dn = mm.normal_residual(n_local.reshape(-1, 3), near.normal, d_local).reshape(p, c.size)
+            touch = self._fused_contact_terms if self._fuses(poses) else self.contact_terms
+            pen, hit, d, dn = touch(
+                poses, local_w, m, outcomes.stop[c], outcomes.point[c], outcomes.normal[c], seg, cpen, chit
+            )
+            log_free = np.where(hit & (pen > 0), mm.log_alpha(pen), log_no_pen)  # (P, U_c)
             rows.append((log_free - 0.5 * (d / mm.sigma_p) ** 2 + mm.log_normal_term(dn)).T)
             counts.append(outcomes.counts[c])
         miss = ~outcomes.contact
@@ -374,6 +364,72 @@ class InformationGain:
             rows.append(np.where(hit & (pen > 0), mm.log_alpha(pen), log_no_pen)[None, :])
             counts.append(np.array([outcomes.counts[miss].sum()]))
         return np.vstack(rows), np.concatenate(counts)
+
+    def contact_terms(self, frames, local_w, m, stops, points, normals, dirs, cpen, chit):
+        """The contact outcomes' terms for P particles x U_c outcomes, kernel call by kernel call
+        (any kernel, any frames; the reference of ``_fused_contact_terms``).
+
+        frames : ObjectFrames of the P particles; local_w : (P, K+1, 3) the move in every frame;
+        m : (U_c,) int, each stop lies on segment m-1 -> m; stops, points, normals, dirs :
+        (U_c, 3) world (dirs: unit motion); cpen, chit : (P, K+1) penetration and hit count of
+        the full segments before each waypoint -> pen, hit, d, dn, each (P, U_c): the executed
+        path's penetration and whether it hit, the contact point's distance to its nearest
+        face (Eq. 12) and ||z_n - n~|` (Eq. 13, ``normal_residual``).
+        """
+        mm, r, geo = self.measurement, self.radius, self.geometry
+        p, u = len(frames), len(stops)
+        local_stop = to_object_frame(stops, frames)  # (P, U_c, 3)
+        starts = local_w[:, m - 1]  # (P, U_c, 3)
+        part = geo.sweep(np.stack([starts, local_stop], axis=2).reshape(-1, 2, 3), r)
+        pen = cpen[:, m - 1] + part.penetration.reshape(p, u)
+        hit = (chit[:, m - 1] > 0) | part.hit.reshape(p, u)
+        p_local = to_object_frame(points, frames)  # (P, U_c, 3)
+        n_local = vectors_to_object_frame(normals, frames)
+        near = geo.nearest(p_local.reshape(-1, 3))
+        d = near.distance.reshape(p, u)
+        d_local = vectors_to_object_frame(dirs, frames).reshape(-1, 3) if mm.friction > 0 else None
+        dn = mm.normal_residual(n_local.reshape(-1, 3), near.normal, d_local).reshape(p, u)
+        return pen, hit, d, dn
+
+    def _fuses(self, frames) -> bool:
+        """True when ``_fused_contact_terms`` applies: the compiled grid kernel, parts resting on
+        the table (yaw-only frames), no friction or the arc model."""
+        from actsense.primitives.geometry import compiled
+        from actsense.primitives.geometry.grid import GridGeometry
+
+        mm = self.measurement
+        return (
+            frames.yaw_only
+            and (mm.friction <= 0.0 or mm.normal_model == "arc")
+            and isinstance(self.geometry, GridGeometry)
+            and compiled.enabled()
+        )
+
+    def _fused_contact_terms(self, frames, local_w, m, stops, points, normals, dirs, cpen, chit):
+        """``contact_terms`` in one compiled pass over the (particle, outcome) rows
+        (``compiled.touch_rows``), bit for bit: no (P, U_c, 3) array is made."""
+        from actsense.primitives.geometry import compiled
+
+        mm = self.measurement
+        phi_max = float(np.arctan(mm.friction)) if mm.friction > 0.0 else None
+        out = compiled.touch_rows(
+            self.geometry,
+            frames.t,
+            frames.cos,
+            frames.sin,
+            local_w,
+            m,
+            stops,
+            points,
+            normals,
+            dirs,
+            cpen,
+            chit,
+            self.radius,
+            phi_max,
+        )
+        p, u = len(frames), len(stops)
+        return tuple(a.reshape(p, u) for a in out)
 
     # ------------------------------------------------------------------ the reward
     def gain(self, sample: GainSample, move: GuardedMove) -> GainResult:

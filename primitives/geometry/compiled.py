@@ -65,6 +65,8 @@ PARALLEL_ROWS = {
     "arc_prepare": 1 << 20,
     "arc_finish": 1 << 20,
     "chord": 1 << 20,
+    "touch_rows": 16384,
+    "touch_finish": 1 << 20,
 }
 
 
@@ -160,6 +162,71 @@ def arc_residual(z: np.ndarray, n: np.ndarray, d: np.ndarray, phi_max: float) ->
     return out
 
 
+def touch_rows(geo, t, cos, sin, local_w, m_idx, stops, points, normals, dirs, cpen, chit, radius, phi_max):
+    """The decision's contact-outcome terms for P particles x U outcomes, one compiled pass per
+    (particle, outcome) row (``numba_loops._touch_rows_parallel``), bit for bit what
+    ``InformationGain.outcome_log_likelihoods`` computes with the separate kernels.
+
+    geo : GridGeometry; t, cos, sin : (P, 3), (P,), (P,) the particles' yaw-only frames
+    (``transforms.ObjectFrames``' translations and the cos and sin of their yaws);
+    local_w : (P, K+1, 3) the move's waypoints in every frame; m_idx : (U,) int, the stop lies
+    on segment m-1 -> m; stops, points, normals, dirs : (U, 3) world (dirs: the unit motion);
+    cpen, chit : (P, K+1) penetration and hit count of the full segments before each waypoint;
+    phi_max : atan(mu) of the arc model, or None (no friction).
+    -> pen, hit, d, dn : (P * U,) rows, particle-major: penetration of the executed path, any
+    hit on it, distance of the contact point to its nearest face, ||z_n - n~||.
+    """
+    r = float(radius)
+    pad = r + 1e-9
+    lo = np.ascontiguousarray(geo.bounds[0] - pad, dtype=np.float64)
+    hi = np.ascontiguousarray(geo.bounds[1] + pad, dtype=np.float64)
+    rows = len(t) * len(stops)
+    pen, d, dn = np.empty(rows), np.empty(rows), np.empty(rows)
+    hit, face = np.empty(rows, dtype=np.bool_), np.empty(rows, dtype=np.int64)
+    arc = phi_max is not None
+    cz, c, st, zu = (np.empty(rows if arc else 0) for _ in range(4))
+    cs, sn = _rows(cos), _rows(sin)
+    normals, dirs = _rows(normals), _rows(dirs)
+    _run(
+        "touch_rows",
+        rows,
+        _rows(t),
+        cs,
+        sn,
+        _rows(local_w),
+        np.ascontiguousarray(m_idx, dtype=np.int64),
+        _rows(stops),
+        _rows(points),
+        normals,
+        dirs,
+        _rows(cpen),
+        np.ascontiguousarray(chit, dtype=np.int64),
+        r,
+        lo,
+        hi,
+        float(geo._min_step(r)),
+        *_grid_args(geo.grid),
+        not geo._traces_in_box(r),
+        geo._flat_face,
+        geo.face_normals,
+        arc,
+        pen,
+        hit,
+        d,
+        face,
+        dn,
+        cz,
+        c,
+        st,
+        zu,
+    )
+    if arc:
+        limit = np.minimum(phi_max, np.arctan2(st, c))  # as arc_residual
+        phi = np.clip(np.arctan2(zu, cz), 0.0, limit)
+        _run("touch_finish", rows, cs, sn, normals, dirs, face, geo.face_normals, np.ascontiguousarray(phi), dn)
+    return pen, hit, d, dn
+
+
 def _rows(a: np.ndarray) -> np.ndarray:
     """a as a C-contiguous, writable float64 array (a copy only when it is not one already):
     one argument type per kernel, so no call compiles a second version (``warm_up``)."""
@@ -237,4 +304,29 @@ def warm_up() -> float:
     yaw_object_frame(p[:2], p, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
     arc_residual(p, p[::-1], p, 0.3)
     chord(p, p[::-1])
+    _warm_touch_rows(grid, faces, normals, bounds, p)
     return time.perf_counter() - t0
+
+
+class _WarmGeometry:
+    """What ``touch_rows`` reads of a GridGeometry, over warm_up's tiny grid."""
+
+    def __init__(self, grid, faces, normals, bounds):
+        self.grid, self._flat_face, self.face_normals, self.bounds = grid, faces, normals, bounds
+
+    def _min_step(self, r: float) -> float:
+        return 0.05
+
+    def _traces_in_box(self, r: float) -> bool:
+        return False
+
+
+def _warm_touch_rows(grid, faces, normals, bounds, p: np.ndarray) -> None:
+    """Compile ``touch_rows``' kernels with the argument types the decision passes."""
+    geo = _WarmGeometry(grid, faces, normals, bounds)
+    local_w = np.ascontiguousarray(np.stack([p[:3], p[1:4]]))
+    m = np.array([1, 2])
+    cpen = np.zeros((2, 3))
+    chit = np.zeros((2, 3), dtype=np.int64)
+    for phi_max in (0.3, None):
+        touch_rows(geo, p[:2], p[:2, 0], p[:2, 1], local_w, m, p[:2], p[1:3], p[2:4], p[:2], cpen, chit, 0.01, phi_max)

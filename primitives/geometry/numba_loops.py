@@ -107,49 +107,75 @@ def _signed(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate
 
 
 @_jit
-def _nearest_one(
-    p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, out_s, out_face, out_point, out_normal
-):
-    """GridGeometry.nearest for row n of p."""
-    inv_cell = 1.0 / cell
-    ox, oy, oz = origin[0], origin[1], origin[2]
-    px, py, pz = p[n, 0], p[n, 1], p[n, 2]
+def _nearest_xyz(px, py, pz, flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, face_flat, face_normals):
+    """GridGeometry.nearest for one point -> (s, face, point x, y, z, face normal x, y, z)."""
     s, ox2, cx, cy, cz, fx, fy, fz, b = _lookup(flat, nx, ny, nz, ox, oy, oz, inv_cell, px, py, pz)
     gx, gy, gz = _gradient(flat, ny, nz, b, fx, fy, fz, inv_cell)
     if ox2 > 0.0:
         s = _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz, math.sqrt(ox2) * cell)
     node = int(np.rint(cx)) * (ny * nz) + int(np.rint(cy)) * nz + int(np.rint(cz))
     f = face_flat[node]
-    out_face[n] = f
     nrx, nry, nrz = face_normals[f, 0], face_normals[f, 1], face_normals[f, 2]
-    out_normal[n, 0], out_normal[n, 1], out_normal[n, 2] = nrx, nry, nrz
     gn = math.sqrt(gx * gx + gy * gy + gz * gz)
     if gn > 1e-6:
         dx, dy, dz = gx / gn, gy / gn, gz / gn
     else:
         dx, dy, dz = nrx, nry, nrz
-    out_point[n, 0] = px - s * dx
-    out_point[n, 1] = py - s * dy
-    out_point[n, 2] = pz - s * dz
+    return s, f, px - s * dx, py - s * dy, pz - s * dz, nrx, nry, nrz
+
+
+@_jit
+def _nearest_one(
+    p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, out_s, out_face, out_point, out_normal
+):
+    """GridGeometry.nearest for row n of p."""
+    s, f, qx, qy, qz, nrx, nry, nrz = _nearest_xyz(
+        p[n, 0],
+        p[n, 1],
+        p[n, 2],
+        flat,
+        nx,
+        ny,
+        nz,
+        origin[0],
+        origin[1],
+        origin[2],
+        cell,
+        1.0 / cell,
+        box,
+        bmin,
+        face_flat,
+        face_normals,
+    )
+    out_face[n] = f
+    out_normal[n, 0], out_normal[n, 1], out_normal[n, 2] = nrx, nry, nrz
+    out_point[n, 0] = qx
+    out_point[n, 1] = qy
+    out_point[n, 2] = qz
     out_s[n] = s
 
 
 # ------------------------------------------------------------------ sweeps
 @_jit
-def _clip(a, b, lo, hi):
+def _clip_axis(a, b, lo, hi, t_in, t_out):
+    """One axis of tracing.clip_to_box for a -> b, narrowing (t_in, t_out)."""
+    d = b - a
+    if d == 0.0:
+        if not (a >= lo and a <= hi):
+            return np.inf, -np.inf
+        return t_in, t_out
+    inv = 1.0 / d
+    ta = (lo - a) * inv
+    tb = (hi - a) * inv
+    return max(t_in, min(ta, tb)), min(t_out, max(ta, tb))
+
+
+@_jit
+def _clip(ax, ay, az, bx, by, bz, lo, hi):
     """tracing.clip_to_box for one segment a -> b: (t_in, t_out), t_in > t_out on a miss."""
-    t_in, t_out = -np.inf, np.inf
-    for j in range(3):
-        d = b[j] - a[j]
-        if d == 0.0:
-            if not (a[j] >= lo[j] and a[j] <= hi[j]):
-                t_in, t_out = np.inf, -np.inf
-            continue
-        inv = 1.0 / d
-        ta = (lo[j] - a[j]) * inv
-        tb = (hi[j] - a[j]) * inv
-        t_in = max(t_in, min(ta, tb))
-        t_out = min(t_out, max(ta, tb))
+    t_in, t_out = _clip_axis(ax, bx, lo[0], hi[0], -np.inf, np.inf)
+    t_in, t_out = _clip_axis(ay, by, lo[1], hi[1], t_in, t_out)
+    t_in, t_out = _clip_axis(az, bz, lo[2], hi[2], t_in, t_out)
     return max(t_in, 0.0), min(t_out, 1.0)
 
 
@@ -198,39 +224,18 @@ def _trace(
 
 
 @_jit
-def _sweep_one(
-    seg,
-    n,
-    r,
-    lo,
-    hi,
-    min_step,
-    flat,
-    nx,
-    ny,
-    nz,
-    origin,
-    cell,
-    box,
-    bmin,
-    extrapolate,
-    out_hit,
-    out_t,
-    out_dist,
-    out_pen,
+def _sweep_ab(
+    ax, ay, az, bx, by, bz, r, lo, hi, min_step, flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate
 ):
-    """sweep_segments with the grid tracer for row n of seg."""
-    inv_cell = 1.0 / cell
-    ox, oy, oz = origin[0], origin[1], origin[2]
-    a = seg[n, 0]
-    b = seg[n, 1]
-    t_in, t_out = _clip(a, b, lo, hi)
-    dx, dy, dz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    """sweep_segments with the grid tracer for one segment a -> b -> (hit, t_first, distance,
+    penetration)."""
+    t_in, t_out = _clip(ax, ay, az, bx, by, bz, lo, hi)
+    dx, dy, dz = bx - ax, by - ay, bz - az
     length = math.sqrt(dx * dx + dy * dy + dz * dz)
     hit, tf = _trace(
-        a[0],
-        a[1],
-        a[2],
+        ax,
+        ay,
+        az,
         dx,
         dy,
         dz,
@@ -254,9 +259,9 @@ def _sweep_one(
     pen = 0.0
     if hit:
         bh, sl = _trace(
-            b[0],
-            b[1],
-            b[2],
+            bx,
+            by,
+            bz,
             -dx,
             -dy,
             -dz,
@@ -281,9 +286,59 @@ def _sweep_one(
         pen = max(tl - tf, 0.0) * length
     else:
         tf = 1.0
+    return hit, tf, tf * length, pen
+
+
+@_jit
+def _sweep_one(
+    seg,
+    n,
+    r,
+    lo,
+    hi,
+    min_step,
+    flat,
+    nx,
+    ny,
+    nz,
+    origin,
+    cell,
+    box,
+    bmin,
+    extrapolate,
+    out_hit,
+    out_t,
+    out_dist,
+    out_pen,
+):
+    """sweep_segments with the grid tracer for row n of seg."""
+    hit, tf, dist, pen = _sweep_ab(
+        seg[n, 0, 0],
+        seg[n, 0, 1],
+        seg[n, 0, 2],
+        seg[n, 1, 0],
+        seg[n, 1, 1],
+        seg[n, 1, 2],
+        r,
+        lo,
+        hi,
+        min_step,
+        flat,
+        nx,
+        ny,
+        nz,
+        origin[0],
+        origin[1],
+        origin[2],
+        cell,
+        1.0 / cell,
+        box,
+        bmin,
+        extrapolate,
+    )
     out_hit[n] = hit
     out_t[n] = tf
-    out_dist[n] = tf * length
+    out_dist[n] = dist
     out_pen[n] = pen
 
 
@@ -394,3 +449,148 @@ def _chord_parallel(z, nf, out):
     for i in prange(z.shape[0]):
         e0, e1, e2 = z[i, 0] - nf[i, 0], z[i, 1] - nf[i, 1], z[i, 2] - nf[i, 2]
         out[i] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
+
+
+# ------------------------------------------------------------------ the decision's touch rows
+# ``InformationGain.outcome_log_likelihoods`` for contact outcomes, one row per (particle i,
+# outcome j), in one pass: the outcome's stop, contact point, normal and motion direction into
+# particle i's (yaw-only) frame as ``_yaw_frame_parallel`` moves them, the partial segment's
+# sweep, the nearest face of the contact point and the normal term's dot products, as the
+# separate kernels and ``_arc_prepare_parallel`` compute them; nothing of shape (P, U, 3) is
+# stored. ``_touch_finish_parallel`` is ``_arc_finish_parallel`` on the same rows, the frames
+# and the tangent direction recomputed (the same operations give the same values).
+@_jit
+def _yaw(x, y, z, tx, ty, tz, cn, sn):
+    """One point into a yaw-only frame, as ``_yaw_frame_parallel`` computes it."""
+    x = x - tx
+    y = y - ty
+    return x * cn + y * sn, y * cn - x * sn, z - tz
+
+
+@_jit
+def _arc_dots(z0, z1, z2, n0, n1, n2, d0, d1, d2):
+    """``_arc_prepare_parallel`` for one row -> (cos_zn, c, st, u0, u1, u2, zu)."""
+    cz = ((z0 * n0 + z2 * n2) + z1 * n1) + 0.0
+    if cz < -1.0:
+        cz = -1.0
+    elif cz > 1.0:
+        cz = 1.0
+    w0, w1, w2 = -d0, -d1, -d2
+    cc = ((w0 * n0 + w2 * n2) + w1 * n1) + 0.0
+    t0, t1, t2 = w0 - cc * n0, w1 - cc * n1, w2 - cc * n2
+    s = math.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
+    if s > 1e-9:
+        u0, u1, u2 = t0 / s, t1 / s, t2 / s
+    else:
+        u0, u1, u2 = 0.0, 0.0, 0.0
+    return cz, cc, s, u0, u1, u2, ((z0 * u0 + z2 * u2) + z1 * u1) + 0.0
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _touch_rows_parallel(
+    t,
+    cs,
+    sn,
+    local_w,
+    m_idx,
+    stops,
+    points,
+    normals,
+    dirs,
+    cpen,
+    chit,
+    r,
+    lo,
+    hi,
+    min_step,
+    flat,
+    nx,
+    ny,
+    nz,
+    origin,
+    cell,
+    box,
+    bmin,
+    extrapolate,
+    face_flat,
+    face_normals,
+    arc,
+    out_pen,
+    out_hit,
+    out_d,
+    out_face,
+    out_dn,
+    out_cz,
+    out_c,
+    out_st,
+    out_zu,
+):
+    inv_cell = 1.0 / cell
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    nu = stops.shape[0]
+    for row in prange(t.shape[0] * nu):
+        i = row // nu
+        j = row - i * nu
+        cn, snn = cs[i], sn[i]
+        tx, ty, tz = t[i, 0], t[i, 1], t[i, 2]
+        bx, by, bz = _yaw(stops[j, 0], stops[j, 1], stops[j, 2], tx, ty, tz, cn, snn)
+        k = m_idx[j] - 1
+        hit, _, _, pen = _sweep_ab(
+            local_w[i, k, 0],
+            local_w[i, k, 1],
+            local_w[i, k, 2],
+            bx,
+            by,
+            bz,
+            r,
+            lo,
+            hi,
+            min_step,
+            flat,
+            nx,
+            ny,
+            nz,
+            ox,
+            oy,
+            oz,
+            cell,
+            inv_cell,
+            box,
+            bmin,
+            extrapolate,
+        )
+        out_pen[row] = cpen[i, k] + pen
+        out_hit[row] = chit[i, k] > 0 or hit
+        px, py, pz = _yaw(points[j, 0], points[j, 1], points[j, 2], tx, ty, tz, cn, snn)
+        s, f, _, _, _, n0, n1, n2 = _nearest_xyz(
+            px, py, pz, flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, face_flat, face_normals
+        )
+        out_d[row] = abs(s)
+        out_face[row] = f
+        z0, z1, z2 = _yaw(normals[j, 0], normals[j, 1], normals[j, 2], 0.0, 0.0, 0.0, cn, snn)
+        if arc:
+            d0, d1, d2 = _yaw(dirs[j, 0], dirs[j, 1], dirs[j, 2], 0.0, 0.0, 0.0, cn, snn)
+            cz, cc, st, _, _, _, zu = _arc_dots(z0, z1, z2, n0, n1, n2, d0, d1, d2)
+            out_cz[row], out_c[row], out_st[row], out_zu[row] = cz, cc, st, zu
+        else:
+            e0, e1, e2 = z0 - n0, z1 - n1, z2 - n2
+            out_dn[row] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _touch_finish_parallel(cs, sn, normals, dirs, face, face_normals, phi, out_dn):
+    nu = normals.shape[0]
+    for row in prange(cs.shape[0] * nu):
+        i = row // nu
+        j = row - i * nu
+        cn, snn = cs[i], sn[i]
+        f = face[row]
+        n0, n1, n2 = face_normals[f, 0], face_normals[f, 1], face_normals[f, 2]
+        z0, z1, z2 = _yaw(normals[j, 0], normals[j, 1], normals[j, 2], 0.0, 0.0, 0.0, cn, snn)
+        d0, d1, d2 = _yaw(dirs[j, 0], dirs[j, 1], dirs[j, 2], 0.0, 0.0, 0.0, cn, snn)
+        _, _, _, u0, u1, u2, _ = _arc_dots(z0, z1, z2, n0, n1, n2, d0, d1, d2)
+        cp, sp = math.cos(phi[row]), math.sin(phi[row])
+        e0 = z0 - (cp * n0 + sp * u0)
+        e1 = z1 - (cp * n1 + sp * u1)
+        e2 = z2 - (cp * n2 + sp * u2)
+        out_dn[row] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)

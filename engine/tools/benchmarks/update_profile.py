@@ -83,6 +83,7 @@ def decision_stages(actions_type):
         Stage("nearest kernel", ExactGeometry, "nearest"),
         Stage("outcome simulation: the rest", InformationGain, "simulate_outcomes"),
         Stage("outcome simulation: the rest", InformationGain, "simulate_moves"),
+        Stage("contact terms, fused (partial sweep, nearest, normal term)", InformationGain, "_fused_contact_terms"),
         Stage("normal term (friction arc model)", MeasurementModel, "normal_residual"),
         Stage("outlier mixture (normal term)", MeasurementModel, "log_normal_term"),
         Stage("free-space term: alpha(l)", MeasurementModel, "log_alpha"),
