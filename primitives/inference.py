@@ -130,8 +130,7 @@ class MeasurementModel:
         if path.shape[0] < 2:
             return np.full(n, np.log1p(-self.beta))
         local = to_object_frame(path, poses)  # (N, K, 3)
-        segs = np.stack([local[:, :-1], local[:, 1:]], axis=2).reshape(-1, 2, 3)
-        res = model.geometry(kind).sweep(segs, radius)
+        res = model.geometry(kind).sweep_path(local, radius)  # its K - 1 segments per pose
         pen = res.penetration.reshape(n, -1).sum(axis=1)
         hit = res.hit.reshape(n, -1).any(axis=1)
         return np.where(hit & (pen > 0), self.log_alpha(pen), np.log1p(-self.beta))

@@ -278,8 +278,7 @@ class InformationGain:
         g, kp1 = waypoints.shape[:2]
         k, u = kp1 - 1, hyp_poses.shape[0]
         local = to_object_frame(waypoints.reshape(-1, 3), hyp_poses).reshape(u, g, kp1, 3)
-        segs = np.stack([local[:, :, :-1], local[:, :, 1:]], axis=3).reshape(-1, 2, 3)
-        res = self.geometry.sweep(segs, self.radius, penetration=False)  # the first hit alone
+        res = self.geometry.sweep_path(local.reshape(u * g, kp1, 3), self.radius, penetration=False)  # first hits
         hit = res.hit.reshape(u, g, k)
         t = res.t_first.reshape(u, g, k)
         contact = hit.any(axis=2)  # (U, G)
@@ -305,7 +304,7 @@ class InformationGain:
             R = rotation_matrices(hyp_poses[cu, 3:6])
             point[cu, cg] = np.einsum("nij,nj->ni", R, near.point) + hyp_poses[cu, :3]
             normal[cu, cg] = np.einsum("nij,nj->ni", R, n_local)
-        work = {f"sweep_{self.kind}": float(segs.shape[0]), f"nearest_{self.kind}": float(cu.size)}
+        work = {f"sweep_{self.kind}": float(u * g * k), f"nearest_{self.kind}": float(cu.size)}
         tr = lambda x: np.swapaxes(x, 0, 1)  # noqa: E731  (U, G, ...) -> (G, U, ...)
         return tr(contact), tr(stop), tr(point), tr(normal), tr(travelled), work
 
@@ -333,7 +332,7 @@ class InformationGain:
         p = poses.shape[0]
         poses = object_frames(poses)  # the cos and sin of the yaws once for every transform below
         local_w = to_object_frame(w, poses)  # (P, K+1, 3)
-        full = geo.sweep(np.stack([local_w[:, :-1], local_w[:, 1:]], axis=2).reshape(-1, 2, 3), r)
+        full = geo.sweep_path(local_w, r)
         pen_full = full.penetration.reshape(p, k)
         hit_full = full.hit.reshape(p, k)
         log_no_pen = np.log1p(-mm.beta)

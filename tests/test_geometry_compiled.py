@@ -182,3 +182,23 @@ def test_warm_up_compiles_the_types_real_calls_use(grid):
     grid.nearest(pts), grid.signed_distance(pts), grid.sweep(seg, 0.005), grid.sweep(seg[:, ::-1], 0.005, False)
     to_object_frame(pts[:3], poses), vectors_to_object_frame(pts[:1], poses)
     assert {k: len(getattr(loops, k).signatures) for k in names} == before
+
+
+def test_sweep_path_equals_the_stacked_segments(grid):
+    """GridGeometry.sweep_path reads (N, K+1, 3) paths in place: bit for bit ``sweep`` of the
+    stacked segments, rows in the same order; no version compiled after warm_up."""
+    compiled.warm_up()
+    loops = compiled._loops()
+    before = len(loops._sweep_path_parallel.signatures)
+    rng = np.random.default_rng(4)
+    lo, hi = grid.mesh.bounds
+    span = hi - lo
+    for n, k in ((3000, 2), (700, 5), (1, 1)):
+        pts = lo - 0.2 * span + rng.random((n, k + 1, 3)) * 1.4 * span
+        segs = np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 2, 3)
+        for pen in (True, False):
+            a, b = grid.sweep_path(pts, 0.004, pen), grid.sweep(segs, 0.004, pen)
+            for x, y in zip(a, b):
+                np.testing.assert_array_equal(x, y)
+        assert n == 1 or (a.hit.any() and not a.hit.all())  # hits and misses compared
+    assert len(loops._sweep_path_parallel.signatures) == before == 1

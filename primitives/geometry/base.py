@@ -67,3 +67,12 @@ class MeshGeometry(ABC):
     def sweep(self, segments: np.ndarray, radius: float, penetration: bool = True) -> SweepResult:
         """segments : (N, 2, 3) float, metres, object frame; radius : probe radius, metres.
         penetration : False skips the penetration lengths (the first hit alone is cheaper)."""
+
+    def sweep_path(self, points: np.ndarray, radius: float, penetration: bool = True) -> SweepResult:
+        """Every segment of paths: points (N, K+1, 3), metres, object frame -> ``sweep`` of the
+        N * K segments points[n, k] -> points[n, k+1], row n * K + k. Kernels may override it to
+        read the paths in place instead of stacking the segments."""
+        pts = np.asarray(points, dtype=np.float64)
+        n, kp1 = pts.shape[:2]
+        segs = np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(n * (kp1 - 1), 2, 3)
+        return self.sweep(segs, radius, penetration)

@@ -65,6 +65,7 @@ PARALLEL_ROWS = {
     "arc_prepare": 1 << 20,
     "arc_finish": 1 << 20,
     "chord": 1 << 20,
+    "sweep_path": 16384,
     "touch_rows": 16384,
     "touch_finish": 1 << 20,
 }
@@ -276,6 +277,34 @@ def grid_sweep(grid, seg: np.ndarray, radius: float, bounds: np.ndarray, min_ste
     return hit, t, dist, pen
 
 
+def grid_sweep_path(grid, pts: np.ndarray, radius: float, bounds: np.ndarray, min_step: float, extrapolate: bool):
+    """``grid_sweep`` of the segments of (N, K+1, 3) paths, read in place: -> hit, t_first,
+    distance, penetration, each (N * K,), row n * K + k for pts[n, k] -> pts[n, k + 1]."""
+    pts = _rows(pts)
+    n = pts.shape[0] * (pts.shape[1] - 1)
+    pad = float(radius) + 1e-9
+    lo = np.ascontiguousarray(bounds[0] - pad, dtype=np.float64)
+    hi = np.ascontiguousarray(bounds[1] + pad, dtype=np.float64)
+    hit = np.empty(n, dtype=np.bool_)
+    t, dist, pen = np.empty(n), np.empty(n), np.empty(n)
+    _run(
+        "sweep_path",
+        n,
+        pts,
+        float(radius),
+        lo,
+        hi,
+        float(min_step),
+        *_grid_args(grid),
+        bool(extrapolate),
+        hit,
+        t,
+        dist,
+        pen,
+    )
+    return hit, t, dist, pen
+
+
 def warm_up() -> float:
     """Compile (or load from the cache) every kernel on a tiny grid; returns the seconds spent.
 
@@ -301,6 +330,7 @@ def warm_up() -> float:
     grid_signed(grid, p)
     grid_nearest(grid, p, faces, normals)
     grid_sweep(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
+    grid_sweep_path(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
     yaw_object_frame(p[:2], p, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
     arc_residual(p, p[::-1], p, 0.3)
     chord(p, p[::-1])

@@ -156,6 +156,16 @@ class GridGeometry(MeshGeometry):
             return res if penetration else res._replace(penetration=None)
         return sweep_segments(segments, radius, self.bounds, self._trace, penetration)
 
+    def sweep_path(self, points: np.ndarray, radius: float, penetration: bool = True) -> SweepResult:
+        """``MeshGeometry.sweep_path``: the compiled loops read the (N, K+1, 3) paths in place."""
+        pts = np.asarray(points, dtype=np.float64)
+        if not compiled.enabled() or pts.ndim != 3 or pts.shape[1] < 2 or pts.shape[2] != 3:
+            return super().sweep_path(points, radius, penetration)
+        r = float(radius)
+        out = compiled.grid_sweep_path(self.grid, pts, r, self.bounds, self._min_step(r), not self._traces_in_box(r))
+        res = SweepResult(*out)
+        return res if penetration else res._replace(penetration=None)
+
     def _min_step(self, r: float) -> float:
         # at most r (the dilated solid is at least 2r thick), at least h/10 (bounded iterations)
         return max(min(0.5 * self.cell, r), 0.1 * self.cell)

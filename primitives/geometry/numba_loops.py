@@ -594,3 +594,45 @@ def _touch_finish_parallel(cs, sn, normals, dirs, face, face_normals, phi, out_d
         e1 = z1 - (cp * n1 + sp * u1)
         e2 = z2 - (cp * n2 + sp * u2)
         out_dn[row] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _sweep_path_parallel(
+    pts, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate, hit, t, dist, pen
+):
+    """``_sweep_parallel`` over the segments pts[n, k] -> pts[n, k+1] of (N, K+1, 3) paths,
+    row n * K + k, read in place."""
+    inv_cell = 1.0 / cell
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    k = pts.shape[1] - 1
+    for row in prange(pts.shape[0] * k):
+        n = row // k
+        j = row - n * k
+        h, tf, d, p = _sweep_ab(
+            pts[n, j, 0],
+            pts[n, j, 1],
+            pts[n, j, 2],
+            pts[n, j + 1, 0],
+            pts[n, j + 1, 1],
+            pts[n, j + 1, 2],
+            r,
+            lo,
+            hi,
+            min_step,
+            flat,
+            nx,
+            ny,
+            nz,
+            ox,
+            oy,
+            oz,
+            cell,
+            inv_cell,
+            box,
+            bmin,
+            extrapolate,
+        )
+        hit[row] = h
+        t[row] = tf
+        dist[row] = d
+        pen[row] = p
