@@ -159,7 +159,7 @@ def arc_residual(z: np.ndarray, n: np.ndarray, d: np.ndarray, phi_max: float) ->
     limit = np.minimum(phi_max, np.arctan2(st, c))  # never tilted past the reversed motion
     phi = np.clip(np.arctan2(zu, cos_zn), 0.0, limit)
     out = np.empty(rows)
-    _run("arc_finish", rows, z, n, u, np.ascontiguousarray(phi), out)
+    _run("arc_finish", rows, z, n, u, np.ascontiguousarray(phi), float(phi_max), out)
     return out
 
 
@@ -224,7 +224,9 @@ def touch_rows(geo, t, cos, sin, local_w, m_idx, stops, points, normals, dirs, c
     if arc:
         limit = np.minimum(phi_max, np.arctan2(st, c))  # as arc_residual
         phi = np.clip(np.arctan2(zu, cz), 0.0, limit)
-        _run("touch_finish", rows, cs, sn, normals, dirs, face, geo.face_normals, np.ascontiguousarray(phi), dn)
+        _run(
+            "touch_finish", rows, cs, sn, normals, dirs, face, geo.face_normals, np.ascontiguousarray(phi), phi_max, dn
+        )
     return pen, hit, d, dn
 
 

@@ -433,10 +433,18 @@ def _arc_prepare_parallel(z, nf, d, cos_zn, c, st, u, zu):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _arc_finish_parallel(z, nf, u, phi, out):
-    """Per row: |z - (cos(phi) n + sin(phi) u)|."""
+def _arc_finish_parallel(z, nf, u, phi, phi_max, out):
+    """Per row: |z - (cos(phi) n + sin(phi) u)| (phi = 0 and phi = phi_max, the clipped rows,
+    as in ``_touch_finish_parallel``)."""
+    c_max, s_max = math.cos(phi_max), math.sin(phi_max)
     for i in prange(z.shape[0]):
-        cp, sp = math.cos(phi[i]), math.sin(phi[i])
+        ph = phi[i]
+        if ph == 0.0:
+            cp, sp = 1.0, ph
+        elif ph == phi_max:
+            cp, sp = c_max, s_max
+        else:
+            cp, sp = math.cos(ph), math.sin(ph)
         e0 = z[i, 0] - (cp * nf[i, 0] + sp * u[i, 0])
         e1 = z[i, 1] - (cp * nf[i, 1] + sp * u[i, 1])
         e2 = z[i, 2] - (cp * nf[i, 2] + sp * u[i, 2])
@@ -578,7 +586,10 @@ def _touch_rows_parallel(
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _touch_finish_parallel(cs, sn, normals, dirs, face, face_normals, phi, out_dn):
+def _touch_finish_parallel(cs, sn, normals, dirs, face, face_normals, phi, phi_max, out_dn):
+    # phi is mostly clipped to 0 or to phi_max: cos(+-0) = 1 and sin(+-0) = +-0 exactly, and
+    # cos, sin of phi_max are the same C library calls made once
+    c_max, s_max = math.cos(phi_max), math.sin(phi_max)
     nu = normals.shape[0]
     for row in prange(cs.shape[0] * nu):
         i = row // nu
@@ -589,7 +600,13 @@ def _touch_finish_parallel(cs, sn, normals, dirs, face, face_normals, phi, out_d
         z0, z1, z2 = _yaw(normals[j, 0], normals[j, 1], normals[j, 2], 0.0, 0.0, 0.0, cn, snn)
         d0, d1, d2 = _yaw(dirs[j, 0], dirs[j, 1], dirs[j, 2], 0.0, 0.0, 0.0, cn, snn)
         _, _, _, u0, u1, u2, _ = _arc_dots(z0, z1, z2, n0, n1, n2, d0, d1, d2)
-        cp, sp = math.cos(phi[row]), math.sin(phi[row])
+        ph = phi[row]
+        if ph == 0.0:
+            cp, sp = 1.0, ph
+        elif ph == phi_max:
+            cp, sp = c_max, s_max
+        else:
+            cp, sp = math.cos(ph), math.sin(ph)
         e0 = z0 - (cp * n0 + sp * u0)
         e1 = z1 - (cp * n1 + sp * u1)
         e2 = z2 - (cp * n2 + sp * u2)
