@@ -168,7 +168,7 @@ def test_warm_up_compiles_the_types_real_calls_use(grid):
 
     compiled.warm_up()
     loops = compiled._loops()
-    names = ("_signed_parallel", "_nearest_parallel", "_sweep_parallel", "_yaw_frame_parallel")
+    names = ("_signed_parallel", "_nearest_parallel", "_sweep_path_parallel", "_yaw_frame_parallel")
     before = {k: len(getattr(loops, k).signatures) for k in names}
     assert all(v == 1 for v in before.values()), before
     rng = np.random.default_rng(3)

@@ -84,7 +84,7 @@ def test_compiled_terms_add_no_version_after_warm_up():
     """warm_up compiles the normal term's passes with the types the filter calls them with."""
     compiled.warm_up()
     loops = compiled._loops()
-    names = ("_arc_prepare_parallel", "_arc_finish_parallel", "_chord_parallel")
+    names = ("_arc_prepare", "_arc_finish", "_chord")
     before = {k: len(getattr(loops, k).signatures) for k in names}
     assert all(v == 1 for v in before.values()), before
     rng = np.random.default_rng(3)

@@ -62,12 +62,7 @@ PARALLEL_ROWS = {
     "nearest": 32768,
     "sweep": 16384,
     "yaw_frame": 1 << 20,
-    "arc_prepare": 1 << 20,
-    "arc_finish": 1 << 20,
-    "chord": 1 << 20,
-    "sweep_path": 16384,
     "touch_rows": 16384,
-    "touch_finish": 1 << 20,
 }
 
 
@@ -99,9 +94,13 @@ def enabled() -> bool:
     return bool(ENABLED and _loops())
 
 
+#: the loop each name of PARALLEL_ROWS runs, where it is not ``_<name>_parallel``
+_KERNELS = {"sweep": "_sweep_path_parallel"}
+
+
 def _run(name: str, n: int, *args) -> None:
     """Run the parallel loop ``name`` over n rows (on one thread below PARALLEL_ROWS[name])."""
-    fn = getattr(_loops(), f"_{name}_parallel")
+    fn = getattr(_loops(), _KERNELS.get(name, f"_{name}_parallel"))
     if n >= PARALLEL_ROWS[name]:
         fn(*args)
         return
@@ -141,7 +140,7 @@ def chord(z: np.ndarray, n: np.ndarray) -> np.ndarray:
     """(N,) ||z - n|| of (N, 3) rows, as ``np.linalg.norm(z - n, axis=1)`` computes it."""
     z, n = _rows(z), _rows(n)
     out = np.empty(z.shape[0])
-    _run("chord", z.shape[0], z, n, out)
+    _loops()._chord(z, n, out)
     return out
 
 
@@ -155,11 +154,11 @@ def arc_residual(z: np.ndarray, n: np.ndarray, d: np.ndarray, phi_max: float) ->
     rows = z.shape[0]
     cos_zn, c, st, zu = np.empty(rows), np.empty(rows), np.empty(rows), np.empty(rows)
     u = np.empty((rows, 3))
-    _run("arc_prepare", rows, z, n, d, cos_zn, c, st, u, zu)
+    _loops()._arc_prepare(z, n, d, cos_zn, c, st, u, zu)
     limit = np.minimum(phi_max, np.arctan2(st, c))  # never tilted past the reversed motion
     phi = np.clip(np.arctan2(zu, cos_zn), 0.0, limit)
     out = np.empty(rows)
-    _run("arc_finish", rows, z, n, u, np.ascontiguousarray(phi), float(phi_max), out)
+    _loops()._arc_finish(z, n, u, np.ascontiguousarray(phi), float(phi_max), out)
     return out
 
 
@@ -224,9 +223,7 @@ def touch_rows(geo, t, cos, sin, local_w, m_idx, stops, points, normals, dirs, c
     if arc:
         limit = np.minimum(phi_max, np.arctan2(st, c))  # as arc_residual
         phi = np.clip(np.arctan2(zu, cz), 0.0, limit)
-        _run(
-            "touch_finish", rows, cs, sn, normals, dirs, face, geo.face_normals, np.ascontiguousarray(phi), phi_max, dn
-        )
+        _loops()._touch_finish(cs, sn, normals, dirs, face, geo.face_normals, np.ascontiguousarray(phi), phi_max, dn)
     return pen, hit, d, dn
 
 
@@ -265,18 +262,9 @@ def grid_nearest(grid, p: np.ndarray, face_flat: np.ndarray, face_normals: np.nd
 def grid_sweep(grid, seg: np.ndarray, radius: float, bounds: np.ndarray, min_step: float, extrapolate: bool):
     """``sweep_segments`` with the grid tracer, compiled: (N, 2, 3) -> hit, t_first, distance,
     penetration (see the module docstring). extrapolate: outside the grid box use
-    ``DistanceGrid.outside`` (else the clamped trilinear value)."""
-    seg = _rows(seg)
-    n = len(seg)
-    pad = float(radius) + 1e-9
-    lo = np.ascontiguousarray(bounds[0] - pad, dtype=np.float64)
-    hi = np.ascontiguousarray(bounds[1] + pad, dtype=np.float64)
-    hit = np.empty(n, dtype=np.bool_)
-    t, dist, pen = np.empty(n), np.empty(n), np.empty(n)
-    _run(
-        "sweep", n, seg, float(radius), lo, hi, float(min_step), *_grid_args(grid), bool(extrapolate), hit, t, dist, pen
-    )
-    return hit, t, dist, pen
+    ``DistanceGrid.outside`` (else the clamped trilinear value). The segments are N paths of
+    one segment each (``grid_sweep_path``: one kernel, compiled once, serves both)."""
+    return grid_sweep_path(grid, seg, radius, bounds, min_step, extrapolate)
 
 
 def grid_sweep_path(grid, pts: np.ndarray, radius: float, bounds: np.ndarray, min_step: float, extrapolate: bool):
@@ -290,7 +278,7 @@ def grid_sweep_path(grid, pts: np.ndarray, radius: float, bounds: np.ndarray, mi
     hit = np.empty(n, dtype=np.bool_)
     t, dist, pen = np.empty(n), np.empty(n), np.empty(n)
     _run(
-        "sweep_path",
+        "sweep",
         n,
         pts,
         float(radius),
@@ -332,7 +320,6 @@ def warm_up() -> float:
     grid_signed(grid, p)
     grid_nearest(grid, p, faces, normals)
     grid_sweep(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
-    grid_sweep_path(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
     yaw_object_frame(p[:2], p, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
     arc_residual(p, p[::-1], p, 0.3)
     chord(p, p[::-1])

@@ -289,59 +289,6 @@ def _sweep_ab(
     return hit, tf, tf * length, pen
 
 
-@_jit
-def _sweep_one(
-    seg,
-    n,
-    r,
-    lo,
-    hi,
-    min_step,
-    flat,
-    nx,
-    ny,
-    nz,
-    origin,
-    cell,
-    box,
-    bmin,
-    extrapolate,
-    out_hit,
-    out_t,
-    out_dist,
-    out_pen,
-):
-    """sweep_segments with the grid tracer for row n of seg."""
-    hit, tf, dist, pen = _sweep_ab(
-        seg[n, 0, 0],
-        seg[n, 0, 1],
-        seg[n, 0, 2],
-        seg[n, 1, 0],
-        seg[n, 1, 1],
-        seg[n, 1, 2],
-        r,
-        lo,
-        hi,
-        min_step,
-        flat,
-        nx,
-        ny,
-        nz,
-        origin[0],
-        origin[1],
-        origin[2],
-        cell,
-        1.0 / cell,
-        box,
-        bmin,
-        extrapolate,
-    )
-    out_hit[n] = hit
-    out_t[n] = tf
-    out_dist[n] = dist
-    out_pen[n] = pen
-
-
 # The loops over rows: parallel (a serial njit of the same body runs several times slower per
 # row whatever the thread count, so small batches use these too, after numba.set_num_threads).
 @njit(cache=True, nogil=True, parallel=True)
@@ -374,16 +321,6 @@ def _nearest_parallel(p, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, f
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _sweep_parallel(
-    seg, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate, hit, t, dist, pen
-):
-    for n in prange(seg.shape[0]):
-        _sweep_one(
-            seg, n, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate, hit, t, dist, pen
-        )
-
-
-@njit(cache=True, nogil=True, parallel=True)
 def _yaw_frame_parallel(points, t, c, s, out):
     """out[n, m] = Rz(yaw_n)^T (points[m] - t[n]) with c, s = cos, sin(yaw_n), as
     ``transforms._rotate_into``'s yaw path computes it (x c + y s, y c - x s, z)."""
@@ -399,17 +336,19 @@ def _yaw_frame_parallel(points, t, c, s, out):
 
 
 # ------------------------------------------------------------------ the normal term's arithmetic
-# ``MeasurementModel.normal_residual`` in two passes around numpy's arctan2 (numpy's runs on the
+# ``MeasurementModel.normal_residual`` in two serial passes (a few arithmetic operations per row:
+# they never pay for numba's threads, and a serial loop compiles in a fraction of a parallel
+# one's time) around numpy's arctan2 (numpy's runs on the
 # vector unit and differs from the C library's, numba's, in the last bits; numpy's float64 cos and
 # sin are the C library's, so they run here): each line repeats the numpy expression's operations in its order. A dot product
 # as ``np.einsum("ij,ij->i")`` sums it on this CPU's vector unit, ((x0 y0 + x2 y2) + x1 y1) + 0
 # (the + 0 turns a -0 into +0, as einsum's zero-filled lanes do: arctan2 tells them apart); a norm as
 # ``np.linalg.norm(axis=1)`` does, sqrt((x0^2 + x1^2) + x2^2).
-@njit(cache=True, nogil=True, parallel=True)
-def _arc_prepare_parallel(z, nf, d, cos_zn, c, st, u, zu):
+@njit(cache=True, nogil=True)
+def _arc_prepare(z, nf, d, cos_zn, c, st, u, zu):
     """Per row: cos_zn = clip(z . n, -1, 1); w = -d, c = w . n, t = w - c n, st = |t|,
     u = t / st (0 where st <= 1e-9), zu = z . u."""
-    for i in prange(z.shape[0]):
+    for i in range(z.shape[0]):
         z0, z1, z2 = z[i, 0], z[i, 1], z[i, 2]
         n0, n1, n2 = nf[i, 0], nf[i, 1], nf[i, 2]
         cz = ((z0 * n0 + z2 * n2) + z1 * n1) + 0.0
@@ -432,12 +371,12 @@ def _arc_prepare_parallel(z, nf, d, cos_zn, c, st, u, zu):
         zu[i] = ((z0 * u0 + z2 * u2) + z1 * u1) + 0.0
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _arc_finish_parallel(z, nf, u, phi, phi_max, out):
+@njit(cache=True, nogil=True)
+def _arc_finish(z, nf, u, phi, phi_max, out):
     """Per row: |z - (cos(phi) n + sin(phi) u)| (phi = 0 and phi = phi_max, the clipped rows,
-    as in ``_touch_finish_parallel``)."""
+    as in ``_touch_finish``)."""
     c_max, s_max = math.cos(phi_max), math.sin(phi_max)
-    for i in prange(z.shape[0]):
+    for i in range(z.shape[0]):
         ph = phi[i]
         if ph == 0.0:
             cp, sp = 1.0, ph
@@ -451,10 +390,10 @@ def _arc_finish_parallel(z, nf, u, phi, phi_max, out):
         out[i] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _chord_parallel(z, nf, out):
+@njit(cache=True, nogil=True)
+def _chord(z, nf, out):
     """Per row: |z - n| (the normal residual without friction)."""
-    for i in prange(z.shape[0]):
+    for i in range(z.shape[0]):
         e0, e1, e2 = z[i, 0] - nf[i, 0], z[i, 1] - nf[i, 1], z[i, 2] - nf[i, 2]
         out[i] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
 
@@ -464,8 +403,8 @@ def _chord_parallel(z, nf, out):
 # outcome j), in one pass: the outcome's stop, contact point, normal and motion direction into
 # particle i's (yaw-only) frame as ``_yaw_frame_parallel`` moves them, the partial segment's
 # sweep, the nearest face of the contact point and the normal term's dot products, as the
-# separate kernels and ``_arc_prepare_parallel`` compute them; nothing of shape (P, U, 3) is
-# stored. ``_touch_finish_parallel`` is ``_arc_finish_parallel`` on the same rows, the frames
+# separate kernels and ``_arc_prepare`` compute them; nothing of shape (P, U, 3) is
+# stored. ``_touch_finish`` is ``_arc_finish`` on the same rows, the frames
 # and the tangent direction recomputed (the same operations give the same values).
 @_jit
 def _yaw(x, y, z, tx, ty, tz, cn, sn):
@@ -477,7 +416,7 @@ def _yaw(x, y, z, tx, ty, tz, cn, sn):
 
 @_jit
 def _arc_dots(z0, z1, z2, n0, n1, n2, d0, d1, d2):
-    """``_arc_prepare_parallel`` for one row -> (cos_zn, c, st, u0, u1, u2, zu)."""
+    """``_arc_prepare`` for one row -> (cos_zn, c, st, u0, u1, u2, zu)."""
     cz = ((z0 * n0 + z2 * n2) + z1 * n1) + 0.0
     if cz < -1.0:
         cz = -1.0
@@ -585,13 +524,13 @@ def _touch_rows_parallel(
             out_dn[row] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _touch_finish_parallel(cs, sn, normals, dirs, face, face_normals, phi, phi_max, out_dn):
+@njit(cache=True, nogil=True)
+def _touch_finish(cs, sn, normals, dirs, face, face_normals, phi, phi_max, out_dn):
     # phi is mostly clipped to 0 or to phi_max: cos(+-0) = 1 and sin(+-0) = +-0 exactly, and
     # cos, sin of phi_max are the same C library calls made once
     c_max, s_max = math.cos(phi_max), math.sin(phi_max)
     nu = normals.shape[0]
-    for row in prange(cs.shape[0] * nu):
+    for row in range(cs.shape[0] * nu):
         i = row // nu
         j = row - i * nu
         cn, snn = cs[i], sn[i]
@@ -617,8 +556,8 @@ def _touch_finish_parallel(cs, sn, normals, dirs, face, face_normals, phi, phi_m
 def _sweep_path_parallel(
     pts, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate, hit, t, dist, pen
 ):
-    """``_sweep_parallel`` over the segments pts[n, k] -> pts[n, k+1] of (N, K+1, 3) paths,
-    row n * K + k, read in place."""
+    """sweep_segments with the grid tracer over the segments pts[n, k] -> pts[n, k+1] of
+    (N, K+1, 3) paths, row n * K + k, read in place ((N, 2, 3) segments are paths of one)."""
     inv_cell = 1.0 / cell
     ox, oy, oz = origin[0], origin[1], origin[2]
     k = pts.shape[1] - 1
