@@ -19,6 +19,10 @@ loop (``numba_loops.py``), parallel over rows (``prange``, numba's thread count)
   differs on ~1 segment in 4,000 and first contact up to ~0.6 mm on a few grazing ones, inside
   the grid's own error against the exact kernel (tests/test_geometry_compiled.py).
 - ``yaw_object_frame``: ``transforms.to_object_frame``'s yaw-only path, bit for bit.
+- ``grid_sweep_path``: the sweep of (N, K+1, 3) paths' segments read in place; ``grid_sweep``'s
+  (N, 2, 3) segments are paths of one segment (one kernel).
+- ``touch_rows``: the decision's contact-outcome terms, one pass per (particle, outcome) row
+  (``InformationGain._fused_contact_terms``), inlining the same row kernels: bit for bit.
 - ``arc_residual`` / ``chord``: ``MeasurementModel.normal_residual`` (the arc model, and
   without friction), bit for bit: the products and sums in numpy's order, numpy's own
   arctan2 between the two passes (cos and sin are the C library's in both).
