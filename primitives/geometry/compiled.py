@@ -19,6 +19,13 @@ loop (``numba_loops.py``), parallel over rows (``prange``, numba's thread count)
   differs on ~1 segment in 4,000 and first contact up to ~0.6 mm on a few grazing ones, inside
   the grid's own error against the exact kernel (tests/test_geometry_compiled.py).
 - ``yaw_object_frame``: ``transforms.to_object_frame``'s yaw-only path, bit for bit.
+- ``grid_sweep_path``: the sweep of (N, K+1, 3) paths' segments read in place; ``grid_sweep``'s
+  (N, 2, 3) segments are paths of one segment (one kernel).
+- ``touch_rows``: the decision's contact-outcome terms, one pass per (particle, outcome) row
+  (``InformationGain._fused_contact_terms``), inlining the same row kernels: bit for bit.
+- ``arc_residual`` / ``chord``: ``MeasurementModel.normal_residual`` (the arc model, and
+  without friction), bit for bit: the products and sums in numpy's order, numpy's own
+  arctan2 between the two passes (cos and sin are the C library's in both).
 
 ``ENABLED`` is the one switch: False (or numba not importable, or the environment variable
 ``ACTSENSE_NUMBA=0``) makes ``GridGeometry`` and ``transforms`` use the numpy path. numba is
@@ -54,7 +61,13 @@ _LOOPS = None
 #: about that much work (a nearest row is a few memory reads that scattered points miss the
 #: caches with, a sweep row tens of lookups, a frame row a few multiplications);
 #: docs/performance.md gives the measurements. Results do not depend on the thread count.
-PARALLEL_ROWS = {"signed": 32768, "nearest": 32768, "sweep": 16384, "yaw_frame": 1 << 20}
+PARALLEL_ROWS = {
+    "signed": 32768,
+    "nearest": 32768,
+    "sweep": 16384,
+    "yaw_frame": 1 << 20,
+    "touch_rows": 16384,
+}
 
 
 def _loops():
@@ -85,9 +98,13 @@ def enabled() -> bool:
     return bool(ENABLED and _loops())
 
 
+#: the loop each name of PARALLEL_ROWS runs, where it is not ``_<name>_parallel``
+_KERNELS = {"sweep": "_sweep_path_parallel"}
+
+
 def _run(name: str, n: int, *args) -> None:
     """Run the parallel loop ``name`` over n rows (on one thread below PARALLEL_ROWS[name])."""
-    fn = getattr(_loops(), f"_{name}_parallel")
+    fn = getattr(_loops(), _KERNELS.get(name, f"_{name}_parallel"))
     if n >= PARALLEL_ROWS[name]:
         fn(*args)
         return
@@ -121,6 +138,97 @@ def yaw_object_frame(points: np.ndarray, t: np.ndarray, c: np.ndarray, s: np.nda
     out = np.empty((t.shape[0], points.shape[0], 3))
     _run("yaw_frame", t.shape[0] * points.shape[0], points, t, c, s, out)
     return out
+
+
+def chord(z: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(N,) ||z - n|| of (N, 3) rows, as ``np.linalg.norm(z - n, axis=1)`` computes it."""
+    z, n = _rows(z), _rows(n)
+    out = np.empty(z.shape[0])
+    _loops()._chord(z, n, out)
+    return out
+
+
+def arc_residual(z: np.ndarray, n: np.ndarray, d: np.ndarray, phi_max: float) -> np.ndarray:
+    """``MeasurementModel.normal_residual``'s arc model, bit for bit: (N,) ||z - n~||, n~ the
+    normal friction of angle up to phi_max tilts n toward -d. z, n, d : (N, 3) unit vectors.
+
+    Two compiled passes (the dot products and the tangent direction u; cos, sin and the final
+    norm) around numpy's arctan2 on (N,) arrays, which numba's own would not reproduce."""
+    z, n, d = _rows(z), _rows(n), _rows(d)
+    rows = z.shape[0]
+    cos_zn, c, st, zu = np.empty(rows), np.empty(rows), np.empty(rows), np.empty(rows)
+    u = np.empty((rows, 3))
+    _loops()._arc_prepare(z, n, d, cos_zn, c, st, u, zu)
+    limit = np.minimum(phi_max, np.arctan2(st, c))  # never tilted past the reversed motion
+    phi = np.clip(np.arctan2(zu, cos_zn), 0.0, limit)
+    out = np.empty(rows)
+    _loops()._arc_finish(z, n, u, np.ascontiguousarray(phi), float(phi_max), out)
+    return out
+
+
+def touch_rows(geo, t, cos, sin, local_w, m_idx, stops, points, normals, dirs, cpen, chit, radius, phi_max):
+    """The decision's contact-outcome terms for P particles x U outcomes, one compiled pass per
+    (particle, outcome) row (``numba_loops._touch_rows_parallel``), bit for bit what
+    ``InformationGain.outcome_log_likelihoods`` computes with the separate kernels.
+
+    geo : GridGeometry; t, cos, sin : (P, 3), (P,), (P,) the particles' yaw-only frames
+    (``transforms.ObjectFrames``' translations and the cos and sin of their yaws);
+    local_w : (P, K+1, 3) the move's waypoints in every frame; m_idx : (U,) int, the stop lies
+    on segment m-1 -> m; stops, points, normals, dirs : (U, 3) world (dirs: the unit motion);
+    cpen, chit : (P, K+1) penetration and hit count of the full segments before each waypoint;
+    phi_max : atan(mu) of the arc model, or None (no friction).
+    -> pen, hit, d, dn : (P * U,) rows, particle-major: penetration of the executed path, any
+    hit on it, distance of the contact point to its nearest face, ||z_n - n~||.
+    """
+    r = float(radius)
+    pad = r + 1e-9
+    lo = np.ascontiguousarray(geo.bounds[0] - pad, dtype=np.float64)
+    hi = np.ascontiguousarray(geo.bounds[1] + pad, dtype=np.float64)
+    rows = len(t) * len(stops)
+    pen, d, dn = np.empty(rows), np.empty(rows), np.empty(rows)
+    hit, face = np.empty(rows, dtype=np.bool_), np.empty(rows, dtype=np.int64)
+    arc = phi_max is not None
+    cz, c, st, zu = (np.empty(rows if arc else 0) for _ in range(4))
+    cs, sn = _rows(cos), _rows(sin)
+    normals, dirs = _rows(normals), _rows(dirs)
+    _run(
+        "touch_rows",
+        rows,
+        _rows(t),
+        cs,
+        sn,
+        _rows(local_w),
+        np.ascontiguousarray(m_idx, dtype=np.int64),
+        _rows(stops),
+        _rows(points),
+        normals,
+        dirs,
+        _rows(cpen),
+        np.ascontiguousarray(chit, dtype=np.int64),
+        r,
+        lo,
+        hi,
+        float(geo._min_step(r)),
+        *_grid_args(geo.grid),
+        not geo._traces_in_box(r),
+        geo._flat_face,
+        geo.face_normals,
+        arc,
+        pen,
+        hit,
+        d,
+        face,
+        dn,
+        cz,
+        c,
+        st,
+        zu,
+    )
+    if arc:
+        limit = np.minimum(phi_max, np.arctan2(st, c))  # as arc_residual
+        phi = np.clip(np.arctan2(zu, cz), 0.0, limit)
+        _loops()._touch_finish(cs, sn, normals, dirs, face, geo.face_normals, np.ascontiguousarray(phi), phi_max, dn)
+    return pen, hit, d, dn
 
 
 def _rows(a: np.ndarray) -> np.ndarray:
@@ -158,16 +266,35 @@ def grid_nearest(grid, p: np.ndarray, face_flat: np.ndarray, face_normals: np.nd
 def grid_sweep(grid, seg: np.ndarray, radius: float, bounds: np.ndarray, min_step: float, extrapolate: bool):
     """``sweep_segments`` with the grid tracer, compiled: (N, 2, 3) -> hit, t_first, distance,
     penetration (see the module docstring). extrapolate: outside the grid box use
-    ``DistanceGrid.outside`` (else the clamped trilinear value)."""
-    seg = _rows(seg)
-    n = len(seg)
+    ``DistanceGrid.outside`` (else the clamped trilinear value). The segments are N paths of
+    one segment each (``grid_sweep_path``: one kernel, compiled once, serves both)."""
+    return grid_sweep_path(grid, seg, radius, bounds, min_step, extrapolate)
+
+
+def grid_sweep_path(grid, pts: np.ndarray, radius: float, bounds: np.ndarray, min_step: float, extrapolate: bool):
+    """``grid_sweep`` of the segments of (N, K+1, 3) paths, read in place: -> hit, t_first,
+    distance, penetration, each (N * K,), row n * K + k for pts[n, k] -> pts[n, k + 1]."""
+    pts = _rows(pts)
+    n = pts.shape[0] * (pts.shape[1] - 1)
     pad = float(radius) + 1e-9
     lo = np.ascontiguousarray(bounds[0] - pad, dtype=np.float64)
     hi = np.ascontiguousarray(bounds[1] + pad, dtype=np.float64)
     hit = np.empty(n, dtype=np.bool_)
     t, dist, pen = np.empty(n), np.empty(n), np.empty(n)
     _run(
-        "sweep", n, seg, float(radius), lo, hi, float(min_step), *_grid_args(grid), bool(extrapolate), hit, t, dist, pen
+        "sweep",
+        n,
+        pts,
+        float(radius),
+        lo,
+        hi,
+        float(min_step),
+        *_grid_args(grid),
+        bool(extrapolate),
+        hit,
+        t,
+        dist,
+        pen,
     )
     return hit, t, dist, pen
 
@@ -198,4 +325,31 @@ def warm_up() -> float:
     grid_nearest(grid, p, faces, normals)
     grid_sweep(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
     yaw_object_frame(p[:2], p, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
+    arc_residual(p, p[::-1], p, 0.3)
+    chord(p, p[::-1])
+    _warm_touch_rows(grid, faces, normals, bounds, p)
     return time.perf_counter() - t0
+
+
+class _WarmGeometry:
+    """What ``touch_rows`` reads of a GridGeometry, over warm_up's tiny grid."""
+
+    def __init__(self, grid, faces, normals, bounds):
+        self.grid, self._flat_face, self.face_normals, self.bounds = grid, faces, normals, bounds
+
+    def _min_step(self, r: float) -> float:
+        return 0.05
+
+    def _traces_in_box(self, r: float) -> bool:
+        return False
+
+
+def _warm_touch_rows(grid, faces, normals, bounds, p: np.ndarray) -> None:
+    """Compile ``touch_rows``' kernels with the argument types the decision passes."""
+    geo = _WarmGeometry(grid, faces, normals, bounds)
+    local_w = np.ascontiguousarray(np.stack([p[:3], p[1:4]]))
+    m = np.array([1, 2])
+    cpen = np.zeros((2, 3))
+    chit = np.zeros((2, 3), dtype=np.int64)
+    for phi_max in (0.3, None):
+        touch_rows(geo, p[:2], p[:2, 0], p[:2, 1], local_w, m, p[:2], p[1:3], p[2:4], p[:2], cpen, chit, 0.01, phi_max)

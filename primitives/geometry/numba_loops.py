@@ -1,5 +1,5 @@
-"""numba loops of the grid kernel and of the yaw-only object-frame transform (imported by
-``compiled`` on first use; see its docstring).
+"""numba loops of the grid kernel, of the yaw-only object-frame transform and of the normal
+term's arithmetic (imported by ``compiled`` on first use; see its docstring).
 
 Point kernels (``_lookup``, ``_gradient``, ``_outside``, ``_signed``) repeat
 ``DistanceGrid.lookup`` / ``outside`` for one point; ``_trace`` repeats ``tracing.sphere_trace``
@@ -107,49 +107,75 @@ def _signed(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate
 
 
 @_jit
-def _nearest_one(
-    p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, out_s, out_face, out_point, out_normal
-):
-    """GridGeometry.nearest for row n of p."""
-    inv_cell = 1.0 / cell
-    ox, oy, oz = origin[0], origin[1], origin[2]
-    px, py, pz = p[n, 0], p[n, 1], p[n, 2]
+def _nearest_xyz(px, py, pz, flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, face_flat, face_normals):
+    """GridGeometry.nearest for one point -> (s, face, point x, y, z, face normal x, y, z)."""
     s, ox2, cx, cy, cz, fx, fy, fz, b = _lookup(flat, nx, ny, nz, ox, oy, oz, inv_cell, px, py, pz)
     gx, gy, gz = _gradient(flat, ny, nz, b, fx, fy, fz, inv_cell)
     if ox2 > 0.0:
         s = _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz, math.sqrt(ox2) * cell)
     node = int(np.rint(cx)) * (ny * nz) + int(np.rint(cy)) * nz + int(np.rint(cz))
     f = face_flat[node]
-    out_face[n] = f
     nrx, nry, nrz = face_normals[f, 0], face_normals[f, 1], face_normals[f, 2]
-    out_normal[n, 0], out_normal[n, 1], out_normal[n, 2] = nrx, nry, nrz
     gn = math.sqrt(gx * gx + gy * gy + gz * gz)
     if gn > 1e-6:
         dx, dy, dz = gx / gn, gy / gn, gz / gn
     else:
         dx, dy, dz = nrx, nry, nrz
-    out_point[n, 0] = px - s * dx
-    out_point[n, 1] = py - s * dy
-    out_point[n, 2] = pz - s * dz
+    return s, f, px - s * dx, py - s * dy, pz - s * dz, nrx, nry, nrz
+
+
+@_jit
+def _nearest_one(
+    p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, out_s, out_face, out_point, out_normal
+):
+    """GridGeometry.nearest for row n of p."""
+    s, f, qx, qy, qz, nrx, nry, nrz = _nearest_xyz(
+        p[n, 0],
+        p[n, 1],
+        p[n, 2],
+        flat,
+        nx,
+        ny,
+        nz,
+        origin[0],
+        origin[1],
+        origin[2],
+        cell,
+        1.0 / cell,
+        box,
+        bmin,
+        face_flat,
+        face_normals,
+    )
+    out_face[n] = f
+    out_normal[n, 0], out_normal[n, 1], out_normal[n, 2] = nrx, nry, nrz
+    out_point[n, 0] = qx
+    out_point[n, 1] = qy
+    out_point[n, 2] = qz
     out_s[n] = s
 
 
 # ------------------------------------------------------------------ sweeps
 @_jit
-def _clip(a, b, lo, hi):
+def _clip_axis(a, b, lo, hi, t_in, t_out):
+    """One axis of tracing.clip_to_box for a -> b, narrowing (t_in, t_out)."""
+    d = b - a
+    if d == 0.0:
+        if not (a >= lo and a <= hi):
+            return np.inf, -np.inf
+        return t_in, t_out
+    inv = 1.0 / d
+    ta = (lo - a) * inv
+    tb = (hi - a) * inv
+    return max(t_in, min(ta, tb)), min(t_out, max(ta, tb))
+
+
+@_jit
+def _clip(ax, ay, az, bx, by, bz, lo, hi):
     """tracing.clip_to_box for one segment a -> b: (t_in, t_out), t_in > t_out on a miss."""
-    t_in, t_out = -np.inf, np.inf
-    for j in range(3):
-        d = b[j] - a[j]
-        if d == 0.0:
-            if not (a[j] >= lo[j] and a[j] <= hi[j]):
-                t_in, t_out = np.inf, -np.inf
-            continue
-        inv = 1.0 / d
-        ta = (lo[j] - a[j]) * inv
-        tb = (hi[j] - a[j]) * inv
-        t_in = max(t_in, min(ta, tb))
-        t_out = min(t_out, max(ta, tb))
+    t_in, t_out = _clip_axis(ax, bx, lo[0], hi[0], -np.inf, np.inf)
+    t_in, t_out = _clip_axis(ay, by, lo[1], hi[1], t_in, t_out)
+    t_in, t_out = _clip_axis(az, bz, lo[2], hi[2], t_in, t_out)
     return max(t_in, 0.0), min(t_out, 1.0)
 
 
@@ -198,39 +224,18 @@ def _trace(
 
 
 @_jit
-def _sweep_one(
-    seg,
-    n,
-    r,
-    lo,
-    hi,
-    min_step,
-    flat,
-    nx,
-    ny,
-    nz,
-    origin,
-    cell,
-    box,
-    bmin,
-    extrapolate,
-    out_hit,
-    out_t,
-    out_dist,
-    out_pen,
+def _sweep_ab(
+    ax, ay, az, bx, by, bz, r, lo, hi, min_step, flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, extrapolate
 ):
-    """sweep_segments with the grid tracer for row n of seg."""
-    inv_cell = 1.0 / cell
-    ox, oy, oz = origin[0], origin[1], origin[2]
-    a = seg[n, 0]
-    b = seg[n, 1]
-    t_in, t_out = _clip(a, b, lo, hi)
-    dx, dy, dz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    """sweep_segments with the grid tracer for one segment a -> b -> (hit, t_first, distance,
+    penetration)."""
+    t_in, t_out = _clip(ax, ay, az, bx, by, bz, lo, hi)
+    dx, dy, dz = bx - ax, by - ay, bz - az
     length = math.sqrt(dx * dx + dy * dy + dz * dz)
     hit, tf = _trace(
-        a[0],
-        a[1],
-        a[2],
+        ax,
+        ay,
+        az,
         dx,
         dy,
         dz,
@@ -254,9 +259,9 @@ def _sweep_one(
     pen = 0.0
     if hit:
         bh, sl = _trace(
-            b[0],
-            b[1],
-            b[2],
+            bx,
+            by,
+            bz,
             -dx,
             -dy,
             -dz,
@@ -281,10 +286,7 @@ def _sweep_one(
         pen = max(tl - tf, 0.0) * length
     else:
         tf = 1.0
-    out_hit[n] = hit
-    out_t[n] = tf
-    out_dist[n] = tf * length
-    out_pen[n] = pen
+    return hit, tf, tf * length, pen
 
 
 # The loops over rows: parallel (a serial njit of the same body runs several times slower per
@@ -319,16 +321,6 @@ def _nearest_parallel(p, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, f
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _sweep_parallel(
-    seg, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate, hit, t, dist, pen
-):
-    for n in prange(seg.shape[0]):
-        _sweep_one(
-            seg, n, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate, hit, t, dist, pen
-        )
-
-
-@njit(cache=True, nogil=True, parallel=True)
 def _yaw_frame_parallel(points, t, c, s, out):
     """out[n, m] = Rz(yaw_n)^T (points[m] - t[n]) with c, s = cos, sin(yaw_n), as
     ``transforms._rotate_into``'s yaw path computes it (x c + y s, y c - x s, z)."""
@@ -341,3 +333,262 @@ def _yaw_frame_parallel(points, t, c, s, out):
             out[n, m, 0] = x * cn + y * sn
             out[n, m, 1] = y * cn - x * sn
             out[n, m, 2] = points[m, 2] - tz
+
+
+# ------------------------------------------------------------------ the normal term's arithmetic
+# ``MeasurementModel.normal_residual`` in two serial passes (a few arithmetic operations per row:
+# they never pay for numba's threads, and a serial loop compiles in a fraction of a parallel
+# one's time) around numpy's arctan2 (numpy's runs on the
+# vector unit and differs from the C library's, numba's, in the last bits; numpy's float64 cos and
+# sin are the C library's, so they run here): each line repeats the numpy expression's operations in its order. A dot product
+# as ``np.einsum("ij,ij->i")`` sums it on this CPU's vector unit, ((x0 y0 + x2 y2) + x1 y1) + 0
+# (the + 0 turns a -0 into +0, as einsum's zero-filled lanes do: arctan2 tells them apart); a norm as
+# ``np.linalg.norm(axis=1)`` does, sqrt((x0^2 + x1^2) + x2^2).
+@njit(cache=True, nogil=True)
+def _arc_prepare(z, nf, d, cos_zn, c, st, u, zu):
+    """Per row: cos_zn = clip(z . n, -1, 1); w = -d, c = w . n, t = w - c n, st = |t|,
+    u = t / st (0 where st <= 1e-9), zu = z . u."""
+    for i in range(z.shape[0]):
+        z0, z1, z2 = z[i, 0], z[i, 1], z[i, 2]
+        n0, n1, n2 = nf[i, 0], nf[i, 1], nf[i, 2]
+        cz = ((z0 * n0 + z2 * n2) + z1 * n1) + 0.0
+        if cz < -1.0:
+            cz = -1.0
+        elif cz > 1.0:
+            cz = 1.0
+        cos_zn[i] = cz
+        w0, w1, w2 = -d[i, 0], -d[i, 1], -d[i, 2]
+        cc = ((w0 * n0 + w2 * n2) + w1 * n1) + 0.0
+        c[i] = cc
+        t0, t1, t2 = w0 - cc * n0, w1 - cc * n1, w2 - cc * n2
+        s = math.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
+        st[i] = s
+        if s > 1e-9:
+            u0, u1, u2 = t0 / s, t1 / s, t2 / s
+        else:
+            u0, u1, u2 = 0.0, 0.0, 0.0
+        u[i, 0], u[i, 1], u[i, 2] = u0, u1, u2
+        zu[i] = ((z0 * u0 + z2 * u2) + z1 * u1) + 0.0
+
+
+@njit(cache=True, nogil=True)
+def _arc_finish(z, nf, u, phi, phi_max, out):
+    """Per row: |z - (cos(phi) n + sin(phi) u)| (phi = 0 and phi = phi_max, the clipped rows,
+    as in ``_touch_finish``)."""
+    c_max, s_max = math.cos(phi_max), math.sin(phi_max)
+    for i in range(z.shape[0]):
+        ph = phi[i]
+        if ph == 0.0:
+            cp, sp = 1.0, ph
+        elif ph == phi_max:
+            cp, sp = c_max, s_max
+        else:
+            cp, sp = math.cos(ph), math.sin(ph)
+        e0 = z[i, 0] - (cp * nf[i, 0] + sp * u[i, 0])
+        e1 = z[i, 1] - (cp * nf[i, 1] + sp * u[i, 1])
+        e2 = z[i, 2] - (cp * nf[i, 2] + sp * u[i, 2])
+        out[i] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
+
+
+@njit(cache=True, nogil=True)
+def _chord(z, nf, out):
+    """Per row: |z - n| (the normal residual without friction)."""
+    for i in range(z.shape[0]):
+        e0, e1, e2 = z[i, 0] - nf[i, 0], z[i, 1] - nf[i, 1], z[i, 2] - nf[i, 2]
+        out[i] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
+
+
+# ------------------------------------------------------------------ the decision's touch rows
+# ``InformationGain.outcome_log_likelihoods`` for contact outcomes, one row per (particle i,
+# outcome j), in one pass: the outcome's stop, contact point, normal and motion direction into
+# particle i's (yaw-only) frame as ``_yaw_frame_parallel`` moves them, the partial segment's
+# sweep, the nearest face of the contact point and the normal term's dot products, as the
+# separate kernels and ``_arc_prepare`` compute them; nothing of shape (P, U, 3) is
+# stored. ``_touch_finish`` is ``_arc_finish`` on the same rows, the frames
+# and the tangent direction recomputed (the same operations give the same values).
+@_jit
+def _yaw(x, y, z, tx, ty, tz, cn, sn):
+    """One point into a yaw-only frame, as ``_yaw_frame_parallel`` computes it."""
+    x = x - tx
+    y = y - ty
+    return x * cn + y * sn, y * cn - x * sn, z - tz
+
+
+@_jit
+def _arc_dots(z0, z1, z2, n0, n1, n2, d0, d1, d2):
+    """``_arc_prepare`` for one row -> (cos_zn, c, st, u0, u1, u2, zu)."""
+    cz = ((z0 * n0 + z2 * n2) + z1 * n1) + 0.0
+    if cz < -1.0:
+        cz = -1.0
+    elif cz > 1.0:
+        cz = 1.0
+    w0, w1, w2 = -d0, -d1, -d2
+    cc = ((w0 * n0 + w2 * n2) + w1 * n1) + 0.0
+    t0, t1, t2 = w0 - cc * n0, w1 - cc * n1, w2 - cc * n2
+    s = math.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
+    if s > 1e-9:
+        u0, u1, u2 = t0 / s, t1 / s, t2 / s
+    else:
+        u0, u1, u2 = 0.0, 0.0, 0.0
+    return cz, cc, s, u0, u1, u2, ((z0 * u0 + z2 * u2) + z1 * u1) + 0.0
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _touch_rows_parallel(
+    t,
+    cs,
+    sn,
+    local_w,
+    m_idx,
+    stops,
+    points,
+    normals,
+    dirs,
+    cpen,
+    chit,
+    r,
+    lo,
+    hi,
+    min_step,
+    flat,
+    nx,
+    ny,
+    nz,
+    origin,
+    cell,
+    box,
+    bmin,
+    extrapolate,
+    face_flat,
+    face_normals,
+    arc,
+    out_pen,
+    out_hit,
+    out_d,
+    out_face,
+    out_dn,
+    out_cz,
+    out_c,
+    out_st,
+    out_zu,
+):
+    inv_cell = 1.0 / cell
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    nu = stops.shape[0]
+    for row in prange(t.shape[0] * nu):
+        i = row // nu
+        j = row - i * nu
+        cn, snn = cs[i], sn[i]
+        tx, ty, tz = t[i, 0], t[i, 1], t[i, 2]
+        bx, by, bz = _yaw(stops[j, 0], stops[j, 1], stops[j, 2], tx, ty, tz, cn, snn)
+        k = m_idx[j] - 1
+        hit, _, _, pen = _sweep_ab(
+            local_w[i, k, 0],
+            local_w[i, k, 1],
+            local_w[i, k, 2],
+            bx,
+            by,
+            bz,
+            r,
+            lo,
+            hi,
+            min_step,
+            flat,
+            nx,
+            ny,
+            nz,
+            ox,
+            oy,
+            oz,
+            cell,
+            inv_cell,
+            box,
+            bmin,
+            extrapolate,
+        )
+        out_pen[row] = cpen[i, k] + pen
+        out_hit[row] = chit[i, k] > 0 or hit
+        px, py, pz = _yaw(points[j, 0], points[j, 1], points[j, 2], tx, ty, tz, cn, snn)
+        s, f, _, _, _, n0, n1, n2 = _nearest_xyz(
+            px, py, pz, flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, face_flat, face_normals
+        )
+        out_d[row] = abs(s)
+        out_face[row] = f
+        z0, z1, z2 = _yaw(normals[j, 0], normals[j, 1], normals[j, 2], 0.0, 0.0, 0.0, cn, snn)
+        if arc:
+            d0, d1, d2 = _yaw(dirs[j, 0], dirs[j, 1], dirs[j, 2], 0.0, 0.0, 0.0, cn, snn)
+            cz, cc, st, _, _, _, zu = _arc_dots(z0, z1, z2, n0, n1, n2, d0, d1, d2)
+            out_cz[row], out_c[row], out_st[row], out_zu[row] = cz, cc, st, zu
+        else:
+            e0, e1, e2 = z0 - n0, z1 - n1, z2 - n2
+            out_dn[row] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
+
+
+@njit(cache=True, nogil=True)
+def _touch_finish(cs, sn, normals, dirs, face, face_normals, phi, phi_max, out_dn):
+    # phi is mostly clipped to 0 or to phi_max: cos(+-0) = 1 and sin(+-0) = +-0 exactly, and
+    # cos, sin of phi_max are the same C library calls made once
+    c_max, s_max = math.cos(phi_max), math.sin(phi_max)
+    nu = normals.shape[0]
+    for row in range(cs.shape[0] * nu):
+        i = row // nu
+        j = row - i * nu
+        cn, snn = cs[i], sn[i]
+        f = face[row]
+        n0, n1, n2 = face_normals[f, 0], face_normals[f, 1], face_normals[f, 2]
+        z0, z1, z2 = _yaw(normals[j, 0], normals[j, 1], normals[j, 2], 0.0, 0.0, 0.0, cn, snn)
+        d0, d1, d2 = _yaw(dirs[j, 0], dirs[j, 1], dirs[j, 2], 0.0, 0.0, 0.0, cn, snn)
+        _, _, _, u0, u1, u2, _ = _arc_dots(z0, z1, z2, n0, n1, n2, d0, d1, d2)
+        ph = phi[row]
+        if ph == 0.0:
+            cp, sp = 1.0, ph
+        elif ph == phi_max:
+            cp, sp = c_max, s_max
+        else:
+            cp, sp = math.cos(ph), math.sin(ph)
+        e0 = z0 - (cp * n0 + sp * u0)
+        e1 = z1 - (cp * n1 + sp * u1)
+        e2 = z2 - (cp * n2 + sp * u2)
+        out_dn[row] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _sweep_path_parallel(
+    pts, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate, hit, t, dist, pen
+):
+    """sweep_segments with the grid tracer over the segments pts[n, k] -> pts[n, k+1] of
+    (N, K+1, 3) paths, row n * K + k, read in place ((N, 2, 3) segments are paths of one)."""
+    inv_cell = 1.0 / cell
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    k = pts.shape[1] - 1
+    for row in prange(pts.shape[0] * k):
+        n = row // k
+        j = row - n * k
+        h, tf, d, p = _sweep_ab(
+            pts[n, j, 0],
+            pts[n, j, 1],
+            pts[n, j, 2],
+            pts[n, j + 1, 0],
+            pts[n, j + 1, 1],
+            pts[n, j + 1, 2],
+            r,
+            lo,
+            hi,
+            min_step,
+            flat,
+            nx,
+            ny,
+            nz,
+            ox,
+            oy,
+            oz,
+            cell,
+            inv_cell,
+            box,
+            bmin,
+            extrapolate,
+        )
+        hit[row] = h
+        t[row] = tf
+        dist[row] = d
+        pen[row] = p
