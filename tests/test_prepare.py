@@ -57,3 +57,33 @@ def test_the_notice_names_what_is_built_once(tmp_path, monkeypatch):
     task2, _ = load_task(TASK, ["subtasks.S2.particles=5000"])
     r2 = prepare_task(task2, out=second)  # everything on disk now: silent
     assert second.getvalue() == "" and r2["built"] == [] and not r2["compiled"]
+
+
+def test_the_decision_kernels_are_compiled_only_for_a_task_that_computes_a_gain(tmp_path, monkeypatch):
+    """The fused decision pass takes longer to compile than every other kernel together: a task
+    whose selectors compute no information gain neither compiles it nor announces it; the first
+    task that does, does both (a marker per group keeps the notice truthful)."""
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run import prepare
+    from actsense.primitives.geometry import compiled
+
+    root = TASK.parent.parent
+    random_task = load_task(root / "table2" / "v_block.yaml", ["subtasks.S.particles=2000"])[0]
+    gain_task = load_task(root / "table3" / "v_block_entropy.yaml")[0]
+    assert prepare.kernel_groups(random_task) == ("geometry",)
+    assert prepare.kernel_groups(gain_task) == ("geometry", "decision")
+
+    monkeypatch.setenv("ACTSENSE_CACHE_DIR", str(tmp_path))  # no marker: nothing compiled yet
+    monkeypatch.setattr(prepare, "_WARM", set())
+    warmed = []
+    real = compiled.warm_up
+    monkeypatch.setattr(compiled, "warm_up", lambda groups=compiled.GROUPS: warmed.append(groups) or real(groups))
+    first, second, third = io.StringIO(), io.StringIO(), io.StringIO()
+    prepare.prepare_task(random_task, out=first)
+    assert warmed == [("geometry",)]
+    assert "the numba geometry kernels" in first.getvalue() and "decision" not in first.getvalue()
+    prepare.prepare_task(gain_task, out=second)
+    assert warmed[1:] == [("decision",)] and "the numba decision kernels" in second.getvalue()
+    monkeypatch.setattr(prepare, "_WARM", set())  # a new process: the markers say it is all done
+    r = prepare.prepare_task(gain_task, out=third)
+    assert warmed[2:] == [("geometry", "decision")] and not r["compiled"] and "numba" not in third.getvalue()

@@ -34,7 +34,7 @@ from actsense.primitives.geometry import compiled
 
 from actsense.engine.build.task import Subtask, TaskGraph
 
-_WARM = False  # the kernels are compiled or loaded in this process
+_WARM: set[str] = set()  # the kernel groups (``compiled.GROUPS``) compiled or loaded in this process
 _EXERCISED: dict[int, weakref.ref] = {}  # tasks whose primitives were exercised in this process
 
 
@@ -62,10 +62,19 @@ def exercise(sub: Subtask) -> None:
         sub.inference.update(belief, move, obs, ctx, rng, sub.inference.enter_subtask(sub.inference.start_run()))
 
 
-def _numba_marker() -> Path:
-    """The file whose presence says the kernels were compiled on this machine."""
+def kernel_groups(task: TaskGraph) -> tuple[str, ...]:
+    """The compiled kernel groups ``task`` calls: the geometry kernels always, the decision's
+    fused pass when a subtask's selector computes an information gain."""
+    from actsense.primitives.information import InformationGain
+
+    gains = any(isinstance(getattr(sub.selector, "gain", None), InformationGain) for sub in task.subtasks.values())
+    return ("geometry", "decision") if gains else ("geometry",)
+
+
+def _numba_marker(group: str = "geometry") -> Path:
+    """The file whose presence says the kernels of ``group`` were compiled on this machine."""
     src = Path(compiled.__file__).with_name("numba_loops.py")
-    h = hashlib.sha256()
+    h = hashlib.sha256(group.encode())
     try:
         h.update(src.read_bytes())
     except OSError:
@@ -113,13 +122,13 @@ def prepare_task(task: TaskGraph, out=None) -> dict:
     is compiled or built from scratch. Returns {"compiled": bool, "built": [labels],
     "seconds": float}.
     """
-    global _WARM
     t0 = time.perf_counter()
     todo = []
-    marker = _numba_marker()
-    compile_kernels = not _WARM and compiled.enabled() and not marker.exists()
-    if compile_kernels:
-        todo.append("the numba geometry kernels")
+    groups = tuple(g for g in kernel_groups(task) if g not in _WARM)
+    markers = {g: _numba_marker(g) for g in groups}
+    fresh_groups = [g for g in groups if compiled.enabled() and not markers[g].exists()]
+    if fresh_groups:
+        todo.append(f"the numba {' and '.join(fresh_groups)} kernels")
     structures = _structures(task)
     fresh = [s for s in structures if not _on_disk(s[1], s[2], s[3])]
     todo += [f"the {kind} kernel of {label}" + (f" ({res} cells)" if res else "") for label, _, kind, res in fresh]
@@ -131,13 +140,13 @@ def prepare_task(task: TaskGraph, out=None) -> dict:
             file=stream,
             flush=True,
         )
-    if not _WARM:
-        compiled.warm_up()
-        _WARM = True
-        if compile_kernels:
+    if groups:
+        compiled.warm_up(groups)
+        _WARM.update(groups)
+        for g in fresh_groups:
             try:
-                marker.parent.mkdir(parents=True, exist_ok=True)
-                marker.write_text("compiled\n", encoding="utf-8")
+                markers[g].parent.mkdir(parents=True, exist_ok=True)
+                markers[g].write_text("compiled\n", encoding="utf-8")
             except OSError:
                 pass
     for _, model, kind, res in structures:
@@ -153,4 +162,4 @@ def prepare_task(task: TaskGraph, out=None) -> dict:
     seconds = time.perf_counter() - t0
     if todo:
         print(f" done in {seconds:.1f} s", file=stream, flush=True)
-    return {"compiled": compile_kernels, "built": [s[0] for s in fresh], "seconds": seconds}
+    return {"compiled": bool(fresh_groups), "built": [s[0] for s in fresh], "seconds": seconds}

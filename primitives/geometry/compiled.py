@@ -299,8 +299,16 @@ def grid_sweep_path(grid, pts: np.ndarray, radius: float, bounds: np.ndarray, mi
     return hit, t, dist, pen
 
 
-def warm_up() -> float:
-    """Compile (or load from the cache) every kernel on a tiny grid; returns the seconds spent.
+#: the kernels by what uses them: "geometry" every filter and selector on a grid or with
+#: yaw-only frames; "decision" the information gain's fused contact-outcome pass alone (it takes
+#: longer to compile than all the others together, and a task whose selectors compute no
+#: information gain never calls it)
+GROUPS = ("geometry", "decision")
+
+
+def warm_up(groups: tuple[str, ...] = GROUPS) -> float:
+    """Compile (or load from the cache) the kernels of ``groups`` on a tiny grid; returns the
+    seconds spent.
 
     numba compiles one machine-code version per argument type, and an array's layout and
     writability are part of its type: the arrays here are typed as the real calls' are (face
@@ -311,6 +319,9 @@ def warm_up() -> float:
 
     from actsense.primitives.geometry.distance_grid import DistanceGrid
 
+    unknown = set(groups) - set(GROUPS)
+    if unknown:
+        raise ValueError(f"unknown kernel groups {sorted(unknown)}: {GROUPS}")
     t0 = time.perf_counter()
     if not enabled():
         return 0.0
@@ -321,13 +332,15 @@ def warm_up() -> float:
     normals.setflags(write=False)
     bounds = np.array([[0.1, 0.1, 0.1], [0.6, 0.6, 0.6]])
     p = np.random.default_rng(0).random((4, 3))
-    grid_signed(grid, p)
-    grid_nearest(grid, p, faces, normals)
-    grid_sweep(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
-    yaw_object_frame(p[:2], p, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
-    arc_residual(p, p[::-1], p, 0.3)
-    chord(p, p[::-1])
-    _warm_touch_rows(grid, faces, normals, bounds, p)
+    if "geometry" in groups:
+        grid_signed(grid, p)
+        grid_nearest(grid, p, faces, normals)
+        grid_sweep(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
+        yaw_object_frame(p[:2], p, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
+        arc_residual(p, p[::-1], p, 0.3)
+        chord(p, p[::-1])
+    if "decision" in groups:
+        _warm_touch_rows(grid, faces, normals, bounds, p)
     return time.perf_counter() - t0
 
 

@@ -9,7 +9,8 @@ Rows (each a figure, its target and the ratio of the two, > 1 where the target i
 - grid nearest against trimesh: queries per second of the grid's nearest face over
   ``trimesh.proximity.closest_point`` on feature_part, 10,000 points;
 - first compile: the compiled kernels' ``warm_up`` in a fresh process with an empty numba
-  cache (what a first run on a fresh install waits for), s;
+  cache (what a first run on a fresh install waits for), s: the geometry kernels every task
+  uses, and those with the decision's fused pass (a task whose selector computes a gain);
 - time to the first move: a fresh process from its start to the first move sent by a
   ``tasks/table2/v_block.yaml`` run (imports, task, caches warm), median s;
 - warm run: `actsense run tasks/table2/v_block.yaml --seed 1` in a fresh process, wall, caches
@@ -43,7 +44,8 @@ TARGETS = (
     ("contact_update_ms", "contact update, 20,000 particles, feature_part, grid", "ms", 8.0, "max"),
     ("decision_s", "entropy-min decision, 50 x 100 x 1,000, grid", "s", 0.5, "max"),
     ("grid_nearest_x", "grid nearest face against trimesh, 10,000 points", "x", 3000.0, "min"),
-    ("first_compile_s", "first compile of the kernels (empty numba cache)", "s", 3.0, "max"),
+    ("first_compile_s", "first compile, geometry kernels (empty numba cache)", "s", 3.0, "max"),
+    ("first_compile_decision_s", "first compile, + decision kernels (a task with a gain)", "s", 3.0, "max"),
     ("first_move_s", "fresh process to the first move of a v_block run", "s", None, "max"),
     ("warm_run_s", "`actsense run` of a v_block task, warm caches", "s", 1.5, "max"),
     ("suite_s", "test suite, `pytest -q -n auto`", "s", 180.0, "max"),
@@ -91,10 +93,10 @@ def _wall(cmd: list[str], env: dict | None = None) -> float:
     return time.perf_counter() - t0
 
 
-def first_compile_s() -> float:
-    """``compiled.warm_up()`` in a fresh process with an empty numba cache."""
+def first_compile_s(groups: tuple[str, ...]) -> float:
+    """``compiled.warm_up(groups)`` in a fresh process with an empty numba cache."""
     with tempfile.TemporaryDirectory(prefix="actsense-pace-") as tmp:
-        code = "from actsense.primitives.geometry import compiled; print(compiled.warm_up())"
+        code = f"from actsense.primitives.geometry import compiled; print(compiled.warm_up({groups!r}))"
         return float(_python(code, {"NUMBA_CACHE_DIR": tmp, "ACTSENSE_CACHE_DIR": tmp}))
 
 
@@ -141,7 +143,8 @@ def run_pace(repeats: int = 3, suite: bool = False, table2: bool = False) -> dic
     fig["decision_s"] = (pipe.get("decision") or {}).get("grid")
     geo = run_geometry_benchmark([feature], sizes=(10_000,), rng=np.random.default_rng(0), ensure_large=False)
     fig["grid_nearest_x"] = geo["meshes"][0]["queries"][0]["nearest"].get("grid_x")
-    fig["first_compile_s"] = first_compile_s()
+    fig["first_compile_s"] = first_compile_s(("geometry",))
+    fig["first_compile_decision_s"] = first_compile_s(("geometry", "decision"))
     fig["first_move_s"] = first_move_s(repeats)
     fig["warm_run_s"] = warm_run_s(repeats)
     if suite:
