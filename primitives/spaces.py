@@ -2,7 +2,8 @@
 and optionally the discrete resting face.
 
 The DOFs left out are fixed by the scene (an object resting on the table: z, roll and pitch
-known). Complexity follows the paper's Eq. 1, N = prod(range_i / res_i); the face counts its
+known), or carried from an earlier subtask's estimate (``carrying``; primitives/transfer.py's
+``carry`` mode), with the spread of that estimate. Complexity follows the paper's Eq. 1, N = prod(range_i / res_i); the face counts its
 number of values.
 
 The face DOF (``face``, last in a space's DOFs) takes the numbers of the part's stable poses
@@ -14,7 +15,7 @@ the [x, y, z, roll, pitch, yaw] vector every kernel takes, so nothing downstream
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -86,6 +87,8 @@ class ConfigurationSpace:
     resolution : (D,) float, the grid step of Eq. 1 (and of histogram entropies); 1 for the face
     faces      : the face DOF's values, when ``face`` is one of ``dofs`` (its low and high
                  are the smallest and largest number -+ 0.5)
+    spread     : std (m, rad) of the fixed DOFs whose value is an earlier estimate, not the
+                 scene's (``carrying``); a fixed DOF not in it is known exactly
     """
 
     name: str
@@ -95,6 +98,7 @@ class ConfigurationSpace:
     fixed: dict[str, float] = field(default_factory=dict)
     resolution: np.ndarray | None = None
     faces: Faces | None = None
+    spread: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         order = [d for d in (*DOF_NAMES, FACE) if d in self.dofs]
@@ -122,6 +126,19 @@ class ConfigurationSpace:
         object.__setattr__(self, "resolution", res)
         fixed = {d: float(self.fixed.get(d, 0.0)) for d in DOF_NAMES if d not in self.dofs}
         object.__setattr__(self, "fixed", fixed)
+        spread = {d: float(v) for d, v in self.spread.items()}
+        if not set(spread) <= set(fixed) or any(not v >= 0.0 for v in spread.values()):
+            raise ActsenseError(f"space {self.name}: a spread needs a fixed DOF and a std >= 0")
+        object.__setattr__(self, "spread", spread)
+
+    def carrying(self, values: dict[str, float], spread: dict[str, float]) -> ConfigurationSpace:
+        """This space with the fixed DOFs in ``values`` set to an earlier estimate, its std
+        ``spread`` (every key of ``values``); the space's own fixed values stay for the others."""
+        if set(values) & set(self.dofs):
+            raise ActsenseError(f"space {self.name}: only a DOF left out of the space can be carried")
+        fixed = {**self.fixed, **{d: float(v) for d, v in values.items()}}
+        kept = {d: v for d, v in self.spread.items() if d not in values}
+        return replace(self, fixed=fixed, spread={**kept, **{d: float(spread[d]) for d in values}})
 
     @property
     def dim(self) -> int:

@@ -300,15 +300,47 @@ class Checker:
         space = level.spaces.get(st.space)
         if space is None:
             self.unknown((*at, "space"), "space", st.space, level.spaces)
-        else:
-            self.check_particles(at, st, space)
-        self.check_choices(at, level, level.q(name), st, space)
+        known = set() if space is None else self.carried_in(level).get(name, set())
+        if space is not None:
+            self.check_particles(at, st, space, known)
+        left_out = frozenset(known - set(space.ranges())) if space is not None else frozenset()
+        self.check_choices(at, level, level.q(name), st, space, left_out)
 
-    def check_particles(self, at: tuple, st, space) -> None:
+    def carried_in(self, level: Level) -> dict[str, set[str]]:
+        """Per subtask of ``level``, the DOFs whose estimate every way into it brings along: a
+        subtask entered only by `carry` arcs (never the start) holds, from each source, that
+        source's DOFs and what was carried into it. The greatest fixed point, so a loop of carry
+        arcs keeps what its way in from the start brings."""
+        dofs = {}
+        for n, st in level.subtasks.items():
+            sp = level.spaces.get(st.space) if isinstance(st, SubtaskSpec) else None
+            dofs[n] = set() if sp is None or sp.face is not None else set(sp.ranges())
+        into: dict[str, list] = {n: [] for n in level.subtasks}
+        for e in self.graph.edges:
+            if e.scope == level.prefix and e.local_dest in into:
+                into[e.local_dest].append(e)
+        everything = {"x", "y", "z", "roll", "pitch", "yaw"}
+        base = {n for n, es in into.items() if n == level.first or not es or any(e.transfer != "carry" for e in es)}
+        est = {n: set() if n in base else set(everything) for n in level.subtasks}
+        changed = True
+        while changed:
+            changed = False
+            for n in level.subtasks:
+                if n in base:
+                    continue
+                new = set(everything)
+                for e in into[n]:
+                    new &= dofs[e.local_source] | est[e.local_source] if dofs[e.local_source] else set()
+                if new != est[n]:
+                    est[n], changed = new, True
+        return est
+
+    def check_particles(self, at: tuple, st, space, carried: set[str] = frozenset()) -> None:
         """Warn when the particles are too few for the space's complexity (Eq. 1): below one per
         twenty grid cells the filter collapses onto a few particles and the stop rule is met
-        by a belief narrower than the evidence."""
-        ranges = space.ranges()
+        by a belief narrower than the evidence. The cells are counted over the DOFs the belief
+        draws over their whole range: not those a `carry` arc always brings an estimate of."""
+        ranges = {d: r for d, r in space.ranges().items() if d not in carried}
         if not ranges or any(hi <= lo for lo, hi in ranges.values()):
             return
         cells = complexity(
@@ -333,7 +365,9 @@ class Checker:
                 which="value",
             )
 
-    def check_choices(self, at: tuple, level: Level, qname: str, st: SubtaskSpec, space) -> None:
+    def check_choices(
+        self, at: tuple, level: Level, qname: str, st: SubtaskSpec, space, carried: frozenset = frozenset()
+    ) -> None:
         """Run the check hook of every choice the subtask names."""
         ctx = CheckContext(
             self.spec,
@@ -344,6 +378,7 @@ class Checker:
             terminals=tuple(self.graph.terminals),
             file=self.graph.file,
             facts=self.facts,
+            carried=carried,
         )
         for key, registry in (
             ("model", MODELS),
@@ -435,7 +470,7 @@ class Checker:
             facts=self.facts,
         )
         self.run_hook(EVENT_REGISTRY.entry(arc.when.kind), arc.when, (*at, "when"), ctx)
-        if arc.transfer in ("lift", "project") and arc.to in level.subtasks:
+        if arc.transfer in ("lift", "project", "carry") and arc.to in level.subtasks:
             self.check_transfer(at, arc, sources, level)
 
     def check_transfer(self, at: tuple, arc, sources: list, level: Level) -> None:
@@ -447,6 +482,16 @@ class Checker:
             if isinstance(s, NestedSubtaskSpec) or s.space not in level.spaces:
                 continue
             a = set(level.spaces[s.space].ranges())
+            if arc.transfer == "carry":
+                face = next((n for n in (s.space, dest.space) if level.spaces[n].face is not None), None)
+                if face is not None:
+                    self.add(
+                        (*at, "transfer"),
+                        f"carry cannot move a face DOF (space {face} has one: its face sets z, roll and pitch); "
+                        "use auto",
+                        which="value",
+                    )
+                    return
             if arc.transfer == "lift" and not a <= b:
                 self.add((*at, "transfer"), f"lift needs {dest.space} to hold every DOF of {s.space}", which="value")
             if arc.transfer == "project" and not b <= a:

@@ -42,7 +42,8 @@ class CheckContext:
     sources : for an event, the specs of the subtasks its arc leaves (a ``*`` arc: all of them);
     spaces : the spaces visible in the graph (name -> SpaceSpec); terminals : the graph's
     terminal states; file : the task file; facts : the mesh's cached facts
-    (engine/build/mesh_facts.py; None when the mesh cannot be read).
+    (engine/build/mesh_facts.py; None when the mesh cannot be read); carried : the DOFs the
+    subtask's space leaves out whose estimate every `carry` arc into it brings along.
     """
 
     task: Any
@@ -54,6 +55,7 @@ class CheckContext:
     terminals: tuple = ()
     file: Path | None = None
     facts: Any = None
+    carried: frozenset = frozenset()
 
 
 @dataclass(frozen=True)

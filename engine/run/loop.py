@@ -29,7 +29,7 @@ from actsense.primitives.errors import ActsenseError
 from actsense.primitives.inference import UpdateResult, systematic_resample
 from actsense.primitives.observation_checks import MAX_REFUSED_IN_A_ROW, motion_time, rest_position
 from actsense.primitives.selection import Selection
-from actsense.primitives.transfer import transfer
+from actsense.primitives.transfer import carried, transfer
 from actsense.primitives.transforms import to_world_frame
 from actsense.primitives.verification import mode_belief
 
@@ -272,6 +272,10 @@ class TaskRun:
         def after(event) -> None:
             src = self._subtask  # the last subtask the belief belongs to (not a nested terminal)
             self.pending -= getattr(arc.predicate, "consumes", frozenset())
+            carry = None
+            if arc.transfer == "carry" and self.state in self.task.subtasks:
+                values, spread = carried(self.belief, self.task.subtasks[self.state].space)
+                carry = {d: (values[d], spread[d]) for d in values}
             self._log(
                 ArcRecord(
                     from_=self._leaf,
@@ -280,6 +284,7 @@ class TaskRun:
                     scope=arc.scope,
                     index=arc.index,
                     event=arc.describe(),
+                    carried=carry,
                     t=self.clock.now(),
                 )
             )
@@ -298,11 +303,11 @@ class TaskRun:
         mem.inference = sub.inference.enter_subtask(mem.inference)
 
     def _enter(self, src: str, dest: str, mode: str) -> None:
-        """Move the belief into the destination subtask's space (lift / project / reset); the
-        evidence carries over unless the belief starts afresh."""
+        """Move the belief into the destination subtask's space (lift / project / reset / carry);
+        the evidence carries over unless the belief starts afresh."""
         old, new = self.task.subtasks[src], self.task.subtasks[dest]
         with self.clock.computing():
-            if mode == "reset" or new.space is not old.space or new.particles != self.belief.n:
+            if mode in ("reset", "carry") or new.space is not old.space or new.particles != self.belief.n:
                 self.belief = transfer(self.belief, new.space, new.particles, self.rng_inference, mode)
                 self.clock.charge("belief_rows", float(new.particles))
             if mode == "reset":

@@ -321,6 +321,11 @@ class ArcRecord(Record):
     event: str = Field(
         description="What fired it: 'contact', 'misses_in_a_row=4', 'finished=localized', or why the run failed"
     )
+    carried: dict[str, tuple[float, float]] | None = Field(
+        None,
+        description="A `carry` arc: the DOFs the entered subtask's space leaves out that take the left "
+        "belief's estimate, {dof: [value, std]} (m, rad); null on other arcs",
+    )
     t: float = Field(description="Run clock, s")
     replayed: Replayed = False
 

@@ -304,10 +304,12 @@ class ArcSpec(Spec):
     from_: str = Field(alias="from", description="Source subtask, or '*' for any subtask")
     to: str = Field(description="Target subtask or terminal state")
     when: Choice = Field(description="The event that fires the arc, by name (see Events below)")  # typed by `task_spec`
-    transfer: Literal["auto", "lift", "project", "reset"] = Field(
+    transfer: Literal["auto", "lift", "project", "reset", "carry"] = Field(
         "auto",
         description="How the belief moves to the target's space: keep shared DOFs and draw new ones "
-        "(auto), lift, project, or start afresh (reset)",
+        "(auto), lift, project, start afresh (reset), or carry: as auto, and the DOFs the target's space "
+        "leaves out are fixed at this belief's estimate (not the space's `fixed`), while those it adds that "
+        "were carried here are drawn about their carried estimate (docs/task-graphs.md)",
     )
 
 

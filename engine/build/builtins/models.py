@@ -40,8 +40,9 @@ def check_yaw_invariant(s, ctx: CheckContext) -> list[Problem]:
 
 def _check_yaw_known(kind: str):
     def check(s, ctx: CheckContext) -> list[Problem]:
-        """A model that changes with yaw, on a space without yaw, takes the yaw as known."""
-        if ctx.space is None or "yaw" in ctx.space.ranges():
+        """A model that changes with yaw, on a space without yaw, takes the yaw as known: said
+        unless the space names its yaw (``fixed: {yaw: ...}``) or a `carry` arc brings it."""
+        if ctx.space is None or "yaw" in ctx.space.ranges() or "yaw" in ctx.space.fixed or "yaw" in ctx.carried:
             return []
         return [
             Problem(
