@@ -74,6 +74,7 @@ class Checker:
         self.out: list[Diagnostic] = []
         self.facts: MeshFacts | None = None
         self.terminals = set(graph.terminals)
+        self._carried_cache: dict[str, dict[str, set[str]]] = {}  # level prefix -> carried_in
 
     def add(self, path: tuple, message: str, severity: str = "error", which: str = "auto") -> None:
         file, line, col = self.loaded.marks.locate(path, which)
@@ -310,7 +311,12 @@ class Checker:
         """Per subtask of ``level``, the DOFs whose estimate every way into it brings along: a
         subtask entered only by `carry` arcs (never the start) holds, from each source, that
         source's DOFs and what was carried into it. The greatest fixed point, so a loop of carry
-        arcs keeps what its way in from the start brings."""
+        arcs keeps what its way in from the start brings. Computed once per graph level."""
+        if level.prefix not in self._carried_cache:
+            self._carried_cache[level.prefix] = self._carried_in(level)
+        return self._carried_cache[level.prefix]
+
+    def _carried_in(self, level: Level) -> dict[str, set[str]]:
         dofs = {}
         for n, st in level.subtasks.items():
             sp = level.spaces.get(st.space) if isinstance(st, SubtaskSpec) else None

@@ -32,12 +32,16 @@ ROOT = Path(__file__).resolve().parents[2]
 DECOUPLED = ROOT / "tasks" / "examples" / "tilted_6dof.yaml"
 FLAT = ROOT / "tasks" / "examples" / "tilted_6dof_flat.yaml"
 TOL_M, TOL_DEG = 0.005, 2.0
-#: the physics probe's settings (tasks/physics/solid_rectangle.yaml), and the filter noise its
-#: calibration gave there: friction tilts the measured normal up to atan(mu)
+#: the physics probe's settings (tasks/physics/solid_rectangle.yaml), and the normal model its
+#: calibration gave there: friction tilts the measured normal up to atan(mu) toward the reversed
+#: motion (the arc model), a few normals are outliers; each subtask keeps its own sigma_n
 PHYSICS = (
     "backend={physics: {friction: 0.3, force_threshold: 2.0, force_noise: 0.05, force_bias: 0.05, control_rate: 1000}}"
 )
-PHYSICS_FILTER = {"sigma_n": 0.05, "friction": 0.3, "normal_model": "arc", "normal_outlier": 0.075}
+PHYSICS_FILTER = {"friction": 0.3, "normal_model": "arc", "normal_outlier": 0.075}
+#: the 6-DOF filters (the decoupled F, the flat S) also take the physics probe's finer contact
+#: points; the subtasks before F keep their wide sigma_p, which covers the DOFs they leave out
+PHYSICS_FINE = {"sigma_p": 0.001}
 
 
 def symmetries() -> np.ndarray:
@@ -67,8 +71,9 @@ def physics_overrides(path: Path) -> list[str]:
 
     task = load_task(path)[0]
     out = [PHYSICS]
-    for name in task.spec.subtasks:
-        out += [f"subtasks.{name}.inference.particle_filter.{k}={v}" for k, v in PHYSICS_FILTER.items()]
+    for name, sub in task.subtasks.items():
+        noise = {**PHYSICS_FILTER, **(PHYSICS_FINE if sub.space.dim == 6 else {})}
+        out += [f"subtasks.{name}.inference.particle_filter.{k}={v}" for k, v in noise.items()]
     return out
 
 
@@ -183,7 +188,7 @@ def jobs(seeds: range, backend: str, flat_counts: list[int], sets: dict[str, lis
     if "flat" in sides:
         for n in flat_counts:
             ov = (*extra[FLAT], f"subtasks.S.particles={n}", *sets.get("S", []))
-            variants.append((f"flat {n // 1000}k", FLAT, ov))
+            variants.append((f"flat {n // 1000}k" if n % 1000 == 0 else f"flat {n}", FLAT, ov))
     out = []
     for seed in seeds:
         truth = World.draw(truth_task, seed).true_pose.tolist()
