@@ -3,7 +3,7 @@ probe, and one run over the TCP link, reduced to what a run did (moves, observat
 estimates, arcs, result). A refactor proves itself by reproducing them exactly.
 
 Record (only when behaviour is meant to change, with the reason in the commit message):
-    python tests/golden/golden.py record
+    python tests/golden/golden.py record [--missing]   # --missing: only the cases the file lacks (a new task)
 Check (tests/test_golden.py does this):
     python tests/golden/golden.py check [NAME...]
 
@@ -165,9 +165,15 @@ def other_machine() -> str | None:
     return f"the golden runs were recorded on another machine ({diff})"
 
 
-def record() -> None:
-    runs = {}
+def record(missing_only: bool = False) -> None:
+    """Run and store every case (``missing_only``: only the cases the file lacks, a new task's,
+    keeping every recorded one as it is)."""
+    runs = load() if missing_only and GOLDEN.exists() else {}
+    if missing_only and runs and other_machine():
+        raise SystemExit(f"cannot add to the golden runs: {other_machine()}")
     for case in cases():
+        if case["name"] in runs:
+            continue
         runs[case["name"]] = run_case(case)
         print(case["name"], runs[case["name"]]["end"]["final_state"], len(runs[case["name"]]["steps"]), flush=True)
     GOLDEN.write_text(json.dumps(runs, indent=1, sort_keys=True) + "\n")
@@ -192,7 +198,7 @@ def differences(name: str, got: dict, want: dict) -> list[str]:
 
 def main(argv: list[str]) -> int:
     if argv and argv[0] == "record":
-        record()
+        record(missing_only="--missing" in argv[1:])
         return 0
     want = load()
     names = argv[1:] or list(want)
