@@ -158,8 +158,15 @@ def _log(path: Path) -> list[dict]:
 
 
 def _stop(proc: subprocess.Popen) -> tuple[int, str, str]:
+    """Ctrl-C, as a user stops the view; a process that has not exited WAIT_S later is killed
+    (never left behind) and the test fails saying so."""
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=30)
+    try:
+        out, err = proc.communicate(timeout=WAIT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        raise AssertionError(f"{proc.args[1:3]} did not exit {WAIT_S:g} s after Ctrl-C; killed. stderr: {err}")
     return proc.returncode, out, err
 
 
