@@ -267,25 +267,76 @@ def cell(oks: list[bool]) -> str:
 
 
 def table(results: list[dict], ks: tuple[int, ...]) -> str:
+    """Per k: the cases the peer ran, theirs and ours (a), (b) on those same cases; then ours
+    over every case (the same when the peer ran them all)."""
     lines = [
         "| k | theirs (python-cope) | ours (a) the run | ours (b) k contacts only | "
-        "s per estimate: theirs CPU / (a) run clock / (b) CPU |",
-        "|---|---|---|---|---|",
+        "s per estimate: theirs CPU / (a) run clock / (b) CPU | ours (a) / (b), every case |",
+        "|---|---|---|---|---|---|",
     ]
     for k in ks:
-        rows = [r["k"][k] for r in results if "ours_a" in r["k"].get(k, {})]
+        every = [r["k"][k] for r in results if "ours_a" in r["k"].get(k, {})]
+        rows = [c for c in every if "theirs" in c]
         mean = lambda key: np.mean([r[key]["cpu_s"] for r in rows]) if rows else float("nan")  # noqa: E731
         lines.append(
             f"| {k} | {cell([r['theirs']['ok'] for r in rows])} | {cell([r['ours_a']['ok'] for r in rows])} | "
             f"{cell([r['ours_b']['ok'] for r in rows])} | "
-            f"{mean('theirs'):.2f} / {mean('ours_a'):.2f} / {mean('ours_b'):.2f} |"
+            f"{mean('theirs'):.2f} / {mean('ours_a'):.2f} / {mean('ours_b'):.2f} | "
+            f"{cell([r['ours_a']['ok'] for r in every])} / {cell([r['ours_b']['ok'] for r in every])} |"
         )
     return "\n".join(lines)
+
+
+def attach_peer(results: list[dict], peer: dict) -> None:
+    """Score the peer's rows ({case id: row}) into ``results``; a case without a row stays
+    without ``theirs`` (the peer was stopped before it)."""
+    for r in results:
+        for c in r["k"].values():
+            if "peer_case" not in c or c["peer_case"]["id"] not in peer:
+                continue
+            p = peer[c["peer_case"]["id"]]
+            if p["estimate"] is None:
+                c["theirs"] = {"ok": False, "error": p["error"], "cpu_s": p["cpu_s"]}
+            else:
+                T = np.asarray(p["estimate"], dtype=float)
+                c["theirs"] = score(T, np.asarray(c["T_true"]), np.asarray(r["target"]), r["turns"])
+                c["theirs"]["cpu_s"] = p["cpu_s"]
+
+
+def line(r: dict) -> str:
+    """One run: its contacts and, per k, each side's target and rotation errors."""
+
+    def side(c: dict, name: str) -> str:
+        if name not in c:
+            return f"{name} not run"
+        if "target_m" not in c[name]:
+            return f"{name} error"
+        return f"{name} {c[name]['target_m'] * 1000:.1f} mm {math.degrees(c[name]['angle_rad']):.1f} deg"
+
+    parts = [
+        f"k={k}: " + (c["skipped"] if "skipped" in c else " ".join(side(c, n) for n in ("theirs", "ours_a", "ours_b")))
+        for k, c in r["k"].items()
+    ]
+    return f"seed {r['seed']}: {r['contacts']} contacts; " + "; ".join(parts)
 
 
 def parse_seeds(text: str) -> list[int]:
     a, _, b = text.partition(":")
     return list(range(int(a), int(b))) if b else [int(a)]
+
+
+def peer_rows(args, results: list[dict], sets: tuple[str, ...], params: dict) -> dict:
+    """The peer's rows: read from --peer-out files, else run (in --peer-dir when given)."""
+    if args.peer_out:
+        rows = [json.loads(line) for f in args.peer_out for line in f.read_text().splitlines() if line.strip()]
+        return {r["id"]: r for r in rows}
+    cases = [c["peer_case"] for r in results for c in r["k"].values() if "peer_case" in c]
+    mesh, workers = load(args.task, sets).object_model.mesh, args.peer_workers or args.workers
+    if args.peer_dir:
+        args.peer_dir.mkdir(parents=True, exist_ok=True)
+        return run_peer(args.cope, args.cope_python, mesh, cases, params, workers, args.peer_dir)
+    with tempfile.TemporaryDirectory(prefix="cope_compare_") as tmp:
+        return run_peer(args.cope, args.cope_python, mesh, cases, params, workers, Path(tmp))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -300,8 +351,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cope-python", default=sys.executable, help="Python with the peer's packages")
     ap.add_argument("--cope-M", type=int, default=PEER_PARAMS["M"], help="peer's particles per neighbourhood")
     ap.add_argument("--json", type=Path, help="write every case here")
+    ap.add_argument(
+        "--peer-out",
+        type=Path,
+        action="append",
+        default=[],
+        help="score the peer's rows from this JSONL file of cope_peer.py (repeatable) instead of running it",
+    )
+    ap.add_argument("--no-peer", action="store_true", help="stop after our side (with --json: written there)")
+    ap.add_argument("--peer-workers", type=int, choices=(1, 2), help="processes of the peer (default --workers)")
+    ap.add_argument("--peer-dir", type=Path, help="keep the peer's cases and rows here; a rerun resumes them")
+    ap.add_argument("--ours", type=Path, help="our side from this --json of an earlier run instead of computing it")
     args = ap.parse_args(argv)
-    if args.cope is None or not (args.cope / "cope" / "particlelib.py").exists():
+    if not args.no_peer and (args.cope is None or not (args.cope / "cope" / "particlelib.py").exists()):
         print(GET_PEER)
         return 2
     ks = tuple(int(k) for k in args.ks.split(","))
@@ -310,43 +372,22 @@ def main(argv: list[str] | None = None) -> int:
     logdir = args.logs or Path(tempfile.mkdtemp(prefix="cope_compare_logs_"))
     logdir.mkdir(parents=True, exist_ok=True)
     logs = [str(logdir / f"{Path(args.task).stem}-seed{s}.jsonl") for s in seeds]
-    with ProcessPoolExecutor(args.workers) as pool:  # before this process loads a task (no fork of its kernels)
-        list(pool.map(make_log, [(args.task, sets, s, log) for s, log in zip(seeds, logs)]))
-        results = list(pool.map(case, [(args.task, sets, log, ks) for log in logs]))
-    task = load(args.task, sets)
+    if args.ours:  # our side as an earlier --json wrote it (k keys come back as strings)
+        results = json.loads(args.ours.read_text())["results"]
+        for r in results:
+            r["k"] = {int(k): c for k, c in r["k"].items()}
+    else:
+        with ProcessPoolExecutor(args.workers) as pool:  # before this process loads a task (no fork of its kernels)
+            list(pool.map(make_log, [(args.task, sets, s, log) for s, log in zip(seeds, logs)]))
+            results = list(pool.map(case, [(args.task, sets, log, ks) for log in logs]))
     params = dict(PEER_PARAMS, M=args.cope_M)
-    cases = [c["peer_case"] for r in results for c in r["k"].values() if "peer_case" in c]
-    with tempfile.TemporaryDirectory(prefix="cope_compare_") as tmp:
-        peer = run_peer(args.cope, args.cope_python, task.object_model.mesh, cases, params, args.workers, Path(tmp))
+    if args.json:  # our side first: the peer's stage is the long one
+        args.json.write_text(json.dumps({"task": args.task, "sets": sets, "results": results}, default=float))
+    if args.no_peer and not args.peer_out:
+        return 0
+    attach_peer(results, peer_rows(args, results, sets, params))
     for r in results:
-        for k, c in r["k"].items():
-            if "peer_case" not in c:
-                continue
-            p = peer[c["peer_case"]["id"]]
-            if p["estimate"] is None:
-                c["theirs"] = {"ok": False, "error": p["error"], "cpu_s": p["cpu_s"]}
-            else:
-                c["theirs"] = score(
-                    np.asarray(p["estimate"]), np.asarray(c["T_true"]), np.asarray(r["target"]), r["turns"]
-                )
-                c["theirs"]["cpu_s"] = p["cpu_s"]
-        print(
-            f"seed {r['seed']}: {r['contacts']} contacts; "
-            + "; ".join(
-                f"k={k}: "
-                + (
-                    c["skipped"]
-                    if "skipped" in c
-                    else " ".join(
-                        f"{side} {c[side]['target_m'] * 1000:.1f} mm {math.degrees(c[side]['angle_rad']):.1f} deg"
-                        if "target_m" in c[side]
-                        else f"{side} error"
-                        for side in ("theirs", "ours_a", "ours_b")
-                    )
-                )
-                for k, c in r["k"].items()
-            )
-        )
+        print(line(r))
     print()
     print(table(results, ks))
     errors = sum(1 for r in results for c in r["k"].values() if c.get("theirs", {}).get("error"))

@@ -6,7 +6,8 @@ Python (its venv has numpy, scipy, trimesh, matplotlib; actsense is not importab
 CASES.json: {"mesh": {"vertices": (V, 3), "faces": (F, 3)}, "params": {...}, "cases": [...]}, one
 case per (run, k): its seed, the k measurements [[point (3,), normal (3,)], ...] (world frame, m,
 unit normal out of the part) and the prior: "centre" (4, 4) and "sigma0" (6, 6). One JSON line per
-case: the estimate (4, 4) and the CPU seconds it took, or the peer's error. Nothing of the peer is
+case: the estimate (4, 4) and the CPU seconds it took, or the peer's error. Cases already in OUT.jsonl
+are skipped, so a stopped run carries on where it stopped. Nothing of the peer is
 copied here: it is imported from its checkout.
 """
 
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import sys
 import time
@@ -34,8 +36,14 @@ def main(argv: list[str] | None = None) -> int:
     spec = json.load(open(args.cases))
     mesh = trimesh.Trimesh(np.asarray(spec["mesh"]["vertices"]), np.asarray(spec["mesh"]["faces"]), process=False)
     p = spec["params"]
-    with open(args.out, "w") as out:
+    done = set()
+    if os.path.exists(args.out):  # a stopped stage resumes: the cases it finished are kept
+        with open(args.out) as f:
+            done = {json.loads(line)["id"] for line in f if line.strip()}
+    with open(args.out, "a") as out:
         for case in spec["cases"]:
+            if case["id"] in done:
+                continue
             # the peer draws from numpy's global generator (and Python's random in its RANSAC):
             # seeded per case, so each estimate is a function of the case alone
             np.random.seed(case["seed"])
