@@ -287,6 +287,25 @@ def table(results: list[dict], ks: tuple[int, ...]) -> str:
     return "\n".join(lines)
 
 
+def medians(results: list[dict], ks: tuple[int, ...]) -> str:
+    """Per k, on the cases the peer ran: each side's median target error (mm) and rotation
+    error (deg)."""
+    lines = ["| k | theirs mm / deg | ours (a) mm / deg | ours (b) mm / deg |", "|---|---|---|---|"]
+    for k in ks:
+        rows = [r["k"][k] for r in results if "theirs" in r["k"].get(k, {}) and "ours_a" in r["k"][k]]
+        cells = []
+        for side in ("theirs", "ours_a", "ours_b"):
+            got = [c[side] for c in rows if "target_m" in c[side]]
+            if not got:
+                cells.append("-")
+                continue
+            mm = 1000 * np.median([g["target_m"] for g in got])
+            deg = math.degrees(np.median([g["angle_rad"] for g in got]))
+            cells.append(f"{mm:.1f} / {deg:.1f}")
+        lines.append(f"| {k} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def attach_peer(results: list[dict], peer: dict) -> None:
     """Score the peer's rows ({case id: row}) into ``results``; a case without a row stays
     without ``theirs`` (the peer was stopped before it)."""
@@ -390,6 +409,8 @@ def main(argv: list[str] | None = None) -> int:
         print(line(r))
     print()
     print(table(results, ks))
+    print()
+    print(medians(results, ks))
     errors = sum(1 for r in results for c in r["k"].values() if c.get("theirs", {}).get("error"))
     skipped = sum(1 for r in results for c in r["k"].values() if "skipped" in c)
     print(f"peer errors: {errors}; cases left out: {skipped}; logs in {logdir}")
