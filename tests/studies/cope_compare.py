@@ -227,10 +227,19 @@ def case(job: tuple[str, tuple[str, ...], str, tuple[int, ...]]) -> dict:
 # ---- theirs ----------------------------------------------------------------------------------
 
 
+def read_rows(files) -> dict:
+    """{case id: row} of cope_peer.py's JSONL outputs (a later row of an id wins)."""
+    rows = [json.loads(line) for f in files for line in Path(f).read_text().splitlines() if line.strip()]
+    return {r["id"]: r for r in rows}
+
+
 def run_peer(cope: Path, python: str, mesh, cases: list[dict], params: dict, workers: int, tmp: Path) -> dict:
-    """python-cope on every case, split over ``workers`` processes of the peer's Python ->
+    """python-cope on every case not already in ``tmp``'s outputs (a stopped stage resumes,
+    with any number of workers), split over ``workers`` processes of the peer's Python ->
     {case id: {"estimate", "error", "cpu_s"}}."""
-    chunks = [cases[i::workers] for i in range(workers)]
+    rows = read_rows(sorted(tmp.glob("peer_out_*.jsonl")))
+    todo = [c for c in cases if c["id"] not in rows]
+    chunks = [todo[i::workers] for i in range(workers)]
     procs = []
     for j, chunk in enumerate(c for c in chunks if c):
         spec = tmp / f"peer_cases_{j}.json"
@@ -244,15 +253,11 @@ def run_peer(cope: Path, python: str, mesh, cases: list[dict], params: dict, wor
             )
         )
         out = tmp / f"peer_out_{j}.jsonl"
-        procs.append((out, subprocess.Popen([python, str(PEER), "--cope", str(cope), str(spec), str(out)])))
-    rows = {}
-    for out, p in procs:
+        procs.append(subprocess.Popen([python, str(PEER), "--cope", str(cope), str(spec), str(out)]))
+    for p in procs:
         if p.wait() != 0:
             raise SystemExit(f"{PEER}: the peer's run failed (exit {p.returncode})")
-        for line in out.read_text().splitlines():
-            r = json.loads(line)
-            rows[r["id"]] = r
-    return rows
+    return read_rows(sorted(tmp.glob("peer_out_*.jsonl")))
 
 
 # ---- the table -------------------------------------------------------------------------------
@@ -347,8 +352,7 @@ def parse_seeds(text: str) -> list[int]:
 def peer_rows(args, results: list[dict], sets: tuple[str, ...], params: dict) -> dict:
     """The peer's rows: read from --peer-out files, else run (in --peer-dir when given)."""
     if args.peer_out:
-        rows = [json.loads(line) for f in args.peer_out for line in f.read_text().splitlines() if line.strip()]
-        return {r["id"]: r for r in rows}
+        return read_rows(args.peer_out)
     cases = [c["peer_case"] for r in results for c in r["k"].values() if "peer_case" in c]
     mesh, workers = load(args.task, sets).object_model.mesh, args.peer_workers or args.workers
     if args.peer_dir:
