@@ -22,11 +22,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from trials import wilson  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 DECOUPLED = ROOT / "tasks" / "examples" / "tilted_6dof.yaml"
@@ -122,17 +126,6 @@ def trial(job: tuple[str, str, tuple[str, ...], int, list[float]]) -> dict:
         "particle_updates": updates[0],
         "path": ">".join(r.path),
     }
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """The 95 % Wilson interval of a proportion k / n."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return c - h, c + h
 
 
 def mean_ci(values: list[float]) -> tuple[float, float]:
