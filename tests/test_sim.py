@@ -40,12 +40,21 @@ def test_head_on_contacts_match_trimesh_rays(name, request, rng):
         end = start + 0.6 * d
         move = GuardedMove(np.array([[start[0], start[1], 0.3], start, end]), np.array([0.25, 0.05]))
         obs = sim.execute(move)
-        # independent: the probe centre stops where it first comes within R of the surface
+        # independent: the probe centre stops where it first comes within R of the surface, on
+        # 6,001 samples of the path; only those near the surface are queried: the distance to
+        # the surface changes by at most the step between two samples of a coarse tenth, so a
+        # coarse interval both of whose ends lie farther than R + step holds no touching sample
+        # before the path's first entry (the path starts outside the part)
         ts = np.linspace(0, 1, 6001)
         centres = start + ts[:, None] * (end - start)
-        _, dist, _ = trimesh.proximity.closest_point(world, centres)
-        inside = world.contains(centres)
-        touching = (dist <= R) | inside
+        step = 10 * np.linalg.norm(end - start) / 6000
+        _, coarse, _ = trimesh.proximity.closest_point(world, centres[::10])
+        near = np.flatnonzero(np.minimum(coarse[:-1], coarse[1:]) <= R + step)
+        idx = np.unique((10 * near[:, None] + np.arange(11)).ravel())
+        touching = np.zeros(len(centres), dtype=bool)
+        if len(idx):
+            _, dist, _ = trimesh.proximity.closest_point(world, centres[idx])
+            touching[idx] = (dist <= R) | world.contains(centres[idx])
         assert obs.contact == touching.any()
         if not obs.contact:
             continue
