@@ -113,3 +113,11 @@ def test_pace_time_to_the_first_move_is_a_fresh_process_s_start_up():
 
     t = first_move_s(1)
     assert 0.0 < t < 120.0
+
+
+def test_pace_a_failing_fresh_process_is_one_error_naming_it():
+    from actsense.engine.errors import ActsenseError
+    from actsense.engine.tools.benchmarks.pace import _python
+
+    with pytest.raises(ActsenseError, match=r"benchmark pace: a fresh process failed \(exit 1\): .*ZeroDivisionError"):
+        _python("1 / 0")

@@ -12,8 +12,8 @@ from typing import Callable
 
 class Listener:
     """Override what you need: ``on_record(run, record)`` for every record the run makes,
-    ``on_move(run, move)`` just before a checked move goes to the backend (the run then waits
-    for the robot: work done now does not hold the run up), ``on_end(run)`` once when the run is
+    ``on_move(run, move)`` just before a checked move goes to the backend (called on the run's
+    thread, as the others: what it does delays the move), ``on_end(run)`` once when the run is
     over (after its last record, also after a crash)."""
 
     def on_record(self, run, record) -> None:

@@ -75,21 +75,26 @@ print(FirstMove.seen - float(os.environ["ACTSENSE_T0"]))
 """
 
 
+def _checked(cmd: list[str], env: dict | None, what: str) -> subprocess.CompletedProcess:
+    """``cmd`` in a fresh process from the repository's root; a failure is one ActsenseError
+    naming what was timed and the process's last line of stderr."""
+    out = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})}, cwd=ROOT)
+    if out.returncode != 0:
+        from actsense.engine.errors import ActsenseError
+
+        last = (out.stderr.strip().splitlines() or ["no output"])[-1]
+        raise ActsenseError(f"benchmark pace: {what} failed (exit {out.returncode}): {last}")
+    return out
+
+
 def _python(code: str, env: dict | None = None, args: tuple = ()) -> str:
-    out = subprocess.run(
-        [sys.executable, "-c", code, *args],
-        capture_output=True,
-        text=True,
-        env={**os.environ, **(env or {})},
-        cwd=ROOT,
-        check=True,
-    )
+    out = _checked([sys.executable, "-c", code, *args], env, "a fresh process")
     return out.stdout.strip().splitlines()[-1]
 
 
-def _wall(cmd: list[str], env: dict | None = None) -> float:
+def _wall(cmd: list[str], what: str) -> float:
     t0 = time.perf_counter()
-    subprocess.run(cmd, capture_output=True, env={**os.environ, **(env or {})}, cwd=ROOT, check=True)
+    _checked(cmd, None, what)
     return time.perf_counter() - t0
 
 
@@ -114,8 +119,8 @@ def warm_run_s(repeats: int) -> float:
     with tempfile.TemporaryDirectory(prefix="actsense-pace-") as tmp:
         cmd = [sys.executable, "-m", "actsense.engine.cli.main", "run", str(RUN_TASK), "--seed", "1", "--quiet"]
         cmd += ["--log", str(Path(tmp) / "run.jsonl")]
-        _wall(cmd)  # the caches warm
-        return statistics.median(_wall(cmd) for _ in range(repeats))
+        _wall(cmd, "actsense run")  # the caches warm
+        return statistics.median(_wall(cmd, "actsense run") for _ in range(repeats))
 
 
 def table2_s(workers: int | None, out: Path) -> float:
@@ -125,7 +130,7 @@ def table2_s(workers: int | None, out: Path) -> float:
     cmd += ["--log-dir", str(out), "--results", str(out / "results.csv")]
     if workers is not None:
         cmd += ["--workers", str(workers)]
-    return _wall(cmd)
+    return _wall(cmd, "the Table 2 bench")
 
 
 def run_pace(repeats: int = 3, suite: bool = False, table2: bool = False) -> dict:
@@ -148,7 +153,7 @@ def run_pace(repeats: int = 3, suite: bool = False, table2: bool = False) -> dic
     fig["first_move_s"] = first_move_s(repeats)
     fig["warm_run_s"] = warm_run_s(repeats)
     if suite:
-        fig["suite_s"] = _wall([sys.executable, "-m", "pytest", "-q", "-n", "auto"])
+        fig["suite_s"] = _wall([sys.executable, "-m", "pytest", "-q", "-n", "auto"], "the test suite")
     if table2:
         with tempfile.TemporaryDirectory(prefix="actsense-pace-") as tmp:
             serial = [table2_s(1, Path(tmp) / f"serial{k}") for k in range(3)]
