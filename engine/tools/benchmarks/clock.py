@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 import numpy as np
 
-from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, wants_json
+from actsense.engine.tools.benchmarks.base import CHECKOUT, Benchmark, add_json_arguments, wants_json
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = CHECKOUT
 #: (task file, overrides): the bundled tasks (grid kernels where `geometry: auto` picks them) and
 #: two on the exact kernel, so every kind of counted work is in the fit
 DEFAULT_TASKS = [

@@ -34,9 +34,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, wants_json
+from actsense.engine.tools.benchmarks.base import CHECKOUT, Benchmark, add_json_arguments, wants_json
 
-ROOT = Path(__file__).resolve().parents[3]
+ROOT = CHECKOUT
 RUN_TASK = ROOT / "tasks" / "table2" / "v_block.yaml"
 
 #: (key, what, unit, target, "max": the figure must stay at or below the target / "min": at or above)

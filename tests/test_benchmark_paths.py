@@ -1,0 +1,20 @@
+"""The benchmarks find the bundled tasks and meshes from any working directory."""
+
+from __future__ import annotations
+
+import os
+
+from actsense.engine.tools.benchmarks import clock, geometry, pace, physics
+
+
+def test_default_task_files_exist_from_another_directory(tmp_path):
+    here = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        for path, _ in clock.DEFAULT_TASKS:
+            assert (clock.ROOT / path).is_file(), path
+        assert pace.RUN_TASK.is_file()
+        assert (physics._tasks_dir() / "table2" / "solid_rectangle.yaml").is_file()
+        assert geometry.bundled_meshes(), "no bundled mesh found"
+    finally:
+        os.chdir(here)
