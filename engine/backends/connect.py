@@ -40,9 +40,16 @@ class UnavailableBackend(ProbeBackend):
 
 
 def remote_settings(task) -> RemoteBackendSpec:
-    """The task's `backend: {remote: ...}` settings, or the defaults."""
+    """The task's `backend: {remote: ...}` settings, or the defaults. A task written for the
+    physics probe keeps its guard: its ``force_threshold`` is the guard of every move sent to a
+    robot, so the file tuned against the physics probe stops the robot at the force it declared
+    (and a served physics probe runs it as the in-process one does)."""
     spec = task.spec.backend
-    return spec.body if spec.kind == "remote" else RemoteBackendSpec()
+    if spec.kind == "remote":
+        return spec.body
+    if spec.kind == "physics":
+        return RemoteBackendSpec(force_threshold=spec.body.force_threshold)
+    return RemoteBackendSpec()
 
 
 def read_token(path: str | Path, base: Path | None = None) -> str:

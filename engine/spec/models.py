@@ -352,7 +352,11 @@ class PhysicsBackendSpec(Spec):
     friction: NonNegative = Field(0.3, description="Coulomb friction coefficient mu between tip and part")
     contact_stiffness: Positive = Field(2.0e4, description="Contact stiffness (N/m): tip, part and flange in series")
     contact_damping: NonNegative = Field(200.0, description="Contact damping (N s/m)")
-    force_threshold: Positive = Field(2.0, description="A guarded move stops when the sensed force exceeds this (N)")
+    force_threshold: Positive = Field(
+        2.0,
+        description="A guarded move stops when the sensed force exceeds this (N); run on a robot "
+        "(--backend tcp://), the guard of every move",
+    )
     force_noise: NonNegative = Field(0.05, description="F/T sensor noise, std per axis and sample (N)")
     force_bias: NonNegative = Field(
         0.05, description="F/T sensor bias after taring, std per axis, drawn once per run (N)"
