@@ -5,7 +5,10 @@ compute slowdowns, in one command on both cores; mean total time with 95 % t int
 
 By default compute is charged by the session's default clock, the cost-model clock
 (deterministic: the same figures on any machine and under any load); ``--clock cpu`` charges
-process CPU time instead (``trials.ProcessTimeClock``, after one warm-up run per task and process).
+process CPU time instead (``trials.ProcessTimeClock``, after one warm-up run per task and process),
+``--clock wall`` the wall time the engine spent computing (``SimClock``, as ``actsense run --clock
+wall``; after the same warm-up). Act-reason's rows are followed by its paired difference from the
+others on the same seeds (mean and 95 % t interval).
 """
 
 from __future__ import annotations
@@ -36,6 +39,23 @@ SELECTORS = {"act-reason": "v_block_act_reason.yaml", "H-min": "v_block_entropy.
 PAPER = {"act-reason": 40.1, "H-min": 61.0, "random": 54.0}  # Table 3, mean total time (s)
 
 
+def paired_differences(runs, keys, slowdowns, chosen) -> list[dict]:
+    """Act-reason's total time minus each other selector's on the same seeds, per slowdown:
+    the mean, its 95 % t half-width and the mean relative to the other's mean (printed too)."""
+    paired = []
+    if "act-reason" not in chosen:
+        return paired
+    for k in slowdowns:
+        by = {n: {r["seed"]: r["time"]["total_s"] for r, kk in zip(runs, keys) if kk == (k, n)} for n in chosen}
+        for other in (n for n in chosen if n != "act-reason"):
+            d = [by["act-reason"][s] - by[other][s] for s in by["act-reason"] if s in by[other]]
+            m, h = mean_ci(d)
+            rel = m / mean_interval(list(by[other].values()))[0]
+            paired.append({"slowdown": k, "minus": other, "n": len(d), "mean_s": m, "ci95_half_s": h, "relative": rel})
+            print(f"{k:>8g} act-reason - {other:<8s} {m:+7.2f} +/- {h or 0:.2f} s ({rel:+.1%}) over {len(d)} seeds")
+    return paired
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0:100")
@@ -45,10 +65,10 @@ def main(argv=None) -> int:
     ap.add_argument("--selectors", default=",".join(SELECTORS), help="comma list of " + ", ".join(SELECTORS))
     ap.add_argument(
         "--clock",
-        choices=["cpu", "default"],
+        choices=["cpu", "wall", "default"],
         default="default",
         help="default: the session's default clock (the cost-model clock); cpu: compute charged in "
-        "process CPU time after a warm-up run per task and process",
+        "process CPU time, wall: in wall time, each after a warm-up run per process",
     )
     a = ap.parse_args(argv)
     lo, hi = map(int, a.seeds.split(":"))
@@ -102,11 +122,16 @@ def main(argv=None) -> int:
                 f"{k:>8g} {name:>10s} {len(rs):>4d} {loc:>4d} {m:>8.1f} [{lo_:>5.1f}, {hi_:>5.1f}] {c:>9.1f} {e:>7.1f} "
                 f"{n_act:>7.1f} {PAPER[name] if k == 1 else '':>7}"
             )
+    paired = paired_differences(runs, keys, slowdowns, chosen)
     print(f"wall {time.perf_counter() - t0:.0f} s, {len(runs)} runs")
     if a.json:
         Path(a.json).write_text(
             json.dumps(
-                {"rows": rows, "runs": [dict(r, slowdown=k, selector=n) for r, (k, n) in zip(runs, keys)]},
+                {
+                    "rows": rows,
+                    "paired": paired,
+                    "runs": [dict(r, slowdown=k, selector=n) for r, (k, n) in zip(runs, keys)],
+                },
                 default=float,
             )
         )

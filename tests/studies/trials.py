@@ -33,20 +33,22 @@ def run_one(job: tuple) -> dict:
     """(task path, overrides, seed, compute_slowdown) -> the run's result digest. A task is
     loaded once per process: runs own their state (make_run), so they cannot see each other."""
     path, overrides, seed, slowdown = job[:4]
-    cpu_clock = len(job) > 4 and job[4] == "cpu"
+    clock_kind = job[4] if len(job) > 4 else "default"
+    measured = clock_kind in ("cpu", "wall")
     from actsense.engine.build.loader import load_task
     from actsense.engine.run.compose import make_run
 
     key = (path, tuple(overrides))
     if key not in _TASKS:
         _TASKS[key] = load_task(path, overrides)[0]
-        if cpu_clock and not _TASKS.get("warm"):  # compile the numba kernels before any measured run
+        if measured and not _TASKS.get("warm"):  # compile the numba kernels before any measured run
             make_run(_TASKS[key], 10**6 + seed, clock=ProcessTimeClock()).run()
             _TASKS["warm"] = True
     task = _TASKS[key]
     t0 = time.perf_counter()
     records = []
-    clock = ProcessTimeClock(slowdown) if cpu_clock else None
+    clock = {"cpu": ProcessTimeClock, "wall": SimClock}.get(clock_kind)
+    clock = clock(slowdown) if clock else None
     run = make_run(task, seed, compute_slowdown=slowdown, clock=clock, on_action=lambda r, rec: records.append(rec))
     res = run.run().to_dict()
     tol = task.spec.tolerance
