@@ -18,3 +18,18 @@ def test_default_task_files_exist_from_another_directory(tmp_path):
         assert geometry.bundled_meshes(), "no bundled mesh found"
     finally:
         os.chdir(here)
+
+
+def test_default_task_arguments_name_files_that_exist_from_another_directory(tmp_path, monkeypatch):
+    import argparse
+    import importlib
+
+    monkeypatch.chdir(tmp_path)
+    for name in ("validate", "link"):
+        module = importlib.import_module(f"actsense.engine.tools.benchmarks.{name}")
+        bench = next(v for v in vars(module).values() if type(v).__name__ == "Benchmark")
+        p = argparse.ArgumentParser()
+        bench.add_arguments(p)
+        args = p.parse_args([])
+        files = args.files if name == "validate" else [args.task]
+        assert all(os.path.isfile(f) for f in files), (name, files)

@@ -11,6 +11,12 @@ from typing import Callable
 CHECKOUT = Path(__file__).resolve().parents[3]
 
 
+def bundled(path: str) -> str:
+    """A bundled file or folder named relative to the checkout (``tasks/table2/v_block.yaml``):
+    as given when it exists from the working directory, else the checkout's."""
+    return path if Path(path).exists() else str(CHECKOUT / path)
+
+
 @dataclass(frozen=True)
 class Benchmark:
     name: str

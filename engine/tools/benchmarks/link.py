@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, wants_json
+from actsense.engine.tools.benchmarks.base import bundled, Benchmark, add_json_arguments, wants_json
 
 DEFAULT_TASK = "tasks/table2/v_block.yaml"
 
@@ -62,7 +62,9 @@ class _Timed:
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", default=DEFAULT_TASK, help=f"task whose world and moves to use (default {DEFAULT_TASK})")
+    p.add_argument(
+        "--task", default=bundled(DEFAULT_TASK), help=f"task whose world and moves to use (default {DEFAULT_TASK})"
+    )
     p.add_argument("--moves", type=int, default=300, help="guarded moves to time (default 300)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--target-ms", type=float, default=5.0, help="pass when the median link cost is below (ms)")

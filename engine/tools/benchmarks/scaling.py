@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, wants_json
+from actsense.engine.tools.benchmarks.base import bundled, Benchmark, add_json_arguments, wants_json
 from actsense.engine.experiments.results import identity
 
 
@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     from actsense.engine.experiments.executor import default_workers
 
     if not args.tasks:
-        args.tasks = sorted(str(p) for p in Path("tasks/table2").glob("*.yaml"))
+        args.tasks = sorted(str(p) for p in Path(bundled("tasks/table2")).glob("*.yaml"))
     workers = args.workers or default_workers()
     args.log_dir = str(Path(args.log_dir) / "serial")
     trials = plan(args)

@@ -19,13 +19,13 @@ import sys
 import tempfile
 import time
 
-from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, wants_json
+from actsense.engine.tools.benchmarks.base import bundled, Benchmark, add_json_arguments, wants_json
 
 DEFAULT_TASK = "tasks/table2/v_block.yaml"
 
 
 def _add_arguments(p) -> None:
-    p.add_argument("files", nargs="*", default=[DEFAULT_TASK], help=f"task files (default {DEFAULT_TASK})")
+    p.add_argument("files", nargs="*", default=[bundled(DEFAULT_TASK)], help=f"task files (default {DEFAULT_TASK})")
     p.add_argument("--runs", type=int, default=15, help="timed runs per file after the first (default 15)")
     p.add_argument("--cold", action="store_true", help="an empty mesh-facts cache for every run")
     add_json_arguments(p)
