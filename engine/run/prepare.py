@@ -115,20 +115,47 @@ def _on_disk(model, kind: str, res: int | None) -> bool:
     return path.exists()
 
 
-def prepare_task(task: TaskGraph, out=None) -> dict:
+def compile_processes() -> int:
+    """How many processes compile a missing kernel group: ``ACTSENSE_COMPILE_PROCESSES`` when
+    set, else 2 when this machine has two cores to spare (its core count minus the one-minute
+    load average), else 1 (this process). Two is enough: ``compiled.partition`` of either group
+    into three subsets ends no sooner (the longest kernel alone sets the time). On busy cores,
+    more processes only add their own start-up (docs/performance.md)."""
+    env = os.environ.get("ACTSENSE_COMPILE_PROCESSES", "").strip()
+    if env.isdigit():
+        return max(1, int(env))
+    cores = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # not on this platform: assume idle
+        load = 0.0
+    return 2 if cores - load >= 1.5 else 1
+
+
+def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dict:
     """Compile the kernels and build every geometry structure ``task`` will query.
 
     out : a text stream for the one-line notice (default stderr); only written when something
-    is compiled or built from scratch. Returns {"compiled": bool, "built": [labels],
-    "seconds": float}.
+    is compiled or built from scratch. processes : how many processes compile a kernel group
+    whose marker is missing (default ``compile_processes()``); above 1 they compile disjoint
+    kernels into numba's disk cache while this process loads or builds the geometry, then this
+    process loads the kernels from the cache (and compiles any a failed process left). Returns
+    {"compiled": bool, "built": [labels], "seconds": float, "processes": int}.
     """
     t0 = time.perf_counter()
     todo = []
     groups = tuple(g for g in kernel_groups(task) if g not in _WARM)
     markers = {g: _numba_marker(g) for g in groups}
-    fresh_groups = [g for g in groups if compiled.enabled() and not markers[g].exists()]
+    fresh_groups = [g for g in groups if compiled.ENABLED and not markers[g].exists()]
+    processes = compile_processes() if processes is None else max(1, int(processes))
+    compiling = None
+    if fresh_groups and processes > 1:  # started first: they compile while the geometry loads
+        compiling = compiled.compile_in_processes(compiled.group_kernels(tuple(fresh_groups)), processes)
+    if fresh_groups and not compiled.enabled():  # numba not importable: the numpy path, nothing compiles
+        fresh_groups = []
     if fresh_groups:
-        todo.append(f"the numba {' and '.join(fresh_groups)} kernels")
+        where = f" (in {compiling.processes} processes)" if compiling and compiling.processes > 1 else ""
+        todo.append(f"the numba {' and '.join(fresh_groups)} kernels{where}")
     structures = _structures(task)
     fresh = [s for s in structures if not _on_disk(s[1], s[2], s[3])]
     todo += [f"the {kind} kernel of {label}" + (f" ({res} cells)" if res else "") for label, _, kind, res in fresh]
@@ -140,26 +167,43 @@ def prepare_task(task: TaskGraph, out=None) -> dict:
             file=stream,
             flush=True,
         )
-    if groups:
-        compiled.warm_up(groups)
-        _WARM.update(groups)
-        for g in fresh_groups:
-            try:
-                markers[g].parent.mkdir(parents=True, exist_ok=True)
-                markers[g].write_text("compiled\n", encoding="utf-8")
-            except OSError:
-                pass
     for _, model, kind, res in structures:
         model.geometry(kind, res)
-    ref = _EXERCISED.get(id(task))
-    if ref is None or ref() is not task:
-        for sub in task.subtasks.values():
-            try:
-                exercise(sub)
-            except Exception:  # noqa: BLE001 - warm-up only: the run itself reports any error
-                pass
-        _EXERCISED[id(task)] = weakref.ref(task)
+    failed = compiling.wait() if compiling is not None else []
+    if failed and fresh_groups:
+        print(f" (a compiling process failed: {', '.join(failed)} compiled here)", end="", file=stream, flush=True)
+    _warm(groups, [markers[g] for g in fresh_groups])
+    _exercise_once(task)
     seconds = time.perf_counter() - t0
     if todo:
         print(f" done in {seconds:.1f} s", file=stream, flush=True)
-    return {"compiled": bool(fresh_groups), "built": [s[0] for s in fresh], "seconds": seconds}
+    used = (compiling.processes if compiling is not None else 1) if fresh_groups else 0
+    return {"compiled": bool(fresh_groups), "built": [s[0] for s in fresh], "seconds": seconds, "processes": used}
+
+
+def _warm(groups: tuple[str, ...], markers: list[Path]) -> None:
+    """Compile or load the kernels of ``groups`` in this process; then write the ``markers`` of
+    the groups compiled for the first time."""
+    if not groups:
+        return
+    compiled.warm_up(groups)
+    _WARM.update(groups)
+    for marker in markers:
+        try:
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            marker.write_text("compiled\n", encoding="utf-8")
+        except OSError:
+            pass
+
+
+def _exercise_once(task: TaskGraph) -> None:
+    """``exercise`` every subtask of ``task``, once per task object in this process."""
+    ref = _EXERCISED.get(id(task))
+    if ref is not None and ref() is task:
+        return
+    for sub in task.subtasks.values():
+        try:
+            exercise(sub)
+        except Exception:  # noqa: BLE001 - warm-up only: the run itself reports any error
+            pass
+    _EXERCISED[id(task)] = weakref.ref(task)

@@ -302,13 +302,46 @@ def grid_sweep_path(grid, pts: np.ndarray, radius: float, bounds: np.ndarray, mi
 #: the kernels by what uses them: "geometry" every filter and selector on a grid or with
 #: yaw-only frames; "decision" the information gain's fused contact-outcome pass alone (it takes
 #: longer to compile than all the others together, and a task whose selectors compute no
-#: information gain never calls it)
-GROUPS = ("geometry", "decision")
+#: information gain never calls it). Each group lists its kernels by the names ``warm_up``
+#: compiles them under (``_WARM_CALLS``), one a line.
+GROUP_KERNELS = {
+    "geometry": (
+        "signed",
+        "nearest",
+        "sweep",
+        "yaw_frame",
+        "arc",
+        "chord",
+    ),
+    "decision": ("touch_rows",),
+}
+GROUPS = tuple(GROUP_KERNELS)
+
+#: each kernel's first compile relative to the others' (alone in a process, empty cache,
+#: docs/performance.md): what ``partition`` balances the compiling processes by; a kernel
+#: missing here counts as 1
+COMPILE_COST = {
+    "signed": 2.5,
+    "nearest": 3.1,
+    "sweep": 6.9,
+    "yaw_frame": 0.9,
+    "arc": 0.8,
+    "chord": 0.6,
+    "touch_rows": 17.5,
+}
 
 
-def warm_up(groups: tuple[str, ...] = GROUPS) -> float:
-    """Compile (or load from the cache) the kernels of ``groups`` on a tiny grid; returns the
-    seconds spent.
+def group_kernels(groups: tuple[str, ...]) -> tuple[str, ...]:
+    """The kernels of ``groups``, each once, in ``GROUP_KERNELS``' order."""
+    unknown = set(groups) - set(GROUPS)
+    if unknown:
+        raise ValueError(f"unknown kernel groups {sorted(unknown)}: {GROUPS}")
+    return tuple(dict.fromkeys(k for g in GROUPS if g in groups for k in GROUP_KERNELS[g]))
+
+
+def warm_up(groups: tuple[str, ...] = GROUPS, kernels: tuple[str, ...] | None = None) -> float:
+    """Compile (or load from the cache) the kernels of ``groups`` (or the named ``kernels``) on a
+    tiny grid; returns the seconds spent.
 
     numba compiles one machine-code version per argument type, and an array's layout and
     writability are part of its type: the arrays here are typed as the real calls' are (face
@@ -317,31 +350,32 @@ def warm_up(groups: tuple[str, ...] = GROUPS) -> float:
     """
     import time
 
-    from actsense.primitives.geometry.distance_grid import DistanceGrid
-
-    unknown = set(groups) - set(GROUPS)
+    names = group_kernels(groups) if kernels is None else tuple(kernels)
+    unknown = set(names) - set(_WARM_CALLS)
     if unknown:
-        raise ValueError(f"unknown kernel groups {sorted(unknown)}: {GROUPS}")
+        raise ValueError(f"unknown kernels {sorted(unknown)}: {sorted(_WARM_CALLS)}")
     t0 = time.perf_counter()
     if not enabled():
         return 0.0
-    sdf = np.linspace(-1.0, 1.0, 8 * 8 * 8, dtype=np.float32).reshape(8, 8, 8)
-    grid = DistanceGrid(np.zeros(3), 0.1, sdf)
-    faces = np.zeros((8, 8, 8), dtype=np.int32).ravel()
-    normals = np.array([[0.0, 0.0, 1.0]])
-    normals.setflags(write=False)
-    bounds = np.array([[0.1, 0.1, 0.1], [0.6, 0.6, 0.6]])
-    p = np.random.default_rng(0).random((4, 3))
-    if "geometry" in groups:
-        grid_signed(grid, p)
-        grid_nearest(grid, p, faces, normals)
-        grid_sweep(grid, np.stack([p, p[::-1]], axis=1), 0.01, bounds, 0.05, True)
-        yaw_object_frame(p[:2], p, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
-        arc_residual(p, p[::-1], p, 0.3)
-        chord(p, p[::-1])
-    if "decision" in groups:
-        _warm_touch_rows(grid, faces, normals, bounds, p)
+    w = _WarmInputs()
+    for name in names:
+        _WARM_CALLS[name](w)
     return time.perf_counter() - t0
+
+
+class _WarmInputs:
+    """warm_up's tiny grid and inputs, typed as the real calls' are."""
+
+    def __init__(self):
+        from actsense.primitives.geometry.distance_grid import DistanceGrid
+
+        sdf = np.linspace(-1.0, 1.0, 8 * 8 * 8, dtype=np.float32).reshape(8, 8, 8)
+        self.grid = DistanceGrid(np.zeros(3), 0.1, sdf)
+        self.faces = np.zeros((8, 8, 8), dtype=np.int32).ravel()
+        self.normals = np.array([[0.0, 0.0, 1.0]])
+        self.normals.setflags(write=False)
+        self.bounds = np.array([[0.1, 0.1, 0.1], [0.6, 0.6, 0.6]])
+        self.p = np.random.default_rng(0).random((4, 3))
 
 
 class _WarmGeometry:
@@ -357,12 +391,128 @@ class _WarmGeometry:
         return False
 
 
-def _warm_touch_rows(grid, faces, normals, bounds, p: np.ndarray) -> None:
+def _warm_touch_rows(w: _WarmInputs) -> None:
     """Compile ``touch_rows``' kernels with the argument types the decision passes."""
-    geo = _WarmGeometry(grid, faces, normals, bounds)
+    p = w.p
+    geo = _WarmGeometry(w.grid, w.faces, w.normals, w.bounds)
     local_w = np.ascontiguousarray(np.stack([p[:3], p[1:4]]))
     m = np.array([1, 2])
     cpen = np.zeros((2, 3))
     chit = np.zeros((2, 3), dtype=np.int64)
     for phi_max in (0.3, None):
         touch_rows(geo, p[:2], p[:2, 0], p[:2, 1], local_w, m, p[:2], p[1:3], p[2:4], p[:2], cpen, chit, 0.01, phi_max)
+
+
+#: how ``warm_up`` compiles each kernel of ``GROUP_KERNELS``: one call with the real calls' types
+_WARM_CALLS = {
+    "signed": lambda w: grid_signed(w.grid, w.p),
+    "nearest": lambda w: grid_nearest(w.grid, w.p, w.faces, w.normals),
+    "sweep": lambda w: grid_sweep(w.grid, np.stack([w.p, w.p[::-1]], axis=1), 0.01, w.bounds, 0.05, True),
+    "yaw_frame": lambda w: yaw_object_frame(
+        w.p[:2], w.p, np.ascontiguousarray(w.p[:, 0]), np.ascontiguousarray(w.p[:, 1])
+    ),
+    "arc": lambda w: arc_residual(w.p, w.p[::-1], w.p, 0.3),
+    "chord": lambda w: chord(w.p, w.p[::-1]),
+    "touch_rows": _warm_touch_rows,
+}
+
+
+def partition(kernels: tuple[str, ...], processes: int) -> list[tuple[str, ...]]:
+    """``kernels`` split into at most ``processes`` disjoint subsets of about equal compile time
+    (``COMPILE_COST``; the longest first, each to the least loaded subset), none empty."""
+    loads: list[list] = [[0.0, []] for _ in range(max(1, min(int(processes), len(kernels))))]
+    for k in sorted(kernels, key=lambda k: -COMPILE_COST.get(k, 1.0)):
+        least = min(loads, key=lambda s: s[0])
+        least[0] += COMPILE_COST.get(k, 1.0)
+        least[1].append(k)
+    return [tuple(s[1]) for s in loads if s[1]]
+
+
+#: what a compiling process runs: ``warm_up`` of the kernels named on its command line, after
+#: checking it imported this very file (another copy of the package would fill another cache)
+_WORKER = (
+    "import sys; from actsense.primitives.geometry import compiled; "
+    "sys.exit(3) if compiled.__file__ != sys.argv[1] else compiled.warm_up(kernels=tuple(sys.argv[2:]))"
+)
+
+
+class Compiling:
+    """Kernels compiling in other processes into numba's on-disk cache (``compile_in_processes``).
+
+    numba writes each function's cache index and machine code to files of their own, each
+    through a temporary file renamed into place, so processes compiling different functions do
+    not meet, and a process killed half way leaves at worst an index naming a missing file,
+    which numba reads as not cached. ``wait`` only waits: the caller's ``warm_up`` then loads
+    what the processes stored and compiles, in its own process, whatever one of them failed to.
+    """
+
+    def __init__(self, procs: list, subsets: list[tuple[str, ...]]):
+        self._procs, self.subsets = procs, subsets
+
+    @property
+    def processes(self) -> int:
+        """How many compiling processes were started."""
+        return len(self._procs)
+
+    def wait(self, timeout: float = 900.0) -> list[str]:
+        """Wait for every process (a process still running after ``timeout`` seconds is ended);
+        -> the kernels of the processes that failed (for the caller to compile itself)."""
+        import subprocess
+        import time
+
+        end = time.monotonic() + timeout
+        failed: list[str] = []
+        for proc, subset in zip(self._procs, self.subsets):
+            try:
+                code = proc.wait(timeout=max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                code = None
+            if code != 0:
+                failed.extend(subset)
+        return failed
+
+
+def compile_in_processes(kernels: tuple[str, ...], processes: int = 2) -> Compiling:
+    """Start up to ``processes`` processes, each compiling a disjoint subset of ``kernels``
+    (``partition``) into numba's on-disk cache, and return without waiting (``Compiling.wait``).
+
+    The processes import this package from where this process did and inherit its environment
+    (``NUMBA_CACHE_DIR`` included), so they store the machine code this process's ``warm_up``
+    loads. A process that cannot be started counts as failed."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = dict(os.environ)
+    package = Path(__file__).parents[2]
+    if package.name == "actsense":  # imported from a folder on sys.path (else an installed finder)
+        env["PYTHONPATH"] = os.pathsep.join(
+            [str(package.parent)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])
+        )
+    procs, started = [], []
+    for subset in partition(tuple(kernels), processes):
+        try:
+            proc = subprocess.Popen(
+                [sys.executable, "-c", _WORKER, __file__, *subset],
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        except OSError:
+            proc = _NotStarted()
+        procs.append(proc)
+        started.append(subset)
+    return Compiling(procs, started)
+
+
+class _NotStarted:
+    """A compiling process that could not be started: it failed at once."""
+
+    def wait(self, timeout=None) -> int:
+        return 1
+
+    def kill(self) -> None:
+        pass

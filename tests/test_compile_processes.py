@@ -1,0 +1,185 @@
+"""Compiling the numba kernels in other processes (``compiled.compile_in_processes``): they fill
+the same disk cache one process would, a process that fails or is killed leaves no broken cache
+(this process compiles what it left), and ``prepare_task`` says so in its one-line notice."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from actsense.primitives.geometry import compiled
+
+pytestmark = pytest.mark.skipif(not compiled.enabled(), reason="numba not importable or disabled")
+
+ROOT = Path(__file__).resolve().parent.parent
+#: three short kernels (about a second each to compile)
+KERNELS = ("chord", "arc", "yaw_frame")
+
+#: in a fresh process: the kernels named, compiled here (serial) or in 2 processes (parallel) or
+#: only warmed (load); -> for every dispatcher touched, its machine-code versions, cache hits and
+#: misses, and the kernels of failed processes
+SCRIPT = r"""
+import json, sys
+from actsense.primitives.geometry import compiled
+mode, kernels = sys.argv[1], tuple(sys.argv[2:])
+failed = []
+if mode == "parallel":
+    failed = compiled.compile_in_processes(kernels, 2).wait()
+elif mode == "serial":
+    compiled.warm_up(kernels=kernels)
+if mode != "parallel":
+    compiled.warm_up(kernels=kernels)
+loops = compiled._loops()
+stats = {}
+for name in dir(loops):
+    fn = getattr(loops, name)
+    if hasattr(fn, "signatures") and fn.signatures:
+        s = fn.stats
+        stats[name] = [len(fn.signatures), sum(s.cache_hits.values()), sum(s.cache_misses.values())]
+print(json.dumps({"stats": stats, "failed": failed}))
+"""
+
+
+def _run(mode: str, cache: Path, kernels=KERNELS, timeout=600) -> dict:
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT, mode, *kernels], env=env, capture_output=True, text=True, timeout=timeout
+    )
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _cache_files(cache: Path) -> set[str]:
+    """The cache's index and machine-code files (numba's ``.nbi`` / ``.nbc``), by name."""
+    return {p.name for p in cache.rglob("*") if p.suffix in (".nbi", ".nbc")}
+
+
+def test_partition_is_disjoint_balanced_and_complete():
+    kernels = compiled.group_kernels(compiled.GROUPS)
+    assert set(kernels) == {k for g in compiled.GROUPS for k in compiled.GROUP_KERNELS[g]}
+    for n in (1, 2, 3, 20):
+        parts = compiled.partition(kernels, n)
+        assert len(parts) == min(n, len(kernels)) and all(parts)
+        flat = [k for p in parts for k in p]
+        assert sorted(flat) == sorted(kernels)  # each kernel in exactly one subset
+    two = compiled.partition(compiled.group_kernels(("geometry", "decision")), 2)
+    assert ("touch_rows",) in two  # the decision pass (the longest) alone, the rest together
+    with pytest.raises(ValueError, match="unknown kernel groups"):
+        compiled.group_kernels(("geometry", "nope"))
+    with pytest.raises(ValueError, match="unknown kernels"):
+        compiled.warm_up(kernels=("nope",))
+
+
+def test_parallel_compile_leaves_the_cache_a_serial_one_does(tmp_path):
+    serial, parallel = tmp_path / "serial", tmp_path / "parallel"
+    s = _run("serial", serial)
+    p = _run("parallel", parallel)
+    assert p["failed"] == [] and p["stats"] == {}  # the parent compiled nothing itself
+    assert _cache_files(parallel) == _cache_files(serial) and _cache_files(serial)
+    # a later process loads every kernel from either cache, compiling none: the same versions
+    after_serial, after_parallel = _run("load", serial), _run("load", parallel)
+    assert after_parallel["stats"] == after_serial["stats"]
+    assert set(after_parallel["stats"]) == set(s["stats"])
+    for versions, hits, misses in after_parallel["stats"].values():
+        assert misses == 0 and hits == versions >= 1
+
+
+def test_a_failing_process_is_reported_and_its_kernels_compiled_here(tmp_path, monkeypatch):
+    monkeypatch.setattr(compiled, "_WORKER", "import sys; sys.exit(1)")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "numba"))
+    job = compiled.compile_in_processes(KERNELS, 2)
+    assert job.processes == 2
+    assert sorted(job.wait()) == sorted(KERNELS)
+    assert not _cache_files(tmp_path / "numba")
+
+
+def test_a_process_of_another_package_copy_fails_rather_than_filling_another_cache(tmp_path, monkeypatch):
+    """A compiling process that imported a different copy of actsense exits with an error (its
+    machine code would be keyed by that copy's files, useless to this process)."""
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "numba"))
+    monkeypatch.setattr(compiled, "__file__", str(tmp_path / "elsewhere" / "compiled.py"))
+    job = compiled.compile_in_processes(("chord",), 2)
+    assert job.wait() == ["chord"]
+    assert not _cache_files(tmp_path / "numba")
+
+
+def test_a_killed_process_leaves_no_broken_cache(tmp_path):
+    """Processes killed part way, and an index whose machine-code file is gone: a later process
+    compiles what is missing, never fails, and leaves a complete cache."""
+    cache = tmp_path / "numba"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
+    kill = r"""
+import sys, time
+from actsense.primitives.geometry import compiled
+job = compiled.compile_in_processes(tuple(sys.argv[2:]), 2)
+time.sleep(float(sys.argv[1]))
+for p in job._procs:
+    p.kill()
+print(job.wait())
+"""
+    for delay in (0.5, 2.0):  # during the workers' imports, then during their compiles
+        out = subprocess.run(
+            [sys.executable, "-c", kill, str(delay), *KERNELS], env=env, capture_output=True, text=True
+        )
+        assert out.returncode == 0, out.stderr
+    first = _run("serial", cache)  # whatever the killed processes left: loads or compiles
+    assert set(first["stats"]) >= {"_chord", "_arc_prepare", "_arc_finish", "_yaw_frame_parallel"}
+    data = sorted(p for p in cache.rglob("*.nbc") if "_chord" in p.name)
+    assert data
+    data[0].unlink()  # the index still names it
+    again = _run("load", cache)
+    assert again["stats"]["_chord"][2] == 1  # recompiled, the rest loaded
+    assert all(m == 0 for n, (_, _, m) in again["stats"].items() if n != "_chord")
+    final = _run("load", cache)
+    assert all(m == 0 for _, _, m in final["stats"].values())
+
+
+def test_prepare_task_compiles_in_processes_and_the_notice_says_so(tmp_path, monkeypatch):
+    """With the group's marker missing, prepare_task starts the compiling processes (here failing
+    ones), says in its notice how many and that it compiled their kernels itself, and writes the
+    marker; a notice without processes says nothing of them."""
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run import prepare
+
+    task = load_task(ROOT / "tasks" / "table2" / "v_block.yaml", ["subtasks.S.particles=2000"])[0]
+    monkeypatch.setattr(prepare, "_numba_marker", lambda group="geometry": tmp_path / f"marker-{group}")
+    monkeypatch.setattr(compiled, "_WORKER", "import sys; sys.exit(1)")
+    started = []
+    real = compiled.compile_in_processes
+    monkeypatch.setattr(compiled, "compile_in_processes", lambda k, n: started.append((k, n)) or real(k, n))
+    monkeypatch.setattr(prepare, "_WARM", set())
+    out = io.StringIO()
+    r = prepare.prepare_task(task, out=out, processes=2)
+    text = out.getvalue()
+    assert started == [(compiled.GROUP_KERNELS["geometry"], 2)]
+    assert "the numba geometry kernels (in 2 processes)" in text
+    assert "a compiling process failed:" in text and "compiled here" in text and text.count("\n") == 1
+    assert r["compiled"] and r["processes"] == 2 and (tmp_path / "marker-geometry").exists()
+    # one process: no processes started, none named
+    (tmp_path / "marker-geometry").unlink()
+    monkeypatch.setattr(prepare, "_WARM", set())
+    started.clear()
+    out = io.StringIO()
+    r = prepare.prepare_task(task, out=out, processes=1)
+    assert started == [] and "processes" not in out.getvalue() and "the numba geometry kernels" in out.getvalue()
+    assert r["processes"] == 1
+
+
+def test_compile_processes_follows_the_environment_and_the_spare_cores(monkeypatch):
+    from actsense.engine.run import prepare
+
+    monkeypatch.setenv("ACTSENSE_COMPILE_PROCESSES", "1")
+    assert prepare.compile_processes() == 1
+    monkeypatch.setenv("ACTSENSE_COMPILE_PROCESSES", "3")
+    assert prepare.compile_processes() == 3
+    monkeypatch.delenv("ACTSENSE_COMPILE_PROCESSES")
+    for cores, load, n in ((1, 0.0, 1), (2, 0.0, 2), (2, 0.6, 1), (8, 5.0, 2), (8, 7.0, 1)):
+        monkeypatch.setattr(os, "cpu_count", lambda c=cores: c)
+        monkeypatch.setattr(os, "getloadavg", lambda x=load: (x, x, x))
+        assert prepare.compile_processes() == n, (cores, load)
