@@ -172,14 +172,12 @@ def test_prepare_task_compiles_in_processes_and_the_notice_says_so(tmp_path, mon
 
 
 def test_compile_processes_follows_the_environment_and_the_spare_cores(monkeypatch):
-    from actsense.engine.run import prepare
-
     monkeypatch.setenv("ACTSENSE_COMPILE_PROCESSES", "1")
-    assert prepare.compile_processes() == 1
+    assert compiled.compile_processes() == 1
     monkeypatch.setenv("ACTSENSE_COMPILE_PROCESSES", "3")
-    assert prepare.compile_processes() == 3
+    assert compiled.compile_processes() == 3
     monkeypatch.delenv("ACTSENSE_COMPILE_PROCESSES")
     for cores, load, n in ((1, 0.0, 1), (2, 0.0, 2), (2, 0.6, 1), (8, 5.0, 2), (8, 7.0, 1)):
         monkeypatch.setattr(os, "cpu_count", lambda c=cores: c)
         monkeypatch.setattr(os, "getloadavg", lambda x=load: (x, x, x))
-        assert prepare.compile_processes() == n, (cores, load)
+        assert compiled.compile_processes() == n, (cores, load)

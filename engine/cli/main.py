@@ -425,9 +425,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="seeded trials of task graphs: parallel on Dask, sweeps, results as data")
     b.add_argument("tasks", nargs="+", help="task graph YAML files")
-    from actsense.engine.cli.bench import add_arguments as bench_arguments
+    if command in (None, "bench"):  # its options' module imports the experiments' planning
+        from actsense.engine.cli.bench import add_arguments as bench_arguments
 
-    bench_arguments(b)
+        bench_arguments(b)
     overrides(b)
     b.set_defaults(func=cmd_bench)
 

@@ -115,29 +115,12 @@ def _on_disk(model, kind: str, res: int | None) -> bool:
     return path.exists()
 
 
-def compile_processes() -> int:
-    """How many processes compile a missing kernel group: ``ACTSENSE_COMPILE_PROCESSES`` when
-    set, else 2 when this machine has two cores to spare (its core count minus the one-minute
-    load average), else 1 (this process). Two is enough: ``compiled.partition`` of either group
-    into three subsets ends no sooner (the longest kernel alone sets the time). On busy cores,
-    more processes only add their own start-up (docs/performance.md)."""
-    env = os.environ.get("ACTSENSE_COMPILE_PROCESSES", "").strip()
-    if env.isdigit():
-        return max(1, int(env))
-    cores = os.cpu_count() or 1
-    try:
-        load = os.getloadavg()[0]
-    except (AttributeError, OSError):  # not on this platform: assume idle
-        load = 0.0
-    return 2 if cores - load >= 1.5 else 1
-
-
 def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dict:
     """Compile the kernels and build every geometry structure ``task`` will query.
 
     out : a text stream for the one-line notice (default stderr); only written when something
     is compiled or built from scratch. processes : how many processes compile a kernel group
-    whose marker is missing (default ``compile_processes()``); above 1 they compile disjoint
+    whose marker is missing (default ``compiled.compile_processes()``); above 1 they compile disjoint
     kernels into numba's disk cache while this process loads or builds the geometry, then this
     process loads the kernels from the cache (and compiles any a failed process left). Returns
     {"compiled": bool, "built": [labels], "seconds": float, "processes": int}.
@@ -147,7 +130,7 @@ def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dic
     groups = tuple(g for g in kernel_groups(task) if g not in _WARM)
     markers = {g: _numba_marker(g) for g in groups}
     fresh_groups = [g for g in groups if compiled.ENABLED and not markers[g].exists()]
-    processes = compile_processes() if processes is None else max(1, int(processes))
+    processes = compiled.compile_processes() if processes is None else max(1, int(processes))
     compiling = None
     if fresh_groups and processes > 1:  # started first: they compile while the geometry loads
         compiling = compiled.compile_in_processes(compiled.group_kernels(tuple(fresh_groups)), processes)

@@ -8,9 +8,10 @@ Rows (each a figure, its target and the ratio of the two, > 1 where the target i
   particles), grid kernels, median s;
 - grid nearest against trimesh: queries per second of the grid's nearest face over
   ``trimesh.proximity.closest_point`` on feature_part, 10,000 points;
-- first compile: the compiled kernels' ``warm_up`` in a fresh process with an empty numba
-  cache (what a first run on a fresh install waits for), s: the geometry kernels every task
-  uses, and those with the decision's fused pass (a task whose selector computes a gain);
+- first compile: the compiled kernels compiled in a fresh process with an empty numba cache as
+  ``prepare_task`` does it (in ``compiled.compile_processes()`` processes, then ``warm_up``;
+  what a first run on a fresh install waits for), s: the geometry kernels every task uses, and
+  those with the decision's fused pass (a task whose selector computes a gain);
 - time to the first move: a fresh process from its start to the first move sent by a
   ``tasks/table2/v_block.yaml`` run (imports, task, caches warm), median s;
 - warm run: `actsense run tasks/table2/v_block.yaml --seed 1` in a fresh process, wall, caches
@@ -98,11 +99,26 @@ def _wall(cmd: list[str], what: str) -> float:
     return time.perf_counter() - t0
 
 
+#: the first compile as ``prepare_task`` does it: in ``compile_processes()`` processes (when
+#: more than 1), then ``warm_up`` here (loading what they stored); prints the seconds
+_FIRST_COMPILE = """
+import sys, time
+from actsense.primitives.geometry import compiled
+groups = tuple(sys.argv[1:])
+t0 = time.perf_counter()
+n = compiled.compile_processes()
+if n > 1 and compiled.ENABLED:
+    compiled.compile_in_processes(compiled.group_kernels(groups), n).wait()
+compiled.warm_up(groups)
+print(time.perf_counter() - t0)
+"""
+
+
 def first_compile_s(groups: tuple[str, ...]) -> float:
-    """``compiled.warm_up(groups)`` in a fresh process with an empty numba cache."""
+    """The kernels of ``groups`` compiled in a fresh process with an empty numba cache, as
+    ``prepare_task`` compiles them (``compiled.compile_processes()`` processes)."""
     with tempfile.TemporaryDirectory(prefix="actsense-pace-") as tmp:
-        code = f"from actsense.primitives.geometry import compiled; print(compiled.warm_up({groups!r}))"
-        return float(_python(code, {"NUMBA_CACHE_DIR": tmp, "ACTSENSE_CACHE_DIR": tmp}))
+        return float(_python(_FIRST_COMPILE, {"NUMBA_CACHE_DIR": tmp, "ACTSENSE_CACHE_DIR": tmp}, groups))
 
 
 def first_move_s(repeats: int) -> float:
