@@ -181,3 +181,35 @@ def test_compile_processes_follows_the_environment_and_the_spare_cores(monkeypat
         monkeypatch.setattr(os, "cpu_count", lambda c=cores: c)
         monkeypatch.setattr(os, "getloadavg", lambda x=load: (x, x, x))
         assert compiled.compile_processes() == n, (cores, load)
+
+
+def test_stop_ends_the_processes(monkeypatch):
+    monkeypatch.setattr(compiled, "_WORKER", "import time; time.sleep(120)")
+    job = compiled.compile_in_processes(KERNELS, 2)
+    job.stop()
+    assert all(p.poll() is not None for p in job._procs)
+    assert sorted(job.wait(timeout=5)) == sorted(KERNELS)  # killed: failed
+
+
+def test_prepare_task_stops_the_processes_when_it_fails(tmp_path, monkeypatch):
+    """An error (or Ctrl-C) while the geometry loads ends the compiling processes with it."""
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run import prepare
+
+    task = load_task(ROOT / "tasks" / "table2" / "v_block.yaml", ["subtasks.S.particles=2000"])[0]
+    monkeypatch.setattr(prepare, "_numba_marker", lambda group="geometry": tmp_path / f"marker-{group}")
+    monkeypatch.setattr(prepare, "_WARM", set())
+    monkeypatch.setattr(compiled, "_WORKER", "import time; time.sleep(120)")
+    jobs = []
+    real = compiled.compile_in_processes
+    monkeypatch.setattr(compiled, "compile_in_processes", lambda k, n: jobs.append(real(k, n)) or jobs[-1])
+    model = next(iter(task.subtasks.values())).model
+
+    def interrupted(kind, res=None):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(model, "geometry", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        prepare.prepare_task(task, out=io.StringIO(), processes=2)
+    assert len(jobs) == 1 and all(p.poll() is not None for p in jobs[0]._procs)
+    assert not (tmp_path / "marker-geometry").exists()

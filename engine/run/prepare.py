@@ -150,9 +150,14 @@ def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dic
             file=stream,
             flush=True,
         )
-    for _, model, kind, res in structures:
-        model.geometry(kind, res)
-    failed = compiling.wait() if compiling is not None else []
+    try:
+        for _, model, kind, res in structures:
+            model.geometry(kind, res)
+        failed = compiling.wait() if compiling is not None else []
+    except BaseException:  # an error or Ctrl-C: no compiling process outlives this one's run
+        if compiling is not None:
+            compiling.stop()
+        raise
     if failed and fresh_groups:
         print(f" (a compiling process failed: {', '.join(failed)} compiled here)", end="", file=stream, flush=True)
     _warm(groups, [markers[g] for g in fresh_groups])

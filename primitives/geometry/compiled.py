@@ -471,6 +471,13 @@ class Compiling:
         """How many compiling processes were started."""
         return len(self._procs)
 
+    def stop(self) -> None:
+        """End every process still compiling (the caller gave up: an error, Ctrl-C)."""
+        for proc in self._procs:
+            proc.kill()
+        for proc in self._procs:
+            proc.wait()
+
     def wait(self, timeout: float = 900.0) -> list[str]:
         """Wait for every process (a process still running after ``timeout`` seconds is ended);
         -> the kernels of the processes that failed (for the caller to compile itself)."""
