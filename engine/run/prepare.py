@@ -9,6 +9,11 @@ needs. What is done only once per machine (compiling the kernels, building a mes
 kernel and distance grids: seconds each, docs/performance.md) is announced in one line on stderr, so a
 user knows why the first run waits.
 
+A kernel group compiled for the first time is compiled in ``compiled.compile_processes()``
+processes when the machine has cores to spare: they start before the geometry is loaded and
+fill numba's disk cache, from which this process then loads the kernels (compiling here what a
+failed process left); the notice says how many processes compiled.
+
 Once per machine is tracked by a marker file in the geometry cache directory
 (``ACTSENSE_CACHE_DIR``, default ``~/.cache/actsense``), keyed by the kernels' source, the numba
 and Python versions and ``NUMBA_CACHE_DIR``; mesh structures by their own disk-cache files.
