@@ -35,6 +35,9 @@ imported on first use, so a process that never queries a grid does not pay for i
 it; numba falls back on ``__pycache__`` next to ``numba_loops.py`` when that is not writable):
 the first call on a new machine compiles every kernel (``warm_up``), later processes load the
 compiled code instead, which is much faster (docs/performance.md gives the times).
+``compile_in_processes`` compiles disjoint shares of the kernels (``partition``) in other
+processes into that cache, for ``engine/run/prepare.py`` when the machine has cores to spare
+(``compile_processes``).
 """
 
 from __future__ import annotations
