@@ -169,6 +169,11 @@ def test_prepare_task_compiles_in_processes_and_the_notice_says_so(tmp_path, mon
     r = prepare.prepare_task(task, out=out, processes=1)
     assert started == [] and "processes" not in out.getvalue() and "the numba geometry kernels" in out.getvalue()
     assert r["processes"] == 1
+    # the decision group alone is one kernel: compiled here, not in one other process
+    gain = load_task(ROOT / "tasks" / "table3" / "v_block_entropy.yaml")[0]
+    out = io.StringIO()
+    r = prepare.prepare_task(gain, out=out, processes=2)
+    assert started == [] and "the numba decision kernels (once" in out.getvalue() and r["processes"] == 1
 
 
 def test_compile_processes_follows_the_environment_and_the_spare_cores(monkeypatch):

@@ -125,8 +125,8 @@ def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dic
 
     out : a text stream for the one-line notice (default stderr); only written when something
     is compiled or built from scratch. processes : how many processes compile a kernel group
-    whose marker is missing (default ``compiled.compile_processes()``); above 1 they compile disjoint
-    kernels into numba's disk cache while this process loads or builds the geometry, then this
+    whose marker is missing (default ``compiled.compile_processes()``); above 1 (and more than one
+    kernel to compile) they compile disjoint kernels into numba's disk cache while this process loads or builds the geometry, then this
     process loads the kernels from the cache (and compiles any a failed process left). Returns
     {"compiled": bool, "built": [labels], "seconds": float, "processes": int}.
     """
@@ -137,12 +137,13 @@ def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dic
     fresh_groups = [g for g in groups if compiled.ENABLED and not markers[g].exists()]
     processes = compiled.compile_processes() if processes is None else max(1, int(processes))
     compiling = None
-    if fresh_groups and processes > 1:  # started first: they compile while the geometry loads
-        compiling = compiled.compile_in_processes(compiled.group_kernels(tuple(fresh_groups)), processes)
+    kernels = compiled.group_kernels(tuple(fresh_groups))
+    if processes > 1 and len(kernels) > 1:  # started first: they compile while the geometry loads
+        compiling = compiled.compile_in_processes(kernels, processes)
     if fresh_groups and not compiled.enabled():  # numba not importable: the numpy path, nothing compiles
         fresh_groups = []
     if fresh_groups:
-        where = f" (in {compiling.processes} processes)" if compiling and compiling.processes > 1 else ""
+        where = f" (in {compiling.processes} processes)" if compiling else ""
         todo.append(f"the numba {' and '.join(fresh_groups)} kernels{where}")
     structures = _structures(task)
     fresh = [s for s in structures if not _on_disk(s[1], s[2], s[3])]
