@@ -9,6 +9,11 @@ needs. What is done only once per machine (compiling the kernels, building a mes
 kernel and distance grids: seconds each, docs/performance.md) is announced in one line on stderr, so a
 user knows why the first run waits.
 
+A kernel group compiled for the first time is compiled in ``compiled.compile_processes()``
+processes when the machine has cores to spare: they start before the geometry is loaded and
+fill numba's disk cache, from which this process then loads the kernels (compiling here what a
+failed process left); the notice says how many processes compiled.
+
 Once per machine is tracked by a marker file in the geometry cache directory
 (``ACTSENSE_CACHE_DIR``, default ``~/.cache/actsense``), keyed by the kernels' source, the numba
 and Python versions and ``NUMBA_CACHE_DIR``; mesh structures by their own disk-cache files.
@@ -115,20 +120,31 @@ def _on_disk(model, kind: str, res: int | None) -> bool:
     return path.exists()
 
 
-def prepare_task(task: TaskGraph, out=None) -> dict:
+def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dict:
     """Compile the kernels and build every geometry structure ``task`` will query.
 
     out : a text stream for the one-line notice (default stderr); only written when something
-    is compiled or built from scratch. Returns {"compiled": bool, "built": [labels],
-    "seconds": float}.
+    is compiled or built from scratch. processes : how many processes compile a kernel group
+    whose marker is missing (default ``compiled.compile_processes()``); above 1 (and more than one
+    kernel to compile) they compile disjoint kernels into numba's disk cache while this process loads or builds the geometry, then this
+    process loads the kernels from the cache (and compiles any a failed process left). Returns
+    {"compiled": bool, "built": [labels], "seconds": float, "processes": int}.
     """
     t0 = time.perf_counter()
     todo = []
     groups = tuple(g for g in kernel_groups(task) if g not in _WARM)
     markers = {g: _numba_marker(g) for g in groups}
-    fresh_groups = [g for g in groups if compiled.enabled() and not markers[g].exists()]
+    fresh_groups = [g for g in groups if compiled.ENABLED and not markers[g].exists()]
+    processes = compiled.compile_processes() if processes is None else max(1, int(processes))
+    compiling = None
+    kernels = compiled.group_kernels(tuple(fresh_groups))
+    if processes > 1 and len(kernels) > 1:  # started first: they compile while the geometry loads
+        compiling = compiled.compile_in_processes(kernels, processes)
+    if fresh_groups and not compiled.enabled():  # numba not importable: the numpy path, nothing compiles
+        fresh_groups = []
     if fresh_groups:
-        todo.append(f"the numba {' and '.join(fresh_groups)} kernels")
+        where = f" (in {compiling.processes} processes)" if compiling else ""
+        todo.append(f"the numba {' and '.join(fresh_groups)} kernels{where}")
     structures = _structures(task)
     fresh = [s for s in structures if not _on_disk(s[1], s[2], s[3])]
     todo += [f"the {kind} kernel of {label}" + (f" ({res} cells)" if res else "") for label, _, kind, res in fresh]
@@ -140,26 +156,48 @@ def prepare_task(task: TaskGraph, out=None) -> dict:
             file=stream,
             flush=True,
         )
-    if groups:
-        compiled.warm_up(groups)
-        _WARM.update(groups)
-        for g in fresh_groups:
-            try:
-                markers[g].parent.mkdir(parents=True, exist_ok=True)
-                markers[g].write_text("compiled\n", encoding="utf-8")
-            except OSError:
-                pass
-    for _, model, kind, res in structures:
-        model.geometry(kind, res)
-    ref = _EXERCISED.get(id(task))
-    if ref is None or ref() is not task:
-        for sub in task.subtasks.values():
-            try:
-                exercise(sub)
-            except Exception:  # noqa: BLE001 - warm-up only: the run itself reports any error
-                pass
-        _EXERCISED[id(task)] = weakref.ref(task)
+    try:
+        for _, model, kind, res in structures:
+            model.geometry(kind, res)
+        failed = compiling.wait() if compiling is not None else []
+    except BaseException:  # an error or Ctrl-C: no compiling process outlives this one's run
+        if compiling is not None:
+            compiling.stop()
+        raise
+    if failed and fresh_groups:
+        print(f" (a compiling process failed: {', '.join(failed)} compiled here)", end="", file=stream, flush=True)
+    _warm(groups, [markers[g] for g in fresh_groups])
+    _exercise_once(task)
     seconds = time.perf_counter() - t0
     if todo:
         print(f" done in {seconds:.1f} s", file=stream, flush=True)
-    return {"compiled": bool(fresh_groups), "built": [s[0] for s in fresh], "seconds": seconds}
+    used = (compiling.processes if compiling is not None else 1) if fresh_groups else 0
+    return {"compiled": bool(fresh_groups), "built": [s[0] for s in fresh], "seconds": seconds, "processes": used}
+
+
+def _warm(groups: tuple[str, ...], markers: list[Path]) -> None:
+    """Compile or load the kernels of ``groups`` in this process; then write the ``markers`` of
+    the groups compiled for the first time."""
+    if not groups:
+        return
+    compiled.warm_up(groups)
+    _WARM.update(groups)
+    for marker in markers:
+        try:
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            marker.write_text("compiled\n", encoding="utf-8")
+        except OSError:
+            pass
+
+
+def _exercise_once(task: TaskGraph) -> None:
+    """``exercise`` every subtask of ``task``, once per task object in this process."""
+    ref = _EXERCISED.get(id(task))
+    if ref is not None and ref() is task:
+        return
+    for sub in task.subtasks.values():
+        try:
+            exercise(sub)
+        except Exception:  # noqa: BLE001 - warm-up only: the run itself reports any error
+            pass
+    _EXERCISED[id(task)] = weakref.ref(task)
