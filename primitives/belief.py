@@ -33,8 +33,37 @@ def weighted_sum(w: np.ndarray, x: np.ndarray) -> np.ndarray:
     numpy's pairwise summation, not a BLAS dot product: a threaded BLAS splits the sum over N
     differently with the thread count, which changes the last bits of an estimate, and with
     them a run, between processes; the same seed must give the same run in any process.
+    One compiled pass without the (N, D) product for float64 arrays with x C-contiguous (bit
+    for bit ``weighted_sum_numpy``: numpy's order, ``geometry.compiled.weighted_sum``).
     """
+    if (
+        isinstance(w, np.ndarray)
+        and isinstance(x, np.ndarray)
+        and w.dtype == np.float64
+        and x.dtype == np.float64
+        and w.ndim == 1
+        and x.ndim == 2
+        and x.shape[0] == w.shape[0] > 0
+        and x.shape[1] > 0
+        and x.flags.c_contiguous
+        and _compiled()
+    ):
+        from actsense.primitives.geometry import compiled
+
+        return compiled.weighted_sum(w, x)
+    return weighted_sum_numpy(w, x)
+
+
+def weighted_sum_numpy(w: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``weighted_sum`` in numpy (the compiled pass's reference)."""
     return (w[:, None] * x).sum(axis=0)
+
+
+def _compiled() -> bool:
+    """True when the compiled kernels are on (``geometry.compiled``'s switch; numba on first use)."""
+    from actsense.primitives.geometry import compiled
+
+    return compiled.enabled()
 
 
 @dataclass

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from actsense.primitives.actions import GuardedMove, Observation
-from actsense.primitives.belief import ParticleBelief, normalize_log_weights, weighted_sum
+from actsense.primitives.belief import ParticleBelief, normalize_log_weights, weighted_sum_numpy
 from actsense.primitives.context import RunContext
 from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.observation_checks import ObservationCheck, check_observation
@@ -113,6 +113,35 @@ class MeasurementModel:
         out[near] = np.logaddexp(x[near], floor)
         return out
 
+    def touch_log_likelihood(
+        self, log_free: np.ndarray, d: np.ndarray, dn: np.ndarray, m2: bool = True
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Eq. 8's log-likelihood of a contact from its terms, and the touch's squared Mahalanobis.
+
+        log_free : log P_free up to the stop; d : distance of z_P to f* (m); dn : ||z_n - n~||,
+        all of one shape -> (log_free - 0.5 (d / sigma_p)^2 + log_normal_term(dn), and
+        (d / sigma_p)^2 - 2 log_normal_term(dn) when ``m2``, else None), of that shape.
+        One compiled pass when the compiled kernels are on (bit for bit
+        ``touch_log_likelihood_numpy``).
+        """
+        if not _compiled_terms():
+            return self.touch_log_likelihood_numpy(log_free, d, dn, m2)
+        from actsense.primitives.geometry import compiled
+
+        shape = np.shape(d)
+        ll, sq = compiled.touch_terms(
+            np.ravel(log_free), np.ravel(d), np.ravel(dn), self.sigma_p, self.sigma_n, self.normal_outlier, m2
+        )
+        return ll.reshape(shape), (sq.reshape(shape) if m2 else None)
+
+    def touch_log_likelihood_numpy(
+        self, log_free: np.ndarray, d: np.ndarray, dn: np.ndarray, m2: bool = True
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """``touch_log_likelihood`` in numpy (the compiled pass's reference, bit for bit)."""
+        log_n = self.log_normal_term(dn)
+        sq = (d / self.sigma_p) ** 2 - 2.0 * log_n if m2 else None  # normal part bounded
+        return log_free - 0.5 * (d / self.sigma_p) ** 2 + log_n, sq
+
     def log_alpha(self, penetration: np.ndarray) -> np.ndarray:
         """log alpha(l) for (N,) penetration lengths l >= 0 (l = 0 gives log 1 = 0)."""
         a = self.alpha_min + (1.0 - self.alpha_min) * np.exp(-penetration / self.alpha_length)
@@ -177,9 +206,7 @@ class MeasurementModel:
         seg = move.waypoints[k] - move.waypoints[k - 1]
         direction = seg / np.linalg.norm(seg) if np.linalg.norm(seg) > 1e-12 else None
         d, dn = self.touch_residuals(model, kind, np.asarray(obs.point), np.asarray(obs.normal), poses, direction)
-        log_n = self.log_normal_term(dn)
-        m2 = (d / self.sigma_p) ** 2 - 2.0 * log_n  # squared Mahalanobis (normal part bounded)
-        return log_free - 0.5 * (d / self.sigma_p) ** 2 + log_n, m2
+        return self.touch_log_likelihood(log_free, d, dn)
 
 
 @dataclass
@@ -270,7 +297,20 @@ def _tempering_exponent(log_w: np.ndarray, loglik: np.ndarray, target_ess: float
 
 
 def systematic_resample(log_w: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Systematic resampling -> (n,) indices drawn with probability exp(log_w)."""
+    """Systematic resampling -> (n,) indices drawn with probability exp(log_w).
+
+    One uniform draw; the cumulative sum and the n searches in one compiled pass when the
+    compiled kernels are on (bit for bit ``systematic_resample_numpy``)."""
+    if not _compiled_terms():
+        return systematic_resample_numpy(log_w, n, rng)
+    from actsense.primitives.geometry import compiled
+
+    w = np.exp(normalize_log_weights(log_w))
+    return compiled.systematic_indices(w, rng.uniform(), n)
+
+
+def systematic_resample_numpy(log_w: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``systematic_resample`` in numpy (the compiled pass's reference, bit for bit)."""
     w = np.exp(normalize_log_weights(log_w))
     c = np.cumsum(w)
     c[-1] = 1.0
@@ -369,28 +409,59 @@ class ParticleFilter(InferenceScheme):
         if self.roughening > 0 and self.regularization <= 0:
             sig = self.roughening * np.ptp(parts, axis=0) * n ** (-1.0 / d)
         if self.regularization > 0:
-            x = belief.particles.copy()
-            ang = belief.space.angular_mask
-            turns = [t for t in self.model.yaw_symmetries if t > 0]
-            if ang.any() and turns and "yaw" in belief.space.dofs:
-                j = belief.space.dofs.index("yaw")
-                period = min(turns)
-                x[:, j] = np.mod(x[:, j], period) * (2.0 * np.pi / period)  # fold, as a full turn
-                scale = np.ones(d)
-                scale[j] = period / (2.0 * np.pi)
-            else:
-                scale = np.ones(d)
-            w = belief.weights
-            mean = weighted_sum(w, x)
-            dev = x - mean
-            if ang.any():
-                a = x[:, ang]
-                circ = np.arctan2(weighted_sum(w, np.sin(a)), weighted_sum(w, np.cos(a)))
-                dev[:, ang] = (a - circ + np.pi) % (2.0 * np.pi) - np.pi
-            s = np.sqrt(weighted_sum(w, dev * dev)) * scale
+            s = self._spread(belief) if _compiled_terms() else self._spread_numpy(belief)
             h = (4.0 / (n * (d + 2.0))) ** (1.0 / (d + 4.0))
             sig = np.maximum(sig, self.regularization * h * s)
         return np.where(belief.space.discrete_mask, 0.0, sig)  # the face is never blurred
+
+    def _yaw_fold(self, belief: ParticleBelief) -> tuple[int, float]:
+        """(column, period) of the yaw folded by the part's smallest yaw symmetry, (-1, 0) none."""
+        turns = [t for t in self.model.yaw_symmetries if t > 0]
+        if belief.space.angular_mask.any() and turns and "yaw" in belief.space.dofs:
+            return belief.space.dofs.index("yaw"), float(min(turns))
+        return -1, 0.0
+
+    def _spread(self, belief: ParticleBelief) -> np.ndarray:
+        """``jitter_sigma``'s s in two compiled passes around numpy's arctan2 (bit for bit
+        ``_spread_numpy``): the fold, the weighted means and the circular means' sums, then
+        the weighted second moments."""
+        from actsense.primitives.geometry import compiled
+
+        d = belief.space.dim
+        j, period = self._yaw_fold(belief)
+        scale = np.ones(d)
+        if j >= 0:
+            scale[j] = period / (2.0 * np.pi)
+        x = belief.particles.astype(np.float64, order="C", copy=True)
+        w = belief.weights
+        ang = np.flatnonzero(belief.space.angular_mask).astype(np.int64)
+        mean, s_sum, c_sum = compiled.spread_means(x, w, j, period if j >= 0 else 1.0, ang)
+        circ = np.arctan2(s_sum, c_sum)
+        return np.sqrt(compiled.spread_second(x, w, mean, ang, circ)) * scale
+
+    def _spread_numpy(self, belief: ParticleBelief) -> np.ndarray:
+        """(D,) the posterior's weighted standard deviation per DOF as ``jitter_sigma`` defines
+        it (numpy; the compiled passes' reference)."""
+        d = belief.space.dim
+        x = belief.particles.copy()
+        ang = belief.space.angular_mask
+        turns = [t for t in self.model.yaw_symmetries if t > 0]
+        if ang.any() and turns and "yaw" in belief.space.dofs:
+            j = belief.space.dofs.index("yaw")
+            period = min(turns)
+            x[:, j] = np.mod(x[:, j], period) * (2.0 * np.pi / period)  # fold, as a full turn
+            scale = np.ones(d)
+            scale[j] = period / (2.0 * np.pi)
+        else:
+            scale = np.ones(d)
+        w = belief.weights
+        mean = weighted_sum_numpy(w, x)
+        dev = x - mean
+        if ang.any():
+            a = x[:, ang]
+            circ = np.arctan2(weighted_sum_numpy(w, np.sin(a)), weighted_sum_numpy(w, np.cos(a)))
+            dev[:, ang] = (a - circ + np.pi) % (2.0 * np.pi) - np.pi
+        return np.sqrt(weighted_sum_numpy(w, dev * dev)) * scale
 
     def resample(self, belief: ParticleBelief, rng: np.random.Generator) -> ParticleBelief:
         """Systematic resampling with regularisation (``jitter_sigma``); equal weights after."""

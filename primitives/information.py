@@ -354,7 +354,7 @@ class InformationGain:
                 poses, local_w, m, outcomes.stop[c], outcomes.point[c], outcomes.normal[c], seg, cpen, chit
             )
             log_free = np.where(hit & (pen > 0), mm.log_alpha(pen), log_no_pen)  # (P, U_c)
-            rows.append((log_free - 0.5 * (d / mm.sigma_p) ** 2 + mm.log_normal_term(dn)).T)
+            rows.append(mm.touch_log_likelihood(log_free, d, dn, m2=False)[0].T)
             counts.append(outcomes.counts[c])
         miss = ~outcomes.contact
         if miss.any():

@@ -231,6 +231,69 @@ def touch_rows(geo, t, cos, sin, local_w, m_idx, stops, points, normals, dirs, c
     return pen, hit, d, dn
 
 
+def weighted_sum(w: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``belief.weighted_sum`` compiled, bit for bit: w (N,) float64, x (N, D) C-contiguous
+    float64 -> (D,), numpy's order (the rows in turn; pairwise when D = 1), no (N, D) product."""
+    out = np.empty(x.shape[1])
+    _loops()._weighted_sum(_rows(w), _rows(x), out)
+    return out
+
+
+def touch_terms(
+    log_free: np.ndarray,
+    d: np.ndarray,
+    dn: np.ndarray,
+    sigma_p: float,
+    sigma_n: float,
+    outlier: float,
+    m2: bool,
+):
+    """``MeasurementModel.touch_log_likelihood`` in one pass, bit for bit: (N,) log_free, point
+    distances d (m) and normal residuals dn -> (loglik, m2 or None), each (N,).
+
+    The normal term's outlier component (``log_normal_term``) takes numpy's ``logaddexp``
+    arithmetic (the C library's exp and log1p, as numpy's loop calls them)."""
+    log_free, d, dn = _rows(log_free), _rows(d), _rows(dn)
+    n = d.shape[0]
+    loglik = np.empty(n)
+    m2_out = np.empty(n if m2 else 0)
+    mix = outlier > 0
+    log_keep = float(np.log1p(-outlier)) if mix else 0.0
+    floor = float(np.log(outlier)) if mix else 0.0
+    cut = min(-40.0, float(np.log(np.spacing(abs(floor)) / 4.0))) if mix else 0.0
+    _loops()._touch_terms(
+        log_free, d, dn, float(sigma_p), float(sigma_n), log_keep, floor, cut, bool(mix), loglik, m2_out
+    )
+    return loglik, (m2_out if m2 else None)
+
+
+def systematic_indices(w: np.ndarray, u0: float, n: int) -> np.ndarray:
+    """``inference.systematic_resample``'s (n,) int64 indices from normalised weights w (N,)
+    and the one uniform draw u0, bit for bit (the same cumulative sum, points and search)."""
+    idx = np.empty(int(n), dtype=np.int64)
+    _loops()._systematic_indices(_rows(w), float(u0), idx)
+    return idx
+
+
+def spread_means(x: np.ndarray, w: np.ndarray, fold_j: int, period: float, ang: np.ndarray):
+    """``ParticleFilter.jitter_sigma``'s first pass: x (N, D) float64, folded in place (column
+    fold_j, -1: none, mod period then scaled to a full turn); -> (mean (D,), weighted sums of
+    the angular columns' sin (K,) and cos (K,)). ang : (K,) int64 column numbers."""
+    k = ang.shape[0]
+    mean, s, c = np.empty(x.shape[1]), np.empty(k), np.empty(k)
+    mul = 2.0 * np.pi / period if fold_j >= 0 else 1.0
+    _loops()._spread_means(x, _rows(w), int(fold_j), float(period), float(mul), ang, mean, s, c)
+    return mean, s, c
+
+
+def spread_second(x: np.ndarray, w: np.ndarray, mean: np.ndarray, ang: np.ndarray, circ: np.ndarray) -> np.ndarray:
+    """``jitter_sigma``'s second pass: (D,) weighted sum of dev^2, dev = x - mean with the
+    angular columns ang wrapped to (-pi, pi] about their circular means circ (K,)."""
+    out = np.empty(x.shape[1])
+    _loops()._spread_second(x, _rows(w), _rows(mean), ang, _rows(circ), out)
+    return out
+
+
 def _rows(a: np.ndarray) -> np.ndarray:
     """a as a C-contiguous, writable float64 array (a copy only when it is not one already):
     one argument type per kernel, so no call compiles a second version (``warm_up``)."""
@@ -339,9 +402,24 @@ def warm_up(groups: tuple[str, ...] = GROUPS) -> float:
         yaw_object_frame(p[:2], p, np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
         arc_residual(p, p[::-1], p, 0.3)
         chord(p, p[::-1])
+        _warm_filter(p)
     if "decision" in groups:
         _warm_touch_rows(grid, faces, normals, bounds, p)
     return time.perf_counter() - t0
+
+
+def _warm_filter(p: np.ndarray) -> None:
+    """Compile the filter's weight-arithmetic kernels with the argument types the filter and
+    the decision pass (D = 1 and D = 3 share one version)."""
+    w = np.full(4, 0.25)
+    weighted_sum(w, p)
+    touch_terms(p[:, 0], p[:, 1], p[:, 2], 0.005, 0.1, 0.01, True)
+    touch_terms(p[:, 0], p[:, 1], p[:, 2], 0.005, 0.1, 0.0, False)
+    systematic_indices(w, 0.5, 4)
+    ang = np.array([2], dtype=np.int64)
+    x = p.copy()
+    mean, s, c = spread_means(x, w, 2, np.pi, ang)
+    spread_second(x, w, mean, ang, np.arctan2(s, c))
 
 
 class _WarmGeometry:

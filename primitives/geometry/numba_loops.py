@@ -592,3 +592,181 @@ def _sweep_path_parallel(
         t[row] = tf
         dist[row] = d
         pen[row] = p
+
+
+# ------------------------------------------------------------------ the filter's weight arithmetic
+# Serial passes over particles that repeat numpy's expressions in its order, so that the results
+# are numpy's to the bit. numpy's float64 sum of a contiguous run is pairwise (``_pairwise``: 8
+# accumulators in blocks of at most 128, halves split at multiples of 8), added to 0.0; a
+# reduction over axis 0 of an (N, D) array with D >= 2 adds the rows in order to 0.0
+# (``_column_sums``); a cumulative sum starts from the first element. numpy's ``exp``, ``log``
+# and ``arctan2`` run on the vector unit and differ from the C library's (numba's) in the last
+# bits, so they stay numpy's, between the passes; ``log1p``, the C library's ``exp`` inside
+# ``np.logaddexp``, ``sin`` and ``cos`` are the C library's in both.
+@njit(cache=True, nogil=True)
+def _pairwise(a, lo, n):
+    """numpy's pairwise sum of a[lo : lo + n] (``np.add.reduce``'s order on a contiguous run)."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    if n <= 128:
+        r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+        r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+        i = 8
+        end = n - n % 8
+        while i < end:
+            r0 += a[lo + i]
+            r1 += a[lo + i + 1]
+            r2 += a[lo + i + 2]
+            r3 += a[lo + i + 3]
+            r4 += a[lo + i + 4]
+            r5 += a[lo + i + 5]
+            r6 += a[lo + i + 6]
+            r7 += a[lo + i + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += a[lo + i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _pairwise(a, lo, n2) + _pairwise(a, lo + n2, n - n2)
+
+
+@njit(cache=True, nogil=True)
+def _column_sums(v, out):
+    """out[j] = v[:, j].sum() as numpy sums an (N, D) array over axis 0 (pairwise when D = 1)."""
+    n, dcols = v.shape
+    if dcols == 1:
+        out[0] = 0.0 + _pairwise(v[:, 0], 0, n)
+        return
+    for j in range(dcols):
+        out[j] = 0.0
+    for i in range(n):
+        for j in range(dcols):
+            out[j] += v[i, j]
+
+
+@njit(cache=True, nogil=True)
+def _weighted_sum(w, x, out):
+    """``belief.weighted_sum``: out = (w[:, None] * x).sum(axis=0) in numpy's order."""
+    n, dcols = x.shape
+    if dcols == 1:
+        buf = np.empty((n, 1))
+        for i in range(n):
+            buf[i, 0] = w[i] * x[i, 0]
+        _column_sums(buf, out)
+        return
+    for j in range(dcols):
+        out[j] = 0.0
+    for i in range(n):
+        wi = w[i]
+        for j in range(dcols):
+            out[j] += wi * x[i, j]
+
+
+@njit(cache=True, nogil=True)
+def _logaddexp(x, y):
+    """numpy's ``npy_logaddexp`` (its C-library exp and log1p)."""
+    if x == y:
+        return x + 0.6931471805599453
+    tmp = x - y
+    if tmp > 0:
+        return x + math.log1p(math.exp(-tmp))
+    if tmp <= 0:
+        return y + math.log1p(math.exp(tmp))
+    return tmp
+
+
+@njit(cache=True, nogil=True)
+def _touch_terms(log_free, d, dn, sigma_p, sigma_n, log_keep, floor, cut, outlier, loglik, m2):
+    """``MeasurementModel.touch_log_likelihood`` per row: the normal term with its outlier
+    component (``log_normal_term``), then log_free - 0.5 (d / sigma_p)^2 + log_n and the squared
+    Mahalanobis (d / sigma_p)^2 - 2 log_n (m2 of length 0: not wanted)."""
+    want_m2 = m2.shape[0] > 0
+    for i in range(d.shape[0]):
+        e = dn[i] / sigma_n
+        q = -0.5 * (e * e)
+        if outlier:
+            x = log_keep + q
+            if x - floor < cut:
+                ln = floor
+            else:
+                ln = _logaddexp(x, floor)
+        else:
+            ln = q
+        r = d[i] / sigma_p
+        sq = r * r
+        loglik[i] = (log_free[i] - 0.5 * sq) + ln
+        if want_m2:
+            m2[i] = sq - 2.0 * ln
+
+
+@njit(cache=True, nogil=True)
+def _systematic_indices(w, u0, idx):
+    """``inference.systematic_resample``'s indices from normalised weights w (N,): the
+    cumulative sum (its last entry set to 1), the n points (u0 + i) / n, each's
+    ``searchsorted(side="right")`` (one merge pass: the points increase), clipped to N - 1."""
+    nw = w.shape[0]
+    n = idx.shape[0]
+    c = np.empty(nw)
+    s = w[0]
+    c[0] = s
+    for k in range(1, nw):
+        s += w[k]
+        c[k] = s
+    c[nw - 1] = 1.0
+    j = 0
+    for i in range(n):
+        u = (u0 + i) / n
+        while j < nw and c[j] <= u:
+            j += 1
+        idx[i] = j if j < nw else nw - 1
+
+
+@njit(cache=True, nogil=True)
+def _spread_means(x, w, fold_j, fold_period, fold_mul, ang, mean, sin_sum, cos_sum):
+    """``ParticleFilter.jitter_sigma``'s first pass, in place on x (a copy of the particles):
+    the yaw column fold_j (-1: none) folded, mod(x, period) * 2 pi / period; mean = the
+    weighted sum of x; sin_sum, cos_sum = the weighted sums of the sin and cos of the angular
+    columns ang (K,)."""
+    n, dcols = x.shape
+    if fold_j >= 0:
+        for i in range(n):
+            x[i, fold_j] = (x[i, fold_j] % fold_period) * fold_mul
+    _weighted_sum(w, x, mean)
+    k = ang.shape[0]
+    if k == 0:
+        return
+    sv, cv = np.empty((n, k)), np.empty((n, k))
+    for i in range(n):
+        wi = w[i]
+        for m in range(k):
+            a = x[i, ang[m]]
+            sv[i, m] = wi * math.sin(a)
+            cv[i, m] = wi * math.cos(a)
+    _column_sums(sv, sin_sum)
+    _column_sums(cv, cos_sum)
+
+
+@njit(cache=True, nogil=True)
+def _spread_second(x, w, mean, ang, circ, out):
+    """``jitter_sigma``'s second pass: out = the weighted sum of dev * dev, dev = x - mean
+    with the angular columns ang (K,) wrapped about circ (K,), (a - circ + pi) % 2 pi - pi."""
+    n, dcols = x.shape
+    k = ang.shape[0]
+    two_pi = 2.0 * np.pi
+    dev = np.empty((n, dcols))
+    for i in range(n):
+        for j in range(dcols):
+            dev[i, j] = x[i, j] - mean[j]
+        for m in range(k):
+            j = ang[m]
+            dev[i, j] = (x[i, j] - circ[m] + np.pi) % two_pi - np.pi
+        wi = w[i]
+        for j in range(dcols):
+            dev[i, j] = wi * (dev[i, j] * dev[i, j])
+    _column_sums(dev, out)
