@@ -604,36 +604,71 @@ def _sweep_path_parallel(
 # bits, so they stay numpy's, between the passes; ``log1p``, the C library's ``exp`` inside
 # ``np.logaddexp``, ``sin`` and ``cos`` are the C library's in both.
 @njit(cache=True, nogil=True)
-def _pairwise(a, lo, n):
-    """numpy's pairwise sum of a[lo : lo + n] (``np.add.reduce``'s order on a contiguous run)."""
+def _pairwise_block(a, lo, n):
+    """numpy's pairwise sum of a run of n <= 128: 8 accumulators (sequential below 8)."""
     if n < 8:
         res = 0.0
         for i in range(n):
             res += a[lo + i]
         return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    end = n - n % 8
+    while i < end:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True, nogil=True)
+def _pairwise(a, lo, n):
+    """numpy's pairwise sum of a[lo : lo + n] (``np.add.reduce``'s order on a contiguous run):
+    a run longer than 128 is the sum of its halves, split at a multiple of 8. The recursion is
+    unrolled onto a stack (numba's cache does not reload a recursive function safely)."""
     if n <= 128:
-        r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-        r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-        i = 8
-        end = n - n % 8
-        while i < end:
-            r0 += a[lo + i]
-            r1 += a[lo + i + 1]
-            r2 += a[lo + i + 2]
-            r3 += a[lo + i + 3]
-            r4 += a[lo + i + 4]
-            r5 += a[lo + i + 5]
-            r6 += a[lo + i + 6]
-            r7 += a[lo + i + 7]
-            i += 8
-        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < n:
-            res += a[lo + i]
-            i += 1
-        return res
-    n2 = n // 2
-    n2 -= n2 % 8
-    return _pairwise(a, lo, n2) + _pairwise(a, lo + n2, n - n2)
+        return _pairwise_block(a, lo, n)
+    los = np.empty(64, dtype=np.int64)
+    ns = np.empty(64, dtype=np.int64)
+    state = np.empty(64, dtype=np.int64)  # 0: to split; 1: left half running; 2: right half running
+    left = np.empty(64)
+    top = 0
+    los[0], ns[0], state[0] = lo, n, 0
+    while True:
+        m = ns[top]
+        if m > 128 and state[top] == 0:
+            h = m // 2
+            h -= h % 8
+            state[top] = 1
+            top += 1
+            los[top], ns[top], state[top] = los[top - 1], h, 0
+            continue
+        v = _pairwise_block(a, los[top], m)
+        top -= 1
+        while top >= 0:  # hand v to the run it is a half of
+            if state[top] == 1:
+                left[top] = v
+                state[top] = 2
+                h = ns[top] // 2
+                h -= h % 8
+                top += 1
+                los[top], ns[top], state[top] = los[top - 1] + h, ns[top - 1] - h, 0
+                break
+            v = left[top] + v
+            top -= 1
+        if top < 0:
+            return v
 
 
 @njit(cache=True, nogil=True)
@@ -732,7 +767,7 @@ def _spread_means(x, w, fold_j, fold_period, fold_mul, ang, mean, sin_sum, cos_s
     """``ParticleFilter.jitter_sigma``'s first pass, in place on x (a copy of the particles):
     the yaw column fold_j (-1: none) folded, mod(x, period) * 2 pi / period; mean = the
     weighted sum of x; sin_sum, cos_sum = the weighted sums of the sin and cos of the angular
-    columns ang (K,)."""
+    columns ang (K,), each column pairwise."""
     n, dcols = x.shape
     if fold_j >= 0:
         for i in range(n):
@@ -741,15 +776,17 @@ def _spread_means(x, w, fold_j, fold_period, fold_mul, ang, mean, sin_sum, cos_s
     k = ang.shape[0]
     if k == 0:
         return
-    sv, cv = np.empty((n, k)), np.empty((n, k))
+    # x[:, ang] is an F-ordered copy in numpy, so its weighted sums are pairwise per column
+    sv, cv = np.empty((k, n)), np.empty((k, n))
     for i in range(n):
         wi = w[i]
         for m in range(k):
             a = x[i, ang[m]]
-            sv[i, m] = wi * math.sin(a)
-            cv[i, m] = wi * math.cos(a)
-    _column_sums(sv, sin_sum)
-    _column_sums(cv, cos_sum)
+            sv[m, i] = wi * math.sin(a)
+            cv[m, i] = wi * math.cos(a)
+    for m in range(k):
+        sin_sum[m] = 0.0 + _pairwise(sv[m], 0, n)
+        cos_sum[m] = 0.0 + _pairwise(cv[m], 0, n)
 
 
 @njit(cache=True, nogil=True)

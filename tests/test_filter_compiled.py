@@ -1,0 +1,151 @@
+"""The filter's weight arithmetic in compiled passes against the numpy code it replaces, bit for bit.
+
+The golden runs reproduce every bit of a run, so each pass must give exactly what numpy gives:
+``weighted_sum`` (numpy's summation order: pairwise for one column, the rows in turn for
+more), ``MeasurementModel.touch_log_likelihood`` (the normal term's outlier mixture, the
+log-likelihood and the squared Mahalanobis), ``systematic_resample`` and the regularised
+filter's spread (``ParticleFilter._spread``), each against its ``*_numpy`` reference.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from actsense.primitives import belief as belief_mod
+from actsense.primitives.belief import ParticleBelief, weighted_sum, weighted_sum_numpy
+from actsense.primitives.geometry import compiled
+from actsense.primitives.inference import (
+    MeasurementModel,
+    ParticleFilter,
+    systematic_resample,
+    systematic_resample_numpy,
+)
+from actsense.primitives.spaces import ConfigurationSpace
+
+pytestmark = pytest.mark.skipif(
+    not compiled.enabled(), reason="compiled loops disabled (ACTSENSE_NUMBA=0) or numba not importable"
+)
+
+SIZES = (1, 2, 7, 8, 9, 16, 17, 127, 128, 129, 257, 1000, 4099, 20000, 20001)
+
+
+def _weights(rng, n, kind):
+    if kind == "uniform":
+        return np.full(n, 1.0 / n)
+    if kind == "peaked":
+        lw = rng.normal(size=n) * 30.0
+        w = np.exp(lw - lw.max())
+        return w / w.sum()
+    w = rng.random(n)
+    w[rng.random(n) < 0.3] = 0.0  # zero weights: runs of equal cumulative sums
+    w[0] = max(w[0], 1e-3)
+    return w / w.sum()
+
+
+@pytest.mark.parametrize("cols", [1, 2, 3, 4, 6])
+def test_weighted_sum_equals_numpy(cols):
+    rng = np.random.default_rng(cols)
+    for n in SIZES:
+        for kind in ("uniform", "peaked", "random"):
+            w = _weights(rng, n, kind)
+            x = rng.normal(size=(n, cols)) * rng.uniform(0.01, 100.0)
+            got = weighted_sum(w, x)
+            assert got.shape == (cols,)
+            np.testing.assert_array_equal(got, weighted_sum_numpy(w, x))
+
+
+def test_weighted_sum_signed_zeros_and_other_layouts():
+    # numpy sums from +0.0: a column of -0.0 sums to +0.0 (np.array_equal does not tell -0 from +0)
+    for n, cols in ((5, 1), (300, 1), (5, 3), (300, 3)):
+        got = weighted_sum(np.full(n, 1.0 / n), np.full((n, cols), -0.0))
+        assert not np.signbit(got).any()
+    rng = np.random.default_rng(3)
+    w = _weights(rng, 500, "random")
+    x = rng.normal(size=(500, 3))
+    for v in (np.asfortranarray(x), x[:, :2], x[:, 1:2], x[::2].repeat(2, axis=0)):
+        np.testing.assert_array_equal(weighted_sum(w, v), weighted_sum_numpy(w, v))
+
+
+@pytest.mark.parametrize("outlier", [0.0, 0.01, 0.3])
+def test_touch_log_likelihood_equals_numpy(outlier):
+    rng = np.random.default_rng(int(outlier * 100))
+    mm = MeasurementModel(normal_outlier=outlier)
+    for n in (1, 9, 5000, 40000):
+        d = np.abs(rng.normal(size=n)) * rng.choice([1e-4, 5e-3, 0.05], size=n)
+        dn = np.abs(rng.normal(size=n)) * rng.choice([1e-3, 0.1, 0.5, 2.0], size=n)
+        log_free = np.where(rng.random(n) < 0.5, np.log1p(-mm.beta), np.log(rng.uniform(1e-3, 1.0, size=n)))
+        if n > 8:  # the edges: a NaN residual, an exact floor, a -inf free term
+            dn[0] = np.nan
+            dn[1] = 0.0
+            log_free[2] = -np.inf
+            d[3] = 0.0
+        ll, m2 = mm.touch_log_likelihood(log_free, d, dn)
+        ref_ll, ref_m2 = mm.touch_log_likelihood_numpy(log_free, d, dn)
+        np.testing.assert_array_equal(ll, ref_ll)
+        np.testing.assert_array_equal(m2, ref_m2)
+        # the decision's (P, U) rows, without m2
+        shape = (n, 1) if n < 10 else (n // 10, 10)
+        k = shape[0] * shape[1]
+        ll2, none = mm.touch_log_likelihood(
+            log_free[:k].reshape(shape), d[:k].reshape(shape), dn[:k].reshape(shape), m2=False
+        )
+        assert none is None and ll2.shape == shape
+        np.testing.assert_array_equal(ll2, ref_ll[:k].reshape(shape))
+
+
+@pytest.mark.parametrize("kind", ["uniform", "peaked", "random"])
+def test_systematic_resample_equals_numpy(kind):
+    rng = np.random.default_rng(7)
+    for n in SIZES:
+        log_w = np.log(_weights(rng, n, kind))
+        for m in sorted({1, n, max(1, n // 3), 2 * n}):
+            seed = int(rng.integers(1 << 30))
+            got = systematic_resample(log_w, m, np.random.default_rng(seed))
+            ref = systematic_resample_numpy(log_w, m, np.random.default_rng(seed))
+            assert got.dtype == ref.dtype
+            np.testing.assert_array_equal(got, ref)
+    # weights whose cumulative sum passes 1 before its last entry (set to 1, below the one before)
+    w = np.full(1000, 1.0 / 1000) * (1.0 + 1e-12)
+    for seed in range(20):
+        got = systematic_resample(np.log(w), 1000, np.random.default_rng(seed))
+        np.testing.assert_array_equal(got, systematic_resample_numpy(np.log(w), 1000, np.random.default_rng(seed)))
+
+
+def _space(dofs):
+    lim = {"x": 0.1, "y": 0.1, "z": 0.05, "roll": 0.3, "pitch": 0.3, "yaw": np.pi}
+    return ConfigurationSpace(
+        "s", tuple(dofs), np.array([-lim[d] for d in dofs]), np.array([lim[d] for d in dofs]), {"z": 0.0}
+    )
+
+
+@pytest.mark.parametrize(
+    "dofs", [("x", "y", "yaw"), ("yaw",), ("x", "y"), ("x",), ("x", "y", "z", "roll", "pitch", "yaw")]
+)
+def test_spread_equals_numpy(dofs, v_block, solid_rectangle):
+    rng = np.random.default_rng(len(dofs))
+    space = _space(dofs)
+    for model in (v_block, solid_rectangle):
+        pf = ParticleFilter(model, 0.005)
+        for n in (1, 9, 1000, 20000):
+            for kind in ("uniform", "peaked", "random"):
+                b = ParticleBelief(space, space.sample_uniform(n, rng), np.log(_weights(rng, n, kind)))
+                before = b.particles.copy()
+                np.testing.assert_array_equal(pf._spread(b), pf._spread_numpy(b))
+                np.testing.assert_array_equal(b.particles, before)  # the fold works on a copy
+                sig = pf.jitter_sigma(b, b.particles)
+                assert sig.shape == (len(dofs),) and np.all(np.isfinite(sig)) and np.all(sig >= 0)
+
+
+def test_the_folding_path_is_exercised(solid_rectangle, v_block):
+    # a part with a yaw symmetry folds its yaw (the fold's branch of the compiled pass runs)
+    assert any(t > 0 for t in solid_rectangle.yaw_symmetries + v_block.yaw_symmetries)
+
+
+def test_numpy_path_when_compiled_kernels_are_off(monkeypatch):
+    rng = np.random.default_rng(1)
+    w = _weights(rng, 300, "random")
+    x = rng.normal(size=(300, 3))
+    expected = weighted_sum(w, x)
+    monkeypatch.setattr(belief_mod, "_compiled", lambda: False)
+    np.testing.assert_array_equal(weighted_sum(w, x), expected)
