@@ -33,8 +33,9 @@ def weighted_sum(w: np.ndarray, x: np.ndarray) -> np.ndarray:
     numpy's pairwise summation, not a BLAS dot product: a threaded BLAS splits the sum over N
     differently with the thread count, which changes the last bits of an estimate, and with
     them a run, between processes; the same seed must give the same run in any process.
-    One compiled pass without the (N, D) product for float64 arrays with x C-contiguous (bit
-    for bit ``weighted_sum_numpy``: numpy's order, ``geometry.compiled.weighted_sum``).
+    One compiled pass without the (N, D) product for float64 arrays with x C-contiguous and
+    D >= 2 (bit for bit ``weighted_sum_numpy``: numpy adds the rows in turn; one column it sums
+    pairwise, which stays numpy's; ``geometry.compiled.weighted_sum``).
     """
     if (
         isinstance(w, np.ndarray)
@@ -44,7 +45,7 @@ def weighted_sum(w: np.ndarray, x: np.ndarray) -> np.ndarray:
         and w.ndim == 1
         and x.ndim == 2
         and x.shape[0] == w.shape[0] > 0
-        and x.shape[1] > 0
+        and x.shape[1] >= 2
         and x.flags.c_contiguous
         and _compiled()
     ):

@@ -233,7 +233,7 @@ def touch_rows(geo, t, cos, sin, local_w, m_idx, stops, points, normals, dirs, c
 
 def weighted_sum(w: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``belief.weighted_sum`` compiled, bit for bit: w (N,) float64, x (N, D) C-contiguous
-    float64 -> (D,), numpy's order (the rows in turn; pairwise when D = 1), no (N, D) product."""
+    float64 with D >= 2 -> (D,), numpy's order (the rows in turn), no (N, D) product."""
     out = np.empty(x.shape[1])
     _loops()._weighted_sum(_rows(w), _rows(x), out)
     return out
@@ -278,20 +278,25 @@ def systematic_indices(w: np.ndarray, u0: float, n: int) -> np.ndarray:
 def spread_means(x: np.ndarray, w: np.ndarray, fold_j: int, period: float, ang: np.ndarray):
     """``ParticleFilter.jitter_sigma``'s first pass: x (N, D) float64, folded in place (column
     fold_j, -1: none, mod period then scaled to a full turn); -> (mean (D,), weighted sums of
-    the angular columns' sin (K,) and cos (K,)). ang : (K,) int64 column numbers."""
+    the angular columns' sin (K,) and cos (K,)), as numpy sums them. ang : (K,) int64."""
+    n, d = x.shape
     k = ang.shape[0]
-    mean, s, c = np.empty(x.shape[1]), np.empty(k), np.empty(k)
+    w = _rows(w)
+    mean, sv, cv = np.empty(d), np.empty((k, n)), np.empty((k, n))
     mul = 2.0 * np.pi / period if fold_j >= 0 else 1.0
-    _loops()._spread_means(x, _rows(w), int(fold_j), float(period), float(mul), ang, mean, s, c)
-    return mean, s, c
+    _loops()._spread_means(x, w, int(fold_j), float(period), float(mul), ang, mean, sv, cv)
+    if d < 2:
+        mean = (w[:, None] * x).sum(axis=0)  # one column: numpy's pairwise sum
+    return mean, sv.sum(axis=1), cv.sum(axis=1)
 
 
 def spread_second(x: np.ndarray, w: np.ndarray, mean: np.ndarray, ang: np.ndarray, circ: np.ndarray) -> np.ndarray:
     """``jitter_sigma``'s second pass: (D,) weighted sum of dev^2, dev = x - mean with the
     angular columns ang wrapped to (-pi, pi] about their circular means circ (K,)."""
-    out = np.empty(x.shape[1])
-    _loops()._spread_second(x, _rows(w), _rows(mean), ang, _rows(circ), out)
-    return out
+    n, d = x.shape
+    out, prod = np.empty(d), np.empty(n if d < 2 else 0)
+    _loops()._spread_second(x, _rows(w), _rows(mean), ang, _rows(circ), out, prod)
+    return out if d >= 2 else prod.sum(keepdims=True)
 
 
 def _rows(a: np.ndarray) -> np.ndarray:

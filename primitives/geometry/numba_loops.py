@@ -596,105 +596,19 @@ def _sweep_path_parallel(
 
 # ------------------------------------------------------------------ the filter's weight arithmetic
 # Serial passes over particles that repeat numpy's expressions in its order, so that the results
-# are numpy's to the bit. numpy's float64 sum of a contiguous run is pairwise (``_pairwise``: 8
-# accumulators in blocks of at most 128, halves split at multiples of 8), added to 0.0; a
-# reduction over axis 0 of an (N, D) array with D >= 2 adds the rows in order to 0.0
-# (``_column_sums``); a cumulative sum starts from the first element. numpy's ``exp``, ``log``
-# and ``arctan2`` run on the vector unit and differ from the C library's (numba's) in the last
-# bits, so they stay numpy's, between the passes; ``log1p``, the C library's ``exp`` inside
-# ``np.logaddexp``, ``sin`` and ``cos`` are the C library's in both.
-@njit(cache=True, nogil=True)
-def _pairwise_block(a, lo, n):
-    """numpy's pairwise sum of a run of n <= 128: 8 accumulators (sequential below 8)."""
-    if n < 8:
-        res = 0.0
-        for i in range(n):
-            res += a[lo + i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    end = n - n % 8
-    while i < end:
-        r0 += a[lo + i]
-        r1 += a[lo + i + 1]
-        r2 += a[lo + i + 2]
-        r3 += a[lo + i + 3]
-        r4 += a[lo + i + 4]
-        r5 += a[lo + i + 5]
-        r6 += a[lo + i + 6]
-        r7 += a[lo + i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@njit(cache=True, nogil=True)
-def _pairwise(a, lo, n):
-    """numpy's pairwise sum of a[lo : lo + n] (``np.add.reduce``'s order on a contiguous run):
-    a run longer than 128 is the sum of its halves, split at a multiple of 8. The recursion is
-    unrolled onto a stack (numba's cache does not reload a recursive function safely)."""
-    if n <= 128:
-        return _pairwise_block(a, lo, n)
-    los = np.empty(64, dtype=np.int64)
-    ns = np.empty(64, dtype=np.int64)
-    state = np.empty(64, dtype=np.int64)  # 0: to split; 1: left half running; 2: right half running
-    left = np.empty(64)
-    top = 0
-    los[0], ns[0], state[0] = lo, n, 0
-    while True:
-        m = ns[top]
-        if m > 128 and state[top] == 0:
-            h = m // 2
-            h -= h % 8
-            state[top] = 1
-            top += 1
-            los[top], ns[top], state[top] = los[top - 1], h, 0
-            continue
-        v = _pairwise_block(a, los[top], m)
-        top -= 1
-        while top >= 0:  # hand v to the run it is a half of
-            if state[top] == 1:
-                left[top] = v
-                state[top] = 2
-                h = ns[top] // 2
-                h -= h % 8
-                top += 1
-                los[top], ns[top], state[top] = los[top - 1] + h, ns[top - 1] - h, 0
-                break
-            v = left[top] + v
-            top -= 1
-        if top < 0:
-            return v
-
-
-@njit(cache=True, nogil=True)
-def _column_sums(v, out):
-    """out[j] = v[:, j].sum() as numpy sums an (N, D) array over axis 0 (pairwise when D = 1)."""
-    n, dcols = v.shape
-    if dcols == 1:
-        out[0] = 0.0 + _pairwise(v[:, 0], 0, n)
-        return
-    for j in range(dcols):
-        out[j] = 0.0
-    for i in range(n):
-        for j in range(dcols):
-            out[j] += v[i, j]
-
-
+# are numpy's to the bit. numpy sums an (N, D) array over axis 0 (D >= 2, C order) by adding the
+# rows in turn to 0.0, which a pass does as it goes (``_weighted_sum``); a contiguous run of
+# values (one column, or the F-ordered x[:, ang]) numpy sums pairwise: a pass writes those
+# values and numpy's own sum adds them (a pairwise sum compiled here would cost more first-run
+# compile time than the pass it saves). A cumulative sum starts from the first element. numpy's
+# ``exp``, ``log`` and ``arctan2`` run on the vector unit and differ from the C library's
+# (numba's) in the last bits, so they stay numpy's, between the passes; ``log1p``, the C
+# library's ``exp`` inside ``np.logaddexp``, ``sin`` and ``cos`` are the C library's in both.
 @njit(cache=True, nogil=True)
 def _weighted_sum(w, x, out):
-    """``belief.weighted_sum``: out = (w[:, None] * x).sum(axis=0) in numpy's order."""
+    """``belief.weighted_sum`` for x (N, D), D >= 2: out = (w[:, None] * x).sum(axis=0) in
+    numpy's order, the rows in turn from 0.0."""
     n, dcols = x.shape
-    if dcols == 1:
-        buf = np.empty((n, 1))
-        for i in range(n):
-            buf[i, 0] = w[i] * x[i, 0]
-        _column_sums(buf, out)
-        return
     for j in range(dcols):
         out[j] = 0.0
     for i in range(n):
@@ -763,47 +677,43 @@ def _systematic_indices(w, u0, idx):
 
 
 @njit(cache=True, nogil=True)
-def _spread_means(x, w, fold_j, fold_period, fold_mul, ang, mean, sin_sum, cos_sum):
+def _spread_means(x, w, fold_j, fold_period, fold_mul, ang, mean, sv, cv):
     """``ParticleFilter.jitter_sigma``'s first pass, in place on x (a copy of the particles):
     the yaw column fold_j (-1: none) folded, mod(x, period) * 2 pi / period; mean = the
-    weighted sum of x; sin_sum, cos_sum = the weighted sums of the sin and cos of the angular
-    columns ang (K,), each column pairwise."""
+    weighted sum of x when D >= 2 (else left to numpy); sv, cv (K, N) = w sin and w cos of the
+    angular columns ang (K,), for numpy to sum pairwise (x[:, ang] is F-ordered in numpy)."""
     n, dcols = x.shape
     if fold_j >= 0:
         for i in range(n):
             x[i, fold_j] = (x[i, fold_j] % fold_period) * fold_mul
-    _weighted_sum(w, x, mean)
-    k = ang.shape[0]
-    if k == 0:
-        return
-    # x[:, ang] is an F-ordered copy in numpy, so its weighted sums are pairwise per column
-    sv, cv = np.empty((k, n)), np.empty((k, n))
+    if dcols >= 2:
+        _weighted_sum(w, x, mean)
     for i in range(n):
         wi = w[i]
-        for m in range(k):
+        for m in range(ang.shape[0]):
             a = x[i, ang[m]]
             sv[m, i] = wi * math.sin(a)
             cv[m, i] = wi * math.cos(a)
-    for m in range(k):
-        sin_sum[m] = 0.0 + _pairwise(sv[m], 0, n)
-        cos_sum[m] = 0.0 + _pairwise(cv[m], 0, n)
 
 
 @njit(cache=True, nogil=True)
-def _spread_second(x, w, mean, ang, circ, out):
-    """``jitter_sigma``'s second pass: out = the weighted sum of dev * dev, dev = x - mean
-    with the angular columns ang (K,) wrapped about circ (K,), (a - circ + pi) % 2 pi - pi."""
+def _spread_second(x, w, mean, ang, circ, out, prod):
+    """``jitter_sigma``'s second pass: the weighted sum of dev * dev, dev = x - mean with the
+    angular columns ang (K,) wrapped about circ (K,), (a - circ + pi) % 2 pi - pi: into out
+    when D >= 2, else the (N,) products into prod for numpy to sum pairwise."""
     n, dcols = x.shape
-    k = ang.shape[0]
     two_pi = 2.0 * np.pi
-    dev = np.empty((n, dcols))
-    for i in range(n):
+    if dcols >= 2:
         for j in range(dcols):
-            dev[i, j] = x[i, j] - mean[j]
-        for m in range(k):
-            j = ang[m]
-            dev[i, j] = (x[i, j] - circ[m] + np.pi) % two_pi - np.pi
+            out[j] = 0.0
+    for i in range(n):
         wi = w[i]
         for j in range(dcols):
-            dev[i, j] = wi * (dev[i, j] * dev[i, j])
-    _column_sums(dev, out)
+            v = x[i, j] - mean[j]
+            for m in range(ang.shape[0]):
+                if ang[m] == j:
+                    v = (x[i, j] - circ[m] + np.pi) % two_pi - np.pi
+            if dcols >= 2:
+                out[j] += wi * (v * v)
+            else:
+                prod[i] = wi * (v * v)
