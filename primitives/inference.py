@@ -160,8 +160,24 @@ class MeasurementModel:
             return np.full(n, np.log1p(-self.beta))
         local = to_object_frame(path, poses)  # (N, K, 3)
         res = model.geometry(kind).sweep_path(local, radius)  # its K - 1 segments per pose
-        pen = res.penetration.reshape(n, -1).sum(axis=1)
-        hit = res.hit.reshape(n, -1).any(axis=1)
+        return self.path_log_free(res.penetration.reshape(n, -1), res.hit.reshape(n, -1))
+
+    def path_log_free(self, penetration: np.ndarray, hit: np.ndarray) -> np.ndarray:
+        """log P_free (Eq. 7) of N paths from their segments' (N, K) penetrations (m) and hits:
+        the penetrations add over the path, no penetration gives log(1 - beta) -> (N,).
+        The sums in one compiled pass for paths of fewer than 8 segments (bit for bit
+        ``path_log_free_numpy``)."""
+        if penetration.shape[1] < 8 and penetration.shape[0] > 0 and _compiled_terms():
+            from actsense.primitives.geometry import compiled
+
+            pen, penetrated = compiled.path_terms(penetration, hit)
+            return np.where(penetrated, self.log_alpha(pen), np.log1p(-self.beta))
+        return self.path_log_free_numpy(penetration, hit)
+
+    def path_log_free_numpy(self, penetration: np.ndarray, hit: np.ndarray) -> np.ndarray:
+        """``path_log_free`` in numpy (the compiled pass's reference)."""
+        pen = penetration.sum(axis=1)
+        hit = hit.any(axis=1)
         return np.where(hit & (pen > 0), self.log_alpha(pen), np.log1p(-self.beta))
 
     def touch_residuals(

@@ -358,9 +358,7 @@ class InformationGain:
             counts.append(outcomes.counts[c])
         miss = ~outcomes.contact
         if miss.any():
-            pen = pen_full.sum(axis=1)
-            hit = hit_full.any(axis=1)
-            rows.append(np.where(hit & (pen > 0), mm.log_alpha(pen), log_no_pen)[None, :])
+            rows.append(mm.path_log_free(pen_full, hit_full)[None, :])
             counts.append(np.array([outcomes.counts[miss].sum()]))
         return np.vstack(rows), np.concatenate(counts)
 

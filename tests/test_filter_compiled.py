@@ -149,3 +149,22 @@ def test_numpy_path_when_compiled_kernels_are_off(monkeypatch):
     expected = weighted_sum(w, x)
     monkeypatch.setattr(belief_mod, "_compiled", lambda: False)
     np.testing.assert_array_equal(weighted_sum(w, x), expected)
+
+
+@pytest.mark.parametrize("segments", [1, 2, 3, 7, 8, 12])
+def test_path_log_free_equals_numpy(segments):
+    rng = np.random.default_rng(segments)
+    mm = MeasurementModel()
+    for n in (1, 9, 20000):
+        hit = rng.random((n, segments)) < 0.4
+        pen = np.where(hit, np.abs(rng.normal(size=(n, segments))) * rng.choice([0.0, 1e-4, 0.01], size=(n, 1)), 0.0)
+        pen[rng.random((n, segments)) < 0.05] = -0.0
+        got = mm.path_log_free(pen, hit)
+        assert got.shape == (n,)
+        np.testing.assert_array_equal(got, mm.path_log_free_numpy(pen, hit))
+        # the penetration sums themselves, where they can differ from numpy's by the order
+        if segments < 8:
+            pen_sum, penetrated = compiled.path_terms(pen, hit)
+            np.testing.assert_array_equal(pen_sum, pen.sum(axis=1))
+            assert not np.signbit(pen_sum).any()  # sums from +0.0, as numpy's
+            np.testing.assert_array_equal(penetrated, hit.any(axis=1) & (pen.sum(axis=1) > 0))

@@ -267,6 +267,17 @@ def touch_terms(
     return loglik, (m2_out if m2 else None)
 
 
+def path_terms(pen: np.ndarray, hit: np.ndarray):
+    """(N, K) penetrations and hits of N paths' K < 8 segments -> (pen.sum(axis=1),
+    hit.any(axis=1) & (sum > 0)), bit for bit numpy's (one pass, no (N, K) temporaries)."""
+    pen = _rows(pen)
+    hit = np.ascontiguousarray(hit, dtype=np.bool_)
+    n = pen.shape[0]
+    pen_sum, penetrated = np.empty(n), np.empty(n, dtype=np.bool_)
+    _loops()._path_terms(pen, hit, pen_sum, penetrated)
+    return pen_sum, penetrated
+
+
 def systematic_indices(w: np.ndarray, u0: float, n: int) -> np.ndarray:
     """``inference.systematic_resample``'s (n,) int64 indices from normalised weights w (N,)
     and the one uniform draw u0, bit for bit (the same cumulative sum, points and search)."""
@@ -421,6 +432,7 @@ def _warm_filter(p: np.ndarray) -> None:
     touch_terms(p[:, 0], p[:, 1], p[:, 2], 0.005, 0.1, 0.01, True)
     touch_terms(p[:, 0], p[:, 1], p[:, 2], 0.005, 0.1, 0.0, False)
     systematic_indices(w, 0.5, 4)
+    path_terms(p[:, :2], p[:, :2] > 0.5)
     ang = np.array([2], dtype=np.int64)
     x = p.copy()
     mean, s, c = spread_means(x, w, 2, np.pi, ang)

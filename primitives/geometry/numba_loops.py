@@ -655,6 +655,22 @@ def _touch_terms(log_free, d, dn, sigma_p, sigma_n, log_keep, floor, cut, outlie
 
 
 @njit(cache=True, nogil=True)
+def _path_terms(pen, hit, pen_sum, penetrated):
+    """``MeasurementModel.path_log_free``'s sums per row of (N, K) segments, K < 8:
+    pen_sum = pen.sum(axis=1) (numpy adds a run shorter than 8 in turn, from 0.0) and
+    penetrated = hit.any(axis=1) & (pen_sum > 0)."""
+    n, k = pen.shape
+    for i in range(n):
+        s = 0.0
+        h = False
+        for j in range(k):
+            s += pen[i, j]
+            h = h or hit[i, j]
+        pen_sum[i] = s
+        penetrated[i] = h and s > 0
+
+
+@njit(cache=True, nogil=True)
 def _systematic_indices(w, u0, idx):
     """``inference.systematic_resample``'s indices from normalised weights w (N,): the
     cumulative sum (its last entry set to 1), the n points (u0 + i) / n, each's
