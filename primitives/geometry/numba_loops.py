@@ -592,3 +592,144 @@ def _sweep_path_parallel(
         t[row] = tf
         dist[row] = d
         pen[row] = p
+
+
+# ------------------------------------------------------------------ the filter's weight arithmetic
+# Serial passes over particles that repeat numpy's expressions in its order, so that the results
+# are numpy's to the bit. numpy sums an (N, D) array over axis 0 (D >= 2, C order) by adding the
+# rows in turn to 0.0, which a pass does as it goes (``_weighted_sum``); a contiguous run of
+# values (one column, or the F-ordered x[:, ang]) numpy sums pairwise: a pass writes those
+# values and numpy's own sum adds them (a pairwise sum compiled here would cost more first-run
+# compile time than the pass it saves). A cumulative sum starts from the first element. numpy's
+# ``exp``, ``log`` and ``arctan2`` run on the vector unit and differ from the C library's
+# (numba's) in the last bits, so they stay numpy's, between the passes; ``log1p``, the C
+# library's ``exp`` inside ``np.logaddexp``, ``sin`` and ``cos`` are the C library's in both.
+@njit(cache=True, nogil=True)
+def _weighted_sum(w, x, out):
+    """``belief.weighted_sum`` for x (N, D), D >= 2: out = (w[:, None] * x).sum(axis=0) in
+    numpy's order, the rows in turn from 0.0."""
+    n, dcols = x.shape
+    for j in range(dcols):
+        out[j] = 0.0
+    for i in range(n):
+        wi = w[i]
+        for j in range(dcols):
+            out[j] += wi * x[i, j]
+
+
+@njit(cache=True, nogil=True)
+def _logaddexp(x, y):
+    """numpy's ``npy_logaddexp`` (its C-library exp and log1p)."""
+    if x == y:
+        return x + 0.6931471805599453
+    tmp = x - y
+    if tmp > 0:
+        return x + math.log1p(math.exp(-tmp))
+    if tmp <= 0:
+        return y + math.log1p(math.exp(tmp))
+    return tmp
+
+
+@njit(cache=True, nogil=True)
+def _touch_terms(log_free, d, dn, sigma_p, sigma_n, log_keep, floor, cut, outlier, loglik, m2):
+    """``MeasurementModel.touch_log_likelihood`` per row: the normal term with its outlier
+    component (``log_normal_term``), then log_free - 0.5 (d / sigma_p)^2 + log_n and the squared
+    Mahalanobis (d / sigma_p)^2 - 2 log_n (m2 of length 0: not wanted)."""
+    want_m2 = m2.shape[0] > 0
+    for i in range(d.shape[0]):
+        e = dn[i] / sigma_n
+        q = -0.5 * (e * e)
+        if outlier:
+            x = log_keep + q
+            if x - floor < cut:
+                ln = floor
+            else:
+                ln = _logaddexp(x, floor)
+        else:
+            ln = q
+        r = d[i] / sigma_p
+        sq = r * r
+        loglik[i] = (log_free[i] - 0.5 * sq) + ln
+        if want_m2:
+            m2[i] = sq - 2.0 * ln
+
+
+@njit(cache=True, nogil=True)
+def _path_terms(pen, hit, pen_sum, penetrated):
+    """``MeasurementModel.path_log_free``'s sums per row of (N, K) segments, K < 8:
+    pen_sum = pen.sum(axis=1) (numpy adds a run shorter than 8 in turn, from 0.0) and
+    penetrated = hit.any(axis=1) & (pen_sum > 0)."""
+    n, k = pen.shape
+    for i in range(n):
+        s = 0.0
+        h = False
+        for j in range(k):
+            s += pen[i, j]
+            h = h or hit[i, j]
+        pen_sum[i] = s
+        penetrated[i] = h and s > 0
+
+
+@njit(cache=True, nogil=True)
+def _systematic_indices(w, u0, idx):
+    """``inference.systematic_resample``'s indices from normalised weights w (N,): the
+    cumulative sum (its last entry set to 1), the n points (u0 + i) / n, each's
+    ``searchsorted(side="right")`` (one merge pass: the points increase), clipped to N - 1."""
+    nw = w.shape[0]
+    n = idx.shape[0]
+    c = np.empty(nw)
+    s = w[0]
+    c[0] = s
+    for k in range(1, nw):
+        s += w[k]
+        c[k] = s
+    c[nw - 1] = 1.0
+    j = 0
+    for i in range(n):
+        u = (u0 + i) / n
+        while j < nw and c[j] <= u:
+            j += 1
+        idx[i] = j if j < nw else nw - 1
+
+
+@njit(cache=True, nogil=True)
+def _spread_means(x, w, fold_j, fold_period, fold_mul, ang, mean, sv, cv):
+    """``ParticleFilter.jitter_sigma``'s first pass, in place on x (a copy of the particles):
+    the yaw column fold_j (-1: none) folded, mod(x, period) * 2 pi / period; mean = the
+    weighted sum of x when D >= 2 (else left to numpy); sv, cv (K, N) = w sin and w cos of the
+    angular columns ang (K,), for numpy to sum pairwise (x[:, ang] is F-ordered in numpy)."""
+    n, dcols = x.shape
+    if fold_j >= 0:
+        for i in range(n):
+            x[i, fold_j] = (x[i, fold_j] % fold_period) * fold_mul
+    if dcols >= 2:
+        _weighted_sum(w, x, mean)
+    for i in range(n):
+        wi = w[i]
+        for m in range(ang.shape[0]):
+            a = x[i, ang[m]]
+            sv[m, i] = wi * math.sin(a)
+            cv[m, i] = wi * math.cos(a)
+
+
+@njit(cache=True, nogil=True)
+def _spread_second(x, w, mean, ang, circ, out, prod):
+    """``jitter_sigma``'s second pass: the weighted sum of dev * dev, dev = x - mean with the
+    angular columns ang (K,) wrapped about circ (K,), (a - circ + pi) % 2 pi - pi: into out
+    when D >= 2, else the (N,) products into prod for numpy to sum pairwise."""
+    n, dcols = x.shape
+    two_pi = 2.0 * np.pi
+    if dcols >= 2:
+        for j in range(dcols):
+            out[j] = 0.0
+    for i in range(n):
+        wi = w[i]
+        for j in range(dcols):
+            v = x[i, j] - mean[j]
+            for m in range(ang.shape[0]):
+                if ang[m] == j:
+                    v = (x[i, j] - circ[m] + np.pi) % two_pi - np.pi
+            if dcols >= 2:
+                out[j] += wi * (v * v)
+            else:
+                prod[i] = wi * (v * v)
