@@ -680,6 +680,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_the_base_install_benches_serially_and_names_the_missing_extras(tmp_path):
     def run(*args):
         return subprocess.run(
@@ -724,6 +725,7 @@ print(json.dumps({k: v for k, v in row.items() if k not in ("wall_s", "compute_p
 """
 
 
+@pytest.mark.slow
 def test_a_trial_is_the_same_with_any_number_of_blas_threads():
     """20,000 particles: the belief's weighted means are large enough matrix products for BLAS
     to split them across threads (which rounds differently) unless the trial pins one thread."""

@@ -14,6 +14,13 @@ import golden  # noqa: E402
 
 WANT = golden.load()
 CASES = golden.cases()
+#: the tasks whose runs take longest: marked slow, so pytest-xdist starts them first
+LONG_TASKS = {
+    "tasks/examples/tilted_6dof_flat.yaml",
+    "tasks/fig8/v_block_flat.yaml",
+    "tasks/examples/any_face_v_block.yaml",
+    "tasks/physics/fig8_v_block_decoupled.yaml",
+}
 
 
 def test_golden_file_holds_every_case():
@@ -25,7 +32,9 @@ def test_the_recorded_machine_is_named():
     assert want is not None and set(want) == set(golden.machine())
 
 
-@pytest.mark.parametrize("case", CASES, ids=[c["name"] for c in CASES])
+@pytest.mark.parametrize(
+    "case", [pytest.param(c, id=c["name"], marks=[pytest.mark.slow] if c["task"] in LONG_TASKS else []) for c in CASES]
+)
 def test_golden_run_is_unchanged(case):
     if case["task"].startswith("tasks/physics/"):
         pytest.importorskip("pybullet")

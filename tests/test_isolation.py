@@ -15,6 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 TASK = Path(__file__).resolve().parent.parent / "tasks" / "fig8" / "v_block_decoupled.yaml"
 OVERRIDES = ["subtasks.S2.particles=20000"]
 SEEDS = [0, 1, 2]
@@ -64,6 +66,7 @@ def _result(p: subprocess.Popen) -> dict:
     return json.loads(out)
 
 
+@pytest.mark.slow
 def test_seeds_in_two_orders_and_in_fresh_processes_agree_trial_by_trial():
     """Every side runs in a fresh process (never in pytest's, whose global state other tests
     may have changed): the seeds in two orders on one loaded task, and each seed alone."""

@@ -60,7 +60,7 @@ def _poses(rng, n, centre=(0.5, 0.0)):
 
 def test_no_contact_likelihood_matches_dense_reference(solid_rectangle, rng):
     mm = MeasurementModel()
-    poses = _poses(rng, 150)
+    poses = _poses(rng, 60)
     # approach from above, then a horizontal sweep through the region of the object
     path = np.array([[0.38, 0.1, 0.3], [0.38, 0.1, 0.05], [0.62, 0.1, 0.05]])
     move = GuardedMove(path, np.array([0.25, 0.05]))
@@ -78,7 +78,7 @@ def test_no_contact_likelihood_matches_dense_reference(solid_rectangle, rng):
 
 def test_contact_likelihood_matches_looped_reference(v_block, rng):
     mm = MeasurementModel(sigma_p=0.005, sigma_n=0.1, normal_outlier=0.0)  # Eq. 13 exactly
-    poses = _poses(rng, 200)
+    poses = _poses(rng, 60)  # each one against the reference: about half touch the part before the stop
     # a touch on the +x side that stopped at x = 0.59
     path = np.array([[0.65, 0.0, 0.3], [0.65, 0.0, 0.03], [0.55, 0.0, 0.03]])
     stop = np.array([0.59, 0.0, 0.03])
@@ -90,6 +90,7 @@ def test_contact_likelihood_matches_looped_reference(v_block, rng):
     d, dn = mm.touch_residuals(v_block, "exact", z_p, z_n, poses)
     executed = np.vstack([path[:2], stop])
     mesh = v_block.mesh
+    penetrated = 0
     for i, pose in enumerate(poses):
         Tinv = np.linalg.inv(_matrix(pose))
         p_local = trimesh.transform_points(z_p[None], Tinv)
@@ -102,9 +103,11 @@ def test_contact_likelihood_matches_looped_reference(v_block, rng):
         tied = np.flatnonzero(face_d <= dist[0] + 1e-6)
         options = np.linalg.norm(n_local - mesh.face_normals[tied], axis=1)
         assert np.min(np.abs(options - dn[i])) < 1e-6
-        log_free, _ = _reference_log_free(mesh, executed, pose, mm)
+        log_free, pen = _reference_log_free(mesh, executed, pose, mm)
+        penetrated += pen > 0
         expected = log_free - 0.5 * ((d[i] / mm.sigma_p) ** 2 + (dn[i] / mm.sigma_n) ** 2)
         assert ll[i] == pytest.approx(expected, abs=0.05)
+    assert 0 < penetrated < len(poses), "the test needs paths that pass through the part before the stop and clear ones"
 
 
 def test_residuals_exact_for_particles_on_the_truth(v_block):

@@ -51,6 +51,7 @@ def _moves(rng, n):
     return out
 
 
+@pytest.mark.slow
 def test_ten_thousand_raw_moves_every_unsafe_one_rejected_no_safe_one(capsys):
     rng = np.random.default_rng(2024)
     dirs = _sphere_dirs(rng)

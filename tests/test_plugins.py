@@ -57,7 +57,8 @@ def site(tmp_path_factory):
 
 
 def actsense(site, *args, cwd=None):
-    env = {**os.environ, "PYTHONPATH": str(site)}
+    # the site ahead of what this process imports from, so the command runs the actsense under test
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), *filter(None, [os.environ.get("PYTHONPATH")])])}
     return subprocess.run(
         [sys.executable, "-m", "actsense.engine.cli.main", *args], capture_output=True, text=True, env=env, cwd=cwd
     )
@@ -105,6 +106,7 @@ def test_schema_with_plugins_holds_it_and_the_committed_one_does_not(site, tmp_p
     assert plain == (ROOT / "schemas" / "taskgraph.schema.json").read_text()
 
 
+@pytest.mark.slow
 def test_it_runs(site, tmp_path):
     log = tmp_path / "run.jsonl"
     proc = actsense(site, "run", str(task_file(tmp_path)), "--seed", "3", "--quiet", "--json", "--log", str(log))

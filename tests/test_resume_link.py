@@ -153,6 +153,7 @@ def test_sigkilled_simulated_server_resumes_to_the_uninterrupted_estimate(task, 
     assert replayed == [True] * (CUT_AT - 1) + [False] * (reference.actions - CUT_AT + 1)
 
 
+@pytest.mark.slow
 def test_sigkilled_robot_server_never_runs_a_move_twice(task, tmp_path):
     res, entries = _cut_and_resume(task, tmp_path, "--as-robot")
     assert res.final_state in ("localized", "failed") and res.actions >= CUT_AT

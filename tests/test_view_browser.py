@@ -170,6 +170,7 @@ def _stop(proc: subprocess.Popen) -> tuple[int, str, str]:
     return proc.returncode, out, err
 
 
+@pytest.mark.slow
 def test_live_run_then_its_log(browser, tmp_path):
     log = tmp_path / "fig8.jsonl"
     run = _actsense(
