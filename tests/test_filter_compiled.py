@@ -67,6 +67,7 @@ def test_weighted_sum_signed_zeros_and_other_layouts():
         np.testing.assert_array_equal(weighted_sum(w, v), weighted_sum_numpy(w, v))
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered in logaddexp")  # the NaN edge, on purpose
 @pytest.mark.parametrize("outlier", [0.0, 0.01, 0.3])
 def test_touch_log_likelihood_equals_numpy(outlier):
     rng = np.random.default_rng(int(outlier * 100))
@@ -98,7 +99,8 @@ def test_touch_log_likelihood_equals_numpy(outlier):
 def test_systematic_resample_equals_numpy(kind):
     rng = np.random.default_rng(7)
     for n in SIZES:
-        log_w = np.log(_weights(rng, n, kind))
+        with np.errstate(divide="ignore"):  # zero weights: log weight -inf
+            log_w = np.log(_weights(rng, n, kind))
         for m in sorted({1, n, max(1, n // 3), 2 * n}):
             seed = int(rng.integers(1 << 30))
             got = systematic_resample(log_w, m, np.random.default_rng(seed))
@@ -129,7 +131,9 @@ def test_spread_equals_numpy(dofs, v_block, solid_rectangle):
         pf = ParticleFilter(model, 0.005)
         for n in (1, 9, 1000, 20000):
             for kind in ("uniform", "peaked", "random"):
-                b = ParticleBelief(space, space.sample_uniform(n, rng), np.log(_weights(rng, n, kind)))
+                with np.errstate(divide="ignore"):  # zero weights: log weight -inf, as the filter holds them
+                    log_w = np.log(_weights(rng, n, kind))
+                b = ParticleBelief(space, space.sample_uniform(n, rng), log_w)
                 before = b.particles.copy()
                 np.testing.assert_array_equal(pf._spread(b), pf._spread_numpy(b))
                 np.testing.assert_array_equal(b.particles, before)  # the fold works on a copy
