@@ -1,6 +1,6 @@
 """The golden runs: every bundled task x 3 seeds, the fig8 graph on the physics probe and a run
-over the TCP link reproduce, move for move, what tests/golden/runs.json recorded
-(tests/golden/golden.py says how it was recorded and when to record it again)."""
+over the TCP link reproduce, move for move, what this machine's record in tests/golden/records/
+holds (tests/golden/golden.py says how a record is made and when to make it again)."""
 
 from __future__ import annotations
 
@@ -23,13 +23,19 @@ LONG_TASKS = {
 }
 
 
-def test_golden_file_holds_every_case():
-    assert sorted(WANT) == sorted(c["name"] for c in CASES)
+def test_a_record_holds_every_case_and_none_a_stale_one():
+    names = {c["name"] for c in CASES}
+    recs = golden.records()
+    assert recs, "no golden record"
+    assert any(set(r["runs"]) == names for r in recs.values())
+    for file, r in recs.items():
+        assert set(r["runs"]) <= names, f"{file}: cases no task makes: {sorted(set(r['runs']) - names)}"
 
 
-def test_the_recorded_machine_is_named():
-    want = golden.recorded_machine()
-    assert want is not None and set(want) == set(golden.machine())
+def test_each_record_names_its_machine():
+    for file, r in golden.records().items():
+        assert set(r["machine"]) == set(golden.machine()), file
+        assert golden.record_path(r["machine"]).name == file
 
 
 @pytest.mark.parametrize(
@@ -45,4 +51,6 @@ def test_golden_run_is_unchanged(case):
     why = golden.other_machine()
     if why:  # the run still ran and ended consistently; bit-exactness holds only where it was recorded
         pytest.skip(f"{why}: not compared bit for bit")
+    if case["name"] not in WANT:  # a task added on another machine: `golden.py record --missing` here
+        pytest.skip(f"{case['name']} is not in this machine's golden record yet")
     assert golden.differences(case["name"], got, WANT[case["name"]]) == []

@@ -7,12 +7,14 @@ Record (only when behaviour is meant to change, with the reason in the commit me
 Check (tests/test_golden.py does this):
     python tests/golden/golden.py check [NAME...]
 
-The runs are reproduced to the last bit on the machine and library versions that recorded them
-(``machine.json``: the CPU, numpy, scipy, numba, llvmlite, trimesh, pybullet). Elsewhere the last
+The runs are reproduced to the last bit only on the machine and library versions that recorded
+them (the CPU, Python, numpy, scipy, numba, llvmlite, trimesh, pybullet): elsewhere the last
 digits differ (numba compiles for the host CPU; numpy's and BLAS's kernels depend on the CPU and
-the release), a touch's decision can flip on them, and the runs part ways: there the check says so
-instead of comparing, and ``record`` on the commit before a change makes a baseline for that
-machine.
+the release), a touch's decision can flip on them, and the runs part ways. So the file keeps one
+record per machine, ``records/<cpu>.json`` (the machine and its runs), and the check compares
+against the record of this machine. ``record`` writes this machine's record: run it on the commit
+before a change (its behaviour proven by another machine's record, or by the commit's own tests),
+then check the change against it. A machine with no record is told so instead of compared.
 """
 
 from __future__ import annotations
@@ -27,8 +29,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 TASKS = ROOT / "tasks"
-GOLDEN = Path(__file__).resolve().parent / "runs.json"
-MACHINE = Path(__file__).resolve().parent / "machine.json"
+RECORDS = Path(__file__).resolve().parent / "records"
 LIBRARIES = ("numpy", "scipy", "numba", "llvmlite", "trimesh", "pybullet")
 SEEDS = (0, 1, 2)
 LINK_TASK = TASKS / "table2" / "v_block.yaml"
@@ -125,8 +126,28 @@ def _run_link(case: dict, words: list[str], log: Path) -> dict:
     return digest(_records(log))
 
 
+def records() -> dict[str, dict]:
+    """Every stored record by file name: {"machine": ..., "runs": {case name: digest}}."""
+    return {p.name: json.loads(p.read_text()) for p in sorted(RECORDS.glob("*.json"))}
+
+
+def record_path(here: dict | None = None) -> Path:
+    """Where this machine's record is (or would be) stored: named by its CPU."""
+    here = here or machine()
+    slug = "".join(c if c.isalnum() else "-" for c in f"{here['cpu']} {here['arch']}".lower())
+    return RECORDS / ("-".join(w for w in slug.split("-") if w) + ".json")
+
+
+def this_machine_record() -> dict | None:
+    """The stored record made on this machine with these library versions (None: none is)."""
+    here = machine()
+    return next((r for r in records().values() if r["machine"] == here), None)
+
+
 def load() -> dict:
-    return json.loads(GOLDEN.read_text())
+    """This machine's recorded runs, else those of the first record (to read, not to compare)."""
+    rec = this_machine_record() or next(iter(records().values()), None)
+    return rec["runs"] if rec else {}
 
 
 def _cpu() -> str:
@@ -152,32 +173,33 @@ def machine() -> dict:
     return out
 
 
-def recorded_machine() -> dict | None:
-    return json.loads(MACHINE.read_text()) if MACHINE.exists() else None
-
-
 def other_machine() -> str | None:
-    """Why this machine cannot reproduce the recorded runs bit for bit (None: it is theirs)."""
-    want, here = recorded_machine(), machine()
-    if want is None or want == here:
+    """Why this machine cannot reproduce a recorded run bit for bit (None: a record is its own)."""
+    if this_machine_record() is not None:
         return None
-    diff = ", ".join(f"{k} {want.get(k)} there, {here.get(k)} here" for k in here if want.get(k) != here.get(k))
-    return f"the golden runs were recorded on another machine ({diff})"
+    here = machine()
+    stored = [r["machine"] for r in records().values()]
+    if not stored:
+        return "no golden runs are recorded"
+    near = min(stored, key=lambda m: sum(m.get(k) != here.get(k) for k in here))
+    diff = ", ".join(f"{k} {near.get(k)} there, {here.get(k)} here" for k in here if near.get(k) != here.get(k))
+    return f"the golden runs were recorded on other machines (the nearest: {diff})"
 
 
 def record(missing_only: bool = False) -> None:
-    """Run and store every case (``missing_only``: only the cases the file lacks, a new task's,
-    keeping every recorded one as it is)."""
-    runs = load() if missing_only and GOLDEN.exists() else {}
-    if missing_only and runs and other_machine():
-        raise SystemExit(f"cannot add to the golden runs: {other_machine()}")
+    """Run every case and store them as this machine's record (``missing_only``: only the cases
+    its record lacks, a new task's, keeping every recorded one as it is)."""
+    mine = this_machine_record()
+    if missing_only and mine is None and records():
+        raise SystemExit(f"cannot add to the golden runs: {other_machine()}; record them all here first")
+    runs = dict(mine["runs"]) if missing_only and mine else {}
     for case in cases():
         if case["name"] in runs:
             continue
         runs[case["name"]] = run_case(case)
         print(case["name"], runs[case["name"]]["end"]["final_state"], len(runs[case["name"]]["steps"]), flush=True)
-    GOLDEN.write_text(json.dumps(runs, indent=1, sort_keys=True) + "\n")
-    MACHINE.write_text(json.dumps(machine(), indent=1, sort_keys=True) + "\n")
+    RECORDS.mkdir(exist_ok=True)
+    record_path().write_text(json.dumps({"machine": machine(), "runs": runs}, indent=1, sort_keys=True) + "\n")
 
 
 def differences(name: str, got: dict, want: dict) -> list[str]:
