@@ -182,7 +182,7 @@ def test_compile_processes_follows_the_environment_and_the_spare_cores(monkeypat
     monkeypatch.setenv("ACTSENSE_COMPILE_PROCESSES", "3")
     assert compiled.compile_processes() == 3
     monkeypatch.delenv("ACTSENSE_COMPILE_PROCESSES")
-    for cores, load, n in ((1, 0.0, 1), (2, 0.0, 2), (2, 0.6, 1), (8, 5.0, 2), (8, 7.0, 1)):
+    for cores, load, n in ((1, 0.0, 1), (2, 0.0, 2), (2, 1.4, 2), (2, 1.6, 1), (8, 7.0, 2), (8, 7.6, 1)):
         monkeypatch.setattr(os, "cpu_count", lambda c=cores: c)
         monkeypatch.setattr(os, "getloadavg", lambda x=load: (x, x, x))
         assert compiled.compile_processes() == n, (cores, load)

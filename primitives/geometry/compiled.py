@@ -519,8 +519,8 @@ _WARM_CALLS = {
 
 def compile_processes() -> int:
     """How many processes compile a missing kernel group: ``ACTSENSE_COMPILE_PROCESSES`` when
-    set, else 2 when this machine has two cores to spare (its core count minus the one-minute
-    load average), else 1 (this process). Two is enough: ``partition`` of either group
+    set, else 2 when this machine has two cores or more and half a core to spare (its core
+    count minus the one-minute load average), else 1 (this process). Two is enough: ``partition`` of either group
     into three subsets ends no sooner (the longest kernel alone sets the time). On busy cores,
     more processes only add their own start-up (docs/performance.md)."""
     env = os.environ.get("ACTSENSE_COMPILE_PROCESSES", "").strip()
@@ -531,7 +531,7 @@ def compile_processes() -> int:
         load = os.getloadavg()[0]
     except (AttributeError, OSError):  # not on this platform: assume idle
         load = 0.0
-    return 2 if cores - load >= 1.5 else 1
+    return 2 if cores >= 2 and cores - load >= 0.5 else 1
 
 
 def partition(kernels: tuple[str, ...], processes: int) -> list[tuple[str, ...]]:
