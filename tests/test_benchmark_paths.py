@@ -33,3 +33,22 @@ def test_default_task_arguments_name_files_that_exist_from_another_directory(tmp
         args = p.parse_args([])
         files = args.files if name == "validate" else [args.task]
         assert all(os.path.isfile(f) for f in files), (name, files)
+
+
+def test_pace_times_a_bench_that_ends_with_an_unlocalized_trial(monkeypatch, tmp_path):
+    """A bench's exit 1 (some trial not localized) is a result the timing still holds; any
+    other failing exit status stops the benchmark with a message naming what was timed."""
+    import sys
+
+    import pytest
+
+    from actsense.engine.errors import ActsenseError
+    from actsense.engine.tools.benchmarks import pace
+
+    assert pace._wall([sys.executable, "-c", "import sys; sys.exit(1)"], "a bench", ok=(0, 1)) >= 0.0
+    with pytest.raises(ActsenseError, match=r"a bench failed \(exit 2\)"):
+        pace._wall([sys.executable, "-c", "import sys; sys.exit(2)"], "a bench", ok=(0, 1))
+    seen = {}
+    monkeypatch.setattr(pace, "_wall", lambda cmd, what, ok=(0,): seen.setdefault("ok", ok) and 1.0)
+    pace.table2_s(1, tmp_path)
+    assert set(seen["ok"]) == {0, 1}

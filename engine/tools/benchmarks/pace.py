@@ -76,11 +76,11 @@ print(FirstMove.seen - float(os.environ["ACTSENSE_T0"]))
 """
 
 
-def _checked(cmd: list[str], env: dict | None, what: str) -> subprocess.CompletedProcess:
-    """``cmd`` in a fresh process from the repository's root; a failure is one ActsenseError
-    naming what was timed and the process's last line of stderr."""
+def _checked(cmd: list[str], env: dict | None, what: str, ok: tuple[int, ...] = (0,)) -> subprocess.CompletedProcess:
+    """``cmd`` in a fresh process from the repository's root; an exit status not in ``ok`` is
+    one ActsenseError naming what was timed and the process's last line of stderr."""
     out = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})}, cwd=ROOT)
-    if out.returncode != 0:
+    if out.returncode not in ok:
         from actsense.engine.errors import ActsenseError
 
         last = (out.stderr.strip().splitlines() or ["no output"])[-1]
@@ -93,9 +93,9 @@ def _python(code: str, env: dict | None = None, args: tuple = ()) -> str:
     return out.stdout.strip().splitlines()[-1]
 
 
-def _wall(cmd: list[str], what: str) -> float:
+def _wall(cmd: list[str], what: str, ok: tuple[int, ...] = (0,)) -> float:
     t0 = time.perf_counter()
-    _checked(cmd, None, what)
+    _checked(cmd, None, what, ok)
     return time.perf_counter() - t0
 
 
@@ -146,7 +146,11 @@ def table2_s(workers: int | None, out: Path) -> float:
     cmd += ["--log-dir", str(out), "--results", str(out / "results.csv")]
     if workers is not None:
         cmd += ["--workers", str(workers)]
-    return _wall(cmd, "the Table 2 bench")
+    from actsense.engine.cli.main import EXIT_NOT_LOCALIZED, EXIT_OK
+
+    # exit 1: a trial ended unlocalized (the random selector's budget, say), which is a result
+    # of the bench, not a failure of its timing
+    return _wall(cmd, "the Table 2 bench", ok=(EXIT_OK, EXIT_NOT_LOCALIZED))
 
 
 def run_pace(repeats: int = 3, suite: bool = False, table2: bool = False) -> dict:
