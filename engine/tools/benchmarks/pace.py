@@ -146,11 +146,9 @@ def table2_s(workers: int | None, out: Path) -> float:
     cmd += ["--log-dir", str(out), "--results", str(out / "results.csv")]
     if workers is not None:
         cmd += ["--workers", str(workers)]
-    from actsense.engine.cli.main import EXIT_NOT_LOCALIZED, EXIT_OK
-
-    # exit 1: a trial ended unlocalized (the random selector's budget, say), which is a result
-    # of the bench, not a failure of its timing
-    return _wall(cmd, "the Table 2 bench", ok=(EXIT_OK, EXIT_NOT_LOCALIZED))
+    # exit 1 (the CLI's EXIT_NOT_LOCALIZED): a trial ended unlocalized (the random selector's
+    # budget, say), which is a result of the bench, not a failure of its timing
+    return _wall(cmd, "the Table 2 bench", ok=(0, 1))
 
 
 def run_pace(repeats: int = 3, suite: bool = False, table2: bool = False) -> dict:
