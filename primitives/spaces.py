@@ -178,7 +178,17 @@ class ConfigurationSpace:
 
     def clip(self, particles: np.ndarray) -> np.ndarray:
         """Keep particles inside the space: wrap periodic angles, clip the other DOFs, the face
-        onto its nearest value."""
+        onto its nearest value (without a face DOF in one compiled pass when the compiled
+        kernels are on, bit for bit ``clip_numpy``)."""
+        if self.faces is None and particles.ndim == 2 and particles.shape[1] == self.dim:
+            from actsense.primitives.geometry import compiled  # numba, loaded on first use
+
+            if compiled.enabled():
+                return compiled.clip_space(particles, self.low, self.high, self.periodic_mask)
+        return self.clip_numpy(particles)
+
+    def clip_numpy(self, particles: np.ndarray) -> np.ndarray:
+        """``clip`` in numpy (the compiled pass's reference)."""
         out = np.clip(particles, self.low, self.high)
         per = self.periodic_mask
         if per.any():

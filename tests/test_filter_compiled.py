@@ -172,3 +172,31 @@ def test_path_log_free_equals_numpy(segments):
             np.testing.assert_array_equal(pen_sum, pen.sum(axis=1))
             assert not np.signbit(pen_sum).any()  # sums from +0.0, as numpy's
             np.testing.assert_array_equal(penetrated, hit.any(axis=1) & (pen.sum(axis=1) > 0))
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered")  # the NaN and inf rows, on purpose
+@pytest.mark.parametrize(
+    "dofs", [("x", "y", "yaw"), ("yaw",), ("x", "y"), ("x", "y", "z", "roll", "pitch", "yaw"), ("x", "y", "z")]
+)
+def test_clip_equals_numpy_to_the_bit(dofs):
+    """The compiled clip against numpy's, compared as bytes (so -0.0 against 0.0 and NaN
+    payloads count): inside, outside, on the bounds, signed zeros, NaN and infinities."""
+    space = _space(dofs)
+    rng = np.random.default_rng(len(dofs))
+    span = space.high - space.low
+    for n in (1, 7, 20000):
+        x = space.low + rng.uniform(-2.0, 3.0, size=(n, space.dim)) * span
+        if n > 6:
+            x[0], x[1] = space.low, space.high
+            x[2] = 0.0
+            x[3] = -0.0
+            x[4] = np.nan
+            x[5] = np.inf
+            x[6] = -np.inf
+        got, ref = space.clip(x), space.clip_numpy(x)
+        assert got.dtype == ref.dtype and got.shape == ref.shape
+        assert got.tobytes() == ref.tobytes()
+    # a bound at zero: -0.0 clipped to it is numpy's +0.0
+    half = ConfigurationSpace("h", ("x", "yaw"), np.array([0.0, 0.0]), np.array([0.1, 2 * np.pi]))
+    x = np.array([[-0.0, -0.0], [0.0, 0.0], [-1e-300, -1e-300], [0.1, 2 * np.pi], [0.2, 7.0]])
+    assert half.clip(x).tobytes() == half.clip_numpy(x).tobytes()

@@ -313,6 +313,15 @@ def spread_second(x: np.ndarray, w: np.ndarray, mean: np.ndarray, ang: np.ndarra
     return out if d >= 2 else prod.sum(keepdims=True)
 
 
+def clip_space(x: np.ndarray, low: np.ndarray, high: np.ndarray, periodic: np.ndarray) -> np.ndarray:
+    """``ConfigurationSpace.clip`` of (N, D) particles without a face DOF in one pass, bit for
+    bit: the periodic columns (D,) bool wrapped into [low, low + 2 pi), the others clipped."""
+    x = _rows(x)
+    out = np.empty_like(x)
+    _loops()._clip_space(x, _rows(low), _rows(high), np.ascontiguousarray(periodic, dtype=np.bool_), out)
+    return out
+
+
 def _rows(a: np.ndarray) -> np.ndarray:
     """a as a C-contiguous, writable float64 array (a copy only when it is not one already):
     one argument type per kernel, so no call compiles a second version (``warm_up``)."""
@@ -475,6 +484,7 @@ def _warm_filter(w: _WarmInputs) -> None:
     x = p.copy()
     mean, s, c = spread_means(x, w, 2, np.pi, ang)
     spread_second(x, w, mean, ang, np.arctan2(s, c))
+    clip_space(p, p[0], p[1], np.array([False, False, True]))
 
 
 class _WarmGeometry:

@@ -733,3 +733,27 @@ def _spread_second(x, w, mean, ang, circ, out, prod):
                 out[j] += wi * (v * v)
             else:
                 prod[i] = wi * (v * v)
+
+
+@njit(cache=True, nogil=True)
+def _clip_space(x, low, high, per, out):
+    """``ConfigurationSpace.clip`` of (N, D) x without a face DOF, numpy's to the bit: its clip
+    loop (a NaN kept; max(v, low) is v only when v > low, then min(., high) is v only when
+    v < high) on the other columns, low + (v - low) % 2 pi on the periodic ones (``%`` has
+    numpy's remainder semantics: fmod, then the divisor's sign)."""
+    n, dcols = x.shape
+    two_pi = 2.0 * np.pi
+    for i in range(n):
+        for j in range(dcols):
+            v = x[i, j]
+            if per[j]:
+                r = v - low[j]
+                # fmod(r, 2 pi) is r itself for 0 < r < 2 pi (zeros take the sign rule below)
+                out[i, j] = low[j] + (r if 0.0 < r < two_pi else r % two_pi)
+            else:
+                if v == v:
+                    if not v > low[j]:
+                        v = low[j]
+                    if not v < high[j]:
+                        v = high[j]
+                out[i, j] = v
