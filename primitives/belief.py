@@ -47,7 +47,7 @@ def weighted_sum(w: np.ndarray, x: np.ndarray) -> np.ndarray:
         and x.shape[0] == w.shape[0] > 0
         and x.shape[1] >= 2
         and x.flags.c_contiguous
-        and _compiled()
+        and compiled_kernels_on()
     ):
         from actsense.primitives.geometry import compiled
 
@@ -60,8 +60,9 @@ def weighted_sum_numpy(w: np.ndarray, x: np.ndarray) -> np.ndarray:
     return (w[:, None] * x).sum(axis=0)
 
 
-def _compiled() -> bool:
-    """True when the compiled kernels are on (``geometry.compiled``'s switch; numba on first use)."""
+def compiled_kernels_on() -> bool:
+    """True when the compiled kernels are on (``geometry.compiled``'s switch), for the passes
+    that have a numpy reference; imported on first use (the geometry package imports trimesh)."""
     from actsense.primitives.geometry import compiled
 
     return compiled.enabled()

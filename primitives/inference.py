@@ -14,18 +14,11 @@ from typing import Any
 import numpy as np
 
 from actsense.primitives.actions import GuardedMove, Observation
-from actsense.primitives.belief import ParticleBelief, normalize_log_weights, weighted_sum_numpy
+from actsense.primitives.belief import ParticleBelief, compiled_kernels_on, normalize_log_weights, weighted_sum_numpy
 from actsense.primitives.context import RunContext
 from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.observation_checks import ObservationCheck, check_observation
 from actsense.primitives.transforms import ObjectFrames, object_frames, to_object_frame, vectors_to_object_frame
-
-
-def _compiled_terms() -> bool:
-    """True when the likelihood terms' compiled passes are used (``geometry.compiled``'s switch)."""
-    from actsense.primitives.geometry import compiled  # numba, loaded on first use
-
-    return compiled.enabled()
 
 
 @dataclass
@@ -67,7 +60,7 @@ class MeasurementModel:
         direction at the contact (object frame), needed by the "arc" model (None: "cone").
         """
         arc = self.friction > 0.0 and self.normal_model != "cone" and direction is not None
-        if _compiled_terms() and (arc or self.friction <= 0.0):
+        if compiled_kernels_on() and (arc or self.friction <= 0.0):
             from actsense.primitives.geometry import compiled
 
             if not arc:
@@ -124,7 +117,7 @@ class MeasurementModel:
         One compiled pass when the compiled kernels are on (bit for bit
         ``touch_log_likelihood_numpy``).
         """
-        if not _compiled_terms():
+        if not compiled_kernels_on():
             return self.touch_log_likelihood_numpy(log_free, d, dn, m2)
         from actsense.primitives.geometry import compiled
 
@@ -167,7 +160,7 @@ class MeasurementModel:
         the penetrations add over the path, no penetration gives log(1 - beta) -> (N,).
         The sums in one compiled pass for paths of fewer than 8 segments (bit for bit
         ``path_log_free_numpy``)."""
-        if penetration.shape[1] < 8 and penetration.shape[0] > 0 and _compiled_terms():
+        if penetration.shape[1] < 8 and penetration.shape[0] > 0 and compiled_kernels_on():
             from actsense.primitives.geometry import compiled
 
             pen, penetrated = compiled.path_terms(penetration, hit)
@@ -317,7 +310,7 @@ def systematic_resample(log_w: np.ndarray, n: int, rng: np.random.Generator) -> 
 
     One uniform draw; the cumulative sum and the n searches in one compiled pass when the
     compiled kernels are on (bit for bit ``systematic_resample_numpy``)."""
-    if not _compiled_terms():
+    if not compiled_kernels_on():
         return systematic_resample_numpy(log_w, n, rng)
     from actsense.primitives.geometry import compiled
 
@@ -425,7 +418,7 @@ class ParticleFilter(InferenceScheme):
         if self.roughening > 0 and self.regularization <= 0:
             sig = self.roughening * np.ptp(parts, axis=0) * n ** (-1.0 / d)
         if self.regularization > 0:
-            s = self._spread(belief) if _compiled_terms() else self._spread_numpy(belief)
+            s = self._spread(belief) if compiled_kernels_on() else self._spread_numpy(belief)
             h = (4.0 / (n * (d + 2.0))) ** (1.0 / (d + 4.0))
             sig = np.maximum(sig, self.regularization * h * s)
         return np.where(belief.space.discrete_mask, 0.0, sig)  # the face is never blurred

@@ -151,7 +151,7 @@ def test_numpy_path_when_compiled_kernels_are_off(monkeypatch):
     w = _weights(rng, 300, "random")
     x = rng.normal(size=(300, 3))
     expected = weighted_sum(w, x)
-    monkeypatch.setattr(belief_mod, "_compiled", lambda: False)
+    monkeypatch.setattr(belief_mod, "compiled_kernels_on", lambda: False)
     np.testing.assert_array_equal(weighted_sum(w, x), expected)
 
 

@@ -530,9 +530,10 @@ _WARM_CALLS = {
 def compile_processes() -> int:
     """How many processes compile a missing kernel group: ``ACTSENSE_COMPILE_PROCESSES`` when
     set, else 2 when this machine has two cores or more and half a core to spare (its core
-    count minus the one-minute load average), else 1 (this process). Two is enough: ``partition`` of either group
-    into three subsets ends no sooner (the longest kernel alone sets the time). On busy cores,
-    more processes only add their own start-up (docs/performance.md)."""
+    count minus the one-minute load average), else 1 (this process). Two is enough:
+    ``partition`` of either group into three subsets ends no sooner (the longest kernel alone
+    sets the time). On busy cores, more processes only add their own start-up
+    (docs/performance.md)."""
     env = os.environ.get("ACTSENSE_COMPILE_PROCESSES", "").strip()
     if env.isdigit():
         return max(1, int(env))

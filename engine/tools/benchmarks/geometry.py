@@ -6,14 +6,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from actsense.engine.tools.benchmarks.base import CHECKOUT, Benchmark, add_json_arguments, wants_json
+from actsense.engine.tools.benchmarks.base import Benchmark, bundled, add_json_arguments, wants_json
 
 
 def bundled_meshes() -> list[Path]:
     """The bundled meshes (tasks/meshes/*.stl, from the working directory or the checkout)."""
-    here = CHECKOUT
-    folder = next((d for d in (Path("tasks/meshes"), here / "tasks" / "meshes") if d.is_dir()), None)
-    return sorted(folder.glob("*.stl")) if folder else []
+    folder = Path(bundled("tasks/meshes"))
+    return sorted(folder.glob("*.stl")) if folder.is_dir() else []
 
 
 def _sizes(text: str) -> tuple[int, ...]:

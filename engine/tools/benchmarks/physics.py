@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actsense.engine.tools.benchmarks.base import CHECKOUT, Benchmark, add_json_arguments, wants_json
+from actsense.engine.tools.benchmarks.base import Benchmark, bundled, add_json_arguments, wants_json
 
 PARTS = ("solid_rectangle", "cylinder_box", "feature_part", "v_block")
 
@@ -30,8 +30,7 @@ def _arguments(p) -> None:
 
 
 def _tasks_dir() -> Path:
-    here = CHECKOUT
-    return next(d for d in (Path("tasks"), here / "tasks") if (d / "table2").is_dir())
+    return Path(bundled("tasks/table2")).parent
 
 
 def _moves(task, pose: np.ndarray, n: int, rng: np.random.Generator):
