@@ -80,6 +80,30 @@ class ParticleBelief:
     particles: np.ndarray
     log_w: np.ndarray
 
+    # A belief is a value: its arrays are never changed in place (an update makes a new belief),
+    # so what is derived from them (weights, estimate, poses, target points, entropy) is computed
+    # once per belief and kept in ``_derived``; assigning a field drops it. Kept arrays are handed
+    # out read-only, so a caller that writes into one fails instead of changing the next caller's.
+    def __setattr__(self, name: str, value) -> None:
+        self.__dict__.pop("_derived", None)
+        object.__setattr__(self, name, value)
+
+    def __getstate__(self) -> dict:
+        """Pickled without what is derived (recomputed on the other side when asked for)."""
+        state = self.__dict__.copy()
+        state.pop("_derived", None)
+        return state
+
+    def _kept(self, key, compute):
+        """``compute()`` once per belief under ``key``; arrays come back read-only."""
+        derived = self.__dict__.setdefault("_derived", {})
+        if key not in derived:
+            value = compute()
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            derived[key] = value
+        return derived[key]
+
     @classmethod
     def uniform(cls, space: ConfigurationSpace, n: int, rng: np.random.Generator) -> "ParticleBelief":
         """n particles drawn uniformly over the space, equal weights (Algorithm 2's chi_0)."""
@@ -95,7 +119,10 @@ class ParticleBelief:
 
     @property
     def weights(self) -> np.ndarray:
-        """(N,) normalised weights, summing to 1."""
+        """(N,) normalised weights, summing to 1 (read-only)."""
+        return self._kept("weights", self._weights)
+
+    def _weights(self) -> np.ndarray:
         w = np.exp(self.log_w)
         return w / w.sum()
 
@@ -105,8 +132,8 @@ class ParticleBelief:
         return float(1.0 / np.sum(w * w))
 
     def poses(self) -> np.ndarray:
-        """(N, 6) full poses, fixed DOFs filled in."""
-        return self.space.full_poses(self.particles)
+        """(N, 6) full poses, fixed DOFs filled in (read-only)."""
+        return self._kept("poses", lambda: self.space.full_poses(self.particles))
 
     def face_probabilities(self) -> dict[int, float]:
         """{face number: probability mass} over the face DOF's values ({} without one)."""
@@ -133,6 +160,9 @@ class ParticleBelief:
     def estimate(self) -> np.ndarray:
         """(D,) weighted mean; angular DOFs by circular mean. With a face DOF: the face estimate
         (``face_estimate``), and the other DOFs' means over the particles on that face."""
+        return self._kept("estimate", self._estimate).copy()
+
+    def _estimate(self) -> np.ndarray:
         w = self.weights
         parts = self.particles
         if self.space.faces is not None:
@@ -161,6 +191,9 @@ class ParticleBelief:
 
         H = -sum_c p_c log p_c + sum_i log(res_i); cells of size ``space.resolution``.
         """
+        return self._kept("entropy", self._entropy)
+
+    def _entropy(self) -> float:
         idx = np.floor((self.particles - self.space.low) / self.space.resolution).astype(np.int64)
         idx -= idx.min(axis=0)
         dims = idx.max(axis=0) + 1
@@ -173,8 +206,13 @@ class ParticleBelief:
         return float(-np.sum(p * np.log(p)) + np.sum(np.log(self.space.resolution)))
 
     def target_points(self, target: np.ndarray) -> np.ndarray:
-        """(N, 3) world positions of the object-frame target point under every particle."""
-        return to_world_frame(np.asarray(target, dtype=float)[None, :], self.poses())[:, 0, :]
+        """(N, 3) world positions of the object-frame target point under every particle
+        (read-only)."""
+        target = np.asarray(target, dtype=float)
+        return self._kept(
+            ("target_points", target.tobytes()),
+            lambda: to_world_frame(target[None, :], self.poses())[:, 0, :],
+        )
 
     def _on_face(self) -> np.ndarray:
         """(N,) weights of the particles on the estimated face or one alike to it (its group),

@@ -9,7 +9,23 @@ import numpy as np
 
 
 def rotation_matrices(rpy: np.ndarray) -> np.ndarray:
-    """rpy : (N, 3) roll, pitch, yaw in radians -> (N, 3, 3) rotations Rz Ry Rx."""
+    """rpy : (N, 3) roll, pitch, yaw in radians -> (N, 3, 3) rotations Rz Ry Rx.
+
+    With roll or pitch, numpy's cosines and sines and then the nine entries' products in one
+    compiled pass when the compiled kernels are on (bit for bit ``rotation_matrices_numpy``:
+    the same products in the same order; numpy's intermediate (N,) arrays and strided writes
+    cost more than the cosines)."""
+    rpy = np.atleast_2d(rpy)
+    if rpy.ndim == 2 and rpy.shape[0] > 1 and rpy[:, :2].any():
+        from actsense.primitives.geometry import compiled  # numba, loaded on first use
+
+        if compiled.enabled():
+            return compiled.rotation_fill(np.cos(rpy.T).T, np.sin(rpy.T).T)
+    return rotation_matrices_numpy(rpy)
+
+
+def rotation_matrices_numpy(rpy: np.ndarray) -> np.ndarray:
+    """``rotation_matrices`` in numpy (the compiled pass's reference)."""
     rpy = np.atleast_2d(rpy)
     if not rpy[:, :2].any():  # resting on the table: a yaw about z alone
         cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])

@@ -76,3 +76,35 @@ def test_circular_estimate_of_yaw_across_pi():
     space = ConfigurationSpace("C", ("yaw",), np.array([-np.pi]), np.array([np.pi]))
     b = ParticleBelief(space, np.array([[np.pi - 0.1], [-np.pi + 0.1]]), np.zeros(2))
     assert abs(abs(b.estimate()[0]) - np.pi) < 1e-9
+
+
+def test_derived_values_are_kept_per_belief_and_handed_out_read_only():
+    """weights, poses, target points and the estimate are computed once per belief: the same
+    values as a fresh belief's, read-only arrays, and a new field value drops them."""
+    from actsense.primitives.spaces import ConfigurationSpace
+
+    space = ConfigurationSpace("s", ("x", "y", "yaw"), np.array([0.0, 0.0, -np.pi]), np.array([0.1, 0.1, np.pi]))
+    rng = np.random.default_rng(3)
+    b = ParticleBelief(space, space.sample_uniform(500, rng), rng.normal(size=500))
+    target = np.array([0.01, 0.02, 0.03])
+    first = (b.weights, b.poses(), b.target_points(target), b.estimate(), b.entropy())
+    assert b.weights is first[0] and b.poses() is first[1] and b.target_points(target) is first[2]
+    for a in first[:3]:
+        assert not a.flags.writeable
+        with pytest.raises(ValueError):
+            a[0] = 1.0
+    est = b.estimate()
+    est[0] = 99.0  # the estimate is a copy: changing it changes nothing kept
+    assert b.estimate()[0] == first[3][0] != 99.0
+    fresh = ParticleBelief(space, b.particles.copy(), b.log_w.copy())
+    assert np.array_equal(fresh.weights, first[0]) and np.array_equal(fresh.estimate(), first[3])
+    assert fresh.entropy() == first[4]
+    other = target + 0.01
+    assert not np.array_equal(b.target_points(other), first[2])  # kept per target
+    b.log_w = np.zeros(500) - np.log(500)  # a new value: what was kept is dropped
+    assert np.allclose(b.weights, 1.0 / 500) and not np.array_equal(b.weights, first[0])
+    assert not np.array_equal(b.estimate(), first[3])
+    import pickle
+
+    copy = pickle.loads(pickle.dumps(b))
+    assert "_derived" not in copy.__dict__ and np.array_equal(copy.estimate(), b.estimate())

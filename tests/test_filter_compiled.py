@@ -200,3 +200,28 @@ def test_clip_equals_numpy_to_the_bit(dofs):
     half = ConfigurationSpace("h", ("x", "yaw"), np.array([0.0, 0.0]), np.array([0.1, 2 * np.pi]))
     x = np.array([[-0.0, -0.0], [0.0, 0.0], [-1e-300, -1e-300], [0.1, 2 * np.pi], [0.2, 7.0]])
     assert half.clip(x).tobytes() == half.clip_numpy(x).tobytes()
+
+
+def test_rotation_matrices_equal_numpy_to_the_bit():
+    """The compiled nine products against numpy's, as bytes: random and large angles, each of
+    roll and pitch alone, signed zeros, NaN and infinities (numpy's cosines feed both)."""
+    from actsense.primitives.transforms import rotation_matrices, rotation_matrices_numpy
+
+    rng = np.random.default_rng(7)
+    for n in (2, 3, 17, 20000):
+        rpy = rng.uniform(-4.0, 4.0, size=(n, 3))
+        rpy[0] *= 1e6
+        if n > 2:
+            rpy[1] = [0.0, -0.0, 0.3]
+            rpy[2] = [-0.0, 0.2, -0.0]
+        if n > 16:
+            rpy[3] = [np.nan, 0.1, 0.2]
+            rpy[4] = [np.inf, -np.inf, 0.0]
+            rpy[5, 1] = np.pi / 2
+        with np.errstate(invalid="ignore"):
+            got, ref = rotation_matrices(rpy), rotation_matrices_numpy(rpy)
+        assert got.shape == ref.shape == (n, 3, 3) and got.dtype == ref.dtype
+        assert got.tobytes() == ref.tobytes()
+    # the strided rows of (N, 6) poses, as the frames pass them
+    poses = rng.normal(size=(500, 6))
+    assert rotation_matrices(poses[:, 3:6]).tobytes() == rotation_matrices_numpy(poses[:, 3:6]).tobytes()

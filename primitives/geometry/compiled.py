@@ -322,6 +322,16 @@ def clip_space(x: np.ndarray, low: np.ndarray, high: np.ndarray, periodic: np.nd
     return out
 
 
+def rotation_fill(c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``transforms.rotation_matrices`` from the cosines c and sines s (N, 3) of roll, pitch,
+    yaw (numpy's, so that they are its on every CPU): (N, 3, 3) Rz Ry Rx, each entry's products
+    in numpy's order, bit for bit."""
+    c, s = _rows(c), _rows(s)
+    out = np.empty((c.shape[0], 3, 3))
+    _loops()._rotation_fill(c, s, out)
+    return out
+
+
 def _rows(a: np.ndarray) -> np.ndarray:
     """a as a C-contiguous, writable float64 array (a copy only when it is not one already):
     one argument type per kernel, so no call compiles a second version (``warm_up``)."""
@@ -485,6 +495,7 @@ def _warm_filter(w: _WarmInputs) -> None:
     mean, s, c = spread_means(x, w, 2, np.pi, ang)
     spread_second(x, w, mean, ang, np.arctan2(s, c))
     clip_space(p, p[0], p[1], np.array([False, False, True]))
+    rotation_fill(np.cos(p), np.sin(p))
 
 
 class _WarmGeometry:

@@ -757,3 +757,21 @@ def _clip_space(x, low, high, per, out):
                     if not v < high[j]:
                         v = high[j]
                 out[i, j] = v
+
+
+@njit(cache=True, nogil=True)
+def _rotation_fill(c, s, out):
+    """R = Rz(yaw) Ry(pitch) Rx(roll) of each row's cosines c and sines s (roll, pitch, yaw),
+    every entry as ``transforms.rotation_matrices_numpy`` computes it, left to right."""
+    for i in range(c.shape[0]):
+        cr, cp, cy = c[i, 0], c[i, 1], c[i, 2]
+        sr, sp, sy = s[i, 0], s[i, 1], s[i, 2]
+        out[i, 0, 0] = cy * cp
+        out[i, 0, 1] = cy * sp * sr - sy * cr
+        out[i, 0, 2] = cy * sp * cr + sy * sr
+        out[i, 1, 0] = sy * cp
+        out[i, 1, 1] = sy * sp * sr + cy * cr
+        out[i, 1, 2] = sy * sp * cr - cy * sr
+        out[i, 2, 0] = -sp
+        out[i, 2, 1] = cp * sr
+        out[i, 2, 2] = cp * cr
