@@ -120,15 +120,21 @@ def _rotate_into(d: np.ndarray, frames: ObjectFrames) -> np.ndarray:
     return np.matmul(d, frames.R)  # row vectors: (p - t) R = (R^T (p - t))^T
 
 
-def _yaw_compiled(points: np.ndarray, t: np.ndarray, frames: ObjectFrames) -> np.ndarray | None:
-    """The yaw-only path as one compiled loop (geometry.compiled); None when it does not apply."""
-    if not frames.yaw_only:
-        return None
+def _compiled(points: np.ndarray, t: np.ndarray, frames: ObjectFrames, layout: str) -> np.ndarray | None:
+    """The transform as one compiled loop (geometry.compiled); None when it does not apply.
+
+    Yaw-only frames: ``compiled.yaw_object_frame``, the same arithmetic as ``_rotate_into``'s
+    component-wise path. Frames with roll or pitch: ``compiled.frame_rotate``, used only where
+    it reproduces numpy's matmul to the bit on this machine (checked once per row count)."""
     from actsense.primitives.geometry import compiled  # the kernels' switch (numba, loaded on first use)
 
     if not compiled.enabled():
         return None
-    return compiled.yaw_object_frame(points, t, frames.cos, frames.sin)
+    if frames.yaw_only:
+        return compiled.yaw_object_frame(points, t, frames.cos, frames.sin)
+    if points.ndim != 2 or points.shape[0] == 0:
+        return None
+    return compiled.frame_rotate(points, t, frames.R, layout)
 
 
 def to_object_frame(points: np.ndarray, poses: "np.ndarray | ObjectFrames") -> np.ndarray:
@@ -139,7 +145,7 @@ def to_object_frame(points: np.ndarray, poses: "np.ndarray | ObjectFrames") -> n
     """
     frames = object_frames(poses)
     pts = np.ascontiguousarray(points, dtype=float)
-    out = _yaw_compiled(pts, frames.t, frames)
+    out = _compiled(pts, frames.t, frames, "points")
     if out is not None:
         return out
     d = pts[None, :, :] - frames.t[:, None, :]
@@ -151,7 +157,7 @@ def vectors_to_object_frame(vectors: np.ndarray, poses: "np.ndarray | ObjectFram
     or their ``ObjectFrames``."""
     frames = object_frames(poses)
     v = np.ascontiguousarray(vectors, dtype=float)
-    out = _yaw_compiled(v, frames.zeros, frames)
+    out = _compiled(v, frames.zeros, frames, "vectors")
     if out is not None:
         return out
     return _rotate_into(np.broadcast_to(v[None, :, :], (len(frames),) + v.shape), frames)

@@ -225,3 +225,41 @@ def test_rotation_matrices_equal_numpy_to_the_bit():
     # the strided rows of (N, 6) poses, as the frames pass them
     poses = rng.normal(size=(500, 6))
     assert rotation_matrices(poses[:, 3:6]).tobytes() == rotation_matrices_numpy(poses[:, 3:6]).tobytes()
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 5, 9])
+def test_frames_with_roll_or_pitch_equal_numpy_s_matmul_to_the_bit(m):
+    """World points and directions into frames with roll and pitch: the compiled pass where it
+    reproduces numpy's matmul here (``compiled.frame_order``), numpy's matmul where it does not;
+    either way the bytes of (p - t) R, including signed zeros, NaN and infinities."""
+    from actsense.primitives.transforms import object_frames, to_object_frame, vectors_to_object_frame
+
+    rng = np.random.default_rng(m)
+    poses = rng.normal(size=(3000, 6)) * [0.3, 0.3, 0.1, 0.4, 0.4, 2.0]
+    frames = object_frames(poses)
+    assert not frames.yaw_only
+    pts = rng.normal(size=(m, 3)) * 0.1
+    pts[0, 0] = -0.0
+    if m > 2:
+        pts[1] = [np.nan, 0.0, 1.0]
+        pts[2, 2] = np.inf
+    with np.errstate(invalid="ignore"):
+        want_p = np.matmul(pts[None, :, :] - frames.t[:, None, :], frames.R)
+        want_v = np.matmul(np.broadcast_to(pts[None, :, :], (len(frames), m, 3)), frames.R)
+        got_p, got_v = to_object_frame(pts, frames), vectors_to_object_frame(pts, frames)
+    assert got_p.shape == want_p.shape and got_p.tobytes() == want_p.tobytes()
+    assert got_v.shape == want_v.shape and got_v.tobytes() == want_v.tobytes()
+
+
+def test_the_frame_pass_orders_are_the_two_numpy_uses_here():
+    """Each order of the frame pass is its own rounding (the fused one differs from the plain
+    sums on random rows), so the check can tell which one numpy's matmul takes."""
+    rng = np.random.default_rng(0)
+    p, t, R = rng.normal(size=(4, 3)), rng.normal(size=(500, 3)), rng.normal(size=(500, 3, 3))
+    fused, plain = np.empty((500, 4, 3)), np.empty((500, 4, 3))
+    compiled._loops()._frame_rotate(p, t, R, True, fused)
+    compiled._loops()._frame_rotate(p, t, R, False, plain)
+    want = np.matmul(p[None] - t[:, None], R)
+    assert np.allclose(fused, want, rtol=0, atol=1e-14) and np.allclose(plain, want, rtol=0, atol=1e-14)
+    assert fused.tobytes() != plain.tobytes()
+    assert compiled.frame_order(4, "points") in (True, False, None)

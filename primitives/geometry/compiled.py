@@ -332,6 +332,47 @@ def rotation_fill(c: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out
 
 
+#: for each (M, layout), which order of ``numba_loops._frame_rotate`` gives numpy's matmul to
+#: the bit on this machine: True (the fused one), False, or None (neither: numpy's stays)
+_FRAME_ORDER: dict[tuple[int, str], bool | None] = {}
+
+
+def frame_order(m: int, layout: str) -> bool | None:
+    """The order of ``_frame_rotate`` that reproduces ``np.matmul`` for M rows per frame, found
+    once per process on fixed rows: layout "points", (p - t) row by row, or "vectors", the same
+    (M, 3) vectors broadcast to every frame, as ``transforms._rotate_into`` passes them."""
+    key = (int(m), layout)
+    if key not in _FRAME_ORDER:
+        rng = np.random.default_rng(20261224)
+        n = 256
+        p, R = rng.normal(size=(m, 3)), rng.normal(size=(n, 3, 3))
+        t = rng.normal(size=(n, 3)) if layout == "points" else np.zeros((n, 3))
+        d = p[None, :, :] - t[:, None, :] if layout == "points" else np.broadcast_to(p[None, :, :], (n, m, 3))
+        want = np.matmul(d, R).tobytes()
+        found = None
+        for fused in (True, False):
+            got = np.empty((n, m, 3))
+            _loops()._frame_rotate(p, t, R, fused, got)
+            if got.tobytes() == want:
+                found = fused
+                break
+        _FRAME_ORDER[key] = found
+    return _FRAME_ORDER[key]
+
+
+def frame_rotate(p: np.ndarray, t: np.ndarray, R: np.ndarray, layout: str) -> np.ndarray | None:
+    """``transforms._rotate_into``'s general path in one compiled pass: (M, 3) p less each
+    frame's t (N, 3) (zeros for "vectors"), times its R (N, 3, 3) -> (N, M, 3); None when no
+    order of the pass reproduces numpy's matmul here (``frame_order``)."""
+    p, t, R = _rows(p), _rows(t), _rows(R)
+    fused = frame_order(p.shape[0], layout)
+    if fused is None:
+        return None
+    out = np.empty((t.shape[0], p.shape[0], 3))
+    _loops()._frame_rotate(p, t, R, fused, out)
+    return out
+
+
 def _rows(a: np.ndarray) -> np.ndarray:
     """a as a C-contiguous, writable float64 array (a copy only when it is not one already):
     one argument type per kernel, so no call compiles a second version (``warm_up``)."""
@@ -495,7 +536,8 @@ def _warm_filter(w: _WarmInputs) -> None:
     mean, s, c = spread_means(x, w, 2, np.pi, ang)
     spread_second(x, w, mean, ang, np.arctan2(s, c))
     clip_space(p, p[0], p[1], np.array([False, False, True]))
-    rotation_fill(np.cos(p), np.sin(p))
+    R = rotation_fill(np.cos(p), np.sin(p))
+    frame_rotate(p, p, R, "points")
 
 
 class _WarmGeometry:

@@ -11,7 +11,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import get_num_threads, njit, prange, set_num_threads  # noqa: F401 (used by compiled)
+from llvmlite import ir
+from numba import get_num_threads, njit, prange, set_num_threads, types  # noqa: F401 (used by compiled)
+from numba.extending import intrinsic
 
 #: Row kernels are inlined into the loops at numba's level (2-5x faster rows than calls).
 _jit = njit(cache=True, nogil=True, inline="always")
@@ -775,3 +777,39 @@ def _rotation_fill(c, s, out):
         out[i, 2, 0] = -sp
         out[i, 2, 1] = cp * sr
         out[i, 2, 2] = cp * cr
+
+
+# ------------------------------------------------------------------ frames with roll or pitch
+# ``transforms._rotate_into``'s general path is numpy's matmul of (N, M, 3) row vectors with
+# (N, 3, 3) rotations, one small product per frame. numpy hands each to BLAS or to its own
+# loop, and which one (and so the rounding) depends on the build and on M: ``compiled``
+# checks on fixed rows which of the two orders below reproduces numpy's matmul to the bit for
+# a given M, and uses this loop only then.
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a * b + c rounded once (LLVM's fma intrinsic: the FMA instruction where the CPU has it)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True)
+def _frame_rotate(p, t, R, fused, out):
+    """out[n, m] = (p[m] - t[n]) R[n] for (M, 3) p, (N, 3) t and (N, 3, 3) R: each entry
+    sum_k d_k R[n, k, j] as fma(d2, R2j, fma(d1, R1j, d0 * R0j)) (fused) or
+    (d0 R0j + d1 R1j) + d2 R2j, the differences d = p[m] - t[n] as numpy takes them."""
+    for n in range(t.shape[0]):
+        t0, t1, t2 = t[n, 0], t[n, 1], t[n, 2]
+        for m in range(p.shape[0]):
+            d0, d1, d2 = p[m, 0] - t0, p[m, 1] - t1, p[m, 2] - t2
+            for j in range(3):
+                r0, r1, r2 = R[n, 0, j], R[n, 1, j], R[n, 2, j]
+                if fused:
+                    out[n, m, j] = _fma(d2, r2, _fma(d1, r1, d0 * r0))
+                else:
+                    out[n, m, j] = (d0 * r0 + d1 * r1) + d2 * r2
