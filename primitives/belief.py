@@ -197,11 +197,18 @@ class ParticleBelief:
         idx = np.floor((self.particles - self.space.low) / self.space.resolution).astype(np.int64)
         idx -= idx.min(axis=0)
         dims = idx.max(axis=0) + 1
-        if float(np.prod(dims.astype(float))) < 2.0**62:  # one integer key per cell: a 1-D unique
-            _, inverse = np.unique(np.ravel_multi_index(idx.T, tuple(dims)), return_inverse=True)
+        cells = float(np.prod(dims.astype(float)))
+        if cells <= 4.0 * len(idx):
+            # few cells for the particles (a belief that has shrunk): count straight into the
+            # cells; the masses come out in the same key order, each summed in particle order,
+            # as through the unique below (to the bit), without its sort
+            p = np.bincount(np.ravel_multi_index(idx.T, tuple(dims)), weights=self.weights)
         else:
-            _, inverse = np.unique(idx, axis=0, return_inverse=True)
-        p = np.bincount(inverse.ravel(), weights=self.weights)
+            if cells < 2.0**62:  # one integer key per cell: a 1-D unique
+                _, inverse = np.unique(np.ravel_multi_index(idx.T, tuple(dims)), return_inverse=True)
+            else:
+                _, inverse = np.unique(idx, axis=0, return_inverse=True)
+            p = np.bincount(inverse.ravel(), weights=self.weights)
         p = p[p > 0]
         return float(-np.sum(p * np.log(p)) + np.sum(np.log(self.space.resolution)))
 

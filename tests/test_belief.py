@@ -108,3 +108,27 @@ def test_derived_values_are_kept_per_belief_and_handed_out_read_only():
 
     copy = pickle.loads(pickle.dumps(b))
     assert "_derived" not in copy.__dict__ and np.array_equal(copy.estimate(), b.estimate())
+
+
+@pytest.mark.parametrize("spread", [0.002, 0.05])
+def test_entropy_counts_cells_as_the_unique_keys_do_to_the_bit(spread):
+    """A shrunken belief's histogram counted straight into its cells gives the entropy the
+    sorted unique keys give, bit for bit (zero weights, and a spread belief on the unique path)."""
+    from actsense.primitives.spaces import ConfigurationSpace
+
+    dofs = ("x", "y", "z", "roll", "pitch", "yaw")
+    space = ConfigurationSpace("s", dofs, np.full(6, -0.5), np.full(6, 0.5))
+    rng = np.random.default_rng(11)
+    x = np.clip(rng.normal(scale=spread, size=(20000, 6)), -0.5, 0.5)
+    lw = rng.normal(size=20000) * 3.0
+    lw[::7] = -np.inf
+    b = ParticleBelief(space, x, lw)
+    idx = np.floor((b.particles - space.low) / space.resolution).astype(np.int64)
+    idx -= idx.min(axis=0)
+    dims = tuple(idx.max(axis=0) + 1)
+    _, inverse = np.unique(np.ravel_multi_index(idx.T, dims), return_inverse=True)
+    p = np.bincount(inverse.ravel(), weights=b.weights)
+    p = p[p > 0]
+    want = float(-np.sum(p * np.log(p)) + np.sum(np.log(space.resolution)))
+    assert (np.prod(np.array(dims, float)) <= 4 * 20000) == (spread < 0.01)  # both paths taken
+    assert b.entropy() == want
