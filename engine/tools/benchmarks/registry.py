@@ -13,7 +13,7 @@ import importlib
 from actsense.engine.tools.benchmarks.base import Benchmark
 
 #: the built-in benchmarks, in the order `actsense benchmark --help` lists them
-MODULES = ("clock", "geometry", "update_profile", "pace", "meshes", "validate", "physics", "link", "scaling")
+MODULES = ("clock", "geometry", "update_profile", "pace", "meshes", "validate", "physics", "link", "scaling", "runs")
 
 
 def benchmarks() -> dict[str, Benchmark]:
