@@ -7,7 +7,8 @@ path) stayed the same.
 This tree's runs use the caches a user's runs use (``ACTSENSE_CACHE_DIR``, ``NUMBA_CACHE_DIR``);
 the other commit is checked out into a temporary git worktree and imported from there (a folder
 holding an ``actsense`` link to it comes first on ``PYTHONPATH``), with caches of its own. One
-untimed run per side first fills what is missing, so every timed run starts warm.
+untimed run of each task per side first fills what is missing (the kernels, each mesh's
+geometry), so every timed run starts warm.
 """
 
 from __future__ import annotations
@@ -120,8 +121,9 @@ def measure(tasks: list[str], seeds: list[int], sets: list[str], against: str | 
             tree, pkg = _worktree(against, scratch)
             sides.append(_side(against, tree, pkg, scratch / "cache"))
         log = scratch / "run.jsonl"
-        for side in sides:  # compile and build into each side's caches, untimed
-            _run(side, tasks[0], seeds[0], sets, log)
+        for side in sides:  # compile and build into each side's caches, untimed: every task's meshes
+            for task in tasks:
+                _run(side, task, seeds[0], sets, log)
         rows = []
         for i, (task, seed) in enumerate((t, s) for t in tasks for s in seeds):
             order = sides if i % 2 == 0 else sides[::-1]
