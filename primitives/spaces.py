@@ -203,8 +203,8 @@ class ConfigurationSpace:
         With a face DOF: Trans(x, y, z0) Rz(yaw) S_f, vectorised over the particles.
         """
         n = particles.shape[0]
-        if self.faces is None and all(name in self.dofs for name in DOF_NAMES):
-            return particles[:, [self.dofs.index(name) for name in DOF_NAMES]].astype(float, copy=False)
+        if self.faces is None and tuple(self.dofs) == DOF_NAMES:
+            return np.array(particles, dtype=float, order="C")  # the poses themselves: one copy
         poses = np.empty((n, 6))
         for i, name in enumerate(DOF_NAMES):
             if name in self.dofs:

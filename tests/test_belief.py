@@ -132,3 +132,18 @@ def test_entropy_counts_cells_as_the_unique_keys_do_to_the_bit(spread):
     want = float(-np.sum(p * np.log(p)) + np.sum(np.log(space.resolution)))
     assert (np.prod(np.array(dims, float)) <= 4 * 20000) == (spread < 0.01)  # both paths taken
     assert b.entropy() == want
+
+
+@pytest.mark.parametrize("dofs", [("x", "y", "yaw"), ("x", "y", "z", "roll", "pitch", "yaw"), ("z", "roll")])
+def test_full_poses_are_c_contiguous_and_in_pose_order(dofs):
+    """The compiled passes take C-contiguous rows (anything else is copied first), so full poses
+    come out that way, whatever DOFs the space has."""
+    from actsense.primitives.spaces import DOF_NAMES, ConfigurationSpace
+
+    space = ConfigurationSpace("s", dofs, np.full(len(dofs), -0.3), np.full(len(dofs), 0.3))
+    x = space.sample_uniform(50, np.random.default_rng(0))
+    poses = space.full_poses(x)
+    assert poses.shape == (50, 6) and poses.flags.c_contiguous and poses.dtype == np.float64
+    for j, name in enumerate(dofs):
+        assert np.array_equal(poses[:, DOF_NAMES.index(name)], x[:, j])
+    assert not np.shares_memory(poses, x)
