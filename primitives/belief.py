@@ -12,7 +12,7 @@ import numpy as np
 
 from actsense.primitives.logsumexp import logsumexp
 from actsense.primitives.spaces import ConfigurationSpace
-from actsense.primitives.transforms import to_world_frame, wrap_angle
+from actsense.primitives.transforms import ObjectFrames, object_frames, to_world_frame, wrap_angle
 
 
 def normalize_log_weights(log_w: np.ndarray) -> np.ndarray:
@@ -135,6 +135,24 @@ class ParticleBelief:
         """(N, 6) full poses, fixed DOFs filled in (read-only)."""
         return self._kept("poses", lambda: self.space.full_poses(self.particles))
 
+    def frames(self) -> ObjectFrames:
+        """The object frames of the full poses (``transforms.ObjectFrames``: the rotations or
+        the yaws' cosines and sines, once per set of particles)."""
+        return self._kept("frames", lambda: object_frames(self.poses()))
+
+    def reweighted(self, log_w: np.ndarray) -> "ParticleBelief":
+        """The same particles under new log-weights; what depends on the particles alone (full
+        poses, frames, target points) carries over instead of being computed again."""
+        out = ParticleBelief(self.space, self.particles, log_w)
+        carried = {
+            k: v
+            for k, v in self.__dict__.get("_derived", {}).items()
+            if k in ("poses", "frames") or (isinstance(k, tuple) and k[0] == "target_points")
+        }
+        if carried:
+            out.__dict__["_derived"] = carried
+        return out
+
     def face_probabilities(self) -> dict[int, float]:
         """{face number: probability mass} over the face DOF's values ({} without one)."""
         faces = self.space.faces
@@ -218,7 +236,7 @@ class ParticleBelief:
         target = np.asarray(target, dtype=float)
         return self._kept(
             ("target_points", target.tobytes()),
-            lambda: to_world_frame(target[None, :], self.poses())[:, 0, :],
+            lambda: to_world_frame(target[None, :], self.poses(), self.frames().R)[:, 0, :],
         )
 
     def _on_face(self) -> np.ndarray:

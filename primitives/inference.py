@@ -390,7 +390,7 @@ class ParticleFilter(InferenceScheme):
 
     def log_likelihood(self, belief: ParticleBelief, move: GuardedMove, obs: Observation):
         """(N,) log P(z | x) and the touch's (N,) squared Mahalanobis distance (or None)."""
-        return self.measurement.log_likelihood(self.model, self.geometry, move, obs, belief.poses(), self.probe_radius)
+        return self.measurement.log_likelihood(self.model, self.geometry, move, obs, belief.frames(), self.probe_radius)
 
     def ruled_out(self, loglik: np.ndarray, m2: np.ndarray | None) -> bool:
         """True when no particle explains the observation (the filter must recover)."""
@@ -551,7 +551,7 @@ class ParticleFilter(InferenceScheme):
 
             loglik = likelihood(prior)
             recovered = True
-        post = ParticleBelief(belief.space, prior.particles, prior.log_w + loglik)
+        post = prior.reweighted(prior.log_w + loglik)
         stages = 0
         rest = 1.0  # the exponent of the likelihood still to apply
         while post.ess() < self.min_ess * post.n and stages < self.max_stages:
@@ -559,13 +559,11 @@ class ParticleFilter(InferenceScheme):
             clock.charge("ess_rows", 31.0 * prior.n)  # the bisection's ESS passes
             if beta >= 1.0:
                 break
-            prior = self.resample(
-                ParticleBelief(belief.space, prior.particles, prior.log_w + beta * rest * loglik), rng
-            )
+            prior = self.resample(prior.reweighted(prior.log_w + beta * rest * loglik), rng)
             clock.charge("resample_rows", float(prior.n))
             rest *= 1.0 - beta
             loglik = likelihood(prior)
-            post = ParticleBelief(belief.space, prior.particles, prior.log_w + rest * loglik)
+            post = prior.reweighted(prior.log_w + rest * loglik)
             stages += 1
         ess = post.ess()
         clock.charge("resample_rows", float(prior.n))  # prediction, weights, ESS

@@ -163,9 +163,11 @@ def vectors_to_object_frame(vectors: np.ndarray, poses: "np.ndarray | ObjectFram
     return _rotate_into(np.broadcast_to(v[None, :, :], (len(frames),) + v.shape), frames)
 
 
-def to_world_frame(points: np.ndarray, poses: np.ndarray) -> np.ndarray:
-    """Object-frame points (M, 3) under every pose (N, 6) -> (N, M, 3) world."""
-    R = rotation_matrices(poses[:, 3:6])
+def to_world_frame(points: np.ndarray, poses: np.ndarray, R: np.ndarray | None = None) -> np.ndarray:
+    """Object-frame points (M, 3) under every pose (N, 6) -> (N, M, 3) world; R: the poses'
+    ``rotation_matrices`` when already made (an ``ObjectFrames``' R)."""
+    if R is None:
+        R = rotation_matrices(poses[:, 3:6])
     return np.einsum("nij,mj->nmi", R, np.asarray(points, dtype=float)) + poses[:, None, :3]
 
 

@@ -147,3 +147,20 @@ def test_full_poses_are_c_contiguous_and_in_pose_order(dofs):
     for j, name in enumerate(dofs):
         assert np.array_equal(poses[:, DOF_NAMES.index(name)], x[:, j])
     assert not np.shares_memory(poses, x)
+
+
+def test_a_reweighted_belief_carries_only_what_depends_on_the_particles():
+    from actsense.primitives.spaces import ConfigurationSpace
+
+    dofs = ("x", "y", "z", "roll", "pitch", "yaw")
+    space = ConfigurationSpace("s", dofs, np.full(6, -0.2), np.full(6, 0.2))
+    rng = np.random.default_rng(5)
+    b = ParticleBelief(space, space.sample_uniform(400, rng), np.zeros(400))
+    target = np.array([0.01, 0.0, 0.02])
+    poses, frames, pts, w, est = b.poses(), b.frames(), b.target_points(target), b.weights, b.estimate()
+    r = b.reweighted(rng.normal(size=400))
+    assert r.poses() is poses and r.frames() is frames and r.target_points(target) is pts
+    assert r.weights is not w and not np.array_equal(r.estimate(), est)
+    fresh = ParticleBelief(space, b.particles.copy(), r.log_w.copy())
+    assert fresh.target_points(target).tobytes() == pts.tobytes()
+    assert fresh.estimate().tobytes() == r.estimate().tobytes()
