@@ -158,9 +158,10 @@ def test_a_reweighted_belief_carries_only_what_depends_on_the_particles():
     b = ParticleBelief(space, space.sample_uniform(400, rng), np.zeros(400))
     target = np.array([0.01, 0.0, 0.02])
     poses, frames, pts, w, est = b.poses(), b.frames(), b.target_points(target), b.weights, b.estimate()
-    r = b.reweighted(rng.normal(size=400))
+    raw = rng.normal(size=400)
+    r = b.reweighted(raw)
     assert r.poses() is poses and r.frames() is frames and r.target_points(target) is pts
     assert r.weights is not w and not np.array_equal(r.estimate(), est)
-    fresh = ParticleBelief(space, b.particles.copy(), r.log_w.copy())
+    fresh = ParticleBelief(space, b.particles.copy(), raw.copy())
     assert fresh.target_points(target).tobytes() == pts.tobytes()
     assert fresh.estimate().tobytes() == r.estimate().tobytes()
