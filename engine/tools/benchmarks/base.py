@@ -25,6 +25,14 @@ class Benchmark:
     run: Callable[[argparse.Namespace], int]
 
 
+def positive_int(text: str) -> int:
+    """An argparse type: an integer of at least 1 (else argparse's one-line error)."""
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
+
+
 def add_json_arguments(p: argparse.ArgumentParser) -> None:
     """``--json`` (one JSON object on stdout instead of the text report) and its alias
     ``--format json``, as the other commands spell them."""

@@ -25,19 +25,19 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from actsense.engine.tools.benchmarks.base import CHECKOUT, Benchmark, add_json_arguments, bundled, wants_json
-
-
-def _positive(text: str) -> int:
-    n = int(text)
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
-    return n
+from actsense.engine.tools.benchmarks.base import (
+    CHECKOUT,
+    Benchmark,
+    add_json_arguments,
+    bundled,
+    positive_int,
+    wants_json,
+)
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("tasks", nargs="*", help="task files (default tasks/examples/tilted_6dof_flat.yaml)")
-    p.add_argument("--seeds", type=_positive, default=6, help="seeds per task (default 6)")
+    p.add_argument("--seeds", type=positive_int, default=6, help="seeds per task (default 6)")
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE", help="passed to every run")
     p.add_argument(

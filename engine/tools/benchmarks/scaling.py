@@ -13,15 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from actsense.engine.tools.benchmarks.base import bundled, Benchmark, add_json_arguments, wants_json
+from actsense.engine.tools.benchmarks.base import Benchmark, add_json_arguments, bundled, positive_int, wants_json
 from actsense.engine.experiments.results import identity
-
-
-def _positive(text: str) -> int:
-    n = int(text)
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
-    return n
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
@@ -36,7 +29,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--results", metavar="FILE", help="also write the parallel bench's rows here (.parquet or .csv)")
     p.add_argument(
         "--repeat",
-        type=_positive,
+        type=positive_int,
         default=1,
         help="serial and parallel benches this many times each, alternating (the machine's speed drifts "
         "between minutes: the mean speed-up over pairs, with its 95%% interval)",
