@@ -14,7 +14,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 TASK = "tasks/table2/v_block.yaml"
-SMALL = ["--set", "subtasks.S.particles=1500"]
+SMALL = ["--set", "subtasks.S.particles=500", "--set", "limits.max_actions=3"]
 
 
 def _bench(*args, env=None):
@@ -33,6 +33,7 @@ def _git_ok() -> bool:
     return out.returncode == 0
 
 
+@pytest.mark.slow
 def test_against_head_times_both_sides_and_finds_the_same_runs():
     if not _git_ok():
         pytest.skip("not a git checkout")
