@@ -68,6 +68,10 @@ def compiled_kernels_on() -> bool:
     return compiled.enabled()
 
 
+#: what ``ParticleBelief`` keeps that depends on its particles alone (``reweighted`` carries it)
+_OF_PARTICLES = frozenset({"poses", "frames", "target_points"})
+
+
 @dataclass
 class ParticleBelief:
     """P(X_t | a_0:t, z_0:t) as particles.
@@ -144,11 +148,8 @@ class ParticleBelief:
         """The same particles under new log-weights; what depends on the particles alone (full
         poses, frames, target points) carries over instead of being computed again."""
         out = ParticleBelief(self.space, self.particles, log_w)
-        carried = {
-            k: v
-            for k, v in self.__dict__.get("_derived", {}).items()
-            if k in ("poses", "frames") or (isinstance(k, tuple) and k[0] == "target_points")
-        }
+        derived = self.__dict__.get("_derived", {})
+        carried = {k: v for k, v in derived.items() if (k if isinstance(k, str) else k[0]) in _OF_PARTICLES}
         if carried:
             out.__dict__["_derived"] = carried
         return out

@@ -104,13 +104,6 @@ def _run(side: Side, task: str, seed: int, sets: list[str], log: Path) -> tuple[
     return wall, summary
 
 
-def _interval(values: list[float]) -> tuple[float, float | None]:
-    from actsense.engine.experiments.stats import mean_ci
-
-    mean, half = mean_ci(values)
-    return float(mean), half
-
-
 def measure(tasks: list[str], seeds: list[int], sets: list[str], against: str | None) -> dict:
     """Every (task, seed) run once per side, the order alternating pair by pair."""
     scratch = Path(tempfile.mkdtemp(prefix="actsense-runs-"))
@@ -140,6 +133,8 @@ def measure(tasks: list[str], seeds: list[int], sets: list[str], against: str | 
 
 
 def _by_task(rows: list[dict], sides: list[Side]) -> dict:
+    from actsense.engine.experiments.stats import mean_ci  # scipy: only once there are figures
+
     out = {}
     for task in dict.fromkeys(r["task"] for r in rows):
         mine = [r for r in rows if r["task"] == task]
@@ -147,7 +142,7 @@ def _by_task(rows: list[dict], sides: list[Side]) -> dict:
         entry = {"runs": len(mine), "this_mean_s": statistics.mean(this), "this_median_s": statistics.median(this)}
         if len(sides) > 1:
             other = [r["wall_s"][sides[1].name] for r in mine]
-            diff, half = _interval([a - b for a, b in zip(this, other)])
+            diff, half = mean_ci([a - b for a, b in zip(this, other)])
             entry.update(
                 other_mean_s=statistics.mean(other),
                 difference_s=diff,
