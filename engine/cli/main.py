@@ -15,6 +15,7 @@ bug (set ACTSENSE_DEBUG=1 to see one). The exit status says what happened (docs/
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
 import shlex
@@ -634,5 +635,66 @@ def main(argv: list[str] | None = None) -> int:
         _Running.active = False
 
 
+#: commands whose process ends without the interpreter's teardown (``entry``)
+_QUICK_END = frozenset({"run"})
+
+
+class _End:
+    """The status ``entry`` ends the process with once the exit handlers have run (None: the
+    interpreter's own ending)."""
+
+    status: int | None = None
+
+
+def entry() -> None:
+    """The `actsense` console script: ``main()``'s status as the process's exit status.
+
+    After `run`, the interpreter's teardown (every module and object freed one by one, which
+    takes longer than the run's last touches once the compiled kernels are loaded) is skipped:
+    the process ends when every exit handler has run and stdout and stderr are flushed
+    (``_end_now``). Threads are joined and exit handlers run as in any ending; a file still
+    open for writing (whose buffer only the teardown would write) keeps the usual ending."""
+    words = sys.argv[1:]
+    command = next((w for w in words if not w.startswith("-")), None)
+    if command in _QUICK_END:
+        atexit.register(_end_now)  # the first one registered: it runs after all the others
+    code = main()
+    _End.status = code
+    sys.exit(code)
+
+
+def _end_now() -> None:
+    status = _End.status
+    if status is None or _open_for_writing():
+        return
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):  # a stream that cannot take its last bytes: the usual ending says so
+        return
+    os._exit(status)
+
+
+def _open_for_writing() -> bool:
+    """True when a regular file is open for writing (or this cannot be told: no /proc)."""
+    import stat
+
+    try:
+        fds = os.listdir("/proc/self/fd")
+    except OSError:
+        return True
+    for fd in fds:
+        try:
+            if not stat.S_ISREG(os.fstat(int(fd)).st_mode):
+                continue
+            with open(f"/proc/self/fdinfo/{fd}") as info:
+                flags = next(int(line.split()[1], 8) for line in info if line.startswith("flags:"))
+        except (OSError, ValueError, StopIteration):
+            continue  # closed meanwhile (the listing's own descriptor)
+        if flags & (os.O_WRONLY | os.O_RDWR):
+            return True
+    return False
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
