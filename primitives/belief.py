@@ -12,7 +12,7 @@ import numpy as np
 
 from actsense.primitives.logsumexp import logsumexp
 from actsense.primitives.spaces import ConfigurationSpace
-from actsense.primitives.transforms import ObjectFrames, object_frames, to_world_frame, wrap_angle
+from actsense.primitives.transforms import ObjectFrames, frames_to_world, object_frames, wrap_angle
 
 
 def normalize_log_weights(log_w: np.ndarray) -> np.ndarray:
@@ -213,20 +213,23 @@ class ParticleBelief:
         return self._kept("entropy", self._entropy)
 
     def _entropy(self) -> float:
-        idx = np.floor((self.particles - self.space.low) / self.space.resolution).astype(np.int64)
-        idx -= idx.min(axis=0)
-        dims = idx.max(axis=0) + 1
+        # cell indices (D, N), one DOF per contiguous row: the min and max per DOF below are
+        # contiguous reductions (over the (N, D) layout's columns they cost 40x more)
+        low, res = self.space.low[:, None], self.space.resolution[:, None]
+        idx = np.floor(np.subtract(self.particles.T, low, order="C") / res).astype(np.int64)
+        idx -= idx.min(axis=1, keepdims=True)
+        dims = idx.max(axis=1) + 1
         cells = float(np.prod(dims.astype(float)))
-        if cells <= 4.0 * len(idx):
+        if cells <= 4.0 * self.n:
             # few cells for the particles (a belief that has shrunk): count straight into the
             # cells; the masses come out in the same key order, each summed in particle order,
             # as through the unique below (to the bit), without its sort
-            p = np.bincount(np.ravel_multi_index(idx.T, tuple(dims)), weights=self.weights)
+            p = np.bincount(np.ravel_multi_index(idx, tuple(dims)), weights=self.weights)
         else:
             if cells < 2.0**62:  # one integer key per cell: a 1-D unique
-                _, inverse = np.unique(np.ravel_multi_index(idx.T, tuple(dims)), return_inverse=True)
+                _, inverse = np.unique(np.ravel_multi_index(idx, tuple(dims)), return_inverse=True)
             else:
-                _, inverse = np.unique(idx, axis=0, return_inverse=True)
+                _, inverse = np.unique(idx.T, axis=0, return_inverse=True)
             p = np.bincount(inverse.ravel(), weights=self.weights)
         p = p[p > 0]
         return float(-np.sum(p * np.log(p)) + np.sum(np.log(self.space.resolution)))
@@ -236,8 +239,7 @@ class ParticleBelief:
         (read-only)."""
         target = np.asarray(target, dtype=float)
         return self._kept(
-            ("target_points", target.tobytes()),
-            lambda: to_world_frame(target[None, :], self.poses(), self.frames().R)[:, 0, :],
+            ("target_points", target.tobytes()), lambda: frames_to_world(target[None, :], self.frames())[:, 0, :]
         )
 
     def _on_face(self) -> np.ndarray:

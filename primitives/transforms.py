@@ -171,6 +171,23 @@ def to_world_frame(points: np.ndarray, poses: np.ndarray, R: np.ndarray | None =
     return np.einsum("nij,mj->nmi", R, np.asarray(points, dtype=float)) + poses[:, None, :3]
 
 
+def frames_to_world(points: np.ndarray, frames: ObjectFrames) -> np.ndarray:
+    """Object-frame points (M, 3) under every frame -> (N, M, 3) world: ``to_world_frame`` of
+    the frames' poses, the same values. Yaw-only frames from their cosines and sines, the
+    rotation's products summed as the matrix product sums them (c x - s y + 0 z, s x + c y +
+    0 z, 0 x + 0 y + z), without building the (N, 3, 3) rotations."""
+    p = np.asarray(points, dtype=float)
+    if not frames.yaw_only:
+        return np.einsum("nij,mj->nmi", frames.R, p) + frames.t[:, None, :]
+    c, s, t = frames.cos[:, None], frames.sin[:, None], frames.t
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    out = np.empty((len(frames), len(p), 3))
+    out[..., 0] = (c * x - s * y + 0.0 * z) + t[:, None, 0]
+    out[..., 1] = (s * x + c * y + 0.0 * z) + t[:, None, 1]
+    out[..., 2] = ((0.0 * x + 0.0 * y) + z)[None, :] + t[:, None, 2]
+    return out
+
+
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles into [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
