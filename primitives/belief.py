@@ -68,6 +68,15 @@ def compiled_kernels_on() -> bool:
     return compiled.enabled()
 
 
+def _equal_weights_normalized(c: float, n: int) -> bool:
+    """True when ``normalize_log_weights`` leaves n log-weights all equal to c as they are:
+    ``logsumexp``'s arithmetic on them (the maximum c, n maxima, no other term), on arrays of
+    the shapes it uses, gives exactly 0."""
+    a_max = np.full(1, c)
+    lse = np.log1p(np.zeros(1)) + np.log(np.full(1, float(n))) + a_max
+    return bool(np.isfinite(c)) and bool(lse[0] == 0.0)
+
+
 #: what ``ParticleBelief`` keeps that depends on its particles alone (``reweighted`` carries it)
 _OF_PARTICLES = frozenset({"poses", "frames", "target_points"})
 
@@ -111,7 +120,31 @@ class ParticleBelief:
     @classmethod
     def uniform(cls, space: ConfigurationSpace, n: int, rng: np.random.Generator) -> "ParticleBelief":
         """n particles drawn uniformly over the space, equal weights (Algorithm 2's chi_0)."""
-        return cls(space, space.sample_uniform(n, rng), np.full(n, -np.log(n)))
+        return cls.equally_weighted(space, space.sample_uniform(n, rng))
+
+    @classmethod
+    def equally_weighted(cls, space: ConfigurationSpace, particles: np.ndarray) -> "ParticleBelief":
+        """The particles at weight 1 / N each (log-weights -log N), as ``cls(space, particles,
+        np.full(N, -np.log(N)))`` makes them, without its normalising pass where that pass
+        would leave them as they are: the log-sum-exp of N equal values c is
+        (log1p(0) + log N) + c, and when that is 0 (``_equal_weights_normalized``) the
+        normalised log-weights are c again, to the bit."""
+        particles = np.asarray(particles, dtype=float)
+        n = particles.shape[0]
+        log_w = np.full(n, -np.log(n))
+        if n == 0 or not _equal_weights_normalized(log_w[0], n):
+            return cls(space, particles, log_w)
+        out = cls.__new__(cls)
+        out.space, out.particles, out.log_w = space, particles, log_w
+        out.__dict__["_derived"] = {"equal_weights": True}
+        return out
+
+    def moved(self, particles: np.ndarray) -> "ParticleBelief":
+        """Other particles under these weights (a prediction moves the particles, not their
+        weights); equal weights stay known as such (``equally_weighted``)."""
+        if self.__dict__.get("_derived", {}).get("equal_weights"):
+            return ParticleBelief.equally_weighted(self.space, particles)
+        return ParticleBelief(self.space, particles, self.log_w)
 
     def __post_init__(self) -> None:
         self.particles = np.asarray(self.particles, dtype=float)

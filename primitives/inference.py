@@ -386,7 +386,7 @@ class ParticleFilter(InferenceScheme):
         sig = np.where(belief.space.angular_mask, self.sigma_contact[1], self.sigma_contact[0])
         sig = np.where(belief.space.discrete_mask, 0.0, sig)  # the face is never blurred
         moved = belief.particles + rng.normal(size=belief.particles.shape) * sig
-        return ParticleBelief(belief.space, belief.space.clip(moved), belief.log_w)
+        return belief.moved(belief.space.clip(moved))
 
     def log_likelihood(self, belief: ParticleBelief, move: GuardedMove, obs: Observation):
         """(N,) log P(z | x) and the touch's (N,) squared Mahalanobis distance (or None)."""
@@ -480,7 +480,7 @@ class ParticleFilter(InferenceScheme):
         sig = self.jitter_sigma(belief, parts)
         if np.any(sig > 0):
             parts = belief.space.clip(parts + rng.normal(size=parts.shape) * sig)
-        return ParticleBelief(belief.space, parts, np.full(n, -np.log(n)))
+        return ParticleBelief.equally_weighted(belief.space, parts)
 
     def work(self, n: int, move: GuardedMove, obs: Observation) -> dict:
         """Counted work of one likelihood evaluation of n particles, by kind: the executed path's

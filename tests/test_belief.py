@@ -165,3 +165,27 @@ def test_a_reweighted_belief_carries_only_what_depends_on_the_particles():
     fresh = ParticleBelief(space, b.particles.copy(), raw.copy())
     assert fresh.target_points(target).tobytes() == pts.tobytes()
     assert fresh.estimate().tobytes() == r.estimate().tobytes()
+
+
+def test_equal_weights_skip_a_normalising_pass_that_would_change_nothing():
+    """``equally_weighted`` (resampling, a uniform draw) and ``moved`` (a prediction) give the
+    log-weights the normalising constructor gives, to the bit, for every N tried."""
+    from actsense.primitives.spaces import ConfigurationSpace
+
+    space = ConfigurationSpace("s", ("x", "y", "yaw"), np.array([-0.1, -0.1, -np.pi]), np.array([0.1, 0.1, np.pi]))
+    rng = np.random.default_rng(4)
+    skipped = 0
+    for n in [*range(1, 400), 999, 1000, 1024, 4096, 20000, 65537, 240000]:
+        x = space.sample_uniform(n, rng)
+        want = ParticleBelief(space, x, np.full(n, -np.log(n)))
+        got = ParticleBelief.equally_weighted(space, x)
+        assert got.log_w.view(np.uint64).tolist() == want.log_w.view(np.uint64).tolist(), n
+        skipped += bool(got.__dict__.get("_derived", {}).get("equal_weights"))
+        moved = got.moved(x + 0.001)
+        assert np.array_equal(moved.log_w.view(np.uint64), want.log_w.view(np.uint64))
+        assert np.array_equal(moved.weights, want.weights)
+    assert skipped > 300  # the pass is skipped for most N (the rest take the normalising path)
+    weighted = ParticleBelief(space, x, rng.normal(size=len(x)))
+    moved = weighted.moved(x + 0.001)  # unequal weights: normalised as the constructor does
+    assert np.array_equal(moved.log_w, ParticleBelief(space, x + 0.001, weighted.log_w).log_w)
+    assert "equal_weights" not in moved.__dict__.get("_derived", {})
