@@ -140,6 +140,14 @@ class MeasurementModel:
         a = self.alpha_min + (1.0 - self.alpha_min) * np.exp(-penetration / self.alpha_length)
         return np.log(a)
 
+    def log_free_where(self, penetrated: np.ndarray, penetration: np.ndarray) -> np.ndarray:
+        """log alpha(l) where ``penetrated``, log(1 - beta) elsewhere: ``np.where(penetrated,
+        log_alpha(penetration), log1p(-beta))`` with alpha's exponential and logarithm taken
+        only where they are used (each element's value is the same)."""
+        out = np.full(penetration.shape, np.log1p(-self.beta))
+        out[penetrated] = self.log_alpha(penetration[penetrated])
+        return out
+
     def log_free(
         self, model: ObjectModel, kind: str, path: np.ndarray, poses: np.ndarray | ObjectFrames, radius: float
     ) -> np.ndarray:
@@ -164,7 +172,7 @@ class MeasurementModel:
             from actsense.primitives.geometry import compiled
 
             pen, penetrated = compiled.path_terms(penetration, hit)
-            return np.where(penetrated, self.log_alpha(pen), np.log1p(-self.beta))
+            return self.log_free_where(penetrated, pen)
         return self.path_log_free_numpy(penetration, hit)
 
     def path_log_free_numpy(self, penetration: np.ndarray, hit: np.ndarray) -> np.ndarray:

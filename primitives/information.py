@@ -335,7 +335,6 @@ class InformationGain:
         full = geo.sweep_path(local_w, r)
         pen_full = full.penetration.reshape(p, k)
         hit_full = full.hit.reshape(p, k)
-        log_no_pen = np.log1p(-mm.beta)
         rows: list[np.ndarray] = []
         counts: list[np.ndarray] = []
         c = np.flatnonzero(outcomes.contact)
@@ -353,7 +352,7 @@ class InformationGain:
             pen, hit, d, dn = touch(
                 poses, local_w, m, outcomes.stop[c], outcomes.point[c], outcomes.normal[c], seg, cpen, chit
             )
-            log_free = np.where(hit & (pen > 0), mm.log_alpha(pen), log_no_pen)  # (P, U_c)
+            log_free = mm.log_free_where(hit & (pen > 0), pen)  # (P, U_c)
             rows.append(mm.touch_log_likelihood(log_free, d, dn, m2=False)[0].T)
             counts.append(outcomes.counts[c])
         miss = ~outcomes.contact

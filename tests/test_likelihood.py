@@ -130,3 +130,17 @@ def test_normal_outlier_term_bounds_the_cost_of_a_bad_normal():
     expected = np.log(0.99 * np.exp(-0.5 * (dn / 0.1) ** 2) + 0.01)
     np.testing.assert_allclose(got, expected)
     assert got[-1] > np.log(0.01) - 1e-9  # a flipped normal costs at most -log(0.01) nats
+
+
+def test_log_free_where_is_the_where_of_log_alpha_to_the_bit():
+    """alpha's exponential and logarithm taken only where a path penetrates: the same values as
+    np.where over every element, for none, some and all penetrated, in 1-D and 2-D."""
+    mm = MeasurementModel()
+    rng = np.random.default_rng(9)
+    pen = rng.exponential(0.004, size=(40, 25))
+    for share in (0.0, 0.3, 1.0):
+        mask = rng.random(pen.shape) < share
+        for p, m in ((pen, mask), (pen[:, 0], mask[:, 0])):
+            want = np.where(m, mm.log_alpha(p), np.log1p(-mm.beta))
+            got = mm.log_free_where(m, p)
+            assert got.dtype == want.dtype and np.array_equal(got.view(np.uint64), want.view(np.uint64))
