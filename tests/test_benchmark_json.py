@@ -106,6 +106,18 @@ def test_pace_rows_ratio_against_the_target_either_way():
     assert rows["decision_s"]["value"] is None and rows["decision_s"]["met"] is None
     text = format_pace({"cores": 2, "load_before": 0.5, "load_after": 0.7, "rows": list(rows.values())})
     assert "16 ms" in text and "not met" in text and "decision" not in text  # unmeasured rows are left out
+    assert "this machine's speed" not in text  # not measured: not printed
+
+
+def test_pace_prints_this_machine_s_own_speed_before_and_after():
+    from actsense.engine.tools.benchmarks.pace import format_pace, machine_ms, rows_of
+
+    before, after = machine_ms(repeats=1), machine_ms(repeats=1)
+    assert set(before) == {"python_ms", "numpy_ms"} and all(0.0 < v < 60_000.0 for v in before.values())
+    r = {"cores": 2, "load_before": 0.5, "load_after": 0.7, "machine_before": before, "machine_after": after}
+    text = format_pace({**r, "rows": rows_of({"warm_run_s": 1.2})})
+    assert f"pure Python {before['python_ms']:.1f} / {after['python_ms']:.1f}" in text, text
+    assert f"numpy {before['numpy_ms']:.1f} / {after['numpy_ms']:.1f}" in text, text
 
 
 def test_pace_time_to_the_first_move_is_a_fresh_process_s_start_up():

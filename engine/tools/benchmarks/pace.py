@@ -21,7 +21,11 @@ Rows (each a figure, its target and the ratio of the two, > 1 where the target i
   its spread run to run) and with the default workers, wall s.
 
 Every figure is wall time on this machine as it is now: the load average is printed with them,
-and a figure taken while other work shares the cores is not the machine's.
+and a figure taken while other work shares the cores is not the machine's. So is this machine's
+own speed, before and after (``machine_ms``: a fixed pure-Python loop and a fixed numpy loop, the
+same work on every machine and day): a shared or virtual machine's speed drifts by tens of per
+cent within an hour, and a figure measured while those loops ran slow is slow for the machine, not
+for the code. Only paired, alternated runs (``benchmark runs --against``) compare two versions.
 """
 
 from __future__ import annotations
@@ -151,6 +155,36 @@ def table2_s(workers: int | None, out: Path) -> float:
     return _wall(cmd, "the Table 2 bench", ok=(0, 1))
 
 
+def machine_ms(repeats: int = 5) -> dict:
+    """This machine's speed now: median ms of a fixed pure-Python loop and of a fixed numpy loop
+    (exponential, product and sum of 20,000 values, 50 times)."""
+    import numpy as np
+
+    a = np.linspace(-1.0, 1.0, 20_000)
+    b = np.empty_like(a)
+
+    def python_loop() -> None:
+        x = 0
+        for i in range(300_000):
+            x += i * i
+
+    def numpy_loop() -> None:
+        for _ in range(50):
+            np.exp(a, out=b)
+            np.multiply(b, a, out=b)
+            b.sum()
+
+    out = {}
+    for name, fn in (("python_ms", python_loop), ("numpy_ms", numpy_loop)):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            times.append((time.perf_counter() - t0) * 1000.0)
+        out[name] = statistics.median(times)
+    return out
+
+
 def run_pace(repeats: int = 3, suite: bool = False, table2: bool = False) -> dict:
     import numpy as np
 
@@ -160,6 +194,7 @@ def run_pace(repeats: int = 3, suite: bool = False, table2: bool = False) -> dic
 
     feature = next(m for m in bundled_meshes() if m.stem == "feature_part")
     load = os.getloadavg()[0]
+    machine_before = machine_ms()
     fig: dict[str, float | None] = {k: None for k, *_ in TARGETS}
     pipe = run_pipeline_benchmark(feature, np.random.default_rng(0))
     fig["contact_update_ms"] = pipe["update"]["grid/contact"] * 1000
@@ -178,7 +213,14 @@ def run_pace(repeats: int = 3, suite: bool = False, table2: bool = False) -> dic
             fig["table2_serial_s"] = statistics.median(serial)
             fig["table2_serial_spread"] = (max(serial) - min(serial)) / statistics.median(serial)
             fig["table2_parallel_s"] = table2_s(None, Path(tmp) / "parallel")
-    return {"load_before": load, "load_after": os.getloadavg()[0], "cores": os.cpu_count(), "rows": rows_of(fig)}
+    return {
+        "load_before": load,
+        "load_after": os.getloadavg()[0],
+        "cores": os.cpu_count(),
+        "machine_before": machine_before,
+        "machine_after": machine_ms(),
+        "rows": rows_of(fig),
+    }
 
 
 def rows_of(fig: dict) -> list[dict]:
@@ -199,8 +241,15 @@ def format_pace(r: dict) -> str:
     lines = [
         f"the figures a user feels, against their targets ({r['cores']} cores, load average "
         f"{r['load_before']:.1f} before, {r['load_after']:.1f} after)",
-        f"  {'figure':58s} {'measured':>10s} {'target':>10s} {'ratio':>7s}",
     ]
+    before, after = r.get("machine_before"), r.get("machine_after")
+    if before and after:
+        lines.append(
+            f"this machine's speed (a fixed loop, median ms, before / after): pure Python "
+            f"{before['python_ms']:.1f} / {after['python_ms']:.1f}, numpy {before['numpy_ms']:.1f} / "
+            f"{after['numpy_ms']:.1f}; figures measured while these are slow are slow for the machine"
+        )
+    lines.append(f"  {'figure':58s} {'measured':>10s} {'target':>10s} {'ratio':>7s}")
     for row in r["rows"]:
         if row["value"] is None:
             continue
