@@ -247,7 +247,7 @@ class ParticleBelief:
 
     def _entropy(self) -> float:
         # cell indices (D, N), one DOF per contiguous row: the min and max per DOF below are
-        # contiguous reductions (over the (N, D) layout's columns they cost 40x more)
+        # contiguous reductions (over the columns of an (N, D) array they are strided and slow)
         low, res = self.space.low[:, None], self.space.resolution[:, None]
         idx = np.floor(np.subtract(self.particles.T, low, order="C") / res).astype(np.int64)
         idx -= idx.min(axis=1, keepdims=True)
