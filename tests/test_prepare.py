@@ -87,3 +87,38 @@ def test_the_decision_kernels_are_compiled_only_for_a_task_that_computes_a_gain(
     monkeypatch.setattr(prepare, "_WARM", set())  # a new process: the markers say it is all done
     r = prepare.prepare_task(gain_task, out=third)
     assert warmed[2:] == [("geometry", "decision")] and not r["compiled"] and "numba" not in third.getvalue()
+
+
+def test_the_rotations_of_tilted_poses_are_compiled_only_for_a_task_that_can_tilt(tmp_path):
+    """A part resting flat (yaw-only frames in every space) neither compiles nor announces the
+    rotations of roll and pitch; a task with a 6-DOF space or a face DOF asks for them, and
+    a flat run never calls them (their dispatchers stay without a compiled version there)."""
+    import subprocess
+    import sys
+
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run import prepare
+
+    root = TASK.parent.parent
+    flat = load_task(root / "table2" / "v_block.yaml", ["subtasks.S.particles=2000"])[0]
+    decoupled = load_task(root / "fig8" / "v_block_decoupled.yaml")[0]
+    tilted = load_task(root / "examples" / "tilted_6dof_flat.yaml")[0]
+    any_face = load_task(root / "examples" / "any_face_v_block.yaml")[0]
+    assert prepare.kernel_groups(flat) == ("geometry",)
+    assert "tilted" not in prepare.kernel_groups(decoupled)
+    assert "tilted" in prepare.kernel_groups(tilted) and "tilted" in prepare.kernel_groups(any_face)
+    probe = (
+        "import sys; from actsense.engine.cli.main import main; "
+        "main(['run', sys.argv[1], '--seed', '1', '--quiet', '--log', sys.argv[2], "
+        "'--set', 'subtasks.S.particles=2000', '--set', 'limits.max_actions=4']); "
+        "from actsense.primitives.geometry import compiled; loops = compiled._loops(); "
+        "print([len(loops._rotation_fill.signatures), len(loops._frame_rotate.signatures), "
+        "len(loops._weighted_sum.signatures)])"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe, str(root / "table2" / "v_block.yaml"), str(tmp_path / "run.jsonl")],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[0, 0, 1]"

@@ -442,10 +442,11 @@ def grid_sweep_path(grid, pts: np.ndarray, radius: float, bounds: np.ndarray, mi
 
 
 #: the kernels by what uses them: "geometry" every filter and selector on a grid or with
-#: yaw-only frames; "decision" the information gain's fused contact-outcome pass alone (it takes
-#: longer to compile than all the others together, and a task whose selectors compute no
-#: information gain never calls it). Each group lists its kernels by the names ``warm_up``
-#: compiles them under (``_WARM_CALLS``), one a line.
+#: yaw-only frames; "tilted" the rotations and frames of poses with roll or pitch (a space with
+#: those DOFs or a face DOF; a part resting flat never has them); "decision" the information
+#: gain's fused contact-outcome pass alone (it takes longer to compile than all the others
+#: together, and a task whose selectors compute no information gain never calls it). Each group
+#: lists its kernels by the names ``warm_up`` compiles them under (``_WARM_CALLS``), one a line.
 GROUP_KERNELS = {
     "geometry": (
         "signed",
@@ -456,6 +457,7 @@ GROUP_KERNELS = {
         "chord",
         "filter",
     ),
+    "tilted": ("tilted",),
     "decision": ("touch_rows",),
 }
 GROUPS = tuple(GROUP_KERNELS)
@@ -470,7 +472,8 @@ COMPILE_COST = {
     "yaw_frame": 0.9,
     "arc": 0.8,
     "chord": 0.6,
-    "filter": 3.0,
+    "filter": 2.3,
+    "tilted": 0.7,
     "touch_rows": 17.5,
 }
 
@@ -536,6 +539,11 @@ def _warm_filter(w: _WarmInputs) -> None:
     mean, s, c = spread_means(x, w, 2, np.pi, ang)
     spread_second(x, w, mean, ang, np.arctan2(s, c))
     clip_space(p, p[0], p[1], np.array([False, False, True]))
+
+
+def _warm_tilted(w: _WarmInputs) -> None:
+    """Compile the rotations and frames of poses with roll or pitch."""
+    p = w.p
     R = rotation_fill(np.cos(p), np.sin(p))
     frame_rotate(p, p, R, "points")
 
@@ -576,6 +584,7 @@ _WARM_CALLS = {
     "arc": lambda w: arc_residual(w.p, w.p[::-1], w.p, 0.3),
     "chord": lambda w: chord(w.p, w.p[::-1]),
     "filter": _warm_filter,
+    "tilted": _warm_tilted,
     "touch_rows": _warm_touch_rows,
 }
 
