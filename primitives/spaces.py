@@ -149,6 +149,17 @@ class ConfigurationSpace:
         return self.faces is not None
 
     @property
+    def tilts(self) -> bool:
+        """True when this space's poses can have roll or pitch: it has those DOFs or a face DOF
+        (each face rests the part on another side), or fixes one of them away from 0."""
+        return (
+            "roll" in self.dofs
+            or "pitch" in self.dofs
+            or self.faces is not None
+            or any(self.fixed.get(d, 0.0) != 0.0 for d in ("roll", "pitch"))
+        )
+
+    @property
     def angular_mask(self) -> np.ndarray:
         """(D,) bool, True for angular DOFs."""
         return np.array([d in ANGULAR for d in self.dofs])

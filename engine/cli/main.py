@@ -599,10 +599,14 @@ def _bug(exc: Exception) -> int:
     return EXIT_INTERNAL
 
 
+def _command(words: list[str]) -> str | None:
+    """The command word of a command line (its first word that is not an option)."""
+    return next((w for w in words if not w.startswith("-")), None)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; every outcome is an exit status (module docstring, docs/cli.md)."""
-    words = sys.argv[1:] if argv is None else argv
-    command = next((w for w in words if not w.startswith("-")), None)
+    command = _command(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser(command).parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error (2, an invalid invocation)
@@ -654,9 +658,7 @@ def entry() -> None:
     the process ends when every exit handler has run and stdout and stderr are flushed
     (``_end_now``). Threads are joined and exit handlers run as in any ending; a file still
     open for writing (whose buffer only the teardown would write) keeps the usual ending."""
-    words = sys.argv[1:]
-    command = next((w for w in words if not w.startswith("-")), None)
-    if command in _QUICK_END:
+    if _command(sys.argv[1:]) in _QUICK_END:
         atexit.register(_end_now)  # the first one registered: it runs after all the others
     code = main()
     _End.status = code

@@ -69,31 +69,19 @@ def exercise(sub: Subtask) -> None:
 
 def kernel_groups(task: TaskGraph) -> tuple[str, ...]:
     """The compiled kernel groups ``task`` calls: the geometry kernels always, the rotations of
-    tilted poses when a subtask's space can hold roll or pitch (``_tilts``), the decision's fused
-    pass when a subtask's selector computes an information gain."""
+    tilted poses when a subtask's space can hold roll or pitch (``ConfigurationSpace.tilts``; a
+    space's fixed values change during a run only to another subtask's estimate, so a task none
+    of whose spaces tilts never has a tilted pose), the decision's fused pass when a subtask's
+    selector computes an information gain."""
     from actsense.primitives.information import InformationGain
 
     subs = task.subtasks.values()
     groups = ["geometry"]
-    if any(_tilts(sub.space) for sub in subs):
+    if any(sub.space.tilts for sub in subs):
         groups.append("tilted")
     if any(isinstance(getattr(sub.selector, "gain", None), InformationGain) for sub in subs):
         groups.append("decision")
     return tuple(groups)
-
-
-def _tilts(space) -> bool:
-    """True when poses of ``space`` can have roll or pitch: it has those DOFs or a face DOF (each
-    face rests the part on another side), or fixes one of them away from 0. A space's fixed
-    values change during a run only to another subtask's estimate, so a task none of whose
-    spaces tilts never has a tilted pose."""
-    fixed = getattr(space, "fixed", {})
-    return (
-        "roll" in space.dofs
-        or "pitch" in space.dofs
-        or space.faces is not None
-        or any(float(fixed.get(d, 0.0)) != 0.0 for d in ("roll", "pitch"))
-    )
 
 
 def _numba_marker(group: str = "geometry") -> Path:

@@ -39,7 +39,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from actsense.engine.tools.benchmarks.base import CHECKOUT, Benchmark, add_json_arguments, wants_json
+from actsense.engine.tools.benchmarks.base import CHECKOUT, Benchmark, add_json_arguments, median_seconds, wants_json
 
 ROOT = CHECKOUT
 RUN_TASK = ROOT / "tasks" / "table2" / "v_block.yaml"
@@ -174,15 +174,10 @@ def machine_ms(repeats: int = 5) -> dict:
             np.multiply(b, a, out=b)
             b.sum()
 
-    out = {}
-    for name, fn in (("python_ms", python_loop), ("numpy_ms", numpy_loop)):
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            times.append((time.perf_counter() - t0) * 1000.0)
-        out[name] = statistics.median(times)
-    return out
+    return {
+        "python_ms": median_seconds(python_loop, repeats) * 1e3,
+        "numpy_ms": median_seconds(numpy_loop, repeats) * 1e3,
+    }
 
 
 def run_pace(repeats: int = 3, suite: bool = False, table2: bool = False) -> dict:

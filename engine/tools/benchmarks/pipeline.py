@@ -10,8 +10,6 @@ does them, timed on the real primitives (feature_part, Table 2's 3-DOF set-up).
 
 from __future__ import annotations
 
-import statistics
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +22,7 @@ from actsense.primitives.object_model import ObjectModel
 from actsense.primitives.spaces import ConfigurationSpace
 
 from actsense.engine.backends.sim import SimBackend
+from actsense.engine.tools.benchmarks.base import median_seconds
 from actsense.engine.run.clock import SimClock
 
 
@@ -53,15 +52,6 @@ def _observations(actions, sim, belief, rng):
     raise RuntimeError("could not produce both a contact and a miss")
 
 
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def run_pipeline_benchmark(mesh: Path, rng: np.random.Generator, particles: int = 20_000, repeats: int = 7) -> dict:
     model, space, probe, ws, actions, sim = _setup(mesh, rng)
     prior = ParticleBelief.uniform(space, particles, rng)
@@ -78,9 +68,9 @@ def run_pipeline_benchmark(mesh: Path, rng: np.random.Generator, particles: int 
                 )
 
             once()
-            out["update"][f"{kind}/{label}"] = _median_time(once, repeats)
+            out["update"][f"{kind}/{label}"] = median_seconds(once, repeats)
             # the likelihood alone (no tempering, no resampling)
-            out["update"][f"{kind}/{label}/likelihood"] = _median_time(
+            out["update"][f"{kind}/{label}/likelihood"] = median_seconds(
                 lambda: pf.log_likelihood(prior, move, obs), repeats
             )
     try:
@@ -95,7 +85,7 @@ def run_pipeline_benchmark(mesh: Path, rng: np.random.Generator, particles: int 
         sel = EntropyMinSelector(InformationGain.from_filter(pf, hypotheses=100, particles=1000), candidates=50)
         ctx = RunContext(SimClock(), position=np.array([0.5, 0.0, 0.3]))
         sel.select(prior, actions, ctx, np.random.default_rng(2))
-        out["decision"][kind] = _median_time(
+        out["decision"][kind] = median_seconds(
             lambda: sel.select(prior, actions, ctx, np.random.default_rng(2)), max(3, repeats // 2)
         )
     return out
