@@ -291,7 +291,7 @@ class FaceTouches(ActionSpace):
         self.overshoot = overshoot
         self.inset = inset
         self.clearance = clearance
-        mesh = model.mesh
+        mesh = model.surface
         min_z = workspace.table_z + probe.radius + clearance
         usable = []
         for p in model.patches:
@@ -311,7 +311,7 @@ class FaceTouches(ActionSpace):
 
     def _aim_points(self, patch, rng: np.random.Generator, n: int) -> np.ndarray:
         """(n, 3) object-frame points on a patch, pulled toward their triangle's centroid."""
-        mesh = self.model.mesh
+        mesh = self.model.surface
         areas = mesh.area_faces[patch.faces]
         tri = rng.choice(patch.faces, size=n, p=areas / areas.sum())
         uv = rng.uniform(size=(n, 2))

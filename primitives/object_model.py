@@ -10,12 +10,15 @@ import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
-import trimesh.poses
 
 from actsense.primitives.errors import MeshError
+from actsense.primitives.geometry.surface import Surface
+
+if TYPE_CHECKING:
+    import trimesh
 
 MESH_SUFFIXES = {".stl", ".obj", ".ply", ".off", ".glb", ".gltf"}
 
@@ -97,6 +100,8 @@ def _obj_index_problem(path: Path) -> str | None:
 
 
 def _read(path: Path) -> trimesh.Trimesh:
+    import trimesh
+
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -147,6 +152,8 @@ def clean_mesh(mesh: trimesh.Trimesh, name: str = "the mesh") -> tuple[trimesh.T
     (the same three vertices after merging coincident ones). MeshError when no face is left.
     Vectorised over the faces; its time and memory per million faces: docs/performance.md.
     """
+    import trimesh
+
     notes: list[str] = []
     v = np.asarray(mesh.vertices, dtype=float)
     f = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
@@ -271,6 +278,8 @@ def stable_poses(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
     Ties in probability are broken by the resting normal, so the order does not depend on
     rounding noise in the file.
     """
+    import trimesh.poses
+
     com = mesh.center_mass if mesh.is_watertight else mesh.convex_hull.center_mass
     transforms, probs = trimesh.poses.compute_stable_poses(mesh, center_mass=com)
     keys = [(-round(float(p), 6), *np.round(t[2, :3], 4).tolist()) for t, p in zip(transforms, probs)]
@@ -296,6 +305,8 @@ def face_groups(mesh: trimesh.Trimesh, transforms: np.ndarray, tol: float = 5e-4
     group = np.arange(k)
     if k < 2:
         return group
+    import trimesh
+
     pts, _ = trimesh.sample.sample_surface(mesh, 300, seed=0)
     rested = []
     for tf in transforms:
@@ -432,14 +443,21 @@ class Patch:
 class ObjectModel:
     """A mesh in the object frame (metres), the object resting on z = 0.
 
+    surface : the mesh's arrays (``Surface``; a ``trimesh.Trimesh`` given here is wrapped in
+    one); what the kernels, the action spaces and this class's own figures read. ``mesh`` is
+    the trimesh object, for what only the library computes (stable poses, sections, hulls).
     rotation_invariant : True when yawing the shape about the object z axis leaves it unchanged
     """
 
     name: str
-    mesh: trimesh.Trimesh
+    surface: Surface
     rotation_invariant: bool = False
     source: str = ""
     notes: list[str] = field(default_factory=list)
+
+    def __post_init__(self):
+        if not isinstance(self.surface, Surface):
+            self.surface = Surface.of(self.surface)
 
     @classmethod
     def from_file(
@@ -447,12 +465,27 @@ class ObjectModel:
     ) -> "ObjectModel":
         """The mesh of a file, placed in the object frame (`place_mesh`)."""
         mesh, notes = load_mesh(path, units, up, rest)
-        return cls(name=name, mesh=mesh, source=str(path), notes=notes)
+        return cls(name=name, surface=mesh, source=str(path), notes=notes)
+
+    @property
+    def mesh(self) -> trimesh.Trimesh:
+        """The ``trimesh.Trimesh`` of the surface (imports trimesh)."""
+        return self.surface.trimesh
+
+    #: the figures of the model an object model's disk cache keeps (``remember``)
+    REMEMBERED = ("yaw_symmetries",)
+
+    def remember(self, values: dict) -> None:
+        """Take the figures named in ``REMEMBERED`` from ``values`` (as this model computed them
+        for the same surface earlier) instead of computing them again."""
+        for name in self.REMEMBERED:
+            if name in values:
+                self.__dict__[name] = values[name]
 
     @cached_property
     def height(self) -> float:
         """Top of the object above its resting plane, metres."""
-        return float(self.mesh.bounds[1, 2])
+        return float(self.surface.bounds[1, 2])
 
     @cached_property
     def stable_poses(self) -> tuple[np.ndarray, np.ndarray]:
@@ -469,7 +502,7 @@ class ObjectModel:
     @cached_property
     def radius_xy(self) -> float:
         """Largest distance of a vertex from the object z axis, metres."""
-        return float(np.max(np.linalg.norm(self.mesh.vertices[:, :2], axis=1)))
+        return float(np.max(np.linalg.norm(self.surface.vertices[:, :2], axis=1)))
 
     @cached_property
     def min_width(self) -> float:
@@ -484,8 +517,10 @@ class ObjectModel:
     def yaw_symmetries(self) -> list[float]:
         """Turns about the object z axis (radians, in (0, pi]) that map the mesh onto itself to
         within 0.5 mm: touch cannot tell those poses apart."""
+        import trimesh
+
         rng = np.random.default_rng(0)
-        v = self.mesh.vertices
+        v = self.surface.vertices
         pts = v[rng.choice(len(v), size=min(len(v), 400), replace=False)]
         out = []
         for turn in (np.pi / 2, 2 * np.pi / 3, np.pi):
@@ -499,7 +534,7 @@ class ObjectModel:
     @cached_property
     def bounding_radius(self) -> float:
         """Radius of a sphere about the object origin that holds the whole mesh."""
-        return float(np.max(np.linalg.norm(self.mesh.vertices, axis=1)))
+        return float(np.max(np.linalg.norm(self.surface.vertices, axis=1)))
 
     #: grid cells along the longest side for the "grid" kernel (None: the kernel's default)
     grid_resolution: int | None = None
@@ -521,13 +556,13 @@ class ObjectModel:
         kept = self.__dict__.setdefault("_geometries", {})
         key = (kind, resolution)
         if key not in kept:
-            kept[key] = geometry_for(self.mesh, kind=kind, resolution=resolution)
+            kept[key] = geometry_for(self.surface, kind=kind, resolution=resolution)
         return kept[key]
 
     def grid_cell(self, resolution: int) -> float:
         """Cell size (m) of a grid with ``resolution`` cells along the padded longest side
         (the grid pads the bounding box by 10 % of its longest side plus 3 cells a side)."""
-        longest = float(np.max(self.mesh.extents))
+        longest = float(np.max(self.surface.extents))
         return 1.2 * longest / (resolution - 6)
 
     def sweep_profile(self, probe_radius: float, clearance: float = 0.002, samples: int = 40) -> "SweepProfile":
@@ -542,7 +577,7 @@ class ObjectModel:
     @cached_property
     def patches(self) -> list[Patch]:
         """Planar patches, largest first: trimesh facets plus the triangles in none of them."""
-        m = self.mesh
+        m = self.surface
         out: list[Patch] = []
         in_facet = np.zeros(len(m.faces), dtype=bool)
         for faces, normal, area in zip(m.facets, m.facets_normal, m.facets_area):
@@ -648,6 +683,7 @@ def _section_widths(mesh: trimesh.Trimesh, heights: np.ndarray, radius: float):
     loops are the connected components of its segments (scipy), each projected over every yaw
     at once; loops nested in others (holes, walls around a bore) merge into their outer loop's
     interval. Area from the divergence theorem, 1/2 sum of (midpoint . outward normal) length."""
+    import trimesh
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -720,7 +756,9 @@ def sweep_profile(
 
 def bounding_cylinder(model: ObjectModel, sections: int = 64) -> ObjectModel:
     """The cylinder about the object z axis that bounds the mesh (rotation-free in yaw)."""
-    lo, hi = model.mesh.bounds[0, 2], model.mesh.bounds[1, 2]
+    import trimesh
+
+    lo, hi = model.surface.bounds[0, 2], model.surface.bounds[1, 2]
     # a polygon of `sections` sides circumscribing the circle of radius radius_xy
     r = model.radius_xy / np.cos(np.pi / sections)
     cyl = trimesh.creation.cylinder(radius=r, height=hi - lo, sections=sections)
@@ -735,7 +773,9 @@ def convex_hull(model: ObjectModel) -> ObjectModel:
 
 def bounding_box(model: ObjectModel) -> ObjectModel:
     """The axis-aligned box (object frame) that bounds the mesh."""
-    box = trimesh.creation.box(bounds=model.mesh.bounds)
+    import trimesh
+
+    box = trimesh.creation.box(bounds=model.surface.bounds)
     return ObjectModel(f"bounding_box({model.name})", box, source=model.source)
 
 

@@ -130,7 +130,7 @@ def contact_proposals(
     """
     pick = rng.integers(len(points), size=n)
     z_p, z_n = points[pick], normals[pick]
-    p, n_f = _surface_points(model.mesh, n, rng)
+    p, n_f = _surface_points(model.surface, n, rng)
     full = space.full_poses(space.sample_uniform(n, rng))  # (n, 6): free DOFs drawn, fixed ones set
     if "yaw" in space.dofs:
         tilted = full[:, 3:6].copy()

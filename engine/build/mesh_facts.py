@@ -7,7 +7,12 @@ so the facts are kept on disk per (sha256 of the file's bytes, units, up, rest) 
 of the same mesh imports no geometry library at all. A changed file has another hash.
 
 `load_object` is the one place a task's mesh is loaded into an ObjectModel; within a process
-it is loaded once per content and placement (the checks and the builder share it).
+it is loaded once per content and placement (the checks and the builder share it). Across
+processes too: the placed mesh's ``Surface`` arrays (as trimesh computed them), its notes and
+the model's remembered figures (``ObjectModel.REMEMBERED``) are kept beside the facts
+(``<key>.model.npz``, meshes up to ``STORED_FACES`` faces), so a later run builds the same
+model from them without importing trimesh. The file records the trimesh and numpy versions
+that computed it; another version computes them again.
 """
 
 from __future__ import annotations
@@ -28,6 +33,11 @@ UNIT_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
 
 #: bump when the facts change meaning
 FACTS_VERSION = 2
+#: bump when the stored model's arrays change meaning
+MODEL_VERSION = 1
+#: the largest mesh (faces) whose model is stored: its facets and yaw symmetries are computed
+#: when it is stored, which takes seconds past this size
+STORED_FACES = 20000
 _PATH = "\0path\0"  # stands for the mesh's path inside stored notes
 _MEMORY: dict[tuple, object] = {}
 
@@ -84,10 +94,72 @@ def load_object(path: str | Path, units: str = "m", up: str = "z", rest: int | N
     path = Path(path)
     _, key = _key(path, units, up, rest) if path.is_file() else ("", str(path))
     if key not in _MEMORY:
-        _MEMORY[key] = ObjectModel.from_file(path, name="object", units=units, up=up, rest=rest)
+        stored = _cache_dir() / f"{key}.model.npz" if path.is_file() else None
+        model = _read_model(stored, path) if stored else None
+        if model is None:
+            model = ObjectModel.from_file(path, name="object", units=units, up=up, rest=rest)
+            if stored and len(model.surface.faces) <= STORED_FACES:
+                _store_model(stored, model, path)
+        _MEMORY[key] = model
     model = copy.copy(_MEMORY[key])
     model.source, model.notes = str(path), list(model.notes)
     return model
+
+
+def _versions() -> str:
+    """The versions of the libraries that compute a stored model's arrays."""
+    from importlib.metadata import version
+
+    import numpy
+
+    return f"trimesh {version('trimesh')}, numpy {numpy.__version__}"
+
+
+def _read_model(stored: Path, path: Path):
+    """The ObjectModel stored at ``stored`` for the mesh file ``path``, or None (absent,
+    unreadable, of another format or library version)."""
+    import numpy as np
+
+    from actsense.primitives.geometry.surface import Surface
+    from actsense.primitives.object_model import ObjectModel
+
+    try:
+        with np.load(stored, allow_pickle=False) as z:
+            if int(z["version"]) != MODEL_VERSION or str(z["libraries"]) != _versions():
+                return None
+            surface = Surface.from_arrays(z)
+            info = json.loads(str(z["info"]))
+    except (OSError, KeyError, ValueError, TypeError):
+        return None
+    model = ObjectModel("object", surface, source=str(path), notes=[n.replace(_PATH, str(path)) for n in info["notes"]])
+    model.remember(info["remembered"])
+    return model
+
+
+def _store_model(stored: Path, model, path: Path) -> None:
+    """Keep ``model``'s surface, notes and remembered figures at ``stored`` (atomically; a cache
+    that cannot be written is only slower)."""
+    import numpy as np
+
+    arrays = model.surface.to_arrays()
+    info = {
+        "notes": [n.replace(str(path), _PATH) for n in model.notes],
+        "remembered": {name: getattr(model, name) for name in model.REMEMBERED},
+    }
+    try:
+        stored.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=stored.parent, suffix=".npz.tmp")
+        with os.fdopen(fd, "wb") as f:
+            np.savez(
+                f,
+                version=np.int64(MODEL_VERSION),
+                libraries=np.str_(_versions()),
+                info=np.str_(json.dumps(info)),
+                **arrays,
+            )
+        os.replace(tmp, stored)
+    except OSError:
+        pass
 
 
 def mesh_facts(path: str | Path, units: str = "m", up: str = "z", rest: int | None = None) -> MeshFacts:
@@ -104,10 +176,10 @@ def mesh_facts(path: str | Path, units: str = "m", up: str = "z", rest: int | No
     except (OSError, ValueError, TypeError):
         pass
     model = load_object(path, units, up, rest)
-    faces = len(model.mesh.faces)
+    faces = len(model.surface.faces)
     facts = MeshFacts(
         faces=faces,
-        bounds=model.mesh.bounds.tolist(),
+        bounds=model.surface.bounds.tolist(),
         height=model.height,
         radius_xy=model.radius_xy,
         yaw_symmetries=model.yaw_symmetries if faces <= 20000 else [],

@@ -144,7 +144,7 @@ def choose_kernel(st: SubtaskSpec, model: ObjectModel) -> Kernel:
     grid's error is about a quarter cell (p99), so a cell no larger than sigma_p keeps it small
     against the measurement noise."""
     sigma_p = getattr(st.inference.body, "sigma_p", 0.005)
-    longest = float(np.max(model.mesh.extents))
+    longest = float(np.max(model.surface.extents))
     res = st.grid_resolution or int(np.clip(np.ceil(1.2 * longest / sigma_p) + 6, 128, 160))
     if st.geometry == "exact":
         return Kernel("exact")

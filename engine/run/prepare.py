@@ -123,7 +123,7 @@ def _structures(task: TaskGraph) -> list[tuple[str, object, str, int | None]]:
 
 def _on_disk(model, kind: str, res: int | None) -> bool:
     disk = geo_cache.default_cache_dir()
-    digest = geo_cache.mesh_hash(model.mesh)
+    digest = geo_cache.mesh_hash(model.surface)
     path = geo_cache.exact_cache_path(disk, digest) if kind == "exact" else geo_cache.grid_cache_path(disk, digest, res)
     return path.exists()
 

@@ -91,7 +91,7 @@ def given_face(model: ObjectModel, belief, target: np.ndarray | None):
         return model, belief, target, None
     face = int(round(float(belief.estimate()[-1])))
     tf = space.faces.transforms[int(space.faces.index(np.array([face]))[0])]
-    key = (id(model.mesh), face)
+    key = (id(model.surface), face)
     if key not in _ON_FACE:
         mesh = model.mesh.copy()
         mesh.apply_transform(tf)

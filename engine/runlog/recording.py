@@ -36,7 +36,7 @@ def task_fingerprint(task) -> str:
     section, which never changes a run) and the mesh."""
     h = hashlib.sha256()
     h.update(json.dumps(task.spec.model_dump(mode="json", exclude={"log"}), sort_keys=True).encode())
-    mesh = task.object_model.mesh
+    mesh = task.object_model.surface
     h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
     return h.hexdigest()

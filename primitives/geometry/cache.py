@@ -17,13 +17,18 @@ import tempfile
 import time
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import trimesh
 
 from actsense.primitives.geometry.base import MeshGeometry
 from actsense.primitives.geometry.exact import ExactGeometry
 from actsense.primitives.geometry.grid import GridGeometry
+from actsense.primitives.geometry.surface import Surface
 from actsense.primitives.geometry.paths import default_cache_dir
+
+if TYPE_CHECKING:
+    import trimesh
 
 #: Bump when the stored arrays change meaning: a file of another version is rebuilt.
 FORMAT_VERSION = 2
@@ -44,7 +49,7 @@ EXACT_KEYS = (
 _MEMORY: dict[tuple[str, str, int | None], MeshGeometry] = {}
 
 
-def mesh_hash(mesh: trimesh.Trimesh) -> str:
+def mesh_hash(mesh: trimesh.Trimesh | Surface) -> str:
     """sha256 (hex) of the mesh's vertices (float64) and faces (int64), shapes included."""
     v = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
     f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
@@ -60,9 +65,12 @@ def clear_memory_cache() -> None:
     _MEMORY.clear()
 
 
-def _load_mesh(mesh) -> trimesh.Trimesh:
-    if isinstance(mesh, trimesh.Trimesh):
+def _load_mesh(mesh) -> trimesh.Trimesh | Surface:
+    """A mesh as given (a ``Surface`` or a ``trimesh.Trimesh``), or the mesh file it names."""
+    if hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
         return mesh
+    import trimesh
+
     return trimesh.load(Path(mesh), force="mesh")
 
 
@@ -119,7 +127,8 @@ def load_or_build(
 
 
 def geometry_for(mesh, kind: str = "exact", resolution: int | None = None, cache_dir=None) -> MeshGeometry:
-    """The geometry kernel of ``mesh`` (a trimesh.Trimesh or a mesh file path), built once.
+    """The geometry kernel of ``mesh`` (a ``Surface``, a trimesh.Trimesh or a mesh file path),
+    built once.
 
     kind       : "exact" (ExactGeometry) or "grid" (GridGeometry)
     resolution : grid cells along the longest side (grid only; None: the default, 128)

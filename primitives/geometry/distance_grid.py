@@ -13,7 +13,6 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
-from scipy.ndimage import map_coordinates
 
 #: Corner offsets of a cell in (i, j, k) order 000, 001, 010, 011, 100, 101, 110, 111.
 _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
@@ -154,6 +153,8 @@ class DistanceGrid:
     def signed_in_box(self, p: np.ndarray) -> np.ndarray:
         """(N, 3) -> (N,) trilinear signed distance for points inside the grid box (one
         ``scipy.ndimage.map_coordinates`` call; points outside get the clamped value)."""
+        from scipy.ndimage import map_coordinates  # here: only the numpy tracer calls this
+
         g = (p - self.origin) * (1.0 / self.cell)
         return map_coordinates(self._sdf64, g.T, order=1, mode="nearest", prefilter=False)
 

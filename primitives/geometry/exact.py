@@ -30,12 +30,18 @@ import math
 
 import fcl
 import igl
+from typing import TYPE_CHECKING
+
 import numpy as np
-import trimesh
 
 from actsense.primitives.geometry.base import MeshGeometry, NearestResult, SweepResult
 from actsense.primitives.geometry.distance_grid import DistanceGrid, build_node_values, grid_layout
 from actsense.primitives.geometry.tracing import sphere_trace, sweep_segments
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from actsense.primitives.geometry.surface import Surface
 
 #: Contact tolerance of the exact sweep, metres: contact when distance - r <= HIT_TOL.
 HIT_TOL = 1e-6
@@ -137,7 +143,7 @@ class ExactGeometry(MeshGeometry):
 
     def __init__(
         self,
-        mesh: trimesh.Trimesh,
+        mesh: trimesh.Trimesh | Surface,
         max_edge: float | None = None,
         max_iter: int = 48,
         relax: float = 1.0,
@@ -164,9 +170,12 @@ class ExactGeometry(MeshGeometry):
             (sdf,) = build_node_values(origin, h, shape, lambda q: (self.signed_distance(q).astype(np.float32),))
             self.bound_grid = DistanceGrid(origin, h, sdf)
 
-    def _derive(self, mesh: trimesh.Trimesh, max_edge: float | None) -> dict:
+    def _derive(self, mesh: trimesh.Trimesh | Surface, max_edge: float | None) -> dict:
         """Everything but the AABB itself (which libigl cannot serialize): the split tree
-        mesh, the closed flag and the pseudonormals."""
+        mesh, the closed flag and the pseudonormals (trimesh's edges and angles)."""
+        import trimesh
+
+        mesh = getattr(mesh, "trimesh", mesh)  # a Surface's library object
         out: dict = {"closed": np.bool_(mesh.is_watertight and mesh.is_winding_consistent)}
         if max_edge is None:
             max_edge = self.scale / 10.0

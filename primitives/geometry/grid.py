@@ -31,15 +31,20 @@ uniform in the bounding box dilated by 20 % (benchmark; bounded in tests/test_ge
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from actsense.primitives.geometry import compiled
 from actsense.primitives.geometry.base import MeshGeometry, NearestResult, SweepResult
 from actsense.primitives.geometry.distance_grid import DistanceGrid, build_node_values, grid_layout
 from actsense.primitives.geometry.exact import ExactGeometry
 from actsense.primitives.geometry.tracing import as_segments, sphere_trace, sweep_segments
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from actsense.primitives.geometry.surface import Surface
 
 
 class GridGeometry(MeshGeometry):
@@ -59,7 +64,7 @@ class GridGeometry(MeshGeometry):
 
     def __init__(
         self,
-        mesh: trimesh.Trimesh,
+        mesh: trimesh.Trimesh | Surface,
         resolution: int | None = None,
         margin: float | None = None,
         exact: ExactGeometry | None = None,
