@@ -8,11 +8,13 @@ Check (tests/test_golden.py does this):
     python tests/golden/golden.py check [NAME...]
 
 The runs are reproduced to the last bit only on the machine and library versions that recorded
-them (the CPU, Python, numpy, scipy, numba, llvmlite, trimesh, pybullet): elsewhere the last
-digits differ (numba compiles for the host CPU; numpy's and BLAS's kernels depend on the CPU and
-the release), a touch's decision can flip on them, and the runs part ways. So the file keeps one
-record per machine, ``records/<cpu>.json`` (the machine and its runs), and the check compares
-against the record of this machine. ``record`` writes this machine's record: run it on the commit
+them (the CPU and the generation LLVM names it by, Python, numpy, scipy, numba, llvmlite,
+trimesh, pybullet): elsewhere the last digits differ (numba compiles for the host CPU; numpy's
+and BLAS's kernels depend on the CPU and the release), a touch's decision can flip on them, and
+the runs part ways. A CPU's model name alone does not tell generations apart ("AMD EPYC" is
+several, with and without AVX-512), so the generation is part of the machine. The file keeps one
+record per machine, ``records/<cpu>-<generation>.json`` (the machine and its runs), and the
+check compares against the record of this machine. ``record`` writes this machine's record: run it on the commit
 before a change (its behaviour proven by another machine's record, or by the commit's own tests),
 then check the change against it. A machine with no record is told so instead of compared.
 """
@@ -134,7 +136,7 @@ def records() -> dict[str, dict]:
 def record_path(here: dict | None = None) -> Path:
     """Where this machine's record is (or would be) stored: named by its CPU."""
     here = here or machine()
-    slug = "".join(c if c.isalnum() else "-" for c in f"{here['cpu']} {here['arch']}".lower())
+    slug = "".join(c if c.isalnum() else "-" for c in f"{here['cpu']} {here['host']} {here['arch']}".lower())
     return RECORDS / ("-".join(w for w in slug.split("-") if w) + ".json")
 
 
@@ -160,11 +162,20 @@ def _cpu() -> str:
     return platform.processor() or platform.machine()
 
 
+def _host() -> str | None:
+    """The CPU generation numba compiles for (LLVM's name for the host: znver3, znver4, ...)."""
+    try:
+        import llvmlite.binding
+    except ImportError:
+        return None
+    return str(llvmlite.binding.get_host_cpu_name())
+
+
 def machine() -> dict:
     """What the runs' last digits depend on: the CPU, Python and the numeric libraries."""
     from importlib.metadata import PackageNotFoundError, version
 
-    out = {"cpu": _cpu(), "arch": platform.machine(), "python": platform.python_version()}
+    out = {"cpu": _cpu(), "host": _host(), "arch": platform.machine(), "python": platform.python_version()}
     for name in LIBRARIES:
         try:
             out[name] = version(name)
