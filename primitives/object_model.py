@@ -574,6 +574,12 @@ class ObjectModel:
             cache[key] = sweep_profile(self.mesh, probe_radius, clearance, samples)
         return cache[key]
 
+    def remember_sweep_profile(self, profile: "SweepProfile", clearance: float = 0.002, samples: int = 40) -> None:
+        """Take ``profile`` (``sweep_profile(profile.probe_radius, clearance, samples)`` of this
+        model's surface, computed earlier) instead of computing it again."""
+        key = (round(float(profile.probe_radius), 9), round(float(clearance), 9), int(samples))
+        self.__dict__.setdefault("_sweep_profiles", {})[key] = profile
+
     @cached_property
     def patches(self) -> list[Patch]:
         """Planar patches, largest first: trimesh facets plus the triangles in none of them."""
@@ -671,10 +677,22 @@ class SweepProfile:
 
     def width_at(self, height: float) -> tuple[float, float, float]:
         """(width, gap, area) of the section at exactly ``height`` (m); see the class doc."""
-        w, g, a = _section_widths(self._mesh, np.array([height]), self.probe_radius)
+        mesh = getattr(self._mesh, "trimesh", self._mesh)  # a Surface's library object
+        w, g, a = _section_widths(mesh, np.array([height]), self.probe_radius)
         return float(w[0]), float(g[0]), float(a[0])
 
-    _mesh: trimesh.Trimesh | None = field(default=None, repr=False, compare=False)
+    def to_arrays(self) -> dict:
+        """The profile as numpy arrays (``from_arrays`` gives it back)."""
+        names = ("heights", "width", "gaps", "area", "footprint", "probe_radius")
+        return {name: np.asarray(getattr(self, name)) for name in names}
+
+    @classmethod
+    def from_arrays(cls, arrays, mesh: "trimesh.Trimesh | Surface") -> "SweepProfile":
+        """The profile ``to_arrays`` gave, of ``mesh`` (for ``width_at``); KeyError if incomplete."""
+        lines = [np.array(arrays[name], dtype=np.float64) for name in ("heights", "width", "gaps", "area")]
+        return cls(*lines, float(arrays["footprint"]), float(arrays["probe_radius"]), mesh)
+
+    _mesh: trimesh.Trimesh | Surface | None = field(default=None, repr=False, compare=False)
 
 
 def _section_widths(mesh: trimesh.Trimesh, heights: np.ndarray, radius: float):

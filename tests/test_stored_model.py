@@ -112,16 +112,53 @@ def test_a_broken_or_stale_store_is_computed_again(cache, tmp_path, monkeypatch)
     assert np.array_equal(again.surface.face_normals, first.surface.face_normals)
     mesh_facts._MEMORY.clear()
     assert mesh_facts.load_object(path).surface._mesh is None  # and stored again
+    with np.load(stored) as z:  # this format's version, but a field missing (an older layout)
+        arrays = {k: z[k] for k in z.files}
+    arrays["info"] = np.str_(json.dumps({"notes": []}))
+    with open(stored, "wb") as f:
+        np.savez(f, **arrays)
+    mesh_facts._MEMORY.clear()
+    assert mesh_facts.load_object(path).surface._mesh is not None
     monkeypatch.setattr(mesh_facts, "_versions", lambda: "trimesh 0.0, numpy 0.0")
     mesh_facts._MEMORY.clear()
     assert mesh_facts.load_object(path).surface._mesh is not None  # other library versions
 
 
+def test_a_derived_shape_and_a_sweep_profile_are_kept_as_made(cache, tmp_path):
+    from actsense.primitives.object_model import bounding_cylinder
+
+    path = _exported(
+        boxes_part([(-0.1, 0.1, -0.05, 0.05, 0.0, 0.03), (-0.1, 0.02, -0.05, 0.05, 0, 0.06)]), tmp_path / "s.stl"
+    )
+    base = mesh_facts.load_object(path)
+    made = bounding_cylinder(base)
+    first = mesh_facts.derived_object(base, "bounding_cylinder")
+    profile = mesh_facts.stored_sweep_profile(base, 0.006)
+    mesh_facts._MEMORY.clear()
+    base = mesh_facts.load_object(path)
+    again = mesh_facts.derived_object(base, "bounding_cylinder")
+    assert again.surface._mesh is None and first.surface._mesh is not None  # the second from the file
+    for model in (first, again):
+        assert (model.name, model.rotation_invariant, model.source) == (made.name, True, str(path))
+        for key in ("vertices", "faces", *DERIVED):
+            assert _same_value(getattr(model.surface, key), getattr(made.surface, key)), key
+    kept = mesh_facts.stored_sweep_profile(base, 0.006)
+    assert base.surface._mesh is None  # no section was computed: the profile came from the file
+    for key in ("heights", "width", "gaps", "area"):
+        assert np.array_equal(getattr(kept, key), getattr(profile, key)), key
+    assert (kept.footprint, kept.probe_radius, kept.alternatives(2)) == (
+        profile.footprint,
+        0.006,
+        profile.alternatives(2),
+    )
+    assert base.sweep_profile(0.006) is kept
+    assert kept.width_at(0.02) == profile.width_at(0.02)  # the sections, from the rebuilt mesh
+
+
 PROBE = """
 import json, sys
 from actsense.engine.cli.main import main
-code = main(["run", sys.argv[1], "--seed", "3", "--quiet", "--log", sys.argv[2],
-             "--set", "subtasks.S.particles=2000", "--set", "limits.max_actions=3"])
+code = main(["run", sys.argv[1], "--seed", "3", "--quiet", "--log", sys.argv[2], *sys.argv[3:]])
 print(json.dumps({"code": code, "heavy": sorted(m for m in ("trimesh", "networkx", "scipy.ndimage") if m in sys.modules)}))
 """
 
@@ -130,14 +167,24 @@ def _end_record(log):
     return [json.loads(line) for line in log.read_text().splitlines() if '"end"' in line][-1]
 
 
-def test_a_second_run_imports_no_trimesh_and_runs_the_same(tmp_path):
+RUNS = {
+    "table2/v_block.yaml": ["--set", "subtasks.S.particles=2000", "--set", "limits.max_actions=3"],
+    # a bounding cylinder swept by zig-zags, then the mesh
+    "fig8/v_block_decoupled.yaml": ["--set", "limits.max_actions=4"],
+}
+
+
+@pytest.mark.parametrize("task", sorted(RUNS))
+def test_a_second_run_imports_no_trimesh_and_runs_the_same(tmp_path, task):
     env = {**os.environ, "ACTSENSE_CACHE_DIR": str(tmp_path / "cache")}
-    task = TASKS / "table2" / "v_block.yaml"
     out = []
     for k in range(2):
         log = tmp_path / f"run{k}.jsonl"
         proc = subprocess.run(
-            [sys.executable, "-c", PROBE, str(task), str(log)], capture_output=True, text=True, env=env
+            [sys.executable, "-c", PROBE, str(TASKS / task), str(log), *RUNS[task]],
+            capture_output=True,
+            text=True,
+            env=env,
         )
         assert proc.returncode == 0, proc.stderr
         out.append((json.loads(proc.stdout.strip().splitlines()[-1]), _end_record(log)))
@@ -145,4 +192,4 @@ def test_a_second_run_imports_no_trimesh_and_runs_the_same(tmp_path):
     assert "trimesh" in first["heavy"] and second["heavy"] == []
     assert first["code"] == second["code"] in (0, 1)
     keep = ("estimate", "target_estimate", "actions", "localized", "time")
-    assert {k: end0.get(k) for k in keep} == {k: end1.get(k) for k in keep} and end0.get("estimate") is not None
+    assert {k: end0.get(k) for k in keep} == {k: end1.get(k) for k in keep} and end0.get("actions")

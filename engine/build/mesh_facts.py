@@ -11,8 +11,10 @@ it is loaded once per content and placement (the checks and the builder share it
 processes too: the placed mesh's ``Surface`` arrays (as trimesh computed them), its notes and
 the model's remembered figures (``ObjectModel.REMEMBERED``) are kept beside the facts
 (``<key>.model.npz``, meshes up to ``STORED_FACES`` faces), so a later run builds the same
-model from them without importing trimesh. The file records the trimesh and numpy versions
-that computed it; another version computes them again.
+model from them without importing trimesh; so are the shapes derived from a model
+(``derived_object``: the bounding cylinder, ...) and a model's sweep profiles
+(``stored_sweep_profile``: a zig-zag's heights). Each file records the trimesh and numpy
+versions that computed it; another version computes it again.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ UNIT_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
 #: bump when the facts change meaning
 FACTS_VERSION = 2
 #: bump when the stored model's arrays change meaning
-MODEL_VERSION = 1
+MODEL_VERSION = 2
 #: the largest mesh (faces) whose model is stored: its facets and yaw symmetries are computed
 #: when it is stored, which takes seconds past this size
 STORED_FACES = 20000
@@ -95,15 +97,60 @@ def load_object(path: str | Path, units: str = "m", up: str = "z", rest: int | N
     _, key = _key(path, units, up, rest) if path.is_file() else ("", str(path))
     if key not in _MEMORY:
         stored = _cache_dir() / f"{key}.model.npz" if path.is_file() else None
-        model = _read_model(stored, path) if stored else None
+        model = _read_model(stored, str(path)) if stored else None
         if model is None:
             model = ObjectModel.from_file(path, name="object", units=units, up=up, rest=rest)
-            if stored and len(model.surface.faces) <= STORED_FACES:
-                _store_model(stored, model, path)
+            if stored:
+                _store_model(stored, model, str(path))
         _MEMORY[key] = model
     model = copy.copy(_MEMORY[key])
     model.source, model.notes = str(path), list(model.notes)
     return model
+
+
+def derived_object(model, shape: str):
+    """``DERIVED_MODELS[shape](model)`` (the bounding cylinder, the convex hull, the box), kept
+    like ``load_object``'s models: in memory, and on disk keyed by the model's surface and the
+    shape, so a later run of a task with a derived shape does not import trimesh either."""
+    from actsense.primitives.geometry.cache import mesh_hash
+    from actsense.primitives.object_model import DERIVED_MODELS
+
+    key = hashlib.sha256(f"{mesh_hash(model.surface)}|{model.name}|{shape}|{MODEL_VERSION}".encode()).hexdigest()
+    if key not in _MEMORY:
+        stored = _cache_dir() / f"{key}.model.npz"
+        made = _read_model(stored, model.source)
+        if made is None:
+            made = DERIVED_MODELS[shape](model)
+            _store_model(stored, made, model.source)
+        _MEMORY[key] = made
+    made = copy.copy(_MEMORY[key])
+    made.source, made.notes = model.source, list(made.notes)
+    return made
+
+
+def stored_sweep_profile(model, probe_radius: float):
+    """``model.sweep_profile(probe_radius)`` (what a zig-zag's heights come from; its sections
+    are trimesh's), kept on disk per (the model's surface, the radius), so a later run of the
+    same task does not import trimesh for it."""
+    import numpy as np
+
+    from actsense.primitives.geometry.cache import mesh_hash
+    from actsense.primitives.object_model import SweepProfile
+
+    r = float(probe_radius)
+    key = hashlib.sha256(f"{mesh_hash(model.surface)}|sweep|{r!r}|{MODEL_VERSION}".encode()).hexdigest()
+    stored = _cache_dir() / f"{key}.sweep.npz"
+    try:
+        with np.load(stored, allow_pickle=False) as z:
+            if int(z["version"]) == MODEL_VERSION and str(z["libraries"]) == _versions():
+                profile = SweepProfile.from_arrays(z, model.surface)
+                model.remember_sweep_profile(profile)
+                return profile
+    except (OSError, KeyError, ValueError, TypeError):
+        pass
+    profile = model.sweep_profile(r)
+    _write_npz(stored, profile.to_arrays())
+    return profile
 
 
 def _versions() -> str:
@@ -115,8 +162,8 @@ def _versions() -> str:
     return f"trimesh {version('trimesh')}, numpy {numpy.__version__}"
 
 
-def _read_model(stored: Path, path: Path):
-    """The ObjectModel stored at ``stored`` for the mesh file ``path``, or None (absent,
+def _read_model(stored: Path, source: str):
+    """The ObjectModel stored at ``stored`` for the mesh file ``source``, or None (absent,
     unreadable, of another format or library version)."""
     import numpy as np
 
@@ -129,34 +176,46 @@ def _read_model(stored: Path, path: Path):
                 return None
             surface = Surface.from_arrays(z)
             info = json.loads(str(z["info"]))
-    except (OSError, KeyError, ValueError, TypeError):
+        model = ObjectModel(
+            str(info["name"]),
+            surface,
+            rotation_invariant=bool(info["rotation_invariant"]),
+            source=source,
+            notes=[str(n).replace(_PATH, source) for n in info["notes"]],
+        )
+        model.remember(dict(info["remembered"]))
+    except (OSError, KeyError, ValueError, TypeError, AttributeError):
         return None
-    model = ObjectModel("object", surface, source=str(path), notes=[n.replace(_PATH, str(path)) for n in info["notes"]])
-    model.remember(info["remembered"])
     return model
 
 
-def _store_model(stored: Path, model, path: Path) -> None:
-    """Keep ``model``'s surface, notes and remembered figures at ``stored`` (atomically; a cache
-    that cannot be written is only slower)."""
+def _store_model(stored: Path, model, source: str) -> None:
+    """Keep ``model``'s surface, name, notes and remembered figures at ``stored`` (atomically; a
+    cache that cannot be written is only slower), if it has at most ``STORED_FACES`` faces."""
     import numpy as np
 
+    if len(model.surface.faces) > STORED_FACES:
+        return
     arrays = model.surface.to_arrays()
     info = {
-        "notes": [n.replace(str(path), _PATH) for n in model.notes],
+        "name": model.name,
+        "rotation_invariant": bool(model.rotation_invariant),
+        "notes": [n.replace(source, _PATH) for n in model.notes] if source else list(model.notes),
         "remembered": {name: getattr(model, name) for name in model.REMEMBERED},
     }
+    _write_npz(stored, {"info": np.str_(json.dumps(info)), **arrays})
+
+
+def _write_npz(stored: Path, arrays: dict) -> None:
+    """``arrays`` at ``stored`` with this format's and the libraries' versions, atomically; a
+    cache that cannot be written is only slower."""
+    import numpy as np
+
     try:
         stored.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=stored.parent, suffix=".npz.tmp")
         with os.fdopen(fd, "wb") as f:
-            np.savez(
-                f,
-                version=np.int64(MODEL_VERSION),
-                libraries=np.str_(_versions()),
-                info=np.str_(json.dumps(info)),
-                **arrays,
-            )
+            np.savez(f, version=np.int64(MODEL_VERSION), libraries=np.str_(_versions()), **arrays)
         os.replace(tmp, stored)
     except OSError:
         pass

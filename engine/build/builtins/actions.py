@@ -60,6 +60,7 @@ class ZigzagSpec(Spec):
 def build_zigzag(s: ZigzagSpec, ctx: BuildContext):
     import numpy as np
 
+    from actsense.engine.build.mesh_facts import stored_sweep_profile
     from actsense.primitives.actions import ZigzagSweeps, sweep_heights
 
     space, model, probe = ctx.space, ctx.model, ctx.probe
@@ -72,6 +73,7 @@ def build_zigzag(s: ZigzagSpec, ctx: BuildContext):
         else:
             lo.append(space.fixed[axis])
             hi.append(space.fixed[axis])
+    stored_sweep_profile(ctx.object or model, probe.radius)  # read by sweep_heights
     heights, width = sweep_heights(ctx.object or model, probe.radius, s.height)
     # lines closer than the part's narrowest solid width at the sweep height (the probe's
     # diameter included) cannot pass it by, at any yaw

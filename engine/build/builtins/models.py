@@ -18,9 +18,9 @@ def build_object(s, ctx: BuildContext):
 
 def _derived(name: str):
     def build(s, ctx: BuildContext):
-        from actsense.primitives.object_model import DERIVED_MODELS
+        from actsense.engine.build.mesh_facts import derived_object
 
-        return DERIVED_MODELS[name](ctx.object)
+        return derived_object(ctx.object, name)
 
     return build
 
