@@ -393,7 +393,9 @@ class ParticleFilter(InferenceScheme):
             return belief
         sig = np.where(belief.space.angular_mask, self.sigma_contact[1], self.sigma_contact[0])
         sig = np.where(belief.space.discrete_mask, 0.0, sig)  # the face is never blurred
-        moved = belief.particles + rng.normal(size=belief.particles.shape) * sig
+        # rng.normal's draws without its 0 + 1 * z per element (the same values but for a draw of
+        # exactly -0, 1 in 2^53, which normal makes +0)
+        moved = belief.particles + rng.standard_normal(size=belief.particles.shape) * sig
         return belief.moved(belief.space.clip(moved))
 
     def log_likelihood(self, belief: ParticleBelief, move: GuardedMove, obs: Observation):
@@ -484,10 +486,10 @@ class ParticleFilter(InferenceScheme):
         """Systematic resampling with regularisation (``jitter_sigma``); equal weights after."""
         n = belief.n
         idx = systematic_resample(belief.log_w, n, rng)
-        parts = belief.particles[idx]
+        parts = np.take(belief.particles, idx, axis=0)  # the rows idx; take copies them faster than indexing
         sig = self.jitter_sigma(belief, parts)
         if np.any(sig > 0):
-            parts = belief.space.clip(parts + rng.normal(size=parts.shape) * sig)
+            parts = belief.space.clip(parts + rng.standard_normal(size=parts.shape) * sig)  # as predict
         return ParticleBelief.equally_weighted(belief.space, parts)
 
     def work(self, n: int, move: GuardedMove, obs: Observation) -> dict:

@@ -263,3 +263,19 @@ def test_the_frame_pass_orders_are_the_two_numpy_uses_here():
     assert np.allclose(fused, want, rtol=0, atol=1e-14) and np.allclose(plain, want, rtol=0, atol=1e-14)
     assert fused.tobytes() != plain.tobytes()
     assert compiled.frame_order(4, "points") in (True, False, None)
+
+
+def test_the_filter_s_noise_is_rng_normal_s_draws():
+    """predict and resample draw their noise with ``standard_normal``: the values ``rng.normal``
+    gives for the same stream (but for a draw of exactly -0), and the stream left at the same
+    place; and ``np.take`` of the resampled rows is plain indexing's copy."""
+    for seed in range(5):
+        a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+        for shape in ((20000, 3), (7, 6), (1, 1), (0, 3)):
+            x, y = a.normal(size=shape), b.standard_normal(size=shape)
+            assert x.tobytes() == y.tobytes()
+        assert a.uniform() == b.uniform()
+    rng = np.random.default_rng(9)
+    parts = rng.normal(size=(5000, 4))
+    idx = rng.integers(0, 5000, 5000)
+    assert np.take(parts, idx, axis=0).tobytes() == parts[idx].tobytes()
