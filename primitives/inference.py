@@ -395,8 +395,8 @@ class ParticleFilter(InferenceScheme):
         sig = np.where(belief.space.discrete_mask, 0.0, sig)  # the face is never blurred
         # rng.normal's draws without its 0 + 1 * z per element (the same values but for a draw of
         # exactly -0, 1 in 2^53, which normal makes +0)
-        moved = belief.particles + rng.standard_normal(size=belief.particles.shape) * sig
-        return belief.moved(belief.space.clip(moved))
+        noise = rng.standard_normal(size=belief.particles.shape)
+        return belief.moved(belief.space.jitter(belief.particles, noise, sig))
 
     def log_likelihood(self, belief: ParticleBelief, move: GuardedMove, obs: Observation):
         """(N,) log P(z | x) and the touch's (N,) squared Mahalanobis distance (or None)."""
@@ -489,7 +489,7 @@ class ParticleFilter(InferenceScheme):
         parts = np.take(belief.particles, idx, axis=0)  # the rows idx; take copies them faster than indexing
         sig = self.jitter_sigma(belief, parts)
         if np.any(sig > 0):
-            parts = belief.space.clip(parts + rng.standard_normal(size=parts.shape) * sig)  # as predict
+            parts = belief.space.jitter(parts, rng.standard_normal(size=parts.shape), sig)  # as predict
         return ParticleBelief.equally_weighted(belief.space, parts)
 
     def work(self, n: int, move: GuardedMove, obs: Observation) -> dict:

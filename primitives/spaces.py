@@ -198,6 +198,17 @@ class ConfigurationSpace:
                 return compiled.clip_space(particles, self.low, self.high, self.periodic_mask)
         return self.clip_numpy(particles)
 
+    def jitter(self, particles: np.ndarray, noise: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        """``clip(particles + noise * scale)``: (N, D) particles moved by (N, D) noise times
+        (D,) scales and kept inside the space (without a face DOF in one compiled pass, no
+        temporaries, bit for bit the numpy expression)."""
+        if self.faces is None and particles.ndim == 2 and particles.shape[1] == self.dim:
+            from actsense.primitives.geometry import compiled
+
+            if compiled.enabled():
+                return compiled.jitter_clip(particles, noise, scale, self.low, self.high, self.periodic_mask)
+        return self.clip_numpy(particles + noise * scale)
+
     def clip_numpy(self, particles: np.ndarray) -> np.ndarray:
         """``clip`` in numpy (the compiled pass's reference)."""
         out = np.clip(particles, self.low, self.high)

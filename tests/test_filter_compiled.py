@@ -202,6 +202,29 @@ def test_clip_equals_numpy_to_the_bit(dofs):
     assert half.clip(x).tobytes() == half.clip_numpy(x).tobytes()
 
 
+@pytest.mark.parametrize("dofs", [("x", "y", "yaw"), ("yaw",), ("x",), ("x", "y", "z", "roll", "pitch", "yaw")])
+def test_jitter_equals_numpy_to_the_bit(dofs):
+    """``space.jitter`` (the filter's noise added and the result clipped, one compiled pass)
+    against numpy's ``clip_numpy(x + z * sig)``, as bytes: particles inside, outside and on the
+    bounds, zero scales and signed zeros, NaN and infinite particles and noise."""
+    space = _space(dofs)
+    rng = np.random.default_rng(7 + len(dofs))
+    span = space.high - space.low
+    for n in (1, 9, 20000):
+        x = space.low + rng.uniform(-0.5, 1.5, size=(n, space.dim)) * span
+        z = rng.standard_normal(size=x.shape)
+        sig = rng.uniform(0.0, 0.5, space.dim) * span
+        if n > 8:
+            x[0], x[1], x[2], x[3] = space.low, space.high, 0.0, -0.0
+            z[2], z[3] = -0.0, 0.0
+            x[4], z[5], x[6], z[7] = np.nan, np.nan, np.inf, -np.inf
+            sig[0] = 0.0
+        with np.errstate(invalid="ignore"):  # inf * 0 and inf % 2 pi are NaN, as intended
+            got, ref = space.jitter(x, z, sig), space.clip_numpy(x + z * sig)
+        assert got.dtype == ref.dtype and got.shape == ref.shape
+        assert got.tobytes() == ref.tobytes()
+
+
 def test_rotation_matrices_equal_numpy_to_the_bit():
     """The compiled nine products against numpy's, as bytes: random and large angles, each of
     roll and pitch alone, signed zeros, NaN and infinities (numpy's cosines feed both)."""

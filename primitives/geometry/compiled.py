@@ -322,6 +322,18 @@ def clip_space(x: np.ndarray, low: np.ndarray, high: np.ndarray, periodic: np.nd
     return out
 
 
+def jitter_clip(
+    x: np.ndarray, z: np.ndarray, sig: np.ndarray, low: np.ndarray, high: np.ndarray, periodic: np.ndarray
+) -> np.ndarray:
+    """``clip_space(x + z * sig, ...)`` in one pass, bit for bit: (N, D) particles x, (N, D)
+    noise z, (D,) scales sig; no (N, D) temporaries."""
+    x, z = _rows(x), _rows(z)
+    out = np.empty_like(x)
+    per = np.ascontiguousarray(periodic, dtype=np.bool_)
+    _loops()._jitter_clip(x, z, _rows(np.asarray(sig, dtype=np.float64)), _rows(low), _rows(high), per, out)
+    return out
+
+
 def rotation_fill(c: np.ndarray, s: np.ndarray) -> np.ndarray:
     """``transforms.rotation_matrices`` from the cosines c and sines s (N, 3) of roll, pitch,
     yaw (numpy's, so that they are its on every CPU): (N, 3, 3) Rz Ry Rx, each entry's products
@@ -539,6 +551,7 @@ def _warm_filter(w: _WarmInputs) -> None:
     mean, s, c = spread_means(x, w, 2, np.pi, ang)
     spread_second(x, w, mean, ang, np.arctan2(s, c))
     clip_space(p, p[0], p[1], np.array([False, False, True]))
+    jitter_clip(p, p, p[2], p[0], p[1], np.array([False, False, True]))
 
 
 def _warm_tilted(w: _WarmInputs) -> None:

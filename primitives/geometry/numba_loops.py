@@ -737,28 +737,58 @@ def _spread_second(x, w, mean, ang, circ, out, prod):
                 prod[i] = wi * (v * v)
 
 
+@_jit
+def _wrap(v, lo, two_pi):
+    """lo + (v - lo) % 2 pi as numpy computes it (``%``: fmod, then the divisor's sign)."""
+    r = v - lo
+    # fmod(r, 2 pi) is r itself for 0 < r < 2 pi (zeros take the sign rule)
+    return lo + (r if 0.0 < r < two_pi else r % two_pi)
+
+
+@_jit
+def _clamp(v, lo, hi):
+    """numpy's clip loop on one value: a NaN kept; max(v, lo) is v only when v > lo, then
+    min(., hi) is v only when v < hi."""
+    if v == v:
+        if not v > lo:
+            v = lo
+        if not v < hi:
+            v = hi
+    return v
+
+
+# ``ConfigurationSpace.clip`` column by column (a column's bounds and kind are read once, and
+# its rows run through one branch-free loop): the periodic columns wrapped into
+# [low, low + 2 pi), the others clipped, each value as ``clip_numpy`` computes it.
 @njit(cache=True, nogil=True)
 def _clip_space(x, low, high, per, out):
-    """``ConfigurationSpace.clip`` of (N, D) x without a face DOF, numpy's to the bit: its clip
-    loop (a NaN kept; max(v, low) is v only when v > low, then min(., high) is v only when
-    v < high) on the other columns, low + (v - low) % 2 pi on the periodic ones (``%`` has
-    numpy's remainder semantics: fmod, then the divisor's sign)."""
+    """``ConfigurationSpace.clip`` of (N, D) x without a face DOF, numpy's to the bit."""
     n, dcols = x.shape
     two_pi = 2.0 * np.pi
-    for i in range(n):
-        for j in range(dcols):
-            v = x[i, j]
-            if per[j]:
-                r = v - low[j]
-                # fmod(r, 2 pi) is r itself for 0 < r < 2 pi (zeros take the sign rule below)
-                out[i, j] = low[j] + (r if 0.0 < r < two_pi else r % two_pi)
-            else:
-                if v == v:
-                    if not v > low[j]:
-                        v = low[j]
-                    if not v < high[j]:
-                        v = high[j]
-                out[i, j] = v
+    for j in range(dcols):
+        lo, hi = low[j], high[j]
+        if per[j]:
+            for i in range(n):
+                out[i, j] = _wrap(x[i, j], lo, two_pi)
+        else:
+            for i in range(n):
+                out[i, j] = _clamp(x[i, j], lo, hi)
+
+
+@njit(cache=True, nogil=True)
+def _jitter_clip(x, z, sig, low, high, per, out):
+    """``clip(x + z * sig)`` of (N, D) x and noise z, sig (D,), numpy's to the bit: the product
+    and the sum rounded one after the other, as numpy's two passes round them."""
+    n, dcols = x.shape
+    two_pi = 2.0 * np.pi
+    for j in range(dcols):
+        lo, hi, sj = low[j], high[j], sig[j]
+        if per[j]:
+            for i in range(n):
+                out[i, j] = _wrap(x[i, j] + z[i, j] * sj, lo, two_pi)
+        else:
+            for i in range(n):
+                out[i, j] = _clamp(x[i, j] + z[i, j] * sj, lo, hi)
 
 
 @njit(cache=True, nogil=True)
