@@ -721,20 +721,32 @@ def _spread_second(x, w, mean, ang, circ, out, prod):
     when D >= 2, else the (N,) products into prod for numpy to sum pairwise."""
     n, dcols = x.shape
     two_pi = 2.0 * np.pi
-    if dcols >= 2:
-        for j in range(dcols):
-            out[j] = 0.0
-    for i in range(n):
-        wi = w[i]
-        for j in range(dcols):
-            v = x[i, j] - mean[j]
-            for m in range(ang.shape[0]):
-                if ang[m] == j:
-                    v = (x[i, j] - circ[m] + np.pi) % two_pi - np.pi
-            if dcols >= 2:
-                out[j] += wi * (v * v)
-            else:
-                prod[i] = wi * (v * v)
+    # column by column (each column's sum still taken over the rows in order, as numpy's
+    # row-by-row sum takes it): a column's kind and centre are read once
+    for j in range(dcols):
+        m = -1
+        for k in range(ang.shape[0]):
+            if ang[k] == j:
+                m = k
+        acc = 0.0
+        if m >= 0:
+            c = circ[m]
+            for i in range(n):
+                v = (x[i, j] - c + np.pi) % two_pi - np.pi
+                if dcols >= 2:
+                    acc += w[i] * (v * v)
+                else:
+                    prod[i] = w[i] * (v * v)
+        else:
+            mj = mean[j]
+            for i in range(n):
+                v = x[i, j] - mj
+                if dcols >= 2:
+                    acc += w[i] * (v * v)
+                else:
+                    prod[i] = w[i] * (v * v)
+        if dcols >= 2:
+            out[j] = acc
 
 
 @_jit
