@@ -439,6 +439,11 @@ class Patch:
     centroid: np.ndarray
 
 
+def _sweep_key(probe_radius: float, clearance: float, samples: int) -> tuple:
+    """What an object model's kept sweep profiles are found by."""
+    return (round(float(probe_radius), 9), round(float(clearance), 9), int(samples))
+
+
 @dataclass
 class ObjectModel:
     """A mesh in the object frame (metres), the object resting on z = 0.
@@ -568,7 +573,7 @@ class ObjectModel:
     def sweep_profile(self, probe_radius: float, clearance: float = 0.002, samples: int = 40) -> "SweepProfile":
         """How well horizontal sweeps of a probe of ``probe_radius`` m meet the part at candidate
         probe-centre heights (see ``sweep_profile``); cached per (radius, clearance, samples)."""
-        key = (round(float(probe_radius), 9), round(float(clearance), 9), int(samples))
+        key = _sweep_key(probe_radius, clearance, samples)
         cache = self.__dict__.setdefault("_sweep_profiles", {})
         if key not in cache:
             cache[key] = sweep_profile(self.mesh, probe_radius, clearance, samples)
@@ -577,7 +582,7 @@ class ObjectModel:
     def remember_sweep_profile(self, profile: "SweepProfile", clearance: float = 0.002, samples: int = 40) -> None:
         """Take ``profile`` (``sweep_profile(profile.probe_radius, clearance, samples)`` of this
         model's surface, computed earlier) instead of computing it again."""
-        key = (round(float(profile.probe_radius), 9), round(float(clearance), 9), int(samples))
+        key = _sweep_key(profile.probe_radius, clearance, samples)
         self.__dict__.setdefault("_sweep_profiles", {})[key] = profile
 
     @cached_property

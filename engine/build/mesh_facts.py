@@ -132,21 +132,19 @@ def stored_sweep_profile(model, probe_radius: float):
     """``model.sweep_profile(probe_radius)`` (what a zig-zag's heights come from; its sections
     are trimesh's), kept on disk per (the model's surface, the radius), so a later run of the
     same task does not import trimesh for it."""
-    import numpy as np
-
     from actsense.primitives.geometry.cache import mesh_hash
     from actsense.primitives.object_model import SweepProfile
 
     r = float(probe_radius)
     key = hashlib.sha256(f"{mesh_hash(model.surface)}|sweep|{r!r}|{MODEL_VERSION}".encode()).hexdigest()
     stored = _cache_dir() / f"{key}.sweep.npz"
+    arrays = _read_npz(stored)
     try:
-        with np.load(stored, allow_pickle=False) as z:
-            if int(z["version"]) == MODEL_VERSION and str(z["libraries"]) == _versions():
-                profile = SweepProfile.from_arrays(z, model.surface)
-                model.remember_sweep_profile(profile)
-                return profile
-    except (OSError, KeyError, ValueError, TypeError):
+        if arrays is not None:
+            profile = SweepProfile.from_arrays(arrays, model.surface)
+            model.remember_sweep_profile(profile)
+            return profile
+    except (KeyError, ValueError, TypeError):
         pass
     profile = model.sweep_profile(r)
     _write_npz(stored, profile.to_arrays())
@@ -165,17 +163,15 @@ def _versions() -> str:
 def _read_model(stored: Path, source: str):
     """The ObjectModel stored at ``stored`` for the mesh file ``source``, or None (absent,
     unreadable, of another format or library version)."""
-    import numpy as np
-
     from actsense.primitives.geometry.surface import Surface
     from actsense.primitives.object_model import ObjectModel
 
+    z = _read_npz(stored)
+    if z is None:
+        return None
     try:
-        with np.load(stored, allow_pickle=False) as z:
-            if int(z["version"]) != MODEL_VERSION or str(z["libraries"]) != _versions():
-                return None
-            surface = Surface.from_arrays(z)
-            info = json.loads(str(z["info"]))
+        surface = Surface.from_arrays(z)
+        info = json.loads(str(z["info"]))
         model = ObjectModel(
             str(info["name"]),
             surface,
@@ -184,7 +180,7 @@ def _read_model(stored: Path, source: str):
             notes=[str(n).replace(_PATH, source) for n in info["notes"]],
         )
         model.remember(dict(info["remembered"]))
-    except (OSError, KeyError, ValueError, TypeError, AttributeError):
+    except (KeyError, ValueError, TypeError, AttributeError):
         return None
     return model
 
@@ -204,6 +200,20 @@ def _store_model(stored: Path, model, source: str) -> None:
         "remembered": {name: getattr(model, name) for name in model.REMEMBERED},
     }
     _write_npz(stored, {"info": np.str_(json.dumps(info)), **arrays})
+
+
+def _read_npz(stored: Path) -> dict | None:
+    """The arrays ``_write_npz`` kept at ``stored``, or None (absent, unreadable, of another
+    format or library version)."""
+    import numpy as np
+
+    try:
+        with np.load(stored, allow_pickle=False) as z:
+            if int(z["version"]) != MODEL_VERSION or str(z["libraries"]) != _versions():
+                return None
+            return {name: z[name] for name in z.files}
+    except (OSError, KeyError, ValueError, TypeError, EOFError):
+        return None
 
 
 def _write_npz(stored: Path, arrays: dict) -> None:
