@@ -28,7 +28,7 @@ from actsense.engine.runlog.jsonl import read_records
 
 ROOT = Path(__file__).resolve().parent.parent
 TASK = ROOT / "tasks" / "table2" / "v_block.yaml"
-ARGS = ["--quiet", "--set", "subtasks.S.particles=800", "--set", "limits.max_actions=6"]
+ARGS = ["--quiet", "--set", "subtasks.S.particles=800", "--set", "limits.max_actions=30"]
 KILLS = 22
 
 DRIVER = textwrap.dedent("""
