@@ -23,14 +23,16 @@ KERNELS = ("chord", "arc", "yaw_frame")
 
 #: in a fresh process: the kernels named, compiled here (serial) or in 2 processes (parallel) or
 #: only warmed (load); -> for every dispatcher touched, its machine-code versions, cache hits and
-#: misses, and the kernels of failed processes
+#: misses, the kernels of failed processes, and the versions the processes and this one say
+#: they compiled
 SCRIPT = r"""
 import json, sys
 from actsense.primitives.geometry import compiled
 mode, kernels = sys.argv[1], tuple(sys.argv[2:])
-failed = []
+failed, in_processes = [], 0
 if mode == "parallel":
-    failed = compiled.compile_in_processes(kernels, 2).wait()
+    job = compiled.compile_in_processes(kernels, 2)
+    failed, in_processes = job.wait(), job.compiled
 elif mode == "serial":
     compiled.warm_up(kernels=kernels)
 if mode != "parallel":
@@ -42,7 +44,8 @@ for name in dir(loops):
     if hasattr(fn, "signatures") and fn.signatures:
         s = fn.stats
         stats[name] = [len(fn.signatures), sum(s.cache_hits.values()), sum(s.cache_misses.values())]
-print(json.dumps({"stats": stats, "failed": failed}))
+here = compiled.compiled_here()
+print(json.dumps({"stats": stats, "failed": failed, "in_processes": in_processes, "here": here}))
 """
 
 
@@ -80,14 +83,20 @@ def test_parallel_compile_leaves_the_cache_a_serial_one_does(tmp_path):
     serial, parallel = tmp_path / "serial", tmp_path / "parallel"
     s = _run("serial", serial)
     p = _run("parallel", parallel)
-    assert p["failed"] == [] and p["stats"] == {}  # the parent compiled nothing itself
+    assert p["failed"] == [] and p["stats"] == {} and p["here"] == 0  # the parent compiled nothing itself
     assert _cache_files(parallel) == _cache_files(serial) and _cache_files(serial)
+    # each side says what it compiled: every version, counted as numba counts its cache misses
+    assert s["here"] == sum(misses for _, _, misses in s["stats"].values()) > 0
+    assert p["in_processes"] >= s["here"]
     # a later process loads every kernel from either cache, compiling none: the same versions
     after_serial, after_parallel = _run("load", serial), _run("load", parallel)
     assert after_parallel["stats"] == after_serial["stats"]
     assert set(after_parallel["stats"]) == set(s["stats"])
     for versions, hits, misses in after_parallel["stats"].values():
         assert misses == 0 and hits == versions >= 1
+    assert after_serial["here"] == after_parallel["here"] == 0
+    again = _run("parallel", parallel)  # processes that only load say they compiled nothing
+    assert again["failed"] == [] and again["in_processes"] == 0
 
 
 def test_a_failing_process_is_reported_and_its_kernels_compiled_here(tmp_path, monkeypatch):
@@ -218,3 +227,28 @@ def test_prepare_task_stops_the_processes_when_it_fails(tmp_path, monkeypatch):
         prepare.prepare_task(task, out=io.StringIO(), processes=2)
     assert len(jobs) == 1 and all(p.poll() is not None for p in jobs[0]._procs)
     assert not (tmp_path / "marker-geometry").exists()
+
+
+def test_a_missing_marker_with_every_kernel_ready_says_nothing_was_compiled(tmp_path, monkeypatch):
+    """numba's cache already holds the kernels (a program called them without ``prepare_task``,
+    as this session's start did) but the group's marker is missing: the notice names the group,
+    then says nothing was compiled, and "compiled" is False, whether this process loads them
+    or compiling processes do (each reports the versions it compiled: none)."""
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run import prepare
+
+    task = load_task(ROOT / "tasks" / "table2" / "v_block.yaml", ["subtasks.S.particles=2000"])[0]
+    monkeypatch.setattr(prepare, "_numba_marker", lambda group="geometry": tmp_path / f"marker-{group}")
+    jobs = []
+    real = compiled.compile_in_processes
+    monkeypatch.setattr(compiled, "compile_in_processes", lambda k, n: jobs.append(real(k, n)) or jobs[-1])
+    for processes in (1, 2):
+        (tmp_path / "marker-geometry").unlink(missing_ok=True)
+        monkeypatch.setattr(prepare, "_WARM", set())
+        out = io.StringIO()
+        r = prepare.prepare_task(task, out=out, processes=processes)
+        text = out.getvalue()
+        assert "the numba geometry kernels" in text and text.count("\n") == 1, text
+        assert text.rstrip().endswith("(nothing compiled: the numba kernels were ready)"), text
+        assert not r["compiled"] and (tmp_path / "marker-geometry").exists()
+    assert len(jobs) == 1 and jobs[0].processes == 2 and jobs[0].compiled == 0

@@ -136,7 +136,8 @@ def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dic
     whose marker is missing (default ``compiled.compile_processes()``); above 1 (and more than one
     kernel to compile) they compile disjoint kernels into numba's disk cache while this process loads or builds the geometry, then this
     process loads the kernels from the cache (and compiles any a failed process left). Returns
-    {"compiled": bool, "built": [labels], "seconds": float, "processes": int}.
+    {"compiled": bool, "built": [labels], "seconds": float, "processes": int}; "compiled" is
+    False when every kernel was ready (the notice then ends saying nothing was compiled).
     """
     t0 = time.perf_counter()
     todo = []
@@ -174,13 +175,24 @@ def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dic
         raise
     if failed and fresh_groups:
         print(f" (a compiling process failed: {', '.join(failed)} compiled here)", end="", file=stream, flush=True)
+    before = compiled.compiled_here()
     _warm(groups, [markers[g] for g in fresh_groups])
     _exercise_once(task)
     seconds = time.perf_counter() - t0
+    # no marker, yet every kernel was ready (numba's disk cache filled by a program that calls
+    # the kernels without this preparation, or this process compiled them before): say so
+    ready = (
+        bool(fresh_groups)
+        and not failed
+        and compiled.compiled_here() == before
+        and (compiling is None or compiling.compiled == 0)
+    )
     if todo:
-        print(f" done in {seconds:.1f} s", file=stream, flush=True)
+        note = " (nothing compiled: the numba kernels were ready)" if ready else ""
+        print(f" done in {seconds:.1f} s{note}", file=stream, flush=True)
     used = (compiling.processes if compiling is not None else 1) if fresh_groups else 0
-    return {"compiled": bool(fresh_groups), "built": [s[0] for s in fresh], "seconds": seconds, "processes": used}
+    compiled_now = bool(fresh_groups) and not ready
+    return {"compiled": compiled_now, "built": [s[0] for s in fresh], "seconds": seconds, "processes": used}
 
 
 def _warm(groups: tuple[str, ...], markers: list[Path]) -> None:

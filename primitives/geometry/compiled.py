@@ -631,11 +631,27 @@ def partition(kernels: tuple[str, ...], processes: int) -> list[tuple[str, ...]]
     return [tuple(s[1]) for s in loads if s[1]]
 
 
+def compiled_here() -> int:
+    """How many kernel versions this process has compiled rather than loaded from numba's disk
+    cache (numba's per-dispatcher cache misses); 0 before the loops are imported."""
+    if not _LOOPS:  # not imported yet, or numba missing
+        return 0
+    count = 0
+    for value in vars(_LOOPS).values():
+        stats = getattr(value, "stats", None)
+        misses = getattr(stats, "cache_misses", None)
+        if misses is not None:
+            count += sum(misses.values())
+    return count
+
+
 #: what a compiling process runs: ``warm_up`` of the kernels named on its command line, after
-#: checking it imported this very file (another copy of the package would fill another cache)
+#: checking it imported this very file (another copy of the package would fill another cache),
+#: then prints how many kernel versions it compiled (``compiled_here``)
 _WORKER = (
     "import sys; from actsense.primitives.geometry import compiled; "
-    "sys.exit(3) if compiled.__file__ != sys.argv[1] else compiled.warm_up(kernels=tuple(sys.argv[2:]))"
+    "sys.exit(3) if compiled.__file__ != sys.argv[1] else compiled.warm_up(kernels=tuple(sys.argv[2:])); "
+    "print(compiled.compiled_here())"
 )
 
 
@@ -651,6 +667,9 @@ class Compiling:
 
     def __init__(self, procs: list, subsets: list[tuple[str, ...]]):
         self._procs, self.subsets = procs, subsets
+        #: kernel versions the processes compiled (after ``wait``; one that did not say counts
+        #: as having compiled)
+        self.compiled = 0
 
     @property
     def processes(self) -> int:
@@ -674,13 +693,17 @@ class Compiling:
         failed: list[str] = []
         for proc, subset in zip(self._procs, self.subsets):
             try:
-                code = proc.wait(timeout=max(0.0, end - time.monotonic()))
+                out, _ = proc.communicate(timeout=max(0.0, end - time.monotonic()))
+                code = proc.returncode
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-                code = None
+                out, code = "", None
             if code != 0:
                 failed.extend(subset)
+                continue
+            said = (out or "").strip().splitlines()
+            self.compiled += int(said[-1]) if said and said[-1].isdigit() else 1
         return failed
 
 
@@ -708,8 +731,9 @@ def compile_in_processes(kernels: tuple[str, ...], processes: int = 2) -> Compil
                 [sys.executable, "-c", _WORKER, __file__, *subset],
                 env=env,
                 stdin=subprocess.DEVNULL,
-                stdout=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
                 stderr=subprocess.DEVNULL,
+                text=True,
             )
         except OSError:
             proc = _NotStarted()
@@ -721,8 +745,13 @@ def compile_in_processes(kernels: tuple[str, ...], processes: int = 2) -> Compil
 class _NotStarted:
     """A compiling process that could not be started: it failed at once."""
 
+    returncode = 1
+
     def wait(self, timeout=None) -> int:
         return 1
+
+    def communicate(self, timeout=None) -> tuple[str, str]:
+        return "", ""
 
     def kill(self) -> None:
         pass
