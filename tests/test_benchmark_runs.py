@@ -43,7 +43,7 @@ def test_against_head_times_both_sides_and_finds_the_same_runs():
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout)
     assert res["sides"] == ["this tree", "HEAD"]
-    assert [(r["seed"], r["same_summary"]) for r in res["runs"]] == [(0, True), (1, True)]
+    assert [(r["seed"], r["same_summary"], r["only"]) for r in res["runs"]] == [(0, True, {}), (1, True, {})]
     assert all(set(r["wall_s"]) == {"this tree", "HEAD"} and min(r["wall_s"].values()) > 0 for r in res["runs"])
     (entry,) = res["by_task"].values()
     walls = [r["wall_s"] for r in res["runs"]]
@@ -61,3 +61,26 @@ def test_an_unknown_revision_or_task_is_one_line():
     assert out.stderr.strip().count("\n") == 0 and "no-such-revision-here" in out.stderr, out.stderr
     out = _bench("nowhere.yaml")
     assert out.returncode == 2 and out.stderr.strip() == "actsense: error: no such task file: nowhere.yaml"
+
+
+NOW = """LOCALIZED (localized) after 14 actions, 12 contacts
+  estimate      x=0.5344, y=-0.0415, yaw=0.1194
+  target error  0.51 mm
+  refined       x=0.5339, y=-0.0417, yaw=0.1099 (12 contacts)
+  path          S -> localized"""
+
+
+def test_a_line_one_side_alone_prints_is_named_not_a_change():
+    """A line added to the summary since the other commit ("refined") leaves the runs the same;
+    a changed figure in a line both print, a changed headline, or a line printed twice do not."""
+    from actsense.engine.tools.benchmarks.runs import compare_summaries
+
+    before = "\n".join(line for line in NOW.splitlines() if "refined" not in line)
+    assert compare_summaries({"this tree": NOW, "HEAD~5": before}) == (True, {"this tree": ["refined"]})
+    assert compare_summaries({"this tree": NOW, "HEAD": NOW}) == (True, {})
+    moved = before.replace("0.51 mm", "0.52 mm")
+    assert compare_summaries({"this tree": NOW, "HEAD~5": moved}) == (False, {"this tree": ["refined"]})
+    headline = before.replace("after 14 actions", "after 15 actions")
+    assert compare_summaries({"this tree": NOW, "HEAD~5": headline})[0] is False
+    twice = before + "\n  path          S -> localized"
+    assert compare_summaries({"this tree": before, "HEAD~5": twice})[0] is False

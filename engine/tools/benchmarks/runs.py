@@ -2,7 +2,8 @@
 process with warm caches, as a user meets it; with ``--against REV``, the same runs of another
 commit of this checkout alternated with this tree's, on the same seeds, with the paired mean
 difference, its 95 % interval, and whether every run's summary (the estimate, the error, the
-path) stayed the same.
+path) stayed the same in the lines both commits print (a line only one prints, such as one
+added to the summary since, is named, not counted as a change).
 
 This tree's runs use the caches a user's runs use (``ACTSENSE_CACHE_DIR``, ``NUMBA_CACHE_DIR``);
 the other commit is checked out into a temporary git worktree and imported from there (a folder
@@ -123,13 +124,36 @@ def measure(tasks: list[str], seeds: list[int], sets: list[str], against: str | 
             got = {side.name: _run(side, task, seed, sets, log) for side in order}
             row = {"task": task, "seed": seed, "load": os.getloadavg()[0]}
             row["wall_s"] = {name: wall for name, (wall, _) in got.items()}
-            row["same_summary"] = len({summary for _, summary in got.values()}) == 1
+            row["same_summary"], row["only"] = compare_summaries({name: text for name, (_, text) in got.items()})
             rows.append(row)
         return {"sides": [s.name for s in sides], "runs": rows, "by_task": _by_task(rows, sides)}
     finally:
         if tree is not None:
             _remove_worktree(tree)
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _summary_lines(text: str) -> dict[str, list[str]]:
+    """A run's summary as {label: its lines}: a line's label is what comes before its first run
+    of two spaces ("target error", "refined"), "" for the headline."""
+    out: dict[str, list[str]] = {}
+    for line in text.splitlines():
+        body = line.strip()
+        if body:
+            label = body.split("  ", 1)[0] if "  " in body else ""
+            out.setdefault(label, []).append(body)
+    return out
+
+
+def compare_summaries(summaries: dict[str, str]) -> tuple[bool, dict[str, list[str]]]:
+    """Whether every side's summary says the same in the lines they all print, and the labels
+    of the lines only some sides print, by side (a line added to the summary since the other
+    commit, such as "refined", is no change of the run)."""
+    parsed = {name: _summary_lines(text) for name, text in summaries.items()}
+    common = set.intersection(*(set(p) for p in parsed.values())) if parsed else set()
+    same = all(len({tuple(p[label]) for p in parsed.values()}) == 1 for label in common)
+    only = {name: sorted(set(p) - common) for name, p in parsed.items() if set(p) - common}
+    return same, only
 
 
 def _by_task(rows: list[dict], sides: list[Side]) -> dict:
@@ -176,6 +200,8 @@ def run(args: argparse.Namespace) -> int:
     for r in res["runs"]:
         walls = "  ".join(f"{name} {r['wall_s'][name]:6.2f} s" for name in names)
         same = "" if len(names) < 2 else ("  same summary" if r["same_summary"] else "  SUMMARY DIFFERS")
+        alone = "; ".join(f"{name} alone prints {', '.join(labels)}" for name, labels in r["only"].items())
+        same += f" ({alone})" if alone else ""
         print(f"{Path(r['task']).name} seed {r['seed']}: {walls}{same}  (load {r['load']:.2f})")
     for task, e in res["by_task"].items():
         line = f"{Path(task).name}: {e['runs']} runs, this tree mean {e['this_mean_s']:.2f} s"
