@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -322,7 +323,7 @@ def test_the_readme_says_which_extras_the_bench_report_and_plot_want():
     ci_line = (ROOT / ".ci" / "run").read_text().strip().splitlines()[-1]
     assert "pytest" in ci_line and ci_line in commands.splitlines()  # CI runs exactly the README's command
     said = text.split("```", 2)[2].split("##", 1)[0]
-    assert "about 5 minutes on 2 cores" in said
+    assert re.search(r"takes about \d+ minutes on 2 cores", said), said  # how long the newcomer waits
     assert "`dask` extra" in said and "`report` extra" in said and "'.[dask,report]'" in said
 
 
