@@ -54,6 +54,9 @@ def browser():
         "--window-size=1000,700",
     ):
         opts.add_argument(a)
+    # no speculative connections: a socket opened ahead and left silent holds the server's
+    # stop (after Ctrl-C) for up to 6 s (docs/view.md)
+    opts.add_experimental_option("prefs", {"net.network_prediction_options": 2})
     driver = webdriver.Chrome(options=opts, service=Service(DRIVER))
     driver.set_page_load_timeout(WAIT_S)
     driver.set_script_timeout(WAIT_S)
