@@ -71,8 +71,15 @@ def test_partition_is_disjoint_balanced_and_complete():
         assert len(parts) == min(n, len(kernels)) and all(parts)
         flat = [k for p in parts for k in p]
         assert sorted(flat) == sorted(kernels)  # each kernel in exactly one subset
-    two = compiled.partition(compiled.group_kernels(("geometry", "decision")), 2)
-    assert ("touch_rows",) in two  # the decision pass (the longest) alone, the rest together
+    both = compiled.group_kernels(("geometry", "decision"))
+    two = compiled.partition(both, 2)
+    (a,) = [p for p in two if "touch_rows" in p]
+    assert "sweep" not in a  # the two longest apart
+    cost = compiled.COMPILE_COST
+    loads = sorted(((sum(cost[k] for k in p), p) for p in two), key=lambda x: x[0])
+    (low, _), (high, fuller) = loads
+    # balanced: no kernel moved out of the fuller subset would end both sooner
+    assert all(max(high - cost[k], low + cost[k]) >= high for k in fuller)
     with pytest.raises(ValueError, match="unknown kernel groups"):
         compiled.group_kernels(("geometry", "nope"))
     with pytest.raises(ValueError, match="unknown kernels"):

@@ -474,19 +474,19 @@ GROUP_KERNELS = {
 }
 GROUPS = tuple(GROUP_KERNELS)
 
-#: each kernel's first compile relative to the others' (alone in a process, empty cache,
-#: docs/performance.md): what ``partition`` balances the compiling processes by; a kernel
-#: missing here counts as 1
+#: each kernel's first compile, s, alone in a process after numba's set-up, empty cache
+#: (docs/performance.md): what ``partition`` balances the compiling processes by; only the
+#: ratios matter; a kernel missing here counts as 1
 COMPILE_COST = {
-    "signed": 2.5,
-    "nearest": 3.1,
-    "sweep": 6.9,
-    "yaw_frame": 0.9,
-    "arc": 0.8,
-    "chord": 0.6,
-    "filter": 2.3,
-    "tilted": 0.7,
-    "touch_rows": 17.5,
+    "signed": 1.33,
+    "nearest": 1.84,
+    "sweep": 3.65,
+    "yaw_frame": 0.39,
+    "arc": 0.32,
+    "chord": 0.1,
+    "filter": 1.4,
+    "tilted": 0.28,
+    "touch_rows": 6.11,
 }
 
 
