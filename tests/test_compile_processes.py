@@ -239,7 +239,7 @@ def test_prepare_task_stops_the_processes_when_it_fails(tmp_path, monkeypatch):
 def test_a_missing_marker_with_every_kernel_ready_says_nothing_was_compiled(tmp_path, monkeypatch):
     """numba's cache already holds the kernels (a program called them without ``prepare_task``,
     as this session's start did) but the group's marker is missing: the notice names the group,
-    then says nothing was compiled, and "compiled" is False, whether this process loads them
+    then says none was compiled, and "compiled" is False, whether this process loads them
     or compiling processes do (each reports the versions it compiled: none)."""
     from actsense.engine.build.loader import load_task
     from actsense.engine.run import prepare
@@ -256,6 +256,6 @@ def test_a_missing_marker_with_every_kernel_ready_says_nothing_was_compiled(tmp_
         r = prepare.prepare_task(task, out=out, processes=processes)
         text = out.getvalue()
         assert "the numba geometry kernels" in text and text.count("\n") == 1, text
-        assert text.rstrip().endswith("(nothing compiled: the numba kernels were ready)"), text
+        assert text.rstrip().endswith("(the numba kernels were ready: none compiled)"), text
         assert not r["compiled"] and (tmp_path / "marker-geometry").exists()
     assert len(jobs) == 1 and jobs[0].processes == 2 and jobs[0].compiled == 0

@@ -137,7 +137,7 @@ def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dic
     kernel to compile) they compile disjoint kernels into numba's disk cache while this process loads or builds the geometry, then this
     process loads the kernels from the cache (and compiles any a failed process left). Returns
     {"compiled": bool, "built": [labels], "seconds": float, "processes": int}; "compiled" is
-    False when every kernel was ready (the notice then ends saying nothing was compiled).
+    False when every kernel was ready (the notice then ends saying none was compiled).
     """
     t0 = time.perf_counter()
     todo = []
@@ -188,7 +188,7 @@ def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dic
         and (compiling is None or compiling.compiled == 0)
     )
     if todo:
-        note = " (nothing compiled: the numba kernels were ready)" if ready else ""
+        note = " (the numba kernels were ready: none compiled)" if ready else ""
         print(f" done in {seconds:.1f} s{note}", file=stream, flush=True)
     used = (compiling.processes if compiling is not None else 1) if fresh_groups else 0
     compiled_now = bool(fresh_groups) and not ready
