@@ -28,20 +28,21 @@ def compiled_kernels():
     """Compile (or load from the suite's cache) every numba kernel once, before the first test.
 
     Under pytest-xdist every worker runs this, and subprocesses the tests start read the same
-    cache. A kernel group is compiled under a lock file of its own, one worker at a time (the
-    first writes the cache, the others wait and load it), and each worker starts with a
-    different group: with an empty cache two workers compile the two groups side by side
-    instead of both compiling both.
+    cache. The kernels are split into two shares of about equal compile time
+    (``compiled.partition``, as a first run's compiling processes split them); each share is
+    compiled under a lock file of its own, one worker at a time (the first writes the cache, the
+    others wait and load it), and each worker starts with a different share: with an empty
+    cache two workers compile the two shares side by side instead of both compiling both.
     """
     from actsense.primitives.geometry import compiled
 
-    groups = compiled.GROUPS
+    shares = compiled.partition(compiled.group_kernels(compiled.GROUPS), 2)
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
     first = int(worker[2:]) if worker[2:].isdigit() else 0
-    for k in range(len(groups)):
-        group = groups[(first + k) % len(groups)]
-        with _locked(TEST_CACHE / f"warm-{group}.lock"):
-            compiled.warm_up((group,))
+    for k in range(len(shares)):
+        j = (first + k) % len(shares)
+        with _locked(TEST_CACHE / f"warm-share{j}.lock"):
+            compiled.warm_up(kernels=shares[j])
 
 
 @contextlib.contextmanager
