@@ -65,10 +65,23 @@ def browser():
 
 
 def _actsense(*args: str, **kw) -> subprocess.Popen:
+    """The command in a process whose Ctrl-C (SIGINT) does what a terminal's does, also when this
+    suite runs with SIGINT ignored (started in the background from a script: Python then raises
+    no KeyboardInterrupt, and the command would never see the test's Ctrl-C)."""
     exe = Path(sys.executable).with_name("actsense")
     return subprocess.Popen(
-        [str(exe), *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
+        [str(exe), *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_default_sigint,
+        **kw,
     )
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _url(proc: subprocess.Popen) -> str:
