@@ -478,15 +478,15 @@ GROUPS = tuple(GROUP_KERNELS)
 #: (docs/performance.md): what ``partition`` balances the compiling processes by; only the
 #: ratios matter; a kernel missing here counts as 1
 COMPILE_COST = {
-    "signed": 1.33,
-    "nearest": 1.84,
-    "sweep": 3.65,
-    "yaw_frame": 0.39,
-    "arc": 0.32,
+    "signed": 1.15,
+    "nearest": 1.76,
+    "sweep": 2.09,
+    "yaw_frame": 0.43,
+    "arc": 0.36,
     "chord": 0.1,
-    "filter": 1.4,
-    "tilted": 0.28,
-    "touch_rows": 6.11,
+    "filter": 1.76,
+    "tilted": 0.33,
+    "touch_rows": 3.41,
 }
 
 

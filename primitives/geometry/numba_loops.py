@@ -15,8 +15,11 @@ from llvmlite import ir
 from numba import get_num_threads, njit, prange, set_num_threads, types  # noqa: F401 (used by compiled)
 from numba.extending import intrinsic
 
-#: Row kernels are inlined into the loops at numba's level (2-5x faster rows than calls).
-_jit = njit(cache=True, nogil=True, inline="always")
+#: Row kernels: compiled once each and inlined into the loops by LLVM (``forceinline``), rather
+#: than copied into every call site at numba's level, which compiles the loops about twice as
+#: long. Without numba's reference counting (``_nrt=False``: they allocate nothing), whose
+#: atomic increments at every inlined call would slow the rows (docs/performance.md).
+_jit = njit(cache=True, nogil=True, forceinline=True, _nrt=False)
 # ------------------------------------------------------------------ point kernels
 
 
