@@ -145,7 +145,7 @@ print(job.wait())
         )
         assert out.returncode == 0, out.stderr
     first = _run("serial", cache)  # whatever the killed processes left: loads or compiles
-    assert set(first["stats"]) >= {"_chord", "_arc_prepare", "_arc_finish", "_yaw_frame_parallel"}
+    assert set(first["stats"]) >= {"_chord", "_arc_prepare", "_arc_finish", "_yaw_frame_rows"}
     data = sorted(p for p in cache.rglob("*.nbc") if "_chord" in p.name)
     assert data
     data[0].unlink()  # the index still names it

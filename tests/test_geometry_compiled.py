@@ -83,15 +83,31 @@ def test_sweep_equals_numpy(grid, monkeypatch, radius, scenario):
 
 
 def test_parallel_equals_serial(grid, monkeypatch):
+    """A batch split between 2, 3 or 7 threads (uneven parts) gives the one thread's bits."""
     rng = np.random.default_rng(2)
-    seg = _segments(grid.mesh.bounds, 3000, rng)
-    monkeypatch.setattr(compiled, "PARALLEL_ROWS", dict.fromkeys(compiled.PARALLEL_ROWS, 1))
-    a = grid.sweep(seg, 0.005), grid.nearest(seg[:, 0])
+    seg = _segments(grid.mesh.bounds, 3001, rng)
+    t, yaw = rng.normal(size=(101, 3)), rng.uniform(-np.pi, np.pi, 101)
+
+    def calls():
+        frames = compiled.yaw_object_frame(seg[:40, 0], t, np.cos(yaw), np.sin(yaw))
+        return grid.sweep(seg, 0.005), grid.nearest(seg[:, 0]), (grid.signed_distance(seg[:, 1]), frames)
+
     monkeypatch.setattr(compiled, "PARALLEL_ROWS", dict.fromkeys(compiled.PARALLEL_ROWS, 10**9))
-    b = grid.sweep(seg, 0.005), grid.nearest(seg[:, 0])
-    for x, y in zip(a, b):
-        for u, v in zip(x, y):
-            np.testing.assert_array_equal(u, v)
+    want = calls()
+    monkeypatch.setattr(compiled, "PARALLEL_ROWS", dict.fromkeys(compiled.PARALLEL_ROWS, 1))
+    for k in (2, 3, 7):
+        monkeypatch.setattr(compiled, "max_threads", lambda k=k: k)
+        with compiled.threads(k):
+            got = calls()
+        for x, y in zip(got, want):
+            for u, v in zip(x, y):
+                if u is not None:
+                    np.testing.assert_array_equal(u, v)
+    with compiled.threads(1):  # one thread allowed: no split whatever the rows
+        for x, y in zip(calls(), want):
+            for u, v in zip(x, y):
+                if u is not None:
+                    np.testing.assert_array_equal(u, v)
 
 
 def test_edge_cases(monkeypatch):
@@ -168,7 +184,7 @@ def test_warm_up_compiles_the_types_real_calls_use(grid):
 
     compiled.warm_up()
     loops = compiled._loops()
-    names = ("_signed_parallel", "_nearest_parallel", "_sweep_path_parallel", "_yaw_frame_parallel")
+    names = ("_signed_rows", "_nearest_rows", "_sweep_path_rows", "_yaw_frame_rows")
     before = {k: len(getattr(loops, k).signatures) for k in names}
     assert all(v == 1 for v in before.values()), before
     rng = np.random.default_rng(3)
@@ -189,7 +205,7 @@ def test_sweep_path_equals_the_stacked_segments(grid):
     stacked segments, rows in the same order; no version compiled after warm_up."""
     compiled.warm_up()
     loops = compiled._loops()
-    before = len(loops._sweep_path_parallel.signatures)
+    before = len(loops._sweep_path_rows.signatures)
     rng = np.random.default_rng(4)
     lo, hi = grid.mesh.bounds
     span = hi - lo
@@ -201,4 +217,4 @@ def test_sweep_path_equals_the_stacked_segments(grid):
             for x, y in zip(a, b):
                 np.testing.assert_array_equal(x, y)
         assert n == 1 or (a.hit.any() and not a.hit.all())  # hits and misses compared
-    assert len(loops._sweep_path_parallel.signatures) == before == 1
+    assert len(loops._sweep_path_rows.signatures) == before == 1

@@ -98,7 +98,7 @@ def test_touch_kernels_add_no_version_after_warm_up(setup):
     model, probe, actions, prior = setup
     compiled.warm_up()
     loops = compiled._loops()
-    names = ("_touch_rows_parallel", "_touch_finish")
+    names = ("_touch_rows", "_touch_finish")
     before = {k: len(getattr(loops, k).signatures) for k in names}
     assert all(v == 1 for v in before.values()), before
     for friction in (0.0, 0.3):

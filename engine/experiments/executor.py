@@ -150,7 +150,7 @@ def dask_client(
 def _forkserver_preload(distributed) -> None:
     """The forkserver the workers come from imports distributed's packages and the engine
     (``worker_preload``) before it forks them; it reads the environment once, when it starts,
-    so the worker thread limits go in here too (numba reads NUMBA_NUM_THREADS at import)."""
+    so the worker thread limits go in here too (NUMBA_NUM_THREADS: the compiled loops' threads)."""
     os.environ["NUMBA_NUM_THREADS"] = "1"  # this process's environment is restored by the caller
     ctx = distributed.utils.get_mp_context()  # sets distributed's own preload list on its first call
     if ctx.get_start_method() == "forkserver":  # ours replaces it: the engine's imports cover numpy & co.

@@ -2,8 +2,9 @@
 
 The numpy implementation (``DistanceGrid.lookup`` / ``outside``, ``tracing.sphere_trace``)
 iterates over shrinking masks with many gathers; here each point or segment is one compiled
-loop (``numba_loops.py``), parallel over rows (``prange``, numba's thread count) from
-``PARALLEL_ROWS[kernel]`` rows, on one thread below. Same arithmetic, same semantics:
+loop (``numba_loops.py``) over rows, a batch split between threads (``max_threads``, or
+``threads``) from ``PARALLEL_ROWS[kernel]`` rows, on one thread below. Same arithmetic, same
+semantics:
 
 - ``grid_signed`` / ``grid_nearest``: ``DistanceGrid.lookup`` (float32 node values, their
   differences taken in float32 as numpy does) and ``DistanceGrid.outside``, point by point;
@@ -42,8 +43,10 @@ processes into that cache, for ``engine/run/prepare.py`` when the machine has co
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import os
+import threading
 
 import numpy as np
 
@@ -57,7 +60,7 @@ os.environ.setdefault("NUMBA_CACHE_DIR", str(numba_cache_dir()))
 ENABLED = os.environ.get("ACTSENSE_NUMBA", "1") != "0"
 #: The kernels module once imported; False when numba cannot be imported (numpy path).
 _LOOPS = None
-#: Rows from which each kernel runs on numba's threads; below, on the calling thread alone. A
+#: Rows from which each kernel's batch is split between threads; below, on the calling thread alone. A
 #: parallel region ends when its slowest thread does: on a machine whose other cores are busy,
 #: the helper thread waits a scheduler time slice (milliseconds) before it runs, which only a
 #: batch of several milliseconds of one thread's work can pay for. The rows per kernel are
@@ -101,37 +104,77 @@ def enabled() -> bool:
     return bool(ENABLED and _loops())
 
 
-#: the loop each name of PARALLEL_ROWS runs, where it is not ``_<name>_parallel``
-_KERNELS = {"sweep": "_sweep_path_parallel"}
+#: the loop over rows each name of PARALLEL_ROWS runs (``numba_loops``)
+_KERNELS = {
+    "signed": "_signed_rows",
+    "nearest": "_nearest_rows",
+    "sweep": "_sweep_path_rows",
+    "yaw_frame": "_yaw_frame_rows",
+    "touch_rows": "_touch_rows",
+}
+#: this thread's limit set by ``threads`` (none set: ``max_threads()``)
+_LOCAL = threading.local()
+#: the threads that run a split batch's other parts, and the process that made them (created on
+#: first use; a process forked from this one has none of its threads and makes its own)
+_POOL: concurrent.futures.ThreadPoolExecutor | None = None
+_POOL_PID = 0
+_POOL_LOCK = threading.Lock()
 
 
-def _run(name: str, n: int, *args) -> None:
-    """Run the parallel loop ``name`` over n rows (on one thread below PARALLEL_ROWS[name])."""
-    fn = getattr(_loops(), _KERNELS.get(name, f"_{name}_parallel"))
-    if n >= PARALLEL_ROWS[name]:
-        fn(*args)
+def max_threads() -> int:
+    """The threads a batch may use: ``NUMBA_NUM_THREADS`` when set (a bench's workers set 1), else
+    the cores this process may run on."""
+    env = os.environ.get("NUMBA_NUM_THREADS", "")
+    if env.strip().isdigit() and int(env) > 0:
+        return int(env)
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def _run(name: str, n: int, *args, work: int | None = None) -> None:
+    """Run the loop ``name`` over rows [0, n): on this thread below PARALLEL_ROWS[name] rows (of
+    ``work`` rows, when a loop's row does ``work / n`` of them), or with one thread allowed; else
+    in equal contiguous parts, one per thread, this one included. The loops release the GIL and
+    each row is computed alone, so the bits do not depend on the split."""
+    fn = getattr(_loops(), _KERNELS[name])
+    k = min(getattr(_LOCAL, "threads", None) or max_threads(), n)
+    if (n if work is None else work) < PARALLEL_ROWS[name] or k <= 1:
+        fn(0, n, *args)
         return
-    with threads(1):
-        fn(*args)
+    bounds = [n * i // k for i in range(k + 1)]
+    others = [_pool().submit(fn, bounds[i], bounds[i + 1], *args) for i in range(1, k)]
+    try:
+        fn(bounds[0], bounds[1], *args)
+    finally:
+        concurrent.futures.wait(others)
+    for f in others:
+        f.result()  # a part's error is raised here
+
+
+def _pool() -> concurrent.futures.ThreadPoolExecutor:
+    global _POOL, _POOL_PID
+    with _POOL_LOCK:
+        if _POOL is None or _POOL_PID != os.getpid():
+            _POOL = concurrent.futures.ThreadPoolExecutor(
+                max_workers=max(1, max_threads() - 1), thread_name_prefix="actsense-rows"
+            )
+            _POOL_PID = os.getpid()
+        return _POOL
 
 
 @contextlib.contextmanager
 def threads(n: int):
-    """The compiled loops on at most ``n`` threads in this thread, inside the block (numba's
-    setting is per thread). A process that shares the cores with others (a bench's own process
-    beside its workers) uses 1: the kernels' results do not depend on it."""
-    loops = _loops() if ENABLED else None
-    if not loops:
-        yield
-        return
-    from numba import config
-
-    before = loops.get_num_threads()
-    loops.set_num_threads(max(1, min(int(n), config.NUMBA_NUM_THREADS)))
+    """The compiled loops on at most ``n`` threads when called from this thread, inside the
+    block. A process that shares the cores with others (a bench's own process beside its
+    workers) uses 1: the kernels' results do not depend on it."""
+    before = getattr(_LOCAL, "threads", None)
+    _LOCAL.threads = max(1, min(int(n), max_threads()))
     try:
         yield
     finally:
-        loops.set_num_threads(before)
+        _LOCAL.threads = before
 
 
 def yaw_object_frame(points: np.ndarray, t: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -139,7 +182,7 @@ def yaw_object_frame(points: np.ndarray, t: np.ndarray, c: np.ndarray, s: np.nda
     (N,) -> (N, M, 3), the same arithmetic as ``transforms.to_object_frame``'s numpy path."""
     points, t, c, s = (_rows(a) for a in (points, t, c, s))
     out = np.empty((t.shape[0], points.shape[0], 3))
-    _run("yaw_frame", t.shape[0] * points.shape[0], points, t, c, s, out)
+    _run("yaw_frame", t.shape[0], points, t, c, s, out, work=t.shape[0] * points.shape[0])
     return out
 
 
@@ -171,7 +214,7 @@ def arc_residual(z: np.ndarray, n: np.ndarray, d: np.ndarray, phi_max: float) ->
 
 def touch_rows(geo, t, cos, sin, local_w, m_idx, stops, points, normals, dirs, cpen, chit, radius, phi_max):
     """The decision's contact-outcome terms for P particles x U outcomes, one compiled pass per
-    (particle, outcome) row (``numba_loops._touch_rows_parallel``), bit for bit what
+    (particle, outcome) row (``numba_loops._touch_rows``), bit for bit what
     ``InformationGain.outcome_log_likelihoods`` computes with the separate kernels.
 
     geo : GridGeometry; t, cos, sin : (P, 3), (P,), (P,) the particles' yaw-only frames
@@ -478,15 +521,15 @@ GROUPS = tuple(GROUP_KERNELS)
 #: (docs/performance.md): what ``partition`` balances the compiling processes by; only the
 #: ratios matter; a kernel missing here counts as 1
 COMPILE_COST = {
-    "signed": 1.15,
-    "nearest": 1.76,
-    "sweep": 2.09,
-    "yaw_frame": 0.43,
-    "arc": 0.36,
+    "signed": 0.80,
+    "nearest": 1.06,
+    "sweep": 1.42,
+    "yaw_frame": 0.12,
+    "arc": 0.33,
     "chord": 0.1,
-    "filter": 1.76,
-    "tilted": 0.33,
-    "touch_rows": 3.41,
+    "filter": 1.49,
+    "tilted": 0.29,
+    "touch_rows": 2.11,
 }
 
 

@@ -3,7 +3,7 @@ term's arithmetic (imported by ``compiled`` on first use; see its docstring).
 
 Point kernels (``_lookup``, ``_gradient``, ``_outside``, ``_signed``) repeat
 ``DistanceGrid.lookup`` / ``outside`` for one point; ``_trace`` repeats ``tracing.sphere_trace``
-for one segment; the ``*_parallel`` loops run them over rows.
+for one segment; the ``*_rows`` loops run them over rows.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 from llvmlite import ir
-from numba import get_num_threads, njit, prange, set_num_threads, types  # noqa: F401 (used by compiled)
+from numba import njit, types
 from numba.extending import intrinsic
 
 #: Row kernels: compiled once each and inlined into the loops by LLVM (``forceinline``), rather
@@ -294,12 +294,17 @@ def _sweep_ab(
     return hit, tf, tf * length, pen
 
 
-# The loops over rows: parallel (a serial njit of the same body runs several times slower per
-# row whatever the thread count, so small batches use these too, after numba.set_num_threads).
-@njit(cache=True, nogil=True, parallel=True)
-def _signed_parallel(p, flat, nx, ny, nz, origin, cell, box, bmin, out):
+# The loops over rows, each over the rows [lo, hi) of its batch (``compiled._run`` splits a
+# large batch between threads: the GIL released, the rows independent, so the same bits on any
+# number of threads). Serial loops compile in less than numba's parallel ones, and run as fast
+# per row once numba's reference counting is off (``_nrt=False``: they allocate nothing).
+_rows_jit = njit(cache=True, nogil=True, _nrt=False)
+
+
+@_rows_jit
+def _signed_rows(lo, hi, p, flat, nx, ny, nz, origin, cell, box, bmin, out):
     inv_cell = 1.0 / cell
-    for n in prange(p.shape[0]):
+    for n in range(lo, hi):
         out[n] = _signed(
             flat,
             nx,
@@ -319,17 +324,18 @@ def _signed_parallel(p, flat, nx, ny, nz, origin, cell, box, bmin, out):
         )
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _nearest_parallel(p, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, s, f, pt, nr):
-    for n in prange(p.shape[0]):
+@_rows_jit
+def _nearest_rows(lo, hi, p, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, s, f, pt, nr):
+    for n in range(lo, hi):
         _nearest_one(p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, s, f, pt, nr)
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _yaw_frame_parallel(points, t, c, s, out):
+@_rows_jit
+def _yaw_frame_rows(lo, hi, points, t, c, s, out):
     """out[n, m] = Rz(yaw_n)^T (points[m] - t[n]) with c, s = cos, sin(yaw_n), as
-    ``transforms._rotate_into``'s yaw path computes it (x c + y s, y c - x s, z)."""
-    for n in prange(t.shape[0]):
+    ``transforms._rotate_into``'s yaw path computes it (x c + y s, y c - x s, z), frames n in
+    [lo, hi)."""
+    for n in range(lo, hi):
         cn, sn = c[n], s[n]
         tx, ty, tz = t[n, 0], t[n, 1], t[n, 2]
         for m in range(points.shape[0]):
@@ -342,8 +348,7 @@ def _yaw_frame_parallel(points, t, c, s, out):
 
 # ------------------------------------------------------------------ the normal term's arithmetic
 # ``MeasurementModel.normal_residual`` in two serial passes (a few arithmetic operations per row:
-# they never pay for numba's threads, and a serial loop compiles in a fraction of a parallel
-# one's time) around numpy's arctan2 (numpy's runs on the
+# they never pay for a second thread) around numpy's arctan2 (numpy's runs on the
 # vector unit and differs from the C library's, numba's, in the last bits; numpy's float64 cos and
 # sin are the C library's, so they run here): each line repeats the numpy expression's operations in its order. A dot product
 # as ``np.einsum("ij,ij->i")`` sums it on this CPU's vector unit, ((x0 y0 + x2 y2) + x1 y1) + 0
@@ -406,14 +411,14 @@ def _chord(z, nf, out):
 # ------------------------------------------------------------------ the decision's touch rows
 # ``InformationGain.outcome_log_likelihoods`` for contact outcomes, one row per (particle i,
 # outcome j), in one pass: the outcome's stop, contact point, normal and motion direction into
-# particle i's (yaw-only) frame as ``_yaw_frame_parallel`` moves them, the partial segment's
+# particle i's (yaw-only) frame as ``_yaw_frame_rows`` moves them, the partial segment's
 # sweep, the nearest face of the contact point and the normal term's dot products, as the
 # separate kernels and ``_arc_prepare`` compute them; nothing of shape (P, U, 3) is
 # stored. ``_touch_finish`` is ``_arc_finish`` on the same rows, the frames
 # and the tangent direction recomputed (the same operations give the same values).
 @_jit
 def _yaw(x, y, z, tx, ty, tz, cn, sn):
-    """One point into a yaw-only frame, as ``_yaw_frame_parallel`` computes it."""
+    """One point into a yaw-only frame, as ``_yaw_frame_rows`` computes it."""
     x = x - tx
     y = y - ty
     return x * cn + y * sn, y * cn - x * sn, z - tz
@@ -438,8 +443,10 @@ def _arc_dots(z0, z1, z2, n0, n1, n2, d0, d1, d2):
     return cz, cc, s, u0, u1, u2, ((z0 * u0 + z2 * u2) + z1 * u1) + 0.0
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _touch_rows_parallel(
+@_rows_jit
+def _touch_rows(
+    row_lo,
+    row_hi,
     t,
     cs,
     sn,
@@ -480,7 +487,7 @@ def _touch_rows_parallel(
     inv_cell = 1.0 / cell
     ox, oy, oz = origin[0], origin[1], origin[2]
     nu = stops.shape[0]
-    for row in prange(t.shape[0] * nu):
+    for row in range(row_lo, row_hi):
         i = row // nu
         j = row - i * nu
         cn, snn = cs[i], sn[i]
@@ -557,16 +564,17 @@ def _touch_finish(cs, sn, normals, dirs, face, face_normals, phi, phi_max, out_d
         out_dn[row] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _sweep_path_parallel(
-    pts, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate, hit, t, dist, pen
+@_rows_jit
+def _sweep_path_rows(
+    row_lo, row_hi, pts, r, lo, hi, min_step, flat, nx, ny, nz, origin, cell, box, bmin, extrapolate, hit, t, dist, pen
 ):
     """sweep_segments with the grid tracer over the segments pts[n, k] -> pts[n, k+1] of
-    (N, K+1, 3) paths, row n * K + k, read in place ((N, 2, 3) segments are paths of one)."""
+    (N, K+1, 3) paths, row n * K + k for rows in [row_lo, row_hi), read in place ((N, 2, 3)
+    segments are paths of one)."""
     inv_cell = 1.0 / cell
     ox, oy, oz = origin[0], origin[1], origin[2]
     k = pts.shape[1] - 1
-    for row in prange(pts.shape[0] * k):
+    for row in range(row_lo, row_hi):
         n = row // k
         j = row - n * k
         h, tf, d, p = _sweep_ab(
