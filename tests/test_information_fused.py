@@ -37,7 +37,7 @@ def setup():
 
 
 @pytest.mark.parametrize("friction", [0.0, 0.3])
-def test_fused_contact_terms_equal_the_separate_kernels(setup, friction):
+def test_fused_contact_terms_equal_the_separate_kernels(setup, friction, monkeypatch):
     model, probe, actions, prior = setup
     pf = ParticleFilter(model, probe.radius, MeasurementModel(friction=friction), geometry="grid")
     gain = InformationGain.from_filter(pf, hypotheses=60, particles=300)
@@ -69,6 +69,11 @@ def test_fused_contact_terms_equal_the_separate_kernels(setup, friction):
         separate = gain.contact_terms(*args)
         for a, b in zip(fused, separate):
             np.testing.assert_array_equal(a, b)
+        with monkeypatch.context() as m:  # the fused pass split between 3 threads: the same bits
+            m.setattr(compiled, "PARALLEL_ROWS", dict.fromkeys(compiled.PARALLEL_ROWS, 1))
+            m.setattr(compiled, "max_threads", lambda: 3)
+            for a, b in zip(gain._fused_contact_terms(*args), fused):
+                np.testing.assert_array_equal(a, b)
         # and so the whole outcome likelihoods
         ll_fused, counts = gain.outcome_log_likelihoods(move, out, sample.poses)
         gain._fuses = lambda frames: False
