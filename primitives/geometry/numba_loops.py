@@ -16,8 +16,8 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 #: Row kernels: compiled once each and inlined into the loops by LLVM (``forceinline``), rather
-#: than copied into every call site at numba's level, which compiles the loops about twice as
-#: long. Without numba's reference counting (``_nrt=False``: they allocate nothing), whose
+#: than copied into every call site at numba's level, which costs the loops far more compile
+#: time. Without numba's reference counting (``_nrt=False``: they allocate nothing), whose
 #: atomic increments at every inlined call would slow the rows (docs/performance.md).
 _jit = njit(cache=True, nogil=True, forceinline=True, _nrt=False)
 # ------------------------------------------------------------------ point kernels
