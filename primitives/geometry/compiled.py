@@ -521,15 +521,15 @@ GROUPS = tuple(GROUP_KERNELS)
 #: (docs/performance.md): what ``partition`` balances the compiling processes by; only the
 #: ratios matter; a kernel missing here counts as 1
 COMPILE_COST = {
-    "signed": 0.80,
-    "nearest": 1.06,
-    "sweep": 1.42,
+    "signed": 0.59,
+    "nearest": 0.73,
+    "sweep": 0.95,
     "yaw_frame": 0.12,
-    "arc": 0.33,
-    "chord": 0.1,
-    "filter": 1.49,
-    "tilted": 0.29,
-    "touch_rows": 2.11,
+    "arc": 0.29,
+    "chord": 0.09,
+    "filter": 1.19,
+    "tilted": 0.26,
+    "touch_rows": 1.54,
 }
 
 

@@ -18,8 +18,14 @@ from numba.extending import intrinsic
 #: Row kernels: compiled once each and inlined into the loops by LLVM (``forceinline``), rather
 #: than copied into every call site at numba's level, which costs the loops far more compile
 #: time. Without numba's reference counting (``_nrt=False``: they allocate nothing), whose
-#: atomic increments at every inlined call would slow the rows (docs/performance.md).
-_jit = njit(cache=True, nogil=True, forceinline=True, _nrt=False)
+#: atomic increments at every inlined call would slow the rows (docs/performance.md). Only
+#: compiled code calls them, so numba builds no wrapper to call them from Python with: the
+#: wrappers, boxing every argument and result, were most of a row kernel's own compile.
+_jit = njit(cache=True, nogil=True, forceinline=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+#: the loops Python calls: they allocate nothing either, so they keep no reference counts
+_loop_jit = njit(cache=True, nogil=True, _nrt=False)
+#: a helper the row kernels call out of line (a rare branch), wrapped for nothing either
+_inner_jit = njit(cache=True, nogil=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 # ------------------------------------------------------------------ point kernels
 
 
@@ -83,7 +89,7 @@ def _gradient(flat, ny, nz, b, fx, fy, fz, inv_cell):
     return gx * inv_cell, gy * inv_cell, gz * inv_cell
 
 
-@njit(cache=True, nogil=True)
+@_inner_jit
 def _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz, dbox):
     """DistanceGrid.outside for one point at distance dbox > 0 from the grid box."""
     qx = min(max(px, box[0, 0]), box[1, 0])
@@ -354,7 +360,7 @@ def _yaw_frame_rows(lo, hi, points, t, c, s, out):
 # as ``np.einsum("ij,ij->i")`` sums it on this CPU's vector unit, ((x0 y0 + x2 y2) + x1 y1) + 0
 # (the + 0 turns a -0 into +0, as einsum's zero-filled lanes do: arctan2 tells them apart); a norm as
 # ``np.linalg.norm(axis=1)`` does, sqrt((x0^2 + x1^2) + x2^2).
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _arc_prepare(z, nf, d, cos_zn, c, st, u, zu):
     """Per row: cos_zn = clip(z . n, -1, 1); w = -d, c = w . n, t = w - c n, st = |t|,
     u = t / st (0 where st <= 1e-9), zu = z . u."""
@@ -381,7 +387,7 @@ def _arc_prepare(z, nf, d, cos_zn, c, st, u, zu):
         zu[i] = ((z0 * u0 + z2 * u2) + z1 * u1) + 0.0
 
 
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _arc_finish(z, nf, u, phi, phi_max, out):
     """Per row: |z - (cos(phi) n + sin(phi) u)| (phi = 0 and phi = phi_max, the clipped rows,
     as in ``_touch_finish``)."""
@@ -400,7 +406,7 @@ def _arc_finish(z, nf, u, phi, phi_max, out):
         out[i] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
 
 
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _chord(z, nf, out):
     """Per row: |z - n| (the normal residual without friction)."""
     for i in range(z.shape[0]):
@@ -536,7 +542,7 @@ def _touch_rows(
             out_dn[row] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
 
 
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _touch_finish(cs, sn, normals, dirs, face, face_normals, phi, phi_max, out_dn):
     # phi is mostly clipped to 0 or to phi_max: cos(+-0) = 1 and sin(+-0) = +-0 exactly, and
     # cos, sin of phi_max are the same C library calls made once
@@ -617,7 +623,7 @@ def _sweep_path_rows(
 # ``exp``, ``log`` and ``arctan2`` run on the vector unit and differ from the C library's
 # (numba's) in the last bits, so they stay numpy's, between the passes; ``log1p``, the C
 # library's ``exp`` inside ``np.logaddexp``, ``sin`` and ``cos`` are the C library's in both.
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _weighted_sum(w, x, out):
     """``belief.weighted_sum`` for x (N, D), D >= 2: out = (w[:, None] * x).sum(axis=0) in
     numpy's order, the rows in turn from 0.0."""
@@ -630,7 +636,7 @@ def _weighted_sum(w, x, out):
             out[j] += wi * x[i, j]
 
 
-@njit(cache=True, nogil=True)
+@_jit
 def _logaddexp(x, y):
     """numpy's ``npy_logaddexp`` (its C-library exp and log1p)."""
     if x == y:
@@ -643,7 +649,7 @@ def _logaddexp(x, y):
     return tmp
 
 
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _touch_terms(log_free, d, dn, sigma_p, sigma_n, log_keep, floor, cut, outlier, loglik, m2):
     """``MeasurementModel.touch_log_likelihood`` per row: the normal term with its outlier
     component (``log_normal_term``), then log_free - 0.5 (d / sigma_p)^2 + log_n and the squared
@@ -667,7 +673,7 @@ def _touch_terms(log_free, d, dn, sigma_p, sigma_n, log_keep, floor, cut, outlie
             m2[i] = sq - 2.0 * ln
 
 
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _path_terms(pen, hit, pen_sum, penetrated):
     """``MeasurementModel.path_log_free``'s sums per row of (N, K) segments, K < 8:
     pen_sum = pen.sum(axis=1) (numpy adds a run shorter than 8 in turn, from 0.0) and
@@ -683,29 +689,31 @@ def _path_terms(pen, hit, pen_sum, penetrated):
         penetrated[i] = h and s > 0
 
 
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _systematic_indices(w, u0, idx):
     """``inference.systematic_resample``'s indices from normalised weights w (N,): the
     cumulative sum (its last entry set to 1), the n points (u0 + i) / n, each's
     ``searchsorted(side="right")`` (one merge pass: the points increase), clipped to N - 1."""
     nw = w.shape[0]
     n = idx.shape[0]
-    c = np.empty(nw)
+    # c[j], the cumulative sum's entry j, is taken as j advances: the same additions in the same
+    # order as the whole sum would take them, and no array allocated
     s = w[0]
-    c[0] = s
-    for k in range(1, nw):
-        s += w[k]
-        c[k] = s
-    c[nw - 1] = 1.0
+    cj = 1.0 if nw == 1 else s
     j = 0
     for i in range(n):
         u = (u0 + i) / n
-        while j < nw and c[j] <= u:
+        while j < nw and cj <= u:
             j += 1
+            if j == nw - 1:
+                cj = 1.0
+            elif j < nw:
+                s += w[j]
+                cj = s
         idx[i] = j if j < nw else nw - 1
 
 
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _spread_means(x, w, fold_j, fold_period, fold_mul, ang, mean, sv, cv):
     """``ParticleFilter.jitter_sigma``'s first pass, in place on x (a copy of the particles):
     the yaw column fold_j (-1: none) folded, mod(x, period) * 2 pi / period; mean = the
@@ -725,7 +733,7 @@ def _spread_means(x, w, fold_j, fold_period, fold_mul, ang, mean, sv, cv):
             cv[m, i] = wi * math.cos(a)
 
 
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _spread_second(x, w, mean, ang, circ, out, prod):
     """``jitter_sigma``'s second pass: the weighted sum of dev * dev, dev = x - mean with the
     angular columns ang (K,) wrapped about circ (K,), (a - circ + pi) % 2 pi - pi: into out
@@ -783,7 +791,7 @@ def _clamp(v, lo, hi):
 # ``ConfigurationSpace.clip`` column by column (a column's bounds and kind are read once, and
 # its rows run through one branch-free loop): the periodic columns wrapped into
 # [low, low + 2 pi), the others clipped, each value as ``clip_numpy`` computes it.
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _clip_space(x, low, high, per, out):
     """``ConfigurationSpace.clip`` of (N, D) x without a face DOF, numpy's to the bit."""
     n, dcols = x.shape
@@ -798,7 +806,7 @@ def _clip_space(x, low, high, per, out):
                 out[i, j] = _clamp(x[i, j], lo, hi)
 
 
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _jitter_clip(x, z, sig, low, high, per, out):
     """``clip(x + z * sig)`` of (N, D) x and noise z, sig (D,), numpy's to the bit: the product
     and the sum rounded one after the other, as numpy's two passes round them."""
@@ -814,7 +822,7 @@ def _jitter_clip(x, z, sig, low, high, per, out):
                 out[i, j] = _clamp(x[i, j] + z[i, j] * sj, lo, hi)
 
 
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _rotation_fill(c, s, out):
     """R = Rz(yaw) Ry(pitch) Rx(roll) of each row's cosines c and sines s (roll, pitch, yaw),
     every entry as ``transforms.rotation_matrices_numpy`` computes it, left to right."""
@@ -851,7 +859,7 @@ def _fma(typingctx, a, b, c):
     return sig, codegen
 
 
-@njit(cache=True, nogil=True)
+@_loop_jit
 def _frame_rotate(p, t, R, fused, out):
     """out[n, m] = (p[m] - t[n]) R[n] for (M, 3) p, (N, 3) t and (N, 3, 3) R: each entry
     sum_k d_k R[n, k, j] as fma(d2, R2j, fma(d1, R1j, d0 * R0j)) (fused) or
