@@ -259,3 +259,90 @@ def test_a_missing_marker_with_every_kernel_ready_says_nothing_was_compiled(tmp_
         assert text.rstrip().endswith("(the numba kernels were ready: none compiled)"), text
         assert not r["compiled"] and (tmp_path / "marker-geometry").exists()
     assert len(jobs) == 1 and jobs[0].processes == 2 and jobs[0].compiled == 0
+
+
+#: in a fresh process on this session's cache: each kernel warmed in turn -> the loops Python
+#: calls (numba's Python wrapper built) that it gave a machine-code version to
+LOOPS_SCRIPT = r"""
+import json, sys
+from actsense.primitives.geometry import compiled
+loops = compiled._loops()
+def called():
+    return {n for n in dir(loops) if getattr(getattr(loops, n), "signatures", None)
+            and not getattr(loops, n).targetoptions.get("no_cpython_wrapper")}
+seen, out = set(), {}
+for kernel in compiled.CACHED_LOOPS:
+    compiled.warm_up(kernels=(kernel,))
+    now = called()
+    out[kernel] = sorted(now - seen)
+    seen = now
+print(json.dumps(out))
+"""
+
+
+def test_cached_loops_are_the_loops_each_kernel_compiles():
+    out = subprocess.run([sys.executable, "-c", LOOPS_SCRIPT], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    found = json.loads(out.stdout.strip().splitlines()[-1])
+    assert set(compiled.CACHED_LOOPS) == set(compiled._WARM_CALLS)
+    assert found == {k: sorted(v) for k, v in compiled.CACHED_LOOPS.items()}
+
+
+CACHED_SCRIPT = r"""
+import sys
+from actsense.primitives.geometry import compiled
+if sys.argv[1] == "warm":
+    compiled.warm_up(kernels=("chord",))
+print(compiled.cached(("chord",)), compiled.cached(("chord", "arc")))
+"""
+
+
+def test_cached_says_what_numbas_disk_cache_holds_for_this_machine(tmp_path, monkeypatch):
+    """Empty, then filled (for chord only), then with chord's machine code deleted; and, here,
+    a cache written by a computer of another CPU."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+
+    def ask(mode):
+        out = subprocess.run([sys.executable, "-c", CACHED_SCRIPT, mode], env=env, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        return out.stdout.split()
+
+    assert ask("ask") == ["False", "False"]
+    assert ask("warm") == ["True", "False"]
+    assert ask("ask") == ["True", "False"]  # another process finds them
+    for data in (tmp_path / "numba").rglob("*_chord-*.nbc"):
+        data.unlink()
+    assert ask("ask") == ["False", "False"]
+    compiled.warm_up(kernels=("chord",))  # this session's cache
+    assert compiled.cached(("chord",))
+    from numba.core.registry import cpu_target
+
+    codegen = cpu_target.target_context.codegen()
+    monkeypatch.setattr(codegen, "magic_tuple", lambda: ("another-os", "another-cpu", ""))
+    assert not compiled.cached(("chord",))
+
+
+def test_a_marker_without_the_machine_code_compiles_and_says_so(tmp_path, monkeypatch):
+    """The group's marker is there but numba's cache does not hold its kernels (emptied, or
+    written by another computer): prepare_task compiles them in processes and its notice says
+    so, as on a first use."""
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.run import prepare
+
+    task = load_task(ROOT / "tasks" / "table2" / "v_block.yaml", ["subtasks.S.particles=2000"])[0]
+    monkeypatch.setattr(prepare, "_numba_marker", lambda group="geometry": tmp_path / f"marker-{group}")
+    (tmp_path / "marker-geometry").write_text("compiled\n")
+    monkeypatch.setattr(prepare, "_WARM", set())
+    monkeypatch.setattr(compiled, "_WORKER", "import sys; sys.exit(1)")
+    started = []
+    real = compiled.compile_in_processes
+    monkeypatch.setattr(compiled, "compile_in_processes", lambda k, n: started.append((k, n)) or real(k, n))
+    out = io.StringIO()
+    assert prepare.prepare_task(task, out=out, processes=2)["compiled"] is False  # loaded: this cache holds them
+    assert started == [] and out.getvalue() == ""
+    monkeypatch.setattr(prepare, "_WARM", set())
+    monkeypatch.setattr(compiled, "cached", lambda kernels: False)
+    out = io.StringIO()
+    prepare.prepare_task(task, out=out, processes=2)
+    assert started == [(compiled.GROUP_KERNELS["geometry"], 2)]
+    assert "compiling the numba geometry kernels (in 2 processes)" in out.getvalue()

@@ -143,7 +143,13 @@ def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dic
     todo = []
     groups = tuple(g for g in kernel_groups(task) if g not in _WARM)
     markers = {g: _numba_marker(g) for g in groups}
-    fresh_groups = [g for g in groups if compiled.ENABLED and not markers[g].exists()]
+    # a marker without the machine code (numba's cache emptied since, or written by another
+    # computer sharing this home directory) is not ready: compiled as on a first use, and said
+    fresh_groups = [
+        g
+        for g in groups
+        if compiled.ENABLED and not (markers[g].exists() and compiled.cached(compiled.group_kernels((g,))))
+    ]
     processes = compiled.compile_processes() if processes is None else max(1, int(processes))
     compiling = None
     kernels = compiled.group_kernels(tuple(fresh_groups))

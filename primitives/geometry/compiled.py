@@ -674,6 +674,60 @@ def partition(kernels: tuple[str, ...], processes: int) -> list[tuple[str, ...]]
     return [tuple(s[1]) for s in loads if s[1]]
 
 
+#: the loops Python calls that each ``warm_up`` kernel compiles (their helpers are compiled into
+#: them); ``cached`` looks them up in numba's disk cache
+CACHED_LOOPS = {
+    "signed": ("_signed_rows",),
+    "nearest": ("_nearest_rows",),
+    "sweep": ("_sweep_path_rows",),
+    "yaw_frame": ("_yaw_frame_rows",),
+    "arc": ("_arc_prepare", "_arc_finish"),
+    "chord": ("_chord",),
+    "filter": (
+        "_weighted_sum",
+        "_touch_terms",
+        "_path_terms",
+        "_systematic_indices",
+        "_spread_means",
+        "_spread_second",
+        "_clip_space",
+        "_jitter_clip",
+    ),
+    "tilted": ("_rotation_fill", "_frame_rotate"),
+    "touch_rows": ("_touch_rows", "_touch_finish"),
+}
+
+
+def cached(kernels: tuple[str, ...]) -> bool:
+    """True when numba's disk cache holds machine code for this CPU and this source of every
+    loop of ``kernels`` (``CACHED_LOOPS``), so that ``warm_up`` loads them rather than compiles;
+    True without numba too (nothing compiles). A cache written on another machine (a home
+    directory shared between computers) or emptied since is not.
+
+    numba offers no public query of its cache: this reads each loop's index as numba's own
+    ``load_overload`` does, and counts any failure to read it as "cached" (``warm_up`` then
+    compiles what is missing, as it would anyway)."""
+    loops = _loops()
+    if not (ENABLED and loops):
+        return True
+    try:
+        from numba.core.registry import cpu_target
+
+        machine = cpu_target.target_context.codegen().magic_tuple()
+        for kernel in kernels:
+            for name in CACHED_LOOPS[kernel]:
+                cache = getattr(loops, name)._cache
+                index = cache._cache_file._load_index()
+                folder = cache._cache_path
+                if not any(
+                    key[1] == machine and os.path.exists(os.path.join(folder, data)) for key, data in index.items()
+                ):
+                    return False
+    except (AttributeError, OSError, TypeError, ValueError, IndexError, EOFError, ImportError):
+        return True
+    return True
+
+
 def compiled_here() -> int:
     """How many kernel versions this process has compiled rather than loaded from numba's disk
     cache (numba's per-dispatcher cache misses); 0 before the loops are imported."""
