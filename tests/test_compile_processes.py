@@ -75,11 +75,22 @@ def test_partition_is_disjoint_balanced_and_complete():
     two = compiled.partition(both, 2)
     (a,) = [p for p in two if "touch_rows" in p]
     assert "sweep" not in a  # the two longest apart
-    cost = compiled.COMPILE_COST
-    loads = sorted(((sum(cost[k] for k in p), p) for p in two), key=lambda x: x[0])
-    (low, _), (high, fuller) = loads
     # balanced: no kernel moved out of the fuller subset would end both sooner
-    assert all(max(high - cost[k], low + cost[k]) >= high for k in fuller)
+    for parts in (two, compiled.partition(compiled.group_kernels(("geometry",)), 2)):
+        loads = compiled.partition_costs(parts)
+        high = max(loads)
+        fuller = parts[loads.index(high)]
+        for k in fuller:
+            moved = [tuple(x for x in p if x != k) + ((k,) if p is not fuller else ()) for p in parts]
+            assert max(compiled.partition_costs(moved)) >= high - 1e-9, (parts, k)
+    # a helper family is counted once: the kernels that share it cost less together than alone
+    assert sum(compiled.partition_costs([("sweep", "signed")])) < compiled.alone_cost("sweep") + compiled.alone_cost(
+        "signed"
+    )
+    assert compiled.partition_costs([("sweep",), ("signed",)]) == [
+        compiled.alone_cost("sweep"),
+        compiled.COMPILE_COST["signed"],
+    ]
     with pytest.raises(ValueError, match="unknown kernel groups"):
         compiled.group_kernels(("geometry", "nope"))
     with pytest.raises(ValueError, match="unknown kernels"):

@@ -517,19 +517,31 @@ GROUP_KERNELS = {
 }
 GROUPS = tuple(GROUP_KERNELS)
 
-#: each kernel's first compile, s, alone in a process after numba's set-up, empty cache
-#: (docs/performance.md): what ``partition`` balances the compiling processes by; only the
-#: ratios matter; a kernel missing here counts as 1
+#: each kernel's own first compile, s, in a process after numba's set-up, empty cache, its row
+#: helpers (``SHARED_HELPERS``) already compiled (docs/performance.md): with ``HELPER_COST``,
+#: what ``partition`` balances the compiling processes by; only the ratios matter; a kernel
+#: missing here counts as 1
 COMPILE_COST = {
-    "signed": 0.59,
-    "nearest": 0.73,
-    "sweep": 0.95,
+    "signed": 0.15,
+    "nearest": 0.19,
+    "sweep": 0.20,
     "yaw_frame": 0.12,
     "arc": 0.29,
     "chord": 0.09,
     "filter": 1.19,
     "tilted": 0.26,
-    "touch_rows": 1.54,
+    "touch_rows": 0.69,
+}
+#: the row helpers several kernels inline, by family, and their first compile, s: "grid" the
+#: trilinear lookup and signed distance, "trace" the swept-sphere tracer, "nearest" the
+#: nearest face
+HELPER_COST = {"grid": 0.44, "trace": 0.31, "nearest": 0.10}
+#: the helper families each kernel inlines
+SHARED_HELPERS = {
+    "signed": ("grid",),
+    "nearest": ("grid", "nearest"),
+    "sweep": ("grid", "trace"),
+    "touch_rows": ("grid", "trace", "nearest"),
 }
 
 
@@ -663,15 +675,44 @@ def compile_processes() -> int:
     return 2 if cores >= 2 and cores - load >= 0.5 else 1
 
 
+def alone_cost(kernel: str) -> float:
+    """A kernel's first compile in a process that compiled nothing before it, s (``COMPILE_COST``
+    and its ``SHARED_HELPERS``)."""
+    return COMPILE_COST.get(kernel, 1.0) + sum(HELPER_COST[h] for h in SHARED_HELPERS.get(kernel, ()))
+
+
 def partition(kernels: tuple[str, ...], processes: int) -> list[tuple[str, ...]]:
-    """``kernels`` split into at most ``processes`` disjoint subsets of about equal compile time
-    (``COMPILE_COST``; the longest first, each to the least loaded subset), none empty."""
+    """``kernels`` split into at most ``processes`` disjoint subsets of about equal compile time,
+    none empty, each in the order its process compiles it: the longest alone first
+    (``alone_cost``), each to the least loaded subset.
+
+    A helper family is counted once, in the subset of the first kernel that inlines it: the other
+    processes load those helpers from numba's disk cache, where that kernel's compile writes
+    them first (the longest kernels lead their subsets), and compile only their own loops
+    (``partition_costs``)."""
     loads: list[list] = [[0.0, []] for _ in range(max(1, min(int(processes), len(kernels))))]
-    for k in sorted(kernels, key=lambda k: -COMPILE_COST.get(k, 1.0)):
+    claimed: set[str] = set()
+    for k in sorted(kernels, key=lambda k: -alone_cost(k)):
         least = min(loads, key=lambda s: s[0])
-        least[0] += COMPILE_COST.get(k, 1.0)
+        least[0] += _marginal(k, claimed)
         least[1].append(k)
     return [tuple(s[1]) for s in loads if s[1]]
+
+
+def _marginal(kernel: str, claimed: set[str]) -> float:
+    """``kernel``'s compile with the helper families in ``claimed`` already compiled; claims its own."""
+    new = [h for h in SHARED_HELPERS.get(kernel, ()) if h not in claimed]
+    claimed.update(new)
+    return COMPILE_COST.get(kernel, 1.0) + sum(HELPER_COST[h] for h in new)
+
+
+def partition_costs(parts: list[tuple[str, ...]]) -> list[float]:
+    """The compile time ``partition``'s model gives each subset, s, its kernels taken in the
+    order ``partition`` placed them (the longest alone first, across subsets)."""
+    order = sorted((k for p in parts for k in p), key=lambda k: -alone_cost(k))
+    claimed: set[str] = set()
+    cost = {k: _marginal(k, claimed) for k in order}
+    return [sum(cost[k] for k in p) for p in parts]
 
 
 #: the loops Python calls that each ``warm_up`` kernel compiles (their helpers are compiled into
