@@ -30,9 +30,9 @@ import json, sys
 from actsense.primitives.geometry import compiled
 mode, kernels = sys.argv[1], tuple(sys.argv[2:])
 failed, in_processes = [], 0
-if mode == "parallel":
+if mode in ("parallel", "parallel-load"):
     job = compiled.compile_in_processes(kernels, 2)
-    failed, in_processes = job.wait(), job.compiled
+    failed, in_processes = job.wait(load=mode == "parallel-load"), job.compiled
 elif mode == "serial":
     compiled.warm_up(kernels=kernels)
 if mode != "parallel":
@@ -115,6 +115,17 @@ def test_parallel_compile_leaves_the_cache_a_serial_one_does(tmp_path):
     assert after_serial["here"] == after_parallel["here"] == 0
     again = _run("parallel", parallel)  # processes that only load say they compiled nothing
     assert again["failed"] == [] and again["in_processes"] == 0
+
+
+def test_waiting_with_load_loads_each_share_here_as_its_process_ends(tmp_path):
+    """``wait(load=True)``: this process holds every kernel's machine code when it returns, all
+    of it loaded from what the processes stored (nothing compiled here)."""
+    cache = tmp_path / "numba"
+    r = _run("parallel-load", cache)
+    assert r["failed"] == [] and r["in_processes"] > 0 and r["here"] == 0
+    assert set(r["stats"]) >= {"_chord", "_arc_prepare", "_arc_finish", "_yaw_frame_rows"}
+    for versions, hits, misses in r["stats"].values():
+        assert misses == 0 and hits == versions >= 1
 
 
 def test_a_failing_process_is_reported_and_its_kernels_compiled_here(tmp_path, monkeypatch):

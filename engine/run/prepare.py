@@ -171,17 +171,18 @@ def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dic
             file=stream,
             flush=True,
         )
+    before = compiled.compiled_here()
     try:
         for _, model, kind, res in structures:
             model.geometry(kind, res)
-        failed = compiling.wait() if compiling is not None else []
+        # each process's kernels loaded here as soon as it ends, while the others still compile
+        failed = compiling.wait(load=True) if compiling is not None else []
     except BaseException:  # an error or Ctrl-C: no compiling process outlives this one's run
         if compiling is not None:
             compiling.stop()
         raise
     if failed and fresh_groups:
         print(f" (a compiling process failed: {', '.join(failed)} compiled here)", end="", file=stream, flush=True)
-    before = compiled.compiled_here()
     _warm(groups, [markers[g] for g in fresh_groups])
     _exercise_once(task)
     seconds = time.perf_counter() - t0

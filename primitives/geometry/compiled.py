@@ -787,10 +787,12 @@ def compiled_here() -> int:
 #: checking it imported this very file (another copy of the package would fill another cache),
 #: then prints how many kernel versions it compiled (``compiled_here``)
 _WORKER = (
-    "import sys; from actsense.primitives.geometry import compiled; "
+    "import os, sys; from actsense.primitives.geometry import compiled; "
     "sys.exit(3) if compiled.__file__ != sys.argv[1] else compiled.warm_up(kernels=tuple(sys.argv[2:])); "
-    "print(compiled.compiled_here())"
+    "print(compiled.compiled_here(), flush=True); os._exit(0)"
 )
+#: (``os._exit``: numba has renamed every file it wrote into place before ``warm_up`` returns;
+#: the interpreter's teardown, numba's and LLVM's, would only keep the waiting caller waiting)
 
 
 class Compiling:
@@ -821,28 +823,45 @@ class Compiling:
         for proc in self._procs:
             proc.wait()
 
-    def wait(self, timeout: float = 900.0) -> list[str]:
+    def wait(self, timeout: float = 900.0, load: bool = False) -> list[str]:
         """Wait for every process (a process still running after ``timeout`` seconds is ended);
-        -> the kernels of the processes that failed (for the caller to compile itself)."""
-        import subprocess
+        -> the kernels of the processes that failed (for the caller to compile itself). With
+        ``load``, this process loads a subset's kernels from the disk cache (``warm_up``) as
+        soon as its process has ended, while the others still compile."""
+        import queue
+        import threading
         import time
 
         end = time.monotonic() + timeout
-        failed: list[str] = []
+        ended: queue.Queue = queue.Queue()
         for proc, subset in zip(self._procs, self.subsets):
-            try:
-                out, _ = proc.communicate(timeout=max(0.0, end - time.monotonic()))
-                code = proc.returncode
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-                out, code = "", None
+            threading.Thread(target=lambda p=proc, s=subset: ended.put((s, *_ended(p, end))), daemon=True).start()
+        failed: list[str] = []
+        for _ in self._procs:
+            subset, code, out = ended.get()
             if code != 0:
                 failed.extend(subset)
                 continue
             said = (out or "").strip().splitlines()
             self.compiled += int(said[-1]) if said and said[-1].isdigit() else 1
+            if load:
+                warm_up(kernels=subset)
         return failed
+
+
+def _ended(proc, end: float) -> tuple[int | None, str]:
+    """A compiling process's exit code and output once it ends, or (None, "") when it is
+    still running at the monotonic time ``end`` (then it is killed)."""
+    import subprocess
+    import time
+
+    try:
+        out, _ = proc.communicate(timeout=max(0.0, end - time.monotonic()))
+        return proc.returncode, out or ""
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        return None, ""
 
 
 def compile_in_processes(kernels: tuple[str, ...], processes: int = 2) -> Compiling:

@@ -104,8 +104,8 @@ def _wall(cmd: list[str], what: str, ok: tuple[int, ...] = (0,)) -> float:
 
 
 #: the first compile as ``prepare_task`` does it: in ``compile_processes()`` processes (when
-#: more than 1) while this one imports numba, then ``warm_up`` here (loading what they
-#: stored); prints the seconds
+#: more than 1) while this one imports numba, loading each process's kernels as it ends, then
+#: ``warm_up`` here (the rest); prints the seconds
 _FIRST_COMPILE = """
 import sys, time
 from actsense.primitives.geometry import compiled
@@ -115,7 +115,7 @@ n = compiled.compile_processes()
 compiling = compiled.compile_in_processes(compiled.group_kernels(groups), n) if n > 1 and compiled.ENABLED else None
 compiled.enabled()
 if compiling is not None:
-    compiling.wait()
+    compiling.wait(load=True)
 compiled.warm_up(groups)
 print(time.perf_counter() - t0)
 """
