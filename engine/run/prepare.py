@@ -134,8 +134,10 @@ def prepare_task(task: TaskGraph, out=None, processes: int | None = None) -> dic
     out : a text stream for the one-line notice (default stderr); only written when something
     is compiled or built from scratch. processes : how many processes compile a kernel group
     whose marker is missing (default ``compiled.compile_processes()``); above 1 (and more than one
-    kernel to compile) they compile disjoint kernels into numba's disk cache while this process loads or builds the geometry, then this
-    process loads the kernels from the cache (and compiles any a failed process left). Returns
+    kernel to compile) they compile disjoint kernels into numba's disk cache while this process
+    loads or builds the geometry, then this process loads each one's kernels from the cache as it
+    ends (and compiles any a failed process left). A group counts as compiled when its marker
+    is there and numba's cache holds its kernels for this CPU (``compiled.cached``). Returns
     {"compiled": bool, "built": [labels], "seconds": float, "processes": int}; "compiled" is
     False when every kernel was ready (the notice then ends saying none was compiled).
     """
