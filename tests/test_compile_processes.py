@@ -361,7 +361,7 @@ def test_a_marker_without_the_machine_code_compiles_and_says_so(tmp_path, monkey
     monkeypatch.setattr(compiled, "compile_in_processes", lambda k, n: started.append((k, n)) or real(k, n))
     out = io.StringIO()
     assert prepare.prepare_task(task, out=out, processes=2)["compiled"] is False  # loaded: this cache holds them
-    assert started == [] and out.getvalue() == ""
+    assert started == [] and "numba" not in out.getvalue()  # (the geometry may be built, said)
     monkeypatch.setattr(prepare, "_WARM", set())
     monkeypatch.setattr(compiled, "cached", lambda kernels: False)
     out = io.StringIO()

@@ -77,7 +77,14 @@ def test_the_decision_kernels_are_compiled_only_for_a_task_that_computes_a_gain(
     monkeypatch.setattr(prepare, "_WARM", set())
     warmed = []
     real = compiled.warm_up
-    monkeypatch.setattr(compiled, "warm_up", lambda groups=compiled.GROUPS: warmed.append(groups) or real(groups))
+    # the groups this process warms as a whole (a compiling process's share, loaded as it ends, is not one)
+    monkeypatch.setattr(
+        compiled,
+        "warm_up",
+        lambda groups=compiled.GROUPS, kernels=None: (
+            (kernels is None and warmed.append(groups)) or real(groups, kernels)
+        ),
+    )
     first, second, third = io.StringIO(), io.StringIO(), io.StringIO()
     prepare.prepare_task(random_task, out=first)
     assert warmed == [("geometry",)]
