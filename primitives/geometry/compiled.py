@@ -785,14 +785,14 @@ def compiled_here() -> int:
 
 #: what a compiling process runs: ``warm_up`` of the kernels named on its command line, after
 #: checking it imported this very file (another copy of the package would fill another cache),
-#: then prints how many kernel versions it compiled (``compiled_here``)
+#: then prints how many kernel versions it compiled (``compiled_here``) and ends at once
+#: (``os._exit``: numba has renamed every file it wrote into place before ``warm_up`` returns;
+#: the interpreter's teardown, numba's and LLVM's, would only keep the waiting caller waiting)
 _WORKER = (
     "import os, sys; from actsense.primitives.geometry import compiled; "
     "sys.exit(3) if compiled.__file__ != sys.argv[1] else compiled.warm_up(kernels=tuple(sys.argv[2:])); "
     "print(compiled.compiled_here(), flush=True); os._exit(0)"
 )
-#: (``os._exit``: numba has renamed every file it wrote into place before ``warm_up`` returns;
-#: the interpreter's teardown, numba's and LLVM's, would only keep the waiting caller waiting)
 
 
 class Compiling:
@@ -801,8 +801,9 @@ class Compiling:
     numba writes each function's cache index and machine code to files of their own, each
     through a temporary file renamed into place, so processes compiling different functions do
     not meet, and a process killed half way leaves at worst an index naming a missing file,
-    which numba reads as not cached. ``wait`` only waits: the caller's ``warm_up`` then loads
-    what the processes stored and compiles, in its own process, whatever one of them failed to.
+    which numba reads as not cached. ``wait`` waits (with ``load``, loading each process's
+    kernels as it ends): the caller's ``warm_up`` then loads what the processes stored and
+    compiles, in its own process, whatever one of them failed to.
     """
 
     def __init__(self, procs: list, subsets: list[tuple[str, ...]]):

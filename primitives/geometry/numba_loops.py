@@ -19,8 +19,8 @@ from numba.extending import intrinsic
 #: than copied into every call site at numba's level, which costs the loops far more compile
 #: time. Without numba's reference counting (``_nrt=False``: they allocate nothing), whose
 #: atomic increments at every inlined call would slow the rows (docs/performance.md). Only
-#: compiled code calls them, so numba builds no wrapper to call them from Python with: the
-#: wrappers, boxing every argument and result, were most of a row kernel's own compile.
+#: compiled code calls them, so numba builds no wrapper to call them from Python with: those
+#: wrappers, boxing every argument and result, were about half of the helpers' compile.
 _jit = njit(cache=True, nogil=True, forceinline=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 #: the loops Python calls: they allocate nothing either, so they keep no reference counts
 _loop_jit = njit(cache=True, nogil=True, _nrt=False)
