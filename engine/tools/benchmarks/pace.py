@@ -10,8 +10,9 @@ Rows (each a figure, its target and the ratio of the two, > 1 where the target i
   ``trimesh.proximity.closest_point`` on feature_part, 10,000 points;
 - first compile: the compiled kernels compiled in a fresh process with an empty numba cache as
   ``prepare_task`` does it (in ``compiled.compile_processes()`` processes, then ``warm_up``;
-  what a first run on a fresh install waits for), s: the geometry kernels every task uses, and
-  those with the decision's fused pass (a task whose selector computes a gain);
+  what a first run on a fresh install waits for), median s of ``--repeats`` such processes: the
+  geometry kernels every task uses, and those with the decision's fused pass (a task whose
+  selector computes a gain);
 - time to the first move: a fresh process from its start to the first move sent by a
   ``tasks/table2/v_block.yaml`` run (imports, task, caches warm), median s;
 - warm run: `actsense run tasks/table2/v_block.yaml --seed 1` in a fresh process, wall, caches
@@ -199,8 +200,12 @@ def run_pace(repeats: int = 3, suite: bool = False, table2: bool = False) -> dic
     fig["decision_s"] = (pipe.get("decision") or {}).get("grid")
     geo = run_geometry_benchmark([feature], sizes=(10_000,), rng=np.random.default_rng(0), ensure_large=False)
     fig["grid_nearest_x"] = geo["meshes"][0]["queries"][0]["nearest"].get("grid_x")
-    fig["first_compile_s"] = first_compile_s(("geometry",))
-    fig["first_compile_decision_s"] = first_compile_s(("geometry", "decision"))
+    geometry, both = [], []
+    for _ in range(repeats):  # alternated: a drift of the machine's speed falls on both alike
+        geometry.append(first_compile_s(("geometry",)))
+        both.append(first_compile_s(("geometry", "decision")))
+    fig["first_compile_s"] = statistics.median(geometry)
+    fig["first_compile_decision_s"] = statistics.median(both)
     fig["first_move_s"] = first_move_s(repeats)
     fig["warm_run_s"] = warm_run_s(repeats)
     if suite:
