@@ -22,8 +22,9 @@ from numba.extending import intrinsic
 #: compiled code calls them, so numba builds no wrapper to call them from Python with: those
 #: wrappers, boxing every argument and result, were about half of the helpers' compile.
 _jit = njit(cache=True, nogil=True, forceinline=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-#: the loops Python calls: they allocate nothing either, so they keep no reference counts
-_loop_jit = njit(cache=True, nogil=True, _nrt=False)
+#: the loops Python calls: they allocate nothing either, so they keep no reference counts; and
+#: no wrapper for a call from C (``no_cfunc_wrapper``), which nothing makes (the rows' loops too)
+_loop_jit = njit(cache=True, nogil=True, _nrt=False, no_cfunc_wrapper=True)
 #: a helper the row kernels call out of line (a rare branch), wrapped for nothing either
 _inner_jit = njit(cache=True, nogil=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 # ------------------------------------------------------------------ point kernels
@@ -304,7 +305,7 @@ def _sweep_ab(
 # large batch between threads: the GIL released, the rows independent, so the same bits on any
 # number of threads). Serial loops compile in less than numba's parallel ones, and run as fast
 # per row once numba's reference counting is off (``_nrt=False``: they allocate nothing).
-_rows_jit = njit(cache=True, nogil=True, _nrt=False)
+_rows_jit = njit(cache=True, nogil=True, _nrt=False, no_cfunc_wrapper=True)
 
 
 @_rows_jit
