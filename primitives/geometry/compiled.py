@@ -691,27 +691,29 @@ def partition(kernels: tuple[str, ...], processes: int) -> list[tuple[str, ...]]
     them first (the longest kernels lead their subsets), and compile only their own loops
     (``partition_costs``)."""
     loads: list[list] = [[0.0, []] for _ in range(max(1, min(int(processes), len(kernels))))]
-    claimed: set[str] = set()
-    for k in sorted(kernels, key=lambda k: -alone_cost(k)):
+    for k, cost in _placed(kernels):
         least = min(loads, key=lambda s: s[0])
-        least[0] += _marginal(k, claimed)
+        least[0] += cost
         least[1].append(k)
     return [tuple(s[1]) for s in loads if s[1]]
 
 
-def _marginal(kernel: str, claimed: set[str]) -> float:
-    """``kernel``'s compile with the helper families in ``claimed`` already compiled; claims its own."""
-    new = [h for h in SHARED_HELPERS.get(kernel, ()) if h not in claimed]
-    claimed.update(new)
-    return COMPILE_COST.get(kernel, 1.0) + sum(HELPER_COST[h] for h in new)
+def _placed(kernels) -> list[tuple[str, float]]:
+    """``kernels`` the longest alone first, each with its compile given the helper families the
+    kernels before it compiled (its own loop, and the families it is the first to inline)."""
+    claimed: set[str] = set()
+    out = []
+    for k in sorted(kernels, key=lambda k: -alone_cost(k)):
+        new = [h for h in SHARED_HELPERS.get(k, ()) if h not in claimed]
+        claimed.update(new)
+        out.append((k, COMPILE_COST.get(k, 1.0) + sum(HELPER_COST[h] for h in new)))
+    return out
 
 
 def partition_costs(parts: list[tuple[str, ...]]) -> list[float]:
     """The compile time ``partition``'s model gives each subset, s, its kernels taken in the
     order ``partition`` placed them (the longest alone first, across subsets)."""
-    order = sorted((k for p in parts for k in p), key=lambda k: -alone_cost(k))
-    claimed: set[str] = set()
-    cost = {k: _marginal(k, claimed) for k in order}
+    cost = dict(_placed(k for p in parts for k in p))
     return [sum(cost[k] for k in p) for p in parts]
 
 
