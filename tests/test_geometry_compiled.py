@@ -110,6 +110,88 @@ def test_parallel_equals_serial(grid, monkeypatch):
                     np.testing.assert_array_equal(u, v)
 
 
+def _pace_choices(pace, serial_s, split_s, batches, rows=10_000):
+    """The ways a _Pace takes over ``batches`` zone batches that take serial_s(i) / split_s(i)."""
+    ways = []
+    for i in range(batches):
+        way = pace.choose()
+        pace.record(way, (split_s if way else serial_s)(i), rows, True)
+        ways.append(way)
+    return ways
+
+
+def test_pace_takes_the_faster_way_and_tries_the_other_ever_more_rarely():
+    pace = compiled._Pace()
+    assert not pace.in_zone(10_000)  # nothing measured yet: one thread
+    pace.record(False, 1e-3, 10_000, zone=False)
+    assert pace.in_zone(10_000) and not pace.in_zone(int(compiled.SPLIT_FROM_S / 1e-7) - 1)
+    ways = _pace_choices(pace, lambda i: 1e-3, lambda i: 6e-4, 200)
+    serial = [i for i, w in enumerate(ways) if not w]
+    # the first split, then one-thread trials after 1, 2, 4, ... splits, each losing
+    assert ways[0] and np.diff(serial).tolist() == [2**k + 1 for k in range(1, len(serial))]
+    assert serial[0] == 2
+
+
+def test_pace_follows_a_machine_that_becomes_busy_then_idle():
+    pace = compiled._Pace()
+    pace.record(False, 1e-3, 10_000, zone=False)
+    _pace_choices(pace, lambda i: 1e-3, lambda i: 6e-4, 50)
+    # the other core busy: a split waits for a time slice
+    busy = _pace_choices(pace, lambda i: 1e-3, lambda i: 2e-2, 2000)
+    assert sum(busy[:3]) <= 2 and sum(busy[3:]) <= 12  # back on one thread at once, trials rarer
+    gaps = np.diff([i for i, w in enumerate(busy) if w])
+    assert (np.diff(gaps) > 0).all() and gaps[-1] > 500
+    # idle again: the split comes back at the next trial
+    pace._wait = 0
+    idle = _pace_choices(pace, lambda i: 1e-3, lambda i: 6e-4, 10)
+    assert idle[0] and sum(idle) >= 8
+
+
+def test_pace_never_splits_a_small_batch():
+    pace = compiled._Pace()
+    pace.record(False, 3e-6, 512, zone=False)  # 6 ns a row: 10,000 rows are 60 us
+    assert not pace.in_zone(10_000) and pace.in_zone(20_000)
+    pace.record(False, 2e-6, 512, zone=False)  # followed while one thread is the way
+    assert pace.serial == pytest.approx(3e-6 / 512 + 0.25 * (2e-6 - 3e-6) / 512)
+
+
+def test_run_splits_a_batch_below_parallel_rows_where_splitting_was_faster(grid, monkeypatch):
+    """``_run`` with a clock on which a split batch takes a tenth: the zone's batches are split,
+    the bits are one thread's, and one thread allowed never splits."""
+    p = _box_points(grid.mesh.bounds, 4000, np.random.default_rng(5))
+    want = grid.nearest(p)
+    split = compiled._split
+    state = {"t": 0.0, "split": False, "splits": 0}
+
+    def fake_split(*a):
+        state["split"] = True
+        state["splits"] += 1
+        return split(*a)
+
+    def clock():
+        state["t"] += 1e-4 if state.pop("split", False) else 1e-3
+        state["split"] = False
+        return state["t"]
+
+    monkeypatch.setattr(compiled, "_split", fake_split)
+    monkeypatch.setattr(compiled, "_clock", clock)
+    monkeypatch.setattr(compiled, "_PACE", {})
+    monkeypatch.setattr(compiled, "max_threads", lambda: 2)
+    for _ in range(20):
+        got = grid.nearest(p)
+        for u, v in zip(got, want):
+            if u is not None:
+                np.testing.assert_array_equal(u, v)
+    assert 15 <= state["splits"] <= 19  # the first batch measures one thread, then trials of it
+    pace = compiled._PACE["nearest", len(p).bit_length()]
+    assert pace.split < pace.serial
+    state["splits"] = 0
+    with compiled.threads(1):
+        for _ in range(5):
+            grid.nearest(p)
+    assert state["splits"] == 0
+
+
 def test_edge_cases(monkeypatch):
     mesh = trimesh.load(MESHES / "solid_rectangle.stl")
     grid = GridGeometry(mesh, resolution=64)

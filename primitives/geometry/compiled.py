@@ -47,6 +47,7 @@ import concurrent.futures
 import contextlib
 import os
 import threading
+import time
 
 import numpy as np
 
@@ -74,6 +75,13 @@ PARALLEL_ROWS = {
     "yaw_frame": 1 << 20,
     "touch_rows": 16384,
 }
+#: Below PARALLEL_ROWS, a batch of at least this much of one thread's work (seconds, by the
+#: kernel's measured time per row) is split when splitting has been measured to pay there: on an
+#: idle 2-core machine two threads end 10,000 nearest rows 1.4x sooner than one, while on a busy
+#: one the split waits for a time slice. ``_Pace`` follows both ways per kernel.
+SPLIT_FROM_S = 1e-4
+#: serial batches of fewer rows are not timed (the clock's cost against the batch's)
+_TIMED_ROWS = 512
 
 
 def _loops():
@@ -119,6 +127,8 @@ _LOCAL = threading.local()
 _POOL: concurrent.futures.ThreadPoolExecutor | None = None
 _POOL_PID = 0
 _POOL_LOCK = threading.Lock()
+#: the clock ``_run`` times its batches with
+_clock = time.perf_counter
 
 
 def max_threads() -> int:
@@ -133,18 +143,107 @@ def max_threads() -> int:
         return os.cpu_count() or 1
 
 
+class _Pace:
+    """One kernel's wall time per row on one thread and split between threads, and which way a
+    batch below PARALLEL_ROWS takes.
+
+    A batch of less than SPLIT_FROM_S of one thread's work (by the one-thread figure) runs on
+    one thread. From there (the zone), the way measured faster per row is taken, and the other
+    is tried again after 1 batch, then 2, 4, ... up to MAX_WAIT while it keeps losing: a machine
+    that becomes busy (or idle) is followed within a few batches, and a split that waits for a
+    time slice costs a busy machine at most one zone batch in MAX_WAIT. The way taken follows
+    an exponential average of its times; a trial replaces the other way's figure, stale by then.
+    Unlocked: threads racing on a kernel can only lose a figure, never change a result (the
+    bits do not depend on the split).
+    """
+
+    MAX_WAIT = 1024
+    WEIGHT = 0.25
+
+    def __init__(self):
+        self.serial: float | None = None
+        self.split: float | None = None
+        self._wait = 0
+        self._backoff = 1
+
+    def in_zone(self, rows: int) -> bool:
+        return self.serial is not None and self.serial * rows >= SPLIT_FROM_S
+
+    def choose(self) -> bool:
+        """For a batch in the zone: True to split it."""
+        if self.split is None:
+            return True
+        faster = self.split < self.serial
+        if self._wait > 0:
+            self._wait -= 1
+            return faster
+        return not faster
+
+    def record(self, split: bool, seconds: float, rows: int, zone: bool) -> None:
+        """A batch of ``rows`` took ``seconds``, split or not; ``zone``: the way was chosen."""
+        rate = seconds / rows
+        if not zone:  # a batch below the zone: the one-thread figure, where it is the way taken
+            if self.serial is None:
+                self.serial = rate
+            elif self.split is None or self.serial <= self.split:
+                self.serial += self.WEIGHT * (rate - self.serial)
+            return
+        if self.split is None:  # the first split
+            self.split, self._wait = rate, self._backoff
+            return
+        faster = self.split < self.serial
+        known = self.split if split else self.serial
+        if split == faster:
+            rate = known + self.WEIGHT * (rate - known)
+        else:  # a trial: it decides when the next one comes
+            won = rate < (self.serial if split else self.split)
+            self._backoff = 1 if won else min(2 * self._backoff, self.MAX_WAIT)
+            self._wait = self._backoff
+        if split:
+            self.split = rate
+        else:
+            self.serial = rate
+
+
+#: a _Pace per kernel and batch size (rows rounded down to a power of 2: a split's fixed cost,
+#: its threads' waking, weighs on small batches more), in this process
+_PACE: dict[tuple[str, int], _Pace] = {}
+
+
 def _run(name: str, n: int, *args, work: int | None = None) -> None:
-    """Run the loop ``name`` over rows [0, n): on this thread below PARALLEL_ROWS[name] rows (of
-    ``work`` rows, when a loop's row does ``work / n`` of them), or with one thread allowed; else
-    in equal contiguous parts, one per thread, this one included. The loops release the GIL and
-    each row is computed alone, so the bits do not depend on the split."""
+    """Run the loop ``name`` over rows [0, n) (of ``work`` rows, when a loop's row does ``work /
+    n`` of them): from PARALLEL_ROWS[name] rows, or below it where its ``_PACE`` measured a split
+    to pay, in equal contiguous parts, one per thread, this one included; else, or with
+    one thread allowed, on this thread. The loops release the GIL and each row is computed
+    alone, so the bits do not depend on the split."""
     fn = getattr(_loops(), _KERNELS[name])
     k = min(getattr(_LOCAL, "threads", None) or max_threads(), n)
-    if (n if work is None else work) < PARALLEL_ROWS[name] or k <= 1:
+    rows = n if work is None else work
+    if k > 1 and rows >= PARALLEL_ROWS[name]:
+        _split(_pool(), fn, n, k, args)
+        return
+    pace = _PACE.get((name, rows.bit_length()))
+    if pace is None:
+        pace = _PACE.setdefault((name, rows.bit_length()), _Pace())
+    zone = k > 1 and pace.in_zone(rows)
+    if not zone and rows < _TIMED_ROWS:
         fn(0, n, *args)
         return
+    split = zone and pace.choose()
+    pool = _pool() if split else None  # its threads start outside the timing
+    t0 = _clock()
+    if split:
+        _split(pool, fn, n, k, args)
+    else:
+        fn(0, n, *args)
+    pace.record(split, _clock() - t0, rows, zone)
+
+
+def _split(pool, fn, n: int, k: int, args: tuple) -> None:
+    """fn over rows [0, n) in k equal contiguous parts, the first on this thread, the others on
+    ``pool``'s threads."""
     bounds = [n * i // k for i in range(k + 1)]
-    others = [_pool().submit(fn, bounds[i], bounds[i + 1], *args) for i in range(1, k)]
+    others = [pool.submit(fn, bounds[i], bounds[i + 1], *args) for i in range(1, k)]
     try:
         fn(bounds[0], bounds[1], *args)
     finally:
@@ -157,9 +256,17 @@ def _pool() -> concurrent.futures.ThreadPoolExecutor:
     global _POOL, _POOL_PID
     with _POOL_LOCK:
         if _POOL is None or _POOL_PID != os.getpid():
-            _POOL = concurrent.futures.ThreadPoolExecutor(
-                max_workers=max(1, max_threads() - 1), thread_name_prefix="actsense-rows"
-            )
+            workers = max(1, max_threads() - 1)
+            _POOL = concurrent.futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="actsense-rows")
+            # every thread started now (each waits at the barrier until all are), not at a
+            # split's first submits, which would be timed as the split's
+            started = threading.Barrier(workers + 1, timeout=5.0)
+            for _ in range(workers):
+                _POOL.submit(started.wait)
+            try:
+                started.wait()
+            except threading.BrokenBarrierError:  # slow to start: the rest start at the submits
+                pass
             _POOL_PID = os.getpid()
         return _POOL
 
