@@ -3,8 +3,8 @@
 The numpy implementation (``DistanceGrid.lookup`` / ``outside``, ``tracing.sphere_trace``)
 iterates over shrinking masks with many gathers; here each point or segment is one compiled
 loop (``numba_loops.py``) over rows, a batch split between threads (``max_threads``, or
-``threads``) from ``PARALLEL_ROWS[kernel]`` rows, on one thread below. Same arithmetic, same
-semantics:
+``threads``) from ``PARALLEL_ROWS[kernel]`` rows; below, where the split was measured to pay on
+batches of that size (``_Pace``), else on one thread. Same arithmetic, same semantics:
 
 - ``grid_signed`` / ``grid_nearest``: ``DistanceGrid.lookup`` (float32 node values, their
   differences taken in float32 as numpy does) and ``DistanceGrid.outside``, point by point;
@@ -61,7 +61,7 @@ os.environ.setdefault("NUMBA_CACHE_DIR", str(numba_cache_dir()))
 ENABLED = os.environ.get("ACTSENSE_NUMBA", "1") != "0"
 #: The kernels module once imported; False when numba cannot be imported (numpy path).
 _LOOPS = None
-#: Rows from which each kernel's batch is split between threads; below, on the calling thread alone. A
+#: Rows from which each kernel's batch is always split between threads (below, ``_Pace`` decides). A
 #: parallel region ends when its slowest thread does: on a machine whose other cores are busy,
 #: the helper thread waits a scheduler time slice (milliseconds) before it runs, which only a
 #: batch of several milliseconds of one thread's work can pay for. The rows per kernel are
@@ -76,9 +76,9 @@ PARALLEL_ROWS = {
     "touch_rows": 16384,
 }
 #: Below PARALLEL_ROWS, a batch of at least this much of one thread's work (seconds, by the
-#: kernel's measured time per row) is split when splitting has been measured to pay there: on an
-#: idle 2-core machine two threads end 10,000 nearest rows 1.4x sooner than one, while on a busy
-#: one the split waits for a time slice. ``_Pace`` follows both ways per kernel.
+#: kernel's measured time per row) is split when splitting has been measured to pay on batches
+#: of its size: while the other cores are idle a split ends a batch of this size sooner, while
+#: they are busy it waits for a time slice (docs/performance.md).
 SPLIT_FROM_S = 1e-4
 #: serial batches of fewer rows are not timed (the clock's cost against the batch's)
 _TIMED_ROWS = 512

@@ -308,10 +308,57 @@ def _sweep_ab(
 _rows_jit = njit(cache=True, nogil=True, _nrt=False, no_cfunc_wrapper=True)
 
 
+@intrinsic
+def _prefetch(typingctx, arr, idx):
+    """A hint that arr[idx] will be read soon: LLVM's prefetch, into every cache level. It
+    changes no value; a scattered point's grid cell is then on its way while the rows before it
+    compute."""
+    sig = types.void(arr, idx)
+
+    def codegen(context, builder, signature, args):
+        a = context.make_array(signature.args[0])(context, builder, args[0])
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fn = builder.module.declare_intrinsic(
+            "llvm.prefetch", [i8p], ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        )
+        ptr = builder.bitcast(builder.gep(a.data, [args[1]]), i8p)
+        # a read (0), kept in every cache level (3), of data (1)
+        builder.call(fn, [ptr, ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+#: rows ahead whose grid cell ``_prefetch_cell`` asks for
+_AHEAD = 4
+
+
+@_jit
+def _prefetch_cell(p, m, flat, nx, ny, nz, ox, oy, oz, inv_cell, face_flat, faces):
+    """Prefetch the cache lines ``_lookup`` reads for row m of p (and, with ``faces``, those of
+    face_flat about its nearest node), the cell found as ``_lookup`` finds it."""
+    cx = min(max((p[m, 0] - ox) * inv_cell, 0.0), float(nx - 1))
+    cy = min(max((p[m, 1] - oy) * inv_cell, 0.0), float(ny - 1))
+    cz = min(max((p[m, 2] - oz) * inv_cell, 0.0), float(nz - 1))
+    sy = nz
+    sx = ny * nz
+    b = min(int(cx), nx - 2) * sx + min(int(cy), ny - 2) * sy + min(int(cz), nz - 2)
+    _prefetch(flat, b)
+    _prefetch(flat, b + sy)
+    _prefetch(flat, b + sx)
+    _prefetch(flat, b + sx + sy)
+    if faces:
+        _prefetch(face_flat, b)
+        _prefetch(face_flat, b + sx + sy)
+
+
 @_rows_jit
 def _signed_rows(lo, hi, p, flat, nx, ny, nz, origin, cell, box, bmin, out):
     inv_cell = 1.0 / cell
     for n in range(lo, hi):
+        if n + _AHEAD < hi:
+            _prefetch_cell(p, n + _AHEAD, flat, nx, ny, nz, origin[0], origin[1], origin[2], inv_cell, flat, False)
         out[n] = _signed(
             flat,
             nx,
@@ -333,7 +380,10 @@ def _signed_rows(lo, hi, p, flat, nx, ny, nz, origin, cell, box, bmin, out):
 
 @_rows_jit
 def _nearest_rows(lo, hi, p, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, s, f, pt, nr):
+    inv_cell = 1.0 / cell
     for n in range(lo, hi):
+        if n + _AHEAD < hi:
+            _prefetch_cell(p, n + _AHEAD, flat, nx, ny, nz, origin[0], origin[1], origin[2], inv_cell, face_flat, True)
         _nearest_one(p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, s, f, pt, nr)
 
 
