@@ -151,9 +151,9 @@ class _Pace:
     one thread. From there (the zone), the way measured faster per row is taken, and the other
     is tried again after 1 batch, then 2, 4, ... up to MAX_WAIT while it keeps losing: a machine
     that becomes busy (or idle) is followed within a few batches, and a split that waits for a
-    time slice costs a busy machine at most one zone batch in MAX_WAIT. The way taken follows
-    an exponential average of its times; a trial replaces the other way's figure, stale by then.
-    Unlocked: threads racing on a kernel can only lose a figure, never change a result (the
+    time slice costs a busy machine one zone batch in MAX_WAIT once the back-off is full. The
+    way taken follows an exponential average of its times; a trial replaces the other way's
+    figure, stale by then. Unlocked: threads racing on a kernel can only lose a figure, never change a result (the
     bits do not depend on the split).
     """
 
