@@ -93,6 +93,7 @@ def test_parallel_equals_serial(grid, monkeypatch):
         return grid.sweep(seg, 0.005), grid.nearest(seg[:, 0]), (grid.signed_distance(seg[:, 1]), frames)
 
     monkeypatch.setattr(compiled, "PARALLEL_ROWS", dict.fromkeys(compiled.PARALLEL_ROWS, 10**9))
+    monkeypatch.setattr(compiled, "SPLIT_FROM_S", float("inf"))  # nor split where it would pay
     want = calls()
     monkeypatch.setattr(compiled, "PARALLEL_ROWS", dict.fromkeys(compiled.PARALLEL_ROWS, 1))
     for k in (2, 3, 7):
