@@ -153,8 +153,8 @@ class _Pace:
     that becomes busy (or idle) is followed within a few batches, and a split that waits for a
     time slice costs a busy machine one zone batch in MAX_WAIT once the back-off is full. The
     way taken follows an exponential average of its times; a trial replaces the other way's
-    figure, stale by then. Unlocked: threads racing on a kernel can only lose a figure, never change a result (the
-    bits do not depend on the split).
+    figure, stale by then. Unlocked: threads racing on a kernel can only lose a figure, never
+    change a result (the bits do not depend on the split).
     """
 
     MAX_WAIT = 1024
@@ -222,9 +222,8 @@ def _run(name: str, n: int, *args, work: int | None = None) -> None:
     if k > 1 and rows >= PARALLEL_ROWS[name]:
         _split(_pool(), fn, n, k, args)
         return
-    pace = _PACE.get((name, rows.bit_length()))
-    if pace is None:
-        pace = _PACE.setdefault((name, rows.bit_length()), _Pace())
+    key = (name, rows.bit_length())
+    pace = _PACE.get(key) or _PACE.setdefault(key, _Pace())
     zone = k > 1 and pace.in_zone(rows)
     if not zone and rows < _TIMED_ROWS:
         fn(0, n, *args)
