@@ -73,8 +73,8 @@ def test_partition_is_disjoint_balanced_and_complete():
         assert sorted(flat) == sorted(kernels)  # each kernel in exactly one subset
     both = compiled.group_kernels(("geometry", "decision"))
     two = compiled.partition(both, 2)
-    (a,) = [p for p in two if "touch_rows" in p]
-    assert "sweep" not in a  # the two longest apart
+    first, second = sorted(both, key=compiled.alone_cost)[-2:]
+    assert [first in p for p in two] != [second in p for p in two]  # the two longest apart
     # balanced: no kernel moved out of the fuller subset would end both sooner
     for parts in (two, compiled.partition(compiled.group_kernels(("geometry",)), 2)):
         loads = compiled.partition_costs(parts)

@@ -111,6 +111,44 @@ def test_parallel_equals_serial(grid, monkeypatch):
                     np.testing.assert_array_equal(u, v)
 
 
+def test_batched_nearest_rows_equal_the_row_kernel(grid):
+    """``_nearest_rows`` (batches of ``_BATCH`` rows, vector passes) gives, bit for bit, what
+    ``_nearest_one`` gives row by row, for ranges that start inside a batch, end inside one or
+    hold less than one, points outside the grid box and on its faces and corners included."""
+    from numba import njit
+
+    loops = compiled._loops()
+    one = loops._nearest_one
+
+    @njit
+    def by_row(lo, hi, p, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, s, f, pt, nr):
+        for n in range(lo, hi):
+            one(p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, s, f, pt, nr)
+
+    rng = np.random.default_rng(5)
+    box = grid.grid.box
+    corners = box[np.array(np.meshgrid([0, 1], [0, 1], [0, 1])).reshape(3, -1).T, [0, 1, 2]]
+    p = np.concatenate(
+        [
+            _box_points(grid.mesh.bounds, 700, rng),
+            grid.mesh.bounds.mean(axis=0) + rng.normal(size=(90, 3)) * 2 * grid.mesh.scale,
+            corners,
+            grid.mesh.vertices[:20],
+        ]
+    )
+    args = (*compiled._grid_args(grid.grid), grid._flat_face, grid.face_normals)
+    b = loops._BATCH
+    for lo, hi in ((0, len(p)), (0, 5), (3, 3 + b), (b - 1, 3 * b + 2), (len(p) - 7, len(p))):
+        outs = []
+        for fn in (loops._nearest_rows, by_row):
+            n = len(p)
+            out = (np.zeros(n), np.zeros(n, dtype=np.int64), np.zeros((n, 3)), np.zeros((n, 3)))
+            fn(lo, hi, p, *args, *out)
+            outs.append(out)
+        for u, v in zip(*outs):
+            np.testing.assert_array_equal(u, v)
+
+
 def _pace_choices(pace, serial_s, split_s, batches, rows=10_000):
     """The ways a _Pace takes over ``batches`` zone batches that take serial_s(i) / split_s(i)."""
     ways = []

@@ -629,7 +629,7 @@ GROUPS = tuple(GROUP_KERNELS)
 #: missing here counts as 1
 COMPILE_COST = {
     "signed": 0.15,
-    "nearest": 0.19,
+    "nearest": 0.60,
     "sweep": 0.20,
     "yaw_frame": 0.12,
     "arc": 0.29,
@@ -645,7 +645,7 @@ HELPER_COST = {"grid": 0.44, "trace": 0.31, "nearest": 0.10}
 #: the helper families each kernel inlines
 SHARED_HELPERS = {
     "signed": ("grid",),
-    "nearest": ("grid", "nearest"),
+    "nearest": ("grid",),
     "sweep": ("grid", "trace"),
     "touch_rows": ("grid", "trace", "nearest"),
 }

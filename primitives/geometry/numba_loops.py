@@ -13,6 +13,7 @@ import math
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 #: Row kernels: compiled once each and inlined into the loops by LLVM (``forceinline``), rather
@@ -27,6 +28,9 @@ _jit = njit(cache=True, nogil=True, forceinline=True, _nrt=False, no_cpython_wra
 _loop_jit = njit(cache=True, nogil=True, _nrt=False, no_cfunc_wrapper=True)
 #: a helper the row kernels call out of line (a rare branch), wrapped for nothing either
 _inner_jit = njit(cache=True, nogil=True, _nrt=False, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+#: an index cast to unsigned: numba then reads a[i] without the wrap-around of a negative i (a
+#: sign test and a select per subscript); every index cast is one already non-negative
+_u = np.uintp
 # ------------------------------------------------------------------ point kernels
 
 
@@ -48,10 +52,10 @@ def _lookup(flat, nx, ny, nz, ox, oy, oz, inv_cell, px, py, pz):
     sy = nz
     sx = ny * nz
     b = ix * sx + iy * sy + iz
-    c000, c001 = flat[b], flat[b + 1]
-    c010, c011 = flat[b + sy], flat[b + sy + 1]
-    c100, c101 = flat[b + sx], flat[b + sx + 1]
-    c110, c111 = flat[b + sx + sy], flat[b + sx + sy + 1]
+    c000, c001 = flat[_u(b)], flat[_u(b + 1)]
+    c010, c011 = flat[_u(b + sy)], flat[_u(b + sy + 1)]
+    c100, c101 = flat[_u(b + sx)], flat[_u(b + sx + 1)]
+    c110, c111 = flat[_u(b + sx + sy)], flat[_u(b + sx + sy + 1)]
     z00 = c000 + (c001 - c000) * fz
     z01 = c010 + (c011 - c010) * fz
     z10 = c100 + (c101 - c100) * fz
@@ -68,10 +72,10 @@ def _gradient(flat, ny, nz, b, fx, fy, fz, inv_cell):
     """grad s~ in the cell with base node b at fractions (fx, fy, fz), as DistanceGrid.lookup."""
     sy = nz
     sx = ny * nz
-    c000, c001 = flat[b], flat[b + 1]
-    c010, c011 = flat[b + sy], flat[b + sy + 1]
-    c100, c101 = flat[b + sx], flat[b + sx + 1]
-    c110, c111 = flat[b + sx + sy], flat[b + sx + sy + 1]
+    c000, c001 = flat[_u(b)], flat[_u(b + 1)]
+    c010, c011 = flat[_u(b + sy)], flat[_u(b + sy + 1)]
+    c100, c101 = flat[_u(b + sx)], flat[_u(b + sx + 1)]
+    c110, c111 = flat[_u(b + sx + sy)], flat[_u(b + sx + sy + 1)]
     z00 = c000 + (c001 - c000) * fz
     z01 = c010 + (c011 - c010) * fz
     z10 = c100 + (c101 - c100) * fz
@@ -126,8 +130,9 @@ def _nearest_xyz(px, py, pz, flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, 
     if ox2 > 0.0:
         s = _outside(flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz, math.sqrt(ox2) * cell)
     node = int(np.rint(cx)) * (ny * nz) + int(np.rint(cy)) * nz + int(np.rint(cz))
-    f = face_flat[node]
-    nrx, nry, nrz = face_normals[f, 0], face_normals[f, 1], face_normals[f, 2]
+    f = face_flat[_u(node)]
+    fu = _u(f)
+    nrx, nry, nrz = face_normals[fu, 0], face_normals[fu, 1], face_normals[fu, 2]
     gn = math.sqrt(gx * gx + gy * gy + gz * gz)
     if gn > 1e-6:
         dx, dy, dz = gx / gn, gy / gn, gz / gn
@@ -140,11 +145,13 @@ def _nearest_xyz(px, py, pz, flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, 
 def _nearest_one(
     p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, out_s, out_face, out_point, out_normal
 ):
-    """GridGeometry.nearest for row n of p."""
+    """GridGeometry.nearest for row n of p: the row-by-row reference that the batched
+    ``_nearest_rows`` is tested against, bit for bit."""
+    m = _u(n)
     s, f, qx, qy, qz, nrx, nry, nrz = _nearest_xyz(
-        p[n, 0],
-        p[n, 1],
-        p[n, 2],
+        p[m, 0],
+        p[m, 1],
+        p[m, 2],
         flat,
         nx,
         ny,
@@ -159,12 +166,12 @@ def _nearest_one(
         face_flat,
         face_normals,
     )
-    out_face[n] = f
-    out_normal[n, 0], out_normal[n, 1], out_normal[n, 2] = nrx, nry, nrz
-    out_point[n, 0] = qx
-    out_point[n, 1] = qy
-    out_point[n, 2] = qz
-    out_s[n] = s
+    out_face[m] = f
+    out_normal[m, 0], out_normal[m, 1], out_normal[m, 2] = nrx, nry, nrz
+    out_point[m, 0] = qx
+    out_point[m, 1] = qy
+    out_point[m, 2] = qz
+    out_s[m] = s
 
 
 # ------------------------------------------------------------------ sweeps
@@ -335,12 +342,13 @@ _AHEAD = 4
 
 
 @_jit
-def _prefetch_cell(p, m, flat, nx, ny, nz, ox, oy, oz, inv_cell, face_flat, faces):
-    """Prefetch the cache lines ``_lookup`` reads for row m of p (and, with ``faces``, those of
-    face_flat about its nearest node), the cell found as ``_lookup`` finds it."""
-    cx = min(max((p[m, 0] - ox) * inv_cell, 0.0), float(nx - 1))
-    cy = min(max((p[m, 1] - oy) * inv_cell, 0.0), float(ny - 1))
-    cz = min(max((p[m, 2] - oz) * inv_cell, 0.0), float(nz - 1))
+def _prefetch_cell(p, m, flat, nx, ny, nz, ox, oy, oz, inv_cell):
+    """Prefetch the cache lines ``_lookup`` reads for row m of p, the cell found as ``_lookup``
+    finds it."""
+    mu = _u(m)
+    cx = min(max((p[mu, 0] - ox) * inv_cell, 0.0), float(nx - 1))
+    cy = min(max((p[mu, 1] - oy) * inv_cell, 0.0), float(ny - 1))
+    cz = min(max((p[mu, 2] - oz) * inv_cell, 0.0), float(nz - 1))
     sy = nz
     sx = ny * nz
     b = min(int(cx), nx - 2) * sx + min(int(cy), ny - 2) * sy + min(int(cz), nz - 2)
@@ -348,9 +356,6 @@ def _prefetch_cell(p, m, flat, nx, ny, nz, ox, oy, oz, inv_cell, face_flat, face
     _prefetch(flat, b + sy)
     _prefetch(flat, b + sx)
     _prefetch(flat, b + sx + sy)
-    if faces:
-        _prefetch(face_flat, b)
-        _prefetch(face_flat, b + sx + sy)
 
 
 @_rows_jit
@@ -358,8 +363,9 @@ def _signed_rows(lo, hi, p, flat, nx, ny, nz, origin, cell, box, bmin, out):
     inv_cell = 1.0 / cell
     for n in range(lo, hi):
         if n + _AHEAD < hi:
-            _prefetch_cell(p, n + _AHEAD, flat, nx, ny, nz, origin[0], origin[1], origin[2], inv_cell, flat, False)
-        out[n] = _signed(
+            _prefetch_cell(p, n + _AHEAD, flat, nx, ny, nz, origin[0], origin[1], origin[2], inv_cell)
+        m = _u(n)
+        out[m] = _signed(
             flat,
             nx,
             ny,
@@ -372,19 +378,140 @@ def _signed_rows(lo, hi, p, flat, nx, ny, nz, origin, cell, box, bmin, out):
             box,
             bmin,
             True,
-            p[n, 0],
-            p[n, 1],
-            p[n, 2],
+            p[m, 0],
+            p[m, 1],
+            p[m, 2],
         )
+
+
+@intrinsic
+def _stack(typingctx, rows, cols, dtype):
+    """A (rows, cols) C-ordered array of ``dtype`` (rows, cols: constants) on the calling loop's
+    stack: scratch for one batch of rows that costs no allocation, keeps no reference count and
+    is private to the thread."""
+    if not (isinstance(rows, types.IntegerLiteral) and isinstance(cols, types.IntegerLiteral)):
+        return None
+    arr = types.Array(dtype.dtype, 2, "C")
+
+    def codegen(context, builder, signature, args):
+        n, k = rows.literal_value, cols.literal_value
+        item = context.get_value_type(dtype.dtype)
+        size = context.get_abi_sizeof(item)
+        intp = context.get_value_type(types.intp)
+        out = context.make_array(arr)(context, builder)
+        context.populate_array(
+            out,
+            data=cgutils.alloca_once(builder, item, size=n * k),
+            shape=[intp(n), intp(k)],
+            strides=[intp(k * size), intp(size)],
+            itemsize=intp(size),
+            meminfo=None,
+        )
+        return out._getvalue()
+
+    return arr(rows, cols, dtype), codegen
+
+
+#: rows per batch of ``_nearest_rows``: its scratch, 21 x 16 doubles, stays in the first-level
+#: cache, and a batch is long enough for the vector passes
+_BATCH = 16
 
 
 @_rows_jit
 def _nearest_rows(lo, hi, p, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, s, f, pt, nr):
+    """``_nearest_one`` over rows [lo, hi), a batch of ``_BATCH`` rows at a time in four passes:
+    the cells and fractions; the scattered reads (the cell's corners, the nearest node's face
+    and its normal); the trilinear value, gradient and direction; the stores, with the rare rows
+    outside the grid box. The first and third read no memory that depends on a row, so LLVM
+    runs them on the vector unit. The same operations in the same order as ``_lookup``,
+    ``_gradient`` and ``_nearest_xyz``, so the same bits: a corner difference is taken in
+    float32, as there, before it is widened."""
+    w = _stack(21, _BATCH, np.float64)
+    iw = _stack(3, _BATCH, np.int64)
     inv_cell = 1.0 / cell
-    for n in range(lo, hi):
-        if n + _AHEAD < hi:
-            _prefetch_cell(p, n + _AHEAD, flat, nx, ny, nz, origin[0], origin[1], origin[2], inv_cell, face_flat, True)
-        _nearest_one(p, n, flat, nx, ny, nz, origin, cell, box, bmin, face_flat, face_normals, s, f, pt, nr)
+    ox, oy, oz = origin[0], origin[1], origin[2]
+    ux, uy, uz = float(nx - 1), float(ny - 1), float(nz - 1)
+    # min(int(c), n - 2) as a float: c >= 0 once clamped, so its floor is its truncation
+    mx, my, mz = float(nx - 2), float(ny - 2), float(nz - 2)
+    sy = nz
+    sx = ny * nz
+    for b0 in range(lo, hi, _BATCH):
+        m = min(_BATCH, hi - b0)
+        # a short last batch repeats its last row to fill the vector passes (a constant trip
+        # count: no remainder loops), and stores only its own rows
+        last = b0 + m - 1
+        for j in range(_BATCH):
+            r = _u(min(b0 + j, last))
+            gx = (p[r, 0] - ox) * inv_cell
+            gy = (p[r, 1] - oy) * inv_cell
+            gz = (p[r, 2] - oz) * inv_cell
+            cx = min(max(gx, 0.0), ux)
+            cy = min(max(gy, 0.0), uy)
+            cz = min(max(gz, 0.0), uz)
+            ix = min(math.floor(cx), mx)
+            iy = min(math.floor(cy), my)
+            iz = min(math.floor(cz), mz)
+            w[0, j] = cx - ix
+            w[1, j] = cy - iy
+            w[2, j] = cz - iz
+            w[3, j] = (gx - cx) * (gx - cx) + (gy - cy) * (gy - cy) + (gz - cz) * (gz - cz)
+            iw[0, j] = int(ix) * sx + int(iy) * sy + int(iz)
+            iw[1, j] = int(np.rint(cx)) * sx + int(np.rint(cy)) * sy + int(np.rint(cz))
+        for j in range(_BATCH):
+            b = iw[0, j]
+            c000, c001 = flat[_u(b)], flat[_u(b + 1)]
+            c010, c011 = flat[_u(b + sy)], flat[_u(b + sy + 1)]
+            c100, c101 = flat[_u(b + sx)], flat[_u(b + sx + 1)]
+            c110, c111 = flat[_u(b + sx + sy)], flat[_u(b + sx + sy + 1)]
+            w[4, j], w[5, j] = c000, c001 - c000
+            w[6, j], w[7, j] = c010, c011 - c010
+            w[8, j], w[9, j] = c100, c101 - c100
+            w[10, j], w[11, j] = c110, c111 - c110
+            w[12, j] = (c011 - c010) - (c001 - c000)
+            w[13, j] = (c111 - c110) - (c101 - c100)
+            fj = face_flat[_u(iw[1, j])]
+            iw[2, j] = fj
+            fu = _u(fj)
+            w[14, j], w[15, j], w[16, j] = face_normals[fu, 0], face_normals[fu, 1], face_normals[fu, 2]
+        for j in range(_BATCH):
+            fx, fy, fz = w[0, j], w[1, j], w[2, j]
+            c000, d00, c010, d01 = w[4, j], w[5, j], w[6, j], w[7, j]
+            c100, d10, c110, d11 = w[8, j], w[9, j], w[10, j], w[11, j]
+            z00 = c000 + d00 * fz
+            z01 = c010 + d01 * fz
+            z10 = c100 + d10 * fz
+            z11 = c110 + d11 * fz
+            y0 = z00 + (z01 - z00) * fy
+            y1 = z10 + (z11 - z10) * fy
+            w[20, j] = y0 + (y1 - y0) * fx
+            a0 = z01 - z00
+            a1 = z11 - z10
+            e0 = d00 + w[12, j] * fy
+            e1 = d10 + w[13, j] * fy
+            gx = (y1 - y0) * inv_cell
+            gy = (a0 + (a1 - a0) * fx) * inv_cell
+            gz = (e0 + (e1 - e0) * fx) * inv_cell
+            gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+            big = gn > 1e-6
+            # the divisor is 1 where the quotient is not used: no division by zero
+            gd = gn if big else 1.0
+            w[17, j] = gx / gd if big else w[14, j]
+            w[18, j] = gy / gd if big else w[15, j]
+            w[19, j] = gz / gd if big else w[16, j]
+        for j in range(m):
+            r = _u(b0 + j)
+            px, py, pz = p[r, 0], p[r, 1], p[r, 2]
+            sj = w[20, j]
+            if w[3, j] > 0.0:
+                sj = _outside(
+                    flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, px, py, pz, math.sqrt(w[3, j]) * cell
+                )
+            f[r] = iw[2, j]
+            nr[r, 0], nr[r, 1], nr[r, 2] = w[14, j], w[15, j], w[16, j]
+            pt[r, 0] = px - sj * w[17, j]
+            pt[r, 1] = py - sj * w[18, j]
+            pt[r, 2] = pz - sj * w[19, j]
+            s[r] = sj
 
 
 @_rows_jit
@@ -547,14 +674,15 @@ def _touch_rows(
     for row in range(row_lo, row_hi):
         i = row // nu
         j = row - i * nu
-        cn, snn = cs[i], sn[i]
-        tx, ty, tz = t[i, 0], t[i, 1], t[i, 2]
-        bx, by, bz = _yaw(stops[j, 0], stops[j, 1], stops[j, 2], tx, ty, tz, cn, snn)
-        k = m_idx[j] - 1
+        ru, iu, ju = _u(row), _u(i), _u(j)
+        cn, snn = cs[iu], sn[iu]
+        tx, ty, tz = t[iu, 0], t[iu, 1], t[iu, 2]
+        bx, by, bz = _yaw(stops[ju, 0], stops[ju, 1], stops[ju, 2], tx, ty, tz, cn, snn)
+        ku = _u(m_idx[ju] - 1)
         hit, _, _, pen = _sweep_ab(
-            local_w[i, k, 0],
-            local_w[i, k, 1],
-            local_w[i, k, 2],
+            local_w[iu, ku, 0],
+            local_w[iu, ku, 1],
+            local_w[iu, ku, 2],
             bx,
             by,
             bz,
@@ -575,22 +703,22 @@ def _touch_rows(
             bmin,
             extrapolate,
         )
-        out_pen[row] = cpen[i, k] + pen
-        out_hit[row] = chit[i, k] > 0 or hit
-        px, py, pz = _yaw(points[j, 0], points[j, 1], points[j, 2], tx, ty, tz, cn, snn)
+        out_pen[ru] = cpen[iu, ku] + pen
+        out_hit[ru] = chit[iu, ku] > 0 or hit
+        px, py, pz = _yaw(points[ju, 0], points[ju, 1], points[ju, 2], tx, ty, tz, cn, snn)
         s, f, _, _, _, n0, n1, n2 = _nearest_xyz(
             px, py, pz, flat, nx, ny, nz, ox, oy, oz, cell, inv_cell, box, bmin, face_flat, face_normals
         )
-        out_d[row] = abs(s)
-        out_face[row] = f
-        z0, z1, z2 = _yaw(normals[j, 0], normals[j, 1], normals[j, 2], 0.0, 0.0, 0.0, cn, snn)
+        out_d[ru] = abs(s)
+        out_face[ru] = f
+        z0, z1, z2 = _yaw(normals[ju, 0], normals[ju, 1], normals[ju, 2], 0.0, 0.0, 0.0, cn, snn)
         if arc:
-            d0, d1, d2 = _yaw(dirs[j, 0], dirs[j, 1], dirs[j, 2], 0.0, 0.0, 0.0, cn, snn)
+            d0, d1, d2 = _yaw(dirs[ju, 0], dirs[ju, 1], dirs[ju, 2], 0.0, 0.0, 0.0, cn, snn)
             cz, cc, st, _, _, _, zu = _arc_dots(z0, z1, z2, n0, n1, n2, d0, d1, d2)
-            out_cz[row], out_c[row], out_st[row], out_zu[row] = cz, cc, st, zu
+            out_cz[ru], out_c[ru], out_st[ru], out_zu[ru] = cz, cc, st, zu
         else:
             e0, e1, e2 = z0 - n0, z1 - n1, z2 - n2
-            out_dn[row] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
+            out_dn[ru] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
 
 
 @_loop_jit
@@ -602,13 +730,14 @@ def _touch_finish(cs, sn, normals, dirs, face, face_normals, phi, phi_max, out_d
     for row in range(cs.shape[0] * nu):
         i = row // nu
         j = row - i * nu
-        cn, snn = cs[i], sn[i]
-        f = face[row]
-        n0, n1, n2 = face_normals[f, 0], face_normals[f, 1], face_normals[f, 2]
-        z0, z1, z2 = _yaw(normals[j, 0], normals[j, 1], normals[j, 2], 0.0, 0.0, 0.0, cn, snn)
-        d0, d1, d2 = _yaw(dirs[j, 0], dirs[j, 1], dirs[j, 2], 0.0, 0.0, 0.0, cn, snn)
+        ru, iu, ju = _u(row), _u(i), _u(j)
+        cn, snn = cs[iu], sn[iu]
+        fu = _u(face[ru])
+        n0, n1, n2 = face_normals[fu, 0], face_normals[fu, 1], face_normals[fu, 2]
+        z0, z1, z2 = _yaw(normals[ju, 0], normals[ju, 1], normals[ju, 2], 0.0, 0.0, 0.0, cn, snn)
+        d0, d1, d2 = _yaw(dirs[ju, 0], dirs[ju, 1], dirs[ju, 2], 0.0, 0.0, 0.0, cn, snn)
         _, _, _, u0, u1, u2, _ = _arc_dots(z0, z1, z2, n0, n1, n2, d0, d1, d2)
-        ph = phi[row]
+        ph = phi[ru]
         if ph == 0.0:
             cp, sp = 1.0, ph
         elif ph == phi_max:
@@ -618,7 +747,7 @@ def _touch_finish(cs, sn, normals, dirs, face, face_normals, phi, phi_max, out_d
         e0 = z0 - (cp * n0 + sp * u0)
         e1 = z1 - (cp * n1 + sp * u1)
         e2 = z2 - (cp * n2 + sp * u2)
-        out_dn[row] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
+        out_dn[ru] = math.sqrt((e0 * e0 + e1 * e1) + e2 * e2)
 
 
 @_rows_jit
@@ -634,13 +763,14 @@ def _sweep_path_rows(
     for row in range(row_lo, row_hi):
         n = row // k
         j = row - n * k
+        ru, pu, ju, ju1 = _u(row), _u(n), _u(j), _u(j + 1)
         h, tf, d, p = _sweep_ab(
-            pts[n, j, 0],
-            pts[n, j, 1],
-            pts[n, j, 2],
-            pts[n, j + 1, 0],
-            pts[n, j + 1, 1],
-            pts[n, j + 1, 2],
+            pts[pu, ju, 0],
+            pts[pu, ju, 1],
+            pts[pu, ju, 2],
+            pts[pu, ju1, 0],
+            pts[pu, ju1, 1],
+            pts[pu, ju1, 2],
             r,
             lo,
             hi,
@@ -658,10 +788,10 @@ def _sweep_path_rows(
             bmin,
             extrapolate,
         )
-        hit[row] = h
-        t[row] = tf
-        dist[row] = d
-        pen[row] = p
+        hit[ru] = h
+        t[ru] = tf
+        dist[ru] = d
+        pen[ru] = p
 
 
 # ------------------------------------------------------------------ the filter's weight arithmetic
