@@ -23,6 +23,7 @@ def test_benchmark_small_run(tmp_path):
         resolution=32,
         baseline_cap=100,
         repeats=1,
+        fill_s=0.0,
         ensure_large=False,
     )
     assert [m["name"] for m in result["meshes"]] == ["notched_cube"]

@@ -13,6 +13,9 @@ Per mesh and query count N:
   vs ``ExactGeometry.sweep`` and ``GridGeometry.sweep`` (first hit and penetration), and the exact
   kernel's first hit alone (``penetration=False``, "ex 1st": what the simulator asks).
   Baselines are capped to ``baseline_cap`` queries and extrapolated linearly (said in the notes).
+- throughput: a kernel of ours, its best call after one untimed call (its compiled code loaded),
+  of at least ``repeats`` calls filling ``fill_s`` seconds; a baseline, its one call after its
+  tree is built.
 - sweep (pf): the same, on ``pf_segments``: one touch or table sweep seen from N random object
   poses, as the particle filter calls it (most rows pass beside the object and are culled).
 - build: first-time build of each structure (no cache), then the load from the disk cache
@@ -79,14 +82,25 @@ def pf_segments(bounds: np.ndarray, n: int, rng: np.random.Generator) -> np.ndar
     return np.stack([x, y, q[..., 2]], axis=-1) + c
 
 
-def _rate(fn, n: int, repeats: int) -> float:
-    """Best-of-``repeats`` throughput of fn() processing n queries, per second."""
-    best = np.inf
-    for _ in range(repeats):
+def _rate(fn, n: int, repeats: int, fill_s: float = 0.0) -> float:
+    """Best per-call throughput of fn() processing n queries, per second, over at least
+    ``repeats`` calls and as many more as fill ``fill_s`` seconds."""
+    best, spent, calls = np.inf, 0.0, 0
+    while calls < repeats or spent < fill_s:
         t = time.perf_counter()
         fn()
-        best = min(best, time.perf_counter() - t)
+        dt = time.perf_counter() - t
+        best, spent, calls = min(best, dt), spent + dt, calls + 1
     return n / max(best, 1e-12)
+
+
+def _kernel_rate(fn, n: int, repeats: int, fill_s: float) -> float:
+    """``_rate`` of one of our kernels, steady: one call first outside the timing (its compiled
+    code loaded from numba's cache, as the baselines' trees are built outside theirs), then
+    calls that fill ``fill_s`` seconds (a batch of a tenth of a millisecond is otherwise timed
+    while the thread pool and the split between threads are still settling)."""
+    fn()
+    return _rate(fn, n, repeats, fill_s)
 
 
 def _large_mesh(meshes: list[trimesh.Trimesh]) -> tuple[str, trimesh.Trimesh]:
@@ -153,7 +167,7 @@ def _build_stats(mesh: trimesh.Trimesh, cache_dir: Path, resolution) -> tuple[di
     return stats, exact, grid
 
 
-def _nearest_stats(mesh, exact, grid, n, rng, cap, repeats, baseline_ok) -> dict:
+def _nearest_stats(mesh, exact, grid, n, rng, cap, repeats, baseline_ok, fill_s=0.0) -> dict:
     pts = _box_points(mesh.bounds, n, rng)
     out = {"n": n}
     if baseline_ok:
@@ -165,8 +179,8 @@ def _nearest_stats(mesh, exact, grid, n, rng, cap, repeats, baseline_ok) -> dict
     else:
         out["baseline_per_s"] = None
         out["baseline_sampled"] = 0
-    out["exact_per_s"] = _rate(lambda: exact.nearest(pts), n, repeats)
-    out["grid_per_s"] = _rate(lambda: grid.nearest(pts), n, repeats)
+    out["exact_per_s"] = _kernel_rate(lambda: exact.nearest(pts), n, repeats, fill_s)
+    out["grid_per_s"] = _kernel_rate(lambda: grid.nearest(pts), n, repeats, fill_s)
     a, b = exact.nearest(pts), grid.nearest(pts)
     sa = a.signed if a.signed is not None else a.distance
     sb = b.signed if b.signed is not None else b.distance
@@ -181,7 +195,7 @@ def _nearest_stats(mesh, exact, grid, n, rng, cap, repeats, baseline_ok) -> dict
     return out
 
 
-def _sweep_stats(mesh, exact, grid, n, rng, cap, repeats, radius, scenario="box") -> dict:
+def _sweep_stats(mesh, exact, grid, n, rng, cap, repeats, radius, scenario="box", fill_s=0.0) -> dict:
     seg = _segments(mesh.bounds, n, rng) if scenario == "box" else pf_segments(mesh.bounds, n, rng)
     m = min(n, cap)
     out = {"n": n, "radius_m": radius, "scenario": scenario}
@@ -193,9 +207,9 @@ def _sweep_stats(mesh, exact, grid, n, rng, cap, repeats, radius, scenario="box"
 
     out["baseline_per_s"] = _rate(baseline, m, 1)
     out["baseline_sampled"] = m
-    out["exact_per_s"] = _rate(lambda: exact.sweep(seg, radius), n, repeats)
-    out["exact_first_hit_per_s"] = _rate(lambda: exact.sweep(seg, radius, penetration=False), n, repeats)
-    out["grid_per_s"] = _rate(lambda: grid.sweep(seg, radius), n, repeats)
+    out["exact_per_s"] = _kernel_rate(lambda: exact.sweep(seg, radius), n, repeats, fill_s)
+    out["exact_first_hit_per_s"] = _kernel_rate(lambda: exact.sweep(seg, radius, penetration=False), n, repeats, fill_s)
+    out["grid_per_s"] = _kernel_rate(lambda: grid.sweep(seg, radius), n, repeats, fill_s)
     se, sg = exact.sweep(seg, radius), grid.sweep(seg, radius)
     # fcl sees the surface only: a capsule wholly inside the solid is a "miss" for it
     inside = exact.signed_distance(seg[:m, 0]) < -radius
@@ -221,6 +235,7 @@ def run_geometry_benchmark(
     resolution: int | None = None,
     baseline_cap: int = 10000,
     repeats: int = 3,
+    fill_s: float = 0.1,
     ensure_large: bool = True,
 ) -> dict:
     """Measure the geometry kernel on each mesh file; returns a plain dict (see module doc).
@@ -231,7 +246,8 @@ def run_geometry_benchmark(
     radius       : probe radius for sweeps, metres
     resolution   : grid cells along the longest side (None: GridGeometry's default)
     baseline_cap : at most this many queries are timed for the baselines, then extrapolated
-    repeats      : best-of repeats for exact/grid timings (1 for N >= 100k)
+    repeats      : best-of repeats for exact/grid timings (1 for N >= 100k), after one untimed call
+    fill_s       : and as many more calls as fill this many seconds
     ensure_large : when no mesh has >= 80k faces, add a generated icosphere of 81,920 faces
     """
     rng = rng if rng is not None else np.random.default_rng(0)
@@ -266,7 +282,8 @@ def run_geometry_benchmark(
     )
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     notes.append(
-        f"throughput is wall-clock best-of-{repeats} (1 at N >= 100k); load average at start "
+        f"throughput is the wall clock's best call, after one untimed call, of at least {repeats} "
+        f"(1 at N >= 100k) filling {fill_s:g} s; the baselines' one call after their set-up; load average at start "
         f"{load:.1f} on {os.cpu_count()} cores: figures are noisy when other work shares them"
     )
 
@@ -280,9 +297,13 @@ def run_geometry_benchmark(
                 queries.append(
                     {
                         "n": int(n),
-                        "nearest": _nearest_stats(mesh, exact, grid, int(n), rng, baseline_cap, rep, baseline_ok),
-                        "sweep": _sweep_stats(mesh, exact, grid, int(n), rng, baseline_cap, rep, radius),
-                        "sweep_pf": _sweep_stats(mesh, exact, grid, int(n), rng, baseline_cap, rep, radius, "pf"),
+                        "nearest": _nearest_stats(
+                            mesh, exact, grid, int(n), rng, baseline_cap, rep, baseline_ok, fill_s
+                        ),
+                        "sweep": _sweep_stats(mesh, exact, grid, int(n), rng, baseline_cap, rep, radius, "box", fill_s),
+                        "sweep_pf": _sweep_stats(
+                            mesh, exact, grid, int(n), rng, baseline_cap, rep, radius, "pf", fill_s
+                        ),
                     }
                 )
             results.append(
