@@ -129,12 +129,10 @@ def _wait(driver, ok, what: str) -> dict:
     raise AssertionError(f"the page never showed {what}: {page}")
 
 
-def _click(driver, label: str, times: int = 1) -> None:
+def _click(driver, label: str) -> None:
     from selenium.webdriver.common.by import By
 
-    button = driver.find_element(By.XPATH, f"//button[normalize-space(.)='{label}']")
-    for _ in range(times):
-        button.click()
+    driver.find_element(By.XPATH, f"//button[normalize-space(.)='{label}']").click()
 
 
 def _scene_shot(driver, name: str) -> np.ndarray:
@@ -223,8 +221,11 @@ def test_live_run_then_its_log(browser, tmp_path):
         _not_blank(end_img)
 
         back = n // 2
-        _click(browser, "previous", n - back)
-        mid = _wait(browser, lambda p: p["status"].get("action") == str(back), f"action {back} on the timeline")
+        # a click at a time, each seen on the page before the next: four clicks sent at once
+        # sometimes reach the server as three (the browser page drops one)
+        for k in range(n - 1, back - 1, -1):
+            _click(browser, "previous")
+            mid = _wait(browser, lambda p, k=k: p["status"].get("action") == str(k), f"action {k} on the timeline")
         assert mid["status"]["mode"] == "scrubbing"
         assert mid["contacts"] == [i for i in contacts if i <= actions[back - 1]["i"]]
         assert mid["status"]["subtask"] == actions[back - 1]["subtask"] and mid["lit"] == [actions[back - 1]["subtask"]]
@@ -292,3 +293,31 @@ def test_the_status_names_the_resting_face(tmp_path):
         view.close()
     assert n == res.actions and re.search(r"resting face \d", first)
     assert f"resting face {res.face['estimate']} (" in last and "the right face" in last
+
+
+def test_quick_clicks_each_step_the_timeline(tmp_path, monkeypatch):
+    """viser runs button callbacks on its thread pool, several at once: four clicks on
+    "previous" arriving together step back four actions, none lost (no browser needed)."""
+    pytest.importorskip("viser", reason="viser is missing: pip install -e '.[view]'")
+    import threading
+
+    from actsense.engine.build.loader import load_task
+    from actsense.engine.tools.view.page import RunView
+
+    task = load_task(TASK)[0]
+    view = RunView(task, port=0)
+    try:
+
+        def count():  # widen the window between reading the shown action and setting it
+            time.sleep(0.02)
+            return 8
+
+        monkeypatch.setattr(view, "_count", count)
+        clicks = [threading.Thread(target=view._step, args=(-1,)) for _ in range(4)]
+        for t in clicks:
+            t.start()
+        for t in clicks:
+            t.join()
+        assert view._shown == 4
+    finally:
+        view.close()

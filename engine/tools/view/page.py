@@ -107,6 +107,9 @@ class RunView:
         self.frames_drawn = 0
         self._min_dt = 1.0 / max_fps
         self._shown: int | None = None  # actions shown; None: follow the run
+        # viser runs the buttons' and the slider's callbacks on its thread pool, several at once:
+        # two quick clicks on "previous" would both step back from the same action without it
+        self._timeline = threading.RLock()
         self._dirty = threading.Event()
         self._closed = threading.Event()
         self._models: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -273,13 +276,15 @@ class RunView:
             self._show(int(self._slider.value))
 
     def _step(self, d: int) -> None:
-        n = self._count()
-        cur = n if self._shown is None else self._shown
-        self._show(min(max(cur + d, 0), n))
+        with self._timeline:
+            n = self._count()
+            cur = n if self._shown is None else self._shown
+            self._show(min(max(cur + d, 0), n))
 
     def _show(self, k: int | None) -> None:
         """Show the run after its first ``k`` actions; None (or the last) follows the run."""
-        self._shown = None if k is None or k >= self._count() else k
+        with self._timeline:
+            self._shown = None if k is None or k >= self._count() else k
         self._dirty.set()
 
     def _count(self) -> int:
@@ -289,8 +294,9 @@ class RunView:
 
     def _draw(self) -> None:
         n = self._count()
-        k = n if self._shown is None else min(self._shown, n)
-        key = (id(self.scene), n, k, self._shown is None, self.scene is not None and self.scene.end is not None)
+        shown = self._shown
+        k = n if shown is None else min(shown, n)
+        key = (id(self.scene), n, k, shown is None, self.scene is not None and self.scene.end is not None)
         if key == self._drawn:  # records that change nothing shown (executed, arc) draw no frame
             return
         self._drawn = key
