@@ -426,6 +426,10 @@ def _nearest_rows(lo, hi, p, flat, nx, ny, nz, origin, cell, box, bmin, face_fla
     runs them on the vector unit. The same operations in the same order as ``_lookup``,
     ``_gradient`` and ``_nearest_xyz``, so the same bits: a corner difference is taken in
     float32, as there, before it is widened."""
+    # the scratch, a column per row of the batch. w: 0-2 the fractions, 3 the squared distance
+    # to the grid box in cells, 4-11 each z-edge's first corner and its difference, 12-13 the
+    # differences of those differences along y, 14-16 the face normal, 17-19 the direction,
+    # 20 the trilinear value. iw: 0 the cell's base node, 1 the nearest node, 2 its face.
     w = _stack(21, _BATCH, np.float64)
     iw = _stack(3, _BATCH, np.int64)
     inv_cell = 1.0 / cell
